@@ -1,0 +1,68 @@
+"""Exceptions of lti-microbots.
+
+Bad input raises :class:`InputError` (a :class:`ValueError`), whose message
+names the key, the value and the rule, scipy style::
+
+    radius[1] = -0.0004 m: must be > 0
+
+A computation that fails part-way (robots touching, a singular
+transformation) raises :class:`ComputationError`, which carries whatever
+partial result was computed up to that point.
+"""
+
+from __future__ import annotations
+
+__all__ = ["InputError", "ComputationError", "ContactError", "format_value"]
+
+
+def format_value(value) -> str:
+    """Render a value for an error message (short, repr-like, never huge)."""
+    if isinstance(value, float):
+        text = f"{value:.6g}"
+    elif isinstance(value, str):
+        text = repr(value)
+    else:
+        text = repr(value)
+    if len(text) > 80:
+        text = text[:77] + "..."
+    return text
+
+
+class InputError(ValueError):
+    """Bad input: ``key = value [unit]: rule``.
+
+    Parameters
+    ----------
+    key : str
+        Dotted name of the offending entry (``"design.radius[1]"``).
+    value : object
+        The value that was given.
+    rule : str
+        What the value must satisfy (``"must be > 0"``).
+    unit : str, optional
+        Unit printed after the value.
+    """
+
+    def __init__(self, key: str, value, rule: str, unit: str = ""):
+        self.key = key
+        self.value = value
+        self.rule = rule
+        shown = format_value(value) + (f" {unit}" if unit else "")
+        super().__init__(f"{key} = {shown}: {rule}")
+
+
+class ComputationError(RuntimeError):
+    """A computation that could not go on; ``partial`` keeps what was computed."""
+
+    def __init__(self, message: str, partial=None):
+        super().__init__(message)
+        self.partial = partial
+
+
+class ContactError(ComputationError):
+    """The robots touched: ``time`` [s] and ``gap`` [m] say when and where."""
+
+    def __init__(self, message: str, time: float, gap: float, partial=None):
+        super().__init__(message, partial)
+        self.time = time
+        self.gap = gap
