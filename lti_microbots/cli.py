@@ -1,0 +1,129 @@
+"""The ``lti-microbots`` command line (CONTRACT.md section 3).
+
+Exit status: 0 success, 2 bad input (one line on stderr, no traceback),
+1 a failed computation (e.g. robots touching).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .errors import ComputationError, InputError
+from .scenario import load_scenario
+
+__all__ = ["main", "build_parser"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors raised as InputError (exit 2)."""
+
+    def error(self, message):  # noqa: D401 - argparse API
+        raise InputError("command line", " ".join(sys.argv[1:]), message)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--points = {text!r}: must be an integer") from None
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"--points = {value}: must be >= 2")
+    return value
+
+
+def _emit_json(obj) -> None:
+    sys.stdout.write(json.dumps(obj, allow_nan=False) + "\n")
+
+
+# ---------------------------------------------------------------------------
+# subcommands
+
+
+def _cmd_params(args) -> int:
+    from .reports import params_dict, params_text
+
+    scenario = load_scenario(args.scenario)
+    if args.json:
+        _emit_json(params_dict(scenario))
+    else:
+        sys.stdout.write(params_text(scenario))
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / f"{scenario.name}_params.json").write_text(
+            json.dumps(params_dict(scenario), indent=2) + "\n")
+        (out / f"{scenario.name}_params.md").write_text(params_text(scenario, markdown=True))
+    return 0
+
+
+def _dispatch(name):
+    """Late import of a subcommand implementation (keeps ``params`` light)."""
+
+    def run(args):
+        from . import commands
+
+        return getattr(commands, name)(args)
+
+    return run
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``lti-microbots``."""
+    parser = _Parser(prog="lti-microbots",
+                     description="Two magnetic microrobots driven by one shared input: "
+                                 "parameters, planning, controllability, closed loop.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    def common(p, scenario=True):
+        if scenario:
+            p.add_argument("scenario", metavar="SCENARIO",
+                           help="built-in name (sim1, sim2) or path to a .toml file")
+        p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+        p.add_argument("--out", metavar="DIR", help="write files (report, plots, data) there")
+
+    p = sub.add_parser("params", help="derived coefficients a, alpha, e, chi")
+    common(p)
+    p.set_defaults(func=_cmd_params)
+
+    p = sub.add_parser("plan", help="the admissible reference of Lemma 1")
+    common(p)
+    p.add_argument("--points", type=_positive_int, default=501, metavar="N",
+                   help="number of samples on [0, duration] (default 501)")
+    p.set_defaults(func=_dispatch("plan"))
+
+    p = sub.add_parser("controllability", help="Proposition 1 along the reference")
+    common(p)
+    p.add_argument("--points", type=_positive_int, default=501, metavar="N",
+                   help="number of samples on [0, duration] (default 501)")
+    p.add_argument("--window", type=float, default=None, metavar="S",
+                   help="sliding Gramian window [s] (default duration/10)")
+    p.set_defaults(func=_dispatch("controllability"))
+
+    p = sub.add_parser("simulate", help="the sampled-data closed loop")
+    common(p)
+    p.set_defaults(func=_dispatch("simulate"))
+
+    p = sub.add_parser("reproduce", help="the paper's Figure 2 and Table II")
+    p.add_argument("--json", action="store_true", help="print one JSON summary on stdout")
+    p.add_argument("--out", metavar="DIR", default="reports",
+                   help="output directory (default reports/)")
+    p.set_defaults(func=_dispatch("reproduce"))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; return the exit status."""
+    try:
+        args = build_parser().parse_args(argv)
+        return int(args.func(args) or 0)
+    except InputError as exc:
+        sys.stderr.write(f"lti-microbots: error: {exc}\n".replace("\n", " ").rstrip() + "\n")
+        return 2
+    except ComputationError as exc:
+        sys.stderr.write(f"lti-microbots: failed: {exc}\n".replace("\n", " ").rstrip() + "\n")
+        return 1
+    except BrokenPipeError:
+        return 0

@@ -1,0 +1,295 @@
+"""Controllability of the two-robot LTV system along a reference (paper Section III).
+
+* :func:`det_gamma_closed_form`: the determinant (13) of the Silverman-Meadows
+  matrix, ``-4 chi1 / f^10 (4 chi1 chi3^2 - chi2 chi4 f^5 + 5 chi2 chi3 f' f^4)``;
+  the numeric route is :func:`lti_microbots.ltv.silverman_meadows` on the jets
+  of (8).
+* :func:`check_conditions`: Proposition 1 (C1, C2, C3) with reasons.
+* :func:`critical_gaps`: the constant gaps f* > 0 that solve (9).
+* :func:`far_apart_analysis`: the e1 = e2 = 0 case (rank of (10), the
+  uncontrollable direction, and the limit state (12) under a feedback).
+* :func:`analyze_controllability`: all of it along a planned reference, plus
+  finite-horizon and sliding-window Gramians.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .gramians import controllability_gramian, sliding_gramian
+from .ltv import silverman_meadows
+from .parameters import Coefficients
+from .trajectory import Reference, describe_times
+
+__all__ = [
+    "det_gamma_closed_form",
+    "Conditions",
+    "check_conditions",
+    "critical_gaps",
+    "FarApart",
+    "far_apart_analysis",
+    "place_controllable",
+    "ControllabilityResult",
+    "analyze_controllability",
+    "gamma_along",
+]
+
+
+def det_gamma_closed_form(coefficients: Coefficients, f_jet: np.ndarray) -> np.ndarray:
+    """det Gamma(t) by the closed form (13), from the jet ``[f, f']`` (shape (>=2, N))."""
+    c = coefficients
+    f, fd = np.asarray(f_jet[0], float), np.asarray(f_jet[1], float)
+    c1, c2, c3, c4 = c.chi
+    return -4.0 * c1 / f**10 * (4.0 * c1 * c3**2 - c2 * c4 * f**5 + 5.0 * c2 * c3 * fd * f**4)
+
+
+def critical_gaps(coefficients: Coefficients) -> list[float] | str:
+    """Constant gaps f* > 0 [m] solving (9) (with f' = 0): ``chi2 chi4 f^5 = 4 chi1 chi3^2``.
+
+    Returns
+    -------
+    list of float or "all"
+        The positive real roots (at most one), or ``"all"`` when (9) holds for
+        every constant gap (chi2 chi4 = 0 and chi1 chi3^2 = 0).
+    """
+    c1, c2, c3, c4 = coefficients.chi
+    lhs, rhs = c2 * c4, 4.0 * c1 * c3**2
+    if lhs == 0.0:
+        return "all" if rhs == 0.0 else []
+    ratio = rhs / lhs
+    return [float(ratio ** 0.2)] if ratio > 0 else []
+
+
+@dataclass(frozen=True)
+class Conditions:
+    """Proposition 1 along a time grid: ``satisfied[key]`` and a plain ``reasons[key]``."""
+
+    satisfied: dict
+    reasons: dict
+
+    @property
+    def all(self) -> bool:
+        """True when C1, C2 and C3 hold (the sufficient condition of Proposition 1)."""
+        return all(self.satisfied.values())
+
+
+def _vanishing(t, det, rel_tol=1e-12):
+    """Samples where det is zero, changes sign before the next sample, or is negligible."""
+    det = np.asarray(det, float)
+    scale = np.max(np.abs(det)) if det.size else 0.0
+    sign = np.sign(det)
+    mask = (sign == 0) | (np.abs(det) <= rel_tol * scale)
+    mask[:-1] |= sign[:-1] * sign[1:] < 0
+    return mask
+
+
+def check_conditions(coefficients: Coefficients, gap, t, det=None) -> Conditions:
+    """Check C1, C2, C3 of Proposition 1 on the grid ``t`` [s].
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+    gap : TimeFunction
+        The gap f(t) [m].
+    t : array_like
+        Time grid [s].
+    det : array_like, optional
+        det Gamma at ``t`` (numeric); by default the closed form (13).
+    """
+    c = coefficients
+    t = np.atleast_1d(np.asarray(t, float))
+    sat, why = {}, {}
+    sat["C1"] = (c.e[0], c.e[1]) != (0.0, 0.0)
+    why["C1"] = ("robots interact (e1, e2) != (0, 0)" if sat["C1"] else
+                 "e1 = e2 = 0: the robots are too far apart to interact, the velocities and "
+                 "one combination of positions are controllable, one direction is not (10)")
+    diff_a, diff_alpha = c.a[0] != c.a[1], c.alpha[0] != c.alpha[1]
+    sat["C2"] = diff_a or diff_alpha
+    if sat["C2"]:
+        parts = [p for p, ok in (("a1 != a2", diff_a), ("alpha1 != alpha2", diff_alpha)) if ok]
+        why["C2"] = "robots differ: " + " and ".join(parts)
+    else:
+        why["C2"] = (f"identical robots: a1 = a2 = {c.a[0]:.6g} 1/s and alpha1 = alpha2 = "
+                     f"{c.alpha[0]:.6g}, so chi2 = chi3 = chi4 = 0 and det Gamma = 0")
+    if det is None:
+        det = det_gamma_closed_form(c, gap.jet(t, 1))
+    mask = _vanishing(t, det)
+    sat["C3"] = bool(not mask.any())
+    if sat["C3"]:
+        why["C3"] = (f"det Gamma(t) != 0 on [{t[0]:.4g}, {t[-1]:.4g}] s "
+                     f"(min |det| = {np.min(np.abs(det)):.4g})")
+    else:
+        why["C3"] = (f"f(t) solves (9) (det Gamma = 0) at {describe_times(t, mask)}")
+    return Conditions(sat, why)
+
+
+@dataclass(frozen=True)
+class FarApart:
+    """The far-apart case e1 = e2 = 0 (C1 fails), an LTI system.
+
+    Attributes
+    ----------
+    A, B : ndarray
+        The constant (8) with e = 0.
+    gamma : ndarray
+        The controllability matrix (10).
+    rank : int
+        Its rank (3 when a, alpha are nonzero).
+    uncontrollable : ndarray, shape (4,)
+        Left null vector w of Gamma, normalized: ``w^T x`` is conserved by
+        every input, here ``a1 alpha2 p1 - a2 alpha1 p2 + alpha2 v1 - alpha1 v2``.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    gamma: np.ndarray
+    rank: int
+    uncontrollable: np.ndarray
+
+    def limit_state(self, K, x0) -> np.ndarray:
+        """Limit (12) of ``x' = (A - B K) x`` from ``x0`` when A - BK has one 0 pole.
+
+        ``x_inf = v (w^T x0) / (w^T v)`` with v the right null vector of A - BK.
+        """
+        K = np.atleast_2d(np.asarray(K, float))
+        acl = self.A - self.B @ K
+        vals, vecs = np.linalg.eig(acl)
+        i = int(np.argmin(np.abs(vals)))
+        v = np.real(vecs[:, i])
+        w = self.uncontrollable
+        return v * (w @ np.asarray(x0, float)) / (w @ v)
+
+
+def far_apart_analysis(coefficients: Coefficients) -> FarApart:
+    """Controllability of (8) with e1 = e2 = 0 (C1 fails): rank of (10) and the lost direction."""
+    a1, a2 = coefficients.a
+    al1, al2 = coefficients.alpha
+    A = np.array([[0, 0, 1, 0], [0, 0, 0, 1], [0, 0, -a1, 0], [0, 0, 0, -a2]], float)
+    B = np.array([[0.0], [0.0], [al1], [al2]])
+    gamma = np.hstack([np.linalg.matrix_power(A, i) @ B for i in range(4)])
+    scale = np.diag(1.0 / np.max(np.abs(gamma), axis=1))
+    s = np.linalg.svd(scale @ gamma, compute_uv=False)
+    rank = int(np.sum(s > 1e-10 * s[0]))
+    w = np.array([a1 * al2, -a2 * al1, al2, -al1])
+    return FarApart(A, B, gamma, rank, w / np.linalg.norm(w))
+
+
+def place_controllable(A, B, poles) -> np.ndarray:
+    """State feedback K placing the controllable part of (A, B) at ``poles``.
+
+    The uncontrollable modes are left where they are (for (10), the 0
+    eigenvalue), so ``len(poles)`` must equal the controllable dimension.
+    """
+    A, B = np.asarray(A, float), np.asarray(B, float)
+    n = A.shape[0]
+    gamma = np.hstack([np.linalg.matrix_power(A, i) @ B for i in range(n)])
+    u, s, _ = np.linalg.svd(gamma)
+    r = int(np.sum(s > 1e-10 * s[0]))
+    if len(poles) != r:
+        raise ValueError(f"poles: {len(poles)} given, the controllable part has dimension {r}")
+    q = u  # orthonormal; first r columns span the controllable subspace
+    abar, bbar = q.T @ A @ q, q.T @ B
+    from scipy.signal import place_poles
+
+    kc = place_poles(abar[:r, :r], bbar[:r], poles).gain_matrix
+    return np.hstack([kc, np.zeros((B.shape[1], n - r))]) @ q.T
+
+
+def gamma_along(reference: Reference, t) -> np.ndarray:
+    """Silverman-Meadows matrix Gamma(t) of (8) along ``reference``, shape (N, 4, 4)."""
+    from .linearization import input_matrix_jet, state_matrix_jet
+
+    t = np.atleast_1d(np.asarray(t, float))
+    c = reference.coefficients
+    a_jet = state_matrix_jet(c, reference.gap.jet(t, 3))
+    return silverman_meadows(a_jet, input_matrix_jet(c, 3, t.size))
+
+
+@dataclass(frozen=True)
+class ControllabilityResult:
+    """Everything ``lti-microbots controllability`` reports.
+
+    Attributes
+    ----------
+    t : ndarray
+        Sample times [s].
+    det, det_closed_form : ndarray
+        det Gamma(t) from the Silverman-Meadows recursion and from (13).
+    rank : ndarray of int
+        Numerical rank of Gamma(t) (row-scaled SVD).
+    conditions : Conditions
+    critical_gaps : list or "all"
+    gramian : GramianResult
+        Over the whole horizon (state in SI units unless ``scaling``).
+    window : float
+        Sliding window [s].
+    sliding_t, sliding_eigenvalues, sliding_condition : ndarray
+        Window start times, eigenvalues (ascending) and condition numbers.
+    """
+
+    t: np.ndarray
+    det: np.ndarray
+    det_closed_form: np.ndarray
+    rank: np.ndarray
+    conditions: Conditions
+    critical_gaps: object
+    gramian: object
+    window: float
+    sliding_t: np.ndarray
+    sliding_eigenvalues: np.ndarray
+    sliding_condition: np.ndarray
+    scaling: tuple | None = None
+    far_apart: FarApart | None = None
+    notes: tuple = field(default=())
+
+
+def _rank(gamma):
+    scale = np.max(np.abs(gamma), axis=2, keepdims=True)
+    scale = np.where(scale > 0, scale, 1.0)
+    s = np.linalg.svd(gamma / scale, compute_uv=False)
+    return np.sum(s > 1e-10 * s[:, :1], axis=1)
+
+
+def analyze_controllability(reference: Reference, points: int = 501, *, window=None,
+                            scaling=None, sliding_points: int = 41) -> ControllabilityResult:
+    """Proposition 1, Silverman-Meadows and Gramians along ``reference`` on [0, duration].
+
+    Parameters
+    ----------
+    reference : Reference
+    points : int
+        Samples of det Gamma on [0, duration].
+    window : float, optional
+        Sliding Gramian window [s], default duration / 10.
+    scaling : sequence of 4 floats, optional
+        State scales for the Gramians (e.g. ``[1e-3] * 4``: mm and mm/s).
+    sliding_points : int
+        Number of sliding windows.
+    """
+    from .errors import InputError
+    from .linearization import linearize_reference
+
+    if points < 2:
+        raise InputError("points", points, "must be >= 2")
+    T = reference.duration
+    window = T / 10 if window is None else float(window)
+    if not (np.isfinite(window) and 0 < window <= T):
+        raise InputError("window", window, f"must be in (0, duration = {T:.6g}]", "s")
+    c = reference.coefficients
+    t = np.linspace(0.0, T, points)
+    gamma = gamma_along(reference, t)
+    det = np.linalg.det(gamma)
+    det_cf = det_gamma_closed_form(c, reference.gap.jet(t, 1))
+    conditions = check_conditions(c, reference.gap, t, det=det)
+    sys = linearize_reference(reference)
+    gram = controllability_gramian(sys, 0.0, T, scaling=scaling)
+    starts = np.linspace(0.0, T - window, sliding_points)
+    sl = sliding_gramian(sys, starts, window, scaling=scaling)
+    far = far_apart_analysis(c) if not conditions.satisfied["C1"] else None
+    return ControllabilityResult(
+        t, det, det_cf, _rank(gamma), conditions, critical_gaps(c), gram, window,
+        starts, sl.eigenvalues, sl.condition_numbers,
+        None if scaling is None else tuple(scaling), far)
+

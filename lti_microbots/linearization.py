@@ -1,0 +1,83 @@
+"""The LTV linearization (8) of the two-robot plant along a reference.
+
+Along a reference with gap f(t), the Jacobian of (6) depends on time only
+through ``g(t) = 4 / f(t)^5``::
+
+    A_x(t) = [[0, 0, 1, 0], [0, 0, 0, 1],
+              [ e1 g, -e1 g, -a1, 0], [-e2 g, e2 g, 0, -a2]],   B_x = [0, 0, alpha1, alpha2]^T
+
+so its exact derivatives are those of ``f^-5`` (a jet), which is all the
+generic LTV algorithms need.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import jets
+from .ltv import LTVSystem
+from .parameters import Coefficients
+from .plant import STATE_NAMES
+from .trajectory import Reference
+
+__all__ = ["state_matrix_jet", "input_matrix_jet", "linearize_reference", "ltv_jet_function"]
+
+
+def state_matrix_jet(coefficients: Coefficients, f_jet: np.ndarray) -> np.ndarray:
+    """Exact jet of A_x(t) of (8) from the jet of f: shape ``(K+1, N, 4, 4)``.
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+    f_jet : ndarray, shape (K+1, N)
+        f and its first K derivatives at N times [m, m/s, ...].
+    """
+    f_jet = np.asarray(f_jet, float)
+    c = coefficients
+    g = 4.0 * jets.power(f_jet, -5.0)
+    out = np.zeros(f_jet.shape + (4, 4))
+    out[0, :, 0, 2] = 1.0
+    out[0, :, 1, 3] = 1.0
+    out[0, :, 2, 2] = -c.a[0]
+    out[0, :, 3, 3] = -c.a[1]
+    out[..., 2, 0] = c.e[0] * g
+    out[..., 2, 1] = -c.e[0] * g
+    out[..., 3, 0] = -c.e[1] * g
+    out[..., 3, 1] = c.e[1] * g
+    return out
+
+
+def input_matrix_jet(coefficients: Coefficients, k: int, n_times: int) -> np.ndarray:
+    """Jet of the constant B_x of (8): shape ``(k+1, N, 4, 1)``."""
+    b = np.array([[0.0], [0.0], [coefficients.alpha[0]], [coefficients.alpha[1]]])
+    return jets.constant(np.broadcast_to(b, (n_times, 4, 1)), k)
+
+
+def ltv_jet_function(coefficients: Coefficients, gap):
+    """``jet(t, k) -> (A_jet, B_jet)`` of (8) for a gap TimeFunction."""
+
+    def jet(t, k):
+        t = np.atleast_1d(np.asarray(t, float))
+        return (state_matrix_jet(coefficients, gap.jet(t, k)),
+                input_matrix_jet(coefficients, k, t.size))
+
+    return jet
+
+
+def linearize_reference(reference: Reference, *, name: str = "ltv") -> LTVSystem:
+    """The LTV system (S_x) of (7)-(8) along ``reference``, as a python-control block.
+
+    States/outputs are the deviations ``dp1 dp2 dv1 dv2`` from the reference,
+    the input the deviation ``du`` of the field gradient from u_r [T/m].
+    """
+    c = reference.coefficients
+    jet = ltv_jet_function(c, reference.gap)
+
+    def A(t):
+        t = np.asarray(t, float)
+        out = jet(np.atleast_1d(t), 0)[0][0]
+        return out[0] if t.ndim == 0 else out
+
+    b = np.array([[0.0], [0.0], [c.alpha[0]], [c.alpha[1]]])
+    return LTVSystem(A, b, jet=jet, inputs=["du"], outputs=[f"d{s}" for s in STATE_NAMES],
+                     states=[f"d{s}" for s in STATE_NAMES], name=name)

@@ -1,0 +1,284 @@
+"""Physical parameters of two magnetic microrobots and the coefficients of (6).
+
+Paper Section II and Table I. Everything is SI inside:
+
+* drag (1): ``a_i = 9 eta / (2 beta_i rho_i r_i^2)`` [1/s];
+* magnetic motive force (2): ``alpha_i = tau_i M / rho_i`` [m/s^2 per T/m];
+* magnetic moment ``M_i = 4/3 pi tau_i r_i^3 M`` [A m^2], mass
+  ``m_i = rho_i 4/3 pi r_i^3`` [kg];
+* dipole interaction (4), (6): ``e_i = 3 mu0 M_1 M_2 / (2 pi m_i)`` [m^5/s^2];
+* Proposition 1: ``chi1 = alpha2 e1 + alpha1 e2``, ``chi2 = alpha1 alpha2 (a1 - a2)``,
+  ``chi3 = alpha1 - alpha2``, ``chi4 = alpha2 a1 - alpha1 a2``.
+
+:class:`Design` holds the physical robots and fluid; :class:`Coefficients`
+holds the normalized coefficients ``a, alpha, e`` directly (the
+``[normalized]`` table of a scenario) and is what every later stage uses.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.constants import mu_0
+
+from .errors import InputError
+
+__all__ = [
+    "MU0",
+    "NDFEB_DENSITY",
+    "PAYLOAD_DENSITY",
+    "NDFEB_MAGNETIZATION",
+    "default_density",
+    "Robot",
+    "Design",
+    "Coefficients",
+]
+
+#: Vacuum permeability [H/m] (CODATA, scipy.constants.mu_0).
+MU0 = mu_0
+#: Density of NdFeB35 [kg/m^3] (Section VI).
+NDFEB_DENSITY = 7500.0
+#: Density of the non-magnetic payload [kg/m^3] (Section VI).
+PAYLOAD_DENSITY = 1500.0
+#: Magnetization of NdFeB35 [A/m] (Table I).
+NDFEB_MAGNETIZATION = 1.23e6
+
+
+def default_density(magnetic_ratio: float) -> float:
+    """Density [kg/m^3] of a robot made of ``tau`` NdFeB35 and ``1 - tau`` payload."""
+    return magnetic_ratio * NDFEB_DENSITY + (1.0 - magnetic_ratio) * PAYLOAD_DENSITY
+
+
+def _finite(key: str, value: float, unit: str = "") -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise InputError(key, value, "must be a number", unit)
+    value = float(value)
+    if not math.isfinite(value):
+        raise InputError(key, value, "must be finite", unit)
+    return value
+
+
+def _positive(key: str, value: float, unit: str = "") -> float:
+    value = _finite(key, value, unit)
+    if not value > 0:
+        raise InputError(key, value, "must be > 0", unit)
+    return value
+
+
+@dataclass(frozen=True)
+class Robot:
+    """One spherical bead-pulled microrobot.
+
+    Parameters
+    ----------
+    radius : float
+        r_i [m], > 0.
+    magnetic_ratio : float
+        tau_m,i, share of magnetic material, in (0, 1].
+    wall_ratio : float
+        beta_i, wall-effect ratio of the drag (1), > 0.
+    density : float, optional
+        rho_i [kg/m^3]; default ``tau*7500 + (1 - tau)*1500`` (NdFeB35 / payload).
+    index : int
+        Position in the pair (0 or 1), only used in error messages.
+    """
+
+    radius: float
+    magnetic_ratio: float
+    wall_ratio: float
+    density: float | None = None
+    index: int = field(default=0, compare=False)
+
+    def __post_init__(self):
+        i = self.index
+        object.__setattr__(self, "radius", _positive(f"radius[{i}]", self.radius, "m"))
+        tau = _finite(f"magnetic_ratio[{i}]", self.magnetic_ratio)
+        if not 0.0 < tau <= 1.0:
+            raise InputError(f"magnetic_ratio[{i}]", tau, "must be in (0, 1]")
+        object.__setattr__(self, "magnetic_ratio", tau)
+        object.__setattr__(
+            self, "wall_ratio", _positive(f"wall_ratio[{i}]", self.wall_ratio)
+        )
+        rho = default_density(tau) if self.density is None else self.density
+        object.__setattr__(self, "density", _positive(f"density[{i}]", rho, "kg/m^3"))
+
+    @property
+    def volume(self) -> float:
+        """Volume 4/3 pi r^3 [m^3]."""
+        return 4.0 / 3.0 * math.pi * self.radius**3
+
+    @property
+    def mass(self) -> float:
+        """Mass m_i = rho_i 4/3 pi r_i^3 [kg]."""
+        return self.density * self.volume
+
+    def magnetic_moment(self, magnetization: float) -> float:
+        """Magnetic moment M_i = 4/3 pi tau_i r_i^3 M [A m^2] for magnetization M [A/m]."""
+        return self.magnetic_ratio * self.volume * magnetization
+
+
+@dataclass(frozen=True)
+class Coefficients:
+    """Normalized coefficients of the nonlinear model (6).
+
+    Parameters
+    ----------
+    a : tuple of 2 floats
+        Drag coefficients a_i [1/s], > 0.
+    alpha : tuple of 2 floats
+        Magnetic sensitivities alpha_i [m/s^2 per T/m], > 0.
+    e : tuple of 2 floats
+        Interaction coefficients e_i [m^5/s^2], >= 0.
+    contact_distance : float
+        Gap p1 - p2 [m] at or below which the robots touch: r1 + r2 for a
+        physical design, 0 for a normalized one.
+    """
+
+    a: tuple[float, float]
+    alpha: tuple[float, float]
+    e: tuple[float, float]
+    contact_distance: float = 0.0
+
+    def __post_init__(self):
+        for name, rule in (("a", "pos"), ("alpha", "pos"), ("e", "nonneg")):
+            values = getattr(self, name)
+            if isinstance(values, (str, bytes)) or np.ndim(values) != 1 or len(values) != 2:
+                raise InputError(name, values, "must be a list of 2 numbers")
+            out = []
+            for i, v in enumerate(values):
+                v = _finite(f"{name}[{i}]", v)
+                if rule == "pos" and not v > 0:
+                    raise InputError(f"{name}[{i}]", v, "must be > 0")
+                if rule == "nonneg" and not v >= 0:
+                    raise InputError(f"{name}[{i}]", v, "must be >= 0")
+                out.append(v)
+            object.__setattr__(self, name, tuple(out))
+        d = _finite("contact_distance", self.contact_distance, "m")
+        if d < 0:
+            raise InputError("contact_distance", d, "must be >= 0", "m")
+        object.__setattr__(self, "contact_distance", d)
+
+    # --- Proposition 1 -------------------------------------------------
+    @property
+    def chi1(self) -> float:
+        """chi1 = alpha2 e1 + alpha1 e2."""
+        return self.alpha[1] * self.e[0] + self.alpha[0] * self.e[1]
+
+    @property
+    def chi2(self) -> float:
+        """chi2 = alpha1 alpha2 (a1 - a2)."""
+        return self.alpha[0] * self.alpha[1] * (self.a[0] - self.a[1])
+
+    @property
+    def chi3(self) -> float:
+        """chi3 = alpha1 - alpha2."""
+        return self.alpha[0] - self.alpha[1]
+
+    @property
+    def chi4(self) -> float:
+        """chi4 = alpha2 a1 - alpha1 a2."""
+        return self.alpha[1] * self.a[0] - self.alpha[0] * self.a[1]
+
+    @property
+    def chi(self) -> tuple[float, float, float, float]:
+        """(chi1, chi2, chi3, chi4)."""
+        return (self.chi1, self.chi2, self.chi3, self.chi4)
+
+    @property
+    def same_sensitivity(self) -> bool:
+        """True when chi3 = 0 to rounding (alpha1 = alpha2): Lemma 1, case 2."""
+        return abs(self.chi3) <= 1e-12 * max(abs(self.alpha[0]), abs(self.alpha[1]))
+
+    def constants(self) -> dict[str, float]:
+        """Named constants usable in a gap expression (a1 ... chi4)."""
+        a1, a2 = self.a
+        al1, al2 = self.alpha
+        e1, e2 = self.e
+        c1, c2, c3, c4 = self.chi
+        return {
+            "a1": a1, "a2": a2, "alpha1": al1, "alpha2": al2, "e1": e1, "e2": e2,
+            "chi1": c1, "chi2": c2, "chi3": c3, "chi4": c4,
+        }
+
+    def as_params(self) -> dict[str, float]:
+        """python-control ``params`` dict of the plant: a1 a2 alpha1 alpha2 e1 e2."""
+        a1, a2 = self.a
+        al1, al2 = self.alpha
+        e1, e2 = self.e
+        return {"a1": a1, "a2": a2, "alpha1": al1, "alpha2": al2, "e1": e1, "e2": e2}
+
+    def replace(self, **changes) -> Coefficients:
+        """Copy with some of a, alpha, e, contact_distance changed."""
+        data = {"a": self.a, "alpha": self.alpha, "e": self.e,
+                "contact_distance": self.contact_distance}
+        data.update(changes)
+        return Coefficients(**data)
+
+
+@dataclass(frozen=True)
+class Design:
+    """Two physical robots in a fluid (Table I).
+
+    Parameters
+    ----------
+    robots : tuple of 2 Robot
+        Robot 1 (ahead, p1 > p2) and robot 2.
+    magnetization : float
+        M [A/m] of the magnetic material, > 0.
+    viscosity : float
+        eta [Pa s] of the blood, > 0.
+    """
+
+    robots: tuple[Robot, Robot]
+    magnetization: float = NDFEB_MAGNETIZATION
+    viscosity: float = 0.0211
+
+    def __post_init__(self):
+        if len(self.robots) != 2:
+            raise InputError("robots", len(self.robots), "must be exactly 2 robots")
+        object.__setattr__(self, "robots", tuple(self.robots))
+        object.__setattr__(
+            self, "magnetization", _positive("magnetization", self.magnetization, "A/m")
+        )
+        object.__setattr__(self, "viscosity", _positive("viscosity", self.viscosity, "Pa.s"))
+
+    @classmethod
+    def from_lists(cls, radius, magnetic_ratio, wall_ratio, density=None,
+                   magnetization=NDFEB_MAGNETIZATION, viscosity=0.0211) -> Design:
+        """Build from per-robot lists, as in the ``[design]`` table."""
+        for key, values in (("radius", radius), ("magnetic_ratio", magnetic_ratio),
+                            ("wall_ratio", wall_ratio), ("density", density)):
+            if values is None:
+                continue
+            if isinstance(values, (str, bytes)) or np.ndim(values) != 1 or len(values) != 2:
+                raise InputError(key, values, "must be a list of 2 numbers")
+        dens = density if density is not None else (None, None)
+        robots = tuple(
+            Robot(radius[i], magnetic_ratio[i], wall_ratio[i], dens[i], index=i)
+            for i in range(2)
+        )
+        return cls(robots, magnetization, viscosity)
+
+    @property
+    def moments(self) -> tuple[float, float]:
+        """Magnetic moments M_1, M_2 [A m^2]."""
+        return tuple(r.magnetic_moment(self.magnetization) for r in self.robots)
+
+    @property
+    def masses(self) -> tuple[float, float]:
+        """Masses m_1, m_2 [kg]."""
+        return tuple(r.mass for r in self.robots)
+
+    def coefficients(self) -> Coefficients:
+        """The coefficients a, alpha, e of (6) derived from the physics (1), (2), (4)."""
+        m1, m2 = self.moments
+        a = tuple(
+            9.0 * self.viscosity / (2.0 * r.wall_ratio * r.density * r.radius**2)
+            for r in self.robots
+        )
+        alpha = tuple(r.magnetic_ratio * self.magnetization / r.density for r in self.robots)
+        e = tuple(3.0 * MU0 * m1 * m2 / (2.0 * math.pi * r.mass) for r in self.robots)
+        contact = self.robots[0].radius + self.robots[1].radius
+        return Coefficients(a, alpha, e, contact)

@@ -1,0 +1,159 @@
+"""The nonlinear plant (6) of two magnetic microrobots and its linearization (8).
+
+State ``x = [p1, p2, v1, v2]`` (positions [m], velocities [m/s]); inputs the
+field gradient ``u`` [T/m] and the blood velocity ``vf`` [m/s]::
+
+    p1' = v1
+    p2' = v2
+    v1' = -a1 (v1 - vf) - e1 / (p1 - p2)^4 + alpha1 u
+    v2' = -a2 (v2 - vf) + e2 / (p1 - p2)^4 + alpha2 u
+
+(the paper's (6) is the case ``vf = 0``). The plain functions work on a batch:
+``x`` of shape ``(..., 4)``, ``u`` and ``vf`` broadcast against ``x[..., 0]``,
+and coefficients of shape ``(2,)`` or ``(..., 2)`` (a batch of plants).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import control
+import numpy as np
+
+from .parameters import Coefficients
+
+__all__ = [
+    "STATE_NAMES",
+    "INPUT_NAMES",
+    "coefficient_arrays",
+    "dynamics",
+    "jacobian_state",
+    "jacobian_input",
+    "plant_system",
+]
+
+STATE_NAMES = ("p1", "p2", "v1", "v2")
+INPUT_NAMES = ("u", "vf")
+
+
+def coefficient_arrays(params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return ``(a, alpha, e)`` arrays of shape ``(..., 2)``.
+
+    ``params`` is a :class:`Coefficients`, a python-control params mapping
+    with keys ``a1 a2 alpha1 alpha2 e1 e2``, or a mapping with array entries
+    ``a``, ``alpha``, ``e`` of shape ``(..., 2)`` (a batch of plants).
+    """
+    if isinstance(params, Coefficients):
+        return np.asarray(params.a), np.asarray(params.alpha), np.asarray(params.e)
+    if isinstance(params, Mapping):
+        if "a" in params:
+            return (np.asarray(params["a"], float), np.asarray(params["alpha"], float),
+                    np.asarray(params["e"], float))
+        try:
+            return (
+                np.array([params["a1"], params["a2"]], float),
+                np.array([params["alpha1"], params["alpha2"]], float),
+                np.array([params["e1"], params["e2"]], float),
+            )
+        except KeyError as exc:
+            raise KeyError(f"plant params lack {exc.args[0]!r}") from None
+    raise TypeError(f"params must be Coefficients or a mapping, not {type(params).__name__}")
+
+
+def dynamics(t, x, u, params, vf=0.0) -> np.ndarray:
+    """Right-hand side of (6) with blood velocity ``vf``.
+
+    Parameters
+    ----------
+    t : float
+        Time [s] (unused: the plant is time invariant).
+    x : array_like, shape (..., 4)
+        ``[p1, p2, v1, v2]`` [m, m, m/s, m/s].
+    u : array_like, broadcastable to ``x[..., 0]``
+        Field gradient [T/m].
+    params : Coefficients or mapping
+        See :func:`coefficient_arrays`.
+    vf : array_like, optional
+        Blood velocity [m/s].
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 4)
+        ``dx/dt``.
+    """
+    x = np.asarray(x, float)
+    a, alpha, e = coefficient_arrays(params)
+    gap = x[..., 0] - x[..., 1]
+    g = gap**-4
+    v1, v2 = x[..., 2], x[..., 3]
+    out = np.empty(np.broadcast_shapes(x.shape, np.shape(u) + (4,), a.shape[:-1] + (4,)))
+    out[..., 0] = v1
+    out[..., 1] = v2
+    out[..., 2] = -a[..., 0] * (v1 - vf) - e[..., 0] * g + alpha[..., 0] * u
+    out[..., 3] = -a[..., 1] * (v2 - vf) + e[..., 1] * g + alpha[..., 1] * u
+    return out
+
+
+def jacobian_state(x, params) -> np.ndarray:
+    """Jacobian d(dx/dt)/dx, shape ``(..., 4, 4)``: the A(t) of (8) along x(t)."""
+    x = np.asarray(x, float)
+    a, _, e = coefficient_arrays(params)
+    gap = x[..., 0] - x[..., 1]
+    shape = np.broadcast_shapes(gap.shape, a.shape[:-1])
+    g5 = 4.0 * np.broadcast_to(gap, shape) ** -5
+    jac = np.zeros(shape + (4, 4))
+    jac[..., 0, 2] = 1.0
+    jac[..., 1, 3] = 1.0
+    jac[..., 2, 0] = e[..., 0] * g5
+    jac[..., 2, 1] = -e[..., 0] * g5
+    jac[..., 2, 2] = -a[..., 0]
+    jac[..., 3, 0] = -e[..., 1] * g5
+    jac[..., 3, 1] = e[..., 1] * g5
+    jac[..., 3, 3] = -a[..., 1]
+    return jac
+
+
+def jacobian_input(params) -> np.ndarray:
+    """Jacobian d(dx/dt)/d[u, vf], shape ``(..., 4, 2)``; column 0 is the B of (8)."""
+    a, alpha, _ = coefficient_arrays(params)
+    jac = np.zeros(a.shape[:-1] + (4, 2))
+    jac[..., 2, 0] = alpha[..., 0]
+    jac[..., 3, 0] = alpha[..., 1]
+    jac[..., 2, 1] = a[..., 0]
+    jac[..., 3, 1] = a[..., 1]
+    return jac
+
+
+def plant_system(coefficients: Coefficients, *, name: str = "plant") -> control.NonlinearIOSystem:
+    """The nonlinear plant (6) as a python-control block.
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+        Nominal coefficients; they become the block's default ``params``
+        (``a1 a2 alpha1 alpha2 e1 e2``), which ``input_output_response`` may
+        override.
+    name : str
+        Block name.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        States and outputs ``p1 p2 v1 v2``; inputs ``u`` [T/m] and ``vf`` [m/s].
+    """
+
+    def updfcn(t, x, u, params):
+        return dynamics(t, x, u[0], params, vf=u[1])
+
+    def outfcn(t, x, u, params):
+        return np.asarray(x, float)
+
+    return control.NonlinearIOSystem(
+        updfcn,
+        outfcn,
+        inputs=list(INPUT_NAMES),
+        outputs=list(STATE_NAMES),
+        states=list(STATE_NAMES),
+        params=coefficients.as_params(),
+        name=name,
+    )

@@ -1,0 +1,78 @@
+"""Human-readable and JSON renderings of results (SI in JSON, mm where people read)."""
+
+from __future__ import annotations
+
+from .scenario import Scenario
+
+__all__ = ["params_dict", "params_text", "markdown_table"]
+
+
+def params_dict(scenario: Scenario) -> dict:
+    """JSON object of ``lti-microbots params`` (CONTRACT.md section 3, plus extras)."""
+    c = scenario.coefficients
+    out = {
+        "name": scenario.name,
+        "a": list(c.a),
+        "alpha": list(c.alpha),
+        "e": list(c.e),
+        "chi": list(c.chi),
+        "contact_distance": c.contact_distance,
+        "same_sensitivity": c.same_sensitivity,
+    }
+    if scenario.design is not None:
+        d = scenario.design
+        out["design"] = {
+            "radius": [r.radius for r in d.robots],
+            "magnetic_ratio": [r.magnetic_ratio for r in d.robots],
+            "density": [r.density for r in d.robots],
+            "wall_ratio": [r.wall_ratio for r in d.robots],
+            "magnetization": d.magnetization,
+            "viscosity": d.viscosity,
+            "mass": list(d.masses),
+            "magnetic_moment": list(d.moments),
+        }
+    return out
+
+
+def markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    """A GitHub-flavoured Markdown table."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(x) for x in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def params_text(scenario: Scenario, markdown: bool = False) -> str:
+    """Readable summary of the coefficients of (6) for ``scenario``."""
+    c = scenario.coefficients
+    rows = [
+        ["a_i (drag, eq. 1)", f"{c.a[0]:.6g}", f"{c.a[1]:.6g}", "1/s"],
+        ["alpha_i (magnetic, eq. 2)", f"{c.alpha[0]:.6g}", f"{c.alpha[1]:.6g}",
+         "m/s^2 per T/m"],
+        ["e_i (interaction, eq. 6)", f"{c.e[0]:.6g}", f"{c.e[1]:.6g}", "m^5/s^2"],
+    ]
+    if scenario.design is not None:
+        d = scenario.design
+        rows = [
+            ["radius r_i", f"{d.robots[0].radius * 1e3:.6g}", f"{d.robots[1].radius * 1e3:.6g}",
+             "mm"],
+            ["density rho_i", f"{d.robots[0].density:.6g}", f"{d.robots[1].density:.6g}",
+             "kg/m^3"],
+            ["mass m_i", f"{d.masses[0]:.6g}", f"{d.masses[1]:.6g}", "kg"],
+            ["magnetic moment M_i", f"{d.moments[0]:.6g}", f"{d.moments[1]:.6g}", "A m^2"],
+        ] + rows
+    chi_rows = [[f"chi{i + 1}", f"{v:.6g}"] for i, v in enumerate(c.chi)]
+    contact = (f"{c.contact_distance * 1e3:.6g} mm (r1 + r2)" if c.contact_distance > 0
+               else "0 (normalized scenario)")
+    if markdown:
+        text = f"# Coefficients of scenario `{scenario.name}`\n\n{scenario.description}\n\n"
+        text += markdown_table(["quantity", "robot 1", "robot 2", "unit"], rows)
+        text += "\n" + markdown_table(["Proposition 1", "value"], chi_rows)
+        text += f"\nContact distance: {contact}.\n"
+        return text
+    width = max(len(r[0]) for r in rows)
+    lines = [f"scenario {scenario.name}: {scenario.description}".rstrip(": ")]
+    lines.append(f"{'':{width}}  {'robot 1':>12}  {'robot 2':>12}")
+    lines += [f"{r[0]:{width}}  {r[1]:>12}  {r[2]:>12}  {r[3]}" for r in rows]
+    lines.append("  ".join(f"{r[0]} = {r[1]}" for r in chi_rows))
+    lines.append(f"contact distance: {contact}")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,357 @@
+"""Scenario files (TOML): one two-robot problem end to end.
+
+The format is fixed by ``CONTRACT.md`` section 1; see the README for the
+full table of keys. A scenario is untrusted input: it is parsed with
+:mod:`tomllib`, every value is checked against its rule, and the gap formula
+goes through the whitelist parser of :mod:`lti_microbots.expressions`;
+nothing in the file is ever evaluated as code.
+
+Two built-in scenarios, ``sim1`` and ``sim2`` (Table I of the paper), ship in
+the package; :func:`load_scenario` takes such a name or a path.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .expressions import TimeFunction
+from .parameters import Coefficients, Design
+
+__all__ = [
+    "BUILTIN_SCENARIOS",
+    "ReferenceSpec",
+    "ControllerSpec",
+    "SimulationSpec",
+    "Scenario",
+    "load_scenario",
+    "scenario_from_dict",
+    "scenario_from_text",
+]
+
+BUILTIN_SCENARIOS = ("sim1", "sim2")
+
+_SCHEMA = {
+    "": {"name": True, "description": False, "design": False, "normalized": False,
+         "gap": True, "reference": True, "controller": True, "simulation": True},
+    "design": {"radius": True, "magnetic_ratio": True, "magnetization": True,
+               "density": False, "wall_ratio": True, "viscosity": True},
+    "normalized": {"a": True, "alpha": True, "e": True},
+    "gap": {"expr": True},
+    "reference": {"x1": True, "v1": False},
+    "controller": {"gains": True, "u_max": False},
+    "simulation": {"x0": True, "duration": True, "sample_time": True, "noise_std": False,
+                   "seed": False, "stats_window": False},
+}
+#: Tables later stages add to the format; accepted and kept as raw dicts.
+_EXTENSION_TABLES = ("observer",)
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """Initial reference state of robot 1: x_r1(0) [m], xdot_r1(0) [m/s] (None if unused)."""
+
+    x1: float
+    v1: float | None = None
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """Backstepping gains k_1..k_4 (> 0) and actuator limit u_max [T/m] (None: no limit)."""
+
+    gains: tuple[float, ...]
+    u_max: float | None = None
+
+
+@dataclass(frozen=True)
+class SimulationSpec:
+    """Sampled-data simulation settings (CONTRACT.md section 2).
+
+    Attributes
+    ----------
+    x0 : tuple of 4 floats
+        Initial state [p1, p2, v1, v2] [m, m, m/s, m/s].
+    duration : float
+        Horizon [s].
+    sample_time : float
+        Controller period Ts [s].
+    noise_std : tuple of 4 floats
+        Measurement noise std per state [m, m, m/s, m/s].
+    seed : int
+        Random generator seed.
+    stats_window : tuple of 2 floats
+        Window of the tracking statistics [s].
+    """
+
+    x0: tuple[float, float, float, float]
+    duration: float
+    sample_time: float
+    noise_std: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    seed: int = 0
+    stats_window: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated two-robot problem.
+
+    Attributes
+    ----------
+    name, description : str
+    coefficients : Coefficients
+        The a, alpha, e of (6), derived from ``design`` or given normalized.
+    design : Design or None
+        The physical robots, when the file has a ``[design]`` table.
+    gap : TimeFunction
+        Reference gap f(t) = x_r1(t) - x_r2(t) [m], with exact derivatives.
+    reference, controller, simulation
+        The other tables.
+    extensions : dict
+        Raw extension tables (e.g. ``observer``), validated by their users.
+    source : str
+        Built-in name or file path it came from.
+    """
+
+    name: str
+    description: str
+    coefficients: Coefficients
+    design: Design | None
+    gap: TimeFunction
+    reference: ReferenceSpec
+    controller: ControllerSpec
+    simulation: SimulationSpec
+    extensions: dict = field(default_factory=dict, compare=False)
+    source: str = ""
+
+    def with_simulation(self, **changes) -> Scenario:
+        """Copy with some simulation settings changed (validated again)."""
+        sim = replace(self.simulation, **changes)
+        _check_simulation(sim, self.coefficients)
+        return replace(self, simulation=sim)
+
+    def with_controller(self, **changes) -> Scenario:
+        """Copy with some controller settings changed (validated again)."""
+        ctl = replace(self.controller, **changes)
+        _check_controller(ctl)
+        return replace(self, controller=ctl)
+
+
+# ---------------------------------------------------------------------------
+# value checks
+
+
+def _number(key, value, unit="") -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(key, value, "must be a number", unit)
+    value = float(value)
+    if not math.isfinite(value):
+        raise InputError(key, value, "must be finite", unit)
+    return value
+
+
+def _numbers(key, value, length, unit="") -> tuple[float, ...]:
+    if not isinstance(value, list):
+        raise InputError(key, value, f"must be a list of {length} numbers", unit)
+    if len(value) != length:
+        raise InputError(key, value, f"must have {length} values, not {len(value)}", unit)
+    return tuple(_number(f"{key}[{i}]", v, unit) for i, v in enumerate(value))
+
+
+def _positive_all(key, values, unit=""):
+    for i, v in enumerate(values):
+        if not v > 0:
+            raise InputError(f"{key}[{i}]", v, "must be > 0", unit)
+
+
+def _check_keys(data: dict, table: str):
+    allowed = _SCHEMA[table]
+    prefix = f"{table}." if table else ""
+    for key in data:
+        if key not in allowed and not (table == "" and key in _EXTENSION_TABLES):
+            names = ", ".join(sorted(allowed))
+            raise InputError(f"{prefix}{key}", data[key],
+                             f"unknown key (allowed in [{table or 'top level'}]: {names})")
+    for key, required in allowed.items():
+        if required and key not in data:
+            where = f"[{table}]" if table else "the top level"
+            raise InputError(f"{prefix}{key}", "<missing>", f"is required in {where}")
+
+
+def _table(data, key) -> dict:
+    value = data[key]
+    if not isinstance(value, dict):
+        raise InputError(key, value, "must be a table")
+    _check_keys(value, key)
+    return value
+
+
+def _check_controller(ctl: ControllerSpec):
+    gains = tuple(ctl.gains)
+    if len(gains) != 4:
+        raise InputError("controller.gains", list(gains), f"must have 4 values, not {len(gains)}")
+    _positive_all("controller.gains", gains)
+    if ctl.u_max is not None and not ctl.u_max > 0:
+        raise InputError("controller.u_max", ctl.u_max, "must be > 0", "T/m")
+
+
+def _check_simulation(sim: SimulationSpec, coefficients: Coefficients):
+    if len(sim.x0) != 4:
+        raise InputError("simulation.x0", sim.x0, "must have 4 values")
+    for i, v in enumerate(sim.x0):
+        if not math.isfinite(v):
+            raise InputError(f"simulation.x0[{i}]", v, "must be finite")
+    gap = sim.x0[0] - sim.x0[1]
+    if not gap > coefficients.contact_distance:
+        rule = ("must satisfy p1 - p2 > r1 + r2 = "
+                f"{coefficients.contact_distance:.6g} m (robot 1 ahead, not touching)"
+                if coefficients.contact_distance > 0 else "must satisfy p1 > p2 (robot 1 ahead)")
+        raise InputError("simulation.x0", list(sim.x0), rule)
+    if not (math.isfinite(sim.duration) and sim.duration > 0):
+        raise InputError("simulation.duration", sim.duration, "must be > 0", "s")
+    if not (math.isfinite(sim.sample_time) and sim.sample_time > 0):
+        raise InputError("simulation.sample_time", sim.sample_time, "must be > 0", "s")
+    if sim.sample_time > sim.duration:
+        raise InputError("simulation.sample_time", sim.sample_time,
+                         f"must be <= duration = {sim.duration:.6g} s", "s")
+    if len(sim.noise_std) != 4:
+        raise InputError("simulation.noise_std", sim.noise_std, "must be 1 or 4 values")
+    for i, v in enumerate(sim.noise_std):
+        if not (math.isfinite(v) and v >= 0):
+            raise InputError(f"simulation.noise_std[{i}]", v, "must be >= 0")
+    if isinstance(sim.seed, bool) or not isinstance(sim.seed, (int, np.integer)) or sim.seed < 0:
+        raise InputError("simulation.seed", sim.seed, "must be an integer >= 0")
+    if sim.stats_window is not None:
+        lo, hi = sim.stats_window
+        if not 0 <= lo <= hi <= sim.duration:
+            raise InputError("simulation.stats_window", list(sim.stats_window),
+                             f"must satisfy 0 <= start <= end <= duration = {sim.duration:.6g} s")
+
+
+# ---------------------------------------------------------------------------
+# loading
+
+
+def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
+    """Validate a parsed TOML document and build a :class:`Scenario`.
+
+    Raises
+    ------
+    InputError
+        On any violated rule; the message names the key, the value and the rule.
+    """
+    if not isinstance(data, dict):
+        raise InputError("scenario", data, "must be a TOML document (a table)")
+    _check_keys(data, "")
+    name = data["name"]
+    if not isinstance(name, str) or not name.strip():
+        raise InputError("name", name, "must be a non-empty string")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise InputError("description", description, "must be a string")
+
+    has_design, has_norm = "design" in data, "normalized" in data
+    if has_design == has_norm:
+        raise InputError("design/normalized", "both" if has_design else "neither",
+                         "exactly one of [design] and [normalized] is required")
+    design = None
+    if has_design:
+        d = _table(data, "design")
+        radius = _numbers("design.radius", d["radius"], 2, "m")
+        ratio = _numbers("design.magnetic_ratio", d["magnetic_ratio"], 2)
+        wall = _numbers("design.wall_ratio", d["wall_ratio"], 2)
+        density = _numbers("design.density", d["density"], 2, "kg/m^3") if "density" in d \
+            else None
+        magnetization = _number("design.magnetization", d["magnetization"], "A/m")
+        viscosity = _number("design.viscosity", d["viscosity"], "Pa.s")
+        try:
+            design = Design.from_lists(radius, ratio, wall, density, magnetization, viscosity)
+        except InputError as exc:
+            raise InputError(f"design.{exc.key}", exc.value, exc.rule) from None
+        coefficients = design.coefficients()
+    else:
+        n = _table(data, "normalized")
+        a = _numbers("normalized.a", n["a"], 2, "1/s")
+        alpha = _numbers("normalized.alpha", n["alpha"], 2, "m/s^2 per T/m")
+        e = _numbers("normalized.e", n["e"], 2, "m^5/s^2")
+        try:
+            coefficients = Coefficients(a, alpha, e)
+        except InputError as exc:
+            raise InputError(f"normalized.{exc.key}", exc.value, exc.rule) from None
+
+    g = _table(data, "gap")
+    if not isinstance(g["expr"], str):
+        raise InputError("gap.expr", g["expr"], "must be a string formula in t")
+    gap = TimeFunction.from_text(g["expr"], coefficients.constants(), key="gap.expr")
+
+    r = _table(data, "reference")
+    x1 = _number("reference.x1", r["x1"], "m")
+    v1 = _number("reference.v1", r["v1"], "m/s") if "v1" in r else None
+    if v1 is None and not coefficients.same_sensitivity:
+        raise InputError("reference.v1", "<missing>",
+                         "is required when chi3 = alpha1 - alpha2 != 0 "
+                         f"(here chi3 = {coefficients.chi3:.6g})")
+    reference = ReferenceSpec(x1, v1)
+
+    c = _table(data, "controller")
+    gains = _numbers("controller.gains", c["gains"], 4)
+    u_max = _number("controller.u_max", c["u_max"], "T/m") if "u_max" in c else None
+    controller = ControllerSpec(gains, u_max)
+    _check_controller(controller)
+
+    s = _table(data, "simulation")
+    x0 = _numbers("simulation.x0", s["x0"], 4)
+    duration = _number("simulation.duration", s["duration"], "s")
+    sample_time = _number("simulation.sample_time", s["sample_time"], "s")
+    noise = s.get("noise_std", 0.0)
+    if isinstance(noise, list):
+        noise = _numbers("simulation.noise_std", noise, 4)
+    else:
+        noise = (_number("simulation.noise_std", noise),) * 4
+    seed = s.get("seed", 0)
+    window = s.get("stats_window")
+    if window is not None:
+        window = _numbers("simulation.stats_window", window, 2, "s")
+    simulation = SimulationSpec(x0, duration, sample_time, noise, seed, window)
+    _check_simulation(simulation, coefficients)
+
+    extensions = {}
+    for key in _EXTENSION_TABLES:
+        if key in data:
+            if not isinstance(data[key], dict):
+                raise InputError(key, data[key], "must be a table")
+            extensions[key] = dict(data[key])
+
+    return Scenario(name.strip(), description, coefficients, design, gap, reference,
+                    controller, simulation, extensions, source)
+
+
+def scenario_from_text(text: str, source: str = "<text>") -> Scenario:
+    """Parse TOML text and validate it (see :func:`scenario_from_dict`)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError("scenario", source, f"is not valid TOML ({exc})") from None
+    return scenario_from_dict(data, source)
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a built-in scenario by name (``sim1``, ``sim2``) or a TOML file by path."""
+    key = str(name_or_path)
+    if key in BUILTIN_SCENARIOS:
+        text = resources.files("lti_microbots").joinpath(f"scenarios/{key}.toml").read_text()
+        return scenario_from_text(text, key)
+    path = Path(key)
+    if not path.is_file():
+        raise InputError("scenario", key, "must be a built-in name "
+                         f"({', '.join(BUILTIN_SCENARIOS)}) or an existing .toml file")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError("scenario", key, f"cannot be read ({exc})") from None
+    return scenario_from_text(text, key)

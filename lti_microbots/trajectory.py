@@ -1,0 +1,276 @@
+"""Admissible reference trajectories from a gap function (paper Section IV, Lemma 1).
+
+Eliminating u between the two velocity equations of (6) along a reference
+with gap ``f = x_r1 - x_r2`` gives (15) for robot 1::
+
+    chi3 xddot_r1 - chi4 xdot_r1 = h(t),   h = alpha1 f'' + alpha1 a2 f' + chi1 f^-4
+
+and the reference input (16)::
+
+    u_r = (2 xddot_r1 + (a1 + a2) xdot_r1 + (e1 - e2) f^-4 - f'' - a2 f') / (alpha1 + alpha2)
+
+* ``chi3 != 0``: (15) is a first-order linear ODE in ``w = xdot_r1`` with rate
+  ``chi4/chi3``; we integrate ``[x_r1, w]`` with DOP853 at ``rtol = 1e-13``
+  and keep its dense output (Lemma 1.1 / eq. (17) evaluate the same solution
+  by variation of constants; a test checks both agree).
+* ``chi3 = 0``: the velocity is fixed by f, ``w = -h / chi4`` (Lemma 1.2), and
+  only ``x_r1 = x_r1(0) + int w`` is integrated.
+
+Higher derivatives of the reference never use finite differences: they follow
+exactly from (15) differentiated (``w^(k+1) = (chi4 w^(k) + h^(k)) / chi3``, or
+``w^(k) = -h^(k)/chi4``), with exact derivatives of f from sympy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from . import jets
+from .errors import InputError
+from .expressions import TimeFunction
+from .parameters import Coefficients
+from .plant import dynamics
+
+__all__ = ["Reference", "plan_reference", "describe_times", "gap_inverse_power_jet"]
+
+
+def describe_times(t: np.ndarray, mask: np.ndarray, limit: int = 4) -> str:
+    """Human list of the time intervals [s] where ``mask`` holds, e.g. ``0-0.12 s, 3.4 s``."""
+    t = np.asarray(t, float)
+    mask = np.asarray(mask, bool)
+    if not mask.any():
+        return "never"
+    idx = np.flatnonzero(mask)
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    starts = np.concatenate(([idx[0]], idx[breaks + 1]))
+    ends = np.concatenate((idx[breaks], [idx[-1]]))
+    parts = []
+    for s, e in zip(starts[:limit], ends[:limit], strict=False):
+        parts.append(f"t = {t[s]:.4g} s" if s == e else f"t = {t[s]:.4g} to {t[e]:.4g} s")
+    if len(starts) > limit:
+        parts.append(f"and {len(starts) - limit} more intervals")
+    return ", ".join(parts)
+
+
+def gap_inverse_power_jet(gap: TimeFunction, t, k: int, p: float) -> np.ndarray:
+    """Exact jet of ``f(t)**p`` (e.g. ``p = -4`` or ``-5``), shape ``(k+1, N)``."""
+    return jets.power(gap.jet(np.atleast_1d(np.asarray(t, float)), k), p)
+
+
+@dataclass(frozen=True)
+class Reference:
+    """An admissible reference (x_r, u_r) of (6) on ``[0, duration]``.
+
+    Attributes
+    ----------
+    coefficients : Coefficients
+    gap : TimeFunction
+        f(t) [m].
+    duration : float
+        Horizon [s] on which the reference was planned.
+    x1_0, v1_0 : float
+        x_r1(0) [m] and xdot_r1(0) [m/s] (for chi3 = 0 the velocity follows from f).
+    warnings : tuple of str
+        What the planner found worth saying (contact, unstable internal
+        dynamics, infeasible input, loss of controllability).
+    """
+
+    coefficients: Coefficients
+    gap: TimeFunction
+    duration: float
+    x1_0: float
+    v1_0: float
+    warnings: tuple[str, ...] = ()
+    _dense: object = field(default=None, repr=False, compare=False)
+
+    # -- building blocks ---------------------------------------------------
+    def _h_jet(self, t, k):
+        """Jet of h = alpha1 f'' + alpha1 a2 f' + chi1 f^-4, order k."""
+        c = self.coefficients
+        fj = self.gap.jet(t, k + 2)
+        f_m4 = jets.power(fj[: k + 1], -4.0)
+        return c.alpha[0] * fj[2:] + c.alpha[0] * c.a[1] * fj[1 : k + 2] + c.chi1 * f_m4
+
+    def _velocity(self, t):
+        c = self.coefficients
+        if c.same_sensitivity:
+            return -self._h_jet(t, 0)[0] / c.chi4
+        return self._dense(t)[1]
+
+    def position_jet(self, t, k: int) -> np.ndarray:
+        """Exact jet of ``[x_r1, x_r2]``: shape ``(k+1, N, 2)``, entry j the j-th derivative."""
+        t = np.atleast_1d(np.asarray(t, float))
+        c = self.coefficients
+        x1 = np.empty((k + 1,) + t.shape)
+        x1[0] = self._dense(t)[0]
+        if k >= 1:
+            if c.same_sensitivity:
+                x1[1:] = -self._h_jet(t, k - 1) / c.chi4
+            else:
+                x1[1] = self._dense(t)[1]
+                if k >= 2:
+                    h = self._h_jet(t, k - 2)
+                    lam = c.chi4 / c.chi3
+                    for j in range(2, k + 1):
+                        x1[j] = lam * x1[j - 1] + h[j - 2] / c.chi3
+        f = self.gap.jet(t, k)
+        return np.stack([x1, x1 - f], axis=-1)
+
+    def state_jet(self, t, k: int) -> np.ndarray:
+        """Exact jet of the reference state ``[p1, p2, v1, v2]``: shape ``(k+1, N, 4)``."""
+        p = self.position_jet(t, k + 1)
+        return np.concatenate([p[:-1], p[1:]], axis=-1)
+
+    def state(self, t) -> np.ndarray:
+        """Reference state ``x_r(t)``, shape ``(N, 4)`` [m, m, m/s, m/s]."""
+        return self.state_jet(t, 0)[0]
+
+    def input_jet(self, t, k: int) -> np.ndarray:
+        """Exact jet of the reference input u_r (16) [T/m], shape ``(k+1, N)``."""
+        t = np.atleast_1d(np.asarray(t, float))
+        c = self.coefficients
+        x1 = self.position_jet(t, k + 2)[..., 0]
+        f = self.gap.jet(t, k + 2)
+        f_m4 = jets.power(f[: k + 1], -4.0)
+        num = (2 * x1[2:] + (c.a[0] + c.a[1]) * x1[1 : k + 2] + (c.e[0] - c.e[1]) * f_m4
+               - f[2:] - c.a[1] * f[1 : k + 2])
+        return num / (c.alpha[0] + c.alpha[1])
+
+    def input(self, t) -> np.ndarray:
+        """Reference input u_r(t) [T/m], shape ``(N,)``."""
+        return self.input_jet(t, 0)[0]
+
+    def residual(self, t) -> np.ndarray:
+        """Relative residual of (6) along the reference, per sample.
+
+        ``|xdot_r - F(x_r, u_r)|_inf / max_t |xdot_r|`` per component, the
+        largest component kept; ``xdot_r`` is the exact derivative of the
+        planned trajectory (its jet), ``F`` the nonlinear right-hand side.
+        """
+        t = np.atleast_1d(np.asarray(t, float))
+        xj = self.state_jet(t, 1)
+        rhs = dynamics(t, xj[0], self.input(t), self.coefficients)
+        scale = np.max(np.abs(xj[1]), axis=0)
+        scale = np.where(scale > 0, scale, 1.0)
+        return np.max(np.abs(xj[1] - rhs) / scale, axis=-1)
+
+
+def plan_reference(coefficients: Coefficients, gap: TimeFunction, x1_0: float,
+                   v1_0: float | None, duration: float, *, u_max: float | None = None,
+                   check_points: int = 2001, rtol: float = 1e-13) -> Reference:
+    """Plan the admissible reference of Lemma 1 on ``[0, duration]``.
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+        Coefficients of (6).
+    gap : TimeFunction
+        Gap f(t) [m]; must be positive and smooth (derivatives up to 5
+        finite) on the horizon.
+    x1_0 : float
+        x_r1(0) [m]; x_r2(0) = x_r1(0) - f(0).
+    v1_0 : float or None
+        xdot_r1(0) [m/s]; needed when chi3 != 0, ignored (a warning if it
+        disagrees) when chi3 = 0, where the velocity is fixed by f.
+    duration : float
+        Horizon [s], > 0.
+    u_max : float, optional
+        Actuator limit [T/m]; times where |u_r| > u_max are warned about.
+    check_points : int
+        Grid on which positivity, finiteness and the warnings are checked.
+    rtol : float
+        Relative tolerance of the integration of (15).
+
+    Raises
+    ------
+    InputError
+        Non-positive horizon, a gap that is not positive or not finite (with
+        the first offending time).
+    """
+    if not (np.isfinite(duration) and duration > 0):
+        raise InputError("duration", duration, "must be > 0", "s")
+    if check_points < 2:
+        raise InputError("points", check_points, "must be >= 2")
+    c = coefficients
+    grid = np.linspace(0.0, duration, check_points)
+    gap.check_finite(grid, 5, key="gap.expr")
+    fvals = gap(grid)
+    bad = ~(fvals > 0)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InputError("gap.expr", gap.text,
+                         f"f(t) must be > 0 on [0, {duration:.6g}] s: "
+                         f"f({grid[i]:.6g} s) = {fvals[i]:.6g} m")
+
+    warnings: list[str] = []
+    scale = max(abs(x1_0), float(np.max(np.abs(fvals))))
+    atol_x = 1e-15 * max(scale, 1e-3)
+    proto = Reference(c, gap, duration, x1_0, 0.0 if v1_0 is None else v1_0)
+    if c.same_sensitivity:
+        v_f = float(-proto._h_jet(np.array([0.0]), 0)[0, 0] / c.chi4)
+        if v1_0 is not None and not np.isclose(v1_0, v_f, rtol=1e-3, atol=1e-9):
+            warnings.append(
+                f"chi3 = 0: xdot_r1(0) is fixed by f to {v_f * 1e3:.4g} mm/s; "
+                f"the given v1 = {v1_0 * 1e3:.4g} mm/s is ignored")
+        v1_0 = v_f
+
+        def rhs(t, y):
+            return -proto._h_jet(np.atleast_1d(t), 0)[0] / c.chi4
+
+        sol = solve_ivp(rhs, (0.0, duration), [x1_0], method="DOP853", rtol=rtol,
+                        atol=atol_x, dense_output=True)
+
+        def dense(t):
+            t = np.asarray(t, float)
+            return np.stack([sol.sol(t)[0], -proto._h_jet(t, 0)[0] / c.chi4])
+    else:
+        if v1_0 is None:
+            raise InputError("reference.v1", "<missing>", "is required when chi3 != 0")
+        lam = c.chi4 / c.chi3
+        if lam > 0:
+            warnings.append(
+                f"internal dynamics unstable: chi4/chi3 = {lam:.4g} 1/s > 0, the reference "
+                f"grows like exp({lam:.4g} t) (factor {np.exp(min(lam * duration, 700)):.3g} "
+                f"over the horizon)")
+
+        def rhs(t, y):
+            h = proto._h_jet(np.atleast_1d(t), 0)[0, 0]
+            return [y[1], (c.chi4 * y[1] + h) / c.chi3]
+
+        vscale = max(abs(v1_0), 1e-6)
+        sol = solve_ivp(rhs, (0.0, duration), [x1_0, v1_0], method="DOP853", rtol=rtol,
+                        atol=[atol_x, 1e-15 * max(vscale, 1e-3)], dense_output=True)
+        dense = sol.sol
+    if not sol.success:
+        raise InputError("gap.expr", gap.text, f"the reference ODE (15) failed: {sol.message}")
+
+    ref = Reference(c, gap, duration, float(x1_0), float(v1_0), (), dense)
+    states = ref.state(grid)
+    if not np.all(np.isfinite(states)):
+        i = int(np.argmax(~np.all(np.isfinite(states), axis=1)))
+        raise InputError("gap.expr", gap.text,
+                         f"the reference is not finite at t = {grid[i]:.6g} s")
+
+    if c.contact_distance > 0:
+        touch = fvals <= c.contact_distance
+        if touch.any():
+            warnings.append(
+                f"contact: f(t) <= r1 + r2 = {c.contact_distance * 1e3:.4g} mm at "
+                f"{describe_times(grid, touch)}")
+    if u_max is not None:
+        ur = ref.input(grid)
+        over = np.abs(ur) > u_max
+        if over.any():
+            warnings.append(
+                f"infeasible under the actuator limit: |u_r| > u_max = {u_max:.4g} T/m at "
+                f"{describe_times(grid, over)} (max |u_r| = {np.max(np.abs(ur)):.4g} T/m)")
+    from .controllability import check_conditions  # late import: it builds on this module
+
+    conditions = check_conditions(c, gap, grid)
+    for key in ("C1", "C2", "C3"):
+        if not conditions.satisfied[key]:
+            warnings.append(f"{key} fails: {conditions.reasons[key]}")
+    return Reference(c, gap, duration, float(x1_0), float(v1_0), tuple(warnings), dense)
