@@ -52,6 +52,8 @@ __all__ = [
     "paper_q",
     "paper_tz_inverse",
     "paper_delta",
+    "controller_system",
+    "saturation_system",
 ]
 
 
@@ -135,7 +137,6 @@ def triangular_form(a_jet: np.ndarray, b_jet: np.ndarray, last_row="charpoly",
     if b_jet.ndim == a_jet.ndim:
         b_jet = b_jet[..., 0]
     n = a_jet.shape[-1]
-    k_a = jets.order(a_jet)
     if isinstance(last_row, str):
         if last_row == "charpoly":
             p = charpoly_jet(a_jet)
@@ -199,18 +200,9 @@ def strict_feedback_gains(az_jet: np.ndarray, gains) -> tuple[np.ndarray, np.nda
     gains = np.asarray(gains, float)
     if gains.shape != (n,):
         raise ValueError(f"gains: {gains.size} given, need {n}")
-    k = jets.order(az_jet)
-    if k < n - 1:
-        raise ValueError(f"A_z jet of order {k} given, need >= n - 1 = {n - 1}")
-    rows = [None, jets.constant(np.broadcast_to(np.eye(n)[0], az_jet.shape[1:-1]), k + 1)]
-    zero = jets.constant(np.zeros(az_jet.shape[1:-1]), k + 1)
-    rows[0] = zero
-    for i in range(1, n):  # build L_{i+1} from L_i (1-based)
-        li, lprev = rows[i], rows[i - 1]
-        la = jets.matmul(li[..., None, :], az_jet)[..., 0, :]
-        kk = min(jets.order(la), jets.order(li) - 1)
-        rows.append(jets.derivative(li)[: kk + 1] + la[: kk + 1]
-                    + gains[i - 1] * li[: kk + 1] + lprev[: kk + 1])
+    if jets.order(az_jet) < n - 1:
+        raise ValueError(f"A_z jet of order {jets.order(az_jet)} given, need >= n - 1 = {n - 1}")
+    rows = _l_rows(az_jet, gains)
     ln, lm = rows[n], rows[n - 1]
     lna = jets.matmul(ln[..., None, :], az_jet)[..., 0, :]
     delta = -gains[n - 1] * ln[0] - lm[0] - jets.derivative(ln)[0] - lna[0]
@@ -239,19 +231,26 @@ def lyapunov_rate(az_jet, gains, y) -> tuple[np.ndarray, np.ndarray]:
     return vdot, -np.einsum("i,ni->n", np.asarray(gains, float), zbar**2)
 
 
-def _l_jet(az_jet, gains):
+def _l_rows(az_jet, gains) -> list:
+    """Jets of the rows L_0 = 0, L_1 = e_1, ..., L_n of the backstepping recursion."""
     n = az_jet.shape[-1]
     k = jets.order(az_jet)
-    rows = [jets.constant(np.zeros(az_jet.shape[1:-1]), k + 1),
-            jets.constant(np.broadcast_to(np.eye(n)[0], az_jet.shape[1:-1]), k + 1)]
-    for i in range(1, n):
+    shape = az_jet.shape[1:-1]
+    rows = [jets.constant(np.zeros(shape), k + 1),
+            jets.constant(np.broadcast_to(np.eye(n)[0], shape), k + 1)]
+    for i in range(1, n):  # L_{i+1} = L_i' + L_i A_z + k_i L_i + L_{i-1}
         li, lprev = rows[i], rows[i - 1]
         la = jets.matmul(li[..., None, :], az_jet)[..., 0, :]
         kk = min(jets.order(la), jets.order(li) - 1)
         rows.append(jets.derivative(li)[: kk + 1] + la[: kk + 1]
                     + gains[i - 1] * li[: kk + 1] + lprev[: kk + 1])
-    kmin = min(jets.order(r) for r in rows[1:])
-    return np.stack([r[: kmin + 1] for r in rows[1:]], axis=-2)
+    return rows
+
+
+def _l_jet(az_jet, gains):
+    rows = _l_rows(az_jet, np.asarray(gains, float))[1:]
+    kmin = min(jets.order(r) for r in rows)
+    return np.stack([r[: kmin + 1] for r in rows], axis=-2)
 
 
 # ---------------------------------------------------------------------------
@@ -403,3 +402,46 @@ def paper_delta(coefficients: Coefficients, gains, f_jet) -> np.ndarray:
     """
     c = coefficients
     return _eval(_paper_delta_exprs(c.chi, c.a, c.e, tuple(float(k) for k in gains)), f_jet)
+
+
+# --- python-control blocks -------------------------------------------------
+
+
+def controller_system(reference, gains, *, name: str = "controller",
+                      inputs=("p1", "p2", "v1", "v2"), output: str = "u_cmd"):
+    """The control law (23), ``u = u_r(t) + sum_i delta_i(t) (z_i - z_ri)``, as a block.
+
+    A static python-control block: inputs the measured state (named
+    ``p1 p2 v1 v2`` by default), output the commanded gradient ``u_cmd``
+    [T/m]. The gains are evaluated exactly at each call (no interpolation),
+    which is faithful but slow; the sampled-data engine precomputes them on
+    its grid instead.
+    """
+    import control
+
+    gains = tuple(float(k) for k in gains)
+
+    def outfcn(t, x, u, params):
+        sched = gain_schedule(reference, gains, np.array([float(t)]))
+        return np.array([sched.u_ref[0] + sched.K[0] @ (np.asarray(u, float) - sched.x_ref[0])])
+
+    return control.NonlinearIOSystem(None, outfcn, inputs=list(inputs), outputs=[output],
+                                     name=name)
+
+
+def saturation_system(u_max: float | None, *, name: str = "saturation",
+                      input: str = "u_cmd", output: str = "u"):
+    """The actuator limit of Section VI as a static block.
+
+    For a scalar input the time scaling ``u_a = u / max(1, |u| / u_max)`` is
+    the clip to ``[-u_max, u_max]``; ``u_max = None`` gives a pass-through.
+    """
+    import control
+
+    def outfcn(t, x, u, params):
+        u = np.asarray(u, float)
+        if u_max is None:
+            return u
+        return u / np.maximum(1.0, np.abs(u) / u_max)
+
+    return control.NonlinearIOSystem(None, outfcn, inputs=[input], outputs=[output], name=name)

@@ -286,7 +286,7 @@ def analyze_controllability(reference: Reference, points: int = 501, *, window=N
     sys = linearize_reference(reference)
     gram = controllability_gramian(sys, 0.0, T, scaling=scaling)
     starts = np.linspace(0.0, T - window, sliding_points)
-    sl = sliding_gramian(sys, starts, window, scaling=scaling)
+    sl = sliding_gramian(sys, starts, window, scaling=scaling, t_end=T)
     far = far_apart_analysis(c) if not conditions.satisfied["C1"] else None
     return ControllabilityResult(
         t, det, det_cf, _rank(gamma), conditions, critical_gaps(c), gram, window,

@@ -26,10 +26,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import sympy as sp
 from scipy.integrate import solve_ivp
 
 from . import jets
 from .errors import InputError
+from .expressions import T as TIME
 from .expressions import TimeFunction
 from .parameters import Coefficients
 from .plant import dynamics
@@ -158,6 +160,14 @@ class Reference:
         return np.max(np.abs(xj[1] - rhs) / scale, axis=-1)
 
 
+def _scalar_forcing(coefficients: Coefficients, gap: TimeFunction):
+    """Fast scalar h(t) = alpha1 f'' + alpha1 a2 f' + chi1 f^-4 for the ODE solver."""
+    c = coefficients
+    f0, f1, f2 = (gap.derivative_expr(k) for k in range(3))
+    expr = c.alpha[0] * f2 + c.alpha[0] * c.a[1] * f1 + c.chi1 * f0**-4
+    return sp.lambdify(TIME, expr, modules="math")
+
+
 def plan_reference(coefficients: Coefficients, gap: TimeFunction, x1_0: float,
                    v1_0: float | None, duration: float, *, u_max: float | None = None,
                    check_points: int = 2001, rtol: float = 1e-13) -> Reference:
@@ -217,8 +227,10 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, x1_0: float,
                 f"the given v1 = {v1_0 * 1e3:.4g} mm/s is ignored")
         v1_0 = v_f
 
+        h_fast = _scalar_forcing(c, gap)
+
         def rhs(t, y):
-            return -proto._h_jet(np.atleast_1d(t), 0)[0] / c.chi4
+            return [-h_fast(t) / c.chi4]
 
         sol = solve_ivp(rhs, (0.0, duration), [x1_0], method="DOP853", rtol=rtol,
                         atol=atol_x, dense_output=True)
@@ -236,9 +248,10 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, x1_0: float,
                 f"grows like exp({lam:.4g} t) (factor {np.exp(min(lam * duration, 700)):.3g} "
                 f"over the horizon)")
 
+        h_fast = _scalar_forcing(c, gap)
+
         def rhs(t, y):
-            h = proto._h_jet(np.atleast_1d(t), 0)[0, 0]
-            return [y[1], (c.chi4 * y[1] + h) / c.chi3]
+            return [y[1], (c.chi4 * y[1] + h_fast(t)) / c.chi3]
 
         vscale = max(abs(v1_0), 1e-6)
         sol = solve_ivp(rhs, (0.0, duration), [x1_0, v1_0], method="DOP853", rtol=rtol,

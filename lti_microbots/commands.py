@@ -1,0 +1,36 @@
+"""Implementations of the ``lti-microbots`` subcommands beyond ``params``.
+
+Each takes the parsed ``argparse`` namespace and returns the exit status.
+"""
+
+from __future__ import annotations
+
+__all__ = ["plan", "controllability", "simulate", "reproduce"]
+
+
+def plan(args) -> int:
+    """``lti-microbots plan SCENARIO``."""
+    from .controllability_report import plan_command
+
+    return plan_command(args)
+
+
+def controllability(args) -> int:
+    """``lti-microbots controllability SCENARIO``."""
+    from .controllability_report import controllability_command
+
+    return controllability_command(args)
+
+
+def simulate(args) -> int:
+    """``lti-microbots simulate SCENARIO``."""
+    from .closed_loop_report import simulate_command
+
+    return simulate_command(args)
+
+
+def reproduce(args) -> int:
+    """``lti-microbots reproduce``."""
+    from .closed_loop_report import reproduce_command
+
+    return reproduce_command(args)

@@ -1,0 +1,286 @@
+"""Tests of lti_microbots.gramians: finite-horizon Gramians and minimum-energy steering."""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+import pytest
+import scipy.integrate
+import scipy.linalg
+from numpy.testing import assert_allclose
+
+from lti_microbots.errors import InputError
+from lti_microbots.gramians import (
+    GramianResult,
+    SingularGramianError,
+    controllability_gramian,
+    minimum_energy_input,
+    observability_gramian,
+    sliding_gramian,
+)
+from lti_microbots.ltv import LTVSystem
+
+A_STABLE = np.array([[-1.0, 2.0, 0.0], [0.0, -2.0, 1.0], [0.5, 0.0, -3.0]])
+B_STABLE = np.array([[0.0, 1.0], [1.0, 0.0], [1.0, 1.0]])
+C_STABLE = np.array([[1.0, 0.0, 1.0]])
+
+
+def tv_A(t):
+    return np.array([[0.0, 1.0], [-(1.0 + 0.5 * np.sin(2 * t)), -0.2]])
+
+
+def tv_B(t):
+    return np.array([[0.0], [1.0 + 0.3 * np.cos(t)]])
+
+
+TV = LTVSystem(tv_A, tv_B, name="tv")
+
+
+def rel(a, b):
+    return np.linalg.norm(np.asarray(a) - np.asarray(b)) / np.linalg.norm(b)
+
+
+def reachability_by_quadrature(sys, t0, t1, nodes=120):
+    """Independent W_r: Gauss-Legendre over s of Phi(t1, s) B B^T Phi(t1, s)^T.
+
+    Phi(t1, s) = Phi(s, t1)^-1 with Phi(s, t1) from one backward integration.
+    """
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    s = 0.5 * (t1 - t0) * x + 0.5 * (t1 + t0)
+    G = np.linalg.solve(sys.transition_matrix(t1, s, rtol=1e-13), sys.B(s))  # Phi(t1, s) B(s)
+    return 0.5 * (t1 - t0) * np.einsum("k,kim,kjm->ij", w, G, G)
+
+
+# ----------------------------------------------------------------------------
+# Constant systems against independent answers
+# ----------------------------------------------------------------------------
+
+
+def test_long_horizon_approaches_lyapunov_solution():
+    sys = LTVSystem(A_STABLE, B_STABLE, C_STABLE)
+    W_inf = scipy.linalg.solve_continuous_lyapunov(A_STABLE, -B_STABLE @ B_STABLE.T)
+    res = controllability_gramian(sys, 0.0, 40.0)
+    assert isinstance(res, GramianResult) and res.kind == "reachability"
+    assert rel(res.W, W_inf) < 1e-9
+    assert_allclose(res.eigenvalues, np.linalg.eigvalsh(W_inf), rtol=1e-8)
+    assert np.all(np.diff(res.eigenvalues) >= 0)
+    assert_allclose(res.condition_number, res.eigenvalues[-1] / res.eigenvalues[0])
+    assert not res.W.flags.writeable
+    M_inf = scipy.linalg.solve_continuous_lyapunov(A_STABLE.T, -C_STABLE.T @ C_STABLE)
+    assert rel(observability_gramian(sys, 0.0, 40.0).W, M_inf) < 1e-9
+    # a control.StateSpace is accepted as is
+    ss = control.ss(A_STABLE, B_STABLE, C_STABLE, 0)
+    assert rel(controllability_gramian(ss, 0.0, 40.0).W, W_inf) < 1e-9
+
+
+def test_finite_horizon_constant_against_expm_quadrature():
+    A, B, C = A_STABLE + 0.8 * np.eye(3), B_STABLE, C_STABLE  # not stable: finite horizon only
+    sys = LTVSystem(A, B, C)
+    t0, t1 = 0.5, 2.5
+    T = t1 - t0
+    opts = {"epsabs": 0.0, "epsrel": 1e-13}
+
+    def reach(s):
+        G = scipy.linalg.expm(A * (T - s)) @ B
+        return G @ G.T
+
+    def ctrb(s):
+        G = scipy.linalg.expm(-A * s) @ B
+        return G @ G.T
+
+    def obsv(s):
+        G = C @ scipy.linalg.expm(A * s)
+        return G.T @ G
+
+    W_r = scipy.integrate.quad_vec(reach, 0.0, T, **opts)[0]
+    W_c = scipy.integrate.quad_vec(ctrb, 0.0, T, **opts)[0]
+    M_o = scipy.integrate.quad_vec(obsv, 0.0, T, **opts)[0]
+    E = scipy.linalg.expm(A * T)
+    assert rel(controllability_gramian(sys, t0, t1).W, W_r) < 1e-9
+    assert rel(controllability_gramian(sys, t0, t1, kind="controllability").W, W_c) < 1e-9
+    assert rel(observability_gramian(sys, t0, t1).W, M_o) < 1e-9
+    M_r = observability_gramian(sys, t0, t1, kind="reconstructibility").W
+    Einv = np.linalg.inv(E)
+    assert rel(M_r, Einv.T @ M_o @ Einv) < 1e-9
+
+
+# ----------------------------------------------------------------------------
+# Time-varying system
+# ----------------------------------------------------------------------------
+
+
+def test_time_varying_gramian_against_quadrature():
+    W_q = reachability_by_quadrature(TV, 0.0, 3.0)
+    res = controllability_gramian(TV, 0.0, 3.0)
+    assert rel(res.W, W_q) < 1e-9
+    phi = TV.transition_matrix(0.0, 3.0)
+    W_c = controllability_gramian(TV, 0.0, 3.0, kind="controllability").W
+    assert rel(W_c, np.linalg.inv(phi) @ W_q @ np.linalg.inv(phi).T) < 1e-9
+
+
+def test_minimum_energy_input_steers_and_has_minimum_energy():
+    t0, t1 = 0.0, 3.0
+    x0, x1 = np.array([1.0, 0.0]), np.array([0.2, -0.5])
+    u = minimum_energy_input(TV, t0, t1, x0, x1)
+    # arrival
+    sim = TV.simulate(np.array([t0, 1.0, t1]), x0, u, rtol=1e-11, atol=1e-14)
+    assert np.linalg.norm(sim.states[:, -1] - x1) <= 1e-7 * np.linalg.norm(x1)
+    # energy: quadrature of |u|^2 against (x1 - Phi x0)^T W^-1 (x1 - Phi x0)
+    phi = TV.transition_matrix(t0, t1)
+    W = controllability_gramian(TV, t0, t1).W
+    d = x1 - phi @ x0
+    formula = d @ np.linalg.solve(W, d)
+    quad = scipy.integrate.quad_vec(lambda s: np.sum(u(s) ** 2), t0, t1, epsrel=1e-12)[0]
+    assert_allclose(u.energy, formula, rtol=1e-9)
+    assert_allclose(quad, formula, rtol=1e-8)
+    # the input itself against B^T Phi(t1, t)^T W^-1 d with independent transition matrices
+    eta = np.linalg.solve(W, d)
+    for t in (0.0, 0.7, 2.2, 3.0):
+        expected = TV.B(t).T @ TV.transition_matrix(t, t1).T @ eta
+        assert_allclose(u(t), expected, rtol=1e-8, atol=1e-10)
+    # vectorised, zero outside the horizon
+    ts = np.array([-0.5, 0.7, 2.2, 3.5])
+    us = u(ts)
+    assert us.shape == (4, 1)
+    assert_allclose(us[1:3, 0], [u(0.7)[0], u(2.2)[0]], rtol=1e-14)
+    assert us[0, 0] == 0.0 and us[3, 0] == 0.0
+    # scaling changes the numerics, not the input
+    u_s = minimum_energy_input(TV, t0, t1, x0, x1, scaling=[1e-3, 2.0])
+    assert_allclose(u_s(ts), us, rtol=1e-8, atol=1e-10)
+    assert_allclose(u_s.energy, u.energy, rtol=1e-9)
+
+
+def test_sliding_gramian_matches_direct():
+    grid = np.linspace(0.0, 6.0, 25)
+    h = 1.5
+    sl = sliding_gramian(TV, grid, h)
+    assert_allclose(sl.t, grid[grid <= 4.5 + 1e-12])
+    n_w = sl.t.size
+    assert sl.W.shape == (n_w, 2, 2) and sl.eigenvalues.shape == (n_w, 2)
+    assert sl.condition_numbers.shape == (n_w,)
+    assert sl.passes == 1 and np.all(sl.reference == 0.0)  # mild system: one pass suffices
+    assert np.all(sl.cancellation <= 1e3)
+    for i in (0, 5, n_w - 1):
+        direct = controllability_gramian(TV, sl.t[i], sl.t[i] + h)
+        assert rel(sl.W[i], direct.W) < 1e-8
+        assert_allclose(sl.eigenvalues[i], direct.eigenvalues, rtol=1e-8)
+        assert_allclose(sl.condition_numbers[i], direct.condition_number, rtol=1e-8)
+    slc = sliding_gramian(TV, grid, h, kind="controllability", method="direct")
+    assert slc.passes == n_w and np.all(slc.reference == slc.t)
+    for i in (2, n_w - 1):
+        direct = controllability_gramian(TV, sl.t[i], sl.t[i] + h, kind="controllability")
+        assert rel(slc.W[i], direct.W) < 1e-9
+    slc1 = sliding_gramian(TV, grid, h, kind="controllability", method="one-pass")
+    assert rel(slc1.W, slc.W) < 1e-8
+    # t_grid as the list of window starts
+    starts = np.linspace(0.0, 4.0, 9)
+    sl_s = sliding_gramian(TV, starts, h, t_end=starts[-1] + h)
+    assert_allclose(sl_s.t, starts)
+    assert rel(sl_s.W[-1], controllability_gramian(TV, 4.0, 4.0 + h).W) < 1e-8
+
+
+def test_sliding_gramian_re_references_cancelling_windows():
+    # strongly damped modes: Phi(t, t0) gets ill-conditioned, the difference formula cancels
+    sys = LTVSystem(np.diag([-0.5, -6.0]), [[1.0], [1.0]])
+    grid = np.linspace(0.0, 8.0, 33)
+    h = 0.5
+    sl = sliding_gramian(sys, grid, h)
+    n_w = sl.t.size
+    assert 1 < sl.passes < n_w  # re-referenced, but far fewer passes than windows
+    assert sl.reference[0] == 0.0 and sl.reference[-1] > 4.0
+    assert np.all(sl.cancellation <= 1e3)
+    naive = sliding_gramian(sys, grid, h, method="one-pass")
+    assert naive.passes == 1 and naive.cancellation[-1] > 1e10
+    err_auto, err_naive = [], []
+    for i in range(0, n_w, 4):
+        direct = controllability_gramian(sys, sl.t[i], sl.t[i] + h).W
+        err_auto.append(rel(sl.W[i], direct))
+        err_naive.append(rel(naive.W[i], direct))
+    assert max(err_auto) < 1e-9
+    assert max(err_naive) > 1e-7  # what the re-referencing avoids
+
+
+def test_uncontrollable_system_is_refused():
+    sys = LTVSystem(np.diag([-1.0, -2.0]), [[1.0], [0.0]])
+    res = controllability_gramian(sys, 0.0, 2.0)
+    assert res.eigenvalues[0] <= 1e-14 * res.eigenvalues[-1]
+    assert res.condition_number > 1e14
+    with pytest.raises(SingularGramianError, match="not controllable") as info:
+        minimum_energy_input(sys, 0.0, 2.0, [1.0, 1.0], [0.0, 0.0])
+    assert isinstance(info.value, ValueError)
+    assert info.value.result.condition_number == res.condition_number
+    # time-varying but never reaching the second state
+    tv = LTVSystem(lambda t: np.diag([np.sin(t), -1.0]), lambda t: [[1.0 + t], [0.0]])
+    with pytest.raises(ValueError, match="singular"):
+        minimum_energy_input(tv, 0.0, 1.0, [0.0, 0.0], [1.0, 1.0])
+
+
+def test_scaling_transforms_as_documented():
+    s = np.array([1e-3, 2.0])
+    W = controllability_gramian(TV, 0.0, 2.0).W
+    W_s = controllability_gramian(TV, 0.0, 2.0, scaling=s)
+    assert_allclose(W_s.scaling, s)
+    assert rel(W_s.W, W / np.outer(s, s)) < 1e-9  # S^-1 W S^-1
+    uniform = controllability_gramian(TV, 0.0, 2.0, scaling=[1e-3, 1e-3])
+    plain = controllability_gramian(TV, 0.0, 2.0)
+    assert_allclose(uniform.eigenvalues, plain.eigenvalues * 1e6, rtol=1e-9)
+    assert_allclose(uniform.condition_number, plain.condition_number, rtol=1e-8)
+    W_c = controllability_gramian(TV, 0.0, 2.0, kind="controllability").W
+    W_cs = controllability_gramian(TV, 0.0, 2.0, kind="controllability", scaling=s).W
+    assert rel(W_cs, W_c / np.outer(s, s)) < 1e-9
+    M = observability_gramian(TV, 0.0, 2.0).W
+    M_s = observability_gramian(TV, 0.0, 2.0, scaling=s).W
+    assert rel(M_s, M * np.outer(s, s)) < 1e-9  # S M S
+    sl = sliding_gramian(TV, np.linspace(0, 2, 5), 1.0, scaling=s)
+    assert rel(sl.W[0], controllability_gramian(TV, 0.0, 1.0, scaling=s).W) < 1e-9
+
+
+def test_implicit_integrator_for_stiff_systems():
+    A = np.array([[0.0, 1.0], [-20.0, -400.0]])
+    B = np.array([[0.0], [1.0]])
+    sys = LTVSystem(lambda t: A * (1 + 0.2 * np.sin(t)), B)
+    ref = controllability_gramian(sys, 0.0, 1.0)
+    for method in ("Radau", "BDF"):
+        res = controllability_gramian(sys, 0.0, 1.0, ivp_method=method)
+        assert rel(res.W, ref.W) < 1e-7
+    M = observability_gramian(sys, 0.0, 1.0)
+    assert rel(observability_gramian(sys, 0.0, 1.0, ivp_method="Radau").W, M.W) < 1e-7
+
+
+def test_bad_arguments():
+    with pytest.raises(InputError, match="t1"):
+        controllability_gramian(TV, 1.0, 1.0)
+    with pytest.raises(InputError, match="scaling"):
+        controllability_gramian(TV, 0.0, 1.0, scaling=[1.0, -1.0])
+    with pytest.raises(InputError, match="kind"):
+        controllability_gramian(TV, 0.0, 1.0, kind="observability")
+    with pytest.raises(InputError, match="window"):
+        sliding_gramian(TV, np.linspace(0, 1, 5), 2.0)
+
+
+# ----------------------------------------------------------------------------
+# Inside python-control
+# ----------------------------------------------------------------------------
+
+
+def test_closed_loop_interconnect_matches_ltv_simulation():
+    K = np.array([[1.5, 0.8]])
+    plant = LTVSystem(
+        tv_A, tv_B, inputs=["u"], outputs=["y0", "y1"], states=["p", "v"], name="plant"
+    )
+    gain = control.ss(
+        np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((1, 0)), -K,
+        inputs=["y0", "y1"], outputs=["u"], name="gain",
+    )  # fmt: skip
+    cl = control.interconnect([plant, gain], inputs=[], outputs=["y0", "y1"], name="cl")
+    assert cl.nstates == 2 and cl.ninputs == 0
+    t = np.linspace(0.0, 5.0, 51)
+    x0 = [1.0, -0.5]
+    resp = control.input_output_response(
+        cl, t, 0.0, x0, solve_ivp_method="DOP853",
+        solve_ivp_kwargs={"rtol": 1e-12, "atol": 1e-14},
+    )  # fmt: skip
+    closed = LTVSystem(lambda s: tv_A(s) - tv_B(s) @ K, tv_B)
+    mine = closed.simulate(t, x0, rtol=1e-12, atol=1e-14)
+    assert np.max(np.abs(resp.states - mine.states)) <= 1e-8 * np.max(np.abs(mine.states))
+    assert_allclose(resp.outputs, mine.states, rtol=1e-8, atol=1e-10)
