@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -34,6 +35,12 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _file_stem(name: str) -> str:
+    """A safe file name stem from a scenario name (which comes from untrusted input)."""
+    stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", name).lstrip(".")
+    return stem or "scenario"
+
+
 def _emit_json(obj) -> None:
     sys.stdout.write(json.dumps(obj, allow_nan=False) + "\n")
 
@@ -46,16 +53,22 @@ def _cmd_params(args) -> int:
     from .reports import params_dict, params_text
 
     scenario = load_scenario(args.scenario)
+    if args.out:  # files first: a bad --out then leaves stdout empty
+        out = Path(args.out)
+        stem = _file_stem(scenario.name)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            (out / f"{stem}_params.json").write_text(
+                json.dumps(params_dict(scenario), indent=2) + "\n")
+            (out / f"{stem}_params.md").write_text(
+                params_text(scenario, markdown=True))
+        except OSError as exc:
+            raise InputError("--out", args.out,
+                             f"cannot write there ({exc.strerror or exc})") from None
     if args.json:
         _emit_json(params_dict(scenario))
     else:
         sys.stdout.write(params_text(scenario))
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / f"{scenario.name}_params.json").write_text(
-            json.dumps(params_dict(scenario), indent=2) + "\n")
-        (out / f"{scenario.name}_params.md").write_text(params_text(scenario, markdown=True))
     return 0
 
 
@@ -116,8 +129,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; return the exit status."""
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     try:
-        args = build_parser().parse_args(argv)
+        try:
+            args = build_parser().parse_args(argv)
+        except InputError as exc:  # quote the arguments actually parsed, not sys.argv
+            if exc.key != "command line":
+                raise
+            raise InputError("command line", " ".join(argv), exc.rule) from None
         return int(args.func(args) or 0)
     except InputError as exc:
         sys.stderr.write(f"lti-microbots: error: {exc}\n".replace("\n", " ").rstrip() + "\n")

@@ -54,10 +54,23 @@ def default_density(magnetic_ratio: float) -> float:
 def _finite(key: str, value: float, unit: str = "") -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise InputError(key, value, "must be a number", unit)
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:  # an int beyond the double range
+        raise InputError(key, value, "must be finite (too large for a float)", unit) from None
     if not math.isfinite(value):
         raise InputError(key, value, "must be finite", unit)
     return value
+
+
+def _is_pair(values) -> bool:
+    """True for a flat sequence of exactly 2 items (not a string, not ragged)."""
+    if isinstance(values, (str, bytes)):
+        return False
+    try:
+        return np.ndim(values) == 1 and len(values) == 2
+    except (TypeError, ValueError):  # ragged nesting, objects numpy cannot shape
+        return False
 
 
 def _positive(key: str, value: float, unit: str = "") -> float:
@@ -107,7 +120,8 @@ class Robot:
     @property
     def volume(self) -> float:
         """Volume 4/3 pi r^3 [m^3]."""
-        return 4.0 / 3.0 * math.pi * self.radius**3
+        # products, not **: a huge radius overflows to inf instead of raising
+        return 4.0 / 3.0 * math.pi * self.radius * self.radius * self.radius
 
     @property
     def mass(self) -> float:
@@ -144,7 +158,7 @@ class Coefficients:
     def __post_init__(self):
         for name, rule in (("a", "pos"), ("alpha", "pos"), ("e", "nonneg")):
             values = getattr(self, name)
-            if isinstance(values, (str, bytes)) or np.ndim(values) != 1 or len(values) != 2:
+            if not _is_pair(values):
                 raise InputError(name, values, "must be a list of 2 numbers")
             out = []
             for i, v in enumerate(values):
@@ -252,7 +266,7 @@ class Design:
                             ("wall_ratio", wall_ratio), ("density", density)):
             if values is None:
                 continue
-            if isinstance(values, (str, bytes)) or np.ndim(values) != 1 or len(values) != 2:
+            if not _is_pair(values):
                 raise InputError(key, values, "must be a list of 2 numbers")
         dens = density if density is not None else (None, None)
         robots = tuple(
@@ -272,13 +286,29 @@ class Design:
         return tuple(r.mass for r in self.robots)
 
     def coefficients(self) -> Coefficients:
-        """The coefficients a, alpha, e of (6) derived from the physics (1), (2), (4)."""
-        m1, m2 = self.moments
-        a = tuple(
-            9.0 * self.viscosity / (2.0 * r.wall_ratio * r.density * r.radius**2)
-            for r in self.robots
-        )
-        alpha = tuple(r.magnetic_ratio * self.magnetization / r.density for r in self.robots)
-        e = tuple(3.0 * MU0 * m1 * m2 / (2.0 * math.pi * r.mass) for r in self.robots)
-        contact = self.robots[0].radius + self.robots[1].radius
-        return Coefficients(a, alpha, e, contact)
+        """The coefficients a, alpha, e of (6) derived from the physics (1), (2), (4).
+
+        Raises
+        ------
+        InputError
+            If the design is so extreme that a derived coefficient is not a
+            finite positive double (key ``"derived a[0]"`` etc.).
+        """
+        rob = self.robots
+        with np.errstate(all="ignore"):  # over/underflow -> inf/0/nan, refused below
+            r = np.array([x.radius for x in rob])
+            tau = np.array([x.magnetic_ratio for x in rob])
+            rho = np.array([x.density for x in rob])
+            beta = np.array([x.wall_ratio for x in rob])
+            moments = np.array(self.moments)
+            masses = np.array(self.masses)
+            a = 9.0 * self.viscosity / (2.0 * beta * rho * r**2)
+            alpha = tau * self.magnetization / rho
+            e = 3.0 * MU0 * moments[0] * moments[1] / (2.0 * math.pi * masses)
+            contact = r[0] + r[1]
+        try:
+            return Coefficients(tuple(a.tolist()), tuple(alpha.tolist()), tuple(e.tolist()),
+                                float(contact))
+        except InputError as exc:
+            raise InputError(f"derived {exc.key}", exc.value,
+                             f"{exc.rule} (the design values are out of range)") from None

@@ -86,7 +86,8 @@ def dynamics(t, x, u, params, vf=0.0) -> np.ndarray:
     gap = x[..., 0] - x[..., 1]
     g = gap**-4
     v1, v2 = x[..., 2], x[..., 3]
-    out = np.empty(np.broadcast_shapes(x.shape, np.shape(u) + (4,), a.shape[:-1] + (4,)))
+    out = np.empty(np.broadcast_shapes(x.shape, np.shape(u) + (4,), np.shape(vf) + (4,),
+                                       a.shape[:-1] + (4,)))
     out[..., 0] = v1
     out[..., 1] = v2
     out[..., 2] = -a[..., 0] * (v1 - vf) - e[..., 0] * g + alpha[..., 0] * u

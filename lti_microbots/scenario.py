@@ -130,15 +130,16 @@ class Scenario:
     source: str = ""
 
     def with_simulation(self, **changes) -> Scenario:
-        """Copy with some simulation settings changed (validated again)."""
-        sim = replace(self.simulation, **changes)
-        _check_simulation(sim, self.coefficients)
+        """Copy with some simulation settings changed (validated and normalized again).
+
+        ``noise_std`` may be a scalar (the same std on all four states).
+        """
+        sim = _check_simulation(replace(self.simulation, **changes), self.coefficients)
         return replace(self, simulation=sim)
 
     def with_controller(self, **changes) -> Scenario:
-        """Copy with some controller settings changed (validated again)."""
-        ctl = replace(self.controller, **changes)
-        _check_controller(ctl)
+        """Copy with some controller settings changed (validated and normalized again)."""
+        ctl = _check_controller(replace(self.controller, **changes))
         return replace(self, controller=ctl)
 
 
@@ -146,20 +147,29 @@ class Scenario:
 # value checks
 
 
+#: Units of the [design] keys, for messages re-raised from :mod:`.parameters`.
+_DESIGN_UNITS = {"radius": "m", "density": "kg/m^3", "magnetization": "A/m",
+                 "viscosity": "Pa.s", "a": "1/s", "alpha": "m/s^2 per T/m", "e": "m^5/s^2",
+                 "contact_distance": "m"}
+
+
 def _number(key, value, unit="") -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise InputError(key, value, "must be a number", unit)
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:  # an integer beyond the double range
+        raise InputError(key, value, "must be finite (too large for a float)", unit) from None
     if not math.isfinite(value):
         raise InputError(key, value, "must be finite", unit)
     return value
 
 
 def _numbers(key, value, length, unit="") -> tuple[float, ...]:
-    if not isinstance(value, list):
+    if not isinstance(value, (list, tuple)):
         raise InputError(key, value, f"must be a list of {length} numbers", unit)
     if len(value) != length:
-        raise InputError(key, value, f"must have {length} values, not {len(value)}", unit)
+        raise InputError(key, list(value), f"must have {length} values, not {len(value)}", unit)
     return tuple(_number(f"{key}[{i}]", v, unit) for i, v in enumerate(value))
 
 
@@ -191,46 +201,56 @@ def _table(data, key) -> dict:
     return value
 
 
-def _check_controller(ctl: ControllerSpec):
-    gains = tuple(ctl.gains)
-    if len(gains) != 4:
-        raise InputError("controller.gains", list(gains), f"must have 4 values, not {len(gains)}")
+def _check_controller(ctl: ControllerSpec) -> ControllerSpec:
+    """Validate ``ctl``; return it normalized (tuples of floats)."""
+    gains = _numbers("controller.gains", ctl.gains, 4)
     _positive_all("controller.gains", gains)
-    if ctl.u_max is not None and not ctl.u_max > 0:
-        raise InputError("controller.u_max", ctl.u_max, "must be > 0", "T/m")
+    u_max = None
+    if ctl.u_max is not None:
+        u_max = _number("controller.u_max", ctl.u_max, "T/m")
+        if not u_max > 0:
+            raise InputError("controller.u_max", u_max, "must be > 0", "T/m")
+    return ControllerSpec(gains, u_max)
 
 
-def _check_simulation(sim: SimulationSpec, coefficients: Coefficients):
-    if len(sim.x0) != 4:
-        raise InputError("simulation.x0", sim.x0, "must have 4 values")
-    for i, v in enumerate(sim.x0):
-        if not math.isfinite(v):
-            raise InputError(f"simulation.x0[{i}]", v, "must be finite")
-    gap = sim.x0[0] - sim.x0[1]
+def _check_simulation(sim: SimulationSpec, coefficients: Coefficients) -> SimulationSpec:
+    """Validate ``sim``; return it normalized (tuples of floats, 4 noise values)."""
+    x0 = _numbers("simulation.x0", sim.x0, 4)
+    gap = x0[0] - x0[1]
     if not gap > coefficients.contact_distance:
         rule = ("must satisfy p1 - p2 > r1 + r2 = "
                 f"{coefficients.contact_distance:.6g} m (robot 1 ahead, not touching)"
                 if coefficients.contact_distance > 0 else "must satisfy p1 > p2 (robot 1 ahead)")
-        raise InputError("simulation.x0", list(sim.x0), rule)
-    if not (math.isfinite(sim.duration) and sim.duration > 0):
-        raise InputError("simulation.duration", sim.duration, "must be > 0", "s")
-    if not (math.isfinite(sim.sample_time) and sim.sample_time > 0):
-        raise InputError("simulation.sample_time", sim.sample_time, "must be > 0", "s")
-    if sim.sample_time > sim.duration:
-        raise InputError("simulation.sample_time", sim.sample_time,
-                         f"must be <= duration = {sim.duration:.6g} s", "s")
-    if len(sim.noise_std) != 4:
-        raise InputError("simulation.noise_std", sim.noise_std, "must be 1 or 4 values")
-    for i, v in enumerate(sim.noise_std):
-        if not (math.isfinite(v) and v >= 0):
-            raise InputError(f"simulation.noise_std[{i}]", v, "must be >= 0")
-    if isinstance(sim.seed, bool) or not isinstance(sim.seed, (int, np.integer)) or sim.seed < 0:
-        raise InputError("simulation.seed", sim.seed, "must be an integer >= 0")
-    if sim.stats_window is not None:
-        lo, hi = sim.stats_window
-        if not 0 <= lo <= hi <= sim.duration:
-            raise InputError("simulation.stats_window", list(sim.stats_window),
-                             f"must satisfy 0 <= start <= end <= duration = {sim.duration:.6g} s")
+        raise InputError("simulation.x0", list(x0), rule)
+    duration = _number("simulation.duration", sim.duration, "s")
+    if not duration > 0:
+        raise InputError("simulation.duration", duration, "must be > 0", "s")
+    sample_time = _number("simulation.sample_time", sim.sample_time, "s")
+    if not sample_time > 0:
+        raise InputError("simulation.sample_time", sample_time, "must be > 0", "s")
+    if sample_time > duration:
+        raise InputError("simulation.sample_time", sample_time,
+                         f"must be <= duration = {duration:.6g} s", "s")
+    if isinstance(sim.noise_std, (list, tuple)):
+        noise = _numbers("simulation.noise_std", sim.noise_std, 4)
+    else:
+        noise = (_number("simulation.noise_std", sim.noise_std),) * 4
+    for i, v in enumerate(noise):
+        if not v >= 0:
+            key = f"simulation.noise_std[{i}]" if isinstance(sim.noise_std, (list, tuple)) \
+                else "simulation.noise_std"
+            raise InputError(key, v, "must be >= 0")
+    seed = sim.seed
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError("simulation.seed", seed, "must be an integer >= 0")
+    window = sim.stats_window
+    if window is not None:
+        window = _numbers("simulation.stats_window", window, 2, "s")
+        lo, hi = window
+        if not 0 <= lo <= hi <= duration:
+            raise InputError("simulation.stats_window", list(window),
+                             f"must satisfy 0 <= start <= end <= duration = {duration:.6g} s")
+    return SimulationSpec(x0, duration, sample_time, noise, int(seed), window)
 
 
 # ---------------------------------------------------------------------------
@@ -271,9 +291,11 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
         viscosity = _number("design.viscosity", d["viscosity"], "Pa.s")
         try:
             design = Design.from_lists(radius, ratio, wall, density, magnetization, viscosity)
+            coefficients = design.coefficients()
         except InputError as exc:
-            raise InputError(f"design.{exc.key}", exc.value, exc.rule) from None
-        coefficients = design.coefficients()
+            base = exc.key.removeprefix("derived ").split("[")[0]
+            key = exc.key if exc.key.startswith("derived ") else f"design.{exc.key}"
+            raise InputError(key, exc.value, exc.rule, _DESIGN_UNITS.get(base, "")) from None
     else:
         n = _table(data, "normalized")
         a = _numbers("normalized.a", n["a"], 2, "1/s")
@@ -282,7 +304,9 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
         try:
             coefficients = Coefficients(a, alpha, e)
         except InputError as exc:
-            raise InputError(f"normalized.{exc.key}", exc.value, exc.rule) from None
+            base = exc.key.split("[")[0]
+            raise InputError(f"normalized.{exc.key}", exc.value, exc.rule,
+                             _DESIGN_UNITS.get(base, "")) from None
 
     g = _table(data, "gap")
     if not isinstance(g["expr"], str):
@@ -301,24 +325,14 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
     c = _table(data, "controller")
     gains = _numbers("controller.gains", c["gains"], 4)
     u_max = _number("controller.u_max", c["u_max"], "T/m") if "u_max" in c else None
-    controller = ControllerSpec(gains, u_max)
-    _check_controller(controller)
+    controller = _check_controller(ControllerSpec(gains, u_max))
 
     s = _table(data, "simulation")
-    x0 = _numbers("simulation.x0", s["x0"], 4)
-    duration = _number("simulation.duration", s["duration"], "s")
-    sample_time = _number("simulation.sample_time", s["sample_time"], "s")
-    noise = s.get("noise_std", 0.0)
-    if isinstance(noise, list):
-        noise = _numbers("simulation.noise_std", noise, 4)
-    else:
-        noise = (_number("simulation.noise_std", noise),) * 4
-    seed = s.get("seed", 0)
-    window = s.get("stats_window")
-    if window is not None:
-        window = _numbers("simulation.stats_window", window, 2, "s")
-    simulation = SimulationSpec(x0, duration, sample_time, noise, seed, window)
-    _check_simulation(simulation, coefficients)
+    simulation = _check_simulation(
+        SimulationSpec(s["x0"], s["duration"], s["sample_time"], s.get("noise_std", 0.0),
+                       s.get("seed", 0), s.get("stats_window")),
+        coefficients,
+    )
 
     extensions = {}
     for key in _EXTENSION_TABLES:
@@ -337,6 +351,9 @@ def scenario_from_text(text: str, source: str = "<text>") -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError("scenario", source, f"is not valid TOML ({exc})") from None
+    except (ValueError, RecursionError) as exc:  # huge integers, absurd nesting
+        raise InputError("scenario", source,
+                         f"cannot be read as TOML ({type(exc).__name__}: {exc})") from None
     return scenario_from_dict(data, source)
 
 

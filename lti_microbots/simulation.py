@@ -114,11 +114,16 @@ def _phi_functions(L: np.ndarray, h: float):
 
 
 class ETDStepper:
-    """ETDRK4 steps of (6) with input held, for a batch of plants.
+    """ETDRK4 steps of (6) with the input held, for a batch of plants.
 
-    ``x' = L x + N(x, u)`` with ``L`` the drag part (exact) and
+    ``x' = L x + N(x, u)`` with ``L`` the drag part (propagated exactly) and
     ``N = [0, 0, -e1 g + alpha1 u + a1 vf, e2 g + alpha2 u + a2 vf]``,
-    ``g = (p1 - p2)^-4``.
+    ``g = (p1 - p2)^-4``. ``L`` is block diagonal (one ``[[0, 1], [0, -a_i]]``
+    block per robot) and ``N`` only acts on the velocities, so each of the
+    matrices of the scheme (``e^{hL}``, ``phi_k(hL)``, computed once by
+    :func:`scipy.linalg.expm` of an augmented matrix) reduces to its
+    position-from-velocity and velocity-from-velocity entries: a step is a
+    handful of elementwise operations on arrays of shape (R, 2).
 
     Parameters
     ----------
@@ -139,36 +144,39 @@ class ETDStepper:
         L[..., 3, 3] = -self.a[..., 1]
         E, p1, p2, p3 = _phi_functions(L, self.h)
         E2, q1, _, _ = _phi_functions(L, self.h / 2)
-        self.E, self.E2 = E, E2
-        self.Q = self.h / 2 * q1
-        self.F1 = self.h * (p1 - 3 * p2 + 4 * p3)
-        self.F2 = self.h * 2 * (p2 - 2 * p3)
-        self.F3 = self.h * (4 * p3 - p2)
+        mats = {"E": E, "E2": E2, "Q": self.h / 2 * q1,
+                "F1": self.h * (p1 - 3 * p2 + 4 * p3), "F2": self.h * 2 * (p2 - 2 * p3),
+                "F3": self.h * (4 * p3 - p2)}
+        self.matrices = mats
+        for name, m in mats.items():  # robot i: position i from velocity i, velocity i from itself
+            setattr(self, name + "pv", np.stack([m[..., 0, 2], m[..., 1, 3]], -1))
+            setattr(self, name + "vv", np.stack([m[..., 2, 2], m[..., 3, 3]], -1))
 
-    def nonlinear(self, x, u, vf=0.0):
-        """N(x, u): shape (R, 4)."""
-        g = (x[:, 0] - x[:, 1]) ** -4
-        out = np.zeros_like(x)
-        out[:, 2] = -self.e[:, 0] * g + self.alpha[:, 0] * u + self.a[:, 0] * vf
-        out[:, 3] = self.e[:, 1] * g + self.alpha[:, 1] * u + self.a[:, 1] * vf
+    def nonlinear(self, p, u, vf=0.0):
+        """Velocity part of N at positions p (R, 2): shape (R, 2)."""
+        g = (p[:, 0] - p[:, 1]) ** -4
+        out = np.empty_like(p)
+        out[:, 0] = -self.e[:, 0] * g + self.alpha[:, 0] * u + self.a[:, 0] * vf
+        out[:, 1] = self.e[:, 1] * g + self.alpha[:, 1] * u + self.a[:, 1] * vf
         return out
 
-    @staticmethod
-    def _mv(M, x):
-        return np.einsum("rij,rj->ri", M, x) if M.shape[0] > 1 else x @ M[0].T
-
     def step(self, x, u, vf=0.0):
-        """One ETDRK4 step of length h from states x (R, 4) with inputs u (R,)."""
-        mv = self._mv
-        nx = self.nonlinear(x, u, vf)
-        e2x = mv(self.E2, x)
-        a = e2x + mv(self.Q, nx)
-        na = self.nonlinear(a, u, vf)
-        b = e2x + mv(self.Q, na)
-        nb = self.nonlinear(b, u, vf)
-        c = mv(self.E2, a) + mv(self.Q, 2 * nb - nx)
-        nc = self.nonlinear(c, u, vf)
-        return (mv(self.E, x) + mv(self.F1, nx) + mv(self.F2, na + nb) + mv(self.F3, nc))
+        """One ETDRK4 step of length h from states x (R, 4) with held inputs u (R,)."""
+        p, v = x[:, :2], x[:, 2:]
+        nx = self.nonlinear(p, u, vf)
+        e2p, e2v = p + self.E2pv * v, self.E2vv * v
+        ap, av = e2p + self.Qpv * nx, e2v + self.Qvv * nx
+        na = self.nonlinear(ap, u, vf)
+        bp = e2p + self.Qpv * na
+        nb = self.nonlinear(bp, u, vf)
+        m = 2 * nb - nx
+        cp = ap + self.E2pv * av + self.Qpv * m
+        nc = self.nonlinear(cp, u, vf)
+        nab = na + nb
+        out = np.empty_like(x)
+        out[:, :2] = (p + self.Epv * v + self.F1pv * nx + self.F2pv * nab + self.F3pv * nc)
+        out[:, 2:] = (self.Evv * v + self.F1vv * nx + self.F2vv * nab + self.F3vv * nc)
+        return out
 
 
 @dataclass(frozen=True)
@@ -286,7 +294,7 @@ def _locate_contact(params, x_start, u, t_start, h, contact):
 
 
 def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
-                   substeps: int = 2, vf=0.0, with_history: bool = True) -> dict:
+                   substeps: int = 4, vf=0.0, engine: str = "auto") -> dict:
     """Run R closed loops at once on ``plan``'s grid.
 
     Parameters
@@ -305,8 +313,10 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
         ETDRK4 steps per sample period.
     vf : float
         Blood velocity [m/s] seen by the true plants (the controller assumes 0).
-    with_history : bool
-        Keep per-sample arrays (else only what the statistics need).
+    engine : "auto", "vector" or "scalar"
+        "vector" steps all runs together with numpy; "scalar" runs one plant
+        in plain floats (far less overhead for a single run); "auto" takes
+        "scalar" when R = 1. Both give the same numbers (to rounding).
 
     Returns
     -------
@@ -322,6 +332,13 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
         raise ValueError(f"noise shape {noise.shape} must be {(R, n, 4)}")
     contact = np.broadcast_to(np.asarray(contact_distance, float), (R,))
     stepper = ETDStepper(params, plan.sample_time / substeps)
+    if engine not in ("auto", "vector", "scalar"):
+        raise ValueError(f"engine = {engine!r}: must be 'auto', 'vector' or 'scalar'")
+    if engine == "scalar" or (engine == "auto" and R == 1):
+        if R != 1 or stepper.a.shape[0] != 1:
+            raise ValueError("engine = 'scalar' runs a single plant (R = 1)")
+        return _run_scalar(plan, stepper, x[0], noise[0], float(contact[0]), substeps, vf,
+                           params)
     xs = np.full((R, n, 4), np.nan)
     meas = np.full((R, n, 4), np.nan)
     ucmd = np.full((R, n), np.nan)
@@ -367,6 +384,98 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
             "alive_until": reached, "contact_time": t_contact, "contact_gap": g_contact}
 
 
+def _run_scalar(plan, st, x0, noise, contact, substeps, vf, params) -> dict:
+    """One closed loop in plain Python floats (same arithmetic as the vector path)."""
+    a1, a2 = st.a[0].tolist()
+    al1, al2 = st.alpha[0].tolist()
+    e1, e2 = st.e[0].tolist()
+    (Epv1, Epv2), (Evv1, Evv2) = st.Epv[0].tolist(), st.Evv[0].tolist()
+    (E2pv1, E2pv2), (E2vv1, E2vv2) = st.E2pv[0].tolist(), st.E2vv[0].tolist()
+    (Qpv1, Qpv2), (Qvv1, Qvv2) = st.Qpv[0].tolist(), st.Qvv[0].tolist()
+    (F1pv1, F1pv2), (F1vv1, F1vv2) = st.F1pv[0].tolist(), st.F1vv[0].tolist()
+    (F2pv1, F2pv2), (F2vv1, F2vv2) = st.F2pv[0].tolist(), st.F2vv[0].tolist()
+    (F3pv1, F3pv2), (F3vv1, F3vv2) = st.F3pv[0].tolist(), st.F3vv[0].tolist()
+    vf = float(vf)
+    u_max = plan.u_max
+    uref, xref, gain, nz = (plan.u_ref.tolist(), plan.x_ref.tolist(), plan.K.tolist(),
+                            noise.tolist())
+    n = len(uref)
+    xs, meas, ucmd, ua, sat = [], [], [], [], []
+    p1, p2, v1, v2 = (float(v) for v in x0)
+    reached, t_contact, g_contact = n, np.nan, np.nan
+    for k in range(n):
+        xs.append((p1, p2, v1, v2))
+        w = nz[k]
+        m1, m2, m3, m4 = p1 + w[0], p2 + w[1], v1 + w[2], v2 + w[3]
+        r, kk = xref[k], gain[k]
+        u = uref[k] + ((m1 - r[0]) * kk[0] + (m2 - r[1]) * kk[1] + (m3 - r[2]) * kk[2]
+                       + (m4 - r[3]) * kk[3])
+        if u_max is None:
+            u_a, s = u, False
+        else:
+            scale = max(1.0, abs(u) / u_max)
+            u_a, s = u / scale, scale > 1.0
+        meas.append((m1, m2, m3, m4))
+        ucmd.append(u)
+        ua.append(u_a)
+        sat.append(s)
+        if k == n - 1:
+            break
+        start = (p1, p2, v1, v2)
+        c1 = al1 * u_a + a1 * vf
+        c2 = al2 * u_a + a2 * vf
+        ok = True
+        for _ in range(substeps):
+            g = (p1 - p2) ** -4
+            n1, n2 = -e1 * g + c1, e2 * g + c2
+            e2p1, e2p2, e2v1, e2v2 = p1 + E2pv1 * v1, p2 + E2pv2 * v2, E2vv1 * v1, E2vv2 * v2
+            ap1, ap2 = e2p1 + Qpv1 * n1, e2p2 + Qpv2 * n2
+            av1, av2 = e2v1 + Qvv1 * n1, e2v2 + Qvv2 * n2
+            g = (ap1 - ap2) ** -4
+            na1, na2 = -e1 * g + c1, e2 * g + c2
+            bp1, bp2 = e2p1 + Qpv1 * na1, e2p2 + Qpv2 * na2
+            g = (bp1 - bp2) ** -4
+            nb1, nb2 = -e1 * g + c1, e2 * g + c2
+            q1, q2 = 2 * nb1 - n1, 2 * nb2 - n2
+            cp1, cp2 = ap1 + E2pv1 * av1 + Qpv1 * q1, ap2 + E2pv2 * av2 + Qpv2 * q2
+            gap = cp1 - cp2
+            if not gap > 0:
+                ok = False
+                break
+            g = gap ** -4
+            nc1, nc2 = -e1 * g + c1, e2 * g + c2
+            s1, s2 = na1 + nb1, na2 + nb2
+            p1, p2, v1, v2 = (p1 + Epv1 * v1 + F1pv1 * n1 + F2pv1 * s1 + F3pv1 * nc1,
+                              p2 + Epv2 * v2 + F1pv2 * n2 + F2pv2 * s2 + F3pv2 * nc2,
+                              Evv1 * v1 + F1vv1 * n1 + F2vv1 * s1 + F3vv1 * nc1,
+                              Evv2 * v2 + F1vv2 * n2 + F2vv2 * s2 + F3vv2 * nc2)
+            if not (p1 - p2 > 0):
+                ok = False
+                break
+        if not ok or not (p1 - p2 > contact) or not all(
+                np.isfinite((p1, p2, v1, v2))):
+            t_contact = _locate_contact(_row_params(params, 0), np.array(start), u_a,
+                                        plan.t[k], plan.sample_time, contact)
+            g_contact = contact
+            reached = k + 1
+            break
+    full = np.full((n, 4), np.nan)
+    out = {}
+    for key, rows in (("x", xs), ("x_meas", meas)):
+        arr = full.copy()
+        arr[: len(rows)] = rows
+        out[key] = arr[None]
+    for key, vals, fill in (("u_cmd", ucmd, np.nan), ("u", ua, np.nan), ("saturated", sat, 0)):
+        arr = np.full(n, fill, dtype=bool if key == "saturated" else float)
+        arr[: len(vals)] = vals
+        out[key] = arr[None]
+    out["x"][0, reached:] = np.nan
+    out["alive_until"] = np.array([reached])
+    out["contact_time"] = np.array([t_contact])
+    out["contact_gap"] = np.array([g_contact])
+    return out
+
+
 def _row_params(params, r):
     a, alpha, e = coefficient_arrays(params)
     a, alpha, e = (np.atleast_2d(v) for v in (a, alpha, e))
@@ -383,7 +492,7 @@ def measurement_noise(std, n_samples: int, seed: int) -> np.ndarray:
     return rng.standard_normal((n_samples, 4)) * np.asarray(std, float)
 
 
-def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int = 2,
+def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int = 4,
              noise_std=None, seed: int | None = None, raise_on_contact: bool = False
              ) -> SimulationResult:
     """The sampled-data closed loop of ``scenario`` (CONTRACT.md section 2).
