@@ -41,6 +41,35 @@ def _file_stem(name: str) -> str:
     return stem or "scenario"
 
 
+def _number_parser(flag: str, kind, rule: str, ok):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} = {text!r}: must be {rule}") from None
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"{flag} = {text!r}: must be {rule}")
+        return value
+
+    return parse
+
+
+def _positive_float(flag):
+    import math
+
+    return _number_parser(flag, float, "a number > 0", lambda v: math.isfinite(v) and v > 0)
+
+
+def _nonnegative_float(flag):
+    import math
+
+    return _number_parser(flag, float, "a number >= 0", lambda v: math.isfinite(v) and v >= 0)
+
+
+def _nonnegative_int(flag):
+    return _number_parser(flag, int, "an integer >= 0", lambda v: v >= 0)
+
+
 def _emit_json(obj) -> None:
     sys.stdout.write(json.dumps(obj, allow_nan=False) + "\n")
 
@@ -117,6 +146,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="the sampled-data closed loop")
     common(p)
+    p.add_argument("--sample-time", type=_positive_float("--sample-time"), default=None,
+                   metavar="TS", help="controller period [s] (default: the scenario's)")
+    p.add_argument("--noise-std", type=_nonnegative_float("--noise-std"), default=None,
+                   metavar="S", help="measurement noise std on all states, SI (default: "
+                                     "the scenario's)")
+    p.add_argument("--seed", type=_nonnegative_int("--seed"), default=None, metavar="K",
+                   help="noise seed (default: the scenario's)")
     p.set_defaults(func=_dispatch("simulate"))
 
     p = sub.add_parser("reproduce", help="the paper's Figure 2 and Table II")

@@ -25,6 +25,7 @@ from .trajectory import Reference, describe_times
 
 __all__ = [
     "det_gamma_closed_form",
+    "det_gamma_scale",
     "Conditions",
     "check_conditions",
     "critical_gaps",
@@ -75,17 +76,37 @@ class Conditions:
         return all(self.satisfied.values())
 
 
-def _vanishing(t, det, rel_tol=1e-12):
-    """Samples where det is zero, changes sign before the next sample, or is negligible."""
+def det_gamma_scale(coefficients: Coefficients, f_jet: np.ndarray) -> np.ndarray:
+    """Size of the terms of (13) per sample, the yardstick for "det Gamma = 0".
+
+    ``4 |chi1| / f^10 (4 |chi1| chi3^2 + |chi2 chi4| f^5 + 5 |chi2 chi3 f'| f^4)``: a
+    determinant far below this is a cancellation of the terms (f solves (9)),
+    whatever the units or the size of det itself.
+    """
+    c1, c2, c3, c4 = (abs(x) for x in coefficients.chi)
+    f, fd = np.asarray(f_jet[0], float), np.abs(np.asarray(f_jet[1], float))
+    return 4.0 * c1 / f**10 * (4.0 * c1 * c3**2 + c2 * c4 * f**5 + 5.0 * c2 * c3 * fd * f**4)
+
+
+def _vanishing(det, scale, floor=None, rel_tol=1e-9):
+    """Samples where det is negligible against ``scale`` or changes sign before the next one.
+
+    ``scale`` is :func:`det_gamma_scale` (per sample); ``floor`` an optional
+    absolute noise level of a numeric determinant (per sample). A test relative
+    to ``max |det|`` would miss a determinant that vanishes *everywhere* (a
+    constant gap f = f*, where det is rounding noise at every sample).
+    """
     det = np.asarray(det, float)
-    scale = np.max(np.abs(det)) if det.size else 0.0
+    limit = rel_tol * np.asarray(scale, float)
+    if floor is not None:
+        limit = np.maximum(limit, floor)
     sign = np.sign(det)
-    mask = (sign == 0) | (np.abs(det) <= rel_tol * scale)
+    mask = (sign == 0) | (np.abs(det) <= limit)
     mask[:-1] |= sign[:-1] * sign[1:] < 0
     return mask
 
 
-def check_conditions(coefficients: Coefficients, gap, t, det=None) -> Conditions:
+def check_conditions(coefficients: Coefficients, gap, t, det=None, gamma=None) -> Conditions:
     """Check C1, C2, C3 of Proposition 1 on the grid ``t`` [s].
 
     Parameters
@@ -97,6 +118,15 @@ def check_conditions(coefficients: Coefficients, gap, t, det=None) -> Conditions
         Time grid [s].
     det : array_like, optional
         det Gamma at ``t`` (numeric); by default the closed form (13).
+    gamma : array_like, shape (N, 4, 4), optional
+        The Silverman-Meadows matrices ``det`` was computed from; their
+        Hadamard bound sets the rounding-noise floor of a numeric ``det``.
+
+    Notes
+    -----
+    C3 fails at the samples where ``|det| <= 1e-9`` times the size of the
+    terms of (13) (:func:`det_gamma_scale`), or below the rounding noise of
+    the numeric determinant, or where det changes sign before the next sample.
     """
     c = coefficients
     t = np.atleast_1d(np.asarray(t, float))
@@ -113,9 +143,14 @@ def check_conditions(coefficients: Coefficients, gap, t, det=None) -> Conditions
     else:
         why["C2"] = (f"identical robots: a1 = a2 = {c.a[0]:.6g} 1/s and alpha1 = alpha2 = "
                      f"{c.alpha[0]:.6g}, so chi2 = chi3 = chi4 = 0 and det Gamma = 0")
+    f_jet = gap.jet(t, 1)
     if det is None:
-        det = det_gamma_closed_form(c, gap.jet(t, 1))
-    mask = _vanishing(t, det)
+        det = det_gamma_closed_form(c, f_jet)
+    floor = None
+    if gamma is not None:
+        hadamard = np.prod(np.linalg.norm(np.asarray(gamma, float), axis=-2), axis=-1)
+        floor = 1e2 * np.finfo(float).eps * hadamard
+    mask = _vanishing(det, det_gamma_scale(c, f_jet), floor)
     sat["C3"] = bool(not mask.any())
     if sat["C3"]:
         why["C3"] = (f"det Gamma(t) != 0 on [{t[0]:.4g}, {t[-1]:.4g}] s "
@@ -253,7 +288,10 @@ def _rank(gamma):
 
 
 def analyze_controllability(reference: Reference, points: int = 501, *, window=None,
-                            scaling=None, sliding_points: int = 41) -> ControllabilityResult:
+                            scaling=None, sliding_points: int = 41,
+                            ivp_method: str = "LSODA", rtol: float = 1e-12,
+                            sliding_method: str = "direct",
+                            sliding_rtol: float = 1e-10) -> ControllabilityResult:
     """Proposition 1, Silverman-Meadows and Gramians along ``reference`` on [0, duration].
 
     Parameters
@@ -266,30 +304,64 @@ def analyze_controllability(reference: Reference, points: int = 501, *, window=N
     scaling : sequence of 4 floats, optional
         State scales for the Gramians (e.g. ``[1e-3] * 4``: mm and mm/s).
     sliding_points : int
-        Number of sliding windows.
+        Number of sliding windows (one window when ``window = duration``).
+    ivp_method, rtol : optional
+        Integrator and tolerance of the whole-horizon Gramian. The default is
+        the implicit LSODA: (8) is stiff (drag modes ``-a_i`` of a few hundred
+        1/s) and, along sim1, has an unstable mode; explicit DOP853 then
+        accumulates errors that swamp the small eigenvalues (it even returns
+        negative ones at ``rtol = 1e-12``), while LSODA and Radau agree.
+    sliding_method, sliding_rtol : optional
+        :func:`~lti_microbots.gramians.sliding_gramian` ``method`` and ``rtol``
+        of the sliding windows (integrated with ``ivp_method``); ``"direct"``
+        integrates each window on its own (no cancellation, and much faster
+        than ``"auto"`` on the stiff sim2).
+
+    Raises
+    ------
+    InputError
+        ``points < 2`` or a window outside ``(0, duration]``.
+    ComputationError
+        If a Gramian cannot be integrated (e.g. it overflows along a gap with
+        a violently unstable linearization).
     """
-    from .errors import InputError
+    from .errors import ComputationError, InputError
     from .linearization import linearize_reference
 
-    if points < 2:
-        raise InputError("points", points, "must be >= 2")
+    if isinstance(points, bool) or not isinstance(points, (int, np.integer)) or points < 2:
+        raise InputError("points", points, "must be an integer >= 2")
+    if (isinstance(sliding_points, bool) or not isinstance(sliding_points, (int, np.integer))
+            or sliding_points < 1):
+        raise InputError("sliding_points", sliding_points, "must be an integer >= 1")
     T = reference.duration
     window = T / 10 if window is None else float(window)
     if not (np.isfinite(window) and 0 < window <= T):
         raise InputError("window", window, f"must be in (0, duration = {T:.6g}]", "s")
     c = reference.coefficients
-    t = np.linspace(0.0, T, points)
+    t = np.linspace(0.0, T, int(points))
     gamma = gamma_along(reference, t)
     det = np.linalg.det(gamma)
     det_cf = det_gamma_closed_form(c, reference.gap.jet(t, 1))
-    conditions = check_conditions(c, reference.gap, t, det=det)
+    conditions = check_conditions(c, reference.gap, t, det=det, gamma=gamma)
     sys = linearize_reference(reference)
-    gram = controllability_gramian(sys, 0.0, T, scaling=scaling)
-    starts = np.linspace(0.0, T - window, sliding_points)
-    sl = sliding_gramian(sys, starts, window, scaling=scaling, t_end=T)
+    span = T - window
+    if span <= 1e-12 * T or sliding_points == 1:
+        starts = np.array([0.0])
+    else:
+        starts = np.linspace(0.0, span, int(sliding_points))
+    try:
+        gram = controllability_gramian(sys, 0.0, T, scaling=scaling, rtol=rtol,
+                                       ivp_method=ivp_method)
+        sl = sliding_gramian(sys, starts, window, scaling=scaling, t_end=T, rtol=sliding_rtol,
+                             ivp_method=ivp_method, method=sliding_method)
+    except ComputationError as exc:
+        growth = float(np.max(np.real(np.linalg.eigvals(sys.A(t)))))
+        raise ComputationError(
+            f"the controllability Gramian of (8) on [0, {T:.6g}] s could not be computed "
+            f"({exc}); the frozen-time A(t) has eigenvalues up to {growth:.4g} 1/s, "
+            f"i.e. growth like exp({growth * T:.3g})", partial=exc.partial) from None
     far = far_apart_analysis(c) if not conditions.satisfied["C1"] else None
     return ControllabilityResult(
         t, det, det_cf, _rank(gamma), conditions, critical_gaps(c), gram, window,
-        starts, sl.eigenvalues, sl.condition_numbers,
+        np.asarray(sl.t), sl.eigenvalues, sl.condition_numbers,
         None if scaling is None else tuple(scaling), far)
-

@@ -185,7 +185,8 @@ def _check_keys(data: dict, table: str):
     for key in data:
         if key not in allowed and not (table == "" and key in _EXTENSION_TABLES):
             names = ", ".join(sorted(allowed))
-            raise InputError(f"{prefix}{key}", data[key],
+            shown = key if key.isidentifier() else repr(key)  # a key from the file: quote it
+            raise InputError(f"{prefix}{shown}", data[key],
                              f"unknown key (allowed in [{table or 'top level'}]: {names})")
     for key, required in allowed.items():
         if required and key not in data:

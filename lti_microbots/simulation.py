@@ -42,6 +42,7 @@ __all__ = [
     "closed_loop_system",
     "measurement_noise",
     "sample_grid",
+    "sampled_loop_exponents",
 ]
 
 
@@ -205,6 +206,8 @@ class SimulationResult:
         Why it stopped, with time and gap, or "completed".
     contact_time, contact_gap : float or None
         When and at which gap p1 - p2 [m] the robots touched.
+    u_ref : ndarray (M,) or None
+        Reference input u_r at the samples [T/m].
     stats_window : tuple
         Window [s] of :attr:`tracking_std`.
     """
@@ -221,6 +224,7 @@ class SimulationResult:
     stats_window: tuple
     contact_time: float | None = None
     contact_gap: float | None = None
+    u_ref: np.ndarray | None = None
     extra: dict = field(default_factory=dict, compare=False)
 
     @property
@@ -531,7 +535,7 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
                    f"<= contact distance); {m} samples kept")
     res = SimulationResult(plan.t[:m], out["x"][0, :m], plan.x_ref[:m], out["x_meas"][0, :m],
                            out["u_cmd"][0, :m], out["u"][0, :m], out["saturated"][0, :m],
-                           completed, message, tuple(window), tc, gc)
+                           completed, message, tuple(window), tc, gc, plan.u_ref[:m])
     if raise_on_contact and not completed:
         raise ContactError(message, tc, gc, partial=res)
     return res
@@ -559,3 +563,51 @@ def closed_loop_system(scenario: Scenario, reference: Reference | None = None, *
     sat = saturation_system(ctl.u_max)
     return control.interconnect(
         [plant, ctrl, sat], inputs=["vf"], outputs=["p1", "p2", "v1", "v2", "u"], name=name)
+
+
+def sampled_loop_exponents(plan: LoopPlan, *, window: float | None = None) -> dict:
+    """Lyapunov exponents [1/s] of the linearized sampled-data loop along the reference.
+
+    Per sample, the error ``dx_k = x_k - x_r(t_k)`` of the loop linearized
+    along the reference (no saturation, no noise) obeys
+    ``dx_{k+1} = (Phi_k + Gamma_k K_k) dx_k`` with ``Phi_k = e^{A(t_k) Ts}`` and
+    ``Gamma_k = int_0^Ts e^{A(t_k) s} ds B`` (A frozen over the period). The
+    exponents are the growth rates of that product (QR re-orthonormalised at
+    every sample). A positive largest exponent means the sampled loop is
+    unstable at this controller period even though the continuous design is
+    stable: choose a smaller Ts.
+
+    Returns
+    -------
+    dict
+        ``exponents`` (4, descending) over the whole horizon and, with
+        ``window`` [s], ``t`` and ``largest`` per window.
+    """
+    from .linearization import input_matrix_jet, state_matrix_jet
+
+    ref = plan.reference
+    c = ref.coefficients
+    t = plan.t[:-1]
+    a = state_matrix_jet(c, ref.gap.jet(t, 0))[0]
+    b = input_matrix_jet(c, 0, t.size)[0]
+    aug = np.zeros((t.size, 5, 5))
+    aug[:, :4, :4] = a * plan.sample_time
+    aug[:, :4, 4:] = b * plan.sample_time
+    ex = scipy.linalg.expm(aug)
+    step = ex[:, :4, :4] + ex[:, :4, 4:] @ plan.K[:-1, None, :]
+    q = np.eye(4)
+    logs = np.zeros((t.size, 4))
+    for k in range(t.size):
+        q, r = np.linalg.qr(step[k] @ q)
+        d = np.abs(np.diag(r))
+        logs[k] = np.log(np.where(d > 0, d, np.finfo(float).tiny))
+    span = t.size * plan.sample_time
+    out = {"exponents": sorted((logs.sum(axis=0) / span).tolist(), reverse=True),
+           "sample_time": plan.sample_time}
+    if window is not None:
+        m = max(1, int(round(window / plan.sample_time)))
+        starts = np.arange(0, t.size - m + 1, m)
+        out["t"] = (t[starts]).tolist()
+        out["largest"] = [float(np.max(logs[s:s + m].sum(axis=0)) / (m * plan.sample_time))
+                          for s in starts]
+    return out

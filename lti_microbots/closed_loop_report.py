@@ -1,0 +1,520 @@
+"""Reports of the sampled-data closed loop: ``simulate`` and ``reproduce``.
+
+``reproduce`` regenerates the paper's Figure 2 and Table II from scratch
+(sim1 and sim2 as shipped), with the assumptions we had to make, what
+differs from the paper and why, and sensitivity tables over the controller
+period, the noise model and the seed.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .reports import markdown_table
+from .scenario import Scenario, load_scenario
+from .simulation import LoopPlan, SimulationResult, prepare_loop, simulate
+
+__all__ = [
+    "PAPER_TABLE_II",
+    "TABLE_I_REFERENCE",
+    "simulation_text",
+    "write_simulation_files",
+    "plot_run",
+    "plot_figure2",
+    "ReproductionCase",
+    "run_reproduction",
+    "convergence_time",
+    "initial_error_study",
+    "write_reproduction",
+    "simulate_command",
+    "reproduce_command",
+]
+
+#: Table II of the paper: std of x - x_r over [3, 5] s, [mm, mm, mm/s, mm/s].
+PAPER_TABLE_II = {"sim1": (0.008, 0.010, 0.060, 0.086), "sim2": (0.106, 0.121, 0.668, 0.773)}
+#: Table I's x_r(0) [mm, mm, mm/s, mm/s], for comparison with what Lemma 1 gives.
+TABLE_I_REFERENCE = {"sim1": (5.54, -5.54, -39.0, -48.7), "sim2": (6.29, -6.29, -49.4, -56.5)}
+STATE_LABELS = ("p1", "p2", "v1", "v2")
+UNITS_MM = ("mm", "mm", "mm/s", "mm/s")
+
+
+def _mm(v):
+    return np.asarray(v, float) * 1e3
+
+
+def simulation_text(scenario: Scenario, result: SimulationResult) -> str:
+    """Human summary of one run (mm and mm/s)."""
+    sim = scenario.simulation
+    std = result.tracking_std
+    lines = [
+        f"scenario {scenario.name}: sampled-data closed loop, Ts = {sim.sample_time * 1e3:.4g} ms,"
+        f" noise std = {', '.join(f'{v:.3g}' for v in sim.noise_std)} (SI), seed {sim.seed}",
+        f"status: {result.message}",
+        f"t_end = {result.t[-1]:.6g} s, samples = {result.t.size}",
+        f"saturation fraction = {result.saturation_fraction:.4f}, "
+        f"max |u| = {np.max(np.abs(result.u)):.4g} T/m",
+        f"tracking std over [{result.stats_window[0]:.4g}, {result.stats_window[1]:.4g}] s:",
+    ]
+    err = result.error[-1]
+    for i, name in enumerate(STATE_LABELS):
+        lines.append(f"  {name}: std {std[i] * 1e3:10.4g} {UNITS_MM[i]:5s}  final error "
+                     f"{err[i] * 1e3:10.4g} {UNITS_MM[i]}")
+    return "\n".join(lines) + "\n"
+
+
+def write_simulation_files(scenario: Scenario, result: SimulationResult, plan: LoopPlan,
+                           out: Path) -> list[Path]:
+    """CSV of t, x, x_r, u_cmd, u; JSON summary; PNG plot; into directory ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / f"{scenario.name}_simulation.csv"
+    with csv_path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_s", "p1_m", "p2_m", "v1_m_s", "v2_m_s", "p1_ref_m", "p2_ref_m",
+                    "v1_ref_m_s", "v2_ref_m_s", "u_cmd_T_m", "u_T_m", "saturated"])
+        for k in range(result.t.size):
+            w.writerow([f"{result.t[k]:.9g}", *(f"{v:.12g}" for v in result.x[k]),
+                        *(f"{v:.12g}" for v in result.x_ref[k]), f"{result.u_cmd[k]:.12g}",
+                        f"{result.u[k]:.12g}", int(result.saturated[k])])
+    json_path = out / f"{scenario.name}_simulation.json"
+    json_path.write_text(json.dumps(result.summary(), indent=2, allow_nan=False) + "\n")
+    png = out / f"{scenario.name}_simulation.png"
+    plot_run(scenario, result, png)
+    md = out / f"{scenario.name}_simulation.md"
+    md.write_text(f"# Closed loop of `{scenario.name}`\n\n```\n{simulation_text(scenario, result)}"
+                  f"```\n\n![closed loop]({png.name})\n")
+    return [csv_path, json_path, png, md]
+
+
+def _axes_run(axes, scenario: Scenario, result: SimulationResult, title: str = ""):
+    """Fill a column of 4 axes (gap, positions, velocities, input) with one run."""
+    t, x, xr = result.t, result.x, result.x_ref
+    ax = axes[0]
+    ax.plot(t, _mm(x[:, 0] - x[:, 1]), "k-", lw=1.2, label="real gap $x_1 - x_2$")
+    ax.plot(t, _mm(xr[:, 0] - xr[:, 1]), "r--", lw=1.2, label="reference $f(t)$")
+    if scenario.coefficients.contact_distance > 0:
+        ax.axhline(_mm(scenario.coefficients.contact_distance), color="0.5", ls=":", lw=1,
+                   label="contact $r_1 + r_2$")
+    ax.set_ylabel("gap [mm]")
+    ax.set_title(title)
+    ax = axes[1]
+    ax.plot(t, _mm(x[:, 0]), "k-", lw=1.2, label="robot 1 real")
+    ax.plot(t, _mm(xr[:, 0]), "r:", lw=1.5, label="robot 1 reference")
+    ax.plot(t, _mm(x[:, 1]), "b-", lw=1.2, label="robot 2 real")
+    ax.plot(t, _mm(xr[:, 1]), "c--", lw=1.2, label="robot 2 reference")
+    ax.set_ylabel("position [mm]")
+    ax = axes[2]
+    ax.plot(t, _mm(x[:, 2]), "k-", lw=0.8, label="robot 1 real")
+    ax.plot(t, _mm(xr[:, 2]), "r:", lw=1.5, label="robot 1 reference")
+    ax.plot(t, _mm(x[:, 3]), "b-", lw=0.8, label="robot 2 real")
+    ax.plot(t, _mm(xr[:, 3]), "c--", lw=1.2, label="robot 2 reference")
+    ax.set_ylabel("velocity [mm/s]")
+    lo, hi = np.percentile(_mm(xr[:, 2:]), [0, 100])
+    span = max(hi - lo, 1.0)
+    ax.set_ylim(min(lo - 2 * span, -250), max(hi + 2 * span, 250))
+    ax = axes[3]
+    ax.plot(t, result.u, "k-", lw=0.8, label="applied $u_a$")
+    if result.u_ref is not None:
+        ax.plot(t, result.u_ref, "r--", lw=1.0, label="reference $u_r$")
+    if scenario.controller.u_max is not None:
+        for sgn in (1, -1):
+            ax.axhline(sgn * scenario.controller.u_max, color="0.5", ls=":", lw=1,
+                       label="limit $\\pm u_{max}$" if sgn > 0 else None)
+    ax.set_ylabel("gradient u [T/m]")
+    ax.set_xlabel("time t [s]")
+    for a in axes:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7, loc="best")
+
+
+def plot_run(scenario: Scenario, result: SimulationResult, path: Path) -> None:
+    """Four stacked panels of one run (gap, positions, velocities, input) as PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(4, 1, figsize=(7, 10), sharex=True)
+    _axes_run(axes, scenario, result, title=f"{scenario.name}: closed loop (real vs reference)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_figure2(cases, path: Path) -> None:
+    """The paper's Figure 2: columns sim1, sim2; rows gap, positions, velocities, input."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(4, len(cases), figsize=(6.5 * len(cases), 11), sharex="col")
+    axes = np.atleast_2d(axes).reshape(4, len(cases))
+    letters = "abcdefgh"
+    for j, case in enumerate(cases):
+        sim = case.scenario.simulation
+        _axes_run(axes[:, j], case.scenario, case.result,
+                  title=f"{case.scenario.name}: Ts = {sim.sample_time * 1e3:.3g} ms, noise "
+                        f"{sim.noise_std[0] * 1e3:.3g} mm / {sim.noise_std[2] * 1e3:.3g} mm/s")
+        for i in range(4):
+            axes[i, j].text(0.01, 0.97, f"({letters[2 * i + j]})", transform=axes[i, j].transAxes,
+                            va="top", fontsize=9, weight="bold")
+    fig.suptitle("Figure 2 regenerated: real (solid) vs reference (dashed), sampled-data loop")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------
+# reproduction
+
+
+@dataclass
+class ReproductionCase:
+    """One paper simulation as reproduced: scenario, loop plan, seed-0 result, seed spread."""
+
+    scenario: Scenario
+    plan: LoopPlan
+    result: SimulationResult
+    noise_free: SimulationResult
+    seed_std: np.ndarray  # (seeds, 4) tracking std per seed
+
+
+def _run(scenario, plan, **kw) -> SimulationResult:
+    return simulate(scenario, plan=plan, **kw)
+
+
+def run_reproduction(names=("sim1", "sim2"), *, seeds: int = 5,
+                     sample_times=(1e-3, 2e-4, 1e-4), duration: float | None = None,
+                     progress=None) -> dict:
+    """Run what ``reproduce`` reports: Table II, its seed spread and the sensitivity tables.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Scenarios (built-in names or paths).
+    seeds : int
+        Noise seeds 0..seeds-1 for the spread of Table II.
+    sample_times : sequence of float
+        Controller periods [s] of the sensitivity table (the scenario's own
+        period is always included).
+    duration : float, optional
+        Shorten the horizon (tests); the stats window is clipped to it.
+    progress : callable, optional
+        Called with a short string as each step starts.
+    """
+    say = progress or (lambda msg: None)
+    cases, sens = [], []
+    for name in names:
+        s = load_scenario(name)
+        if duration is not None:
+            lo, hi = s.simulation.stats_window or (0.0, s.simulation.duration)
+            s = s.with_simulation(duration=duration,
+                                  stats_window=(min(lo, duration * 0.6), min(hi, duration)))
+        say(f"{s.name}: planning and gains at Ts = {s.simulation.sample_time:g} s")
+        plan = prepare_loop(s)
+        res = _run(s, plan)
+        nf = _run(s, plan, noise_std=0.0)
+        spread = np.array([_run(s, plan, seed=k).tracking_std for k in range(seeds)])
+        cases.append(ReproductionCase(s, plan, res, nf, spread))
+        noise_models = [
+            ("0.1 mm and 0.1 mm/s (default)", tuple(s.simulation.noise_std)),
+            ("0.1 mm on positions only", (1e-4, 1e-4, 0.0, 0.0)),
+            ("none", (0.0,) * 4),
+        ]
+        periods = sorted(set(sample_times) | {s.simulation.sample_time}, reverse=True)
+        for ts in periods:
+            say(f"{s.name}: sensitivity at Ts = {ts:g} s")
+            p = plan if ts == s.simulation.sample_time else prepare_loop(
+                s, reference=plan.reference, sample_time=ts)
+            for label, std in noise_models:
+                n_seeds = 1 if not any(std) else min(seeds, 3)
+                stds = np.array([_run(s, p, noise_std=std, seed=k).tracking_std
+                                 for k in range(n_seeds)])
+                r0 = _run(s, p, noise_std=std, seed=0)
+                sens.append({"scenario": s.name, "sample_time": ts, "noise": label,
+                             "std_mean": stds.mean(axis=0), "std_sd": stds.std(axis=0),
+                             "seeds": n_seeds, "completed": r0.completed,
+                             "saturation_fraction": r0.saturation_fraction,
+                             "error_at_3s": _error_at(r0, 3.0)})
+    basin = []
+    for case in cases:
+        say(f"{case.scenario.name}: initial-error study")
+        basin += initial_error_study(case.scenario, case.plan)
+    return {"cases": cases, "sensitivity": sens, "basin": basin}
+
+
+def convergence_time(result: SimulationResult, bound: float = 1e-5) -> float | None:
+    """First time [s] after which both position errors stay below ``bound`` [m] (None: never)."""
+    if result.t.size == 0:
+        return None
+    bad = np.any(np.abs(result.error[:, :2]) >= bound, axis=1)
+    if not bad.any():
+        return 0.0
+    last = int(np.flatnonzero(bad)[-1])
+    return None if last == result.t.size - 1 else float(result.t[last + 1])
+
+
+def initial_error_study(scenario: Scenario, plan: LoopPlan,
+                        fractions=(0.01, 0.1, 0.3, 1.0)) -> list[dict]:
+    """Noise-free runs from x_r(0) + f (x0 - x_r(0)) for fractions f of the paper's offset."""
+    x0 = np.asarray(scenario.simulation.x0, float)
+    xr0 = plan.x_ref[0]
+    rows = []
+    for frac in fractions:
+        start = xr0 + frac * (x0 - xr0)
+        try:
+            s = scenario.with_simulation(x0=tuple(start))
+        except Exception:  # noqa: BLE001 - an offset that makes robots touch is reported
+            rows.append({"scenario": scenario.name, "fraction": frac, "completed": False})
+            continue
+        r = simulate(s, plan=plan, noise_std=0.0)
+        rows.append({"scenario": scenario.name, "fraction": frac, "completed": r.completed,
+                     "offset": (start - xr0).tolist(),
+                     "saturation_fraction": r.saturation_fraction,
+                     "convergence_time": convergence_time(r),
+                     "error_at": {t: (None if _error_at(r, t) is None else
+                                      float(np.max(np.abs(_error_at(r, t)[:2]))))
+                                  for t in (1.0, 2.0, 3.0)}})
+    return rows
+
+
+def _basin_table(basin) -> str:
+    header = ["scenario", "fraction of the paper's initial offset", "offset p1, p2 [mm]",
+              "offset v1, v2 [mm/s]", "saturated", "max position error at 1 s / 2 s / 3 s [mm]",
+              "converged (< 10 um for good) at [s]"]
+    rows = []
+    for b in basin:
+        if "offset" not in b:
+            rows.append([b["scenario"], b["fraction"], "n/a", "n/a", "n/a", "robots touch",
+                         "n/a"])
+            continue
+        o = np.asarray(b["offset"]) * 1e3
+        errs = " / ".join(_fmt(None if v is None else v * 1e3) for v in b["error_at"].values())
+        tc = b["convergence_time"]
+        rows.append([b["scenario"], f"{b['fraction']:g}", f"{o[0]:.3g}, {o[1]:.3g}",
+                     f"{o[2]:.3g}, {o[3]:.3g}", f"{b['saturation_fraction']:.3f}", errs,
+                     "not within the horizon" if tc is None else f"{tc:.3g}"])
+    return markdown_table(header, rows)
+
+
+def _error_at(result: SimulationResult, t: float):
+    if result.t.size == 0 or result.t[-1] < t:
+        return None
+    k = int(np.argmin(np.abs(result.t - t)))
+    return result.error[k]
+
+
+def _fmt(v, digits=3):
+    return "n/a" if v is None or not np.isfinite(v) else f"{v:.{digits}g}"
+
+
+def _table_ii(cases) -> str:
+    header = ["quantity", "unit"]
+    for c in cases:
+        header += [f"{c.scenario.name} paper", f"{c.scenario.name} ours (seed 0)",
+                   f"{c.scenario.name} ours, {c.seed_std.shape[0]} seeds (mean ± sd)",
+                   f"{c.scenario.name} ratio ours/paper"]
+    rows = []
+    for i, name in enumerate(STATE_LABELS):
+        row = [f"std of {name} - {name}_r", UNITS_MM[i]]
+        for c in cases:
+            paper = PAPER_TABLE_II.get(c.scenario.name, (np.nan,) * 4)[i]
+            ours = c.result.tracking_std[i] * 1e3
+            m, sd = c.seed_std[:, i].mean() * 1e3, c.seed_std[:, i].std() * 1e3
+            row += [_fmt(paper), _fmt(ours, 4), f"{m:.3g} ± {sd:.2g}", _fmt(ours / paper)]
+        rows.append(row)
+    return markdown_table(header, rows)
+
+
+def _sensitivity_table(sens) -> str:
+    header = ["scenario", "Ts [ms]", "noise", "seeds", "std p1 [mm]", "std p2 [mm]",
+              "std v1 [mm/s]", "std v2 [mm/s]", "|p1 - p1r| at 3 s [mm]", "saturated",
+              "completed"]
+    rows = []
+    for r in sens:
+        e3 = r["error_at_3s"]
+        rows.append([r["scenario"], f"{r['sample_time'] * 1e3:.3g}", r["noise"], r["seeds"],
+                     *(f"{m * 1e3:.3g}" + (f" ± {sd * 1e3:.1g}" if r["seeds"] > 1 else "")
+                       for m, sd in zip(r["std_mean"], r["std_sd"], strict=True)),
+                     _fmt(None if e3 is None else abs(e3[0]) * 1e3),
+                     f"{r['saturation_fraction']:.3f}", "yes" if r["completed"] else "NO"])
+    return markdown_table(header, rows)
+
+
+def _reference_table(cases) -> str:
+    rows = []
+    for c in cases:
+        xr0 = c.plan.x_ref[0] * 1e3
+        tab = TABLE_I_REFERENCE.get(c.scenario.name)
+        for i, name in enumerate(STATE_LABELS):
+            paper = tab[i] if tab else np.nan
+            rows.append([c.scenario.name, f"{name}_r(0)", UNITS_MM[i], _fmt(paper, 4),
+                         f"{xr0[i]:.4g}", _fmt(xr0[i] - paper, 3)])
+    return markdown_table(["scenario", "quantity", "unit", "Table I", "ours (Lemma 1)",
+                           "difference"], rows)
+
+
+def write_reproduction(run: dict, out: Path, *, elapsed: float | None = None) -> list[Path]:
+    """Write Figure 2, Table II and the reproduction notes into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    cases = run["cases"]
+    fig = out / "figure2.png"
+    plot_figure2(cases, fig)
+    table = out / "table2.md"
+    table.write_text(
+        "# Table II regenerated: tracking error standard deviations over the stats window\n\n"
+        "Population std (ddof = 0) of x - x_r over the samples in the window (CONTRACT.md "
+        "section 2), sampled-data loop as shipped (`sim1`, `sim2`: Ts = 1 ms, noise std 0.1 mm "
+        "on positions and 0.1 mm/s on velocities, seed 0), beside the paper's Table II. The "
+        "seed spread shows how much of the figure is the particular noise draw.\n\n"
+        + _table_ii(cases))
+    notes = out / "reproduction.md"
+    notes.write_text(_notes(run, elapsed))
+    data = out / "reproduction.json"
+    data.write_text(json.dumps(_summary(run, elapsed), indent=2, allow_nan=False) + "\n")
+    return [fig, table, notes, data]
+
+
+def _summary(run, elapsed) -> dict:
+    out = {"elapsed_s": elapsed, "cases": {}}
+    for c in run["cases"]:
+        d = c.result.summary()
+        d["paper_table_ii_mm"] = list(PAPER_TABLE_II.get(c.scenario.name, ()))
+        d["tracking_std_mm"] = [float(v * 1e3) for v in c.result.tracking_std]
+        d["noise_free_tracking_std_mm"] = [float(v * 1e3) for v in c.noise_free.tracking_std]
+        d["seed_tracking_std_mm"] = (c.seed_std * 1e3).tolist()
+        out["cases"][c.scenario.name] = d
+    return out
+
+
+def _notes(run, elapsed) -> str:
+    cases = run["cases"]
+    by = {c.scenario.name: c for c in cases}
+    lines = ["# Reproduction of the paper's Section VI (Figure 2, Table II)", "",
+             "Generated by `lti-microbots reproduce`; do not edit by hand.", ""]
+    if elapsed is not None:
+        lines += [f"Run time of the whole command: {elapsed:.1f} s on this machine.", ""]
+    lines += ["![Figure 2](figure2.png)", "", "## Table II", "", _table_ii(cases), ""]
+    lines += ["## What we assumed where the paper is silent", "",
+              "* **Controller period.** The paper gives none. The shipped scenarios use "
+              "Ts = 1 ms; the sensitivity table below shows 0.1 to 1 ms.",
+              "* **Noise.** \"The state is affected by an additive Gaussian white noise with a "
+              "0.1 mm standard deviation.\" We read it as independent noise on all four "
+              "measured states, 0.1 mm on positions and 0.1 mm/s (1e-4 in SI) on velocities, "
+              "drawn once per controller sample. The alternative readings (positions only; no "
+              "noise) are in the sensitivity table.",
+              "* **Saturation.** The time scaling u_a = u / max(1, |u|/u_sat) of Section VI is, "
+              "for a scalar input, the clip to [-0.2, 0.2] T/m.",
+              "* **Reference initial state.** Lemma 1 fixes the reference from f(t) and "
+              "x_r1(0) (and xdot_r1(0) when chi3 != 0): x_r2(0) = x_r1(0) - f(0), "
+              "xdot_r2(0) = xdot_r1(0) - f'(0); for chi3 = 0 (sim2) the velocity is fixed by f. "
+              "We take x_r1(0) (and, for sim1, xdot_r1(0)) from Table I and derive the rest. "
+              "Table I's other entries are not consistent with its own f(t):", "",
+              _reference_table(cases), "",
+              "* **Coefficients.** Derived from Table I's physics (eqs. 1, 2, 4); see "
+              "`lti-microbots params sim1`. The wall ratios beta_i are taken as printed "
+              "(the formula of ref. [27] is not in the paper).", ""]
+    lines += ["## What differs from the paper, and why", ""]
+    for c in cases:
+        name = c.scenario.name
+        paper = np.array(PAPER_TABLE_II.get(name, (np.nan,) * 4))
+        ours = c.result.tracking_std * 1e3
+        e3 = _error_at(c.noise_free, 3.0)
+        lines.append(
+            f"* **{name}**: our tracking std is {_fmt(ours[0] / paper[0], 2)}x (p1) to "
+            f"{_fmt(np.max(ours / paper), 2)}x the paper's. Without noise the error at t = 3 s "
+            f"is still |p1 - p1r| = {_fmt(None if e3 is None else abs(e3[0]) * 1e3)} mm "
+            f"(noise-free std over the window {_fmt(c.noise_free.tracking_std[0] * 1e3)} mm), "
+            f"so the transient, not the noise, sets a floor"
+            + (" and the run has not converged in the window." if e3 is not None
+               and abs(e3[0]) > 1e-3 else "."))
+    lines += [
+        "* **The initial state is far outside the region where the linearization holds.** "
+        "Both paper runs start 2 to 2.5 mm and 150 to 240 mm/s away from the reference; the "
+        "input saturates and the dipole term (x1 - x2)^-4 is off by tens of percent (the paper "
+        "says so in VI.A). Proposition 2 is local: from a small initial error the loop "
+        "converges at the designed rate (tests: `tests/test_backstepping.py`, "
+        "`tests/test_simulation.py`), but the far-off transient depends on details the paper "
+        "does not give, and in our reproduction it lasts longer than the paper reports.",
+        "* **The controller period matters a lot.** The gains make A + B K(t) strongly "
+        "non-normal (entries of order 10^3 1/s while its eigenvalues are slow), so a zero-order "
+        "hold of 1 ms is not a faithful discretisation of the continuous design: from the same "
+        "initial state the sampled loop departs from the continuous one by millimetres, and "
+        "the departure shrinks only like Ts (test: `test_converges_to_continuous_loop`).",
+        "* **Noise sampled per controller period.** White noise drawn at each sample feeds "
+        "the loop with a power proportional to Ts, so the noise part of the tracking std "
+        "scales roughly like sqrt(Ts): a finer noise sampling in the paper's (unstated) "
+        "simulation set-up would give smaller figures than ours.",
+        "", "## Local convergence: how far from the reference may the loop start?", "",
+        "Noise-free runs at the scenario's period from x_r(0) plus a fraction of the paper's "
+        "initial offset x0 - x_r(0). Proposition 2 is a local result; this table shows "
+        "where it holds in practice.", "", _basin_table(run.get("basin", [])), "",
+        "## Sensitivity: controller period, noise model, seed", "",
+        "Tracking std over the stats window (mean ± sd over the seeds shown), saturation "
+        "fraction and the position error at 3 s.", "", _sensitivity_table(run["sensitivity"]),
+        ""]
+    if "sim2" in by and not by["sim2"].noise_free.completed:
+        lines.append("**sim2 did not complete** in our reproduction: "
+                     + by["sim2"].noise_free.message)
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------
+# commands
+
+
+def simulate_command(args) -> int:
+    """``lti-microbots simulate SCENARIO [--json] [--out DIR]``."""
+    scenario = load_scenario(args.scenario)
+    changes = {}
+    if getattr(args, "sample_time", None) is not None:
+        changes["sample_time"] = args.sample_time
+    if getattr(args, "noise_std", None) is not None:
+        changes["noise_std"] = (args.noise_std,) * 4
+    if getattr(args, "seed", None) is not None:
+        changes["seed"] = args.seed
+    if changes:
+        scenario = scenario.with_simulation(**changes)
+    plan = prepare_loop(scenario)
+    result = _run(scenario, plan)
+    if args.json:
+        sys.stdout.write(json.dumps(result.summary(), allow_nan=False) + "\n")
+    else:
+        sys.stdout.write(simulation_text(scenario, result))
+    if args.out:
+        write_simulation_files(scenario, result, plan, Path(args.out))
+    if not result.completed:
+        sys.stderr.write(f"lti-microbots: failed: {result.message}\n")
+        return 1
+    return 0
+
+
+def reproduce_command(args) -> int:
+    """``lti-microbots reproduce [--out DIR] [--json]``."""
+    start = time.perf_counter()
+    quiet = args.json or not sys.stderr.isatty()
+    progress = None if quiet else (lambda msg: sys.stderr.write(f"  {msg}\n"))
+    run = run_reproduction(progress=progress)
+    elapsed = time.perf_counter() - start
+    paths = write_reproduction(run, Path(args.out), elapsed=elapsed)
+    summary = _summary(run, elapsed)
+    summary["files"] = [str(p) for p in paths]
+    if args.json:
+        sys.stdout.write(json.dumps(summary, allow_nan=False) + "\n")
+    else:
+        sys.stdout.write(f"wrote {', '.join(str(p) for p in paths)} in {elapsed:.1f} s\n")
+        for c in run["cases"]:
+            ours = c.result.tracking_std * 1e3
+            paper = PAPER_TABLE_II.get(c.scenario.name, (np.nan,) * 4)
+            sys.stdout.write(
+                f"{c.scenario.name}: tracking std [mm, mm, mm/s, mm/s] ours "
+                f"{', '.join(f'{v:.3g}' for v in ours)} | paper "
+                f"{', '.join(f'{v:.3g}' for v in paper)} | {c.result.message}\n")
+    return 0
