@@ -43,7 +43,7 @@ def test_etd_step_local_error(name):
         for _ in range(4):
             got = stepper.step(got, np.array([u]))
         got = got[0]
-        ref = solve_ivp(lambda t, y: dynamics(t, y, u, c), (0, h), x, method="DOP853",
+        ref = solve_ivp(lambda t, y, u=u: dynamics(t, y, u, c), (0, h), x, method="DOP853",
                         rtol=1e-13, atol=1e-18).y[:, -1]
         scale = np.abs(ref) + np.array([1e-3, 1e-3, 1e-2, 1e-2])
         assert np.max(np.abs(got - ref) / scale) < 1e-9
@@ -160,7 +160,8 @@ def test_batch_equals_single_runs(short):
                            contact_distance=c.contact_distance)
     for r in range(R):
         one = simulate_batch(plan, {"a": a[r:r + 1], "alpha": alpha[r:r + 1], "e": e[r:r + 1]},
-                             x0[r:r + 1], noise[r:r + 1], contact_distance=c.contact_distance, engine="scalar")
+                             x0[r:r + 1], noise[r:r + 1], contact_distance=c.contact_distance,
+                             engine="scalar")
         assert_allclose(batch["x"][r], one["x"][0], rtol=1e-12, atol=1e-15)
         assert_allclose(batch["u"][r], one["u"][0], rtol=1e-12, atol=1e-15)
 
