@@ -484,10 +484,22 @@ def simulate_command(args) -> int:
         scenario = scenario.with_simulation(**changes)
     plan = prepare_loop(scenario)
     result = _run(scenario, plan)
+    from .simulation import sampled_loop_exponents
+
+    lam = sampled_loop_exponents(plan)["exponents"][0]
+    result.extra["sampled_loop_exponent"] = lam
+    if lam > 0:
+        result.extra["warnings"] = [
+            f"the loop linearized along the reference and sampled at Ts = "
+            f"{plan.sample_time:g} s is unstable (largest Lyapunov exponent {lam:.3g} 1/s): "
+            "use a smaller --sample-time"]
     if args.json:
         sys.stdout.write(json.dumps(result.summary(), allow_nan=False) + "\n")
     else:
         sys.stdout.write(simulation_text(scenario, result))
+        sys.stdout.write(f"sampled-loop Lyapunov exponent (linearized): {lam:.3g} 1/s\n")
+        for w in result.extra.get("warnings", []):
+            sys.stdout.write(f"warning: {w}\n")
     if args.out:
         write_simulation_files(scenario, result, plan, Path(args.out))
     if not result.completed:
