@@ -208,6 +208,11 @@ class SimulationResult:
         When and at which gap p1 - p2 [m] the robots touched.
     u_ref : ndarray (M,) or None
         Reference input u_r at the samples [T/m].
+    y : ndarray (M, p) or None
+        Measurements, with observer-based feedback (``x_meas`` then holds
+        the estimates the controller used).
+    extra : dict
+        JSON-safe extras merged into :meth:`summary`.
     stats_window : tuple
         Window [s] of :attr:`tracking_std`.
     """
@@ -225,6 +230,7 @@ class SimulationResult:
     contact_time: float | None = None
     contact_gap: float | None = None
     u_ref: np.ndarray | None = None
+    y: np.ndarray | None = None
     extra: dict = field(default_factory=dict, compare=False)
 
     @property
@@ -298,7 +304,8 @@ def _locate_contact(params, x_start, u, t_start, h, contact):
 
 
 def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
-                   substeps: int = 4, vf=0.0, engine: str = "auto") -> dict:
+                   substeps: int = 4, vf=0.0, engine: str = "auto", estimator=None,
+                   measurement=None) -> dict:
     """Run R closed loops at once on ``plan``'s grid.
 
     Parameters
@@ -321,6 +328,14 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
         "vector" steps all runs together with numpy; "scalar" runs one plant
         in plain floats (far less overhead for a single run); "auto" takes
         "scalar" when R = 1. Both give the same numbers (to rounding).
+    estimator : object, optional
+        Observer-based feedback (single run only). At each sample the
+        controller gets ``x_hat = estimator.update(k, t_k, y_k)`` instead of
+        the measurement, then ``estimator.predict(k, u_a)`` is called with the
+        held input. ``y_k = H x_k + noise_k``.
+    measurement : array_like (p, 4), optional
+        H; default the identity (full state). Without an estimator it must
+        be the identity (the controller uses the measured state).
 
     Returns
     -------
@@ -331,13 +346,21 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
     x = np.array(np.atleast_2d(x0), float)
     R = x.shape[0]
     n = plan.t.size
+    H = np.eye(4) if measurement is None else np.atleast_2d(np.asarray(measurement, float))
     noise = np.asarray(noise, float)
-    if noise.shape != (R, n, 4):
-        raise ValueError(f"noise shape {noise.shape} must be {(R, n, 4)}")
+    if noise.shape != (R, n, H.shape[0]):
+        raise ValueError(f"noise shape {noise.shape} must be {(R, n, H.shape[0])}")
     contact = np.broadcast_to(np.asarray(contact_distance, float), (R,))
     stepper = ETDStepper(params, plan.sample_time / substeps)
     if engine not in ("auto", "vector", "scalar"):
         raise ValueError(f"engine = {engine!r}: must be 'auto', 'vector' or 'scalar'")
+    if estimator is not None:
+        if R != 1 or stepper.a.shape[0] != 1:
+            raise ValueError("observer-based feedback runs a single plant (R = 1)")
+        return _run_estimated(plan, stepper, x[0], noise[0], H, estimator, float(contact[0]),
+                              substeps, vf, params)
+    if not np.array_equal(H, np.eye(4)):
+        raise ValueError("without an estimator the measurement must be the full state")
     if engine == "scalar" or (engine == "auto" and R == 1):
         if R != 1 or stepper.a.shape[0] != 1:
             raise ValueError("engine = 'scalar' runs a single plant (R = 1)")
@@ -480,6 +503,45 @@ def _run_scalar(plan, st, x0, noise, contact, substeps, vf, params) -> dict:
     return out
 
 
+def _run_estimated(plan, st, x0, noise, H, estimator, contact, substeps, vf, params) -> dict:
+    """One closed loop with observer-based feedback (numpy per step; clarity over speed)."""
+    n = plan.t.size
+    p = H.shape[0]
+    xs = np.full((n, 4), np.nan)
+    est = np.full((n, 4), np.nan)
+    ys = np.full((n, p), np.nan)
+    ucmd = np.full(n, np.nan)
+    ua = np.full(n, np.nan)
+    sat = np.zeros(n, bool)
+    x = np.asarray(x0, float)[None]
+    reached, t_contact, g_contact = n, np.nan, np.nan
+    for k in range(n):
+        xs[k] = x[0]
+        y = H @ x[0] + noise[k]
+        xh = np.asarray(estimator.update(k, plan.t[k], y), float)
+        u = plan.u_ref[k] + (xh - plan.x_ref[k]) @ plan.K[k]
+        u_a, s = _limit(np.array([u]), plan.u_max)
+        ys[k], est[k], ucmd[k], ua[k], sat[k] = y, xh, u, u_a[0], s[0]
+        if k == n - 1:
+            break
+        estimator.predict(k, float(u_a[0]))
+        start = x[0].copy()
+        for _ in range(substeps):
+            x = st.step(x, u_a, vf)
+        gap = x[0, 0] - x[0, 1]
+        if not (np.isfinite(gap) and gap > contact and np.all(np.isfinite(x))):
+            t_contact = _locate_contact(_row_params(params, 0), start, float(u_a[0]),
+                                        plan.t[k], plan.sample_time, contact)
+            g_contact = contact
+            reached = k + 1
+            break
+    for arr in (xs, est, ys, ucmd, ua):
+        arr[reached:] = np.nan
+    return {"x": xs[None], "x_meas": est[None], "y": ys[None], "u_cmd": ucmd[None],
+            "u": ua[None], "saturated": sat[None], "alive_until": np.array([reached]),
+            "contact_time": np.array([t_contact]), "contact_gap": np.array([g_contact])}
+
+
 def _row_params(params, r):
     a, alpha, e = coefficient_arrays(params)
     a, alpha, e = (np.atleast_2d(v) for v in (a, alpha, e))
@@ -497,8 +559,8 @@ def measurement_noise(std, n_samples: int, seed: int) -> np.ndarray:
 
 
 def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int = 4,
-             noise_std=None, seed: int | None = None, raise_on_contact: bool = False
-             ) -> SimulationResult:
+             noise_std=None, seed: int | None = None, raise_on_contact: bool = False,
+             estimator=None, measurement=None, measurement_std=None) -> SimulationResult:
     """The sampled-data closed loop of ``scenario`` (CONTRACT.md section 2).
 
     Parameters
@@ -515,14 +577,29 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
     raise_on_contact : bool
         Raise :class:`ContactError` (with the partial result) instead of
         returning ``completed = False``.
+    estimator : object, optional
+        Observer-based feedback, see :func:`simulate_batch`; ``x_meas`` of
+        the result then holds the estimates and ``y`` the measurements.
+    measurement : array_like (p, 4), optional
+        Measurement matrix H for the estimator (default identity).
+    measurement_std : float or p floats, optional
+        Measurement noise std of y [m or m/s] (default: ``noise_std`` of the
+        scenario's first p states).
     """
     sim = scenario.simulation
     plan = prepare_loop(scenario) if plan is None else plan
-    std = sim.noise_std if noise_std is None else np.broadcast_to(noise_std, (4,))
-    noise = measurement_noise(std, plan.t.size, sim.seed if seed is None else seed)
+    seed = sim.seed if seed is None else seed
+    if measurement is None:
+        std = sim.noise_std if noise_std is None else np.broadcast_to(noise_std, (4,))
+        noise = measurement_noise(std, plan.t.size, seed)
+    else:
+        H = np.atleast_2d(np.asarray(measurement, float))
+        std = (np.asarray(sim.noise_std)[: H.shape[0]] if measurement_std is None
+               else np.broadcast_to(measurement_std, (H.shape[0],)))
+        noise = np.random.default_rng(seed).standard_normal((plan.t.size, H.shape[0])) * std
     out = simulate_batch(plan, scenario.coefficients, np.asarray(sim.x0)[None], noise[None],
                          contact_distance=scenario.coefficients.contact_distance,
-                         substeps=substeps)
+                         substeps=substeps, estimator=estimator, measurement=measurement)
     m = int(out["alive_until"][0])
     window = sim.stats_window if sim.stats_window is not None else (0.0, sim.duration)
     completed = m == plan.t.size
@@ -535,7 +612,8 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
                    f"<= contact distance); {m} samples kept")
     res = SimulationResult(plan.t[:m], out["x"][0, :m], plan.x_ref[:m], out["x_meas"][0, :m],
                            out["u_cmd"][0, :m], out["u"][0, :m], out["saturated"][0, :m],
-                           completed, message, tuple(window), tc, gc, plan.u_ref[:m])
+                           completed, message, tuple(window), tc, gc, plan.u_ref[:m],
+                           out["y"][0, :m] if "y" in out else None)
     if raise_on_contact and not completed:
         raise ContactError(message, tc, gc, partial=res)
     return res
