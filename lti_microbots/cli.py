@@ -70,6 +70,10 @@ def _nonnegative_int(flag):
     return _number_parser(flag, int, "an integer >= 0", lambda v: v >= 0)
 
 
+def _positive_int_flag(flag):
+    return _number_parser(flag, int, "an integer >= 1", lambda v: v >= 1)
+
+
 def _emit_json(obj) -> None:
     sys.stdout.write(json.dumps(obj, allow_nan=False) + "\n")
 
@@ -153,7 +157,29 @@ def build_parser() -> argparse.ArgumentParser:
                                      "the scenario's)")
     p.add_argument("--seed", type=_nonnegative_int("--seed"), default=None, metavar="K",
                    help="noise seed (default: the scenario's)")
+    p.add_argument("--observer", choices=["none", "ekf"], default=None,
+                   help="feed back the state (none) or an EKF estimate (default: the "
+                        "scenario's [observer] table, else none)")
+    p.add_argument("--measure", choices=["full", "positions", "single", "centroid"],
+                   default=None, help="measurement model of the observer (default: the "
+                                      "scenario's, else full)")
+    p.add_argument("--measure-std", type=_positive_float("--measure-std"), default=None,
+                   metavar="S", help="measurement noise std of the observer's outputs [m]")
     p.set_defaults(func=_dispatch("simulate"))
+
+    p = sub.add_parser("montecarlo", help="robustness over parameter uncertainty")
+    common(p)
+    p.add_argument("--runs", type=_positive_int_flag("--runs"), default=100, metavar="N",
+                   help="number of closed-loop runs (default 100)")
+    p.add_argument("--spread", type=_positive_float("--spread"), default=0.05, metavar="S",
+                   help="relative spread of the plant parameters, 0 < S < 1 (default 0.05)")
+    p.add_argument("--x0-spread", type=_nonnegative_float("--x0-spread"), default=0.0,
+                   metavar="S", help="relative spread of the initial state (default 0)")
+    p.add_argument("--seed", type=_nonnegative_int("--seed"), default=0, metavar="K",
+                   help="study seed; run i uses a seed derived from (K, i)")
+    p.add_argument("--workers", type=_positive_int_flag("--workers"), default=1, metavar="N",
+                   help="worker processes (default 1: in this process)")
+    p.set_defaults(func=_dispatch("montecarlo"))
 
     p = sub.add_parser("reproduce", help="the paper's Figure 2 and Table II")
     p.add_argument("--json", action="store_true", help="print one JSON summary on stdout")

@@ -5,7 +5,7 @@ Each takes the parsed ``argparse`` namespace and returns the exit status.
 
 from __future__ import annotations
 
-__all__ = ["plan", "controllability", "simulate", "reproduce"]
+__all__ = ["plan", "controllability", "simulate", "montecarlo", "reproduce"]
 
 
 def plan(args) -> int:
@@ -27,6 +27,13 @@ def simulate(args) -> int:
     from .closed_loop_report import simulate_command
 
     return simulate_command(args)
+
+
+def montecarlo(args) -> int:
+    """``lti-microbots montecarlo SCENARIO``."""
+    from .montecarlo import montecarlo_command
+
+    return montecarlo_command(args)
 
 
 def reproduce(args) -> int:
