@@ -643,6 +643,27 @@ def closed_loop_system(scenario: Scenario, reference: Reference | None = None, *
         [plant, ctrl, sat], inputs=["vf"], outputs=["p1", "p2", "v1", "v2", "u"], name=name)
 
 
+def _expm_batch(m: np.ndarray, order: int = 14) -> np.ndarray:
+    """Matrix exponentials of a large batch of small matrices (..., n, n).
+
+    Scaling and squaring with a Taylor polynomial, vectorised across the batch
+    (scipy's expm loops over the batch in Python, which is slow for 10^4+
+    matrices). With the scaled norm <= 1/2, order 14 truncates below 1e-16.
+    """
+    norm = np.max(np.sum(np.abs(m), axis=-1))  # largest inf-norm over the batch
+    squarings = max(0, int(np.ceil(np.log2(max(norm, 1e-300) / 0.5)))) if norm > 0.5 else 0
+    a = m / 2.0**squarings
+    n = m.shape[-1]
+    out = np.broadcast_to(np.eye(n), m.shape).copy()
+    term = out.copy()
+    for j in range(1, order + 1):
+        term = term @ a / j
+        out = out + term
+    for _ in range(squarings):
+        out = out @ out
+    return out
+
+
 def sampled_loop_exponents(plan: LoopPlan, *, window: float | None = None) -> dict:
     """Lyapunov exponents [1/s] of the linearized sampled-data loop along the reference.
 
@@ -671,14 +692,19 @@ def sampled_loop_exponents(plan: LoopPlan, *, window: float | None = None) -> di
     aug = np.zeros((t.size, 5, 5))
     aug[:, :4, :4] = a * plan.sample_time
     aug[:, :4, 4:] = b * plan.sample_time
-    ex = scipy.linalg.expm(aug)
+    ex = _expm_batch(aug)
     step = ex[:, :4, :4] + ex[:, :4, 4:] @ plan.K[:-1, None, :]
+    # QR re-orthonormalisation every `block` samples (products of a few steps cannot overflow)
+    block = 8
     q = np.eye(4)
     logs = np.zeros((t.size, 4))
-    for k in range(t.size):
-        q, r = np.linalg.qr(step[k] @ q)
+    for k0 in range(0, t.size, block):
+        m = q
+        for k in range(k0, min(k0 + block, t.size)):
+            m = step[k] @ m
+        q, r = np.linalg.qr(m)
         d = np.abs(np.diag(r))
-        logs[k] = np.log(np.where(d > 0, d, np.finfo(float).tiny))
+        logs[k0] = np.log(np.where(d > 0, d, np.finfo(float).tiny))
     span = t.size * plan.sample_time
     out = {"exponents": sorted((logs.sum(axis=0) / span).tolist(), reverse=True),
            "sample_time": plan.sample_time}

@@ -1,0 +1,136 @@
+"""simulate / reproduce commands and their files."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from lti_microbots.cli import main
+from lti_microbots.closed_loop_report import (
+    PAPER_TABLE_II,
+    convergence_time,
+    run_reproduction,
+    write_reproduction,
+)
+from lti_microbots.scenario import load_scenario
+from lti_microbots.simulation import sampled_loop_exponents, simulate
+
+SHORT_SIM = """
+name = "short"
+[normalized]
+a = [255.3, 174.6]
+alpha = [151.05, 162.99]
+e = [3.01e-8, 1.65e-8]
+[gap]
+expr = "1e-3*(12 - exp(0.01*chi4/chi3*t))"
+[reference]
+x1 = 5.54e-3
+v1 = -39.0e-3
+[controller]
+gains = [25.0, 25.0, 25.0, 3.0]
+u_max = 0.2
+[simulation]
+x0 = [{p1}, {p2}, {v1}, {v2}]
+duration = 0.3
+sample_time = 1e-3
+noise_std = 1e-4
+seed = 3
+stats_window = [0.1, 0.3]
+"""
+
+
+def _write(tmp_path, **x0):
+    vals = {"p1": 5.6e-3, "p2": -5.5e-3, "v1": -0.03, "v2": -0.05} | x0
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT_SIM.format(**vals))
+    return path
+
+
+def test_simulate_json_contract(tmp_path, capsys):
+    path = _write(tmp_path)
+    assert main(["simulate", str(path), "--json"]) == 0
+    out = capsys.readouterr()
+    data = json.loads(out.out)
+    assert out.out.count("\n") == 1
+    for key in ("t_end", "completed", "final_error", "tracking_std", "saturation_fraction",
+                "max_abs_u"):
+        assert key in data
+    assert data["completed"] is True and data["t_end"] == pytest.approx(0.3)
+    assert len(data["final_error"]) == 4 and len(data["tracking_std"]) == 4
+    r = simulate(load_scenario(path))
+    np.testing.assert_allclose(data["tracking_std"], r.tracking_std, rtol=1e-12)
+    assert data["max_abs_u"] <= 0.2 + 1e-15
+
+
+def test_simulate_out_files(tmp_path, capsys):
+    path = _write(tmp_path)
+    out = tmp_path / "out"
+    assert main(["simulate", str(path), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "mm" in text and "completed" in text
+    rows = list(csv.reader((out / "short_simulation.csv").open()))
+    assert rows[0][:5] == ["t_s", "p1_m", "p2_m", "v1_m_s", "v2_m_s"]
+    assert len(rows) == 1 + 301
+    assert (out / "short_simulation.png").stat().st_size > 10_000
+    assert json.loads((out / "short_simulation.json").read_text())["completed"] is True
+
+
+def test_simulate_contact_exit_1_keeps_samples(tmp_path, capsys):
+    path = _write(tmp_path, p1=1.0e-3, p2=0.9e-3, v1=-0.2, v2=0.2)
+    assert main(["simulate", str(path), "--json"]) == 1
+    out = capsys.readouterr()
+    data = json.loads(out.out)
+    assert data["completed"] is False
+    assert data["samples"] >= 1 and data["t_end"] < 0.01
+    assert "contact_time" in data
+    assert len(out.err.strip().splitlines()) == 1 and "touch" in out.err
+    assert "Traceback" not in out.err
+
+
+@pytest.mark.parametrize("argv", [["simulate", "sim1", "--sample-time", "0"],
+                                  ["simulate", "sim1", "--sample-time", "10"],
+                                  ["simulate", "sim1", "--noise-std", "-1"],
+                                  ["simulate", "nope.toml"]])
+def test_simulate_bad_input(argv, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_sampled_loop_exponents_flag_unstable_period():
+    """sim2's gains make the 1 ms sampled loop unstable, 0.2 ms stable (the shipped choice)."""
+    from lti_microbots.simulation import prepare_loop
+
+    s = load_scenario("sim2")
+    fast = sampled_loop_exponents(prepare_loop(s))
+    slow = sampled_loop_exponents(prepare_loop(s, sample_time=1e-3))
+    assert s.simulation.sample_time == 2e-4
+    assert fast["exponents"][0] < 0 < slow["exponents"][0]
+
+
+def test_reproduction_small(tmp_path):
+    run = run_reproduction(seeds=2, sample_times=(1e-3,), duration=0.4)
+    paths = write_reproduction(run, tmp_path, elapsed=1.0)
+    names = {p.name for p in paths}
+    assert {"figure2.png", "table2.md", "reproduction.md", "reproduction.json"} <= names
+    table = (tmp_path / "table2.md").read_text()
+    for v in PAPER_TABLE_II["sim1"]:
+        assert f"{v:.3g}" in table
+    notes = (tmp_path / "reproduction.md").read_text()
+    assert "What we assumed" in notes and "Sensitivity" in notes and "Table I" in notes
+    data = json.loads((tmp_path / "reproduction.json").read_text())
+    assert set(data["cases"]) == {"sim1", "sim2"}
+    assert len(run["basin"]) == 8
+
+
+def test_convergence_time():
+    class R:
+        t = np.linspace(0, 1, 11)
+        error = np.zeros((11, 4))
+
+    r = R()
+    r.error[:4, 0] = 1e-3
+    assert convergence_time(r) == pytest.approx(0.4)
+    r.error[-1, 1] = 1.0
+    assert convergence_time(r) is None
