@@ -1,0 +1,21 @@
+"""The analysis scripts run at reduced size (they use only the public API)."""
+
+import importlib.util
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "analysis" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_block_diagram_script(tmp_path):
+    out = _load("block_diagram").main(["--duration", "0.05", "--points", "11",
+                                       "--out", str(tmp_path)])
+    assert (tmp_path / "block_diagram_sim1.png").exists()
+    # the finer period is closer to the continuous loop (first-order convergence)
+    assert out[1e-4] < out[1e-3]
