@@ -19,7 +19,13 @@ import numpy as np
 
 from .reports import markdown_table
 from .scenario import Scenario, load_scenario
-from .simulation import LoopPlan, SimulationResult, prepare_loop, simulate
+from .simulation import (
+    LoopPlan,
+    SimulationResult,
+    prepare_loop,
+    sampled_loop_exponents,
+    simulate,
+)
 
 __all__ = [
     "PAPER_TABLE_II",
@@ -210,7 +216,7 @@ def run_reproduction(names=("sim1", "sim2"), *, seeds: int = 5,
         Called with a short string as each step starts.
     """
     say = progress or (lambda msg: None)
-    cases, sens = [], []
+    cases, sens, stability = [], [], []
     for name in names:
         s = load_scenario(name)
         if duration is not None:
@@ -233,6 +239,9 @@ def run_reproduction(names=("sim1", "sim2"), *, seeds: int = 5,
             say(f"{s.name}: sensitivity at Ts = {ts:g} s")
             p = plan if ts == s.simulation.sample_time else prepare_loop(
                 s, reference=plan.reference, sample_time=ts)
+            ex = sampled_loop_exponents(p, window=1.0)
+            stability.append({"scenario": s.name, "sample_time": ts,
+                              "largest": ex["exponents"][0], "windows": ex["largest"]})
             for label, std in noise_models:
                 n_seeds = 1 if not any(std) else min(seeds, 3)
                 stds = np.array([_run(s, p, noise_std=std, seed=k).tracking_std
@@ -247,7 +256,7 @@ def run_reproduction(names=("sim1", "sim2"), *, seeds: int = 5,
     for case in cases:
         say(f"{case.scenario.name}: initial-error study")
         basin += initial_error_study(case.scenario, case.plan)
-    return {"cases": cases, "sensitivity": sens, "basin": basin}
+    return {"cases": cases, "sensitivity": sens, "basin": basin, "stability": stability}
 
 
 def convergence_time(result: SimulationResult, bound: float = 1e-5) -> float | None:
@@ -262,7 +271,7 @@ def convergence_time(result: SimulationResult, bound: float = 1e-5) -> float | N
 
 
 def initial_error_study(scenario: Scenario, plan: LoopPlan,
-                        fractions=(0.01, 0.1, 0.3, 1.0)) -> list[dict]:
+                        fractions=(0.0, 0.01, 0.1, 0.3, 1.0)) -> list[dict]:
     """Noise-free runs from x_r(0) + f (x0 - x_r(0)) for fractions f of the paper's offset."""
     x0 = np.asarray(scenario.simulation.x0, float)
     xr0 = plan.x_ref[0]
@@ -283,6 +292,17 @@ def initial_error_study(scenario: Scenario, plan: LoopPlan,
                                       float(np.max(np.abs(_error_at(r, t)[:2]))))
                                   for t in (1.0, 2.0, 3.0)}})
     return rows
+
+
+def _stability_table(rows) -> str:
+    header = ["scenario", "Ts [ms]", "largest exponent over the horizon [1/s]",
+              "largest exponent per 1 s window [1/s]", "verdict"]
+    out = []
+    for r in rows:
+        out.append([r["scenario"], f"{r['sample_time'] * 1e3:.3g}", f"{r['largest']:.3g}",
+                    ", ".join(f"{v:.2g}" for v in r["windows"]),
+                    "stable" if r["largest"] < 0 else "**unstable**"])
+    return markdown_table(header, out)
 
 
 def _basin_table(basin) -> str:
@@ -448,14 +468,25 @@ def _notes(run, elapsed) -> str:
         "hold of 1 ms is not a faithful discretisation of the continuous design: from the same "
         "initial state the sampled loop departs from the continuous one by millimetres, and "
         "the departure shrinks only like Ts (test: `test_converges_to_continuous_loop`).",
+        "* **At 1 ms the sampled sim2 loop is unstable.** Linearized along the reference "
+        "and sampled with a zero-order hold, the loop's largest Lyapunov exponent is "
+        "positive at 1 ms for sim2 (table below): from a small initial error the 1 ms loop "
+        "diverges into a saturated limit cycle (and without the limit, to infinity). We "
+        "therefore ship sim2 with Ts = 0.2 ms, the largest of 1, 0.5, 0.2 ms at which that "
+        "exponent is negative; sim1 is stable at 1 ms. Both loops amplify errors during "
+        "the first second (positive exponent in the first window): even a run started "
+        "exactly on the reference picks up the hold error of u_r and grows it to about "
+        "1 mm (sim2) before contracting, which is why sim2 converges slowly in any case.",
+        "", _stability_table(run.get("stability", [])), "",
         "* **Noise sampled per controller period.** White noise drawn at each sample feeds "
         "the loop with a power proportional to Ts, so the noise part of the tracking std "
         "scales roughly like sqrt(Ts): a finer noise sampling in the paper's (unstated) "
         "simulation set-up would give smaller figures than ours.",
         "", "## Local convergence: how far from the reference may the loop start?", "",
         "Noise-free runs at the scenario's period from x_r(0) plus a fraction of the paper's "
-        "initial offset x0 - x_r(0). Proposition 2 is a local result; this table shows "
-        "where it holds in practice.", "", _basin_table(run.get("basin", [])), "",
+        "initial offset x0 - x_r(0) (fraction 0: started exactly on the reference, so "
+        "what remains is the effect of sampling). Proposition 2 is a local result; this "
+        "table shows where it holds in practice.", "", _basin_table(run.get("basin", [])), "",
         "## Sensitivity: controller period, noise model, seed", "",
         "Tracking std over the stats window (mean ± sd over the seeds shown), saturation "
         "fraction and the position error at 3 s.", "", _sensitivity_table(run["sensitivity"]),

@@ -121,7 +121,7 @@ def test_reproduction_small(tmp_path):
     assert "What we assumed" in notes and "Sensitivity" in notes and "Table I" in notes
     data = json.loads((tmp_path / "reproduction.json").read_text())
     assert set(data["cases"]) == {"sim1", "sim2"}
-    assert len(run["basin"]) == 8
+    assert len(run["basin"]) == 10 and len(run["stability"]) == 3  # sim1: 1 ms; sim2: 1 and 0.2 ms
 
 
 def test_convergence_time():
