@@ -117,7 +117,9 @@ def test_builtin_scenarios_load(name):
     assert sc.name == name and sc.source == name
     assert sc.design is not None
     assert isinstance(sc.gap, TimeFunction)
-    assert sc.simulation.duration == 5.0 and sc.simulation.sample_time == 1e-3
+    # sim2 ships 0.2 ms: at 1 ms its sampled loop is unstable (see test_closed_loop_report)
+    assert sc.simulation.duration == 5.0
+    assert sc.simulation.sample_time == {"sim1": 1e-3, "sim2": 2e-4}[name]
     assert sc.simulation.noise_std == (1e-4,) * 4
     assert sc.simulation.stats_window == (3.0, 5.0)
     assert sc.controller.u_max == 0.2
