@@ -204,9 +204,7 @@ def far_apart_analysis(coefficients: Coefficients) -> FarApart:
     A = np.array([[0, 0, 1, 0], [0, 0, 0, 1], [0, 0, -a1, 0], [0, 0, 0, -a2]], float)
     B = np.array([[0.0], [0.0], [al1], [al2]])
     gamma = np.hstack([np.linalg.matrix_power(A, i) @ B for i in range(4)])
-    scale = np.diag(1.0 / np.max(np.abs(gamma), axis=1))
-    s = np.linalg.svd(scale @ gamma, compute_uv=False)
-    rank = int(np.sum(s > 1e-10 * s[0]))
+    rank = int(_rank(gamma))
     w = np.array([a1 * al2, -a2 * al1, al2, -al1])
     return FarApart(A, B, gamma, rank, w / np.linalg.norm(w))
 
@@ -280,11 +278,28 @@ class ControllabilityResult:
     notes: tuple = field(default=())
 
 
-def _rank(gamma):
-    scale = np.max(np.abs(gamma), axis=2, keepdims=True)
-    scale = np.where(scale > 0, scale, 1.0)
-    s = np.linalg.svd(gamma / scale, compute_uv=False)
-    return np.sum(s > 1e-10 * s[:, :1], axis=1)
+def _equilibrate(gamma, sweeps: int = 30):
+    """Two-sided diagonal scaling of ``gamma`` (..., n, n) to rows and columns of unit 2-norm.
+
+    The columns of Gamma(t) scale like a_i^k (eight orders of magnitude along
+    sim2) and its rows mix positions and velocities: scaling the rows only
+    leaves singular values far below any fixed threshold although det Gamma
+    is far from zero. Zero rows or columns stay zero.
+    """
+    x = np.array(gamma, dtype=float)
+    for _ in range(sweeps):
+        r = np.linalg.norm(x, axis=-1, keepdims=True)
+        x = x / np.where(r > 0, r, 1.0)
+        col = np.linalg.norm(x, axis=-2, keepdims=True)
+        x = x / np.where(col > 0, col, 1.0)
+    return x
+
+
+def _rank(gamma, rel_tol: float = 1e-10):
+    """Numerical rank of Gamma(t) (batched): singular values of the equilibrated matrix."""
+    s = np.linalg.svd(_equilibrate(gamma), compute_uv=False)
+    top = np.where(s[..., :1] > 0, s[..., :1], 1.0)
+    return np.sum(s > rel_tol * top, axis=-1)
 
 
 def analyze_controllability(reference: Reference, points: int = 501, *, window=None,
@@ -326,7 +341,7 @@ def analyze_controllability(reference: Reference, points: int = 501, *, window=N
         a violently unstable linearization).
     """
     from .errors import ComputationError, InputError
-    from .linearization import linearize_reference
+    from .linearization import linearize_reference, state_matrix_jet
 
     if isinstance(points, bool) or not isinstance(points, (int, np.integer)) or points < 2:
         raise InputError("points", points, "must be an integer >= 2")
@@ -349,17 +364,23 @@ def analyze_controllability(reference: Reference, points: int = 501, *, window=N
         starts = np.array([0.0])
     else:
         starts = np.linspace(0.0, span, int(sliding_points))
+    frozen = state_matrix_jet(c, reference.gap.jet(t, 0))[0]
+    growth = float(np.max(np.real(np.linalg.eigvals(frozen))))
+    how = (f"the frozen-time A(t) of (8) has eigenvalues up to {growth:.4g} 1/s, "
+           f"i.e. growth like exp({growth * T:.3g}) over the horizon")
+    if growth * T > 300.0:  # the Gramian grows like exp(2 growth T): beyond double range
+        raise ComputationError(
+            f"the controllability Gramian of (8) on [0, {T:.6g}] s overflows double precision: "
+            + how)
     try:
         gram = controllability_gramian(sys, 0.0, T, scaling=scaling, rtol=rtol,
                                        ivp_method=ivp_method)
         sl = sliding_gramian(sys, starts, window, scaling=scaling, t_end=T, rtol=sliding_rtol,
                              ivp_method=ivp_method, method=sliding_method)
     except ComputationError as exc:
-        growth = float(np.max(np.real(np.linalg.eigvals(sys.A(t)))))
         raise ComputationError(
             f"the controllability Gramian of (8) on [0, {T:.6g}] s could not be computed "
-            f"({exc}); the frozen-time A(t) has eigenvalues up to {growth:.4g} 1/s, "
-            f"i.e. growth like exp({growth * T:.3g})", partial=exc.partial) from None
+            f"({exc}); " + how, partial=exc.partial) from None
     far = far_apart_analysis(c) if not conditions.satisfied["C1"] else None
     return ControllabilityResult(
         t, det, det_cf, _rank(gamma), conditions, critical_gaps(c), gram, window,

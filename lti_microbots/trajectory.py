@@ -219,6 +219,14 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, x1_0: float,
     scale = max(abs(x1_0), float(np.max(np.abs(fvals))))
     atol_x = 1e-15 * max(scale, 1e-3)
     proto = Reference(c, gap, duration, x1_0, 0.0 if v1_0 is None else v1_0)
+    if c.same_sensitivity and abs(c.chi4) <= 1e-12 * c.alpha[0] * max(c.a):
+        # identical robots: (15) degenerates to 0 = h(t), a constraint on f, not an ODE
+        raise InputError(
+            "gap.expr", gap.text,
+            f"identical robots (a1 = a2 = {c.a[0]:.6g} 1/s, alpha1 = alpha2 = "
+            f"{c.alpha[0]:.6g}): chi3 = chi4 = 0, so (15) reduces to alpha1 f'' + "
+            "alpha1 a2 f' + chi1 f^-4 = 0, a condition on f alone; Lemma 1 gives no "
+            "reference for this gap")
     if c.same_sensitivity:
         v_f = float(-proto._h_jet(np.array([0.0]), 0)[0, 0] / c.chi4)
         if v1_0 is not None and not np.isclose(v1_0, v_f, rtol=1e-3, atol=1e-9):

@@ -1,0 +1,62 @@
+"""Controllability reports of the paper's two simulations (Proposition 1, Lemma 1).
+
+Writes, for each scenario, ``OUT/<name>/controllability.md`` with its PNG
+figures and ``controllability.json``: the planned reference (against Table
+I), det Gamma(t) numeric and closed form (13), conditions C1-C3, critical
+gaps of (9), whole-horizon and sliding-window Gramians (SI and mm).
+
+Usage::
+
+    python analysis/controllability_reports.py [--out reports] [--points N]
+                                               [--scenario sim1 ...] [--no-cross-check]
+
+Only the public API of ``lti_microbots`` is used. A small ``--points`` (e.g.
+11) makes it fast; the committed reports use the default 501.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from lti_microbots import load_scenario
+from lti_microbots.controllability_report import controllability_report
+
+
+def _cond(x) -> str:
+    return "inf (singular)" if x is None else f"{x:.3g}"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", default="reports", help="output root (default reports/)")
+    parser.add_argument("--points", type=int, default=501,
+                        help="samples of det Gamma on [0, duration] (default 501, >= 2)")
+    parser.add_argument("--scenario", action="append", default=None,
+                        help="scenario name or path (repeatable; default sim1 and sim2)")
+    parser.add_argument("--no-cross-check", action="store_true",
+                        help="skip the integrator cross-check of the whole-horizon Gramian")
+    args = parser.parse_args(argv)
+    if args.points < 2:
+        parser.error(f"--points = {args.points}: must be >= 2")
+    root = Path(args.out)
+    for name in args.scenario or ["sim1", "sim2"]:
+        start = time.perf_counter()
+        scenario = load_scenario(name)
+        out = root / scenario.name
+        _, result, scaled, d = controllability_report(
+            scenario, points=args.points, out=out, cross_check=not args.no_cross_check)
+        g = d["gramian"]
+        gaps = ", ".join(f"{x * 1e3:.4g} mm" for x in d["critical_gaps"]) or "none"
+        print(f"{scenario.name}: conditions {d['conditions']}, critical gaps {gaps}, "
+              f"Gramian condition number {_cond(g['condition_number'])} (SI), "
+              f"{_cond(d['scaling']['gramian']['condition_number'])} (mm); "
+              f"{len(d['warnings'])} planner warning(s) -> {out / 'controllability.md'} "
+              f"({time.perf_counter() - start:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

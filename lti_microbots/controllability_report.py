@@ -1,0 +1,937 @@
+"""Reports of the reference (Lemma 1) and of Proposition 1: ``plan`` and ``controllability``.
+
+* :func:`plan_dict` / :func:`plan_text`: the admissible reference of Lemma 1
+  (``lti-microbots plan``), JSON per CONTRACT.md section 3 (SI units) or text
+  (mm, mm/s).
+* :func:`controllability_dict` / :func:`controllability_text`: Proposition 1
+  along the reference (``lti-microbots controllability``): det Gamma(t) from
+  the Silverman-Meadows recursion and from (13), conditions C1-C3 with
+  reasons, critical gaps of (9), whole-horizon and sliding-window Gramians.
+* :func:`write_plan_report` / :func:`write_controllability_report`: Markdown
+  report, PNG figures (matplotlib, Agg canvas, no pyplot state) and JSON in a
+  directory (``--out DIR``).
+* :func:`plan_command` / :func:`controllability_command`: the subcommands
+  (called by :mod:`lti_microbots.commands`).
+
+JSON never holds NaN or infinity: a reference that is not finite is refused
+with :class:`~lti_microbots.errors.InputError`; a condition number of a
+numerically singular Gramian is written as ``null``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .controllability import (
+    ControllabilityResult,
+    analyze_controllability,
+    det_gamma_scale,
+)
+from .errors import ComputationError, InputError
+from .gramians import controllability_gramian, sliding_gramian
+from .linearization import linearize_reference
+from .paper import TABLE_I_X_R0
+from .plant import dynamics, jacobian_state
+from .reports import markdown_table
+from .scenario import Scenario, load_scenario
+from .trajectory import Reference, plan_reference
+
+__all__ = [
+    "MM_SCALING",
+    "PAPER_X_R0",
+    "ScaledGramians",
+    "plan_scenario",
+    "plan_dict",
+    "plan_text",
+    "replay_open_loop",
+    "scaled_gramians",
+    "gramian_cross_check",
+    "controllability_dict",
+    "controllability_text",
+    "plot_reference",
+    "plot_input",
+    "plot_det",
+    "plot_gramians",
+    "write_plan_report",
+    "write_controllability_report",
+    "controllability_report",
+    "plan_command",
+    "controllability_command",
+]
+
+#: State scales [m, m, m/s, m/s] that express the state in mm and mm/s.
+MM_SCALING = (1e-3, 1e-3, 1e-3, 1e-3)
+#: Table I of the paper: x_r(0) = [p1, p2, v1, v2] [m, m, m/s, m/s] of the two simulations.
+PAPER_X_R0 = TABLE_I_X_R0
+#: Points of the fine grid on which ``residual_max`` is checked (plus the N output points).
+RESIDUAL_CHECK_POINTS = 10001
+#: Sliding windows of the controllability command: ``min(SLIDING_WINDOWS, N)``.
+SLIDING_WINDOWS = 41
+
+_STATE = ("p1", "p2", "v1", "v2")
+_MM_UNITS = ("mm", "mm", "mm/s", "mm/s")
+
+
+# ---------------------------------------------------------------------------
+# planning
+
+
+def plan_scenario(scenario: Scenario, *, duration: float | None = None) -> Reference:
+    """Plan the reference of ``scenario`` (Lemma 1) on ``[0, duration]`` (default: the scenario's).
+
+    Warnings (contact, unstable internal dynamics, ``|u_r| > u_max``, C1-C3)
+    are in ``reference.warnings``.
+    """
+    T = scenario.simulation.duration if duration is None else duration
+    return plan_reference(scenario.coefficients, scenario.gap, scenario.reference.x1,
+                          scenario.reference.v1, T, u_max=scenario.controller.u_max)
+
+
+def _check_points(points) -> int:
+    if isinstance(points, bool) or not isinstance(points, (int, np.integer)) or points < 2:
+        raise InputError("points", points, "must be an integer >= 2")
+    return int(points)
+
+
+def _finite_or_refuse(reference: Reference, t, arrays: dict, what="the planned reference"):
+    """Refuse (InputError naming the first time) if any array has a non-finite entry."""
+    for name, arr in arrays.items():
+        arr = np.asarray(arr, float)
+        bad = ~np.isfinite(arr.reshape(arr.shape[0], -1)).all(axis=1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise InputError("gap.expr", reference.gap.text,
+                             f"{what} is not finite ({name}) at t = {t[i]:.6g} s")
+
+
+def _residual_max(reference: Reference, t) -> float:
+    fine = np.linspace(0.0, reference.duration, RESIDUAL_CHECK_POINTS)
+    grid = np.unique(np.concatenate([fine, np.asarray(t, float)]))
+    res = reference.residual(grid)
+    _finite_or_refuse(reference, grid, {"residual": res})
+    return float(np.max(res))
+
+
+def plan_dict(reference: Reference, points: int, *, name: str | None = None,
+              u_max: float | None = None) -> dict:
+    """JSON object of ``lti-microbots plan`` (CONTRACT.md section 3, plus extras), SI units.
+
+    Parameters
+    ----------
+    reference : Reference
+        From :func:`~lti_microbots.trajectory.plan_reference`.
+    points : int
+        N >= 2 samples evenly spaced on ``[0, duration]``.
+    name : str, optional
+        Scenario name (an extra key).
+    u_max : float, optional
+        Actuator limit [T/m] (extra key; the warning itself comes from the planner).
+
+    Returns
+    -------
+    dict
+        ``t`` (N), ``xr`` (N x [p1, p2, v1, v2]), ``ur`` (N), ``f`` (N),
+        ``residual_max`` (largest relative residual of (6) over a fine grid of
+        10001 points and the N points), ``warnings``; extras ``name``,
+        ``duration``, ``x_r0``, ``u_max``, ``max_abs_ur``, ``same_sensitivity``,
+        ``units``.
+
+    Raises
+    ------
+    InputError
+        ``points < 2``, or a reference that is not finite somewhere.
+    """
+    n = _check_points(points)
+    t = np.linspace(0.0, reference.duration, n)
+    xr = reference.state(t)
+    ur = reference.input(t)
+    f = reference.gap(t)
+    _finite_or_refuse(reference, t, {"xr": xr, "ur": ur, "f": f})
+    x0 = reference.state(np.array([0.0]))[0]
+    out = {
+        "t": t.tolist(),
+        "xr": xr.tolist(),
+        "ur": ur.tolist(),
+        "f": np.asarray(f, float).tolist(),
+        "residual_max": _residual_max(reference, t),
+        "warnings": list(reference.warnings),
+        "name": name,
+        "duration": float(reference.duration),
+        "x_r0": x0.tolist(),
+        "u_max": None if u_max is None else float(u_max),
+        "max_abs_ur": float(np.max(np.abs(ur))),
+        "same_sensitivity": bool(reference.coefficients.same_sensitivity),
+        "units": {"t": "s", "xr": ["m", "m", "m/s", "m/s"], "ur": "T/m", "f": "m"},
+    }
+    return out
+
+
+def plan_text(reference: Reference, points: int, *, name: str = "", u_max=None,
+              rows: int = 11) -> str:
+    """Readable summary of the plan (mm, mm/s, T/m) with a table of up to ``rows`` samples."""
+    d = plan_dict(reference, points, name=name, u_max=u_max)
+    c = reference.coefficients
+    t = np.asarray(d["t"])
+    xr = np.asarray(d["xr"]) * 1e3
+    f = np.asarray(d["f"]) * 1e3
+    ur = np.asarray(d["ur"])
+    case = ("chi3 = 0 (Lemma 1.2: the velocity follows from f)" if c.same_sensitivity else
+            f"chi3 != 0 (Lemma 1.1, internal rate chi4/chi3 = {c.chi4 / c.chi3:.5g} 1/s)")
+    x0 = np.asarray(d["x_r0"]) * 1e3
+    lines = [
+        f"scenario {name}: admissible reference of Lemma 1 on [0, {reference.duration:.6g}] s, "
+        f"{t.size} samples".replace("scenario : ", ""),
+        f"case: {case}",
+        f"x_r(0) = [{x0[0]:.5g} mm, {x0[1]:.5g} mm, {x0[2]:.5g} mm/s, {x0[3]:.5g} mm/s]",
+        f"gap f: {f.min():.5g} to {f.max():.5g} mm; u_r: {ur.min():.5g} to {ur.max():.5g} T/m"
+        + (f" (u_max = {u_max:.4g} T/m)" if u_max is not None else ""),
+        f"residual_max (relative residual of (6)) = {d['residual_max']:.3g}",
+    ]
+    if d["warnings"]:
+        lines.append("warnings:")
+        lines += [f"  - {w}" for w in d["warnings"]]
+    else:
+        lines.append("warnings: none")
+    idx = np.unique(np.linspace(0, t.size - 1, min(rows, t.size)).round().astype(int))
+    lines.append(f"{'t [s]':>8} {'f [mm]':>10} {'x_r1 [mm]':>11} {'x_r2 [mm]':>11} "
+                 f"{'v_r1 [mm/s]':>12} {'v_r2 [mm/s]':>12} {'u_r [T/m]':>11}")
+    for i in idx:
+        lines.append(f"{t[i]:8.4g} {f[i]:10.5g} {xr[i, 0]:11.5g} {xr[i, 1]:11.5g} "
+                     f"{xr[i, 2]:12.5g} {xr[i, 3]:12.5g} {ur[i]:11.4g}")
+    return "\n".join(lines) + "\n"
+
+
+def replay_open_loop(reference: Reference, horizon: float, *, points: int = 201,
+                     rtol: float = 1e-12) -> dict:
+    """Integrate the nonlinear (6) from x_r(0) with u = u_r(t); compare with x_r(t).
+
+    An independent check of the plan (solve_ivp with LSODA and the exact
+    Jacobian of (6), not the planner's algebra). The open loop is only
+    marginally stable (a zero mode, and an unstable relative mode along
+    sim1), so keep ``horizon`` short.
+
+    Returns
+    -------
+    dict
+        ``horizon`` [s], ``t``, ``x`` (points x 4) and ``max_abs_error``
+        (per state, SI) and ``max_rel_error`` (per state, relative to
+        ``max |x_r|`` over the horizon).
+    """
+    from scipy.integrate import solve_ivp
+
+    c = reference.coefficients
+    horizon = float(min(horizon, reference.duration))
+    t = np.linspace(0.0, horizon, points)
+    xr = reference.state(t)
+
+    def rhs(s, x):
+        return dynamics(s, x, reference.input(np.array([s]))[0], c)
+
+    scale = np.max(np.abs(xr), axis=0)
+    # LSODA with the exact Jacobian: (6) is stiff (drag rates a_i of a few hundred 1/s)
+    sol = solve_ivp(rhs, (0.0, horizon), xr[0], method="LSODA", t_eval=t, rtol=rtol,
+                    atol=1e-6 * rtol * scale, jac=lambda s, x: jacobian_state(x, c))
+    if not sol.success:
+        raise ComputationError(f"open-loop replay of (6) failed: {sol.message}")
+    err = np.abs(sol.y.T - xr)
+    return {
+        "horizon": horizon,
+        "t": t,
+        "x": sol.y.T,
+        "max_abs_error": err.max(axis=0),
+        "max_rel_error": err.max(axis=0) / np.where(scale > 0, scale, 1.0),
+    }
+
+
+# ---------------------------------------------------------------------------
+# controllability
+
+
+@dataclass(frozen=True)
+class ScaledGramians:
+    """Gramians of the scaled state ``diag(1/s) x`` (e.g. mm, mm/s)."""
+
+    scaling: tuple
+    gramian: object
+    sliding_t: np.ndarray | None = None
+    sliding_eigenvalues: np.ndarray | None = None
+    sliding_condition: np.ndarray | None = None
+
+
+def scaled_gramians(reference: Reference, result: ControllabilityResult,
+                    scaling=MM_SCALING, *, sliding: bool = True, ivp_method: str = "LSODA",
+                    rtol: float = 1e-12, sliding_rtol: float = 1e-10) -> ScaledGramians:
+    """Whole-horizon (and, if ``sliding``, sliding-window) Gramians in scaled coordinates.
+
+    Same horizon, windows and integrator as ``result`` (see
+    :func:`~lti_microbots.controllability.analyze_controllability`).
+    """
+    sys_ = linearize_reference(reference)
+    T = reference.duration
+    full = controllability_gramian(sys_, 0.0, T, scaling=scaling, rtol=rtol,
+                                   ivp_method=ivp_method)
+    if not sliding:
+        return ScaledGramians(tuple(scaling), full)
+    sl = sliding_gramian(sys_, result.sliding_t, result.window, scaling=scaling, t_end=T,
+                         rtol=sliding_rtol, ivp_method=ivp_method, method="direct")
+    return ScaledGramians(tuple(scaling), full, np.asarray(sl.t), np.asarray(sl.eigenvalues),
+                          np.asarray(sl.condition_numbers))
+
+
+def gramian_cross_check(reference: Reference, scaling=None, *,
+                        runs=(("LSODA", 1e-12), ("LSODA", 1e-10), ("Radau", 1e-10),
+                              ("DOP853", 1e-10), ("DOP853", 1e-12))) -> list[dict]:
+    """The whole-horizon Gramian by several integrators, to show what is resolved.
+
+    Returns one dict per ``(method, rtol)`` of ``runs``: ``method``, ``rtol``,
+    ``eigenvalues``, ``condition_number`` (None if singular).
+    """
+    sys_ = linearize_reference(reference)
+    out = []
+    for method, rtol in runs:
+        g = controllability_gramian(sys_, 0.0, reference.duration, scaling=scaling, rtol=rtol,
+                                    ivp_method=method)
+        out.append({"method": method, "rtol": rtol, "eigenvalues": g.eigenvalues.tolist(),
+                    "condition_number": _finite_or_none(g.condition_number)})
+    return out
+
+
+def _finite_or_none(x):
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _list_or_none(arr):
+    return [_finite_or_none(v) for v in np.asarray(arr, float).ravel()]
+
+
+def _gramian_dict(g) -> dict:
+    return {
+        "t0": float(g.t0),
+        "t1": float(g.t1),
+        "eigenvalues": [float(v) for v in g.eigenvalues],
+        "condition_number": _finite_or_none(g.condition_number),
+        "kind": g.kind,
+    }
+
+
+def controllability_dict(result: ControllabilityResult, *, scaled: ScaledGramians | None = None,
+                         warnings=None, name: str | None = None, ivp_method: str = "LSODA",
+                         cross_check: list | None = None) -> dict:
+    """JSON object of ``lti-microbots controllability`` (CONTRACT.md section 3, plus extras).
+
+    Parameters
+    ----------
+    result : ControllabilityResult
+        From :func:`~lti_microbots.controllability.analyze_controllability`
+        (Gramian in SI units, i.e. ``scaling=None``).
+    scaled : ScaledGramians, optional
+        The same Gramians in scaled coordinates (mm, mm/s), reported under
+        ``"scaling"``.
+    warnings : list of str, optional
+        The planner's warnings (extra key).
+    name : str, optional
+        Scenario name (extra key).
+    ivp_method : str
+        Integrator the Gramians were computed with (reported).
+    cross_check : list of dict, optional
+        :func:`gramian_cross_check` runs (extra key ``gramian_cross_check``).
+
+    Returns
+    -------
+    dict
+        ``t``, ``det`` (Silverman-Meadows), ``det_closed_form`` (13),
+        ``conditions`` {C1, C2, C3: bool}, ``critical_gaps`` [m] (``[]`` when
+        none, and also ``[]`` with ``critical_gaps_all: true`` and a reason
+        when every constant gap solves (9)), ``gramian`` {t0, t1, eigenvalues
+        (ascending), condition_number (null if singular), kind}; extras
+        ``reasons``, ``rank``, ``det_relative_difference``, ``sliding``,
+        ``scaling``, ``warnings``, ``name``.
+    """
+    t = np.asarray(result.t, float)
+    det = np.asarray(result.det, float)
+    cf = np.asarray(result.det_closed_form, float)
+    if not (np.all(np.isfinite(det)) and np.all(np.isfinite(cf))):
+        raise InputError("gap.expr", "<reference>", "det Gamma is not finite on the horizon")
+    denom = np.maximum(np.abs(cf), np.abs(det))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rel = np.where(denom > 0, np.abs(det - cf) / np.where(denom > 0, denom, 1.0), 0.0)
+    gaps = result.critical_gaps
+    out = {
+        "t": t.tolist(),
+        "det": det.tolist(),
+        "det_closed_form": cf.tolist(),
+        "conditions": {k: bool(v) for k, v in result.conditions.satisfied.items()},
+        "critical_gaps": [] if gaps == "all" else [float(g) for g in gaps],
+        "gramian": dict(_gramian_dict(result.gramian), ivp_method=ivp_method,
+                        units="SI: x = [m, m, m/s, m/s], u in T/m"),
+        "name": name,
+        "reasons": dict(result.conditions.reasons),
+        "rank": [int(r) for r in result.rank],
+        "det_relative_difference": rel.tolist(),
+        "sliding": {
+            "window": float(result.window),
+            "t": np.asarray(result.sliding_t, float).tolist(),
+            "eigenvalues": np.asarray(result.sliding_eigenvalues, float).tolist(),
+            "condition_number": _list_or_none(result.sliding_condition),
+        },
+        "scaling": None,
+        "warnings": list(warnings or []),
+    }
+    if gaps == "all":
+        out["critical_gaps_all"] = True
+        out["critical_gaps_reason"] = (
+            "chi2 chi4 = 0 and chi1 chi3^2 = 0: every constant gap f > 0 solves (9), "
+            "det Gamma = 0 for any constant gap")
+    if result.far_apart is not None:
+        fa = result.far_apart
+        out["far_apart"] = {"rank": int(fa.rank),
+                            "uncontrollable_direction": fa.uncontrollable.tolist()}
+    if scaled is not None:
+        sc = {"state_scales": list(scaled.scaling), "units": "x = [mm, mm, mm/s, mm/s]",
+              "gramian": _gramian_dict(scaled.gramian)}
+        if scaled.sliding_t is not None:
+            sc["sliding"] = {
+                "t": np.asarray(scaled.sliding_t, float).tolist(),
+                "eigenvalues": np.asarray(scaled.sliding_eigenvalues, float).tolist(),
+                "condition_number": _list_or_none(scaled.sliding_condition),
+            }
+        out["scaling"] = sc
+    if cross_check is not None:
+        out["gramian_cross_check"] = cross_check
+    return out
+
+
+def _fmt_cond(x):
+    return "inf (singular)" if x is None or not math.isfinite(x) else f"{x:.3g}"
+
+
+def controllability_text(result: ControllabilityResult, *, scaled: ScaledGramians | None = None,
+                         warnings=(), name: str = "") -> str:
+    """Readable summary of Proposition 1 along the reference (gaps in mm)."""
+    t = result.t
+    det = np.abs(result.det)
+    i = int(np.argmin(det))
+    d = controllability_dict(result, scaled=scaled)
+    rel = np.asarray(d["det_relative_difference"])
+    lines = [f"scenario {name}: Proposition 1 along the reference, {t.size} samples on "
+             f"[0, {t[-1]:.6g}] s".replace("scenario : ", "")]
+    for key in ("C1", "C2", "C3"):
+        ok = result.conditions.satisfied[key]
+        lines.append(f"  {key}: {'holds' if ok else 'FAILS'} - {result.conditions.reasons[key]}")
+    lines.append(f"min |det Gamma| = {det[i]:.4g} (SI) at t = {t[i]:.4g} s; max relative "
+                 f"difference Silverman-Meadows vs (13) = {rel.max():.3g}")
+    lines.append(f"rank Gamma(t): {int(np.min(result.rank))} to {int(np.max(result.rank))}")
+    gaps = result.critical_gaps
+    if gaps == "all":
+        lines.append("critical gaps (9): every constant gap (chi2 chi4 = 0 and chi1 chi3^2 = 0)")
+    elif gaps:
+        lines.append("critical gaps (9), constant f with det Gamma = 0: "
+                     + ", ".join(f"{g * 1e3:.5g} mm" for g in gaps))
+    else:
+        lines.append("critical gaps (9): none")
+    g = result.gramian
+    lines.append(f"Gramian on [{g.t0:.4g}, {g.t1:.4g}] s (SI): eigenvalues "
+                 + ", ".join(f"{v:.4g}" for v in g.eigenvalues)
+                 + f"; condition number {_fmt_cond(g.condition_number)}")
+    if scaled is not None:
+        gs = scaled.gramian
+        lines.append("Gramian (mm, mm/s): eigenvalues " + ", ".join(f"{v:.4g}" for v in
+                                                                      gs.eigenvalues)
+                     + f"; condition number {_fmt_cond(gs.condition_number)}")
+    cond = np.asarray(result.sliding_condition, float)
+    lines.append(f"sliding windows of {result.window:.4g} s ({cond.size}): condition number "
+                 f"{np.min(cond):.3g} to {np.max(cond):.3g}")
+    if warnings:
+        lines.append("planner warnings:")
+        lines += [f"  - {w}" for w in warnings]
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------
+# figures (matplotlib Figure objects on an Agg canvas: no global pyplot state)
+
+
+def _figure(rows, height=2.4, width=7.5):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height * rows + 0.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    return fig, axes
+
+
+def plot_reference(reference: Reference, path, *, title: str = "", critical=None,
+                   points: int = 2001) -> Path:
+    """f(t), reference positions and velocities (mm, mm/s) into PNG ``path``."""
+    c = reference.coefficients
+    t = np.linspace(0.0, reference.duration, points)
+    x = reference.state(t) * 1e3
+    f = reference.gap(t) * 1e3
+    fig, (a0, a1, a2) = _figure(3)
+    a0.plot(t, f, "r--", label="reference gap f(t) = x_r1 - x_r2")
+    if c.contact_distance > 0:
+        a0.axhline(c.contact_distance * 1e3, color="k", lw=1, ls=":",
+                   label=f"contact r1 + r2 = {c.contact_distance * 1e3:.3g} mm")
+    for g in critical if isinstance(critical, list) else []:
+        if 0.5 * f.min() <= g * 1e3 <= 2 * f.max():
+            a0.axhline(g * 1e3, color="m", lw=1, ls="-.",
+                       label=f"critical gap f* = {g * 1e3:.3g} mm (9)")
+    a0.set_ylabel("gap f [mm]")
+    a0.legend(loc="best", fontsize=8)
+    a1.plot(t, x[:, 0], "r:", lw=2, label="x_r1 (robot 1)")
+    a1.plot(t, x[:, 1], "c--", lw=2, label="x_r2 (robot 2)")
+    a1.set_ylabel("position [mm]")
+    a1.legend(loc="best", fontsize=8)
+    a2.plot(t, x[:, 2], "r:", lw=2, label="xdot_r1 (robot 1)")
+    a2.plot(t, x[:, 3], "c--", lw=2, label="xdot_r2 (robot 2)")
+    a2.set_ylabel("velocity [mm/s]")
+    a2.set_xlabel("time t [s]")
+    a2.legend(loc="best", fontsize=8)
+    fig.suptitle(title or "Admissible reference of Lemma 1")
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def plot_input(reference: Reference, path, *, u_max=None, title: str = "",
+               points: int = 2001) -> Path:
+    """u_r(t) of (16) against +-u_max into PNG ``path``."""
+    t = np.linspace(0.0, reference.duration, points)
+    u = reference.input(t)
+    fig, (ax,) = _figure(1, height=3.2)
+    ax.plot(t, u, "b-", label="reference input u_r(t), eq. (16)")
+    if u_max is not None:
+        ax.axhline(u_max, color="k", ls="--", lw=1, label=f"+/- u_max = {u_max:.3g} T/m")
+        ax.axhline(-u_max, color="k", ls="--", lw=1)
+        over = np.abs(u) > u_max
+        if over.any():
+            idx = np.flatnonzero(over)
+            runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
+            for k, run in enumerate(runs):
+                ax.axvspan(t[run[0]], t[run[-1]], color="orange", alpha=0.35,
+                           label=(f"|u_r| > u_max ({t[runs[0][0]]:.3g} to "
+                                  f"{t[runs[0][-1]]:.3g} s"
+                                  + (", ..." if len(runs) > 1 else "") + ")") if k == 0
+                           else None)
+    ax.set_ylabel("field gradient u_r [T/m]")
+    ax.set_xlabel("time t [s]")
+    ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
+    fig.suptitle(title or "Reference input")
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def plot_det(result: ControllabilityResult, path, *, title: str = "") -> Path:
+    """|det Gamma(t)| numeric and closed form (13), log axis, and their relative difference."""
+    t = result.t
+    det, cf = np.abs(result.det), np.abs(result.det_closed_form)
+    tiny = np.finfo(float).tiny
+    fig, (a0, a1) = _figure(2, height=2.8)
+    a0.semilogy(t, np.maximum(det, tiny), "k-", lw=2,
+                label="|det Gamma(t)|, Silverman-Meadows recursion on A(t), B")
+    a0.semilogy(t, np.maximum(cf, tiny), "r--", lw=1.5, label="closed form (13)")
+    a0.set_ylabel("|det Gamma| [SI units]")
+    a0.legend(loc="best", fontsize=8)
+    denom = np.maximum(np.maximum(cf, det), tiny)
+    rel = np.abs(result.det - result.det_closed_form) / denom
+    a1.semilogy(t, np.maximum(rel, 1e-18), "b.-", ms=3,
+                label="|numeric - (13)| / |(13)|")
+    a1.axhline(np.finfo(float).eps, color="k", ls=":", lw=1, label="machine epsilon")
+    a1.set_ylabel("relative difference [-]")
+    a1.set_xlabel("time t [s]")
+    a1.legend(loc="best", fontsize=8)
+    fig.suptitle(title or "Determinant of the Silverman-Meadows matrix")
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def plot_gramians(result: ControllabilityResult, scaled: ScaledGramians | None, path, *,
+                  title: str = "") -> Path:
+    """Sliding-window Gramian eigenvalues (SI and scaled, log axes) and condition numbers."""
+    rows = 3 if scaled is not None and scaled.sliding_t is not None else 2
+    fig, axes = _figure(rows, height=2.6)
+    t = result.sliding_t
+    h = result.window
+    colors = ("tab:blue", "tab:orange", "tab:green", "tab:red")
+    ev = np.asarray(result.sliding_eigenvalues)
+    for k in range(ev.shape[1]):
+        axes[0].semilogy(t, np.where(ev[:, k] > 0, ev[:, k], np.nan), ".-", color=colors[k],
+                         label=f"eigenvalue {k + 1}")
+    axes[0].set_ylabel("eigenvalue, SI\n[m^2 or (m/s)^2 per (T/m)^2 s]", fontsize=8)
+    axes[0].legend(loc="best", fontsize=7, ncol=4)
+    axes[0].set_title(f"reachability Gramian W(t, t + {h:.3g} s), state in m, m/s", fontsize=9)
+    cond_ax = axes[-1]
+    cond_ax.semilogy(t, result.sliding_condition, "k.-", label="condition number, SI")
+    if rows == 3:
+        evs = np.asarray(scaled.sliding_eigenvalues)
+        for k in range(evs.shape[1]):
+            axes[1].semilogy(t, np.where(evs[:, k] > 0, evs[:, k], np.nan), ".-",
+                             color=colors[k], label=f"eigenvalue {k + 1}")
+        axes[1].set_ylabel("eigenvalue, mm\n[mm^2 or (mm/s)^2 per (T/m)^2 s]", fontsize=8)
+        axes[1].legend(loc="best", fontsize=7, ncol=4)
+        axes[1].set_title("same, state in mm and mm/s (uniform scaling: eigenvalues x 1e6)",
+                          fontsize=9)
+        cond_ax.semilogy(t, scaled.sliding_condition, "m--", label="condition number, mm")
+    cond_ax.set_ylabel("condition number [-]")
+    cond_ax.set_xlabel(f"window start t [s] (window length {h:.3g} s)")
+    cond_ax.legend(loc="best", fontsize=8)
+    fig.suptitle(title or "Gramians over sliding windows")
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+# ---------------------------------------------------------------------------
+# Markdown reports
+
+
+def _vec(v, scale=1e3, digits=4):
+    return "[" + ", ".join(f"{x * scale:.{digits}g}" for x in v) + "]"
+
+
+def _coefficients_md(scenario: Scenario) -> str:
+    c = scenario.coefficients
+    rows = [["a_i [1/s]", f"{c.a[0]:.6g}", f"{c.a[1]:.6g}"],
+            ["alpha_i [m/s^2 per T/m]", f"{c.alpha[0]:.6g}", f"{c.alpha[1]:.6g}"],
+            ["e_i [m^5/s^2]", f"{c.e[0]:.6g}", f"{c.e[1]:.6g}"]]
+    text = markdown_table(["coefficient of (6)", "robot 1", "robot 2"], rows)
+    c1, c2, c3, c4 = c.chi
+    text += (f"\nchi1 = {c1:.6g}, chi2 = {c2:.6g}, chi3 = {c3:.6g}, chi4 = {c4:.6g}"
+             + ("" if c.same_sensitivity else f", chi4/chi3 = {c4 / c3:.6g} 1/s") + ".\n")
+    return text
+
+
+def _initial_state_md(scenario: Scenario, reference: Reference) -> str:
+    x0 = reference.state(np.array([0.0]))[0]
+    f0, fd0 = reference.gap.jet(np.array([0.0]), 1)[:, 0]
+    text = ("Planned x_r(0) (contract: x_r2(0) = x_r1(0) - f(0), xdot_r2(0) = xdot_r1(0) - "
+            f"f'(0); here f(0) = {f0 * 1e3:.5g} mm, f'(0) = {fd0 * 1e3:.5g} mm/s"
+            + ("; chi3 = 0, so xdot_r1(0) is fixed by f: -(alpha1 f'' + alpha1 a2 f' + "
+               "chi1 f^-4)/chi4 at t = 0" if reference.coefficients.same_sensitivity else
+               "; xdot_r1(0) is the scenario's v1")
+            + "):\n\n")
+    header = ["", "x_r1(0) [mm]", "x_r2(0) [mm]", "xdot_r1(0) [mm/s]", "xdot_r2(0) [mm/s]"]
+    rows = [["planned (Lemma 1)"] + [f"{v * 1e3:.4g}" for v in x0]]
+    paper = PAPER_X_R0.get(scenario.name) if scenario.source in PAPER_X_R0 else None
+    if paper is not None:
+        rows.append(["Table I of the paper"] + [f"{v * 1e3:.4g}" for v in paper])
+        rows.append(["planned - Table I"] + [f"{(a - b) * 1e3:+.3g}" for a, b in zip(x0, paper,
+                                                                                     strict=True)])
+    text += markdown_table(header, rows)
+    if paper is not None:
+        text += ("\nTable I's x_r2(0) = -x_r1(0) is not x_r1(0) - f(0) for the gap the paper "
+                 f"gives (that would need f(0) = {(paper[0] - paper[1]) * 1e3:.4g} mm, the "
+                 f"formula gives {f0 * 1e3:.4g} mm), and Table I's xdot_r2(0) is not "
+                 "xdot_r1(0) - f'(0) either"
+                 + (" (nor is its xdot_r1(0) the value fixed by f)"
+                    if reference.coefficients.same_sensitivity else "")
+                 + ". We follow the contract: the gap formula and x_r1(0)"
+                 + ("" if reference.coefficients.same_sensitivity else ", xdot_r1(0)")
+                 + " are kept, the rest follows.\n")
+    return text
+
+
+def write_plan_report(scenario: Scenario, reference: Reference, out, points: int) -> list[Path]:
+    """``plan --out DIR``: plan.json, plan.md, plan_reference.png, plan_input.png."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    u_max = scenario.controller.u_max
+    d = plan_dict(reference, points, name=scenario.name, u_max=u_max)
+    files = [out / "plan.json", out / "plan.md"]
+    files[0].write_text(json.dumps(d, indent=1, allow_nan=False) + "\n")
+    from .controllability import critical_gaps
+
+    figs = [plot_reference(reference, out / "plan_reference.png",
+                           title=f"{scenario.name}: admissible reference of Lemma 1",
+                           critical=critical_gaps(reference.coefficients)),
+            plot_input(reference, out / "plan_input.png", u_max=u_max,
+                       title=f"{scenario.name}: reference input (16)")]
+    md = [f"# Reference of scenario `{scenario.name}` (Lemma 1)\n",
+          f"{scenario.description}\n",
+          f"Horizon [0, {reference.duration:.6g}] s, {points} samples in plan.json (SI units).\n",
+          "## Coefficients\n", _coefficients_md(scenario),
+          "## Initial reference state\n", _initial_state_md(scenario, reference),
+          "## Reference\n",
+          f"Largest relative residual of the nonlinear model (6) along (x_r, u_r): "
+          f"**{d['residual_max']:.3g}**.\n",
+          "![gap, positions and velocities](plan_reference.png)\n",
+          "![reference input](plan_input.png)\n",
+          "## Planner warnings\n",
+          "\n".join(f"- {w}" for w in d["warnings"]) or "None.", ""]
+    files[1].write_text("\n".join(md) + "\n")
+    return files + figs
+
+
+def _cross_check_md(runs_si, runs_mm) -> str:
+    rows = []
+    for label, runs in (("SI", runs_si), ("mm", runs_mm)):
+        for r in runs:
+            rows.append([label, r["method"], f"{r['rtol']:.0e}",
+                         ", ".join(f"{v:.4g}" for v in r["eigenvalues"]),
+                         _fmt_cond(r["condition_number"])])
+    return markdown_table(["units", "integrator", "rtol", "eigenvalues (ascending)",
+                           "condition number"], rows)
+
+
+def write_controllability_report(scenario: Scenario, reference: Reference,
+                                 result: ControllabilityResult, out, *,
+                                 scaled: ScaledGramians | None = None, cross_check: bool = True,
+                                 replay_horizon: float | None = None) -> list[Path]:
+    """``controllability --out DIR``: controllability.md, .json and four PNG figures.
+
+    Parameters
+    ----------
+    scenario, reference, result
+        What was analysed (``result`` in SI units).
+    out : path
+        Directory (created).
+    scaled : ScaledGramians, optional
+        mm-scaled Gramians with sliding windows (computed if omitted).
+    cross_check : bool
+        Also integrate the whole-horizon Gramian with other integrators and
+        tolerances (a table of what is resolved).
+    replay_horizon : float, optional
+        Horizon [s] of the open-loop replay check of the plan; default
+        ``min(duration, 5 / max(growth rate, 1/duration))`` (a rounding error
+        is amplified at most about e^5 = 150 times).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    name = scenario.name
+    if scaled is None or scaled.sliding_t is None:
+        scaled = scaled_gramians(reference, result)
+    runs_si = gramian_cross_check(reference) if cross_check else None
+    runs_mm = (gramian_cross_check(reference, MM_SCALING,
+                                   runs=(("LSODA", 1e-12), ("DOP853", 1e-10)))
+               if cross_check else None)
+    d = controllability_dict(result, scaled=scaled, warnings=reference.warnings, name=name,
+                             cross_check=runs_si)
+    if runs_mm is not None:
+        d["gramian_cross_check_mm"] = runs_mm
+    c = reference.coefficients
+    T = reference.duration
+    frozen = linearize_reference(reference).A(np.linspace(0, T, 201))
+    growth = float(np.max(np.real(np.linalg.eigvals(frozen))))
+    if replay_horizon is None:
+        replay_horizon = min(T, 5.0 / max(growth, 1.0 / T))
+    replay = replay_open_loop(reference, replay_horizon)
+    plan = plan_dict(reference, result.t.size, name=name, u_max=scenario.controller.u_max)
+    d["plan"] = {k: plan[k] for k in ("residual_max", "x_r0", "max_abs_ur", "u_max")}
+    d["replay"] = {"horizon": replay["horizon"],
+                   "max_abs_error": replay["max_abs_error"].tolist(),
+                   "max_rel_error": replay["max_rel_error"].tolist()}
+    d["max_frozen_eigenvalue"] = growth
+    files = [out / "controllability.json", out / "controllability.md"]
+    files[0].write_text(json.dumps(d, indent=1, allow_nan=False) + "\n")
+    figs = [
+        plot_reference(reference, out / "controllability_reference.png",
+                       title=f"{name}: admissible reference of Lemma 1",
+                       critical=result.critical_gaps),
+        plot_input(reference, out / "controllability_input.png",
+                   u_max=scenario.controller.u_max, title=f"{name}: reference input (16)"),
+        plot_det(result, out / "controllability_det.png",
+                 title=f"{name}: det Gamma(t) along the reference"),
+        plot_gramians(result, scaled, out / "controllability_gramian.png",
+                      title=f"{name}: Gramians over sliding windows"),
+    ]
+    # --- Markdown -----------------------------------------------------------
+    det = np.abs(result.det)
+    i_min = int(np.argmin(det))
+    rel = np.asarray(d["det_relative_difference"])
+    scale = det_gamma_scale(c, reference.gap.jet(result.t, 1))
+    f = reference.gap(result.t)
+    md = [f"# Controllability along the reference: scenario `{name}`\n",
+          f"{scenario.description}\n",
+          "Paper sections III (Proposition 1) and IV (Lemma 1). Generated by "
+          "`lti_microbots.controllability_report` "
+          f"({result.t.size} samples on [0, {T:.6g}] s; "
+          "the data are in `controllability.json`, SI units).\n",
+          "## Coefficients\n", _coefficients_md(scenario),
+          "## Reference (Lemma 1)\n", _initial_state_md(scenario, reference),
+          f"\nGap f(t): {f.min() * 1e3:.4g} to {f.max() * 1e3:.4g} mm"
+          + (f" (contact at r1 + r2 = {c.contact_distance * 1e3:.4g} mm)"
+             if c.contact_distance > 0 else "") + ".\n",
+          "Checks of the plan:\n",
+          f"- largest relative residual of (6) along (x_r, u_r), on 10001 points: "
+          f"**{plan['residual_max']:.3g}**;",
+          f"- independent replay: (6) integrated by solve_ivp (LSODA, rtol 1e-12) from "
+          f"x_r(0) with u = u_r(t) over [0, {replay['horizon']:.3g}] s stays on x_r(t) to a "
+          f"relative {np.max(replay['max_rel_error']):.2g}"
+          + (f" (the open loop is only marginally stable, its frozen-time A(t) has "
+             f"eigenvalues up to {growth:.3g} 1/s, so a longer replay drifts away by "
+             "amplified rounding, not by a planning error).\n"
+             if replay["horizon"] < T else
+             f" over the whole horizon (frozen-time eigenvalues of A(t) up to "
+             f"{growth:.3g} 1/s).\n"),
+          "![gap, positions and velocities](controllability_reference.png)\n",
+          f"Reference input u_r(t) of (16): |u_r| <= {plan['max_abs_ur']:.4g} T/m"
+          + (f" against u_max = {scenario.controller.u_max:.3g} T/m"
+             if scenario.controller.u_max is not None else "") + ".\n",
+          "![reference input](controllability_input.png)\n",
+          "Planner warnings:\n",
+          "\n".join(f"- {w}" for w in reference.warnings) or "None.", "",
+          "## Proposition 1\n"]
+    rows = [[k, "holds" if result.conditions.satisfied[k] else "**fails**",
+             result.conditions.reasons[k].replace("|", "\\|")] for k in ("C1", "C2", "C3")]
+    md.append(markdown_table(["condition", "status", "reason"], rows))
+    md.append(f"\ndet Gamma(t) from the Silverman-Meadows recursion (exact jets of A(t), no "
+              f"finite differences) against the closed form (13): largest relative "
+              f"difference **{rel.max():.2g}**. Smallest |det Gamma| = {det[i_min]:.4g} "
+              f"(SI) at t = {result.t[i_min]:.4g} s. Smallest ratio of |det Gamma| to the "
+              f"size of the terms of (13): {np.min(det / scale):.3g} (1 means no "
+              "cancellation; C3 fails where it falls below 1e-9 or det changes sign). "
+              "Rank of Gamma(t): "
+              f"{int(result.rank.min())} to {int(result.rank.max())}.\n")
+    md.append("![det Gamma](controllability_det.png)\n")
+    md.append("### Critical gaps\n")
+    gaps = result.critical_gaps
+    if gaps == "all":
+        md.append("Every constant gap solves (9) (chi2 chi4 = 0 and chi1 chi3^2 = 0).\n")
+    elif gaps:
+        md.append("Constant gaps f* with det Gamma = 0, from (9) with f' = 0, i.e. "
+                  "chi2 chi4 f^5 = 4 chi1 chi3^2: "
+                  + ", ".join(f"**f* = {g * 1e3:.5g} mm**" for g in gaps)
+                  + f". The reference stays between {f.min() * 1e3:.4g} and "
+                  f"{f.max() * 1e3:.4g} mm, away from it; a reference held at f = f* would "
+                  "lose controllability of (8) at every instant (C3 fails).\n")
+    else:
+        md.append("None: (9) has no constant positive solution "
+                  + ("(chi3 = 0: it reduces to chi2 chi4 f^5 = 0)."
+                     if c.same_sensitivity else "(chi2 chi4 and chi1 chi3^2 differ in sign).")
+                  + "\n")
+    md.append("## Gramians\n")
+    g, gs = result.gramian, scaled.gramian
+    md.append(markdown_table(
+        ["Gramian on [0, T]", "eigenvalues (ascending)", "condition number"],
+        [["SI (m, m/s)", ", ".join(f"{v:.4g}" for v in g.eigenvalues),
+          _fmt_cond(g.condition_number)],
+         ["mm (mm, mm/s)", ", ".join(f"{v:.4g}" for v in gs.eigenvalues),
+          _fmt_cond(gs.condition_number)]]))
+    md.append(
+        "\nReachability Gramian W(0, T) = int Phi(T, s) B B^T Phi(T, s)^T ds of (8), by the "
+        "differential Lyapunov equation (LSODA, rtol 1e-12; the JSON key `gramian` is the SI "
+        "row). The mm row is the same Gramian for the state in mm and mm/s: a uniform scaling "
+        "multiplies every eigenvalue by 1e6 and leaves the condition number unchanged, so the "
+        "two rows agree exactly where the integration resolves them; where they do not, that "
+        "is the numerical resolution.\n")
+    if runs_si is not None:
+        implicit = [r["eigenvalues"][0] for r in runs_si if r["method"] != "DOP853"]
+        explicit = [r["eigenvalues"][0] for r in runs_si if r["method"] == "DOP853"]
+        md.append(
+            "Cross-check of the whole-horizon Gramian with other integrators and tolerances "
+            "(mm rows are in mm units, i.e. 1e6 times SI):\n")
+        md.append(_cross_check_md(runs_si, runs_mm))
+        ev_imp = np.array([r["eigenvalues"] for r in runs_si if r["method"] != "DOP853"])
+        spread = np.ptp(ev_imp, axis=0) / np.abs(np.median(ev_imp, axis=0))
+        cond = g.condition_number
+        dop = [r["condition_number"] for r in runs_si
+               if r["method"] == "DOP853" and r["rtol"] == 1e-10][0]
+        dop_cond = _fmt_cond(dop) + (f", {cond / dop:.2g} times smaller than LSODA's"
+                                     if dop and math.isfinite(cond) else "")
+        if math.isfinite(cond) and cond > 1e10:
+            md.append(
+                f"\nWith a condition number of about {cond:.1g}, the smallest eigenvalues "
+                "sit close to the integration error of the largest one "
+                f"({g.eigenvalues[-1]:.3g} x rtol) and are **poorly resolved**: the implicit "
+                f"runs put the smallest SI eigenvalue between {min(implicit):.3g} and "
+                f"{max(implicit):.3g}, the explicit DOP853 between {min(explicit):.3g} and "
+                f"{max(explicit):.3g}. DOP853 is the outlier (at rtol 1e-10 its condition "
+                f"number is {dop_cond}): "
+                f"(8) is stiff (drag modes near -{max(c.a):.3g} 1/s) and, here, has an "
+                f"unstable mode (frozen-time eigenvalue up to {growth:.3g} 1/s) that inflates "
+                f"one direction of W like exp(2 x {growth:.3g} x {T:.3g}); the implicit LSODA "
+                f"and Radau agree with each other to {spread[0]:.1%} on the smallest "
+                f"eigenvalue and to {max(spread[1:]):.1e} (relative) on the others. Read the "
+                "whole-horizon condition number as an order of magnitude: (8) is controllable "
+                "on [0, T], but one direction (the unstable relative mode) is about "
+                f"{cond:.0e} times cheaper to reach than the weakest one. The mm-scaled "
+                "figures read more easily (no tiny numbers) but are "
+                "no better resolved, since a uniform scaling cannot change the conditioning; "
+                "for quantitative reading prefer the sliding windows below, whose condition "
+                "numbers are small enough to be resolved by every integrator.\n")
+        else:
+            md.append("\nAll runs agree: the whole-horizon Gramian is well resolved.\n")
+    cs = np.asarray(result.sliding_condition, float)
+    md.append(
+        f"\nSliding windows W(t, t + {result.window:.3g} s), {cs.size} window starts "
+        f"(LSODA, each window integrated on its own): condition number {np.min(cs):.3g} to "
+        f"{np.max(cs):.3g} (SI), {np.min(scaled.sliding_condition):.3g} to "
+        f"{np.max(scaled.sliding_condition):.3g} (mm). Positive definite on every window: "
+        f"{'yes' if np.all(np.asarray(result.sliding_eigenvalues)[:, 0] > 0) else 'no'}.\n")
+    md.append("![sliding-window Gramians](controllability_gramian.png)\n")
+    md.append("## How to regenerate\n")
+    md.append(f"`lti-microbots controllability {name} --out DIR` or "
+              "`python analysis/controllability_reports.py --out reports`.\n")
+    files[1].write_text("\n".join(md))
+    return files + figs
+
+
+# ---------------------------------------------------------------------------
+# end to end and the subcommands
+
+
+def controllability_report(scenario: Scenario, *, points: int = 501, window=None, out=None,
+                           cross_check: bool = True):
+    """Plan, analyse and (with ``out``) write the report of one scenario.
+
+    Returns
+    -------
+    (Reference, ControllabilityResult, ScaledGramians, dict)
+        The dict is :func:`controllability_dict` of the analysis.
+    """
+    points = _check_points(points)
+    reference = plan_scenario(scenario)
+    result = analyze_controllability(reference, points, window=window,
+                                     sliding_points=min(SLIDING_WINDOWS, points))
+    scaled = scaled_gramians(reference, result, sliding=out is not None)
+    d = controllability_dict(result, scaled=scaled, warnings=reference.warnings,
+                             name=scenario.name)
+    if out is not None:
+        write_controllability_report(scenario, reference, result, out, scaled=scaled,
+                                     cross_check=cross_check)
+    return reference, result, scaled, d
+
+
+def _emit(obj) -> None:
+    sys.stdout.write(json.dumps(obj, allow_nan=False) + "\n")
+
+
+def plan_command(args) -> int:
+    """``lti-microbots plan SCENARIO [--json] [--out DIR] [--points N]``."""
+    scenario = load_scenario(args.scenario)
+    points = _check_points(getattr(args, "points", 501))
+    reference = plan_scenario(scenario)
+    u_max = scenario.controller.u_max
+    if args.json:
+        _emit(plan_dict(reference, points, name=scenario.name, u_max=u_max))
+    else:
+        sys.stdout.write(plan_text(reference, points, name=scenario.name, u_max=u_max))
+    if args.out:
+        write_plan_report(scenario, reference, args.out, points)
+    return 0
+
+
+def controllability_command(args) -> int:
+    """``lti-microbots controllability SCENARIO [--json] [--out DIR] [--points N] [--window S]``."""
+    scenario = load_scenario(args.scenario)
+    points = _check_points(getattr(args, "points", 501))
+    _, result, scaled, d = controllability_report(
+        scenario, points=points, window=getattr(args, "window", None), out=args.out)
+    if args.json:
+        _emit(d)
+    else:
+        sys.stdout.write(controllability_text(result, scaled=scaled, warnings=d["warnings"],
+                                              name=scenario.name))
+    return 0
