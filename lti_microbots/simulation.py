@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 from scipy.integrate import solve_ivp
 
 from .backstepping import gain_schedule
@@ -109,7 +108,7 @@ def _phi_functions(L: np.ndarray, h: float):
     m[..., :n, n:2 * n] = eye
     m[..., n:2 * n, 2 * n:3 * n] = eye
     m[..., 2 * n:3 * n, 3 * n:] = eye
-    ex = scipy.linalg.expm(m)
+    ex = _expm_batch(m)
     return (ex[..., :n, :n], ex[..., :n, n:2 * n], ex[..., :n, 2 * n:3 * n],
             ex[..., :n, 3 * n:])
 
@@ -122,7 +121,7 @@ class ETDStepper:
     ``g = (p1 - p2)^-4``. ``L`` is block diagonal (one ``[[0, 1], [0, -a_i]]``
     block per robot) and ``N`` only acts on the velocities, so each of the
     matrices of the scheme (``e^{hL}``, ``phi_k(hL)``, computed once by
-    :func:`scipy.linalg.expm` of an augmented matrix) reduces to its
+    a vectorised matrix exponential of an augmented matrix) reduces to its
     position-from-velocity and velocity-from-velocity entries: a step is a
     handful of elementwise operations on arrays of shape (R, 2).
 
@@ -378,7 +377,10 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
     for k in range(n):
         xs[:, k] = x
         m = x + noise[:, k]
-        u = plan.u_ref[k] + (m - plan.x_ref[k]) @ plan.K[k]
+        d, kk = m - plan.x_ref[k], plan.K[k]
+        # explicit sum in a fixed order: the same arithmetic as the scalar path, whatever R
+        u = plan.u_ref[k] + (d[:, 0] * kk[0] + d[:, 1] * kk[1] + d[:, 2] * kk[2]
+                             + d[:, 3] * kk[3])
         u_a, s = _limit(u, plan.u_max)
         meas[:, k], ucmd[:, k], ua[:, k], sat[:, k] = m, u, u_a, s
         if k == n - 1:
