@@ -167,6 +167,19 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="S", help="measurement noise std of the observer's outputs [m]")
     p.set_defaults(func=_dispatch("simulate"))
 
+    p = sub.add_parser("observability", help="observability along the reference per "
+                                             "measurement model")
+    common(p)
+    p.add_argument("--measure", choices=["full", "positions", "single", "centroid"],
+                   default=None, help="one measurement model (default: all four)")
+    p.add_argument("--measure-std", type=_positive_float("--measure-std"), default=None,
+                   metavar="S", help="measurement noise std [m]")
+    p.add_argument("--points", type=_positive_int, default=501, metavar="N",
+                   help="number of samples on [0, duration] (default 501)")
+    p.add_argument("--window", type=_positive_float("--window"), default=None, metavar="S",
+                   help="sliding Gramian window [s]")
+    p.set_defaults(func=_dispatch("observability"))
+
     p = sub.add_parser("montecarlo", help="robustness over parameter uncertainty")
     common(p)
     p.add_argument("--runs", type=_positive_int_flag("--runs"), default=100, metavar="N",

@@ -502,7 +502,18 @@ def _notes(run, elapsed) -> str:
 
 
 def simulate_command(args) -> int:
-    """``lti-microbots simulate SCENARIO [--json] [--out DIR]``."""
+    """``lti-microbots simulate SCENARIO [--json] [--out DIR] [--observer ekf --measure M]``.
+
+    Without an observer (``--observer none``, or no ``[observer]`` table) the
+    controller feeds back the noisy full state (CONTRACT.md section 2). With
+    ``--observer ekf`` (or a scenario ``[observer]`` table) it feeds back the
+    estimate of :class:`lti_microbots.observer.TwoRobotEKF` from the
+    measurement model ``--measure`` with noise std ``--measure-std``.
+    """
+    from .errors import ComputationError
+    from .observer import TwoRobotEKF, observer_summary, observer_warnings, resolve_observer
+    from .simulation import sampled_loop_exponents
+
     scenario = load_scenario(args.scenario)
     changes = {}
     if getattr(args, "sample_time", None) is not None:
@@ -514,25 +525,67 @@ def simulate_command(args) -> int:
     if changes:
         scenario = scenario.with_simulation(**changes)
     plan = prepare_loop(scenario)
-    result = _run(scenario, plan)
-    from .simulation import sampled_loop_exponents
+    design = resolve_observer(scenario, plan, observer=getattr(args, "observer", None),
+                              measure=getattr(args, "measure", None),
+                              measure_std=getattr(args, "measure_std", None))
+    warnings, ekf = [], None
+    if design is None:
+        result = _run(scenario, plan)
+        result.extra.update({"observer": "none", "measure": "full"})
+    else:
+        warnings += observer_warnings(plan.reference, design)
+        x0, P0 = design.prior(plan.x_ref[0])
+        ekf = TwoRobotEKF(scenario.coefficients, design, x0, P0)
+        try:
+            result = simulate(scenario, plan=plan, estimator=ekf,
+                              measurement=design.measurement.H,
+                              measurement_std=design.measurement.std)
+        except ComputationError as exc:  # a diverging filter: say what was known before
+            raise ComputationError("; ".join([str(exc)] + [f"warning: {w}" for w in warnings]),
+                                   partial=exc.partial) from None
+        result.extra.update({"observer": "ekf", "measure": design.measurement.name,
+                             "measure_std": design.measurement.std.tolist(),
+                             "estimate_vf": design.estimate_vf,
+                             "accel_std": list(design.accel_std)})
+        result.extra.update(observer_summary(result, ekf, result.stats_window))
 
     lam = sampled_loop_exponents(plan)["exponents"][0]
     result.extra["sampled_loop_exponent"] = lam
     if lam > 0:
-        result.extra["warnings"] = [
+        warnings.insert(0,
             f"the loop linearized along the reference and sampled at Ts = "
             f"{plan.sample_time:g} s is unstable (largest Lyapunov exponent {lam:.3g} 1/s): "
-            "use a smaller --sample-time"]
+            "use a smaller --sample-time")
+    if warnings:
+        result.extra["warnings"] = warnings
     if args.json:
         sys.stdout.write(json.dumps(result.summary(), allow_nan=False) + "\n")
     else:
         sys.stdout.write(simulation_text(scenario, result))
         sys.stdout.write(f"sampled-loop Lyapunov exponent (linearized): {lam:.3g} 1/s\n")
-        for w in result.extra.get("warnings", []):
+        if design is not None:
+            ex = result.extra
+            rmse = ex["estimation_rmse"]
+            sys.stdout.write(f"observer: {design.describe()}\n")
+            if rmse[0] is not None:
+                sys.stdout.write(
+                    f"estimation RMSE over [{result.stats_window[0]:.4g}, "
+                    f"{result.stats_window[1]:.4g}] s: "
+                    + ", ".join(f"{n} {v * 1e3:.4g} {u}" for n, v, u in
+                                zip(STATE_LABELS, rmse, UNITS_MM, strict=True)) + "\n")
+                sys.stdout.write(
+                    f"NEES mean {ex['nees_mean']:.3g} (95 % bounds "
+                    f"{ex['nees_bounds_95'][0]:.3g}-{ex['nees_bounds_95'][1]:.3g}), NIS mean "
+                    f"{ex['nis_mean']:.3g} ({ex['nis_bounds_95'][0]:.3g}-"
+                    f"{ex['nis_bounds_95'][1]:.3g})\n")
+        for w in warnings:
             sys.stdout.write(f"warning: {w}\n")
     if args.out:
         write_simulation_files(scenario, result, plan, Path(args.out))
+        if ekf is not None:
+            from .observer import write_estimate_files
+
+            write_estimate_files(scenario, result, ekf, Path(args.out))
     if not result.completed:
         sys.stderr.write(f"lti-microbots: failed: {result.message}\n")
         return 1

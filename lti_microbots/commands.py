@@ -5,7 +5,7 @@ Each takes the parsed ``argparse`` namespace and returns the exit status.
 
 from __future__ import annotations
 
-__all__ = ["plan", "controllability", "simulate", "montecarlo", "reproduce"]
+__all__ = ["plan", "controllability", "observability", "simulate", "montecarlo", "reproduce"]
 
 
 def plan(args) -> int:
@@ -27,6 +27,13 @@ def simulate(args) -> int:
     from .closed_loop_report import simulate_command
 
     return simulate_command(args)
+
+
+def observability(args) -> int:
+    """``lti-microbots observability SCENARIO``."""
+    from .observer import observability_command
+
+    return observability_command(args)
 
 
 def montecarlo(args) -> int:

@@ -562,7 +562,8 @@ def measurement_noise(std, n_samples: int, seed: int) -> np.ndarray:
 
 def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int = 4,
              noise_std=None, seed: int | None = None, raise_on_contact: bool = False,
-             estimator=None, measurement=None, measurement_std=None) -> SimulationResult:
+             estimator=None, measurement=None, measurement_std=None,
+             vf: float = 0.0) -> SimulationResult:
     """The sampled-data closed loop of ``scenario`` (CONTRACT.md section 2).
 
     Parameters
@@ -587,6 +588,9 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
     measurement_std : float or p floats, optional
         Measurement noise std of y [m or m/s] (default: ``noise_std`` of the
         scenario's first p states).
+    vf : float
+        Blood velocity [m/s] acting on the true plant (the controller's model
+        assumes 0).
     """
     sim = scenario.simulation
     plan = prepare_loop(scenario) if plan is None else plan
@@ -601,7 +605,8 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
         noise = np.random.default_rng(seed).standard_normal((plan.t.size, H.shape[0])) * std
     out = simulate_batch(plan, scenario.coefficients, np.asarray(sim.x0)[None], noise[None],
                          contact_distance=scenario.coefficients.contact_distance,
-                         substeps=substeps, estimator=estimator, measurement=measurement)
+                         substeps=substeps, estimator=estimator, measurement=measurement,
+                         vf=vf)
     m = int(out["alive_until"][0])
     window = sim.stats_window if sim.stats_window is not None else (0.0, sim.duration)
     completed = m == plan.t.size
