@@ -26,6 +26,7 @@ from scipy.constants import mu_0
 from .errors import InputError
 
 __all__ = [
+    "finite_number",
     "MU0",
     "NDFEB_DENSITY",
     "PAYLOAD_DENSITY",
@@ -51,7 +52,8 @@ def default_density(magnetic_ratio: float) -> float:
     return magnetic_ratio * NDFEB_DENSITY + (1.0 - magnetic_ratio) * PAYLOAD_DENSITY
 
 
-def _finite(key: str, value: float, unit: str = "") -> float:
+def finite_number(key: str, value, unit: str = "") -> float:
+    """``value`` as a finite float, or :class:`InputError` naming ``key`` (bools refused)."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise InputError(key, value, "must be a number", unit)
     try:
@@ -74,7 +76,7 @@ def _is_pair(values) -> bool:
 
 
 def _positive(key: str, value: float, unit: str = "") -> float:
-    value = _finite(key, value, unit)
+    value = finite_number(key, value, unit)
     if not value > 0:
         raise InputError(key, value, "must be > 0", unit)
     return value
@@ -107,7 +109,7 @@ class Robot:
     def __post_init__(self):
         i = self.index
         object.__setattr__(self, "radius", _positive(f"radius[{i}]", self.radius, "m"))
-        tau = _finite(f"magnetic_ratio[{i}]", self.magnetic_ratio)
+        tau = finite_number(f"magnetic_ratio[{i}]", self.magnetic_ratio)
         if not 0.0 < tau <= 1.0:
             raise InputError(f"magnetic_ratio[{i}]", tau, "must be in (0, 1]")
         object.__setattr__(self, "magnetic_ratio", tau)
@@ -162,14 +164,14 @@ class Coefficients:
                 raise InputError(name, values, "must be a list of 2 numbers")
             out = []
             for i, v in enumerate(values):
-                v = _finite(f"{name}[{i}]", v)
+                v = finite_number(f"{name}[{i}]", v)
                 if rule == "pos" and not v > 0:
                     raise InputError(f"{name}[{i}]", v, "must be > 0")
                 if rule == "nonneg" and not v >= 0:
                     raise InputError(f"{name}[{i}]", v, "must be >= 0")
                 out.append(v)
             object.__setattr__(self, name, tuple(out))
-        d = _finite("contact_distance", self.contact_distance, "m")
+        d = finite_number("contact_distance", self.contact_distance, "m")
         if d < 0:
             raise InputError("contact_distance", d, "must be >= 0", "m")
         object.__setattr__(self, "contact_distance", d)

@@ -12,7 +12,6 @@ the package; :func:`load_scenario` takes such a name or a path.
 
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import dataclass, field, replace
 from importlib import resources
@@ -22,7 +21,7 @@ import numpy as np
 
 from .errors import InputError
 from .expressions import TimeFunction
-from .parameters import Coefficients, Design
+from .parameters import Coefficients, Design, finite_number
 
 __all__ = [
     "BUILTIN_SCENARIOS",
@@ -154,15 +153,7 @@ _DESIGN_UNITS = {"radius": "m", "density": "kg/m^3", "magnetization": "A/m",
 
 
 def _number(key, value, unit="") -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise InputError(key, value, "must be a number", unit)
-    try:
-        value = float(value)
-    except OverflowError:  # an integer beyond the double range
-        raise InputError(key, value, "must be finite (too large for a float)", unit) from None
-    if not math.isfinite(value):
-        raise InputError(key, value, "must be finite", unit)
-    return value
+    return finite_number(key, value, unit)
 
 
 def _numbers(key, value, length, unit="") -> tuple[float, ...]:
