@@ -512,7 +512,7 @@ def _comment(text: str) -> str:
 
 def scenario_toml(nominal: Scenario, inputs: RunInputs, index: int, *, spread: float = 0.0,
                   seed: int = 0, local: int | None = None) -> str:
-    """Scenario file (TOML text) of run ``index``: its true plant, x0 and noise seed.
+    """Scenario file (TOML text) of run ``index``: nominal model, ``[truth]`` plant, x0, seed.
 
     ``local`` is the run's row in ``inputs`` (default ``index``).
     """
@@ -521,27 +521,36 @@ def scenario_toml(nominal: Scenario, inputs: RunInputs, index: int, *, spread: f
     name = f"{nominal.name}-mc-s{spread:g}-run{index}"
     lines = [
         f"# Monte Carlo run {index} of scenario {_comment(nominal.name)} (spread {spread:g}, "
-        f"study seed {seed}): the TRUE plant of that run.",
-        "# The study's controller keeps the NOMINAL model. Replay the run exactly with",
-        f"#   lti_microbots.montecarlo.replay_run({_comment(repr(nominal.source or nominal.name))}"
-        ", <this file>)",
-        "# (`lti-microbots simulate <this file>` simulates a controller that knows this plant).",
+        f"study seed {seed}).",
+        "# The model tables ([design]/[normalized]) are the study's NOMINAL model, on which the",
+        "# controller is designed; [truth] holds the run's TRUE plant. Replay it exactly with",
+        "#   lti-microbots simulate <this file>",
         f"name = {_toml_string(name)}",
-        f"description = {_toml_string(f'Monte Carlo run {index} of {nominal.name}: true plant')}",
+        f"description = {_toml_string(f'Monte Carlo run {index} of {nominal.name}')}",
         "",
     ]
-    if inputs.design is not None:
+    if nominal.design is not None:
         d = nominal.design
         lines += ["[design]",
-                  f"radius = {_toml_value(inputs.design['radius'][j])}",
-                  f"magnetic_ratio = {_toml_value(inputs.design['magnetic_ratio'][j])}",
+                  f"radius = {_toml_value([r.radius for r in d.robots])}",
+                  f"magnetic_ratio = {_toml_value([r.magnetic_ratio for r in d.robots])}",
                   f"magnetization = {_toml_value(d.magnetization)}",
                   f"density = {_toml_value([r.density for r in d.robots])}",
-                  f"wall_ratio = {_toml_value(inputs.design['wall_ratio'][j])}",
-                  f"viscosity = {_toml_value(inputs.design['viscosity'][j])}"]
+                  f"wall_ratio = {_toml_value([r.wall_ratio for r in d.robots])}",
+                  f"viscosity = {_toml_value(d.viscosity)}"]
     else:
-        lines += ["[normalized]", f"a = {_toml_value(inputs.a[j])}",
-                  f"alpha = {_toml_value(inputs.alpha[j])}", f"e = {_toml_value(inputs.e[j])}"]
+        c = nominal.coefficients
+        lines += ["[normalized]", f"a = {_toml_value(c.a)}", f"alpha = {_toml_value(c.alpha)}",
+                  f"e = {_toml_value(c.e)}"]
+    lines += ["", "[truth]"]
+    if inputs.design is not None:
+        lines += [f"# true design: radius = {_toml_value(inputs.design['radius'][j])}, "
+                  f"magnetic_ratio = {_toml_value(inputs.design['magnetic_ratio'][j])},",
+                  f"# wall_ratio = {_toml_value(inputs.design['wall_ratio'][j])}, "
+                  f"viscosity = {_toml_value(inputs.design['viscosity'][j])}"]
+    lines += [f"a = {_toml_value(inputs.a[j])}", f"alpha = {_toml_value(inputs.alpha[j])}",
+              f"e = {_toml_value(inputs.e[j])}",
+              f"contact_distance = {_toml_value(inputs.contact_distance[j])}"]
     lines += ["", "[gap]", f"expr = {_toml_string(nominal.gap.text)}", "", "[reference]",
               f"x1 = {_toml_value(ref.x1)}"]
     if ref.v1 is not None:

@@ -38,10 +38,12 @@ BUILTIN_SCENARIOS = ("sim1", "sim2")
 
 _SCHEMA = {
     "": {"name": True, "description": False, "design": False, "normalized": False,
-         "gap": True, "reference": True, "controller": True, "simulation": True},
+         "gap": True, "reference": True, "controller": True, "simulation": True,
+         "truth": False},
     "design": {"radius": True, "magnetic_ratio": True, "magnetization": True,
                "density": False, "wall_ratio": True, "viscosity": True},
     "normalized": {"a": True, "alpha": True, "e": True},
+    "truth": {"a": True, "alpha": True, "e": True, "contact_distance": False},
     "gap": {"expr": True},
     "reference": {"x1": True, "v1": False},
     "controller": {"gains": True, "u_max": False},
@@ -115,6 +117,11 @@ class Scenario:
         Raw extension tables (e.g. ``observer``), validated by their users.
     source : str
         Built-in name or file path it came from.
+    truth : Coefficients or None
+        Optional ``[truth]`` table: the coefficients of the TRUE plant when it
+        differs from the model the controller is designed on (``coefficients``),
+        e.g. a Monte Carlo run replayed from its file. ``simulate`` integrates
+        this plant; the reference and gains stay those of ``coefficients``.
     """
 
     name: str
@@ -127,6 +134,12 @@ class Scenario:
     simulation: SimulationSpec
     extensions: dict = field(default_factory=dict, compare=False)
     source: str = ""
+    truth: Coefficients | None = None
+
+    @property
+    def plant_coefficients(self) -> Coefficients:
+        """The coefficients of the plant that is simulated (``truth`` if given)."""
+        return self.coefficients if self.truth is None else self.truth
 
     def with_simulation(self, **changes) -> Scenario:
         """Copy with some simulation settings changed (validated and normalized again).
@@ -326,6 +339,22 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
         coefficients,
     )
 
+    truth = None
+    if "truth" in data:
+        tr = _table(data, "truth")
+        contact = (_number("truth.contact_distance", tr["contact_distance"], "m")
+                   if "contact_distance" in tr else coefficients.contact_distance)
+        try:
+            truth = Coefficients(_numbers("truth.a", tr["a"], 2, "1/s"),
+                                 _numbers("truth.alpha", tr["alpha"], 2, "m/s^2 per T/m"),
+                                 _numbers("truth.e", tr["e"], 2, "m^5/s^2"), contact)
+        except InputError as exc:
+            raise InputError(f"truth.{exc.key}", exc.value, exc.rule) from None
+        if not simulation.x0[0] - simulation.x0[1] > truth.contact_distance:
+            raise InputError("simulation.x0", list(simulation.x0),
+                             f"must satisfy p1 - p2 > truth.contact_distance = "
+                             f"{truth.contact_distance:.6g} m")
+
     extensions = {}
     for key in _EXTENSION_TABLES:
         if key in data:
@@ -334,7 +363,7 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
             extensions[key] = dict(data[key])
 
     return Scenario(name.strip(), description, coefficients, design, gap, reference,
-                    controller, simulation, extensions, source)
+                    controller, simulation, extensions, source, truth)
 
 
 def scenario_from_text(text: str, source: str = "<text>") -> Scenario:

@@ -566,6 +566,10 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
              vf: float = 0.0) -> SimulationResult:
     """The sampled-data closed loop of ``scenario`` (CONTRACT.md section 2).
 
+    The controller (reference, u_r, gains) is designed on
+    ``scenario.coefficients``; the plant integrated is
+    ``scenario.plant_coefficients`` (the ``[truth]`` table when present).
+
     Parameters
     ----------
     scenario : Scenario
@@ -603,8 +607,9 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
         std = (np.asarray(sim.noise_std)[: H.shape[0]] if measurement_std is None
                else np.broadcast_to(measurement_std, (H.shape[0],)))
         noise = np.random.default_rng(seed).standard_normal((plan.t.size, H.shape[0])) * std
-    out = simulate_batch(plan, scenario.coefficients, np.asarray(sim.x0)[None], noise[None],
-                         contact_distance=scenario.coefficients.contact_distance,
+    plant = scenario.plant_coefficients  # the true plant ([truth]) or the model
+    out = simulate_batch(plan, plant, np.asarray(sim.x0)[None], noise[None],
+                         contact_distance=plant.contact_distance,
                          substeps=substeps, estimator=estimator, measurement=measurement,
                          vf=vf)
     m = int(out["alive_until"][0])

@@ -58,7 +58,7 @@ def test_batch_equals_single_runs(short, plan, study):
     for i in range(study.runs):
         true = mc.run_scenario(short, study.inputs, i, spread=STUDY["spread"], seed=1)
         assert true.simulation.seed == study.inputs.noise_seed[i]
-        assert_allclose(true.coefficients.a, study.inputs.a[i], rtol=0)
+        assert_allclose(true.plant_coefficients.a, study.inputs.a[i], rtol=0)
         one = simulate(true, plan=plan)  # the single-run API (scalar engine)
         assert bool(out["completed"][i]) == one.completed
         assert out["alive_until"][i] == one.t.size
@@ -68,7 +68,7 @@ def test_batch_equals_single_runs(short, plan, study):
         assert_allclose(out["max_abs_u"][i], np.max(np.abs(one.u)), rtol=1e-12)
         if not one.completed:
             assert_allclose(out["contact_time"][i], one.contact_time, rtol=1e-12)
-            assert one.contact_gap == pytest.approx(true.coefficients.contact_distance)
+            assert one.contact_gap == pytest.approx(true.plant_coefficients.contact_distance)
         else:
             assert np.isnan(out["contact_time"][i])
 
@@ -84,6 +84,10 @@ def test_worst_run_replays_from_its_toml(short, plan, study, tmp_path):
     assert_allclose(replay.error[-1], worst.final_error, rtol=1e-12, atol=1e-15)
     again = mc.replay_run(short, worst, plan=plan)  # the record itself
     assert_allclose(again.error[-1], worst.final_error, rtol=1e-12, atol=1e-15)
+    # the file alone replays it: nominal model for the controller, [truth] for the plant
+    alone = simulate(load_scenario(path))
+    assert_allclose(alone.error[-1], worst.final_error, rtol=1e-12, atol=1e-15)
+    assert load_scenario(path).coefficients == short.coefficients
 
 
 def test_noise_is_the_single_run_noise(short, plan):

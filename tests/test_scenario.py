@@ -9,6 +9,7 @@ import math
 import tomllib
 from importlib import resources
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
@@ -626,3 +627,27 @@ def test_random_text_mutations_of_sim1(data):
         ))
         text = text[:i] + new + text[j:]
     _must_be_scenario_or_input_error(text)
+
+
+def test_truth_table_sets_the_simulated_plant():
+    """[truth]: the controller keeps the model, the simulation integrates the true plant."""
+    from lti_microbots.simulation import simulate
+
+    base = load_scenario("sim1").with_simulation(duration=0.2, stats_window=(0.0, 0.2))
+    path_text = SIM_TEXT["sim1"].replace("duration = 5.0", "duration = 0.2").replace(
+        "stats_window = [3.0, 5.0]", "stats_window = [0.0, 0.2]")
+    c = base.coefficients
+    truth = (f"\n[truth]\na = [{c.a[0] * 1.01!r}, {c.a[1]!r}]\nalpha = [{c.alpha[0]!r}, "
+             f"{c.alpha[1]!r}]\ne = [{c.e[0]!r}, {c.e[1]!r}]\n")
+    sc = scenario_from_text(path_text + truth, "truth")
+    assert sc.coefficients == base.coefficients
+    assert sc.plant_coefficients.a[0] == pytest.approx(c.a[0] * 1.01)
+    assert sc.plant_coefficients.contact_distance == c.contact_distance
+    same = simulate(base, noise_std=0.0)
+    other = simulate(sc, noise_std=0.0)
+    assert not np.allclose(same.x, other.x, rtol=0, atol=1e-12)
+    assert_allclose(same.x_ref, other.x_ref, rtol=0, atol=0)  # same controller and reference
+    with pytest.raises(InputError, match=r"truth\.a\[0\]"):
+        scenario_from_text(path_text + truth.replace(f"{c.a[0] * 1.01!r}", "-1.0"), "bad")
+    with pytest.raises(InputError, match="truth.bogus"):
+        scenario_from_text(path_text + truth + "bogus = 1\n", "bad")
