@@ -294,15 +294,11 @@ def observability_matrix_ltv(A_jet, C_jet) -> np.ndarray:
             raise InputError(
                 f"order({name})", jets.order(jet), f"must be >= n - 1 = {need} for n = {n} states"
             )
-    A_jet = jets.truncate(A_jet, need)
-    obs = jets.truncate(C_jet, need)
-    blocks = [obs[0]]
-    for _ in range(need):
-        k = jets.order(obs) - 1
-        obs = jets.truncate(jets.matmul(obs, A_jet), k) + jets.derivative(obs)
-        blocks.append(obs[0])
-    shape = np.broadcast_shapes(*(b.shape[:-2] for b in blocks))
-    blocks = [np.broadcast_to(b, shape + b.shape[-2:]) for b in blocks]
+    # duality: with Gamma the Silverman-Meadows matrix of (-A^T, C^T),
+    # O_i = (-1)^i Gamma_i^T (O_{i+1}^T = A^T O_i^T + d O_i^T/dt)
+    p = C_jet.shape[-2]
+    gamma = silverman_meadows(-np.swapaxes(A_jet, -1, -2), np.swapaxes(C_jet, -1, -2))
+    blocks = [(-1) ** i * np.swapaxes(gamma[..., i * p:(i + 1) * p], -1, -2) for i in range(n)]
     return np.concatenate(blocks, axis=-2)
 
 

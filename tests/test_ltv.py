@@ -314,3 +314,22 @@ def test_from_lti_and_input_output_response():
     # params are accepted and passed through (and do not change linear dynamics)
     r_p = control.input_output_response(sys, t, u, [1.0, 0.0], params={"k": 1.0}, **kw)
     assert_allclose(r_p.outputs, r_ltv.outputs, rtol=1e-12)
+
+
+def test_observability_two_states_by_hand():
+    """A = [[0, 1], [-w, 0]], C = [c, 0]: O_0 = [c, 0], O_1 = C A + C' = [c', c]."""
+    t = np.array([0.0, 0.4, 1.3])
+    w, wd = 1 + t**2, 2 * t
+    c, cd = 1 + np.sin(t), np.cos(t)
+    A_jet = np.zeros((2, t.size, 2, 2))
+    A_jet[0, :, 0, 1] = 1.0
+    A_jet[0, :, 1, 0] = -w
+    A_jet[1, :, 1, 0] = -wd
+    C_jet = np.zeros((2, t.size, 1, 2))
+    C_jet[0, :, 0, 0] = c
+    C_jet[1, :, 0, 0] = cd
+    expected = np.zeros((t.size, 2, 2))
+    expected[:, 0, 0] = c
+    expected[:, 1, 0] = cd
+    expected[:, 1, 1] = c
+    assert_allclose(observability_matrix_ltv(A_jet, C_jet), expected, rtol=1e-14, atol=1e-15)
