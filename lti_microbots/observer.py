@@ -72,11 +72,12 @@ import numpy as np
 
 from . import jets
 from .errors import ComputationError, InputError
+from .kernel import ETDStepper, run_loop, saturate
 from .linearization import state_matrix_jet
 from .ltv import observability_matrix_ltv
 from .parameters import Coefficients
 from .plant import STATE_NAMES, jacobian_state
-from .simulation import ETDStepper, LoopPlan, _limit
+from .simulation import LoopPlan, loop_controller
 from .trajectory import describe_times
 
 __all__ = [
@@ -664,8 +665,9 @@ def nees(x_true, x_hat, P) -> np.ndarray:
 class BatchEKF:
     """:class:`TwoRobotEKF` for R independent runs at once (same equations, numpy batched).
 
-    ``update(y)`` with ``y`` (R, p) returns the posterior means (R, n);
-    ``predict(u)`` with ``u`` (R,). The update is filterpy's (Joseph form)
+    Implements the kernel's estimator protocol (:mod:`lti_microbots.kernel`):
+    ``update(k, y)`` with ``y`` (R, p) returns the posterior means (R, n);
+    ``predict(k, u)`` with ``u`` (R,). The update is filterpy's (Joseph form)
     written for a batch; tests check it against :class:`TwoRobotEKF` run by
     run.
     """
@@ -673,18 +675,38 @@ class BatchEKF:
     def __init__(self, coefficients: Coefficients, design: FilterDesign, x0, P0):
         self.coefficients = coefficients
         self.design = design
-        self.x = np.array(x0, float)
-        R = self.x.shape[0]
-        self.P = np.broadcast_to(np.asarray(P0, float), (R, design.n, design.n)).copy()
+        self.x0 = np.array(np.atleast_2d(x0), float)
+        self.P0 = np.asarray(P0, float)
         self.H = design.measurement.matrix(design.n)
         self.Rm = design.measurement.R
         self._stepper = ETDStepper(coefficients, design.sample_time / design.substeps)
         self.innovation = None
         self.S = None
+        self.start(self.x0.shape[0])
 
-    def update(self, y) -> np.ndarray:
-        """Joseph-form update of all runs with measurements ``y`` (R, p)."""
-        H, P = self.H, self.P
+    def start(self, runs: int) -> None:
+        """Every run from its prior (x0 broadcast to ``runs`` rows, P0)."""
+        n = self.design.n
+        self.x = np.broadcast_to(self.x0, (runs, n)).copy()
+        self.P = np.broadcast_to(self.P0, (runs, n, n)).copy()
+        self._prior = (self.x.copy(), self.P.copy())
+
+    def reset(self, mask) -> None:
+        """Put the runs in ``mask`` back on their prior (finite values for stopped runs)."""
+        self.x[mask], self.P[mask] = self._prior[0][mask], self._prior[1][mask]
+
+    def update(self, k, y=None) -> np.ndarray:
+        """Joseph-form update of all runs with measurements ``y`` (R, p) at sample ``k``.
+
+        The one-argument form ``update(y)`` is accepted too.
+        """
+        if y is None:
+            y = k
+        H = self.H
+        bad = ~(np.all(np.isfinite(self.x), axis=1) & np.all(np.isfinite(self.P), axis=(1, 2)))
+        if bad.any():  # a prediction blew up: keep the batch's algebra finite
+            self.reset(bad)
+        P = self.P
         PHT = P @ H.T
         S = H @ PHT + self.Rm
         K = PHT @ np.linalg.inv(S)
@@ -693,10 +715,17 @@ class BatchEKF:
         I_KH = np.eye(self.design.n) - K @ H
         self.P = I_KH @ P @ np.swapaxes(I_KH, -1, -2) + K @ self.Rm @ np.swapaxes(K, -1, -2)
         self.innovation, self.S = innov, S
+        if bad.any():
+            self.x[bad] = np.nan  # the kernel stops these runs
         return self.x
 
-    def predict(self, u) -> None:
-        """Propagate all runs over one period with held inputs ``u`` (R,)."""
+    def predict(self, k, u=None) -> None:
+        """Propagate all runs over one period with held inputs ``u`` (R,).
+
+        The one-argument form ``predict(u)`` is accepted too.
+        """
+        if u is None:
+            u = k
         d = self.design
         F, gamma = linearized_transition(self.coefficients, self.x, d.sample_time,
                                          d.estimate_vf)
@@ -710,15 +739,6 @@ class BatchEKF:
         P = F @ self.P @ np.swapaxes(F, -1, -2) + Q
         self.x = new
         self.P = 0.5 * (P + np.swapaxes(P, -1, -2))
-
-
-class _ForcedStepper(ETDStepper):
-    """The engine's ETDRK4 steps with an extra held acceleration ``w`` (R, 2) on the velocities."""
-
-    w = 0.0
-
-    def nonlinear(self, p, u, vf=0.0):
-        return super().nonlinear(p, u, vf) + self.w
 
 
 @dataclass(frozen=True, eq=False)
@@ -738,7 +758,7 @@ class BatchResult:
     alive_until : ndarray (R,) of int
         Samples each run reached.
     status : list of str
-        "completed", "contact at t = ..." or "filter diverged at t = ...".
+        "completed", "contact at t = ... s" or "estimator diverged at t = ... s".
     vf : float
         Blood velocity of the true plant [m/s].
     """
@@ -796,87 +816,42 @@ def run_batch(plan: LoopPlan, coefficients: Coefficients, x0, noise, design=None
     """
     x = np.array(np.atleast_2d(x0), float)
     R, n_t = x.shape[0], plan.t.size
-    noise = np.asarray(noise, float)
-    p = design.measurement.p if design is not None else 4
-    if noise.shape != (R, n_t, p):
-        raise ValueError(f"noise shape {noise.shape} must be {(R, n_t, p)}")
-    stepper = _ForcedStepper(coefficients, plan.sample_time / substeps)
-    if accel_noise is not None:
-        accel_noise = np.asarray(accel_noise, float)
-        if accel_noise.shape != (R, n_t, 2):
-            raise ValueError(f"accel_noise shape {accel_noise.shape} must be {(R, n_t, 2)}")
-    xs = np.full((R, n_t, 4), np.nan)
-    us = np.full((R, n_t), np.nan)
-    sat = np.zeros((R, n_t), bool)
-    alive = np.ones(R, bool)
-    reached = np.full(R, n_t, int)
-    status = ["completed"] * R
-    ekf = None
-    if design is not None:
-        nx = design.n
-        mx, mP = design.prior(plan.x_ref[0])
-        x_prior = np.broadcast_to(mx, (R, nx)) if x_prior is None else x_prior
-        ekf = BatchEKF(coefficients, design, x_prior, mP if P_prior is None else P_prior)
-        H = design.measurement.H
-        xh = np.full((R, n_t, nx), np.nan)
-        sd = np.full((R, n_t, nx), np.nan)
-        ne = np.full((R, n_t), np.nan)
-        ni = np.full((R, n_t), np.nan)
-        truth_aug = np.zeros((R, nx))
-        if design.estimate_vf:
-            truth_aug[:, 4] = vf
-        reset = (mx, mP)  # what a dead run's filter is set to
-    with np.errstate(all="ignore"):
-        for k in range(n_t):
-            xs[:, k] = x
-            if ekf is None:
-                m = x + noise[:, k]
-            else:
-                for _ in range(2):  # before the update (prediction blew up), then after it
-                    ok = (np.all(np.isfinite(ekf.x), axis=1)
-                          & np.all(np.isfinite(ekf.P), axis=(1, 2)) & (ekf.x[:, 0] > ekf.x[:, 1]))
-                    for r in np.flatnonzero(alive & ~ok):
-                        status[r] = f"filter diverged at t = {plan.t[k]:.6g} s"
-                        reached[r] = k
-                    alive &= ok
-                    if (~alive).any():  # keep dead runs finite (their outputs are discarded)
-                        ekf.x[~alive], ekf.P[~alive] = reset
-                    if _ == 0:
-                        post = ekf.update(x @ H.T + noise[:, k]).copy()
-                m = post[:, :4]
-                xh[:, k], sd[:, k] = post, np.sqrt(np.einsum("rii->ri", ekf.P))
-                truth_aug[:, :4] = x
-                ne[:, k] = nees(truth_aug, post, ekf.P)
-                ni[:, k] = _quadform(ekf.S, ekf.innovation)
-            u = plan.u_ref[k] + (m - plan.x_ref[k]) @ plan.K[k]
-            u_a, s = _limit(u, plan.u_max)
-            us[:, k], sat[:, k] = u_a, s
-            if k == n_t - 1 or not alive.any():
-                break
-            if ekf is not None:
-                ekf.predict(np.where(alive, u_a, plan.u_ref[k]))
-            x_start = x
-            stepper.w = 0.0 if accel_noise is None else accel_noise[:, k]
-            for _ in range(substeps):
-                x = stepper.step(x, u_a, vf)
-            gap = x[:, 0] - x[:, 1]
-            bad = alive & ~(np.isfinite(gap) & (gap > contact_distance)
-                            & np.all(np.isfinite(x), axis=1))
-            for r in np.flatnonzero(bad):
-                status[r] = f"robots touch between t = {plan.t[k]:.6g} and {plan.t[k + 1]:.6g} s"
-                reached[r] = k + 1
-            alive &= ~bad
-            x = np.where(alive[:, None], x, x_start)
+    stepper = ETDStepper(coefficients, plan.sample_time / substeps)
+    controller = loop_controller(plan)
+    if design is None:
+        out = run_loop(plan.t, stepper, controller, x, noise, u_max=plan.u_max, vf=vf,
+                       substeps=substeps, contact_distance=contact_distance, accel=accel_noise,
+                       lanes="array")
+        return BatchResult(plan.t, out.x, plan.x_ref, None, None, None, None, out.u,
+                           out.saturated, out.alive_until, out.status, vf)
+    nx = design.n
+    mx, mP = design.prior(plan.x_ref[0])
+    x_prior = np.broadcast_to(mx, (R, nx)) if x_prior is None else x_prior
+    ekf = BatchEKF(coefficients, design, x_prior, mP if P_prior is None else P_prior)
+    xh = np.full((R, n_t, nx), np.nan)
+    sd = np.full((R, n_t, nx), np.nan)
+    ne = np.full((R, n_t), np.nan)
+    ni = np.full((R, n_t), np.nan)
+    truth_aug = np.zeros((R, nx))
+    if design.estimate_vf:
+        truth_aug[:, 4] = vf
+
+    def record(k, x_true, post):
+        xh[:, k], sd[:, k] = post, np.sqrt(np.einsum("rii->ri", ekf.P))
+        truth_aug[:, :4] = x_true
+        ne[:, k] = nees(truth_aug, post, ekf.P)
+        ni[:, k] = _quadform(ekf.S, ekf.innovation)
+
+    out = run_loop(plan.t, stepper, controller, x, noise, estimator=ekf,
+                   measurement=design.measurement.H, u_max=plan.u_max, vf=vf,
+                   substeps=substeps, contact_distance=contact_distance, accel=accel_noise,
+                   on_update=record)
     for r in range(R):
-        m = reached[r]
-        xs[r, m:] = np.nan
-        us[r, m:] = np.nan
-        if ekf is not None:
-            for arr in (xh, sd, ne, ni):
-                arr[r, m:] = np.nan
-    if ekf is None:
-        xh = sd = ne = ni = None
-    return BatchResult(plan.t, xs, plan.x_ref, xh, sd, ne, ni, us, sat, reached, status, vf)
+        m = out.alive_until[r]
+        for arr in (xh, sd, ne, ni):
+            arr[r, m:] = np.nan
+    return BatchResult(plan.t, out.x, plan.x_ref, xh, sd, ne, ni, out.u, out.saturated,
+                       out.alive_until, out.status, vf)
 
 
 # ---------------------------------------------------------------------------
@@ -964,10 +939,16 @@ def sampled_controller_system(plan: LoopPlan, *, name: str = "controller",
     """
     import control
 
+    law = loop_controller(plan)
+    if law.integral:
+        raise InputError("controller.integral", True,
+                         "the static sampled block has no integral state; use the kernel")
+    law.start(1)
+
     def outfcn(t, x, u, params):
         k = min(int(round(float(t) / plan.sample_time)), plan.t.size - 1)
-        v = plan.u_ref[k] + (np.asarray(u, float) - plan.x_ref[k]) @ plan.K[k]
-        return _limit(np.array([v]), plan.u_max)[0]
+        v = law.command(k, [float(z) for z in np.asarray(u, float)])
+        return np.array([saturate(float(v), plan.u_max)[0]])
 
     return control.NonlinearIOSystem(
         None, outfcn, inputs=[input_prefix + s for s in STATE_NAMES], outputs=["u"],

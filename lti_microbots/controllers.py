@@ -1,0 +1,168 @@
+"""Controllers and estimators of the closed-loop kernel (:mod:`lti_microbots.kernel`).
+
+Every controller of the toolbox is, on the sample grid, the schedule ::
+
+    u_k = u_r(t_k) + K_k (x_hat_k - x_r(t_k)) + K_i,k xi_k
+    xi_{k+1} = xi_k + Ts c^T (x_hat_k - x_r(t_k))     (only while not saturated)
+
+with precomputed rows ``K_k`` (and, with integral action, gains ``K_i,k`` on
+the integral ``xi`` of a combination ``c`` of the state errors):
+
+* ``backstepping``: ``K = delta^T T_z`` of (23), the paper's law;
+* ``tvlqr``: ``K = -K_lqr`` of the finite-horizon discrete LQR on the exact
+  sampled-data discretization of (8) (:mod:`lti_microbots.lqr`);
+* ``lqg``: the ``tvlqr`` schedule fed by :class:`KalmanEstimator`, a
+  time-varying Kalman filter along the reference with gains precomputed on
+  the grid.
+
+:class:`GainScheduleController` implements the controller protocol and
+:class:`KalmanEstimator` the estimator protocol of the kernel, batched over
+runs. :class:`SingleRunEstimator` adapts a one-run estimator with the
+``update(k, t, y)`` / ``predict(k, u)`` interface (the filterpy EKF).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["GainScheduleController", "KalmanEstimator", "SingleRunEstimator"]
+
+
+class GainScheduleController:
+    """``u_k = u_r,k + K_k (x_k - x_r,k) [+ K_i,k xi_k]`` on the sample grid (kernel protocol).
+
+    Parameters
+    ----------
+    u_ref : array_like (N,)
+        u_r(t_k) [T/m].
+    x_ref : array_like (N, 4)
+        x_r(t_k) [m, m, m/s, m/s].
+    K : array_like (N, 4)
+        Feedback rows [T/m per state unit].
+    K_int : array_like (N,), optional
+        Gain on the integral state [T/m per (m s)].
+    int_row : array_like (4,), optional
+        The combination ``c`` of the state errors that is integrated.
+    sample_time : float
+        Ts [s] (integration step of xi).
+
+    Notes
+    -----
+    The sum runs in a fixed order, ``((d1 K1 + d2 K2) + d3 K3) + d4 K4``, on
+    floats or on arrays of runs alike, so a run's numbers do not depend on
+    the batch it is in. The integral is frozen while the input saturates
+    (conditional integration, the anti-windup rule).
+    """
+
+    def __init__(self, u_ref, x_ref, K, *, K_int=None, int_row=None, sample_time=None):
+        self.u_ref = np.asarray(u_ref, float)
+        self.x_ref = np.asarray(x_ref, float)
+        self.K = np.asarray(K, float)
+        self._uref = self.u_ref.tolist()
+        self._xref = self.x_ref.tolist()
+        self._K = self.K.tolist()
+        self.integral = K_int is not None
+        if self.integral:
+            if int_row is None or sample_time is None:
+                raise ValueError("integral action needs int_row and sample_time")
+            self._Ki = np.asarray(K_int, float).tolist()
+            self._c = [float(v) for v in np.asarray(int_row, float)]
+            self._ts = float(sample_time)
+        self.xi = 0.0
+        self._last = None
+
+    def start(self, runs: int) -> None:
+        """Reset the integral state for ``runs`` runs."""
+        self.xi = 0.0
+        self._last = None
+
+    def command(self, k: int, x):
+        """u_cmd at sample ``k`` from the state lanes ``x = (p1, p2, v1, v2)``."""
+        r, kk = self._xref[k], self._K[k]
+        d0, d1, d2, d3 = x[0] - r[0], x[1] - r[1], x[2] - r[2], x[3] - r[3]
+        u = self._uref[k] + (d0 * kk[0] + d1 * kk[1] + d2 * kk[2] + d3 * kk[3])
+        if self.integral:
+            c = self._c
+            self._last = d0 * c[0] + d1 * c[1] + d2 * c[2] + d3 * c[3]
+            u = u + self._Ki[k] * self.xi
+        return u
+
+    def applied(self, k: int, u, saturated) -> None:
+        """Integrate the error of sample ``k`` unless the input saturated (anti-windup)."""
+        if self.integral:
+            self.xi = self.xi + self._ts * self._last * (1.0 - saturated)
+
+
+class KalmanEstimator:
+    """Time-varying Kalman filter along the reference, gains precomputed (kernel protocol).
+
+    The filter runs on the deviation ``e = x_hat - x_r`` of the linearization
+    (8) discretized exactly at the controller period::
+
+        update:   e_k+ = e_k- + L_k (y_k - H x_r,k - H e_k-)
+        predict:  e_k+1- = Phi_k e_k+ + Gamma_k (u_k - u_r,k)
+
+    so a batch of runs costs two small matrix products per sample.
+
+    Parameters
+    ----------
+    x_ref : array_like (N, 4)
+    u_ref : array_like (N,)
+    Phi : array_like (N-1, 4, 4)
+    Gamma : array_like (N-1, 4)
+    L : array_like (N, 4, p)
+        Kalman gains on the grid.
+    H : array_like (p, 4)
+    x_prior : array_like (4,)
+        Prior mean at t = 0 (the reference's start by default).
+    """
+
+    def __init__(self, x_ref, u_ref, Phi, Gamma, L, H, x_prior=None):
+        self.x_ref = np.asarray(x_ref, float)
+        self.u_ref = np.asarray(u_ref, float)
+        self.Phi = np.asarray(Phi, float)
+        self.Gamma = np.asarray(Gamma, float).reshape(self.Phi.shape[0], 4)
+        self.L = np.asarray(L, float)
+        self.H = np.atleast_2d(np.asarray(H, float))
+        self.e0 = (np.zeros(4) if x_prior is None
+                   else np.asarray(x_prior, float) - self.x_ref[0])
+        self.e = None
+
+    def start(self, runs: int) -> None:
+        """All runs start from the prior mean."""
+        self.e = np.tile(self.e0, (runs, 1))
+
+    def reset(self, mask) -> None:
+        """Put the runs in ``mask`` back on the prior (finite values for stopped runs)."""
+        self.e[mask] = self.e0
+
+    def update(self, k: int, y) -> np.ndarray:
+        """Measurement update with ``y`` (R, p); returns the estimates (R, 4)."""
+        xr = self.x_ref[k]
+        innov = y - (xr + self.e) @ self.H.T
+        self.e = self.e + innov @ self.L[k].T
+        return xr + self.e
+
+    def predict(self, k: int, u) -> None:
+        """Prediction over period ``k`` with the applied input ``u`` (R,)."""
+        du = np.asarray(u, float) - self.u_ref[k]
+        self.e = self.e @ self.Phi[k].T + du[:, None] * self.Gamma[k]
+
+
+class SingleRunEstimator:
+    """A one-run estimator with ``update(k, t, y) -> x_hat`` and ``predict(k, u)`` (e.g.
+    :class:`lti_microbots.observer.TwoRobotEKF`) seen through the kernel's batched protocol."""
+
+    def __init__(self, estimator, t):
+        self.estimator = estimator
+        self.t = np.asarray(t, float)
+
+    def start(self, runs: int) -> None:
+        if runs != 1:
+            raise ValueError("a single-run estimator runs one closed loop (R = 1)")
+
+    def update(self, k: int, y) -> np.ndarray:
+        return np.asarray(self.estimator.update(k, self.t[k], np.asarray(y)[0]), float)[None]
+
+    def predict(self, k: int, u) -> None:
+        self.estimator.predict(k, float(np.asarray(u).reshape(-1)[0]))
