@@ -25,7 +25,17 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["GainScheduleController", "KalmanEstimator", "SingleRunEstimator"]
+__all__ = [
+    "GainScheduleController",
+    "KalmanEstimator",
+    "SingleRunEstimator",
+    "ACCEL_INPUT",
+    "COMMON_MODE",
+    "reference_model",
+    "lqr_weights",
+    "tvlqr_gains",
+    "kalman_gains",
+]
 
 
 class GainScheduleController:
@@ -115,9 +125,15 @@ class KalmanEstimator:
     H : array_like (p, 4)
     x_prior : array_like (4,)
         Prior mean at t = 0 (the reference's start by default).
+    stepper : ETDStepper, optional
+        With it the prediction propagates the estimate through the nonlinear
+        model (6) (``substeps`` ETDRK4 steps, the held input), a constant-gain
+        extended filter that stays right far from the reference; without it,
+        the linear prediction above.
     """
 
-    def __init__(self, x_ref, u_ref, Phi, Gamma, L, H, x_prior=None):
+    def __init__(self, x_ref, u_ref, Phi, Gamma, L, H, x_prior=None, *, stepper=None,
+                 substeps: int = 4):
         self.x_ref = np.asarray(x_ref, float)
         self.u_ref = np.asarray(u_ref, float)
         self.Phi = np.asarray(Phi, float)
@@ -127,6 +143,8 @@ class KalmanEstimator:
         self.e0 = (np.zeros(4) if x_prior is None
                    else np.asarray(x_prior, float) - self.x_ref[0])
         self.e = None
+        self._stepper = stepper
+        self._advance = None if stepper is None else stepper.advance_function(substeps)
 
     def start(self, runs: int) -> None:
         """All runs start from the prior mean."""
@@ -145,8 +163,15 @@ class KalmanEstimator:
 
     def predict(self, k: int, u) -> None:
         """Prediction over period ``k`` with the applied input ``u`` (R,)."""
-        du = np.asarray(u, float) - self.u_ref[k]
-        self.e = self.e @ self.Phi[k].T + du[:, None] * self.Gamma[k]
+        u = np.asarray(u, float)
+        if self._advance is None:
+            du = u - self.u_ref[k]
+            self.e = self.e @ self.Phi[k].T + du[:, None] * self.Gamma[k]
+            return
+        x = self.x_ref[k] + self.e
+        c1, c2 = self._stepper.forcing(u)
+        new = self._advance(x[:, 0], x[:, 1], x[:, 2], x[:, 3], c1, c2)
+        self.e = np.stack(new, -1) - self.x_ref[k + 1]
 
 
 class SingleRunEstimator:
@@ -166,3 +191,92 @@ class SingleRunEstimator:
 
     def predict(self, k: int, u) -> None:
         self.estimator.predict(k, float(np.asarray(u).reshape(-1)[0]))
+
+
+# ---------------------------------------------------------------------------
+# design along the reference (tvlqr, lqg)
+
+#: Disturbance inputs of the filter's process noise: one acceleration per robot.
+ACCEL_INPUT = np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+
+#: The integrated combination of the errors: the mean position error (p1 + p2)/2 - (r1 + r2)/2.
+#: Under a constant blood velocity the gap error cannot vanish with one input (the steady
+#: state of (8) fixes it), but the common mode can: this row is the one integral action
+#: can zero, and it minimises max_i |p_i - p_ri| in steady state.
+COMMON_MODE = np.array([0.5, 0.5, 0.0, 0.0])
+
+
+def reference_model(reference, t, *, accel: bool = False):
+    """The exact zero-order-hold discretization of (8) along ``reference`` on the grid ``t``.
+
+    ``Phi_k``, ``Gamma_k`` over each period come from the variational equations
+    of A(t) (not frozen at t_k): :func:`lti_microbots.lqr.discretize_ltv`.
+    With ``accel``, ``Gamma_w`` maps a held acceleration on each robot
+    (:data:`ACCEL_INPUT`), for the filter's process noise.
+    """
+    from .linearization import state_matrix_jet
+    from .lqr import discretize_ltv
+
+    c = reference.coefficients
+    gap = reference.gap
+
+    def A(tt):
+        return state_matrix_jet(c, gap.jet(np.atleast_1d(tt), 0))[0]
+
+    b = np.array([[0.0], [0.0], [c.alpha[0]], [c.alpha[1]]])
+    return discretize_ltv(A, b, np.asarray(t, float), extra=ACCEL_INPUT if accel else None)
+
+
+def lqr_weights(position_scale: float, velocity_scale: float, input_scale: float,
+                integral_scale: float | None = None):
+    """Bryson-style weights ``Q = diag(1/scale^2)``, ``R = 1/input_scale^2`` (per sample)."""
+    q = [position_scale**-2] * 2 + [velocity_scale**-2] * 2
+    if integral_scale is not None:
+        q.append(integral_scale**-2)
+    return np.diag(q), np.array([[input_scale**-2]])
+
+
+def tvlqr_gains(sampled, *, position_scale: float, velocity_scale: float, input_scale: float,
+                integral_scale: float | None = None, int_row=COMMON_MODE):
+    """Finite-horizon discrete LQR gains along the reference, in the kernel's sign.
+
+    Returns ``(K, K_int)``: rows ``K`` (N+1, 4) and integral gains (N+1,) or
+    None, for ``u = u_r + K (x - x_r) + K_int xi`` (``K = -K_lqr``). With
+    ``integral_scale`` [m s] the state is augmented with
+    ``xi_{k+1} = xi_k + Ts c^T (x_k - x_r,k)``. The last sample repeats the
+    last period's gains (it is never applied over a period).
+    """
+    from .lqr import finite_horizon_lqr
+
+    Phi, Gam = sampled.Phi, sampled.Gamma
+    N = Phi.shape[0]
+    if integral_scale is not None:
+        h = np.diff(sampled.t)
+        Pa = np.zeros((N, 5, 5))
+        Pa[:, :4, :4] = Phi
+        Pa[:, 4, :4] = h[:, None] * np.asarray(int_row, float)
+        Pa[:, 4, 4] = 1.0
+        Ga = np.zeros((N, 5, 1))
+        Ga[:, :4] = Gam
+        Phi, Gam = Pa, Ga
+    Q, R = lqr_weights(position_scale, velocity_scale, input_scale, integral_scale)
+    sched = finite_horizon_lqr(Phi, Gam, Q, R, terminal="dare", t=sampled.t)
+    K = -sched.K[:, 0, :]
+    K = np.vstack([K, K[-1:]])
+    if integral_scale is None:
+        return K, None
+    return np.ascontiguousarray(K[:, :4]), np.ascontiguousarray(K[:, 4])
+
+
+def kalman_gains(sampled, H, Rv, accel_std, initial_std):
+    """Time-varying Kalman gains on the grid with the EKF's Q/R rule.
+
+    ``Q_k = Gamma_w,k diag(accel_std^2) Gamma_w,k^T`` (a piecewise-constant
+    unmodelled acceleration on each robot), ``R = Rv``, prior covariance
+    ``diag(initial_std^2)``. Returns the :class:`lti_microbots.lqr.KalmanSchedule`.
+    """
+    from .lqr import kalman_schedule, process_noise_covariance
+
+    Qd = process_noise_covariance(sampled.Gamma_w, accel_std)
+    return kalman_schedule(sampled.Phi, np.atleast_2d(H), Qd, np.atleast_2d(Rv),
+                           np.diag(np.square(initial_std)), t=sampled.t)

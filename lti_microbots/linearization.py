@@ -17,7 +17,7 @@ import numpy as np
 from . import jets
 from .ltv import LTVSystem
 from .parameters import Coefficients
-from .plant import STATE_NAMES
+from .plant import STATE_NAMES, state_matrix
 from .trajectory import Reference
 
 __all__ = ["state_matrix_jet", "input_matrix_jet", "linearize_reference", "ltv_jet_function"]
@@ -33,18 +33,7 @@ def state_matrix_jet(coefficients: Coefficients, f_jet: np.ndarray) -> np.ndarra
         f and its first K derivatives at N times [m, m/s, ...].
     """
     f_jet = np.asarray(f_jet, float)
-    c = coefficients
-    g = 4.0 * jets.power(f_jet, -5.0)
-    out = np.zeros(f_jet.shape + (4, 4))
-    out[0, :, 0, 2] = 1.0
-    out[0, :, 1, 3] = 1.0
-    out[0, :, 2, 2] = -c.a[0]
-    out[0, :, 3, 3] = -c.a[1]
-    out[..., 2, 0] = c.e[0] * g
-    out[..., 2, 1] = -c.e[0] * g
-    out[..., 3, 0] = -c.e[1] * g
-    out[..., 3, 1] = c.e[1] * g
-    return out
+    return state_matrix(coefficients, 4.0 * jets.power(f_jet, -5.0), jet=True)
 
 
 def input_matrix_jet(coefficients: Coefficients, k: int, n_times: int) -> np.ndarray:

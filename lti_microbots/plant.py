@@ -27,6 +27,7 @@ __all__ = [
     "INPUT_NAMES",
     "coefficient_arrays",
     "dynamics",
+    "state_matrix",
     "jacobian_state",
     "jacobian_input",
     "plant_system",
@@ -95,23 +96,48 @@ def dynamics(t, x, u, params, vf=0.0) -> np.ndarray:
     return out
 
 
+def state_matrix(params, g, *, jet: bool = False) -> np.ndarray:
+    """The A of (8) from ``g = 4 / (p1 - p2)^5`` [1/m^5]: the one source of (8).
+
+    Parameters
+    ----------
+    params : Coefficients or mapping
+        See :func:`coefficient_arrays` (one plant, or a batch broadcasting
+        against ``g``).
+    g : array_like
+        ``4 / gap^5`` at any shape; with ``jet=True`` a jet ``(K+1, ...)`` of it
+        (g and its time derivatives), and the result is the jet of A: the
+        constant entries (1, -a_i) appear in order 0 only.
+
+    Returns
+    -------
+    numpy.ndarray, shape ``g.shape + (4, 4)``
+    """
+    a, _, e = coefficient_arrays(params)
+    g = np.asarray(g, float)
+    shape = np.broadcast_shapes(g.shape, (g.shape[:1] if jet else ()) + a.shape[:-1]) \
+        if not jet else g.shape
+    gb = np.broadcast_to(g, shape)
+    jac = np.zeros(shape + (4, 4))
+    const = jac[0] if jet else jac
+    const[..., 0, 2] = 1.0
+    const[..., 1, 3] = 1.0
+    const[..., 2, 2] = -a[..., 0]
+    const[..., 3, 3] = -a[..., 1]
+    jac[..., 2, 0] = e[..., 0] * gb
+    jac[..., 2, 1] = -e[..., 0] * gb
+    jac[..., 3, 0] = -e[..., 1] * gb
+    jac[..., 3, 1] = e[..., 1] * gb
+    return jac
+
+
 def jacobian_state(x, params) -> np.ndarray:
     """Jacobian d(dx/dt)/dx, shape ``(..., 4, 4)``: the A(t) of (8) along x(t)."""
     x = np.asarray(x, float)
-    a, _, e = coefficient_arrays(params)
+    a = coefficient_arrays(params)[0]
     gap = x[..., 0] - x[..., 1]
     shape = np.broadcast_shapes(gap.shape, a.shape[:-1])
-    g5 = 4.0 * np.broadcast_to(gap, shape) ** -5
-    jac = np.zeros(shape + (4, 4))
-    jac[..., 0, 2] = 1.0
-    jac[..., 1, 3] = 1.0
-    jac[..., 2, 0] = e[..., 0] * g5
-    jac[..., 2, 1] = -e[..., 0] * g5
-    jac[..., 2, 2] = -a[..., 0]
-    jac[..., 3, 0] = -e[..., 1] * g5
-    jac[..., 3, 1] = e[..., 1] * g5
-    jac[..., 3, 3] = -a[..., 1]
-    return jac
+    return state_matrix(params, 4.0 * np.broadcast_to(gap, shape) ** -5)
 
 
 def jacobian_input(params) -> np.ndarray:

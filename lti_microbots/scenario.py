@@ -45,8 +45,10 @@ _SCHEMA = {
     "normalized": {"a": True, "alpha": True, "e": True},
     "truth": {"a": True, "alpha": True, "e": True, "contact_distance": False},
     "gap": {"expr": True},
-    "reference": {"x1": True, "v1": False},
-    "controller": {"gains": True, "u_max": False},
+    "reference": {"x1": True, "v1": False, "start": False, "join_time": False},
+    "controller": {"gains": False, "u_max": False, "kind": False, "position_scale": False,
+                   "velocity_scale": False, "input_scale": False, "integral": False,
+                   "integral_scale": False},
     "simulation": {"x0": True, "duration": True, "sample_time": True, "noise_std": False,
                    "seed": False, "stats_window": False},
 }
@@ -54,20 +56,77 @@ _SCHEMA = {
 _EXTENSION_TABLES = ("observer",)
 
 
+#: Where the reference starts: the scenario's x_r(0), or the measured initial state x0.
+REFERENCE_STARTS = ("reference", "measured")
+#: Default time [s] in which a reference planned from the measured state joins f(t).
+DEFAULT_JOIN_TIME = 1.0
+
+
 @dataclass(frozen=True)
 class ReferenceSpec:
-    """Initial reference state of robot 1: x_r1(0) [m], xdot_r1(0) [m/s] (None if unused)."""
+    """Initial reference state of robot 1: x_r1(0) [m], xdot_r1(0) [m/s] (None if unused).
+
+    ``start = "measured"`` plans instead a reference that starts at the
+    initial state ``simulation.x0`` and whose gap joins f(t) at ``join_time`` [s].
+    """
 
     x1: float
     v1: float | None = None
+    start: str = "reference"
+    join_time: float = DEFAULT_JOIN_TIME
+
+
+#: Controllers of ``[controller] kind`` (the paper's backstepping is the default).
+CONTROLLER_KINDS = ("backstepping", "tvlqr", "lqg")
+#: Default physical scales of the tvlqr/lqg weights: 1 mm, 10 mm/s, and the input
+#: scale u_max (0.2 T/m without a limit); the integral state's scale is position_scale x 1 s.
+DEFAULT_SCALES = {"position_scale": 1e-3, "velocity_scale": 1e-2, "input_scale": 0.2}
 
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    """Backstepping gains k_1..k_4 (> 0) and actuator limit u_max [T/m] (None: no limit)."""
+    """The controller: its kind, the backstepping gains, the actuator limit, the LQR weights.
 
-    gains: tuple[float, ...]
+    Attributes
+    ----------
+    gains : tuple of 4 floats or None
+        k_1..k_4 > 0 of Proposition 2 (required by ``backstepping``).
+    u_max : float or None
+        Actuator limit [T/m] (None: no limit).
+    kind : str
+        ``"backstepping"`` (default), ``"tvlqr"`` or ``"lqg"``.
+    position_scale, velocity_scale, input_scale : float
+        Weights of ``tvlqr``/``lqg``: ``Q = diag(1/scale^2)`` on the position
+        [m] and velocity [m/s] errors, ``R = 1/input_scale^2`` [T/m] (None:
+        ``u_max``, or 0.2 T/m without a limit).
+    integral : bool
+        Integral action on the mean position error (``tvlqr``/``lqg``).
+    integral_scale : float or None
+        Scale [m s] of the integral state's weight (None: position_scale x 1 s).
+    """
+
+    gains: tuple[float, ...] | None = None
     u_max: float | None = None
+    kind: str = "backstepping"
+    position_scale: float = DEFAULT_SCALES["position_scale"]
+    velocity_scale: float = DEFAULT_SCALES["velocity_scale"]
+    input_scale: float | None = None
+    integral: bool = False
+    integral_scale: float | None = None
+
+    @property
+    def input_weight_scale(self) -> float:
+        """The input scale in use [T/m]."""
+        if self.input_scale is not None:
+            return self.input_scale
+        return self.u_max if self.u_max is not None else DEFAULT_SCALES["input_scale"]
+
+    @property
+    def integral_weight_scale(self) -> float | None:
+        """The integral state's scale [m s], None without integral action."""
+        if not self.integral:
+            return None
+        return self.integral_scale if self.integral_scale is not None else self.position_scale
 
 
 @dataclass(frozen=True)
@@ -208,14 +267,38 @@ def _table(data, key) -> dict:
 
 def _check_controller(ctl: ControllerSpec) -> ControllerSpec:
     """Validate ``ctl``; return it normalized (tuples of floats)."""
-    gains = _numbers("controller.gains", ctl.gains, 4)
-    _positive_all("controller.gains", gains)
+    if not isinstance(ctl.kind, str) or ctl.kind not in CONTROLLER_KINDS:
+        raise InputError("controller.kind", ctl.kind,
+                         f"must be one of {', '.join(CONTROLLER_KINDS)}")
+    gains = None
+    if ctl.gains is not None:
+        gains = _numbers("controller.gains", ctl.gains, 4)
+        _positive_all("controller.gains", gains)
+    elif ctl.kind == "backstepping":
+        raise InputError("controller.gains", "<missing>",
+                         "is required with kind = 'backstepping'")
     u_max = None
     if ctl.u_max is not None:
         u_max = _number("controller.u_max", ctl.u_max, "T/m")
         if not u_max > 0:
             raise InputError("controller.u_max", u_max, "must be > 0", "T/m")
-    return ControllerSpec(gains, u_max)
+    scales = {}
+    for key, unit in (("position_scale", "m"), ("velocity_scale", "m/s"),
+                      ("input_scale", "T/m"), ("integral_scale", "m s")):
+        v = getattr(ctl, key)
+        if v is None:
+            scales[key] = None
+            continue
+        v = _number(f"controller.{key}", v, unit)
+        if not v > 0:
+            raise InputError(f"controller.{key}", v, "must be > 0 (a weight is 1/scale^2)",
+                             unit)
+        scales[key] = v
+    if not isinstance(ctl.integral, bool):
+        raise InputError("controller.integral", ctl.integral, "must be true or false")
+    return ControllerSpec(gains, u_max, ctl.kind, scales["position_scale"],
+                          scales["velocity_scale"], scales["input_scale"], ctl.integral,
+                          scales["integral_scale"])
 
 
 def _check_simulation(sim: SimulationSpec, coefficients: Coefficients) -> SimulationSpec:
@@ -321,16 +404,26 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
     r = _table(data, "reference")
     x1 = _number("reference.x1", r["x1"], "m")
     v1 = _number("reference.v1", r["v1"], "m/s") if "v1" in r else None
-    if v1 is None and not coefficients.same_sensitivity:
+    start = r.get("start", "reference")
+    if not isinstance(start, str) or start not in REFERENCE_STARTS:
+        raise InputError("reference.start", start, f"must be one of {', '.join(REFERENCE_STARTS)}")
+    join_time = _number("reference.join_time", r.get("join_time", DEFAULT_JOIN_TIME), "s")
+    if not join_time > 0:
+        raise InputError("reference.join_time", join_time, "must be > 0", "s")
+    if v1 is None and not coefficients.same_sensitivity and start == "reference":
         raise InputError("reference.v1", "<missing>",
                          "is required when chi3 = alpha1 - alpha2 != 0 "
                          f"(here chi3 = {coefficients.chi3:.6g})")
-    reference = ReferenceSpec(x1, v1)
+    reference = ReferenceSpec(x1, v1, start, join_time)
 
     c = _table(data, "controller")
-    gains = _numbers("controller.gains", c["gains"], 4)
+    gains = _numbers("controller.gains", c["gains"], 4) if "gains" in c else None
     u_max = _number("controller.u_max", c["u_max"], "T/m") if "u_max" in c else None
-    controller = _check_controller(ControllerSpec(gains, u_max))
+    controller = _check_controller(ControllerSpec(
+        gains, u_max, c.get("kind", "backstepping"),
+        c.get("position_scale", DEFAULT_SCALES["position_scale"]),
+        c.get("velocity_scale", DEFAULT_SCALES["velocity_scale"]), c.get("input_scale"),
+        c.get("integral", False), c.get("integral_scale")))
 
     s = _table(data, "simulation")
     simulation = _check_simulation(

@@ -19,20 +19,31 @@ initial states, noise) shares the same precomputation.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .backstepping import gain_schedule
-from .controllers import GainScheduleController, SingleRunEstimator
+from .controllers import (
+    COMMON_MODE,
+    GainScheduleController,
+    KalmanEstimator,
+    SingleRunEstimator,
+    kalman_gains,
+    reference_model,
+    tvlqr_gains,
+)
 from .errors import ContactError, InputError
 from .kernel import ETDStepper, expm_batch, run_loop
-from .scenario import Scenario
+from .scenario import CONTROLLER_KINDS, Scenario
 from .trajectory import Reference, plan_reference
 
 __all__ = [
     "LoopPlan",
     "prepare_loop",
+    "scenario_reference",
+    "loop_controller",
+    "loop_estimator",
     "ETDStepper",
     "SimulationResult",
     "simulate_batch",
@@ -97,21 +108,100 @@ def sample_grid(duration: float, sample_time: float) -> np.ndarray:
     return np.arange(n + 1) * sample_time
 
 
+def scenario_reference(scenario: Scenario, duration: float | None = None) -> Reference:
+    """The reference of ``scenario`` over ``duration`` (default the simulation's).
+
+    ``[reference] start = "reference"`` (default): Lemma 1 from the scenario's
+    x_r1(0), xdot_r1(0). ``start = "measured"``: the reference that starts at
+    the initial state ``simulation.x0`` and whose gap joins f(t) at
+    ``join_time`` (:func:`lti_microbots.trajectory.plan_from_state`).
+    """
+    sim, ctl, ref = scenario.simulation, scenario.controller, scenario.reference
+    duration = sim.duration if duration is None else duration
+    if ref.start == "measured":
+        from .trajectory import plan_from_state
+
+        return plan_from_state(scenario.coefficients, scenario.gap, sim.x0, duration,
+                               join_time=ref.join_time, u_max=ctl.u_max)
+    return plan_reference(scenario.coefficients, scenario.gap, ref.x1, ref.v1, duration,
+                          u_max=ctl.u_max)
+
+
 def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
-                 sample_time: float | None = None) -> LoopPlan:
-    """Plan the reference and precompute u_r and the gains on the sample grid."""
+                 sample_time: float | None = None, kind: str | None = None,
+                 measure: str | None = None, measure_std=None) -> LoopPlan:
+    """Plan the reference and precompute u_r and the controller's gains on the sample grid.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    reference : Reference, optional
+        Reuse a planned reference (default :func:`scenario_reference`).
+    sample_time : float, optional
+        Controller period Ts [s] (default the scenario's).
+    kind : str, optional
+        ``"backstepping"``, ``"tvlqr"`` or ``"lqg"`` (default ``[controller] kind``).
+    measure, measure_std : optional
+        For ``lqg``: the measurement model its Kalman filter sees (``full``,
+        ``positions``, ``single``, ``centroid``; default ``[observer] model``
+        or ``full``) and its noise std (default: the scenario's noise std of
+        those states), as for the EKF (:func:`lti_microbots.observer.design_filter`).
+    """
     sim, ctl = scenario.simulation, scenario.controller
+    kind = ctl.kind if kind is None else kind
+    if kind not in CONTROLLER_KINDS:
+        raise InputError("--controller", kind, f"must be one of {', '.join(CONTROLLER_KINDS)}")
     ts = sim.sample_time if sample_time is None else float(sample_time)
     if not (np.isfinite(ts) and 0 < ts <= sim.duration):
         raise InputError("simulation.sample_time", ts,
                          f"must be in (0, duration = {sim.duration:.6g}] s", "s")
+    if kind == "backstepping" and ctl.gains is None:
+        raise InputError("controller.gains", "<missing>", "is required by the backstepping "
+                         "controller")
+    if kind != "lqg" and (measure is not None or measure_std is not None):
+        raise InputError("--measure", measure if measure is not None else measure_std,
+                         "is what the lqg controller's filter sees: use --controller lqg "
+                         "(or --observer ekf)")
     if reference is None:
-        reference = plan_reference(scenario.coefficients, scenario.gap, scenario.reference.x1,
-                                   scenario.reference.v1, sim.duration, u_max=ctl.u_max)
+        reference = scenario_reference(scenario)
     t = sample_grid(sim.duration, ts)
-    sched = gain_schedule(reference, ctl.gains, t)
-    return LoopPlan(reference, t, sched.x_ref, sched.u_ref, sched.K, ts, ctl.u_max,
-                    tuple(ctl.gains))
+    if kind == "backstepping":
+        sched = gain_schedule(reference, ctl.gains, t)
+        return LoopPlan(reference, t, sched.x_ref, sched.u_ref, sched.K, ts, ctl.u_max,
+                        tuple(ctl.gains))
+    sampled = reference_model(reference, t, accel=kind == "lqg")
+    K, K_int = tvlqr_gains(sampled, position_scale=ctl.position_scale,
+                           velocity_scale=ctl.velocity_scale,
+                           input_scale=ctl.input_weight_scale,
+                           integral_scale=ctl.integral_weight_scale)
+    plan = LoopPlan(reference, t, reference.state(t), reference.input(t), K, ts, ctl.u_max,
+                    tuple(ctl.gains or ()), kind, K_int,
+                    None if K_int is None else COMMON_MODE.copy())
+    if kind == "lqg":
+        from .observer import design_filter
+
+        design = design_filter(scenario, plan, measure=measure, measure_std=measure_std)
+        m = design.measurement
+        x_prior, _ = design.prior(plan.x_ref[0])
+        ks = kalman_gains(sampled, m.H, m.R, design.accel_std, design.initial_std)
+        plan = replace(plan, estimator={
+            "Phi": sampled.Phi, "Gamma": sampled.Gamma[:, :, 0], "L": ks.L, "H": m.H,
+            "R": m.R, "std": tuple(m.std), "measure": m.name, "x_prior": x_prior[:4],
+            "P_post": ks.P_post, "coefficients": {"a": np.array(reference.coefficients.a),
+                                                  "alpha": np.array(reference.coefficients.alpha),
+                                                  "e": np.array(reference.coefficients.e)},
+            "describe": design.describe().replace("EKF", "Kalman filter (lqg)")})
+    return plan
+
+
+def loop_estimator(plan: LoopPlan, *, substeps: int = 4):
+    """The estimator of ``plan`` (the lqg Kalman filter), or None for full-state feedback."""
+    e = plan.estimator
+    if e is None:
+        return None
+    stepper = ETDStepper(e["coefficients"], plan.sample_time / substeps)
+    return KalmanEstimator(plan.x_ref, plan.u_ref, e["Phi"], e["Gamma"], e["L"], e["H"],
+                           e["x_prior"], stepper=stepper, substeps=substeps)
 
 
 @dataclass(frozen=True)
@@ -268,6 +358,9 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
         raise ValueError(f"engine = {engine!r}: must be 'auto', 'vector' or 'scalar'")
     x = np.array(np.atleast_2d(x0), float)
     stepper = ETDStepper(params, plan.sample_time / substeps)
+    if estimator is None and plan.estimator is not None:
+        estimator = loop_estimator(plan, substeps=substeps)
+        measurement = plan.estimator["H"]
     if estimator is not None and not hasattr(estimator, "start"):
         estimator = SingleRunEstimator(estimator, plan.t)
     lanes = {"auto": "auto", "vector": "array", "scalar": "float"}[engine]
@@ -324,6 +417,11 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
     sim = scenario.simulation
     plan = prepare_loop(scenario) if plan is None else plan
     seed = sim.seed if seed is None else seed
+    if measurement is None and estimator is None and plan.estimator is not None:
+        measurement = plan.estimator["H"]  # lqg: its filter's measurement model
+        if measurement_std is None:
+            measurement_std = (plan.estimator["std"] if noise_std is None
+                               else np.broadcast_to(noise_std, (measurement.shape[0],)))
     if measurement is None:
         std = sim.noise_std if noise_std is None else np.broadcast_to(noise_std, (4,))
         noise = measurement_noise(std, plan.t.size, seed)
