@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 from pathlib import Path
 
 from .errors import ComputationError, InputError
+from .reports import file_stem
 from .scenario import load_scenario
 
 __all__ = ["main", "build_parser"]
@@ -33,12 +33,6 @@ def _positive_int(text: str) -> int:
     if value < 2:
         raise argparse.ArgumentTypeError(f"--points = {value}: must be >= 2")
     return value
-
-
-def _file_stem(name: str) -> str:
-    """A safe file name stem from a scenario name (which comes from untrusted input)."""
-    stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", name).lstrip(".")
-    return stem or "scenario"
 
 
 def _number_parser(flag: str, kind, rule: str, ok):
@@ -88,7 +82,7 @@ def _cmd_params(args) -> int:
     scenario = load_scenario(args.scenario)
     if args.out:  # files first: a bad --out then leaves stdout empty
         out = Path(args.out)
-        stem = _file_stem(scenario.name)
+        stem = file_stem(scenario.name)
         try:
             out.mkdir(parents=True, exist_ok=True)
             (out / f"{stem}_params.json").write_text(
@@ -114,6 +108,23 @@ def _dispatch(name):
         return getattr(commands, name)(args)
 
     return run
+
+
+CONTROLLERS = ("backstepping", "tvlqr", "lqg")
+MEASURES = ("full", "positions", "single", "centroid")
+
+
+def _finite_float(flag):
+    import math
+
+    return _number_parser(flag, float, "a finite number", math.isfinite)
+
+
+def controller_flags(p) -> None:
+    """``--controller KIND`` (overrides ``[controller] kind``)."""
+    p.add_argument("--controller", choices=CONTROLLERS, default=None,
+                   help="backstepping (the paper's law), tvlqr or lqg (default: the "
+                        "scenario's [controller] kind, else backstepping)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -160,11 +171,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--observer", choices=["none", "ekf"], default=None,
                    help="feed back the state (none) or an EKF estimate (default: the "
                         "scenario's [observer] table, else none)")
-    p.add_argument("--measure", choices=["full", "positions", "single", "centroid"],
-                   default=None, help="measurement model of the observer (default: the "
-                                      "scenario's, else full)")
+    p.add_argument("--measure", choices=MEASURES,
+                   default=None, help="measurement model of the observer (EKF) or of the "
+                                      "lqg filter (default: the scenario's, else full)")
     p.add_argument("--measure-std", type=_positive_float("--measure-std"), default=None,
                    metavar="S", help="measurement noise std of the observer's outputs [m]")
+    controller_flags(p)
+    p.add_argument("--vf", type=_finite_float("--vf"), default=None, metavar="V",
+                   help="constant blood velocity [m/s] on the true plant, unknown to the "
+                        "controller (default 0)")
     p.set_defaults(func=_dispatch("simulate"))
 
     p = sub.add_parser("observability", help="observability along the reference per "
@@ -184,15 +199,32 @@ def build_parser() -> argparse.ArgumentParser:
     common(p)
     p.add_argument("--runs", type=_positive_int_flag("--runs"), default=100, metavar="N",
                    help="number of closed-loop runs (default 100)")
-    p.add_argument("--spread", type=_positive_float("--spread"), default=0.05, metavar="S",
-                   help="relative spread of the plant parameters, 0 < S < 1 (default 0.05)")
+    p.add_argument("--spread", type=_nonnegative_float("--spread"), default=0.05, metavar="S",
+                   help="relative spread of the plant parameters, 0 <= S < 1 (default 0.05; "
+                        "0: noise and initial-state draws only)")
     p.add_argument("--x0-spread", type=_nonnegative_float("--x0-spread"), default=0.0,
                    metavar="S", help="relative spread of the initial state (default 0)")
     p.add_argument("--seed", type=_nonnegative_int("--seed"), default=0, metavar="K",
                    help="study seed; run i uses a seed derived from (K, i)")
     p.add_argument("--workers", type=_positive_int_flag("--workers"), default=1, metavar="N",
                    help="worker processes (default 1: in this process)")
+    controller_flags(p)
+    p.add_argument("--measure", choices=MEASURES, default=None,
+                   help="what the lqg filter sees (default: [observer] model, else full)")
     p.set_defaults(func=_dispatch("montecarlo"))
+
+    p = sub.add_parser("compare", help="every controller side by side on the scenario")
+    common(p)
+    p.add_argument("--sample-time", type=_positive_float("--sample-time"), action="append",
+                   default=None, metavar="TS",
+                   help="controller period [s]; repeat for several (default: the "
+                        "scenario's and 10 ms)")
+    p.add_argument("--controller", choices=CONTROLLERS, action="append", default=None,
+                   help="controllers to compare; repeat for several (default: all)")
+    p.add_argument("--measure", choices=MEASURES, action="append", default=None,
+                   help="measurement models of lqg; repeat for several (default: full, "
+                        "positions)")
+    p.set_defaults(func=_dispatch("compare"))
 
     p = sub.add_parser("reproduce", help="the paper's Figure 2 and Table II")
     p.add_argument("--json", action="store_true", help="print one JSON summary on stdout")

@@ -17,11 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import InputError
 from .reports import markdown_table
 from .scenario import Scenario, load_scenario
 from .simulation import (
+    CONVERGED_RULE,
     LoopPlan,
     SimulationResult,
+    converged,
+    final_position_error,
     prepare_loop,
     sampled_loop_exponents,
     simulate,
@@ -524,14 +528,29 @@ def simulate_command(args) -> int:
         changes["seed"] = args.seed
     if changes:
         scenario = scenario.with_simulation(**changes)
-    plan = prepare_loop(scenario)
-    design = resolve_observer(scenario, plan, observer=getattr(args, "observer", None),
-                              measure=getattr(args, "measure", None),
-                              measure_std=getattr(args, "measure_std", None))
-    warnings, ekf = [], None
+    kind = getattr(args, "controller", None) or scenario.controller.kind
+    vf = getattr(args, "vf", None)
+    vf = 0.0 if vf is None else vf
+    measure, measure_std = getattr(args, "measure", None), getattr(args, "measure_std", None)
+    observer = getattr(args, "observer", None)
+    if kind == "lqg":
+        if observer == "ekf":
+            raise InputError("--observer", observer, "lqg has its own Kalman filter: drop "
+                             "--observer or choose --controller backstepping/tvlqr")
+        if measure is None and "observer" in scenario.extensions:
+            measure = scenario.extensions["observer"].get("model")
+        plan = prepare_loop(scenario, kind=kind, measure=measure, measure_std=measure_std)
+        design = None
+    else:
+        plan = prepare_loop(scenario, kind=kind)
+        design = resolve_observer(scenario, plan, observer=observer, measure=measure,
+                                  measure_std=measure_std)
+    warnings, ekf = list(plan.reference.warnings), None
     if design is None:
-        result = _run(scenario, plan)
-        result.extra.update({"observer": "none", "measure": "full"})
+        result = _run(scenario, plan, vf=vf)
+        m = plan.estimator["measure"] if plan.estimator is not None else "full"
+        result.extra.update({"observer": "kalman" if plan.estimator is not None else "none",
+                             "measure": m})
     else:
         warnings += observer_warnings(plan.reference, design)
         x0, P0 = design.prior(plan.x_ref[0])
@@ -539,7 +558,7 @@ def simulate_command(args) -> int:
         try:
             result = simulate(scenario, plan=plan, estimator=ekf,
                               measurement=design.measurement.H,
-                              measurement_std=design.measurement.std)
+                              measurement_std=design.measurement.std, vf=vf)
         except ComputationError as exc:  # a diverging filter: say what was known before
             raise ComputationError("; ".join([str(exc)] + [f"warning: {w}" for w in warnings]),
                                    partial=exc.partial) from None
@@ -556,8 +575,15 @@ def simulate_command(args) -> int:
             f"the loop linearized along the reference and sampled at Ts = "
             f"{plan.sample_time:g} s is unstable (largest Lyapunov exponent {lam:.3g} 1/s): "
             "use a smaller --sample-time")
-    if warnings:
-        result.extra["warnings"] = warnings
+    conv = converged(result)
+    result.extra.update({"controller": plan.kind, "converged": conv, "vf": vf,
+                         "converged_rule": CONVERGED_RULE})
+    if not conv:
+        warnings.append(f"did not converge: {CONVERGED_RULE} fails ("
+                        + ("the run stopped early" if not result.completed else
+                           f"final max |p_i - p_ri| = {final_position_error(result) * 1e3:.4g} mm")
+                        + ")")
+    result.extra["warnings"] = warnings
     if args.json:
         sys.stdout.write(json.dumps(result.summary(), allow_nan=False) + "\n")
     else:

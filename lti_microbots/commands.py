@@ -5,7 +5,10 @@ Each takes the parsed ``argparse`` namespace and returns the exit status.
 
 from __future__ import annotations
 
-__all__ = ["plan", "controllability", "observability", "simulate", "montecarlo", "reproduce"]
+__all__ = [
+    "plan", "controllability", "observability", "simulate", "montecarlo", "compare",
+    "reproduce",
+]
 
 
 def plan(args) -> int:
@@ -48,3 +51,10 @@ def reproduce(args) -> int:
     from .closed_loop_report import reproduce_command
 
     return reproduce_command(args)
+
+
+def compare(args) -> int:
+    """``lti-microbots compare SCENARIO``."""
+    from .comparison import compare_command
+
+    return compare_command(args)

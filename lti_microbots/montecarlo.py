@@ -60,6 +60,7 @@ import numpy as np
 
 from .errors import ComputationError, InputError
 from .parameters import Design
+from .reports import file_stem
 from .scenario import Scenario, load_scenario, scenario_from_text
 from .simulation import (
     LoopPlan,
@@ -264,7 +265,7 @@ def run_chunk(task: ChunkTask) -> dict:
     if ok.size == 0:
         return out
     sel = ok if ok.size > 1 else np.repeat(ok, 2)
-    noise = np.empty((sel.size, n, 4))
+    noise = np.empty((sel.size, n, len(task.noise_std)))
     for j, r in enumerate(sel):
         noise[j] = measurement_noise(task.noise_std, n, int(inp.noise_seed[r]))
     params = {"a": inp.a[sel], "alpha": inp.alpha[sel], "e": inp.e[sel]}
@@ -416,6 +417,8 @@ class StudyResult:
     sample_time: float = 0.0
     duration: float = 0.0
     notes: tuple = ()
+    controller: str = "backstepping"
+    measure: str = "full"
 
     def success_rate_at(self, bound: float) -> float:
         """Share of runs that succeed with a different position bound [m]."""
@@ -436,7 +439,8 @@ class StudyResult:
     def summary(self, *, timing: bool = True) -> dict:
         """JSON-safe object of ``montecarlo --json`` (SI units)."""
         out = {
-            "scenario": self.scenario, "runs": self.runs, "spread": self.spread,
+            "scenario": self.scenario, "controller": self.controller,
+            "measure": self.measure, "runs": self.runs, "spread": self.spread,
             "x0_spread": self.x0_spread, "seed": self.seed,
             "distribution": self.distribution, "success_rule": self.success_rule,
             "position_bound": self.position_bound,
@@ -511,10 +515,13 @@ def _comment(text: str) -> str:
 
 
 def scenario_toml(nominal: Scenario, inputs: RunInputs, index: int, *, spread: float = 0.0,
-                  seed: int = 0, local: int | None = None) -> str:
+                  seed: int = 0, local: int | None = None, controller: str | None = None,
+                  observer: tuple | None = None) -> str:
     """Scenario file (TOML text) of run ``index``: nominal model, ``[truth]`` plant, x0, seed.
 
-    ``local`` is the run's row in ``inputs`` (default ``index``).
+    ``local`` is the run's row in ``inputs`` (default ``index``); ``controller``
+    the kind the study ran (default the scenario's); ``observer`` the lqg
+    filter's ``(model, noise_std)``.
     """
     j = index if local is None else local
     sim, ctl, ref = nominal.simulation, nominal.controller, nominal.reference
@@ -555,9 +562,25 @@ def scenario_toml(nominal: Scenario, inputs: RunInputs, index: int, *, spread: f
               f"x1 = {_toml_value(ref.x1)}"]
     if ref.v1 is not None:
         lines.append(f"v1 = {_toml_value(ref.v1)}")
-    lines += ["", "[controller]", f"gains = {_toml_value(ctl.gains)}"]
+    if ref.start != "reference":
+        lines += [f"start = {_toml_string(ref.start)}", f"join_time = {_toml_value(ref.join_time)}"]
+    lines += ["", "[controller]"]
+    kind = controller or ctl.kind
+    if ctl.gains is not None:
+        lines.append(f"gains = {_toml_value(ctl.gains)}")
     if ctl.u_max is not None:
         lines.append(f"u_max = {_toml_value(ctl.u_max)}")
+    lines.append(f"kind = {_toml_string(kind)}")
+    if kind != "backstepping":
+        lines += [f"position_scale = {_toml_value(ctl.position_scale)}",
+                  f"velocity_scale = {_toml_value(ctl.velocity_scale)}",
+                  f"input_scale = {_toml_value(ctl.input_weight_scale)}",
+                  f"integral = {'true' if ctl.integral else 'false'}"]
+        if ctl.integral:
+            lines.append(f"integral_scale = {_toml_value(ctl.integral_weight_scale)}")
+    if observer is not None:
+        lines += ["", "[observer]", f"model = {_toml_string(observer[0])}",
+                  f"noise_std = {_toml_value(list(observer[1]))}"]
     lines += ["", "[simulation]", f"x0 = {_toml_value(inputs.x0[j])}",
               f"duration = {_toml_value(sim.duration)}",
               f"sample_time = {_toml_value(sim.sample_time)}",
@@ -617,7 +640,8 @@ def run_study(scenario, runs: int = 100, spread: float = 0.05, *, x0_spread: flo
               seed: int = 0, executor: Executor | None = None, workers: int = 1,
               chunk_size: int | None = None, position_bound: float = DEFAULT_POSITION_BOUND,
               worst: int = 5, plan: LoopPlan | None = None, substeps: int = 4,
-              progress: Callable[[int], None] | None = None) -> StudyResult:
+              progress: Callable[[int], None] | None = None, controller: str | None = None,
+              measure: str | None = None) -> StudyResult:
     """Run a Monte Carlo robustness study (see the module notes).
 
     Parameters
@@ -650,6 +674,10 @@ def run_study(scenario, runs: int = 100, spread: float = 0.05, *, x0_spread: flo
         ETDRK4 steps per controller period.
     progress : callable, optional
         Called with the number of runs of each finished chunk.
+    controller : str, optional
+        ``"backstepping"``, ``"tvlqr"`` or ``"lqg"`` (default ``[controller] kind``).
+    measure : str, optional
+        What the lqg filter sees (``full``, ``positions``, ``single``, ``centroid``).
 
     Raises
     ------
@@ -671,27 +699,35 @@ def run_study(scenario, runs: int = 100, spread: float = 0.05, *, x0_spread: flo
                                    or chunk_size < 1):
         raise InputError("chunk_size", chunk_size, "must be an integer >= 1")
     runs, seed, spread, x0_spread = int(runs), int(seed), float(spread), float(x0_spread)
-    plan = prepare_loop(scenario) if plan is None else plan
-    lite = replace(plan, reference=None)
     sim = scenario.simulation
+    if plan is None:
+        plan = prepare_loop(scenario, kind=controller, measure=measure)
+    lite = replace(plan, reference=None)
+    noise_std = (tuple(plan.estimator["std"]) if plan.estimator is not None
+                 else tuple(sim.noise_std))
     window = tuple(sim.stats_window) if sim.stats_window is not None else (0.0, sim.duration)
     inputs = draw_runs(scenario, runs, spread, x0_spread=x0_spread, seed=seed)
     size = chunk_size or default_chunk_size(runs, plan.t.size, workers)
     starts = list(range(0, runs, size))
-    tasks = [ChunkTask(s, inputs.take(s, min(s + size, runs)), lite, tuple(sim.noise_std),
+    tasks = [ChunkTask(s, inputs.take(s, min(s + size, runs)), lite, noise_std,
                        window, int(substeps)) for s in starts]
     parts = _execute(tasks, executor, workers, progress)
     outputs = {k: np.concatenate([parts[s][k] for s in starts]) for k in _OUTPUT_KEYS}
     outputs["success"] = _success(outputs, position_bound)
     notes = []
-    if "observer" in scenario.extensions:
+    if "observer" in scenario.extensions and plan.kind != "lqg":
         notes.append("the scenario's [observer] table is ignored: the study feeds back the "
                      "measured state")
+    if plan.estimator is not None:
+        notes.append(f"lqg: {plan.estimator['describe']}")
     return _assemble(scenario, inputs, outputs, runs=runs, spread=spread, x0_spread=x0_spread,
                      seed=seed, position_bound=float(position_bound), worst=worst,
                      elapsed=time.perf_counter() - t_start, workers=workers, chunk_size=size,
                      sample_time=plan.sample_time, duration=float(plan.t[-1]),
-                     notes=tuple(notes))
+                     notes=tuple(notes), controller=plan.kind,
+                     measure=plan.estimator["measure"] if plan.estimator else "full",
+                     observer=(None if plan.estimator is None
+                               else (plan.estimator["measure"], plan.estimator["std"])))
 
 
 def _execute(tasks, executor, workers, progress) -> dict:
@@ -743,7 +779,8 @@ def _chunk_error(task, exc) -> MonteCarloError:
                            f"{type(exc).__name__}: {exc}")
 
 
-def _record(scenario, inputs, outputs, i, spread, seed) -> RunRecord:
+def _record(scenario, inputs, outputs, i, spread, seed, controller=None,
+            observer=None) -> RunRecord:
     fe = outputs["final_error"][i]
     design = None
     if inputs.design is not None:
@@ -763,11 +800,13 @@ def _record(scenario, inputs, outputs, i, spread, seed) -> RunRecord:
         None if not np.isfinite(ct) else float(ct), tuple(fe.tolist()),
         tuple(outputs["tracking_std"][i].tolist()), float(outputs["saturation_fraction"][i]),
         float(outputs["max_abs_u"][i]),
-        scenario_toml(scenario, inputs, int(i), spread=spread, seed=seed))
+        scenario_toml(scenario, inputs, int(i), spread=spread, seed=seed, controller=controller,
+                      observer=observer))
 
 
 def _assemble(scenario, inputs, outputs, *, runs, spread, x0_spread, seed, position_bound,
-              worst, elapsed, workers, chunk_size, sample_time, duration, notes):
+              worst, elapsed, workers, chunk_size, sample_time, duration, notes,
+              controller="backstepping", measure="full", observer=None):
     completed = outputs["completed"]
     fpe = np.max(np.abs(outputs["final_error"][:, :2]), axis=1)
     sat = outputs["saturation_fraction"]
@@ -790,16 +829,19 @@ def _assemble(scenario, inputs, outputs, *, runs, spread, x0_spread, seed, posit
         scenario=scenario.name, runs=runs, spread=spread, x0_spread=x0_spread, seed=seed,
         position_bound=position_bound, distribution=distribution, success_rule=rule,
         n_success=n_success, n_completed=int(np.count_nonzero(completed)),
-        n_contact=int(np.count_nonzero(~completed)), success_rate=n_success / runs,
+        n_contact=int(np.count_nonzero(~completed & np.isfinite(outputs["contact_time"]))),
+        success_rate=n_success / runs,
         success_interval=_wilson(n_success, runs),
         tracking_std=Quantiles.of(outputs["tracking_std"][completed]),
         final_position_error=Quantiles.of(fpe[completed]),
         saturation={"mean": float(np.mean(sat)), "median": float(np.median(sat)),
                     "p5": float(np.percentile(sat, 5)), "p95": float(np.percentile(sat, 95)),
                     "max": float(np.max(sat))},
-        worst=tuple(_record(scenario, inputs, outputs, int(i), spread, seed) for i in order),
+        worst=tuple(_record(scenario, inputs, outputs, int(i), spread, seed, controller,
+                            observer) for i in order),
         inputs=inputs, outputs=outputs, elapsed=elapsed, workers=workers,
-        chunk_size=chunk_size, sample_time=sample_time, duration=duration, notes=notes)
+        chunk_size=chunk_size, sample_time=sample_time, duration=duration, notes=notes,
+        controller=controller, measure=measure)
 
 
 # ---------------------------------------------------------------------------
@@ -860,14 +902,9 @@ def _params_short(w: RunRecord) -> str:
         *c["a"], *c["alpha"], *c["e"])
 
 
-def _stem(name: str) -> str:
-    stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", name).lstrip(".")
-    return stem or "scenario"
-
-
 def study_stem(result: StudyResult) -> str:
     """File name stem of a study: ``<scenario>_s<spread>`` (plus x0 spread and seed if set)."""
-    stem = f"{_stem(result.scenario)}_s{result.spread:g}"
+    stem = f"{file_stem(result.scenario)}_s{result.spread:g}"
     if result.x0_spread:
         stem += f"_x{result.x0_spread:g}"
     if result.seed:
@@ -1041,7 +1078,7 @@ def write_study_files(result: StudyResult, out: Path, *, replays: int = 3,
         p.write_text(w.scenario_toml)
         paths.append(p)
     studies = _collect_studies(out, result)
-    sweep = out / f"{_stem(result.scenario)}_success_vs_spread.png"
+    sweep = out / f"{file_stem(result.scenario)}_success_vs_spread.png"
     plot_success_vs_spread(studies, sweep, title=f"{result.scenario}: success rate vs spread")
     md = out / f"{stem}_montecarlo.md"
     md.write_text(study_markdown(result, images={"histograms": hist.name,
@@ -1054,7 +1091,7 @@ def _collect_studies(out: Path, result: StudyResult) -> list[dict]:
     spread, seed and bound; unreadable files skipped), one per spread, ``result``'s own
     included."""
     found = {}
-    for p in sorted(out.glob(f"{_stem(result.scenario)}_s*_montecarlo.json")):
+    for p in sorted(out.glob(f"{file_stem(result.scenario)}_s*_montecarlo.json")):
         try:
             d = json.loads(p.read_text())
             if (d["scenario"], d["x0_spread"], d["seed"], d["position_bound"]) == (
@@ -1131,8 +1168,8 @@ def montecarlo_command(args) -> int:
     workers = getattr(args, "workers", 1) or 1
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
         raise InputError("runs", runs, "must be an integer >= 1")
-    if not (isinstance(spread, (int, float)) and math.isfinite(spread) and 0 < spread < 1):
-        raise InputError("spread", spread, "must be in (0, 1)")
+    if not (isinstance(spread, (int, float)) and math.isfinite(spread) and 0 <= spread < 1):
+        raise InputError("spread", spread, "must be in [0, 1)")
     if not (isinstance(x0_spread, (int, float)) and math.isfinite(x0_spread)
             and x0_spread >= 0):
         raise InputError("x0-spread", x0_spread, "must be a number >= 0")
@@ -1147,7 +1184,9 @@ def montecarlo_command(args) -> int:
     bar = _Progress(runs, enabled=not args.json and sys.stderr.isatty())
     try:
         result = run_study(scenario, runs, float(spread), x0_spread=float(x0_spread),
-                           seed=int(seed), workers=int(workers), progress=bar)
+                           seed=int(seed), workers=int(workers), progress=bar,
+                           controller=getattr(args, "controller", None),
+                           measure=getattr(args, "measure", None))
     finally:
         bar.close()
     if out is not None:

@@ -2,9 +2,18 @@
 
 from __future__ import annotations
 
+import re
+
 from .scenario import Scenario
 
-__all__ = ["params_dict", "params_text", "markdown_table"]
+__all__ = ["params_dict", "params_text", "markdown_table", "file_stem"]
+
+
+def file_stem(name: str) -> str:
+    """A safe file name stem from a scenario name (untrusted input): ``[A-Za-z0-9_.-]``
+    only, no leading dot, never empty."""
+    stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", name).lstrip(".")
+    return stem or "scenario"
 
 
 def params_dict(scenario: Scenario) -> dict:

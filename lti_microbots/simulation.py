@@ -49,10 +49,15 @@ __all__ = [
     "simulate_batch",
     "simulate",
     "tracking_statistics",
+    "CONVERGED_BOUND",
+    "CONVERGED_RULE",
+    "converged",
+    "final_position_error",
     "closed_loop_system",
     "measurement_noise",
     "sample_grid",
     "sampled_loop_exponents",
+    "closed_loop_matrices",
 ]
 
 
@@ -293,6 +298,23 @@ class SimulationResult:
         return out
 
 
+#: The success rule of ``converged`` (the Monte Carlo rule): the final position errors bound.
+CONVERGED_BOUND = 1e-3
+CONVERGED_RULE = "completed and max_i |p_i - p_ri| <= 1 mm at the last sample"
+
+
+def final_position_error(result: SimulationResult) -> float:
+    """max_i |p_i - p_ri| at the last sample [m] (NaN without samples)."""
+    if not result.t.size:
+        return float("nan")
+    return float(np.max(np.abs(result.error[-1, :2])))
+
+
+def converged(result: SimulationResult, bound: float = CONVERGED_BOUND) -> bool:
+    """The run completed and its final position errors are within ``bound`` [m]."""
+    return bool(result.completed and final_position_error(result) <= bound)
+
+
 def tracking_statistics(t, error, window) -> np.ndarray:
     """Population std of ``error`` over samples with window[0] <= t <= window[1] (per column)."""
     t = np.asarray(t)
@@ -373,9 +395,12 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
 
 
 def measurement_noise(std, n_samples: int, seed: int) -> np.ndarray:
-    """Gaussian noise (n_samples, 4) with per-state ``std``, from ``default_rng(seed)``."""
+    """Gaussian noise (n_samples, p) with per-output ``std`` (p values, or one for the 4
+    states), from ``default_rng(seed)``."""
+    std = np.asarray(std, float)
+    p = 4 if std.ndim == 0 else std.size
     rng = np.random.default_rng(seed)
-    return rng.standard_normal((n_samples, 4)) * np.asarray(std, float)
+    return rng.standard_normal((n_samples, p)) * std
 
 
 def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int = 4,
@@ -481,40 +506,94 @@ def closed_loop_system(scenario: Scenario, reference: Reference | None = None, *
 _expm_batch = expm_batch  # kept for callers of the old private name
 
 
-def sampled_loop_exponents(plan: LoopPlan, *, window: float | None = None) -> dict:
+def closed_loop_matrices(plan: LoopPlan, Phi: np.ndarray, Gamma: np.ndarray) -> np.ndarray:
+    """Per-period matrices of the loop of ``plan`` linearized along its reference.
+
+    ``Phi`` (N, 4, 4), ``Gamma`` (N, 4, 1): the plant's discretization. The
+    state is the error ``d = x - x_r`` (4), then the integral ``xi`` (1) with
+    integral action, then for ``lqg`` the filter's prior error ``e = x_hat^- - x_r``
+    (4): ``e+ = e + L H (d - e)``, ``u - u_r = K e+ + K_i xi``,
+    ``d' = Phi d + Gamma (u - u_r)``, ``e' = Phi e+ + Gamma (u - u_r)``, ``xi' = xi
+    + Ts c^T e+``. Without a filter ``e+ = d``.
+    """
+    N = Phi.shape[0]
+    K = plan.K[:N]
+    integral = plan.K_int is not None
+    lqg = plan.estimator is not None
+    nx = 4 + int(integral) + (4 if lqg else 0)
+    M = np.zeros((N, nx, nx))
+    eye = np.eye(4)
+    if lqg:
+        LH = plan.estimator["L"][:N] @ plan.estimator["H"]
+        post_d, post_e = LH, eye - LH  # e+ = post_d d + post_e e
+    else:
+        post_d, post_e = np.broadcast_to(eye, (N, 4, 4)), None
+    G = Gamma.reshape(N, 4, 1)
+    GK = G @ K[:, None, :]  # (N, 4, 4)
+    M[:, :4, :4] = Phi + GK @ post_d
+    if integral:
+        Ki = plan.K_int[:N]
+        c = plan.int_row
+        M[:, :4, 4] = G[:, :, 0] * Ki[:, None]
+        M[:, 4, 4] = 1.0
+        M[:, 4, :4] = plan.sample_time * (c @ post_d)
+    if lqg:
+        j = 4 + int(integral)
+        M[:, :4, j:] = GK @ post_e
+        M[:, j:, :4] = (Phi + GK) @ post_d
+        M[:, j:, j:] = (Phi + GK) @ post_e
+        if integral:
+            M[:, j:, 4] = G[:, :, 0] * Ki[:, None]
+            M[:, 4, j:] = plan.sample_time * (c @ post_e)
+    return M
+
+
+def sampled_loop_exponents(plan: LoopPlan, *, window: float | None = None,
+                           exact: bool | None = None) -> dict:
     """Lyapunov exponents [1/s] of the linearized sampled-data loop along the reference.
 
-    Per sample, the error ``dx_k = x_k - x_r(t_k)`` of the loop linearized
-    along the reference (no saturation, no noise) obeys
-    ``dx_{k+1} = (Phi_k + Gamma_k K_k) dx_k`` with ``Phi_k = e^{A(t_k) Ts}`` and
-    ``Gamma_k = int_0^Ts e^{A(t_k) s} ds B`` (A frozen over the period). The
-    exponents are the growth rates of that product (QR re-orthonormalised at
-    every sample). A positive largest exponent means the sampled loop is
-    unstable at this controller period even though the continuous design is
-    stable: choose a smaller Ts.
+    Per sample, the error of the loop linearized along the reference (no
+    saturation, no noise) obeys ``z_{k+1} = M_k z_k`` (:func:`closed_loop_matrices`:
+    ``M_k = Phi_k + Gamma_k K_k`` for full-state feedback without integral
+    action). ``exact`` (default: True for ``tvlqr``/``lqg``, False for
+    backstepping, the committed reports' choice) takes ``Phi_k, Gamma_k`` from
+    the exact discretization of (8) over each period; otherwise A is frozen at
+    t_k (``Phi_k = e^{A(t_k) Ts}``). The exponents are the growth rates of the
+    product (QR re-orthonormalised every few samples). A positive largest
+    exponent means the sampled loop is unstable at this controller period.
 
     Returns
     -------
     dict
-        ``exponents`` (4, descending) over the whole horizon and, with
-        ``window`` [s], ``t`` and ``largest`` per window.
+        ``exponents`` (descending) over the whole horizon, ``sample_time`` and,
+        with ``window`` [s], ``t`` and ``largest`` per window.
     """
     from .linearization import input_matrix_jet, state_matrix_jet
 
     ref = plan.reference
     c = ref.coefficients
     t = plan.t[:-1]
-    a = state_matrix_jet(c, ref.gap.jet(t, 0))[0]
-    b = input_matrix_jet(c, 0, t.size)[0]
-    aug = np.zeros((t.size, 5, 5))
-    aug[:, :4, :4] = a * plan.sample_time
-    aug[:, :4, 4:] = b * plan.sample_time
-    ex = _expm_batch(aug)
-    step = ex[:, :4, :4] + ex[:, :4, 4:] @ plan.K[:-1, None, :]
+    exact = plan.kind != "backstepping" if exact is None else exact
+    if exact:
+        if plan.estimator is not None:
+            Phi, Gam = plan.estimator["Phi"], plan.estimator["Gamma"][:, :, None]
+        else:
+            sampled = reference_model(ref, plan.t)
+            Phi, Gam = sampled.Phi, sampled.Gamma
+    else:
+        a = state_matrix_jet(c, ref.gap.jet(t, 0))[0]
+        b = input_matrix_jet(c, 0, t.size)[0]
+        aug = np.zeros((t.size, 5, 5))
+        aug[:, :4, :4] = a * plan.sample_time
+        aug[:, :4, 4:] = b * plan.sample_time
+        ex = _expm_batch(aug)
+        Phi, Gam = ex[:, :4, :4], ex[:, :4, 4:]
+    step = closed_loop_matrices(plan, Phi, Gam)
+    dim = step.shape[-1]
     # QR re-orthonormalisation every `block` samples (products of a few steps cannot overflow)
     block = 8
-    q = np.eye(4)
-    logs = np.zeros((t.size, 4))
+    q = np.eye(dim)
+    logs = np.zeros((t.size, dim))
     for k0 in range(0, t.size, block):
         m = q
         for k in range(k0, min(k0 + block, t.size)):

@@ -309,9 +309,10 @@ def run_main(capsys, *argv):
 
 
 @pytest.mark.parametrize("argv, fragment", [
-    (["--spread", "1.2"], "spread = 1.2: must be in (0, 1)"),
-    (["--spread", "1"], "spread = 1: must be in (0, 1)"),
-    (["--spread", "0"], "--spread"),
+    (["--spread", "1.2"], "spread = 1.2: must be in [0, 1)"),
+    (["--spread", "1"], "spread = 1: must be in [0, 1)"),
+    (["--spread", "-0.1"], "--spread"),
+    (["--controller", "pid"], "--controller"),
     (["--runs", "0"], "--runs"),
     (["--runs", "-5"], "--runs"),
 ])

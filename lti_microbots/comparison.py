@@ -1,0 +1,408 @@
+"""Controllers side by side on one scenario (``lti-microbots compare``).
+
+Each row is one controller x measurement model x controller period, run on
+the kernel with the scenario's noise and seed, and once more without noise.
+The row says what the paper's Table II says (tracking std over the stats
+window), whether the run converged (:data:`~lti_microbots.simulation.CONVERGED_RULE`),
+the noise-free convergence time (max position error below 10 um from then
+on), the input used, and the run time. :func:`row_extras` adds the heavier
+columns of ``reports/controllers/`` (largest stable period, initial-offset
+basin, Monte Carlo success, offset under a blood velocity).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ComputationError, InputError
+from .reports import file_stem
+from .scenario import Scenario, load_scenario
+from .simulation import (
+    CONVERGED_RULE,
+    SimulationResult,
+    converged,
+    prepare_loop,
+    sampled_loop_exponents,
+    scenario_reference,
+    simulate,
+)
+
+__all__ = [
+    "CONVERGENCE_BOUND",
+    "ComparisonRow",
+    "convergence_time",
+    "compare_row",
+    "compare",
+    "largest_stable_period",
+    "offset_basin",
+    "steady_offset",
+    "row_extras",
+    "compare_markdown",
+    "compare_command",
+]
+
+#: Bound [m] of the noise-free convergence time: max_i |p_i - p_ri| below it from then on.
+CONVERGENCE_BOUND = 1e-5
+#: Controller periods [s] tried by :func:`largest_stable_period`.
+PERIOD_GRID = (1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1)
+#: Fractions of the initial offset x0 - x_r(0) tried by :func:`offset_basin`.
+OFFSET_GRID = (0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5, 2.0)
+
+
+@dataclass(frozen=True)
+class ComparisonRow:
+    """One controller x measurement model x period on a scenario (SI units).
+
+    Attributes
+    ----------
+    controller, measure : str
+    sample_time : float
+        Ts [s].
+    integral : bool
+        Integral action (tvlqr, lqg).
+    completed, converged : bool
+        Of the noisy run (the scenario's noise and seed).
+    tracking_std, final_error : list of 4 floats
+        Of the noisy run [m, m, m/s, m/s] (std over the stats window; None if empty).
+    max_abs_u, saturation_fraction : float
+        Of the noisy run [T/m], share of samples at the limit.
+    convergence_time : float or None
+        Noise-free run: first time after which max_i |p_i - p_ri| < 10 um [s]
+        (None: never).
+    noise_free_final_error : float
+        Noise-free run: max_i |p_i - p_ri| at the last sample [m].
+    runtime_s : float
+        Planning (reference, gains, filter) and the noisy run [s].
+    message : str
+        How the noisy run ended.
+    extras : dict
+        The columns of :func:`row_extras`, when computed.
+    """
+
+    controller: str
+    measure: str
+    sample_time: float
+    integral: bool
+    completed: bool
+    converged: bool
+    tracking_std: list
+    final_error: list
+    max_abs_u: float
+    saturation_fraction: float
+    convergence_time: float | None
+    noise_free_final_error: float
+    runtime_s: float
+    message: str
+    extras: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """JSON-safe (non-finite values as null)."""
+        return _finite(asdict(self))
+
+
+def _finite(v):
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite(x) for x in v]
+    if isinstance(v, (float, np.floating)):
+        return float(v) if np.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.bool_):
+        return bool(v)
+    return v
+
+
+def convergence_time(result: SimulationResult, bound: float = CONVERGENCE_BOUND):
+    """First sample time after which max_i |p_i - p_ri| < ``bound`` [s]; None if never."""
+    if not result.completed or not result.t.size:
+        return None
+    err = np.max(np.abs(result.error[:, :2]), axis=1)
+    bad = np.flatnonzero(~(err < bound))
+    if bad.size == 0:
+        return float(result.t[0])
+    if bad[-1] == result.t.size - 1:
+        return None
+    return float(result.t[bad[-1] + 1])
+
+
+def _scenario_for(scenario: Scenario, controller: str, sample_time: float,
+                  integral: bool | None) -> Scenario:
+    s = scenario.with_simulation(sample_time=sample_time)
+    changes = {"kind": controller}
+    if integral is not None and controller != "backstepping":
+        changes["integral"] = bool(integral)
+    return s.with_controller(**changes)
+
+
+def compare_row(scenario: Scenario, controller: str, *, measure: str = "full",
+                sample_time: float | None = None, integral: bool | None = None,
+                reference=None) -> ComparisonRow:
+    """Run one row (see the module docstring). ``measure`` is what lqg's filter sees."""
+    ts = scenario.simulation.sample_time if sample_time is None else float(sample_time)
+    s = _scenario_for(scenario, controller, ts, integral)
+    t0 = time.perf_counter()
+    plan = prepare_loop(s, reference=reference,
+                        measure=measure if controller == "lqg" else None)
+    noisy = simulate(s, plan=plan)
+    runtime = time.perf_counter() - t0
+    clean = simulate(s, plan=plan, noise_std=0.0)
+    summ = noisy.summary()
+    fe = (float(np.max(np.abs(clean.error[-1, :2]))) if clean.completed else float("nan"))
+    return ComparisonRow(
+        controller, measure if controller == "lqg" else "full", ts,
+        bool(s.controller.integral) if controller != "backstepping" else False,
+        bool(noisy.completed), converged(noisy), summ["tracking_std"], summ["final_error"],
+        summ["max_abs_u"], summ["saturation_fraction"], convergence_time(clean), fe, runtime,
+        noisy.message)
+
+
+def compare(scenario: Scenario, *, controllers=("backstepping", "tvlqr", "lqg"),
+            measures=("full", "positions"), sample_times=None, integral: bool | None = None,
+            progress=None) -> list[ComparisonRow]:
+    """All rows: each controller at each period; lqg once per measurement model.
+
+    A controller that cannot be designed on the scenario (backstepping
+    without gains) is skipped with a row whose message says why.
+    """
+    if sample_times is None:
+        sample_times = sorted({scenario.simulation.sample_time, 1e-2})
+    ref = scenario_reference(scenario)
+    rows = []
+    for ts in sample_times:
+        for kind in controllers:
+            for m in (measures if kind == "lqg" else ("full",)):
+                if progress:
+                    progress(f"{kind} / {m} / Ts = {ts:g} s")
+                try:
+                    rows.append(compare_row(scenario, kind, measure=m, sample_time=ts,
+                                            integral=integral, reference=ref))
+                except InputError as exc:
+                    if kind == "backstepping" and scenario.controller.gains is None:
+                        rows.append(ComparisonRow(kind, m, ts, False, False, False, [None] * 4,
+                                                  [None] * 4, float("nan"), float("nan"), None,
+                                                  float("nan"), 0.0, f"not run: {exc}"))
+                        continue
+                    raise
+    return rows
+
+
+# ---------------------------------------------------------------------------
+# the heavier columns
+
+
+def largest_stable_period(scenario: Scenario, controller: str, *, measure: str = "full",
+                          integral: bool | None = None, grid=PERIOD_GRID, reference=None,
+                          max_samples: int = 60000) -> dict:
+    """Largest period of ``grid`` up to which the linearized sampled loop stays stable.
+
+    The controller is re-designed at each period (tvlqr/lqg: the Riccati and
+    Kalman recursions at that Ts; backstepping: the same gains sampled) and
+    :func:`~lti_microbots.simulation.sampled_loop_exponents` (exact
+    discretization) gives the largest Lyapunov exponent. Returns ``period``
+    (None if the smallest is unstable), ``exponents`` per period tried, and
+    ``first_unstable``. Periods with more than ``max_samples`` samples are skipped.
+    """
+    ref = scenario_reference(scenario) if reference is None else reference
+    tried, best, first_bad = [], None, None
+    for ts in grid:
+        if scenario.simulation.duration / ts > max_samples or ts > scenario.simulation.duration:
+            continue
+        s = _scenario_for(scenario, controller, ts, integral)
+        try:
+            plan = prepare_loop(s, reference=ref,
+                                measure=measure if controller == "lqg" else None)
+            lam = float(sampled_loop_exponents(plan, exact=True)["exponents"][0])
+        except ComputationError:
+            lam = float("nan")
+        tried.append({"sample_time": ts, "largest_exponent": lam})
+        if lam < 0:
+            if first_bad is None:
+                best = ts
+        elif first_bad is None:
+            first_bad = ts
+    return {"period": best, "first_unstable": first_bad, "tried": tried}
+
+
+def offset_basin(scenario: Scenario, controller: str, *, measure: str = "full",
+                 sample_time: float | None = None, integral: bool | None = None,
+                 grid=OFFSET_GRID, reference=None) -> dict:
+    """Largest fraction f of the initial offset for which the noise-free loop converges.
+
+    Runs start at ``x_r(0) + f (x0 - x_r(0))``; ``fraction`` is the largest f of
+    ``grid`` such that every smaller f converged (:data:`CONVERGED_RULE`). With
+    ``[reference] start = "measured"`` the reference is re-planned from each
+    start, so the basin says how far the planner can join from.
+    """
+    ts = scenario.simulation.sample_time if sample_time is None else float(sample_time)
+    s = _scenario_for(scenario, controller, ts, integral)
+    measured = s.reference.start == "measured"
+    ref0 = scenario_reference(s) if reference is None else reference
+    xr0 = np.asarray(ref0.state(np.array([0.0]))[0], float)
+    if measured:  # the offset from the reference the scenario's [reference] gives
+        from .trajectory import plan_reference
+
+        xr0 = plan_reference(s.coefficients, s.gap, s.reference.x1, s.reference.v1,
+                             s.simulation.duration).state(np.array([0.0]))[0]
+    x0 = np.asarray(s.simulation.x0, float)
+    plan = None if measured else prepare_loop(s, reference=ref0,
+                                              measure=measure if controller == "lqg" else None)
+    results, best, failed = [], 0.0, False
+    for f in grid:
+        start = xr0 + f * (x0 - xr0)
+        if not start[0] - start[1] > s.coefficients.contact_distance:
+            ok = False
+        else:
+            sf = s.with_simulation(x0=tuple(start), noise_std=0.0)
+            try:
+                p = plan if plan is not None else prepare_loop(
+                    sf, measure=measure if controller == "lqg" else None)
+                ok = converged(simulate(sf, plan=p, noise_std=0.0))
+            except (InputError, ComputationError):
+                ok = False
+        results.append({"fraction": f, "converged": ok})
+        if ok and not failed:
+            best = f
+        failed = failed or not ok
+    return {"fraction": best, "tried": results}
+
+
+def steady_offset(scenario: Scenario, controller: str, *, vf: float = 5e-3,
+                  measure: str = "full", sample_time: float | None = None,
+                  integral: bool | None = None, reference=None) -> dict:
+    """Position offset under a constant blood velocity ``vf`` [m/s] (noise-free).
+
+    The mean of p_i - p_ri over the stats window (the steady part of the run):
+    ``offset`` = max_i |mean|, ``common_mode`` = |mean of (e1 + e2)/2|, ``gap`` =
+    mean of e1 - e2 [m]. ``floor`` is the smallest max_i |offset| any controller
+    can reach in steady state at the reference's final gap f_T: with one input,
+    (8) at rest forces the gap error ``delta`` solving
+    ``e1 g delta + alpha1 du = -a1 vf``, ``-e2 g delta + alpha2 du = -a2 vf``
+    (``g = 4 / f_T^5``), so max_i |offset| >= |delta| / 2, reached when the
+    common mode is zero (integral action on it).
+    """
+    ts = scenario.simulation.sample_time if sample_time is None else float(sample_time)
+    s = _scenario_for(scenario, controller, ts, integral)
+    plan = prepare_loop(s, reference=reference, measure=measure if controller == "lqg" else None)
+    r = simulate(s, plan=plan, noise_std=0.0, vf=vf)
+    lo, hi = r.stats_window
+    sel = (r.t >= lo - 1e-12) & (r.t <= hi + 1e-12)
+    out = {"vf": vf, "completed": bool(r.completed), "floor": steady_offset_floor(plan, vf)}
+    if not (r.completed and sel.any()):
+        out.update({"offset": None, "common_mode": None, "gap": None})
+        return out
+    e = r.error[sel, :2].mean(axis=0)
+    out.update({"offset": float(np.max(np.abs(e))), "common_mode": float(abs(e.mean())),
+                "gap": float(e[0] - e[1])})
+    return out
+
+
+def steady_offset_floor(plan, vf: float) -> float:
+    """|delta| / 2 of :func:`steady_offset` at the reference's final gap [m]."""
+    c = plan.reference.coefficients
+    f = float(plan.x_ref[-1, 0] - plan.x_ref[-1, 1])
+    g = 4.0 / f**5
+    M = np.array([[c.e[0] * g, c.alpha[0]], [-c.e[1] * g, c.alpha[1]]])
+    delta = np.linalg.solve(M, -vf * np.asarray(c.a, float))[0]
+    return float(abs(delta) / 2)
+
+
+def row_extras(scenario: Scenario, row: ComparisonRow, *, spreads=(0.005, 0.01, 0.02, 0.05),
+               runs: int = 100, seed: int = 0, vf: float = 5e-3, workers: int = 1,
+               reference=None) -> dict:
+    """The heavier columns for ``row``: stable period, basin, Monte Carlo, vf offset."""
+    from .montecarlo import run_study
+
+    kw = {"measure": row.measure, "integral": row.integral if row.controller != "backstepping"
+          else None, "reference": reference}
+    out = {"largest_stable_period": largest_stable_period(scenario, row.controller, **kw),
+           "offset_basin": offset_basin(scenario, row.controller, sample_time=row.sample_time,
+                                        **kw),
+           "vf_offset": steady_offset(scenario, row.controller, vf=vf,
+                                      sample_time=row.sample_time, **kw)}
+    s = _scenario_for(scenario, row.controller, row.sample_time, kw["integral"])
+    plan = prepare_loop(s, reference=reference,
+                        measure=row.measure if row.controller == "lqg" else None)
+    mc = []
+    for sp in spreads:
+        t0 = time.perf_counter()
+        st = run_study(s, runs, sp, seed=seed, plan=plan, workers=workers, worst=0)
+        mc.append({"spread": sp, "runs": runs, "success_rate": st.success_rate,
+                   "n_contact": st.n_contact, "elapsed_s": time.perf_counter() - t0})
+    out["montecarlo"] = mc
+    return out
+
+
+# ---------------------------------------------------------------------------
+# rendering and the command
+
+
+def _mm(v, scale=1e3, digits=3):
+    return "-" if v is None or not np.isfinite(v) else f"{v * scale:.{digits}g}"
+
+
+def compare_markdown(name: str, rows, *, title: str | None = None) -> str:
+    """A Markdown table of ``rows`` (mm, mm/s, ms)."""
+    from .reports import markdown_table
+
+    head = ["controller", "measure", "Ts [ms]", "converged", "std p1, p2 [mm]",
+            "std v1, v2 [mm/s]", "t_conv (10 um) [s]", "max |u| [T/m]", "saturated",
+            "runtime [s]"]
+    body = []
+    for r in rows:
+        std = r.tracking_std
+        label = r.controller + (" + integral" if r.integral else "")
+        body.append([label, r.measure, f"{r.sample_time * 1e3:g}",
+                     "yes" if r.converged else ("no" if r.completed else "no (stopped)"),
+                     f"{_mm(std[0])}, {_mm(std[1])}", f"{_mm(std[2])}, {_mm(std[3])}",
+                     "never" if r.convergence_time is None else f"{r.convergence_time:.3g}",
+                     _mm(r.max_abs_u, 1, 3), f"{100 * r.saturation_fraction:.1f} %",
+                     f"{r.runtime_s:.2f}"])
+    text = f"## {title or name}\n\n" + markdown_table(head, body) + "\n"
+    text += (f"\n`converged`: {CONVERGED_RULE}, on the run with the scenario's noise. "
+             "`t_conv`: noise-free run, first time after which max_i |p_i - p_ri| < 10 um.\n")
+    return text
+
+
+def compare_command(args) -> int:
+    """``lti-microbots compare SCENARIO [--json] [--out DIR]``; returns the exit status."""
+    scenario = load_scenario(args.scenario)
+    controllers = tuple(dict.fromkeys(getattr(args, "controller", None)
+                                      or ("backstepping", "tvlqr", "lqg")))
+    measures = tuple(dict.fromkeys(getattr(args, "measure", None) or ("full", "positions")))
+    sample_times = getattr(args, "sample_time", None)
+    if sample_times is not None:
+        sample_times = sorted(set(sample_times))
+        for ts in sample_times:
+            if ts > scenario.simulation.duration:
+                raise InputError("--sample-time", ts, "must be <= simulation.duration", "s")
+    quiet = args.json or not sys.stderr.isatty()
+    rows = compare(scenario, controllers=controllers, measures=measures,
+                   sample_times=sample_times,
+                   progress=None if quiet else (lambda m: sys.stderr.write(f"  {m}\n")))
+    obj = {"scenario": scenario.name, "converged_rule": CONVERGED_RULE,
+           "convergence_bound": CONVERGENCE_BOUND, "rows": [r.to_dict() for r in rows]}
+    if getattr(args, "out", None):
+        out = Path(args.out)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            stem = file_stem(scenario.name)
+            (out / f"{stem}_compare.json").write_text(json.dumps(obj, indent=2) + "\n")
+            (out / f"{stem}_compare.md").write_text(compare_markdown(scenario.name, rows))
+        except OSError as exc:
+            raise InputError("--out", args.out,
+                             f"cannot write there ({exc.strerror or exc})") from None
+    if args.json:
+        sys.stdout.write(json.dumps(obj, allow_nan=False) + "\n")
+    else:
+        sys.stdout.write(compare_markdown(scenario.name, rows))
+    return 0
+
+
