@@ -218,10 +218,13 @@ def reference_model(reference, t, *, accel: bool = False):
     from .lqr import discretize_ltv
 
     c = reference.coefficients
-    gap = reference.gap
+    if hasattr(reference, "state_matrix"):  # a reference without one gap formula (coast + join)
+        A = reference.state_matrix
+    else:
+        gap = reference.gap
 
-    def A(tt):
-        return state_matrix_jet(c, gap.jet(np.atleast_1d(tt), 0))[0]
+        def A(tt):
+            return state_matrix_jet(c, gap.jet(np.atleast_1d(tt), 0))[0]
 
     b = np.array([[0.0], [0.0], [c.alpha[0]], [c.alpha[1]]])
     return discretize_ltv(A, b, np.asarray(t, float), extra=ACCEL_INPUT if accel else None)

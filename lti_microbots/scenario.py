@@ -45,7 +45,8 @@ _SCHEMA = {
     "normalized": {"a": True, "alpha": True, "e": True},
     "truth": {"a": True, "alpha": True, "e": True, "contact_distance": False},
     "gap": {"expr": True},
-    "reference": {"x1": True, "v1": False, "start": False, "join_time": False},
+    "reference": {"x1": True, "v1": False, "start": False, "join_time": False,
+                  "coast_time": False},
     "controller": {"gains": False, "u_max": False, "kind": False, "position_scale": False,
                    "velocity_scale": False, "input_scale": False, "integral": False,
                    "integral_scale": False},
@@ -67,13 +68,15 @@ class ReferenceSpec:
     """Initial reference state of robot 1: x_r1(0) [m], xdot_r1(0) [m/s] (None if unused).
 
     ``start = "measured"`` plans instead a reference that starts at the
-    initial state ``simulation.x0`` and whose gap joins f(t) at ``join_time`` [s].
+    initial state ``simulation.x0``: it coasts under u = 0 for ``coast_time`` [s]
+    (None: 10 / min(a_i)), then its gap joins f(t) ``join_time`` [s] later.
     """
 
     x1: float
     v1: float | None = None
     start: str = "reference"
     join_time: float = DEFAULT_JOIN_TIME
+    coast_time: float | None = None
 
 
 #: Controllers of ``[controller] kind`` (the paper's backstepping is the default).
@@ -410,11 +413,16 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
     join_time = _number("reference.join_time", r.get("join_time", DEFAULT_JOIN_TIME), "s")
     if not join_time > 0:
         raise InputError("reference.join_time", join_time, "must be > 0", "s")
+    coast_time = None
+    if "coast_time" in r:
+        coast_time = _number("reference.coast_time", r["coast_time"], "s")
+        if not coast_time >= 0:
+            raise InputError("reference.coast_time", coast_time, "must be >= 0", "s")
     if v1 is None and not coefficients.same_sensitivity and start == "reference":
         raise InputError("reference.v1", "<missing>",
                          "is required when chi3 = alpha1 - alpha2 != 0 "
                          f"(here chi3 = {coefficients.chi3:.6g})")
-    reference = ReferenceSpec(x1, v1, start, join_time)
+    reference = ReferenceSpec(x1, v1, start, join_time, coast_time)
 
     c = _table(data, "controller")
     gains = _numbers("controller.gains", c["gains"], 4) if "gains" in c else None

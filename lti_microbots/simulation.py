@@ -119,15 +119,16 @@ def scenario_reference(scenario: Scenario, duration: float | None = None) -> Ref
     ``[reference] start = "reference"`` (default): Lemma 1 from the scenario's
     x_r1(0), xdot_r1(0). ``start = "measured"``: the reference that starts at
     the initial state ``simulation.x0`` and whose gap joins f(t) at
-    ``join_time`` (:func:`lti_microbots.trajectory.plan_from_state`).
+    ``join_time`` after a coast under u = 0 (:func:`lti_microbots.joining.measured_reference`).
     """
     sim, ctl, ref = scenario.simulation, scenario.controller, scenario.reference
     duration = sim.duration if duration is None else duration
     if ref.start == "measured":
-        from .trajectory import plan_from_state
+        from .joining import measured_reference
 
-        return plan_from_state(scenario.coefficients, scenario.gap, sim.x0, duration,
-                               join_time=ref.join_time, u_max=ctl.u_max)
+        return measured_reference(scenario.coefficients, scenario.gap, sim.x0, duration,
+                                  join_time=ref.join_time, coast_time=ref.coast_time,
+                                  u_max=ctl.u_max, sample_time=sim.sample_time)
     return plan_reference(scenario.coefficients, scenario.gap, ref.x1, ref.v1, duration,
                           u_max=ctl.u_max)
 
@@ -160,6 +161,10 @@ def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
     if not (np.isfinite(ts) and 0 < ts <= sim.duration):
         raise InputError("simulation.sample_time", ts,
                          f"must be in (0, duration = {sim.duration:.6g}] s", "s")
+    if kind == "backstepping" and scenario.reference.start == "measured":
+        raise InputError("reference.start", "measured",
+                         "is offered for tvlqr and lqg: the reference coasts, then joins f(t), "
+                         "and backstepping needs the gap as one formula on the whole horizon")
     if kind == "backstepping" and ctl.gains is None:
         raise InputError("controller.gains", "<missing>", "is required by the backstepping "
                          "controller")

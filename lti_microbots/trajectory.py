@@ -19,6 +19,15 @@ and the reference input (16)::
 Higher derivatives of the reference never use finite differences: they follow
 exactly from (15) differentiated (``w^(k+1) = (chi4 w^(k) + h^(k)) / chi3``, or
 ``w^(k) = -h^(k)/chi4``), with exact derivatives of f from sympy.
+
+Planning from where the robots are (:func:`plan_from_state`): the reference
+of :func:`plan_reference` starts at ``x_r1(0), x_r1(0) - f(0)``, which is in
+general not where the robots are. :func:`join_gap` bends the gap near t = 0,
+``g = f + (1 - S(t / t_j)) c(t)`` with a polynomial ``c`` (or, with a ``rate``,
+one whose rates decay exponentially) matching the robots' gap and its rates,
+and a C^8 smoothstep ``S`` that is 1 from the join time
+``t_j`` on, so ``g = f`` exactly for ``t >= t_j``; Lemma 1 applied to g gives an
+admissible reference starting exactly at the robots' state.
 """
 
 from __future__ import annotations
@@ -78,6 +87,12 @@ class Reference:
     warnings : tuple of str
         What the planner found worth saying (contact, unstable internal
         dynamics, infeasible input, loss of controllability).
+    join_time : float or None
+        Set by :func:`plan_from_state`: the reference starts at the robots'
+        state and its gap joins ``base_gap`` exactly from this time [s] on;
+        None for a reference planned directly from f (:func:`plan_reference`).
+    base_gap : TimeFunction or None
+        The gap f(t) the joined ``gap`` joins (None when not joined).
     """
 
     coefficients: Coefficients
@@ -87,6 +102,8 @@ class Reference:
     v1_0: float
     warnings: tuple[str, ...] = ()
     _dense: object = field(default=None, repr=False, compare=False)
+    join_time: float | None = None
+    base_gap: TimeFunction | None = None
 
     # -- building blocks ---------------------------------------------------
     def _h_jet(self, t, k):
