@@ -35,6 +35,7 @@ __all__ = [
     "lqr_weights",
     "tvlqr_gains",
     "kalman_gains",
+    "sampled_feedforward",
 ]
 
 
@@ -283,3 +284,35 @@ def kalman_gains(sampled, H, Rv, accel_std, initial_std):
     Qd = process_noise_covariance(sampled.Gamma_w, accel_std)
     return kalman_schedule(sampled.Phi, np.atleast_2d(H), Qd, np.atleast_2d(Rv),
                            np.diag(np.square(initial_std)), t=sampled.t)
+
+
+def sampled_feedforward(coefficients, x_ref, u_ref, Gamma, sample_time: float, *,
+                        scales=(1e-3, 1e-3, 1e-2, 1e-2), substeps: int = 4,
+                        iterations: int = 2) -> np.ndarray:
+    """The held input that best carries the plant from x_r(t_k) to x_r(t_{k+1}).
+
+    The reference input u_r(t) varies within a period; holding u_r(t_k)
+    leaves a per-period residual of order Ts^2 u_r' that the feedback then
+    fights (at Ts = 10 ms it keeps the error above 10 um for seconds).
+    Gauss-Newton on the period map: ``u_k <- u_k + argmin_du |W (Gamma_k du - r_k)|``
+    with ``r_k = x_r(t_{k+1}) - F(x_r(t_k), u_k)``, F the ETDRK4 map of (6) with
+    the input held, W = diag(1/scales). Returns u_ff (N+1,) [T/m]; the last
+    sample keeps u_r.
+    """
+    from .kernel import ETDStepper
+
+    x_ref = np.asarray(x_ref, float)
+    u = np.array(u_ref, float)
+    G = np.asarray(Gamma, float).reshape(-1, 4)
+    w = 1.0 / np.asarray(scales, float)
+    stepper = ETDStepper(coefficients, sample_time / substeps)
+    advance = stepper.advance_function(substeps)
+    xs = x_ref[:-1]
+    g = G * w
+    gg = np.sum(g * g, axis=1)
+    for _ in range(iterations):
+        c1, c2 = stepper.forcing(u[:-1])
+        pred = np.stack(advance(xs[:, 0], xs[:, 1], xs[:, 2], xs[:, 3], c1, c2), -1)
+        r = (x_ref[1:] - pred) * w
+        u[:-1] += np.sum(g * r, axis=1) / gg
+    return u

@@ -82,8 +82,10 @@ class ReferenceSpec:
 #: Controllers of ``[controller] kind`` (the paper's backstepping is the default).
 CONTROLLER_KINDS = ("backstepping", "tvlqr", "lqg")
 #: Default physical scales of the tvlqr/lqg weights: 1 mm, 10 mm/s, and the input
-#: scale u_max (0.2 T/m without a limit); the integral state's scale is position_scale x 1 s.
+#: scale u_max (0.2 T/m without a limit).
 DEFAULT_SCALES = {"position_scale": 1e-3, "velocity_scale": 1e-2, "input_scale": 0.2}
+#: The integral state's default scale is position_scale x this time [s].
+DEFAULT_INTEGRAL_TIME = 0.1
 
 
 @dataclass(frozen=True)
@@ -105,7 +107,7 @@ class ControllerSpec:
     integral : bool
         Integral action on the mean position error (``tvlqr``/``lqg``).
     integral_scale : float or None
-        Scale [m s] of the integral state's weight (None: position_scale x 1 s).
+        Scale [m s] of the integral state's weight (None: position_scale x 0.1 s).
     """
 
     gains: tuple[float, ...] | None = None
@@ -129,7 +131,9 @@ class ControllerSpec:
         """The integral state's scale [m s], None without integral action."""
         if not self.integral:
             return None
-        return self.integral_scale if self.integral_scale is not None else self.position_scale
+        if self.integral_scale is not None:
+            return self.integral_scale
+        return self.position_scale * DEFAULT_INTEGRAL_TIME
 
 
 @dataclass(frozen=True)
@@ -210,6 +214,22 @@ class Scenario:
         """
         sim = _check_simulation(replace(self.simulation, **changes), self.coefficients)
         return replace(self, simulation=sim)
+
+    def with_reference(self, **changes) -> Scenario:
+        """Copy with some ``[reference]`` settings changed (``start``, ``join_time``, ...)."""
+        ref = replace(self.reference, **changes)
+        if ref.start not in REFERENCE_STARTS:
+            raise InputError("reference.start", ref.start,
+                             f"must be one of {', '.join(REFERENCE_STARTS)}")
+        for key in ("join_time", "coast_time"):
+            v = getattr(ref, key)
+            if v is None:
+                continue
+            low_ok = v >= 0 if key == "coast_time" else v > 0
+            if not (np.isfinite(v) and low_ok):
+                rule = "must be >= 0" if key == "coast_time" else "must be > 0"
+                raise InputError(f"reference.{key}", v, rule, "s")
+        return replace(self, reference=ref)
 
     def with_controller(self, **changes) -> Scenario:
         """Copy with some controller settings changed (validated and normalized again)."""

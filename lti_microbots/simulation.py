@@ -31,6 +31,7 @@ from .controllers import (
     SingleRunEstimator,
     kalman_gains,
     reference_model,
+    sampled_feedforward,
     tvlqr_gains,
 )
 from .errors import ContactError, InputError
@@ -91,6 +92,9 @@ class LoopPlan:
     estimator : dict or None
         For ``lqg``: the Kalman schedule on the grid (``Phi``, ``Gamma``, ``L``,
         ``H``, ``x_prior``, ``measure``), arrays only (picklable).
+    u_ff : ndarray (N+1,) or None
+        The held feedforward [T/m] (tvlqr/lqg: :func:`controllers.sampled_feedforward`;
+        None: ``u_ref``).
     """
 
     reference: Reference
@@ -105,6 +109,12 @@ class LoopPlan:
     K_int: np.ndarray | None = None
     int_row: np.ndarray | None = None
     estimator: dict | None = None
+    u_ff: np.ndarray | None = None
+
+    @property
+    def feedforward(self) -> np.ndarray:
+        """The held feedforward input [T/m] on the grid."""
+        return self.u_ref if self.u_ff is None else self.u_ff
 
 
 def sample_grid(duration: float, sample_time: float) -> np.ndarray:
@@ -184,9 +194,12 @@ def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
                            velocity_scale=ctl.velocity_scale,
                            input_scale=ctl.input_weight_scale,
                            integral_scale=ctl.integral_weight_scale)
-    plan = LoopPlan(reference, t, reference.state(t), reference.input(t), K, ts, ctl.u_max,
+    x_ref, u_ref = reference.state(t), reference.input(t)
+    u_ff = sampled_feedforward(reference.coefficients, x_ref, u_ref, sampled.Gamma, ts,
+                               scales=(ctl.position_scale,) * 2 + (ctl.velocity_scale,) * 2)
+    plan = LoopPlan(reference, t, x_ref, u_ref, K, ts, ctl.u_max,
                     tuple(ctl.gains or ()), kind, K_int,
-                    None if K_int is None else COMMON_MODE.copy())
+                    None if K_int is None else COMMON_MODE.copy(), u_ff=u_ff)
     if kind == "lqg":
         from .observer import design_filter
 
@@ -210,7 +223,7 @@ def loop_estimator(plan: LoopPlan, *, substeps: int = 4):
     if e is None:
         return None
     stepper = ETDStepper(e["coefficients"], plan.sample_time / substeps)
-    return KalmanEstimator(plan.x_ref, plan.u_ref, e["Phi"], e["Gamma"], e["L"], e["H"],
+    return KalmanEstimator(plan.x_ref, plan.feedforward, e["Phi"], e["Gamma"], e["L"], e["H"],
                            e["x_prior"], stepper=stepper, substeps=substeps)
 
 
@@ -332,7 +345,7 @@ def tracking_statistics(t, error, window) -> np.ndarray:
 
 def loop_controller(plan: LoopPlan) -> GainScheduleController:
     """The controller protocol object of ``plan`` (its gain schedule and integral action)."""
-    return GainScheduleController(plan.u_ref, plan.x_ref, plan.K, K_int=plan.K_int,
+    return GainScheduleController(plan.feedforward, plan.x_ref, plan.K, K_int=plan.K_int,
                                   int_row=plan.int_row, sample_time=plan.sample_time)
 
 

@@ -1,0 +1,401 @@
+"""Controllers side by side: backstepping, tvlqr (with and without integral action), lqg.
+
+Writes ``reports/controllers/`` (README.md, results.json, plots) for sim1, sim2
+and a design of our own in blood viscosity (``analysis/scenarios/blood.toml``).
+Each row is a controller x measurement model x controller period. The columns
+are the Table II quantities, convergence, input use, the largest stable period,
+the initial-offset basin, Monte Carlo success at four spreads, the steady offset
+under a 5 mm/s blood velocity, and run time. The script ends with the goals of
+the controllers issue and the figures reached.
+
+Run: ``python analysis/controllers_report.py [--runs N] [--seeds N] [--workers N]
+[--quick] [--out DIR]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from lti_microbots import load_scenario  # noqa: E402
+from lti_microbots.comparison import (  # noqa: E402
+    compare_row,
+    largest_stable_period,
+    offset_basin,
+    steady_offset,
+)
+from lti_microbots.montecarlo import run_study  # noqa: E402
+from lti_microbots.paper import TABLE_II  # noqa: E402
+from lti_microbots.reports import markdown_table  # noqa: E402
+from lti_microbots.simulation import (  # noqa: E402
+    measurement_noise,
+    prepare_loop,
+    scenario_reference,
+    simulate,
+    simulate_batch,
+)
+
+SPREADS = (0.005, 0.01, 0.02, 0.05)
+MEASURES = ("full", "positions", "single", "centroid")
+#: The low-noise weighting of the lqg row that targets Table II (see the README).
+LOW_NOISE = {"position_scale": 1e-2, "velocity_scale": 1e-2}
+
+
+def variants(name, scenario, quick):
+    """(label, scenario, controller, measure, options) of the rows of one scenario."""
+    measured = scenario.reference.start == "measured" or name in ("sim1", "sim2")
+    planned = scenario.with_reference(start="measured") if measured else scenario
+    start = "measured" if measured else "reference"
+    rows = [("backstepping", scenario.with_reference(start="reference"), "backstepping",
+             "full", {"start": "reference"}),
+            ("tvlqr", planned.with_controller(kind="tvlqr", integral=False), "tvlqr", "full",
+             {"start": start}),
+            ("tvlqr + integral", planned.with_controller(kind="tvlqr", integral=True), "tvlqr",
+             "full", {"start": start})]
+    for m in (("full", "positions") if quick else MEASURES):
+        rows.append(("lqg", planned.with_controller(kind="lqg", integral=False), "lqg", m,
+                     {"start": start}))
+    rows.append(("lqg, low-noise weights", planned.with_controller(
+        kind="lqg", integral=False, **LOW_NOISE), "lqg", "full",
+        {"start": start, "weights": "position 10 mm, velocity 10 mm/s"}))
+    return rows
+
+
+def pct(v):
+    return "-" if v is None else f"{100 * v:.0f} %"
+
+
+def mm(v, digits=3):
+    return "-" if v is None or not np.isfinite(v) else f"{v * 1e3:.{digits}g}"
+
+
+def run_rows(name, scenario, args, log):
+    out = []
+    periods = (1e-3,) if args.quick else (1e-3, 1e-2)
+    for label, s, kind, measure, opts in variants(name, scenario, args.quick):
+        for ts in periods:
+            if label.startswith("lqg, low") and ts != 1e-3:
+                continue
+            t0 = time.perf_counter()
+            log(f"{name}: {label} / {measure} / {ts * 1e3:g} ms")
+            try:
+                sc = s.with_simulation(sample_time=ts)
+                ref = scenario_reference(sc)
+                row = compare_row(sc, kind, measure=measure, reference=ref)
+            except Exception as exc:  # a row that cannot be designed says why
+                out.append({"label": label, "controller": kind, "measure": measure,
+                            "sample_time": ts, **opts, "error": str(exc)})
+                continue
+            rec = {"label": label, **row.to_dict(), **opts}
+            heavy = ts == 1e-3 and (measure in ("full", "positions") or args.quick)
+            integral = sc.controller.integral if kind != "backstepping" else None
+            if heavy and not args.quick:
+                rec["largest_stable_period"] = largest_stable_period(
+                    sc, kind, measure=measure, integral=integral,
+                    grid=(1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1)
+                    if kind == "backstepping" else (1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1),
+                    reference=None)
+                rec["offset_basin"] = offset_basin(sc, kind, measure=measure, integral=integral,
+                                                   reference=ref if opts["start"] == "reference"
+                                                   else None)
+            if heavy or ts == 1e-2:
+                rec["vf_offset"] = steady_offset(sc, kind, measure=measure, integral=integral,
+                                                 reference=ref)
+                plan = prepare_loop(sc, reference=ref,
+                                    measure=measure if kind == "lqg" else None)
+                mc = []
+                for sp in SPREADS[:2] if args.quick else SPREADS:
+                    st = run_study(sc, args.runs, sp, seed=0, plan=plan, workers=args.workers,
+                                   worst=0)
+                    mc.append({"spread": sp, "runs": st.runs, "success_rate": st.success_rate,
+                               "interval95": list(st.success_interval),
+                               "n_contact": st.n_contact})
+                rec["montecarlo"] = mc
+            rec["row_seconds"] = time.perf_counter() - t0
+            out.append(rec)
+    return out
+
+
+def seeds_study(name, scenario, seeds, ts=1e-2, measure="positions", std=1e-4):
+    """lqg from positions at ``ts`` with ``std`` noise: how many seeds converge (batched)."""
+    s = scenario.with_reference(start="measured").with_controller(kind="lqg").with_simulation(
+        sample_time=ts)
+    plan = prepare_loop(s, measure=measure, measure_std=std)
+    p = plan.estimator["H"].shape[0]
+    noise = np.stack([measurement_noise((std,) * p, plan.t.size, k) for k in range(seeds)])
+    x0 = np.repeat(np.asarray(s.simulation.x0)[None], seeds, axis=0)
+    out = simulate_batch(plan, s.plant_coefficients, x0, noise,
+                         contact_distance=s.plant_coefficients.contact_distance)
+    done = out["alive_until"] == plan.t.size
+    fin = np.max(np.abs(out["x"][:, -1, :2] - plan.x_ref[-1, :2]), axis=1)
+    ok = done & (fin <= 1e-3)
+    return {"scenario": name, "seeds": seeds, "sample_time": ts, "measure": measure,
+            "noise_std": std, "converged": int(ok.sum()),
+            "worst_final_error": float(np.nanmax(np.where(done, fin, np.nan)))
+            if done.any() else None}
+
+
+def plot_errors(name, scenario, path):
+    """Position error of each controller, noise-free and with the scenario's noise."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    runs = [("backstepping (paper start)", scenario.with_reference(start="reference"),
+             "backstepping", None)]
+    planned = (scenario.with_reference(start="measured") if name in ("sim1", "sim2")
+               else scenario)
+    runs += [("tvlqr", planned.with_controller(kind="tvlqr"), "tvlqr", None),
+             ("lqg, full state", planned.with_controller(kind="lqg"), "lqg", "full"),
+             ("lqg, positions only", planned.with_controller(kind="lqg"), "lqg", "positions")]
+    for label, s, _kind, measure in runs:
+        plan = prepare_loop(s, measure=measure)
+        for ax, noise in zip(axes, (0.0, None), strict=True):
+            r = simulate(s, plan=plan, noise_std=noise)
+            err = np.max(np.abs(r.error[:, :2]), axis=1)
+            ax.semilogy(r.t, np.maximum(err, 1e-9) * 1e3, label=label, lw=1)
+    for ax, title in zip(axes, ("noise-free", "measurement noise as in the scenario"),
+                         strict=True):
+        ax.set_xlabel("time t [s]")
+        ax.set_title(f"{name}: {title}")
+        ax.axhline(1e-2, color="k", ls=":", lw=0.8, label="10 um (convergence bound)")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("max_i |p_i - p_ri|, real minus reference [mm]")
+    axes[1].legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_success(results, path):
+    fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 4), squeeze=False)
+    for ax, (name, rows) in zip(axes[0], results.items(), strict=True):
+        for r in rows:
+            if "montecarlo" not in r or r["sample_time"] != 1e-3:
+                continue
+            sp = [m["spread"] * 100 for m in r["montecarlo"]]
+            ok = [m["success_rate"] * 100 for m in r["montecarlo"]]
+            ax.plot(sp, ok, marker="o", label=f"{r['label']} ({r['measure']})")
+        ax.set_xscale("log")
+        ax.set_xlabel("parameter spread [%] (relative std)")
+        ax.set_ylabel("Monte Carlo success [%]")
+        ax.set_title(f"{name}, Ts = 1 ms")
+        ax.set_ylim(-5, 105)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def table(rows):
+    head = ["controller", "measure", "start", "Ts [ms]", "converged", "std p1, p2 [mm]",
+            "std v1, v2 [mm/s]", "t_conv [s]", "max abs u [T/m]", "sat.", "stable up to [ms]",
+            "basin", "MC 0.5/1/2/5 %", "vf offset [mm] (floor)", "run [s]"]
+    body = []
+    for r in rows:
+        if "error" in r:
+            body.append([r["label"], r["measure"], r.get("start", ""),
+                         f"{r['sample_time'] * 1e3:g}", f"not run: {r['error'][:80]}"]
+                        + [""] * (len(head) - 5))
+            continue
+        std = r["tracking_std"]
+        lsp = r.get("largest_stable_period")
+        basin = r.get("offset_basin")
+        mcs = r.get("montecarlo")
+        vfo = r.get("vf_offset")
+        body.append([
+            r["label"], r["measure"], r.get("start", ""), f"{r['sample_time'] * 1e3:g}",
+            "yes" if r["converged"] else ("no" if r["completed"] else "no (stopped)"),
+            f"{mm(std[0])}, {mm(std[1])}", f"{mm(std[2])}, {mm(std[3])}",
+            "never" if r["convergence_time"] is None else f"{r['convergence_time']:.2f}",
+            f"{r['max_abs_u']:.3g}", f"{100 * r['saturation_fraction']:.1f} %",
+            "-" if lsp is None else ("none" if lsp["period"] is None
+                                     else f"{lsp['period'] * 1e3:g}"),
+            "-" if basin is None else f"{basin['fraction']:g}",
+            "-" if mcs is None else " / ".join(pct(m["success_rate"]) for m in mcs),
+            "-" if vfo is None else f"{mm(vfo['offset'])} ({mm(vfo['floor'])})",
+            f"{r['runtime_s']:.2f}"])
+    return markdown_table(head, body)
+
+
+def goals(results, seeds):
+    """The controllers issue's goals, each with the figure reached."""
+    lines = []
+    for name in ("sim1", "sim2"):
+        rows = [r for r in results.get(name, []) if "error" not in r
+                and r["sample_time"] == 1e-3]
+        if not rows:
+            continue
+        paper = [v * 1e3 for v in TABLE_II[name]]
+        best = min(rows, key=lambda r: max(np.nan_to_num(np.array(r["tracking_std"], float)
+                                                         * 1e3 / np.array(paper), nan=1e9)))
+        std = np.array(best["tracking_std"], float) * 1e3
+        ok = bool(np.all(std <= np.array(paper)))
+        lines.append(f"- {name}, best controller at 1 ms (`{best['label']}`, {best['measure']}):"
+                     f" std {', '.join(f'{v:.3g}' for v in std)} vs paper "
+                     f"{', '.join(f'{v:g}' for v in paper)} (mm, mm, mm/s, mm/s): "
+                     f"**{'met' if ok else 'not met'}**.")
+        tconv = [r["convergence_time"] for r in rows if r["controller"] != "backstepping"
+                 and r["convergence_time"] is not None]
+        bound = 2.5 if name == "sim1" else 3.0
+        lines.append(f"- {name}, noise-free convergence (tvlqr/lqg at 1 ms): earliest "
+                     f"{min(tconv):.3g} s, latest {max(tconv):.3g} s vs goal {bound} s: "
+                     f"**{'met' if tconv and max(tconv) <= bound else 'not met'}**."
+                     if tconv else f"- {name}: no tvlqr/lqg row converged noise-free.")
+        tv = [r for r in results[name] if r["label"] == "tvlqr" and "largest_stable_period"
+              in r]
+        if tv:
+            p = tv[0]["largest_stable_period"]["period"]
+            lines.append(f"- {name}, largest stable period of tvlqr: "
+                         f"{'none' if p is None else f'{p * 1e3:g} ms'} (goal >= 10 ms; the grid "
+                         f"stops at 100 ms): **{'met' if p and p >= 1e-2 else 'not met'}**.")
+        vfr = [r for r in results[name] if r["label"] == "tvlqr + integral" and "vf_offset" in r
+               and r["sample_time"] == 1e-3]
+        if vfr:
+            v = vfr[0]["vf_offset"]
+            met = v["offset"] is not None and v["offset"] < 5e-5
+            lines.append(f"- {name}, vf = 5 mm/s with integral action: offset "
+                         f"{mm(v['offset'])} mm, common mode {mm(v['common_mode'])} mm (goal "
+                         f"0.05 mm); physical floor max_i |offset| >= {mm(v['floor'])} mm: "
+                         f"**{'met' if met else 'not met'}** (see 'Blood velocity' below).")
+    for s in seeds:
+        ok = s["converged"] >= 49 * s["seeds"] / 50
+        lines.append(f"- lqg from positions, {s['sample_time'] * 1e3:g} ms, "
+                     f"{s['noise_std'] * 1e3:g} mm noise, {s['scenario']}: {s['converged']} of "
+                     f"{s['seeds']} seeds converge (goal 49 of 50): "
+                     f"**{'met' if ok else 'not met'}**.")
+    sim1 = [r for r in results.get("sim1", []) if "montecarlo" in r
+            and r["sample_time"] == 1e-3]
+    if sim1:
+        best = max(sim1, key=lambda r: r["montecarlo"][1]["success_rate"]
+                   if len(r["montecarlo"]) > 1 else 0)
+        m = {x["spread"]: x for x in best["montecarlo"]}
+        if 0.01 in m:
+            lines.append(f"- Monte Carlo sim1, 1 % spread: best `{best['label']}` "
+                         f"({best['measure']}) {pct(m[0.01]['success_rate'])} of "
+                         f"{m[0.01]['runs']} runs (goal 95 %): "
+                         f"**{'met' if m[0.01]['success_rate'] >= 0.95 else 'not met'}**"
+                         + (f"; at 5 %: {pct(m[0.05]['success_rate'])}" if 0.05 in m else "")
+                         + ".")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=100, help="Monte Carlo runs per spread")
+    ap.add_argument("--seeds", type=int, default=50, help="seeds of the lqg positions test")
+    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    ap.add_argument("--quick", action="store_true", help="sim1 only, 0.5 s, few rows")
+    ap.add_argument("--out", default=str(ROOT / "reports" / "controllers"))
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    quiet = not sys.stderr.isatty()
+
+    def log(msg):
+        if not quiet:
+            sys.stderr.write(f"  {msg}\n")
+
+    t_all = time.perf_counter()
+    scenarios = {"sim1": load_scenario("sim1"), "sim2": load_scenario("sim2"),
+                 "blood": load_scenario(ROOT / "analysis" / "scenarios" / "blood.toml")}
+    if args.quick:
+        scenarios = {"sim1": scenarios["sim1"].with_simulation(duration=0.5,
+                                                              stats_window=(0.3, 0.5))}
+    results = {name: run_rows(name, s, args, log) for name, s in scenarios.items()}
+    seeds = [] if args.quick else [seeds_study(n, scenarios[n], args.seeds)
+                                   for n in ("sim1", "sim2")]
+    images = {}
+    for name, s in scenarios.items():
+        images[name] = f"errors_{name}.png"
+        plot_errors(name, s, out / images[name])
+    plot_success(results, out / "success_vs_spread.png")
+    elapsed = time.perf_counter() - t_all
+    (out / "results.json").write_text(json.dumps(
+        {"results": results, "seeds": seeds, "elapsed_s": elapsed, "runs": args.runs},
+        indent=1, allow_nan=False) + "\n")
+    (out / "README.md").write_text(readme(results, seeds, images, args, elapsed))
+    return results
+
+
+def readme(results, seeds, images, args, elapsed):
+    parts = [
+        "# Controllers side by side\n",
+        "Generated by `python analysis/controllers_report.py` "
+        f"(Monte Carlo: {args.runs} runs per spread; {elapsed:.0f} s on this 2-core machine); "
+        "do not edit by hand. Every number comes from `results.json` beside this file.\n",
+        "**What the rows are.** `backstepping` is the paper's law (Proposition 2) from the "
+        "paper's reference start x_r(0). `tvlqr` is the finite-horizon discrete LQR on the "
+        "exact zero-order-hold discretization of (8) along the reference (weights: 1 mm, 10 "
+        "mm/s, u_max), fed the noisy measured state; `+ integral` adds integral action on the "
+        "mean position error. `lqg` is the tvlqr law fed by a time-varying Kalman filter "
+        "along the reference (gains precomputed, the EKF's Q/R rule) from the measurement "
+        "model in the `measure` column. For sim1 and sim2 tvlqr/lqg plan from where the "
+        "robots are (`[reference] start = \"measured\"`: a coast under u = 0 of 10/min(a_i), "
+        "then a gap joined to f(t) within 1 s), because from the paper's start they begin 2 mm "
+        "and 200 mm/s away from the linearization; the blood design starts 0.5 mm and "
+        "10 mm/s off the paper-style reference and uses it directly (its measured-start "
+        "reference is infeasible, see the notes).\n",
+        "**Columns.** Table II quantities: tracking std over the stats window [3, 5] s with "
+        "the scenario's noise (0.1 mm on positions, 0.1 mm/s on velocities, seed 0). "
+        "`converged`: completed and max_i |p_i - p_ri| <= 1 mm at the end. `t_conv`: "
+        "noise-free run, first time after which max_i |p_i - p_ri| < 10 um. `stable up to`: "
+        "the largest controller period of the grid up to which the linearized sampled loop, "
+        "re-designed at each period, has a negative largest Lyapunov exponent (exact "
+        "discretization). `basin`: the largest fraction of the initial offset x0 - x_r(0) "
+        "(grid 0.05 to 2) from which the noise-free loop converges. `MC`: Monte Carlo "
+        "success (same rule, 1 mm) at parameter spreads 0.5, 1, 2, 5 %. `vf offset`: "
+        "max_i |mean(p_i - p_ri)| over [3, 5] s under vf = 5 mm/s (noise-free), with the "
+        "physical floor in parentheses. `run`: planning and the noisy run [s].\n",
+    ]
+    for name, rows in results.items():
+        parts.append(f"## {name}\n")
+        if name in images:
+            parts.append(f"![position errors, {name}]({images[name]})\n")
+        parts.append(table(rows))
+    parts.append("\n![Monte Carlo success against spread](success_vs_spread.png)\n")
+    parts.append("\n## Goals of the controllers issue, as measured\n")
+    parts.append(goals(results, seeds) + "\n")
+    parts.append(NOTES)
+    return "\n".join(parts)
+
+
+NOTES = """
+## Notes
+
+**Blood velocity.** With one input, no controller can hold both positions on the
+reference against a constant blood velocity vf unless a1/alpha1 = a2/alpha2. At
+rest, the linearization (8) forces a gap error delta with
+e1 g delta + alpha1 du = -a1 vf and -e2 g delta + alpha2 du = -a2 vf (g = 4/f^5);
+the best any controller can do is to split delta evenly (zero common mode), so
+max_i |p_i - p_ri| >= |delta|/2: the floor in the table. Integral action on the
+mean position error reaches that floor; the issue's 0.05 mm goal lies below it for
+sim1 and sim2 at 5 mm/s, so it cannot be met by any controller on this plant.
+
+**Noise.** The tracking std with the raw noisy state (backstepping, tvlqr) is set by
+the measurement noise through the gains: tvlqr's velocity std is large because its
+gains on the position noise are high. The Kalman filter of lqg removes most of it.
+The low-noise weighting (10 mm, 10 mm/s) trades convergence speed for noise; it is a
+stated choice, not a hidden knob: both weightings are in the table.
+
+**Monte Carlo.** A parameter error moves the plant away from the model the
+reference and gains are designed on; fixed gains then leave an offset that grows
+with the spread. See the success-against-spread plot; the robustness issue adds
+adaptive estimation for this.
+"""
+
+
+if __name__ == "__main__":
+    main()
