@@ -5,7 +5,7 @@ Run: ``python analysis/bench_engine.py [--quick]``.
 
 What is compared, and why (see reports/performance.md for the discussion):
 
-A. The **sampled-data loop** (CONTRACT.md section 2: Ts = 1 ms, zero-order hold,
+A. The **sampled-data loop** (docs/contract.md section 2: Ts = 1 ms, zero-order hold,
    noise 0, 5 s), the loop our engine simulates. python-control integrates the
    same loop: ``control.input_output_response`` of ``plant_system`` over each
    sample period with the held input, the same control law in between. Matched
@@ -16,8 +16,8 @@ B. The **continuous loop** ``closed_loop_system(scenario)`` (no hold) with
    (millimetres at 1 ms with the paper's gains), so our engine reaches it only
    with a small Ts; we use Richardson extrapolation 2 x(Ts/2) - x(Ts) of two
    sampled runs (first-order hold error) and report the accuracy reached.
-C. A profile of the batched (vector) engine and a prototype of the fix for its
-   hot spot (structure-of-arrays layout), to quantify what the fix would give.
+C. A profile of the batched kernel (``kernel.run_loop`` on contiguous per-component
+   lanes, the structure-of-arrays layout once prototyped here and now adopted).
 """
 
 from __future__ import annotations
@@ -200,66 +200,7 @@ def loop_reference(s):
     return _REF_CACHE[key]
 
 
-# --- C: profile of the vector engine and the structure-of-arrays prototype ----------------
-
-
-def soa_batch(plan, stepper, x0, noise, substeps=4):
-    """Prototype of the fix: the vector loop with one contiguous (R,) array per state.
-
-    Same arithmetic as ETDStepper.step, in the same order (so the same bits),
-    time-major storage; the control law as an explicit sum (as the scalar
-    engine does). No contact handling: a timing prototype only.
-    """
-    a1, a2 = (np.ascontiguousarray(stepper.a[:, i]) for i in range(2))
-    al1, al2 = (np.ascontiguousarray(stepper.alpha[:, i]) for i in range(2))
-    e1, e2 = (np.ascontiguousarray(stepper.e[:, i]) for i in range(2))
-    m = {name: [np.ascontiguousarray(getattr(stepper, name)[:, i]) for i in range(2)]
-         for name in ("Epv", "Evv", "E2pv", "E2vv", "Qpv", "Qvv", "F1pv", "F1vv", "F2pv",
-                      "F2vv", "F3pv", "F3vv")}
-    p1, p2, v1, v2 = (np.array(x0[:, i]) for i in range(4))
-    n = plan.t.size
-    R = p1.size
-    xs = np.empty((n, 4, R))
-    nz = np.ascontiguousarray(np.moveaxis(noise, 0, -1))  # (n, 4, R)
-    uref, xref, K = plan.u_ref, plan.x_ref, plan.K
-    u_max = plan.u_max
-    for k in range(n):
-        xs[k, 0], xs[k, 1], xs[k, 2], xs[k, 3] = p1, p2, v1, v2
-        w, r, kk = nz[k], xref[k], K[k]
-        u = uref[k] + ((p1 + w[0] - r[0]) * kk[0] + (p2 + w[1] - r[1]) * kk[1]
-                       + (v1 + w[2] - r[2]) * kk[2] + (v2 + w[3] - r[3]) * kk[3])
-        u = u / np.maximum(1.0, np.abs(u) / u_max)
-        if k == n - 1:
-            break
-        c1, c2 = al1 * u, al2 * u
-        for _ in range(substeps):
-            d = p1 - p2
-            g = d ** -4
-            n1, n2 = -e1 * g + c1, e2 * g + c2
-            (E2pv1, E2pv2), (E2vv1, E2vv2) = m["E2pv"], m["E2vv"]
-            (Qpv1, Qpv2), (Qvv1, Qvv2) = m["Qpv"], m["Qvv"]
-            e2p1, e2p2, e2v1, e2v2 = p1 + E2pv1 * v1, p2 + E2pv2 * v2, E2vv1 * v1, E2vv2 * v2
-            ap1, ap2 = e2p1 + Qpv1 * n1, e2p2 + Qpv2 * n2
-            av1, av2 = e2v1 + Qvv1 * n1, e2v2 + Qvv2 * n2
-            g = (ap1 - ap2) ** -4
-            na1, na2 = -e1 * g + c1, e2 * g + c2
-            bp1, bp2 = e2p1 + Qpv1 * na1, e2p2 + Qpv2 * na2
-            g = (bp1 - bp2) ** -4
-            nb1, nb2 = -e1 * g + c1, e2 * g + c2
-            q1, q2 = 2 * nb1 - n1, 2 * nb2 - n2
-            cp1, cp2 = ap1 + E2pv1 * av1 + Qpv1 * q1, ap2 + E2pv2 * av2 + Qpv2 * q2
-            g = (cp1 - cp2) ** -4
-            nc1, nc2 = -e1 * g + c1, e2 * g + c2
-            s1, s2 = na1 + nb1, na2 + nb2
-            (Epv1, Epv2), (Evv1, Evv2) = m["Epv"], m["Evv"]
-            (F1pv1, F1pv2), (F1vv1, F1vv2) = m["F1pv"], m["F1vv"]
-            (F2pv1, F2pv2), (F2vv1, F2vv2) = m["F2pv"], m["F2vv"]
-            (F3pv1, F3pv2), (F3vv1, F3vv2) = m["F3pv"], m["F3vv"]
-            p1, p2, v1, v2 = (p1 + Epv1 * v1 + F1pv1 * n1 + F2pv1 * s1 + F3pv1 * nc1,
-                              p2 + Epv2 * v2 + F1pv2 * n2 + F2pv2 * s2 + F3pv2 * nc2,
-                              Evv1 * v1 + F1vv1 * n1 + F2vv1 * s1 + F3vv1 * nc1,
-                              Evv2 * v2 + F1vv2 * n2 + F2vv2 * s2 + F3vv2 * nc2)
-    return np.moveaxis(xs, -1, 0)  # (R, n, 4) view
+# --- C: profile of the batched kernel (array lanes) --------------------------------------
 
 
 def part_c(scenario, R=1000):
@@ -283,7 +224,6 @@ def part_c(scenario, R=1000):
                                                 contact_distance=c.contact_distance,
                                                 engine="vector"), 2)
     t_stepper, stepper = best_of(lambda: ETDStepper(params, plan.sample_time / 4), 2)
-    t_soa, xs = best_of(lambda: soa_batch(plan, stepper, x0, noise), 2)
     # micro-benchmarks of the pieces
     x = np.array(x0)
     v = np.ascontiguousarray(x[:, 2:])
@@ -303,9 +243,6 @@ def part_c(scenario, R=1000):
         "profiled_s": t_prof,
         "profile_top": buf.getvalue(),
         "etd_stepper_init_s": t_stepper,
-        "soa_prototype_s": t_soa,
-        "soa_speedup": t_vec / t_soa,
-        "soa_max_pos_diff_m": float(np.nanmax(np.abs(xs[:, :, :2] - out["x"][:, :, :2]))),
         "op_strided_R2_us": 1e6 * t_strided,
         "op_contiguous_R2_us": 1e6 * t_contig,
         "op_pow_minus4_us": 1e6 * t_pow,

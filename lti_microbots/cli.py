@@ -1,4 +1,4 @@
-"""The ``lti-microbots`` command line (CONTRACT.md section 3).
+"""The ``lti-microbots`` command line (docs/contract.md section 3).
 
 Exit status: 0 success, 2 bad input (one line on stderr, no traceback),
 1 a failed computation (e.g. robots touching).

@@ -394,7 +394,7 @@ def write_reproduction(run: dict, out: Path, *, elapsed: float | None = None) ->
     table = out / "table2.md"
     table.write_text(
         "# Table II regenerated: tracking error standard deviations over the stats window\n\n"
-        "Population std (ddof = 0) of x - x_r over the samples in the window (CONTRACT.md "
+        "Population std (ddof = 0) of x - x_r over the samples in the window (docs/contract.md "
         "section 2), sampled-data loop as shipped (`sim1`, `sim2`: Ts = 1 ms, noise std 0.1 mm "
         "on positions and 0.1 mm/s on velocities, seed 0), beside the paper's Table II. The "
         "seed spread shows how much of the figure is the particular noise draw.\n\n"
@@ -509,7 +509,7 @@ def simulate_command(args) -> int:
     """``lti-microbots simulate SCENARIO [--json] [--out DIR] [--observer ekf --measure M]``.
 
     Without an observer (``--observer none``, or no ``[observer]`` table) the
-    controller feeds back the noisy full state (CONTRACT.md section 2). With
+    controller feeds back the noisy full state (docs/contract.md section 2). With
     ``--observer ekf`` (or a scenario ``[observer]`` table) it feeds back the
     estimate of :class:`lti_microbots.observer.TwoRobotEKF` from the
     measurement model ``--measure`` with noise std ``--measure-std``.

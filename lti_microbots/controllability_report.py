@@ -1,7 +1,7 @@
 """Reports of the reference (Lemma 1) and of Proposition 1: ``plan`` and ``controllability``.
 
 * :func:`plan_dict` / :func:`plan_text`: the admissible reference of Lemma 1
-  (``lti-microbots plan``), JSON per CONTRACT.md section 3 (SI units) or text
+  (``lti-microbots plan``), JSON per docs/contract.md section 3 (SI units) or text
   (mm, mm/s).
 * :func:`controllability_dict` / :func:`controllability_text`: Proposition 1
   along the reference (``lti-microbots controllability``): det Gamma(t) from
@@ -89,6 +89,10 @@ def plan_scenario(scenario: Scenario, *, duration: float | None = None) -> Refer
     are in ``reference.warnings``.
     """
     T = scenario.simulation.duration if duration is None else duration
+    if scenario.reference.start == "measured":  # coast from x0, then join f(t)
+        from .simulation import scenario_reference
+
+        return scenario_reference(scenario, T)
     return plan_reference(scenario.coefficients, scenario.gap, scenario.reference.x1,
                           scenario.reference.v1, T, u_max=scenario.controller.u_max)
 
@@ -120,7 +124,7 @@ def _residual_max(reference: Reference, t) -> float:
 
 def plan_dict(reference: Reference, points: int, *, name: str | None = None,
               u_max: float | None = None) -> dict:
-    """JSON object of ``lti-microbots plan`` (CONTRACT.md section 3, plus extras), SI units.
+    """JSON object of ``lti-microbots plan`` (docs/contract.md section 3, plus extras), SI units.
 
     Parameters
     ----------
@@ -324,7 +328,7 @@ def _gramian_dict(g) -> dict:
 def controllability_dict(result: ControllabilityResult, *, scaled: ScaledGramians | None = None,
                          warnings=None, name: str | None = None, ivp_method: str = "LSODA",
                          cross_check: list | None = None) -> dict:
-    """JSON object of ``lti-microbots controllability`` (CONTRACT.md section 3, plus extras).
+    """JSON object of ``lti-microbots controllability`` (docs/contract.md section 3, plus extras).
 
     Parameters
     ----------
@@ -892,11 +896,19 @@ def controllability_report(scenario: Scenario, *, points: int = 501, window=None
         The dict is :func:`controllability_dict` of the analysis.
     """
     points = _check_points(points)
+    measured = scenario.reference.start == "measured"
+    if measured:  # Proposition 1 is about f(t): analyse the Lemma 1 reference of f
+        scenario = scenario.with_reference(start="reference")
     reference = plan_scenario(scenario)
     result = analyze_controllability(reference, points, window=window,
                                      sliding_points=min(SLIDING_WINDOWS, points))
     scaled = scaled_gramians(reference, result, sliding=out is not None)
-    d = controllability_dict(result, scaled=scaled, warnings=reference.warnings,
+    warnings = list(reference.warnings)
+    if measured:
+        warnings.append("start = 'measured': analysed along the Lemma 1 reference of f(t) "
+                        "from [reference] x1, v1 (the coast and join of the simulated "
+                        "reference have no gap formula to differentiate)")
+    d = controllability_dict(result, scaled=scaled, warnings=tuple(warnings),
                              name=scenario.name)
     if out is not None:
         write_controllability_report(scenario, reference, result, out, scaled=scaled,

@@ -399,6 +399,49 @@ class CoastJoinReference:
         """A(t) of (8) along the reference, (N, 4, 4)."""
         return jacobian_state(self.state(t), self.coefficients)
 
+    @property
+    def gap(self) -> _JoinedGap:
+        """The reference's gap p_r1 - p_r2 as a function of t (values only, no jets)."""
+        return _JoinedGap(self)
+
+    def residual(self, t) -> np.ndarray:
+        """Relative residual of (6) along the reference, per sample.
+
+        After the coast: the joined reference's own (exact derivatives). During
+        the coast: the derivative of the dense solution by a central difference
+        (step 1e-6 of the coast), against (6) with u = 0.
+        """
+        t = np.atleast_1d(np.asarray(t, float))
+        out = np.zeros(t.size)
+        m = t < self.coast_time
+        if (~m).any():
+            out[~m] = self.joined.residual(t[~m] - self.coast_time)
+        if m.any():
+            h = 1e-6 * self.coast_time
+            tm = np.clip(t[m], h, self.coast_time - h)
+            xd = (self._coast(tm + h) - self._coast(tm - h)).T / (2 * h)
+            rhs = dynamics(tm, self._coast(tm).T, 0.0, self.coefficients)
+            scale = np.max(np.abs(xd), axis=0)
+            scale = np.where(scale > 0, scale, 1.0)
+            out[m] = np.max(np.abs(xd - rhs) / scale, axis=-1)
+        return out
+
+
+@dataclass(frozen=True)
+class _JoinedGap:
+    """The gap of a :class:`CoastJoinReference`: callable on t, with a text for messages."""
+
+    reference: CoastJoinReference
+
+    @property
+    def text(self) -> str:
+        r = self.reference
+        return (f"{r.base_gap.text} (coast {r.coast_time:.4g} s, joined at "
+                f"{r.coast_time + r.join_time:.4g} s)")
+
+    def __call__(self, t) -> np.ndarray:
+        return self.reference.gap_values(t)
+
 
 def measured_reference(coefficients: Coefficients, gap: TimeFunction, x0, duration: float, *,
                        join_time: float, coast_time: float | None = None,

@@ -17,7 +17,7 @@ def file_stem(name: str) -> str:
 
 
 def params_dict(scenario: Scenario) -> dict:
-    """JSON object of ``lti-microbots params`` (CONTRACT.md section 3, plus extras)."""
+    """JSON object of ``lti-microbots params`` (docs/contract.md section 3, plus extras)."""
     c = scenario.coefficients
     out = {
         "name": scenario.name,

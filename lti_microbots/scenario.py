@@ -1,6 +1,6 @@
 """Scenario files (TOML): one two-robot problem end to end.
 
-The format is fixed by ``CONTRACT.md`` section 1; see the README for the
+The format is fixed by ``docs/contract.md`` section 1; see the README for the
 full table of keys. A scenario is untrusted input: it is parsed with
 :mod:`tomllib`, every value is checked against its rule, and the gap formula
 goes through the whitelist parser of :mod:`lti_microbots.expressions`;
@@ -138,7 +138,7 @@ class ControllerSpec:
 
 @dataclass(frozen=True)
 class SimulationSpec:
-    """Sampled-data simulation settings (CONTRACT.md section 2).
+    """Sampled-data simulation settings (docs/contract.md section 2).
 
     Attributes
     ----------

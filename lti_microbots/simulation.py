@@ -1,4 +1,4 @@
-"""The sampled-data closed loop (CONTRACT.md section 2), for one run or a batch.
+"""The sampled-data closed loop (docs/contract.md section 2), for one run or a batch.
 
 At ``t_k = k Ts`` the controller samples the state, adds Gaussian noise,
 computes ``u_k = u_r(t_k) + K(t_k) (x_meas - x_r(t_k))`` with
@@ -296,7 +296,7 @@ class SimulationResult:
         return float(np.mean(self.saturated)) if self.saturated.size else 0.0
 
     def summary(self) -> dict:
-        """The ``simulate --json`` object (CONTRACT.md section 3, plus extras)."""
+        """The ``simulate --json`` object (docs/contract.md section 3, plus extras)."""
         std = self.tracking_std
         out = {
             "t_end": float(self.t[-1]) if self.t.size else 0.0,
@@ -425,7 +425,7 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
              noise_std=None, seed: int | None = None, raise_on_contact: bool = False,
              estimator=None, measurement=None, measurement_std=None,
              vf: float = 0.0) -> SimulationResult:
-    """The sampled-data closed loop of ``scenario`` (CONTRACT.md section 2).
+    """The sampled-data closed loop of ``scenario`` (docs/contract.md section 2).
 
     The controller (reference, u_r, gains) is designed on
     ``scenario.coefficients``; the plant integrated is

@@ -1,4 +1,4 @@
-"""Tests of the command line (CONTRACT.md section 3): ``params`` and argument errors.
+"""Tests of the command line (docs/contract.md section 3): ``params`` and argument errors.
 
 (``plan``, ``controllability``, ``simulate`` and ``reproduce`` are tested with their
 implementations; only their argument parsing, which runs before them, is tested here.)

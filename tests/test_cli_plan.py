@@ -1,4 +1,4 @@
-"""The ``plan`` and ``controllability`` subcommands (CONTRACT.md section 3), the report script."""
+"""The ``plan`` and ``controllability`` subcommands (docs/contract.md section 3), the report script."""
 
 from __future__ import annotations
 

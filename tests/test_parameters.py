@@ -145,7 +145,7 @@ def test_sim2_has_same_sensitivity():
     assert_allclose(c.alpha[0], 0.73 * 1.23e6 / 5880.0, rtol=1e-14)
 
 
-# CONTRACT.md, commented [normalized] example for sim1: (printed value, its last digit).
+# docs/contract.md, commented [normalized] example for sim1: (printed value, its last digit).
 CONTRACT_SIM1 = [
     ("a", 0, 255.3, 0.1),
     ("a", 1, 174.6, 0.1),
@@ -162,7 +162,7 @@ def test_contract_rounded_values(key, i, printed, digit):
 
 
 def test_contract_alpha1_is_truncated_not_rounded():
-    """alpha1 = 0.7 * 1.23e6 / 5700 = 151.0526...: CONTRACT.md prints 151.0 (rounded: 151.1).
+    """alpha1 = 0.7 * 1.23e6 / 5700 = 151.0526...: docs/contract.md prints 151.0 (rounded: 151.1).
 
     The library is right (the formula is exact arithmetic); the contract's comment
     truncates. Check it within one unit of the printed digit and pin the exact value.

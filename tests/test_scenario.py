@@ -1,4 +1,4 @@
-"""Tests of scenario files (CONTRACT.md section 1): loading, every rule, robustness."""
+"""Tests of scenario files (docs/contract.md section 1): loading, every rule, robustness."""
 
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ SIM1 = tomllib.loads(SIM_TEXT["sim1"])
 
 NORMALIZED_TEXT = """
 name = "norm"
-description = "sim1, normalized (CONTRACT.md example)"
+description = "sim1, normalized (docs/contract.md example)"
 
 [normalized]
 a = [255.3, 174.6]

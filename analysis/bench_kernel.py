@@ -1,0 +1,120 @@
+"""Benchmark of the closed-loop kernel: study sizes and controllers, measured side by side.
+
+Writes ``reports/performance/kernel.json`` (read by ``analysis/bench_report.py``).
+Run: ``python analysis/bench_kernel.py [--runs N] [--batch N] [--workers N]``.
+
+A. The Monte Carlo study API on sim1 (5 s at 1 ms, noise 0.1 mm / 0.1 mm/s, 5 %
+   spread), 10^4 runs by default, 1 process and 2 worker processes.
+B. One batch of R runs (default 1000, 0.1 % spread so that none touches) for each
+   controller through the same kernel: backstepping and tvlqr (full-state
+   feedback of the noisy state) and lqg (Kalman filter from positions); the
+   ratio lqg / full-state is the cost of the filter.
+C. One run: the float-lane fast path against the same run in array lanes (R = 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from lti_microbots import load_scenario  # noqa: E402
+from lti_microbots.montecarlo import run_study  # noqa: E402
+from lti_microbots.simulation import (  # noqa: E402
+    measurement_noise,
+    prepare_loop,
+    simulate_batch,
+)
+
+
+def timed(fn, repeat=1):
+    best, out = None, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        dt = time.perf_counter() - t0
+        best = dt if best is None else min(best, dt)
+    return best, out
+
+
+def part_a(runs, workers):
+    s = load_scenario("sim1")
+    plan = prepare_loop(s)
+    out = {"runs": runs, "spread": 0.05, "what": "sim1, 5 s at 1 ms, noise 1e-4, backstepping"}
+    for w in sorted({1, workers}):
+        t, st = timed(lambda w=w: run_study(s, runs, 0.05, plan=plan, workers=w, worst=0))
+        out[f"workers_{w}_s"] = t
+        out["success_rate"] = st.success_rate
+        out["n_contact"] = st.n_contact
+    return out
+
+
+def part_b(R):
+    base = load_scenario("sim1").with_reference(start="measured")
+    rng = np.random.default_rng(0)
+    c = base.coefficients
+    params = {k: np.asarray(getattr(c, k)) * np.exp(0.001 * rng.standard_normal((R, 2)))
+              for k in ("a", "alpha", "e")}
+    x0 = np.tile(base.simulation.x0, (R, 1))
+    out = {"runs": R, "what": "sim1 (measured start), 5 s at 1 ms, one batch per controller"}
+    for label, kind, measure in (("backstepping", "backstepping", None),
+                                 ("tvlqr", "tvlqr", None), ("lqg_positions", "lqg", "positions"),
+                                 ("lqg_full", "lqg", "full")):
+        s = base.with_reference(start="reference") if kind == "backstepping" else base
+        s = s.with_controller(kind=kind)
+        t_plan, plan = timed(lambda s=s, measure=measure: prepare_loop(s, measure=measure))
+        std = plan.estimator["std"] if plan.estimator is not None else s.simulation.noise_std
+        noise = np.stack([measurement_noise(std, plan.t.size, k) for k in range(R)])
+        t_run, res = timed(lambda plan=plan, noise=noise: simulate_batch(
+            plan, params, x0, noise, contact_distance=c.contact_distance))
+        out[label] = {"plan_s": t_plan, "batch_s": t_run,
+                      "completed": int(np.sum(res["alive_until"] == plan.t.size))}
+    full = min(out["backstepping"]["batch_s"], out["tvlqr"]["batch_s"])
+    out["lqg_positions_over_full_state"] = out["lqg_positions"]["batch_s"] / full
+    return out
+
+
+def part_c():
+    s = load_scenario("sim1")
+    plan = prepare_loop(s)
+    noise = measurement_noise(s.simulation.noise_std, plan.t.size, 0)[None]
+    x0 = np.asarray(s.simulation.x0)[None]
+    t_f, a = timed(lambda: simulate_batch(plan, s.coefficients, x0, noise, engine="scalar"), 5)
+    t_a, b = timed(lambda: simulate_batch(plan, s.coefficients, x0, noise, engine="vector"), 2)
+    return {"float_lanes_s": t_f, "array_lanes_s": t_a, "ratio": t_a / t_f,
+            "max_abs_difference_m": float(np.max(np.abs(a["x"] - b["x"])))}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=10000)
+    ap.add_argument("--batch", type=int, default=1000)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", default=str(ROOT / "reports" / "performance" / "kernel.json"))
+    args = ap.parse_args(argv)
+    result = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                          "numpy": np.__version__, "loadavg_at_start": list(os.getloadavg())}}
+    for name, fn in (("single_run", part_c), ("controllers_batch", lambda: part_b(args.batch)),
+                     ("study", lambda: part_a(args.runs, args.workers))):
+        t0 = time.perf_counter()
+        result[name] = fn()
+        print(f"{name}: {time.perf_counter() - t0:.1f} s", json.dumps(result[name]), flush=True)
+    result["machine"]["loadavg_at_end"] = list(os.getloadavg())
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
