@@ -571,10 +571,13 @@ def simulate_command(args) -> int:
     lam = sampled_loop_exponents(plan)["exponents"][0]
     result.extra["sampled_loop_exponent"] = lam
     if lam > 0:
+        advice = ("use a smaller --sample-time" if plan.kind == "backstepping" else
+                  "the finite-horizon design does not make this reference's loop contract at "
+                  "this weighting (try other [controller] scales, or start = 'measured')")
         warnings.insert(0,
             f"the loop linearized along the reference and sampled at Ts = "
             f"{plan.sample_time:g} s is unstable (largest Lyapunov exponent {lam:.3g} 1/s): "
-            "use a smaller --sample-time")
+            + advice)
     conv = converged(result)
     result.extra.update({"controller": plan.kind, "converged": conv, "vf": vf,
                          "converged_rule": CONVERGED_RULE})

@@ -78,7 +78,8 @@ class ComparisonRow:
     noise_free_final_error : float
         Noise-free run: max_i |p_i - p_ri| at the last sample [m].
     runtime_s : float
-        Planning (reference, gains, filter) and the noisy run [s].
+        Planning (gains, filter; and the reference unless one was given) and the noisy
+        run [s].
     message : str
         How the noisy run ended.
     extras : dict

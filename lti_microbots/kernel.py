@@ -244,8 +244,9 @@ def saturate(u, u_max):
     return u / scale, scale > 1.0
 
 
-def locate_contact(params, x_start, u, t_start, h, contact, vf=0.0, w=None) -> float:
-    """Exact time in [t_start, t_start + h] at which p1 - p2 reaches ``contact`` [m].
+def locate_contact(params, x_start, u, t_start, h, contact, vf=0.0, w=None) -> float | None:
+    """Exact time in [t_start, t_start + h] at which p1 - p2 reaches ``contact`` [m] (None: no
+    contact in the period).
 
     An event of ``solve_ivp`` (DOP853, rtol 1e-10) on (6) with the held
     input ``u``, blood velocity ``vf`` and extra acceleration ``w`` (2,).
@@ -265,7 +266,7 @@ def locate_contact(params, x_start, u, t_start, h, contact, vf=0.0, w=None) -> f
                     rtol=1e-10, atol=1e-14, events=event)
     if sol.t_events[0].size:
         return float(sol.t_events[0][0])
-    return float(t_start + h)
+    return None
 
 
 @dataclass(frozen=True, eq=False)
@@ -379,6 +380,9 @@ def run_loop(t, plant: ETDStepper, controller, x0, noise, *, estimator=None, mea
     R = x.shape[0]
     if plant.plants not in (1, R):
         raise ValueError(f"{plant.plants} plants for {R} runs")
+    if n > 1 and not np.isclose(plant.h * substeps, ts, rtol=1e-9, atol=0.0):
+        raise ValueError(f"the plant stepper's step h = {plant.h:.6g} s times substeps = "
+                         f"{substeps} must equal the period t[1] - t[0] = {ts:.6g} s")
     H = np.eye(4) if measurement is None else np.atleast_2d(np.asarray(measurement, float))
     identity = H.shape == (4, 4) and np.array_equal(H, np.eye(4))
     if estimator is None and not identity:
@@ -460,11 +464,9 @@ def run_loop(t, plant: ETDStepper, controller, x0, noise, *, estimator=None, mea
                 except (ZeroDivisionError, OverflowError):
                     good = False
                 if not good:
-                    t_contact[0] = locate_contact(plant.row_params(0), (p1, p2, v1, v2), u_a,
-                                                  t[k], ts, c_scalar, vf)
-                    g_contact[0] = c_scalar
+                    _stop(0, plant, (p1, p2, v1, v2), u_a, t[k], ts, c_scalar, vf, None,
+                          t_contact, g_contact, status)
                     reached[0] = k + 1
-                    status[0] = f"contact at t = {t_contact[0]:.6g} s"
                     break
                 lane = list(new)
             else:
@@ -475,13 +477,10 @@ def run_loop(t, plant: ETDStepper, controller, x0, noise, *, estimator=None, mea
                 bad = alive & ~(fin & (gap > contact))
                 if bad.any():
                     for r in np.flatnonzero(bad):
-                        wr = None if acc is None else acc[k][:, r]
-                        t_contact[r] = locate_contact(
-                            plant.row_params(r), [p1[r], p2[r], v1[r], v2[r]], float(u_a[r]),
-                            t[k], ts, contact[r], vf, wr)
-                        g_contact[r] = contact[r]
+                        _stop(r, plant, [p1[r], p2[r], v1[r], v2[r]], float(u_a[r]), t[k], ts,
+                              float(contact[r]), vf, None if acc is None else acc[k][:, r],
+                              t_contact, g_contact, status)
                         reached[r] = k + 1
-                        status[r] = f"contact at t = {t_contact[r]:.6g} s"
                     alive &= ~bad
                     # dead runs keep their last state frozen (never used again)
                     new = tuple(np.where(alive, a, b) for a, b in zip(new, (p1, p2, v1, v2),
@@ -490,6 +489,19 @@ def run_loop(t, plant: ETDStepper, controller, x0, noise, *, estimator=None, mea
                         break
                 lane = list(new)
     return rec.output(t, R, reached, t_contact, g_contact, status)
+
+
+def _stop(r, plant, x_start, u, t_k, ts, contact, vf, w, t_contact, g_contact, status):
+    """Record why run ``r`` stops in [t_k, t_k + Ts): the exact contact, or a state that the
+    step could not keep admissible (not finite, or a gap below contact without an exact
+    contact in the period)."""
+    tc = locate_contact(plant.row_params(r), x_start, u, t_k, ts, contact, vf, w)
+    if tc is not None:
+        t_contact[r], g_contact[r] = tc, contact
+        status[r] = f"contact at t = {tc:.6g} s"
+    else:
+        status[r] = (f"the state left the admissible set (not finite, or gap <= {contact:.4g} m) "
+                     f"between t = {t_k:.6g} and {t_k + ts:.6g} s without an exact contact")
 
 
 class _ListRecorder:

@@ -486,8 +486,12 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
         tc = gc = None
     else:
         tc, gc = float(out["contact_time"][0]), float(out["contact_gap"][0])
-        message = (f"robots touch at t = {tc:.6g} s (gap p1 - p2 = {gc * 1e3:.4g} mm "
-                   f"<= contact distance); {m} samples kept")
+        if np.isfinite(tc):
+            message = (f"robots touch at t = {tc:.6g} s (gap p1 - p2 = {gc * 1e3:.4g} mm "
+                       f"<= contact distance); {m} samples kept")
+        else:
+            message = f"{out['status'][0]}; {m} samples kept"
+            tc = gc = None
     res = SimulationResult(plan.t[:m], out["x"][0, :m], plan.x_ref[:m], out["x_meas"][0, :m],
                            out["u_cmd"][0, :m], out["u"][0, :m], out["saturated"][0, :m],
                            completed, message, tuple(window), tc, gc, plan.u_ref[:m],
@@ -609,7 +613,7 @@ def sampled_loop_exponents(plan: LoopPlan, *, window: float | None = None,
     step = closed_loop_matrices(plan, Phi, Gam)
     dim = step.shape[-1]
     # QR re-orthonormalisation every `block` samples (products of a few steps cannot overflow)
-    block = 8
+    block = 1 if window is not None else 8  # windows need the growth of every sample
     q = np.eye(dim)
     logs = np.zeros((t.size, dim))
     for k0 in range(0, t.size, block):

@@ -1,4 +1,4 @@
-"""The ``plan`` and ``controllability`` subcommands (docs/contract.md section 3), the report script."""
+"""The ``plan`` and ``controllability`` subcommands (docs/contract.md section 3), reports."""
 
 from __future__ import annotations
 
