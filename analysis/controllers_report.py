@@ -66,9 +66,11 @@ def variants(name, scenario, quick):
              {"start": start}),
             ("tvlqr + integral", planned.with_controller(kind="tvlqr", integral=True), "tvlqr",
              "full", {"start": start})]
-    for m in (("full", "positions") if quick else MEASURES):
+    for m in (("positions",) if quick else MEASURES):
         rows.append(("lqg", planned.with_controller(kind="lqg", integral=False), "lqg", m,
                      {"start": start}))
+    if quick:
+        return [r for r in rows if r[0] != "tvlqr + integral"]
     rows.append(("lqg, low-noise weights", planned.with_controller(
         kind="lqg", integral=False, **LOW_NOISE), "lqg", "full",
         {"start": start, "weights": "position 10 mm, velocity 10 mm/s"}))
@@ -118,7 +120,7 @@ def run_rows(name, scenario, args, log):
                 plan = prepare_loop(sc, reference=ref,
                                     measure=measure if kind == "lqg" else None)
                 mc = []
-                for sp in SPREADS[:2] if args.quick else SPREADS:
+                for sp in SPREADS[:1] if args.quick else SPREADS:
                     st = run_study(sc, args.runs, sp, seed=0, plan=plan, workers=args.workers,
                                    worst=0)
                     mc.append({"spread": sp, "runs": st.runs, "success_rate": st.success_rate,
@@ -312,8 +314,9 @@ def main(argv=None):
     scenarios = {"sim1": load_scenario("sim1"), "sim2": load_scenario("sim2"),
                  "blood": load_scenario(ROOT / "analysis" / "scenarios" / "blood.toml")}
     if args.quick:
-        scenarios = {"sim1": scenarios["sim1"].with_simulation(duration=0.5,
-                                                              stats_window=(0.3, 0.5))}
+        scenarios = {"sim1": scenarios["sim1"].with_simulation(
+            duration=0.3, stats_window=(0.2, 0.3)).with_reference(coast_time=0.02,
+                                                                  join_time=0.1)}
     results = {name: run_rows(name, s, args, log) for name, s in scenarios.items()}
     seeds = [] if args.quick else [seeds_study(n, scenarios[n], args.seeds)
                                    for n in ("sim1", "sim2")]
