@@ -103,22 +103,46 @@ def run_rows(name, scenario, args, log):
                             "sample_time": ts, **opts, "error": str(exc)})
                 continue
             rec = {"label": label, **row.to_dict(), **opts}
-            heavy = ts == 1e-3 and (measure in ("full", "positions") or args.quick)
-            integral = sc.controller.integral if kind != "backstepping" else None
-            if heavy and not args.quick:
-                rec["largest_stable_period"] = largest_stable_period(
-                    sc, kind, measure=measure, integral=integral,
-                    grid=(1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1)
-                    if kind == "backstepping" else (1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1),
-                    reference=None)
-                rec["offset_basin"] = offset_basin(sc, kind, measure=measure, integral=integral,
-                                                   reference=ref if opts["start"] == "reference"
-                                                   else None)
-            if heavy or ts == 1e-2:
-                rec["vf_offset"] = steady_offset(sc, kind, measure=measure, integral=integral,
-                                                 reference=ref)
-                plan = prepare_loop(sc, reference=ref,
-                                    measure=measure if kind == "lqg" else None)
+            rec.update(_extras(sc, kind, measure, ts, ref, opts, args, log))
+            rec["row_seconds"] = time.perf_counter() - t0
+            out.append(rec)
+            _checkpoint(args, name, out)
+    return out
+
+
+def _checkpoint(args, name, rows):
+    """Keep what is done (a long run that fails keeps its finished rows)."""
+    path = Path(args.out) / f"partial_{name}.json"
+    path.write_text(json.dumps(rows, indent=1))
+
+
+def _guard(what, fn, log):
+    try:
+        return fn()
+    except Exception as exc:  # one column that fails says why; the others stand
+        log(f"  {what} failed: {exc}")
+        return {"error": f"{type(exc).__name__}: {exc}"}
+
+
+def _extras(sc, kind, measure, ts, ref, opts, args, log):
+    rec = {}
+    if True:
+        heavy = ts == 1e-3 and (measure in ("full", "positions") or args.quick)
+        integral = sc.controller.integral if kind != "backstepping" else None
+        if heavy and not args.quick:
+            grid = ((1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1)
+                    if kind == "backstepping" else (1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1))
+            rec["largest_stable_period"] = _guard("stable period", lambda: largest_stable_period(
+                sc, kind, measure=measure, integral=integral, grid=grid), log)
+            rec["offset_basin"] = _guard("basin", lambda: offset_basin(
+                sc, kind, measure=measure, integral=integral,
+                reference=ref if opts["start"] == "reference" else None), log)
+        if heavy or ts == 1e-2:
+            rec["vf_offset"] = _guard("vf offset", lambda: steady_offset(
+                sc, kind, measure=measure, integral=integral, reference=ref), log)
+
+            def studies():
+                plan = prepare_loop(sc, reference=ref, measure=measure if kind == "lqg" else None)
                 mc = []
                 for sp in SPREADS[:1] if args.quick else SPREADS:
                     st = run_study(sc, args.runs, sp, seed=0, plan=plan, workers=args.workers,
@@ -126,10 +150,10 @@ def run_rows(name, scenario, args, log):
                     mc.append({"spread": sp, "runs": st.runs, "success_rate": st.success_rate,
                                "interval95": list(st.success_interval),
                                "n_contact": st.n_contact})
-                rec["montecarlo"] = mc
-            rec["row_seconds"] = time.perf_counter() - t0
-            out.append(rec)
-    return out
+                return mc
+
+            rec["montecarlo"] = _guard("Monte Carlo", studies, log)
+    return rec
 
 
 def seeds_study(name, scenario, seeds, ts=1e-2, measure="positions", std=1e-4):
@@ -184,7 +208,7 @@ def plot_success(results, path):
     fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 4), squeeze=False)
     for ax, (name, rows) in zip(axes[0], results.items(), strict=True):
         for r in rows:
-            if "montecarlo" not in r or r["sample_time"] != 1e-3:
+            if not _ok(r.get("montecarlo")) or r["sample_time"] != 1e-3:
                 continue
             sp = [m["spread"] * 100 for m in r["montecarlo"]]
             ok = [m["success_rate"] * 100 for m in r["montecarlo"]]
@@ -201,6 +225,11 @@ def plot_success(results, path):
     plt.close(fig)
 
 
+def _ok(v):
+    """A column's value, or None when it is missing or failed (its error is in results.json)."""
+    return None if v is None or (isinstance(v, dict) and "error" in v) else v
+
+
 def table(rows):
     head = ["controller", "measure", "start", "Ts [ms]", "converged", "std p1, p2 [mm]",
             "std v1, v2 [mm/s]", "t_conv [s]", "max abs u [T/m]", "sat.", "stable up to [ms]",
@@ -213,10 +242,9 @@ def table(rows):
                         + [""] * (len(head) - 5))
             continue
         std = r["tracking_std"]
-        lsp = r.get("largest_stable_period")
-        basin = r.get("offset_basin")
-        mcs = r.get("montecarlo")
-        vfo = r.get("vf_offset")
+        lsp, basin, mcs, vfo = (_ok(r.get(k)) for k in ("largest_stable_period",
+                                                         "offset_basin", "montecarlo",
+                                                         "vf_offset"))
         body.append([
             r["label"], r["measure"], r.get("start", ""), f"{r['sample_time'] * 1e3:g}",
             "yes" if r["converged"] else ("no" if r["completed"] else "no (stopped)"),
@@ -256,15 +284,15 @@ def goals(results, seeds):
                      f"{min(tconv):.3g} s, latest {max(tconv):.3g} s vs goal {bound} s: "
                      f"**{'met' if tconv and max(tconv) <= bound else 'not met'}**."
                      if tconv else f"- {name}: no tvlqr/lqg row converged noise-free.")
-        tv = [r for r in results[name] if r["label"] == "tvlqr" and "largest_stable_period"
-              in r]
+        tv = [r for r in results[name] if r["label"] == "tvlqr"
+              and _ok(r.get("largest_stable_period"))]
         if tv:
             p = tv[0]["largest_stable_period"]["period"]
             lines.append(f"- {name}, largest stable period of tvlqr: "
                          f"{'none' if p is None else f'{p * 1e3:g} ms'} (goal >= 10 ms; the grid "
                          f"stops at 100 ms): **{'met' if p and p >= 1e-2 else 'not met'}**.")
-        vfr = [r for r in results[name] if r["label"] == "tvlqr + integral" and "vf_offset" in r
-               and r["sample_time"] == 1e-3]
+        vfr = [r for r in results[name] if r["label"] == "tvlqr + integral"
+               and _ok(r.get("vf_offset")) and r["sample_time"] == 1e-3]
         if vfr:
             v = vfr[0]["vf_offset"]
             met = v["offset"] is not None and v["offset"] < 5e-5
@@ -278,7 +306,7 @@ def goals(results, seeds):
                      f"{s['noise_std'] * 1e3:g} mm noise, {s['scenario']}: {s['converged']} of "
                      f"{s['seeds']} seeds converge (goal 49 of 50): "
                      f"**{'met' if ok else 'not met'}**.")
-    sim1 = [r for r in results.get("sim1", []) if "montecarlo" in r
+    sim1 = [r for r in results.get("sim1", []) if _ok(r.get("montecarlo"))
             and r["sample_time"] == 1e-3]
     if sim1:
         best = max(sim1, key=lambda r: r["montecarlo"][1]["success_rate"]
@@ -304,11 +332,12 @@ def main(argv=None):
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    quiet = not sys.stderr.isatty()
+    progress = out / "progress.log"
+    progress.write_text("")
 
     def log(msg):
-        if not quiet:
-            sys.stderr.write(f"  {msg}\n")
+        with progress.open("a") as fh:
+            fh.write(f"{time.strftime('%H:%M:%S')} {msg}\n")
 
     t_all = time.perf_counter()
     scenarios = {"sim1": load_scenario("sim1"), "sim2": load_scenario("sim2"),
@@ -330,6 +359,9 @@ def main(argv=None):
         {"results": results, "seeds": seeds, "elapsed_s": elapsed, "runs": args.runs},
         indent=1, allow_nan=False) + "\n")
     (out / "README.md").write_text(readme(results, seeds, images, args, elapsed))
+    for name in results:
+        (out / f"partial_{name}.json").unlink(missing_ok=True)
+    progress.unlink(missing_ok=True)
     return results
 
 

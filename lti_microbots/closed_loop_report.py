@@ -546,6 +546,8 @@ def simulate_command(args) -> int:
         design = resolve_observer(scenario, plan, observer=observer, measure=measure,
                                   measure_std=measure_std)
     warnings, ekf = list(plan.reference.warnings), None
+    if plan.estimator is not None:
+        warnings += list(plan.estimator.get("warnings", ()))
     if design is None:
         result = _run(scenario, plan, vf=vf)
         m = plan.estimator["measure"] if plan.estimator is not None else "full"

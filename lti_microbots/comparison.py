@@ -305,36 +305,30 @@ def steady_offset(scenario: Scenario, controller: str, *, vf: float = 5e-3,
     return out
 
 
-def steady_offset_floor(plan, vf: float) -> float:
+def steady_offset_floor(plan, vf: float) -> float | None:
     """|delta| / 2 of :func:`steady_offset` at the reference's final gap f_T [m].
 
     ``delta`` and ``du`` solve the steady state of (6) with the errors at rest,
-    ``-e1/(f_T + delta)^4 + e1/f_T^4 + alpha1 du + a1 vf = 0`` and
-    ``e2/(f_T + delta)^4 - e2/f_T^4 + alpha2 du + a2 vf = 0`` (Newton from the
-    linearized solution). It is a floor for references that end at a constant
-    gap; along a moving gap it is an estimate.
+    ``-e1 h + alpha1 du + a1 vf = 0`` and ``e2 h + alpha2 du + a2 vf = 0`` with
+    ``h = (f_T + delta)^-4 - f_T^-4``. Eliminating du gives
+    ``h = vf (a1 alpha2 - alpha1 a2) / (e1 alpha2 + alpha1 e2)``, so
+    ``delta = (f_T^-4 + h)^(-1/4) - f_T`` in closed form. None when no such
+    rest state exists (f_T^-4 + h <= 0: the robots cannot be held apart). It is
+    a floor for references that end at a constant gap; along a moving gap it is
+    an estimate.
     """
     c = plan.reference.coefficients
     f = float(plan.x_ref[-1, 0] - plan.x_ref[-1, 1])
     e1, e2 = c.e
     (a1, a2), (al1, al2) = c.a, c.alpha
-
-    def residual(z):
-        d, du = z
-        h = (f + d) ** -4 - f**-4
-        return np.array([-e1 * h + al1 * du + a1 * vf, e2 * h + al2 * du + a2 * vf])
-
-    g = 4.0 / f**5
-    z = np.linalg.solve(np.array([[e1 * g, al1], [-e2 * g, al2]]), -vf * np.array([a1, a2]))
-    for _ in range(30):
-        d = z[0]
-        dh = -4.0 * (f + d) ** -5
-        J = np.array([[-e1 * dh, al1], [e2 * dh, al2]])
-        step = np.linalg.solve(J, -residual(z))
-        z = z + step
-        if abs(step[0]) < 1e-15:
-            break
-    return float(abs(z[0]) / 2)
+    den = e1 * al2 + al1 * e2
+    if not den > 0:
+        return None
+    h = vf * (a1 * al2 - al1 * a2) / den
+    base = f**-4 + h
+    if not base > 0:
+        return None
+    return float(abs(base**-0.25 - f) / 2)
 
 
 def row_extras(scenario: Scenario, row: ComparisonRow, *, spreads=(0.005, 0.01, 0.02, 0.05),

@@ -36,6 +36,7 @@ __all__ = [
     "tvlqr_gains",
     "kalman_gains",
     "sampled_feedforward",
+    "filter_warnings",
 ]
 
 
@@ -316,3 +317,28 @@ def sampled_feedforward(coefficients, x_ref, u_ref, Gamma, sample_time: float, *
         r = (x_ref[1:] - pred) * w
         u[:-1] += np.sum(g * r, axis=1) / gg
     return u
+
+
+def filter_warnings(schedule, t, initial_std, *, labels=("p1", "p2", "v1", "v2"),
+                    fraction: float = 0.5, settle: float = 0.2) -> list[str]:
+    """Warnings naming the times where the Kalman filter does not resolve a state.
+
+    Criterion: after ``settle`` of the horizon, a state whose posterior std
+    (sqrt of the diagonal of ``P_post``) stays above ``fraction`` of its prior
+    std is not resolved by the measurements there (unobservable or nearly so
+    along the reference).
+    """
+    from .trajectory import describe_times
+
+    t = np.asarray(t, float)
+    sd = np.sqrt(np.maximum(np.einsum("kii->ki", np.asarray(schedule.P_post)), 0.0))
+    late = t >= t[0] + settle * (t[-1] - t[0])
+    out = []
+    for i, name in enumerate(labels):
+        bad = late & (sd[:, i] > fraction * float(initial_std[i]))
+        if bad.any():
+            out.append(f"the lqg filter does not resolve {name} (posterior std above "
+                       f"{fraction:g} x its prior std {initial_std[i]:.3g}) at "
+                       f"{describe_times(t, bad)}: the measurement model does not observe "
+                       "it along the reference")
+    return out

@@ -29,6 +29,7 @@ from .controllers import (
     GainScheduleController,
     KalmanEstimator,
     SingleRunEstimator,
+    filter_warnings,
     kalman_gains,
     reference_model,
     sampled_feedforward,
@@ -213,7 +214,8 @@ def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
             "P_post": ks.P_post, "coefficients": {"a": np.array(reference.coefficients.a),
                                                   "alpha": np.array(reference.coefficients.alpha),
                                                   "e": np.array(reference.coefficients.e)},
-            "describe": design.describe().replace("EKF", "Kalman filter (lqg)")})
+            "describe": design.describe().replace("EKF", "Kalman filter (lqg)"),
+            "warnings": tuple(filter_warnings(ks, t, design.initial_std))})
     return plan
 
 
