@@ -251,6 +251,9 @@ def locate_contact(params, x_start, u, t_start, h, contact, vf=0.0, w=None) -> f
     An event of ``solve_ivp`` (DOP853, rtol 1e-10) on (6) with the held
     input ``u``, blood velocity ``vf`` and extra acceleration ``w`` (2,).
     """
+    x_start = np.asarray(x_start, float)
+    if not x_start[0] - x_start[1] > contact:  # already touching at the start of the period
+        return float(t_start)
     extra = np.zeros(4)
     if w is not None:
         extra[2:] = w
@@ -262,10 +265,12 @@ def locate_contact(params, x_start, u, t_start, h, contact, vf=0.0, w=None) -> f
         return (x[0] - x[1]) - contact
 
     event.terminal = True
-    sol = solve_ivp(rhs, (t_start, t_start + h), np.asarray(x_start, float), method="DOP853",
+    sol = solve_ivp(rhs, (t_start, t_start + h), x_start, method="DOP853",
                     rtol=1e-10, atol=1e-14, events=event)
     if sol.t_events[0].size:
         return float(sol.t_events[0][0])
+    if sol.status == -1:  # the 1/gap^4 force stopped the integrator: the robots meet there
+        return float(sol.t[-1])
     return None
 
 
