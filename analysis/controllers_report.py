@@ -69,6 +69,10 @@ def variants(name, scenario, quick):
     for m in (("positions",) if quick else MEASURES):
         rows.append(("lqg", planned.with_controller(kind="lqg", integral=False), "lqg", m,
                      {"start": start}))
+    if not quick:
+        for m in ("full", "positions"):
+            rows.append(("lqg + integral", planned.with_controller(kind="lqg", integral=True),
+                         "lqg", m, {"start": start}))
     if quick:
         return [r for r in rows if r[0] != "tvlqr + integral"]
     rows.append(("lqg, low-noise weights", planned.with_controller(
@@ -137,7 +141,7 @@ def _extras(sc, kind, measure, ts, ref, opts, args, log):
             rec["offset_basin"] = _guard("basin", lambda: offset_basin(
                 sc, kind, measure=measure, integral=integral,
                 reference=ref if opts["start"] == "reference" else None), log)
-        if heavy or ts == 1e-2:
+        if heavy or (ts == 1e-2 and measure in ("full", "positions")):
             rec["vf_offset"] = _guard("vf offset", lambda: steady_offset(
                 sc, kind, measure=measure, integral=integral, reference=ref), log)
 

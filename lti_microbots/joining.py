@@ -443,11 +443,51 @@ class _JoinedGap:
         return self.reference.gap_values(t)
 
 
+#: Coast lengths tried by :func:`measured_reference`, as fractions of :func:`default_coast_time`.
+COAST_FRACTIONS = (1.0, 0.5, 0.25, 0.0)
+
+
 def measured_reference(coefficients: Coefficients, gap: TimeFunction, x0, duration: float, *,
                        join_time: float, coast_time: float | None = None,
                        u_max: float | None = None, sample_time: float | None = None
                        ) -> CoastJoinReference:
     """The reference that starts at the robots' state x0: coast, then join f(t).
+
+    With ``coast_time`` given, that coast. Without, the rule: try the coasts
+    :data:`COAST_FRACTIONS` x :func:`default_coast_time` (the full coast first) and
+    keep the first whose joined reference respects the actuator limit
+    (max |u_r| <= u_max over the horizon); if none does, the one with the
+    smallest max |u_r| (its warnings say so). A coast that cannot be joined
+    (the joined gap would cross) is skipped; if every one fails, the last error
+    is raised.
+    """
+    if coast_time is not None:
+        return _coast_and_join(coefficients, gap, x0, duration, join_time=join_time,
+                               coast_time=coast_time, u_max=u_max, sample_time=sample_time)
+    base = default_coast_time(coefficients)
+    grid = np.linspace(0.0, duration, 2001)
+    best, best_u, error = None, np.inf, None
+    for frac in COAST_FRACTIONS:
+        try:
+            ref = _coast_and_join(coefficients, gap, x0, duration, join_time=join_time,
+                                  coast_time=frac * base, u_max=u_max, sample_time=sample_time)
+        except InputError as exc:
+            error = exc
+            continue
+        peak = float(np.max(np.abs(ref.input(grid))))
+        if u_max is None or peak <= u_max:
+            return ref
+        if peak < best_u:
+            best, best_u = ref, peak
+    if best is None:
+        raise error
+    return best
+
+
+def _coast_and_join(coefficients: Coefficients, gap: TimeFunction, x0, duration: float, *,
+                    join_time: float, coast_time: float, u_max: float | None = None,
+                    sample_time: float | None = None) -> CoastJoinReference:
+    """One coast of ``coast_time`` [s] (>= 0), then the join (see :func:`measured_reference`).
 
     Parameters
     ----------
@@ -474,8 +514,7 @@ def measured_reference(coefficients: Coefficients, gap: TimeFunction, x0, durati
     """
     c = coefficients
     x0 = np.asarray(x0, float)
-    tc = default_coast_time(c) if coast_time is None else finite_number(
-        "reference.coast_time", coast_time, "s")
+    tc = finite_number("reference.coast_time", coast_time, "s")
     if not tc >= 0:
         raise InputError("reference.coast_time", tc, "must be >= 0", "s")
     if sample_time is not None and tc > 0:
