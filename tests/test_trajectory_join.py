@@ -301,3 +301,47 @@ def test_plan_from_state_refuses_a_join_through_zero_gap(scenarios):
     s = scenarios["sim1"]
     with pytest.raises(InputError, match=r"reference\.join_time = 0\.5 s: .*<= 0"):
         plan_from_state(s.coefficients, s.gap, s.simulation.x0, 5.0, join_time=0.5, u0=0.0)
+
+
+# ---------------------------------------------------------------------------
+# coast, then join (start = "measured")
+
+
+@pytest.fixture(scope="module")
+def sim2_measured():
+    from lti_microbots.joining import measured_reference
+
+    s = load_scenario("sim2")
+    ref = measured_reference(s.coefficients, s.gap, s.simulation.x0, s.simulation.duration,
+                             join_time=1.0, u_max=s.controller.u_max, sample_time=1e-3)
+    return s, ref
+
+
+def test_measured_reference_starts_at_x0_and_coasts_on_the_plant(sim2_measured):
+    s, ref = sim2_measured
+    x0 = np.asarray(s.simulation.x0)
+    assert_allclose(ref.state(np.array([0.0]))[0], x0, rtol=1e-12, atol=0)
+    # the coast is the plant's own motion under u = 0
+    tc = ref.coast_time
+    assert tc > 0 and abs(tc / 1e-3 - round(tc / 1e-3)) < 1e-9  # a multiple of Ts
+    sol = solve_ivp(lambda t, x: dynamics(t, x, 0.0, s.coefficients), (0.0, tc), x0,
+                    method="DOP853", rtol=1e-12, atol=1e-15)
+    assert_allclose(ref.state(np.array([tc * (1 - 1e-12)]))[0], sol.y[:, -1], rtol=1e-8)
+    assert np.all(ref.input(np.linspace(0.0, tc * 0.999, 7)) == 0.0)
+    # then the joined Lemma 1 reference: continuous at the coast's end, f(t) after the join
+    assert_allclose(ref.state(np.array([tc]))[0], sol.y[:, -1], rtol=1e-8)
+    t = np.linspace(tc + ref.join_time, s.simulation.duration, 50)
+    assert_allclose(ref.gap_values(t), s.gap(t), rtol=1e-9)
+    assert np.max(ref.residual(np.linspace(0.0, s.simulation.duration, 400))) < 1e-6
+    # the rule kept a reference within the actuator limit
+    grid = np.linspace(0.0, s.simulation.duration, 2001)
+    assert np.max(np.abs(ref.input(grid))) <= s.controller.u_max
+    assert any("coast under u = 0" in w for w in ref.warnings)
+
+
+def test_measured_start_refused_for_backstepping():
+    from lti_microbots.simulation import prepare_loop
+
+    s = load_scenario("sim1").with_reference(start="measured")
+    with pytest.raises(InputError, match="reference.start"):
+        prepare_loop(s)
