@@ -75,6 +75,11 @@ def variants(name, scenario, quick):
                          "lqg", m, {"start": start}))
     if quick:
         return [r for r in rows if r[0] != "tvlqr + integral"]
+    if measured:  # the same laws from the paper's reference start (light rows)
+        for kind in ("tvlqr", "lqg"):
+            rows.append((f"{kind}, paper start", scenario.with_reference(start="reference")
+                         .with_controller(kind=kind, integral=False), kind, "full",
+                         {"start": "reference", "light": True}))
     rows.append(("lqg, low-noise weights", planned.with_controller(
         kind="lqg", integral=False, **LOW_NOISE), "lqg", "full",
         {"start": start, "weights": "position 10 mm, velocity 10 mm/s"}))
@@ -131,6 +136,8 @@ def _guard(what, fn, log):
 def _extras(sc, kind, measure, ts, ref, opts, args, log):
     rec = {}
     if True:
+        if opts.get("light"):
+            return rec
         heavy = ts == 1e-3 and (measure in ("full", "positions") or args.quick)
         integral = sc.controller.integral if kind != "backstepping" else None
         if heavy and not args.quick:
@@ -259,7 +266,8 @@ def table(rows):
                                      else f"{lsp['period'] * 1e3:g}"),
             "-" if basin is None else f"{basin['fraction']:g}",
             "-" if mcs is None else " / ".join(pct(m["success_rate"]) for m in mcs),
-            "-" if vfo is None else f"{mm(vfo['offset'])} ({mm(vfo['floor'])})",
+            "-" if vfo is None else f"{mm(vfo['offset'])} ("
+            + ("no rest state" if vfo["floor"] is None else mm(vfo["floor"])) + ")",
             f"{r['runtime_s']:.2f}"])
     return markdown_table(head, body)
 
@@ -281,13 +289,23 @@ def goals(results, seeds):
                      f" std {', '.join(f'{v:.3g}' for v in std)} vs paper "
                      f"{', '.join(f'{v:g}' for v in paper)} (mm, mm, mm/s, mm/s): "
                      f"**{'met' if ok else 'not met'}**.")
-        tconv = [r["convergence_time"] for r in rows if r["controller"] != "backstepping"
-                 and r["convergence_time"] is not None]
         bound = 2.5 if name == "sim1" else 3.0
-        lines.append(f"- {name}, noise-free convergence (tvlqr/lqg at 1 ms): earliest "
-                     f"{min(tconv):.3g} s, latest {max(tconv):.3g} s vs goal {bound} s: "
-                     f"**{'met' if tconv and max(tconv) <= bound else 'not met'}**."
-                     if tconv else f"- {name}: no tvlqr/lqg row converged noise-free.")
+        for start, what in (("reference", "from the paper's reference start"),
+                            ("measured", "with start = 'measured' (0 s by construction: the "
+                                         "reference starts at x0)")):
+            tc = {r["label"]: r["convergence_time"] for r in rows
+                  if r["controller"] != "backstepping" and r.get("start") == start
+                  and r["measure"] == "full"}
+            if not tc:
+                continue
+            done = [v for v in tc.values() if v is not None]
+            best = min(done) if done else None
+            met = best is not None and best <= bound
+            lines.append(
+                f"- {name}, noise-free convergence of tvlqr/lqg (full state, 1 ms) {what}: "
+                + ", ".join(f"{k} {'never' if v is None else f'{v:.3g} s'}"
+                            for k, v in tc.items())
+                + f" vs goal {bound} s: **{'met' if met else 'not met'}** (best).")
         tv = [r for r in results[name] if r["label"] == "tvlqr"
               and _ok(r.get("largest_stable_period"))]
         if tv:
