@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .plant import coefficient_arrays, dynamics
+from .plant import coefficient_arrays, scalar_dynamics
 
 __all__ = [
     "ETDStepper",
@@ -254,12 +254,7 @@ def locate_contact(params, x_start, u, t_start, h, contact, vf=0.0, w=None) -> f
     x_start = np.asarray(x_start, float)
     if not x_start[0] - x_start[1] > contact:  # already touching at the start of the period
         return float(t_start)
-    extra = np.zeros(4)
-    if w is not None:
-        extra[2:] = w
-
-    def rhs(t, x):
-        return dynamics(t, x, u, params, vf) + extra
+    rhs = scalar_dynamics(params, u, vf, w)
 
     def event(t, x):
         return (x[0] - x[1]) - contact

@@ -27,6 +27,7 @@ __all__ = [
     "INPUT_NAMES",
     "coefficient_arrays",
     "dynamics",
+    "scalar_dynamics",
     "state_matrix",
     "jacobian_state",
     "jacobian_input",
@@ -94,6 +95,28 @@ def dynamics(t, x, u, params, vf=0.0) -> np.ndarray:
     out[..., 2] = -a[..., 0] * (v1 - vf) - e[..., 0] * g + alpha[..., 0] * u
     out[..., 3] = -a[..., 1] * (v2 - vf) + e[..., 1] * g + alpha[..., 1] * u
     return out
+
+
+def scalar_dynamics(params, u: float, vf: float = 0.0, w=None):
+    """``f(t, x) -> list`` of (6) for ONE plant with the input held, in plain floats.
+
+    The same right-hand side as :func:`dynamics` (tested equal), for integrators
+    that call it many times on one state (``solve_ivp`` locating a contact):
+    no array overhead per call. ``w`` is an optional held acceleration (2,) [m/s^2].
+    """
+    a, alpha, e = (np.asarray(v, float).reshape(-1)[:2].tolist()
+                   for v in coefficient_arrays(params))
+    (a1, a2), (al1, al2), (e1, e2) = a, alpha, e
+    w1, w2 = (0.0, 0.0) if w is None else (float(w[0]), float(w[1]))
+    c1 = a1 * vf + al1 * float(u) + w1
+    c2 = a2 * vf + al2 * float(u) + w2
+
+    def f(t, x):
+        p1, p2, v1, v2 = x
+        g = (p1 - p2) ** -4
+        return [v1, v2, -a1 * v1 - e1 * g + c1, -a2 * v2 + e2 * g + c2]
+
+    return f
 
 
 def state_matrix(params, g, *, jet: bool = False) -> np.ndarray:

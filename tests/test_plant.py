@@ -305,3 +305,18 @@ def test_magnetic_input_terminal_velocity():
     sol = solve_ivp(lambda s, x: dynamics(s, x, u, c), (0.0, 0.2), x0, method="DOP853",
                     rtol=1e-10, atol=1e-13)
     assert_allclose(sol.y[2:, -1], np.array(c.alpha) * u / np.array(c.a), rtol=1e-9)
+
+
+def test_scalar_dynamics_equals_dynamics():
+    from lti_microbots.plant import scalar_dynamics
+
+    rng = np.random.default_rng(11)
+    for name in ("sim1", "sim2"):
+        c = load_scenario(name).coefficients
+        for _ in range(10):
+            x = np.array([rng.uniform(3e-3, 8e-3), rng.uniform(-8e-3, -2e-3),
+                          rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3)])
+            u, vf, w = rng.uniform(-0.2, 0.2), rng.uniform(-0.01, 0.01), rng.normal(size=2)
+            want = dynamics(0.0, x, u, c, vf) + np.array([0.0, 0.0, *w])
+            assert_allclose(scalar_dynamics(c, u, vf, w)(0.0, x), want, rtol=1e-13,
+                            atol=1e-13 * np.abs(want).max())
