@@ -530,7 +530,7 @@ def simulate_command(args) -> int:
         scenario = scenario.with_simulation(**changes)
     kind = getattr(args, "controller", None) or scenario.controller.kind
     vf = getattr(args, "vf", None)
-    vf = 0.0 if vf is None else vf
+    vf = scenario.simulation.vf if vf is None else vf
     measure, measure_std = getattr(args, "measure", None), getattr(args, "measure_std", None)
     observer = getattr(args, "observer", None)
     if kind == "lqg":

@@ -239,6 +239,7 @@ class ChunkTask:
     noise_std: tuple
     window: tuple
     substeps: int = 4
+    vf: float = 0.0
 
 
 _OUTPUT_KEYS = ("alive_until", "completed", "contact_time", "final_error", "tracking_std",
@@ -271,7 +272,7 @@ def run_chunk(task: ChunkTask) -> dict:
     params = {"a": inp.a[sel], "alpha": inp.alpha[sel], "e": inp.e[sel]}
     res = simulate_batch(plan, params, inp.x0[sel], noise,
                          contact_distance=inp.contact_distance[sel], substeps=task.substeps,
-                         engine="vector")
+                         engine="vector", vf=task.vf)
     del noise
     for j, r in enumerate(ok):
         m = int(res["alive_until"][j])
@@ -588,6 +589,8 @@ def scenario_toml(nominal: Scenario, inputs: RunInputs, index: int, *, spread: f
               f"seed = {int(inputs.noise_seed[j])}"]
     if sim.stats_window is not None:
         lines.append(f"stats_window = {_toml_value(sim.stats_window)}")
+    if sim.vf:
+        lines.append(f"vf = {_toml_value(sim.vf)}")
     return "\n".join(lines) + "\n"
 
 
@@ -710,7 +713,7 @@ def run_study(scenario, runs: int = 100, spread: float = 0.05, *, x0_spread: flo
     size = chunk_size or default_chunk_size(runs, plan.t.size, workers)
     starts = list(range(0, runs, size))
     tasks = [ChunkTask(s, inputs.take(s, min(s + size, runs)), lite, noise_std,
-                       window, int(substeps)) for s in starts]
+                       window, int(substeps), float(sim.vf)) for s in starts]
     parts = _execute(tasks, executor, workers, progress)
     outputs = {k: np.concatenate([parts[s][k] for s in starts]) for k in _OUTPUT_KEYS}
     outputs["success"] = _success(outputs, position_bound)

@@ -51,7 +51,7 @@ _SCHEMA = {
                    "velocity_scale": False, "input_scale": False, "integral": False,
                    "integral_scale": False},
     "simulation": {"x0": True, "duration": True, "sample_time": True, "noise_std": False,
-                   "seed": False, "stats_window": False},
+                   "seed": False, "stats_window": False, "vf": False},
 }
 #: Tables later stages add to the format; accepted and kept as raw dicts.
 _EXTENSION_TABLES = ("observer",)
@@ -154,6 +154,9 @@ class SimulationSpec:
         Random generator seed.
     stats_window : tuple of 2 floats
         Window of the tracking statistics [s].
+    vf : float
+        Constant blood velocity [m/s] acting on the true plant, unknown to the
+        controller (default 0).
     """
 
     x0: tuple[float, float, float, float]
@@ -162,6 +165,7 @@ class SimulationSpec:
     noise_std: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     seed: int = 0
     stats_window: tuple[float, float] | None = None
+    vf: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -361,7 +365,8 @@ def _check_simulation(sim: SimulationSpec, coefficients: Coefficients) -> Simula
         if not 0 <= lo <= hi <= duration:
             raise InputError("simulation.stats_window", list(window),
                              f"must satisfy 0 <= start <= end <= duration = {duration:.6g} s")
-    return SimulationSpec(x0, duration, sample_time, noise, int(seed), window)
+    vf = _number("simulation.vf", sim.vf, "m/s")
+    return SimulationSpec(x0, duration, sample_time, noise, int(seed), window, vf)
 
 
 # ---------------------------------------------------------------------------
@@ -456,7 +461,7 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
     s = _table(data, "simulation")
     simulation = _check_simulation(
         SimulationSpec(s["x0"], s["duration"], s["sample_time"], s.get("noise_std", 0.0),
-                       s.get("seed", 0), s.get("stats_window")),
+                       s.get("seed", 0), s.get("stats_window"), s.get("vf", 0.0)),
         coefficients,
     )
 

@@ -426,7 +426,7 @@ def measurement_noise(std, n_samples: int, seed: int) -> np.ndarray:
 def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int = 4,
              noise_std=None, seed: int | None = None, raise_on_contact: bool = False,
              estimator=None, measurement=None, measurement_std=None,
-             vf: float = 0.0) -> SimulationResult:
+             vf: float | None = None) -> SimulationResult:
     """The sampled-data closed loop of ``scenario`` (docs/contract.md section 2).
 
     The controller (reference, u_r, gains) is designed on
@@ -455,11 +455,12 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
     measurement_std : float or p floats, optional
         Measurement noise std of y [m or m/s] (default: ``noise_std`` of the
         scenario's first p states).
-    vf : float
+    vf : float, optional
         Blood velocity [m/s] acting on the true plant (the controller's model
-        assumes 0).
+        assumes 0); default ``[simulation] vf`` (0).
     """
     sim = scenario.simulation
+    vf = sim.vf if vf is None else float(vf)
     plan = prepare_loop(scenario) if plan is None else plan
     seed = sim.seed if seed is None else seed
     if measurement is None and estimator is None and plan.estimator is not None:
