@@ -52,7 +52,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from lti_microbots import load_scenario  # noqa: E402
 from lti_microbots import observer as ob  # noqa: E402
 from lti_microbots.closed_loop_report import convergence_time  # noqa: E402
-from lti_microbots.reports import markdown_table  # noqa: E402
+from lti_microbots.reports import json_safe, markdown_table  # noqa: E402
 from lti_microbots.simulation import prepare_loop, sampled_loop_exponents, simulate  # noqa: E402
 
 #: Convergence: both position errors stay below this bound [m] (5 x the 0.1 mm noise std).
@@ -382,22 +382,9 @@ def _notes(name, cases) -> list[str]:
     return lines
 
 
-def _clean(v):
-    """JSON-safe: numpy scalars to float, inf and NaN to None."""
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    if isinstance(v, (float, np.floating)):
-        return float(v) if np.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    return v
-
-
 def _strip(c):
     """JSON-safe case figures (no arrays)."""
-    return _clean({k: v for k, v in c.items() if k not in ("t", "seed0", "anees", "anis")})
+    return json_safe({k: v for k, v in c.items() if k not in ("t", "seed0", "anees", "anis")})
 
 
 def _engine_check(name, duration):
@@ -544,7 +531,7 @@ def main(argv=None) -> dict:
     elapsed = time.perf_counter() - t_start
     text = "\n".join(md).replace("{elapsed}", f"{elapsed:.0f}")
     (out / "comparison.md").write_text(text + "\n")
-    summary = {"seeds": args.seeds, "elapsed_s": elapsed, "engine_check": _clean(check),
+    summary = {"seeds": args.seeds, "elapsed_s": elapsed, "engine_check": json_safe(check),
                "convergence_bound": CONVERGENCE_BOUND, "local_fraction": LOCAL_FRACTION,
                "cases": [_strip(c) for c in results]}
     (out / "comparison.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")

@@ -25,6 +25,7 @@ from .simulation import (
     LoopPlan,
     SimulationResult,
     converged,
+    convergence_time,
     final_position_error,
     prepare_loop,
     sampled_loop_exponents,
@@ -261,17 +262,6 @@ def run_reproduction(names=("sim1", "sim2"), *, seeds: int = 5,
         say(f"{case.scenario.name}: initial-error study")
         basin += initial_error_study(case.scenario, case.plan)
     return {"cases": cases, "sensitivity": sens, "basin": basin, "stability": stability}
-
-
-def convergence_time(result: SimulationResult, bound: float = 1e-5) -> float | None:
-    """First time [s] after which both position errors stay below ``bound`` [m] (None: never)."""
-    if result.t.size == 0:
-        return None
-    bad = np.any(np.abs(result.error[:, :2]) >= bound, axis=1)
-    if not bad.any():
-        return 0.0
-    last = int(np.flatnonzero(bad)[-1])
-    return None if last == result.t.size - 1 else float(result.t[last + 1])
 
 
 def initial_error_study(scenario: Scenario, plan: LoopPlan,

@@ -21,12 +21,12 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ComputationError, InputError
-from .reports import file_stem
+from .reports import file_stem, json_safe
 from .scenario import Scenario, load_scenario
 from .simulation import (
     CONVERGED_RULE,
-    SimulationResult,
     converged,
+    convergence_time,
     prepare_loop,
     sampled_loop_exponents,
     scenario_reference,
@@ -104,34 +104,7 @@ class ComparisonRow:
 
     def to_dict(self) -> dict:
         """JSON-safe (non-finite values as null)."""
-        return _finite(asdict(self))
-
-
-def _finite(v):
-    if isinstance(v, dict):
-        return {k: _finite(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_finite(x) for x in v]
-    if isinstance(v, (float, np.floating)):
-        return float(v) if np.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    return v
-
-
-def convergence_time(result: SimulationResult, bound: float = CONVERGENCE_BOUND):
-    """First sample time after which max_i |p_i - p_ri| < ``bound`` [s]; None if never."""
-    if not result.completed or not result.t.size:
-        return None
-    err = np.max(np.abs(result.error[:, :2]), axis=1)
-    bad = np.flatnonzero(~(err < bound))
-    if bad.size == 0:
-        return float(result.t[0])
-    if bad[-1] == result.t.size - 1:
-        return None
-    return float(result.t[bad[-1] + 1])
+        return json_safe(asdict(self))
 
 
 def _scenario_for(scenario: Scenario, controller: str, sample_time: float,

@@ -223,7 +223,9 @@ class ETDStepper:
     def step(self, x, u, vf=0.0):
         """One ETDRK4 step of length h from states x (R, 4) with held inputs u (R,)."""
         c1, c2 = self.forcing(np.asarray(u, float), vf)
-        adv = self.advance_function(1)
+        adv = self.__dict__.get("_advance_one")
+        if adv is None:  # built once: step() is called every substep by the filters
+            adv = self._advance_one = self.advance_function(1)
         x = np.asarray(x, float)
         out = adv(x[:, 0], x[:, 1], x[:, 2], x[:, 3], c1, c2)
         return np.stack(out, -1)

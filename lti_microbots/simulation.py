@@ -54,6 +54,7 @@ __all__ = [
     "CONVERGED_BOUND",
     "CONVERGED_RULE",
     "converged",
+    "convergence_time",
     "final_position_error",
     "closed_loop_system",
     "measurement_noise",
@@ -335,6 +336,23 @@ def converged(result: SimulationResult, bound: float = CONVERGED_BOUND) -> bool:
     return bool(result.completed and final_position_error(result) <= bound)
 
 
+def convergence_time(result: SimulationResult, bound: float = 1e-5):
+    """First sample time after which max_i |p_i - p_ri| < ``bound`` [m] holds to the end [s].
+
+    None when it never settles, and for a run that stopped early; NaN errors count as
+    not settled.
+    """
+    if not getattr(result, "completed", True) or not np.size(result.t):
+        return None
+    err = np.max(np.abs(result.error[:, :2]), axis=1)
+    bad = np.flatnonzero(~(err < bound))
+    if bad.size == 0:
+        return float(result.t[0])
+    if bad[-1] == result.t.size - 1:
+        return None
+    return float(result.t[bad[-1] + 1])
+
+
 def tracking_statistics(t, error, window) -> np.ndarray:
     """Population std of ``error`` over samples with window[0] <= t <= window[1] (per column)."""
     t = np.asarray(t)
@@ -528,9 +546,6 @@ def closed_loop_system(scenario: Scenario, reference: Reference | None = None, *
         [plant, ctrl, sat], inputs=["vf"], outputs=["p1", "p2", "v1", "v2", "u"], name=name)
 
 
-_expm_batch = expm_batch  # kept for callers of the old private name
-
-
 def closed_loop_matrices(plan: LoopPlan, Phi: np.ndarray, Gamma: np.ndarray) -> np.ndarray:
     """Per-period matrices of the loop of ``plan`` linearized along its reference.
 
@@ -611,7 +626,7 @@ def sampled_loop_exponents(plan: LoopPlan, *, window: float | None = None,
         aug = np.zeros((t.size, 5, 5))
         aug[:, :4, :4] = a * plan.sample_time
         aug[:, :4, 4:] = b * plan.sample_time
-        ex = _expm_batch(aug)
+        ex = expm_batch(aug)
         Phi, Gam = ex[:, :4, :4], ex[:, :4, 4:]
     step = closed_loop_matrices(plan, Phi, Gam)
     dim = step.shape[-1]

@@ -180,10 +180,10 @@ def test_sample_grid_and_bad_period():
 def test_expm_batch_matches_scipy():
     import scipy.linalg
 
-    from lti_microbots.simulation import _expm_batch
+    from lti_microbots.kernel import expm_batch
 
     rng = np.random.default_rng(7)
     m = rng.standard_normal((50, 5, 5)) * np.array([0.1, 1.0, 3.0, 0.5, 2.0])[:, None, None][
         rng.integers(0, 5, 50)]
     want = np.stack([scipy.linalg.expm(x) for x in m])
-    assert_allclose(_expm_batch(m), want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+    assert_allclose(expm_batch(m), want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
