@@ -46,7 +46,7 @@ def _design(n, **spread):
 def _probe(c, horizon):
     n = c.n_robots
     x0 = np.concatenate([-PROBE_GAP * np.arange(n), np.zeros(n)])
-    plan = mv.maneuver_from_input(c, x0, horizon, PROBE_INPUT)
+    plan = mv.maneuver_from_input(c, x0, duration=horizon, u=PROBE_INPUT)
     return mv.maneuver_controllability(plan)
 
 

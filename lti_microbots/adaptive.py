@@ -125,7 +125,7 @@ def check_parameters(names, key: str = "controller.adapt") -> tuple:
     return tuple(n for n in PARAMETER_NAMES if n in names)
 
 
-def parameter_prior(scenario, spread: float, names, *, vf_std: float) -> np.ndarray:
+def parameter_prior(scenario, *, spread: float, names, vf_std: float) -> np.ndarray:
     """Prior covariance of theta (m, m) from the Monte Carlo spread ``spread``.
 
     ``[design]`` scenarios: the study perturbs r_i, tau_i, beta_i and eta by
@@ -634,7 +634,7 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
     vf_std = 1e-2 if vf_std is None else float(vf_std)
     fd = design_filter(scenario, plan, measure=measure, measure_std=measure_std)
     m = fd.measurement
-    cov = parameter_prior(scenario, spread, names, vf_std=vf_std)
+    cov = parameter_prior(scenario, spread=spread, names=names, vf_std=vf_std)
     n = 4 + len(names)
     P0 = np.zeros((n, n))
     P0[:4, :4] = np.diag(np.square(INITIAL_STD))

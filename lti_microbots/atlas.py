@@ -232,7 +232,7 @@ def _criterion(settings: AtlasSettings, rtol: float | None = None) -> str:
             f"<= {rtol:.0e} ||W||) + 100 n eps ||W||")
 
 
-def gramian_figure(A_of, B, horizon: float, settings: AtlasSettings, *,
+def gramian_figure(A_of, B, *, horizon: float, settings: AtlasSettings,
                    rtol: float | None = None) -> GramianFigure:
     """The whole-horizon reachability Gramian of (8) in mm, mm/s and what of it is resolved.
 
@@ -454,7 +454,7 @@ def two_robot_figures(scenario, settings: AtlasSettings) -> dict:
     lap("conditions")
     try:
         B = np.array([[0.0], [0.0], [c.alpha[0]], [c.alpha[1]]])
-        fig = gramian_figure(_state_matrix_along(c, gap), B, T, settings)
+        fig = gramian_figure(_state_matrix_along(c, gap), B, horizon=T, settings=settings)
         out["gramian_eigenvalues"] = [float(v) if ok else None
                                       for v, ok in zip(fig.eigenvalues, fig.resolved,
                                                        strict=True)]
@@ -677,7 +677,7 @@ def row_figures(scenario, settings: AtlasSettings) -> dict:
     lap("planning")
     try:
         B = rowmod.input_matrix(c)[:, :1]
-        fig = gramian_figure(row_state_matrix(plan), B, plan.duration, settings,
+        fig = gramian_figure(row_state_matrix(plan), B, horizon=plan.duration, settings=settings,
                              rtol=settings.row_gramian_rtol)
         out["gramian_eigenvalues"] = [float(v) if ok else None
                                       for v, ok in zip(fig.eigenvalues, fig.resolved,
@@ -738,7 +738,7 @@ def evaluate_point(data: dict, axes, values, settings: AtlasSettings) -> dict:
     start, cpu = time.perf_counter(), time.process_time()
     trial = copy.deepcopy(data)
     for ax, v in zip(axes, values, strict=True):
-        set_value(trial, ax, v)
+        set_value(trial, ax, value=v)
     try:
         scenario = scenario_from_dict(trial, "<atlas>")
     except InputError as exc:

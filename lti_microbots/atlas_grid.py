@@ -171,7 +171,7 @@ def _leaf(data: dict, axis: VaryAxis):
     return float(leaf)
 
 
-def set_value(data: dict, axis: VaryAxis, value: float) -> None:
+def set_value(data: dict, axis: VaryAxis, *, value: float) -> None:
     """Set ``axis`` to ``value`` in the parsed document ``data`` (in place)."""
     table = data[axis.table]
     if axis.index is None:
@@ -216,7 +216,7 @@ def check_axes(data: dict, axes) -> tuple[float, ...]:
     for ax in axes:
         for v in ax.values:
             trial = copy.deepcopy(data)
-            set_value(trial, ax, v)
+            set_value(trial, ax, value=v)
             try:
                 scenario_from_dict(trial, "<atlas>")
             except InputError as exc:

@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import InputError
+
 __all__ = [
     "GainScheduleController",
     "KalmanEstimator",
@@ -76,7 +78,8 @@ class GainScheduleController:
         self.integral = K_int is not None
         if self.integral:
             if int_row is None or sample_time is None:
-                raise ValueError("integral action needs int_row and sample_time")
+                raise InputError("int_row" if int_row is None else "sample_time", None,
+                                 "integral action (K_int) needs int_row and sample_time")
             self._Ki = np.asarray(K_int, float).tolist()
             self._c = [float(v) for v in np.asarray(int_row, float)]
             self._ts = float(sample_time)
@@ -186,7 +189,7 @@ class SingleRunEstimator:
 
     def start(self, runs: int) -> None:
         if runs != 1:
-            raise ValueError("a single-run estimator runs one closed loop (R = 1)")
+            raise InputError("runs", runs, "a single-run estimator runs one closed loop (R = 1)")
 
     def update(self, k: int, y) -> np.ndarray:
         return np.asarray(self.estimator.update(k, self.t[k], np.asarray(y)[0]), float)[None]
@@ -232,7 +235,7 @@ def reference_model(reference, t, *, accel: bool = False):
     return discretize_ltv(A, b, np.asarray(t, float), extra=ACCEL_INPUT if accel else None)
 
 
-def lqr_weights(position_scale: float, velocity_scale: float, input_scale: float,
+def lqr_weights(*, position_scale: float, velocity_scale: float, input_scale: float,
                 integral_scale: float | None = None):
     """Bryson-style weights ``Q = diag(1/scale^2)``, ``R = 1/input_scale^2`` (per sample)."""
     q = [position_scale**-2] * 2 + [velocity_scale**-2] * 2
@@ -264,7 +267,8 @@ def tvlqr_gains(sampled, *, position_scale: float, velocity_scale: float, input_
         Ga = np.zeros((N, 5, 1))
         Ga[:, :4] = Gam
         Phi, Gam = Pa, Ga
-    Q, R = lqr_weights(position_scale, velocity_scale, input_scale, integral_scale)
+    Q, R = lqr_weights(position_scale=position_scale, velocity_scale=velocity_scale,
+                       input_scale=input_scale, integral_scale=integral_scale)
     sched = finite_horizon_lqr(Phi, Gam, Q, R, terminal="dare", t=sampled.t)
     K = -sched.K[:, 0, :]
     K = np.vstack([K, K[-1:]])
@@ -273,7 +277,7 @@ def tvlqr_gains(sampled, *, position_scale: float, velocity_scale: float, input_
     return np.ascontiguousarray(K[:, :4]), np.ascontiguousarray(K[:, 4])
 
 
-def kalman_gains(sampled, H, Rv, accel_std, initial_std):
+def kalman_gains(sampled, H, Rv, *, accel_std, initial_std):
     """Time-varying Kalman gains on the grid with the EKF's Q/R rule.
 
     ``Q_k = Gamma_w,k diag(accel_std^2) Gamma_w,k^T`` (a piecewise-constant
@@ -287,7 +291,7 @@ def kalman_gains(sampled, H, Rv, accel_std, initial_std):
                            np.diag(np.square(initial_std)), t=sampled.t)
 
 
-def sampled_feedforward(coefficients, x_ref, u_ref, Gamma, sample_time: float, *,
+def sampled_feedforward(coefficients, x_ref, u_ref, Gamma, *, sample_time: float,
                         scales=(1e-3, 1e-3, 1e-2, 1e-2), substeps: int = 4,
                         iterations: int = 2) -> np.ndarray:
     """The held input that best carries the plant from x_r(t_k) to x_r(t_{k+1}).
@@ -319,7 +323,7 @@ def sampled_feedforward(coefficients, x_ref, u_ref, Gamma, sample_time: float, *
     return u
 
 
-def filter_warnings(schedule, t, initial_std, *, labels=("p1", "p2", "v1", "v2"),
+def filter_warnings(schedule, t, *, initial_std, labels=("p1", "p2", "v1", "v2"),
                     fraction: float = 0.5, settle: float = 0.2) -> list[str]:
     """Warnings naming the times where the Kalman filter does not resolve a state.
 

@@ -458,7 +458,7 @@ def _least_squares_start(terminal, z0, n, M, evaluations, weight=0.01):
     return np.clip(out.x, -1.0, 1.0)
 
 
-def maneuver_from_input(coefficients: rowmod.RowCoefficients, x0, duration: float, u, *,
+def maneuver_from_input(coefficients: rowmod.RowCoefficients, x0, *, duration: float, u,
                         target_gaps=None, u_max: float | None = None,
                         margin: float = 0.0) -> ManeuverPlan:
     """The exact reference of the row under a given piecewise-constant input.
@@ -648,7 +648,7 @@ class ManeuverControllability:
                                       "full_rank": bool(np.all(self.sm_full_rank))}}
 
 
-def state_scales(n_robots: int, position: float = 1e-3, velocity: float = 1e-2) -> np.ndarray:
+def state_scales(n_robots: int, *, position: float = 1e-3, velocity: float = 1e-2) -> np.ndarray:
     """Scales of ``[p; v]`` [m, m/s] used for Gramians and weights."""
     return np.concatenate([np.full(n_robots, position), np.full(n_robots, velocity)])
 
@@ -813,7 +813,7 @@ def track_maneuver(plan: ManeuverPlan, x0, *, sample_time: float = 1e-3,
         return rowmod.jacobian_state(plan.state(np.atleast_1d(tt)), c)
 
     sampled = discretize_ltv(A, rowmod.input_matrix(c)[:, :1], t)
-    s = state_scales(n, position_scale, velocity_scale)
+    s = state_scales(n, position=position_scale, velocity=velocity_scale)
     u_scale = input_scale if input_scale is not None else (plan.u_max or 0.2)
     sched = finite_horizon_lqr(sampled.Phi, sampled.Gamma, np.diag(s**-2),
                                np.array([[u_scale**-2]]), terminal=terminal, t=t)

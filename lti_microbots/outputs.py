@@ -134,7 +134,8 @@ def output_path(out, stem: str | None, what: str, ext: str) -> Path:
         built from :func:`file_stem`; a second line of defence).
     """
     if not what or file_stem(what) != what or not ext.isalnum():
-        raise ValueError(f"output_path: bad report name {what!r}.{ext!r}")
+        raise InputError("output_path name", f"{what}.{ext}",
+                         "must be a file stem (file_stem) and an alphanumeric extension")
     name = f"{what}.{ext}" if stem is None else f"{file_stem(stem)}_{what}.{ext}"
     folder = Path(out).resolve()
     path = folder / name
@@ -185,7 +186,7 @@ def atomic_open(path, mode: str = "w", *, newline: str | None = None):
         The file cannot be created, written or renamed.
     """
     if mode not in ("w", "wb"):
-        raise ValueError(f"atomic_open: mode must be 'w' or 'wb', not {mode!r}")
+        raise InputError("atomic_open mode", mode, "must be 'w' or 'wb'")
     path = Path(path)
     try:
         fd, tmp = _open_temp(path.parent, path.name)

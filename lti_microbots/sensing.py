@@ -67,7 +67,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .errors import InputError
+from .errors import ComputationError, InputError
 
 __all__ = [
     "PRESETS",
@@ -135,7 +135,7 @@ class SensingSpec:
     artifact_size: float | None = None
 
 
-def check_period(value, sample_time: float, key: str = "sensing.period") -> int:
+def check_period(value, *, sample_time: float, key: str = "sensing.period") -> int:
     """The stride ``m = Tp / Ts`` (an integer >= 1) of a measurement period ``value`` [s].
 
     Tolerance-aware: ``|Tp / Ts - round(Tp / Ts)| <= 1e-9 Tp / Ts``.
@@ -216,7 +216,7 @@ def sensing_spec(table, *, sample_time: float) -> SensingSpec:
     vals = {**base, **{k: v for k, v in table.items() if k != "preset"}}
     period = vals.get("period")
     if period is not None:
-        check_period(period, sample_time, "sensing.period")
+        check_period(period, sample_time=sample_time, key="sensing.period")
         period = float(period)
     delay = check_delay(vals.get("delay", 0), "sensing.delay")
     std = vals.get("position_std")
@@ -240,7 +240,7 @@ def with_sensing(scenario, *, period=None, delay=None, key_period="--measure-per
     spec = getattr(scenario, "sensing", None) or SensingSpec()
     changes = {}
     if period is not None:
-        check_period(period, scenario.simulation.sample_time, key_period)
+        check_period(period, sample_time=scenario.simulation.sample_time, key=key_period)
         changes["period"] = float(period)
     if delay is not None:
         changes["delay"] = check_delay(delay, key_delay)
@@ -294,10 +294,11 @@ class Schedule:
         """The artifact centroid of true states ``x`` (R, 4) as (R, 1); None for a linear H."""
         if self.artifact is None:
             return None
-        return artifact_centroid(x[:, 0], x[:, 1], *self.artifact)[:, None]
+        d1, d2 = self.artifact
+        return artifact_centroid(x[:, 0], x[:, 1], d1=d1, d2=d2)[:, None]
 
 
-def resolve_schedule(scenario, sample_time: float, measure: str | None) -> Schedule | None:
+def resolve_schedule(scenario, *, sample_time: float, measure: str | None) -> Schedule | None:
     """The :class:`Schedule` of ``scenario`` at control period ``sample_time`` [s] (None: none).
 
     ``artifact_size`` only acts on the ``centroid`` measurement model.
@@ -305,10 +306,10 @@ def resolve_schedule(scenario, sample_time: float, measure: str | None) -> Sched
     spec = getattr(scenario, "sensing", None)
     if spec is None:
         return None
-    stride = 1 if spec.period is None else check_period(spec.period, sample_time)
+    stride = 1 if spec.period is None else check_period(spec.period, sample_time=sample_time)
     art = None
     if spec.artifact_size is not None and measure == "centroid":
-        art = artifact_diameters(scenario, spec.artifact_size)
+        art = artifact_diameters(scenario, size=spec.artifact_size)
     c = scenario.coefficients
     sched = Schedule(stride, spec.delay, {"a": np.array(c.a), "alpha": np.array(c.alpha),
                                           "e": np.array(c.e)}, art)
@@ -319,7 +320,7 @@ def resolve_schedule(scenario, sample_time: float, measure: str | None) -> Sched
 # the MRI artifact
 
 
-def artifact_diameters(scenario, size: float) -> tuple:
+def artifact_diameters(scenario, *, size: float) -> tuple:
     """Artifact diameters [m]: ``size (mu_i / max mu)^(1/3)``, ``mu_i ~ tau_i r_i^3``.
 
     Equal sizes without a ``[design]`` table (the moments are not known).
@@ -339,7 +340,7 @@ def _cap(R, h):
     return vol, dist
 
 
-def artifact_centroid(p1, p2, d1: float, d2: float):
+def artifact_centroid(p1, p2, *, d1: float, d2: float):
     """Centroid [m] of the union of two balls of diameters d1, d2 centred at p1 > p2 on a line.
 
     Separate balls: ``(V1 p1 + V2 p2) / (V1 + V2)``; overlapping: the lens
@@ -366,7 +367,7 @@ def artifact_centroid(p1, p2, d1: float, d2: float):
     return out if out.ndim else float(out)
 
 
-def centroid_jacobian(x_ref, d1: float, d2: float, h: float = 1e-7) -> np.ndarray:
+def centroid_jacobian(x_ref, *, d1: float, d2: float, h: float = 1e-7) -> np.ndarray:
     """``d centroid / d x`` along ``x_ref`` (M, 4) by central differences: (M, 1, 4)."""
     x_ref = np.atleast_2d(np.asarray(x_ref, float))
     J = np.zeros((x_ref.shape[0], 1, 4))
@@ -374,8 +375,8 @@ def centroid_jacobian(x_ref, d1: float, d2: float, h: float = 1e-7) -> np.ndarra
         up, dn = x_ref[:, :2].copy(), x_ref[:, :2].copy()
         up[:, i] += h
         dn[:, i] -= h
-        J[:, 0, i] = (artifact_centroid(up[:, 0], up[:, 1], d1, d2)
-                      - artifact_centroid(dn[:, 0], dn[:, 1], d1, d2)) / (2 * h)
+        J[:, 0, i] = (artifact_centroid(up[:, 0], up[:, 1], d1=d1, d2=d2)
+                      - artifact_centroid(dn[:, 0], dn[:, 1], d1=d1, d2=d2)) / (2 * h)
     return J
 
 
@@ -383,7 +384,7 @@ def centroid_jacobian(x_ref, d1: float, d2: float, h: float = 1e-7) -> np.ndarra
 # gains on the measurement grid
 
 
-def measurement_grid_gains(sampled, H, Rv, accel_std, initial_std, stride: int):
+def measurement_grid_gains(sampled, H, Rv, *, accel_std, initial_std, stride: int):
     """Time-varying Kalman gains with a measurement every ``stride`` control steps.
 
     The per-step discretization ``sampled`` (Phi_k, Gamma_w,k) is composed over
@@ -469,7 +470,8 @@ class SampledKalmanEstimator:
         self._stepper = stepper
         self._advance = None if stepper is None else stepper.advance_function(substeps)
         if stepper is None and self.Phi is None:
-            raise ValueError("a SampledKalmanEstimator needs a stepper or Phi and Gamma")
+            raise InputError("Phi", None,
+                             "a SampledKalmanEstimator needs a stepper or Phi and Gamma")
 
     def _h(self, x):
         if self.schedule.artifact is not None:
@@ -502,9 +504,9 @@ class SampledKalmanEstimator:
         """The estimate (R, 4) of x_k; ``y`` (R, p) was measured at step ``taken`` (or None)."""
         if y is not None:
             if taken != self.k_lag:
-                raise RuntimeError(f"measurement of step {taken} reached a filter at step "
-                                   f"{self.k_lag}: the kernel's and the estimator's "
-                                   "schedules differ")
+                raise ComputationError(f"measurement of step {taken} reached a filter at step "
+                                       f"{self.k_lag}: the kernel's and the estimator's "
+                                       "schedules differ")
             j = self.k_lag
             innov = np.asarray(y, float) - self._h(self.x_ref[j] + self.e_lag)
             self.e_lag = self.e_lag + innov @ self.L[j].T

@@ -197,23 +197,25 @@ def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
     if kind == "backstepping":
         sched = gain_schedule(reference, ctl.gains, t)
         return LoopPlan(reference, t, sched.x_ref, sched.u_ref, sched.K, ts, ctl.u_max,
-                        tuple(ctl.gains), sensing=resolve_schedule(scenario, ts, "full"))
+                        tuple(ctl.gains),
+                        sensing=resolve_schedule(scenario, sample_time=ts, measure="full"))
     sampled = reference_model(reference, t, accel=kind == "lqg")
     K, K_int = tvlqr_gains(sampled, position_scale=ctl.position_scale,
                            velocity_scale=ctl.velocity_scale,
                            input_scale=ctl.input_weight_scale,
                            integral_scale=ctl.integral_weight_scale)
     x_ref, u_ref = reference.state(t), reference.input(t)
-    u_ff = sampled_feedforward(reference.coefficients, x_ref, u_ref, sampled.Gamma, ts,
+    u_ff = sampled_feedforward(reference.coefficients, x_ref, u_ref, sampled.Gamma, sample_time=ts,
                                scales=(ctl.position_scale,) * 2 + (ctl.velocity_scale,) * 2)
     plan = LoopPlan(reference, t, x_ref, u_ref, K, ts, ctl.u_max,
                     tuple(ctl.gains or ()), kind, K_int,
                     None if K_int is None else COMMON_MODE.copy(), u_ff=u_ff,
-                    sensing=resolve_schedule(scenario, ts, "full"))
+                    sensing=resolve_schedule(scenario, sample_time=ts, measure="full"))
     if kind == "adaptive":
         from .adaptive import adaptive_estimator_data
 
-        if plan.sensing is not None or resolve_schedule(scenario, ts, "positions") is not None:
+        if (plan.sensing is not None
+                or resolve_schedule(scenario, sample_time=ts, measure="positions") is not None):
             raise InputError("sensing", "period/delay", "the adaptive filter measures at every "
                              "control step without delay (use lqg for a slower or delayed "
                              "measurement)")
@@ -226,20 +228,23 @@ def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
         design = design_filter(scenario, plan, measure=measure, measure_std=measure_std)
         m = design.measurement
         x_prior, _ = design.prior(plan.x_ref[0])
-        schedule = resolve_schedule(scenario, ts, m.name)
+        schedule = resolve_schedule(scenario, sample_time=ts, measure=m.name)
         t_filter = t
         if schedule is None:
-            ks = kalman_gains(sampled, m.H, m.R, design.accel_std, design.initial_std)
+            ks = kalman_gains(sampled, m.H, m.R, accel_std=design.accel_std,
+                              initial_std=design.initial_std)
             L = ks.L
         else:  # gains on the measurement grid (sensing.py)
             from .sensing import centroid_jacobian, measurement_grid_gains
 
             Hm = m.H
             if schedule.artifact is not None:
-                Hm = centroid_jacobian(plan.x_ref[:: schedule.stride], *schedule.artifact)
+                d1, d2 = schedule.artifact
+                Hm = centroid_jacobian(plan.x_ref[:: schedule.stride], d1=d1, d2=d2)
                 Hm = Hm[: (t.size - 1) // schedule.stride + 1]
-            L, ks, t_filter = measurement_grid_gains(sampled, Hm, m.R, design.accel_std,
-                                                     design.initial_std, schedule.stride)
+            L, ks, t_filter = measurement_grid_gains(
+                sampled, Hm, m.R, accel_std=design.accel_std, initial_std=design.initial_std,
+                stride=schedule.stride)
         plan = replace(plan, sensing=schedule, estimator={
             "Phi": sampled.Phi, "Gamma": sampled.Gamma[:, :, 0], "L": L, "H": m.H,
             "R": m.R, "std": tuple(m.std), "measure": m.name, "x_prior": x_prior[:4],
@@ -247,7 +252,7 @@ def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
                                                   "alpha": np.array(reference.coefficients.alpha),
                                                   "e": np.array(reference.coefficients.e)},
             "describe": design.describe().replace("EKF", "Kalman filter (lqg)"),
-            "warnings": tuple(filter_warnings(ks, t_filter, design.initial_std))})
+            "warnings": tuple(filter_warnings(ks, t_filter, initial_std=design.initial_std))})
     return plan
 
 

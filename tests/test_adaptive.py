@@ -179,7 +179,7 @@ def test_sim1_reference_identifies_drag_and_sensitivities_within_1_percent():
 
 def test_parameter_prior_matches_the_monte_carlo_draws():
     sc = load_scenario(SIM1)
-    cov = parameter_prior(sc, 0.05, PARAMETER_NAMES[:6], vf_std=1e-2)
+    cov = parameter_prior(sc, spread=0.05, names=PARAMETER_NAMES[:6], vf_std=1e-2)
     inp = draw_runs(sc, 3000, 0.05, seed=2)
     c = sc.coefficients
     logs = np.log(np.hstack([inp.a / np.array(c.a), inp.alpha / np.array(c.alpha),

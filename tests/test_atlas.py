@@ -165,7 +165,7 @@ def test_resolved_eigenvalues_agree_with_the_lyapunov_route(name):
     """What gramian_figure calls resolved agrees with LSODA at rtol 1e-12 to 10 %."""
     sc = load_scenario(name)
     c, T = sc.coefficients, sc.simulation.duration
-    fig = gramian_figure(_state_matrix_along(c, sc.gap), _B(c), T, AtlasSettings())
+    fig = gramian_figure(_state_matrix_along(c, sc.gap), _B(c), horizon=T, settings=AtlasSettings())
     lyap = controllability_gramian(_ltv(sc), 0.0, T, scaling=MM_SCALING, rtol=1e-12,
                                    ivp_method="LSODA")
     assert fig.resolved[-1]  # the largest one is always resolved
@@ -182,7 +182,7 @@ def test_resolved_eigenvalues_agree_with_the_lyapunov_route(name):
 def test_energies_equal_minimum_energy_input_on_sim2():
     sc = load_scenario("sim2")
     c, T = sc.coefficients, sc.simulation.duration
-    fig = gramian_figure(_state_matrix_along(c, sc.gap), _B(c), T, AtlasSettings())
+    fig = gramian_figure(_state_matrix_along(c, sc.gap), _B(c), horizon=T, settings=AtlasSettings())
     e = gap_change_energies(fig)
     sys_ = _ltv(sc)
     d = np.array([0.5e-3, -0.5e-3, 0.0, 0.0])
@@ -385,8 +385,8 @@ def row3_probe():
 
     c = load_scenario(ROW3).row
     plan = row_probe(c)
-    fig = gramian_figure(row_state_matrix(plan), input_matrix(c)[:, :1], plan.duration,
-                         AtlasSettings(), rtol=AtlasSettings().row_gramian_rtol)
+    fig = gramian_figure(row_state_matrix(plan), input_matrix(c)[:, :1], horizon=plan.duration,
+                         settings=AtlasSettings(), rtol=AtlasSettings().row_gramian_rtol)
     return c, plan, fig
 
 
@@ -396,7 +396,7 @@ def test_row_probe_equals_maneuver_from_input(row3_probe):
 
     c, plan, _ = row3_probe
     x0 = np.array([0.0, -ROW_PROBE_GAP, -2 * ROW_PROBE_GAP, 0.0, 0.0, 0.0])
-    ref = maneuver_from_input(c, x0, ROW_PROBE_DURATION, ROW_PROBE_INPUT)
+    ref = maneuver_from_input(c, x0, duration=ROW_PROBE_DURATION, u=ROW_PROBE_INPUT)
     t = np.linspace(0.0, ROW_PROBE_DURATION, 37)
     np.testing.assert_array_equal(plan.state(t), ref.state(t))
     assert plan.min_clearance == ref.min_clearance > 0
@@ -431,7 +431,7 @@ def test_row_energies_reduce_to_the_pair_for_two_robots():
 
     sc = load_scenario("sim2")
     c, T = sc.coefficients, sc.simulation.duration
-    fig = gramian_figure(_state_matrix_along(c, sc.gap), _B(c), T, AtlasSettings())
+    fig = gramian_figure(_state_matrix_along(c, sc.gap), _B(c), horizon=T, settings=AtlasSettings())
     pair, row = gap_change_energies(fig), row_gap_change_energies(fig, 2)
     assert row["energy_gap_change"] == pytest.approx(pair["energy_gap_change"], rel=1e-9)
     assert row["energy_gap_free"] == pytest.approx(pair["energy_gap_free"], rel=1e-9)

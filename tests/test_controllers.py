@@ -164,7 +164,7 @@ def test_kalman_gains_equal_a_hand_written_filter(lqg):
         if k < plan.t.size - 1:
             P = sampled.Phi[k] @ P @ sampled.Phi[k].T + Qd[k]
     L_hand = np.array(L_hand)
-    ks = kalman_gains(sampled, H, Rv, design.accel_std, design.initial_std)
+    ks = kalman_gains(sampled, H, Rv, accel_std=design.accel_std, initial_std=design.initial_std)
     by_schedule = kalman_schedule(sampled.Phi, H, Qd, Rv, np.diag(np.square(design.initial_std)))
     for L in (ks.L, by_schedule.L, plan.estimator["L"]):
         assert_allclose(L, L_hand, rtol=1e-8, atol=1e-10 * np.abs(L_hand).max())

@@ -106,7 +106,7 @@ def test_row_coordinates_keep_the_system():
 def test_identical_robots_are_not_controllable():
     """Only the common mode moves: Gramian rank 2 (resolved), Silverman-Meadows deficient."""
     x0 = np.array([0.0, -20e-3, -40e-3, 0.0, 0.0, 0.0])
-    same = mv.maneuver_from_input(SAME, x0, 0.3, [0.1, -0.05, 0.02])
+    same = mv.maneuver_from_input(SAME, x0, duration=0.3, u=[0.1, -0.05, 0.02])
     mc = mv.maneuver_controllability(same)
     assert mc.rank == 2 and not mc.controllable and mc.condition is None
     assert not np.any(mc.sm_full_rank)
@@ -121,8 +121,8 @@ def test_different_robots_controllable_along_the_plan(plan):
     assert np.allclose(mc.eigenvalues, mc.eigenvalues_check, rtol=1e-2)
     # no interaction: (v_i + a_i p_i)/alpha_i - (v_j + a_j p_j)/alpha_j are invariant,
     # so the rank drops to N + 1 = 4
-    free = mv.maneuver_from_input(C3.replace(e_matrix=((0, 0, 0),) * 3), SPEC.x0, 1.0,
-                                  plan.u)
+    free = mv.maneuver_from_input(C3.replace(e_matrix=((0, 0, 0),) * 3), SPEC.x0, duration=1.0,
+                                  u=plan.u)
     assert mv.maneuver_controllability(free).rank == 4
 
 

@@ -127,7 +127,8 @@ def test_sampled_filter_matches_filterpy(stride, delay):
     H = np.eye(4)[:2]
     Rv = np.diag([1e-4, 4e-4])
     accel, init = (0.5, 0.8), (0.2, 0.2, 1.0, 1.0)
-    L, ks, t_meas = measurement_grid_gains(sampled, H, Rv, accel, init, stride)
+    L, ks, t_meas = measurement_grid_gains(sampled, H, Rv, accel_std=accel, initial_std=init,
+                                           stride=stride)
     assert np.count_nonzero(np.abs(L).sum(axis=(1, 2))) == N // stride + 1
     sched = Schedule(stride, delay)
     x_ref = np.zeros((N + 1, 4))
@@ -173,8 +174,9 @@ def test_stride_one_gains_equal_the_per_step_schedule():
 
     sampled, _ = _linear_case()
     H, Rv = np.eye(4)[:2], np.diag([1e-4, 4e-4])
-    L, _, _ = measurement_grid_gains(sampled, H, Rv, (0.5, 0.8), (0.2, 0.2, 1, 1), 1)
-    ks = kalman_gains(sampled, H, Rv, (0.5, 0.8), (0.2, 0.2, 1, 1))
+    L, _, _ = measurement_grid_gains(sampled, H, Rv, accel_std=(0.5, 0.8),
+                                     initial_std=(0.2, 0.2, 1, 1), stride=1)
+    ks = kalman_gains(sampled, H, Rv, accel_std=(0.5, 0.8), initial_std=(0.2, 0.2, 1, 1))
     np.testing.assert_allclose(L, ks.L, rtol=1e-12, atol=0)
 
 
@@ -201,16 +203,16 @@ def _union_centroid_quad(p1, p2, d1, d2):
 def test_artifact_centroid_against_integration(gap):
     p2 = -3e-3
     d1, d2 = 12e-3, 15e-3
-    got = artifact_centroid(p2 + gap, p2, d1, d2)
+    got = artifact_centroid(p2 + gap, p2, d1=d1, d2=d2)
     want = _union_centroid_quad(p2 + gap, p2, d1, d2)
     assert got == pytest.approx(want, rel=0, abs=1e-12)
     # equal artifacts: the blob's centroid is the midpoint, at every gap
-    assert artifact_centroid(p2 + gap, p2, d2, d2) == pytest.approx(p2 + gap / 2, abs=1e-15)
+    assert artifact_centroid(p2 + gap, p2, d1=d2, d2=d2) == pytest.approx(p2 + gap / 2, abs=1e-15)
 
 
 def test_artifact_sizes_follow_the_magnetic_moment():
     s = load_scenario("sim1")
-    d1, d2 = artifact_diameters(s, 15e-3)
+    d1, d2 = artifact_diameters(s, size=15e-3)
     r = [rb.radius for rb in s.design.robots]
     tau = [rb.magnetic_ratio for rb in s.design.robots]
     assert d2 == 15e-3 and d1 / d2 == pytest.approx((tau[0] * r[0]**3 / (tau[1] * r[1]**3))
@@ -225,7 +227,8 @@ def test_centroid_with_artifact_runs_an_extended_filter():
     assert plan.sensing.artifact is not None and plan.sensing.stride == 50
     x = plan.x_ref[:3]
     np.testing.assert_allclose(plan.sensing.observe(x)[:, 0],
-                               artifact_centroid(x[:, 0], x[:, 1], *plan.sensing.artifact))
+                               artifact_centroid(x[:, 0], x[:, 1], d1=plan.sensing.artifact[0],
+                                                 d2=plan.sensing.artifact[1]))
     out = simulate_batch(plan, d.coefficients, np.asarray(d.simulation.x0)[None],
                          np.zeros((1, plan.t.size, 1)))
     assert out["alive_until"][0] == plan.t.size
@@ -250,8 +253,8 @@ def test_presets_and_overrides():
 
 
 def test_period_multiple_is_tolerance_aware():
-    assert check_period(0.003, 0.001) == 3  # 0.003 / 0.001 = 2.9999999999999996
-    assert check_period(0.03, 2e-4) == 150
+    assert check_period(0.003, sample_time=0.001) == 3  # 0.003 / 0.001 = 2.9999999999999996
+    assert check_period(0.03, sample_time=2e-4) == 150
     assert check_delay("2") == 2
 
 
