@@ -1,6 +1,6 @@
 """Identifiability of the uncertain coefficients and vf along a reference.
 
-The augmented system of :mod:`lti_microbots.adaptive` (state and constant
+The augmented system of :mod:`lti_microbots.augmented` (state and constant
 parameters theta) linearized along the reference ``(x_r, u)`` at the nominal
 parameters (theta = 0) and discretized at Ts gives ``z_k+1 = Phi_k z_k + w_k``,
 ``y_k = H z_k + v_k``. Two figures follow:
@@ -108,7 +108,7 @@ def point_observability(design, x, u, *, tol: float = 1e-9):
     the augmented dynamics at ``(x, theta = 0)``; columns scaled by the prior
     std (units) and rows by their norms before the SVD. Returns ``(rank, sv)``.
     """
-    from .adaptive import augmented_rhs_jacobian
+    from .augmented import augmented_rhs_jacobian
 
     z = np.concatenate([np.asarray(x, float), np.zeros(design.m)])[None]
     _, J = augmented_rhs_jacobian(z, np.array([float(u)]), design)
@@ -127,7 +127,7 @@ def point_observability(design, x, u, *, tol: float = 1e-9):
 
 def reference_transitions(design, x_ref, u_ref):
     """``Phi_k``, ``Q_k`` (N-1, n, n) of the augmented model along ``(x_ref, u_ref)``, theta = 0."""
-    from .adaptive import augmented_step
+    from .augmented import augmented_step
 
     x_ref = np.asarray(x_ref, float)
     z = np.hstack([x_ref[:-1], np.zeros((x_ref.shape[0] - 1, design.m))])
@@ -166,7 +166,7 @@ def _time_to(t, sd, target):
 
 def identifiability(design, t, x_ref, u_ref) -> Identifiability:
     """Identifiability of ``design.names`` along the reference sampled at ``t`` (module notes)."""
-    from .adaptive import VF_UNIT
+    from .augmented import VF_UNIT
 
     t = np.asarray(t, float)
     Phi, Q = reference_transitions(design, x_ref, u_ref)

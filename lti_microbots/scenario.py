@@ -422,7 +422,7 @@ def _check_controller(ctl: ControllerSpec) -> ControllerSpec:
         raise InputError("controller.integral", ctl.integral, "must be true or false")
     adapt = ctl.adapt
     if adapt is not None:
-        from .adaptive import check_parameters
+        from .augmented import check_parameters
 
         adapt = check_parameters(list(adapt) if isinstance(adapt, (list, tuple)) else adapt)
     extra = {}
@@ -726,7 +726,7 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
 
     sensing = None
     if "sensing" in data:  # measurement period, delay, per-robot noise, artifact (sensing.py)
-        from .sensing import sensing_spec
+        from .sensing_table import sensing_spec
 
         if not isinstance(data["sensing"], dict):
             raise InputError("sensing", data["sensing"], "must be a table")
