@@ -838,7 +838,7 @@ class AtlasResult:
 
     def to_dict(self) -> dict:
         """JSON object (docs/atlas.md): ``keys``, ``points`` and the definitions; SI units."""
-        from .reports import json_safe
+        from .jsonable import json_safe
 
         return json_safe({
             "scenario": self.scenario,

@@ -78,7 +78,7 @@ def reproduce(args) -> int:
 def compare(args) -> int:
     """``lti-microbots compare SCENARIO``."""
     _two_robots(args, "compare")
-    from .comparison import compare_command
+    from .comparison_report import compare_command
 
     return compare_command(args)
 

@@ -1,4 +1,4 @@
-"""Controllers side by side on one scenario (``lti-microbots compare``).
+"""Controllers side by side on one scenario (the computation of ``lti-microbots compare``).
 
 Each row is one controller x measurement model x controller period, run on
 the kernel with the scenario's noise and seed, and once more without noise.
@@ -7,23 +7,21 @@ window), whether the run converged (:data:`~lti_microbots.simulation.CONVERGED_R
 the noise-free convergence time (max position error below 10 um from then
 on), the input used, and the run time. :func:`row_extras` adds the heavier
 columns of ``reports/controllers/`` (largest stable period, initial-offset
-basin, Monte Carlo success, offset under a blood velocity).
+basin, Monte Carlo success, offset under a blood velocity). The Markdown table
+and the command are in :mod:`lti_microbots.comparison_report`.
 """
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from .errors import ComputationError, InputError
-from .outputs import emit_json, output_path, prepare_out, write_json, write_text
-from .reports import json_safe
-from .scenario import Scenario, load_scenario
+from .jsonable import json_safe
+from .scenario import Scenario
 from .simulation import (
-    CONVERGED_RULE,
     converged,
     convergence_time,
     prepare_loop,
@@ -42,8 +40,6 @@ __all__ = [
     "offset_basin",
     "steady_offset",
     "row_extras",
-    "compare_markdown",
-    "compare_command",
 ]
 
 #: Bound [m] of the noise-free convergence time: max_i |p_i - p_ri| below it from then on.
@@ -327,66 +323,3 @@ def row_extras(scenario: Scenario, row: ComparisonRow, *, spreads=(0.005, 0.01, 
                    "n_contact": st.n_contact, "elapsed_s": time.perf_counter() - t0})
     out["montecarlo"] = mc
     return out
-
-
-# ---------------------------------------------------------------------------
-# rendering and the command
-
-
-def _mm(v, scale=1e3, digits=3):
-    return "-" if v is None or not np.isfinite(v) else f"{v * scale:.{digits}g}"
-
-
-def compare_markdown(name: str, rows, *, title: str | None = None) -> str:
-    """A Markdown table of ``rows`` (mm, mm/s, ms)."""
-    from .reports import markdown_table
-
-    head = ["controller", "measure", "Ts [ms]", "converged", "std p1, p2 [mm]",
-            "std v1, v2 [mm/s]", "t_conv (10 um) [s]", "max |u| [T/m]", "saturated",
-            "runtime [s]"]
-    body = []
-    for r in rows:
-        std = r.tracking_std
-        label = r.controller + (" + integral" if r.integral else "")
-        body.append([label, r.measure, f"{r.sample_time * 1e3:g}",
-                     "yes" if r.converged else ("no" if r.completed else "no (stopped)"),
-                     f"{_mm(std[0])}, {_mm(std[1])}", f"{_mm(std[2])}, {_mm(std[3])}",
-                     "never" if r.convergence_time is None else f"{r.convergence_time:.3g}",
-                     _mm(r.max_abs_u, 1, 3), f"{100 * r.saturation_fraction:.1f} %",
-                     f"{r.runtime_s:.2f}"])
-    text = f"## {title or name}\n\n" + markdown_table(head, body) + "\n"
-    text += (f"\n`converged`: {CONVERGED_RULE}, on the run with the scenario's noise. "
-             "`t_conv`: noise-free run, first time after which max_i |p_i - p_ri| < 10 um.\n")
-    return text
-
-
-def compare_command(args) -> int:
-    """``lti-microbots compare SCENARIO [--json] [--out DIR]``; returns the exit status."""
-    scenario = load_scenario(args.scenario)
-    controllers = tuple(dict.fromkeys(getattr(args, "controller", None)
-                                      or ("backstepping", "tvlqr", "lqg")))
-    measures = tuple(dict.fromkeys(getattr(args, "measure", None) or ("full", "positions")))
-    sample_times = getattr(args, "sample_time", None)
-    if sample_times is not None:
-        sample_times = sorted(set(sample_times))
-        for ts in sample_times:
-            if ts > scenario.simulation.duration:
-                raise InputError("--sample-time", ts, "must be <= simulation.duration", "s")
-    quiet = args.json or not sys.stderr.isatty()
-    rows = compare(scenario, controllers=controllers, measures=measures,
-                   sample_times=sample_times,
-                   progress=None if quiet else (lambda m: sys.stderr.write(f"  {m}\n")))
-    obj = {"scenario": scenario.name, "converged_rule": CONVERGED_RULE,
-           "convergence_bound": CONVERGENCE_BOUND, "rows": [r.to_dict() for r in rows]}
-    if getattr(args, "out", None):
-        out = prepare_out(args.out)
-        write_json(output_path(out, scenario.name, "compare", "json"), obj)
-        write_text(output_path(out, scenario.name, "compare", "md"),
-                   compare_markdown(scenario.name, rows))
-    if args.json:
-        emit_json(obj)
-    else:
-        sys.stdout.write(compare_markdown(scenario.name, rows))
-    return 0
-
-

@@ -4,29 +4,11 @@ from __future__ import annotations
 
 import re
 
+from .jsonable import json_safe
 from .scenario import Scenario
 
 __all__ = ["params_dict", "row_params_dict", "params_text", "markdown_table", "file_stem",
            "json_safe"]
-
-
-def json_safe(v):
-    """``v`` for ``json.dumps(allow_nan=False)``: numpy scalars to Python, inf and NaN to None."""
-    import numpy as np
-
-    if isinstance(v, dict):
-        return {k: json_safe(x) for k, x in v.items()}
-    if isinstance(v, np.ndarray):
-        return json_safe(v.tolist())
-    if isinstance(v, (list, tuple)):
-        return [json_safe(x) for x in v]
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, (float, np.floating)):
-        return float(v) if np.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    return v
 
 
 #: Longest stem :func:`file_stem` returns [characters].
