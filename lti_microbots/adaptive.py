@@ -115,14 +115,30 @@ MAX_OFFSET = 0.5
 
 
 def parameter_prior(scenario, *, spread: float, names, vf_std: float) -> np.ndarray:
-    """Prior covariance of theta (m, m) from the Monte Carlo spread ``spread``.
+    """Prior covariance of theta from the Monte Carlo spread ``spread``.
 
     ``[design]`` scenarios: the study perturbs r_i, tau_i, beta_i and eta by
     independent log-normal factors of log-std ``s = sqrt(ln(1 + spread^2))``; the
     log coefficients are ``log c = J log(design)`` to first order, ``J`` by
     central differences of :meth:`lti_microbots.parameters.Design.coefficients`,
     so ``Cov(theta) = s^2 J J^T`` (correlated: a radius moves a_i and e_j).
-    ``[normalized]`` scenarios: ``s^2 I``. ``vf_std`` [m/s] is the prior std of vf.
+    ``[normalized]`` scenarios: ``s^2 I``.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its ``design``, or None for a ``[normalized]`` one).
+    spread : float
+        Relative std of each physical parameter (dimensionless, e.g. 0.05).
+    names : sequence of str
+        Estimated parameters, a subset of :data:`PARAMETER_NAMES` in order.
+    vf_std : float
+        Prior std of the blood velocity vf [m/s].
+
+    Returns
+    -------
+    ndarray (m, m)
+        Prior covariance of theta (log units^2; (mm/s)^2 for vf).
     """
     from .parameters import Design
 
@@ -173,6 +189,11 @@ class AugmentedEKF:
     (a coefficient off by more than e^2, or |vf| > VF_BOUND), is returned as
     NaN so the kernel stops it ("estimator diverged") and keeps its data;
     ``diverged`` names the reason per run.
+
+    Parameters
+    ----------
+    design : lti_microbots.augmented.AugmentedDesign
+        The augmented model, prior and noise.
     """
 
     def __init__(self, design: AugmentedDesign):
@@ -258,6 +279,11 @@ class FilterpyAugmentedEKF:
     :class:`lti_microbots.controllers.SingleRunEstimator`): the update is
     filterpy's, the prediction sets ``kf.F``, ``kf.Q`` and the mean from
     :func:`augmented_step`.
+
+    Parameters
+    ----------
+    design : lti_microbots.augmented.AugmentedDesign
+        The augmented model, prior and noise.
     """
 
     def __init__(self, design: AugmentedDesign):
@@ -295,10 +321,30 @@ class FilterpyAugmentedEKF:
 
 
 def replan_offset(theta, design: AugmentedDesign, x_ref, u0, *, iterations: int = 6):
-    """``(du, delta)`` (R,) each: input change [T/m] and gap offset [m] for estimates ``theta``.
+    """Input change and gap offset that hold the reference's accelerations under estimates.
 
     Newton on ``F_i(theta; f + delta, u0 + du) = F_i(0; f, u0)``, i = 1, 2, at the
-    reference state ``x_ref`` (4,) (module docstring); exact zero at theta = 0.
+    reference state (module docstring); exact zero at theta = 0.
+
+    Parameters
+    ----------
+    theta : array_like (R, m)
+        Parameter estimates per run (log deviations; theta_vf in mm/s).
+    design : lti_microbots.augmented.AugmentedDesign
+        The nominal model and the estimated names.
+    x_ref : array_like (4,)
+        Reference state ``[p1, p2, v1, v2]`` [m, m, m/s, m/s].
+    u0 : float
+        Reference feedforward input [T/m].
+    iterations : int, optional
+        Newton iterations (default 6).
+
+    Returns
+    -------
+    du : ndarray (R,)
+        Input change [T/m].
+    delta : ndarray (R,)
+        Gap offset [m].
     """
     a, al, e, vf = coefficients_of(theta, design)
     f = x_ref[0] - x_ref[1]
@@ -413,13 +459,31 @@ class AdaptiveController:
 
 
 def gain_sensitivities(reference, t, names, ctl, *, step: float = 0.01):
-    """``dK_j = dK/dtheta_j`` (m, N, 4) of the tvlqr design, by central differences.
+    """Sensitivities ``dK_j = dK/dtheta_j`` of the tvlqr design, by central differences.
 
     Each coefficient of ``names`` (vf excluded: the linearization does not
     depend on it, its row is zero) is moved by ``exp(+-step)``; the reference
     state is kept, the linearization (8) along it re-evaluated with the moved
-    coefficients and the finite-horizon LQR re-solved. None for a reference
-    without one gap formula (a joined reference).
+    coefficients and the finite-horizon LQR re-solved.
+
+    Parameters
+    ----------
+    reference : lti_microbots.trajectory.Reference
+        The planned reference.
+    t : array_like (N,)
+        Control grid [s].
+    names : sequence of str
+        Estimated parameters (order of theta).
+    ctl : lti_microbots.scenario.ControllerSpec
+        The ``[controller]`` table (its weight scales).
+    step : float, optional
+        Log step of the central differences (default 0.01).
+
+    Returns
+    -------
+    ndarray (m, N, 4) or None
+        ``dK_j`` [T/m per SI state per log unit]; None for a reference without
+        one gap formula (a joined reference).
     """
     from dataclasses import replace
 
@@ -456,6 +520,25 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
     5 % spread on sim1, see docs/adaptive.md). The identifiability along the reference
     (:func:`lti_microbots.identifiability.identifiability`) decides which
     parameters the re-design rule waits for, and warns about the others.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its ``[controller]`` table and coefficients).
+    plan : lti_microbots.simulation.LoopPlan
+        The tvlqr plan the adaptive loop is built on.
+    measure : str, optional
+        Measurement model (``"full"``, ``"positions"``, ...; default the scenario's).
+    measure_std : sequence of float, optional
+        Measurement noise std overriding the scenario's [m, m/s].
+
+    Returns
+    -------
+    dict
+        ``kind``, ``design`` (:class:`~lti_microbots.augmented.AugmentedDesign`),
+        ``H``, ``R``, ``std``, ``measure``, ``x_prior``, ``dK`` (or None),
+        ``identifiable``, ``identifiability`` (summary), ``describe`` and
+        ``warnings``.
     """
     from .identifiability import identifiability
     from .observer import INITIAL_STD, _u_lim, design_filter
@@ -492,6 +575,19 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
 
 
 def adaptive_loop(plan):
-    """``(controller, estimator)`` of an adaptive plan, coupled (the controller reads theta)."""
+    """The coupled controller and estimator of an adaptive plan (the controller reads theta).
+
+    Parameters
+    ----------
+    plan : lti_microbots.simulation.LoopPlan
+        A plan from :func:`adaptive_estimator_data` (``plan.estimator["design"]``).
+
+    Returns
+    -------
+    controller : AdaptiveController
+        The certainty-equivalence controller.
+    estimator : AugmentedEKF
+        The filter it reads.
+    """
     est = AugmentedEKF(plan.estimator["design"])
     return AdaptiveController(plan, est), est

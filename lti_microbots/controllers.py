@@ -122,19 +122,27 @@ class KalmanEstimator:
     Parameters
     ----------
     x_ref : array_like (N, 4)
+        Reference states on the grid [m, m, m/s, m/s].
     u_ref : array_like (N,)
+        Reference input on the grid [T/m].
     Phi : array_like (N-1, 4, 4)
+        Transition matrices of (8) over each control period.
     Gamma : array_like (N-1, 4)
+        Input columns of (8) over each period [SI per T/m].
     L : array_like (N, 4, p)
-        Kalman gains on the grid.
+        Kalman gains on the grid [SI state per SI measurement].
     H : array_like (p, 4)
-    x_prior : array_like (4,)
-        Prior mean at t = 0 (the reference's start by default).
+        Measurement matrix (``y = H x + v``).
+    x_prior : array_like (4,), optional
+        Prior mean at t = 0 [m, m, m/s, m/s] (the reference's start by default).
     stepper : ETDStepper, optional
         With it the prediction propagates the estimate through the nonlinear
         model (6) (``substeps`` ETDRK4 steps, the held input), a constant-gain
         extended filter that stays right far from the reference; without it,
         the linear prediction above.
+    substeps : int, optional
+        ETDRK4 steps per control period of the nonlinear prediction (default 4;
+        used only with ``stepper``).
     """
 
     def __init__(self, x_ref, u_ref, Phi, Gamma, L, H, x_prior=None, *, stepper=None,
@@ -180,8 +188,24 @@ class KalmanEstimator:
 
 
 class SingleRunEstimator:
-    """A one-run estimator with ``update(k, t, y) -> x_hat`` and ``predict(k, u)`` (e.g.
-    :class:`lti_microbots.observer.TwoRobotEKF`) seen through the kernel's batched protocol."""
+    """A one-run estimator seen through the kernel's batched estimator protocol.
+
+    The wrapped object has ``update(k, t, y) -> x_hat`` and ``predict(k, u)``
+    (e.g. :class:`lti_microbots.observer.TwoRobotEKF`); this adapter gives it
+    the batch shapes of the kernel (one run, ``R = 1``).
+
+    Parameters
+    ----------
+    estimator : object
+        The one-run estimator (``update(k, t, y)``, ``predict(k, u)``).
+    t : array_like (N,)
+        Sample times [s] (``t[k]`` is passed to ``estimator.update``).
+
+    Raises
+    ------
+    InputError
+        From :meth:`start`, when asked to run more than one closed loop.
+    """
 
     def __init__(self, estimator, t):
         self.estimator = estimator
@@ -218,6 +242,21 @@ def reference_model(reference, t, *, accel: bool = False):
     of A(t) (not frozen at t_k): :func:`lti_microbots.lqr.discretize_ltv`.
     With ``accel``, ``Gamma_w`` maps a held acceleration on each robot
     (:data:`ACCEL_INPUT`), for the filter's process noise.
+
+    Parameters
+    ----------
+    reference : lti_microbots.trajectory.Reference
+        The planned reference (its jets give A(t), B(t) of (8)).
+    t : array_like (N,)
+        Control grid [s], increasing.
+    accel : bool, optional
+        Also discretize the acceleration noise input (default False).
+
+    Returns
+    -------
+    lti_microbots.lqr.SampledLTV
+        ``t``, ``Phi`` (N-1, 4, 4), ``Gamma`` (N-1, 4, 1) [SI per T/m] and,
+        with ``accel``, ``Gamma_w`` (N-1, 4, 2) [SI per m/s^2].
     """
     from .linearization import state_matrix_jet
     from .lqr import discretize_ltv
@@ -237,7 +276,34 @@ def reference_model(reference, t, *, accel: bool = False):
 
 def lqr_weights(*, position_scale: float, velocity_scale: float, input_scale: float,
                 integral_scale: float | None = None):
-    """Bryson-style weights ``Q = diag(1/scale^2)``, ``R = 1/input_scale^2`` (per sample)."""
+    """Bryson-style weights ``Q = diag(1/scale^2)``, ``R = 1/input_scale^2`` (per sample).
+
+    Parameters
+    ----------
+    position_scale : float
+        Acceptable position error [m] (weight of p1, p2).
+    velocity_scale : float
+        Acceptable velocity error [m/s] (weight of v1, v2).
+    input_scale : float
+        Acceptable input deviation [T/m].
+    integral_scale : float or None, optional
+        Acceptable integral of the common-mode error [m s]; with it ``Q`` is
+        5 x 5 (the integral state appended).
+
+    Returns
+    -------
+    Q : ndarray (4, 4) or (5, 5)
+        State weight [1/SI^2].
+    R : ndarray (1, 1)
+        Input weight [(T/m)^-2].
+
+    Examples
+    --------
+    >>> from lti_microbots.controllers import lqr_weights
+    >>> Q, R = lqr_weights(position_scale=1e-3, velocity_scale=1e-2, input_scale=0.5)
+    >>> float(Q[0, 0]), float(Q[2, 2]), float(R[0, 0])
+    (1000000.0, 10000.0, 4.0)
+    """
     q = [position_scale**-2] * 2 + [velocity_scale**-2] * 2
     if integral_scale is not None:
         q.append(integral_scale**-2)
@@ -248,11 +314,33 @@ def tvlqr_gains(sampled, *, position_scale: float, velocity_scale: float, input_
                 integral_scale: float | None = None, int_row=COMMON_MODE):
     """Finite-horizon discrete LQR gains along the reference, in the kernel's sign.
 
-    Returns ``(K, K_int)``: rows ``K`` (N+1, 4) and integral gains (N+1,) or
-    None, for ``u = u_r + K (x - x_r) + K_int xi`` (``K = -K_lqr``). With
-    ``integral_scale`` [m s] the state is augmented with
+    With ``integral_scale`` the state is augmented with
     ``xi_{k+1} = xi_k + Ts c^T (x_k - x_r,k)``. The last sample repeats the
     last period's gains (it is never applied over a period).
+
+    Parameters
+    ----------
+    sampled : lti_microbots.lqr.SampledLTV
+        The discretized model along the reference (:func:`reference_model`).
+    position_scale : float
+        Acceptable position error [m].
+    velocity_scale : float
+        Acceptable velocity error [m/s].
+    input_scale : float
+        Acceptable input deviation [T/m].
+    integral_scale : float or None, optional
+        Acceptable integral error [m s]; None (default) for no integral action.
+    int_row : array_like (4,), optional
+        The row ``c`` of the integrated error (default :data:`COMMON_MODE`,
+        the mean position).
+
+    Returns
+    -------
+    K : ndarray (N+1, 4)
+        State gains for ``u = u_r + K (x - x_r) + K_int xi`` (``K = -K_lqr``)
+        [T/m per SI state].
+    K_int : ndarray (N+1,) or None
+        Integral gains [T/m per m s], None without ``integral_scale``.
     """
     from .lqr import finite_horizon_lqr
 
@@ -282,7 +370,26 @@ def kalman_gains(sampled, H, Rv, *, accel_std, initial_std):
 
     ``Q_k = Gamma_w,k diag(accel_std^2) Gamma_w,k^T`` (a piecewise-constant
     unmodelled acceleration on each robot), ``R = Rv``, prior covariance
-    ``diag(initial_std^2)``. Returns the :class:`lti_microbots.lqr.KalmanSchedule`.
+    ``diag(initial_std^2)``.
+
+    Parameters
+    ----------
+    sampled : lti_microbots.lqr.SampledLTV
+        The discretized model with ``Gamma_w`` (:func:`reference_model` with
+        ``accel=True``).
+    H : array_like (p, 4)
+        Measurement matrix.
+    Rv : array_like (p, p)
+        Measurement noise covariance [m^2, (m/s)^2].
+    accel_std : array_like (2,)
+        Unmodelled acceleration std per robot [m/s^2].
+    initial_std : array_like (4,)
+        Prior std of the state [m, m, m/s, m/s].
+
+    Returns
+    -------
+    lti_microbots.lqr.KalmanSchedule
+        Gains ``L`` (N, 4, p) and the prior and posterior covariances on the grid.
     """
     from .lqr import kalman_schedule, process_noise_covariance
 
@@ -301,8 +408,31 @@ def sampled_feedforward(coefficients, x_ref, u_ref, Gamma, *, sample_time: float
     fights (at Ts = 10 ms it keeps the error above 10 um for seconds).
     Gauss-Newton on the period map: ``u_k <- u_k + argmin_du |W (Gamma_k du - r_k)|``
     with ``r_k = x_r(t_{k+1}) - F(x_r(t_k), u_k)``, F the ETDRK4 map of (6) with
-    the input held, W = diag(1/scales). Returns u_ff (N+1,) [T/m]; the last
-    sample keeps u_r.
+    the input held, W = diag(1/scales).
+
+    Parameters
+    ----------
+    coefficients : lti_microbots.parameters.Coefficients
+        The model's coefficients (the plant the map F integrates).
+    x_ref : array_like (N+1, 4)
+        Reference states on the grid [m, m, m/s, m/s].
+    u_ref : array_like (N+1,)
+        Reference input on the grid [T/m] (the starting guess).
+    Gamma : array_like (N, 4, 1) or (N, 4)
+        Input columns of the discretized (8) [SI per T/m].
+    sample_time : float
+        Control period Ts [s].
+    scales : sequence of 4 floats, optional
+        Residual scales of ``p1, p2, v1, v2`` [m, m, m/s, m/s].
+    substeps : int, optional
+        ETDRK4 steps per period of the map F (default 4).
+    iterations : int, optional
+        Gauss-Newton iterations (default 2).
+
+    Returns
+    -------
+    ndarray (N+1,)
+        Feedforward u_ff [T/m]; the last sample keeps u_r.
     """
     from .kernel import ETDStepper
 
@@ -331,6 +461,26 @@ def filter_warnings(schedule, t, *, initial_std, labels=("p1", "p2", "v1", "v2")
     (sqrt of the diagonal of ``P_post``) stays above ``fraction`` of its prior
     std is not resolved by the measurements there (unobservable or nearly so
     along the reference).
+
+    Parameters
+    ----------
+    schedule : lti_microbots.lqr.KalmanSchedule
+        The filter's covariances on the grid (:func:`kalman_gains`).
+    t : array_like (N,)
+        Times of the schedule's samples [s].
+    initial_std : array_like (4,)
+        Prior std of the state [m, m, m/s, m/s].
+    labels : sequence of 4 str, optional
+        Names of the states in the messages.
+    fraction : float, optional
+        Posterior-to-prior std ratio above which a state is unresolved (default 0.5).
+    settle : float, optional
+        Fraction of the horizon ignored at the start (default 0.2).
+
+    Returns
+    -------
+    list of str
+        One warning per unresolved state, naming its times; empty if all resolve.
     """
     from .trajectory import describe_times
 

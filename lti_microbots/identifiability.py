@@ -102,11 +102,30 @@ class Identifiability:
 
 
 def point_observability(design, x, u, *, tol: float = 1e-9):
-    """Rank and singular values of the frozen augmented pair at state ``x`` (4,), input ``u``.
+    """Rank and singular values of the frozen augmented pair at a state and input.
 
     The observability matrix ``[H; H A; ...; H A^(n-1)]`` of ``A`` the Jacobian of
     the augmented dynamics at ``(x, theta = 0)``; columns scaled by the prior
-    std (units) and rows by their norms before the SVD. Returns ``(rank, sv)``.
+    std (units) and rows by their norms before the SVD.
+
+    Parameters
+    ----------
+    design : lti_microbots.augmented.AugmentedDesign
+        The augmented model (its ``P_prior`` gives the column scales).
+    x : array_like (4,)
+        State ``[p1, p2, v1, v2]`` [m, m, m/s, m/s].
+    u : float
+        Field gradient [T/m].
+    tol : float, optional
+        Singular values above ``tol`` times the largest count in the rank
+        (default 1e-9).
+
+    Returns
+    -------
+    rank : int
+        Numerical rank of the scaled observability matrix (full: ``design.n``).
+    sv : ndarray
+        Its singular values, descending (dimensionless).
     """
     from .augmented import augmented_rhs_jacobian
 
@@ -126,7 +145,24 @@ def point_observability(design, x, u, *, tol: float = 1e-9):
 
 
 def reference_transitions(design, x_ref, u_ref):
-    """``Phi_k``, ``Q_k`` (N-1, n, n) of the augmented model along ``(x_ref, u_ref)``, theta = 0."""
+    """Transitions and process noise of the augmented model along the reference, theta = 0.
+
+    Parameters
+    ----------
+    design : lti_microbots.augmented.AugmentedDesign
+        The augmented model (``sample_time`` [s] is the period).
+    x_ref : array_like (N, 4)
+        Reference states on the grid [m, m, m/s, m/s].
+    u_ref : array_like (N,)
+        Reference (held) inputs on the grid [T/m].
+
+    Returns
+    -------
+    Phi : ndarray (N-1, n, n)
+        Transition matrices over each period.
+    Q : ndarray (N-1, n, n)
+        Discretized process-noise covariances [SI^2].
+    """
     from .augmented import augmented_step
 
     x_ref = np.asarray(x_ref, float)
@@ -136,7 +172,25 @@ def reference_transitions(design, x_ref, u_ref):
 
 
 def covariance_along(design, Phi, Q):
-    """Posterior covariances (N, n, n) of the Kalman filter along the transitions."""
+    """Posterior covariances of the Kalman filter along given transitions.
+
+    Starts from ``design.P_prior``; at every sample the measurement update with
+    ``design.H_aug`` and ``design.Rm``, then the prediction ``Phi P Phi^T + Q``.
+
+    Parameters
+    ----------
+    design : lti_microbots.augmented.AugmentedDesign
+        Prior, measurement matrix and noise.
+    Phi : array_like (N-1, n, n)
+        Transition matrices (:func:`reference_transitions`).
+    Q : array_like (N-1, n, n)
+        Process-noise covariances [SI^2] (zeros: the Cramer-Rao bound).
+
+    Returns
+    -------
+    ndarray (N, n, n)
+        Posterior covariance after each sample's update [SI^2, theta units^2].
+    """
     H = design.H_aug
     Rm = np.atleast_2d(design.Rm)
     n = design.n
@@ -165,7 +219,27 @@ def _time_to(t, sd, target):
 
 
 def identifiability(design, t, x_ref, u_ref) -> Identifiability:
-    """Identifiability of ``design.names`` along the reference sampled at ``t`` (module notes)."""
+    """Identifiability of ``design.names`` along the reference sampled at ``t``.
+
+    See the module docstring for the figures and the criteria.
+
+    Parameters
+    ----------
+    design : lti_microbots.augmented.AugmentedDesign
+        The augmented model and its prior.
+    t : array_like (N,)
+        Sample times [s].
+    x_ref : array_like (N, 4)
+        Reference states [m, m, m/s, m/s].
+    u_ref : array_like (N,)
+        Reference inputs [T/m].
+
+    Returns
+    -------
+    Identifiability
+        Posterior std and Cramer-Rao bound along the reference, Fisher
+        singular values, verdicts per parameter and warnings.
+    """
     from .augmented import VF_UNIT
 
     t = np.asarray(t, float)

@@ -98,10 +98,35 @@ __all__ = [
 
 def with_sensing(scenario, *, period=None, delay=None, key_period="--measure-period",
                  key_delay="--delay"):
-    """Copy of ``scenario`` with the measurement period [s] and/or delay overridden.
+    """Copy of ``scenario`` with the measurement period and/or delay overridden.
 
     Checked against the scenario's control period; the keys named in errors
     are the command line's flags by default.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its ``simulation.sample_time`` [s] is the control period).
+    period : float, optional
+        Measurement period Tp [s], a whole multiple of the control period.
+    delay : int or str, optional
+        Latency in whole measurement periods (>= 0).
+    key_period : str, optional
+        Name of the period in error messages (default ``"--measure-period"``).
+    key_delay : str, optional
+        Name of the delay in error messages (default ``"--delay"``).
+
+    Returns
+    -------
+    lti_microbots.scenario.Scenario
+        ``scenario`` itself when nothing is overridden, else a copy with a new
+        :class:`SensingSpec`.
+
+    Raises
+    ------
+    InputError
+        A period that is not a positive multiple of the control period, or a
+        delay that is not a non-negative integer.
     """
     spec = getattr(scenario, "sensing", None) or SensingSpec()
     changes = {}
@@ -116,7 +141,25 @@ def with_sensing(scenario, *, period=None, delay=None, key_period="--measure-per
 
 
 def apply_sensing_flags(scenario, args):
-    """``--measure-period TP`` and ``--delay D`` of ``simulate``/``montecarlo`` applied."""
+    """``--measure-period TP`` and ``--delay D`` of ``simulate``/``montecarlo`` applied.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario loaded from the command line.
+    args : argparse.Namespace
+        Parsed arguments (``measure_period`` [s] and ``delay``, either may be absent).
+
+    Returns
+    -------
+    lti_microbots.scenario.Scenario
+        The scenario with the flags applied (:func:`with_sensing`).
+
+    Raises
+    ------
+    InputError
+        As :func:`with_sensing`, naming the flag.
+    """
     return with_sensing(scenario, period=getattr(args, "measure_period", None),
                         delay=getattr(args, "delay", None))
 
@@ -165,9 +208,29 @@ class Schedule:
 
 
 def resolve_schedule(scenario, *, sample_time: float, measure: str | None) -> Schedule | None:
-    """The :class:`Schedule` of ``scenario`` at control period ``sample_time`` [s] (None: none).
+    """The :class:`Schedule` of ``scenario`` at control period ``sample_time``.
 
     ``artifact_size`` only acts on the ``centroid`` measurement model.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its ``sensing`` table, or None).
+    sample_time : float
+        Control period Ts [s].
+    measure : str or None
+        Measurement model name (``"full"``, ``"positions"``, ``"centroid"``, ...).
+
+    Returns
+    -------
+    Schedule or None
+        None when every step is measured without latency by a linear model
+        (the loop without a schedule).
+
+    Raises
+    ------
+    InputError
+        The measurement period is not a whole multiple of ``sample_time``.
     """
     spec = getattr(scenario, "sensing", None)
     if spec is None:
@@ -187,9 +250,21 @@ def resolve_schedule(scenario, *, sample_time: float, measure: str | None) -> Sc
 
 
 def artifact_diameters(scenario, *, size: float) -> tuple:
-    """Artifact diameters [m]: ``size (mu_i / max mu)^(1/3)``, ``mu_i ~ tau_i r_i^3``.
+    """Artifact diameters: ``size (mu_i / max mu)^(1/3)``, ``mu_i ~ tau_i r_i^3``.
 
     Equal sizes without a ``[design]`` table (the moments are not known).
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its ``design``, or None).
+    size : float
+        Artifact diameter [m] of the robot with the larger magnetic moment.
+
+    Returns
+    -------
+    tuple of 2 floats
+        Diameters D_1, D_2 [m].
     """
     d = scenario.design
     if d is None:
@@ -207,11 +282,33 @@ def _cap(R, h):
 
 
 def artifact_centroid(p1, p2, *, d1: float, d2: float):
-    """Centroid [m] of the union of two balls of diameters d1, d2 centred at p1 > p2 on a line.
+    """Centroid of the union of two balls of diameters d1, d2 centred at p1 > p2 on a line.
 
     Separate balls: ``(V1 p1 + V2 p2) / (V1 + V2)``; overlapping: the lens
     (two spherical caps cut by the radical plane) is removed once; one ball
-    inside the other: the larger ball's centre. Arrays or floats.
+    inside the other: the larger ball's centre.
+
+    Parameters
+    ----------
+    p1, p2 : float or array_like
+        Centres of robot 1 and robot 2 [m] (same shape; ``p1 > p2``).
+    d1 : float
+        Artifact diameter of robot 1 [m].
+    d2 : float
+        Artifact diameter of robot 2 [m].
+
+    Returns
+    -------
+    float or ndarray
+        Centroid [m], the shape of ``p1``.
+
+    Examples
+    --------
+    Equal balls: the centroid is the midpoint, whatever the overlap.
+
+    >>> from lti_microbots.sensing import artifact_centroid
+    >>> float(artifact_centroid(3e-3, 1e-3, d1=5e-3, d2=5e-3))
+    0.002
     """
     p1, p2 = np.asarray(p1, float), np.asarray(p2, float)
     R1, R2 = 0.5 * d1, 0.5 * d2
@@ -234,7 +331,24 @@ def artifact_centroid(p1, p2, *, d1: float, d2: float):
 
 
 def centroid_jacobian(x_ref, *, d1: float, d2: float, h: float = 1e-7) -> np.ndarray:
-    """``d centroid / d x`` along ``x_ref`` (M, 4) by central differences: (M, 1, 4)."""
+    """``d centroid / d x`` along ``x_ref`` by central differences.
+
+    Parameters
+    ----------
+    x_ref : array_like (M, 4)
+        States ``[p1, p2, v1, v2]`` [m, m, m/s, m/s].
+    d1 : float
+        Artifact diameter of robot 1 [m].
+    d2 : float
+        Artifact diameter of robot 2 [m].
+    h : float, optional
+        Position step of the differences [m] (default 1e-7).
+
+    Returns
+    -------
+    ndarray (M, 1, 4)
+        Measurement matrices ``H_k`` (dimensionless; the velocity columns are 0).
+    """
     x_ref = np.atleast_2d(np.asarray(x_ref, float))
     J = np.zeros((x_ref.shape[0], 1, 4))
     for i in range(2):
@@ -257,8 +371,22 @@ def measurement_grid_gains(sampled, H, Rv, *, accel_std, initial_std, stride: in
     each measurement period: ``Phi_c = Phi_{j+m-1} ... Phi_j`` and
     ``Q_c = sum_l Phi_(j+m-1 <- l+1) Q_l Phi_(...)'`` (the EKF's Q rule per
     control period), then :func:`lti_microbots.lqr.kalman_schedule` runs on
-    the measurement grid ``t_0, t_m, t_2m ...``. ``H`` is (p, 4) or per
-    measurement (M+1, p, 4).
+    the measurement grid ``t_0, t_m, t_2m ...``.
+
+    Parameters
+    ----------
+    sampled : lti_microbots.lqr.SampledLTV
+        Per-control-period discretization with ``Gamma_w``.
+    H : array_like (p, 4) or (M+1, p, 4)
+        Measurement matrix, or one per measurement.
+    Rv : array_like (p, p)
+        Measurement noise covariance [m^2, (m/s)^2].
+    accel_std : array_like (2,)
+        Unmodelled acceleration std per robot [m/s^2].
+    initial_std : array_like (4,)
+        Prior std of the state [m, m, m/s, m/s].
+    stride : int
+        Control steps per measurement period (m >= 1).
 
     Returns
     -------
@@ -309,6 +437,7 @@ class SampledKalmanEstimator:
     Parameters
     ----------
     x_ref : array_like (N+1, 4)
+        Reference states on the control grid [m, m, m/s, m/s].
     u_ref : array_like (N+1,)
         The held feedforward input [T/m].
     L : array_like (N+1, 4, p)
@@ -316,10 +445,23 @@ class SampledKalmanEstimator:
     H : array_like (p, 4)
         Linear measurement (ignored with ``schedule.artifact``).
     x_prior : array_like (4,)
+        Prior mean of the state at t = 0 [m, m, m/s, m/s].
     schedule : Schedule
+        When measurements are taken and arrive, and what they measure.
     stepper : ETDStepper, optional
         The nominal model's stepper (nonlinear prediction); without it the
         linear prediction by ``Phi``, ``Gamma``.
+    substeps : int, optional
+        ETDRK4 steps per control period of the nonlinear prediction (default 4).
+    Phi : array_like (N, 4, 4), optional
+        Transition matrices of the linear prediction (needed without ``stepper``).
+    Gamma : array_like (N, 4), optional
+        Input columns of the linear prediction [SI per T/m].
+
+    Raises
+    ------
+    InputError
+        Neither a stepper nor ``Phi`` and ``Gamma``.
     """
 
     def __init__(self, x_ref, u_ref, L, H, x_prior, schedule: Schedule, *, stepper=None,
@@ -397,11 +539,28 @@ class SampledKalmanEstimator:
 
 def state_predictor(plan, schedule: Schedule, *, substeps: int = 4,
                     x_prior=None) -> SampledKalmanEstimator:
-    """Full-state feedback under a schedule: the measured state (gain I at the measurement
-    steps) predicted forward through the nominal model to the current step.
+    """Full-state feedback under a schedule: the measured state predicted to the current step.
 
+    The gain is I at the measurement steps (the measured state is taken as
+    is), then the estimate is predicted forward through the nominal model.
     Before the first measurement arrives the controller predicts from
     ``x_prior`` (default the reference's start x_r(0), as the lqg filter).
+
+    Parameters
+    ----------
+    plan : lti_microbots.simulation.LoopPlan
+        The loop plan (reference, grid, feedforward).
+    schedule : Schedule
+        The measurement schedule.
+    substeps : int, optional
+        ETDRK4 steps per control period of the prediction (default 4).
+    x_prior : array_like (4,), optional
+        Prior state [m, m, m/s, m/s].
+
+    Returns
+    -------
+    SampledKalmanEstimator
+        The predictor, in the kernel's estimator protocol.
     """
     from .kernel import ETDStepper
 
@@ -415,8 +574,19 @@ def state_predictor(plan, schedule: Schedule, *, substeps: int = 4,
 
 
 def sensing_summary(plan) -> dict:
-    """JSON keys of a plan's sensing: ``measure_period`` [s], ``delay`` (periods),
-    ``artifact_diameters`` [m] or None."""
+    """JSON keys of a plan's sensing.
+
+    Parameters
+    ----------
+    plan : lti_microbots.simulation.LoopPlan
+        The loop plan (its ``sensing`` schedule, or None).
+
+    Returns
+    -------
+    dict
+        ``measure_period`` [s], ``delay`` (measurement periods) and
+        ``artifact_diameters`` [m] (a list of 2, or None).
+    """
     sched = plan.sensing
     stride = 1 if sched is None else sched.stride
     return {"measure_period": plan.sample_time * stride,

@@ -79,14 +79,34 @@ class SensingSpec:
 
 
 def check_period(value, *, sample_time: float, key: str = "sensing.period") -> int:
-    """The stride ``m = Tp / Ts`` (an integer >= 1) of a measurement period ``value`` [s].
+    """The stride ``m = Tp / Ts`` (an integer >= 1) of a measurement period.
 
     Tolerance-aware: ``|Tp / Ts - round(Tp / Ts)| <= 1e-9 Tp / Ts``.
+
+    Parameters
+    ----------
+    value : float
+        Measurement period Tp [s].
+    sample_time : float
+        Control period Ts [s].
+    key : str, optional
+        Name of the entry in error messages (default ``"sensing.period"``).
+
+    Returns
+    -------
+    int
+        The stride m.
 
     Raises
     ------
     InputError
         Not a finite number > 0, or not a whole multiple of the control period.
+
+    Examples
+    --------
+    >>> from lti_microbots.sensing_table import check_period
+    >>> check_period(0.003, sample_time=0.001)
+    3
     """
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise InputError(key, value, "must be a number (seconds between measurements)", "s")
@@ -103,7 +123,25 @@ def check_period(value, *, sample_time: float, key: str = "sensing.period") -> i
 
 
 def check_delay(value, key: str = "sensing.delay") -> int:
-    """A delay in whole measurement periods: an integer >= 0 (TOML integer, or a CLI string)."""
+    """A delay in whole measurement periods: an integer >= 0 (TOML integer, or a CLI string).
+
+    Parameters
+    ----------
+    value : int or str
+        The delay (measurement periods).
+    key : str, optional
+        Name of the entry in error messages (default ``"sensing.delay"``).
+
+    Returns
+    -------
+    int
+        The delay.
+
+    Raises
+    ------
+    InputError
+        Not a non-negative integer.
+    """
     if isinstance(value, str):
         try:
             value = int(value.strip())
@@ -134,7 +172,19 @@ def _std_pair(key, value):
 
 
 def sensing_spec(table, *, sample_time: float) -> SensingSpec:
-    """Validate a raw ``[sensing]`` table against the control period ``sample_time`` [s].
+    """Validate a raw ``[sensing]`` table against the control period.
+
+    Parameters
+    ----------
+    table : dict
+        The raw table (untrusted).
+    sample_time : float
+        Control period Ts [s].
+
+    Returns
+    -------
+    SensingSpec
+        The validated table, a preset's values filling the keys not given.
 
     Raises
     ------
