@@ -38,7 +38,13 @@ WATCHDOG_PERIOD = 0.25
 
 
 class Terminated(BaseException):  # noqa: N818 - named like KeyboardInterrupt
-    """SIGTERM received (raised in the main thread by :func:`terminate_as_exception`)."""
+    """SIGTERM received (raised in the main thread by :func:`terminate_as_exception`).
+
+    Parameters
+    ----------
+    signum : int, optional
+        The signal number (default ``signal.SIGTERM``).
+    """
 
     def __init__(self, signum: int = signal.SIGTERM):
         super().__init__(f"terminated by signal {signum}")
@@ -62,11 +68,16 @@ def _raise_for(signum, frame):  # noqa: ARG001 - signal handler signature
 
 
 def received() -> int | None:
-    """The last signal caught inside :func:`terminate_as_exception` (None if none).
+    """The last signal caught inside :func:`terminate_as_exception`.
 
     An exception raised by a signal handler while Python runs a finalizer or
     ``__del__`` is printed and dropped by the interpreter; this flag lets the
     CLI honour such a signal anyway once the command returns.
+
+    Returns
+    -------
+    int or None
+        The signal number, None if none was caught.
     """
     return _RECEIVED[-1] if _RECEIVED else None
 
@@ -88,6 +99,11 @@ def terminate_as_exception():
     finalizer (where the interpreter drops them); such a dropped one prints
     nothing. Outside the main thread (where handlers cannot be installed) the
     block runs unchanged. The previous handlers are restored afterwards.
+
+    Yields
+    ------
+    None
+        A context manager: ``with terminate_as_exception(): ...``.
     """
     _RECEIVED.clear()
     if threading.current_thread() is not threading.main_thread():
@@ -130,6 +146,11 @@ def worker_pool(workers: int) -> ProcessPoolExecutor:
     ----------
     workers : int
         Number of worker processes (>= 1).
+
+    Returns
+    -------
+    concurrent.futures.ProcessPoolExecutor
+        The pool; stop it with :func:`stop_pool`.
     """
     return ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
                                initargs=(os.getpid(),))

@@ -14,7 +14,25 @@ __all__ = ["json_safe"]
 
 
 def json_safe(v):
-    """``v`` for ``json.dumps(allow_nan=False)``: numpy scalars to Python, inf and NaN to None."""
+    """``v`` for ``json.dumps(allow_nan=False)``: numpy scalars to Python, inf and NaN to None.
+
+    Parameters
+    ----------
+    v : object
+        A value, or dicts, lists, tuples and numpy arrays of values (recursively).
+
+    Returns
+    -------
+    object
+        The same structure with Python numbers (tuples and arrays become lists).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lti_microbots.jsonable import json_safe
+    >>> json_safe({"x": np.array([1.0, np.inf]), "n": np.int64(3)})
+    {'x': [1.0, None], 'n': 3}
+    """
     if isinstance(v, dict):
         return {k: json_safe(x) for k, x in v.items()}
     if isinstance(v, np.ndarray):

@@ -54,7 +54,18 @@ _WRITTEN: list[Path] = []
 
 
 class OutputError(InputError):
-    """The output directory, or a file in it, cannot be written (exit status 2)."""
+    """The output directory, or a file in it, cannot be written (exit status 2).
+
+    An :class:`~lti_microbots.errors.InputError` with the key ``--out``:
+    ``--out = '/x/y': cannot create the directory (...)``.
+
+    Parameters
+    ----------
+    where : str or Path
+        The directory or file that cannot be written.
+    reason : str
+        Why (the rule part of the message).
+    """
 
     def __init__(self, where, reason: str):
         super().__init__("--out", str(where), reason)
@@ -210,24 +221,90 @@ def atomic_open(path, mode: str = "w", *, newline: str | None = None):
 
 
 def write_text(path, text: str) -> Path:
-    """Write ``text`` (UTF-8) to ``path`` atomically; return ``path``."""
+    """Write ``text`` (UTF-8) to ``path`` atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        Target file (its directory must exist).
+    text : str
+        The content.
+
+    Returns
+    -------
+    Path
+        ``path``, recorded for :func:`written_files`.
+
+    Raises
+    ------
+    OutputError
+        The file cannot be written.
+    """
     with atomic_open(path) as fh:
         fh.write(text)
     return Path(path)
 
 
 def dumps_json(obj, *, indent: int | None = None) -> str:
-    """Strict JSON of ``obj``: numpy to Python, inf and NaN to ``null``, ``allow_nan=False``."""
+    """Strict JSON of ``obj``: numpy to Python, inf and NaN to ``null``, ``allow_nan=False``.
+
+    Parameters
+    ----------
+    obj : object
+        Dicts, lists, numbers, strings, numpy scalars and arrays.
+    indent : int or None, optional
+        As for :func:`json.dumps` (default None: one line).
+
+    Returns
+    -------
+    str
+        The JSON text.
+
+    Examples
+    --------
+    >>> import math
+    >>> from lti_microbots.outputs import dumps_json
+    >>> dumps_json({"gap": 1e-3, "bad": math.nan})
+    '{"gap": 0.001, "bad": null}'
+    """
     return json.dumps(json_safe(obj), indent=indent, allow_nan=False)
 
 
 def write_json(path, obj, *, indent: int | None = 2) -> Path:
-    """Write :func:`dumps_json` of ``obj`` (and a newline) to ``path`` atomically."""
+    """Write :func:`dumps_json` of ``obj`` (and a newline) to ``path`` atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        Target file (its directory must exist).
+    obj : object
+        The JSON-able object (numpy values allowed).
+    indent : int or None, optional
+        Indentation (default 2).
+
+    Returns
+    -------
+    Path
+        ``path``, recorded for :func:`written_files`.
+
+    Raises
+    ------
+    OutputError
+        The file cannot be written.
+    """
     return write_text(path, dumps_json(obj, indent=indent) + "\n")
 
 
 def emit_json(obj, stream=None) -> None:
-    """Print :func:`dumps_json` of ``obj`` as one line on ``stream`` (default stdout)."""
+    """Print :func:`dumps_json` of ``obj`` as one line on ``stream``.
+
+    Parameters
+    ----------
+    obj : object
+        The JSON-able object.
+    stream : file object, optional
+        Where to write (default ``sys.stdout``).
+    """
     import sys
 
     (stream or sys.stdout).write(dumps_json(obj) + "\n")
@@ -244,6 +321,16 @@ def save_figure(fig, path, **kwargs) -> Path:
         Target file, e.g. ``.../sim1_simulation.png``.
     **kwargs
         Passed to :meth:`~matplotlib.figure.Figure.savefig` (``dpi``, ...).
+
+    Returns
+    -------
+    Path
+        ``path``, recorded for :func:`written_files`.
+
+    Raises
+    ------
+    OutputError
+        The file cannot be written.
     """
     path = Path(path)
     kwargs.setdefault("format", path.suffix.lstrip(".") or "png")
@@ -253,7 +340,13 @@ def save_figure(fig, path, **kwargs) -> Path:
 
 
 def written_files() -> list[Path]:
-    """The files written through this module since the last :func:`forget_written`."""
+    """The files written through this module since the last :func:`forget_written`.
+
+    Returns
+    -------
+    list of Path
+        In the order written.
+    """
     return list(_WRITTEN)
 
 

@@ -46,6 +46,17 @@ def params_dict(scenario: Scenario) -> dict:
 
     Every N has ``n_robots`` and ``e_matrix`` (N x N); ``chi`` and ``e`` are
     the two-robot keys (absent for N > 2, see :func:`row_params_dict`).
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario.
+
+    Returns
+    -------
+    dict
+        Coefficients of (6) in SI units (a [1/s], alpha [m/s^2 per T/m],
+        e [m^5/s^2], ...) and a ``units`` mapping.
     """
     from .json_units import PARAMS_UNITS, units_for
 
@@ -87,7 +98,18 @@ def _design_dict(d) -> dict:
 
 
 def row_params_dict(scenario: Scenario) -> dict:
-    """``params --json`` of an N-robot row: a, alpha (N), e_matrix (N x N), contact distances."""
+    """``params --json`` of an N-robot row: a, alpha (N), e_matrix (N x N), contact distances.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        A scenario with a row (``scenario.row``).
+
+    Returns
+    -------
+    dict
+        The row's coefficients in SI units and a ``units`` mapping.
+    """
     c = scenario.row
     out = {"name": scenario.name, "n_robots": c.n_robots, "a": list(c.a),
            "alpha": list(c.alpha), "e_matrix": [list(r) for r in c.e_matrix],
@@ -130,14 +152,48 @@ def _row_params_text(scenario: Scenario, markdown: bool) -> str:
 
 
 def markdown_table(header: list[str], rows: list[list[str]]) -> str:
-    """A GitHub-flavoured Markdown table."""
+    """A GitHub-flavoured Markdown table.
+
+    Parameters
+    ----------
+    header : list of str
+        Column titles.
+    rows : list of list of str
+        The cells, one list per row.
+
+    Returns
+    -------
+    str
+        The table, one line per row, ending with a newline.
+
+    Examples
+    --------
+    >>> from lti_microbots.reports import markdown_table
+    >>> print(markdown_table(["x [mm]", "y"], [["1", "2"]]), end="")
+    | x [mm] | y |
+    |---|---|
+    | 1 | 2 |
+    """
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     lines += ["| " + " | ".join(str(x) for x in row) + " |" for row in rows]
     return "\n".join(lines) + "\n"
 
 
 def params_text(scenario: Scenario, markdown: bool = False) -> str:
-    """Readable summary of the coefficients of (6) for ``scenario``."""
+    """Readable summary of the coefficients of (6) for ``scenario``.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario.
+    markdown : bool, optional
+        Markdown (a table) instead of plain text (default False).
+
+    Returns
+    -------
+    str
+        The summary (mm where people read).
+    """
     if scenario.n_robots > 2:
         return _row_params_text(scenario, markdown)
     c = scenario.coefficients

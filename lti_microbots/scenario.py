@@ -24,6 +24,7 @@ from .expressions import TimeFunction
 from .limits import check_magnitudes
 from .parameters import Coefficients, Design, RowDesign, finite_number
 from .row import RowCoefficients
+from .sensing_table import SensingSpec, sensing_spec
 
 __all__ = [
     "BUILTIN_SCENARIOS",
@@ -72,11 +73,24 @@ DEFAULT_JOIN_TIME = 1.0
 
 @dataclass(frozen=True)
 class ReferenceSpec:
-    """Initial reference state of robot 1: x_r1(0) [m], xdot_r1(0) [m/s] (None if unused).
+    """The ``[reference]`` table: the initial reference state of robot 1.
 
     ``start = "measured"`` plans instead a reference that starts at the
-    initial state ``simulation.x0``: it coasts under u = 0 for ``coast_time`` [s]
-    (None: 10 / min(a_i)), then its gap joins f(t) ``join_time`` [s] later.
+    initial state ``simulation.x0``: it coasts under u = 0 for ``coast_time``
+    (None: 10 / min(a_i)), then its gap joins f(t) ``join_time`` later.
+
+    Attributes
+    ----------
+    x1 : float
+        Initial reference position of robot 1, x_r1(0) [m].
+    v1 : float or None
+        Initial reference velocity of robot 1, xdot_r1(0) [m/s] (None: not used).
+    start : str
+        ``"reference"`` (plan from ``x1``, ``v1``) or ``"measured"`` (from ``simulation.x0``).
+    join_time : float
+        Time [s] the measured start's gap takes to join f(t).
+    coast_time : float or None
+        Coasting time [s] of the measured start under u = 0 (None: 10 / min(a_i)).
     """
 
     x1: float
@@ -197,6 +211,13 @@ class MissingTable:
         Name of the table (``"simulation"``) or of the two-robot quantity.
     rule : str, optional
         The message; default "is required by this command".
+    value : str, optional
+        The value shown in the message (default ``"<missing>"``).
+
+    Raises
+    ------
+    InputError
+        On reading any attribute.
     """
 
     def __init__(self, table: str, rule: str = "is required by this command", value="<missing>"):
@@ -257,19 +278,26 @@ class ManeuverSpec:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A validated two-robot problem.
+    """A validated two-robot (or N-robot row) problem.
 
     Attributes
     ----------
-    name, description : str
+    name : str
+        Scenario name (untrusted text; :func:`lti_microbots.reports.file_stem` makes file names).
+    description : str
+        Free text.
     coefficients : Coefficients
         The a, alpha, e of (6), derived from ``design`` or given normalized.
     design : Design or None
         The physical robots, when the file has a ``[design]`` table.
     gap : TimeFunction
         Reference gap f(t) = x_r1(t) - x_r2(t) [m], with exact derivatives.
-    reference, controller, simulation
-        The other tables.
+    reference : ReferenceSpec
+        The ``[reference]`` table.
+    controller : ControllerSpec
+        The ``[controller]`` table.
+    simulation : SimulationSpec
+        The ``[simulation]`` table.
     extensions : dict
         Raw extension tables (e.g. ``observer``), validated by their users.
     source : str
@@ -279,6 +307,14 @@ class Scenario:
         differs from the model the controller is designed on (``coefficients``),
         e.g. a Monte Carlo run replayed from its file. ``simulate`` integrates
         this plant; the reference and gains stay those of ``coefficients``.
+    sensing : lti_microbots.sensing_table.SensingSpec or None
+        The ``[sensing]`` table (measurement period, delay, noise, artifact).
+    row : RowCoefficients or None
+        The coefficients of an N-robot row (``[row]`` or a row ``[design]``).
+    row_design : RowDesign or None
+        The physical robots of a row, when given by design.
+    maneuver : ManeuverSpec or None
+        The ``[maneuver]`` table of a row (target gaps, horizon).
     """
 
     name: str
@@ -292,7 +328,7 @@ class Scenario:
     extensions: dict = field(default_factory=dict, compare=False)
     source: str = ""
     truth: Coefficients | None = None
-    sensing: object = None  # lti_microbots.sensing.SensingSpec of a [sensing] table
+    sensing: SensingSpec | None = None  # the [sensing] table (sensing_table.py)
     row: RowCoefficients | None = None
     row_design: RowDesign | None = None
     maneuver: ManeuverSpec | None = None
@@ -583,6 +619,18 @@ def _two_robots_only(n: int, what: str) -> MissingTable:
 def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
     """Validate a parsed TOML document and build a :class:`Scenario`.
 
+    Parameters
+    ----------
+    data : dict
+        The parsed document (untrusted; never evaluated).
+    source : str, optional
+        Where it came from, for :attr:`Scenario.source` (default ``"<dict>"``).
+
+    Returns
+    -------
+    Scenario
+        The validated scenario (SI units inside).
+
     Raises
     ------
     InputError
@@ -726,8 +774,6 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
 
     sensing = None
     if "sensing" in data:  # measurement period, delay, per-robot noise, artifact (sensing.py)
-        from .sensing_table import sensing_spec
-
         if not isinstance(data["sensing"], dict):
             raise InputError("sensing", data["sensing"], "must be a table")
         if "simulation" not in data:
@@ -815,6 +861,23 @@ def scenario_from_text(text: str, source: str = "<text>") -> Scenario:
     The text may be at most :data:`MAX_SCENARIO_BYTES` bytes (UTF-8), the name
     :data:`MAX_NAME_LENGTH` characters and every other string
     :data:`MAX_STRING_LENGTH` characters.
+
+    Parameters
+    ----------
+    text : str
+        The TOML text.
+    source : str, optional
+        Where it came from (default ``"<text>"``).
+
+    Returns
+    -------
+    Scenario
+        The validated scenario.
+
+    Raises
+    ------
+    InputError
+        Too long, not valid TOML, or any rule of :func:`scenario_from_dict`.
     """
     if len(text) > MAX_SCENARIO_BYTES or len(text.encode("utf-8", "surrogatepass")) > \
             MAX_SCENARIO_BYTES:
@@ -832,7 +895,30 @@ def scenario_from_text(text: str, source: str = "<text>") -> Scenario:
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a built-in scenario by name (``sim1``, ``sim2``) or a TOML file by path."""
+    """Load a built-in scenario by name (``sim1``, ``sim2``, ...) or a TOML file by path.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A name of :data:`BUILTIN_SCENARIOS` or the path of a ``.toml`` file.
+
+    Returns
+    -------
+    Scenario
+        The validated scenario.
+
+    Raises
+    ------
+    InputError
+        Unknown name, unreadable file, or an invalid scenario.
+
+    Examples
+    --------
+    >>> from lti_microbots.scenario import load_scenario
+    >>> s = load_scenario("sim1")
+    >>> s.name, s.simulation.sample_time
+    ('sim1', 0.001)
+    """
     key = str(name_or_path)
     if key in BUILTIN_SCENARIOS:
         text = resources.files("lti_microbots").joinpath(f"scenarios/{key}.toml").read_text()
