@@ -114,7 +114,35 @@ def _scenario_for(scenario: Scenario, controller: str, sample_time: float,
 def compare_row(scenario: Scenario, controller: str, *, measure: str = "full",
                 sample_time: float | None = None, integral: bool | None = None,
                 reference=None) -> ComparisonRow:
-    """Run one row (see the module docstring). ``measure`` is what lqg's filter sees."""
+    """Run one row (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its noise, seed and simulation table).
+    controller : {"backstepping", "tvlqr", "lqg", "adaptive"}
+        The controller kind.
+    measure : str, optional
+        What lqg's filter sees (``"full"``, ``"positions"``, ...; default ``"full"``).
+    sample_time : float, optional
+        Controller period Ts [s] (default the scenario's).
+    integral : bool, optional
+        Integral action of tvlqr/lqg (default the scenario's).
+    reference : lti_microbots.trajectory.Reference, optional
+        A planned reference to reuse (default planned from the scenario).
+
+    Returns
+    -------
+    ComparisonRow
+        Tracking std, verdict, convergence time, input use and run time.
+
+    Raises
+    ------
+    InputError
+        The controller cannot be designed on the scenario.
+    ComputationError
+        The planner or the run failed.
+    """
     ts = scenario.simulation.sample_time if sample_time is None else float(sample_time)
     s = _scenario_for(scenario, controller, ts, integral)
     t0 = time.perf_counter()
@@ -140,6 +168,26 @@ def compare(scenario: Scenario, *, controllers=("backstepping", "tvlqr", "lqg"),
 
     A controller that cannot be designed on the scenario (backstepping
     without gains) is skipped with a row whose message says why.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario.
+    controllers : sequence of str, optional
+        Controller kinds (default backstepping, tvlqr, lqg).
+    measures : sequence of str, optional
+        Measurement models of lqg (default ``"full"``, ``"positions"``).
+    sample_times : sequence of float, optional
+        Controller periods [s] (default the scenario's ``sample_time``).
+    integral : bool, optional
+        Integral action of tvlqr/lqg (default the scenario's).
+    progress : callable, optional
+        Called with a one-line message before each row.
+
+    Returns
+    -------
+    list of ComparisonRow
+        In the order controller, period, measurement model.
     """
     if sample_times is None:
         sample_times = sorted({scenario.simulation.sample_time, 1e-2})
@@ -175,9 +223,33 @@ def largest_stable_period(scenario: Scenario, controller: str, *, measure: str =
     The controller is re-designed at each period (tvlqr/lqg: the Riccati and
     Kalman recursions at that Ts; backstepping: the same gains sampled) and
     :func:`~lti_microbots.simulation.sampled_loop_exponents` (exact
-    discretization) gives the largest Lyapunov exponent. Returns ``period``
-    (None if the smallest is unstable), ``exponents`` per period tried, and
-    ``first_unstable``. Periods with more than ``max_samples`` samples are skipped.
+    discretization) gives the largest Lyapunov exponent (stable: < 0).
+    Periods with more than ``max_samples`` samples are skipped.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its noise, seed and simulation table).
+    controller : {"backstepping", "tvlqr", "lqg", "adaptive"}
+        The controller kind.
+    measure : str, optional
+        What lqg's filter sees (default ``"full"``).
+    integral : bool, optional
+        Integral action of tvlqr/lqg (default the scenario's).
+    grid : sequence of float, optional
+        Periods tried [s], increasing (default :data:`PERIOD_GRID`).
+    reference : lti_microbots.trajectory.Reference, optional
+        A planned reference to reuse.
+    max_samples : int, optional
+        Longest grid (samples over the horizon) tried (default 60000).
+
+    Returns
+    -------
+    dict
+        ``period`` [s] (the largest stable period below the first unstable
+        one, None if the smallest is unstable), ``first_unstable`` [s] or None,
+        and ``tried``: ``{"sample_time", "largest_exponent"}`` per period
+        [s, 1/s] (NaN where the design failed).
     """
     ref = scenario_reference(scenario) if reference is None else reference
     tried, best, first_bad = [], None, None
@@ -209,6 +281,29 @@ def offset_basin(scenario: Scenario, controller: str, *, measure: str = "full",
     ``grid`` such that every smaller f converged (:data:`CONVERGED_RULE`). With
     ``[reference] start = "measured"`` the reference is re-planned from each
     start, so the basin says how far the planner can join from.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its noise, seed and simulation table).
+    controller : {"backstepping", "tvlqr", "lqg", "adaptive"}
+        The controller kind.
+    measure : str, optional
+        What lqg's filter sees (default ``"full"``).
+    sample_time : float, optional
+        Controller period Ts [s] (default the scenario's).
+    integral : bool, optional
+        Integral action of tvlqr/lqg (default the scenario's).
+    grid : sequence of float, optional
+        Fractions tried, increasing (default :data:`OFFSET_GRID`).
+    reference : lti_microbots.trajectory.Reference, optional
+        A planned reference to reuse.
+
+    Returns
+    -------
+    dict
+        ``fraction`` (None if the smallest did not converge) and ``tried``:
+        ``{"fraction", "converged"}`` per fraction.
     """
     ts = scenario.simulation.sample_time if sample_time is None else float(sample_time)
     s = _scenario_for(scenario, controller, ts, integral)
@@ -256,6 +351,29 @@ def steady_offset(scenario: Scenario, controller: str, *, vf: float = 5e-3,
     ``e1 g delta + alpha1 du = -a1 vf``, ``-e2 g delta + alpha2 du = -a2 vf``
     (``g = 4 / f_T^5``), so max_i |offset| >= |delta| / 2, reached when the
     common mode is zero (integral action on it).
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its noise, seed and simulation table).
+    controller : {"backstepping", "tvlqr", "lqg", "adaptive"}
+        The controller kind.
+    vf : float, optional
+        Blood velocity on the true plant [m/s] (default 5 mm/s).
+    measure : str, optional
+        What lqg's filter sees (default ``"full"``).
+    sample_time : float, optional
+        Controller period Ts [s] (default the scenario's).
+    integral : bool, optional
+        Integral action of tvlqr/lqg (default the scenario's).
+    reference : lti_microbots.trajectory.Reference, optional
+        A planned reference to reuse.
+
+    Returns
+    -------
+    dict
+        ``vf`` [m/s], ``completed``, ``floor`` [m] (or None), ``offset``,
+        ``common_mode`` and ``gap`` [m] (None when the run did not complete).
     """
     ts = scenario.simulation.sample_time if sample_time is None else float(sample_time)
     s = _scenario_for(scenario, controller, ts, integral)
@@ -302,7 +420,35 @@ def steady_offset_floor(plan, vf: float) -> float | None:
 def row_extras(scenario: Scenario, row: ComparisonRow, *, spreads=(0.005, 0.01, 0.02, 0.05),
                runs: int = 100, seed: int = 0, vf: float = 5e-3, workers: int = 1,
                reference=None) -> dict:
-    """The heavier columns for ``row``: stable period, basin, Monte Carlo, vf offset."""
+    """The heavier columns for ``row``: stable period, basin, Monte Carlo, vf offset.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario.
+    row : ComparisonRow
+        The row (controller, measurement model, period, integral action).
+    spreads : sequence of float, optional
+        Monte Carlo parameter spreads (relative std, dimensionless).
+    runs : int, optional
+        Monte Carlo runs per spread (default 100).
+    seed : int, optional
+        Monte Carlo seed (default 0).
+    vf : float, optional
+        Blood velocity of the offset column [m/s] (default 5 mm/s).
+    workers : int, optional
+        Processes of the Monte Carlo study (default 1).
+    reference : lti_microbots.trajectory.Reference, optional
+        A planned reference to reuse.
+
+    Returns
+    -------
+    dict
+        ``largest_stable_period`` (:func:`largest_stable_period`),
+        ``offset_basin`` (:func:`offset_basin`), ``vf_offset``
+        (:func:`steady_offset`) and ``montecarlo``: per spread, ``spread``,
+        ``runs``, ``success_rate``, ``n_contact`` and ``elapsed_s`` [s].
+    """
     from .montecarlo import run_study
 
     kw = {"measure": row.measure, "integral": row.integral if row.controller != "backstepping"

@@ -24,7 +24,22 @@ def _mm(v, scale=1e3, digits=3):
 
 
 def compare_markdown(name: str, rows, *, title: str | None = None) -> str:
-    """A Markdown table of ``rows`` (mm, mm/s, ms)."""
+    """A Markdown table of ``rows`` (mm, mm/s, ms).
+
+    Parameters
+    ----------
+    name : str
+        Scenario name (the heading, unless ``title``).
+    rows : sequence of lti_microbots.comparison.ComparisonRow
+        The rows.
+    title : str, optional
+        Heading instead of ``name``.
+
+    Returns
+    -------
+    str
+        A level-2 heading, the table and the criteria of its columns.
+    """
     head = ["controller", "measure", "Ts [ms]", "converged", "std p1, p2 [mm]",
             "std v1, v2 [mm/s]", "t_conv (10 um) [s]", "max |u| [T/m]", "saturated",
             "runtime [s]"]
@@ -45,7 +60,24 @@ def compare_markdown(name: str, rows, *, title: str | None = None) -> str:
 
 
 def compare_command(args) -> int:
-    """``lti-microbots compare SCENARIO [--json] [--out DIR]``; returns the exit status."""
+    """``lti-microbots compare SCENARIO [--json] [--out DIR]``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``controller``, ``measure``, ``sample_time`` [s],
+        ``json`` and ``out``.
+
+    Returns
+    -------
+    int
+        The exit status (0).
+
+    Raises
+    ------
+    InputError
+        A bad scenario, ``--sample-time`` above the duration or a bad ``--out``.
+    """
     scenario = load_scenario(args.scenario)
     controllers = tuple(dict.fromkeys(getattr(args, "controller", None)
                                       or ("backstepping", "tvlqr", "lqg")))

@@ -109,6 +109,10 @@ class ManeuverPlan:
         What the optimizer said, and what was missed if anything.
     iterations : int
         SLSQP iterations.
+
+    _segments : list
+        Internal: the integrated pieces of the exact reference, one per
+        interval (not part of the API; used by :meth:`state` and friends).
     """
 
     coefficients: rowmod.RowCoefficients
@@ -476,6 +480,11 @@ def maneuver_from_input(coefficients: rowmod.RowCoefficients, x0, *, duration: f
         Gaps [m] the plan is judged against (default: those reached).
     u_max, margin : optional
         Recorded in the plan (not enforced).
+
+    Returns
+    -------
+    ManeuverPlan
+        The plan (its ``success`` judged against ``target_gaps``).
     """
     u = np.asarray(u, float).reshape(-1)
     x0 = np.asarray(x0, float).reshape(-1)
@@ -526,7 +535,24 @@ def _finish(c, x0, t_nodes, u, target, u_max, margin, message, nit, ok,
 
 
 def row_coordinates(n_robots: int) -> np.ndarray:
-    """``T`` with ``z = T x = [mean p, gaps (N-1), mean v, gap rates (N-1)]``, (2N, 2N)."""
+    """The matrix ``T`` of ``z = T x = [mean p, gaps (N-1), mean v, gap rates (N-1)]``.
+
+    Parameters
+    ----------
+    n_robots : int
+        Number of robots N (>= 2).
+
+    Returns
+    -------
+    ndarray (2N, 2N)
+        ``T`` (dimensionless; invertible).
+
+    Examples
+    --------
+    >>> from lti_microbots.maneuver import row_coordinates
+    >>> row_coordinates(2)[:2, :2].tolist()
+    [[0.5, 0.5], [1.0, -1.0]]
+    """
     n = n_robots
     P = np.zeros((n, n))
     P[0] = 1.0 / n
@@ -538,7 +564,19 @@ def row_coordinates(n_robots: int) -> np.ndarray:
 #: Scales of the row coordinates: mean position 0.1 m, gaps 1 mm, mean velocity 0.1 m/s,
 #: gap rates 10 mm/s (what one input moves easily, and what a maneuver changes).
 def row_scales(n_robots: int) -> np.ndarray:
-    """Scales [m, m/s] of ``z`` (:func:`row_coordinates`) used by the Gramian."""
+    """Scales of ``z`` (:func:`row_coordinates`) used by the Gramian.
+
+    Parameters
+    ----------
+    n_robots : int
+        Number of robots N.
+
+    Returns
+    -------
+    ndarray (2N,)
+        Scales of the mean position and gaps [m], then of the mean velocity
+        and gap rates [m/s].
+    """
     n = n_robots
     return np.array([0.1] + [1e-3] * (n - 1) + [0.1] + [1e-2] * (n - 1))
 
@@ -553,6 +591,26 @@ def maneuver_ltv(plan: ManeuverPlan, *, name: str = "row_ltv",
     inside an interval, one-sided (the interval to the right) at a node.
     ``coordinates = "row"``: the same system in ``z = T x`` (:func:`row_coordinates`:
     mean position, gaps, mean velocity, gap rates), ``A_z = T A T^-1``, ``B_z = T B``.
+
+    Parameters
+    ----------
+    plan : ManeuverPlan
+        The planned maneuver (its exact reference and input).
+    name : str, optional
+        Name of the system (default ``"row_ltv"``).
+    coordinates : {"state", "row"}, optional
+        ``"state"`` (default): ``[p; v]``; ``"row"``: ``z = T x``.
+
+    Returns
+    -------
+    lti_microbots.ltv.LTVSystem
+        ``A(t)`` (2N, 2N) [1/s, 1/s^2 ...], ``B(t)`` (2N, 1) [SI per T/m]
+        and their jets.
+
+    Raises
+    ------
+    InputError
+        ``coordinates`` is neither ``"state"`` nor ``"row"``.
     """
     c = plan.coefficients
     n = c.n_robots
@@ -649,7 +707,22 @@ class ManeuverControllability:
 
 
 def state_scales(n_robots: int, *, position: float = 1e-3, velocity: float = 1e-2) -> np.ndarray:
-    """Scales of ``[p; v]`` [m, m/s] used for Gramians and weights."""
+    """Scales of ``[p; v]`` used for Gramians and weights.
+
+    Parameters
+    ----------
+    n_robots : int
+        Number of robots N.
+    position : float, optional
+        Position scale [m] (default 1 mm).
+    velocity : float, optional
+        Velocity scale [m/s] (default 10 mm/s).
+
+    Returns
+    -------
+    ndarray (2N,)
+        ``position`` N times, then ``velocity`` N times.
+    """
     return np.concatenate([np.full(n_robots, position), np.full(n_robots, velocity)])
 
 
@@ -666,6 +739,12 @@ def maneuver_controllability(plan: ManeuverPlan, *, sm_points_per_interval: int 
         never at a node where u jumps).
     t0, t1 : float, optional
         Horizon of the Gramian [s] (default the whole maneuver).
+
+    Returns
+    -------
+    ManeuverControllability
+        Gramian eigenvalues, its rank with the resolution used, and the
+        Silverman-Meadows rank along the maneuver.
     """
     from .gramians import controllability_gramian
 
@@ -790,6 +869,11 @@ def track_maneuver(plan: ManeuverPlan, x0, *, sample_time: float = 1e-3,
         directions are barely controllable is huge and its gains blow the
         error up in the last periods (measured: 60-80 um final error against
         5-17 um with ``"Q"`` on the three-robot example).
+
+    Returns
+    -------
+    TrackingResult
+        Sampled states, inputs and errors of the tracking run (SI), and how it ended.
     """
     from .lqr import discretize_ltv, finite_horizon_lqr
 

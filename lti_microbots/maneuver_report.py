@@ -18,7 +18,23 @@ __all__ = ["plan_dict", "plan_text", "plan_command"]
 
 
 def plan_dict(plan: ManeuverPlan, points: int = 501, controllability=None) -> dict:
-    """JSON object of ``plan`` on an N-robot scenario (SI; unresolved values None)."""
+    """JSON object of ``plan`` on an N-robot scenario (SI; unresolved values None).
+
+    Parameters
+    ----------
+    plan : lti_microbots.maneuver.ManeuverPlan
+        The planned maneuver.
+    points : int, optional
+        Samples of the reference over [0, T] (default 501).
+    controllability : lti_microbots.maneuver.ManeuverControllability, optional
+        Added under ``controllability`` when given.
+
+    Returns
+    -------
+    dict
+        ``t`` [s], ``xr`` [m, m/s], ``ur`` [T/m], ``gaps`` [m], the input
+        pieces, targets and misses, ``success``, ``message`` and ``warnings``.
+    """
     from .reports import json_safe
 
     t = np.linspace(0.0, plan.duration, int(points))
@@ -37,7 +53,20 @@ def plan_dict(plan: ManeuverPlan, points: int = 501, controllability=None) -> di
 
 
 def plan_text(plan: ManeuverPlan, controllability=None) -> str:
-    """Readable summary of a planned maneuver (mm where people read)."""
+    """Readable summary of a planned maneuver (mm where people read).
+
+    Parameters
+    ----------
+    plan : lti_microbots.maneuver.ManeuverPlan
+        The planned maneuver.
+    controllability : lti_microbots.maneuver.ManeuverControllability, optional
+        Adds the Gramian and Silverman-Meadows lines.
+
+    Returns
+    -------
+    str
+        Lines ending with a newline.
+    """
     n = plan.coefficients.n_robots
     lines = [f"maneuver of {n} robots over {plan.duration:.6g} s, {plan.u.size} input pieces: "
              f"{'met' if plan.success else 'NOT met'} ({plan.message})",
@@ -65,7 +94,25 @@ def plan_text(plan: ManeuverPlan, controllability=None) -> str:
 
 
 def plan_command(args) -> int:
-    """``lti-microbots plan SCENARIO`` for a row of N > 2 robots: the [maneuver]."""
+    """``lti-microbots plan SCENARIO`` for a row of N > 2 robots: the [maneuver].
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``points``, ``json`` and ``out``.
+
+    Returns
+    -------
+    int
+        The exit status (0).
+
+    Raises
+    ------
+    InputError
+        No ``[maneuver]`` table, or a bad scenario or ``--out``.
+    ComputationError
+        The maneuver is not met (``partial`` keeps the plan).
+    """
     from .outputs import emit_json, output_path, prepare_out, write_json
     from .scenario import load_scenario
 
