@@ -218,6 +218,24 @@ def resolved_eigenvalues(eigenvalues, *, floor: float) -> np.ndarray:
     ``floor`` bounds the error of every eigenvalue (Weyl: ``|d lambda| <=
     ||dW||_2``), so a resolved eigenvalue is known to 10 % or better; one below
     is not reported.
+
+    Parameters
+    ----------
+    eigenvalues : array_like (n,)
+        Gramian eigenvalues [units of the Gramian, here mm^2 (T/m)^-2 s^-1 ...].
+    floor : float
+        Error bound of every eigenvalue, same units.
+
+    Returns
+    -------
+    ndarray of bool (n,)
+        True where the eigenvalue is resolved.
+
+    Examples
+    --------
+    >>> from lti_microbots.atlas import resolved_eigenvalues
+    >>> resolved_eigenvalues([1e-3, 1.0, float("nan")], floor=1e-2).tolist()
+    [False, True, False]
     """
     ev = np.asarray(eigenvalues, float)
     if not (np.isfinite(floor) and floor >= 0):
@@ -252,6 +270,11 @@ def gramian_figure(A_of, B, *, horizon: float, settings: AtlasSettings,
     settings : AtlasSettings
     rtol : float, optional
         Step-doubling target instead of ``settings.gramian_rtol``.
+
+    Returns
+    -------
+    GramianFigure
+        Eigenvalues in mm and mm/s units, their error floor and the resolved mask.
     """
     from .atlas_gramian import magnus_reachability_gramian
 
@@ -268,12 +291,25 @@ def gramian_figure(A_of, B, *, horizon: float, settings: AtlasSettings,
 
 
 def gap_change_energies(fig: GramianFigure, *, gap_change: float = GAP_CHANGE) -> dict:
-    """Minimum energies [(T/m)^2 s] of the standard gap change from a Gramian in mm.
+    """Minimum energies of the standard gap change from a Gramian in mm.
 
     ``energy_gap_change = d^T W^-1 d`` with ``d = [+g/2, -g/2, 0, 0]`` (mm), None
     unless every eigenvalue is resolved; ``energy_gap_free = g^2 / (c^T W c)``,
     ``c = [1, -1, 0, 0]``, the least energy giving the gap change with the rest of
     the final state free, None unless ``c^T W c >= 10 floor |c|^2``.
+
+    Parameters
+    ----------
+    fig : GramianFigure
+        The Gramian (mm units) and its floor.
+    gap_change : float, optional
+        The gap change g [m] (default :data:`GAP_CHANGE`).
+
+    Returns
+    -------
+    dict
+        ``energy_gap_change`` and ``energy_gap_free`` [(T/m)^2 s], each None
+        when not resolved.
     """
     g_mm = gap_change / MM_SCALING[0]
     n = fig.W.shape[0]  # states p1..pN, v1..vN: the gap p1 - p2 is the first pair
@@ -391,11 +427,24 @@ def _stage_timer(timing: dict):
 def two_robot_figures(scenario, settings: AtlasSettings) -> dict:
     """Every atlas figure of one two-robot design (see the module notes); never raises.
 
-    Returns a dict of JSON-ready values (None where a stage failed); ``reason``
-    names the first failed stage (``gap``, ``gramian``, ``planning``; a reference
-    along which the robots touch is a ``planning`` reason, its figures kept),
-    ``warnings`` what ``plan`` would warn about (contact, unstable internal
-    dynamics, |u_r| > u_max).
+    ``reason`` names the first failed stage (``gap``, ``gramian``, ``planning``;
+    a reference along which the robots touch is a ``planning`` reason, its
+    figures kept), ``warnings`` what ``plan`` would warn about (contact,
+    unstable internal dynamics, |u_r| > u_max).
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        A validated two-robot scenario.
+    settings : AtlasSettings
+        Tolerances and horizons of the figures.
+
+    Returns
+    -------
+    dict
+        JSON-ready values (SI; None where a stage failed): C1-C3,
+        ``controllable``, Gramian eigenvalues and energies, ``reason``,
+        ``warnings`` and ``timing`` [s].
     """
     from .controllability import check_conditions, critical_gaps, det_gamma_scale
     from .linearization import input_matrix_jet, state_matrix_jet
@@ -513,7 +562,7 @@ ROW_PROBE_DURATION = 1.0
 
 
 def row_probe(coefficients):
-    """The exact response of the row to the probe (a :class:`~lti_microbots.maneuver.ManeuverPlan`).
+    """The exact response of the row to the probe input.
 
     From rest, ``p_i(0) = -i ROW_PROBE_GAP`` [m], input :data:`ROW_PROBE_INPUT`
     [T/m] on equal pieces of ``[0, ROW_PROBE_DURATION]``: the dense solutions of
@@ -521,6 +570,16 @@ def row_probe(coefficients):
     integrated once (``maneuver_from_input`` integrates twice; tested equal),
     ``min_clearance`` on the same 20 samples per piece, ``target_gaps`` the gaps
     reached.
+
+    Parameters
+    ----------
+    coefficients : lti_microbots.row.RowCoefficients
+        The row of N robots.
+
+    Returns
+    -------
+    lti_microbots.maneuver.ManeuverPlan
+        The probe's exact reference.
 
     Raises
     ------
@@ -583,7 +642,18 @@ def row_probe_contact(coefficients) -> float | None:
 
 
 def row_state_matrix(plan):
-    """``A_of(t) -> (K, 2N, 2N)``: the row's analytic Jacobian along a plan's exact state."""
+    """The row's analytic Jacobian along a plan's exact state, as a function of time.
+
+    Parameters
+    ----------
+    plan : lti_microbots.maneuver.ManeuverPlan
+        A plan with its exact reference (e.g. :func:`row_probe`).
+
+    Returns
+    -------
+    callable
+        ``A_of(t) -> ndarray (K, 2N, 2N)`` at K times ``t`` [s] (SI units).
+    """
     from . import row as rowmod
 
     c = plan.coefficients
@@ -596,7 +666,7 @@ def row_state_matrix(plan):
 
 def row_gap_change_energies(fig: GramianFigure, n_robots: int, *,
                             gap_change: float = GAP_CHANGE) -> dict:
-    """Minimum energies [(T/m)^2 s] of the row's standard gap change (every gap + ``gap_change``).
+    """Minimum energies of the row's standard gap change (every gap + ``gap_change``).
 
     ``energy_gap_change = d^T W^-1 d``, ``d_p,i = g ((N-1)/2 - i)`` (mm; mean
     position and velocities unchanged), None unless every eigenvalue is
@@ -605,6 +675,21 @@ def row_gap_change_energies(fig: GramianFigure, n_robots: int, *,
     energy with the rest of the final state free, None unless the smallest
     eigenvalue of ``C W C^T`` is ``>= 10 floor ||C||_2^2`` (Weyl). For N = 2 both
     equal :func:`gap_change_energies`.
+
+    Parameters
+    ----------
+    fig : GramianFigure
+        The row's Gramian (mm units) and its floor.
+    n_robots : int
+        Number of robots N.
+    gap_change : float, optional
+        Change of every gap [m] (default :data:`GAP_CHANGE`).
+
+    Returns
+    -------
+    dict
+        ``energy_gap_change`` and ``energy_gap_free`` [(T/m)^2 s], each None
+        when not resolved.
     """
     g_mm = gap_change / MM_SCALING[0]
     n = int(n_robots)
@@ -635,6 +720,18 @@ def row_figures(scenario, settings: AtlasSettings) -> dict:
     ``min_clearance``. ``reason`` names the first failed stage (``planning``:
     the probe could not be integrated, or the robots touch along it, figures
     kept; ``gramian``).
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        A validated scenario with a row.
+    settings : AtlasSettings
+        Tolerances of the figures.
+
+    Returns
+    -------
+    dict
+        JSON-ready values (SI; None where a stage failed).
     """
     from . import row as rowmod
 
@@ -734,7 +831,26 @@ ROW_EVALUATORS: dict[int, Callable] = _RowEvaluators({2: two_robot_figures, 3: r
 
 
 def evaluate_point(data: dict, axes, values, settings: AtlasSettings) -> dict:
-    """One grid point: set ``values`` on a copy of ``data``, validate, compute the figures."""
+    """One grid point: set ``values`` on a copy of ``data``, validate, compute the figures.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed scenario document (not modified).
+    axes : sequence of VaryAxis
+        The varied keys.
+    values : sequence of float
+        One SI value per axis.
+    settings : AtlasSettings
+        Tolerances of the figures.
+
+    Returns
+    -------
+    dict
+        ``values``, the figures of :func:`two_robot_figures` or
+        :func:`row_figures` (or a ``reason`` when the point is not a valid
+        scenario), ``seconds`` and ``cpu_seconds`` [s].
+    """
     start, cpu = time.perf_counter(), time.process_time()
     trial = copy.deepcopy(data)
     for ax, v in zip(axes, values, strict=True):
@@ -762,7 +878,21 @@ def evaluate_point(data: dict, axes, values, settings: AtlasSettings) -> dict:
 
 @dataclass(frozen=True)
 class AtlasChunk:
-    """Grid points for one worker (``start`` and ``inputs``, as the executor helper needs)."""
+    """Grid points for one worker (``start`` and ``inputs``, as the executor helper needs).
+
+    Attributes
+    ----------
+    start : int
+        Index of the chunk's first point in the grid.
+    inputs : tuple of tuple of float
+        The points' values (one SI value per axis).
+    data : dict
+        The parsed scenario document.
+    axes : tuple of VaryAxis
+        The varied keys.
+    settings : AtlasSettings
+        Tolerances of the figures.
+    """
 
     start: int
     inputs: tuple
@@ -775,7 +905,18 @@ class AtlasChunk:
 
 
 def evaluate_chunk(task: AtlasChunk) -> list[dict]:
-    """Evaluate every point of a chunk (runs in a worker)."""
+    """Evaluate every point of a chunk (runs in a worker).
+
+    Parameters
+    ----------
+    task : AtlasChunk
+        The chunk.
+
+    Returns
+    -------
+    list of dict
+        :func:`evaluate_point` of each point, in order.
+    """
     return [evaluate_point(task.data, task.axes, v, task.settings) for v in task.inputs]
 
 
@@ -907,6 +1048,11 @@ def run_atlas(scenario, axes, *, settings: AtlasSettings | None = None,
     ------
     InputError
         Bad axes (see :func:`check_axes`) or scenario.
+
+    Returns
+    -------
+    AtlasResult
+        The grid, one dict of figures per point, the settings and timings.
     """
     from .montecarlo import _execute
 

@@ -70,6 +70,18 @@ class VaryAxis:
 def scenario_data(name_or_path) -> tuple[dict, str]:
     """The parsed TOML document of a built-in scenario or a file, and its source name.
 
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A built-in name (``sim1``, ...) or a ``.toml`` path.
+
+    Returns
+    -------
+    data : dict
+        The parsed document (not validated).
+    source : str
+        The name or path.
+
     Raises
     ------
     InputError
@@ -106,6 +118,16 @@ def _float(key, text):
 
 def parse_vary(text: str) -> VaryAxis:
     """Parse ``KEY=LO:HI[:N]`` (no evaluation: a regular expression and ``float``/``int``).
+
+    Parameters
+    ----------
+    text : str
+        The ``--vary`` argument, e.g. ``"design.radius[0]=1e-4:3e-4:5"`` (SI values).
+
+    Returns
+    -------
+    VaryAxis
+        Key, bounds (SI) and number of points.
 
     Raises
     ------
@@ -172,7 +194,17 @@ def _leaf(data: dict, axis: VaryAxis):
 
 
 def set_value(data: dict, axis: VaryAxis, *, value: float) -> None:
-    """Set ``axis`` to ``value`` in the parsed document ``data`` (in place)."""
+    """Set ``axis`` to ``value`` in the parsed document ``data`` (in place).
+
+    Parameters
+    ----------
+    data : dict
+        The parsed scenario document (modified).
+    axis : VaryAxis
+        The key to set.
+    value : float
+        The value, in the key's SI unit.
+    """
     table = data[axis.table]
     if axis.index is None:
         table[axis.name] = float(value)
@@ -181,7 +213,25 @@ def set_value(data: dict, axis: VaryAxis, *, value: float) -> None:
 
 
 def resolve_axis(data: dict, axis: VaryAxis) -> float:
-    """Check that ``axis`` names a numeric key of ``data``; return its nominal value (SI)."""
+    """Check that ``axis`` names a numeric key of ``data`` and return its nominal value.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed scenario document.
+    axis : VaryAxis
+        The varied key.
+
+    Returns
+    -------
+    float
+        The key's value in the document (SI).
+
+    Raises
+    ------
+    InputError
+        The key is missing or not a number.
+    """
     return _leaf(data, axis)
 
 
@@ -199,6 +249,18 @@ def check_axes(data: dict, axes) -> tuple[float, ...]:
     InputError
         A missing key, a repeated key, more than :data:`MAX_POINTS` points,
         a value outside the key's rule.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed scenario document.
+    axes : sequence of VaryAxis
+        The varied keys.
+
+    Returns
+    -------
+    tuple of float
+        The nominal value of each axis (SI).
     """
     axes = tuple(axes)
     if not axes:
@@ -228,7 +290,18 @@ def check_axes(data: dict, axes) -> tuple[float, ...]:
 
 
 def grid_values(axes) -> list[tuple[float, ...]]:
-    """All grid points, the first axis slowest (C order), as tuples of SI values."""
+    """All grid points, the first axis slowest (C order), as tuples of SI values.
+
+    Parameters
+    ----------
+    axes : sequence of VaryAxis
+        The axes.
+
+    Returns
+    -------
+    list of tuple of float
+        One tuple per point, one SI value per axis.
+    """
     mesh = np.meshgrid(*[ax.values for ax in axes], indexing="ij")
     return [tuple(float(m.flat[i]) for m in mesh) for i in range(mesh[0].size)]
 

@@ -39,7 +39,20 @@ _DISPLAY = {"radius": ("mm", 1e3), "magnetic_ratio": ("-", 1.0), "wall_ratio": (
 
 
 def display_unit(axis) -> tuple[str, float]:
-    """(unit, factor) in which an axis is shown: e.g. radius in mm (factor 1e3)."""
+    """The unit and factor in which an axis is shown: e.g. a radius in mm (factor 1e3).
+
+    Parameters
+    ----------
+    axis : VaryAxis
+        The axis.
+
+    Returns
+    -------
+    unit : str
+        Display unit (``"mm"``, ``"s"``, ...).
+    factor : float
+        Display value = factor x SI value.
+    """
     return _DISPLAY.get(axis.name, ("SI", 1.0))
 
 
@@ -157,7 +170,25 @@ def _hatch_cells(ax, x, y, mask, hatch: str) -> None:
 
 
 def plot_atlas(result: AtlasResult, path) -> Path:
-    """Heatmaps (two axes) or curves (one axis) of the atlas into PNG ``path`` (Agg)."""
+    """Heatmaps (two axes) or curves (one axis) of the atlas into PNG ``path`` (Agg).
+
+    Parameters
+    ----------
+    result : lti_microbots.atlas.AtlasResult
+        The atlas.
+    path : str or Path
+        Target PNG file.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    OutputError
+        The file cannot be written.
+    """
     from matplotlib import colormaps
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.colors import BoundaryNorm, ListedColormap
@@ -285,7 +316,20 @@ def _verdict_cell(p) -> str:
 
 
 def atlas_markdown(result: AtlasResult, *, image: str | None = None) -> str:
-    """The atlas as a Markdown report (summary, definitions, grid tables, failures)."""
+    """The atlas as a Markdown report (summary, definitions, grid tables, failures).
+
+    Parameters
+    ----------
+    result : lti_microbots.atlas.AtlasResult
+        The atlas.
+    image : str, optional
+        File name of the PNG to link (none linked by default).
+
+    Returns
+    -------
+    str
+        The report (display units: mm, mm/s, ...).
+    """
     pts = result.points
     n = len(pts)
     computed = [p for p in pts if p.get("checked")]
@@ -494,7 +538,23 @@ def write_atlas_files(result: AtlasResult, out) -> list[Path]:
 
 
 def atlas_command(args) -> int:
-    """``lti-microbots atlas SCENARIO --vary KEY=LO:HI[:N] ...`` (exit 0, or raise)."""
+    """``lti-microbots atlas SCENARIO --vary KEY=LO:HI[:N] ...``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``vary`` (list of ``KEY=LO:HI[:N]``), ``workers``, ``json`` and ``out``.
+
+    Returns
+    -------
+    int
+        The exit status (0).
+
+    Raises
+    ------
+    InputError
+        Bad axes, scenario or ``--out``.
+    """
     axes = [parse_vary(v) for v in args.vary or []]
     if len(axes) > 2 and not args.json:
         raise InputError("--vary", len(axes), "more than two axes need --json (no heatmap)")
