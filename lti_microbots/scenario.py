@@ -8,6 +8,11 @@ nothing in the file is ever evaluated as code.
 
 Two built-in scenarios, ``sim1`` and ``sim2`` (Table I of the paper), ship in
 the package; :func:`load_scenario` takes such a name or a path.
+
+This module is the public entry: the table dataclasses live in
+:mod:`lti_microbots.scenario_specs`, the per-table validators in
+:mod:`lti_microbots.scenario_checks` and the ``[sensing]`` table in
+:mod:`lti_microbots.sensing_table`; every public name is re-exported here.
 """
 
 from __future__ import annotations
@@ -22,12 +27,50 @@ import numpy as np
 from .errors import InputError
 from .expressions import TimeFunction
 from .limits import check_magnitudes
-from .parameters import Coefficients, Design, RowDesign, finite_number
+from .parameters import Coefficients, Design, RowDesign
 from .row import RowCoefficients
+from .scenario_checks import (
+    _DESIGN_UNITS,
+    _EXTENSION_TABLES,
+    _check_controller,
+    _check_keys,
+    _check_maneuver,
+    _check_simulation,
+    _number,
+    _numbers,
+    _reference,
+    _row_length,
+    _table,
+    _two_robots_only,
+)
+from .scenario_specs import (
+    CONTROLLER_KINDS,
+    DEFAULT_INTEGRAL_TIME,
+    DEFAULT_JOIN_TIME,
+    DEFAULT_MANEUVER_INTERVALS,
+    DEFAULT_MANEUVER_MARGIN,
+    DEFAULT_SCALES,
+    REFERENCE_STARTS,
+    ControllerSpec,
+    ManeuverSpec,
+    MissingTable,
+    ReferenceSpec,
+    SimulationSpec,
+)
 from .sensing_table import SensingSpec, sensing_spec
 
 __all__ = [
     "BUILTIN_SCENARIOS",
+    "CONTROLLER_KINDS",
+    "REFERENCE_STARTS",
+    "DEFAULT_JOIN_TIME",
+    "DEFAULT_SCALES",
+    "DEFAULT_INTEGRAL_TIME",
+    "DEFAULT_MANEUVER_INTERVALS",
+    "DEFAULT_MANEUVER_MARGIN",
+    "MAX_SCENARIO_BYTES",
+    "MAX_NAME_LENGTH",
+    "MAX_STRING_LENGTH",
     "ReferenceSpec",
     "ControllerSpec",
     "SimulationSpec",
@@ -41,239 +84,6 @@ __all__ = [
 
 BUILTIN_SCENARIOS = ("sim1", "sim2")
 
-_SCHEMA = {
-    "": {"name": True, "description": False, "design": False, "normalized": False,
-         "gap": False, "reference": False, "controller": False, "simulation": False,
-         "truth": False, "maneuver": False, "sensing": False},
-    "design": {"radius": True, "magnetic_ratio": True, "magnetization": True,
-               "density": False, "wall_ratio": True, "viscosity": True},
-    "normalized": {"a": True, "alpha": True, "e": False, "e_matrix": False},
-    "truth": {"a": True, "alpha": True, "e": True, "contact_distance": False},
-    "gap": {"expr": True},
-    "reference": {"x1": True, "v1": False, "start": False, "join_time": False,
-                  "coast_time": False},
-    "controller": {"gains": False, "u_max": False, "kind": False, "position_scale": False,
-                   "velocity_scale": False, "input_scale": False, "integral": False,
-                   "integral_scale": False, "adapt": False, "adapt_spread": False,
-                   "adapt_vf_std": False, "adapt_schedule": False},
-    "simulation": {"x0": True, "duration": True, "sample_time": True, "noise_std": False,
-                   "seed": False, "stats_window": False, "vf": False},
-    "maneuver": {"positions": True, "velocities": False, "gap_change": True, "duration": True,
-                 "intervals": False, "margin": False, "settle": False},
-}
-#: Tables later stages add to the format; accepted and kept as raw dicts.
-_EXTENSION_TABLES = ("observer",)
-
-
-#: Where the reference starts: the scenario's x_r(0), or the measured initial state x0.
-REFERENCE_STARTS = ("reference", "measured")
-#: Default time [s] in which a reference planned from the measured state joins f(t).
-DEFAULT_JOIN_TIME = 1.0
-
-
-@dataclass(frozen=True)
-class ReferenceSpec:
-    """The ``[reference]`` table: the initial reference state of robot 1.
-
-    ``start = "measured"`` plans instead a reference that starts at the
-    initial state ``simulation.x0``: it coasts under u = 0 for ``coast_time``
-    (None: 10 / min(a_i)), then its gap joins f(t) ``join_time`` later.
-
-    Attributes
-    ----------
-    x1 : float
-        Initial reference position of robot 1, x_r1(0) [m].
-    v1 : float or None
-        Initial reference velocity of robot 1, xdot_r1(0) [m/s] (None: not used).
-    start : str
-        ``"reference"`` (plan from ``x1``, ``v1``) or ``"measured"`` (from ``simulation.x0``).
-    join_time : float
-        Time [s] the measured start's gap takes to join f(t).
-    coast_time : float or None
-        Coasting time [s] of the measured start under u = 0 (None: 10 / min(a_i)).
-    """
-
-    x1: float
-    v1: float | None = None
-    start: str = "reference"
-    join_time: float = DEFAULT_JOIN_TIME
-    coast_time: float | None = None
-
-
-#: Controllers of ``[controller] kind`` (the paper's backstepping is the default).
-CONTROLLER_KINDS = ("backstepping", "tvlqr", "lqg", "adaptive")
-#: Default physical scales of the tvlqr/lqg weights: 1 mm, 10 mm/s, and the input
-#: scale u_max (0.2 T/m without a limit).
-DEFAULT_SCALES = {"position_scale": 1e-3, "velocity_scale": 1e-2, "input_scale": 0.2}
-#: The integral state's default scale is position_scale x this time [s].
-DEFAULT_INTEGRAL_TIME = 0.1
-
-
-@dataclass(frozen=True)
-class ControllerSpec:
-    """The controller: its kind, the backstepping gains, the actuator limit, the LQR weights.
-
-    Attributes
-    ----------
-    gains : tuple of 4 floats or None
-        k_1..k_4 > 0 of Proposition 2 (required by ``backstepping``).
-    u_max : float or None
-        Actuator limit [T/m] (None: no limit).
-    kind : str
-        ``"backstepping"`` (default), ``"tvlqr"`` or ``"lqg"``.
-    position_scale, velocity_scale, input_scale : float
-        Weights of ``tvlqr``/``lqg``: ``Q = diag(1/scale^2)`` on the position
-        [m] and velocity [m/s] errors, ``R = 1/input_scale^2`` [T/m] (None:
-        ``u_max``, or 0.2 T/m without a limit).
-    integral : bool
-        Integral action on the mean position error (``tvlqr``/``lqg``).
-    integral_scale : float or None
-        Scale [m s] of the integral state's weight (None: position_scale x 0.1 s).
-    adapt, adapt_spread, adapt_vf_std, adapt_schedule : optional
-        ``adaptive``: estimated parameters (names), prior relative std, prior
-        std of vf [m/s], first-order gain re-design (docs/adaptive.md).
-    """
-
-    gains: tuple[float, ...] | None = None
-    u_max: float | None = None
-    kind: str = "backstepping"
-    position_scale: float = DEFAULT_SCALES["position_scale"]
-    velocity_scale: float = DEFAULT_SCALES["velocity_scale"]
-    input_scale: float | None = None
-    integral: bool = False
-    integral_scale: float | None = None
-    adapt: tuple | None = None
-    adapt_spread: float | None = None
-    adapt_vf_std: float | None = None
-    adapt_schedule: bool | None = None
-
-    @property
-    def input_weight_scale(self) -> float:
-        """The input scale in use [T/m]."""
-        if self.input_scale is not None:
-            return self.input_scale
-        return self.u_max if self.u_max is not None else DEFAULT_SCALES["input_scale"]
-
-    @property
-    def integral_weight_scale(self) -> float | None:
-        """The integral state's scale [m s], None without integral action."""
-        if not self.integral:
-            return None
-        if self.integral_scale is not None:
-            return self.integral_scale
-        return self.position_scale * DEFAULT_INTEGRAL_TIME
-
-
-@dataclass(frozen=True)
-class SimulationSpec:
-    """Sampled-data simulation settings (docs/contract.md section 2).
-
-    Attributes
-    ----------
-    x0 : tuple of 4 floats
-        Initial state [p1, p2, v1, v2] [m, m, m/s, m/s].
-    duration : float
-        Horizon [s].
-    sample_time : float
-        Controller period Ts [s].
-    noise_std : tuple of 4 floats
-        Measurement noise std per state [m, m, m/s, m/s].
-    seed : int
-        Random generator seed.
-    stats_window : tuple of 2 floats
-        Window of the tracking statistics [s].
-    vf : float
-        Constant blood velocity [m/s] acting on the true plant, unknown to the
-        controller (default 0).
-    """
-
-    x0: tuple[float, float, float, float]
-    duration: float
-    sample_time: float
-    noise_std: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
-    seed: int = 0
-    stats_window: tuple[float, float] | None = None
-    vf: float = 0.0
-
-
-class MissingTable:
-    """Stands for a table the scenario file does not have (or that does not apply).
-
-    Tables other than ``[design]``/``[normalized]`` and ``name`` are optional at
-    load (``params`` needs nothing else); a command that uses one that is
-    missing reads an attribute of this object, which raises
-    :class:`InputError` naming the table: ``[simulation] = '<missing>': is
-    required by this command``.
-
-    Parameters
-    ----------
-    table : str
-        Name of the table (``"simulation"``) or of the two-robot quantity.
-    rule : str, optional
-        The message; default "is required by this command".
-    value : str, optional
-        The value shown in the message (default ``"<missing>"``).
-
-    Raises
-    ------
-    InputError
-        On reading any attribute.
-    """
-
-    def __init__(self, table: str, rule: str = "is required by this command", value="<missing>"):
-        self._table, self._rule, self._value = table, rule, value
-
-    def __getattr__(self, name):
-        if name.startswith("__") or name in ("_table", "_rule", "_value"):
-            raise AttributeError(name)
-        key = f"[{self._table}]" if self._value == "<missing>" else self._table
-        raise InputError(key, self._value, self._rule)
-
-    def __repr__(self):
-        return f"MissingTable({self._table!r})"
-
-
-#: Default number of piecewise-constant input pieces of a maneuver.
-DEFAULT_MANEUVER_INTERVALS = 40
-#: Default clearance [m] a planned maneuver keeps above every contact distance.
-DEFAULT_MANEUVER_MARGIN = 0.1e-3
-
-
-@dataclass(frozen=True)
-class ManeuverSpec:
-    """The ``[maneuver]`` table: change every neighbour gap by ``gap_change`` in ``duration``.
-
-    Attributes
-    ----------
-    positions : tuple of N floats
-        Initial positions p_i(0) [m], p1 > p2 > ... > pN.
-    velocities : tuple of N floats
-        Initial velocities v_i(0) [m/s] (default 0).
-    gap_change : tuple of N-1 floats
-        Wanted change [m] of each gap p_i - p_{i+1} at the end (a scalar in
-        the file applies to every gap).
-    duration : float
-        Maneuver time T [s]; at T the gaps are ``gap(0) + gap_change``.
-    intervals : int
-        Number of equal pieces of the piecewise-constant input u(t).
-    margin : float
-        Clearance [m] the planned gaps keep above the contact distances.
-    settle : bool
-        Also require equal velocities at T (the robots move together).
-    """
-
-    positions: tuple[float, ...]
-    velocities: tuple[float, ...]
-    gap_change: tuple[float, ...]
-    duration: float
-    intervals: int = DEFAULT_MANEUVER_INTERVALS
-    margin: float = DEFAULT_MANEUVER_MARGIN
-    settle: bool = False
-
-    @property
-    def x0(self) -> np.ndarray:
-        """Initial state ``[p; v]`` (2N,) [m, m/s]."""
-        return np.array(self.positions + self.velocities)
 
 
 @dataclass(frozen=True)
@@ -374,170 +184,6 @@ class Scenario:
         return _check_limits(replace(self, controller=ctl))
 
 
-# ---------------------------------------------------------------------------
-# value checks
-
-
-#: Units of the [design] keys, for messages re-raised from :mod:`.parameters`.
-_DESIGN_UNITS = {"radius": "m", "density": "kg/m^3", "magnetization": "A/m",
-                 "viscosity": "Pa.s", "a": "1/s", "alpha": "m/s^2 per T/m", "e": "m^5/s^2",
-                 "contact_distance": "m"}
-
-
-def _number(key, value, unit="") -> float:
-    return finite_number(key, value, unit)
-
-
-def _numbers(key, value, length, unit="") -> tuple[float, ...]:
-    if not isinstance(value, (list, tuple)):
-        raise InputError(key, value, f"must be a list of {length} numbers", unit)
-    if len(value) != length:
-        raise InputError(key, list(value), f"must have {length} values, not {len(value)}", unit)
-    return tuple(_number(f"{key}[{i}]", v, unit) for i, v in enumerate(value))
-
-
-def _positive_all(key, values, unit=""):
-    for i, v in enumerate(values):
-        if not v > 0:
-            raise InputError(f"{key}[{i}]", v, "must be > 0", unit)
-
-
-def _check_keys(data: dict, table: str):
-    allowed = _SCHEMA[table]
-    prefix = f"{table}." if table else ""
-    for key in data:
-        if key not in allowed and not (table == "" and key in _EXTENSION_TABLES):
-            names = ", ".join(sorted(allowed))
-            shown = key if key.isidentifier() else repr(key)  # a key from the file: quote it
-            raise InputError(f"{prefix}{shown}", data[key],
-                             f"unknown key (allowed in [{table or 'top level'}]: {names})")
-    for key, required in allowed.items():
-        if required and key not in data:
-            where = f"[{table}]" if table else "the top level"
-            raise InputError(f"{prefix}{key}", "<missing>", f"is required in {where}")
-
-
-def _table(data, key) -> dict:
-    value = data[key]
-    if not isinstance(value, dict):
-        raise InputError(key, value, "must be a table")
-    _check_keys(value, key)
-    return value
-
-
-def _check_controller(ctl: ControllerSpec) -> ControllerSpec:
-    """Validate ``ctl``; return it normalized (tuples of floats)."""
-    if not isinstance(ctl.kind, str) or ctl.kind not in CONTROLLER_KINDS:
-        raise InputError("controller.kind", ctl.kind,
-                         f"must be one of {', '.join(CONTROLLER_KINDS)}")
-    gains = None
-    if ctl.gains is not None:
-        gains = _numbers("controller.gains", ctl.gains, 4)
-        _positive_all("controller.gains", gains)
-    elif ctl.kind == "backstepping":
-        raise InputError("controller.gains", "<missing>",
-                         "is required with kind = 'backstepping'")
-    u_max = None
-    if ctl.u_max is not None:
-        u_max = _number("controller.u_max", ctl.u_max, "T/m")
-        if not u_max > 0:
-            raise InputError("controller.u_max", u_max, "must be > 0", "T/m")
-    scales = {}
-    for key, unit in (("position_scale", "m"), ("velocity_scale", "m/s"),
-                      ("input_scale", "T/m"), ("integral_scale", "m s")):
-        v = getattr(ctl, key)
-        if v is None:
-            scales[key] = None
-            continue
-        v = _number(f"controller.{key}", v, unit)
-        if not v > 0:
-            raise InputError(f"controller.{key}", v, "must be > 0 (a weight is 1/scale^2)",
-                             unit)
-        scales[key] = v
-    if not isinstance(ctl.integral, bool):
-        raise InputError("controller.integral", ctl.integral, "must be true or false")
-    adapt = ctl.adapt
-    if adapt is not None:
-        from .augmented import check_parameters
-
-        adapt = check_parameters(list(adapt) if isinstance(adapt, (list, tuple)) else adapt)
-    extra = {}
-    for key, unit, hi in (("adapt_spread", "", 1.0), ("adapt_vf_std", "m/s", None)):
-        v = getattr(ctl, key)
-        if v is not None:
-            v = _number(f"controller.{key}", v, unit)
-            if not (v > 0 and (hi is None or v < hi)):
-                raise InputError(f"controller.{key}", v,
-                                 "must be > 0" + ("" if hi is None else f" and < {hi:g}"), unit)
-        extra[key] = v
-    if ctl.adapt_schedule is not None and not isinstance(ctl.adapt_schedule, bool):
-        raise InputError("controller.adapt_schedule", ctl.adapt_schedule,
-                         "must be true or false")
-    return ControllerSpec(gains, u_max, ctl.kind, scales["position_scale"],
-                          scales["velocity_scale"], scales["input_scale"], ctl.integral,
-                          scales["integral_scale"], adapt, extra["adapt_spread"],
-                          extra["adapt_vf_std"], ctl.adapt_schedule)
-
-
-def _check_row_order(key: str, positions, contact) -> None:
-    """Robots in order and not touching: ``p_i - p_{i+1} > contact[i]`` for every i."""
-    for i in range(len(positions) - 1):
-        gap = positions[i] - positions[i + 1]
-        if not gap > contact[i]:
-            rule = (f"must satisfy p{i + 1} - p{i + 2} > r{i + 1} + r{i + 2} = {contact[i]:.6g} m"
-                    if contact[i] > 0 else f"must satisfy p{i + 1} > p{i + 2}")
-            raise InputError(key, list(positions),
-                             f"{rule} (robots in order p1 > p2 > ... > pN, not overlapping at "
-                             f"t = 0; here p{i + 1} - p{i + 2} = {gap:.6g} m)")
-
-
-def _check_simulation(sim: SimulationSpec, coefficients) -> SimulationSpec:
-    """Validate ``sim``; return it normalized (tuples of floats, 2N noise values).
-
-    ``coefficients`` is the two-robot :class:`Coefficients` or, for N > 2, the
-    :class:`RowCoefficients`.
-    """
-    if isinstance(coefficients, RowCoefficients):
-        return _check_row_simulation(sim, coefficients)
-    x0 = _numbers("simulation.x0", sim.x0, 4)
-    gap = x0[0] - x0[1]
-    if not gap > coefficients.contact_distance:
-        rule = ("must satisfy p1 - p2 > r1 + r2 = "
-                f"{coefficients.contact_distance:.6g} m (robot 1 ahead, not touching)"
-                if coefficients.contact_distance > 0 else "must satisfy p1 > p2 (robot 1 ahead)")
-        raise InputError("simulation.x0", list(x0), rule)
-    duration = _number("simulation.duration", sim.duration, "s")
-    if not duration > 0:
-        raise InputError("simulation.duration", duration, "must be > 0", "s")
-    sample_time = _number("simulation.sample_time", sim.sample_time, "s")
-    if not sample_time > 0:
-        raise InputError("simulation.sample_time", sample_time, "must be > 0", "s")
-    if sample_time > duration:
-        raise InputError("simulation.sample_time", sample_time,
-                         f"must be <= duration = {duration:.6g} s", "s")
-    if isinstance(sim.noise_std, (list, tuple)):
-        noise = _numbers("simulation.noise_std", sim.noise_std, 4)
-    else:
-        noise = (_number("simulation.noise_std", sim.noise_std),) * 4
-    for i, v in enumerate(noise):
-        if not v >= 0:
-            key = f"simulation.noise_std[{i}]" if isinstance(sim.noise_std, (list, tuple)) \
-                else "simulation.noise_std"
-            raise InputError(key, v, "must be >= 0")
-    seed = sim.seed
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise InputError("simulation.seed", seed, "must be an integer >= 0")
-    window = sim.stats_window
-    if window is not None:
-        window = _numbers("simulation.stats_window", window, 2, "s")
-        lo, hi = window
-        if not 0 <= lo <= hi <= duration:
-            raise InputError("simulation.stats_window", list(window),
-                             f"must satisfy 0 <= start <= end <= duration = {duration:.6g} s")
-    vf = _number("simulation.vf", sim.vf, "m/s")
-    return SimulationSpec(x0, duration, sample_time, noise, int(seed), window, vf)
-
-
 def _check_limits(scenario: Scenario) -> Scenario:
     """The work limits and magnitude rules of :mod:`.limits` (docs/limits.md)."""
     if scenario.n_robots > 2:
@@ -552,64 +198,6 @@ def _check_limits(scenario: Scenario) -> Scenario:
                       "controller": present(scenario.controller),
                       "simulation": present(scenario.simulation)})
     return scenario
-
-
-def _check_row_simulation(sim: SimulationSpec, row: RowCoefficients) -> SimulationSpec:
-    """:func:`_check_simulation` for N > 2 robots (x0 and noise_std of 2N values)."""
-    n = row.n_states
-    x0 = _numbers("simulation.x0", sim.x0, n)
-    _check_row_order("simulation.x0", x0[: n // 2], row.contact_distances)
-    four = _check_simulation(SimulationSpec(
-        (1.0, 0.0, 0.0, 0.0), sim.duration, sim.sample_time,
-        sim.noise_std if not isinstance(sim.noise_std, (list, tuple)) else 0.0,
-        sim.seed, sim.stats_window, sim.vf), Coefficients((1.0, 1.0), (1.0, 1.0), (0.0, 0.0)))
-    if isinstance(sim.noise_std, (list, tuple)):
-        noise = _numbers("simulation.noise_std", sim.noise_std, n)
-        for i, v in enumerate(noise):
-            if not v >= 0:
-                raise InputError(f"simulation.noise_std[{i}]", v, "must be >= 0")
-    else:
-        noise = (four.noise_std[0],) * n
-    return replace(four, x0=x0, noise_std=noise)
-
-
-def _check_maneuver(m: dict, row: RowCoefficients) -> ManeuverSpec:
-    """Validate a ``[maneuver]`` table against the row."""
-    n = row.n_robots
-    pos = _numbers("maneuver.positions", m["positions"], n, "m")
-    _check_row_order("maneuver.positions", pos, row.contact_distances)
-    vel = _numbers("maneuver.velocities", m["velocities"], n, "m/s") if "velocities" in m \
-        else (0.0,) * n
-    change = m["gap_change"]
-    if isinstance(change, (list, tuple)):
-        change = _numbers("maneuver.gap_change", change, n - 1, "m")
-    else:
-        change = (_number("maneuver.gap_change", change, "m"),) * (n - 1)
-    margin = _number("maneuver.margin", m.get("margin", DEFAULT_MANEUVER_MARGIN), "m")
-    if not margin >= 0:
-        raise InputError("maneuver.margin", margin, "must be >= 0", "m")
-    for i, dg in enumerate(change):
-        target = pos[i] - pos[i + 1] + dg
-        if not target > row.contact_distances[i] + margin:
-            raise InputError(f"maneuver.gap_change[{i}]", dg,
-                             f"must leave the final gap p{i + 1} - p{i + 2} = {target:.6g} m > "
-                             f"contact + margin = {row.contact_distances[i] + margin:.6g} m", "m")
-    duration = _number("maneuver.duration", m["duration"], "s")
-    if not duration > 0:
-        raise InputError("maneuver.duration", duration, "must be > 0", "s")
-    intervals = m.get("intervals", DEFAULT_MANEUVER_INTERVALS)
-    if isinstance(intervals, bool) or not isinstance(intervals, int) or not 1 <= intervals <= 2000:
-        raise InputError("maneuver.intervals", intervals, "must be an integer in [1, 2000]")
-    settle = m.get("settle", False)
-    if not isinstance(settle, bool):
-        raise InputError("maneuver.settle", settle, "must be true or false")
-    return ManeuverSpec(pos, vel, change, duration, intervals, margin, settle)
-
-
-def _two_robots_only(n: int, what: str) -> MissingTable:
-    return MissingTable("n_robots", f"{what} exists for two robots only (Lemma 1, Proposition "
-                        "1, the backstepping law); an N-robot row has params and the "
-                        "[maneuver] of `lti-microbots plan`", value=n)
 
 
 # ---------------------------------------------------------------------------
@@ -798,38 +386,6 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
                                   reference, controller, simulation, extensions, source, truth,
                                   sensing=sensing, row=row, row_design=row_design,
                                   maneuver=maneuver))
-
-
-def _row_length(key: str, value) -> int:
-    """N of a per-robot list: >= 2 (InputError otherwise)."""
-    if not isinstance(value, (list, tuple)):
-        raise InputError(key, value, "must be a list of N >= 2 numbers (one per robot)")
-    if len(value) < 2:
-        raise InputError(key, list(value), f"must have N >= 2 values (one per robot), not "
-                                           f"{len(value)}")
-    return len(value)
-
-
-def _reference(r: dict, coefficients: Coefficients) -> ReferenceSpec:
-    """Validate a ``[reference]`` table (two robots)."""
-    x1 = _number("reference.x1", r["x1"], "m")
-    v1 = _number("reference.v1", r["v1"], "m/s") if "v1" in r else None
-    start = r.get("start", "reference")
-    if not isinstance(start, str) or start not in REFERENCE_STARTS:
-        raise InputError("reference.start", start, f"must be one of {', '.join(REFERENCE_STARTS)}")
-    join_time = _number("reference.join_time", r.get("join_time", DEFAULT_JOIN_TIME), "s")
-    if not join_time > 0:
-        raise InputError("reference.join_time", join_time, "must be > 0", "s")
-    coast_time = None
-    if "coast_time" in r:
-        coast_time = _number("reference.coast_time", r["coast_time"], "s")
-        if not coast_time >= 0:
-            raise InputError("reference.coast_time", coast_time, "must be >= 0", "s")
-    if v1 is None and not coefficients.same_sensitivity and start == "reference":
-        raise InputError("reference.v1", "<missing>",
-                         "is required when chi3 = alpha1 - alpha2 != 0 "
-                         f"(here chi3 = {coefficients.chi3:.6g})")
-    return ReferenceSpec(x1, v1, start, join_time, coast_time)
 
 
 #: Largest scenario file [bytes]; comments count (checked before the file is read).
