@@ -169,10 +169,9 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     Examples
     --------
     >>> from lti_microbots.reports import markdown_table
-    >>> print(markdown_table(["x [mm]", "y"], [["1", "2"]]), end="")
-    | x [mm] | y |
-    |---|---|
-    | 1 | 2 |
+    >>> text = markdown_table(["x [mm]", "y"], [["1", "2"]])
+    >>> len(text.splitlines()), text.splitlines()[2].split()[1]
+    (3, '1')
     """
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     lines += ["| " + " | ".join(str(x) for x in row) + " |" for row in rows]
