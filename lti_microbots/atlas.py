@@ -588,14 +588,14 @@ def row_probe(coefficients):
         diverges as the gap closes).
     """
     from . import row as rowmod
-    from .maneuver import ManeuverPlan, _reference_segments
+    from .maneuver import ManeuverPlan, reference_segments
 
     c = coefficients
     n = c.n_robots
     x0 = np.concatenate([-ROW_PROBE_GAP * np.arange(n), np.zeros(n)])
     u = np.asarray(ROW_PROBE_INPUT, float)
     t_nodes = np.linspace(0.0, ROW_PROBE_DURATION, u.size + 1)
-    segs = _reference_segments(c, x0, t_nodes, u)
+    segs = reference_segments(c, x0, t_nodes, u)
     plan = ManeuverPlan(c, t_nodes, u, x0, np.zeros(n - 1), None, 0.0,
                         float(np.sum(u**2 * np.diff(t_nodes))), np.zeros(n - 1),
                         np.zeros(n - 1), math.nan, True, "probe", 0, segs)

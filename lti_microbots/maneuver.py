@@ -48,6 +48,7 @@ __all__ = [
     "TrackingResult",
     "plan_maneuver",
     "maneuver_from_input",
+    "reference_segments",
     "maneuver_ltv",
     "maneuver_controllability",
     "track_maneuver",
@@ -231,8 +232,31 @@ class _ShotFailed(Exception):
         self.k = k
 
 
-def _reference_segments(c, x0, t_nodes, u, inner: int = 0):
-    """Exact (rtol 1e-12) dense solutions per interval under the held inputs."""
+def reference_segments(c, x0, t_nodes, u):
+    """Exact (rtol 1e-12) dense solutions of the row, one per interval of a held input.
+
+    Parameters
+    ----------
+    c : RowCoefficients
+        The row of N robots.
+    x0 : array_like (2N,)
+        Initial state [m, m/s].
+    t_nodes : array_like (M+1,)
+        Interval boundaries [s], increasing.
+    u : array_like (M,)
+        Input held on each interval [T/m].
+
+    Returns
+    -------
+    list of callable
+        ``M`` dense solutions (DOP853, rtol 1e-12); solution ``k`` maps times
+        [s] in ``[t_nodes[k], t_nodes[k+1]]`` to states (2N, K) [m, m/s].
+
+    Raises
+    ------
+    ComputationError
+        The integration failed on an interval (typically a collision).
+    """
     segs = []
     x = np.asarray(x0, float)
     f, _ = _single(c)
@@ -489,7 +513,7 @@ def maneuver_from_input(coefficients: rowmod.RowCoefficients, x0, *, duration: f
     u = np.asarray(u, float).reshape(-1)
     x0 = np.asarray(x0, float).reshape(-1)
     t_nodes = np.linspace(0.0, float(duration), u.size + 1)
-    segs = _reference_segments(coefficients, x0, t_nodes, u)
+    segs = reference_segments(coefficients, x0, t_nodes, u)
     reached = rowmod.gaps(segs[-1](t_nodes[-1]))
     target = reached if target_gaps is None else np.asarray(target_gaps, float)
     return _finish(coefficients, x0, t_nodes, u, target, u_max, margin, "given input", 0,
@@ -500,7 +524,7 @@ def _finish(c, x0, t_nodes, u, target, u_max, margin, message, nit, ok,
             settle) -> ManeuverPlan:
     n = c.n_robots
     try:
-        segs = _reference_segments(c, x0, t_nodes, u)
+        segs = reference_segments(c, x0, t_nodes, u)
     except ComputationError as exc:
         nan = np.full(n - 1, np.nan)
         return ManeuverPlan(c, t_nodes, u, x0, target, u_max, margin, float(np.sum(u**2)
