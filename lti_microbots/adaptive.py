@@ -55,11 +55,21 @@ standard deviations (Mahalanobis) from the last design point.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
+from .augmented import (
+    _SIGN,
+    PARAMETER_NAMES,
+    THETA_BOUND,
+    VF_BOUND,
+    VF_UNIT,
+    AugmentedDesign,
+    augmented_rhs_jacobian,
+    augmented_step,
+    check_parameters,
+    coefficients_of,
+)
 
 __all__ = [
     "PARAMETER_NAMES",
@@ -87,19 +97,11 @@ __all__ = [
     "adaptive_loop",
 ]
 
-#: The parameters the filter can estimate, in the order of theta.
-PARAMETER_NAMES = ("a1", "a2", "alpha1", "alpha2", "e1", "e2", "vf")
-#: theta_vf is the blood velocity in this unit [m/s] (mm/s: well scaled next to log deviations).
-VF_UNIT = 1e-3
 #: Random walk of each log coefficient [1/sqrt(s)] and of theta_vf [mm/s/sqrt(s)].
 PARAM_WALK = 1e-4
 #: Q rule of the augmented filter: unmodelled acceleration std = this x alpha_i u_lim
 #: (a tenth of the lqg filter's rule: the coefficient errors are now modelled).
 ACCEL_FRACTION = 1e-3
-#: |log deviation| above which an estimate has diverged (a factor e^2 ~ 7.4 off).
-THETA_BOUND = 2.0
-#: |vf| [m/s] above which the blood-velocity estimate has diverged.
-VF_BOUND = 1.0
 #: A variance beyond this multiple of its prior value: the covariance has diverged.
 COVARIANCE_BLOWUP = 1e8
 #: Re-design rule: all identifiable parameters' posterior std below this (log units) ...
@@ -111,29 +113,32 @@ REDESIGN_SIGMA = 3.0
 #: The re-planned gap offset is used only while |delta| <= this fraction of the gap f.
 MAX_OFFSET = 0.5
 
-_SIGN = (-1.0, 1.0)  # robot 1 is pushed back by the dipole force, robot 2 forward
 
-
-def check_parameters(names, key: str = "controller.adapt") -> tuple:
-    """Validate a list of parameter names (a subset of :data:`PARAMETER_NAMES`, in order)."""
-    if isinstance(names, str) or not all(isinstance(n, str) for n in names):
-        raise InputError(key, names, f"must be a list of names among {', '.join(PARAMETER_NAMES)}")
-    bad = [n for n in names if n not in PARAMETER_NAMES]
-    if bad or len(set(names)) != len(names) or not names:
-        raise InputError(key, list(names), "must be a non-empty list of distinct names among "
-                         f"{', '.join(PARAMETER_NAMES)}")
-    return tuple(n for n in PARAMETER_NAMES if n in names)
-
-
-def parameter_prior(scenario, spread: float, names, *, vf_std: float) -> np.ndarray:
-    """Prior covariance of theta (m, m) from the Monte Carlo spread ``spread``.
+def parameter_prior(scenario, *, spread: float, names, vf_std: float) -> np.ndarray:
+    """Prior covariance of theta from the Monte Carlo spread ``spread``.
 
     ``[design]`` scenarios: the study perturbs r_i, tau_i, beta_i and eta by
     independent log-normal factors of log-std ``s = sqrt(ln(1 + spread^2))``; the
     log coefficients are ``log c = J log(design)`` to first order, ``J`` by
     central differences of :meth:`lti_microbots.parameters.Design.coefficients`,
     so ``Cov(theta) = s^2 J J^T`` (correlated: a radius moves a_i and e_j).
-    ``[normalized]`` scenarios: ``s^2 I``. ``vf_std`` [m/s] is the prior std of vf.
+    ``[normalized]`` scenarios: ``s^2 I``.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its ``design``, or None for a ``[normalized]`` one).
+    spread : float
+        Relative std of each physical parameter (dimensionless, e.g. 0.05).
+    names : sequence of str
+        Estimated parameters, a subset of :data:`PARAMETER_NAMES` in order.
+    vf_std : float
+        Prior std of the blood velocity vf [m/s].
+
+    Returns
+    -------
+    ndarray (m, m)
+        Prior covariance of theta (log units^2; (mm/s)^2 for vf).
     """
     from .parameters import Design
 
@@ -175,161 +180,6 @@ def parameter_prior(scenario, spread: float, names, *, vf_std: float) -> np.ndar
     return cov + np.eye(m) * 1e-12  # strictly positive definite
 
 
-@dataclass(frozen=True, eq=False)
-class AugmentedDesign:
-    """Everything the augmented filter needs (arrays only, picklable).
-
-    Attributes
-    ----------
-    names : tuple of str
-        The estimated parameters (order of theta), a subset of :data:`PARAMETER_NAMES`.
-    a, alpha, e : ndarray (2,)
-        Nominal coefficients [1/s, m/s^2 per T/m, m^5/s^2].
-    H : ndarray (p, 4)
-        Measurement matrix of the state.
-    Rm : ndarray (p, p)
-        Measurement noise covariance [SI^2].
-    accel_std : ndarray (2,)
-        Unmodelled acceleration std per robot [m/s^2].
-    walk : ndarray (m,)
-        Random-walk std of theta per sqrt(s).
-    x_prior : ndarray (4,)
-        Prior mean of the state [m, m, m/s, m/s].
-    P_prior : ndarray (4 + m, 4 + m)
-        Prior covariance of z.
-    sample_time : float
-        Ts [s].
-    substeps : int
-        Exponential-Euler steps per period.
-    """
-
-    names: tuple
-    a: np.ndarray
-    alpha: np.ndarray
-    e: np.ndarray
-    H: np.ndarray
-    Rm: np.ndarray
-    accel_std: np.ndarray
-    walk: np.ndarray
-    x_prior: np.ndarray
-    P_prior: np.ndarray
-    sample_time: float
-    substeps: int = 1
-
-    @property
-    def m(self) -> int:
-        """Number of estimated parameters."""
-        return len(self.names)
-
-    @property
-    def n(self) -> int:
-        """Augmented state dimension 4 + m."""
-        return 4 + self.m
-
-    @property
-    def prior_mean(self) -> np.ndarray:
-        """Prior mean of z (the parameters at nominal, vf = 0)."""
-        return np.concatenate([self.x_prior, np.zeros(self.m)])
-
-    @property
-    def bounds(self) -> np.ndarray:
-        """Divergence bounds of |theta| (m,): THETA_BOUND, or VF_BOUND in theta units."""
-        return np.array([VF_BOUND / VF_UNIT if n == "vf" else THETA_BOUND for n in self.names])
-
-    @property
-    def H_aug(self) -> np.ndarray:
-        """Measurement matrix of z (p, n)."""
-        return np.hstack([self.H, np.zeros((self.H.shape[0], self.m))])
-
-
-def coefficients_of(theta, design: AugmentedDesign):
-    """``(a, alpha, e, vf)`` of estimates ``theta`` (R, m): arrays (R, 2) and vf (R,) [m/s]."""
-    theta = np.atleast_2d(np.asarray(theta, float))
-    R = theta.shape[0]
-    out = [np.tile(np.asarray(v, float), (R, 1)) for v in (design.a, design.alpha, design.e)]
-    vf = np.zeros(R)
-    for j, name in enumerate(design.names):
-        if name == "vf":
-            vf = VF_UNIT * theta[:, j]
-            continue
-        which = {"a": 0, "alpha": 1, "e": 2}[name[:-1]]
-        i = int(name[-1]) - 1
-        out[which][:, i] = out[which][:, i] * np.exp(theta[:, j])
-    return out[0], out[1], out[2], vf
-
-
-def augmented_rhs_jacobian(z, u, design: AugmentedDesign):
-    """Right-hand side ``f`` (R, n) and Jacobian ``J`` (R, n, n) of the augmented dynamics.
-
-    ``z`` (R, n), ``u`` (R,) [T/m]. Rows 0-1: ``p_i' = v_i``; rows 2-3: (6)
-    with ``vf``; the parameter rows are zero (constant parameters).
-    """
-    z = np.asarray(z, float)
-    R, n = z.shape
-    u = np.broadcast_to(np.asarray(u, float), (R,))
-    a, al, e, vf = coefficients_of(z[:, 4:], design)
-    gap = z[:, 0] - z[:, 1]
-    g = gap ** -4.0
-    dg = -4.0 * gap ** -5.0
-    f = np.zeros((R, n))
-    J = np.zeros((R, n, n))
-    f[:, 0], f[:, 1] = z[:, 2], z[:, 3]
-    J[:, 0, 2] = J[:, 1, 3] = 1.0
-    for i in range(2):
-        row, v = 2 + i, z[:, 2 + i]
-        s = _SIGN[i]
-        f[:, row] = -a[:, i] * (v - vf) + s * e[:, i] * g + al[:, i] * u
-        J[:, row, 0] = s * e[:, i] * dg
-        J[:, row, 1] = -s * e[:, i] * dg
-        J[:, row, row] = -a[:, i]
-        for j, name in enumerate(design.names):
-            col = 4 + j
-            if name == "vf":
-                J[:, row, col] = a[:, i] * VF_UNIT
-            elif name == f"a{i + 1}":
-                J[:, row, col] = -a[:, i] * (v - vf)
-            elif name == f"alpha{i + 1}":
-                J[:, row, col] = al[:, i] * u
-            elif name == f"e{i + 1}":
-                J[:, row, col] = s * e[:, i] * g
-    return f, J
-
-
-def augmented_step(z, u, design: AugmentedDesign):
-    """One period: ``(z_next, Phi, Q)`` for states ``z`` (R, n), held inputs ``u`` (R,).
-
-    ``substeps`` exponential-Euler steps, each from one exponential of
-    ``[[J, G, f], [0, 0, 0]] h`` (module docstring); ``Phi`` is the product of
-    the steps' transition matrices and ``Q`` the discretized process noise
-    (accelerations through ``Gamma_w``, plus the parameters' random walk).
-    """
-    from .observer import expm_small
-
-    z = np.array(z, float)
-    R, n = z.shape
-    h = design.sample_time / design.substeps
-    var = np.square(np.asarray(design.accel_std, float))
-    Phi = np.broadcast_to(np.eye(n), (R, n, n)).copy()
-    Q = np.zeros((R, n, n))
-    for _ in range(design.substeps):
-        f, J = augmented_rhs_jacobian(z, u, design)
-        M = np.zeros((R, n + 3, n + 3))
-        M[:, :n, :n] = J
-        M[:, 2, n] = 1.0
-        M[:, 3, n + 1] = 1.0
-        M[:, :n, n + 2] = f
-        M *= h
-        M[~np.all(np.isfinite(M), axis=(1, 2))] = 0.0  # diverged runs: kept finite, flagged
-        E = expm_small(M)
-        F, Gw, d = E[:, :n, :n], E[:, :n, n:n + 2], E[:, :n, n + 2]
-        z = z + d
-        Q = F @ Q @ np.swapaxes(F, -1, -2) + (Gw * var) @ np.swapaxes(Gw, -1, -2)
-        Phi = F @ Phi
-    idx = np.arange(4, n)
-    Q[:, idx, idx] += np.square(design.walk) * design.sample_time
-    return z, Phi, Q
-
-
 class AugmentedEKF:
     """The augmented EKF for R runs at once (the kernel's estimator protocol).
 
@@ -339,6 +189,11 @@ class AugmentedEKF:
     (a coefficient off by more than e^2, or |vf| > VF_BOUND), is returned as
     NaN so the kernel stops it ("estimator diverged") and keeps its data;
     ``diverged`` names the reason per run.
+
+    Parameters
+    ----------
+    design : lti_microbots.augmented.AugmentedDesign
+        The augmented model, prior and noise.
     """
 
     def __init__(self, design: AugmentedDesign):
@@ -424,6 +279,11 @@ class FilterpyAugmentedEKF:
     :class:`lti_microbots.controllers.SingleRunEstimator`): the update is
     filterpy's, the prediction sets ``kf.F``, ``kf.Q`` and the mean from
     :func:`augmented_step`.
+
+    Parameters
+    ----------
+    design : lti_microbots.augmented.AugmentedDesign
+        The augmented model, prior and noise.
     """
 
     def __init__(self, design: AugmentedDesign):
@@ -461,10 +321,30 @@ class FilterpyAugmentedEKF:
 
 
 def replan_offset(theta, design: AugmentedDesign, x_ref, u0, *, iterations: int = 6):
-    """``(du, delta)`` (R,) each: input change [T/m] and gap offset [m] for estimates ``theta``.
+    """Input change and gap offset that hold the reference's accelerations under estimates.
 
     Newton on ``F_i(theta; f + delta, u0 + du) = F_i(0; f, u0)``, i = 1, 2, at the
-    reference state ``x_ref`` (4,) (module docstring); exact zero at theta = 0.
+    reference state (module docstring); exact zero at theta = 0.
+
+    Parameters
+    ----------
+    theta : array_like (R, m)
+        Parameter estimates per run (log deviations; theta_vf in mm/s).
+    design : lti_microbots.augmented.AugmentedDesign
+        The nominal model and the estimated names.
+    x_ref : array_like (4,)
+        Reference state ``[p1, p2, v1, v2]`` [m, m, m/s, m/s].
+    u0 : float
+        Reference feedforward input [T/m].
+    iterations : int, optional
+        Newton iterations (default 6).
+
+    Returns
+    -------
+    du : ndarray (R,)
+        Input change [T/m].
+    delta : ndarray (R,)
+        Gap offset [m].
     """
     a, al, e, vf = coefficients_of(theta, design)
     f = x_ref[0] - x_ref[1]
@@ -579,13 +459,31 @@ class AdaptiveController:
 
 
 def gain_sensitivities(reference, t, names, ctl, *, step: float = 0.01):
-    """``dK_j = dK/dtheta_j`` (m, N, 4) of the tvlqr design, by central differences.
+    """Sensitivities ``dK_j = dK/dtheta_j`` of the tvlqr design, by central differences.
 
     Each coefficient of ``names`` (vf excluded: the linearization does not
     depend on it, its row is zero) is moved by ``exp(+-step)``; the reference
     state is kept, the linearization (8) along it re-evaluated with the moved
-    coefficients and the finite-horizon LQR re-solved. None for a reference
-    without one gap formula (a joined reference).
+    coefficients and the finite-horizon LQR re-solved.
+
+    Parameters
+    ----------
+    reference : lti_microbots.trajectory.Reference
+        The planned reference.
+    t : array_like (N,)
+        Control grid [s].
+    names : sequence of str
+        Estimated parameters (order of theta).
+    ctl : lti_microbots.scenario.ControllerSpec
+        The ``[controller]`` table (its weight scales).
+    step : float, optional
+        Log step of the central differences (default 0.01).
+
+    Returns
+    -------
+    ndarray (m, N, 4) or None
+        ``dK_j`` [T/m per SI state per log unit]; None for a reference without
+        one gap formula (a joined reference).
     """
     from dataclasses import replace
 
@@ -622,6 +520,25 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
     5 % spread on sim1, see docs/adaptive.md). The identifiability along the reference
     (:func:`lti_microbots.identifiability.identifiability`) decides which
     parameters the re-design rule waits for, and warns about the others.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its ``[controller]`` table and coefficients).
+    plan : lti_microbots.simulation.LoopPlan
+        The tvlqr plan the adaptive loop is built on.
+    measure : str, optional
+        Measurement model (``"full"``, ``"positions"``, ...; default the scenario's).
+    measure_std : sequence of float, optional
+        Measurement noise std overriding the scenario's [m, m/s].
+
+    Returns
+    -------
+    dict
+        ``kind``, ``design`` (:class:`~lti_microbots.augmented.AugmentedDesign`),
+        ``H``, ``R``, ``std``, ``measure``, ``x_prior``, ``dK`` (or None),
+        ``identifiable``, ``identifiability`` (summary), ``describe`` and
+        ``warnings``.
     """
     from .identifiability import identifiability
     from .observer import INITIAL_STD, _u_lim, design_filter
@@ -634,7 +551,7 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
     vf_std = 1e-2 if vf_std is None else float(vf_std)
     fd = design_filter(scenario, plan, measure=measure, measure_std=measure_std)
     m = fd.measurement
-    cov = parameter_prior(scenario, spread, names, vf_std=vf_std)
+    cov = parameter_prior(scenario, spread=spread, names=names, vf_std=vf_std)
     n = 4 + len(names)
     P0 = np.zeros((n, n))
     P0[:4, :4] = np.diag(np.square(INITIAL_STD))
@@ -658,6 +575,19 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
 
 
 def adaptive_loop(plan):
-    """``(controller, estimator)`` of an adaptive plan, coupled (the controller reads theta)."""
+    """The coupled controller and estimator of an adaptive plan (the controller reads theta).
+
+    Parameters
+    ----------
+    plan : lti_microbots.simulation.LoopPlan
+        A plan from :func:`adaptive_estimator_data` (``plan.estimator["design"]``).
+
+    Returns
+    -------
+    controller : AdaptiveController
+        The certainty-equivalence controller.
+    estimator : AugmentedEKF
+        The filter it reads.
+    """
     est = AugmentedEKF(plan.estimator["design"])
     return AdaptiveController(plan, est), est

@@ -1,4 +1,4 @@
-"""Controllers side by side on one scenario (``lti-microbots compare``).
+"""Controllers side by side on one scenario (the computation of ``lti-microbots compare``).
 
 Each row is one controller x measurement model x controller period, run on
 the kernel with the scenario's noise and seed, and once more without noise.
@@ -7,23 +7,21 @@ window), whether the run converged (:data:`~lti_microbots.simulation.CONVERGED_R
 the noise-free convergence time (max position error below 10 um from then
 on), the input used, and the run time. :func:`row_extras` adds the heavier
 columns of ``reports/controllers/`` (largest stable period, initial-offset
-basin, Monte Carlo success, offset under a blood velocity).
+basin, Monte Carlo success, offset under a blood velocity). The Markdown table
+and the command are in :mod:`lti_microbots.comparison_report`.
 """
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from .errors import ComputationError, InputError
-from .outputs import emit_json, output_path, prepare_out, write_json, write_text
-from .reports import json_safe
-from .scenario import Scenario, load_scenario
+from .jsonable import json_safe
+from .scenario import Scenario
 from .simulation import (
-    CONVERGED_RULE,
     converged,
     convergence_time,
     prepare_loop,
@@ -42,8 +40,6 @@ __all__ = [
     "offset_basin",
     "steady_offset",
     "row_extras",
-    "compare_markdown",
-    "compare_command",
 ]
 
 #: Bound [m] of the noise-free convergence time: max_i |p_i - p_ri| below it from then on.
@@ -118,7 +114,35 @@ def _scenario_for(scenario: Scenario, controller: str, sample_time: float,
 def compare_row(scenario: Scenario, controller: str, *, measure: str = "full",
                 sample_time: float | None = None, integral: bool | None = None,
                 reference=None) -> ComparisonRow:
-    """Run one row (see the module docstring). ``measure`` is what lqg's filter sees."""
+    """Run one row (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its noise, seed and simulation table).
+    controller : {"backstepping", "tvlqr", "lqg", "adaptive"}
+        The controller kind.
+    measure : str, optional
+        What lqg's filter sees (``"full"``, ``"positions"``, ...; default ``"full"``).
+    sample_time : float, optional
+        Controller period Ts [s] (default the scenario's).
+    integral : bool, optional
+        Integral action of tvlqr/lqg (default the scenario's).
+    reference : lti_microbots.trajectory.Reference, optional
+        A planned reference to reuse (default planned from the scenario).
+
+    Returns
+    -------
+    ComparisonRow
+        Tracking std, verdict, convergence time, input use and run time.
+
+    Raises
+    ------
+    InputError
+        The controller cannot be designed on the scenario.
+    ComputationError
+        The planner or the run failed.
+    """
     ts = scenario.simulation.sample_time if sample_time is None else float(sample_time)
     s = _scenario_for(scenario, controller, ts, integral)
     t0 = time.perf_counter()
@@ -144,6 +168,26 @@ def compare(scenario: Scenario, *, controllers=("backstepping", "tvlqr", "lqg"),
 
     A controller that cannot be designed on the scenario (backstepping
     without gains) is skipped with a row whose message says why.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario.
+    controllers : sequence of str, optional
+        Controller kinds (default backstepping, tvlqr, lqg).
+    measures : sequence of str, optional
+        Measurement models of lqg (default ``"full"``, ``"positions"``).
+    sample_times : sequence of float, optional
+        Controller periods [s] (default the scenario's ``sample_time``).
+    integral : bool, optional
+        Integral action of tvlqr/lqg (default the scenario's).
+    progress : callable, optional
+        Called with a one-line message before each row.
+
+    Returns
+    -------
+    list of ComparisonRow
+        In the order controller, period, measurement model.
     """
     if sample_times is None:
         sample_times = sorted({scenario.simulation.sample_time, 1e-2})
@@ -179,9 +223,33 @@ def largest_stable_period(scenario: Scenario, controller: str, *, measure: str =
     The controller is re-designed at each period (tvlqr/lqg: the Riccati and
     Kalman recursions at that Ts; backstepping: the same gains sampled) and
     :func:`~lti_microbots.simulation.sampled_loop_exponents` (exact
-    discretization) gives the largest Lyapunov exponent. Returns ``period``
-    (None if the smallest is unstable), ``exponents`` per period tried, and
-    ``first_unstable``. Periods with more than ``max_samples`` samples are skipped.
+    discretization) gives the largest Lyapunov exponent (stable: < 0).
+    Periods with more than ``max_samples`` samples are skipped.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its noise, seed and simulation table).
+    controller : {"backstepping", "tvlqr", "lqg", "adaptive"}
+        The controller kind.
+    measure : str, optional
+        What lqg's filter sees (default ``"full"``).
+    integral : bool, optional
+        Integral action of tvlqr/lqg (default the scenario's).
+    grid : sequence of float, optional
+        Periods tried [s], increasing (default :data:`PERIOD_GRID`).
+    reference : lti_microbots.trajectory.Reference, optional
+        A planned reference to reuse.
+    max_samples : int, optional
+        Longest grid (samples over the horizon) tried (default 60000).
+
+    Returns
+    -------
+    dict
+        ``period`` [s] (the largest stable period below the first unstable
+        one, None if the smallest is unstable), ``first_unstable`` [s] or None,
+        and ``tried``: ``{"sample_time", "largest_exponent"}`` per period
+        [s, 1/s] (NaN where the design failed).
     """
     ref = scenario_reference(scenario) if reference is None else reference
     tried, best, first_bad = [], None, None
@@ -213,6 +281,29 @@ def offset_basin(scenario: Scenario, controller: str, *, measure: str = "full",
     ``grid`` such that every smaller f converged (:data:`CONVERGED_RULE`). With
     ``[reference] start = "measured"`` the reference is re-planned from each
     start, so the basin says how far the planner can join from.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its noise, seed and simulation table).
+    controller : {"backstepping", "tvlqr", "lqg", "adaptive"}
+        The controller kind.
+    measure : str, optional
+        What lqg's filter sees (default ``"full"``).
+    sample_time : float, optional
+        Controller period Ts [s] (default the scenario's).
+    integral : bool, optional
+        Integral action of tvlqr/lqg (default the scenario's).
+    grid : sequence of float, optional
+        Fractions tried, increasing (default :data:`OFFSET_GRID`).
+    reference : lti_microbots.trajectory.Reference, optional
+        A planned reference to reuse.
+
+    Returns
+    -------
+    dict
+        ``fraction`` (None if the smallest did not converge) and ``tried``:
+        ``{"fraction", "converged"}`` per fraction.
     """
     ts = scenario.simulation.sample_time if sample_time is None else float(sample_time)
     s = _scenario_for(scenario, controller, ts, integral)
@@ -260,6 +351,29 @@ def steady_offset(scenario: Scenario, controller: str, *, vf: float = 5e-3,
     ``e1 g delta + alpha1 du = -a1 vf``, ``-e2 g delta + alpha2 du = -a2 vf``
     (``g = 4 / f_T^5``), so max_i |offset| >= |delta| / 2, reached when the
     common mode is zero (integral action on it).
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its noise, seed and simulation table).
+    controller : {"backstepping", "tvlqr", "lqg", "adaptive"}
+        The controller kind.
+    vf : float, optional
+        Blood velocity on the true plant [m/s] (default 5 mm/s).
+    measure : str, optional
+        What lqg's filter sees (default ``"full"``).
+    sample_time : float, optional
+        Controller period Ts [s] (default the scenario's).
+    integral : bool, optional
+        Integral action of tvlqr/lqg (default the scenario's).
+    reference : lti_microbots.trajectory.Reference, optional
+        A planned reference to reuse.
+
+    Returns
+    -------
+    dict
+        ``vf`` [m/s], ``completed``, ``floor`` [m] (or None), ``offset``,
+        ``common_mode`` and ``gap`` [m] (None when the run did not complete).
     """
     ts = scenario.simulation.sample_time if sample_time is None else float(sample_time)
     s = _scenario_for(scenario, controller, ts, integral)
@@ -306,7 +420,35 @@ def steady_offset_floor(plan, vf: float) -> float | None:
 def row_extras(scenario: Scenario, row: ComparisonRow, *, spreads=(0.005, 0.01, 0.02, 0.05),
                runs: int = 100, seed: int = 0, vf: float = 5e-3, workers: int = 1,
                reference=None) -> dict:
-    """The heavier columns for ``row``: stable period, basin, Monte Carlo, vf offset."""
+    """The heavier columns for ``row``: stable period, basin, Monte Carlo, vf offset.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario.
+    row : ComparisonRow
+        The row (controller, measurement model, period, integral action).
+    spreads : sequence of float, optional
+        Monte Carlo parameter spreads (relative std, dimensionless).
+    runs : int, optional
+        Monte Carlo runs per spread (default 100).
+    seed : int, optional
+        Monte Carlo seed (default 0).
+    vf : float, optional
+        Blood velocity of the offset column [m/s] (default 5 mm/s).
+    workers : int, optional
+        Processes of the Monte Carlo study (default 1).
+    reference : lti_microbots.trajectory.Reference, optional
+        A planned reference to reuse.
+
+    Returns
+    -------
+    dict
+        ``largest_stable_period`` (:func:`largest_stable_period`),
+        ``offset_basin`` (:func:`offset_basin`), ``vf_offset``
+        (:func:`steady_offset`) and ``montecarlo``: per spread, ``spread``,
+        ``runs``, ``success_rate``, ``n_contact`` and ``elapsed_s`` [s].
+    """
     from .montecarlo import run_study
 
     kw = {"measure": row.measure, "integral": row.integral if row.controller != "backstepping"
@@ -327,66 +469,3 @@ def row_extras(scenario: Scenario, row: ComparisonRow, *, spreads=(0.005, 0.01, 
                    "n_contact": st.n_contact, "elapsed_s": time.perf_counter() - t0})
     out["montecarlo"] = mc
     return out
-
-
-# ---------------------------------------------------------------------------
-# rendering and the command
-
-
-def _mm(v, scale=1e3, digits=3):
-    return "-" if v is None or not np.isfinite(v) else f"{v * scale:.{digits}g}"
-
-
-def compare_markdown(name: str, rows, *, title: str | None = None) -> str:
-    """A Markdown table of ``rows`` (mm, mm/s, ms)."""
-    from .reports import markdown_table
-
-    head = ["controller", "measure", "Ts [ms]", "converged", "std p1, p2 [mm]",
-            "std v1, v2 [mm/s]", "t_conv (10 um) [s]", "max |u| [T/m]", "saturated",
-            "runtime [s]"]
-    body = []
-    for r in rows:
-        std = r.tracking_std
-        label = r.controller + (" + integral" if r.integral else "")
-        body.append([label, r.measure, f"{r.sample_time * 1e3:g}",
-                     "yes" if r.converged else ("no" if r.completed else "no (stopped)"),
-                     f"{_mm(std[0])}, {_mm(std[1])}", f"{_mm(std[2])}, {_mm(std[3])}",
-                     "never" if r.convergence_time is None else f"{r.convergence_time:.3g}",
-                     _mm(r.max_abs_u, 1, 3), f"{100 * r.saturation_fraction:.1f} %",
-                     f"{r.runtime_s:.2f}"])
-    text = f"## {title or name}\n\n" + markdown_table(head, body) + "\n"
-    text += (f"\n`converged`: {CONVERGED_RULE}, on the run with the scenario's noise. "
-             "`t_conv`: noise-free run, first time after which max_i |p_i - p_ri| < 10 um.\n")
-    return text
-
-
-def compare_command(args) -> int:
-    """``lti-microbots compare SCENARIO [--json] [--out DIR]``; returns the exit status."""
-    scenario = load_scenario(args.scenario)
-    controllers = tuple(dict.fromkeys(getattr(args, "controller", None)
-                                      or ("backstepping", "tvlqr", "lqg")))
-    measures = tuple(dict.fromkeys(getattr(args, "measure", None) or ("full", "positions")))
-    sample_times = getattr(args, "sample_time", None)
-    if sample_times is not None:
-        sample_times = sorted(set(sample_times))
-        for ts in sample_times:
-            if ts > scenario.simulation.duration:
-                raise InputError("--sample-time", ts, "must be <= simulation.duration", "s")
-    quiet = args.json or not sys.stderr.isatty()
-    rows = compare(scenario, controllers=controllers, measures=measures,
-                   sample_times=sample_times,
-                   progress=None if quiet else (lambda m: sys.stderr.write(f"  {m}\n")))
-    obj = {"scenario": scenario.name, "converged_rule": CONVERGED_RULE,
-           "convergence_bound": CONVERGENCE_BOUND, "rows": [r.to_dict() for r in rows]}
-    if getattr(args, "out", None):
-        out = prepare_out(args.out)
-        write_json(output_path(out, scenario.name, "compare", "json"), obj)
-        write_text(output_path(out, scenario.name, "compare", "md"),
-                   compare_markdown(scenario.name, rows))
-    if args.json:
-        emit_json(obj)
-    else:
-        sys.stdout.write(compare_markdown(scenario.name, rows))
-    return 0
-
-

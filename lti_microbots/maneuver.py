@@ -48,6 +48,7 @@ __all__ = [
     "TrackingResult",
     "plan_maneuver",
     "maneuver_from_input",
+    "reference_segments",
     "maneuver_ltv",
     "maneuver_controllability",
     "track_maneuver",
@@ -109,6 +110,10 @@ class ManeuverPlan:
         What the optimizer said, and what was missed if anything.
     iterations : int
         SLSQP iterations.
+
+    _segments : list
+        Internal: the integrated pieces of the exact reference, one per
+        interval (not part of the API; used by :meth:`state` and friends).
     """
 
     coefficients: rowmod.RowCoefficients
@@ -227,8 +232,31 @@ class _ShotFailed(Exception):
         self.k = k
 
 
-def _reference_segments(c, x0, t_nodes, u, inner: int = 0):
-    """Exact (rtol 1e-12) dense solutions per interval under the held inputs."""
+def reference_segments(c, x0, t_nodes, u):
+    """Exact (rtol 1e-12) dense solutions of the row, one per interval of a held input.
+
+    Parameters
+    ----------
+    c : RowCoefficients
+        The row of N robots.
+    x0 : array_like (2N,)
+        Initial state [m, m/s].
+    t_nodes : array_like (M+1,)
+        Interval boundaries [s], increasing.
+    u : array_like (M,)
+        Input held on each interval [T/m].
+
+    Returns
+    -------
+    list of callable
+        ``M`` dense solutions (DOP853, rtol 1e-12); solution ``k`` maps times
+        [s] in ``[t_nodes[k], t_nodes[k+1]]`` to states (2N, K) [m, m/s].
+
+    Raises
+    ------
+    ComputationError
+        The integration failed on an interval (typically a collision).
+    """
     segs = []
     x = np.asarray(x0, float)
     f, _ = _single(c)
@@ -458,7 +486,7 @@ def _least_squares_start(terminal, z0, n, M, evaluations, weight=0.01):
     return np.clip(out.x, -1.0, 1.0)
 
 
-def maneuver_from_input(coefficients: rowmod.RowCoefficients, x0, duration: float, u, *,
+def maneuver_from_input(coefficients: rowmod.RowCoefficients, x0, *, duration: float, u,
                         target_gaps=None, u_max: float | None = None,
                         margin: float = 0.0) -> ManeuverPlan:
     """The exact reference of the row under a given piecewise-constant input.
@@ -476,11 +504,16 @@ def maneuver_from_input(coefficients: rowmod.RowCoefficients, x0, duration: floa
         Gaps [m] the plan is judged against (default: those reached).
     u_max, margin : optional
         Recorded in the plan (not enforced).
+
+    Returns
+    -------
+    ManeuverPlan
+        The plan (its ``success`` judged against ``target_gaps``).
     """
     u = np.asarray(u, float).reshape(-1)
     x0 = np.asarray(x0, float).reshape(-1)
     t_nodes = np.linspace(0.0, float(duration), u.size + 1)
-    segs = _reference_segments(coefficients, x0, t_nodes, u)
+    segs = reference_segments(coefficients, x0, t_nodes, u)
     reached = rowmod.gaps(segs[-1](t_nodes[-1]))
     target = reached if target_gaps is None else np.asarray(target_gaps, float)
     return _finish(coefficients, x0, t_nodes, u, target, u_max, margin, "given input", 0,
@@ -491,7 +524,7 @@ def _finish(c, x0, t_nodes, u, target, u_max, margin, message, nit, ok,
             settle) -> ManeuverPlan:
     n = c.n_robots
     try:
-        segs = _reference_segments(c, x0, t_nodes, u)
+        segs = reference_segments(c, x0, t_nodes, u)
     except ComputationError as exc:
         nan = np.full(n - 1, np.nan)
         return ManeuverPlan(c, t_nodes, u, x0, target, u_max, margin, float(np.sum(u**2)
@@ -526,7 +559,24 @@ def _finish(c, x0, t_nodes, u, target, u_max, margin, message, nit, ok,
 
 
 def row_coordinates(n_robots: int) -> np.ndarray:
-    """``T`` with ``z = T x = [mean p, gaps (N-1), mean v, gap rates (N-1)]``, (2N, 2N)."""
+    """The matrix ``T`` of ``z = T x = [mean p, gaps (N-1), mean v, gap rates (N-1)]``.
+
+    Parameters
+    ----------
+    n_robots : int
+        Number of robots N (>= 2).
+
+    Returns
+    -------
+    ndarray (2N, 2N)
+        ``T`` (dimensionless; invertible).
+
+    Examples
+    --------
+    >>> from lti_microbots.maneuver import row_coordinates
+    >>> row_coordinates(2)[:2, :2].tolist()
+    [[0.5, 0.5], [1.0, -1.0]]
+    """
     n = n_robots
     P = np.zeros((n, n))
     P[0] = 1.0 / n
@@ -538,7 +588,19 @@ def row_coordinates(n_robots: int) -> np.ndarray:
 #: Scales of the row coordinates: mean position 0.1 m, gaps 1 mm, mean velocity 0.1 m/s,
 #: gap rates 10 mm/s (what one input moves easily, and what a maneuver changes).
 def row_scales(n_robots: int) -> np.ndarray:
-    """Scales [m, m/s] of ``z`` (:func:`row_coordinates`) used by the Gramian."""
+    """Scales of ``z`` (:func:`row_coordinates`) used by the Gramian.
+
+    Parameters
+    ----------
+    n_robots : int
+        Number of robots N.
+
+    Returns
+    -------
+    ndarray (2N,)
+        Scales of the mean position and gaps [m], then of the mean velocity
+        and gap rates [m/s].
+    """
     n = n_robots
     return np.array([0.1] + [1e-3] * (n - 1) + [0.1] + [1e-2] * (n - 1))
 
@@ -553,6 +615,26 @@ def maneuver_ltv(plan: ManeuverPlan, *, name: str = "row_ltv",
     inside an interval, one-sided (the interval to the right) at a node.
     ``coordinates = "row"``: the same system in ``z = T x`` (:func:`row_coordinates`:
     mean position, gaps, mean velocity, gap rates), ``A_z = T A T^-1``, ``B_z = T B``.
+
+    Parameters
+    ----------
+    plan : ManeuverPlan
+        The planned maneuver (its exact reference and input).
+    name : str, optional
+        Name of the system (default ``"row_ltv"``).
+    coordinates : {"state", "row"}, optional
+        ``"state"`` (default): ``[p; v]``; ``"row"``: ``z = T x``.
+
+    Returns
+    -------
+    lti_microbots.ltv.LTVSystem
+        ``A(t)`` (2N, 2N) [1/s, 1/s^2 ...], ``B(t)`` (2N, 1) [SI per T/m]
+        and their jets.
+
+    Raises
+    ------
+    InputError
+        ``coordinates`` is neither ``"state"`` nor ``"row"``.
     """
     c = plan.coefficients
     n = c.n_robots
@@ -648,8 +730,23 @@ class ManeuverControllability:
                                       "full_rank": bool(np.all(self.sm_full_rank))}}
 
 
-def state_scales(n_robots: int, position: float = 1e-3, velocity: float = 1e-2) -> np.ndarray:
-    """Scales of ``[p; v]`` [m, m/s] used for Gramians and weights."""
+def state_scales(n_robots: int, *, position: float = 1e-3, velocity: float = 1e-2) -> np.ndarray:
+    """Scales of ``[p; v]`` used for Gramians and weights.
+
+    Parameters
+    ----------
+    n_robots : int
+        Number of robots N.
+    position : float, optional
+        Position scale [m] (default 1 mm).
+    velocity : float, optional
+        Velocity scale [m/s] (default 10 mm/s).
+
+    Returns
+    -------
+    ndarray (2N,)
+        ``position`` N times, then ``velocity`` N times.
+    """
     return np.concatenate([np.full(n_robots, position), np.full(n_robots, velocity)])
 
 
@@ -666,6 +763,12 @@ def maneuver_controllability(plan: ManeuverPlan, *, sm_points_per_interval: int 
         never at a node where u jumps).
     t0, t1 : float, optional
         Horizon of the Gramian [s] (default the whole maneuver).
+
+    Returns
+    -------
+    ManeuverControllability
+        Gramian eigenvalues, its rank with the resolution used, and the
+        Silverman-Meadows rank along the maneuver.
     """
     from .gramians import controllability_gramian
 
@@ -790,6 +893,11 @@ def track_maneuver(plan: ManeuverPlan, x0, *, sample_time: float = 1e-3,
         directions are barely controllable is huge and its gains blow the
         error up in the last periods (measured: 60-80 um final error against
         5-17 um with ``"Q"`` on the three-robot example).
+
+    Returns
+    -------
+    TrackingResult
+        Sampled states, inputs and errors of the tracking run (SI), and how it ended.
     """
     from .lqr import discretize_ltv, finite_horizon_lqr
 
@@ -813,7 +921,7 @@ def track_maneuver(plan: ManeuverPlan, x0, *, sample_time: float = 1e-3,
         return rowmod.jacobian_state(plan.state(np.atleast_1d(tt)), c)
 
     sampled = discretize_ltv(A, rowmod.input_matrix(c)[:, :1], t)
-    s = state_scales(n, position_scale, velocity_scale)
+    s = state_scales(n, position=position_scale, velocity=velocity_scale)
     u_scale = input_scale if input_scale is not None else (plan.u_max or 0.2)
     sched = finite_horizon_lqr(sampled.Phi, sampled.Gamma, np.diag(s**-2),
                                np.array([[u_scale**-2]]), terminal=terminal, t=t)

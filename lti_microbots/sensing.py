@@ -62,12 +62,19 @@ estimate in the innovation.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .errors import InputError
+from .errors import ComputationError, InputError
+from .sensing_table import (
+    PRESETS,
+    SENSING_KEYS,
+    SensingSpec,
+    check_delay,
+    check_period,
+    sensing_spec,
+)
 
 __all__ = [
     "PRESETS",
@@ -89,158 +96,42 @@ __all__ = [
     "sensing_summary",
 ]
 
-#: Keys of the ``[sensing]`` table.
-SENSING_KEYS = ("preset", "period", "delay", "position_std", "artifact_size")
-
-#: Named defaults (docs/sensing.md gives the figures they rest on). Keys given in the
-#: table override the preset's.
-PRESETS = {
-    # an optical camera on a microscope: 100 frames/s, one frame of latency (exposure,
-    # transfer, segmentation), centroid of a blob of tens of pixels of ~10 um: ~20 um
-    "camera": {"period": 0.01, "delay": 1, "position_std": (20e-6, 20e-6),
-               "artifact_size": None},
-    # real-time MRI tracking: 20 images/s, one image of latency (reconstruction and
-    # localization), sub-mm localization (0.5 mm) of an artifact 15 mm across
-    "mri": {"period": 0.05, "delay": 1, "position_std": (5e-4, 5e-4),
-            "artifact_size": 15e-3},
-}
-
-#: Relative tolerance of "a multiple of the control period".
-PERIOD_RTOL = 1e-9
-
-
-@dataclass(frozen=True)
-class SensingSpec:
-    """The validated ``[sensing]`` table (None: the default of each key).
-
-    Attributes
-    ----------
-    preset : str or None
-        ``"camera"`` or ``"mri"`` (its values fill the keys not given).
-    period : float or None
-        Measurement period Tp [s] (None: the control period).
-    delay : int
-        Measurement periods between the instant measured and its arrival.
-    position_std : tuple of 2 floats or None
-        Position noise std of robot 1 and robot 2 [m] (None: ``simulation.noise_std``).
-    artifact_size : float or None
-        Artifact diameter [m] of the robot with the larger magnetic moment
-        (``centroid`` model; None: the plain mean ``(p1 + p2)/2``).
-    """
-
-    preset: str | None = None
-    period: float | None = None
-    delay: int = 0
-    position_std: tuple | None = None
-    artifact_size: float | None = None
-
-
-def check_period(value, sample_time: float, key: str = "sensing.period") -> int:
-    """The stride ``m = Tp / Ts`` (an integer >= 1) of a measurement period ``value`` [s].
-
-    Tolerance-aware: ``|Tp / Ts - round(Tp / Ts)| <= 1e-9 Tp / Ts``.
-
-    Raises
-    ------
-    InputError
-        Not a finite number > 0, or not a whole multiple of the control period.
-    """
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise InputError(key, value, "must be a number (seconds between measurements)", "s")
-    value = float(value)
-    if not (math.isfinite(value) and value > 0):
-        raise InputError(key, value, "must be finite and > 0", "s")
-    ratio = value / float(sample_time)
-    m = round(ratio)
-    if m < 1 or abs(ratio - m) > PERIOD_RTOL * max(1.0, ratio):
-        raise InputError(key, value, f"must be a whole multiple of the control period "
-                                     f"sample_time = {sample_time:.6g} s (here {ratio:.6g} x)",
-                         "s")
-    return int(m)
-
-
-def check_delay(value, key: str = "sensing.delay") -> int:
-    """A delay in whole measurement periods: an integer >= 0 (TOML integer, or a CLI string)."""
-    if isinstance(value, str):
-        try:
-            value = int(value.strip())
-        except ValueError:
-            raise InputError(key, value, "must be a non-negative integer (measurement "
-                                         "periods)") from None
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise InputError(key, value, "must be a non-negative integer (measurement periods)")
-    return int(value)
-
-
-def _std_pair(key, value):
-    if isinstance(value, (list, tuple)):
-        if len(value) != 2:
-            raise InputError(key, list(value), "must be one number or a list of 2 (one per "
-                                               "robot)", "m")
-        vals = value
-    else:
-        vals = (value, value)
-    out = []
-    for i, v in enumerate(vals):
-        k = f"{key}[{i}]" if isinstance(value, (list, tuple)) else key
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
-                or not (math.isfinite(float(v)) and float(v) > 0):
-            raise InputError(k, v, "must be a finite number > 0", "m")
-        out.append(float(v))
-    return tuple(out)
-
-
-def sensing_spec(table, *, sample_time: float) -> SensingSpec:
-    """Validate a raw ``[sensing]`` table against the control period ``sample_time`` [s].
-
-    Raises
-    ------
-    InputError
-        Unknown key or preset, a period that is not a multiple of the control
-        period, a delay that is not a non-negative integer, a std or artifact
-        size that is not > 0 (the key named: ``sensing.period``, ...).
-    """
-    if not isinstance(table, dict):
-        raise InputError("sensing", table, "must be a table")
-    for key in table:
-        if key not in SENSING_KEYS:
-            shown = key if str(key).isidentifier() else repr(key)
-            raise InputError(f"sensing.{shown}", table[key],
-                             f"unknown key (allowed in [sensing]: {', '.join(SENSING_KEYS)})")
-    preset = table.get("preset")
-    base = {}
-    if preset is not None:
-        if not isinstance(preset, str) or preset not in PRESETS:
-            raise InputError("sensing.preset", preset, f"must be one of {', '.join(PRESETS)}")
-        base = dict(PRESETS[preset])
-    vals = {**base, **{k: v for k, v in table.items() if k != "preset"}}
-    period = vals.get("period")
-    if period is not None:
-        check_period(period, sample_time, "sensing.period")
-        period = float(period)
-    delay = check_delay(vals.get("delay", 0), "sensing.delay")
-    std = vals.get("position_std")
-    std = None if std is None else _std_pair("sensing.position_std", std)
-    art = vals.get("artifact_size")
-    if art is not None:
-        if isinstance(art, bool) or not isinstance(art, (int, float)) \
-                or not (math.isfinite(float(art)) and float(art) > 0):
-            raise InputError("sensing.artifact_size", art, "must be a finite number > 0", "m")
-        art = float(art)
-    return SensingSpec(preset, period, delay, std, art)
-
-
 def with_sensing(scenario, *, period=None, delay=None, key_period="--measure-period",
                  key_delay="--delay"):
-    """Copy of ``scenario`` with the measurement period [s] and/or delay overridden.
+    """Copy of ``scenario`` with the measurement period and/or delay overridden.
 
     Checked against the scenario's control period; the keys named in errors
     are the command line's flags by default.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its ``simulation.sample_time`` [s] is the control period).
+    period : float, optional
+        Measurement period Tp [s], a whole multiple of the control period.
+    delay : int or str, optional
+        Latency in whole measurement periods (>= 0).
+    key_period : str, optional
+        Name of the period in error messages (default ``"--measure-period"``).
+    key_delay : str, optional
+        Name of the delay in error messages (default ``"--delay"``).
+
+    Returns
+    -------
+    lti_microbots.scenario.Scenario
+        ``scenario`` itself when nothing is overridden, else a copy with a new
+        :class:`SensingSpec`.
+
+    Raises
+    ------
+    InputError
+        A period that is not a positive multiple of the control period, or a
+        delay that is not a non-negative integer.
     """
     spec = getattr(scenario, "sensing", None) or SensingSpec()
     changes = {}
     if period is not None:
-        check_period(period, scenario.simulation.sample_time, key_period)
+        check_period(period, sample_time=scenario.simulation.sample_time, key=key_period)
         changes["period"] = float(period)
     if delay is not None:
         changes["delay"] = check_delay(delay, key_delay)
@@ -250,7 +141,25 @@ def with_sensing(scenario, *, period=None, delay=None, key_period="--measure-per
 
 
 def apply_sensing_flags(scenario, args):
-    """``--measure-period TP`` and ``--delay D`` of ``simulate``/``montecarlo`` applied."""
+    """``--measure-period TP`` and ``--delay D`` of ``simulate``/``montecarlo`` applied.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario loaded from the command line.
+    args : argparse.Namespace
+        Parsed arguments (``measure_period`` [s] and ``delay``, either may be absent).
+
+    Returns
+    -------
+    lti_microbots.scenario.Scenario
+        The scenario with the flags applied (:func:`with_sensing`).
+
+    Raises
+    ------
+    InputError
+        As :func:`with_sensing`, naming the flag.
+    """
     return with_sensing(scenario, period=getattr(args, "measure_period", None),
                         delay=getattr(args, "delay", None))
 
@@ -294,21 +203,42 @@ class Schedule:
         """The artifact centroid of true states ``x`` (R, 4) as (R, 1); None for a linear H."""
         if self.artifact is None:
             return None
-        return artifact_centroid(x[:, 0], x[:, 1], *self.artifact)[:, None]
+        d1, d2 = self.artifact
+        return artifact_centroid(x[:, 0], x[:, 1], d1=d1, d2=d2)[:, None]
 
 
-def resolve_schedule(scenario, sample_time: float, measure: str | None) -> Schedule | None:
-    """The :class:`Schedule` of ``scenario`` at control period ``sample_time`` [s] (None: none).
+def resolve_schedule(scenario, *, sample_time: float, measure: str | None) -> Schedule | None:
+    """The :class:`Schedule` of ``scenario`` at control period ``sample_time``.
 
     ``artifact_size`` only acts on the ``centroid`` measurement model.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its ``sensing`` table, or None).
+    sample_time : float
+        Control period Ts [s].
+    measure : str or None
+        Measurement model name (``"full"``, ``"positions"``, ``"centroid"``, ...).
+
+    Returns
+    -------
+    Schedule or None
+        None when every step is measured without latency by a linear model
+        (the loop without a schedule).
+
+    Raises
+    ------
+    InputError
+        The measurement period is not a whole multiple of ``sample_time``.
     """
     spec = getattr(scenario, "sensing", None)
     if spec is None:
         return None
-    stride = 1 if spec.period is None else check_period(spec.period, sample_time)
+    stride = 1 if spec.period is None else check_period(spec.period, sample_time=sample_time)
     art = None
     if spec.artifact_size is not None and measure == "centroid":
-        art = artifact_diameters(scenario, spec.artifact_size)
+        art = artifact_diameters(scenario, size=spec.artifact_size)
     c = scenario.coefficients
     sched = Schedule(stride, spec.delay, {"a": np.array(c.a), "alpha": np.array(c.alpha),
                                           "e": np.array(c.e)}, art)
@@ -319,10 +249,22 @@ def resolve_schedule(scenario, sample_time: float, measure: str | None) -> Sched
 # the MRI artifact
 
 
-def artifact_diameters(scenario, size: float) -> tuple:
-    """Artifact diameters [m]: ``size (mu_i / max mu)^(1/3)``, ``mu_i ~ tau_i r_i^3``.
+def artifact_diameters(scenario, *, size: float) -> tuple:
+    """Artifact diameters: ``size (mu_i / max mu)^(1/3)``, ``mu_i ~ tau_i r_i^3``.
 
     Equal sizes without a ``[design]`` table (the moments are not known).
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.Scenario
+        The scenario (its ``design``, or None).
+    size : float
+        Artifact diameter [m] of the robot with the larger magnetic moment.
+
+    Returns
+    -------
+    tuple of 2 floats
+        Diameters D_1, D_2 [m].
     """
     d = scenario.design
     if d is None:
@@ -339,12 +281,34 @@ def _cap(R, h):
     return vol, dist
 
 
-def artifact_centroid(p1, p2, d1: float, d2: float):
-    """Centroid [m] of the union of two balls of diameters d1, d2 centred at p1 > p2 on a line.
+def artifact_centroid(p1, p2, *, d1: float, d2: float):
+    """Centroid of the union of two balls of diameters d1, d2 centred at p1 > p2 on a line.
 
     Separate balls: ``(V1 p1 + V2 p2) / (V1 + V2)``; overlapping: the lens
     (two spherical caps cut by the radical plane) is removed once; one ball
-    inside the other: the larger ball's centre. Arrays or floats.
+    inside the other: the larger ball's centre.
+
+    Parameters
+    ----------
+    p1, p2 : float or array_like
+        Centres of robot 1 and robot 2 [m] (same shape; ``p1 > p2``).
+    d1 : float
+        Artifact diameter of robot 1 [m].
+    d2 : float
+        Artifact diameter of robot 2 [m].
+
+    Returns
+    -------
+    float or ndarray
+        Centroid [m], the shape of ``p1``.
+
+    Examples
+    --------
+    Equal balls: the centroid is the midpoint, whatever the overlap.
+
+    >>> from lti_microbots.sensing import artifact_centroid
+    >>> float(artifact_centroid(3e-3, 1e-3, d1=5e-3, d2=5e-3))
+    0.002
     """
     p1, p2 = np.asarray(p1, float), np.asarray(p2, float)
     R1, R2 = 0.5 * d1, 0.5 * d2
@@ -366,16 +330,33 @@ def artifact_centroid(p1, p2, d1: float, d2: float):
     return out if out.ndim else float(out)
 
 
-def centroid_jacobian(x_ref, d1: float, d2: float, h: float = 1e-7) -> np.ndarray:
-    """``d centroid / d x`` along ``x_ref`` (M, 4) by central differences: (M, 1, 4)."""
+def centroid_jacobian(x_ref, *, d1: float, d2: float, h: float = 1e-7) -> np.ndarray:
+    """``d centroid / d x`` along ``x_ref`` by central differences.
+
+    Parameters
+    ----------
+    x_ref : array_like (M, 4)
+        States ``[p1, p2, v1, v2]`` [m, m, m/s, m/s].
+    d1 : float
+        Artifact diameter of robot 1 [m].
+    d2 : float
+        Artifact diameter of robot 2 [m].
+    h : float, optional
+        Position step of the differences [m] (default 1e-7).
+
+    Returns
+    -------
+    ndarray (M, 1, 4)
+        Measurement matrices ``H_k`` (dimensionless; the velocity columns are 0).
+    """
     x_ref = np.atleast_2d(np.asarray(x_ref, float))
     J = np.zeros((x_ref.shape[0], 1, 4))
     for i in range(2):
         up, dn = x_ref[:, :2].copy(), x_ref[:, :2].copy()
         up[:, i] += h
         dn[:, i] -= h
-        J[:, 0, i] = (artifact_centroid(up[:, 0], up[:, 1], d1, d2)
-                      - artifact_centroid(dn[:, 0], dn[:, 1], d1, d2)) / (2 * h)
+        J[:, 0, i] = (artifact_centroid(up[:, 0], up[:, 1], d1=d1, d2=d2)
+                      - artifact_centroid(dn[:, 0], dn[:, 1], d1=d1, d2=d2)) / (2 * h)
     return J
 
 
@@ -383,15 +364,29 @@ def centroid_jacobian(x_ref, d1: float, d2: float, h: float = 1e-7) -> np.ndarra
 # gains on the measurement grid
 
 
-def measurement_grid_gains(sampled, H, Rv, accel_std, initial_std, stride: int):
+def measurement_grid_gains(sampled, H, Rv, *, accel_std, initial_std, stride: int):
     """Time-varying Kalman gains with a measurement every ``stride`` control steps.
 
     The per-step discretization ``sampled`` (Phi_k, Gamma_w,k) is composed over
     each measurement period: ``Phi_c = Phi_{j+m-1} ... Phi_j`` and
     ``Q_c = sum_l Phi_(j+m-1 <- l+1) Q_l Phi_(...)'`` (the EKF's Q rule per
     control period), then :func:`lti_microbots.lqr.kalman_schedule` runs on
-    the measurement grid ``t_0, t_m, t_2m ...``. ``H`` is (p, 4) or per
-    measurement (M+1, p, 4).
+    the measurement grid ``t_0, t_m, t_2m ...``.
+
+    Parameters
+    ----------
+    sampled : lti_microbots.lqr.SampledLTV
+        Per-control-period discretization with ``Gamma_w``.
+    H : array_like (p, 4) or (M+1, p, 4)
+        Measurement matrix, or one per measurement.
+    Rv : array_like (p, p)
+        Measurement noise covariance [m^2, (m/s)^2].
+    accel_std : array_like (2,)
+        Unmodelled acceleration std per robot [m/s^2].
+    initial_std : array_like (4,)
+        Prior std of the state [m, m, m/s, m/s].
+    stride : int
+        Control steps per measurement period (m >= 1).
 
     Returns
     -------
@@ -442,6 +437,7 @@ class SampledKalmanEstimator:
     Parameters
     ----------
     x_ref : array_like (N+1, 4)
+        Reference states on the control grid [m, m, m/s, m/s].
     u_ref : array_like (N+1,)
         The held feedforward input [T/m].
     L : array_like (N+1, 4, p)
@@ -449,10 +445,23 @@ class SampledKalmanEstimator:
     H : array_like (p, 4)
         Linear measurement (ignored with ``schedule.artifact``).
     x_prior : array_like (4,)
+        Prior mean of the state at t = 0 [m, m, m/s, m/s].
     schedule : Schedule
+        When measurements are taken and arrive, and what they measure.
     stepper : ETDStepper, optional
         The nominal model's stepper (nonlinear prediction); without it the
         linear prediction by ``Phi``, ``Gamma``.
+    substeps : int, optional
+        ETDRK4 steps per control period of the nonlinear prediction (default 4).
+    Phi : array_like (N, 4, 4), optional
+        Transition matrices of the linear prediction (needed without ``stepper``).
+    Gamma : array_like (N, 4), optional
+        Input columns of the linear prediction [SI per T/m].
+
+    Raises
+    ------
+    InputError
+        Neither a stepper nor ``Phi`` and ``Gamma``.
     """
 
     def __init__(self, x_ref, u_ref, L, H, x_prior, schedule: Schedule, *, stepper=None,
@@ -469,7 +478,8 @@ class SampledKalmanEstimator:
         self._stepper = stepper
         self._advance = None if stepper is None else stepper.advance_function(substeps)
         if stepper is None and self.Phi is None:
-            raise ValueError("a SampledKalmanEstimator needs a stepper or Phi and Gamma")
+            raise InputError("Phi", None,
+                             "a SampledKalmanEstimator needs a stepper or Phi and Gamma")
 
     def _h(self, x):
         if self.schedule.artifact is not None:
@@ -502,9 +512,9 @@ class SampledKalmanEstimator:
         """The estimate (R, 4) of x_k; ``y`` (R, p) was measured at step ``taken`` (or None)."""
         if y is not None:
             if taken != self.k_lag:
-                raise RuntimeError(f"measurement of step {taken} reached a filter at step "
-                                   f"{self.k_lag}: the kernel's and the estimator's "
-                                   "schedules differ")
+                raise ComputationError(f"measurement of step {taken} reached a filter at step "
+                                       f"{self.k_lag}: the kernel's and the estimator's "
+                                       "schedules differ")
             j = self.k_lag
             innov = np.asarray(y, float) - self._h(self.x_ref[j] + self.e_lag)
             self.e_lag = self.e_lag + innov @ self.L[j].T
@@ -529,11 +539,28 @@ class SampledKalmanEstimator:
 
 def state_predictor(plan, schedule: Schedule, *, substeps: int = 4,
                     x_prior=None) -> SampledKalmanEstimator:
-    """Full-state feedback under a schedule: the measured state (gain I at the measurement
-    steps) predicted forward through the nominal model to the current step.
+    """Full-state feedback under a schedule: the measured state predicted to the current step.
 
+    The gain is I at the measurement steps (the measured state is taken as
+    is), then the estimate is predicted forward through the nominal model.
     Before the first measurement arrives the controller predicts from
     ``x_prior`` (default the reference's start x_r(0), as the lqg filter).
+
+    Parameters
+    ----------
+    plan : lti_microbots.simulation.LoopPlan
+        The loop plan (reference, grid, feedforward).
+    schedule : Schedule
+        The measurement schedule.
+    substeps : int, optional
+        ETDRK4 steps per control period of the prediction (default 4).
+    x_prior : array_like (4,), optional
+        Prior state [m, m, m/s, m/s].
+
+    Returns
+    -------
+    SampledKalmanEstimator
+        The predictor, in the kernel's estimator protocol.
     """
     from .kernel import ETDStepper
 
@@ -547,8 +574,19 @@ def state_predictor(plan, schedule: Schedule, *, substeps: int = 4,
 
 
 def sensing_summary(plan) -> dict:
-    """JSON keys of a plan's sensing: ``measure_period`` [s], ``delay`` (periods),
-    ``artifact_diameters`` [m] or None."""
+    """JSON keys of a plan's sensing.
+
+    Parameters
+    ----------
+    plan : lti_microbots.simulation.LoopPlan
+        The loop plan (its ``sensing`` schedule, or None).
+
+    Returns
+    -------
+    dict
+        ``measure_period`` [s], ``delay`` (measurement periods) and
+        ``artifact_diameters`` [m] (a list of 2, or None).
+    """
     sched = plan.sensing
     stride = 1 if sched is None else sched.stride
     return {"measure_period": plan.sample_time * stride,
