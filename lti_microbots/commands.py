@@ -5,6 +5,11 @@ Each takes the parsed ``argparse`` namespace and returns the exit status.
 
 from __future__ import annotations
 
+import sys
+
+from .errors import InputError
+from .scenario import load_scenario
+
 __all__ = [
     "plan", "controllability", "observability", "simulate", "montecarlo", "compare",
     "reproduce", "atlas",
@@ -13,9 +18,6 @@ __all__ = [
 
 def _two_robots(args, name: str) -> None:
     """InputError for a row of N > 2 robots: these commands are written for two."""
-    from .errors import InputError
-    from .scenario import load_scenario
-
     n = load_scenario(args.scenario).n_robots
     if n > 2:
         raise InputError("n_robots", n, f"`{name}` is written for two robots; a row of N "
@@ -60,12 +62,85 @@ def observability(args) -> int:
     return observability_command(args)
 
 
-def montecarlo(args) -> int:
-    """``lti-microbots montecarlo SCENARIO``."""
-    _two_robots(args, "montecarlo")
-    from .montecarlo import montecarlo_command
+class _Progress:
+    """A tqdm bar on a terminal (optional dependency); silent otherwise."""
 
-    return montecarlo_command(args)
+    def __init__(self, total: int, enabled: bool):
+        self.bar = None
+        if enabled:
+            try:
+                from tqdm import tqdm
+            except ImportError:
+                return
+            self.bar = tqdm(total=total, unit="run", file=sys.stderr, leave=False)
+
+    def __call__(self, n: int):
+        if self.bar is not None:
+            self.bar.update(n)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def montecarlo(args) -> int:
+    """``lti-microbots montecarlo SCENARIO --runs N --spread S [...]``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``runs``, ``spread``, ``x0_spread``, ``seed``,
+        ``workers``, ``controller``, ``measure``, ``measure_period`` [s],
+        ``delay``, ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status 0 (errors are raised: InputError, MonteCarloError).
+    """
+    import math
+
+    from .montecarlo import run_study
+    from .montecarlo_report import study_text, write_study_files
+    from .outputs import emit_json, prepare_out
+    from .sensing import with_sensing
+
+    _two_robots(args, "montecarlo")
+    runs = getattr(args, "runs", 100)
+    spread = getattr(args, "spread", 0.05)
+    x0_spread = getattr(args, "x0_spread", 0.0) or 0.0
+    seed = getattr(args, "seed", 0) or 0
+    workers = getattr(args, "workers", 1) or 1
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise InputError("runs", runs, "must be an integer >= 1")
+    if not (isinstance(spread, (int, float)) and math.isfinite(spread) and 0 <= spread < 1):
+        raise InputError("spread", spread, "must be in [0, 1)")
+    if not (isinstance(x0_spread, (int, float)) and math.isfinite(x0_spread)
+            and x0_spread >= 0):
+        raise InputError("x0-spread", x0_spread, "must be a number >= 0")
+    scenario = with_sensing(load_scenario(args.scenario),
+                            period=getattr(args, "measure_period", None),
+                            delay=getattr(args, "delay", None))
+    out = prepare_out(args.out) if getattr(args, "out", None) else None
+    bar = _Progress(runs, enabled=not args.json and sys.stderr.isatty())
+    try:
+        result = run_study(scenario, runs, float(spread), x0_spread=float(x0_spread),
+                           seed=int(seed), workers=int(workers), progress=bar,
+                           controller=getattr(args, "controller", None),
+                           measure=getattr(args, "measure", None))
+    finally:
+        bar.close()
+    if out is not None:
+        try:
+            write_study_files(result, out)
+        except OSError as exc:
+            raise InputError("--out", args.out,
+                             f"cannot write there ({exc.strerror or exc})") from None
+    if args.json:
+        emit_json(result.summary())
+    else:
+        sys.stdout.write(study_text(result))
+    return 0
 
 
 def reproduce(args) -> int:
