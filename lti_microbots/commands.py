@@ -26,24 +26,101 @@ def _two_robots(args, name: str) -> None:
 
 
 def plan(args) -> int:
-    """``lti-microbots plan SCENARIO`` (for N > 2 robots: the [maneuver] of maneuver.py)."""
-    from .scenario import load_scenario
+    """``lti-microbots plan SCENARIO [--json] [--out DIR] [--points N]``.
 
-    if load_scenario(args.scenario).n_robots > 2:
+    For a row of N > 2 robots: the ``[maneuver]`` of :mod:`lti_microbots.maneuver`.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``points``, ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status 0 (errors are raised).
+    """
+    scenario = load_scenario(args.scenario)
+    if scenario.n_robots > 2:
         from .maneuver_report import plan_command as maneuver_plan
 
         return maneuver_plan(args)
-    from .controllability_report import plan_command
+    from .controllability_report import plan_dict, plan_text, write_plan_report
+    from .controllability_study import plan_scenario
+    from .outputs import emit_json
 
-    return plan_command(args)
+    points = getattr(args, "points", 501)
+    reference = plan_scenario(scenario)
+    u_max = scenario.controller.u_max
+    if args.json:
+        emit_json(plan_dict(reference, points, name=scenario.name, u_max=u_max))
+    else:
+        sys.stdout.write(plan_text(reference, points, name=scenario.name, u_max=u_max))
+    if args.out:
+        write_plan_report(scenario, reference, args.out, points, stem=scenario.name)
+    return 0
 
 
 def controllability(args) -> int:
-    """``lti-microbots controllability SCENARIO``."""
-    _two_robots(args, "controllability")
-    from .controllability_report import controllability_command
+    """``lti-microbots controllability SCENARIO [--json] [--out DIR] [--points N] [--window S]``.
 
-    return controllability_command(args)
+    Identical robots get the pointwise answer (C2 fails, exit 0); a Gramian
+    that cannot be computed keeps C1-C3 and det Gamma (printed, and the JSON
+    file with ``--out``) and exits 1 with one line.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``points``, ``window`` [s], ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status: 0, or 1 when the Gramian failed (errors are raised).
+    """
+    from .controllability import identical_robots
+    from .controllability_report import (
+        controllability_report,
+        controllability_text,
+        identical_robots_dict,
+        pointwise_text,
+    )
+    from .errors import ComputationError
+    from .outputs import emit_json, output_path, prepare_out, write_json
+
+    _two_robots(args, "controllability")
+    scenario = load_scenario(args.scenario)
+    points = getattr(args, "points", 501)
+    failed = None
+    if identical_robots(scenario.coefficients):  # an answer (C2 fails), exit 0
+        d = identical_robots_dict(scenario, points)
+    else:
+        try:
+            _, result, scaled, d = controllability_report(
+                scenario, points=points, window=getattr(args, "window", None), out=args.out,
+                stem=scenario.name)
+        except ComputationError as exc:
+            if not (isinstance(exc.partial, dict) and "conditions" in exc.partial):
+                raise
+            d, failed = exc.partial, str(exc)
+    if "gramian_error" in d:  # no Gramian: the pointwise answer, JSON file with --out
+        if args.json:
+            emit_json(d)
+        else:
+            sys.stdout.write(pointwise_text(d))
+        if args.out:
+            write_json(output_path(prepare_out(args.out), scenario.name, "controllability",
+                                   "json"), d)
+        if failed is None:
+            return 0
+        sys.stderr.write(" ".join(f"lti-microbots: failed: {failed}".split()) + "\n")
+        return 1
+    if args.json:
+        emit_json(d)
+    else:
+        sys.stdout.write(controllability_text(result, scaled=scaled, warnings=d["warnings"],
+                                              name=scenario.name))
+    return 0
 
 
 def simulate(args) -> int:

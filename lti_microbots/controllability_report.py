@@ -10,8 +10,11 @@
 * :func:`write_plan_report` / :func:`write_controllability_report`: Markdown
   report, PNG figures (matplotlib, Agg canvas, no pyplot state) and JSON in a
   directory (``--out DIR``).
-* :func:`plan_command` / :func:`controllability_command`: the subcommands
-  (called by :mod:`lti_microbots.commands`).
+* :func:`controllability_report`: plan, analyse and write one scenario.
+
+The computations (planning, the open-loop replay, scaled Gramians, the
+cross-check) are in :mod:`lti_microbots.controllability_study`; the
+subcommands in :mod:`lti_microbots.commands`.
 
 JSON never holds NaN or infinity: a reference that is not finite is refused
 with :class:`~lti_microbots.errors.InputError`; a condition number of a
@@ -21,8 +24,6 @@ numerically singular Gramian is written as ``null``.
 from __future__ import annotations
 
 import math
-import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,29 +33,29 @@ from .controllability import (
     PointwiseResult,
     analyze_controllability,
     det_gamma_scale,
-    identical_robots,
     pointwise_controllability,
 )
+from .controllability_study import (
+    MM_SCALING,
+    ScaledGramians,
+    default_replay_horizon,
+    frozen_growth_rate,
+    gramian_cross_check,
+    plan_scenario,
+    replay_open_loop,
+    scaled_gramians,
+)
 from .errors import ComputationError, InputError
-from .gramians import controllability_gramian, sliding_gramian
-from .linearization import linearize_reference
-from .outputs import emit_json, output_path, prepare_out, save_figure, write_json, write_text
+from .outputs import output_path, prepare_out, save_figure, write_json, write_text
 from .paper import TABLE_I_X_R0
-from .plant import dynamics, jacobian_state
 from .reports import markdown_table
-from .scenario import Scenario, load_scenario
-from .trajectory import Reference, plan_reference
+from .scenario import Scenario
+from .trajectory import Reference
 
 __all__ = [
-    "MM_SCALING",
     "PAPER_X_R0",
-    "ScaledGramians",
-    "plan_scenario",
     "plan_dict",
     "plan_text",
-    "replay_open_loop",
-    "scaled_gramians",
-    "gramian_cross_check",
     "controllability_dict",
     "controllability_text",
     "plot_reference",
@@ -66,12 +67,13 @@ __all__ = [
     "controllability_report",
     "pointwise_dict",
     "pointwise_text",
-    "plan_command",
-    "controllability_command",
+    "identical_robots_dict",
+    "cross_check_json",
+    "gramian_json",
+    "cross_check_agreement",
+    "gramian_verdict",
 ]
 
-#: State scales [m, m, m/s, m/s] that express the state in mm and mm/s.
-MM_SCALING = (1e-3, 1e-3, 1e-3, 1e-3)
 #: Table I of the paper: x_r(0) = [p1, p2, v1, v2] [m, m, m/s, m/s] of the two simulations.
 PAPER_X_R0 = TABLE_I_X_R0
 #: Points of the fine grid on which ``residual_max`` is checked (plus the N output points).
@@ -83,21 +85,6 @@ SLIDING_WINDOWS = 41
 
 # ---------------------------------------------------------------------------
 # planning
-
-
-def plan_scenario(scenario: Scenario, *, duration: float | None = None) -> Reference:
-    """Plan the reference of ``scenario`` (Lemma 1) on ``[0, duration]`` (default: the scenario's).
-
-    Warnings (contact, unstable internal dynamics, ``|u_r| > u_max``, C1-C3)
-    are in ``reference.warnings``.
-    """
-    T = scenario.simulation.duration if duration is None else duration
-    if scenario.reference.start == "measured":  # coast from x0, then join f(t)
-        from .simulation import scenario_reference
-
-        return scenario_reference(scenario, T)
-    return plan_reference(scenario.coefficients, scenario.gap, scenario.reference.x1,
-                          scenario.reference.v1, T, u_max=scenario.controller.u_max)
 
 
 def _check_points(points) -> int:
@@ -214,107 +201,8 @@ def plan_text(reference: Reference, points: int, *, name: str = "", u_max=None,
     return "\n".join(lines) + "\n"
 
 
-def replay_open_loop(reference: Reference, horizon: float, *, points: int = 201,
-                     rtol: float = 1e-12) -> dict:
-    """Integrate the nonlinear (6) from x_r(0) with u = u_r(t); compare with x_r(t).
-
-    An independent check of the plan (solve_ivp with LSODA and the exact
-    Jacobian of (6), not the planner's algebra). The open loop is only
-    marginally stable (a zero mode, and an unstable relative mode along
-    sim1), so keep ``horizon`` short.
-
-    Returns
-    -------
-    dict
-        ``horizon`` [s], ``t``, ``x`` (points x 4) and ``max_abs_error``
-        (per state, SI) and ``max_rel_error`` (per state, relative to
-        ``max |x_r|`` over the horizon).
-    """
-    from scipy.integrate import solve_ivp
-
-    c = reference.coefficients
-    horizon = float(min(horizon, reference.duration))
-    t = np.linspace(0.0, horizon, points)
-    xr = reference.state(t)
-
-    def rhs(s, x):
-        return dynamics(s, x, reference.input(np.array([s]))[0], c)
-
-    scale = np.max(np.abs(xr), axis=0)
-    # LSODA with the exact Jacobian: (6) is stiff (drag rates a_i of a few hundred 1/s)
-    sol = solve_ivp(rhs, (0.0, horizon), xr[0], method="LSODA", t_eval=t, rtol=rtol,
-                    atol=1e-6 * rtol * scale, jac=lambda s, x: jacobian_state(x, c))
-    if not sol.success:
-        raise ComputationError(f"open-loop replay of (6) failed: {sol.message}")
-    err = np.abs(sol.y.T - xr)
-    return {
-        "horizon": horizon,
-        "t": t,
-        "x": sol.y.T,
-        "max_abs_error": err.max(axis=0),
-        "max_rel_error": err.max(axis=0) / np.where(scale > 0, scale, 1.0),
-    }
-
-
 # ---------------------------------------------------------------------------
 # controllability
-
-
-@dataclass(frozen=True)
-class ScaledGramians:
-    """Gramians of the scaled state ``diag(1/s) x`` (e.g. mm, mm/s)."""
-
-    scaling: tuple
-    gramian: object
-    sliding_t: np.ndarray | None = None
-    sliding_eigenvalues: np.ndarray | None = None
-    sliding_condition: np.ndarray | None = None
-    sliding: object = None
-
-
-def scaled_gramians(reference: Reference, result: ControllabilityResult,
-                    scaling=MM_SCALING, *, sliding: bool = True, ivp_method: str = "LSODA",
-                    rtol: float = 1e-13, sliding_rtol: float = 1e-10) -> ScaledGramians:
-    """Whole-horizon (and, if ``sliding``, sliding-window) Gramians in scaled coordinates.
-
-    Same horizon, windows and integrator as ``result`` (see
-    :func:`~lti_microbots.controllability.analyze_controllability`).
-    """
-    sys_ = linearize_reference(reference)
-    T = reference.duration
-    full = controllability_gramian(sys_, 0.0, T, scaling=scaling, rtol=rtol,
-                                   ivp_method=ivp_method)
-    if not sliding:
-        return ScaledGramians(tuple(scaling), full)
-    sl = sliding_gramian(sys_, result.sliding_t, result.window, scaling=scaling, t_end=T,
-                         rtol=sliding_rtol, ivp_method=ivp_method)
-    return ScaledGramians(tuple(scaling), full, np.asarray(sl.t), np.asarray(sl.eigenvalues),
-                          np.asarray(sl.condition_numbers), sl)
-
-
-#: Integrators and tolerances of the whole-horizon cross-check (the first is the main run).
-CROSS_CHECK_RUNS = (("LSODA", 1e-13), ("LSODA", 1e-12), ("Radau", 1e-9), ("DOP853", 1e-12))
-
-
-def gramian_cross_check(reference: Reference, scaling=None, *,
-                        runs=CROSS_CHECK_RUNS, main=None) -> list[dict]:
-    """The whole-horizon Gramian by several integrators, each with its own resolution.
-
-    Returns one dict per ``(method, rtol)`` of ``runs``: ``method``, ``rtol``
-    and the keys of :func:`gramian_json` (eigenvalues ``None`` where not
-    resolved, their bounds, digits, condition number or its lower bound).
-    ``main``: an already computed GramianResult standing for the first run.
-    """
-    sys_ = linearize_reference(reference)
-    out = []
-    if main is not None:
-        out.append(dict(gramian_json(main), method=runs[0][0], rtol=runs[0][1]))
-        runs = runs[1:]
-    for method, rtol in runs:
-        g = controllability_gramian(sys_, 0.0, reference.duration, scaling=scaling, rtol=rtol,
-                                    ivp_method=method)
-        out.append(dict(gramian_json(g), method=method, rtol=rtol))
-    return out
 
 
 def cross_check_agreement(main: dict, runs: list[dict]) -> list[str]:
@@ -350,6 +238,23 @@ def _finite_or_none(x):
 
 def _list_or_none(arr):
     return [_finite_or_none(v) for v in np.asarray(arr, float).ravel()]
+
+
+def cross_check_json(runs) -> list[dict]:
+    """JSON of :func:`~lti_microbots.controllability_study.gramian_cross_check` runs.
+
+    Parameters
+    ----------
+    runs : sequence of CrossCheckRun
+        The runs (method, rtol, Gramian).
+
+    Returns
+    -------
+    list of dict
+        Per run the keys of :func:`gramian_json`, with ``rtol`` the run's and
+        ``method`` added.
+    """
+    return [dict(gramian_json(r.gramian), method=r.method, rtol=r.rtol) for r in runs]
 
 
 def gramian_json(g) -> dict:
@@ -810,9 +715,10 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
     name = scenario.name
     if scaled is None or scaled.sliding_t is None:
         scaled = scaled_gramians(reference, result)
-    runs_si = gramian_cross_check(reference, main=result.gramian) if cross_check else None
-    runs_mm = (gramian_cross_check(reference, MM_SCALING, main=scaled.gramian,
-                                   runs=(("LSODA", 1e-13), ("DOP853", 1e-10)))
+    runs_si = (cross_check_json(gramian_cross_check(reference, main=result.gramian))
+               if cross_check else None)
+    runs_mm = (cross_check_json(gramian_cross_check(reference, MM_SCALING, main=scaled.gramian,
+                                                    runs=(("LSODA", 1e-13), ("DOP853", 1e-10))))
                if cross_check else None)
     d = controllability_dict(result, scaled=scaled, warnings=reference.warnings, name=name,
                              cross_check=runs_si)
@@ -820,16 +726,15 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
         d["gramian_cross_check_mm"] = runs_mm
     c = reference.coefficients
     T = reference.duration
-    frozen = linearize_reference(reference).A(np.linspace(0, T, 201))
-    growth = float(np.max(np.real(np.linalg.eigvals(frozen))))
+    growth = frozen_growth_rate(reference)
     if replay_horizon is None:
-        replay_horizon = min(T, 5.0 / max(growth, 1.0 / T))
+        replay_horizon = default_replay_horizon(reference, growth)
     replay = replay_open_loop(reference, replay_horizon)
     plan = plan_dict(reference, result.t.size, name=name, u_max=scenario.controller.u_max)
     d["plan"] = {k: plan[k] for k in ("residual_max", "x_r0", "max_abs_ur", "u_max")}
-    d["replay"] = {"horizon": replay["horizon"],
-                   "max_abs_error": replay["max_abs_error"].tolist(),
-                   "max_rel_error": replay["max_rel_error"].tolist()}
+    d["replay"] = {"horizon": replay.horizon,
+                   "max_abs_error": replay.max_abs_error.tolist(),
+                   "max_rel_error": replay.max_rel_error.tolist()}
     d["max_frozen_eigenvalue"] = growth
     files = [output_path(out, stem, "controllability", "json"),
              output_path(out, stem, "controllability", "md")]
@@ -866,12 +771,12 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
           f"- largest relative residual of (6) along (x_r, u_r), on 10001 points: "
           f"**{plan['residual_max']:.3g}**;",
           f"- independent replay: (6) integrated by solve_ivp (LSODA, rtol 1e-12) from "
-          f"x_r(0) with u = u_r(t) over [0, {replay['horizon']:.3g}] s stays on x_r(t) to a "
-          f"relative {np.max(replay['max_rel_error']):.2g}"
+          f"x_r(0) with u = u_r(t) over [0, {replay.horizon:.3g}] s stays on x_r(t) to a "
+          f"relative {np.max(replay.max_rel_error):.2g}"
           + (f" (the open loop is only marginally stable, its frozen-time A(t) has "
              f"eigenvalues up to {growth:.3g} 1/s, so a longer replay drifts away by "
              "amplified rounding, not by a planning error).\n"
-             if replay["horizon"] < T else
+             if replay.horizon < T else
              f" over the whole horizon (frozen-time eigenvalues of A(t) up to "
              f"{growth:.3g} 1/s).\n"),
           f"![gap, positions and velocities]({figs[0].name})\n",
@@ -1098,66 +1003,25 @@ def pointwise_text(d: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _identical_robots_dict(scenario: Scenario, points: int) -> dict:
-    """The answer for identical robots: no reference (Lemma 1), C2 fails."""
+def identical_robots_dict(scenario: Scenario, points: int) -> dict:
+    """The ``controllability`` answer for identical robots: no reference (Lemma 1), C2 fails.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A scenario whose robots are identical (chi3 = chi4 = 0).
+    points : int
+        Number of samples on ``[0, duration]`` (>= 2).
+
+    Returns
+    -------
+    dict
+        :func:`pointwise_dict` along the gap f(t) of ``[gap]``, with a warning
+        saying why there is no reference.
+    """
     T = scenario.simulation.duration
     pw = pointwise_controllability(scenario.coefficients, scenario.gap,
                                    np.linspace(0.0, T, points))
     return pointwise_dict(pw, name=scenario.name, warnings=[
         "identical robots: chi3 = chi4 = 0, Lemma 1 plans no reference, so C1-C3, det Gamma "
         "and its rank are evaluated along the gap f(t) of [gap] (Gamma(t) depends on f only)"])
-
-
-def _emit(obj) -> None:
-    emit_json(obj)
-
-
-def plan_command(args) -> int:
-    """``lti-microbots plan SCENARIO [--json] [--out DIR] [--points N]``."""
-    scenario = load_scenario(args.scenario)
-    points = _check_points(getattr(args, "points", 501))
-    reference = plan_scenario(scenario)
-    u_max = scenario.controller.u_max
-    if args.json:
-        _emit(plan_dict(reference, points, name=scenario.name, u_max=u_max))
-    else:
-        sys.stdout.write(plan_text(reference, points, name=scenario.name, u_max=u_max))
-    if args.out:
-        write_plan_report(scenario, reference, args.out, points, stem=scenario.name)
-    return 0
-
-
-def controllability_command(args) -> int:
-    """``lti-microbots controllability SCENARIO [--json] [--out DIR] [--points N] [--window S]``."""
-    scenario = load_scenario(args.scenario)
-    points = _check_points(getattr(args, "points", 501))
-    failed = None
-    if identical_robots(scenario.coefficients):  # an answer (C2 fails), exit 0
-        d = _identical_robots_dict(scenario, points)
-    else:
-        try:
-            _, result, scaled, d = controllability_report(
-                scenario, points=points, window=getattr(args, "window", None), out=args.out,
-                stem=scenario.name)
-        except ComputationError as exc:
-            if not (isinstance(exc.partial, dict) and "conditions" in exc.partial):
-                raise
-            d, failed = exc.partial, str(exc)
-    if "gramian_error" in d:  # no Gramian: the pointwise answer, JSON file with --out
-        if args.json:
-            _emit(d)
-        else:
-            sys.stdout.write(pointwise_text(d))
-        if args.out:
-            write_json(output_path(prepare_out(args.out), scenario.name, "controllability",
-                                   "json"), d)
-        if failed is None:
-            return 0
-        sys.stderr.write(" ".join(f"lti-microbots: failed: {failed}".split()) + "\n")
-        return 1
-    if args.json:
-        _emit(d)
-    else:
-        sys.stdout.write(controllability_text(result, scaled=scaled, warnings=d["warnings"],
-                                              name=scenario.name))
-    return 0
