@@ -1,60 +1,43 @@
 """Reports of the sampled-data closed loop: ``simulate`` and ``reproduce``.
 
-``reproduce`` regenerates the paper's Figure 2 and Table II from scratch
-(sim1 and sim2 as shipped), with the assumptions we had to make, what
-differs from the paper and why, and sensitivity tables over the controller
-period, the noise model and the seed.
+Rendering only: one run of :func:`lti_microbots.closed_loop.run_closed_loop`
+as text, Markdown, CSV, JSON and PNG; the :class:`~lti_microbots.reproduction.Reproduction`
+of :func:`lti_microbots.reproduction.run_reproduction` as the paper's Figure 2
+and Table II regenerated from scratch (sim1 and sim2 as shipped), with the
+assumptions we had to make, what differs from the paper and why, and
+sensitivity tables over the controller period, the noise model and the seed.
+Figures are :class:`matplotlib.figure.Figure` objects on an Agg canvas (no
+pyplot state).
 """
 
 from __future__ import annotations
 
 import csv
-import sys
-import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-from .outputs import (
-    atomic_open,
-    emit_json,
-    output_path,
-    prepare_out,
-    save_figure,
-    write_json,
-    write_text,
-)
+from .closed_loop import ClosedLoopRun
+from .outputs import atomic_open, output_path, prepare_out, save_figure, write_json, write_text
 from .paper import TABLE_I_X_R0, TABLE_II
 from .reports import markdown_table
-from .scenario import Scenario, load_scenario
-from .simulation import (
-    CONVERGED_RULE,
-    LoopPlan,
-    SimulationResult,
-    converged,
-    convergence_time,
-    final_position_error,
-    prepare_loop,
-    sampled_loop_exponents,
-    simulate,
-)
+from .reproduction import Reproduction, error_at
+from .scenario import Scenario
+from .simulation import LoopPlan, SimulationResult, convergence_time  # noqa: F401 - re-export
 
 __all__ = [
     "PAPER_TABLE_II",
     "TABLE_I_REFERENCE",
+    "STATE_LABELS",
+    "UNITS_MM",
     "simulation_text",
+    "simulation_notes",
     "write_simulation_files",
     "plot_run",
     "plot_figure2",
-    "ReproductionCase",
-    "run_reproduction",
-    "convergence_time",
-    "initial_error_study",
     "write_reproduction",
-    "simulate_command",
-    "reproduce_command",
+    "reproduction_summary",
+    "reproduction_text",
 ]
 
 #: Table II of the paper: std of x - x_r over [3, 5] s, [mm, mm, mm/s, mm/s].
@@ -63,8 +46,20 @@ PAPER_TABLE_II = {name: tuple(round(v * 1e3, 9) for v in row)
 #: Table I's x_r(0) [mm, mm, mm/s, mm/s], for comparison with what Lemma 1 gives.
 TABLE_I_REFERENCE = {name: tuple(round(v * 1e3, 9) for v in row)
                      for name, row in TABLE_I_X_R0.items()}
+#: Names of the four states.
 STATE_LABELS = ("p1", "p2", "v1", "v2")
+#: Units the states are shown in.
 UNITS_MM = ("mm", "mm", "mm/s", "mm/s")
+
+
+def _figure(size):
+    """A Figure of ``size`` inches on an Agg canvas (no pyplot state)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size)
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def _mm(v):
@@ -160,28 +155,47 @@ def _axes_run(axes, scenario: Scenario, result: SimulationResult, title: str = "
         a.legend(fontsize=7, loc="best")
 
 
-def plot_run(scenario: Scenario, result: SimulationResult, path: Path) -> None:
-    """Four stacked panels of one run (gap, positions, velocities, input) as PNG."""
-    import matplotlib
+def plot_run(scenario: Scenario, result: SimulationResult, path: Path) -> Path:
+    """Four stacked panels of one run (gap, positions, velocities, input) as PNG.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario run (its contact distance [m] and u_max [T/m] are drawn).
+    result : SimulationResult
+        The run (positions in mm, velocities in mm/s, input in T/m on the axes).
+    path : path
+        The PNG file.
 
-    fig, axes = plt.subplots(4, 1, figsize=(7, 10), sharex=True)
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    fig = _figure((7, 10))
+    axes = fig.subplots(4, 1, sharex=True)
     _axes_run(axes, scenario, result, title=f"{scenario.name}: closed loop (real vs reference)")
     fig.tight_layout()
-    save_figure(fig, path, dpi=110)
-    plt.close(fig)
+    return save_figure(fig, path, dpi=110)
 
 
-def plot_figure2(cases, path: Path) -> None:
-    """The paper's Figure 2: columns sim1, sim2; rows gap, positions, velocities, input."""
-    import matplotlib
+def plot_figure2(cases, path: Path) -> Path:
+    """The paper's Figure 2: columns sim1, sim2; rows gap, positions, velocities, input.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Parameters
+    ----------
+    cases : sequence of ReproductionCase
+        One column per case (its seed-0 run).
+    path : path
+        The PNG file.
 
-    fig, axes = plt.subplots(4, len(cases), figsize=(6.5 * len(cases), 11), sharex="col")
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    fig = _figure((6.5 * len(cases), 11))
+    axes = fig.subplots(4, len(cases), sharex="col", squeeze=False)
     axes = np.atleast_2d(axes).reshape(4, len(cases))
     letters = "abcdefgh"
     for j, case in enumerate(cases):
@@ -194,114 +208,7 @@ def plot_figure2(cases, path: Path) -> None:
                             va="top", fontsize=9, weight="bold")
     fig.suptitle("Figure 2 regenerated: real (solid) vs reference (dashed), sampled-data loop")
     fig.tight_layout()
-    save_figure(fig, path, dpi=100)
-    plt.close(fig)
-
-
-# ---------------------------------------------------------------------------
-# reproduction
-
-
-@dataclass
-class ReproductionCase:
-    """One paper simulation as reproduced: scenario, loop plan, seed-0 result, seed spread."""
-
-    scenario: Scenario
-    plan: LoopPlan
-    result: SimulationResult
-    noise_free: SimulationResult
-    seed_std: np.ndarray  # (seeds, 4) tracking std per seed
-
-
-def _run(scenario, plan, **kw) -> SimulationResult:
-    return simulate(scenario, plan=plan, **kw)
-
-
-def run_reproduction(names=("sim1", "sim2"), *, seeds: int = 5,
-                     sample_times=(1e-3, 2e-4, 1e-4), duration: float | None = None,
-                     progress=None) -> dict:
-    """Run what ``reproduce`` reports: Table II, its seed spread and the sensitivity tables.
-
-    Parameters
-    ----------
-    names : sequence of str
-        Scenarios (built-in names or paths).
-    seeds : int
-        Noise seeds 0..seeds-1 for the spread of Table II.
-    sample_times : sequence of float
-        Controller periods [s] of the sensitivity table (the scenario's own
-        period is always included).
-    duration : float, optional
-        Shorten the horizon (tests); the stats window is clipped to it.
-    progress : callable, optional
-        Called with a short string as each step starts.
-    """
-    say = progress or (lambda msg: None)
-    cases, sens, stability = [], [], []
-    for name in names:
-        s = load_scenario(name)
-        if duration is not None:
-            lo, hi = s.simulation.stats_window or (0.0, s.simulation.duration)
-            s = s.with_simulation(duration=duration,
-                                  stats_window=(min(lo, duration * 0.6), min(hi, duration)))
-        say(f"{s.name}: planning and gains at Ts = {s.simulation.sample_time:g} s")
-        plan = prepare_loop(s)
-        res = _run(s, plan)
-        nf = _run(s, plan, noise_std=0.0)
-        spread = np.array([_run(s, plan, seed=k).tracking_std for k in range(seeds)])
-        cases.append(ReproductionCase(s, plan, res, nf, spread))
-        noise_models = [
-            ("0.1 mm and 0.1 mm/s (default)", tuple(s.simulation.noise_std)),
-            ("0.1 mm on positions only", (1e-4, 1e-4, 0.0, 0.0)),
-            ("none", (0.0,) * 4),
-        ]
-        periods = sorted(set(sample_times) | {s.simulation.sample_time}, reverse=True)
-        for ts in periods:
-            say(f"{s.name}: sensitivity at Ts = {ts:g} s")
-            p = plan if ts == s.simulation.sample_time else prepare_loop(
-                s, reference=plan.reference, sample_time=ts)
-            ex = sampled_loop_exponents(p, window=1.0)
-            stability.append({"scenario": s.name, "sample_time": ts,
-                              "largest": ex["exponents"][0], "windows": ex["largest"]})
-            for label, std in noise_models:
-                n_seeds = 1 if not any(std) else min(seeds, 3)
-                stds = np.array([_run(s, p, noise_std=std, seed=k).tracking_std
-                                 for k in range(n_seeds)])
-                r0 = _run(s, p, noise_std=std, seed=0)
-                sens.append({"scenario": s.name, "sample_time": ts, "noise": label,
-                             "std_mean": stds.mean(axis=0), "std_sd": stds.std(axis=0),
-                             "seeds": n_seeds, "completed": r0.completed,
-                             "saturation_fraction": r0.saturation_fraction,
-                             "error_at_3s": _error_at(r0, 3.0)})
-    basin = []
-    for case in cases:
-        say(f"{case.scenario.name}: initial-error study")
-        basin += initial_error_study(case.scenario, case.plan)
-    return {"cases": cases, "sensitivity": sens, "basin": basin, "stability": stability}
-
-
-def initial_error_study(scenario: Scenario, plan: LoopPlan,
-                        fractions=(0.0, 0.01, 0.1, 0.3, 1.0)) -> list[dict]:
-    """Noise-free runs from x_r(0) + f (x0 - x_r(0)) for fractions f of the paper's offset."""
-    x0 = np.asarray(scenario.simulation.x0, float)
-    xr0 = plan.x_ref[0]
-    rows = []
-    for frac in fractions:
-        start = xr0 + frac * (x0 - xr0)
-        try:
-            s = scenario.with_simulation(x0=tuple(start))
-        except Exception:  # noqa: BLE001 - an offset that makes robots touch is reported
-            rows.append({"scenario": scenario.name, "fraction": frac, "completed": False})
-            continue
-        r = simulate(s, plan=plan, noise_std=0.0)
-        rows.append({"scenario": scenario.name, "fraction": frac, "completed": r.completed,
-                     "offset": (start - xr0).tolist(),
-                     "saturation_fraction": r.saturation_fraction,
-                     "convergence_time": convergence_time(r),
-                     "error_at": {t: (None if _error_at(r, t) is None else
-                                      float(np.max(np.abs(_error_at(r, t)[:2]))))
-                                  for t in (1.0, 2.0, 3.0)}})
-    return rows
+    return save_figure(fig, path, dpi=100)
 
 
 def _stability_table(rows) -> str:
@@ -309,9 +216,9 @@ def _stability_table(rows) -> str:
               "largest exponent per 1 s window [1/s]", "verdict"]
     out = []
     for r in rows:
-        out.append([r["scenario"], f"{r['sample_time'] * 1e3:.3g}", f"{r['largest']:.3g}",
-                    ", ".join(f"{v:.2g}" for v in r["windows"]),
-                    "stable" if r["largest"] < 0 else "**unstable**"])
+        out.append([r.scenario, f"{r.sample_time * 1e3:.3g}", f"{r.largest:.3g}",
+                    ", ".join(f"{v:.2g}" for v in r.windows),
+                    "stable" if r.largest < 0 else "**unstable**"])
     return markdown_table(header, out)
 
 
@@ -321,24 +228,17 @@ def _basin_table(basin) -> str:
               "converged (< 10 um for good) at [s]"]
     rows = []
     for b in basin:
-        if "offset" not in b:
-            rows.append([b["scenario"], b["fraction"], "n/a", "n/a", "n/a", "robots touch",
+        if b.offset is None:
+            rows.append([b.scenario, b.fraction, "n/a", "n/a", "n/a", "robots touch",
                          "n/a"])
             continue
-        o = np.asarray(b["offset"]) * 1e3
-        errs = " / ".join(_fmt(None if v is None else v * 1e3) for v in b["error_at"].values())
-        tc = b["convergence_time"]
-        rows.append([b["scenario"], f"{b['fraction']:g}", f"{o[0]:.3g}, {o[1]:.3g}",
-                     f"{o[2]:.3g}, {o[3]:.3g}", f"{b['saturation_fraction']:.3f}", errs,
+        o = np.asarray(b.offset) * 1e3
+        errs = " / ".join(_fmt(None if v is None else v * 1e3) for v in b.error_at.values())
+        tc = b.convergence_time
+        rows.append([b.scenario, f"{b.fraction:g}", f"{o[0]:.3g}, {o[1]:.3g}",
+                     f"{o[2]:.3g}, {o[3]:.3g}", f"{b.saturation_fraction:.3f}", errs,
                      "not within the horizon" if tc is None else f"{tc:.3g}"])
     return markdown_table(header, rows)
-
-
-def _error_at(result: SimulationResult, t: float):
-    if result.t.size == 0 or result.t[-1] < t:
-        return None
-    k = int(np.argmin(np.abs(result.t - t)))
-    return result.error[k]
 
 
 def _fmt(v, digits=3):
@@ -369,12 +269,12 @@ def _sensitivity_table(sens) -> str:
               "completed"]
     rows = []
     for r in sens:
-        e3 = r["error_at_3s"]
-        rows.append([r["scenario"], f"{r['sample_time'] * 1e3:.3g}", r["noise"], r["seeds"],
-                     *(f"{m * 1e3:.3g}" + (f" ± {sd * 1e3:.1g}" if r["seeds"] > 1 else "")
-                       for m, sd in zip(r["std_mean"], r["std_sd"], strict=True)),
+        e3 = r.error_at_3s
+        rows.append([r.scenario, f"{r.sample_time * 1e3:.3g}", r.noise, r.seeds,
+                     *(f"{m * 1e3:.3g}" + (f" ± {sd * 1e3:.1g}" if r.seeds > 1 else "")
+                       for m, sd in zip(r.std_mean, r.std_sd, strict=True)),
                      _fmt(None if e3 is None else abs(e3[0]) * 1e3),
-                     f"{r['saturation_fraction']:.3f}", "yes" if r["completed"] else "NO"])
+                     f"{r.saturation_fraction:.3f}", "yes" if r.completed else "NO"])
     return markdown_table(header, rows)
 
 
@@ -391,10 +291,26 @@ def _reference_table(cases) -> str:
                            "difference"], rows)
 
 
-def write_reproduction(run: dict, out: Path, *, elapsed: float | None = None) -> list[Path]:
-    """Write Figure 2, Table II and the reproduction notes into ``out``."""
+def write_reproduction(run: Reproduction, out: Path, *,
+                       elapsed: float | None = None) -> list[Path]:
+    """Write Figure 2, Table II and the reproduction notes into ``out``.
+
+    Parameters
+    ----------
+    run : Reproduction
+        From :func:`lti_microbots.reproduction.run_reproduction`.
+    out : path
+        Directory (created).
+    elapsed : float, optional
+        Run time of the whole command [s] (stated in the notes and the JSON).
+
+    Returns
+    -------
+    list of Path
+        ``figure2.png``, ``table2.md``, ``reproduction.md``, ``reproduction.json``.
+    """
     out = prepare_out(out)
-    cases = run["cases"]
+    cases = run.cases
     fig = output_path(out, None, "figure2", "png")
     plot_figure2(cases, fig)
     shipped = ", ".join(f"`{c.scenario.name}`: Ts = {c.scenario.simulation.sample_time * 1e3:g} ms"
@@ -407,13 +323,30 @@ def write_reproduction(run: dict, out: Path, *, elapsed: float | None = None) ->
         "seed spread shows how much of the figure is the particular noise draw.\n\n"
         + _table_ii(cases))
     notes = write_text(output_path(out, None, "reproduction", "md"), _notes(run, elapsed))
-    data = write_json(output_path(out, None, "reproduction", "json"), _summary(run, elapsed))
+    data = write_json(output_path(out, None, "reproduction", "json"),
+                      reproduction_summary(run, elapsed))
     return [fig, table, notes, data]
 
 
-def _summary(run, elapsed) -> dict:
+def reproduction_summary(run: Reproduction, elapsed: float | None) -> dict:
+    """JSON object of ``reproduce`` (``reproduction.json``, ``reproduce --json`` without ``files``).
+
+    Parameters
+    ----------
+    run : Reproduction
+        The reproduction.
+    elapsed : float or None
+        Run time [s] (key ``elapsed_s``).
+
+    Returns
+    -------
+    dict
+        ``elapsed_s`` and ``cases``: per scenario the ``simulate --json`` keys
+        (SI) plus ``paper_table_ii_mm``, ``tracking_std_mm``,
+        ``noise_free_tracking_std_mm``, ``seed_tracking_std_mm`` [mm, mm, mm/s, mm/s].
+    """
     out = {"elapsed_s": elapsed, "cases": {}}
-    for c in run["cases"]:
+    for c in run.cases:
         d = c.result.summary()
         d["paper_table_ii_mm"] = list(PAPER_TABLE_II.get(c.scenario.name, ()))
         d["tracking_std_mm"] = [float(v * 1e3) for v in c.result.tracking_std]
@@ -424,7 +357,7 @@ def _summary(run, elapsed) -> dict:
 
 
 def _notes(run, elapsed) -> str:
-    cases = run["cases"]
+    cases = run.cases
     by = {c.scenario.name: c for c in cases}
     lines = ["# Reproduction of the paper's Section VI (Figure 2, Table II)", "",
              "Generated by `lti-microbots reproduce`; do not edit by hand.", ""]
@@ -455,7 +388,7 @@ def _notes(run, elapsed) -> str:
         name = c.scenario.name
         paper = np.array(PAPER_TABLE_II.get(name, (np.nan,) * 4))
         ours = c.result.tracking_std * 1e3
-        e3 = _error_at(c.noise_free, 3.0)
+        e3 = error_at(c.noise_free, 3.0)
         lines.append(
             f"* **{name}**: our tracking std is {_fmt(ours[0] / paper[0], 2)}x (p1) to "
             f"{_fmt(np.max(ours / paper), 2)}x the paper's. Without noise the error at t = 3 s "
@@ -486,7 +419,7 @@ def _notes(run, elapsed) -> str:
         "the first second (positive exponent in the first window): even a run started "
         "exactly on the reference picks up the hold error of u_r and grows it to about "
         "1 mm (sim2) before contracting, which is why sim2 converges slowly in any case.",
-        "", _stability_table(run.get("stability", [])), "",
+        "", _stability_table(run.stability), "",
         "* **Noise sampled per controller period.** White noise drawn at each sample feeds "
         "the loop with a power proportional to Ts, so the noise part of the tracking std "
         "scales roughly like sqrt(Ts): a finer noise sampling in the paper's (unstated) "
@@ -495,10 +428,10 @@ def _notes(run, elapsed) -> str:
         "Noise-free runs at the scenario's period from x_r(0) plus a fraction of the paper's "
         "initial offset x0 - x_r(0) (fraction 0: started exactly on the reference, so "
         "what remains is the effect of sampling). Proposition 2 is a local result; this "
-        "table shows where it holds in practice.", "", _basin_table(run.get("basin", [])), "",
+        "table shows where it holds in practice.", "", _basin_table(run.basin), "",
         "## Sensitivity: controller period, noise model, seed", "",
         "Tracking std over the stats window (mean ± sd over the seeds shown), saturation "
-        "fraction and the position error at 3 s.", "", _sensitivity_table(run["sensitivity"]),
+        "fraction and the position error at 3 s.", "", _sensitivity_table(run.sensitivity),
         ""]
     if "sim2" in by and not by["sim2"].noise_free.completed:
         lines.append("**sim2 did not complete** in our reproduction: "
@@ -506,153 +439,47 @@ def _notes(run, elapsed) -> str:
     return "\n".join(lines) + "\n"
 
 
-# ---------------------------------------------------------------------------
-# commands
 
 
-#: Planner warnings that make a reference impossible to track as planned.
-_INFEASIBLE = ("infeasible under the actuator limit", "contact:", "internal dynamics unstable",
-               "C1 fails", "C2 fails", "C3 fails")
+def reproduction_text(run: Reproduction) -> str:
+    """Per scenario one line: tracking std ours against the paper's, and the run's status.
 
+    Parameters
+    ----------
+    run : Reproduction
+        The reproduction.
 
-def _infeasible_reference(warnings) -> list:
-    """The planner's warnings that say the reference itself cannot be tracked."""
-    return [w for w in warnings if w.startswith(_INFEASIBLE)]
-
-
-def _unstable_loop_advice(scenario: Scenario, plan: LoopPlan, infeasible) -> str:
-    """What to do about an unstable sampled loop, from the measured causes.
-
-    A smaller sample time is advised only when the loop measured at Ts / 5
-    (backstepping: gains re-derived there) is stable; an infeasible reference
-    (the planner's warnings) is named as the cause whatever the period.
+    Returns
+    -------
+    str
+        One line per case, [mm, mm, mm/s, mm/s].
     """
-    from .simulation import sampled_loop_exponents
-
-    parts = []
-    if infeasible:
-        parts.append("the reference itself cannot be tracked as planned (" + "; ".join(
-            w.split(":")[0] for w in infeasible) + ", see below), which no sample time "
-            "fixes: change the gap, the horizon or u_max")
-    if plan.kind == "backstepping":
-        ts = plan.sample_time / 5
-        lam_small = sampled_loop_exponents(
-            prepare_loop(scenario, kind=plan.kind, reference=plan.reference,
-                         sample_time=ts))["exponents"][0]
-        parts.append(
-            (f"at Ts = {ts:g} s the same loop is stable (exponent {lam_small:.3g} 1/s), so a "
-             "smaller --sample-time fixes the instability") if lam_small < 0 else
-            (f"at Ts = {ts:g} s it is still unstable (exponent {lam_small:.3g} 1/s): a smaller "
-             "--sample-time does not help"))
-    else:
-        parts.append("the finite-horizon design does not make this reference's loop contract "
-                     "at this weighting (try other [controller] scales, or start = 'measured')")
-    return "; ".join(parts)
+    lines = []
+    for c in run.cases:
+        ours = c.result.tracking_std * 1e3
+        paper = PAPER_TABLE_II.get(c.scenario.name, (np.nan,) * 4)
+        lines.append(f"{c.scenario.name}: tracking std [mm, mm, mm/s, mm/s] ours "
+                     f"{', '.join(f'{v:.3g}' for v in ours)} | paper "
+                     f"{', '.join(f'{v:.3g}' for v in paper)} | {c.result.message}\n")
+    return "".join(lines)
 
 
-def simulate_command(args) -> int:
-    """``lti-microbots simulate SCENARIO [--json] [--out DIR] [--observer ekf --measure M]``.
+def simulation_notes(run: ClosedLoopRun) -> str:
+    """The lines after the summary of ``simulate``: the same on the terminal and in the Markdown.
 
-    Without an observer (``--observer none``, or no ``[observer]`` table) the
-    controller feeds back the noisy full state (docs/contract.md section 2). With
-    ``--observer ekf`` (or a scenario ``[observer]`` table) it feeds back the
-    estimate of :class:`lti_microbots.observer.TwoRobotEKF` from the
-    measurement model ``--measure`` with noise std ``--measure-std``.
+    Parameters
+    ----------
+    run : ClosedLoopRun
+        From :func:`lti_microbots.closed_loop.run_closed_loop`.
+
+    Returns
+    -------
+    str
+        The sampled-loop exponent [1/s], the observer's description, RMSE
+        [mm, mm/s] and NEES/NIS (with an EKF), and the warnings, one per line.
     """
-    from .errors import ComputationError
-    from .observer import TwoRobotEKF, observer_summary, observer_warnings, resolve_observer
-    from .simulation import sampled_loop_exponents
-
-    scenario = load_scenario(args.scenario)
-    changes = {}
-    if getattr(args, "sample_time", None) is not None:
-        changes["sample_time"] = args.sample_time
-    if getattr(args, "noise_std", None) is not None:
-        changes["noise_std"] = (args.noise_std,) * 4
-    if getattr(args, "seed", None) is not None:
-        changes["seed"] = args.seed
-    if changes:
-        scenario = scenario.with_simulation(**changes)
-    from .sensing import apply_sensing_flags
-
-    scenario = apply_sensing_flags(scenario, args)  # --measure-period, --delay
-    kind = getattr(args, "controller", None) or scenario.controller.kind
-    vf = getattr(args, "vf", None)
-    vf = scenario.simulation.vf if vf is None else vf
-    measure, measure_std = getattr(args, "measure", None), getattr(args, "measure_std", None)
-    observer = getattr(args, "observer", None)
-    if kind in ("lqg", "adaptive"):
-        if observer == "ekf":
-            raise InputError("--observer", observer, "lqg has its own Kalman filter: drop "
-                             "--observer or choose --controller backstepping/tvlqr")
-        if measure is None and "observer" in scenario.extensions:
-            measure = scenario.extensions["observer"].get("model")
-        plan = prepare_loop(scenario, kind=kind, measure=measure, measure_std=measure_std)
-        design = None
-    else:
-        plan = prepare_loop(scenario, kind=kind)
-        design = resolve_observer(scenario, plan, observer=observer, measure=measure,
-                                  measure_std=measure_std)
-        if design is not None and plan.sensing is not None:
-            raise InputError("--observer", "ekf", "runs on every control step without delay: "
-                             "with a [sensing] period or delay use --controller lqg (or "
-                             "full-state feedback, predicted through the model)")
-    warnings, ekf = list(plan.reference.warnings), None
-    if plan.estimator is not None:
-        warnings += list(plan.estimator.get("warnings", ()))
-    if design is None:
-        result = _run(scenario, plan, vf=vf)
-        m = plan.estimator["measure"] if plan.estimator is not None else "full"
-        result.extra.update({"observer": "kalman" if plan.estimator is not None else "none",
-                             "measure": m})
-    else:
-        warnings += observer_warnings(plan.reference, design)
-        x0, P0 = design.prior(plan.x_ref[0])
-        ekf = TwoRobotEKF(scenario.coefficients, design, x0, P0)
-        try:
-            result = simulate(scenario, plan=plan, estimator=ekf,
-                              measurement=design.measurement.H,
-                              measurement_std=design.measurement.std, vf=vf)
-        except ComputationError as exc:  # a diverging filter: say what was known before
-            raise ComputationError("; ".join([str(exc)] + [f"warning: {w}" for w in warnings]),
-                                   partial=exc.partial) from None
-        result.extra.update({"observer": "ekf", "measure": design.measurement.name,
-                             "measure_std": design.measurement.std.tolist(),
-                             "estimate_vf": design.estimate_vf,
-                             "accel_std": list(design.accel_std)})
-        result.extra.update(observer_summary(result, ekf, result.stats_window))
-
-    from .sensing import sensing_summary
-
-    result.extra.update(sensing_summary(plan))
-    lam = sampled_loop_exponents(plan)["exponents"][0]
-    result.extra["sampled_loop_exponent"] = lam
-    infeasible = _infeasible_reference(plan.reference.warnings)
-    if lam > 0:
-        warnings.insert(0,
-            f"the loop linearized along the reference and sampled at Ts = "
-            f"{plan.sample_time:g} s is unstable (largest Lyapunov exponent {lam:.3g} 1/s): "
-            + _unstable_loop_advice(scenario, plan, infeasible))
-    elif infeasible and not result.completed:
-        warnings.insert(0,
-            f"{result.message.split(';')[0]} with the input saturated "
-            f"{result.saturation_fraction:.0%} of the samples, while the sampled loop "
-            f"linearized along the reference is stable (exponent {lam:.3g} 1/s): the cause is "
-            f"the reference ({infeasible[0].split(':')[0]}), not the sample time")
-    conv = converged(result)
-    result.extra.update({"controller": plan.kind, "converged": conv, "vf": vf,
-                         "converged_rule": CONVERGED_RULE})
-    if not conv:
-        warnings.append(f"did not converge: {CONVERGED_RULE} fails ("
-                        + ("the run stopped early" if not result.completed else
-                           f"final max |p_i - p_ri| = {final_position_error(result) * 1e3:.4g} mm")
-                        + ")")
-    result.extra["warnings"] = warnings
-    from .json_units import SIMULATE_UNITS, units_for
-
-    result.extra["units"] = units_for(result.summary(), SIMULATE_UNITS)
-    # the lines after the summary: the same on the terminal and in the --out Markdown
-    notes = [f"sampled-loop Lyapunov exponent (linearized): {lam:.3g} 1/s\n"]
+    result, design = run.result, run.design
+    notes = [f"sampled-loop Lyapunov exponent (linearized): {run.exponent:.3g} 1/s\n"]
     if design is not None:
         ex = result.extra
         rmse = ex["estimation_rmse"]
@@ -668,42 +495,5 @@ def simulate_command(args) -> int:
                 f"{ex['nees_bounds_95'][0]:.3g}-{ex['nees_bounds_95'][1]:.3g}), NIS mean "
                 f"{ex['nis_mean']:.3g} ({ex['nis_bounds_95'][0]:.3g}-"
                 f"{ex['nis_bounds_95'][1]:.3g})\n")
-    notes += [f"warning: {w}\n" for w in warnings]
-    if args.json:
-        emit_json(result.summary())
-    else:
-        sys.stdout.write(simulation_text(scenario, result) + "".join(notes))
-    if args.out:
-        write_simulation_files(scenario, result, plan, Path(args.out), notes="".join(notes))
-        if ekf is not None:
-            from .observer import write_estimate_files
-
-            write_estimate_files(scenario, result, ekf, Path(args.out))
-    if not result.completed:
-        sys.stderr.write(" ".join(f"lti-microbots: failed: {result.message}".split("\n")) + "\n")
-        return 1
-    return 0
-
-
-def reproduce_command(args) -> int:
-    """``lti-microbots reproduce [--out DIR] [--json]``."""
-    start = time.perf_counter()
-    quiet = args.json or not sys.stderr.isatty()
-    progress = None if quiet else (lambda msg: sys.stderr.write(f"  {msg}\n"))
-    run = run_reproduction(progress=progress)
-    elapsed = time.perf_counter() - start
-    paths = write_reproduction(run, Path(args.out), elapsed=elapsed)
-    summary = _summary(run, elapsed)
-    summary["files"] = [str(p) for p in paths]
-    if args.json:
-        emit_json(summary)
-    else:
-        sys.stdout.write(f"wrote {', '.join(str(p) for p in paths)} in {elapsed:.1f} s\n")
-        for c in run["cases"]:
-            ours = c.result.tracking_std * 1e3
-            paper = PAPER_TABLE_II.get(c.scenario.name, (np.nan,) * 4)
-            sys.stdout.write(
-                f"{c.scenario.name}: tracking std [mm, mm, mm/s, mm/s] ours "
-                f"{', '.join(f'{v:.3g}' for v in ours)} | paper "
-                f"{', '.join(f'{v:.3g}' for v in paper)} | {c.result.message}\n")
-    return 0
+    notes += [f"warning: {w}\n" for w in run.warnings]
+    return "".join(notes)

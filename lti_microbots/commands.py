@@ -6,6 +6,7 @@ Each takes the parsed ``argparse`` namespace and returns the exit status.
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 from .errors import InputError
 from .scenario import load_scenario
@@ -124,11 +125,63 @@ def controllability(args) -> int:
 
 
 def simulate(args) -> int:
-    """``lti-microbots simulate SCENARIO``."""
-    _two_robots(args, "simulate")
-    from .closed_loop_report import simulate_command
+    """``lti-microbots simulate SCENARIO [--json] [--out DIR] [--observer ekf --measure M]``.
 
-    return simulate_command(args)
+    The flags override the scenario (``--sample-time``, ``--noise-std`` on
+    all four states, ``--seed``, ``--measure-period``, ``--delay``) and
+    choose the loop (:func:`lti_microbots.closed_loop.run_closed_loop`).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``sample_time`` [s], ``noise_std`` (SI), ``seed``,
+        ``observer``, ``measure``, ``measure_std`` [m], ``controller``, ``vf``
+        [m/s], ``measure_period`` [s], ``delay``, ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        0, or 1 when the run stopped early (contact, a non-finite state;
+        one line on stderr).
+    """
+    from .closed_loop import run_closed_loop
+    from .closed_loop_report import simulation_notes, simulation_text, write_simulation_files
+    from .outputs import emit_json
+    from .sensing import with_sensing
+
+    _two_robots(args, "simulate")
+    scenario = load_scenario(args.scenario)
+    changes = {}
+    if getattr(args, "sample_time", None) is not None:
+        changes["sample_time"] = args.sample_time
+    if getattr(args, "noise_std", None) is not None:
+        changes["noise_std"] = (args.noise_std,) * 4
+    if getattr(args, "seed", None) is not None:
+        changes["seed"] = args.seed
+    if changes:
+        scenario = scenario.with_simulation(**changes)
+    scenario = with_sensing(scenario, period=getattr(args, "measure_period", None),
+                            delay=getattr(args, "delay", None))
+    run = run_closed_loop(scenario, controller=getattr(args, "controller", None),
+                          vf=getattr(args, "vf", None), observer=getattr(args, "observer", None),
+                          measure=getattr(args, "measure", None),
+                          measure_std=getattr(args, "measure_std", None))
+    result = run.result
+    notes = simulation_notes(run)
+    if args.json:
+        emit_json(result.summary())
+    else:
+        sys.stdout.write(simulation_text(scenario, result) + notes)
+    if args.out:
+        write_simulation_files(scenario, result, run.plan, Path(args.out), notes=notes)
+        if run.ekf is not None:
+            from .observer import write_estimate_files
+
+            write_estimate_files(scenario, result, run.ekf, Path(args.out))
+    if not result.completed:
+        sys.stderr.write(" ".join(f"lti-microbots: failed: {result.message}".split("\n")) + "\n")
+        return 1
+    return 0
 
 
 def observability(args) -> int:
@@ -221,10 +274,38 @@ def montecarlo(args) -> int:
 
 
 def reproduce(args) -> int:
-    """``lti-microbots reproduce``."""
-    from .closed_loop_report import reproduce_command
+    """``lti-microbots reproduce [--out DIR] [--json]``: the paper's Figure 2 and Table II.
 
-    return reproduce_command(args)
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``out`` (default ``reports``), ``json``.
+
+    Returns
+    -------
+    int
+        Exit status 0 (errors are raised).
+    """
+    import time
+
+    from .closed_loop_report import reproduction_summary, reproduction_text, write_reproduction
+    from .outputs import emit_json
+    from .reproduction import run_reproduction
+
+    start = time.perf_counter()
+    quiet = args.json or not sys.stderr.isatty()
+    progress = None if quiet else (lambda msg: sys.stderr.write(f"  {msg}\n"))
+    run = run_reproduction(progress=progress)
+    elapsed = time.perf_counter() - start
+    paths = write_reproduction(run, Path(args.out), elapsed=elapsed)
+    summary = reproduction_summary(run, elapsed)
+    summary["files"] = [str(p) for p in paths]
+    if args.json:
+        emit_json(summary)
+    else:
+        sys.stdout.write(f"wrote {', '.join(str(p) for p in paths)} in {elapsed:.1f} s\n")
+        sys.stdout.write(reproduction_text(run))
+    return 0
 
 
 def compare(args) -> int:

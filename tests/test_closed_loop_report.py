@@ -7,14 +7,10 @@ import numpy as np
 import pytest
 
 from lti_microbots.cli import main
-from lti_microbots.closed_loop_report import (
-    PAPER_TABLE_II,
-    convergence_time,
-    run_reproduction,
-    write_reproduction,
-)
+from lti_microbots.closed_loop_report import PAPER_TABLE_II, write_reproduction
+from lti_microbots.reproduction import BasinRow, Reproduction, StabilityRow, run_reproduction
 from lti_microbots.scenario import load_scenario
-from lti_microbots.simulation import sampled_loop_exponents, simulate
+from lti_microbots.simulation import convergence_time, sampled_loop_exponents, simulate
 
 SHORT_SIM = """
 name = "short"
@@ -124,7 +120,20 @@ def test_reproduction_small(tmp_path):
     assert "What we assumed" in notes and "Sensitivity" in notes and "Table I" in notes
     data = json.loads((tmp_path / "reproduction.json").read_text())
     assert set(data["cases"]) == {"sim1", "sim2"}
-    assert len(run["basin"]) == 10 and len(run["stability"]) == 3  # sim1: 1 ms; sim2: 1 and 0.2 ms
+    assert isinstance(run, Reproduction)
+    assert len(run.basin) == 10 and len(run.stability) == 3  # sim1: 1 ms; sim2: 1 and 0.2 ms
+    assert all(isinstance(b, BasinRow) for b in run.basin)
+    assert all(isinstance(r, StabilityRow) for r in run.stability)
+    assert [r.sample_time for r in run.stability] == [1e-3, 1e-3, 2e-4]
+    # a basin row's figures are the run's own: fraction 0 starts on the reference
+    b0 = next(b for b in run.basin if b.scenario == "sim1" and b.fraction == 0.0)
+    assert b0.offset == (0.0, 0.0, 0.0, 0.0)
+    # the JSON carries the seed-0 tracking std in mm, as the case holds it in SI
+    c = run.cases[0]
+    assert data["cases"][c.scenario.name]["tracking_std_mm"] == pytest.approx(
+        [v * 1e3 for v in c.result.tracking_std], rel=1e-12)
+    with pytest.raises(AttributeError):  # frozen
+        run.cases = ()
 
 
 def test_convergence_time():
@@ -211,7 +220,7 @@ def test_contact_advice_follows_the_measured_cause(tmp_path, capsys):
 
 def test_unstable_loop_advice_sample_time_when_it_helps():
     """sim2 at 1 ms (u_max raised so the reference is feasible): Ts / 5 is measured stable."""
-    from lti_microbots.closed_loop_report import _infeasible_reference, _unstable_loop_advice
+    from lti_microbots.closed_loop import infeasible_warnings, unstable_loop_advice
     from lti_microbots.simulation import prepare_loop
 
     s = load_scenario("sim2")
@@ -222,8 +231,8 @@ def test_unstable_loop_advice_sample_time_when_it_helps():
     lam_small = sampled_loop_exponents(prepare_loop(
         s, reference=plan.reference, sample_time=2e-4))["exponents"][0]
     assert lam_small < 0
-    infeasible = _infeasible_reference(plan.reference.warnings)
-    advice = _unstable_loop_advice(s, plan, infeasible)
+    infeasible = infeasible_warnings(plan.reference.warnings)
+    advice = unstable_loop_advice(s, plan, infeasible)
     assert f"stable (exponent {lam_small:.3g} 1/s), so a smaller --sample-time fixes" in advice
     assert ("cannot be tracked as planned" in advice) == bool(infeasible)
 
