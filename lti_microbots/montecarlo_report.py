@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .montecarlo import RunRecord, StudyResult
+from .montecarlo_results import RunRecord, StudyResult
 from .outputs import atomic_open, output_path, prepare_out, save_figure, write_json, write_text
 from .reports import file_stem
 
