@@ -46,9 +46,9 @@ def plan(args) -> int:
         from .maneuver_report import plan_command as maneuver_plan
 
         return maneuver_plan(args)
-    from .controllability_report import plan_dict, plan_text, write_plan_report
     from .controllability_study import plan_scenario
     from .outputs import emit_json
+    from .plan_report import plan_dict, plan_text, write_plan_report
 
     points = getattr(args, "points", 501)
     reference = plan_scenario(scenario)
@@ -80,14 +80,10 @@ def controllability(args) -> int:
         Exit status: 0, or 1 when the Gramian failed (errors are raised).
     """
     from .controllability import identical_robots
-    from .controllability_report import (
-        controllability_report,
-        controllability_text,
-        identical_robots_dict,
-        pointwise_text,
-    )
+    from .controllability_report import controllability_report, controllability_text
     from .errors import ComputationError
     from .outputs import emit_json, output_path, prepare_out, write_json
+    from .pointwise_report import identical_robots_dict, pointwise_text
 
     _two_robots(args, "controllability")
     scenario = load_scenario(args.scenario)

@@ -23,15 +23,13 @@ numerically singular Gramian is written as ``null``.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 
 from .controllability import (
     ControllabilityResult,
-    PointwiseResult,
-    analyze_controllability,
+        analyze_controllability,
     det_gamma_scale,
     pointwise_controllability,
 )
@@ -46,270 +44,42 @@ from .controllability_study import (
     scaled_gramians,
 )
 from .errors import ComputationError, InputError
+from .gramian_report import (
+    cross_check_agreement,
+    cross_check_json,
+    gramian_json,
+    gramian_verdict,
+    sliding_json,
+    sliding_range,
+)
 from .outputs import output_path, prepare_out, save_figure, write_json, write_text
-from .paper import TABLE_I_X_R0
+from .plan_report import (  # noqa: F401 - plan_text, write_plan_report re-exported
+    check_points,
+    coefficients_markdown,
+    initial_state_markdown,
+    plan_dict,
+    plan_text,
+    plot_input,
+    plot_reference,
+    write_plan_report,
+)
+from .pointwise_report import identical_robots_dict, pointwise_dict, pointwise_text  # noqa: F401
 from .reports import markdown_table
 from .scenario import Scenario
 from .trajectory import Reference
 
 __all__ = [
-    "PAPER_X_R0",
-    "plan_dict",
-    "plan_text",
+    "SLIDING_WINDOWS",
     "controllability_dict",
     "controllability_text",
-    "plot_reference",
-    "plot_input",
     "plot_det",
     "plot_gramians",
-    "write_plan_report",
     "write_controllability_report",
     "controllability_report",
-    "pointwise_dict",
-    "pointwise_text",
-    "identical_robots_dict",
-    "cross_check_json",
-    "gramian_json",
-    "cross_check_agreement",
-    "gramian_verdict",
 ]
 
-#: Table I of the paper: x_r(0) = [p1, p2, v1, v2] [m, m, m/s, m/s] of the two simulations.
-PAPER_X_R0 = TABLE_I_X_R0
-#: Points of the fine grid on which ``residual_max`` is checked (plus the N output points).
-RESIDUAL_CHECK_POINTS = 10001
 #: Sliding windows of the controllability command: ``min(SLIDING_WINDOWS, N)``.
 SLIDING_WINDOWS = 41
-
-
-
-# ---------------------------------------------------------------------------
-# planning
-
-
-def _check_points(points) -> int:
-    if isinstance(points, bool) or not isinstance(points, (int, np.integer)) or points < 2:
-        raise InputError("points", points, "must be an integer >= 2")
-    return int(points)
-
-
-def _finite_or_refuse(reference: Reference, t, arrays: dict, what="the planned reference"):
-    """Refuse (InputError naming the first time) if any array has a non-finite entry."""
-    for name, arr in arrays.items():
-        arr = np.asarray(arr, float)
-        bad = ~np.isfinite(arr.reshape(arr.shape[0], -1)).all(axis=1)
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise InputError("gap.expr", reference.gap.text,
-                             f"{what} is not finite ({name}) at t = {t[i]:.6g} s")
-
-
-def _residual_max(reference: Reference, t) -> float:
-    fine = np.linspace(0.0, reference.duration, RESIDUAL_CHECK_POINTS)
-    grid = np.unique(np.concatenate([fine, np.asarray(t, float)]))
-    res = reference.residual(grid)
-    _finite_or_refuse(reference, grid, {"residual": res})
-    return float(np.max(res))
-
-
-def plan_dict(reference: Reference, points: int, *, name: str | None = None,
-              u_max: float | None = None) -> dict:
-    """JSON object of ``lti-microbots plan`` (docs/contract.md section 3, plus extras), SI units.
-
-    Parameters
-    ----------
-    reference : Reference
-        From :func:`~lti_microbots.trajectory.plan_reference`.
-    points : int
-        N >= 2 samples evenly spaced on ``[0, duration]``.
-    name : str, optional
-        Scenario name (an extra key).
-    u_max : float, optional
-        Actuator limit [T/m] (extra key; the warning itself comes from the planner).
-
-    Returns
-    -------
-    dict
-        ``t`` (N), ``xr`` (N x [p1, p2, v1, v2]), ``ur`` (N), ``f`` (N),
-        ``residual_max`` (largest relative residual of (6) over a fine grid of
-        10001 points and the N points), ``warnings``; extras ``name``,
-        ``duration``, ``x_r0``, ``u_max``, ``max_abs_ur``, ``same_sensitivity``,
-        ``units``.
-
-    Raises
-    ------
-    InputError
-        ``points < 2``, or a reference that is not finite somewhere.
-    """
-    n = _check_points(points)
-    t = np.linspace(0.0, reference.duration, n)
-    xr = reference.state(t)
-    ur = reference.input(t)
-    f = reference.gap(t)
-    _finite_or_refuse(reference, t, {"xr": xr, "ur": ur, "f": f})
-    x0 = reference.state(np.array([0.0]))[0]
-    out = {
-        "t": t.tolist(),
-        "xr": xr.tolist(),
-        "ur": ur.tolist(),
-        "f": np.asarray(f, float).tolist(),
-        "residual_max": _residual_max(reference, t),
-        "warnings": list(reference.warnings),
-        "name": name,
-        "duration": float(reference.duration),
-        "x_r0": x0.tolist(),
-        "u_max": None if u_max is None else float(u_max),
-        "max_abs_ur": float(np.max(np.abs(ur))),
-        "same_sensitivity": bool(reference.coefficients.same_sensitivity),
-        "units": {"t": "s", "xr": ["m", "m", "m/s", "m/s"], "ur": "T/m", "f": "m"},
-    }
-    return out
-
-
-def plan_text(reference: Reference, points: int, *, name: str = "", u_max=None,
-              rows: int = 11) -> str:
-    """Readable summary of the plan (mm, mm/s, T/m) with a table of up to ``rows`` samples."""
-    d = plan_dict(reference, points, name=name, u_max=u_max)
-    c = reference.coefficients
-    t = np.asarray(d["t"])
-    xr = np.asarray(d["xr"]) * 1e3
-    f = np.asarray(d["f"]) * 1e3
-    ur = np.asarray(d["ur"])
-    case = ("chi3 = 0 (Lemma 1.2: the velocity follows from f)" if c.same_sensitivity else
-            f"chi3 != 0 (Lemma 1.1, internal rate chi4/chi3 = {c.chi4 / c.chi3:.5g} 1/s)")
-    x0 = np.asarray(d["x_r0"]) * 1e3
-    lines = [
-        f"scenario {name}: admissible reference of Lemma 1 on [0, {reference.duration:.6g}] s, "
-        f"{t.size} samples".replace("scenario : ", ""),
-        f"case: {case}",
-        f"x_r(0) = [{x0[0]:.5g} mm, {x0[1]:.5g} mm, {x0[2]:.5g} mm/s, {x0[3]:.5g} mm/s]",
-        f"gap f: {f.min():.5g} to {f.max():.5g} mm; u_r: {ur.min():.5g} to {ur.max():.5g} T/m"
-        + (f" (u_max = {u_max:.4g} T/m)" if u_max is not None else ""),
-        f"residual_max (relative residual of (6)) = {d['residual_max']:.3g}",
-    ]
-    if d["warnings"]:
-        lines.append("warnings:")
-        lines += [f"  - {w}" for w in d["warnings"]]
-    else:
-        lines.append("warnings: none")
-    idx = np.unique(np.linspace(0, t.size - 1, min(rows, t.size)).round().astype(int))
-    lines.append(f"{'t [s]':>8} {'f [mm]':>10} {'x_r1 [mm]':>11} {'x_r2 [mm]':>11} "
-                 f"{'v_r1 [mm/s]':>12} {'v_r2 [mm/s]':>12} {'u_r [T/m]':>11}")
-    for i in idx:
-        lines.append(f"{t[i]:8.4g} {f[i]:10.5g} {xr[i, 0]:11.5g} {xr[i, 1]:11.5g} "
-                     f"{xr[i, 2]:12.5g} {xr[i, 3]:12.5g} {ur[i]:11.4g}")
-    return "\n".join(lines) + "\n"
-
-
-# ---------------------------------------------------------------------------
-# controllability
-
-
-def cross_check_agreement(main: dict, runs: list[dict]) -> list[str]:
-    """Runs whose eigenvalue intervals do not overlap those of ``main`` (empty: all agree).
-
-    Each eigenvalue is the interval ``[lambda - Delta, lambda + Delta]``
-    (``[0, lambda + Delta]`` when not resolved) of :func:`gramian_json`; two
-    figures agree when every pair of intervals overlaps.
-    """
-    def intervals(d):
-        v = np.asarray(d["eigenvalues_computed"], float)
-        e = np.asarray(d["eigenvalue_error"], float)
-        ok = np.asarray(d["resolved"], bool)
-        return np.where(ok, v - e, 0.0), v + e
-
-    lo0, hi0 = intervals(main)
-    bad = []
-    for r in runs:
-        lo, hi = intervals(r)
-        clash = (lo > hi0) | (hi < lo0)
-        if clash.any():
-            bad.append(f"{r.get('method')} rtol {r.get('rtol', 0):.0e} (eigenvalue(s) "
-                       + ", ".join(str(i + 1) for i in np.flatnonzero(clash)) + ")")
-    return bad
-
-
-def _finite_or_none(x):
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def _list_or_none(arr):
-    return [_finite_or_none(v) for v in np.asarray(arr, float).ravel()]
-
-
-def cross_check_json(runs) -> list[dict]:
-    """JSON of :func:`~lti_microbots.controllability_study.gramian_cross_check` runs.
-
-    Parameters
-    ----------
-    runs : sequence of CrossCheckRun
-        The runs (method, rtol, Gramian).
-
-    Returns
-    -------
-    list of dict
-        Per run the keys of :func:`gramian_json`, with ``rtol`` the run's and
-        ``method`` added.
-    """
-    return [dict(gramian_json(r.gramian), method=r.method, rtol=r.rtol) for r in runs]
-
-
-def gramian_json(g) -> dict:
-    """JSON of a :class:`~lti_microbots.gramians.GramianResult`: never negative, never inf.
-
-    ``eigenvalues`` ascending, ``null`` where not resolved; ``eigenvalues_computed``
-    (the raw squared singular values, all >= 0), ``eigenvalue_error`` (bounds),
-    ``eigenvalue_upper_bounds``, ``resolved``, ``eigenvalue_digits``, ``digits``,
-    ``condition_number`` (``null`` unless every eigenvalue is resolved),
-    ``condition_at_least``, ``condition`` (the text), ``kind``, ``rtol``.
-    """
-    return {
-        "t0": float(g.t0),
-        "t1": float(g.t1),
-        "eigenvalues": g.resolved_eigenvalues,
-        "eigenvalues_computed": [float(v) for v in g.eigenvalues],
-        "eigenvalue_error": [float(v) for v in g.eigenvalue_error],
-        "eigenvalue_upper_bounds": [float(v) for v in g.eigenvalue_upper_bounds],
-        "resolved": [bool(v) for v in g.resolved],
-        "eigenvalue_digits": [float(v) for v in g.eigenvalue_digits],
-        "digits": float(g.digits),
-        "condition_number": _finite_or_none(g.condition_number),
-        "condition_at_least": float(g.condition_at_least),
-        "condition": g.condition_text(),
-        "kind": g.kind,
-        "rtol": float(g.rtol),
-    }
-
-
-_gramian_dict = gramian_json
-
-
-def _sliding_json(sl) -> dict:
-    return {
-        "t": [float(w.t0) for w in sl.windows],
-        "eigenvalues": [w.resolved_eigenvalues for w in sl.windows],
-        "condition_number": [_finite_or_none(w.condition_number) for w in sl.windows],
-        "condition_at_least": [float(w.condition_at_least) for w in sl.windows],
-        "digits": [float(w.digits) for w in sl.windows],
-        "all_resolved": bool(np.all(sl.resolved)),
-    }
-
-
-def gramian_verdict(g, *, what: str = "(8)") -> str:
-    """One sentence on controllability from the Gramian's own resolution figure."""
-    k = int(np.sum(~np.asarray(g.resolved)))
-    if k == 0:
-        return (f"{what} is controllable on [{g.t0:.4g}, {g.t1:.4g}] s: every eigenvalue of the "
-                f"Gramian is resolved (the smallest to {g.eigenvalue_digits[0]:.1f} digits, the "
-                f"largest to {g.digits:.1f}), condition number {g.condition_number:.3g}")
-    return (f"{k} of the {len(g.resolved)} eigenvalues of the Gramian of {what} on "
-            f"[{g.t0:.4g}, {g.t1:.4g}] s are not resolved (smallest < "
-            f"{g.eigenvalue_upper_bounds[0]:.3g}; rtol {g.rtol:.0e} resolves {g.digits:.1f} "
-            f"digits of the largest, {g.eigenvalues[-1]:.4g}): the condition number is "
-            f"{g.condition_text()}, and this computation cannot tell controllable from not")
 
 
 def controllability_dict(result: ControllabilityResult, *, scaled: ScaledGramians | None = None,
@@ -360,13 +130,13 @@ def controllability_dict(result: ControllabilityResult, *, scaled: ScaledGramian
         "det_closed_form": cf.tolist(),
         "conditions": {k: bool(v) for k, v in result.conditions.satisfied.items()},
         "critical_gaps": [] if gaps == "all" else [float(g) for g in gaps],
-        "gramian": dict(_gramian_dict(result.gramian), ivp_method=ivp_method,
+        "gramian": dict(gramian_json(result.gramian), ivp_method=ivp_method,
                         units="SI: x = [m, m, m/s, m/s], u in T/m"),
         "name": name,
         "reasons": dict(result.conditions.reasons),
         "rank": [int(r) for r in result.rank],
         "det_relative_difference": rel.tolist(),
-        "sliding": dict(_sliding_json(result.sliding), window=float(result.window)),
+        "sliding": dict(sliding_json(result.sliding), window=float(result.window)),
         "gramian_verdict": gramian_verdict(result.gramian),
         "scaling": None,
         "warnings": list(warnings or []),
@@ -382,9 +152,9 @@ def controllability_dict(result: ControllabilityResult, *, scaled: ScaledGramian
                             "uncontrollable_direction": fa.uncontrollable.tolist()}
     if scaled is not None:
         sc = {"state_scales": list(scaled.scaling), "units": "x = [mm, mm, mm/s, mm/s]",
-              "gramian": _gramian_dict(scaled.gramian)}
+              "gramian": gramian_json(scaled.gramian)}
         if scaled.sliding is not None:
-            sc["sliding"] = _sliding_json(scaled.sliding)
+            sc["sliding"] = sliding_json(scaled.sliding)
         out["scaling"] = sc
     if cross_check is not None:
         out["gramian_cross_check"] = cross_check
@@ -394,27 +164,26 @@ def controllability_dict(result: ControllabilityResult, *, scaled: ScaledGramian
     return out
 
 
-def _fmt_cond(x, at_least=None):
-    if x is not None and math.isfinite(x):
-        return f"{x:.3g}"
-    return "not resolved" + ("" if at_least is None else f" (at least {at_least:.2g})")
-
-
-def _sliding_range(sl) -> str:
-    """Condition numbers over the windows, or how many are not resolved."""
-    cond = np.array([np.nan if w.condition_number is None else w.condition_number
-                     for w in sl.windows])
-    ok = np.isfinite(cond)
-    if ok.all():
-        return f"{np.min(cond):.3g} to {np.max(cond):.3g}"
-    least = min(w.condition_at_least for w in sl.windows if w.condition_number is None)
-    part = f"{np.min(cond[ok]):.3g} to {np.max(cond[ok]):.3g} where resolved; " if ok.any() else ""
-    return part + f"{int((~ok).sum())} of {cond.size} windows not resolved (at least {least:.2g})"
-
-
 def controllability_text(result: ControllabilityResult, *, scaled: ScaledGramians | None = None,
                          warnings=(), name: str = "") -> str:
-    """Readable summary of Proposition 1 along the reference (gaps in mm)."""
+    """Readable summary of Proposition 1 along the reference (gaps in mm).
+
+    Parameters
+    ----------
+    result : ControllabilityResult
+        The SI analysis.
+    scaled : ScaledGramians, optional
+        The Gramians in mm and mm/s.
+    warnings : sequence of str
+        The planner's warnings.
+    name : str
+        Scenario name.
+
+    Returns
+    -------
+    str
+        C1-C3, det Gamma, rank, critical gaps [mm], Gramians, verdict, one per line.
+    """
     t = result.t
     det = np.abs(result.det)
     i = int(np.argmin(det))
@@ -446,11 +215,13 @@ def controllability_text(result: ControllabilityResult, *, scaled: ScaledGramian
                      + f"; condition number {gs.condition_text()}")
     lines.append("verdict: " + gramian_verdict(g))
     lines.append(f"sliding windows of {result.window:.4g} s ({len(result.sliding.windows)}): "
-                 f"condition number {_sliding_range(result.sliding)}")
+                 f"condition number {sliding_range(result.sliding)}")
     if warnings:
         lines.append("planner warnings:")
         lines += [f"  - {w}" for w in warnings]
     return "\n".join(lines) + "\n"
+
+
 
 
 # ---------------------------------------------------------------------------
@@ -469,68 +240,25 @@ def _figure(rows, height=2.4, width=7.5):
     return fig, axes
 
 
-def plot_reference(reference: Reference, path, *, title: str = "", critical=None,
-                   points: int = 2001) -> Path:
-    """f(t), reference positions and velocities (mm, mm/s) into PNG ``path``."""
-    c = reference.coefficients
-    t = np.linspace(0.0, reference.duration, points)
-    x = reference.state(t) * 1e3
-    f = reference.gap(t) * 1e3
-    fig, (a0, a1, a2) = _figure(3)
-    a0.plot(t, f, "r--", label="reference gap f(t) = x_r1 - x_r2")
-    if c.contact_distance > 0:
-        a0.axhline(c.contact_distance * 1e3, color="k", lw=1, ls=":",
-                   label=f"contact r1 + r2 = {c.contact_distance * 1e3:.3g} mm")
-    for g in critical if isinstance(critical, list) else []:
-        if 0.5 * f.min() <= g * 1e3 <= 2 * f.max():
-            a0.axhline(g * 1e3, color="m", lw=1, ls="-.",
-                       label=f"critical gap f* = {g * 1e3:.3g} mm (9)")
-    a0.set_ylabel("gap f [mm]")
-    a0.legend(loc="best", fontsize=8)
-    a1.plot(t, x[:, 0], "r:", lw=2, label="x_r1 (robot 1)")
-    a1.plot(t, x[:, 1], "c--", lw=2, label="x_r2 (robot 2)")
-    a1.set_ylabel("position [mm]")
-    a1.legend(loc="best", fontsize=8)
-    a2.plot(t, x[:, 2], "r:", lw=2, label="xdot_r1 (robot 1)")
-    a2.plot(t, x[:, 3], "c--", lw=2, label="xdot_r2 (robot 2)")
-    a2.set_ylabel("velocity [mm/s]")
-    a2.set_xlabel("time t [s]")
-    a2.legend(loc="best", fontsize=8)
-    fig.suptitle(title or "Admissible reference of Lemma 1")
-    path = save_figure(fig, path, dpi=110)
-    return path
-
-
-def plot_input(reference: Reference, path, *, u_max=None, title: str = "",
-               points: int = 2001) -> Path:
-    """u_r(t) of (16) against +-u_max into PNG ``path``."""
-    t = np.linspace(0.0, reference.duration, points)
-    u = reference.input(t)
-    fig, (ax,) = _figure(1, height=3.2)
-    ax.plot(t, u, "b-", label="reference input u_r(t), eq. (16)")
-    if u_max is not None:
-        ax.axhline(u_max, color="k", ls="--", lw=1, label=f"+/- u_max = {u_max:.3g} T/m")
-        ax.axhline(-u_max, color="k", ls="--", lw=1)
-        over = np.abs(u) > u_max
-        if over.any():
-            idx = np.flatnonzero(over)
-            runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
-            for k, run in enumerate(runs):
-                ax.axvspan(t[run[0]], t[run[-1]], color="orange", alpha=0.35,
-                           label=(f"|u_r| > u_max ({t[runs[0][0]]:.3g} to "
-                                  f"{t[runs[0][-1]]:.3g} s"
-                                  + (", ..." if len(runs) > 1 else "") + ")") if k == 0
-                           else None)
-    ax.set_ylabel("field gradient u_r [T/m]")
-    ax.set_xlabel("time t [s]")
-    ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
-    fig.suptitle(title or "Reference input")
-    path = save_figure(fig, path, dpi=110)
-    return path
 
 
 def plot_det(result: ControllabilityResult, path, *, title: str = "") -> Path:
-    """|det Gamma(t)| numeric and closed form (13), log axis, and their relative difference."""
+    """|det Gamma(t)| numeric and closed form (13), log axis, and their relative difference.
+
+    Parameters
+    ----------
+    result : ControllabilityResult
+        The analysis (det in SI units).
+    path : path
+        The PNG file.
+    title : str
+        Figure title.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
     t = result.t
     det, cf = np.abs(result.det), np.abs(result.det_closed_form)
     tiny = np.finfo(float).tiny
@@ -555,7 +283,24 @@ def plot_det(result: ControllabilityResult, path, *, title: str = "") -> Path:
 
 def plot_gramians(result: ControllabilityResult, scaled: ScaledGramians | None, path, *,
                   title: str = "") -> Path:
-    """Sliding-window Gramian eigenvalues (SI and scaled, log axes) and condition numbers."""
+    """Sliding-window Gramian eigenvalues (SI and scaled, log axes) and condition numbers.
+
+    Parameters
+    ----------
+    result : ControllabilityResult
+        The SI analysis with its sliding windows.
+    scaled : ScaledGramians or None
+        The same in mm and mm/s (a third panel when it has sliding windows).
+    path : path
+        The PNG file.
+    title : str
+        Figure title.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
     rows = 3 if scaled is not None and scaled.sliding_t is not None else 2
     fig, axes = _figure(rows, height=2.6)
     t = result.sliding_t
@@ -595,79 +340,6 @@ def plot_gramians(result: ControllabilityResult, scaled: ScaledGramians | None, 
 # Markdown reports
 
 
-def _coefficients_md(scenario: Scenario) -> str:
-    c = scenario.coefficients
-    rows = [["a_i [1/s]", f"{c.a[0]:.6g}", f"{c.a[1]:.6g}"],
-            ["alpha_i [m/s^2 per T/m]", f"{c.alpha[0]:.6g}", f"{c.alpha[1]:.6g}"],
-            ["e_i [m^5/s^2]", f"{c.e[0]:.6g}", f"{c.e[1]:.6g}"]]
-    text = markdown_table(["coefficient of (6)", "robot 1", "robot 2"], rows)
-    c1, c2, c3, c4 = c.chi
-    text += (f"\nchi1 = {c1:.6g}, chi2 = {c2:.6g}, chi3 = {c3:.6g}, chi4 = {c4:.6g}"
-             + ("" if c.same_sensitivity else f", chi4/chi3 = {c4 / c3:.6g} 1/s") + ".\n")
-    return text
-
-
-def _initial_state_md(scenario: Scenario, reference: Reference) -> str:
-    x0 = reference.state(np.array([0.0]))[0]
-    f0, fd0 = reference.gap.jet(np.array([0.0]), 1)[:, 0]
-    text = ("Planned x_r(0) (contract: x_r2(0) = x_r1(0) - f(0), xdot_r2(0) = xdot_r1(0) - "
-            f"f'(0); here f(0) = {f0 * 1e3:.5g} mm, f'(0) = {fd0 * 1e3:.5g} mm/s"
-            + ("; chi3 = 0, so xdot_r1(0) is fixed by f: -(alpha1 f'' + alpha1 a2 f' + "
-               "chi1 f^-4)/chi4 at t = 0" if reference.coefficients.same_sensitivity else
-               "; xdot_r1(0) is the scenario's v1")
-            + "):\n\n")
-    header = ["", "x_r1(0) [mm]", "x_r2(0) [mm]", "xdot_r1(0) [mm/s]", "xdot_r2(0) [mm/s]"]
-    rows = [["planned (Lemma 1)"] + [f"{v * 1e3:.4g}" for v in x0]]
-    paper = PAPER_X_R0.get(scenario.name) if scenario.source in PAPER_X_R0 else None
-    if paper is not None:
-        rows.append(["Table I of the paper"] + [f"{v * 1e3:.4g}" for v in paper])
-        rows.append(["planned - Table I"] + [f"{(a - b) * 1e3:+.3g}" for a, b in zip(x0, paper,
-                                                                                     strict=True)])
-    text += markdown_table(header, rows)
-    if paper is not None:
-        text += ("\nTable I's x_r2(0) = -x_r1(0) is not x_r1(0) - f(0) for the gap the paper "
-                 f"gives (that would need f(0) = {(paper[0] - paper[1]) * 1e3:.4g} mm, the "
-                 f"formula gives {f0 * 1e3:.4g} mm), and Table I's xdot_r2(0) is not "
-                 "xdot_r1(0) - f'(0) either"
-                 + (" (nor is its xdot_r1(0) the value fixed by f)"
-                    if reference.coefficients.same_sensitivity else "")
-                 + ". We follow the contract: the gap formula and x_r1(0)"
-                 + ("" if reference.coefficients.same_sensitivity else ", xdot_r1(0)")
-                 + " are kept, the rest follows.\n")
-    return text
-
-
-def write_plan_report(scenario: Scenario, reference: Reference, out, points: int, *,
-                      stem: str | None = None) -> list[Path]:
-    """``plan --out DIR``: ``<stem>_plan.json``, ``_plan.md``, ``_plan_reference.png``,
-    ``_plan_input.png`` (without the ``<stem>_`` prefix when ``stem`` is None)."""
-    out = prepare_out(out)
-    u_max = scenario.controller.u_max
-    d = plan_dict(reference, points, name=scenario.name, u_max=u_max)
-    files = [output_path(out, stem, "plan", "json"), output_path(out, stem, "plan", "md")]
-    write_json(files[0], d, indent=1)
-    from .controllability import critical_gaps
-
-    figs = [plot_reference(reference, output_path(out, stem, "plan_reference", "png"),
-                           title=f"{scenario.name}: admissible reference of Lemma 1",
-                           critical=critical_gaps(reference.coefficients)),
-            plot_input(reference, output_path(out, stem, "plan_input", "png"), u_max=u_max,
-                       title=f"{scenario.name}: reference input (16)")]
-    md = [f"# Reference of scenario `{scenario.name}` (Lemma 1)\n",
-          f"{scenario.description}\n",
-          f"Horizon [0, {reference.duration:.6g}] s, {points} samples in {files[0].name} "
-          "(SI units).\n",
-          "## Coefficients\n", _coefficients_md(scenario),
-          "## Initial reference state\n", _initial_state_md(scenario, reference),
-          "## Reference\n",
-          f"Largest relative residual of the nonlinear model (6) along (x_r, u_r): "
-          f"**{d['residual_max']:.3g}**.\n",
-          f"![gap, positions and velocities]({figs[0].name})\n",
-          f"![reference input]({figs[1].name})\n",
-          "## Planner warnings\n",
-          "\n".join(f"- {w}" for w in d["warnings"]) or "None.", ""]
-    write_text(files[1], "\n".join(md) + "\n")
-    return files + figs
 
 
 def _cross_check_md(runs_si, runs_mm) -> str:
@@ -694,8 +366,12 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
 
     Parameters
     ----------
-    scenario, reference, result
-        What was analysed (``result`` in SI units).
+    scenario : Scenario
+        The scenario analysed.
+    reference : Reference
+        Its reference.
+    result : ControllabilityResult
+        The analysis (SI units).
     out : path
         Directory (created).
     scaled : ScaledGramians, optional
@@ -710,6 +386,11 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
     stem : str, optional
         File name prefix (sanitised; the CLI passes the scenario name). None:
         the bare names, for one scenario per directory (``reports/sim1/``).
+
+    Returns
+    -------
+    list of Path
+        The JSON and Markdown files, then the four figures.
     """
     out = prepare_out(out)
     name = scenario.name
@@ -762,8 +443,8 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
           "`lti_microbots.controllability_report` "
           f"({result.t.size} samples on [0, {T:.6g}] s; "
           f"the data are in `{files[0].name}`, SI units).\n",
-          "## Coefficients\n", _coefficients_md(scenario),
-          "## Reference (Lemma 1)\n", _initial_state_md(scenario, reference),
+          "## Coefficients\n", coefficients_markdown(scenario),
+          "## Reference (Lemma 1)\n", initial_state_markdown(scenario, reference),
           f"\nGap f(t): {f.min() * 1e3:.4g} to {f.max() * 1e3:.4g} mm"
           + (f" (contact at r1 + r2 = {c.contact_distance * 1e3:.4g} mm)"
              if c.contact_distance > 0 else "") + ".\n",
@@ -862,8 +543,8 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
     md.append(
         f"\nSliding windows W(t, t + {result.window:.3g} s), {len(sl.windows)} window starts "
         f"(LSODA at rtol {sl.windows[0].rtol:.0e}, each window integrated on its own, "
-        f"factored): condition number {_sliding_range(sl)} (SI), "
-        f"{_sliding_range(scaled.sliding)} (mm); digits resolved "
+        f"factored): condition number {sliding_range(sl)} (SI), "
+        f"{sliding_range(scaled.sliding)} (mm); digits resolved "
         f"{np.min(sl.digits):.1f} to {np.max(sl.digits):.1f}. Every eigenvalue of every "
         f"window resolved: {'yes' if np.all(sl.resolved) else 'no'}.\n")
     md.append(f"![sliding-window Gramians]({figs[3].name})\n")
@@ -885,12 +566,36 @@ def controllability_report(scenario: Scenario, *, points: int = 501, window=None
                            cross_check: bool = True, stem: str | None = None):
     """Plan, analyse and (with ``out``) write the report of one scenario.
 
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario (``start = "measured"`` is analysed along the Lemma 1
+        reference of its gap).
+    points : int
+        N >= 2 samples on ``[0, duration]``.
+    window : float, optional
+        Sliding Gramian window [s] (default duration / 10).
+    out : path, optional
+        Directory of the report (none written when omitted).
+    cross_check : bool
+        With ``out``: also the Gramian cross-check by other integrators.
+    stem : str, optional
+        File name prefix (sanitised); None: the bare names.
+
+    Raises
+    ------
+    InputError
+        ``points < 2``, or a reference that is not finite.
+    ComputationError
+        The Gramian failed; ``partial`` is :func:`pointwise_dict` (C1-C3,
+        det Gamma) with ``gramian_error``.
+
     Returns
     -------
     (Reference, ControllabilityResult, ScaledGramians, dict)
         The dict is :func:`controllability_dict` of the analysis.
     """
-    points = _check_points(points)
+    points = check_points(points)
     measured = scenario.reference.start == "measured"
     if measured:  # Proposition 1 is about f(t): analyse the Lemma 1 reference of f
         scenario = scenario.with_reference(start="reference")
@@ -915,113 +620,3 @@ def controllability_report(scenario: Scenario, *, points: int = 501, window=None
         write_controllability_report(scenario, reference, result, out, scaled=scaled,
                                      cross_check=cross_check, stem=stem)
     return reference, result, scaled, d
-
-
-def _pointwise_verdict(pw: PointwiseResult, gramian_error: str | None) -> tuple:
-    """(controllable: bool or None, verdict text) from C1-C3 alone."""
-    sat = pw.conditions.satisfied
-    if not sat["C2"]:
-        return False, ("not controllable: C2 fails (" + pw.conditions.reasons["C2"] + "; the "
-                       "input moves both robots alike, so the gap f = p1 - p2 evolves "
-                       "independently of u along any reference)")
-    failing = [k for k in ("C1", "C2", "C3") if not sat[k]]
-    text = ("C1-C3 hold on the grid: controllable by Proposition 1 (a sufficient condition)"
-            if not failing else
-            f"{', '.join(failing)} fail{'s' if len(failing) == 1 else ''}: Proposition 1's "
-            "sufficient condition does not hold, and without the Gramian this run cannot "
-            "tell controllable from not")
-    if gramian_error:
-        text += f"; the Gramian was not computed ({gramian_error})"
-    return (True if not failing else None), text
-
-
-def pointwise_dict(pw: PointwiseResult, *, name: str | None = None, warnings=(),
-                   gramian_error: str | None = None) -> dict:
-    """JSON object of ``controllability`` when there is no Gramian (identical robots, overflow).
-
-    Parameters
-    ----------
-    pw : PointwiseResult
-        From :func:`~lti_microbots.controllability.pointwise_controllability`.
-    name : str, optional
-        Scenario name.
-    warnings : sequence of str
-        The planner's warnings (or why there is no reference).
-    gramian_error : str, optional
-        Why the Gramian could not be computed.
-
-    Returns
-    -------
-    dict
-        The keys of :func:`controllability_dict` that do not need the Gramian
-        (``t`` [s], ``det``, ``det_closed_form`` (SI), ``conditions``,
-        ``reasons``, ``critical_gaps`` [m], ``rank``), ``gramian: null``,
-        ``gramian_error``, ``controllable`` (true/false, or null when C1-C3
-        cannot decide) and ``verdict``.
-    """
-    from .json_units import CONTROLLABILITY_UNITS, units_for
-
-    controllable, verdict = _pointwise_verdict(pw, gramian_error)
-    gaps = pw.critical_gaps
-    out = {
-        "t": np.asarray(pw.t, float).tolist(),
-        "det": [_finite_or_none(v) for v in np.asarray(pw.det, float)],
-        "det_closed_form": [_finite_or_none(v) for v in np.asarray(pw.det_closed_form, float)],
-        "conditions": {k: bool(v) for k, v in pw.conditions.satisfied.items()},
-        "critical_gaps": [] if gaps == "all" else [float(g) for g in gaps],
-        "critical_gaps_all": gaps == "all",
-        "gramian": None,
-        "gramian_error": gramian_error,
-        "name": name,
-        "reasons": dict(pw.conditions.reasons),
-        "rank": [int(r) for r in pw.rank],
-        "controllable": controllable,
-        "verdict": verdict,
-        "warnings": list(warnings),
-    }
-    out["units"] = units_for(out, CONTROLLABILITY_UNITS)
-    return out
-
-
-def pointwise_text(d: dict) -> str:
-    """Readable form of :func:`pointwise_dict` (C1-C3, det Gamma, rank, verdict)."""
-    t = np.asarray(d["t"], float)
-    lines = [f"scenario {d['name']}: Proposition 1 along f(t), {t.size} samples on "
-             f"[0, {t[-1]:.6g}] s (no Gramian)"]
-    for key in ("C1", "C2", "C3"):
-        ok = d["conditions"][key]
-        lines.append(f"  {key}: {'holds' if ok else 'FAILS'} - {d['reasons'][key]}")
-    for label, k in (("Silverman-Meadows", "det"), ("(13)", "det_closed_form")):
-        v = np.array([np.nan if x is None else abs(x) for x in d[k]])
-        lines.append(f"max |det Gamma| {label} = {np.nanmax(v):.4g} (SI)" if np.isfinite(v).any()
-                     else f"det Gamma {label}: not finite")
-    lines.append(f"rank Gamma(t): {min(d['rank'])} to {max(d['rank'])}")
-    lines.append("verdict: " + d["verdict"])
-    if d["warnings"]:
-        lines.append("warnings:")
-        lines += [f"  - {w}" for w in d["warnings"]]
-    return "\n".join(lines) + "\n"
-
-
-def identical_robots_dict(scenario: Scenario, points: int) -> dict:
-    """The ``controllability`` answer for identical robots: no reference (Lemma 1), C2 fails.
-
-    Parameters
-    ----------
-    scenario : Scenario
-        A scenario whose robots are identical (chi3 = chi4 = 0).
-    points : int
-        Number of samples on ``[0, duration]`` (>= 2).
-
-    Returns
-    -------
-    dict
-        :func:`pointwise_dict` along the gap f(t) of ``[gap]``, with a warning
-        saying why there is no reference.
-    """
-    T = scenario.simulation.duration
-    pw = pointwise_controllability(scenario.coefficients, scenario.gap,
-                                   np.linspace(0.0, T, points))
-    return pointwise_dict(pw, name=scenario.name, warnings=[
-        "identical robots: chi3 = chi4 = 0, Lemma 1 plans no reference, so C1-C3, det Gamma "
-        "and its rank are evaluated along the gap f(t) of [gap] (Gamma(t) depends on f only)"])

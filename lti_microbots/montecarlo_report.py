@@ -43,7 +43,19 @@ def _mm(v, digits=3):
 
 
 def study_text(result: StudyResult) -> str:
-    """Human summary (mm, mm/s, %)."""
+    """Human summary of a study for the terminal (mm, mm/s, %).
+
+    Parameters
+    ----------
+    result : StudyResult
+        The study.
+
+    Returns
+    -------
+    str
+        Settings, success rate with its 95 % interval, distributions, worst
+        runs, notes and timing, one per line.
+    """
     r = result
     lo, hi = r.success_interval
     ts = r.tracking_std
@@ -93,7 +105,18 @@ def _params_short(w: RunRecord) -> str:
 
 
 def study_stem(result: StudyResult) -> str:
-    """File name stem of a study: ``<scenario>_s<spread>`` (plus x0 spread and seed if set)."""
+    """File name stem of a study: ``<scenario>_s<spread>`` (plus x0 spread and seed if set).
+
+    Parameters
+    ----------
+    result : StudyResult
+        The study.
+
+    Returns
+    -------
+    str
+        ``<file stem of the scenario>_s<spread>[_x<x0 spread>][_k<seed>]``.
+    """
     stem = f"{file_stem(result.scenario)}_s{result.spread:g}"
     if result.x0_spread:
         stem += f"_x{result.x0_spread:g}"
@@ -102,8 +125,21 @@ def study_stem(result: StudyResult) -> str:
     return stem
 
 
-def plot_histograms(result: StudyResult, path: Path) -> None:
-    """Histograms: tracking std of p1 and p2, final position error, saturation fraction."""
+def plot_histograms(result: StudyResult, path: Path) -> Path:
+    """Histograms: tracking std of p1 and p2, final position error, saturation fraction.
+
+    Parameters
+    ----------
+    result : StudyResult
+        The study (tracking std and final position error of the completed runs, in mm).
+    path : path
+        The PNG file.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
     out = result.outputs
     done = out["completed"]
     fig = _figure((9, 6.5))
@@ -130,7 +166,7 @@ def plot_histograms(result: StudyResult, path: Path) -> None:
     ax.set_ylabel("runs")
     if result.n_contact:
         ax.set_title(f"{result.n_contact} run(s) touched", fontsize=9)
-    save_figure(fig, path, dpi=110)
+    return save_figure(fig, path, dpi=110)
 
 
 def _log_hist(ax, v):
@@ -146,10 +182,24 @@ def _log_hist(ax, v):
     ax.set_xscale("log")
 
 
-def plot_success_vs_spread(studies, path: Path, *, title: str = "") -> None:
+def plot_success_vs_spread(studies, path: Path, *, title: str = "") -> Path:
     """Success rate (Wilson 95 % bars) against the spread, one line per scenario.
 
-    ``studies``: StudyResult objects or their :meth:`~StudyResult.summary` dicts.
+    Parameters
+    ----------
+    studies : sequence of StudyResult or dict
+        The studies, or their :meth:`~lti_microbots.montecarlo_results.StudyResult.summary`
+        dicts (keys ``scenario``, ``spread``, ``runs``, ``success_rate``,
+        ``success_interval95``, ``position_bound`` [m]).
+    path : path
+        The PNG file.
+    title : str
+        Axes title (none when empty).
+
+    Returns
+    -------
+    Path
+        The file written.
     """
     rows = [s.summary(timing=False) if isinstance(s, StudyResult) else s for s in studies]
     fig = _figure((6.5, 4.2))
@@ -171,11 +221,25 @@ def plot_success_vs_spread(studies, path: Path, *, title: str = "") -> None:
     ax.legend(loc="best", fontsize=8)
     if title:
         ax.set_title(title)
-    save_figure(fig, path, dpi=110)
+    return save_figure(fig, path, dpi=110)
 
 
 def study_markdown(result: StudyResult, *, images: dict | None = None) -> str:
-    """Markdown report of one study (``images``: label -> relative path)."""
+    """Markdown report of one study.
+
+    Parameters
+    ----------
+    result : StudyResult
+        The study.
+    images : dict, optional
+        Figures to embed: label -> path relative to the Markdown file.
+
+    Returns
+    -------
+    str
+        The report (success rate by bound, distributions in mm, worst runs
+        with their replay TOML, notes).
+    """
     from .reports import markdown_table
 
     r = result
@@ -238,10 +302,29 @@ def study_markdown(result: StudyResult, *, images: dict | None = None) -> str:
 
 def write_study_files(result: StudyResult, out: Path, *, replays: int = 3,
                       csv: bool = True) -> list[Path]:
-    """Write ``<stem>_montecarlo.md`` and ``.json``, ``<stem>_runs.csv`` (per run, when
-    ``csv``), ``<stem>_hist.png``, the TOML of the ``replays`` worst runs and
-    ``<scenario>_success_vs_spread.png`` (over every study JSON of that scenario in
-    ``out``) into directory ``out``."""
+    """Write the files of ``montecarlo --out DIR`` (docs/outputs.md).
+
+    ``<stem>_montecarlo.md`` and ``.json``, ``<stem>_runs.csv`` (per run,
+    when ``csv``), ``<stem>_hist.png``, the TOML of the ``replays`` worst runs
+    and ``<scenario>_success_vs_spread.png`` (over every study JSON of that
+    scenario in ``out``), with ``<stem>`` from :func:`study_stem`.
+
+    Parameters
+    ----------
+    result : StudyResult
+        The study.
+    out : path
+        Directory (created).
+    replays : int
+        Number of worst runs written as replayable TOML.
+    csv : bool
+        Also write the per-run CSV (SI units in the column names).
+
+    Returns
+    -------
+    list of Path
+        The Markdown, JSON, (CSV,) histogram, sweep figure and TOML files.
+    """
     out = prepare_out(out)
     stem = study_stem(result)
     paths = []
