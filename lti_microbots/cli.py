@@ -150,7 +150,14 @@ def sensing_flags(p) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``lti-microbots``."""
+    """The argument parser of ``lti-microbots``.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The parser; its errors raise :class:`~lti_microbots.errors.InputError`
+        (exit 2, one line), and each subcommand sets ``func``.
+    """
     parser = _Parser(prog="lti-microbots",
                      description="Two magnetic microrobots driven by one shared input: "
                                  "parameters, planning, controllability, closed loop.")

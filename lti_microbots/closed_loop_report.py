@@ -67,7 +67,21 @@ def _mm(v):
 
 
 def simulation_text(scenario: Scenario, result: SimulationResult) -> str:
-    """Human summary of one run (mm and mm/s)."""
+    """Human summary of one run (mm and mm/s).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario run (its Ts, noise std and seed are stated).
+    result : SimulationResult
+        The run.
+
+    Returns
+    -------
+    str
+        Status, saturation, max |u| [T/m], tracking std and final error per
+        state [mm, mm/s], one per line.
+    """
     sim = scenario.simulation
     std = result.tracking_std
     lines = [
@@ -88,10 +102,27 @@ def simulation_text(scenario: Scenario, result: SimulationResult) -> str:
 
 def write_simulation_files(scenario: Scenario, result: SimulationResult, plan: LoopPlan,
                            out: Path, *, notes: str = "") -> list[Path]:
-    """CSV of t, x, x_r, u_cmd, u; JSON summary; PNG plot; into directory ``out``.
+    """CSV of t, x, x_r, u_cmd, u; JSON summary; PNG plot; Markdown; into directory ``out``.
 
-    ``notes`` (the rest of the terminal report: Lyapunov exponent, observer
-    RMSE and NEES/NIS, warnings) goes into the Markdown after the summary.
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario run (names the files ``<name>_simulation.*``).
+    result : SimulationResult
+        The run (CSV columns in SI units, named with their unit).
+    plan : LoopPlan
+        The loop it ran (kept for callers; not written).
+    out : path
+        Directory (created).
+    notes : str
+        The rest of the terminal report (:func:`simulation_notes`: Lyapunov
+        exponent, observer RMSE and NEES/NIS, warnings), put in the Markdown
+        after the summary.
+
+    Returns
+    -------
+    list of Path
+        The CSV, JSON, PNG and Markdown files.
     """
     out = prepare_out(out)
     csv_path = output_path(out, scenario.name, "simulation", "csv")

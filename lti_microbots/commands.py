@@ -1,6 +1,9 @@
 """Implementations of the ``lti-microbots`` subcommands beyond ``params``.
 
-Each takes the parsed ``argparse`` namespace and returns the exit status.
+Each takes the parsed ``argparse`` namespace, turns it into explicit
+keyword arguments of the library (the engine computes, the reports render)
+and returns the exit status. ``observability``, ``compare``, ``atlas`` and
+the row ``plan`` still hand the namespace to their modules' own handlers.
 """
 
 from __future__ import annotations
@@ -181,7 +184,19 @@ def simulate(args) -> int:
 
 
 def observability(args) -> int:
-    """``lti-microbots observability SCENARIO``."""
+    """``lti-microbots observability SCENARIO``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``measure``, ``measure_std`` [m], ``points``, ``window``
+        [s], ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     _two_robots(args, "observability")
     from .observer import observability_command
 
@@ -305,7 +320,19 @@ def reproduce(args) -> int:
 
 
 def compare(args) -> int:
-    """``lti-microbots compare SCENARIO``."""
+    """``lti-microbots compare SCENARIO``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``sample_time`` (list, [s]), ``controller`` (list),
+        ``measure`` (list), ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     _two_robots(args, "compare")
     from .comparison import compare_command
 
@@ -313,7 +340,18 @@ def compare(args) -> int:
 
 
 def atlas(args) -> int:
-    """``lti-microbots atlas SCENARIO --vary KEY=LO:HI[:N]``."""
+    """``lti-microbots atlas SCENARIO --vary KEY=LO:HI[:N]``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``vary`` (list of ``KEY=LO:HI[:N]``), ``workers``, ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     from .atlas_plots import atlas_command
 
     return atlas_command(args)
