@@ -1,0 +1,108 @@
+"""One closed-loop run as ``simulate`` makes it (lti_microbots.closed_loop), and its rendering."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from lti_microbots.closed_loop import (
+    INFEASIBLE_PREFIXES,
+    ClosedLoopRun,
+    infeasible_warnings,
+    run_closed_loop,
+)
+from lti_microbots.closed_loop_report import simulation_notes
+from lti_microbots.errors import InputError
+from lti_microbots.scenario import scenario_from_text
+from lti_microbots.simulation import (
+    final_position_error,
+    prepare_loop,
+    sampled_loop_exponents,
+    simulate,
+)
+
+SHORT = """
+name = "short"
+[normalized]
+a = [255.3, 174.6]
+alpha = [151.05, 162.99]
+e = [3.01e-8, 1.65e-8]
+[gap]
+expr = "1e-3*(12 - exp(0.01*chi4/chi3*t))"
+[reference]
+x1 = 5.54e-3
+v1 = -39.0e-3
+[controller]
+gains = [25.0, 25.0, 25.0, 3.0]
+u_max = 0.2
+[simulation]
+x0 = [5.6e-3, -5.5e-3, -0.03, -0.05]
+duration = 0.3
+sample_time = 1e-3
+noise_std = 1e-4
+seed = 3
+stats_window = [0.1, 0.3]
+"""
+
+
+@pytest.fixture(scope="module")
+def short():
+    return scenario_from_text(SHORT, "<short>")
+
+
+@pytest.fixture(scope="module")
+def run(short):
+    return run_closed_loop(short)
+
+
+def test_run_is_the_plain_simulation(short, run):
+    assert isinstance(run, ClosedLoopRun)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        run.converged = True
+    plain = simulate(short)  # independent of the command's path
+    np.testing.assert_array_equal(run.result.x, plain.x)
+    np.testing.assert_array_equal(run.result.u, plain.u)
+    assert run.design is None and run.ekf is None and run.plan.kind == "backstepping"
+
+
+def test_verdicts_follow_their_stated_criteria(short, run):
+    lam = sampled_loop_exponents(prepare_loop(short))["exponents"][0]
+    assert run.exponent == pytest.approx(lam, rel=1e-12)
+    assert run.result.extra["sampled_loop_exponent"] == run.exponent
+    expected = run.result.completed and final_position_error(run.result) <= 1e-3
+    assert run.converged is expected and run.result.extra["converged"] is expected
+    assert list(run.warnings) == run.result.extra["warnings"]
+    assert any(w.startswith("did not converge") for w in run.warnings) == (not expected)
+    assert ("unstable" in (run.warnings[0] if run.warnings else "")) == (lam > 0)
+
+
+def test_notes_render_the_exponent_and_every_warning(run):
+    notes = simulation_notes(run)
+    assert notes.startswith(f"sampled-loop Lyapunov exponent (linearized): {run.exponent:.3g} 1/s")
+    for w in run.warnings:
+        assert f"warning: {w}\n" in notes
+
+
+def test_ekf_notes_carry_rmse_and_nees(short):
+    run = run_closed_loop(short, observer="ekf", measure="positions", measure_std=1e-4)
+    assert run.ekf is not None and run.result.extra["observer"] == "ekf"
+    notes = simulation_notes(run)
+    rmse = run.result.extra["estimation_rmse"]
+    assert f"p1 {rmse[0] * 1e3:.4g} mm" in notes
+    assert f"NEES mean {run.result.extra['nees_mean']:.3g}" in notes
+
+
+def test_lqg_refuses_an_ekf(short):
+    with pytest.raises(InputError) as info:
+        run_closed_loop(short, controller="lqg", observer="ekf")
+    assert str(info.value).startswith("--observer = 'ekf': lqg has its own Kalman filter")
+
+
+def test_infeasible_warnings_keep_only_the_infeasible_ones():
+    ws = ["contact: robots touch at 1 s", "something else", "C2 fails: identical",
+          "internal dynamics unstable (chi4/chi3 > 0)", "u_max fine"]
+    assert infeasible_warnings(ws) == [ws[0], ws[2], ws[3]]
+    assert all(any(w.startswith(p) for p in INFEASIBLE_PREFIXES)
+               for w in infeasible_warnings(ws))

@@ -1,0 +1,126 @@
+"""Layers of the study, report and command modules (issue 12 item 4).
+
+The engine modules (computations) import no report or command module, not
+even lazily inside a function; the report modules import no command module;
+no library module handles an argparse namespace or calls ``matplotlib.use``;
+every public name is reachable where the modules' callers look for it.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "lti_microbots"
+
+ENGINE = ("montecarlo", "montecarlo_draws", "montecarlo_replay", "montecarlo_results",
+          "controllability_study", "closed_loop", "reproduction")
+REPORTS = ("montecarlo_report", "controllability_report", "plan_report", "gramian_report",
+           "pointwise_report", "closed_loop_report")
+CLI = ("commands", "cli")
+
+
+def _imported(name: str) -> set[str]:
+    """Package modules imported anywhere in module ``name`` (top level and inside functions)."""
+    tree = ast.parse((PACKAGE / f"{name}.py").read_text())
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level == 1:
+            if node.module:
+                found.add(node.module.split(".")[0])
+            else:  # from . import x
+                found.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("lti_microbots"):
+            found.add((node.module.split(".") + [""])[1])
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.startswith("lti_microbots."):
+                    found.add(a.name.split(".")[1])
+    return found
+
+
+def _is_report(module: str) -> bool:
+    return module in REPORTS or module == "reports" or module.endswith("_report") \
+        or module.endswith("_plots")
+
+
+@pytest.mark.parametrize("name", ENGINE)
+def test_engine_modules_import_no_report_and_no_command(name):
+    bad = {m for m in _imported(name) if _is_report(m) or m in CLI}
+    assert bad == set(), f"{name} imports {sorted(bad)}"
+
+
+@pytest.mark.parametrize("name", REPORTS)
+def test_report_modules_import_no_command(name):
+    assert _imported(name) & set(CLI) == set()
+
+
+@pytest.mark.parametrize("name", ENGINE + REPORTS)
+def test_library_modules_take_no_argparse_namespace(name):
+    tree = ast.parse((PACKAGE / f"{name}.py").read_text())
+    uses = [n.lineno for n in ast.walk(tree)
+            if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)
+            and n.value.id == "args"]
+    params = [a.arg for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)
+              for a in n.args.args + n.args.kwonlyargs if a.arg == "args"]
+    assert uses == [] and params == [], f"{name}: args. at lines {uses}"
+
+
+@pytest.mark.parametrize("name", ENGINE + REPORTS + CLI)
+def test_no_matplotlib_use_and_no_pyplot(name):
+    tree = ast.parse((PACKAGE / f"{name}.py").read_text())
+    calls = [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Call)
+             and isinstance(n.func, ast.Attribute) and n.func.attr == "use"
+             and isinstance(n.func.value, ast.Name) and n.func.value.id == "matplotlib"]
+    pyplot = [n.lineno for n in ast.walk(tree)
+              if (isinstance(n, ast.Import) and any("pyplot" in a.name for a in n.names))
+              or (isinstance(n, ast.ImportFrom) and "pyplot" in (n.module or "")
+                  + "".join(a.name for a in n.names))]
+    assert calls == [] and pyplot == [], (calls, pyplot)
+
+
+@pytest.mark.parametrize("name", ENGINE + REPORTS)
+def test_modules_stay_small(name):
+    assert len((PACKAGE / f"{name}.py").read_text().splitlines()) <= 700
+
+
+def test_names_moved_out_of_montecarlo_still_import_from_it():
+    from lti_microbots import montecarlo as mc
+    from lti_microbots import montecarlo_draws, montecarlo_replay, montecarlo_results
+
+    assert mc.draw_runs is montecarlo_draws.draw_runs
+    assert mc.replay_run is montecarlo_replay.replay_run
+    assert mc.StudyResult is montecarlo_results.StudyResult
+    assert mc._execute is mc.execute_chunks  # the design atlas's import
+
+
+def test_names_moved_out_of_controllability_report_still_import_from_it():
+    from lti_microbots import controllability_report as cr
+    from lti_microbots import controllability_study, gramian_report, plan_report
+
+    assert cr.plan_scenario is controllability_study.plan_scenario
+    assert cr.plan_dict is plan_report.plan_dict
+    assert cr.gramian_json is gramian_report.gramian_json
+    assert cr.cross_check_agreement is gramian_report.cross_check_agreement
+
+
+@pytest.mark.parametrize("text", ['plain', 'quote " and \\ backslash', "tab\tnew\nline\r",
+                                  "nul\x00 esc\x1b del\x7f", "unicode é ∑ 😀", ""])
+def test_toml_string_round_trips(text):
+    from lti_microbots.montecarlo_replay import _toml_string
+
+    assert tomllib.loads(f"x = {_toml_string(text)}")["x"] == text
+
+
+def test_toml_value_refuses_non_finite_numbers():
+    from lti_microbots.errors import InputError
+    from lti_microbots.montecarlo_replay import _toml_value
+
+    assert tomllib.loads(f"x = {_toml_value(np.float64(0.1))}")["x"] == 0.1
+    with pytest.raises(InputError):
+        _toml_value(math.inf)
