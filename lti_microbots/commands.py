@@ -1,9 +1,18 @@
 """Implementations of the ``lti-microbots`` subcommands beyond ``params``.
 
-Each takes the parsed ``argparse`` namespace and returns the exit status.
+Each takes the parsed ``argparse`` namespace, turns it into explicit
+keyword arguments of the library (the engine computes, the reports render)
+and returns the exit status. ``observability``, ``compare``, ``atlas`` and
+the row ``plan`` still hand the namespace to their modules' own handlers.
 """
 
 from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from .errors import InputError
+from .scenario import load_scenario
 
 __all__ = [
     "plan", "controllability", "observability", "simulate", "montecarlo", "compare",
@@ -13,9 +22,6 @@ __all__ = [
 
 def _two_robots(args, name: str) -> None:
     """InputError for a row of N > 2 robots: these commands are written for two."""
-    from .errors import InputError
-    from .scenario import load_scenario
-
     n = load_scenario(args.scenario).n_robots
     if n > 2:
         raise InputError("n_robots", n, f"`{name}` is written for two robots; a row of N "
@@ -24,59 +30,309 @@ def _two_robots(args, name: str) -> None:
 
 
 def plan(args) -> int:
-    """``lti-microbots plan SCENARIO`` (for N > 2 robots: the [maneuver] of maneuver.py)."""
-    from .scenario import load_scenario
+    """``lti-microbots plan SCENARIO [--json] [--out DIR] [--points N]``.
 
-    if load_scenario(args.scenario).n_robots > 2:
+    For a row of N > 2 robots: the ``[maneuver]`` of :mod:`lti_microbots.maneuver`.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``points``, ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status 0 (errors are raised).
+    """
+    scenario = load_scenario(args.scenario)
+    if scenario.n_robots > 2:
         from .maneuver_report import plan_command as maneuver_plan
 
         return maneuver_plan(args)
-    from .controllability_report import plan_command
+    from .controllability_study import plan_scenario
+    from .outputs import emit_json
+    from .plan_report import plan_dict, plan_text, write_plan_report
 
-    return plan_command(args)
+    points = getattr(args, "points", 501)
+    reference = plan_scenario(scenario)
+    u_max = scenario.controller.u_max
+    if args.json:
+        emit_json(plan_dict(reference, points, name=scenario.name, u_max=u_max))
+    else:
+        sys.stdout.write(plan_text(reference, points, name=scenario.name, u_max=u_max))
+    if args.out:
+        write_plan_report(scenario, reference, args.out, points, stem=scenario.name)
+    return 0
 
 
 def controllability(args) -> int:
-    """``lti-microbots controllability SCENARIO``."""
-    _two_robots(args, "controllability")
-    from .controllability_report import controllability_command
+    """``lti-microbots controllability SCENARIO [--json] [--out DIR] [--points N] [--window S]``.
 
-    return controllability_command(args)
+    Identical robots get the pointwise answer (C2 fails, exit 0); a Gramian
+    that cannot be computed keeps C1-C3 and det Gamma (printed, and the JSON
+    file with ``--out``) and exits 1 with one line.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``points``, ``window`` [s], ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status: 0, or 1 when the Gramian failed (errors are raised).
+    """
+    from .controllability import identical_robots
+    from .controllability_report import controllability_report, controllability_text
+    from .errors import ComputationError
+    from .outputs import emit_json, output_path, prepare_out, write_json
+    from .pointwise_report import identical_robots_dict, pointwise_text
+
+    _two_robots(args, "controllability")
+    scenario = load_scenario(args.scenario)
+    points = getattr(args, "points", 501)
+    failed = None
+    if identical_robots(scenario.coefficients):  # an answer (C2 fails), exit 0
+        d = identical_robots_dict(scenario, points)
+    else:
+        try:
+            _, result, scaled, d = controllability_report(
+                scenario, points=points, window=getattr(args, "window", None), out=args.out,
+                stem=scenario.name)
+        except ComputationError as exc:
+            if not (isinstance(exc.partial, dict) and "conditions" in exc.partial):
+                raise
+            d, failed = exc.partial, str(exc)
+    if "gramian_error" in d:  # no Gramian: the pointwise answer, JSON file with --out
+        if args.json:
+            emit_json(d)
+        else:
+            sys.stdout.write(pointwise_text(d))
+        if args.out:
+            write_json(output_path(prepare_out(args.out), scenario.name, "controllability",
+                                   "json"), d)
+        if failed is None:
+            return 0
+        sys.stderr.write(" ".join(f"lti-microbots: failed: {failed}".split()) + "\n")
+        return 1
+    if args.json:
+        emit_json(d)
+    else:
+        sys.stdout.write(controllability_text(result, scaled=scaled, warnings=d["warnings"],
+                                              name=scenario.name))
+    return 0
 
 
 def simulate(args) -> int:
-    """``lti-microbots simulate SCENARIO``."""
-    _two_robots(args, "simulate")
-    from .closed_loop_report import simulate_command
+    """``lti-microbots simulate SCENARIO [--json] [--out DIR] [--observer ekf --measure M]``.
 
-    return simulate_command(args)
+    The flags override the scenario (``--sample-time``, ``--noise-std`` on
+    all four states, ``--seed``, ``--measure-period``, ``--delay``) and
+    choose the loop (:func:`lti_microbots.closed_loop.run_closed_loop`).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``sample_time`` [s], ``noise_std`` (SI), ``seed``,
+        ``observer``, ``measure``, ``measure_std`` [m], ``controller``, ``vf``
+        [m/s], ``measure_period`` [s], ``delay``, ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        0, or 1 when the run stopped early (contact, a non-finite state;
+        one line on stderr).
+    """
+    from .closed_loop import run_closed_loop
+    from .closed_loop_report import simulation_notes, simulation_text, write_simulation_files
+    from .outputs import emit_json
+    from .sensing import with_sensing
+
+    _two_robots(args, "simulate")
+    scenario = load_scenario(args.scenario)
+    changes = {}
+    if getattr(args, "sample_time", None) is not None:
+        changes["sample_time"] = args.sample_time
+    if getattr(args, "noise_std", None) is not None:
+        changes["noise_std"] = (args.noise_std,) * 4
+    if getattr(args, "seed", None) is not None:
+        changes["seed"] = args.seed
+    if changes:
+        scenario = scenario.with_simulation(**changes)
+    scenario = with_sensing(scenario, period=getattr(args, "measure_period", None),
+                            delay=getattr(args, "delay", None))
+    run = run_closed_loop(scenario, controller=getattr(args, "controller", None),
+                          vf=getattr(args, "vf", None), observer=getattr(args, "observer", None),
+                          measure=getattr(args, "measure", None),
+                          measure_std=getattr(args, "measure_std", None))
+    result = run.result
+    notes = simulation_notes(run)
+    if args.json:
+        emit_json(result.summary())
+    else:
+        sys.stdout.write(simulation_text(scenario, result) + notes)
+    if args.out:
+        write_simulation_files(scenario, result, run.plan, Path(args.out), notes=notes)
+        if run.ekf is not None:
+            from .observer import write_estimate_files
+
+            write_estimate_files(scenario, result, run.ekf, Path(args.out))
+    if not result.completed:
+        sys.stderr.write(" ".join(f"lti-microbots: failed: {result.message}".split("\n")) + "\n")
+        return 1
+    return 0
 
 
 def observability(args) -> int:
-    """``lti-microbots observability SCENARIO``."""
+    """``lti-microbots observability SCENARIO``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``measure``, ``measure_std`` [m], ``points``, ``window``
+        [s], ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     _two_robots(args, "observability")
     from .observer import observability_command
 
     return observability_command(args)
 
 
-def montecarlo(args) -> int:
-    """``lti-microbots montecarlo SCENARIO``."""
-    _two_robots(args, "montecarlo")
-    from .montecarlo import montecarlo_command
+class _Progress:
+    """A tqdm bar on a terminal (optional dependency); silent otherwise."""
 
-    return montecarlo_command(args)
+    def __init__(self, total: int, enabled: bool):
+        self.bar = None
+        if enabled:
+            try:
+                from tqdm import tqdm
+            except ImportError:
+                return
+            self.bar = tqdm(total=total, unit="run", file=sys.stderr, leave=False)
+
+    def __call__(self, n: int):
+        if self.bar is not None:
+            self.bar.update(n)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def montecarlo(args) -> int:
+    """``lti-microbots montecarlo SCENARIO --runs N --spread S [...]``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``runs``, ``spread``, ``x0_spread``, ``seed``,
+        ``workers``, ``controller``, ``measure``, ``measure_period`` [s],
+        ``delay``, ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status 0 (errors are raised: InputError, MonteCarloError).
+    """
+    import math
+
+    from .montecarlo import run_study
+    from .montecarlo_report import study_text, write_study_files
+    from .outputs import emit_json, prepare_out
+    from .sensing import with_sensing
+
+    _two_robots(args, "montecarlo")
+    runs = getattr(args, "runs", 100)
+    spread = getattr(args, "spread", 0.05)
+    x0_spread = getattr(args, "x0_spread", 0.0) or 0.0
+    seed = getattr(args, "seed", 0) or 0
+    workers = getattr(args, "workers", 1) or 1
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise InputError("runs", runs, "must be an integer >= 1")
+    if not (isinstance(spread, (int, float)) and math.isfinite(spread) and 0 <= spread < 1):
+        raise InputError("spread", spread, "must be in [0, 1)")
+    if not (isinstance(x0_spread, (int, float)) and math.isfinite(x0_spread)
+            and x0_spread >= 0):
+        raise InputError("x0-spread", x0_spread, "must be a number >= 0")
+    scenario = with_sensing(load_scenario(args.scenario),
+                            period=getattr(args, "measure_period", None),
+                            delay=getattr(args, "delay", None))
+    out = prepare_out(args.out) if getattr(args, "out", None) else None
+    bar = _Progress(runs, enabled=not args.json and sys.stderr.isatty())
+    try:
+        result = run_study(scenario, runs, float(spread), x0_spread=float(x0_spread),
+                           seed=int(seed), workers=int(workers), progress=bar,
+                           controller=getattr(args, "controller", None),
+                           measure=getattr(args, "measure", None))
+    finally:
+        bar.close()
+    if out is not None:
+        try:
+            write_study_files(result, out)
+        except OSError as exc:
+            raise InputError("--out", args.out,
+                             f"cannot write there ({exc.strerror or exc})") from None
+    if args.json:
+        emit_json(result.summary())
+    else:
+        sys.stdout.write(study_text(result))
+    return 0
 
 
 def reproduce(args) -> int:
-    """``lti-microbots reproduce``."""
-    from .closed_loop_report import reproduce_command
+    """``lti-microbots reproduce [--out DIR] [--json]``: the paper's Figure 2 and Table II.
 
-    return reproduce_command(args)
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``out`` (default ``reports``), ``json``.
+
+    Returns
+    -------
+    int
+        Exit status 0 (errors are raised).
+    """
+    import time
+
+    from .closed_loop_report import reproduction_summary, reproduction_text, write_reproduction
+    from .outputs import emit_json
+    from .reproduction import run_reproduction
+
+    start = time.perf_counter()
+    quiet = args.json or not sys.stderr.isatty()
+    progress = None if quiet else (lambda msg: sys.stderr.write(f"  {msg}\n"))
+    run = run_reproduction(progress=progress)
+    elapsed = time.perf_counter() - start
+    paths = write_reproduction(run, Path(args.out), elapsed=elapsed)
+    summary = reproduction_summary(run, elapsed)
+    summary["files"] = [str(p) for p in paths]
+    if args.json:
+        emit_json(summary)
+    else:
+        sys.stdout.write(f"wrote {', '.join(str(p) for p in paths)} in {elapsed:.1f} s\n")
+        sys.stdout.write(reproduction_text(run))
+    return 0
 
 
 def compare(args) -> int:
-    """``lti-microbots compare SCENARIO``."""
+    """``lti-microbots compare SCENARIO``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``sample_time`` (list, [s]), ``controller`` (list),
+        ``measure`` (list), ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     _two_robots(args, "compare")
     from .comparison_report import compare_command
 
@@ -84,7 +340,18 @@ def compare(args) -> int:
 
 
 def atlas(args) -> int:
-    """``lti-microbots atlas SCENARIO --vary KEY=LO:HI[:N]``."""
+    """``lti-microbots atlas SCENARIO --vary KEY=LO:HI[:N]``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``vary`` (list of ``KEY=LO:HI[:N]``), ``workers``, ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     from .atlas_plots import atlas_command
 
     return atlas_command(args)
