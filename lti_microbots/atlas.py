@@ -464,7 +464,7 @@ def two_robot_figures(scenario, settings: AtlasSettings) -> dict:
 
     try:
         if scenario.reference.start == "measured":  # the joined gap of plan_scenario
-            from .controllability_report import plan_scenario
+            from .controllability_study import plan_scenario
 
             ref = plan_scenario(scenario)
             gap = ref.gap
@@ -1054,7 +1054,7 @@ def run_atlas(scenario, axes, *, settings: AtlasSettings | None = None,
     AtlasResult
         The grid, one dict of figures per point, the settings and timings.
     """
-    from .montecarlo import _execute
+    from .montecarlo import execute_chunks
 
     t_start = time.perf_counter()
     settings = settings or AtlasSettings()
@@ -1073,7 +1073,7 @@ def run_atlas(scenario, axes, *, settings: AtlasSettings | None = None,
         raise InputError("chunk_size", size, "must be an integer >= 1")
     tasks = [AtlasChunk(s, tuple(values[s:s + size]), data, axes, settings)
              for s in range(0, len(values), size)]
-    parts = _execute(tasks, executor, workers, progress, run=evaluate_chunk, what="points")
+    parts = execute_chunks(tasks, executor, workers, progress, run=evaluate_chunk, what="points")
     points = tuple(p for task in tasks for p in parts[task.start])
     n_robots = _robots(base)
     rtol = settings.gramian_rtol if n_robots == 2 else settings.row_gramian_rtol
