@@ -46,7 +46,8 @@ def main(argv=None) -> dict:
 
     s = load_scenario(args.scenario)
     T = args.duration
-    ref = plan_reference(s.coefficients, s.gap, s.reference.x1, s.reference.v1, T)
+    ref = plan_reference(s.coefficients, s.gap, x1_0=s.reference.x1, v1_0=s.reference.v1,
+                         duration=T)
     # start near the reference (0.3 mm, 10 mm/s off): the loop is contracting there
     x0 = ref.state(np.array([0.0]))[0] + np.array([0.3e-3, -0.2e-3, 10e-3, -10e-3])
     s = s.with_simulation(duration=T, stats_window=(0.0, T), x0=tuple(x0))

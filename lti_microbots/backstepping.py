@@ -38,7 +38,7 @@ import numpy as np
 import sympy as sp
 
 from . import jets
-from .errors import ComputationError
+from .errors import ComputationError, InputError
 from .parameters import Coefficients
 
 __all__ = [
@@ -144,7 +144,7 @@ def triangular_form(a_jet: np.ndarray, b_jet: np.ndarray, last_row="charpoly",
         elif last_row == "zero":
             qn = np.zeros(a_jet.shape[:-2] + (n - 1,))
         else:
-            raise ValueError(f"last_row = {last_row!r}: must be 'charpoly', 'zero' or a jet")
+            raise InputError("last_row", last_row, "must be 'charpoly', 'zero' or a jet")
     else:
         qn = np.asarray(last_row, float)
     cols = [None] * n
@@ -205,9 +205,9 @@ def strict_feedback_gains(az_jet: np.ndarray, gains) -> tuple[np.ndarray, np.nda
     n = az_jet.shape[-1]
     gains = np.asarray(gains, float)
     if gains.shape != (n,):
-        raise ValueError(f"gains: {gains.size} given, need {n}")
+        raise InputError("gains", gains.tolist(), f"must be {n} gains, one per state")
     if jets.order(az_jet) < n - 1:
-        raise ValueError(f"A_z jet of order {jets.order(az_jet)} given, need >= n - 1 = {n - 1}")
+        raise InputError("order(az_jet)", jets.order(az_jet), f"must be >= n - 1 = {n - 1}")
     rows = _l_rows(az_jet, gains)
     ln, lm = rows[n], rows[n - 1]
     lna = jets.matmul(ln[..., None, :], az_jet)[..., 0, :]

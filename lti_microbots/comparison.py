@@ -222,8 +222,8 @@ def offset_basin(scenario: Scenario, controller: str, *, measure: str = "full",
     if measured:  # the offset from the reference the scenario's [reference] gives
         from .trajectory import plan_reference
 
-        xr0 = plan_reference(s.coefficients, s.gap, s.reference.x1, s.reference.v1,
-                             s.simulation.duration).state(np.array([0.0]))[0]
+        xr0 = plan_reference(s.coefficients, s.gap, x1_0=s.reference.x1, v1_0=s.reference.v1,
+                             duration=s.simulation.duration).state(np.array([0.0]))[0]
     x0 = np.asarray(s.simulation.x0, float)
     plan = None if measured else prepare_loop(s, reference=ref0,
                                               measure=measure if controller == "lqg" else None)

@@ -21,10 +21,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import ComputationError, InputError, describe_times
 from .gramians import controllability_gramian, sliding_gramian
+from .limits import check_window
+from .linearization import input_matrix_jet, linearize_reference, state_matrix_jet
 from .ltv import silverman_meadows
 from .parameters import Coefficients
-from .trajectory import Reference, describe_times
 
 __all__ = [
     "det_gamma_closed_form",
@@ -114,7 +116,7 @@ def _vanishing(det, scale, floor=None, rel_tol=1e-9):
     return mask
 
 
-def check_conditions(coefficients: Coefficients, gap, t, det=None, gamma=None) -> Conditions:
+def check_conditions(coefficients: Coefficients, gap, t, *, det=None, gamma=None) -> Conditions:
     """Check C1, C2, C3 of Proposition 1 on the grid ``t`` [s].
 
     Parameters
@@ -229,7 +231,8 @@ def place_controllable(A, B, poles) -> np.ndarray:
     u, s, _ = np.linalg.svd(gamma)
     r = int(np.sum(s > 1e-10 * s[0]))
     if len(poles) != r:
-        raise ValueError(f"poles: {len(poles)} given, the controllable part has dimension {r}")
+        raise InputError("len(poles)", len(poles),
+                         f"must equal the dimension {r} of the controllable part")
     q = u  # orthonormal; first r columns span the controllable subspace
     abar, bbar = q.T @ A @ q, q.T @ B
     from scipy.signal import place_poles
@@ -238,10 +241,8 @@ def place_controllable(A, B, poles) -> np.ndarray:
     return np.hstack([kc, np.zeros((B.shape[1], n - r))]) @ q.T
 
 
-def gamma_along(reference: Reference, t) -> np.ndarray:
+def gamma_along(reference, t) -> np.ndarray:
     """Silverman-Meadows matrix Gamma(t) of (8) along ``reference``, shape (N, 4, 4)."""
-    from .linearization import input_matrix_jet, state_matrix_jet
-
     t = np.atleast_1d(np.asarray(t, float))
     c = reference.coefficients
     a_jet = state_matrix_jet(c, reference.gap.jet(t, 3))
@@ -298,8 +299,6 @@ def pointwise_controllability(coefficients: Coefficients, gap, t) -> PointwiseRe
     t : array_like
         Time grid [s].
     """
-    from .linearization import input_matrix_jet, state_matrix_jet
-
     c = coefficients
     t = np.atleast_1d(np.asarray(t, float))
     with np.errstate(all="ignore"):
@@ -379,7 +378,7 @@ def _rank(gamma, rel_tol: float = 1e-10):
     return np.sum(s > rel_tol * top, axis=-1)
 
 
-def analyze_controllability(reference: Reference, points: int = 501, *, window=None,
+def analyze_controllability(reference, points: int = 501, *, window=None,
                             scaling=None, sliding_points: int = 41,
                             ivp_method: str = "LSODA", rtol: float = 1e-13,
                             sliding_rtol: float = 1e-10) -> ControllabilityResult:
@@ -416,9 +415,6 @@ def analyze_controllability(reference: Reference, points: int = 501, *, window=N
         If a Gramian cannot be integrated (e.g. it overflows along a gap with
         a violently unstable linearization).
     """
-    from .errors import ComputationError, InputError
-    from .linearization import linearize_reference, state_matrix_jet
-
     if isinstance(points, bool) or not isinstance(points, (int, np.integer)) or points < 2:
         raise InputError("points", points, "must be an integer >= 2")
     if (isinstance(sliding_points, bool) or not isinstance(sliding_points, (int, np.integer))
@@ -428,9 +424,7 @@ def analyze_controllability(reference: Reference, points: int = 501, *, window=N
     window = T / 10 if window is None else float(window)
     if not (np.isfinite(window) and 0 < window <= T):
         raise InputError("window", window, f"must be in (0, duration = {T:.6g}]", "s")
-    from .limits import check_window  # work limit (docs/limits.md)
-
-    check_window(window, T)
+    check_window(window, duration=T)
     c = reference.coefficients
     t = np.linspace(0.0, T, int(points))
     gamma = gamma_along(reference, t)

@@ -96,8 +96,8 @@ def plan_scenario(scenario: Scenario, *, duration: float | None = None) -> Refer
         from .simulation import scenario_reference
 
         return scenario_reference(scenario, T)
-    return plan_reference(scenario.coefficients, scenario.gap, scenario.reference.x1,
-                          scenario.reference.v1, T, u_max=scenario.controller.u_max)
+    return plan_reference(scenario.coefficients, scenario.gap, x1_0=scenario.reference.x1,
+                          v1_0=scenario.reference.v1, duration=T, u_max=scenario.controller.u_max)
 
 
 def _check_points(points) -> int:

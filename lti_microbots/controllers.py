@@ -282,7 +282,7 @@ def kalman_gains(sampled, H, Rv, accel_std, initial_std):
     """
     from .lqr import kalman_schedule, process_noise_covariance
 
-    Qd = process_noise_covariance(sampled.Gamma_w, accel_std)
+    Qd = process_noise_covariance(sampled.Gamma_w, accel_std=accel_std)
     return kalman_schedule(sampled.Phi, np.atleast_2d(H), Qd, np.atleast_2d(Rv),
                            np.diag(np.square(initial_std)), t=sampled.t)
 

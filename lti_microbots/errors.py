@@ -12,7 +12,9 @@ partial result was computed up to that point.
 
 from __future__ import annotations
 
-__all__ = ["InputError", "ComputationError", "ContactError", "format_value"]
+import numpy as np
+
+__all__ = ["InputError", "ComputationError", "ContactError", "format_value", "describe_times"]
 
 
 def format_value(value) -> str:
@@ -62,7 +64,25 @@ class ComputationError(RuntimeError):
 class ContactError(ComputationError):
     """The robots touched: ``time`` [s] and ``gap`` [m] say when and where."""
 
-    def __init__(self, message: str, time: float, gap: float, partial=None):
+    def __init__(self, message: str, *, time: float, gap: float, partial=None):
         super().__init__(message, partial)
         self.time = time
         self.gap = gap
+
+
+def describe_times(t: np.ndarray, mask: np.ndarray, limit: int = 4) -> str:
+    """Human list of the time intervals [s] where ``mask`` holds, e.g. ``0-0.12 s, 3.4 s``."""
+    t = np.asarray(t, float)
+    mask = np.asarray(mask, bool)
+    if not mask.any():
+        return "never"
+    idx = np.flatnonzero(mask)
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    starts = np.concatenate(([idx[0]], idx[breaks + 1]))
+    ends = np.concatenate((idx[breaks], [idx[-1]]))
+    parts = []
+    for s, e in zip(starts[:limit], ends[:limit], strict=False):
+        parts.append(f"t = {t[s]:.4g} s" if s == e else f"t = {t[s]:.4g} to {t[e]:.4g} s")
+    if len(starts) > limit:
+        parts.append(f"and {len(starts) - limit} more intervals")
+    return ", ".join(parts)

@@ -534,18 +534,19 @@ class TimeFunction:
 
     def __post_init__(self):
         if not isinstance(self.expr, sympy.Expr):
-            raise TypeError(
-                "expr must be a sympy expression; use TimeFunction.from_text for a formula"
-            )
+            raise InputError(self.key, type(self.expr).__name__,
+                             "expr must be a sympy expression; use TimeFunction.from_text "
+                             "for a formula")
         if not self.expr.free_symbols <= {T}:
             extra = sorted(map(str, self.expr.free_symbols - {T}))
-            raise ValueError(f"expr must depend on lti_microbots.expressions.T only, got {extra}")
+            raise InputError(self.key, str(self.expr),
+                             f"must depend on lti_microbots.expressions.T only, not {extra}")
         if (
             not isinstance(self.max_order, int | np.integer)
             or isinstance(self.max_order, bool)
             or self.max_order < 0
         ):
-            raise ValueError(f"max_order must be an integer >= 0, got {self.max_order!r}")
+            raise InputError("max_order", self.max_order, "must be an integer >= 0")
         self._cache["diff"] = [self.expr]
         self._cache["num"] = {}
 
@@ -579,10 +580,10 @@ class TimeFunction:
 
     def _order(self, k) -> int:
         if isinstance(k, bool) or not isinstance(k, int | np.integer):
-            raise ValueError(f"derivative order must be an integer, got {k!r}")
+            raise InputError("k", k, "derivative order must be an integer")
         k = int(k)
         if not 0 <= k <= self.max_order:
-            raise ValueError(f"derivative order {k} is outside 0..{self.max_order} (max_order)")
+            raise InputError("k", k, f"derivative order must be in 0..{self.max_order} (max_order)")
         return k
 
     def derivative_expr(self, k: int) -> sympy.Expr:
@@ -599,10 +600,9 @@ class TimeFunction:
 
         Raises
         ------
-        ValueError
-            If ``k`` is out of range.
         InputError
-            If the derivative would be unreasonably large (the formula is too
+            If ``k`` is not an integer in ``0..max_order``, or if the
+            derivative would be unreasonably large (the formula is too
             complex to differentiate ``k`` times).
         """
         k = self._order(k)

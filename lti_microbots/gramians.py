@@ -267,11 +267,19 @@ class SlidingGramianResult:
     passes: int
 
 
-class SingularGramianError(ValueError):
-    """The Gramian is singular or not resolved; ``result`` holds it."""
+class SingularGramianError(ComputationError):
+    """The Gramian is singular or not resolved; ``result`` (also ``partial``) holds it.
+
+    Parameters
+    ----------
+    message : str
+        What is singular or unresolved, and why.
+    result : GramianResult
+        The Gramian that was computed, with the resolution of each eigenvalue.
+    """
 
     def __init__(self, message: str, result: GramianResult):
-        super().__init__(message)
+        super().__init__(message, partial=result)
         self.result = result
 
 

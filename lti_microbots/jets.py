@@ -23,6 +23,8 @@ from math import comb
 
 import numpy as np
 
+from .errors import InputError
+
 __all__ = [
     "order",
     "constant",
@@ -51,14 +53,16 @@ def constant(value, k: int) -> np.ndarray:
 def derivative(a: np.ndarray) -> np.ndarray:
     """Jet of ``dX/dt``: drop the value, order goes down by one."""
     if order(a) < 1:
-        raise ValueError("derivative of an order-0 jet: no derivative information left")
+        raise InputError("order(a)", order(a),
+                         "must be >= 1: an order-0 jet has no derivative information left")
     return np.asarray(a)[1:]
 
 
 def truncate(a: np.ndarray, k: int) -> np.ndarray:
     """Keep derivatives ``0..k`` of jet ``a``."""
     if k > order(a):
-        raise ValueError(f"cannot raise jet order from {order(a)} to {k}")
+        raise InputError("k", k, f"must be <= order(a) = {order(a)}: truncate cannot raise "
+                         "the order of a jet")
     return np.asarray(a)[: k + 1]
 
 

@@ -76,7 +76,7 @@ def _join_correction(d: list[float], rate: float | None) -> sp.Expr:
     return sp.Add(*terms)
 
 
-def join_gap(gap: TimeFunction, g_init, join_time: float, *,
+def join_gap(gap: TimeFunction, g_init, *, join_time: float,
              key: str = "reference.join_time", rate: float | None = None) -> TimeFunction:
     """A gap g(t) that starts with prescribed derivatives and equals f(t) from ``join_time`` on.
 
@@ -171,7 +171,7 @@ def join_gap(gap: TimeFunction, g_init, join_time: float, *,
     return TimeFunction(gap.expr + correction, text, n, gap.key)
 
 
-def plan_from_state(coefficients: Coefficients, gap: TimeFunction, x0, duration: float, *,
+def plan_from_state(coefficients: Coefficients, gap: TimeFunction, x0, *, duration: float,
                     join_time: float, u_max: float | None = None, rate: float | None = None,
                     u0: float | None = None, **kw) -> Reference:
     """The admissible reference of Lemma 1 that starts at the robots' state ``x0``.
@@ -276,7 +276,7 @@ def plan_from_state(coefficients: Coefficients, gap: TimeFunction, x0, duration:
             g_init.append(float((jac[2] - jac[3]) @ xdot))
         else:  # g'' = F3 - F4 at (x0, u0)
             g_init.append(float(xdot[2] - xdot[3]))
-    joined = join_gap(gap, g_init, join_time, key=key, rate=rate)
+    joined = join_gap(gap, g_init, join_time=join_time, key=key, rate=rate)
 
     warnings: list[str] = []
     window = np.linspace(0.0, min(join_time, duration), 4001)
@@ -303,7 +303,8 @@ def plan_from_state(coefficients: Coefficients, gap: TimeFunction, x0, duration:
                 f"{c.contact_distance * 1e3:.4g} mm at {describe_times(window, touch)} "
                 f"(min g = {gvals[i] * 1e3:.4g} mm at t = {window[i]:.4g} s)")
 
-    ref = plan_reference(c, joined, p1, None if c.same_sensitivity else v1, duration,
+    ref = plan_reference(c, joined, x1_0=p1, v1_0=None if c.same_sensitivity else v1,
+                         duration=duration,
                          u_max=u_max, **kw)
     if c.same_sensitivity and not np.isclose(ref.v1_0, v1, rtol=1e-9, atol=1e-12):
         warnings.append(  # not expected: g''(0) is chosen so that -h(0)/chi4 = v1
@@ -326,7 +327,7 @@ def default_coast_time(coefficients: Coefficients) -> float:
     return float(COAST_TIME_CONSTANTS / min(coefficients.a))
 
 
-def shift_gap(gap: TimeFunction, delay: float) -> TimeFunction:
+def shift_gap(gap: TimeFunction, *, delay: float) -> TimeFunction:
     """``t -> f(t + delay)`` as a :class:`TimeFunction` (exact derivatives kept)."""
     return TimeFunction(gap.expr.subs(TIME, TIME + sp.Float(delay, 17)), text=gap.text,
                         max_order=gap.max_order, key=gap.key)
@@ -447,7 +448,7 @@ class _JoinedGap:
 COAST_FRACTIONS = (1.0, 0.5, 0.25, 0.0)
 
 
-def measured_reference(coefficients: Coefficients, gap: TimeFunction, x0, duration: float, *,
+def measured_reference(coefficients: Coefficients, gap: TimeFunction, x0, *, duration: float,
                        join_time: float, coast_time: float | None = None,
                        u_max: float | None = None, sample_time: float | None = None
                        ) -> CoastJoinReference:
@@ -538,7 +539,8 @@ def _coast_and_join(coefficients: Coefficients, gap: TimeFunction, x0, duration:
         coast, xc = sol.sol, sol.y[:, -1]
     else:
         coast, xc = None, x0
-    joined = plan_from_state(c, shift_gap(gap, tc), xc, duration - tc, join_time=join_time,
+    joined = plan_from_state(c, shift_gap(gap, delay=tc), xc, duration=duration - tc,
+                             join_time=join_time,
                              u_max=u_max)
     note = (f"start = 'measured': coast under u = 0 for {tc:.4g} s from x0, then the gap joins "
             f"f(t) at t = {tc + join_time:.4g} s")

@@ -263,7 +263,7 @@ def locate_contact(params, x_start, u, t_start, h, contact, vf=0.0, w=None) -> f
     x_start = np.asarray(x_start, float)
     if not x_start[0] - x_start[1] > contact:  # already touching at the start of the period
         return float(t_start)
-    rhs = scalar_dynamics(params, u, vf, w)
+    rhs = scalar_dynamics(params, u, vf=vf, w=w)
 
     def event(t, x):
         return (x[0] - x[1]) - contact

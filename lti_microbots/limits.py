@@ -111,7 +111,7 @@ def _g(x: float) -> str:
 # work limits
 
 
-def check_samples(duration: float, sample_time: float, *, key: str = "simulation.sample_time"
+def check_samples(*, duration: float, sample_time: float, key: str = "simulation.sample_time"
                   ) -> int:
     """Number of controller periods ``floor(duration / sample_time)``, refused beyond the limit.
 
@@ -153,7 +153,7 @@ def check_points(points, *, key: str = "--points") -> int:
     return int(points)
 
 
-def check_window(window: float, duration: float, *, key: str = "--window") -> float:
+def check_window(window: float, *, duration: float, key: str = "--window") -> float:
     """A sliding-Gramian window [s] of at least :data:`MIN_WINDOW_FRACTION` of the horizon.
 
     Raises
@@ -251,7 +251,7 @@ class Scales:
         return self.length if i < 2 else self.velocity
 
 
-def scales_of(coefficients, gap, u_max) -> Scales | None:
+def scales_of(coefficients, gap, *, u_max) -> Scales | None:
     """The scales of a scenario; None when f(0) is not a finite positive length.
 
     (A gap with f(0) <= 0 is refused when the reference is planned.)
@@ -266,7 +266,7 @@ def scales_of(coefficients, gap, u_max) -> Scales | None:
     return Scales(length=f0, rate=max(coefficients.a), input_scale=u)
 
 
-def input_reach(alpha: float, a: float, duration: float, u: float) -> float:
+def input_reach(*, alpha: float, a: float, duration: float, u: float) -> float:
     """Distance [m] the input ``u`` [T/m], held from rest, moves a robot over ``duration`` [s].
 
     ``x(T) = alpha u (a T - 1 + exp(-a T)) / a^2`` (drag only, no dipole force);
@@ -294,7 +294,7 @@ def _coefficient_groups(coefficients, scales: Scales, duration: float, prefix: s
                              f"{_g(r)} 1/s, f(0) = {_g(L)} m) must be <= {hi:g}: the products "
                              f"of the coefficients in (13) and Gamma(t) would leave double "
                              f"precision{src_a}", "m/s^2 per T/m")
-        reach = input_reach(al, coefficients.a[i], duration, U) / L
+        reach = input_reach(alpha=al, a=coefficients.a[i], duration=duration, u=U) / L
         if not reach >= lo:
             raise InputError(f"{prefix}alpha[{i}]", al,
                              f"the input U = {_g(U)} T/m moves robot {i + 1} by {_g(reach)} "
@@ -342,11 +342,11 @@ def check_magnitudes(scenario_parts: dict) -> None:
     prefix = "derived " if design else "normalized."
     if sim is None or ctl is None or ref is None or scenario_parts.get("gap") is None:
         return  # a scenario without these tables (params only): nothing to bound here
-    check_samples(sim.duration, sim.sample_time)
+    check_samples(duration=sim.duration, sample_time=sim.sample_time)
     check_time_scales(c, sim.duration, gains=ctl.gains, prefix=prefix, design=design)
     if truth is not None:
         check_time_scales(truth, sim.duration, prefix="truth.")
-    scales = scales_of(c, scenario_parts["gap"], ctl.u_max)
+    scales = scales_of(c, scenario_parts["gap"], u_max=ctl.u_max)
     if scales is None:
         return
     _coefficient_groups(c, scales, sim.duration, prefix, design)
@@ -384,7 +384,7 @@ def check_magnitudes(scenario_parts: dict) -> None:
             raise InputError(f"simulation.noise_std[{i}]", s, f"must be {what} ({where})")
 
 
-def check_gap_rates(gap, duration: float, *, points: int = GAP_CHECK_POINTS,
+def check_gap_rates(gap, *, duration: float, points: int = GAP_CHECK_POINTS,
                     key: str = "gap.expr") -> float:
     """Refuse a gap that changes faster than the planner can follow over the horizon.
 

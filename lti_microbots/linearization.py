@@ -18,7 +18,6 @@ from . import jets
 from .ltv import LTVSystem
 from .parameters import Coefficients
 from .plant import STATE_NAMES, state_matrix
-from .trajectory import Reference
 
 __all__ = ["state_matrix_jet", "input_matrix_jet", "linearize_reference", "ltv_jet_function"]
 
@@ -53,7 +52,7 @@ def ltv_jet_function(coefficients: Coefficients, gap):
     return jet
 
 
-def linearize_reference(reference: Reference, *, name: str = "ltv") -> LTVSystem:
+def linearize_reference(reference, *, name: str = "ltv") -> LTVSystem:
     """The LTV system (S_x) of (7)-(8) along ``reference``, as a python-control block.
 
     States/outputs are the deviations ``dp1 dp2 dv1 dv2`` from the reference,

@@ -482,7 +482,7 @@ class KalmanSchedule:
     t: np.ndarray | None = None
 
 
-def process_noise_covariance(Gamma_w, accel_std) -> np.ndarray:
+def process_noise_covariance(Gamma_w, *, accel_std) -> np.ndarray:
     """``Qd_k = Gamma_w,k diag(std^2) Gamma_w,k'`` for held noise inputs.
 
     Model: ``w_k`` is held over period ``k`` (one random value per period,

@@ -468,7 +468,7 @@ def _check_stds(scenario, key, model, accel, options) -> None:
         stds["observer.initial_std"] = (tuple(options.initial_std), ("p", "p", "v", "v"))
     if options.vf_std is not None:
         stds["observer.vf_std"] = ((float(options.vf_std),), ("v",))
-    scales = scales_of(scenario.coefficients, scenario.gap, scenario.controller.u_max)
+    scales = scales_of(scenario.coefficients, scenario.gap, u_max=scenario.controller.u_max)
     check_observer_stds(stds, scales, alpha_max=max(scenario.coefficients.alpha))
 
 
@@ -1636,8 +1636,8 @@ def observability_command(args) -> int:
     measure = getattr(args, "measure", None)
     names = [measure] if measure else list(MEASUREMENT_MODELS)
     plan_ts = s.simulation.sample_time
-    ref = plan_reference(s.coefficients, s.gap, s.reference.x1, s.reference.v1,
-                         s.simulation.duration, u_max=s.controller.u_max)
+    ref = plan_reference(s.coefficients, s.gap, x1_0=s.reference.x1, v1_0=s.reference.v1,
+                         duration=s.simulation.duration, u_max=s.controller.u_max)
     options = (observer_options(s.extensions["observer"]) if "observer" in s.extensions
                else ObserverOptions())
     models = [design_filter(s, None, measure=n, measure_std=getattr(args, "measure_std", None),

@@ -322,7 +322,7 @@ class Design:
 # N robots in a row (the N-generic pieces; the two-robot API above is unchanged)
 
 
-def interaction_coefficient(moment_i: float, moment_j: float, mass_i: float) -> float:
+def interaction_coefficient(*, moment_i: float, moment_j: float, mass_i: float) -> float:
     """Dipole coefficient ``e_ij = 3 mu0 M_i M_j / (2 pi m_i)`` [m^5/s^2] of (4), (6).
 
     The axial force between two coaxial dipoles ``M_i``, ``M_j`` [A m^2] at

@@ -20,6 +20,7 @@ from collections.abc import Mapping
 import control
 import numpy as np
 
+from .errors import InputError
 from .parameters import Coefficients
 
 __all__ = [
@@ -59,10 +60,10 @@ def coefficient_arrays(params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             )
         except KeyError as exc:
             raise KeyError(f"plant params lack {exc.args[0]!r}") from None
-    raise TypeError(f"params must be Coefficients or a mapping, not {type(params).__name__}")
+    raise InputError("params", type(params).__name__, "must be Coefficients or a mapping")
 
 
-def dynamics(t, x, u, params, vf=0.0) -> np.ndarray:
+def dynamics(t, x, u, params, *, vf=0.0) -> np.ndarray:
     """Right-hand side of (6) with blood velocity ``vf``.
 
     Parameters
@@ -97,7 +98,7 @@ def dynamics(t, x, u, params, vf=0.0) -> np.ndarray:
     return out
 
 
-def scalar_dynamics(params, u: float, vf: float = 0.0, w=None):
+def scalar_dynamics(params, u: float, *, vf: float = 0.0, w=None):
     """``f(t, x) -> list`` of (6) for ONE plant with the input held, in plain floats.
 
     The same right-hand side as :func:`dynamics` (tested equal), for integrators

@@ -185,8 +185,9 @@ def _arrays(coefficients):
         return (np.asarray(coefficients["a"], float), np.asarray(coefficients["alpha"], float),
                 np.asarray(coefficients["e_matrix"], float))
     except (KeyError, TypeError, IndexError):
-        raise TypeError("coefficients must be RowCoefficients, Coefficients or a mapping with "
-                        "'a', 'alpha', 'e_matrix'") from None
+        raise InputError("coefficients", type(coefficients).__name__,
+                         "must be RowCoefficients, Coefficients or a mapping with "
+                         "'a', 'alpha', 'e_matrix'") from None
 
 
 def gaps(x) -> np.ndarray:
@@ -206,7 +207,7 @@ def _interaction(p: np.ndarray, e: np.ndarray) -> np.ndarray:
     return -np.sum(term, axis=-1)
 
 
-def dynamics(t, x, u, coefficients, vf=0.0) -> np.ndarray:
+def dynamics(t, x, u, coefficients, *, vf=0.0) -> np.ndarray:
     """Right-hand side of the row's model.
 
     Parameters
@@ -308,7 +309,7 @@ def state_matrix_jet(coefficients, p_jet) -> np.ndarray:
     return out
 
 
-def solution_jet(coefficients, x, u, k: int, vf=0.0) -> np.ndarray:
+def solution_jet(coefficients, x, u, k: int, *, vf=0.0) -> np.ndarray:
     """Taylor jet of the solution through ``x`` with ``u`` and ``vf`` held (constant).
 
     ``x^(m+1) = d^m f(x(t)) / dt^m`` is built order by order from the jets of

@@ -408,7 +408,7 @@ def measurement_grid_gains(sampled, H, Rv, accel_std, initial_std, stride: int):
     N = Phi.shape[0]
     m = int(stride)
     M = N // m
-    Q = process_noise_covariance(sampled.Gamma_w, accel_std)
+    Q = process_noise_covariance(sampled.Gamma_w, accel_std=accel_std)
     Pc = np.broadcast_to(np.eye(4), (M, 4, 4)).copy()
     Qc = np.zeros((M, 4, 4))
     for step in range(m):

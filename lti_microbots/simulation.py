@@ -126,7 +126,7 @@ def sample_grid(duration: float, sample_time: float) -> np.ndarray:
     """Sample times ``k Ts`` on [0, duration] (the last one at or just below duration)."""
     from .limits import check_samples  # work limit: size the grid before allocating it
 
-    n = check_samples(duration, sample_time)
+    n = check_samples(duration=duration, sample_time=sample_time)
     return np.arange(n + 1) * sample_time
 
 
@@ -143,10 +143,11 @@ def scenario_reference(scenario: Scenario, duration: float | None = None) -> Ref
     if ref.start == "measured":
         from .joining import measured_reference
 
-        return measured_reference(scenario.coefficients, scenario.gap, sim.x0, duration,
+        return measured_reference(scenario.coefficients, scenario.gap, sim.x0, duration=duration,
                                   join_time=ref.join_time, coast_time=ref.coast_time,
                                   u_max=ctl.u_max, sample_time=sim.sample_time)
-    return plan_reference(scenario.coefficients, scenario.gap, ref.x1, ref.v1, duration,
+    return plan_reference(scenario.coefficients, scenario.gap, x1_0=ref.x1, v1_0=ref.v1,
+                          duration=duration,
                           u_max=ctl.u_max)
 
 
@@ -587,7 +588,7 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
                            completed, message, tuple(window), tc, gc, plan.u_ref[:m],
                            out["y"][0, :m] if "y" in out else None)
     if raise_on_contact and not completed:
-        raise ContactError(message, tc, gc, partial=res)
+        raise ContactError(message, time=tc, gap=gc, partial=res)
     return res
 
 
@@ -606,8 +607,9 @@ def closed_loop_system(scenario: Scenario, reference: Reference | None = None, *
 
     sim, ctl = scenario.simulation, scenario.controller
     if reference is None:
-        reference = plan_reference(scenario.coefficients, scenario.gap, scenario.reference.x1,
-                                   scenario.reference.v1, sim.duration, u_max=ctl.u_max)
+        reference = plan_reference(scenario.coefficients, scenario.gap,
+                                   x1_0=scenario.reference.x1, v1_0=scenario.reference.v1,
+                                   duration=sim.duration, u_max=ctl.u_max)
     plant = plant_system(scenario.coefficients)
     ctrl = controller_system(reference, ctl.gains)
     sat = saturation_system(ctl.u_max)

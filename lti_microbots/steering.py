@@ -191,9 +191,10 @@ def minimum_energy_input(
     Raises
     ------
     SingularGramianError
-        (a ``ValueError``) if an eigenvalue of the Gramian is not resolved
-        (the system is not controllable on ``[t0, t1]`` to the precision of
-        the computation) or the condition number exceeds ``max_condition``.
+        (a :class:`~lti_microbots.errors.ComputationError`) if an
+        eigenvalue of the Gramian is not resolved (the system is not
+        controllable on ``[t0, t1]`` to the precision of the computation) or
+        the condition number exceeds ``max_condition``.
     """
     sys = _as_ltv(sys)
     t0, t1 = _check_horizon(t0, t1)

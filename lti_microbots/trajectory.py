@@ -40,7 +40,8 @@ import sympy as sp
 from scipy.integrate import solve_ivp
 
 from . import jets
-from .errors import InputError
+from .controllability import check_conditions
+from .errors import InputError, describe_times
 from .expressions import T as TIME
 from .expressions import TimeFunction
 from .limits import check_gap_rates
@@ -48,24 +49,6 @@ from .parameters import Coefficients
 from .plant import dynamics
 
 __all__ = ["Reference", "plan_reference", "describe_times"]
-
-
-def describe_times(t: np.ndarray, mask: np.ndarray, limit: int = 4) -> str:
-    """Human list of the time intervals [s] where ``mask`` holds, e.g. ``0-0.12 s, 3.4 s``."""
-    t = np.asarray(t, float)
-    mask = np.asarray(mask, bool)
-    if not mask.any():
-        return "never"
-    idx = np.flatnonzero(mask)
-    breaks = np.flatnonzero(np.diff(idx) > 1)
-    starts = np.concatenate(([idx[0]], idx[breaks + 1]))
-    ends = np.concatenate((idx[breaks], [idx[-1]]))
-    parts = []
-    for s, e in zip(starts[:limit], ends[:limit], strict=False):
-        parts.append(f"t = {t[s]:.4g} s" if s == e else f"t = {t[s]:.4g} to {t[e]:.4g} s")
-    if len(starts) > limit:
-        parts.append(f"and {len(starts) - limit} more intervals")
-    return ", ".join(parts)
 
 
 @dataclass(frozen=True)
@@ -182,8 +165,8 @@ def _scalar_forcing(coefficients: Coefficients, gap: TimeFunction):
     return sp.lambdify(TIME, expr, modules="math")
 
 
-def plan_reference(coefficients: Coefficients, gap: TimeFunction, x1_0: float,
-                   v1_0: float | None, duration: float, *, u_max: float | None = None,
+def plan_reference(coefficients: Coefficients, gap: TimeFunction, *, x1_0: float,
+                   v1_0: float | None, duration: float, u_max: float | None = None,
                    check_points: int = 2001, rtol: float = 1e-13) -> Reference:
     """Plan the admissible reference of Lemma 1 on ``[0, duration]``.
 
@@ -228,7 +211,7 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, x1_0: float,
         raise InputError("gap.expr", gap.text,
                          f"f(t) must be > 0 on [0, {duration:.6g}] s: "
                          f"f({grid[i]:.6g} s) = {fvals[i]:.6g} m")
-    check_gap_rates(gap, duration)  # work limit: refuse a gap the ODE (15) cannot follow
+    check_gap_rates(gap, duration=duration)  # work limit: refuse a gap the ODE (15) cannot follow
 
     warnings: list[str] = []
     scale = max(abs(x1_0), float(np.max(np.abs(fvals))))
@@ -321,8 +304,6 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, x1_0: float,
             warnings.append(
                 f"infeasible under the actuator limit: |u_r| > u_max = {u_max:.4g} T/m at "
                 f"{describe_times(grid, over)} (max |u_r| = {np.max(np.abs(ur)):.4g} T/m)")
-    from .controllability import check_conditions  # late import: it builds on this module
-
     conditions = check_conditions(c, gap, grid)
     for key in ("C1", "C2", "C3"):
         if not conditions.satisfied[key]:

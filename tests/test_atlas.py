@@ -215,7 +215,8 @@ def test_reference_input_equals_the_planner(name, changes):
     t = np.linspace(0.0, T, 2001)
     ur = reference_input(c, sc.gap, sc.reference.x1, sc.reference.v1, T, t,
                          rtol=AtlasSettings().plan_rtol)
-    planned = plan_reference(c, sc.gap, sc.reference.x1, sc.reference.v1, T).input(t)
+    planned = plan_reference(c, sc.gap, x1_0=sc.reference.x1, v1_0=sc.reference.v1,
+                             duration=T).input(t)
     assert np.max(np.abs(ur - planned)) <= 1e-5 * np.max(np.abs(planned))
 
 

@@ -192,7 +192,8 @@ def test_charpoly_jet_against_sympy():
 
 def test_controller_and_saturation_blocks():
     s = load_scenario("sim1")
-    ref = plan_reference(s.coefficients, s.gap, s.reference.x1, s.reference.v1, 1.0)
+    ref = plan_reference(s.coefficients, s.gap, x1_0=s.reference.x1, v1_0=s.reference.v1,
+                         duration=1.0)
     ctrl = controller_system(ref, s.controller.gains)
     assert ctrl.input_labels == ["p1", "p2", "v1", "v2"] and ctrl.output_labels == ["u_cmd"]
     t = 0.37

@@ -203,7 +203,7 @@ def test_shipped_scenarios_within_every_limit(name):
     s = load_scenario(name)
     sim = s.simulation
     assert sim.duration / sim.sample_time <= limits.MAX_SAMPLES / 4
-    tau = limits.check_gap_rates(s.gap, sim.duration)
+    tau = limits.check_gap_rates(s.gap, duration=sim.duration)
     assert sim.duration / tau <= limits.MAX_GAP_TIME_SCALES / 10
     design_filter(s)  # the default observer design passes the std ranges
 
@@ -213,12 +213,14 @@ def test_shipped_scenarios_within_every_limit(name):
 
 
 def test_check_samples_boundary():
-    assert limits.check_samples(1.0, 1.0 / limits.MAX_SAMPLES) == limits.MAX_SAMPLES
-    assert limits.check_samples(0.2, 0.2 / limits.MAX_SAMPLES) == limits.MAX_SAMPLES  # rounding
+    assert limits.check_samples(duration=1.0,
+                                sample_time=1.0 / limits.MAX_SAMPLES) == limits.MAX_SAMPLES
+    assert limits.check_samples(  # rounding
+        duration=0.2, sample_time=0.2 / limits.MAX_SAMPLES) == limits.MAX_SAMPLES
     with pytest.raises(InputError, match="work limit"):
-        limits.check_samples(1.0, 1.0 / (limits.MAX_SAMPLES * 1.001))
+        limits.check_samples(duration=1.0, sample_time=1.0 / (limits.MAX_SAMPLES * 1.001))
     with pytest.raises(InputError, match="inf samples"):
-        limits.check_samples(1.0, 5e-324)
+        limits.check_samples(duration=1.0, sample_time=5e-324)
 
 
 def test_check_points_boundary():
@@ -253,11 +255,11 @@ def test_gap_time_scale_against_the_closed_form():
     T = 5.0
     c5 = math.factorial(5) ** 0.2
     tau0 = c5 * T / limits.MAX_GAP_TIME_SCALES / 0.99
-    got = limits.check_gap_rates(TimeFunction.from_text(f"1e-2/(1 + t/{tau0!r})"), T)
+    got = limits.check_gap_rates(TimeFunction.from_text(f"1e-2/(1 + t/{tau0!r})"), duration=T)
     assert got == pytest.approx(tau0 / c5, rel=1e-12)
     tau0 = c5 * T / limits.MAX_GAP_TIME_SCALES / 1.01
     with pytest.raises(InputError, match=r"d\^5f/dt\^5.*exceeds the work limit 1000"):
-        limits.check_gap_rates(TimeFunction.from_text(f"1e-2/(1 + t/{tau0!r})"), T)
+        limits.check_gap_rates(TimeFunction.from_text(f"1e-2/(1 + t/{tau0!r})"), duration=T)
 
 
 def test_gap_jump_between_grid_points_refused():
@@ -266,12 +268,12 @@ def test_gap_jump_between_grid_points_refused():
     mid = 4000.5 * h  # halfway between two samples: no sample sees the steep part
     f = TimeFunction.from_text(f"1e-2*(2 + atan(1e20*(t - {mid!r})))")
     with pytest.raises(InputError, match="faster than a grid of 20001 samples"):
-        limits.check_gap_rates(f, T)
+        limits.check_gap_rates(f, duration=T)
 
 
 def test_gap_not_finite_on_the_grid_refused():
     with pytest.raises(InputError, match="not finite at t = 1 s"):
-        limits.check_gap_rates(TimeFunction.from_text("1e-2 + 1e-9/(t-1)**2"), 5.0)
+        limits.check_gap_rates(TimeFunction.from_text("1e-2 + 1e-9/(t-1)**2"), duration=5.0)
 
 
 def _parts(**changes):
@@ -330,14 +332,15 @@ def test_input_reach_against_the_ode(a, T):
     alpha, u = 151.0, 0.2
     sol = solve_ivp(lambda t, y: [y[1], -a * y[1] + alpha * u], (0.0, T), [0.0, 0.0],
                     method="Radau", rtol=1e-12, atol=1e-30)
-    assert limits.input_reach(alpha, a, T, u) == pytest.approx(sol.y[0, -1], rel=1e-7)
+    assert limits.input_reach(alpha=alpha, a=a, duration=T, u=u) == pytest.approx(sol.y[0, -1],
+                                                                                  rel=1e-7)
 
 
 def test_input_reach_boundary():
     s, parts = _parts(design=False)
     c = s.coefficients
     L, T, U = float(s.gap(0.0)), s.simulation.duration, s.controller.u_max
-    unit = limits.input_reach(1.0, c.a[1], T, U)  # the reach is linear in alpha
+    unit = limits.input_reach(alpha=1.0, a=c.a[1], duration=T, u=U)  # the reach is linear in alpha
     low = L / limits.COEFFICIENT_RANGE / unit
     limits.check_magnitudes(parts | {"coefficients": c.replace(alpha=(c.alpha[0], 1.01 * low))})
     with pytest.raises(InputError, match=r"normalized.alpha\[1\].*moves robot 2 by"):
@@ -384,9 +387,9 @@ def test_triangular_form_non_finite_is_a_computation_error():
 
 
 def test_window_boundary(capsys):
-    assert limits.check_window(1e-6, 1.0) == 1e-6
+    assert limits.check_window(1e-6, duration=1.0) == 1e-6
     with pytest.raises(InputError, match=r"--window = 9.9e-07 s: must be >= 1e-06 x duration"):
-        limits.check_window(0.99e-6, 1.0)
+        limits.check_window(0.99e-6, duration=1.0)
     assert main(["controllability", "sim1", "--window", "1e-300"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--window = 1e-300 s" in err

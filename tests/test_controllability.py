@@ -47,7 +47,8 @@ def hand_chi(a, alpha, e):
 
 def reference_for(c, text, duration=2.0, v1=-0.03):
     gap = TimeFunction.from_text(text, c.constants())
-    return plan_reference(c, gap, 5e-3, None if c.same_sensitivity else v1, duration)
+    return plan_reference(c, gap, x1_0=5e-3, v1_0=None if c.same_sensitivity else v1,
+                          duration=duration)
 
 
 @pytest.fixture(scope="module")
@@ -141,7 +142,7 @@ def identical_robots(text, duration):
     c = Coefficients(a=(200.0, 200.0), alpha=(150.0, 150.0), e=E)
     gap = TimeFunction.from_text(text, c.constants())
     with pytest.raises(InputError, match="identical robots.*chi3 = chi4 = 0"):
-        plan_reference(c, gap, 5e-3, None, duration)
+        plan_reference(c, gap, x1_0=5e-3, v1_0=None, duration=duration)
     return c, Reference(c, gap, duration, 5e-3, 0.0)
 
 
@@ -421,3 +422,43 @@ def test_gramian_overflow_still_reports_c1_c3_and_det(tmp_path, capsys):
     assert main(["controllability", str(path), "--points", "11"]) == 1
     text = capsys.readouterr().out
     assert "C3: FAILS" in text and "C1: holds" in text and "det Gamma" in text
+
+
+def _package_imports() -> dict[str, set[str]]:
+    """Every lti_microbots module's imports of sibling modules, function-level ones included."""
+    import ast
+    import pathlib
+
+    import lti_microbots
+
+    root = pathlib.Path(lti_microbots.__file__).parent
+    graph: dict[str, set[str]] = {}
+    for path in root.glob("*.py"):
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                if node.level == 1 and node.module:
+                    deps.add(node.module.split(".")[0])
+                elif node.level == 1:  # from . import x, y
+                    deps.update(a.name for a in node.names)
+                elif node.module and node.module.startswith("lti_microbots."):
+                    deps.add(node.module.split(".")[1])
+            elif isinstance(node, ast.Import):
+                deps.update(a.name.split(".")[1] for a in node.names
+                            if a.name.startswith("lti_microbots."))
+        graph[path.stem] = deps
+    return graph
+
+
+def test_trajectory_and_controllability_do_not_import_each_other_in_a_cycle():
+    # issue 12 item 4: trajectory builds on controllability (check_conditions), never the
+    # reverse, not even lazily or through another module
+    graph = _package_imports()
+    assert "controllability" in graph["trajectory"]
+    seen, todo = set(), ["controllability"]
+    while todo:
+        for dep in graph.get(todo.pop(), ()):
+            if dep not in seen:
+                seen.add(dep)
+                todo.append(dep)
+    assert "trajectory" not in seen, sorted(seen)

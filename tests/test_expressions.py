@@ -564,7 +564,7 @@ def test_time_function_is_frozen_hashable_and_validated():
     assert f == g
     with pytest.raises(dataclasses.FrozenInstanceError):
         f.text = "x"  # type: ignore[misc]
-    with pytest.raises(TypeError):
+    with pytest.raises(InputError, match="must be a sympy expression"):
         TimeFunction("t + 1")  # type: ignore[arg-type]
     with pytest.raises(ValueError):
         TimeFunction(sympy.Symbol("x") * T)

@@ -13,7 +13,7 @@ import scipy.integrate
 import scipy.linalg
 from numpy.testing import assert_allclose
 
-from lti_microbots.errors import InputError
+from lti_microbots.errors import ComputationError, InputError
 from lti_microbots.gramians import (
     GramianResult,
     SingularGramianError,
@@ -190,11 +190,12 @@ def test_uncontrollable_system_is_refused():
     assert res.condition_text().startswith("not resolved (at least")
     with pytest.raises(SingularGramianError, match="not controllable") as info:
         minimum_energy_input(sys, 0.0, 2.0, [1.0, 1.0], [0.0, 0.0])
-    assert isinstance(info.value, ValueError)
+    assert isinstance(info.value, ComputationError)  # a failed computation, partial kept
+    assert info.value.partial is info.value.result
     assert info.value.result.condition_number is None
     # time-varying but never reaching the second state
     tv = LTVSystem(lambda t: np.diag([np.sin(t), -1.0]), lambda t: [[1.0 + t], [0.0]])
-    with pytest.raises(ValueError, match="not resolved"):
+    with pytest.raises(SingularGramianError, match="not resolved"):
         minimum_energy_input(tv, 0.0, 1.0, [0.0, 0.0], [1.0, 1.0])
 
 

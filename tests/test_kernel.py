@@ -144,7 +144,7 @@ def test_etd_split_equals_dynamics(name):
     L[:, 2, 2], L[:, 3, 3] = -params["a"][:, 0], -params["a"][:, 1]
     N = np.zeros((R, 4))
     N[:, 2:] = st.nonlinear(x[:, :2], u, vf)
-    want = dynamics(0.0, x, u, params, vf)
+    want = dynamics(0.0, x, u, params, vf=vf)
     assert_allclose(np.einsum("rij,rj->ri", L, x) + N, want, rtol=1e-13,
                     atol=1e-13 * np.abs(want).max())
     # the held part the loop uses (forcing) with the dipole term of the scheme
@@ -175,7 +175,7 @@ def test_advance_function_with_held_acceleration_matches_solve_ivp(name):
     for r in range(R):
         pr = {k: v[r] for k, v in params.items()}
         extra = np.r_[0.0, 0.0, w[r]]
-        ref = solve_ivp(lambda t, y, r=r, pr=pr, extra=extra: dynamics(t, y, u[r], pr, vf)
+        ref = solve_ivp(lambda t, y, r=r, pr=pr, extra=extra: dynamics(t, y, u[r], pr, vf=vf)
                         + extra, (0.0, h), x[r], method="DOP853", rtol=1e-13,
                         atol=1e-18).y[:, -1]
         assert_allclose(got[r, :2], ref[:2], rtol=0, atol=1e-12)

@@ -394,7 +394,7 @@ def test_kalman_constant_system_converges_to_dlqe():
                          np.linspace(0.0, 30.0, 601), extra=np.array([0.0, 0.0, 1.0]))
     H = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
     Rv = np.diag([1e-2, 4e-2])
-    Qd = process_noise_covariance(sys.Gamma_w, 0.3)
+    Qd = process_noise_covariance(sys.Gamma_w, accel_std=0.3)
     ks = kalman_schedule(sys.Phi, H, Qd, Rv, np.eye(3), t=sys.t)
     assert ks.L.shape == (601, 3, 2) and ks.P_prior.shape == ks.P_post.shape == (601, 3, 3)
     A, G = sys.Phi[0], sys.Gamma_w[0]
@@ -453,11 +453,11 @@ def test_process_noise_covariance():
     rng = np.random.default_rng(RNG_SEED + 7)
     G = rng.normal(size=(5, 3, 2))
     std = np.array([0.5, 2.0])
-    Qd = process_noise_covariance(G, std)
+    Qd = process_noise_covariance(G, accel_std=std)
     assert_allclose(Qd, [g @ np.diag(std**2) @ g.T for g in G], rtol=1e-14)
-    assert_allclose(process_noise_covariance(G[0], 1.5), 2.25 * G[0] @ G[0].T, rtol=1e-14)
+    assert_allclose(process_noise_covariance(G[0], accel_std=1.5), 2.25 * G[0] @ G[0].T, rtol=1e-14)
     with pytest.raises(InputError, match=r"accel_std\[1\] = -1: must be finite and >= 0"):
-        process_noise_covariance(G, [1.0, -1.0])
+        process_noise_covariance(G, accel_std=[1.0, -1.0])
 
 
 @pytest.mark.parametrize(

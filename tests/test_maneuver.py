@@ -75,7 +75,7 @@ def test_unreachable_maneuver_fails_with_the_best_found():
 def test_fast_kernels_equal_the_row_functions():
     f, jac = mv._single(C3)
     x = np.array([0.0, -12e-3, -25e-3, 0.1, -0.2, 0.05])
-    assert np.allclose(f(x, 0.1, 0.01), row.dynamics(0.0, x, 0.1, C3, 0.01), rtol=1e-14,
+    assert np.allclose(f(x, 0.1, 0.01), row.dynamics(0.0, x, 0.1, C3, vf=0.01), rtol=1e-14,
                        atol=0)
     J = row.jacobian_state(x, C3)
     assert np.max(np.abs(jac(x) - J)) <= 1e-14 * np.max(np.abs(J))

@@ -39,14 +39,16 @@ def short_text(duration=0.1, observer="", x0=None):
 def ref1():
     """The sim1 reference over 2 s, planned once (every sim1 plan below reuses it)."""
     s = load_scenario("sim1")
-    return plan_reference(s.coefficients, s.gap, s.reference.x1, s.reference.v1, 2.0,
+    return plan_reference(s.coefficients, s.gap, x1_0=s.reference.x1, v1_0=s.reference.v1,
+                          duration=2.0,
                           u_max=s.controller.u_max)
 
 
 @pytest.fixture(scope="module")
 def ref2():
     s = load_scenario("sim2")
-    return plan_reference(s.coefficients, s.gap, s.reference.x1, s.reference.v1, 0.2,
+    return plan_reference(s.coefficients, s.gap, x1_0=s.reference.x1, v1_0=s.reference.v1,
+                          duration=0.2,
                           u_max=s.controller.u_max)
 
 

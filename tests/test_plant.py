@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
+from lti_microbots.errors import InputError
 from lti_microbots.parameters import Coefficients
 from lti_microbots.plant import (
     INPUT_NAMES,
@@ -59,7 +60,7 @@ def test_dynamics_matches_hand_formula(name):
         u, vf = rng.uniform(-0.3, 0.3), rng.uniform(-0.05, 0.05)
         assert_allclose(dynamics(0.0, x, u, c, vf=vf), hand_rhs(x, u, c, vf), rtol=1e-13,
                         atol=1e-13)
-        assert_allclose(dynamics(0.0, x, u, c.as_params(), vf), hand_rhs(x, u, c, vf),
+        assert_allclose(dynamics(0.0, x, u, c.as_params(), vf=vf), hand_rhs(x, u, c, vf),
                         rtol=1e-13, atol=1e-13)
 
 
@@ -114,7 +115,7 @@ def test_coefficient_arrays_forms_agree():
         assert_allclose(e, c.e, rtol=0)
     with pytest.raises(KeyError, match="e2"):
         coefficient_arrays({"a1": 1, "a2": 1, "alpha1": 1, "alpha2": 1, "e1": 0})
-    with pytest.raises(TypeError):
+    with pytest.raises(InputError, match="params = 'list': must be Coefficients or a mapping"):
         coefficient_arrays([1, 2, 3])
 
 
@@ -146,7 +147,7 @@ def central_difference_state(x, u, c, vf=0.0, rel=1e-6):
         h = rel * scale
         dx = np.zeros(4)
         dx[j] = h
-        jac[:, j] = (dynamics(0, x + dx, u, c, vf) - dynamics(0, x - dx, u, c, vf)) / (2 * h)
+        jac[:, j] = (dynamics(0, x + dx, u, c, vf=vf) - dynamics(0, x - dx, u, c, vf=vf)) / (2 * h)
     return jac
 
 
@@ -160,8 +161,8 @@ def test_jacobians_vs_central_differences(name):
         assert_allclose(central_difference_state(x, u, c, vf), analytic, rtol=1e-6,
                         atol=1e-9 * np.abs(analytic).max())
         h = 1e-6
-        fd_u = (dynamics(0, x, u + h, c, vf) - dynamics(0, x, u - h, c, vf)) / (2 * h)
-        fd_vf = (dynamics(0, x, u, c, vf + h) - dynamics(0, x, u, c, vf - h)) / (2 * h)
+        fd_u = (dynamics(0, x, u + h, c, vf=vf) - dynamics(0, x, u - h, c, vf=vf)) / (2 * h)
+        fd_vf = (dynamics(0, x, u, c, vf=vf + h) - dynamics(0, x, u, c, vf=vf - h)) / (2 * h)
         analytic_in = jacobian_input(c)
         assert_allclose(fd_u, analytic_in[:, 0], rtol=1e-6, atol=1e-6)
         assert_allclose(fd_vf, analytic_in[:, 1], rtol=1e-6, atol=1e-6)
@@ -235,7 +236,7 @@ def test_plant_system_names_and_params():
     assert (sys.nstates, sys.ninputs, sys.noutputs) == (4, 2, 4)
     assert sys.params == c.as_params()
     x = np.array([8e-3, -7.5e-3, 0.2, 0.2])
-    assert_allclose(sys.dynamics(0.0, x, [0.1, 0.01]), dynamics(0, x, 0.1, c, 0.01),
+    assert_allclose(sys.dynamics(0.0, x, [0.1, 0.01]), dynamics(0, x, 0.1, c, vf=0.01),
                     rtol=1e-15)
     assert_allclose(sys.output(0.0, x, [0.1, 0.01]), x, rtol=0)
 
@@ -293,7 +294,7 @@ def test_blood_velocity_is_drag_on_relative_velocity(vf):
     assert_allclose(resp.states[2:, -1], [vf, vf], rtol=1e-9)
     # a uniform flow does not change the relative motion when e = 0 and a1 = a2
     same = c.replace(a=(200.0, 200.0))
-    assert_allclose(dynamics(0, x0, 0.0, same, vf)[2:] - dynamics(0, x0, 0.0, same)[2:],
+    assert_allclose(dynamics(0, x0, 0.0, same, vf=vf)[2:] - dynamics(0, x0, 0.0, same)[2:],
                     [200.0 * vf, 200.0 * vf], rtol=1e-12)
 
 
@@ -317,6 +318,6 @@ def test_scalar_dynamics_equals_dynamics():
             x = np.array([rng.uniform(3e-3, 8e-3), rng.uniform(-8e-3, -2e-3),
                           rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3)])
             u, vf, w = rng.uniform(-0.2, 0.2), rng.uniform(-0.01, 0.01), rng.normal(size=2)
-            want = dynamics(0.0, x, u, c, vf) + np.array([0.0, 0.0, *w])
-            assert_allclose(scalar_dynamics(c, u, vf, w)(0.0, x), want, rtol=1e-13,
+            want = dynamics(0.0, x, u, c, vf=vf) + np.array([0.0, 0.0, *w])
+            assert_allclose(scalar_dynamics(c, u, vf=vf, w=w)(0.0, x), want, rtol=1e-13,
                             atol=1e-13 * np.abs(want).max())

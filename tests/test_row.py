@@ -111,8 +111,8 @@ def test_jacobian_against_finite_differences(design):
         fd[:, k] = (row.dynamics(0, x + dx, 0.1, c) - row.dynamics(0, x - dx, 0.1, c)) / (2 * h)
     assert np.allclose(J, fd, rtol=1e-6, atol=1e-6 * np.max(np.abs(J)))
     B = row.input_matrix(c)
-    fu = (row.dynamics(0, x, 0.2, c, 0.01) - row.dynamics(0, x, 0.1, c, 0.01)) / 0.1
-    fv = (row.dynamics(0, x, 0.1, c, 0.02) - row.dynamics(0, x, 0.1, c, 0.01)) / 0.01
+    fu = (row.dynamics(0, x, 0.2, c, vf=0.01) - row.dynamics(0, x, 0.1, c, vf=0.01)) / 0.1
+    fv = (row.dynamics(0, x, 0.1, c, vf=0.02) - row.dynamics(0, x, 0.1, c, vf=0.01)) / 0.01
     assert np.allclose(B[:, 0], fu, rtol=1e-9) and np.allclose(B[:, 1], fv, rtol=1e-9)
 
 
@@ -134,12 +134,12 @@ def test_solution_jet_is_the_taylor_series(design):
     x = _state(design.n_robots, seed=3)
     K = 5
     jet = row.solution_jet(c, x, 0.1, K, vf=0.01)
-    assert np.allclose(jet[1], row.dynamics(0, x, 0.1, c, 0.01), rtol=1e-13, atol=0)
+    assert np.allclose(jet[1], row.dynamics(0, x, 0.1, c, vf=0.01), rtol=1e-13, atol=0)
     assert np.allclose(jet[2], row.jacobian_state(x, c) @ jet[1], rtol=1e-10,
                        atol=1e-12 * np.max(np.abs(jet[2])))
     errs = []
     for h in (2e-4, 1e-4):
-        sol = solve_ivp(lambda t, y: row.dynamics(t, y, 0.1, c, 0.01), (0, h), x,
+        sol = solve_ivp(lambda t, y: row.dynamics(t, y, 0.1, c, vf=0.01), (0, h), x,
                         method="DOP853", rtol=1e-13, atol=1e-16)
         taylor = sum(jet[k] * h**k / math.factorial(k) for k in range(K + 1))
         errs.append(np.max(np.abs(taylor - sol.y[:, -1])[design.n_robots:]))

@@ -77,7 +77,8 @@ def test_converges_to_continuous_loop():
     """
     s = load_scenario("sim1")
     T = 0.2
-    ref = plan_reference(s.coefficients, s.gap, s.reference.x1, s.reference.v1, T)
+    ref = plan_reference(s.coefficients, s.gap, x1_0=s.reference.x1, v1_0=s.reference.v1,
+                         duration=T)
     x0 = ref.state(np.array([0.0]))[0] + np.array([0.3e-3, -0.2e-3, 10e-3, -10e-3])
     s = s.with_simulation(duration=T, stats_window=(0.0, T), x0=tuple(x0))
     t = np.linspace(0.0, T, 41)

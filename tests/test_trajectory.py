@@ -199,7 +199,7 @@ def test_jets_against_finite_differences(planned, name, times):
 def test_refuses_a_gap_that_is_not_positive():
     c = load_scenario("sim1").coefficients
     with pytest.raises(InputError, match=r"f\(t\) must be > 0 .*f\(2 s\)"):
-        plan_reference(c, gap("1e-3*(2 - t)", c), 5e-3, -0.03, 5.0)
+        plan_reference(c, gap("1e-3*(2 - t)", c), x1_0=5e-3, v1_0=-0.03, duration=5.0)
 
 
 @pytest.mark.parametrize("text, when", [("1e-3*(12 + log(t))", "t = 0 s"),
@@ -207,20 +207,20 @@ def test_refuses_a_gap_that_is_not_positive():
 def test_refuses_a_gap_that_is_not_finite(text, when):
     c = load_scenario("sim1").coefficients
     with pytest.raises(InputError, match=re.escape(when)):
-        plan_reference(c, gap(text, c), 5e-3, -0.03, 5.0)
+        plan_reference(c, gap(text, c), x1_0=5e-3, v1_0=-0.03, duration=5.0)
 
 
 @pytest.mark.parametrize("duration", [0.0, -1.0, float("nan"), float("inf")])
 def test_refuses_a_bad_horizon(duration):
     c = load_scenario("sim1").coefficients
     with pytest.raises(InputError, match="duration"):
-        plan_reference(c, gap("12e-3", c), 5e-3, -0.03, duration)
+        plan_reference(c, gap("12e-3", c), x1_0=5e-3, v1_0=-0.03, duration=duration)
 
 
 def test_refuses_too_few_points(planned):
     s, ref = planned["sim1"]
     with pytest.raises(InputError, match="points"):
-        plan_reference(s.coefficients, s.gap, 5e-3, -0.03, 1.0, check_points=1)
+        plan_reference(s.coefficients, s.gap, x1_0=5e-3, v1_0=-0.03, duration=1.0, check_points=1)
     for bad in (1, 0, -3, 2.5, True):
         with pytest.raises(InputError, match="points"):
             plan_dict(ref, bad)
@@ -230,7 +230,7 @@ def test_refuses_too_few_points(planned):
 def test_refuses_a_missing_velocity_when_chi3_is_not_zero():
     c = load_scenario("sim1").coefficients
     with pytest.raises(InputError, match="reference.v1"):
-        plan_reference(c, gap("12e-3", c), 5e-3, None, 1.0)
+        plan_reference(c, gap("12e-3", c), x1_0=5e-3, v1_0=None, duration=1.0)
 
 
 def test_plan_json_never_holds_nan(planned):
@@ -250,7 +250,7 @@ def test_plan_json_never_holds_nan(planned):
 
 def test_warns_about_contact():
     c = load_scenario("sim1").coefficients  # r1 + r2 = 0.765 mm
-    ref = plan_reference(c, gap("1e-3*(2 - 1.5*t)", c), 5e-3, -0.03, 1.0)
+    ref = plan_reference(c, gap("1e-3*(2 - 1.5*t)", c), x1_0=5e-3, v1_0=-0.03, duration=1.0)
     (w,) = [w for w in ref.warnings if w.startswith("contact")]
     assert "0.765 mm" in w
     # f = 0.765 mm at t = 0.8233 s: the first grid point after it is 0.8235 s
@@ -260,10 +260,11 @@ def test_warns_about_contact():
 def test_warns_about_unstable_internal_dynamics():
     c = Coefficients(a=(100.0, 200.0), alpha=(100.0, 150.0), e=(3e-8, 1.6e-8))
     assert c.chi4 / c.chi3 == pytest.approx(100.0)
-    ref = plan_reference(c, gap("12e-3", c), 0.0, 0.0, 0.1)
+    ref = plan_reference(c, gap("12e-3", c), x1_0=0.0, v1_0=0.0, duration=0.1)
     (w,) = [w for w in ref.warnings if "unstable" in w]
     assert "chi4/chi3 = 100 1/s" in w
-    stable = plan_reference(c.replace(alpha=(150.0, 100.0)), gap("12e-3", c), 0.0, 0.0, 0.1)
+    stable = plan_reference(c.replace(alpha=(150.0, 100.0)), gap("12e-3", c), x1_0=0.0, v1_0=0.0,
+                            duration=0.1)
     assert not any("unstable" in w for w in stable.warnings)
 
 
@@ -288,16 +289,16 @@ def test_warns_when_the_reference_input_exceeds_u_max(planned):
 def test_warns_when_det_gamma_vanishes_at_the_critical_gap():
     c = load_scenario("sim1").coefficients
     (fstar,) = critical_gaps(c)
-    ref = plan_reference(c, gap(repr(fstar), c), 5e-3, -0.03, 1.0)
+    ref = plan_reference(c, gap(repr(fstar), c), x1_0=5e-3, v1_0=-0.03, duration=1.0)
     (w,) = [w for w in ref.warnings if w.startswith("C3 fails")]
     assert "t = 0 to 1 s" in w
-    near = plan_reference(c, gap(repr(1.01 * fstar), c), 5e-3, -0.03, 1.0)
+    near = plan_reference(c, gap(repr(1.01 * fstar), c), x1_0=5e-3, v1_0=-0.03, duration=1.0)
     assert not any(w.startswith("C3") for w in near.warnings)
 
 
 def test_warns_when_a_given_velocity_is_ignored_for_chi3_zero():
     s = load_scenario("sim2")
-    ref = plan_reference(s.coefficients, s.gap, s.reference.x1, -49.4e-3, 1.0)
+    ref = plan_reference(s.coefficients, s.gap, x1_0=s.reference.x1, v1_0=-49.4e-3, duration=1.0)
     assert any("is ignored" in w and "-49.4 mm/s" in w for w in ref.warnings)
 
 
@@ -311,7 +312,7 @@ def test_long_unstable_horizon_gives_the_real_reason():
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no scipy overflow RuntimeWarnings escape
         with pytest.raises(InputError) as exc:
-            plan_reference(c, gap("12e-3", c), 0.0, 0.0, 10.0)
+            plan_reference(c, gap("12e-3", c), x1_0=0.0, v1_0=0.0, duration=10.0)
     msg = str(exc.value)
     assert "internal dynamics unstable" in msg and f"chi4/chi3 = {lam:.4g} 1/s > 0" in msg
     assert "spacing" not in msg

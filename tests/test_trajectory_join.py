@@ -41,7 +41,7 @@ def joined(scenarios):
     for name, s in scenarios.items():
         for tj in JOIN_TIMES:
             out[name, tj] = plan_from_state(s.coefficients, s.gap, s.simulation.x0,
-                                            s.simulation.duration, join_time=tj,
+                                            duration=s.simulation.duration, join_time=tj,
                                             u_max=s.controller.u_max, rtol=1e-11)
     return out
 
@@ -50,7 +50,7 @@ def joined(scenarios):
 def sim1_gap(scenarios):
     """A joined sim1 gap with three matched derivatives far from f's (polynomial c)."""
     s = scenarios["sim1"]
-    return s.gap, join_gap(s.gap, [15.5e-3, -0.05, 3.0], 0.4)
+    return s.gap, join_gap(s.gap, [15.5e-3, -0.05, 3.0], join_time=0.4)
 
 
 # ----------------------------------------------------------------------------
@@ -149,7 +149,7 @@ def test_join_over_several_join_times(scenarios, join_time):
     """For several join times: g^(k)(0) as asked, g = f from t_j on, finite differences."""
     f = scenarios["sim2"].gap
     g_init = [14e-3, 0.02, -1.5]
-    g = join_gap(f, g_init, join_time)
+    g = join_gap(f, g_init, join_time=join_time)
     assert_allclose(g.jet(np.array([0.0]), 2)[:, 0], g_init, rtol=1e-12)
     after = join_time + np.array([0.0, 1e-9, 0.37, 3.0])
     assert_allclose(g.jet(after, 3), f.jet(after, 3), rtol=1e-12, atol=0)
@@ -165,8 +165,8 @@ def test_join_with_a_rate_keeps_the_correction_bounded(scenarios):
     """A large g''(0) mismatch: the Taylor polynomial grows like t^2, the rate form does not."""
     f = scenarios["sim2"].gap
     g_init = [14e-3, 0.0, 15.0]
-    poly = join_gap(f, g_init, 1.0)
-    fast = join_gap(f, g_init, 1.0, rate=500.0)
+    poly = join_gap(f, g_init, join_time=1.0)
+    fast = join_gap(f, g_init, join_time=1.0, rate=500.0)
     t = np.linspace(0.0, 1.0, 2001)
     assert_allclose(fast.jet(np.array([0.0]), 2)[:, 0], g_init, rtol=1e-12, atol=1e-15)
     assert np.max(np.abs(poly(t) - f(t))) > 0.5  # half a metre
@@ -178,14 +178,14 @@ def test_join_with_a_rate_keeps_the_correction_bounded(scenarios):
 @pytest.mark.parametrize("bad", [0.0, -1.0, np.nan, np.inf, "1", True])
 def test_join_gap_refuses_a_bad_join_time(scenarios, bad):
     with pytest.raises(InputError, match=r"^reference\.join_time = ") as info:
-        join_gap(scenarios["sim1"].gap, [0.01], bad)
+        join_gap(scenarios["sim1"].gap, [0.01], join_time=bad)
     assert info.value.key == "reference.join_time"
 
 
 @pytest.mark.parametrize("g_init", [[], [np.nan], [0.01] * 10, [[0.01, 0.0]]])
 def test_join_gap_refuses_bad_initial_derivatives(scenarios, g_init):
     with pytest.raises(InputError, match="g_init"):
-        join_gap(scenarios["sim1"].gap, g_init, 0.5)
+        join_gap(scenarios["sim1"].gap, g_init, join_time=0.5)
 
 
 # ----------------------------------------------------------------------------
@@ -234,7 +234,7 @@ def test_reference_knows_it_was_not_joined(joined):
     from lti_microbots.joining import plan_reference
 
     ref = joined["sim2", 0.5]
-    plain = plan_reference(ref.coefficients, ref.base_gap, 6.29e-3, None, 0.2)
+    plain = plan_reference(ref.coefficients, ref.base_gap, x1_0=6.29e-3, v1_0=None, duration=0.2)
     assert plain.join_time is None and plain.base_gap is None
 
 
@@ -250,7 +250,7 @@ def test_sim2_polynomial_join_is_far_from_feasible(joined):
 def test_u0_and_rate_give_a_feasible_start(scenarios, name, rate):
     """u_r(0) = u0 exactly; with the drag rate the reference needs |u_r| < u_max."""
     s = scenarios[name]
-    ref = plan_from_state(s.coefficients, s.gap, s.simulation.x0, 0.6, join_time=0.5,
+    ref = plan_from_state(s.coefficients, s.gap, s.simulation.x0, duration=0.6, join_time=0.5,
                           u_max=s.controller.u_max, rate=rate, u0=0.0, rtol=1e-11)
     assert_allclose(ref.state(np.array([0.0]))[0], s.simulation.x0, rtol=1e-12, atol=0)
     assert abs(ref.input(np.array([0.0]))[0]) < 1e-12
@@ -262,7 +262,7 @@ def test_u0_and_rate_give_a_feasible_start(scenarios, name, rate):
 
 def test_warns_when_the_join_time_exceeds_the_horizon(scenarios):
     s = scenarios["sim2"]
-    ref = plan_from_state(s.coefficients, s.gap, s.simulation.x0, 0.2, join_time=0.5)
+    ref = plan_from_state(s.coefficients, s.gap, s.simulation.x0, duration=0.2, join_time=0.5)
     assert any("exceeds the horizon" in w for w in ref.warnings)
     assert ref.join_time == 0.5
 
@@ -271,7 +271,7 @@ def test_warns_when_the_joined_gap_comes_within_contact(scenarios):
     s = scenarios["sim2"]
     c = s.coefficients.replace(contact_distance=10e-3)  # f(t) >= 11.6 mm stays clear
     x0 = [4e-3, -5e-3, 0.0, 0.0]  # 9 mm apart
-    ref = plan_from_state(c, s.gap, x0, 0.6, join_time=0.5, rate=557.0)
+    ref = plan_from_state(c, s.gap, x0, duration=0.6, join_time=0.5, rate=557.0)
     join = [w for w in ref.warnings if w.startswith("join: the joined gap comes within")]
     assert len(join) == 1 and "10 mm" in join[0]
 
@@ -280,7 +280,7 @@ def test_warns_when_the_joined_gap_comes_within_contact(scenarios):
 def test_plan_from_state_refuses_a_bad_join_time(scenarios, bad):
     s = scenarios["sim1"]
     with pytest.raises(InputError, match=r"^reference\.join_time = .* s: must be"):
-        plan_from_state(s.coefficients, s.gap, s.simulation.x0, 5.0, join_time=bad)
+        plan_from_state(s.coefficients, s.gap, s.simulation.x0, duration=5.0, join_time=bad)
 
 
 @pytest.mark.parametrize("x0, rule", [
@@ -292,7 +292,7 @@ def test_plan_from_state_refuses_a_bad_join_time(scenarios, bad):
 def test_plan_from_state_refuses_a_bad_state(scenarios, x0, rule):
     s = scenarios["sim1"]
     with pytest.raises(InputError, match=rule) as info:
-        plan_from_state(s.coefficients, s.gap, x0, 5.0, join_time=0.5)
+        plan_from_state(s.coefficients, s.gap, x0, duration=5.0, join_time=0.5)
     assert info.value.key == "simulation.x0"
 
 
@@ -300,7 +300,7 @@ def test_plan_from_state_refuses_a_join_through_zero_gap(scenarios):
     """sim1 with u0 = 0 and the polynomial correction: g''(0) ~ -16 m/s^2 drives g below 0."""
     s = scenarios["sim1"]
     with pytest.raises(InputError, match=r"reference\.join_time = 0\.5 s: .*<= 0"):
-        plan_from_state(s.coefficients, s.gap, s.simulation.x0, 5.0, join_time=0.5, u0=0.0)
+        plan_from_state(s.coefficients, s.gap, s.simulation.x0, duration=5.0, join_time=0.5, u0=0.0)
 
 
 # ---------------------------------------------------------------------------
@@ -312,7 +312,7 @@ def sim2_measured():
     from lti_microbots.joining import measured_reference
 
     s = load_scenario("sim2")
-    ref = measured_reference(s.coefficients, s.gap, s.simulation.x0, s.simulation.duration,
+    ref = measured_reference(s.coefficients, s.gap, s.simulation.x0, duration=s.simulation.duration,
                              join_time=1.0, u_max=s.controller.u_max, sample_time=1e-3)
     return s, ref
 
