@@ -18,7 +18,24 @@ __all__ = ["InputError", "ComputationError", "ContactError", "format_value", "de
 
 
 def format_value(value) -> str:
-    """Render a value for an error message (short, repr-like, never huge)."""
+    """Render a value for an error message (short, repr-like, never huge).
+
+    Parameters
+    ----------
+    value : object
+        The offending value; floats are shown with 6 significant digits.
+
+    Returns
+    -------
+    str
+        Its text, cut to 80 characters (``...`` marks a cut).
+
+    Examples
+    --------
+    >>> from lti_microbots.errors import format_value
+    >>> format_value(0.000123456789), format_value("abc")
+    ('0.000123457', "'abc'")
+    """
     if isinstance(value, float):
         text = f"{value:.6g}"
     elif isinstance(value, str):
@@ -54,7 +71,15 @@ class InputError(ValueError):
 
 
 class ComputationError(RuntimeError):
-    """A computation that could not go on; ``partial`` keeps what was computed."""
+    """A computation that could not go on; ``partial`` keeps what was computed.
+
+    Parameters
+    ----------
+    message : str
+        What failed and why.
+    partial : object, optional
+        The part of the result computed before the failure (None if nothing).
+    """
 
     def __init__(self, message: str, partial=None):
         super().__init__(message)
@@ -62,7 +87,19 @@ class ComputationError(RuntimeError):
 
 
 class ContactError(ComputationError):
-    """The robots touched: ``time`` [s] and ``gap`` [m] say when and where."""
+    """The robots touched: ``time`` [s] and ``gap`` [m] say when and where.
+
+    Parameters
+    ----------
+    message : str
+        What touched, and the advice.
+    time : float
+        Time of contact [s].
+    gap : float
+        Gap p1 - p2 at that time [m] (the contact distance r1 + r2).
+    partial : object, optional
+        The simulation up to the contact.
+    """
 
     def __init__(self, message: str, *, time: float, gap: float, partial=None):
         super().__init__(message, partial)
@@ -71,7 +108,33 @@ class ContactError(ComputationError):
 
 
 def describe_times(t: np.ndarray, mask: np.ndarray, limit: int = 4) -> str:
-    """Human list of the time intervals [s] where ``mask`` holds, e.g. ``0-0.12 s, 3.4 s``."""
+    """Human list of the time intervals [s] where ``mask`` holds.
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Sample times [s], increasing.
+    mask : array_like of bool, shape (N,)
+        Where the condition holds.
+    limit : int, optional
+        Intervals listed before the rest is counted ("and 2 more intervals").
+
+    Returns
+    -------
+    str
+        ``"never"`` when ``mask`` holds nowhere, else the runs of consecutive
+        samples, one time per isolated sample.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lti_microbots.errors import describe_times
+    >>> t = np.linspace(0.0, 1.0, 11)
+    >>> describe_times(t, (t < 0.25) | (t == 0.5))
+    't = 0 to 0.2 s, t = 0.5 s'
+    >>> describe_times(t, t > 2.0)
+    'never'
+    """
     t = np.asarray(t, float)
     mask = np.asarray(mask, bool)
     if not mask.any():

@@ -38,12 +38,36 @@ __all__ = [
 
 
 def order(a: np.ndarray) -> int:
-    """Return the derivative order ``K`` of jet ``a`` (``a.shape[0] - 1``)."""
+    """Return the derivative order ``K`` of jet ``a`` (``a.shape[0] - 1``).
+
+    Parameters
+    ----------
+    a : array_like, shape (K+1, ...)
+        A jet.
+
+    Returns
+    -------
+    int
+        K.
+    """
     return np.shape(a)[0] - 1
 
 
 def constant(value, k: int) -> np.ndarray:
-    """Jet of order ``k`` of a constant: the value, then ``k`` zero derivatives."""
+    """Jet of order ``k`` of a constant: the value, then ``k`` zero derivatives.
+
+    Parameters
+    ----------
+    value : array_like
+        The constant (any shape; units of the quantity).
+    k : int
+        Order of the jet, >= 0.
+
+    Returns
+    -------
+    numpy.ndarray, shape (k+1, *value.shape)
+        ``[value, 0, ..., 0]``.
+    """
     value = np.asarray(value, dtype=float)
     out = np.zeros((k + 1,) + value.shape)
     out[0] = value
@@ -51,7 +75,23 @@ def constant(value, k: int) -> np.ndarray:
 
 
 def derivative(a: np.ndarray) -> np.ndarray:
-    """Jet of ``dX/dt``: drop the value, order goes down by one."""
+    """Jet of ``dX/dt``: drop the value, order goes down by one.
+
+    Parameters
+    ----------
+    a : array_like, shape (K+1, ...)
+        Jet of X, K >= 1.
+
+    Returns
+    -------
+    numpy.ndarray, shape (K, ...)
+        Jet of dX/dt (units of X per second).
+
+    Raises
+    ------
+    InputError
+        If ``a`` has order 0.
+    """
     if order(a) < 1:
         raise InputError("order(a)", order(a),
                          "must be >= 1: an order-0 jet has no derivative information left")
@@ -59,7 +99,25 @@ def derivative(a: np.ndarray) -> np.ndarray:
 
 
 def truncate(a: np.ndarray, k: int) -> np.ndarray:
-    """Keep derivatives ``0..k`` of jet ``a``."""
+    """Keep derivatives ``0..k`` of jet ``a``.
+
+    Parameters
+    ----------
+    a : array_like, shape (K+1, ...)
+        A jet.
+    k : int
+        New order, ``k <= K``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (k+1, ...)
+        The first ``k + 1`` entries of ``a``.
+
+    Raises
+    ------
+    InputError
+        If ``k`` exceeds the order of ``a`` (a jet cannot gain derivatives).
+    """
     if k > order(a):
         raise InputError("k", k, f"must be <= order(a) = {order(a)}: truncate cannot raise "
                          "the order of a jet")
@@ -80,12 +138,44 @@ def _leibniz(a, b, op):
 
 
 def mul(a, b) -> np.ndarray:
-    """Jet of the elementwise (broadcast) product ``X * Y``."""
+    """Jet of the elementwise (broadcast) product ``X * Y`` (Leibniz rule).
+
+    Parameters
+    ----------
+    a, b : array_like, shapes (K+1, ...) and (L+1, ...)
+        Jets of X and Y; the trailing axes broadcast.
+
+    Returns
+    -------
+    numpy.ndarray, shape (min(K, L)+1, ...)
+        Jet of X * Y.
+
+    Examples
+    --------
+    ``t * t`` at t = 2 from the jets ``[2, 1, 0]``: ``t^2 = 4``, ``2t = 4``, ``2``:
+
+    >>> import numpy as np
+    >>> from lti_microbots import jets
+    >>> t = np.array([2.0, 1.0, 0.0])
+    >>> jets.mul(t, t).tolist()
+    [4.0, 4.0, 2.0]
+    """
     return _leibniz(np.asarray(a, float), np.asarray(b, float), np.multiply)
 
 
 def matmul(a, b) -> np.ndarray:
-    """Jet of the matrix product ``X @ Y`` (batched over leading axes)."""
+    """Jet of the matrix product ``X @ Y`` (batched over leading axes).
+
+    Parameters
+    ----------
+    a, b : array_like, shapes (K+1, ..., n, m) and (L+1, ..., m, p)
+        Jets of the matrix functions X and Y.
+
+    Returns
+    -------
+    numpy.ndarray, shape (min(K, L)+1, ..., n, p)
+        Jet of X @ Y.
+    """
     return _leibniz(np.asarray(a, float), np.asarray(b, float), np.matmul)
 
 
@@ -93,6 +183,16 @@ def inv(a) -> np.ndarray:
     """Jet of the matrix inverse ``X^{-1}``.
 
     From ``X Y = I``: ``Y^{(m)} = -Y sum_{j=1}^{m} C(m, j) X^{(j)} Y^{(m-j)}``.
+
+    Parameters
+    ----------
+    a : array_like, shape (K+1, ..., n, n)
+        Jet of the square matrix function X.
+
+    Returns
+    -------
+    numpy.ndarray, shape (K+1, ..., n, n)
+        Jet of X^{-1}.
 
     Raises
     ------
@@ -117,6 +217,28 @@ def power(a, p: float) -> np.ndarray:
 
     Uses ``x y' = p x' y`` differentiated ``m`` times, so it needs ``x != 0``
     wherever ``p`` is not a non-negative integer.
+
+    Parameters
+    ----------
+    a : array_like, shape (K+1, ...)
+        Jet of x (elementwise).
+    p : float
+        Exponent.
+
+    Returns
+    -------
+    numpy.ndarray, shape (K+1, ...)
+        Jet of x ** p.
+
+    Examples
+    --------
+    The dipole term ``f^-4`` of (6) along ``f(t) = 1 + t`` at t = 0:
+    ``f^-4 = 1``, ``-4 f^-5 f' = -4``, ``20 f^-6 f'^2 = 20``:
+
+    >>> import numpy as np
+    >>> from lti_microbots import jets
+    >>> jets.power(np.array([1.0, 1.0, 0.0]), -4.0).tolist()
+    [1.0, -4.0, 20.0]
     """
     a = np.asarray(a, float)
     k = order(a)

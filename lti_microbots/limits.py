@@ -145,7 +145,26 @@ def check_samples(*, duration: float, sample_time: float, key: str = "simulation
 
 
 def check_points(points, *, key: str = "--points") -> int:
-    """A grid size: an integer in ``[2, MAX_POINTS]``."""
+    """A grid size: an integer in ``[2, MAX_POINTS]``.
+
+    Parameters
+    ----------
+    points : int
+        Number of grid points asked for.
+    key : str, optional
+        Key named in the error (the CLI flag by default).
+
+    Returns
+    -------
+    int
+        ``points`` as a Python int.
+
+    Raises
+    ------
+    InputError
+        If ``points`` is not an integer (bools refused), is below 2 or above
+        :data:`MAX_POINTS`.
+    """
     if isinstance(points, bool) or not isinstance(points, (int, np.integer)) or points < 2:
         raise InputError(key, points, "must be an integer >= 2")
     if points > MAX_POINTS:
@@ -155,6 +174,20 @@ def check_points(points, *, key: str = "--points") -> int:
 
 def check_window(window: float, *, duration: float, key: str = "--window") -> float:
     """A sliding-Gramian window [s] of at least :data:`MIN_WINDOW_FRACTION` of the horizon.
+
+    Parameters
+    ----------
+    window : float
+        Window length [s].
+    duration : float
+        Horizon [s] the windows slide over.
+    key : str, optional
+        Key named in the error (the CLI flag by default).
+
+    Returns
+    -------
+    float
+        ``window`` [s] as a float.
 
     Raises
     ------
@@ -255,6 +288,20 @@ def scales_of(coefficients, gap, *, u_max) -> Scales | None:
     """The scales of a scenario; None when f(0) is not a finite positive length.
 
     (A gap with f(0) <= 0 is refused when the reference is planned.)
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+        Coefficients of (6); the rate scale is ``max(a_i)`` [1/s].
+    gap : TimeFunction
+        Reference gap f(t) [m]; the length scale is f(0).
+    u_max : float or None
+        Actuator limit [T/m]; None takes :data:`NOMINAL_INPUT_SCALE`.
+
+    Returns
+    -------
+    Scales or None
+        The scales, or None when f(0) cannot be evaluated or is not > 0.
     """
     try:
         f0 = float(gap(0.0))
@@ -271,6 +318,30 @@ def input_reach(*, alpha: float, a: float, duration: float, u: float) -> float:
 
     ``x(T) = alpha u (a T - 1 + exp(-a T)) / a^2`` (drag only, no dipole force);
     ``alpha u T^2 / 2`` when ``a T`` is small.
+
+    Parameters
+    ----------
+    alpha : float
+        Magnetic sensitivity alpha_i [m/s^2 per T/m].
+    a : float
+        Drag coefficient a_i [1/s].
+    duration : float
+        Time T the input is held [s].
+    u : float
+        Input [T/m].
+
+    Returns
+    -------
+    float
+        x(T) [m].
+
+    Examples
+    --------
+    With little drag (a T << 1) the robot accelerates freely, ``alpha u T^2 / 2``:
+
+    >>> from lti_microbots.limits import input_reach
+    >>> round(input_reach(alpha=2.0, a=1e-6, duration=3.0, u=0.5), 6)
+    4.5
     """
     with np.errstate(all="ignore"):
         at = np.float64(a) * duration

@@ -50,12 +50,49 @@ NDFEB_MAGNETIZATION = 1.23e6
 
 
 def default_density(magnetic_ratio: float) -> float:
-    """Density [kg/m^3] of a robot made of ``tau`` NdFeB35 and ``1 - tau`` payload."""
+    """Density [kg/m^3] of a robot made of ``tau`` NdFeB35 and ``1 - tau`` payload.
+
+    Parameters
+    ----------
+    magnetic_ratio : float
+        tau_m,i, the volume share of magnetic material, in (0, 1].
+
+    Returns
+    -------
+    float
+        ``tau * 7500 + (1 - tau) * 1500`` [kg/m^3] (Section VI).
+
+    Examples
+    --------
+    >>> from lti_microbots.parameters import default_density
+    >>> default_density(0.5)
+    4500.0
+    """
     return magnetic_ratio * NDFEB_DENSITY + (1.0 - magnetic_ratio) * PAYLOAD_DENSITY
 
 
 def finite_number(key: str, value, unit: str = "") -> float:
-    """``value`` as a finite float, or :class:`InputError` naming ``key`` (bools refused)."""
+    """``value`` as a finite float, or :class:`InputError` naming ``key`` (bools refused).
+
+    Parameters
+    ----------
+    key : str
+        Name of the entry, for the message (``"design.radius[0]"``).
+    value : object
+        The value to check: an int or a float (numpy scalars included).
+    unit : str, optional
+        Unit printed after the value in the message.
+
+    Returns
+    -------
+    float
+        ``float(value)``.
+
+    Raises
+    ------
+    InputError
+        If ``value`` is not a number (a bool, a string, None) or is not finite.
+    """
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise InputError(key, value, "must be a number", unit)
     try:
@@ -329,6 +366,20 @@ def interaction_coefficient(*, moment_i: float, moment_j: float, mass_i: float) 
     distance ``d`` is ``3 mu0 M_i M_j / (2 pi d^4)`` (attractive); divided by
     the mass ``m_i`` [kg] of robot ``i`` it is the acceleration ``e_ij / d^4``
     of robot ``i``. For two robots ``e_1 = e_12`` and ``e_2 = e_21``.
+
+    Parameters
+    ----------
+    moment_i : float
+        Magnetic moment M_i of robot i [A m^2].
+    moment_j : float
+        Magnetic moment M_j of robot j [A m^2].
+    mass_i : float
+        Mass m_i of robot i [kg].
+
+    Returns
+    -------
+    float
+        e_ij [m^5/s^2].
     """
     return 3.0 * MU0 * moment_i * moment_j / (2.0 * math.pi * mass_i)
 

@@ -42,9 +42,28 @@ INPUT_NAMES = ("u", "vf")
 def coefficient_arrays(params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Return ``(a, alpha, e)`` arrays of shape ``(..., 2)``.
 
-    ``params`` is a :class:`Coefficients`, a python-control params mapping
-    with keys ``a1 a2 alpha1 alpha2 e1 e2``, or a mapping with array entries
-    ``a``, ``alpha``, ``e`` of shape ``(..., 2)`` (a batch of plants).
+    Parameters
+    ----------
+    params : Coefficients or mapping
+        A :class:`Coefficients`, a python-control params mapping with keys
+        ``a1 a2 alpha1 alpha2 e1 e2``, or a mapping with array entries ``a``,
+        ``alpha``, ``e`` of shape ``(..., 2)`` (a batch of plants).
+
+    Returns
+    -------
+    a : numpy.ndarray, shape (..., 2)
+        Drag coefficients a_i [1/s].
+    alpha : numpy.ndarray, shape (..., 2)
+        Magnetic sensitivities alpha_i [m/s^2 per T/m].
+    e : numpy.ndarray, shape (..., 2)
+        Interaction coefficients e_i [m^5/s^2].
+
+    Raises
+    ------
+    KeyError
+        If a python-control params mapping lacks one of its six keys.
+    InputError
+        If ``params`` is neither Coefficients nor a mapping.
     """
     if isinstance(params, Coefficients):
         return np.asarray(params.a), np.asarray(params.alpha), np.asarray(params.e)
@@ -77,12 +96,27 @@ def dynamics(t, x, u, params, *, vf=0.0) -> np.ndarray:
     params : Coefficients or mapping
         See :func:`coefficient_arrays`.
     vf : array_like, optional
-        Blood velocity [m/s].
+        Blood velocity [m/s] (keyword only; the paper's (6) is ``vf = 0``).
 
     Returns
     -------
     numpy.ndarray, shape (..., 4)
-        ``dx/dt``.
+        ``dx/dt`` [m/s, m/s, m/s^2, m/s^2].
+
+    Examples
+    --------
+    (6) by hand at a gap of 10 mm, where ``e_i / gap^4 = e_i * 1e8``: robot 1
+    is pulled back by ``e1 1e8 = 1`` m/s^2, robot 2 forward by ``e2 1e8 = 2``,
+    and ``u = 0.1`` T/m adds ``alpha_i u``; robot 1 also feels its drag
+    ``-a1 v1``:
+
+    >>> import numpy as np
+    >>> from lti_microbots.parameters import Coefficients
+    >>> from lti_microbots.plant import dynamics
+    >>> c = Coefficients(a=(1.0, 2.0), alpha=(3.0, 4.0), e=(1e-8, 2e-8))
+    >>> xdot = dynamics(0.0, [0.01, 0.0, 0.01, 0.0], 0.1, c)
+    >>> np.round(xdot, 9).tolist()                  # [v1, v2, -a1 v1 - 1 + 0.3, 2 + 0.4]
+    [0.01, 0.0, -0.71, 2.4]
     """
     x = np.asarray(x, float)
     a, alpha, e = coefficient_arrays(params)
@@ -103,7 +137,24 @@ def scalar_dynamics(params, u: float, *, vf: float = 0.0, w=None):
 
     The same right-hand side as :func:`dynamics` (tested equal), for integrators
     that call it many times on one state (``solve_ivp`` locating a contact):
-    no array overhead per call. ``w`` is an optional held acceleration (2,) [m/s^2].
+    no array overhead per call.
+
+    Parameters
+    ----------
+    params : Coefficients or mapping
+        One plant (see :func:`coefficient_arrays`).
+    u : float
+        Held field gradient [T/m].
+    vf : float, optional
+        Held blood velocity [m/s].
+    w : array_like, shape (2,), optional
+        Held extra accelerations of the robots [m/s^2] (added to v1', v2').
+
+    Returns
+    -------
+    callable
+        ``f(t, x)`` with ``x = [p1, p2, v1, v2]`` [m, m, m/s, m/s], returning
+        ``dx/dt`` as a list of 4 floats.
     """
     a, alpha, e = (np.asarray(v, float).reshape(-1)[:2].tolist()
                    for v in coefficient_arrays(params))
@@ -132,10 +183,13 @@ def state_matrix(params, g, *, jet: bool = False) -> np.ndarray:
         ``4 / gap^5`` at any shape; with ``jet=True`` a jet ``(K+1, ...)`` of it
         (g and its time derivatives), and the result is the jet of A: the
         constant entries (1, -a_i) appear in order 0 only.
+    jet : bool, optional
+        Whether ``g`` is a jet (leading axis = derivative order).
 
     Returns
     -------
     numpy.ndarray, shape ``g.shape + (4, 4)``
+        A of (8) (entries [1/s] and [1/s^2]), or its jet.
     """
     a, _, e = coefficient_arrays(params)
     g = np.asarray(g, float)
@@ -156,7 +210,20 @@ def state_matrix(params, g, *, jet: bool = False) -> np.ndarray:
 
 
 def jacobian_state(x, params) -> np.ndarray:
-    """Jacobian d(dx/dt)/dx, shape ``(..., 4, 4)``: the A(t) of (8) along x(t)."""
+    """Jacobian d(dx/dt)/dx of (6): the A(t) of (8) along x(t).
+
+    Parameters
+    ----------
+    x : array_like, shape (..., 4)
+        States ``[p1, p2, v1, v2]`` [m, m, m/s, m/s].
+    params : Coefficients or mapping
+        See :func:`coefficient_arrays`.
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 4, 4)
+        A (SI units: entries [1/s] and [1/s^2]).
+    """
     x = np.asarray(x, float)
     a = coefficient_arrays(params)[0]
     gap = x[..., 0] - x[..., 1]
@@ -165,7 +232,19 @@ def jacobian_state(x, params) -> np.ndarray:
 
 
 def jacobian_input(params) -> np.ndarray:
-    """Jacobian d(dx/dt)/d[u, vf], shape ``(..., 4, 2)``; column 0 is the B of (8)."""
+    """Jacobian d(dx/dt)/d[u, vf] of (6); column 0 is the B of (8).
+
+    Parameters
+    ----------
+    params : Coefficients or mapping
+        See :func:`coefficient_arrays`.
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 4, 2)
+        Column 0: ``[0, 0, alpha1, alpha2]`` [m/s^2 per T/m]; column 1:
+        ``[0, 0, a1, a2]`` [1/s].
+    """
     a, alpha, _ = coefficient_arrays(params)
     jac = np.zeros(a.shape[:-1] + (4, 2))
     jac[..., 2, 0] = alpha[..., 0]
