@@ -47,7 +47,44 @@ __all__ = [
 
 
 def det_gamma_closed_form(coefficients: Coefficients, f_jet: np.ndarray) -> np.ndarray:
-    """det Gamma(t) by the closed form (13), from the jet ``[f, f']`` (shape (>=2, N))."""
+    """det Gamma(t) by the closed form (13), from the jet ``[f, f']``.
+
+    ``det Gamma = -4 chi1 / f^10 (4 chi1 chi3^2 - chi2 chi4 f^5 + 5 chi2 chi3 f' f^4)``.
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+        Coefficients of (6) (chi1..chi4 of Proposition 1).
+    f_jet : array_like, shape (>=2, N)
+        f [m] and f' [m/s] at N times.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N,)
+        det Gamma(t) (SI units); ``inf`` where a term overflows.
+
+    Examples
+    --------
+    (13) by hand at ``f = 10 mm``, ``f' = 1 mm/s`` for chi = (1e-7, -12, -1, -2):
+    ``-4e-7 / 1e-20 * (4e-7 - 2.4e-9 + 6e-10) = -1.5928e7``, and the numeric
+    route (the Silverman-Meadows matrix of the jets of (8)) agrees:
+
+    >>> import numpy as np
+    >>> from lti_microbots.parameters import Coefficients
+    >>> from lti_microbots.expressions import TimeFunction
+    >>> from lti_microbots.controllability import det_gamma_closed_form
+    >>> from lti_microbots.linearization import input_matrix_jet, state_matrix_jet
+    >>> from lti_microbots.ltv import silverman_meadows
+    >>> c = Coefficients(a=(1.0, 2.0), alpha=(3.0, 4.0), e=(1e-8, 2e-8))
+    >>> f = TimeFunction.from_text("1e-2*(1 + 0.1*t)")
+    >>> t = np.array([0.0, 1.0])
+    >>> det = det_gamma_closed_form(c, f.jet(t, 1))
+    >>> print(f"{det[0]:.5g}")
+    -1.5928e+07
+    >>> gamma = silverman_meadows(state_matrix_jet(c, f.jet(t, 3)), input_matrix_jet(c, 3, 2))
+    >>> bool(np.allclose(np.linalg.det(gamma), det, rtol=1e-9))
+    True
+    """
     c = coefficients
     f, fd = np.asarray(f_jet[0], float), np.asarray(f_jet[1], float)
     c1, c2, c3, c4 = (np.float64(x) for x in c.chi)  # numpy floats: overflow gives inf,
@@ -58,6 +95,11 @@ def det_gamma_closed_form(coefficients: Coefficients, f_jet: np.ndarray) -> np.n
 
 def critical_gaps(coefficients: Coefficients) -> list[float] | str:
     """Constant gaps f* > 0 [m] solving (9) (with f' = 0): ``chi2 chi4 f^5 = 4 chi1 chi3^2``.
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+        Coefficients of (6).
 
     Returns
     -------
@@ -75,7 +117,15 @@ def critical_gaps(coefficients: Coefficients) -> list[float] | str:
 
 @dataclass(frozen=True)
 class Conditions:
-    """Proposition 1 along a time grid: ``satisfied[key]`` and a plain ``reasons[key]``."""
+    """Proposition 1 along a time grid: ``satisfied[key]`` and a plain ``reasons[key]``.
+
+    Attributes
+    ----------
+    satisfied : dict of str to bool
+        ``"C1"``, ``"C2"``, ``"C3"``: whether each condition holds on the grid.
+    reasons : dict of str to str
+        The same keys: why, in words (with the times where C3 fails).
+    """
 
     satisfied: dict
     reasons: dict
@@ -92,6 +142,18 @@ def det_gamma_scale(coefficients: Coefficients, f_jet: np.ndarray) -> np.ndarray
     ``4 |chi1| / f^10 (4 |chi1| chi3^2 + |chi2 chi4| f^5 + 5 |chi2 chi3 f'| f^4)``: a
     determinant far below this is a cancellation of the terms (f solves (9)),
     whatever the units or the size of det itself.
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+        Coefficients of (6).
+    f_jet : array_like, shape (>=2, N)
+        f [m] and f' [m/s] at N times.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N,)
+        The scale (units of det Gamma), >= |det Gamma|.
     """
     c1, c2, c3, c4 = (abs(x) for x in coefficients.chi)
     f, fd = np.asarray(f_jet[0], float), np.abs(np.asarray(f_jet[1], float))
@@ -122,6 +184,7 @@ def check_conditions(coefficients: Coefficients, gap, t, *, det=None, gamma=None
     Parameters
     ----------
     coefficients : Coefficients
+        Coefficients of (6).
     gap : TimeFunction
         The gap f(t) [m].
     t : array_like
@@ -132,11 +195,33 @@ def check_conditions(coefficients: Coefficients, gap, t, *, det=None, gamma=None
         The Silverman-Meadows matrices ``det`` was computed from; their
         Hadamard bound sets the rounding-noise floor of a numeric ``det``.
 
+    Returns
+    -------
+    Conditions
+        C1, C2, C3 with reasons.
+
     Notes
     -----
     C3 fails at the samples where ``|det| <= 1e-9`` times the size of the
     terms of (13) (:func:`det_gamma_scale`), or below the rounding noise of
     the numeric determinant, or where det changes sign before the next sample.
+
+    Examples
+    --------
+    At the critical constant gap f* of (9), det Gamma of (13) vanishes and C3
+    fails; 1 % away from it, C3 holds:
+
+    >>> import numpy as np
+    >>> from lti_microbots.parameters import Coefficients
+    >>> from lti_microbots.expressions import TimeFunction
+    >>> from lti_microbots.controllability import check_conditions, critical_gaps
+    >>> c = Coefficients(a=(1.0, 2.0), alpha=(3.0, 4.0), e=(1e-8, 2e-8))
+    >>> (fstar,) = critical_gaps(c)
+    >>> t = np.linspace(0.0, 1.0, 11)
+    >>> check_conditions(c, TimeFunction.from_text(repr(fstar)), t).satisfied
+    {'C1': True, 'C2': True, 'C3': False}
+    >>> check_conditions(c, TimeFunction.from_text(repr(1.01 * fstar)), t).all
+    True
     """
     c = coefficients
     t = np.atleast_1d(np.asarray(t, float))
@@ -208,7 +293,19 @@ class FarApart:
 
 
 def far_apart_analysis(coefficients: Coefficients) -> FarApart:
-    """Controllability of (8) with e1 = e2 = 0 (C1 fails): rank of (10) and the lost direction."""
+    """Controllability of (8) with e1 = e2 = 0 (C1 fails): rank of (10) and the lost direction.
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+        Coefficients of (6); only a and alpha are used (e is taken as 0).
+
+    Returns
+    -------
+    FarApart
+        The LTI pair (A, B), the matrix (10), its rank and the conserved
+        combination of the state.
+    """
     a1, a2 = coefficients.a
     al1, al2 = coefficients.alpha
     A = np.array([[0, 0, 1, 0], [0, 0, 0, 1], [0, 0, -a1, 0], [0, 0, 0, -a2]], float)
@@ -224,6 +321,25 @@ def place_controllable(A, B, poles) -> np.ndarray:
 
     The uncontrollable modes are left where they are (for (10), the 0
     eigenvalue), so ``len(poles)`` must equal the controllable dimension.
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+        State matrix.
+    B : array_like, shape (n, m)
+        Input matrix.
+    poles : sequence of complex
+        Closed-loop poles [1/s] of the controllable part.
+
+    Returns
+    -------
+    numpy.ndarray, shape (m, n)
+        K such that the controllable part of ``A - B K`` has ``poles``.
+
+    Raises
+    ------
+    InputError
+        If ``len(poles)`` is not the dimension of the controllable subspace.
     """
     A, B = np.asarray(A, float), np.asarray(B, float)
     n = A.shape[0]
@@ -242,7 +358,20 @@ def place_controllable(A, B, poles) -> np.ndarray:
 
 
 def gamma_along(reference, t) -> np.ndarray:
-    """Silverman-Meadows matrix Gamma(t) of (8) along ``reference``, shape (N, 4, 4)."""
+    """Silverman-Meadows matrix Gamma(t) of (8) along ``reference``.
+
+    Parameters
+    ----------
+    reference : Reference
+        A planned reference (its coefficients and gap f(t) fix (8)).
+    t : array_like, shape (N,)
+        Times [s].
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, 4, 4)
+        Gamma(t) (SI units).
+    """
     t = np.atleast_1d(np.asarray(t, float))
     c = reference.coefficients
     a_jet = state_matrix_jet(c, reference.gap.jet(t, 3))
@@ -250,7 +379,18 @@ def gamma_along(reference, t) -> np.ndarray:
 
 
 def identical_robots(coefficients: Coefficients) -> bool:
-    """True when a1 = a2 and alpha1 = alpha2 (C2 fails: the gap does not feel u)."""
+    """True when a1 = a2 and alpha1 = alpha2 (C2 fails: the gap does not feel u).
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+        Coefficients of (6).
+
+    Returns
+    -------
+    bool
+        Whether the two robots respond identically to the input.
+    """
     c = coefficients
     return c.a[0] == c.a[1] and c.alpha[0] == c.alpha[1]
 
@@ -298,6 +438,12 @@ def pointwise_controllability(coefficients: Coefficients, gap, t) -> PointwiseRe
         The gap f(t) [m].
     t : array_like
         Time grid [s].
+
+    Returns
+    -------
+    PointwiseResult
+        det Gamma from the recursion and from (13), rank Gamma(t), C1-C3 and
+        the critical gaps of (9).
     """
     c = coefficients
     t = np.atleast_1d(np.asarray(t, float))
@@ -324,7 +470,9 @@ class ControllabilityResult:
     rank : ndarray of int
         Numerical rank of Gamma(t) (row-scaled SVD).
     conditions : Conditions
+        C1, C2, C3 of Proposition 1 with reasons.
     critical_gaps : list or "all"
+        Constant gaps solving (9) [m] (:func:`critical_gaps`).
     gramian : GramianResult
         Over the whole horizon (state in SI units unless ``scaling``), with
         the resolution of each eigenvalue.
@@ -333,6 +481,12 @@ class ControllabilityResult:
     sliding_t, sliding_eigenvalues, sliding_condition : ndarray
         Window start times, eigenvalues (ascending) and condition numbers
         (``nan`` where not resolved).
+    scaling : tuple of 4 floats or None
+        State scales the Gramians were computed in [m, m, m/s, m/s] (None: SI).
+    far_apart : FarApart or None
+        The e1 = e2 = 0 analysis when C1 fails, else None.
+    notes : tuple of str
+        Remarks attached to the result (empty unless a caller adds some).
     sliding : SlidingGramianResult or None
         The sliding windows with their resolution.
     """
@@ -387,6 +541,7 @@ def analyze_controllability(reference, points: int = 501, *, window=None,
     Parameters
     ----------
     reference : Reference
+        A planned reference (:func:`lti_microbots.trajectory.plan_reference`).
     points : int
         Samples of det Gamma on [0, duration].
     window : float, optional
@@ -406,6 +561,12 @@ def analyze_controllability(reference, points: int = 501, *, window=None,
     sliding_rtol : optional
         Tolerance of the sliding windows (each integrated on its own, with
         ``ivp_method``).
+
+    Returns
+    -------
+    ControllabilityResult
+        det Gamma (recursion and (13)), rank, C1-C3, the whole-horizon and
+        the sliding Gramians.
 
     Raises
     ------

@@ -53,6 +53,26 @@ def smoothstep_weight(s: sp.Expr, n: int) -> sp.Expr:
     That form is returned: a sum of positive terms on [0, 1] (no cancellation,
     unlike the expanded polynomial whose coefficients reach ~1e6 for n = 8),
     with the factor (1-s)^(n+1) that makes ``1 - S`` flat to order n at s = 1.
+
+    Parameters
+    ----------
+    s : sympy.Expr
+        The normalized time ``t / t_j`` (dimensionless).
+    n : int
+        Smoothness order, >= 0.
+
+    Returns
+    -------
+    sympy.Expr
+        ``1 - S(s)``, 1 at s = 0 and 0 at s = 1.
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> from lti_microbots.joining import smoothstep_weight
+    >>> s = sp.Symbol("s")
+    >>> sp.expand(smoothstep_weight(s, 1))           # 1 - (3 s^2 - 2 s^3)
+    2*s**3 - 3*s**2 + 1
     """
     return (1 - s) ** (n + 1) * sp.Add(*[sp.Integer(math.comb(n + k, k)) * s**k
                                          for k in range(n + 1)])
@@ -210,6 +230,7 @@ def plan_from_state(coefficients: Coefficients, gap: TimeFunction, x0, *, durati
     Parameters
     ----------
     coefficients : Coefficients
+        Coefficients of (6).
     gap : TimeFunction
         f(t) [m].
     x0 : sequence of 4 floats
@@ -323,12 +344,36 @@ COAST_TIME_CONSTANTS = 10.0
 
 
 def default_coast_time(coefficients: Coefficients) -> float:
-    """``COAST_TIME_CONSTANTS / min(a_i)`` [s]: the velocity mismatch decays by e^-10."""
+    """``COAST_TIME_CONSTANTS / min(a_i)`` [s]: the velocity mismatch decays by e^-10.
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+        Coefficients of (6); min(a_i) [1/s] is the slower drag rate.
+
+    Returns
+    -------
+    float
+        The coast time [s].
+    """
     return float(COAST_TIME_CONSTANTS / min(coefficients.a))
 
 
 def shift_gap(gap: TimeFunction, *, delay: float) -> TimeFunction:
-    """``t -> f(t + delay)`` as a :class:`TimeFunction` (exact derivatives kept)."""
+    """``t -> f(t + delay)`` as a :class:`TimeFunction` (exact derivatives kept).
+
+    Parameters
+    ----------
+    gap : TimeFunction
+        f(t) [m].
+    delay : float
+        Time shift [s].
+
+    Returns
+    -------
+    TimeFunction
+        f(t + delay) [m], with the text, derivative order and key of ``gap``.
+    """
     return TimeFunction(gap.expr.subs(TIME, TIME + sp.Float(delay, 17)), text=gap.text,
                         max_order=gap.max_order, key=gap.key)
 
@@ -349,16 +394,22 @@ class CoastJoinReference:
     Attributes
     ----------
     coefficients : Coefficients
+        Coefficients of (6).
     duration : float
         Horizon [s].
     x0 : tuple of 4 floats
         The state it starts at [m, m, m/s, m/s].
     coast_time, join_time : float
-        [s].
+        Length of the coast [s], and the time after it at which the gap equals
+        f [s].
     joined : Reference
+        The Lemma 1 reference after the coast (local time ``t - coast_time``).
     base_gap : TimeFunction
         The user's f(t) (absolute time).
     warnings : tuple of str
+        The planner's warnings (those of ``joined``, and the coast's).
+    _coast : callable or None
+        Internal: dense output ``t -> x(t)`` of the coast [m, m, m/s, m/s].
     """
 
     coefficients: Coefficients
@@ -461,6 +512,36 @@ def measured_reference(coefficients: Coefficients, gap: TimeFunction, x0, *, dur
     smallest max |u_r| (its warnings say so). A coast that cannot be joined
     (the joined gap would cross) is skipped; if every one fails, the last error
     is raised.
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+        Coefficients of (6).
+    gap : TimeFunction
+        The user's f(t) [m] (absolute time).
+    x0 : sequence of 4 floats
+        The robots' state at t = 0 [m, m, m/s, m/s]; p1 > p2.
+    duration : float
+        Horizon [s].
+    join_time : float
+        Time [s] after the coast at which the gap equals f.
+    coast_time : float, optional
+        Length of the coast [s], >= 0; None applies the rule above.
+    u_max : float, optional
+        Actuator limit [T/m] the rule tries to respect.
+    sample_time : float, optional
+        Controller period [s]; the coast is rounded up to a multiple of it.
+
+    Returns
+    -------
+    CoastJoinReference
+        The coast, then the Lemma 1 reference joining f(t).
+
+    Raises
+    ------
+    InputError
+        The robots start in contact, a coast or join beyond the horizon, or
+        every coast failed (the last error).
     """
     if coast_time is not None:
         return _coast_and_join(coefficients, gap, x0, duration, join_time=join_time,

@@ -58,6 +58,7 @@ class Reference:
     Attributes
     ----------
     coefficients : Coefficients
+        Coefficients of (6) the reference was planned for.
     gap : TimeFunction
         f(t) [m].
     duration : float
@@ -67,6 +68,10 @@ class Reference:
     warnings : tuple of str
         What the planner found worth saying (contact, unstable internal
         dynamics, infeasible input, loss of controllability).
+    _dense : callable or None
+        Internal: the dense output ``t -> [x_r1(t), xdot_r1(t)]`` of the
+        integration of (15) (set by :func:`plan_reference`; not part of
+        equality).
     join_time : float or None
         Set by :func:`plan_from_state`: the reference starts at the robots'
         state and its gap joins ``base_gap`` exactly from this time [s] on;
@@ -191,11 +196,45 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, *, x1_0: float
     rtol : float
         Relative tolerance of the integration of (15).
 
+    Returns
+    -------
+    Reference
+        x_r(t) and u_r(t) with exact jets; ``warnings`` lists contact,
+        unstable internal dynamics (chi4/chi3 > 0), an input beyond
+        ``u_max`` and the failures of C1-C3 of Proposition 1.
+
     Raises
     ------
     InputError
         Non-positive horizon, a gap that is not positive or not finite (with
-        the first offending time).
+        the first offending time), identical robots (no reference exists), or
+        a reference that leaves floating point (with the reason: chi4/chi3 > 0).
+
+    Examples
+    --------
+    Lemma 1, case 1 (chi3 = alpha1 - alpha2 = 1 != 0): the planned
+    positions keep the gap ``x_r1 - x_r2 = f``, (6) holds along
+    (x_r, u_r), and the input (16) at t = 0 is, by hand,
+    ``(2 * 11.008 - 1e-8 * 1e8 - 2 * 1e-3) / 7 = 3.002`` T/m (``xddot_r1(0)
+    = h(0) / chi3 = 11.008`` m/s^2 from (15)):
+
+    >>> import numpy as np
+    >>> from lti_microbots.parameters import Coefficients
+    >>> from lti_microbots.expressions import TimeFunction
+    >>> from lti_microbots.trajectory import plan_reference
+    >>> c = Coefficients(a=(1.0, 2.0), alpha=(4.0, 3.0), e=(1e-8, 2e-8))
+    >>> f = TimeFunction.from_text("1e-2*(1 + 0.1*t)")
+    >>> ref = plan_reference(c, f, x1_0=5e-3, v1_0=0.0, duration=1.0)
+    >>> t = np.array([0.0, 0.5, 1.0])
+    >>> x = ref.state(t)                             # [p1, p2, v1, v2] at each t
+    >>> bool(np.allclose(x[:, 0] - x[:, 1], f(t), rtol=1e-12, atol=0))
+    True
+    >>> bool(ref.residual(np.linspace(0.0, 1.0, 11)).max() < 1e-10)
+    True
+    >>> round(float(ref.input(t)[0]), 9)
+    3.002
+    >>> ref.warnings
+    ()
     """
     if not (np.isfinite(duration) and duration > 0):
         raise InputError("duration", duration, "must be > 0", "s")
