@@ -64,7 +64,18 @@ __all__ = [
 def charpoly_jet(a_jet: np.ndarray) -> np.ndarray:
     """Jets of the coefficients p_0..p_{n-1} of det(sI - A(t)) = s^n + ... + p_0.
 
-    Faddeev-LeVerrier with jet products; shape ``(K+1, N, n)``.
+    Faddeev-LeVerrier with jet products.
+
+    Parameters
+    ----------
+    a_jet : array_like, shape (K+1, N, n, n)
+        Jet of A(t) at N times.
+
+    Returns
+    -------
+    numpy.ndarray, shape (K+1, N, n)
+        Entry ``[k, :, j]`` is the k-th time derivative of p_j (units of
+        [1/s^(n-j)] per [s^k]).
     """
     a_jet = np.asarray(a_jet, float)
     n = a_jet.shape[-1]
@@ -125,6 +136,11 @@ def triangular_form(a_jet: np.ndarray, b_jet: np.ndarray, last_row="charpoly",
         (K+1, N, n-1).
     cond_max : float
         T^{-1} with a larger condition number is treated as singular.
+
+    Returns
+    -------
+    TriangularForm
+        T, T^{-1}, the jet of T^{-1} and the jet of A_z at the N times.
 
     Raises
     ------
@@ -219,8 +235,23 @@ def strict_feedback_gains(az_jet: np.ndarray, gains) -> tuple[np.ndarray, np.nda
 def lyapunov_rate(az_jet, gains, y) -> tuple[np.ndarray, np.ndarray]:
     """dV/dt and -sum k_i zbar_i^2 along the closed-loop error system at errors ``y``.
 
-    ``y`` has shape (N, n) (one error vector per time); returns both sides
-    of the identity of Proposition 2 so a test can compare them.
+    Both sides of the identity of Proposition 2, so a test can compare them.
+
+    Parameters
+    ----------
+    az_jet : array_like, shape (K+1, N, n, n)
+        Jet of A_z of the strict-feedback form (21), K >= n - 1.
+    gains : sequence of n floats
+        k_1..k_n > 0 [1/s].
+    y : array_like, shape (N, n)
+        Error ``z - z_r`` at each of the N times.
+
+    Returns
+    -------
+    vdot : numpy.ndarray, shape (N,)
+        dV/dt of ``V = |zbar|^2 / 2`` under ``u - u_r = delta . y``.
+    bound : numpy.ndarray, shape (N,)
+        ``-sum_i k_i zbar_i^2``, equal to ``vdot``.
     """
     az_jet = np.asarray(az_jet, float)
     n = az_jet.shape[-1]
@@ -297,7 +328,31 @@ class GainSchedule:
 
 
 def gain_schedule(reference, gains, t) -> GainSchedule:
-    """Compute the backstepping feedback of Proposition 2 along ``reference`` at times ``t``."""
+    """Compute the backstepping feedback of Proposition 2 along ``reference`` at times ``t``.
+
+    The law (23): ``u = u_r(t) + K(t) (x - x_r(t))`` with ``K = delta^T T_z``,
+    delta from :func:`strict_feedback_gains` on the form (21) of
+    :func:`triangular_form`.
+
+    Parameters
+    ----------
+    reference : Reference
+        A planned reference (its gap needs exact derivatives up to order 6).
+    gains : sequence of 4 floats
+        k_1..k_4 > 0 [1/s].
+    t : array_like, shape (N,)
+        Times [s].
+
+    Returns
+    -------
+    GainSchedule
+        u_r, x_r, delta, T_z, K and q along ``t``.
+
+    Raises
+    ------
+    ComputationError
+        If T_z is singular at some time (det Gamma = 0 there: C3 fails).
+    """
     from .linearization import input_matrix_jet, state_matrix_jet
 
     t = np.atleast_1d(np.asarray(t, float))
@@ -352,13 +407,39 @@ def _eval(exprs, f_jet):
 
 
 def paper_q(coefficients: Coefficients, f_jet) -> np.ndarray:
-    """q11, q21, q31, q41, q42, q43, q44 of (14) as printed, shape (N, 7)."""
+    """q11, q21, q31, q41, q42, q43, q44 of (14) as printed.
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+        Coefficients of (6).
+    f_jet : array_like, shape (>=3, N)
+        f [m] and its first two derivatives [m/s, m/s^2] at N times.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, 7)
+        The q_ij of (14) (SI units).
+    """
     c = coefficients
     return _eval(_paper_q_exprs(c.chi, c.a, c.e), f_jet)
 
 
 def paper_tz_inverse(coefficients: Coefficients, f_jet) -> np.ndarray:
-    """T_z^{-1}(t) of (19) as printed, shape (N, 4, 4)."""
+    """T_z^{-1}(t) of (19) as printed.
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+        Coefficients of (6).
+    f_jet : array_like, shape (>=2, N)
+        f [m] and f' [m/s] at N times.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, 4, 4)
+        T_z^{-1} (SI units); its determinant is det Gamma of (13).
+    """
     c = coefficients
     f, fd = np.asarray(f_jet[0], float), np.asarray(f_jet[1], float)
     a1, a2 = c.a
@@ -401,10 +482,48 @@ def _paper_delta_exprs(chi, a, e, gains):
 
 
 def paper_delta(coefficients: Coefficients, gains, f_jet) -> np.ndarray:
-    """delta_1..delta_4 of (22) as printed (our reading of the extraction), shape (N, 4).
+    """delta_1..delta_4 of (22) as printed (our reading of the extraction).
 
-    Needs the jet of f up to order 5. The extraction garbles parts of (22);
-    this is what we could read, kept only to compare with the derived gains.
+    The extraction garbles parts of (22); this is what we could read, kept
+    only to compare with the derived gains of :func:`strict_feedback_gains`.
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+        Coefficients of (6).
+    gains : sequence of 4 floats
+        k_1..k_4 > 0 [1/s].
+    f_jet : array_like, shape (>=6, N)
+        f [m] and its derivatives up to order 5 at N times.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, 4)
+        delta_i(t) of (22): ``u - u_r = sum_i delta_i (z_i - z_ri)``.
+
+    Examples
+    --------
+    The backstepping law (22) from the generic route (Lemma 2's form (21),
+    then the recursion of Proposition 2) agrees with the printed closed form,
+    and the Lyapunov identity ``V' = -sum k_i zbar_i^2`` of Proposition 2 holds:
+
+    >>> import numpy as np
+    >>> from lti_microbots.parameters import Coefficients
+    >>> from lti_microbots.expressions import TimeFunction
+    >>> from lti_microbots.linearization import input_matrix_jet, state_matrix_jet
+    >>> from lti_microbots.backstepping import (lyapunov_rate, paper_delta,
+    ...                                         strict_feedback_gains, triangular_form)
+    >>> c = Coefficients(a=(1.0, 2.0), alpha=(4.0, 3.0), e=(1e-8, 2e-8))
+    >>> fj = TimeFunction.from_text("1e-2*(1 + 0.1*t)").jet(np.array([0.0, 0.5]), 6)
+    >>> form = triangular_form(state_matrix_jet(c, fj), input_matrix_jet(c, 7, 2))
+    >>> gains = (1.0, 2.0, 3.0, 4.0)
+    >>> delta, _ = strict_feedback_gains(form.az_jet, gains)
+    >>> bool(np.allclose(delta, paper_delta(c, gains, fj), rtol=1e-9))
+    True
+    >>> y = [[1.0, -1.0, 0.0, 2.0], [0.0, 1.0, 2.0, 3.0]]    # errors z - z_r at the 2 times
+    >>> vdot, bound = lyapunov_rate(form.az_jet, gains, y)
+    >>> bool(np.allclose(vdot, bound, rtol=1e-9)), bool(np.all(bound < 0))
+    (True, True)
     """
     c = coefficients
     return _eval(_paper_delta_exprs(c.chi, c.a, c.e, tuple(float(k) for k in gains)), f_jet)
@@ -422,6 +541,24 @@ def controller_system(reference, gains, *, name: str = "controller",
     [T/m]. The gains are evaluated exactly at each call (no interpolation),
     which is faithful but slow; the sampled-data engine precomputes them on
     its grid instead.
+
+    Parameters
+    ----------
+    reference : Reference
+        The planned reference the controller tracks.
+    gains : sequence of 4 floats
+        k_1..k_4 > 0 [1/s].
+    name : str, optional
+        Block name.
+    inputs : sequence of 4 str, optional
+        Names of the measured-state inputs [m, m, m/s, m/s].
+    output : str, optional
+        Name of the output, the commanded gradient [T/m].
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        A static block (no states).
     """
     import control
 
@@ -441,6 +578,22 @@ def saturation_system(u_max: float | None, *, name: str = "saturation",
 
     For a scalar input the time scaling ``u_a = u / max(1, |u| / u_max)`` is
     the clip to ``[-u_max, u_max]``; ``u_max = None`` gives a pass-through.
+
+    Parameters
+    ----------
+    u_max : float or None
+        Actuator limit [T/m], > 0; None for no limit.
+    name : str, optional
+        Block name.
+    input : str, optional
+        Name of the input, the commanded gradient [T/m].
+    output : str, optional
+        Name of the output, the applied gradient [T/m].
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        A static block (no states).
     """
     import control
 
