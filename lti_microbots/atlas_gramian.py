@@ -48,11 +48,21 @@ _INV_FACT = [1.0 / math.factorial(k) for k in range(13)]
 
 
 def expm_batch_ps(M) -> np.ndarray:
-    """Matrix exponentials of a batch (..., n, n): degree-12 Taylor, Paterson-Stockmeyer.
+    """Matrix exponentials of a batch: degree-12 Taylor, Paterson-Stockmeyer.
 
     Scaling and squaring to 1-norm <= 1/4 (truncation below 3e-18 relative, as
     :func:`lti_microbots.observer.expm_small`), the polynomial evaluated with
     5 matrix products instead of 12 (powers X^2, X^3, X^4, then Horner in X^4).
+
+    Parameters
+    ----------
+    M : array_like, shape (..., n, n)
+        The matrices (dimensionless: ``A h`` for a step h).
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., n, n)
+        ``expm(M)`` for each matrix of the batch.
     """
     M = np.asarray(M, float)
     norm = float(np.max(np.sum(np.abs(M), axis=-2))) if M.size else 0.0

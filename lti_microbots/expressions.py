@@ -509,6 +509,18 @@ class TimeFunction:
     key : str, optional
         Key named in error messages (default ``"gap.expr"``).
 
+    Attributes
+    ----------
+    _cache : dict
+        Internal: the derivatives and compiled evaluators computed so far
+        (not part of equality or the repr).
+
+    Raises
+    ------
+    InputError
+        If ``expr`` is not a sympy expression, depends on a symbol other
+        than :data:`T`, or ``max_order`` is not an integer >= 0.
+
     Notes
     -----
     Derivatives (sympy) and their numpy functions (``sympy.lambdify`` of the

@@ -122,7 +122,20 @@ def _frozen(arr) -> np.ndarray:
 
 
 def format_condition(condition, at_least) -> str:
-    """``"3.1e+05"`` for a resolved condition number, else ``"not resolved (at least X)"``."""
+    """``"3.1e+05"`` for a resolved condition number, else ``"not resolved (at least X)"``.
+
+    Parameters
+    ----------
+    condition : float or None
+        The condition number of a Gramian (None or inf when not resolved).
+    at_least : float
+        Its lower bound, from the resolved eigenvalues.
+
+    Returns
+    -------
+    str
+        The text for a report.
+    """
     if condition is not None and math.isfinite(condition):
         return f"{condition:.3g}"
     return f"not resolved (at least {at_least:.2g})"

@@ -49,7 +49,7 @@ def state_matrix_jet(coefficients: Coefficients, f_jet: np.ndarray) -> np.ndarra
     >>> from lti_microbots.linearization import state_matrix_jet
     >>> c = Coefficients(a=(1.0, 2.0), alpha=(3.0, 4.0), e=(1e-8, 2e-8))
     >>> A = state_matrix_jet(c, np.array([[0.01], [0.0]]))
-    >>> np.round(A[0, 0]).tolist()
+    >>> np.round(A[0, 0]).tolist()  # doctest: +NORMALIZE_WHITESPACE
     [[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0],
      [400.0, -400.0, -1.0, 0.0], [-800.0, 800.0, 0.0, -2.0]]
     >>> bool(np.all(A[1] == 0.0))

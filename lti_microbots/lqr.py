@@ -491,8 +491,24 @@ def process_noise_covariance(Gamma_w, *, accel_std) -> np.ndarray:
     *not* the covariance of continuous white noise (that would be
     ``int Phi E W E' Phi' ds``).
 
-    ``Gamma_w`` is ``(N, n, q)`` or ``(n, q)``; ``accel_std`` a scalar or
-    ``(q,)`` [units of w], ``>= 0``. Returns ``(N, n, n)`` (or ``(n, n)``).
+    Parameters
+    ----------
+    Gamma_w : array_like, shape (N, n, q) or (n, q)
+        Sampled noise-input matrices (state units per unit of w).
+    accel_std : float or array_like, shape (q,)
+        Standard deviation of each held noise input [units of w, m/s^2 for
+        accelerations], >= 0.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, n, n) or (n, n)
+        Qd_k (state units squared).
+
+    Raises
+    ------
+    InputError
+        If the shapes do not match, or an entry is not finite, or a standard
+        deviation is negative.
     """
     G = np.asarray(Gamma_w, dtype=float)
     if G.ndim not in (2, 3):
@@ -600,10 +616,31 @@ def lyapunov_exponents(M, t, *, block: int = 8) -> np.ndarray:
     means the product decays (e.g. a stable sampled closed loop
     ``Phi_k - Gamma_k K_k``); for a constant ``M`` the exponents tend to
     ``log |eig(M)| / h``. An exactly singular product gives ``-inf``.
+    Entries of one ``M_k`` beyond ~1e200 may still overflow.
 
-    ``M`` is ``(N, r, r)``; ``t`` the ``(N+1,)`` sample times [s] or the
-    uniform period [s]; ``block >= 1``. Entries of one ``M_k`` beyond ~1e200
-    may still overflow. Returns ``(r,)``.
+    Parameters
+    ----------
+    M : array_like, shape (N, r, r)
+        The one-period transition matrices.
+    t : array_like, shape (N+1,), or float
+        Sample times [s], or the uniform period [s].
+    block : int, optional
+        Periods multiplied between re-orthonormalisations, >= 1.
+
+    Returns
+    -------
+    numpy.ndarray, shape (r,)
+        The exponents [1/s], descending.
+
+    Examples
+    --------
+    For a constant M the exponents are ``log |eig(M)| / h``:
+
+    >>> import numpy as np
+    >>> from lti_microbots.lqr import lyapunov_exponents
+    >>> M = np.broadcast_to(np.diag([np.exp(-0.2), np.exp(-0.5)]), (50, 2, 2))
+    >>> np.round(lyapunov_exponents(M, 0.1), 9).tolist()      # [1/s], period 0.1 s
+    [-2.0, -5.0]
     """
     M = np.asarray(M, dtype=float)
     if M.ndim != 3 or M.shape[1] != M.shape[2] or M.shape[0] < 1:

@@ -172,7 +172,24 @@ class RowCoefficients:
 
 
 def state_names(n_robots: int) -> list[str]:
-    """``["p1", ..., "pN", "v1", ..., "vN"]``."""
+    """``["p1", ..., "pN", "v1", ..., "vN"]``.
+
+    Parameters
+    ----------
+    n_robots : int
+        N >= 2.
+
+    Returns
+    -------
+    list of str
+        The 2N state names: positions [m] first, then velocities [m/s].
+
+    Examples
+    --------
+    >>> from lti_microbots.row import state_names
+    >>> state_names(3)
+    ['p1', 'p2', 'p3', 'v1', 'v2', 'v3']
+    """
     return [f"p{i + 1}" for i in range(n_robots)] + [f"v{i + 1}" for i in range(n_robots)]
 
 
@@ -191,7 +208,18 @@ def _arrays(coefficients):
 
 
 def gaps(x) -> np.ndarray:
-    """Neighbour gaps ``p_i - p_{i+1}`` [m], shape ``(..., N-1)``, of states ``(..., 2N)``."""
+    """Neighbour gaps ``p_i - p_{i+1}`` [m] of row states.
+
+    Parameters
+    ----------
+    x : array_like, shape (..., 2N)
+        States ``[p1..pN, v1..vN]`` [m, m/s].
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., N-1)
+        The gaps [m].
+    """
     x = np.asarray(x, float)
     n = x.shape[-1] // 2
     return x[..., : n - 1] - x[..., 1:n]
@@ -256,7 +284,21 @@ def _stiffness_from_weights(k: np.ndarray) -> np.ndarray:
 
 
 def jacobian_state(x, coefficients) -> np.ndarray:
-    """Jacobian ``d(dx/dt)/dx``, shape ``(..., 2N, 2N)``: the A(t) of the linearization."""
+    """Jacobian ``d(dx/dt)/dx`` of the row model: the A(t) of its linearization.
+
+    Parameters
+    ----------
+    x : array_like, shape (..., 2N)
+        States ``[p1..pN, v1..vN]`` [m, m/s].
+    coefficients : RowCoefficients, Coefficients or mapping
+        The row's coefficients (a [1/s], alpha [m/s^2 per T/m], e_matrix
+        [m^5/s^2]).
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 2N, 2N)
+        A (entries [1/s] and [1/s^2]).
+    """
     x = np.asarray(x, float)
     a, _, e = _arrays(coefficients)
     n = a.size
@@ -269,7 +311,18 @@ def jacobian_state(x, coefficients) -> np.ndarray:
 
 
 def input_matrix(coefficients) -> np.ndarray:
-    """``d(dx/dt)/d[u, vf]``, shape ``(2N, 2)``; column 0 is ``B = [0; alpha]``."""
+    """``d(dx/dt)/d[u, vf]`` of the row model; column 0 is ``B = [0; alpha]``.
+
+    Parameters
+    ----------
+    coefficients : RowCoefficients, Coefficients or mapping
+        The row's coefficients.
+
+    Returns
+    -------
+    numpy.ndarray, shape (2N, 2)
+        Column 0: ``[0; alpha]`` [m/s^2 per T/m]; column 1: ``[0; a]`` [1/s].
+    """
     a, alpha, _ = _arrays(coefficients)
     n = a.size
     out = np.zeros((2 * n, 2))

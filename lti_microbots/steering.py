@@ -38,6 +38,23 @@ class MinimumEnergyInput:
     ``u(t) = B(t)^T Phi(t1, t)^T W_r^-1 (x1 - Phi(t1, t0) x0)`` on
     ``[t0, t1]`` and ``0`` outside. Built by :func:`minimum_energy_input`.
 
+    Parameters
+    ----------
+    sys : LTVSystem
+        The system steered (``A(t)``, ``B(t)``).
+    t0, t1 : float
+        Horizon [s].
+    x0, x1 : array_like, shape (n,)
+        Initial and target states (original units).
+    gramian : GramianResult
+        The reachability Gramian used.
+    energy_formula : float
+        ``d^T W_r^-1 d`` (scaled), the predicted minimum energy.
+    costate : callable
+        Dense output ``t -> lambda(t)`` of the scaled costate.
+    s : array_like, shape (n,), or None
+        State scales of the scaled coordinates (None: unscaled).
+
     Attributes
     ----------
     t0, t1 : float

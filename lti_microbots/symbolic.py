@@ -60,6 +60,11 @@ def as_matrix(obj, key: str, *, column: bool = False) -> sympy.Matrix:
     column : bool
         Read a flat sequence as a column vector.
 
+    Returns
+    -------
+    sympy.Matrix
+        The 2-D matrix.
+
     Raises
     ------
     InputError
@@ -90,6 +95,9 @@ def as_matrix(obj, key: str, *, column: bool = False) -> sympy.Matrix:
 class SymbolicJet:
     """Exact jets of matrix functions of one time symbol (derivatives cached per order).
 
+    Calling ``jet(times, k)`` returns one array of shape ``(k+1, N, r, c)``
+    per matrix, ``[j]`` being the ``j``-th derivative at the ``N`` times.
+
     Parameters
     ----------
     matrices : sequence of sympy.Matrix
@@ -97,8 +105,12 @@ class SymbolicJet:
     t : sympy.Symbol
         The time symbol [s].
 
-    Calling ``jet(times, k)`` returns one array of shape ``(k+1, N, r, c)``
-    per matrix, ``[j]`` being the ``j``-th derivative at the ``N`` times.
+    Attributes
+    ----------
+    _diff : list
+        Internal cache: the symbolic derivatives computed so far, per order.
+    _num : dict
+        Internal cache: their numeric (lambdified) forms, per order.
     """
 
     matrices: Sequence
