@@ -385,6 +385,7 @@ def finite_horizon_lqr(Phi, Gamma, Q, R, *, terminal="dare", S=None, t=None) -> 
     Parameters
     ----------
     Phi, Gamma : array_like, shapes (N, n, n) and (N, n, m)
+        The sampled model ``x_{k+1} = Phi_k x_k + Gamma_k u_k`` (:func:`discretize_ltv`).
     Q, R : array_like, shapes (n, n) or (N, n, n), and (m, m) or (N, m, m)
         State weights (symmetric semidefinite), input weights (symmetric definite).
     terminal : {"dare", "Q"} or array_like (n, n)
@@ -400,6 +401,7 @@ def finite_horizon_lqr(Phi, Gamma, Q, R, *, terminal="dare", S=None, t=None) -> 
     Returns
     -------
     LQRSchedule
+        Gains ``K_k`` and cost-to-go ``P_k`` (with the model used).
 
     Raises
     ------
@@ -473,6 +475,7 @@ class KalmanSchedule:
     error_transition : ndarray, shape (N, n, n)
         ``Phi_k (I - L_k H_k)``: ``e^-_{k+1} = Phi_k (I - L_k H_k) e^-_k + noise``.
     t : ndarray, shape (N+1,), or None
+        Sample times [s] (None when not given).
     """
 
     L: np.ndarray
@@ -543,6 +546,7 @@ def kalman_schedule(Phi, H, Qd, Rv, P0, *, t=None) -> KalmanSchedule:
     Parameters
     ----------
     Phi, H : array_like, shapes (N, n, n) and (p, n) or (N+1, p, n)
+        State transition per period and measurement matrix (constant or per sample).
     Qd : array_like, shape (n, n) or (N, n, n)
         Process noise covariance per period, semidefinite (:func:`process_noise_covariance`).
     Rv : array_like, shape (p, p) or (N+1, p, p)
@@ -555,6 +559,7 @@ def kalman_schedule(Phi, H, Qd, Rv, P0, *, t=None) -> KalmanSchedule:
     Returns
     -------
     KalmanSchedule
+        Gains ``L_k``, prior and posterior covariances, error transitions.
 
     Raises
     ------

@@ -337,6 +337,7 @@ def state_matrix_jet(coefficients, p_jet) -> np.ndarray:
     Parameters
     ----------
     coefficients : RowCoefficients, Coefficients or mapping
+        The row's coefficients.
     p_jet : array_like, shape (K+1, ..., N)
         Positions and their first K time derivatives [m, m/s, ...], robots
         in order (p1 > p2 > ... > pN).
@@ -372,6 +373,7 @@ def solution_jet(coefficients, x, u, k: int, *, vf=0.0) -> np.ndarray:
     Parameters
     ----------
     coefficients : RowCoefficients, Coefficients or mapping
+        The row's coefficients.
     x : array_like, shape (..., 2N)
         States [m, m/s].
     u, vf : float or array_like broadcastable to ``x[..., 0]``

@@ -11,7 +11,8 @@ document their fields under ``Parameters`` or ``Attributes``.
 
 Unlike python-control, which only warns, a missing or stale name fails here,
 and names are matched as numpydoc parses them (``x1_0, v1_0 : float``
-documents both), not by a regular expression on the raw text.
+documents both), not by a regular expression on the raw text, and every entry
+must give a type and a description.
 """
 
 from __future__ import annotations
@@ -145,6 +146,11 @@ def _problems(name: str, obj) -> list[str]:
     out += [f"{name}: parameter {n!r} not documented" for n in missing]
     out += [f"{name}: documents {n!r}, which is not in the signature" for n in stale]
     for section in ("Parameters", "Attributes"):
+        for p in doc[section]:  # every entry says what it is: a type and a description
+            if not p.type.strip() and not p.name.startswith("*"):
+                out.append(f"{name}: {section} entry {p.name!r} has no type")
+            if not "".join(p.desc).strip():
+                out.append(f"{name}: {section} entry {p.name!r} has no description")
         names = _documented(doc[section]) if section in doc else []
         if len(set(names)) != len(names):
             out.append(f"{name}: a name is documented twice under {section}")
@@ -174,10 +180,12 @@ def test_checker_catches_missing_stale_and_returns():
         ----------
         a : float
         c : float
+            Stale.
         """
         return a + b
 
     got = _problems("f", f)
+    assert "f: Parameters entry 'a' has no description" in got
     assert "f: parameter 'b' not documented" in got
     assert "f: documents 'c', which is not in the signature" in got
     assert "f: no Returns section" in got
@@ -189,6 +197,7 @@ def test_checker_catches_missing_stale_and_returns():
         Attributes
         ----------
         x : float
+            Documented.
         """
 
         x: float
