@@ -100,7 +100,8 @@ __all__ = [
     "sliding_gramian",
     "format_condition",
 ]
-# MinimumEnergyInput and minimum_energy_input: lti_microbots.steering (also reachable here)
+# MinimumEnergyInput and minimum_energy_input: lti_microbots.steering (which builds on this
+# module; this module does not import it, so there is no cycle)
 
 _CTRB_KINDS = ("reachability", "controllability")
 _OBSV_KINDS = ("observability", "reconstructibility")
@@ -704,12 +705,3 @@ def sliding_gramian(
         windows=res,
         passes=2 * len(res),
     )
-
-
-def __getattr__(name):
-    """``MinimumEnergyInput`` and ``minimum_energy_input`` live in :mod:`lti_microbots.steering`."""
-    if name in ("MinimumEnergyInput", "minimum_energy_input"):
-        from . import steering
-
-        return getattr(steering, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -4,7 +4,6 @@
 reachability Gramian of :mod:`lti_microbots.gramians`; refused when that
 Gramian is not resolved. The returned input is checked: its energy by
 quadrature, its terminal miss by integrating the system with ``solve_ivp``.
-(Also importable from :mod:`lti_microbots.gramians`.)
 """
 
 from __future__ import annotations

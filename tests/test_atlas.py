@@ -30,8 +30,9 @@ from lti_microbots.atlas_gramian import expm_batch_ps, magnus_reachability_grami
 from lti_microbots.atlas_plots import write_atlas_files
 from lti_microbots.cli import main
 from lti_microbots.errors import InputError
-from lti_microbots.gramians import controllability_gramian, minimum_energy_input
+from lti_microbots.gramians import controllability_gramian
 from lti_microbots.scenario import load_scenario, scenario_from_dict
+from lti_microbots.steering import minimum_energy_input
 from lti_microbots.trajectory import plan_reference
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -29,10 +29,11 @@ from lti_microbots.controllability import (
 from lti_microbots.controllability_report import controllability_dict, plan_scenario
 from lti_microbots.errors import ComputationError, InputError
 from lti_microbots.expressions import TimeFunction
-from lti_microbots.gramians import controllability_gramian, minimum_energy_input
+from lti_microbots.gramians import controllability_gramian
 from lti_microbots.linearization import linearize_reference
 from lti_microbots.parameters import Coefficients
 from lti_microbots.scenario import load_scenario
+from lti_microbots.steering import minimum_energy_input
 from lti_microbots.trajectory import Reference, plan_reference
 
 E = (3.0e-8, 1.6e-8)  # interaction coefficients of the size of sim1's [m^5/s^2]
@@ -462,3 +463,20 @@ def test_trajectory_and_controllability_do_not_import_each_other_in_a_cycle():
                 seen.add(dep)
                 todo.append(dep)
     assert "trajectory" not in seen, sorted(seen)
+
+
+CORE_MATH = ["parameters", "paper", "errors", "json_units", "limits", "expressions", "jets",
+             "plant", "trajectory", "joining", "ltv", "linearization", "controllability",
+             "gramians", "steering", "symbolic", "lqr", "backstepping", "row", "atlas_gramian"]
+
+
+@pytest.mark.parametrize("module", CORE_MATH)
+def test_core_math_modules_are_not_on_an_import_cycle(module):
+    graph = _package_imports()
+    seen, todo = set(), [module]
+    while todo:
+        for dep in graph.get(todo.pop(), ()):
+            if dep not in seen:
+                seen.add(dep)
+                todo.append(dep)
+    assert module not in seen, f"{module} imports itself through {sorted(seen)}"

@@ -18,11 +18,11 @@ from lti_microbots.gramians import (
     GramianResult,
     SingularGramianError,
     controllability_gramian,
-    minimum_energy_input,
     observability_gramian,
     sliding_gramian,
 )
 from lti_microbots.ltv import LTVSystem
+from lti_microbots.steering import minimum_energy_input
 
 A_STABLE = np.array([[-1.0, 2.0, 0.0], [0.0, -2.0, 1.0], [0.5, 0.0, -3.0]])
 B_STABLE = np.array([[0.0, 1.0], [1.0, 0.0], [1.0, 1.0]])
