@@ -609,8 +609,8 @@ def analyze_controllability(reference, points: int = 501, *, window=None,
     try:
         gram = controllability_gramian(sys, 0.0, T, scaling=scaling, rtol=rtol,
                                        ivp_method=ivp_method)
-        sl = sliding_gramian(sys, starts, window, scaling=scaling, t_end=T, rtol=sliding_rtol,
-                             ivp_method=ivp_method)
+        sl = sliding_gramian(sys, starts, window=window, scaling=scaling, t_end=T,
+                             rtol=sliding_rtol, ivp_method=ivp_method)
     except ComputationError as exc:
         raise ComputationError(
             f"the controllability Gramian of (8) on [0, {T:.6g}] s could not be computed "

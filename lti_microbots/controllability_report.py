@@ -286,7 +286,7 @@ def scaled_gramians(reference: Reference, result: ControllabilityResult,
                                    ivp_method=ivp_method)
     if not sliding:
         return ScaledGramians(tuple(scaling), full)
-    sl = sliding_gramian(sys_, result.sliding_t, result.window, scaling=scaling, t_end=T,
+    sl = sliding_gramian(sys_, result.sliding_t, window=result.window, scaling=scaling, t_end=T,
                          rtol=sliding_rtol, ivp_method=ivp_method)
     return ScaledGramians(tuple(scaling), full, np.asarray(sl.t), np.asarray(sl.eigenvalues),
                           np.asarray(sl.condition_numbers), sl)

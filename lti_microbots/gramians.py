@@ -628,8 +628,8 @@ def observability_gramian(
 def sliding_gramian(
     sys,
     t_grid,
-    window: float,
     *,
+    window: float,
     kind: str = "reachability",
     scaling=None,
     rtol: float = 1e-10,

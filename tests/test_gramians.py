@@ -158,7 +158,7 @@ def test_minimum_energy_input_steers_and_has_minimum_energy():
 def test_sliding_gramian_matches_direct():
     grid = np.linspace(0.0, 6.0, 25)
     h = 1.5
-    sl = sliding_gramian(TV, grid, h)
+    sl = sliding_gramian(TV, grid, window=h)
     assert_allclose(sl.t, grid[grid <= 4.5 + 1e-12])
     n_w = sl.t.size
     assert sl.W.shape == (n_w, 2, 2) and sl.eigenvalues.shape == (n_w, 2)
@@ -169,13 +169,13 @@ def test_sliding_gramian_matches_direct():
         assert rel(sl.W[i], direct.W) < 1e-12
         assert rel(direct.W, reachability_by_quadrature(TV, sl.t[i], sl.t[i] + h)) < 1e-9
         assert_allclose(sl.condition_numbers[i], direct.condition_number, rtol=1e-12)
-    slc = sliding_gramian(TV, grid, h, kind="controllability")
+    slc = sliding_gramian(TV, grid, window=h, kind="controllability")
     for i in (2, n_w - 1):
         direct = controllability_gramian(TV, sl.t[i], sl.t[i] + h, kind="controllability")
         assert rel(slc.W[i], direct.W) < 1e-12
     # t_grid as the list of window starts
     starts = np.linspace(0.0, 4.0, 9)
-    sl_s = sliding_gramian(TV, starts, h, t_end=starts[-1] + h)
+    sl_s = sliding_gramian(TV, starts, window=h, t_end=starts[-1] + h)
     assert_allclose(sl_s.t, starts)
     assert rel(sl_s.W[-1], controllability_gramian(TV, 4.0, 4.0 + h).W) < 1e-12
 
@@ -311,7 +311,7 @@ def test_scaling_transforms_as_documented():
     M = observability_gramian(TV, 0.0, 2.0).W
     M_s = observability_gramian(TV, 0.0, 2.0, scaling=s).W
     assert rel(M_s, M * np.outer(s, s)) < 1e-9  # S M S
-    sl = sliding_gramian(TV, np.linspace(0, 2, 5), 1.0, scaling=s)
+    sl = sliding_gramian(TV, np.linspace(0, 2, 5), window=1.0, scaling=s)
     assert rel(sl.W[0], controllability_gramian(TV, 0.0, 1.0, scaling=s).W) < 1e-12
 
 
@@ -335,7 +335,7 @@ def test_bad_arguments():
     with pytest.raises(InputError, match="kind"):
         controllability_gramian(TV, 0.0, 1.0, kind="observability")
     with pytest.raises(InputError, match="window"):
-        sliding_gramian(TV, np.linspace(0, 1, 5), 2.0)
+        sliding_gramian(TV, np.linspace(0, 1, 5), window=2.0)
 
 
 # ----------------------------------------------------------------------------
