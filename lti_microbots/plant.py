@@ -60,10 +60,9 @@ def coefficient_arrays(params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
     Raises
     ------
-    KeyError
-        If a python-control params mapping lacks one of its six keys.
     InputError
-        If ``params`` is neither Coefficients nor a mapping.
+        If ``params`` is neither Coefficients nor a mapping, or a
+        python-control params mapping lacks one of its six keys.
     """
     if isinstance(params, Coefficients):
         return np.asarray(params.a), np.asarray(params.alpha), np.asarray(params.e)
@@ -78,7 +77,8 @@ def coefficient_arrays(params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
                 np.array([params["e1"], params["e2"]], float),
             )
         except KeyError as exc:
-            raise KeyError(f"plant params lack {exc.args[0]!r}") from None
+            raise InputError(f"params[{exc.args[0]!r}]", "<missing>",
+                             "python-control plant params need a1 a2 alpha1 alpha2 e1 e2") from None
     raise InputError("params", type(params).__name__, "must be Coefficients or a mapping")
 
 

@@ -113,7 +113,7 @@ def test_coefficient_arrays_forms_agree():
         assert_allclose(a, c.a, rtol=0)
         assert_allclose(alpha, c.alpha, rtol=0)
         assert_allclose(e, c.e, rtol=0)
-    with pytest.raises(KeyError, match="e2"):
+    with pytest.raises(InputError, match=r"params\['e2'\] = '<missing>': python-control plant"):
         coefficient_arrays({"a1": 1, "a2": 1, "alpha1": 1, "alpha2": 1, "e1": 0})
     with pytest.raises(InputError, match="params = 'list': must be Coefficients or a mapping"):
         coefficient_arrays([1, 2, 3])
