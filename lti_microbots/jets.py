@@ -65,7 +65,7 @@ def constant(value, k: int) -> np.ndarray:
 
     Returns
     -------
-    numpy.ndarray, shape (k+1, *value.shape)
+    numpy.ndarray, shape ``(k+1,) + value.shape``
         ``[value, 0, ..., 0]``.
     """
     value = np.asarray(value, dtype=float)
