@@ -206,3 +206,24 @@ def test_controller_and_saturation_blocks():
     assert_allclose([sat.output(0, [], [u])[0] for u in (-1.0, -0.1, 0.0, 0.15, 0.3)],
                     [-0.2, -0.1, 0.0, 0.15, 0.2])
     assert_allclose(saturation_system(None).output(0, [], [7.0]), [7.0])
+
+
+def test_bad_arguments_are_input_errors():
+    # issue 12: the package's InputError ("key = value: rule"), not a bare ValueError
+    from lti_microbots.errors import InputError
+
+    s = load_scenario("sim1")
+    c = s.coefficients
+    fj = s.gap.jet(TIMES[:3], 6)
+    a_jet, b_jet = state_matrix_jet(c, fj), input_matrix_jet(c, 7, 3)
+    with pytest.raises(InputError, match=r"^last_row = 'charpol': must be 'charpoly', 'zero'"):
+        triangular_form(a_jet, b_jet, last_row="charpol")
+    az = triangular_form(a_jet, b_jet).az_jet
+    with pytest.raises(InputError, match=r"^gains = \[1\.0, 2\.0\]: must be 4 gains"):
+        strict_feedback_gains(az, [1.0, 2.0])
+    with pytest.raises(InputError, match=r"^order\(az_jet\) = 1: must be >= n - 1 = 3"):
+        strict_feedback_gains(az[:2], [1.0, 2.0, 3.0, 4.0])
+    with pytest.raises(InputError, match=r"^order\(a\) = 0: must be >= 1"):
+        jets.derivative(np.ones((1, 3)))
+    with pytest.raises(InputError, match=r"^k = 3: must be <= order\(a\) = 1"):
+        jets.truncate(np.ones((2, 3)), 3)

@@ -480,3 +480,9 @@ def test_core_math_modules_are_not_on_an_import_cycle(module):
                 seen.add(dep)
                 todo.append(dep)
     assert module not in seen, f"{module} imports itself through {sorted(seen)}"
+
+
+def test_place_controllable_refuses_a_wrong_number_of_poles():
+    far = far_apart_analysis(Coefficients(a=(100.0, 200.0), alpha=(3.0, 4.0), e=(0.0, 0.0)))
+    with pytest.raises(InputError, match=r"^len\(poles\) = 4: must equal the dimension 3"):
+        place_controllable(far.A, far.B, [-1.0, -2.0, -3.0, -4.0])

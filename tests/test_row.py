@@ -347,3 +347,8 @@ def test_two_robot_commands_refuse_a_row(command, tmp_path, capsys):
     assert main([command, str(path)]) == 2
     err = capsys.readouterr().err
     assert "n_robots = 3" in err and "two robots" in err and err.count("\n") == 1
+
+
+def test_bad_coefficients_are_input_errors():
+    with pytest.raises(InputError, match=r"^coefficients = 'list': must be RowCoefficients"):
+        row.input_matrix([1.0, 2.0])

@@ -9,12 +9,24 @@
 
 from __future__ import annotations
 
+import inspect
 import re
 
 import numpy as np
 import pytest
 from scipy.integrate import quad, solve_ivp
 
+from lti_microbots import (
+    controllability,
+    gramians,
+    joining,
+    limits,
+    lqr,
+    ltv,
+    parameters,
+    plant,
+    row,
+)
 from lti_microbots.controllability import critical_gaps
 from lti_microbots.controllability_report import plan_dict, plan_scenario
 from lti_microbots.errors import InputError
@@ -319,3 +331,40 @@ def test_long_unstable_horizon_gives_the_real_reason():
     t_fail = float(re.search(r"floating point at t = ([0-9.eE+-]+) s", msg).group(1))
     # exp(lam t) times the reference's scale reaches ~1e308 near t = 709 / lam
     assert 0.5 * 709 / lam < t_fail < 10.0
+
+
+KEYWORD_ONLY = [
+    (plan_reference, ["x1_0", "v1_0", "duration", "u_max", "check_points", "rtol"]),
+    (controllability.check_conditions, ["det", "gamma"]),
+    (ltv.LTVSystem.transition_matrix, ["rtol", "atol", "ivp_method"]),
+    (limits.input_reach, ["alpha", "a", "duration", "u"]),
+    (limits.check_samples, ["duration", "sample_time"]),
+    (limits.check_window, ["duration"]),
+    (limits.check_gap_rates, ["duration"]),
+    (limits.scales_of, ["u_max"]),
+    (joining.join_gap, ["join_time"]),
+    (joining.plan_from_state, ["duration", "join_time"]),
+    (joining.measured_reference, ["duration", "join_time"]),
+    (joining.shift_gap, ["delay"]),
+    (plant.dynamics, ["vf"]),
+    (plant.scalar_dynamics, ["vf", "w"]),
+    (row.dynamics, ["vf"]),
+    (row.solution_jet, ["vf"]),
+    (lqr.process_noise_covariance, ["accel_std"]),
+    (parameters.interaction_coefficient, ["moment_i", "moment_j", "mass_i"]),
+    (gramians.sliding_gramian, ["window"]),
+]
+
+
+@pytest.mark.parametrize("func, names", KEYWORD_ONLY,
+                         ids=[f"{f.__module__[14:]}.{f.__qualname__}" for f, _ in KEYWORD_ONLY])
+def test_floats_are_keyword_only(func, names):
+    # issue 12: no float (time, state, tolerance) is passed by position
+    params = inspect.signature(func).parameters
+    assert [n for n in names if params[n].kind is not inspect.Parameter.KEYWORD_ONLY] == []
+
+
+def test_plan_reference_refuses_positional_floats():
+    s = load_scenario("sim1")
+    with pytest.raises(TypeError, match="positional"):
+        plan_reference(s.coefficients, s.gap, s.reference.x1, s.reference.v1, 0.1)
