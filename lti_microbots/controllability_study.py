@@ -82,8 +82,8 @@ def plan_scenario(scenario: Scenario, *, duration: float | None = None) -> Refer
         from .simulation import scenario_reference
 
         return scenario_reference(scenario, T)
-    return plan_reference(scenario.coefficients, scenario.gap, scenario.reference.x1,
-                          scenario.reference.v1, T, u_max=scenario.controller.u_max)
+    return plan_reference(scenario.coefficients, scenario.gap, x1_0=scenario.reference.x1,
+                          v1_0=scenario.reference.v1, duration=T, u_max=scenario.controller.u_max)
 
 
 # ---------------------------------------------------------------------------
@@ -280,7 +280,7 @@ def scaled_gramians(reference: Reference, result: ControllabilityResult,
                                    ivp_method=ivp_method)
     if not sliding:
         return ScaledGramians(tuple(scaling), full)
-    sl = sliding_gramian(sys_, result.sliding_t, result.window, scaling=scaling, t_end=T,
+    sl = sliding_gramian(sys_, result.sliding_t, window=result.window, scaling=scaling, t_end=T,
                          rtol=sliding_rtol, ivp_method=ivp_method)
     return ScaledGramians(tuple(scaling), full, np.asarray(sl.t), np.asarray(sl.eigenvalues),
                           np.asarray(sl.condition_numbers), sl)

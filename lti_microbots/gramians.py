@@ -100,7 +100,8 @@ __all__ = [
     "sliding_gramian",
     "format_condition",
 ]
-# MinimumEnergyInput and minimum_energy_input: lti_microbots.steering (also reachable here)
+# MinimumEnergyInput and minimum_energy_input: lti_microbots.steering (which builds on this
+# module; this module does not import it, so there is no cycle)
 
 _CTRB_KINDS = ("reachability", "controllability")
 _OBSV_KINDS = ("observability", "reconstructibility")
@@ -122,7 +123,20 @@ def _frozen(arr) -> np.ndarray:
 
 
 def format_condition(condition, at_least) -> str:
-    """``"3.1e+05"`` for a resolved condition number, else ``"not resolved (at least X)"``."""
+    """``"3.1e+05"`` for a resolved condition number, else ``"not resolved (at least X)"``.
+
+    Parameters
+    ----------
+    condition : float or None
+        The condition number of a Gramian (None or inf when not resolved).
+    at_least : float
+        Its lower bound, from the resolved eigenvalues.
+
+    Returns
+    -------
+    str
+        The text for a report.
+    """
     if condition is not None and math.isfinite(condition):
         return f"{condition:.3g}"
     return f"not resolved (at least {at_least:.2g})"
@@ -267,11 +281,19 @@ class SlidingGramianResult:
     passes: int
 
 
-class SingularGramianError(ValueError):
-    """The Gramian is singular or not resolved; ``result`` holds it."""
+class SingularGramianError(ComputationError):
+    """The Gramian is singular or not resolved; ``result`` (also ``partial``) holds it.
+
+    Parameters
+    ----------
+    message : str
+        What is singular or unresolved, and why.
+    result : GramianResult
+        The Gramian that was computed, with the resolution of each eigenvalue.
+    """
 
     def __init__(self, message: str, result: GramianResult):
-        super().__init__(message)
+        super().__init__(message, partial=result)
         self.result = result
 
 
@@ -606,8 +628,8 @@ def observability_gramian(
 def sliding_gramian(
     sys,
     t_grid,
-    window: float,
     *,
+    window: float,
     kind: str = "reachability",
     scaling=None,
     rtol: float = 1e-10,
@@ -683,12 +705,3 @@ def sliding_gramian(
         windows=res,
         passes=2 * len(res),
     )
-
-
-def __getattr__(name):
-    """``MinimumEnergyInput`` and ``minimum_energy_input`` live in :mod:`lti_microbots.steering`."""
-    if name in ("MinimumEnergyInput", "minimum_energy_input"):
-        from . import steering
-
-        return getattr(steering, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -53,6 +53,26 @@ def smoothstep_weight(s: sp.Expr, n: int) -> sp.Expr:
     That form is returned: a sum of positive terms on [0, 1] (no cancellation,
     unlike the expanded polynomial whose coefficients reach ~1e6 for n = 8),
     with the factor (1-s)^(n+1) that makes ``1 - S`` flat to order n at s = 1.
+
+    Parameters
+    ----------
+    s : sympy.Expr
+        The normalized time ``t / t_j`` (dimensionless).
+    n : int
+        Smoothness order, >= 0.
+
+    Returns
+    -------
+    sympy.Expr
+        ``1 - S(s)``, 1 at s = 0 and 0 at s = 1.
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> from lti_microbots.joining import smoothstep_weight
+    >>> s = sp.Symbol("s")
+    >>> sp.expand(smoothstep_weight(s, 1))           # 1 - (3 s^2 - 2 s^3)
+    2*s**3 - 3*s**2 + 1
     """
     return (1 - s) ** (n + 1) * sp.Add(*[sp.Integer(math.comb(n + k, k)) * s**k
                                          for k in range(n + 1)])
@@ -76,7 +96,7 @@ def _join_correction(d: list[float], rate: float | None) -> sp.Expr:
     return sp.Add(*terms)
 
 
-def join_gap(gap: TimeFunction, g_init, join_time: float, *,
+def join_gap(gap: TimeFunction, g_init, *, join_time: float,
              key: str = "reference.join_time", rate: float | None = None) -> TimeFunction:
     """A gap g(t) that starts with prescribed derivatives and equals f(t) from ``join_time`` on.
 
@@ -171,7 +191,7 @@ def join_gap(gap: TimeFunction, g_init, join_time: float, *,
     return TimeFunction(gap.expr + correction, text, n, gap.key)
 
 
-def plan_from_state(coefficients: Coefficients, gap: TimeFunction, x0, duration: float, *,
+def plan_from_state(coefficients: Coefficients, gap: TimeFunction, x0, *, duration: float,
                     join_time: float, u_max: float | None = None, rate: float | None = None,
                     u0: float | None = None, **kw) -> Reference:
     """The admissible reference of Lemma 1 that starts at the robots' state ``x0``.
@@ -210,6 +230,7 @@ def plan_from_state(coefficients: Coefficients, gap: TimeFunction, x0, duration:
     Parameters
     ----------
     coefficients : Coefficients
+        Coefficients of (6).
     gap : TimeFunction
         f(t) [m].
     x0 : sequence of 4 floats
@@ -276,7 +297,7 @@ def plan_from_state(coefficients: Coefficients, gap: TimeFunction, x0, duration:
             g_init.append(float((jac[2] - jac[3]) @ xdot))
         else:  # g'' = F3 - F4 at (x0, u0)
             g_init.append(float(xdot[2] - xdot[3]))
-    joined = join_gap(gap, g_init, join_time, key=key, rate=rate)
+    joined = join_gap(gap, g_init, join_time=join_time, key=key, rate=rate)
 
     warnings: list[str] = []
     window = np.linspace(0.0, min(join_time, duration), 4001)
@@ -303,7 +324,8 @@ def plan_from_state(coefficients: Coefficients, gap: TimeFunction, x0, duration:
                 f"{c.contact_distance * 1e3:.4g} mm at {describe_times(window, touch)} "
                 f"(min g = {gvals[i] * 1e3:.4g} mm at t = {window[i]:.4g} s)")
 
-    ref = plan_reference(c, joined, p1, None if c.same_sensitivity else v1, duration,
+    ref = plan_reference(c, joined, x1_0=p1, v1_0=None if c.same_sensitivity else v1,
+                         duration=duration,
                          u_max=u_max, **kw)
     if c.same_sensitivity and not np.isclose(ref.v1_0, v1, rtol=1e-9, atol=1e-12):
         warnings.append(  # not expected: g''(0) is chosen so that -h(0)/chi4 = v1
@@ -322,12 +344,36 @@ COAST_TIME_CONSTANTS = 10.0
 
 
 def default_coast_time(coefficients: Coefficients) -> float:
-    """``COAST_TIME_CONSTANTS / min(a_i)`` [s]: the velocity mismatch decays by e^-10."""
+    """``COAST_TIME_CONSTANTS / min(a_i)`` [s]: the velocity mismatch decays by e^-10.
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+        Coefficients of (6); min(a_i) [1/s] is the slower drag rate.
+
+    Returns
+    -------
+    float
+        The coast time [s].
+    """
     return float(COAST_TIME_CONSTANTS / min(coefficients.a))
 
 
-def shift_gap(gap: TimeFunction, delay: float) -> TimeFunction:
-    """``t -> f(t + delay)`` as a :class:`TimeFunction` (exact derivatives kept)."""
+def shift_gap(gap: TimeFunction, *, delay: float) -> TimeFunction:
+    """``t -> f(t + delay)`` as a :class:`TimeFunction` (exact derivatives kept).
+
+    Parameters
+    ----------
+    gap : TimeFunction
+        f(t) [m].
+    delay : float
+        Time shift [s].
+
+    Returns
+    -------
+    TimeFunction
+        f(t + delay) [m], with the text, derivative order and key of ``gap``.
+    """
     return TimeFunction(gap.expr.subs(TIME, TIME + sp.Float(delay, 17)), text=gap.text,
                         max_order=gap.max_order, key=gap.key)
 
@@ -348,16 +394,22 @@ class CoastJoinReference:
     Attributes
     ----------
     coefficients : Coefficients
+        Coefficients of (6).
     duration : float
         Horizon [s].
     x0 : tuple of 4 floats
         The state it starts at [m, m, m/s, m/s].
     coast_time, join_time : float
-        [s].
+        Length of the coast [s], and the time after it at which the gap equals
+        f [s].
     joined : Reference
+        The Lemma 1 reference after the coast (local time ``t - coast_time``).
     base_gap : TimeFunction
         The user's f(t) (absolute time).
     warnings : tuple of str
+        The planner's warnings (those of ``joined``, and the coast's).
+    _coast : callable or None
+        Internal: dense output ``t -> x(t)`` of the coast [m, m, m/s, m/s].
     """
 
     coefficients: Coefficients
@@ -447,7 +499,7 @@ class _JoinedGap:
 COAST_FRACTIONS = (1.0, 0.5, 0.25, 0.0)
 
 
-def measured_reference(coefficients: Coefficients, gap: TimeFunction, x0, duration: float, *,
+def measured_reference(coefficients: Coefficients, gap: TimeFunction, x0, *, duration: float,
                        join_time: float, coast_time: float | None = None,
                        u_max: float | None = None, sample_time: float | None = None
                        ) -> CoastJoinReference:
@@ -460,6 +512,36 @@ def measured_reference(coefficients: Coefficients, gap: TimeFunction, x0, durati
     smallest max |u_r| (its warnings say so). A coast that cannot be joined
     (the joined gap would cross) is skipped; if every one fails, the last error
     is raised.
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+        Coefficients of (6).
+    gap : TimeFunction
+        The user's f(t) [m] (absolute time).
+    x0 : sequence of 4 floats
+        The robots' state at t = 0 [m, m, m/s, m/s]; p1 > p2.
+    duration : float
+        Horizon [s].
+    join_time : float
+        Time [s] after the coast at which the gap equals f.
+    coast_time : float, optional
+        Length of the coast [s], >= 0; None applies the rule above.
+    u_max : float, optional
+        Actuator limit [T/m] the rule tries to respect.
+    sample_time : float, optional
+        Controller period [s]; the coast is rounded up to a multiple of it.
+
+    Returns
+    -------
+    CoastJoinReference
+        The coast, then the Lemma 1 reference joining f(t).
+
+    Raises
+    ------
+    InputError
+        The robots start in contact, a coast or join beyond the horizon, or
+        every coast failed (the last error).
     """
     if coast_time is not None:
         return _coast_and_join(coefficients, gap, x0, duration, join_time=join_time,
@@ -538,7 +620,8 @@ def _coast_and_join(coefficients: Coefficients, gap: TimeFunction, x0, duration:
         coast, xc = sol.sol, sol.y[:, -1]
     else:
         coast, xc = None, x0
-    joined = plan_from_state(c, shift_gap(gap, tc), xc, duration - tc, join_time=join_time,
+    joined = plan_from_state(c, shift_gap(gap, delay=tc), xc, duration=duration - tc,
+                             join_time=join_time,
                              u_max=u_max)
     note = (f"start = 'measured': coast under u = 0 for {tc:.4g} s from x0, then the gap joins "
             f"f(t) at t = {tc + join_time:.4g} s")

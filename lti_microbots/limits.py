@@ -111,7 +111,7 @@ def _g(x: float) -> str:
 # work limits
 
 
-def check_samples(duration: float, sample_time: float, *, key: str = "simulation.sample_time"
+def check_samples(*, duration: float, sample_time: float, key: str = "simulation.sample_time"
                   ) -> int:
     """Number of controller periods ``floor(duration / sample_time)``, refused beyond the limit.
 
@@ -145,7 +145,26 @@ def check_samples(duration: float, sample_time: float, *, key: str = "simulation
 
 
 def check_points(points, *, key: str = "--points") -> int:
-    """A grid size: an integer in ``[2, MAX_POINTS]``."""
+    """A grid size: an integer in ``[2, MAX_POINTS]``.
+
+    Parameters
+    ----------
+    points : int
+        Number of grid points asked for.
+    key : str, optional
+        Key named in the error (the CLI flag by default).
+
+    Returns
+    -------
+    int
+        ``points`` as a Python int.
+
+    Raises
+    ------
+    InputError
+        If ``points`` is not an integer (bools refused), is below 2 or above
+        :data:`MAX_POINTS`.
+    """
     if isinstance(points, bool) or not isinstance(points, (int, np.integer)) or points < 2:
         raise InputError(key, points, "must be an integer >= 2")
     if points > MAX_POINTS:
@@ -153,8 +172,22 @@ def check_points(points, *, key: str = "--points") -> int:
     return int(points)
 
 
-def check_window(window: float, duration: float, *, key: str = "--window") -> float:
+def check_window(window: float, *, duration: float, key: str = "--window") -> float:
     """A sliding-Gramian window [s] of at least :data:`MIN_WINDOW_FRACTION` of the horizon.
+
+    Parameters
+    ----------
+    window : float
+        Window length [s].
+    duration : float
+        Horizon [s] the windows slide over.
+    key : str, optional
+        Key named in the error (the CLI flag by default).
+
+    Returns
+    -------
+    float
+        ``window`` [s] as a float.
 
     Raises
     ------
@@ -251,10 +284,24 @@ class Scales:
         return self.length if i < 2 else self.velocity
 
 
-def scales_of(coefficients, gap, u_max) -> Scales | None:
+def scales_of(coefficients, gap, *, u_max) -> Scales | None:
     """The scales of a scenario; None when f(0) is not a finite positive length.
 
     (A gap with f(0) <= 0 is refused when the reference is planned.)
+
+    Parameters
+    ----------
+    coefficients : Coefficients
+        Coefficients of (6); the rate scale is ``max(a_i)`` [1/s].
+    gap : TimeFunction
+        Reference gap f(t) [m]; the length scale is f(0).
+    u_max : float or None
+        Actuator limit [T/m]; None takes :data:`NOMINAL_INPUT_SCALE`.
+
+    Returns
+    -------
+    Scales or None
+        The scales, or None when f(0) cannot be evaluated or is not > 0.
     """
     try:
         f0 = float(gap(0.0))
@@ -266,11 +313,35 @@ def scales_of(coefficients, gap, u_max) -> Scales | None:
     return Scales(length=f0, rate=max(coefficients.a), input_scale=u)
 
 
-def input_reach(alpha: float, a: float, duration: float, u: float) -> float:
+def input_reach(*, alpha: float, a: float, duration: float, u: float) -> float:
     """Distance [m] the input ``u`` [T/m], held from rest, moves a robot over ``duration`` [s].
 
     ``x(T) = alpha u (a T - 1 + exp(-a T)) / a^2`` (drag only, no dipole force);
     ``alpha u T^2 / 2`` when ``a T`` is small.
+
+    Parameters
+    ----------
+    alpha : float
+        Magnetic sensitivity alpha_i [m/s^2 per T/m].
+    a : float
+        Drag coefficient a_i [1/s].
+    duration : float
+        Time T the input is held [s].
+    u : float
+        Input [T/m].
+
+    Returns
+    -------
+    float
+        x(T) [m].
+
+    Examples
+    --------
+    With little drag (a T << 1) the robot accelerates freely, ``alpha u T^2 / 2``:
+
+    >>> from lti_microbots.limits import input_reach
+    >>> round(input_reach(alpha=2.0, a=1e-6, duration=3.0, u=0.5), 6)
+    4.5
     """
     with np.errstate(all="ignore"):
         at = np.float64(a) * duration
@@ -294,7 +365,7 @@ def _coefficient_groups(coefficients, scales: Scales, duration: float, prefix: s
                              f"{_g(r)} 1/s, f(0) = {_g(L)} m) must be <= {hi:g}: the products "
                              f"of the coefficients in (13) and Gamma(t) would leave double "
                              f"precision{src_a}", "m/s^2 per T/m")
-        reach = input_reach(al, coefficients.a[i], duration, U) / L
+        reach = input_reach(alpha=al, a=coefficients.a[i], duration=duration, u=U) / L
         if not reach >= lo:
             raise InputError(f"{prefix}alpha[{i}]", al,
                              f"the input U = {_g(U)} T/m moves robot {i + 1} by {_g(reach)} "
@@ -342,11 +413,11 @@ def check_magnitudes(scenario_parts: dict) -> None:
     prefix = "derived " if design else "normalized."
     if sim is None or ctl is None or ref is None or scenario_parts.get("gap") is None:
         return  # a scenario without these tables (params only): nothing to bound here
-    check_samples(sim.duration, sim.sample_time)
+    check_samples(duration=sim.duration, sample_time=sim.sample_time)
     check_time_scales(c, sim.duration, gains=ctl.gains, prefix=prefix, design=design)
     if truth is not None:
         check_time_scales(truth, sim.duration, prefix="truth.")
-    scales = scales_of(c, scenario_parts["gap"], ctl.u_max)
+    scales = scales_of(c, scenario_parts["gap"], u_max=ctl.u_max)
     if scales is None:
         return
     _coefficient_groups(c, scales, sim.duration, prefix, design)
@@ -384,7 +455,7 @@ def check_magnitudes(scenario_parts: dict) -> None:
             raise InputError(f"simulation.noise_std[{i}]", s, f"must be {what} ({where})")
 
 
-def check_gap_rates(gap, duration: float, *, points: int = GAP_CHECK_POINTS,
+def check_gap_rates(gap, *, duration: float, points: int = GAP_CHECK_POINTS,
                     key: str = "gap.expr") -> float:
     """Refuse a gap that changes faster than the planner can follow over the horizon.
 

@@ -385,6 +385,7 @@ def finite_horizon_lqr(Phi, Gamma, Q, R, *, terminal="dare", S=None, t=None) -> 
     Parameters
     ----------
     Phi, Gamma : array_like, shapes (N, n, n) and (N, n, m)
+        The sampled model ``x_{k+1} = Phi_k x_k + Gamma_k u_k`` (:func:`discretize_ltv`).
     Q, R : array_like, shapes (n, n) or (N, n, n), and (m, m) or (N, m, m)
         State weights (symmetric semidefinite), input weights (symmetric definite).
     terminal : {"dare", "Q"} or array_like (n, n)
@@ -400,6 +401,7 @@ def finite_horizon_lqr(Phi, Gamma, Q, R, *, terminal="dare", S=None, t=None) -> 
     Returns
     -------
     LQRSchedule
+        Gains ``K_k`` and cost-to-go ``P_k`` (with the model used).
 
     Raises
     ------
@@ -473,6 +475,7 @@ class KalmanSchedule:
     error_transition : ndarray, shape (N, n, n)
         ``Phi_k (I - L_k H_k)``: ``e^-_{k+1} = Phi_k (I - L_k H_k) e^-_k + noise``.
     t : ndarray, shape (N+1,), or None
+        Sample times [s] (None when not given).
     """
 
     L: np.ndarray
@@ -482,7 +485,7 @@ class KalmanSchedule:
     t: np.ndarray | None = None
 
 
-def process_noise_covariance(Gamma_w, accel_std) -> np.ndarray:
+def process_noise_covariance(Gamma_w, *, accel_std) -> np.ndarray:
     """``Qd_k = Gamma_w,k diag(std^2) Gamma_w,k'`` for held noise inputs.
 
     Model: ``w_k`` is held over period ``k`` (one random value per period,
@@ -491,8 +494,24 @@ def process_noise_covariance(Gamma_w, accel_std) -> np.ndarray:
     *not* the covariance of continuous white noise (that would be
     ``int Phi E W E' Phi' ds``).
 
-    ``Gamma_w`` is ``(N, n, q)`` or ``(n, q)``; ``accel_std`` a scalar or
-    ``(q,)`` [units of w], ``>= 0``. Returns ``(N, n, n)`` (or ``(n, n)``).
+    Parameters
+    ----------
+    Gamma_w : array_like, shape (N, n, q) or (n, q)
+        Sampled noise-input matrices (state units per unit of w).
+    accel_std : float or array_like, shape (q,)
+        Standard deviation of each held noise input [units of w, m/s^2 for
+        accelerations], >= 0.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, n, n) or (n, n)
+        Qd_k (state units squared).
+
+    Raises
+    ------
+    InputError
+        If the shapes do not match, or an entry is not finite, or a standard
+        deviation is negative.
     """
     G = np.asarray(Gamma_w, dtype=float)
     if G.ndim not in (2, 3):
@@ -527,6 +546,7 @@ def kalman_schedule(Phi, H, Qd, Rv, P0, *, t=None) -> KalmanSchedule:
     Parameters
     ----------
     Phi, H : array_like, shapes (N, n, n) and (p, n) or (N+1, p, n)
+        State transition per period and measurement matrix (constant or per sample).
     Qd : array_like, shape (n, n) or (N, n, n)
         Process noise covariance per period, semidefinite (:func:`process_noise_covariance`).
     Rv : array_like, shape (p, p) or (N+1, p, p)
@@ -539,6 +559,7 @@ def kalman_schedule(Phi, H, Qd, Rv, P0, *, t=None) -> KalmanSchedule:
     Returns
     -------
     KalmanSchedule
+        Gains ``L_k``, prior and posterior covariances, error transitions.
 
     Raises
     ------
@@ -600,10 +621,31 @@ def lyapunov_exponents(M, t, *, block: int = 8) -> np.ndarray:
     means the product decays (e.g. a stable sampled closed loop
     ``Phi_k - Gamma_k K_k``); for a constant ``M`` the exponents tend to
     ``log |eig(M)| / h``. An exactly singular product gives ``-inf``.
+    Entries of one ``M_k`` beyond ~1e200 may still overflow.
 
-    ``M`` is ``(N, r, r)``; ``t`` the ``(N+1,)`` sample times [s] or the
-    uniform period [s]; ``block >= 1``. Entries of one ``M_k`` beyond ~1e200
-    may still overflow. Returns ``(r,)``.
+    Parameters
+    ----------
+    M : array_like, shape (N, r, r)
+        The one-period transition matrices.
+    t : array_like, shape (N+1,), or float
+        Sample times [s], or the uniform period [s].
+    block : int, optional
+        Periods multiplied between re-orthonormalisations, >= 1.
+
+    Returns
+    -------
+    numpy.ndarray, shape (r,)
+        The exponents [1/s], descending.
+
+    Examples
+    --------
+    For a constant M the exponents are ``log |eig(M)| / h``:
+
+    >>> import numpy as np
+    >>> from lti_microbots.lqr import lyapunov_exponents
+    >>> M = np.broadcast_to(np.diag([np.exp(-0.2), np.exp(-0.5)]), (50, 2, 2))
+    >>> np.round(lyapunov_exponents(M, 0.1), 9).tolist()      # [1/s], period 0.1 s
+    [-2.0, -5.0]
     """
     M = np.asarray(M, dtype=float)
     if M.ndim != 3 or M.shape[1] != M.shape[2] or M.shape[0] < 1:

@@ -172,7 +172,24 @@ class RowCoefficients:
 
 
 def state_names(n_robots: int) -> list[str]:
-    """``["p1", ..., "pN", "v1", ..., "vN"]``."""
+    """``["p1", ..., "pN", "v1", ..., "vN"]``.
+
+    Parameters
+    ----------
+    n_robots : int
+        N >= 2.
+
+    Returns
+    -------
+    list of str
+        The 2N state names: positions [m] first, then velocities [m/s].
+
+    Examples
+    --------
+    >>> from lti_microbots.row import state_names
+    >>> state_names(3)
+    ['p1', 'p2', 'p3', 'v1', 'v2', 'v3']
+    """
     return [f"p{i + 1}" for i in range(n_robots)] + [f"v{i + 1}" for i in range(n_robots)]
 
 
@@ -185,12 +202,24 @@ def _arrays(coefficients):
         return (np.asarray(coefficients["a"], float), np.asarray(coefficients["alpha"], float),
                 np.asarray(coefficients["e_matrix"], float))
     except (KeyError, TypeError, IndexError):
-        raise TypeError("coefficients must be RowCoefficients, Coefficients or a mapping with "
-                        "'a', 'alpha', 'e_matrix'") from None
+        raise InputError("coefficients", type(coefficients).__name__,
+                         "must be RowCoefficients, Coefficients or a mapping with "
+                         "'a', 'alpha', 'e_matrix'") from None
 
 
 def gaps(x) -> np.ndarray:
-    """Neighbour gaps ``p_i - p_{i+1}`` [m], shape ``(..., N-1)``, of states ``(..., 2N)``."""
+    """Neighbour gaps ``p_i - p_{i+1}`` [m] of row states.
+
+    Parameters
+    ----------
+    x : array_like, shape (..., 2N)
+        States ``[p1..pN, v1..vN]`` [m, m/s].
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., N-1)
+        The gaps [m].
+    """
     x = np.asarray(x, float)
     n = x.shape[-1] // 2
     return x[..., : n - 1] - x[..., 1:n]
@@ -206,7 +235,7 @@ def _interaction(p: np.ndarray, e: np.ndarray) -> np.ndarray:
     return -np.sum(term, axis=-1)
 
 
-def dynamics(t, x, u, coefficients, vf=0.0) -> np.ndarray:
+def dynamics(t, x, u, coefficients, *, vf=0.0) -> np.ndarray:
     """Right-hand side of the row's model.
 
     Parameters
@@ -255,7 +284,21 @@ def _stiffness_from_weights(k: np.ndarray) -> np.ndarray:
 
 
 def jacobian_state(x, coefficients) -> np.ndarray:
-    """Jacobian ``d(dx/dt)/dx``, shape ``(..., 2N, 2N)``: the A(t) of the linearization."""
+    """Jacobian ``d(dx/dt)/dx`` of the row model: the A(t) of its linearization.
+
+    Parameters
+    ----------
+    x : array_like, shape (..., 2N)
+        States ``[p1..pN, v1..vN]`` [m, m/s].
+    coefficients : RowCoefficients, Coefficients or mapping
+        The row's coefficients (a [1/s], alpha [m/s^2 per T/m], e_matrix
+        [m^5/s^2]).
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 2N, 2N)
+        A (entries [1/s] and [1/s^2]).
+    """
     x = np.asarray(x, float)
     a, _, e = _arrays(coefficients)
     n = a.size
@@ -268,7 +311,18 @@ def jacobian_state(x, coefficients) -> np.ndarray:
 
 
 def input_matrix(coefficients) -> np.ndarray:
-    """``d(dx/dt)/d[u, vf]``, shape ``(2N, 2)``; column 0 is ``B = [0; alpha]``."""
+    """``d(dx/dt)/d[u, vf]`` of the row model; column 0 is ``B = [0; alpha]``.
+
+    Parameters
+    ----------
+    coefficients : RowCoefficients, Coefficients or mapping
+        The row's coefficients.
+
+    Returns
+    -------
+    numpy.ndarray, shape (2N, 2)
+        Column 0: ``[0; alpha]`` [m/s^2 per T/m]; column 1: ``[0; a]`` [1/s].
+    """
     a, alpha, _ = _arrays(coefficients)
     n = a.size
     out = np.zeros((2 * n, 2))
@@ -283,6 +337,7 @@ def state_matrix_jet(coefficients, p_jet) -> np.ndarray:
     Parameters
     ----------
     coefficients : RowCoefficients, Coefficients or mapping
+        The row's coefficients.
     p_jet : array_like, shape (K+1, ..., N)
         Positions and their first K time derivatives [m, m/s, ...], robots
         in order (p1 > p2 > ... > pN).
@@ -308,7 +363,7 @@ def state_matrix_jet(coefficients, p_jet) -> np.ndarray:
     return out
 
 
-def solution_jet(coefficients, x, u, k: int, vf=0.0) -> np.ndarray:
+def solution_jet(coefficients, x, u, k: int, *, vf=0.0) -> np.ndarray:
     """Taylor jet of the solution through ``x`` with ``u`` and ``vf`` held (constant).
 
     ``x^(m+1) = d^m f(x(t)) / dt^m`` is built order by order from the jets of
@@ -318,6 +373,7 @@ def solution_jet(coefficients, x, u, k: int, vf=0.0) -> np.ndarray:
     Parameters
     ----------
     coefficients : RowCoefficients, Coefficients or mapping
+        The row's coefficients.
     x : array_like, shape (..., 2N)
         States [m, m/s].
     u, vf : float or array_like broadcastable to ``x[..., 0]``

@@ -4,7 +4,6 @@
 reachability Gramian of :mod:`lti_microbots.gramians`; refused when that
 Gramian is not resolved. The returned input is checked: its energy by
 quadrature, its terminal miss by integrating the system with ``solve_ivp``.
-(Also importable from :mod:`lti_microbots.gramians`.)
 """
 
 from __future__ import annotations
@@ -37,6 +36,23 @@ class MinimumEnergyInput:
 
     ``u(t) = B(t)^T Phi(t1, t)^T W_r^-1 (x1 - Phi(t1, t0) x0)`` on
     ``[t0, t1]`` and ``0`` outside. Built by :func:`minimum_energy_input`.
+
+    Parameters
+    ----------
+    sys : LTVSystem
+        The system steered (``A(t)``, ``B(t)``).
+    t0, t1 : float
+        Horizon [s].
+    x0, x1 : array_like, shape (n,)
+        Initial and target states (original units).
+    gramian : GramianResult
+        The reachability Gramian used.
+    energy_formula : float
+        ``d^T W_r^-1 d`` (scaled), the predicted minimum energy.
+    costate : callable
+        Dense output ``t -> lambda(t)`` of the scaled costate.
+    s : array_like, shape (n,), or None
+        State scales of the scaled coordinates (None: unscaled).
 
     Attributes
     ----------
@@ -191,9 +207,10 @@ def minimum_energy_input(
     Raises
     ------
     SingularGramianError
-        (a ``ValueError``) if an eigenvalue of the Gramian is not resolved
-        (the system is not controllable on ``[t0, t1]`` to the precision of
-        the computation) or the condition number exceeds ``max_condition``.
+        (a :class:`~lti_microbots.errors.ComputationError`) if an
+        eigenvalue of the Gramian is not resolved (the system is not
+        controllable on ``[t0, t1]`` to the precision of the computation) or
+        the condition number exceeds ``max_condition``.
     """
     sys = _as_ltv(sys)
     t0, t1 = _check_horizon(t0, t1)

@@ -40,7 +40,8 @@ import sympy as sp
 from scipy.integrate import solve_ivp
 
 from . import jets
-from .errors import InputError
+from .controllability import check_conditions
+from .errors import InputError, describe_times
 from .expressions import T as TIME
 from .expressions import TimeFunction
 from .limits import check_gap_rates
@@ -50,24 +51,6 @@ from .plant import dynamics
 __all__ = ["Reference", "plan_reference", "describe_times"]
 
 
-def describe_times(t: np.ndarray, mask: np.ndarray, limit: int = 4) -> str:
-    """Human list of the time intervals [s] where ``mask`` holds, e.g. ``0-0.12 s, 3.4 s``."""
-    t = np.asarray(t, float)
-    mask = np.asarray(mask, bool)
-    if not mask.any():
-        return "never"
-    idx = np.flatnonzero(mask)
-    breaks = np.flatnonzero(np.diff(idx) > 1)
-    starts = np.concatenate(([idx[0]], idx[breaks + 1]))
-    ends = np.concatenate((idx[breaks], [idx[-1]]))
-    parts = []
-    for s, e in zip(starts[:limit], ends[:limit], strict=False):
-        parts.append(f"t = {t[s]:.4g} s" if s == e else f"t = {t[s]:.4g} to {t[e]:.4g} s")
-    if len(starts) > limit:
-        parts.append(f"and {len(starts) - limit} more intervals")
-    return ", ".join(parts)
-
-
 @dataclass(frozen=True)
 class Reference:
     """An admissible reference (x_r, u_r) of (6) on ``[0, duration]``.
@@ -75,6 +58,7 @@ class Reference:
     Attributes
     ----------
     coefficients : Coefficients
+        Coefficients of (6) the reference was planned for.
     gap : TimeFunction
         f(t) [m].
     duration : float
@@ -84,6 +68,10 @@ class Reference:
     warnings : tuple of str
         What the planner found worth saying (contact, unstable internal
         dynamics, infeasible input, loss of controllability).
+    _dense : callable or None
+        Internal: the dense output ``t -> [x_r1(t), xdot_r1(t)]`` of the
+        integration of (15) (set by :func:`plan_reference`; not part of
+        equality).
     join_time : float or None
         Set by :func:`plan_from_state`: the reference starts at the robots'
         state and its gap joins ``base_gap`` exactly from this time [s] on;
@@ -182,8 +170,8 @@ def _scalar_forcing(coefficients: Coefficients, gap: TimeFunction):
     return sp.lambdify(TIME, expr, modules="math")
 
 
-def plan_reference(coefficients: Coefficients, gap: TimeFunction, x1_0: float,
-                   v1_0: float | None, duration: float, *, u_max: float | None = None,
+def plan_reference(coefficients: Coefficients, gap: TimeFunction, *, x1_0: float,
+                   v1_0: float | None, duration: float, u_max: float | None = None,
                    check_points: int = 2001, rtol: float = 1e-13) -> Reference:
     """Plan the admissible reference of Lemma 1 on ``[0, duration]``.
 
@@ -208,11 +196,45 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, x1_0: float,
     rtol : float
         Relative tolerance of the integration of (15).
 
+    Returns
+    -------
+    Reference
+        x_r(t) and u_r(t) with exact jets; ``warnings`` lists contact,
+        unstable internal dynamics (chi4/chi3 > 0), an input beyond
+        ``u_max`` and the failures of C1-C3 of Proposition 1.
+
     Raises
     ------
     InputError
         Non-positive horizon, a gap that is not positive or not finite (with
-        the first offending time).
+        the first offending time), identical robots (no reference exists), or
+        a reference that leaves floating point (with the reason: chi4/chi3 > 0).
+
+    Examples
+    --------
+    Lemma 1, case 1 (chi3 = alpha1 - alpha2 = 1 != 0): the planned
+    positions keep the gap ``x_r1 - x_r2 = f``, (6) holds along
+    (x_r, u_r), and the input (16) at t = 0 is, by hand,
+    ``(2 * 11.008 - 1e-8 * 1e8 - 2 * 1e-3) / 7 = 3.002`` T/m (``xddot_r1(0)
+    = h(0) / chi3 = 11.008`` m/s^2 from (15)):
+
+    >>> import numpy as np
+    >>> from lti_microbots.parameters import Coefficients
+    >>> from lti_microbots.expressions import TimeFunction
+    >>> from lti_microbots.trajectory import plan_reference
+    >>> c = Coefficients(a=(1.0, 2.0), alpha=(4.0, 3.0), e=(1e-8, 2e-8))
+    >>> f = TimeFunction.from_text("1e-2*(1 + 0.1*t)")
+    >>> ref = plan_reference(c, f, x1_0=5e-3, v1_0=0.0, duration=1.0)
+    >>> t = np.array([0.0, 0.5, 1.0])
+    >>> x = ref.state(t)                             # [p1, p2, v1, v2] at each t
+    >>> bool(np.allclose(x[:, 0] - x[:, 1], f(t), rtol=1e-12, atol=0))
+    True
+    >>> bool(ref.residual(np.linspace(0.0, 1.0, 11)).max() < 1e-10)
+    True
+    >>> round(float(ref.input(t)[0]), 9)
+    3.002
+    >>> ref.warnings
+    ()
     """
     if not (np.isfinite(duration) and duration > 0):
         raise InputError("duration", duration, "must be > 0", "s")
@@ -228,7 +250,7 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, x1_0: float,
         raise InputError("gap.expr", gap.text,
                          f"f(t) must be > 0 on [0, {duration:.6g}] s: "
                          f"f({grid[i]:.6g} s) = {fvals[i]:.6g} m")
-    check_gap_rates(gap, duration)  # work limit: refuse a gap the ODE (15) cannot follow
+    check_gap_rates(gap, duration=duration)  # work limit: refuse a gap the ODE (15) cannot follow
 
     warnings: list[str] = []
     scale = max(abs(x1_0), float(np.max(np.abs(fvals))))
@@ -321,8 +343,6 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, x1_0: float,
             warnings.append(
                 f"infeasible under the actuator limit: |u_r| > u_max = {u_max:.4g} T/m at "
                 f"{describe_times(grid, over)} (max |u_r| = {np.max(np.abs(ur)):.4g} T/m)")
-    from .controllability import check_conditions  # late import: it builds on this module
-
     conditions = check_conditions(c, gap, grid)
     for key in ("C1", "C2", "C3"):
         if not conditions.satisfied[key]:

@@ -30,8 +30,9 @@ from lti_microbots.atlas_gramian import expm_batch_ps, magnus_reachability_grami
 from lti_microbots.atlas_plots import write_atlas_files
 from lti_microbots.cli import main
 from lti_microbots.errors import InputError
-from lti_microbots.gramians import controllability_gramian, minimum_energy_input
+from lti_microbots.gramians import controllability_gramian
 from lti_microbots.scenario import load_scenario, scenario_from_dict
+from lti_microbots.steering import minimum_energy_input
 from lti_microbots.trajectory import plan_reference
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -215,7 +216,8 @@ def test_reference_input_equals_the_planner(name, changes):
     t = np.linspace(0.0, T, 2001)
     ur = reference_input(c, sc.gap, sc.reference.x1, sc.reference.v1, T, t,
                          rtol=AtlasSettings().plan_rtol)
-    planned = plan_reference(c, sc.gap, sc.reference.x1, sc.reference.v1, T).input(t)
+    planned = plan_reference(c, sc.gap, x1_0=sc.reference.x1, v1_0=sc.reference.v1,
+                             duration=T).input(t)
     assert np.max(np.abs(ur - planned)) <= 1e-5 * np.max(np.abs(planned))
 
 

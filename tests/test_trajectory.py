@@ -9,12 +9,24 @@
 
 from __future__ import annotations
 
+import inspect
 import re
 
 import numpy as np
 import pytest
 from scipy.integrate import quad, solve_ivp
 
+from lti_microbots import (
+    controllability,
+    gramians,
+    joining,
+    limits,
+    lqr,
+    ltv,
+    parameters,
+    plant,
+    row,
+)
 from lti_microbots.controllability import critical_gaps
 from lti_microbots.controllability_report import plan_dict, plan_scenario
 from lti_microbots.errors import InputError
@@ -199,7 +211,7 @@ def test_jets_against_finite_differences(planned, name, times):
 def test_refuses_a_gap_that_is_not_positive():
     c = load_scenario("sim1").coefficients
     with pytest.raises(InputError, match=r"f\(t\) must be > 0 .*f\(2 s\)"):
-        plan_reference(c, gap("1e-3*(2 - t)", c), 5e-3, -0.03, 5.0)
+        plan_reference(c, gap("1e-3*(2 - t)", c), x1_0=5e-3, v1_0=-0.03, duration=5.0)
 
 
 @pytest.mark.parametrize("text, when", [("1e-3*(12 + log(t))", "t = 0 s"),
@@ -207,20 +219,20 @@ def test_refuses_a_gap_that_is_not_positive():
 def test_refuses_a_gap_that_is_not_finite(text, when):
     c = load_scenario("sim1").coefficients
     with pytest.raises(InputError, match=re.escape(when)):
-        plan_reference(c, gap(text, c), 5e-3, -0.03, 5.0)
+        plan_reference(c, gap(text, c), x1_0=5e-3, v1_0=-0.03, duration=5.0)
 
 
 @pytest.mark.parametrize("duration", [0.0, -1.0, float("nan"), float("inf")])
 def test_refuses_a_bad_horizon(duration):
     c = load_scenario("sim1").coefficients
     with pytest.raises(InputError, match="duration"):
-        plan_reference(c, gap("12e-3", c), 5e-3, -0.03, duration)
+        plan_reference(c, gap("12e-3", c), x1_0=5e-3, v1_0=-0.03, duration=duration)
 
 
 def test_refuses_too_few_points(planned):
     s, ref = planned["sim1"]
     with pytest.raises(InputError, match="points"):
-        plan_reference(s.coefficients, s.gap, 5e-3, -0.03, 1.0, check_points=1)
+        plan_reference(s.coefficients, s.gap, x1_0=5e-3, v1_0=-0.03, duration=1.0, check_points=1)
     for bad in (1, 0, -3, 2.5, True):
         with pytest.raises(InputError, match="points"):
             plan_dict(ref, bad)
@@ -230,7 +242,7 @@ def test_refuses_too_few_points(planned):
 def test_refuses_a_missing_velocity_when_chi3_is_not_zero():
     c = load_scenario("sim1").coefficients
     with pytest.raises(InputError, match="reference.v1"):
-        plan_reference(c, gap("12e-3", c), 5e-3, None, 1.0)
+        plan_reference(c, gap("12e-3", c), x1_0=5e-3, v1_0=None, duration=1.0)
 
 
 def test_plan_json_never_holds_nan(planned):
@@ -250,7 +262,7 @@ def test_plan_json_never_holds_nan(planned):
 
 def test_warns_about_contact():
     c = load_scenario("sim1").coefficients  # r1 + r2 = 0.765 mm
-    ref = plan_reference(c, gap("1e-3*(2 - 1.5*t)", c), 5e-3, -0.03, 1.0)
+    ref = plan_reference(c, gap("1e-3*(2 - 1.5*t)", c), x1_0=5e-3, v1_0=-0.03, duration=1.0)
     (w,) = [w for w in ref.warnings if w.startswith("contact")]
     assert "0.765 mm" in w
     # f = 0.765 mm at t = 0.8233 s: the first grid point after it is 0.8235 s
@@ -260,10 +272,11 @@ def test_warns_about_contact():
 def test_warns_about_unstable_internal_dynamics():
     c = Coefficients(a=(100.0, 200.0), alpha=(100.0, 150.0), e=(3e-8, 1.6e-8))
     assert c.chi4 / c.chi3 == pytest.approx(100.0)
-    ref = plan_reference(c, gap("12e-3", c), 0.0, 0.0, 0.1)
+    ref = plan_reference(c, gap("12e-3", c), x1_0=0.0, v1_0=0.0, duration=0.1)
     (w,) = [w for w in ref.warnings if "unstable" in w]
     assert "chi4/chi3 = 100 1/s" in w
-    stable = plan_reference(c.replace(alpha=(150.0, 100.0)), gap("12e-3", c), 0.0, 0.0, 0.1)
+    stable = plan_reference(c.replace(alpha=(150.0, 100.0)), gap("12e-3", c), x1_0=0.0, v1_0=0.0,
+                            duration=0.1)
     assert not any("unstable" in w for w in stable.warnings)
 
 
@@ -288,16 +301,16 @@ def test_warns_when_the_reference_input_exceeds_u_max(planned):
 def test_warns_when_det_gamma_vanishes_at_the_critical_gap():
     c = load_scenario("sim1").coefficients
     (fstar,) = critical_gaps(c)
-    ref = plan_reference(c, gap(repr(fstar), c), 5e-3, -0.03, 1.0)
+    ref = plan_reference(c, gap(repr(fstar), c), x1_0=5e-3, v1_0=-0.03, duration=1.0)
     (w,) = [w for w in ref.warnings if w.startswith("C3 fails")]
     assert "t = 0 to 1 s" in w
-    near = plan_reference(c, gap(repr(1.01 * fstar), c), 5e-3, -0.03, 1.0)
+    near = plan_reference(c, gap(repr(1.01 * fstar), c), x1_0=5e-3, v1_0=-0.03, duration=1.0)
     assert not any(w.startswith("C3") for w in near.warnings)
 
 
 def test_warns_when_a_given_velocity_is_ignored_for_chi3_zero():
     s = load_scenario("sim2")
-    ref = plan_reference(s.coefficients, s.gap, s.reference.x1, -49.4e-3, 1.0)
+    ref = plan_reference(s.coefficients, s.gap, x1_0=s.reference.x1, v1_0=-49.4e-3, duration=1.0)
     assert any("is ignored" in w and "-49.4 mm/s" in w for w in ref.warnings)
 
 
@@ -311,10 +324,47 @@ def test_long_unstable_horizon_gives_the_real_reason():
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no scipy overflow RuntimeWarnings escape
         with pytest.raises(InputError) as exc:
-            plan_reference(c, gap("12e-3", c), 0.0, 0.0, 10.0)
+            plan_reference(c, gap("12e-3", c), x1_0=0.0, v1_0=0.0, duration=10.0)
     msg = str(exc.value)
     assert "internal dynamics unstable" in msg and f"chi4/chi3 = {lam:.4g} 1/s > 0" in msg
     assert "spacing" not in msg
     t_fail = float(re.search(r"floating point at t = ([0-9.eE+-]+) s", msg).group(1))
     # exp(lam t) times the reference's scale reaches ~1e308 near t = 709 / lam
     assert 0.5 * 709 / lam < t_fail < 10.0
+
+
+KEYWORD_ONLY = [
+    (plan_reference, ["x1_0", "v1_0", "duration", "u_max", "check_points", "rtol"]),
+    (controllability.check_conditions, ["det", "gamma"]),
+    (ltv.LTVSystem.transition_matrix, ["rtol", "atol", "ivp_method"]),
+    (limits.input_reach, ["alpha", "a", "duration", "u"]),
+    (limits.check_samples, ["duration", "sample_time"]),
+    (limits.check_window, ["duration"]),
+    (limits.check_gap_rates, ["duration"]),
+    (limits.scales_of, ["u_max"]),
+    (joining.join_gap, ["join_time"]),
+    (joining.plan_from_state, ["duration", "join_time"]),
+    (joining.measured_reference, ["duration", "join_time"]),
+    (joining.shift_gap, ["delay"]),
+    (plant.dynamics, ["vf"]),
+    (plant.scalar_dynamics, ["vf", "w"]),
+    (row.dynamics, ["vf"]),
+    (row.solution_jet, ["vf"]),
+    (lqr.process_noise_covariance, ["accel_std"]),
+    (parameters.interaction_coefficient, ["moment_i", "moment_j", "mass_i"]),
+    (gramians.sliding_gramian, ["window"]),
+]
+
+
+@pytest.mark.parametrize("func, names", KEYWORD_ONLY,
+                         ids=[f"{f.__module__[14:]}.{f.__qualname__}" for f, _ in KEYWORD_ONLY])
+def test_floats_are_keyword_only(func, names):
+    # issue 12: no float (time, state, tolerance) is passed by position
+    params = inspect.signature(func).parameters
+    assert [n for n in names if params[n].kind is not inspect.Parameter.KEYWORD_ONLY] == []
+
+
+def test_plan_reference_refuses_positional_floats():
+    s = load_scenario("sim1")
+    with pytest.raises(TypeError, match="positional"):
+        plan_reference(s.coefficients, s.gap, s.reference.x1, s.reference.v1, 0.1)
