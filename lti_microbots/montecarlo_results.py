@@ -146,11 +146,15 @@ class StudyResult:
     ----------
     scenario : str
         Nominal scenario name.
-    runs, spread, x0_spread, seed, position_bound
-        The study's settings (bound [m]).
+    runs, seed : int
+        Number of runs and the random seed of the study.
+    spread, x0_spread, position_bound : float
+        Relative parameter spread, initial-state spread [m] and the success
+        bound on the final position error [m].
     distribution, success_rule : str
         What was drawn and what counts as a success, in words.
     n_success, n_completed, n_contact : int
+        Runs that met the success rule, ran to the horizon, and ended in contact.
     success_rate : float
         n_success / runs.
     success_interval : tuple
@@ -168,9 +172,11 @@ class StudyResult:
     outputs : dict of ndarray
         Per-run outcomes (``alive_until, completed, contact_time, final_error,
         tracking_std, saturation_fraction, max_abs_u, success``).
-    elapsed, workers, chunk_size, sample_time, duration
-        How it was run (not part of :meth:`equals`): wall time [s], workers,
-        runs per chunk, controller period [s], horizon [s].
+    elapsed, sample_time, duration : float
+        Wall time [s] (not part of :meth:`equals`), controller period [s] and
+        horizon [s].
+    workers, chunk_size : int
+        Worker processes and runs per chunk (not part of :meth:`equals`).
     notes : tuple of str
         What the reader should know (ignored tables, the filter, the sensing schedule).
     controller : str

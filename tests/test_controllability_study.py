@@ -71,8 +71,8 @@ def analysis(reference):
 
 
 def test_plan_scenario_is_plan_reference_of_the_scenario(short, reference):
-    direct = plan_reference(short.coefficients, short.gap, short.reference.x1,
-                            short.reference.v1, short.simulation.duration,
+    direct = plan_reference(short.coefficients, short.gap, x1_0=short.reference.x1,
+                            v1_0=short.reference.v1, duration=short.simulation.duration,
                             u_max=short.controller.u_max)
     t = np.linspace(0.0, 0.3, 31)
     np.testing.assert_array_equal(reference.state(t), direct.state(t))
