@@ -26,8 +26,6 @@ import numpy as np
 from .backstepping import gain_schedule
 from .controllers import (
     COMMON_MODE,
-    GainScheduleController,
-    KalmanEstimator,
     SingleRunEstimator,
     filter_warnings,
     kalman_gains,
@@ -36,8 +34,10 @@ from .controllers import (
     tvlqr_gains,
 )
 from .errors import ContactError, InputError
-from .kernel import ETDStepper, expm_batch, run_loop
+from .kernel import run_loop
+from .loop_plan import LoopPlan, loop_controller, loop_estimator
 from .scenario import CONTROLLER_KINDS, Scenario
+from .stepping import ETDStepper, expm_batch
 from .trajectory import Reference, plan_reference
 
 __all__ = [
@@ -62,64 +62,6 @@ __all__ = [
     "sampled_loop_exponents",
     "closed_loop_matrices",
 ]
-
-
-@dataclass(frozen=True)
-class LoopPlan:
-    """What the closed loop needs that depends only on time, on the sample grid.
-
-    Attributes
-    ----------
-    reference : Reference
-    t : ndarray (N+1,)
-        Sample times t_k = k Ts [s].
-    x_ref : ndarray (N+1, 4)
-        Reference state at the samples.
-    u_ref : ndarray (N+1,)
-        u_r(t_k) [T/m].
-    K : ndarray (N+1, 4)
-        Feedback row delta^T T_z at the samples.
-    sample_time : float
-        Ts [s].
-    u_max : float or None
-        Actuator limit [T/m].
-    gains : tuple
-        Backstepping gains k_1..k_4 the plan was made with (empty otherwise).
-    kind : str
-        The controller: ``"backstepping"``, ``"tvlqr"`` or ``"lqg"``.
-    K_int : ndarray (N+1,) or None
-        Gain on the integral state (integral action) [T/m per m s].
-    int_row : ndarray (4,) or None
-        The combination of state errors that is integrated.
-    estimator : dict or None
-        For ``lqg``: the Kalman schedule on the grid (``Phi``, ``Gamma``, ``L``,
-        ``H``, ``x_prior``, ``measure``), arrays only (picklable).
-    u_ff : ndarray (N+1,) or None
-        The held feedforward [T/m] (tvlqr/lqg: :func:`controllers.sampled_feedforward`;
-        None: ``u_ref``).
-    sensing : lti_microbots.sensing.Schedule or None
-        Measurement period and delay (``[sensing]``); None: every step, no delay.
-    """
-
-    reference: Reference
-    t: np.ndarray
-    x_ref: np.ndarray
-    u_ref: np.ndarray
-    K: np.ndarray
-    sample_time: float
-    u_max: float | None
-    gains: tuple = ()
-    kind: str = "backstepping"
-    K_int: np.ndarray | None = None
-    int_row: np.ndarray | None = None
-    estimator: dict | None = None
-    u_ff: np.ndarray | None = None
-    sensing: object = None
-
-    @property
-    def feedforward(self) -> np.ndarray:
-        """The held feedforward input [T/m] on the grid."""
-        return self.u_ref if self.u_ff is None else self.u_ff
 
 
 def sample_grid(duration: float, sample_time: float) -> np.ndarray:
@@ -249,26 +191,6 @@ def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
             "describe": design.describe().replace("EKF", "Kalman filter (lqg)"),
             "warnings": tuple(filter_warnings(ks, t_filter, design.initial_std))})
     return plan
-
-
-def loop_estimator(plan: LoopPlan, *, substeps: int = 4):
-    """The estimator of ``plan`` (the lqg Kalman filter), or None for full-state feedback."""
-    e = plan.estimator
-    if e is None:
-        return None
-    if e.get("kind") == "adaptive":
-        from .adaptive import AugmentedEKF
-
-        return AugmentedEKF(e["design"])
-    stepper = ETDStepper(e["coefficients"], plan.sample_time / substeps)
-    if plan.sensing is not None:  # images every stride steps, lag steps late
-        from .sensing import SampledKalmanEstimator
-
-        return SampledKalmanEstimator(plan.x_ref, plan.feedforward, e["L"], e["H"],
-                                      e["x_prior"], plan.sensing, stepper=stepper,
-                                      substeps=substeps)
-    return KalmanEstimator(plan.x_ref, plan.feedforward, e["Phi"], e["Gamma"], e["L"], e["H"],
-                           e["x_prior"], stepper=stepper, substeps=substeps)
 
 
 @dataclass(frozen=True)
@@ -423,12 +345,6 @@ def tracking_statistics(t, error, window) -> np.ndarray:
     return np.std(np.asarray(error)[sel], axis=0, ddof=0)
 
 
-def loop_controller(plan: LoopPlan) -> GainScheduleController:
-    """The controller protocol object of ``plan`` (its gain schedule and integral action)."""
-    return GainScheduleController(plan.feedforward, plan.x_ref, plan.K, K_int=plan.K_int,
-                                  int_row=plan.int_row, sample_time=plan.sample_time)
-
-
 def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
                    substeps: int = 4, vf=0.0, engine: str = "auto", estimator=None,
                    measurement=None, controller=None) -> dict:
@@ -475,7 +391,7 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
         ``status`` (and ``y`` with an estimator).
     """
     if engine not in ("auto", "vector", "scalar"):
-        raise ValueError(f"engine = {engine!r}: must be 'auto', 'vector' or 'scalar'")
+        raise InputError("engine", engine, "must be 'auto', 'vector' or 'scalar'")
     x = np.array(np.atleast_2d(x0), float)
     stepper = ETDStepper(params, plan.sample_time / substeps)
     if estimator is None and plan.estimator is not None:
@@ -493,7 +409,7 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
         estimator = SingleRunEstimator(estimator, plan.t)
     lanes = {"auto": "auto", "vector": "array", "scalar": "float"}[engine]
     if lanes == "float" and (x.shape[0] != 1 or stepper.plants != 1):
-        raise ValueError("engine = 'scalar' runs a single plant (R = 1)")
+        raise InputError("engine", engine, "'scalar' runs a single plant (R = 1)")
     out = run_loop(plan.t, stepper, loop_controller(plan) if controller is None else controller,
                    x, noise, estimator=estimator, measurement=measurement, u_max=plan.u_max,
                    vf=vf, substeps=substeps, contact_distance=contact_distance, lanes=lanes,

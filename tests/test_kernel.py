@@ -17,10 +17,12 @@ import scipy.linalg
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
-from lti_microbots.kernel import ETDStepper, run_loop, saturate
+from lti_microbots.errors import InputError
+from lti_microbots.kernel import run_loop
 from lti_microbots.plant import dynamics, plant_system
 from lti_microbots.scenario import load_scenario
 from lti_microbots.simulation import loop_controller, prepare_loop, simulate, simulate_batch
+from lti_microbots.stepping import ETDStepper, saturate
 
 SUBSTEPS = 4
 
@@ -105,12 +107,12 @@ def test_float_lanes_refuse_a_batch_or_an_estimator():
     plan = prepare_loop(s)
     n = plan.t.size
     x0 = np.repeat(np.asarray(s.simulation.x0)[None], 2, 0)
-    with pytest.raises(ValueError, match="one run"):
+    with pytest.raises(InputError, match="one run"):
         loop(plan, s.coefficients, x0, np.zeros((2, n, 4)), lanes="float")
-    with pytest.raises(ValueError, match="one run without an estimator"):
+    with pytest.raises(InputError, match="one run without an estimator"):
         loop(plan, s.coefficients, x0[:1], np.zeros((1, n, 4)), lanes="float",
              estimator=IdentityEstimator())
-    with pytest.raises(ValueError, match="lanes"):
+    with pytest.raises(InputError, match="lanes"):
         loop(plan, s.coefficients, x0[:1], np.zeros((1, n, 4)), lanes="vector")
 
 
@@ -331,9 +333,9 @@ def test_measurement_without_estimator_must_be_the_state():
     n = plan.t.size
     x0 = np.asarray(s.simulation.x0)[None]
     H = np.eye(4)[:2]
-    with pytest.raises(ValueError, match="full state"):
+    with pytest.raises(InputError, match="full state"):
         loop(plan, s.coefficients, x0, np.zeros((1, n, 2)), measurement=H)
-    with pytest.raises(ValueError, match="full state"):
+    with pytest.raises(InputError, match="full state"):
         loop(plan, s.coefficients, x0, np.zeros((1, n, 4)), measurement=2 * np.eye(4))
     # with an estimator the same H is fine
     out = loop(plan, s.coefficients, x0, np.zeros((1, n, 2)), measurement=H,
