@@ -454,10 +454,10 @@ def main(argv=None) -> dict:
             for m in models}
         res0 = ob.analyze_observability(plan.reference, models, sample_time=plan.sample_time,
                                         windows=1, estimate_vf=True, gramians=False)
-        obs_json[name]["with_vf"] = {m: {"observable": e["profile"].observable,
+        obs_json[name]["with_vf"] = {m: {"observable": e.profile.observable,
                                          "condition_median": float(np.median(
-                                             e["profile"].condition))}
-                                     for m, e in res0["models"].items()}
+                                             e.profile.condition))}
+                                     for m, e in res0.models.items()}
     (out / "observability.md").write_text("\n".join(obs_md))
     (out / "observability.json").write_text(json.dumps(obs_json, indent=2, allow_nan=False)
                                             + "\n")

@@ -110,7 +110,7 @@ def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
         For ``lqg``: the measurement model its Kalman filter sees (``full``,
         ``positions``, ``single``, ``centroid``; default ``[observer] model``
         or ``full``) and its noise std (default: the scenario's noise std of
-        those states), as for the EKF (:func:`lti_microbots.observer.design_filter`).
+        those states), as for the EKF (:func:`lti_microbots.filter_design.design_filter`).
     """
     sim, ctl = scenario.simulation, scenario.controller
     kind = ctl.kind if kind is None else kind
@@ -163,7 +163,7 @@ def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
         plan = replace(plan, estimator=adaptive_estimator_data(
             scenario, plan, measure=measure, measure_std=measure_std))
     if kind == "lqg":
-        from .observer import design_filter
+        from .filter_design import design_filter
 
         design = design_filter(scenario, plan, measure=measure, measure_std=measure_std)
         m = design.measurement
@@ -374,7 +374,7 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
     estimator : object, optional
         Observer-based feedback: the kernel's estimator protocol (batched), or
         a one-run estimator with ``update(k, t, y)`` / ``predict(k, u)`` (the
-        filterpy :class:`~lti_microbots.observer.TwoRobotEKF`), R = 1.
+        filterpy :class:`~lti_microbots.ekf.TwoRobotEKF`), R = 1.
         ``y_k = H x_k + noise_k``.
     measurement : array_like (p, 4), optional
         H; default the identity (full state). Without an estimator it must

@@ -376,7 +376,7 @@ def test_observability_of_the_blood_design_is_never_negative_nor_infinite():
     d = ob.observability_dict(res)
     json.dumps(d, allow_nan=False)
     for name, e in d["models"].items():
-        g = res["models"][name]["gramian"]
+        g = res.models[name].gramian
         assert np.all(g.eigenvalues >= 0.0)
         assert all(v is None or v >= 0 for v in e["gramian"]["eigenvalues"])
         # every unresolved eigenvalue or bound comes with a warning naming the model

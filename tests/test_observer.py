@@ -13,7 +13,14 @@ import scipy.linalg
 from filterpy.kalman import KalmanFilter
 from numpy.testing import assert_allclose
 
-from lti_microbots import observer as ob
+from lti_microbots import blocks
+from lti_microbots import ekf as ekfm
+from lti_microbots import estimate_report as estrep
+from lti_microbots import filter_design as fd
+from lti_microbots import measurement as meas
+from lti_microbots import observability as obs
+from lti_microbots import observability_report as obsrep
+from lti_microbots import observer_batch as batch
 from lti_microbots.cli import main
 from lti_microbots.errors import InputError
 from lti_microbots.expressions import TimeFunction
@@ -74,12 +81,12 @@ def sim1_local(ref1):
 
 
 def test_measurement_models():
-    H = {m: ob.measurement_model(m, 1e-4).H for m in ob.MEASUREMENT_MODELS}
+    H = {m: meas.measurement_model(m, 1e-4).H for m in meas.MEASUREMENT_MODELS}
     assert_allclose(H["full"], np.eye(4))
     assert_allclose(H["positions"], np.eye(4)[:2])
     assert_allclose(H["single"], [[1, 0, 0, 0]])
     assert_allclose(H["centroid"], [[0.5, 0.5, 0, 0]])
-    m = ob.measurement_model("positions", [1e-4, 2e-4])
+    m = meas.measurement_model("positions", [1e-4, 2e-4])
     assert_allclose(m.R, np.diag([1e-8, 4e-8]))
     assert m.matrix(5).shape == (2, 5) and not m.matrix(5)[:, 4].any()
 
@@ -90,24 +97,24 @@ def test_measurement_models():
     ("positions", [1e-4, 0.0], "measure_std[1]"), ("centroid", True, "measure_std")])
 def test_measurement_model_refusals(name, std, key):
     with pytest.raises(InputError) as exc:
-        ob.measurement_model(name, std)
+        meas.measurement_model(name, std)
     assert exc.value.key == key
 
 
 def test_observer_table_is_validated_and_used():
     s = scenario_from_text(short_text(observer='model = "positions"\nnoise_std = [2e-4, 3e-4]\n'
                                                "estimate_vf = true\naccel_std = 0.1\n"))
-    d = ob.resolve_observer(s)
+    d = fd.resolve_observer(s)
     assert d.measurement.name == "positions" and d.estimate_vf and d.n == 5
     assert_allclose(d.measurement.std, [2e-4, 3e-4])
     assert d.accel_std == (0.1, 0.1)
     # the CLI flags win over the table; without an observer there is none
-    d = ob.resolve_observer(s, measure="single", measure_std=5e-5)
+    d = fd.resolve_observer(s, measure="single", measure_std=5e-5)
     assert d.measurement.name == "single" and d.measurement.std.tolist() == [5e-5]
-    assert ob.resolve_observer(s, observer="none") is None
-    assert ob.resolve_observer(load_scenario("sim1")) is None
+    assert fd.resolve_observer(s, observer="none") is None
+    assert fd.resolve_observer(load_scenario("sim1")) is None
     # the default rule: R from the scenario noise, Q from 1 % of alpha_i u_max
-    d = ob.resolve_observer(load_scenario("sim1"), observer="ekf", measure="centroid")
+    d = fd.resolve_observer(load_scenario("sim1"), observer="ekf", measure="centroid")
     c = load_scenario("sim1").coefficients
     assert_allclose(d.measurement.std, [1e-4])
     assert_allclose(d.accel_std, [0.01 * c.alpha[0] * 0.2, 0.01 * c.alpha[1] * 0.2])
@@ -127,16 +134,16 @@ def test_observer_table_is_validated_and_used():
 def test_observer_table_refusals(table, key):
     s = scenario_from_text(short_text(observer=table))
     with pytest.raises(InputError) as exc:
-        ob.resolve_observer(s)
+        fd.resolve_observer(s)
     assert exc.value.key == key
 
 
 def test_flags_without_observer_and_zero_noise_are_refused():
     s = load_scenario("sim1")
     with pytest.raises(InputError, match="needs an observer"):
-        ob.resolve_observer(s, observer="none", measure="positions")
+        fd.resolve_observer(s, observer="none", measure="positions")
     with pytest.raises(InputError, match="must be > 0 for an observer"):
-        ob.resolve_observer(s.with_simulation(noise_std=0.0), observer="ekf")
+        fd.resolve_observer(s.with_simulation(noise_std=0.0), observer="ekf")
 
 
 # ---------------------------------------------------------------------------
@@ -146,7 +153,7 @@ def test_flags_without_observer_and_zero_noise_are_refused():
 def test_expm_small_matches_scipy():
     rng = np.random.default_rng(1)
     M = rng.standard_normal((20, 6, 6)) * np.logspace(-3, 1, 20)[:, None, None]
-    got = ob.expm_small(M)
+    got = ekfm.expm_small(M)
     want = scipy.linalg.expm(M)
     assert_allclose(got, want, rtol=1e-12, atol=1e-13 * np.abs(want).max())
 
@@ -156,7 +163,7 @@ def test_transition_and_gamma_are_exact():
     x = np.array([5e-3, -6e-3, 0.01, -0.02, 0.0])
     ts = 1e-3
     for vf in (False, True):
-        F, G = ob.linearized_transition(c, x if vf else x[:4], ts, vf)
+        F, G = ekfm.linearized_transition(c, x if vf else x[:4], ts, vf)
         n = 5 if vf else 4
         A = np.zeros((n, n))
         from lti_microbots.plant import jacobian_state
@@ -184,11 +191,11 @@ def test_ekf_equals_linear_kalman_filter(model, vf):
     """e1 = e2 = 0: (6) is linear, the EKF must be filterpy's KalmanFilter step for step."""
     c = Coefficients((255.0, 175.0), (151.0, 163.0), (0.0, 0.0))
     ts = 1e-3
-    d = ob.FilterDesign(ob.measurement_model(model, 1e-4), ts, (0.3, 0.33), vf)
+    d = fd.FilterDesign(meas.measurement_model(model, 1e-4), ts, (0.3, 0.33), vf)
     n, p = d.n, d.measurement.p
     x0 = np.array([5e-3, -6e-3, 0.01, -0.02, 0.0][:n])
     P0 = np.diag(np.square([1e-3, 1e-3, 0.1, 0.1, 0.01][:n]))
-    ekf = ob.TwoRobotEKF(c, d, x0, P0)
+    ekf = ekfm.TwoRobotEKF(c, d, x0, P0)
     # the linear model: x' = A x + B u, exact discretisation with the held input
     A = np.zeros((n, n))
     A[0, 2] = A[1, 3] = 1.0
@@ -243,11 +250,11 @@ def _constant_gap(value):
 def test_observability_along_the_paper_references(ref1, ref2):
     for ref in (ref1, ref2):
         t = np.linspace(0, ref.duration, 101)
-        for m in ob.MEASUREMENT_MODELS:
-            prof = ob.observability_profile(ref.coefficients, ref.gap, t, m)
+        for m in meas.MEASUREMENT_MODELS:
+            prof = obs.observability_profile(ref.coefficients, ref.gap, t, m)
             assert prof.observable, m
             assert prof.deficient_times == "never"
-            assert ob.unobservable_warning(ref, m, t) is None
+            assert obs.unobservable_warning(ref, m, t) is None
 
 
 def test_observability_matrix_is_obsv_for_a_constant_gap():
@@ -255,9 +262,9 @@ def test_observability_matrix_is_obsv_for_a_constant_gap():
     gap = _constant_gap(11e-3)
     from lti_microbots.plant import jacobian_state
     A = jacobian_state(np.array([11e-3, 0.0, 0.0, 0.0]), c)
-    for m in ob.MEASUREMENT_MODELS:
-        H = ob.measurement_model(m, 1e-4).H
-        got = ob.observability_matrices(c, gap.jet(np.array([0.3]), 3), H)[0]
+    for m in meas.MEASUREMENT_MODELS:
+        H = meas.measurement_model(m, 1e-4).H
+        got = obs.observability_matrices(c, gap.jet(np.array([0.3]), 3), H)[0]
         assert_allclose(got, control.obsv(A, H), rtol=1e-12, atol=1e-12 * np.abs(got).max())
 
 
@@ -267,32 +274,32 @@ def test_rank_is_lost_without_coupling(ref1):
     gap = load_scenario("sim1").gap
     t = np.linspace(0, 5, 51)
     c0 = Coefficients(c.a, c.alpha, (0.0, 0.0))
-    ranks = {m: ob.observability_profile(c0, gap, t, m).rank for m in ob.MEASUREMENT_MODELS}
+    ranks = {m: obs.observability_profile(c0, gap, t, m).rank for m in meas.MEASUREMENT_MODELS}
     assert np.all(ranks["full"] == 4) and np.all(ranks["positions"] == 4)
     assert np.all(ranks["centroid"] == 3)
     assert np.all(ranks["single"] == 2)
-    prof = ob.observability_profile(c0, gap, t, "centroid")
+    prof = obs.observability_profile(c0, gap, t, "centroid")
     assert not prof.observable and np.all(np.isinf(prof.condition))
     # only robot 2 coupled: p1 alone still sees nothing of robot 2
     c1 = Coefficients(c.a, c.alpha, (0.0, c.e[1]))
-    assert np.all(ob.observability_profile(c1, gap, t, "single").rank == 2)
-    assert np.all(ob.observability_profile(c, gap, t, "single").rank == 4)
+    assert np.all(obs.observability_profile(c1, gap, t, "single").rank == 2)
+    assert np.all(obs.observability_profile(c, gap, t, "single").rank == 4)
     # the Cramer-Rao bound says the same: centroid with e = 0 cannot place p1 and p2
     ref = ref1
     ref0 = type(ref)(c0, gap, ref.duration, ref.x1_0, ref.v1_0, (), ref._dense)
-    std, cond = ob.crlb_std(ob.sampled_information(
-        ref0, ob.measurement_model("centroid", 1e-4), 1e-3, [0.0], 0.1))
+    std, cond = obs.crlb_std(obs.sampled_information(
+        ref0, meas.measurement_model("centroid", 1e-4), 1e-3, [0.0], 0.1))
     assert np.all(np.isinf(std[0, :2])) and np.isinf(cond[0])
-    std, _ = ob.crlb_std(ob.sampled_information(
-        ref, ob.measurement_model("positions", 1e-4), 1e-3, [0.0], 0.1))
+    std, _ = obs.crlb_std(obs.sampled_information(
+        ref, meas.measurement_model("positions", 1e-4), 1e-3, [0.0], 0.1))
     assert np.all(np.isfinite(std[0])) and np.all(std[0, :2] < 1e-4)
 
 
 def test_analyze_observability_report(tmp_path, ref2):
-    models = [ob.measurement_model(m, 1e-4) for m in ob.MEASUREMENT_MODELS]
-    res = ob.analyze_observability(ref2, models, sample_time=2e-4, points=41,
+    models = [meas.measurement_model(m, 1e-4) for m in meas.MEASUREMENT_MODELS]
+    res = obs.analyze_observability(ref2, models, sample_time=2e-4, points=41,
                                    windows=3)
-    d = ob.observability_dict(res)
+    d = obsrep.observability_dict(res)
     json.dumps(d, allow_nan=False)
     crlb = {m: np.array(d["models"][m]["crlb_x0"]) for m in d["models"]}
     # more measurements, tighter bounds
@@ -300,8 +307,8 @@ def test_analyze_observability_report(tmp_path, ref2):
     assert np.all(crlb["positions"][:2] < crlb["centroid"][:2])
     assert crlb["positions"][1] < crlb["single"][1]
     assert len(d["models"]["single"]["sliding_crlb"]) == 3
-    ob.plot_observability("sim2", res, tmp_path / "o.png")
-    assert "| `centroid` |" in ob.observability_markdown("sim2", res, "o.png")
+    obsrep.plot_observability("sim2", res, tmp_path / "o.png")
+    assert "| `centroid` |" in obsrep.observability_markdown("sim2", res, "o.png")
 
 
 # ---------------------------------------------------------------------------
@@ -311,15 +318,15 @@ def test_analyze_observability_report(tmp_path, ref2):
 def test_batch_loop_reproduces_the_engine(sim1_short):
     s, plan = sim1_short
     R, N = 2, plan.t.size
-    d = ob.design_filter(s, plan, measure="positions")
+    d = fd.design_filter(s, plan, measure="positions")
     noise = np.stack([np.random.default_rng(k).standard_normal((N, 2)) * d.measurement.std
                       for k in range(R)])
     x0 = np.repeat(np.asarray(s.simulation.x0)[None], R, axis=0)
-    b = ob.run_batch(plan, s.coefficients, x0, noise, d,
+    b = batch.run_batch(plan, s.coefficients, x0, noise, d,
                      contact_distance=s.coefficients.contact_distance)
     for k in range(R):
         mx, mP = d.prior(plan.x_ref[0])
-        ekf = ob.TwoRobotEKF(s.coefficients, d, mx, mP)
+        ekf = ekfm.TwoRobotEKF(s.coefficients, d, mx, mP)
         r = simulate(s, plan=plan, estimator=ekf, measurement=d.measurement.H,
                      measurement_std=d.measurement.std, seed=k)
         h = ekf.history()
@@ -330,7 +337,7 @@ def test_batch_loop_reproduces_the_engine(sim1_short):
     # without a filter it is the engine's noisy full-state loop
     noise4 = np.stack([np.random.default_rng(k).standard_normal((N, 4)) * 1e-4
                        for k in range(R)])
-    b0 = ob.run_batch(plan, s.coefficients, x0, noise4)
+    b0 = batch.run_batch(plan, s.coefficients, x0, noise4)
     e0 = simulate_batch(plan, s.coefficients, x0, noise4)
     assert_allclose(b0.x, e0["x"], rtol=0, atol=1e-13)
 
@@ -339,28 +346,46 @@ def test_python_control_block_gives_the_class_estimates(sim1_short):
     s, plan = sim1_short
     s = s.with_simulation(duration=0.03, stats_window=(0.0, 0.03))
     plan = prepare_loop(s, reference=plan.reference)  # 31 samples
-    d = ob.design_filter(s, plan, measure="single")
-    loop, x0_of = ob.observer_loop_system(plan, s.coefficients, d)
+    d = fd.design_filter(s, plan, measure="single")
+    loop, x0_of = blocks.observer_loop_system(plan, s.coefficients, d)
     assert loop.isdtime(strict=True) and loop.dt == plan.sample_time
     noise = np.random.default_rng(0).standard_normal((plan.t.size, 1)) * d.measurement.std
-    resp = control.input_output_response(loop, plan.t, noise.T, X0=x0_of(s.simulation.x0))
+    U = np.vstack([noise.T, np.zeros((1, plan.t.size))])  # w[0], vf = 0
+    resp = control.input_output_response(loop, plan.t, U, X0=x0_of(s.simulation.x0))
     mx, mP = d.prior(plan.x_ref[0])
-    ekf = ob.TwoRobotEKF(s.coefficients, d, mx, mP)
+    ekf = ekfm.TwoRobotEKF(s.coefficients, d, mx, mP)
     r = simulate(s, plan=plan, estimator=ekf, measurement=d.measurement.H,
                  measurement_std=d.measurement.std, seed=0)
-    y = resp.outputs
-    assert_allclose(y[:4].T, r.x, rtol=0, atol=1e-15)
-    assert_allclose(y[4:8].T, r.x_meas, rtol=0, atol=1e-15)
-    assert_allclose(y[8], r.u, rtol=0, atol=1e-15)
+    out = resp.to_pandas()
+    assert_allclose(out[["p1", "p2", "v1", "v2"]].to_numpy(), r.x, rtol=0, atol=1e-15)
+    assert_allclose(out[blocks.HAT].to_numpy(), r.x_meas, rtol=0, atol=1e-15)
+    assert_allclose(out["u_cmd"].to_numpy(), r.u_cmd, rtol=0, atol=1e-15)
+    assert_allclose(out["u"].to_numpy(), r.u, rtol=0, atol=1e-15)
+
+
+def test_observer_module_still_exports_its_former_names():
+    """The facade keeps every former name, each the object of its new module."""
+    from lti_microbots import observer
+
+    moved = 0
+    for name in observer.__all__:
+        obj = getattr(observer, name)
+        home = getattr(obj, "__module__", None)
+        if home is not None and callable(obj):
+            assert home != "lti_microbots.observer", name
+            assert getattr(importlib.import_module(home), name) is obj, name
+            moved += 1
+    assert moved >= 35
+    assert observer._u_lim is fd.actuator_limit
 
 
 @pytest.mark.parametrize("model", ["positions"])
 def test_observer_based_loop_converges_from_a_small_error(sim1_local, model):
     """The transient of the loop (0.3 mm grows to ~3 mm: non-normal gains) dies out on the EKF."""
     s, plan = sim1_local
-    d = ob.design_filter(s, plan, measure=model)
+    d = fd.design_filter(s, plan, measure=model)
     mx, mP = d.prior(plan.x_ref[0])
-    ekf = ob.TwoRobotEKF(s.coefficients, d, mx, mP)
+    ekf = ekfm.TwoRobotEKF(s.coefficients, d, mx, mP)
     r = simulate(s, plan=plan, estimator=ekf, measurement=d.measurement.H,
                  measurement_std=d.measurement.std)
     nf = simulate(s, plan=plan, noise_std=0.0)  # the noise-free full-state loop
@@ -371,7 +396,7 @@ def test_observer_based_loop_converges_from_a_small_error(sim1_local, model):
     late = r.t >= 1.8
     assert err[late].max() < 0.1 * peak and err[late].max() < 3e-4
     assert np.abs(r.error[late, :2] - nf.error[late, :2]).max() < 2e-4
-    summ = ob.observer_summary(r, ekf, (1.0, 2.0))
+    summ = estrep.observer_summary(r, ekf, (1.0, 2.0))
     assert max(summ["estimation_rmse"][:2]) < 1e-4
 
 
@@ -379,27 +404,27 @@ def test_nees_and_nis_within_chi_square_bounds(sim1_short):
     """Matched plant (the Q model's accelerations act on it), prior drawn from P0: consistent."""
     s, plan = sim1_short
     R, N = 12, plan.t.size
-    d = ob.design_filter(s, plan, measure="positions")
-    d = ob.FilterDesign(d.measurement, d.sample_time, d.accel_std,
+    d = fd.design_filter(s, plan, measure="positions")
+    d = fd.FilterDesign(d.measurement, d.sample_time, d.accel_std,
                         initial_std=(1e-4, 1e-4, 1e-2, 1e-2))
     rng = np.random.default_rng(3)
     mx, mP = d.prior(plan.x_ref[0])
     x0 = mx + rng.standard_normal((R, 4)) * np.sqrt(np.diag(mP))
     noise = rng.standard_normal((R, N, 2)) * d.measurement.std
     accel = rng.standard_normal((R, N, 2)) * np.asarray(d.accel_std)
-    b = ob.run_batch(plan, s.coefficients, x0, noise, d, accel_noise=accel)
+    b = batch.run_batch(plan, s.coefficients, x0, noise, d, accel_noise=accel)
     assert b.completed.all()
-    lo, hi = ob.chi2_bounds(4, R)
+    lo, hi = ekfm.chi2_bounds(4, R)
     anees = b.nees.mean(axis=0)
     assert lo < anees.mean() < hi
     assert np.mean((anees > lo) & (anees < hi)) > 0.85
-    lo, hi = ob.chi2_bounds(2, R)
+    lo, hi = ekfm.chi2_bounds(2, R)
     anis = b.nis.mean(axis=0)
     assert lo < anis.mean() < hi
     assert np.mean((anis > lo) & (anis < hi)) > 0.85
     # the nominal plant (no such accelerations): the same filter is conservative
-    b0 = ob.run_batch(plan, s.coefficients, x0, noise, d)
-    assert b0.nees.mean() < ob.chi2_bounds(4, R * N)[0]
+    b0 = batch.run_batch(plan, s.coefficients, x0, noise, d)
+    assert b0.nees.mean() < ekfm.chi2_bounds(4, R * N)[0]
 
 
 def test_blood_velocity_is_estimated(ref1):
@@ -411,10 +436,10 @@ def test_blood_velocity_is_estimated(ref1):
     late = plan.t >= 0.25
     out = {}
     for est in (False, True):
-        d = ob.design_filter(s, plan, measure="positions", estimate_vf=est)
+        d = fd.design_filter(s, plan, measure="positions", estimate_vf=est)
         noise = np.stack([np.random.default_rng(k).standard_normal((N, 2)) * d.measurement.std
                           for k in range(R)])
-        b = ob.run_batch(plan, s.coefficients, x0, noise, d, vf=vf)
+        b = batch.run_batch(plan, s.coefficients, x0, noise, d, vf=vf)
         assert b.completed.all()
         err = b.x_hat[:, late, :4] - b.x[:, late]
         out[est] = (np.sqrt(np.mean(err**2, axis=(0, 1))), b.nees[:, late].mean(), b)
@@ -458,7 +483,7 @@ def test_cli_simulate_with_observer(capsys, tmp_path):
     path.write_text(short_text(0.1, observer='model = "centroid"\n'))
     code, out, _ = run_main(capsys, "simulate", str(path), "--json", "--observer", "none")
     assert json.loads(out)["observer"] == "none" and json.loads(out)["measure"] == "full"
-    assert ob.resolve_observer(scenario_from_text(path.read_text())).measurement.name == \
+    assert fd.resolve_observer(scenario_from_text(path.read_text())).measurement.name == \
         "centroid"
 
 
@@ -535,7 +560,7 @@ def test_observability_command(capsys, tmp_path):
     path.write_text(short_text(0.5))
     args = SimpleNamespace(scenario=str(path), json=True, out=str(tmp_path / "o"),
                            measure="single", points=21, window=None)
-    assert ob.observability_command(args) == 0
+    assert obsrep.observability_command(args) == 0
     obj = json.loads(capsys.readouterr().out)
     d = obj["models"]["single"]
     assert d["observable"] and d["rank"] == [4] * 21 and len(d["sliding_crlb"]) == 21
