@@ -357,7 +357,7 @@ def _notes(name, cases) -> list[str]:
             f"{abs(v[0] - v[1]) * 1e3:.3g} mm/s, so the dipole coupling, the only thing that "
             "makes `single` and `centroid` observable, vanishes along the flown trajectory "
             "(observability along the reference says nothing there).")
-    lam = sampled_loop_exponents(plan)["exponents"][0]
+    lam = sampled_loop_exponents(plan).exponents[0]
     lines.append(
         "* *Fed-back error.* The column K(t) (x_fed back - x) is what the noise or the "
         "estimation error adds to the input; the slowest mode of the sampled loop "

@@ -262,7 +262,7 @@ def run_reproduction(names=("sim1", "sim2"), *, seeds: int = 5,
                 s, reference=plan.reference, sample_time=ts)
             ex = sampled_loop_exponents(p, window=1.0)
             stability.append({"scenario": s.name, "sample_time": ts,
-                              "largest": ex["exponents"][0], "windows": ex["largest"]})
+                              "largest": ex.exponents[0], "windows": list(ex.largest)})
             for label, std in noise_models:
                 n_seeds = 1 if not any(std) else min(seeds, 3)
                 stds = np.array([_run(s, p, noise_std=std, seed=k).tracking_std
@@ -538,7 +538,7 @@ def _unstable_loop_advice(scenario: Scenario, plan: LoopPlan, infeasible) -> str
         ts = plan.sample_time / 5
         lam_small = sampled_loop_exponents(
             prepare_loop(scenario, kind=plan.kind, reference=plan.reference,
-                         sample_time=ts))["exponents"][0]
+                         sample_time=ts)).exponents[0]
         parts.append(
             (f"at Ts = {ts:g} s the same loop is stable (exponent {lam_small:.3g} 1/s), so a "
              "smaller --sample-time fixes the instability") if lam_small < 0 else
@@ -625,7 +625,7 @@ def simulate_command(args) -> int:
     from .sensing import sensing_summary
 
     result.extra.update(sensing_summary(plan))
-    lam = sampled_loop_exponents(plan)["exponents"][0]
+    lam = sampled_loop_exponents(plan).exponents[0]
     result.extra["sampled_loop_exponent"] = lam
     infeasible = _infeasible_reference(plan.reference.warnings)
     if lam > 0:

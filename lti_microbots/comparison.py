@@ -192,7 +192,7 @@ def largest_stable_period(scenario: Scenario, controller: str, *, measure: str =
         try:
             plan = prepare_loop(s, reference=ref,
                                 measure=measure if controller == "lqg" else None)
-            lam = float(sampled_loop_exponents(plan, exact=True)["exponents"][0])
+            lam = float(sampled_loop_exponents(plan, exact=True).exponents[0])
         except ComputationError:
             lam = float("nan")
         tried.append({"sample_time": ts, "largest_exponent": lam})

@@ -59,6 +59,7 @@ __all__ = [
     "closed_loop_system",
     "measurement_noise",
     "sample_grid",
+    "LoopExponents",
     "sampled_loop_exponents",
     "closed_loop_matrices",
 ]
@@ -573,8 +574,35 @@ def closed_loop_matrices(plan: LoopPlan, Phi: np.ndarray, Gamma: np.ndarray) -> 
     return M
 
 
+@dataclass(frozen=True)
+class LoopExponents:
+    """Lyapunov exponents of the linearized sampled-data loop (:func:`sampled_loop_exponents`).
+
+    Attributes
+    ----------
+    exponents : tuple of float
+        Over the whole horizon, descending [1/s].
+    sample_time : float
+        Ts [s].
+    t : tuple of float or None
+        Window starts [s] (with ``window``).
+    largest : tuple of float or None
+        Largest exponent per window [1/s] (with ``window``).
+    """
+
+    exponents: tuple[float, ...]
+    sample_time: float
+    t: tuple[float, ...] | None = None
+    largest: tuple[float, ...] | None = None
+
+    @property
+    def largest_exponent(self) -> float:
+        """The largest exponent over the whole horizon [1/s] (> 0: unstable at this Ts)."""
+        return self.exponents[0]
+
+
 def sampled_loop_exponents(plan: LoopPlan, *, window: float | None = None,
-                           exact: bool | None = None) -> dict:
+                           exact: bool | None = None) -> LoopExponents:
     """Lyapunov exponents [1/s] of the linearized sampled-data loop along the reference.
 
     Per sample, the error of the loop linearized along the reference (no
@@ -587,11 +615,21 @@ def sampled_loop_exponents(plan: LoopPlan, *, window: float | None = None,
     product (QR re-orthonormalised every few samples). A positive largest
     exponent means the sampled loop is unstable at this controller period.
 
+    Parameters
+    ----------
+    plan : LoopPlan
+        The loop (reference, gains, Ts; the Kalman schedule for lqg).
+    window : float, optional
+        Window length [s] of the per-window largest exponent.
+    exact : bool, optional
+        Exact discretization of (8) over each period (default: True for
+        tvlqr/lqg, False for backstepping).
+
     Returns
     -------
-    dict
-        ``exponents`` (descending) over the whole horizon, ``sample_time`` and,
-        with ``window`` [s], ``t`` and ``largest`` per window.
+    LoopExponents
+        The exponents (descending) over the whole horizon and, with
+        ``window``, the window starts and the largest exponent per window.
     """
     from .linearization import input_matrix_jet, state_matrix_jet
 
@@ -627,12 +665,11 @@ def sampled_loop_exponents(plan: LoopPlan, *, window: float | None = None,
         d = np.abs(np.diag(r))
         logs[k0] = np.log(np.where(d > 0, d, np.finfo(float).tiny))
     span = t.size * plan.sample_time
-    out = {"exponents": sorted((logs.sum(axis=0) / span).tolist(), reverse=True),
-           "sample_time": plan.sample_time}
-    if window is not None:
-        m = max(1, int(round(window / plan.sample_time)))
-        starts = np.arange(0, t.size - m + 1, m)
-        out["t"] = (t[starts]).tolist()
-        out["largest"] = [float(np.max(logs[s:s + m].sum(axis=0)) / (m * plan.sample_time))
-                          for s in starts]
-    return out
+    exponents = tuple(sorted((logs.sum(axis=0) / span).tolist(), reverse=True))
+    if window is None:
+        return LoopExponents(exponents, plan.sample_time)
+    m = max(1, int(round(window / plan.sample_time)))
+    starts = np.arange(0, t.size - m + 1, m)
+    return LoopExponents(exponents, plan.sample_time, tuple(t[starts].tolist()),
+                         tuple(float(np.max(logs[s:s + m].sum(axis=0)) / (m * plan.sample_time))
+                               for s in starts))

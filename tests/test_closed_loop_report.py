@@ -106,7 +106,7 @@ def test_sampled_loop_exponents_flag_unstable_period():
     fast = sampled_loop_exponents(prepare_loop(s))
     slow = sampled_loop_exponents(prepare_loop(s, sample_time=1e-3))
     assert s.simulation.sample_time == 2e-4
-    assert fast["exponents"][0] < 0 < slow["exponents"][0]
+    assert fast.exponents[0] < 0 < slow.exponents[0]
 
 
 def test_reproduction_small(tmp_path):
@@ -203,7 +203,7 @@ def test_contact_advice_follows_the_measured_cause(tmp_path, capsys):
     s = load_scenario(path)
     plan = prepare_loop(s)
     small = prepare_loop(s, reference=plan.reference, sample_time=2e-4)
-    lam_small = sampled_loop_exponents(small)["exponents"][0]
+    lam_small = sampled_loop_exponents(small).exponents[0]
     assert "at Ts = 0.0002 s" in first and f"{lam_small:.3g} 1/s" in first
     assert ("does not help" in first) == (lam_small >= 0)
     assert ("fixes the instability" in first) == (lam_small < 0)
@@ -218,9 +218,9 @@ def test_unstable_loop_advice_sample_time_when_it_helps():
     s = s.with_controller(u_max=0.25)
     s = s.with_simulation(sample_time=1e-3)
     plan = prepare_loop(s)
-    assert sampled_loop_exponents(plan)["exponents"][0] > 0
+    assert sampled_loop_exponents(plan).exponents[0] > 0
     lam_small = sampled_loop_exponents(prepare_loop(
-        s, reference=plan.reference, sample_time=2e-4))["exponents"][0]
+        s, reference=plan.reference, sample_time=2e-4)).exponents[0]
     assert lam_small < 0
     infeasible = _infeasible_reference(plan.reference.warnings)
     advice = _unstable_loop_advice(s, plan, infeasible)

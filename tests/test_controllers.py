@@ -473,7 +473,7 @@ def test_tvlqr_sampled_loop_is_stable(full_refs, name, ts, integral):
     s = load_scenario(name).with_controller(kind="tvlqr", integral=integral)
     plan = prepare_loop(s, sample_time=ts, reference=full_refs(name))
     assert plan.kind == "tvlqr" and plan.t[-1] == pytest.approx(5.0)
-    lam = sampled_loop_exponents(plan)["exponents"]
+    lam = sampled_loop_exponents(plan).exponents
     assert len(lam) == 4 + int(integral)
     assert lam[0] < 0
 
@@ -482,9 +482,9 @@ def test_tvlqr_sampled_loop_is_stable(full_refs, name, ts, integral):
 def test_backstepping_exact_and_frozen_exponents_agree_at_small_ts(name, ts, duration):
     s = load_scenario(name).with_simulation(duration=duration, stats_window=(0.0, duration))
     plan = prepare_loop(s, sample_time=ts)
-    exact = sampled_loop_exponents(plan, exact=True)["exponents"]
-    frozen = sampled_loop_exponents(plan)["exponents"]  # the backstepping default
-    assert_allclose(frozen, sampled_loop_exponents(plan, exact=False)["exponents"], rtol=0,
+    exact = sampled_loop_exponents(plan, exact=True).exponents
+    frozen = sampled_loop_exponents(plan).exponents  # the backstepping default
+    assert_allclose(frozen, sampled_loop_exponents(plan, exact=False).exponents, rtol=0,
                     atol=0)
     assert_allclose(exact, frozen, rtol=0, atol=0.02 + 1e-3 * np.max(np.abs(exact)))
 
@@ -514,8 +514,8 @@ def test_windowed_exponents_count_the_window_samples(full_refs, window):
                         reference=full_refs("sim1"))
     got = sampled_loop_exponents(plan, window=window)
     want = _windowed_reference(plan, window)
-    assert len(got["largest"]) == want.size
-    assert_allclose(got["largest"], want, rtol=1e-6, atol=1e-6)
+    assert len(got.largest) == want.size
+    assert_allclose(got.largest, want, rtol=1e-6, atol=1e-6)
 
 
 def test_run_loop_protocol_calls_in_order():
