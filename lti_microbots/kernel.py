@@ -166,6 +166,16 @@ def run_loop(t, plant: ETDStepper, controller, x0, noise, *, estimator=None, mea
         an optional nonlinear measurement ``sensing.observe(x)``; needs an
         estimator with ``receive`` (:mod:`lti_microbots.sensing`). ``y`` then
         records the measurements at the instants taken (NaN between).
+
+    Returns
+    -------
+    LoopOutput
+        The R runs on the grid (NaN after a run stopped).
+
+    Raises
+    ------
+    InputError
+        Inconsistent plant, grid, measurement, schedule or lanes.
     """
     t = np.asarray(t, float)
     n = t.size

@@ -13,12 +13,16 @@ both.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .controllers import GainScheduleController, KalmanEstimator
 from .stepping import ETDStepper
 from .trajectory import Reference
+
+if TYPE_CHECKING:
+    from .sensing import Schedule
 
 __all__ = ["LoopPlan", "loop_controller", "loop_estimator"]
 
@@ -30,6 +34,7 @@ class LoopPlan:
     Attributes
     ----------
     reference : Reference
+        The planned reference.
     t : ndarray (N+1,)
         Sample times t_k = k Ts [s].
     x_ref : ndarray (N+1, 4)
@@ -73,7 +78,7 @@ class LoopPlan:
     int_row: np.ndarray | None = None
     estimator: dict | None = None
     u_ff: np.ndarray | None = None
-    sensing: object = None
+    sensing: Schedule | None = None
 
     @property
     def feedforward(self) -> np.ndarray:
@@ -83,14 +88,41 @@ class LoopPlan:
 
 
 def loop_controller(plan: LoopPlan) -> GainScheduleController:
-    """The controller protocol object of ``plan`` (its gain schedule and integral action)."""
+    """The controller protocol object of ``plan`` (its gain schedule and integral action).
+
+    Parameters
+    ----------
+    plan : LoopPlan
+        The plan.
+
+    Returns
+    -------
+    GainScheduleController
+        The kernel's controller (output ``u_cmd`` [T/m]).
+    """
     return GainScheduleController(plan.feedforward, plan.x_ref, plan.K, K_int=plan.K_int,
                                   int_row=plan.int_row, sample_time=plan.sample_time)
 
 
 
 def loop_estimator(plan: LoopPlan, *, substeps: int = 4):
-    """The estimator of ``plan`` (the lqg Kalman filter), or None for full-state feedback."""
+    """The estimator of ``plan`` (the lqg Kalman filter), or None for full-state feedback.
+
+    Parameters
+    ----------
+    plan : LoopPlan
+        The plan (``plan.estimator`` holds the filter's data).
+    substeps : int, optional
+        ETDRK4 steps per period of the filter's prediction.
+
+    Returns
+    -------
+    object or None
+        The kernel's estimator (:class:`~lti_microbots.controllers.KalmanEstimator`,
+        :class:`~lti_microbots.sensing.SampledKalmanEstimator` with a
+        measurement schedule, :class:`~lti_microbots.adaptive.AugmentedEKF`
+        for the adaptive plan), or None.
+    """
     e = plan.estimator
     if e is None:
         return None

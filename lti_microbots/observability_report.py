@@ -185,11 +185,13 @@ def plot_observability(name: str, result: ObservabilityAnalysis, path) -> None:
 
 
 def observability_command(args) -> int:
-    """``lti-microbots observability SCENARIO [--measure M] [--measure-std S] [--points N]
-    [--window S] [--json] [--out DIR]`` (to be wired in :mod:`lti_microbots.cli`).
+    """Handler of the ``observability`` command (wired by :mod:`lti_microbots.commands`).
 
-    Rank, equilibrated condition, Gramian and Cramer-Rao bounds along the
-    reference for one measurement model (``--measure``) or all of them.
+    ``lti-microbots observability SCENARIO [--measure M] [--measure-std S]
+    [--points N] [--window S] [--json] [--out DIR]``: rank, equilibrated
+    condition, Gramian and Cramer-Rao bounds along the reference for one
+    measurement model (``--measure``) or all of them.
+
     Parameters
     ----------
     args : argparse.Namespace

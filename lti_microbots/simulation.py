@@ -66,7 +66,25 @@ __all__ = [
 
 
 def sample_grid(duration: float, sample_time: float) -> np.ndarray:
-    """Sample times ``k Ts`` on [0, duration] (the last one at or just below duration)."""
+    """Sample times ``k Ts`` on [0, duration] (the last one at or just below duration).
+
+    Parameters
+    ----------
+    duration : float
+        Horizon [s].
+    sample_time : float
+        Ts [s].
+
+    Returns
+    -------
+    numpy.ndarray (N+1,)
+        The sample times [s].
+
+    Raises
+    ------
+    InputError
+        More samples than the work limit (:func:`lti_microbots.limits.check_samples`).
+    """
     from .limits import check_samples  # work limit: size the grid before allocating it
 
     n = check_samples(duration, sample_time)
@@ -80,6 +98,18 @@ def scenario_reference(scenario: Scenario, duration: float | None = None) -> Ref
     x_r1(0), xdot_r1(0). ``start = "measured"``: the reference that starts at
     the initial state ``simulation.x0`` and whose gap joins f(t) at
     ``join_time`` after a coast under u = 0 (:func:`lti_microbots.joining.measured_reference`).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+    duration : float, optional
+        Horizon [s] (default ``simulation.duration``).
+
+    Returns
+    -------
+    Reference
+        The planned reference.
     """
     sim, ctl, ref = scenario.simulation, scenario.controller, scenario.reference
     duration = sim.duration if duration is None else duration
@@ -112,6 +142,17 @@ def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
         ``positions``, ``single``, ``centroid``; default ``[observer] model``
         or ``full``) and its noise std (default: the scenario's noise std of
         those states), as for the EKF (:func:`lti_microbots.filter_design.design_filter`).
+
+    Returns
+    -------
+    LoopPlan
+        The plan on the sample grid.
+
+    Raises
+    ------
+    InputError
+        An unknown controller, a bad sample time, or options that do not fit
+        the controller.
     """
     sim, ctl = scenario.simulation, scenario.controller
     kind = ctl.kind if kind is None else kind
@@ -308,22 +349,56 @@ CONVERGED_RULE = "completed and max_i |p_i - p_ri| <= 1 mm at the last sample"
 
 
 def final_position_error(result: SimulationResult) -> float:
-    """max_i |p_i - p_ri| at the last sample [m] (NaN without samples)."""
+    """max_i |p_i - p_ri| at the last sample [m] (NaN without samples).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run.
+
+    Returns
+    -------
+    float
+        The final position error [m].
+    """
     if not result.t.size:
         return float("nan")
     return float(np.max(np.abs(result.error[-1, :2])))
 
 
 def converged(result: SimulationResult, bound: float = CONVERGED_BOUND) -> bool:
-    """The run completed and its final position errors are within ``bound`` [m]."""
+    """The run completed and its final position errors are within ``bound``.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run.
+    bound : float, optional
+        Position error bound [m] (default :data:`CONVERGED_BOUND`).
+
+    Returns
+    -------
+    bool
+        The verdict of :data:`CONVERGED_RULE`.
+    """
     return bool(result.completed and final_position_error(result) <= bound)
 
 
 def convergence_time(result: SimulationResult, bound: float = 1e-5):
     """First sample time after which max_i |p_i - p_ri| < ``bound`` [m] holds to the end [s].
 
-    None when it never settles, and for a run that stopped early; NaN errors count as
-    not settled.
+    Parameters
+    ----------
+    result : SimulationResult
+        The run.
+    bound : float, optional
+        Position error bound [m].
+
+    Returns
+    -------
+    float or None
+        The time [s]; None when it never settles, and for a run that stopped
+        early (NaN errors count as not settled).
     """
     if not getattr(result, "completed", True) or not np.size(result.t):
         return None
@@ -337,7 +412,23 @@ def convergence_time(result: SimulationResult, bound: float = 1e-5):
 
 
 def tracking_statistics(t, error, window) -> np.ndarray:
-    """Population std of ``error`` over samples with window[0] <= t <= window[1] (per column)."""
+    """Population std of ``error`` over samples with window[0] <= t <= window[1] (per column).
+
+    Parameters
+    ----------
+    t : array_like (M,)
+        Sample times [s].
+    error : array_like (M, k)
+        Errors at the samples (any units).
+    window : tuple of 2 floats
+        Statistics window [s].
+
+    Returns
+    -------
+    numpy.ndarray (k,)
+        The std (ddof = 0) per column, in the units of ``error``; NaN when no
+        sample falls in the window.
+    """
     t = np.asarray(t)
     lo, hi = window
     sel = (t >= lo - 1e-12) & (t <= hi + 1e-12)
@@ -419,8 +510,22 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
 
 
 def measurement_noise(std, n_samples: int, seed: int) -> np.ndarray:
-    """Gaussian noise (n_samples, p) with per-output ``std`` (p values, or one for the 4
-    states), from ``default_rng(seed)``."""
+    """Gaussian noise with per-output ``std``, from ``default_rng(seed)``.
+
+    Parameters
+    ----------
+    std : float or array_like (p,)
+        Std per output [m or m/s]; one number means the four states.
+    n_samples : int
+        Number of samples.
+    seed : int
+        Seed of :func:`numpy.random.default_rng`.
+
+    Returns
+    -------
+    numpy.ndarray (n_samples, p)
+        The noise.
+    """
     std = np.asarray(std, float)
     p = 4 if std.ndim == 0 else std.size
     rng = np.random.default_rng(seed)
@@ -462,6 +567,16 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
     vf : float, optional
         Blood velocity [m/s] acting on the true plant (the controller's model
         assumes 0); default ``[simulation] vf`` (0).
+
+    Returns
+    -------
+    SimulationResult
+        The run (up to the stop when the robots touched).
+
+    Raises
+    ------
+    ContactError
+        With ``raise_on_contact``, when the run stopped (``partial`` holds it).
     """
     sim = scenario.simulation
     vf = sim.vf if vf is None else float(vf)
@@ -513,8 +628,28 @@ def closed_loop_system(scenario: Scenario, reference: Reference | None = None, *
     """The continuous-time closed loop plant + controller + saturation, by ``interconnect``.
 
     Blocks are connected by signal name: plant outputs ``p1 p2 v1 v2`` feed
-    the controller, its ``u_cmd`` goes through the saturation to the plant's
-    ``u``. External input ``vf`` [m/s]; outputs the state and ``u``.
+    the controller (:func:`lti_microbots.backstepping.controller_system`), its
+    ``u_cmd`` goes through the saturation
+    (:func:`lti_microbots.backstepping.saturation_system`) to the plant's ``u``
+    (:func:`lti_microbots.plant.plant_system`). All blocks are continuous
+    (``dt = 0``); the sampled family is :mod:`lti_microbots.blocks`. ``params``
+    ``a1 .. e2`` given to ``input_output_response`` set the plant's
+    coefficients; the controller keeps the reference it was designed on.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Gives the coefficients, the gains and the limit.
+    reference : Reference, optional
+        The reference (default: planned from the scenario's start).
+    name : str, optional
+        Name of the interconnection.
+
+    Returns
+    -------
+    control.InterconnectedSystem
+        External input ``vf`` [m/s]; outputs ``p1 p2 v1 v2`` [m, m, m/s, m/s],
+        ``u`` and ``u_cmd`` [T/m]; states those of the plant.
     """
     import control
 
@@ -529,7 +664,8 @@ def closed_loop_system(scenario: Scenario, reference: Reference | None = None, *
     ctrl = controller_system(reference, ctl.gains)
     sat = saturation_system(ctl.u_max)
     return control.interconnect(
-        [plant, ctrl, sat], inputs=["vf"], outputs=["p1", "p2", "v1", "v2", "u"], name=name)
+        [plant, ctrl, sat], inputs=["vf"], outputs=["p1", "p2", "v1", "v2", "u", "u_cmd"],
+        name=name)
 
 
 def closed_loop_matrices(plan: LoopPlan, Phi: np.ndarray, Gamma: np.ndarray) -> np.ndarray:
@@ -541,6 +677,21 @@ def closed_loop_matrices(plan: LoopPlan, Phi: np.ndarray, Gamma: np.ndarray) -> 
     (4): ``e+ = e + L H (d - e)``, ``u - u_r = K e+ + K_i xi``,
     ``d' = Phi d + Gamma (u - u_r)``, ``e' = Phi e+ + Gamma (u - u_r)``, ``xi' = xi
     + Ts c^T e+``. Without a filter ``e+ = d``.
+
+    Parameters
+    ----------
+    plan : LoopPlan
+        The loop (gains, integral action, Kalman gains for lqg).
+    Phi : numpy.ndarray (N, 4, 4)
+        The plant's transition over each period.
+    Gamma : numpy.ndarray (N, 4, 1)
+        Its response to the held input [per T/m].
+
+    Returns
+    -------
+    numpy.ndarray (N, nx, nx)
+        The loop's per-period matrices, nx = 4 (+1 with integral action,
+        +4 for lqg).
     """
     N = Phi.shape[0]
     K = plan.K[:N]

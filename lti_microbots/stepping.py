@@ -32,6 +32,18 @@ def expm_batch(m: np.ndarray, order: int = 14) -> np.ndarray:
     Scaling and squaring with a Taylor polynomial, vectorised across the batch
     (scipy's expm loops over the batch in Python, which is slow for 10^4+
     matrices). With the scaled norm <= 1/2, order 14 truncates below 1e-16.
+
+    Parameters
+    ----------
+    m : numpy.ndarray (..., n, n)
+        The matrices (dimensionless, e.g. ``h L``).
+    order : int, optional
+        Degree of the Taylor polynomial.
+
+    Returns
+    -------
+    numpy.ndarray (..., n, n)
+        ``expm(m)``.
     """
     norm = np.max(np.sum(np.abs(m), axis=-1))  # largest inf-norm over the batch
     squarings = max(0, int(np.ceil(np.log2(max(norm, 1e-300) / 0.5)))) if norm > 0.5 else 0
@@ -205,7 +217,28 @@ class ETDStepper:
 
 
 def saturate(u, u_max):
-    """The actuator limit: ``(u / max(1, |u| / u_max), saturated)`` (floats or arrays)."""
+    """The actuator limit of Section VI: ``u / max(1, |u| / u_max)``.
+
+    Parameters
+    ----------
+    u : float or numpy.ndarray
+        Commanded input(s) ``u_cmd`` [T/m] (a float keeps the float fast path).
+    u_max : float or None
+        Limit [T/m]; None: no limit.
+
+    Returns
+    -------
+    u_applied : float or numpy.ndarray
+        The applied input(s) [T/m].
+    saturated : bool or numpy.ndarray of bool
+        Whether the limit was active.
+
+    Examples
+    --------
+    >>> from lti_microbots.stepping import saturate
+    >>> saturate(0.5, 0.2)
+    (0.2, True)
+    """
     if u_max is None:
         return u, (False if isinstance(u, float) else np.zeros(np.shape(u), bool))
     if isinstance(u, float):
@@ -216,11 +249,35 @@ def saturate(u, u_max):
 
 
 def locate_contact(params, x_start, u, t_start, h, contact, vf=0.0, w=None) -> float | None:
-    """Exact time in [t_start, t_start + h] at which p1 - p2 reaches ``contact`` [m] (None: no
-    contact in the period).
+    """Exact time in [t_start, t_start + h] at which p1 - p2 reaches ``contact``.
 
     An event of ``solve_ivp`` (DOP853, rtol 1e-10) on (6) with the held
-    input ``u``, blood velocity ``vf`` and extra acceleration ``w`` (2,).
+    input ``u``, blood velocity ``vf`` and extra acceleration ``w``.
+
+    Parameters
+    ----------
+    params : Coefficients or mapping
+        One plant (:func:`lti_microbots.plant.coefficient_arrays`).
+    x_start : array_like (4,)
+        State at ``t_start`` [m, m, m/s, m/s].
+    u : float
+        Held input [T/m].
+    t_start : float
+        Start of the period [s].
+    h : float
+        Length of the period [s].
+    contact : float
+        Contact gap [m].
+    vf : float, optional
+        Blood velocity [m/s].
+    w : array_like (2,), optional
+        Held extra acceleration per robot [m/s^2].
+
+    Returns
+    -------
+    float or None
+        The contact time [s] (``t_start`` when already touching), or None
+        when the robots do not touch within the period.
     """
     x_start = np.asarray(x_start, float)
     if not x_start[0] - x_start[1] > contact:  # already touching at the start of the period
