@@ -48,16 +48,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InputError
-from .stepping import ETDStepper, expm_batch, locate_contact, saturate
+from .stepping import ETDStepper, expm_batch, locate_contact, saturate  # noqa: F401
 
-__all__ = [
-    "ETDStepper",
-    "LoopOutput",
-    "run_loop",
-    "saturate",
-    "locate_contact",
-    "expm_batch",
-]  # ETDStepper, saturate, locate_contact, expm_batch: from lti_microbots.stepping
+# ETDStepper, saturate, locate_contact and expm_batch (lti_microbots.stepping) stay
+# importable from here.
+__all__ = ["LoopOutput", "run_loop"]
 
 
 @dataclass(frozen=True, eq=False)

@@ -227,8 +227,8 @@ def measurement_model(name: str, std, *, key: str = "measure",
     --------
     >>> from lti_microbots.measurement import measurement_model
     >>> m = measurement_model("positions", 1e-5)
-    >>> m.p, m.labels, m.R.diagonal().tolist()
-    (2, ('p1', 'p2'), [1e-10, 1e-10])
+    >>> m.p, m.labels, m.std.tolist(), m.H.shape
+    (2, ('p1', 'p2'), [1e-05, 1e-05], (2, 4))
     """
     name = check_model_name(key, name)
     H, labels, units = MODEL_DEFINITIONS[name]

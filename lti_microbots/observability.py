@@ -572,7 +572,7 @@ def analyze_observability(reference: Reference, models, *, sample_time: float,
     >>> from lti_microbots.filter_design import design_filter
     >>> from lti_microbots.observability import analyze_observability
     >>> from lti_microbots.simulation import scenario_reference
-    >>> s = load_scenario("sim1").with_simulation(duration=0.05)
+    >>> s = load_scenario("sim1").with_simulation(duration=0.05, stats_window=(0.0, 0.05))
     >>> m = design_filter(s, measure="single").measurement
     >>> res = analyze_observability(scenario_reference(s), [m], sample_time=1e-3,
     ...                             points=11, gramians=False)

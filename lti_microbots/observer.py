@@ -17,6 +17,7 @@ facade imports the reports layer, so library code below the reports must
 import from the modules above instead).
 """
 
+# ruff: noqa: F401  (a facade: every import is a re-export)
 from __future__ import annotations
 
 from .blocks import (
@@ -73,7 +74,8 @@ from .observability_report import (
 )
 from .observer_batch import BatchResult, run_batch
 
-__all__ = [
+#: The names this module used to define (all importable from it).
+FORMER_NAMES = (
     "MEASUREMENT_MODELS", "OBSERVER_KEYS", "ACCEL_FRACTION", "INITIAL_STD", "VF_STD", "VF_WALK",
     "MeasurementModel", "measurement_model", "ObserverOptions", "observer_options",
     "FilterDesign", "design_filter", "resolve_observer", "default_accel_std", "actuator_limit",
@@ -85,5 +87,6 @@ __all__ = [
     "observability_dict", "observability_markdown", "plot_observability",
     "unobservable_warning", "observer_warnings", "WEAK_FRACTION", "observer_summary",
     "write_estimate_files", "plot_estimates", "chi2_bounds", "observability_command",
-]
+)
+__all__: list[str] = []  # nothing is defined here: the API reference documents the new homes
 _PRIVATE = (_u_lim,)  # kept importable for callers not yet moved to filter_design.actuator_limit

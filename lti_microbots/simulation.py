@@ -40,13 +40,11 @@ from .scenario import CONTROLLER_KINDS, Scenario
 from .stepping import ETDStepper, expm_batch
 from .trajectory import Reference, plan_reference
 
+# LoopPlan, loop_controller, loop_estimator (lti_microbots.loop_plan) and ETDStepper
+# (lti_microbots.stepping) stay importable from here.
 __all__ = [
-    "LoopPlan",
     "prepare_loop",
     "scenario_reference",
-    "loop_controller",
-    "loop_estimator",
-    "ETDStepper",
     "SimulationResult",
     "simulate_batch",
     "simulate",

@@ -368,7 +368,7 @@ def test_observer_module_still_exports_its_former_names():
     from lti_microbots import observer
 
     moved = 0
-    for name in observer.__all__:
+    for name in observer.FORMER_NAMES:
         obj = getattr(observer, name)
         home = getattr(obj, "__module__", None)
         if home is not None and callable(obj):
