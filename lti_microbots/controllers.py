@@ -300,7 +300,7 @@ def sampled_feedforward(coefficients, x_ref, u_ref, Gamma, sample_time: float, *
     the input held, W = diag(1/scales). Returns u_ff (N+1,) [T/m]; the last
     sample keeps u_r.
     """
-    from .kernel import ETDStepper
+    from .stepping import ETDStepper
 
     x_ref = np.asarray(x_ref, float)
     u = np.array(u_ref, float)

@@ -20,7 +20,6 @@ Noise rule (one rule, the same for every scenario, never tuned per case):
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -36,10 +35,6 @@ from .measurement import (
     positive_numbers,
 )
 from .parameters import Coefficients
-
-if TYPE_CHECKING:
-    from .loop_plan import LoopPlan
-    from .scenario import Scenario
 
 __all__ = ["OBSERVER_KEYS", "ACCEL_FRACTION", "INITIAL_STD", "VF_STD", "VF_WALK",
            "ObserverOptions", "observer_options", "FilterDesign", "default_accel_std",
@@ -243,7 +238,7 @@ def default_accel_std(coefficients: Coefficients, u_lim: float) -> tuple[float, 
     return tuple(float(ACCEL_FRACTION * a * u_lim) for a in coefficients.alpha)
 
 
-def actuator_limit(scenario: Scenario, plan: LoopPlan | None = None) -> float:
+def actuator_limit(scenario, plan=None) -> float:
     """``u_lim`` of the Q rule [T/m]: ``u_max``, else ``max |u_r|`` of the plan, else 1.
 
     Parameters
@@ -272,7 +267,7 @@ def _default_std(scenario, name):
     return [float(v) for v in noise[idx]]
 
 
-def design_filter(scenario, plan: LoopPlan | None = None, *, measure: str | None = None,
+def design_filter(scenario, plan=None, *, measure: str | None = None,
                   measure_std=None, options: ObserverOptions | None = None,
                   estimate_vf: bool | None = None, substeps: int = 4) -> FilterDesign:
     """Resolve the EKF design for ``scenario``: CLI-style overrides, then the table, then the rule.
@@ -349,7 +344,7 @@ def _check_stds(scenario, key, model, accel, options) -> None:
     check_observer_stds(stds, scales, alpha_max=max(scenario.coefficients.alpha))
 
 
-def resolve_observer(scenario, plan: LoopPlan | None = None, *, observer: str | None = None,
+def resolve_observer(scenario, plan=None, *, observer: str | None = None,
                      measure: str | None = None, measure_std=None) -> FilterDesign | None:
     """What ``simulate`` runs: None (full-state feedback) or the EKF design.
 

@@ -535,7 +535,7 @@ def state_predictor(plan, schedule: Schedule, *, substeps: int = 4,
     Before the first measurement arrives the controller predicts from
     ``x_prior`` (default the reference's start x_r(0), as the lqg filter).
     """
-    from .kernel import ETDStepper
+    from .stepping import ETDStepper
 
     n = plan.t.size
     L = np.zeros((n, 4, 4))
