@@ -303,7 +303,7 @@ def augmented_step(z, u, design: AugmentedDesign):
     the steps' transition matrices and ``Q`` the discretized process noise
     (accelerations through ``Gamma_w``, plus the parameters' random walk).
     """
-    from .ekf import expm_small
+    from .observer import expm_small
 
     z = np.array(z, float)
     R, n = z.shape
@@ -623,8 +623,8 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
     (:func:`lti_microbots.identifiability.identifiability`) decides which
     parameters the re-design rule waits for, and warns about the others.
     """
-    from .filter_design import INITIAL_STD, _u_lim, design_filter
     from .identifiability import identifiability
+    from .observer import INITIAL_STD, _u_lim, design_filter
 
     ctl = scenario.controller
     names = check_parameters(getattr(ctl, "adapt", None) or PARAMETER_NAMES)
