@@ -215,7 +215,8 @@ def _package_imports(module: str) -> set[str]:
     return out
 
 
-@pytest.mark.parametrize("module", ["blocks", "stepping", "loop_plan", "measurement",
+@pytest.mark.parametrize("module", ["blocks", "stepping", "loop_plan", "loop_stability",
+                                    "measurement",
                                     "filter_design", "ekf", "observability"])
 def test_core_and_blocks_import_no_engine_nor_report(module):
     above = {"kernel", "simulation", "observer_batch", "montecarlo", "comparison", "maneuver",
