@@ -5,8 +5,6 @@ from __future__ import annotations
 import csv
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from .ekf import TwoRobotEKF, chi2_bounds, nees
 from .outputs import atomic_open, output_path, prepare_out, save_figure
@@ -83,6 +81,9 @@ def plot_estimates(t, x, x_hat, sd, path, *, title: str = "", zoom: float | None
         Length [s] of the left column's window (default the whole run).
     """
     labels = ("p1 [mm]", "p2 [mm]", "v1 [mm/s]", "v2 [mm/s]")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(11, 9))
     FigureCanvasAgg(fig)
     axes = fig.subplots(4, 2, sharex="col")

@@ -11,8 +11,6 @@ import math
 import sys
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from .filter_design import FilterDesign, ObserverOptions, design_filter, observer_options
 from .json_units import OBSERVABILITY_UNITS, units_for
@@ -155,6 +153,9 @@ def plot_observability(name: str, result: ObservabilityAnalysis, path) -> None:
     path : str or Path
         PNG file to write (atomically, :func:`lti_microbots.outputs.save_figure`).
     """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(7.5, 7.5))
     FigureCanvasAgg(fig)
     axes = fig.subplots(2, 1, sharex=True)
