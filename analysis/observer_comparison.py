@@ -357,7 +357,7 @@ def _notes(name, cases) -> list[str]:
             f"{abs(v[0] - v[1]) * 1e3:.3g} mm/s, so the dipole coupling, the only thing that "
             "makes `single` and `centroid` observable, vanishes along the flown trajectory "
             "(observability along the reference says nothing there).")
-    lam = sampled_loop_exponents(plan)["exponents"][0]
+    lam = sampled_loop_exponents(plan).exponents[0]
     lines.append(
         "* *Fed-back error.* The column K(t) (x_fed back - x) is what the noise or the "
         "estimation error adds to the input; the slowest mode of the sampled loop "
@@ -454,10 +454,10 @@ def main(argv=None) -> dict:
             for m in models}
         res0 = ob.analyze_observability(plan.reference, models, sample_time=plan.sample_time,
                                         windows=1, estimate_vf=True, gramians=False)
-        obs_json[name]["with_vf"] = {m: {"observable": e["profile"].observable,
+        obs_json[name]["with_vf"] = {m: {"observable": e.profile.observable,
                                          "condition_median": float(np.median(
-                                             e["profile"].condition))}
-                                     for m, e in res0["models"].items()}
+                                             e.profile.condition))}
+                                     for m, e in res0.models.items()}
     (out / "observability.md").write_text("\n".join(obs_md))
     (out / "observability.json").write_text(json.dumps(obs_json, indent=2, allow_nan=False)
                                             + "\n")

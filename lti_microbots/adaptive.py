@@ -541,7 +541,7 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
         ``warnings``.
     """
     from .identifiability import identifiability
-    from .observer import INITIAL_STD, _u_lim, design_filter
+    from .filter_design import INITIAL_STD, actuator_limit, design_filter
 
     ctl = scenario.controller
     names = check_parameters(getattr(ctl, "adapt", None) or PARAMETER_NAMES)
@@ -557,7 +557,7 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
     P0[:4, :4] = np.diag(np.square(INITIAL_STD))
     P0[4:, 4:] = cov
     c = scenario.coefficients
-    ulim = _u_lim(scenario, plan)
+    ulim = actuator_limit(scenario, plan)
     design = AugmentedDesign(names, np.array(c.a), np.array(c.alpha), np.array(c.e), m.H,
                              m.R, ACCEL_FRACTION * np.array(c.alpha) * ulim,
                              np.full(len(names), PARAM_WALK), np.asarray(plan.x_ref[0], float),

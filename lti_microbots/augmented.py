@@ -265,7 +265,7 @@ def augmented_step(z, u, design: AugmentedDesign):
     Q : ndarray (R, n, n)
         Discretized process-noise covariances [SI^2].
     """
-    from .observer import expm_small
+    from .ekf import expm_small
 
     z = np.array(z, float)
     R, n = z.shape

@@ -16,13 +16,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .errors import ComputationError, InputError
-from .observer import (
-    FilterDesign,
-    TwoRobotEKF,
-    observer_summary,
-    observer_warnings,
-    resolve_observer,
-)
+from .ekf import TwoRobotEKF
+from .estimate_report import observer_summary
+from .filter_design import FilterDesign, resolve_observer
+from .observability import observer_warnings
 from .scenario import Scenario
 from .simulation import (
     CONVERGED_RULE,
@@ -132,7 +129,7 @@ def unstable_loop_advice(scenario: Scenario, plan: LoopPlan, infeasible) -> str:
         ts = plan.sample_time / 5
         lam_small = sampled_loop_exponents(
             prepare_loop(scenario, kind=plan.kind, reference=plan.reference,
-                         sample_time=ts))["exponents"][0]
+                         sample_time=ts)).exponents[0]
         parts.append(
             (f"at Ts = {ts:g} s the same loop is stable (exponent {lam_small:.3g} 1/s), so a "
              "smaller --sample-time fixes the instability") if lam_small < 0 else
@@ -234,7 +231,7 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
     from .sensing import sensing_summary
 
     result.extra.update(sensing_summary(plan))
-    lam = sampled_loop_exponents(plan)["exponents"][0]
+    lam = sampled_loop_exponents(plan).exponents[0]
     result.extra["sampled_loop_exponent"] = lam
     infeasible = infeasible_warnings(plan.reference.warnings)
     if lam > 0:

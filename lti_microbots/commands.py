@@ -174,7 +174,7 @@ def simulate(args) -> int:
     if args.out:
         write_simulation_files(scenario, result, run.plan, Path(args.out), notes=notes)
         if run.ekf is not None:
-            from .observer import write_estimate_files
+            from .estimate_report import write_estimate_files
 
             write_estimate_files(scenario, result, run.ekf, Path(args.out))
     if not result.completed:
@@ -198,7 +198,7 @@ def observability(args) -> int:
         Exit status.
     """
     _two_robots(args, "observability")
-    from .observer import observability_command
+    from .observability_report import observability_command
 
     return observability_command(args)
 

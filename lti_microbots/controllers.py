@@ -434,7 +434,7 @@ def sampled_feedforward(coefficients, x_ref, u_ref, Gamma, *, sample_time: float
     ndarray (N+1,)
         Feedforward u_ff [T/m]; the last sample keeps u_r.
     """
-    from .kernel import ETDStepper
+    from .stepping import ETDStepper
 
     x_ref = np.asarray(x_ref, float)
     u = np.array(u_ref, float)

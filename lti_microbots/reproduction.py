@@ -253,8 +253,8 @@ def run_reproduction(names=("sim1", "sim2"), *, seeds: int = 5,
             p = plan if ts == s.simulation.sample_time else prepare_loop(
                 s, reference=plan.reference, sample_time=ts)
             ex = sampled_loop_exponents(p, window=1.0)
-            stability.append(StabilityRow(s.name, ts, float(ex["exponents"][0]),
-                                          tuple(float(v) for v in ex["largest"])))
+            stability.append(StabilityRow(s.name, ts, float(ex.exponents[0]),
+                                          tuple(float(v) for v in ex.largest)))
             for label, std in noise_models:
                 n_seeds = 1 if not any(std) else min(seeds, 3)
                 stds = np.array([simulate(s, plan=p, noise_std=std, seed=k).tracking_std

@@ -562,7 +562,7 @@ def state_predictor(plan, schedule: Schedule, *, substeps: int = 4,
     SampledKalmanEstimator
         The predictor, in the kernel's estimator protocol.
     """
-    from .kernel import ETDStepper
+    from .stepping import ETDStepper
 
     n = plan.t.size
     L = np.zeros((n, 4, 4))

@@ -26,8 +26,6 @@ import numpy as np
 from .backstepping import gain_schedule
 from .controllers import (
     COMMON_MODE,
-    GainScheduleController,
-    KalmanEstimator,
     SingleRunEstimator,
     filter_warnings,
     kalman_gains,
@@ -36,17 +34,23 @@ from .controllers import (
     tvlqr_gains,
 )
 from .errors import ContactError, InputError
-from .kernel import ETDStepper, expm_batch, run_loop
+from .kernel import run_loop
+from .loop_plan import LoopPlan, loop_controller, loop_estimator
+from .loop_stability import (  # noqa: F401  (re-exported)
+    LoopExponents,
+    closed_loop_matrices,
+    sampled_loop_exponents,
+)
 from .scenario import CONTROLLER_KINDS, Scenario
+from .stepping import ETDStepper
 from .trajectory import Reference, plan_reference
 
+# LoopPlan, loop_controller, loop_estimator (lti_microbots.loop_plan), ETDStepper
+# (lti_microbots.stepping) and closed_loop_matrices, LoopExponents, sampled_loop_exponents
+# (lti_microbots.loop_stability) stay importable from here.
 __all__ = [
-    "LoopPlan",
     "prepare_loop",
     "scenario_reference",
-    "loop_controller",
-    "loop_estimator",
-    "ETDStepper",
     "SimulationResult",
     "simulate_batch",
     "simulate",
@@ -59,71 +63,29 @@ __all__ = [
     "closed_loop_system",
     "measurement_noise",
     "sample_grid",
-    "sampled_loop_exponents",
-    "closed_loop_matrices",
 ]
 
 
-@dataclass(frozen=True)
-class LoopPlan:
-    """What the closed loop needs that depends only on time, on the sample grid.
+def sample_grid(duration: float, sample_time: float) -> np.ndarray:
+    """Sample times ``k Ts`` on [0, duration] (the last one at or just below duration).
 
-    Attributes
+    Parameters
     ----------
-    reference : Reference
-    t : ndarray (N+1,)
-        Sample times t_k = k Ts [s].
-    x_ref : ndarray (N+1, 4)
-        Reference state at the samples.
-    u_ref : ndarray (N+1,)
-        u_r(t_k) [T/m].
-    K : ndarray (N+1, 4)
-        Feedback row delta^T T_z at the samples.
+    duration : float
+        Horizon [s].
     sample_time : float
         Ts [s].
-    u_max : float or None
-        Actuator limit [T/m].
-    gains : tuple
-        Backstepping gains k_1..k_4 the plan was made with (empty otherwise).
-    kind : str
-        The controller: ``"backstepping"``, ``"tvlqr"`` or ``"lqg"``.
-    K_int : ndarray (N+1,) or None
-        Gain on the integral state (integral action) [T/m per m s].
-    int_row : ndarray (4,) or None
-        The combination of state errors that is integrated.
-    estimator : dict or None
-        For ``lqg``: the Kalman schedule on the grid (``Phi``, ``Gamma``, ``L``,
-        ``H``, ``x_prior``, ``measure``), arrays only (picklable).
-    u_ff : ndarray (N+1,) or None
-        The held feedforward [T/m] (tvlqr/lqg: :func:`controllers.sampled_feedforward`;
-        None: ``u_ref``).
-    sensing : lti_microbots.sensing.Schedule or None
-        Measurement period and delay (``[sensing]``); None: every step, no delay.
+
+    Returns
+    -------
+    numpy.ndarray (N+1,)
+        The sample times [s].
+
+    Raises
+    ------
+    InputError
+        More samples than the work limit (:func:`lti_microbots.limits.check_samples`).
     """
-
-    reference: Reference
-    t: np.ndarray
-    x_ref: np.ndarray
-    u_ref: np.ndarray
-    K: np.ndarray
-    sample_time: float
-    u_max: float | None
-    gains: tuple = ()
-    kind: str = "backstepping"
-    K_int: np.ndarray | None = None
-    int_row: np.ndarray | None = None
-    estimator: dict | None = None
-    u_ff: np.ndarray | None = None
-    sensing: object = None
-
-    @property
-    def feedforward(self) -> np.ndarray:
-        """The held feedforward input [T/m] on the grid."""
-        return self.u_ref if self.u_ff is None else self.u_ff
-
-
-def sample_grid(duration: float, sample_time: float) -> np.ndarray:
-    """Sample times ``k Ts`` on [0, duration] (the last one at or just below duration)."""
     from .limits import check_samples  # work limit: size the grid before allocating it
 
     n = check_samples(duration=duration, sample_time=sample_time)
@@ -137,6 +99,18 @@ def scenario_reference(scenario: Scenario, duration: float | None = None) -> Ref
     x_r1(0), xdot_r1(0). ``start = "measured"``: the reference that starts at
     the initial state ``simulation.x0`` and whose gap joins f(t) at
     ``join_time`` after a coast under u = 0 (:func:`lti_microbots.joining.measured_reference`).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+    duration : float, optional
+        Horizon [s] (default ``simulation.duration``).
+
+    Returns
+    -------
+    Reference
+        The planned reference.
     """
     sim, ctl, ref = scenario.simulation, scenario.controller, scenario.reference
     duration = sim.duration if duration is None else duration
@@ -169,7 +143,18 @@ def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
         For ``lqg``: the measurement model its Kalman filter sees (``full``,
         ``positions``, ``single``, ``centroid``; default ``[observer] model``
         or ``full``) and its noise std (default: the scenario's noise std of
-        those states), as for the EKF (:func:`lti_microbots.observer.design_filter`).
+        those states), as for the EKF (:func:`lti_microbots.filter_design.design_filter`).
+
+    Returns
+    -------
+    LoopPlan
+        The plan on the sample grid.
+
+    Raises
+    ------
+    InputError
+        An unknown controller, a bad sample time, or options that do not fit
+        the controller.
     """
     sim, ctl = scenario.simulation, scenario.controller
     kind = ctl.kind if kind is None else kind
@@ -224,7 +209,7 @@ def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
         plan = replace(plan, estimator=adaptive_estimator_data(
             scenario, plan, measure=measure, measure_std=measure_std))
     if kind == "lqg":
-        from .observer import design_filter
+        from .filter_design import design_filter
 
         design = design_filter(scenario, plan, measure=measure, measure_std=measure_std)
         m = design.measurement
@@ -255,26 +240,6 @@ def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
             "describe": design.describe().replace("EKF", "Kalman filter (lqg)"),
             "warnings": tuple(filter_warnings(ks, t_filter, initial_std=design.initial_std))})
     return plan
-
-
-def loop_estimator(plan: LoopPlan, *, substeps: int = 4):
-    """The estimator of ``plan`` (the lqg Kalman filter), or None for full-state feedback."""
-    e = plan.estimator
-    if e is None:
-        return None
-    if e.get("kind") == "adaptive":
-        from .adaptive import AugmentedEKF
-
-        return AugmentedEKF(e["design"])
-    stepper = ETDStepper(e["coefficients"], plan.sample_time / substeps)
-    if plan.sensing is not None:  # images every stride steps, lag steps late
-        from .sensing import SampledKalmanEstimator
-
-        return SampledKalmanEstimator(plan.x_ref, plan.feedforward, e["L"], e["H"],
-                                      e["x_prior"], plan.sensing, stepper=stepper,
-                                      substeps=substeps)
-    return KalmanEstimator(plan.x_ref, plan.feedforward, e["Phi"], e["Gamma"], e["L"], e["H"],
-                           e["x_prior"], stepper=stepper, substeps=substeps)
 
 
 @dataclass(frozen=True)
@@ -391,22 +356,56 @@ CONVERGED_RULE = "completed and max_i |p_i - p_ri| <= 1 mm at the last sample"
 
 
 def final_position_error(result: SimulationResult) -> float:
-    """max_i |p_i - p_ri| at the last sample [m] (NaN without samples)."""
+    """max_i |p_i - p_ri| at the last sample [m] (NaN without samples).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run.
+
+    Returns
+    -------
+    float
+        The final position error [m].
+    """
     if not result.t.size:
         return float("nan")
     return float(np.max(np.abs(result.error[-1, :2])))
 
 
 def converged(result: SimulationResult, bound: float = CONVERGED_BOUND) -> bool:
-    """The run completed and its final position errors are within ``bound`` [m]."""
+    """The run completed and its final position errors are within ``bound``.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run.
+    bound : float, optional
+        Position error bound [m] (default :data:`CONVERGED_BOUND`).
+
+    Returns
+    -------
+    bool
+        The verdict of :data:`CONVERGED_RULE`.
+    """
     return bool(result.completed and final_position_error(result) <= bound)
 
 
 def convergence_time(result: SimulationResult, bound: float = 1e-5):
     """First sample time after which max_i |p_i - p_ri| < ``bound`` [m] holds to the end [s].
 
-    None when it never settles, and for a run that stopped early; NaN errors count as
-    not settled.
+    Parameters
+    ----------
+    result : SimulationResult
+        The run.
+    bound : float, optional
+        Position error bound [m].
+
+    Returns
+    -------
+    float or None
+        The time [s]; None when it never settles, and for a run that stopped
+        early (NaN errors count as not settled).
     """
     if not getattr(result, "completed", True) or not np.size(result.t):
         return None
@@ -420,19 +419,29 @@ def convergence_time(result: SimulationResult, bound: float = 1e-5):
 
 
 def tracking_statistics(t, error, window) -> np.ndarray:
-    """Population std of ``error`` over samples with window[0] <= t <= window[1] (per column)."""
+    """Population std of ``error`` over samples with window[0] <= t <= window[1] (per column).
+
+    Parameters
+    ----------
+    t : array_like (M,)
+        Sample times [s].
+    error : array_like (M, k)
+        Errors at the samples (any units).
+    window : tuple of 2 floats
+        Statistics window [s].
+
+    Returns
+    -------
+    numpy.ndarray (k,)
+        The std (ddof = 0) per column, in the units of ``error``; NaN when no
+        sample falls in the window.
+    """
     t = np.asarray(t)
     lo, hi = window
     sel = (t >= lo - 1e-12) & (t <= hi + 1e-12)
     if not sel.any():
         return np.full(np.shape(error)[-1], np.nan)
     return np.std(np.asarray(error)[sel], axis=0, ddof=0)
-
-
-def loop_controller(plan: LoopPlan) -> GainScheduleController:
-    """The controller protocol object of ``plan`` (its gain schedule and integral action)."""
-    return GainScheduleController(plan.feedforward, plan.x_ref, plan.K, K_int=plan.K_int,
-                                  int_row=plan.int_row, sample_time=plan.sample_time)
 
 
 def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
@@ -464,7 +473,7 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
     estimator : object, optional
         Observer-based feedback: the kernel's estimator protocol (batched), or
         a one-run estimator with ``update(k, t, y)`` / ``predict(k, u)`` (the
-        filterpy :class:`~lti_microbots.observer.TwoRobotEKF`), R = 1.
+        filterpy :class:`~lti_microbots.ekf.TwoRobotEKF`), R = 1.
         ``y_k = H x_k + noise_k``.
     measurement : array_like (p, 4), optional
         H; default the identity (full state). Without an estimator it must
@@ -481,7 +490,7 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
         ``status`` (and ``y`` with an estimator).
     """
     if engine not in ("auto", "vector", "scalar"):
-        raise ValueError(f"engine = {engine!r}: must be 'auto', 'vector' or 'scalar'")
+        raise InputError("engine", engine, "must be 'auto', 'vector' or 'scalar'")
     x = np.array(np.atleast_2d(x0), float)
     stepper = ETDStepper(params, plan.sample_time / substeps)
     if estimator is None and plan.estimator is not None:
@@ -499,7 +508,7 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
         estimator = SingleRunEstimator(estimator, plan.t)
     lanes = {"auto": "auto", "vector": "array", "scalar": "float"}[engine]
     if lanes == "float" and (x.shape[0] != 1 or stepper.plants != 1):
-        raise ValueError("engine = 'scalar' runs a single plant (R = 1)")
+        raise InputError("engine", engine, "'scalar' runs a single plant (R = 1)")
     out = run_loop(plan.t, stepper, loop_controller(plan) if controller is None else controller,
                    x, noise, estimator=estimator, measurement=measurement, u_max=plan.u_max,
                    vf=vf, substeps=substeps, contact_distance=contact_distance, lanes=lanes,
@@ -508,8 +517,22 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
 
 
 def measurement_noise(std, n_samples: int, seed: int) -> np.ndarray:
-    """Gaussian noise (n_samples, p) with per-output ``std`` (p values, or one for the 4
-    states), from ``default_rng(seed)``."""
+    """Gaussian noise with per-output ``std``, from ``default_rng(seed)``.
+
+    Parameters
+    ----------
+    std : float or array_like (p,)
+        Std per output [m or m/s]; one number means the four states.
+    n_samples : int
+        Number of samples.
+    seed : int
+        Seed of :func:`numpy.random.default_rng`.
+
+    Returns
+    -------
+    numpy.ndarray (n_samples, p)
+        The noise.
+    """
     std = np.asarray(std, float)
     p = 4 if std.ndim == 0 else std.size
     rng = np.random.default_rng(seed)
@@ -551,6 +574,16 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
     vf : float, optional
         Blood velocity [m/s] acting on the true plant (the controller's model
         assumes 0); default ``[simulation] vf`` (0).
+
+    Returns
+    -------
+    SimulationResult
+        The run (up to the stop when the robots touched).
+
+    Raises
+    ------
+    ContactError
+        With ``raise_on_contact``, when the run stopped (``partial`` holds it).
     """
     sim = scenario.simulation
     vf = sim.vf if vf is None else float(vf)
@@ -602,8 +635,28 @@ def closed_loop_system(scenario: Scenario, reference: Reference | None = None, *
     """The continuous-time closed loop plant + controller + saturation, by ``interconnect``.
 
     Blocks are connected by signal name: plant outputs ``p1 p2 v1 v2`` feed
-    the controller, its ``u_cmd`` goes through the saturation to the plant's
-    ``u``. External input ``vf`` [m/s]; outputs the state and ``u``.
+    the controller (:func:`lti_microbots.backstepping.controller_system`), its
+    ``u_cmd`` goes through the saturation
+    (:func:`lti_microbots.backstepping.saturation_system`) to the plant's ``u``
+    (:func:`lti_microbots.plant.plant_system`). All blocks are continuous
+    (``dt = 0``); the sampled family is :mod:`lti_microbots.blocks`. ``params``
+    ``a1 .. e2`` given to ``input_output_response`` set the plant's
+    coefficients; the controller keeps the reference it was designed on.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Gives the coefficients, the gains and the limit.
+    reference : Reference, optional
+        The reference (default: planned from the scenario's start).
+    name : str, optional
+        Name of the interconnection.
+
+    Returns
+    -------
+    control.InterconnectedSystem
+        External input ``vf`` [m/s]; outputs ``p1 p2 v1 v2`` [m, m, m/s, m/s],
+        ``u`` and ``u_cmd`` [T/m]; states those of the plant.
     """
     import control
 
@@ -619,111 +672,5 @@ def closed_loop_system(scenario: Scenario, reference: Reference | None = None, *
     ctrl = controller_system(reference, ctl.gains)
     sat = saturation_system(ctl.u_max)
     return control.interconnect(
-        [plant, ctrl, sat], inputs=["vf"], outputs=["p1", "p2", "v1", "v2", "u"], name=name)
-
-
-def closed_loop_matrices(plan: LoopPlan, Phi: np.ndarray, Gamma: np.ndarray) -> np.ndarray:
-    """Per-period matrices of the loop of ``plan`` linearized along its reference.
-
-    ``Phi`` (N, 4, 4), ``Gamma`` (N, 4, 1): the plant's discretization. The
-    state is the error ``d = x - x_r`` (4), then the integral ``xi`` (1) with
-    integral action, then for ``lqg`` the filter's prior error ``e = x_hat^- - x_r``
-    (4): ``e+ = e + L H (d - e)``, ``u - u_r = K e+ + K_i xi``,
-    ``d' = Phi d + Gamma (u - u_r)``, ``e' = Phi e+ + Gamma (u - u_r)``, ``xi' = xi
-    + Ts c^T e+``. Without a filter ``e+ = d``.
-    """
-    N = Phi.shape[0]
-    K = plan.K[:N]
-    integral = plan.K_int is not None
-    lqg = plan.estimator is not None and "L" in plan.estimator  # adaptive: its tvlqr loop
-    nx = 4 + int(integral) + (4 if lqg else 0)
-    M = np.zeros((N, nx, nx))
-    eye = np.eye(4)
-    if lqg:
-        LH = plan.estimator["L"][:N] @ plan.estimator["H"]
-        post_d, post_e = LH, eye - LH  # e+ = post_d d + post_e e
-    else:
-        post_d, post_e = np.broadcast_to(eye, (N, 4, 4)), None
-    G = Gamma.reshape(N, 4, 1)
-    GK = G @ K[:, None, :]  # (N, 4, 4)
-    M[:, :4, :4] = Phi + GK @ post_d
-    if integral:
-        Ki = plan.K_int[:N]
-        c = plan.int_row
-        M[:, :4, 4] = G[:, :, 0] * Ki[:, None]
-        M[:, 4, 4] = 1.0
-        M[:, 4, :4] = plan.sample_time * (c @ post_d)
-    if lqg:
-        j = 4 + int(integral)
-        M[:, :4, j:] = GK @ post_e
-        M[:, j:, :4] = (Phi + GK) @ post_d
-        M[:, j:, j:] = (Phi + GK) @ post_e
-        if integral:
-            M[:, j:, 4] = G[:, :, 0] * Ki[:, None]
-            M[:, 4, j:] = plan.sample_time * (c @ post_e)
-    return M
-
-
-def sampled_loop_exponents(plan: LoopPlan, *, window: float | None = None,
-                           exact: bool | None = None) -> dict:
-    """Lyapunov exponents [1/s] of the linearized sampled-data loop along the reference.
-
-    Per sample, the error of the loop linearized along the reference (no
-    saturation, no noise) obeys ``z_{k+1} = M_k z_k`` (:func:`closed_loop_matrices`:
-    ``M_k = Phi_k + Gamma_k K_k`` for full-state feedback without integral
-    action). ``exact`` (default: True for ``tvlqr``/``lqg``, False for
-    backstepping, the committed reports' choice) takes ``Phi_k, Gamma_k`` from
-    the exact discretization of (8) over each period; otherwise A is frozen at
-    t_k (``Phi_k = e^{A(t_k) Ts}``). The exponents are the growth rates of the
-    product (QR re-orthonormalised every few samples). A positive largest
-    exponent means the sampled loop is unstable at this controller period.
-
-    Returns
-    -------
-    dict
-        ``exponents`` (descending) over the whole horizon, ``sample_time`` and,
-        with ``window`` [s], ``t`` and ``largest`` per window.
-    """
-    from .linearization import input_matrix_jet, state_matrix_jet
-
-    ref = plan.reference
-    c = ref.coefficients
-    t = plan.t[:-1]
-    exact = plan.kind != "backstepping" if exact is None else exact
-    if exact:
-        if plan.estimator is not None and "Phi" in plan.estimator:  # lqg (adaptive: as tvlqr)
-            Phi, Gam = plan.estimator["Phi"], plan.estimator["Gamma"][:, :, None]
-        else:
-            sampled = reference_model(ref, plan.t)
-            Phi, Gam = sampled.Phi, sampled.Gamma
-    else:
-        a = state_matrix_jet(c, ref.gap.jet(t, 0))[0]
-        b = input_matrix_jet(c, 0, t.size)[0]
-        aug = np.zeros((t.size, 5, 5))
-        aug[:, :4, :4] = a * plan.sample_time
-        aug[:, :4, 4:] = b * plan.sample_time
-        ex = expm_batch(aug)
-        Phi, Gam = ex[:, :4, :4], ex[:, :4, 4:]
-    step = closed_loop_matrices(plan, Phi, Gam)
-    dim = step.shape[-1]
-    # QR re-orthonormalisation every `block` samples (products of a few steps cannot overflow)
-    block = 1 if window is not None else 8  # windows need the growth of every sample
-    q = np.eye(dim)
-    logs = np.zeros((t.size, dim))
-    for k0 in range(0, t.size, block):
-        m = q
-        for k in range(k0, min(k0 + block, t.size)):
-            m = step[k] @ m
-        q, r = np.linalg.qr(m)
-        d = np.abs(np.diag(r))
-        logs[k0] = np.log(np.where(d > 0, d, np.finfo(float).tiny))
-    span = t.size * plan.sample_time
-    out = {"exponents": sorted((logs.sum(axis=0) / span).tolist(), reverse=True),
-           "sample_time": plan.sample_time}
-    if window is not None:
-        m = max(1, int(round(window / plan.sample_time)))
-        starts = np.arange(0, t.size - m + 1, m)
-        out["t"] = (t[starts]).tolist()
-        out["largest"] = [float(np.max(logs[s:s + m].sum(axis=0)) / (m * plan.sample_time))
-                          for s in starts]
-    return out
+        [plant, ctrl, sat], inputs=["vf"], outputs=["p1", "p2", "v1", "v2", "u", "u_cmd"],
+        name=name)
