@@ -540,8 +540,8 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
         ``identifiable``, ``identifiability`` (summary), ``describe`` and
         ``warnings``.
     """
-    from .identifiability import identifiability
     from .filter_design import INITIAL_STD, actuator_limit, design_filter
+    from .identifiability import identifiability
 
     ctl = scenario.controller
     names = check_parameters(getattr(ctl, "adapt", None) or PARAMETER_NAMES)

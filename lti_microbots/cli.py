@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import signal
 import sys
 import warnings
@@ -22,6 +23,7 @@ from .outputs import (
     forget_written,
     output_path,
     prepare_out,
+    set_command,
     write_json,
     write_text,
     written_files,
@@ -336,6 +338,14 @@ def main(argv: list[str] | None = None) -> int:
         130 SIGINT, 143 SIGTERM; on 1, 2, 130 and 143 exactly one line on stderr.
     """
     argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    set_command(shlex.join(["lti-microbots", *argv]))
+    try:
+        return _main(argv)
+    finally:
+        set_command(None)
+
+
+def _main(argv: list[str]) -> int:
     debug = os.environ.get(DEBUG_ENV, "") not in ("", "0")
     forget_written()
     log = _WarningLog()

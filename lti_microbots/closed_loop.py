@@ -15,8 +15,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .errors import ComputationError, InputError
 from .ekf import TwoRobotEKF
+from .errors import ComputationError, InputError
 from .estimate_report import observer_summary
 from .filter_design import FilterDesign, resolve_observer
 from .observability import observer_warnings

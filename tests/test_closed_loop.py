@@ -68,7 +68,7 @@ def test_run_is_the_plain_simulation(short, run):
 
 
 def test_verdicts_follow_their_stated_criteria(short, run):
-    lam = sampled_loop_exponents(prepare_loop(short))["exponents"][0]
+    lam = sampled_loop_exponents(prepare_loop(short)).exponents[0]
     assert run.exponent == pytest.approx(lam, rel=1e-12)
     assert run.result.extra["sampled_loop_exponent"] == run.exponent
     expected = run.result.completed and final_position_error(run.result) <= 1e-3

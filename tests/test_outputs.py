@@ -79,7 +79,7 @@ def test_output_path_never_leaves_the_directory(tmp_path, name, what, ext):
     assert path.name.endswith(f"_{what}.{ext}") and not path.name.startswith(".")
     assert len(path.name.encode()) <= outputs.MAX_NAME_BYTES
     outputs.write_text(path, "x")
-    assert path.read_text() == "x"
+    assert path.read_text() == outputs.stamp_text(path, "x")
     assert all(p.parent == out for p in files_under(tmp_path))
 
 
@@ -225,10 +225,11 @@ class Boom(Exception):
 def test_an_interrupted_write_leaves_the_old_file(tmp_path, exc):
     target = tmp_path / "r_report.md"
     outputs.write_text(target, "old report\n")
+    old = target.read_text()
     with pytest.raises(exc), outputs.atomic_open(target) as fh:
         fh.write("new and half")
         raise exc()
-    assert target.read_text() == "old report\n"
+    assert target.read_text() == old and old.startswith("old report\n")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r_report.md"]  # no temp left
 
 
@@ -262,7 +263,9 @@ def test_atomic_write_replaces_and_reports_what_it_wrote(tmp_path):
     outputs.forget_written()
     p = outputs.write_json(tmp_path / "a_b.json", {"x": 1})
     outputs.write_json(p, {"x": 2})
-    assert json.loads(p.read_text()) == {"x": 2}
+    written = json.loads(p.read_text())
+    assert written.pop("generated_by")["command"] == outputs.current_command()
+    assert written == {"x": 2}
     assert outputs.written_files() == [p, p]
     mode = p.stat().st_mode & 0o777
     umask = os.umask(0)
