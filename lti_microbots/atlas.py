@@ -268,6 +268,7 @@ def gramian_figure(A_of, B, *, horizon: float, settings: AtlasSettings,
     horizon : float
         T [s]: the Gramian is W_r(0, T).
     settings : AtlasSettings
+        Tolerances and horizons of the figures.
     rtol : float, optional
         Step-doubling target instead of ``settings.gramian_rtol``.
 
@@ -933,15 +934,19 @@ class AtlasResult:
     scenario : str
         Scenario name.
     axes : tuple of VaryAxis
+        The varied keys.
     nominal : tuple of float
         The scenario's own values of the varied keys (SI).
     points : tuple of dict
         Per grid point (first axis slowest): ``values`` and the figures.
     settings : AtlasSettings
+        Tolerances and horizons of the figures.
     elapsed : float
         Wall time [s] of the whole atlas (validation, workers, assembly).
     workers : int
+        Worker processes used.
     chunk_size : int
+        Points per chunk.
     criterion : str
         The Gramian resolution rule.
     notes : tuple of str
@@ -1034,6 +1039,7 @@ def run_atlas(scenario, axes, *, settings: AtlasSettings | None = None,
     axes : sequence of VaryAxis or str
         The axes (``"KEY=LO:HI[:N]"`` strings are parsed).
     settings : AtlasSettings, optional
+        Tolerances and horizons of the figures (default ``AtlasSettings()``).
     executor : concurrent.futures.Executor, optional
         Where the chunks run (a process pool, a dask client's executor, ...);
         default: this process when ``workers == 1``, else a process pool.

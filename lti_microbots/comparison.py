@@ -57,6 +57,7 @@ class ComparisonRow:
     Attributes
     ----------
     controller, measure : str
+        Controller kind and measurement model of the row.
     sample_time : float
         Ts [s].
     integral : bool

@@ -59,6 +59,7 @@ class Identifiability:
     Attributes
     ----------
     names : tuple of str
+        The uncertain parameters, in the order of the arrays.
     t : ndarray (N,)
         Sample times [s].
     prior_std : ndarray (m,)
@@ -73,9 +74,11 @@ class Identifiability:
     fisher_rank : int
         Numerical rank of that matrix (singular values above 1e-9 of the largest).
     identifiable : ndarray of bool (m,)
+        Whether each parameter is identifiable along the reference (its bound reaches the target).
     time_to_target : tuple of (float or None)
         Time [s] to a 1 % std (vf: :data:`VF_TARGET`), None if never.
     warnings : tuple of str
+        One sentence per parameter the maneuver does not identify.
     """
 
     names: tuple

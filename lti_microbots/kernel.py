@@ -72,6 +72,7 @@ class LoopOutput:
     u_cmd, u : ndarray (R, N)
         Commanded and applied input [T/m].
     saturated : ndarray of bool (R, N)
+        Whether the limit was active at each sample of each run.
     alive_until : ndarray of int (R,)
         Samples each run reached.
     contact_time, contact_gap : ndarray (R,)

@@ -494,6 +494,7 @@ def maneuver_from_input(coefficients: rowmod.RowCoefficients, x0, *, duration: f
     Parameters
     ----------
     coefficients : RowCoefficients
+        The row.
     x0 : array_like (2N,)
         Initial state [m, m/s].
     duration : float
@@ -758,6 +759,7 @@ def maneuver_controllability(plan: ManeuverPlan, *, sm_points_per_interval: int 
     Parameters
     ----------
     plan : ManeuverPlan
+        The planned maneuver (its exact reference and input).
     sm_points_per_interval : int
         Silverman-Meadows samples inside each interval (at equal fractions,
         never at a node where u jumps).
@@ -832,9 +834,11 @@ class TrackingResult:
     u : ndarray (K,)
         Applied (limited) input [T/m].
     saturated : ndarray of bool (K,)
+        Whether the limit was active at each sample.
     completed : bool
         The run reached T without contact.
     message : str
+        Why the run stopped, or "completed".
     """
 
     t: np.ndarray
@@ -875,6 +879,7 @@ def track_maneuver(plan: ManeuverPlan, x0, *, sample_time: float = 1e-3,
     Parameters
     ----------
     plan : ManeuverPlan
+        The planned maneuver to track.
     x0 : array_like (2N,)
         True initial state [m, m/s].
     sample_time : float

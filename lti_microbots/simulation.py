@@ -133,6 +133,7 @@ def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
     Parameters
     ----------
     scenario : Scenario
+        The scenario (design, gap, controller, simulation tables).
     reference : Reference, optional
         Reuse a planned reference (default :func:`scenario_reference`).
     sample_time : float, optional
@@ -552,6 +553,7 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
     Parameters
     ----------
     scenario : Scenario
+        The scenario to simulate.
     plan : LoopPlan, optional
         Precomputed reference and gains (reuse across runs).
     substeps : int

@@ -33,13 +33,7 @@ import lti_microbots
 
 #: Modules still being documented on other branches of this session; the lead
 #: empties this set at merge. Every module not listed here is checked in full.
-PENDING = {
-    "adaptive", "atlas", "atlas_grid", "atlas_plots", "blocks", "cli",
-    "closed_loop_report", "commands", "comparison", "controllability_report",
-    "controllers", "identifiability", "interrupts", "kernel", "maneuver",
-    "maneuver_report", "montecarlo", "observer", "outputs", "reports", "responses",
-    "scenario", "sensing", "simulation",
-}
+PENDING: set[str] = set()
 
 #: Modules whose docstring Examples (doctests citing the paper's equations) are run.
 DOCTESTED = ["plant", "linearization", "controllability", "trajectory", "backstepping",
