@@ -51,8 +51,9 @@ def reference_for(c, text, duration=2.0, v1=-0.03):
 
 
 @pytest.fixture(scope="module")
-def planned():
-    return {name: plan_scenario(load_scenario(name)) for name in ("sim1", "sim2")}
+def planned(sim_references):
+    """The Lemma 1 references of sim1 and sim2 (conftest: planned once per session)."""
+    return sim_references
 
 
 # ----------------------------------------------------------------------------

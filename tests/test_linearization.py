@@ -8,7 +8,6 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
-from lti_microbots.controllability_report import plan_scenario
 from lti_microbots.linearization import (
     input_matrix_jet,
     linearize_reference,
@@ -17,15 +16,14 @@ from lti_microbots.linearization import (
 )
 from lti_microbots.ltv import LTVSystem
 from lti_microbots.plant import dynamics, jacobian_input, jacobian_state
-from lti_microbots.scenario import load_scenario
 
 STATES = ["dp1", "dp2", "dv1", "dv2"]
 
 
-@pytest.fixture(scope="module", params=["sim1", "sim2"])
-def case(request):
-    s = load_scenario(request.param)
-    ref = plan_scenario(s)
+@pytest.fixture(scope="module")
+def case(sim_case):
+    """sim1, then sim2: scenario, reference (conftest, planned once) and its linearization."""
+    _, s, ref = sim_case
     return s, ref, linearize_reference(ref)
 
 

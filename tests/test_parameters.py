@@ -25,7 +25,6 @@ from lti_microbots.parameters import (
     Robot,
     default_density,
 )
-from lti_microbots.scenario import load_scenario
 
 #: Vacuum permeability, CODATA 2022 [H/m]; CODATA 2018 (1.25663706212e-6) differs by 7e-10.
 MU0_HAND = 1.25663706127e-6
@@ -118,9 +117,9 @@ def test_coefficients_match_hand_calculation(name):
 
 
 @pytest.mark.parametrize("name", ["sim1", "sim2"])
-def test_builtin_scenarios_give_table_i_coefficients(name):
+def test_builtin_scenarios_give_table_i_coefficients(name, sim_coefficients):
     hand = hand_calculation(TABLE_I[name])
-    c = load_scenario(name).coefficients
+    c = sim_coefficients[name]
     assert_allclose(c.a, hand["a"], rtol=1e-13)
     assert_allclose(c.alpha, hand["alpha"], rtol=1e-13)
     assert_allclose(c.e, hand["e"], rtol=RTOL_MU0)
@@ -156,18 +155,18 @@ CONTRACT_SIM1 = [
 
 
 @pytest.mark.parametrize(("key", "i", "printed", "digit"), CONTRACT_SIM1)
-def test_contract_rounded_values(key, i, printed, digit):
-    value = getattr(load_scenario("sim1").coefficients, key)[i]
+def test_contract_rounded_values(key, i, printed, digit, sim_coefficients):
+    value = getattr(sim_coefficients["sim1"], key)[i]
     assert abs(value - printed) <= 0.5 * digit * (1 + 1e-9), (key, i, value, printed)
 
 
-def test_contract_alpha1_is_truncated_not_rounded():
+def test_contract_alpha1_is_truncated_not_rounded(sim_coefficients):
     """alpha1 = 0.7 * 1.23e6 / 5700 = 151.0526...: docs/contract.md prints 151.0 (rounded: 151.1).
 
     The library is right (the formula is exact arithmetic); the contract's comment
     truncates. Check it within one unit of the printed digit and pin the exact value.
     """
-    alpha1 = load_scenario("sim1").coefficients.alpha[0]
+    alpha1 = sim_coefficients["sim1"].alpha[0]
     assert_allclose(alpha1, 861000.0 / 5700.0, rtol=1e-15)
     assert abs(alpha1 - 151.0) <= 0.1
     assert round(alpha1, 1) == 151.1

@@ -52,8 +52,8 @@ def hand_rhs(x, u, c: Coefficients, vf=0.0):
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
-def test_dynamics_matches_hand_formula(name):
-    c = coefficients_of(name)
+def test_dynamics_matches_hand_formula(name, sim_coefficients):
+    c = sim_coefficients[name]
     rng = np.random.default_rng(1)
     for x in random_states(rng, 20):
         u, vf = rng.uniform(-0.3, 0.3), rng.uniform(-0.05, 0.05)
@@ -105,8 +105,8 @@ def test_jacobians_batch_equal_loop():
         assert_allclose(ji[k], jacobian_input(ck), rtol=1e-15)
 
 
-def test_coefficient_arrays_forms_agree():
-    c = coefficients_of("sim1")
+def test_coefficient_arrays_forms_agree(sim_coefficients):
+    c = sim_coefficients["sim1"]
     for form in (c, c.as_params(), {"a": c.a, "alpha": c.alpha, "e": c.e}):
         a, alpha, e = coefficient_arrays(form)
         assert_allclose(a, c.a, rtol=0)
@@ -119,9 +119,9 @@ def test_coefficient_arrays_forms_agree():
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
-def test_newton_third_law(name):
+def test_newton_third_law(name, sim_scenarios):
     """m1 (v1' + a1 v1 - alpha1 u) + m2 (v2' + a2 v2 - alpha2 u) = 0: the dipole forces cancel."""
-    sc = load_scenario(name)
+    sc = sim_scenarios[name]
     c, (m1, m2) = sc.coefficients, sc.design.masses
     rng = np.random.default_rng(4)
     x = random_states(rng, 30)
@@ -151,8 +151,8 @@ def central_difference_state(x, u, c, vf=0.0, rel=1e-6):
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
-def test_jacobians_vs_central_differences(name):
-    c = coefficients_of(name)
+def test_jacobians_vs_central_differences(name, sim_coefficients):
+    c = sim_coefficients[name]
     rng = np.random.default_rng(5)
     for x in random_states(rng, 25):
         u, vf = rng.uniform(-0.3, 0.3), rng.uniform(-0.05, 0.05)
@@ -168,8 +168,8 @@ def test_jacobians_vs_central_differences(name):
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
-def test_jacobians_vs_control_linearize(name):
-    c = coefficients_of(name)
+def test_jacobians_vs_control_linearize(name, sim_coefficients):
+    c = sim_coefficients[name]
     sys = plant_system(c)
     rng = np.random.default_rng(6)
     for x in random_states(rng, 6, gap=(5e-3, 2e-2)):
@@ -184,9 +184,9 @@ def test_jacobians_vs_control_linearize(name):
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
-def test_linearization_structure_eq8(name):
+def test_linearization_structure_eq8(name, sim_coefficients):
     """A(t) | B of (8): depends only on the gap f = p1 - p2."""
-    c = coefficients_of(name)
+    c = sim_coefficients[name]
     (a1, a2), (al1, al2), (e1, e2) = c.a, c.alpha, c.e
     for f in (1e-3, 5.54e-3 + 5.54e-3, 2e-2):
         x = np.array([0.3 * f, -0.7 * f, 0.1, -0.2])
@@ -207,9 +207,9 @@ def test_linearization_structure_eq8(name):
 @settings(max_examples=50, deadline=None)
 @given(st.floats(1e-4, 5e-2), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0),
        st.floats(-1.0, 1.0), st.floats(-1.0, 1.0))
-def test_jacobian_gap_scaling(gap, p2, v1, v2, u):
+def test_jacobian_gap_scaling(sim_coefficients, gap, p2, v1, v2, u):
     """A[2,0] * f^5 = 4 e1 and A[3,1] * f^5 = 4 e2 at any state, for random gaps."""
-    c = coefficients_of("sim1")
+    c = sim_coefficients["sim1"]
     x = np.array([p2 + gap, p2, v1, v2])
     f = x[0] - x[1]
     jac = jacobian_state(x, c)
@@ -224,8 +224,8 @@ def test_jacobian_gap_scaling(gap, p2, v1, v2, u):
 # the python-control block
 
 
-def test_plant_system_names_and_params():
-    c = coefficients_of("sim1")
+def test_plant_system_names_and_params(sim_coefficients):
+    c = sim_coefficients["sim1"]
     sys = plant_system(c, name="robots")
     assert isinstance(sys, control.NonlinearIOSystem)
     assert sys.name == "robots"
@@ -244,8 +244,8 @@ IVP = {"rtol": 1e-9, "atol": 1e-12}
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
-def test_input_output_response_matches_solve_ivp(name):
-    sc = load_scenario(name)
+def test_input_output_response_matches_solve_ivp(name, sim_scenarios):
+    sc = sim_scenarios[name]
     c = sc.coefficients
     x0 = np.array(sc.simulation.x0)
     u = -0.15  # (with u > 0 robot 2, the faster one, catches robot 1 in sim1: contact)
@@ -262,9 +262,9 @@ def test_input_output_response_matches_solve_ivp(name):
     assert list(resp.state_labels) == list(STATE_NAMES)
 
 
-def test_input_output_response_params_override():
+def test_input_output_response_params_override(sim_coefficients):
     """Params given to input_output_response replace the block's defaults."""
-    c1, c2 = coefficients_of("sim1"), coefficients_of("sim2")
+    c1, c2 = sim_coefficients["sim1"], sim_coefficients["sim2"]
     x0 = np.array([8e-3, -6e-3, -0.2, -0.2])
     t = np.linspace(0.0, 0.1, 21)
     u = np.vstack([np.full_like(t, -0.1), np.zeros_like(t)])
@@ -276,9 +276,9 @@ def test_input_output_response_params_override():
 
 
 @pytest.mark.parametrize("vf", [0.05, -0.03])
-def test_blood_velocity_is_drag_on_relative_velocity(vf):
+def test_blood_velocity_is_drag_on_relative_velocity(vf, sim_coefficients):
     """u = 0, e = 0: v_i(t) = vf + (v_i(0) - vf) exp(-a_i t) -> vf; p_i integrates it."""
-    c = coefficients_of("sim1").replace(e=(0.0, 0.0))
+    c = sim_coefficients["sim1"].replace(e=(0.0, 0.0))
     a = np.array(c.a)
     x0 = np.array([8e-3, -7.5e-3, 0.2, -0.1])
     t = np.linspace(0.0, 0.25, 101)
@@ -297,9 +297,9 @@ def test_blood_velocity_is_drag_on_relative_velocity(vf):
                     [200.0 * vf, 200.0 * vf], rtol=1e-12)
 
 
-def test_magnetic_input_terminal_velocity():
+def test_magnetic_input_terminal_velocity(sim_coefficients):
     """e = 0, vf = 0, constant u: v_i -> alpha_i u / a_i (Stokes drag balances the pull)."""
-    c = coefficients_of("sim2").replace(e=(0.0, 0.0))
+    c = sim_coefficients["sim2"].replace(e=(0.0, 0.0))
     u = 0.2
     x0 = np.array([1e-2, 0.0, 0.0, 0.0])
     sol = solve_ivp(lambda s, x: dynamics(s, x, u, c), (0.0, 0.2), x0, method="DOP853",
@@ -307,12 +307,12 @@ def test_magnetic_input_terminal_velocity():
     assert_allclose(sol.y[2:, -1], np.array(c.alpha) * u / np.array(c.a), rtol=1e-9)
 
 
-def test_scalar_dynamics_equals_dynamics():
+def test_scalar_dynamics_equals_dynamics(sim_coefficients):
     from lti_microbots.plant import scalar_dynamics
 
     rng = np.random.default_rng(11)
     for name in ("sim1", "sim2"):
-        c = load_scenario(name).coefficients
+        c = sim_coefficients[name]
         for _ in range(10):
             x = np.array([rng.uniform(3e-3, 8e-3), rng.uniform(-8e-3, -2e-3),
                           rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3)])

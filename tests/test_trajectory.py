@@ -16,7 +16,7 @@ import pytest
 from scipy.integrate import quad, solve_ivp
 
 from lti_microbots.controllability import critical_gaps
-from lti_microbots.controllability_report import plan_dict, plan_scenario
+from lti_microbots.controllability_report import plan_dict
 from lti_microbots.errors import InputError
 from lti_microbots.expressions import TimeFunction
 from lti_microbots.parameters import Coefficients
@@ -26,13 +26,9 @@ from lti_microbots.trajectory import plan_reference
 
 
 @pytest.fixture(scope="module")
-def planned():
-    """sim1 and sim2 with their planned references (u_max = 0.2 T/m from the scenario)."""
-    out = {}
-    for name in ("sim1", "sim2"):
-        s = load_scenario(name)
-        out[name] = (s, plan_scenario(s))
-    return out
+def planned(sim_scenarios, sim_references):
+    """sim1 and sim2 with their planned references (u_max = 0.2 T/m; conftest, planned once)."""
+    return {name: (sim_scenarios[name], sim_references[name]) for name in ("sim1", "sim2")}
 
 
 def gap(text, c):
