@@ -3,6 +3,8 @@
 import importlib.util
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -21,6 +23,7 @@ def test_block_diagram_script(tmp_path):
     assert out[1e-4] < out[1e-3]
 
 
+@pytest.mark.slow
 def test_controllers_report_script(tmp_path):
     results = _load("controllers_report").main(["--quick", "--runs", "2", "--workers", "1",
                                                 "--out", str(tmp_path)])

@@ -104,6 +104,7 @@ def test_plan_out_writes_the_report(capsys, tmp_path):
     assert "Table I" in md and "sim2_plan_input.png" in md and "u_max" in md
 
 
+@pytest.mark.slow
 def test_controllability_out_writes_the_report(capsys, tmp_path):
     code, _, _ = run(capsys, "controllability", "sim1", "--points", "3", "--out",
                      str(tmp_path / "c"))
@@ -141,6 +142,7 @@ def test_console_script_refuses_a_bad_scenario():
     assert proc.stderr.count("\n") == 1 and "nope.toml" in proc.stderr
 
 
+@pytest.mark.slow
 def test_report_script_runs_at_reduced_size(tmp_path, capsys):
     spec = importlib.util.spec_from_file_location(
         "controllability_reports", ROOT / "analysis" / "controllability_reports.py")

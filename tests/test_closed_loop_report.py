@@ -209,6 +209,7 @@ def test_contact_advice_follows_the_measured_cause(tmp_path, capsys):
     assert ("fixes the instability" in first) == (lam_small < 0)
 
 
+@pytest.mark.slow
 def test_unstable_loop_advice_sample_time_when_it_helps():
     """sim2 at 1 ms (u_max raised so the reference is feasible): Ts / 5 is measured stable."""
     from lti_microbots.closed_loop_report import _infeasible_reference, _unstable_loop_advice

@@ -76,6 +76,7 @@ def test_nothing_points_outside_the_repository():
 
 
 @pytest.mark.parametrize("builder", ["html", "doctest"])
+@pytest.mark.slow
 def test_docs_build_without_warnings(tmp_path, builder):
     pytest.importorskip("sphinx")
     pytest.importorskip("numpydoc")

@@ -157,6 +157,7 @@ u_max = UMAX
 """
 
 
+@pytest.mark.slow
 def test_cli_plan_of_a_row(tmp_path, capsys):
     path = tmp_path / "row3.toml"
     path.write_text(ROW3.replace("GAP", "1e-3").replace("UMAX", "0.5"))
@@ -175,6 +176,7 @@ def test_cli_plan_of_a_row(tmp_path, capsys):
     assert "maneuver not met" in captured.err and captured.err.count("\n") == 1
 
 
+@pytest.mark.slow
 def test_report_script_quick(tmp_path):
     path = Path(__file__).resolve().parents[1] / "analysis" / "nrobots_report.py"
     spec = importlib.util.spec_from_file_location("nrobots_report", path)

@@ -140,6 +140,7 @@ def test_any_executor_gives_the_local_results(short, plan, study):
     assert own.equals(study) and own.workers == 2
 
 
+@pytest.mark.slow
 def test_dask_distributed_gives_the_local_results(short, plan, study):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,

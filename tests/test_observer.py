@@ -510,6 +510,7 @@ def test_cli_warns_about_an_unobservable_model(capsys, tmp_path):
 # the analysis script
 
 
+@pytest.mark.slow
 def test_comparison_script_at_tiny_size(tmp_path):
     spec = importlib.util.spec_from_file_location(
         "observer_comparison", ROOT / "analysis" / "observer_comparison.py")

@@ -450,6 +450,7 @@ def _alive(pid: int) -> bool:
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 @pytest.mark.parametrize("sig, status", [(signal.SIGTERM, 143), (signal.SIGKILL, -9)],
                          ids=["SIGTERM", "SIGKILL"])
+@pytest.mark.slow
 def test_no_worker_survives_a_killed_study(tmp_path, sig, status):
     path = tmp_path / "t.toml"
     path.write_text(short())

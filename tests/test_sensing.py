@@ -282,6 +282,7 @@ def test_bad_sensing_flags_exit_2(cmd, flag, capsys):
     assert flag in err and err.count("\n") == 1 and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_sensing_report_script_at_reduced_size(tmp_path):
     import importlib.util
     from pathlib import Path

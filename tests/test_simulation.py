@@ -68,6 +68,7 @@ def test_engine_matches_interval_by_interval_integration(short):
     assert np.max(np.abs(r.x[:, 2:] - xs[:, 2:])) < 1e-7  # m/s
 
 
+@pytest.mark.slow
 def test_converges_to_continuous_loop():
     """As Ts -> 0 the sampled loop converges (first order) to python-control's continuous one.
 
