@@ -1,7 +1,8 @@
 """Benchmark: many noisy sim1 runs, batched vs one by one; scaling; memory.
 
 Writes ``reports/performance/batch.json`` and ``reports/performance/scaling.png``
-(read by ``analysis/bench_report.py``). Run: ``python analysis/bench_batch.py [--quick]``.
+(read by ``analysis/bench_report.py``). Run: ``python analysis/bench_batch.py [--quick]``
+(``--tiny --out DIR``: a 0.1 s smoke run of every part, what the tests run).
 
 * 1000 noisy sim1 runs (5 s, Ts = 1 ms, nominal plant parameters perturbed by
   the study's 5 % spread): the Monte Carlo study API (batched engine, 1 and 2
@@ -28,7 +29,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from lti_microbots import montecarlo as mc  # noqa: E402
 from lti_microbots.scenario import load_scenario  # noqa: E402
@@ -140,11 +140,13 @@ def horizons(scenario, durations, runs):
 _MEM_CHILD = r"""
 import json, sys, time, tracemalloc, resource
 import numpy as np
-sys.path.insert(0, {root!r})
 from lti_microbots import montecarlo as mc
 from lti_microbots.scenario import load_scenario
 from lti_microbots.simulation import prepare_loop, simulate_batch, measurement_noise
-s = load_scenario("sim1"); plan = prepare_loop(s); R = {runs}
+s = load_scenario("sim1"); D = {duration!r}
+if D is not None:
+    s = s.with_simulation(duration=D, stats_window=None)
+plan = prepare_loop(s); R = {runs}
 mode = {mode!r}
 trace = {trace!r}
 def hwm():  # peak RSS of this process image (ru_maxrss would count the forked parent)
@@ -171,11 +173,13 @@ print(json.dumps({{"mode": mode, "runs": R, "elapsed_s": elapsed, "tracemalloc":
 """
 
 
-def memory(runs, modes=(("study", False), ("batch", False))):
+def memory(runs, modes=(("study", False), ("batch", False)), duration=None):
     rows = []
     for mode, trace in modes:
-        code = _MEM_CHILD.format(root=str(ROOT), runs=runs, mode=mode, trace=trace)
-        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        code = _MEM_CHILD.format(runs=runs, mode=mode, trace=trace, duration=duration)
+        # the child imports this checkout's package: `python -c` puts its cwd first on sys.path
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                              cwd=ROOT)
         if proc.returncode != 0:
             rows.append({"mode": mode, "runs": runs, "error": proc.stderr[-2000:]})
         else:
@@ -226,24 +230,34 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke test)")
     ap.add_argument("--parts", default="thousand,plan_shipping,batch_sizes,horizons,memory",
                     help="comma-separated parts to (re)run; the others are kept from the JSON")
+    ap.add_argument("--tiny", action="store_true",
+                    help="a 0.1 s horizon and a handful of runs (the tests' smoke run)")
+    ap.add_argument("--out", default=str(OUT), help="output directory")
     args = ap.parse_args(argv)
+    out = Path(args.out)
     scenario = load_scenario("sim1")
+    tiny = 0.1 if args.tiny else None  # [s]
+    if tiny:
+        scenario = scenario.with_simulation(duration=tiny, stats_window=None)
     plan = prepare_loop(scenario)
-    path = OUT / ("batch_quick.json" if args.quick else "batch.json")
+    tag = "_tiny" if args.tiny else "_quick" if args.quick else ""
+    path = out / f"batch{tag}.json"
     result = json.loads(path.read_text()) if path.exists() else {}
     result["machine"] = {"cpus": os.cpu_count(), "loadavg_at_start": list(os.getloadavg()),
                          "python": sys.version.split()[0], "numpy": np.__version__}
-    runs = 100 if args.quick else 1000
-    sizes = [1, 10, 100] if args.quick else [1, 3, 10, 30, 100, 300, 1000, 3000, 10000]
+    runs = 4 if args.tiny else 100 if args.quick else 1000
+    sizes = ([1, 2] if args.tiny else [1, 10, 100] if args.quick
+             else [1, 3, 10, 30, 100, 300, 1000, 3000, 10000])
+    durations = [0.05, 0.1] if args.tiny else [0.5, 1.0, 2.0, 5.0]  # [s]
+    mem_runs = 4 if args.tiny else 1000 if args.quick else 10000
     steps = [
         ("thousand", lambda: thousand_runs(scenario, plan, runs)),
         ("plan_shipping", lambda: plan_shipping(scenario, plan)),
         ("batch_sizes", lambda: batch_sizes(scenario, plan, sizes)),
-        ("horizons", lambda: horizons(scenario, [0.5, 1.0, 2.0, 5.0], 100 if args.quick
-                                      else 500)),
-        ("memory", lambda: memory(1000 if args.quick else 10000)),
-        ("memory_traced", lambda: memory(1000 if args.quick else 10000,
-                                         (("study", True),))),
+        ("horizons", lambda: horizons(scenario, durations, 2 if args.tiny else 100
+                                      if args.quick else 500)),
+        ("memory", lambda: memory(mem_runs, duration=tiny)),
+        ("memory_traced", lambda: memory(mem_runs, (("study", True),), duration=tiny)),
     ]
     wanted = set(args.parts.split(","))
     for name, fn in steps:
@@ -255,10 +269,11 @@ def main(argv=None):
         print(f"{name}: {time.perf_counter() - t0:.1f} s", json.dumps(result[name])[:2000],
               flush=True)
     result["machine"]["loadavg_at_end"] = list(os.getloadavg())
-    OUT.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result, indent=2) + "\n")
-    plot(result, OUT / ("scaling_quick.png" if args.quick else "scaling.png"))
-    print("wrote", OUT)
+    plot(result, out / f"scaling{tag}.png")
+    print("wrote", out)
+    return result
 
 
 if __name__ == "__main__":

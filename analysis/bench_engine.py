@@ -29,14 +29,12 @@ import json
 import os
 import platform
 import pstats
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 import control  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
@@ -126,7 +124,7 @@ def part_a(scenario):
                             float(np.max(np.abs(rq.x[:, pos] - xs_ref[:, pos])))}
     return {
         "substeps": substeps,
-        "what": "sampled-data loop, sim1, Ts = 1 ms, 5 s, noise 0",
+        "what": f"sampled-data loop, sim1, Ts = 1 ms, {scenario.simulation.duration:g} s, noise 0",
         "samples": int(plan.t.size),
         "prepare_loop_s": t_plan,
         "ours_scalar_s": t_ours,
@@ -149,7 +147,7 @@ def part_a(scenario):
 
 
 def part_b(scenario, quick=False):
-    duration = 1.0 if quick else scenario.simulation.duration
+    duration = min(1.0, scenario.simulation.duration) if quick else scenario.simulation.duration
     s = scenario.with_simulation(duration=duration, stats_window=None)
     t_out = np.linspace(0.0, duration, int(round(duration * 100)) + 1)
     loop = closed_loop_system(s)
@@ -236,7 +234,8 @@ def part_c(scenario, R=1000):
     t_recip = _per_call(lambda: 1.0 / ((gap * gap) * (gap * gap)), n_rep)
     t_alloc, _ = best_of(lambda: np.full((R, plan.t.size, 4), np.nan), 2)
     return {
-        "what": f"vector engine, sim1 (5 s, Ts = 1 ms), R = {R} runs in one batch",
+        "what": f"vector engine, sim1 ({scenario.simulation.duration:g} s, Ts = 1 ms), R = {R} "
+                "runs in one batch",
         "runs": R,
         "vector_engine_s": t_vec,
         "vector_engine_per_run_ms": 1e3 * t_vec / R,
@@ -295,15 +294,20 @@ def main(argv=None):
     ap.add_argument("--out", default=str(ROOT / "reports" / "performance" / "engine.json"))
     ap.add_argument("--parts", default="sampled,vector_profile,continuous,consistency",
                     help="comma-separated parts to (re)run; the others are kept from --out")
+    ap.add_argument("--tiny", action="store_true",
+                    help="sim1 shortened to 0.1 s, 4 runs (the tests' smoke run; not the report)")
     args = ap.parse_args(argv)
     scenario = load_scenario("sim1")
+    if args.tiny:
+        scenario = scenario.with_simulation(duration=0.1, stats_window=None)
+    horizon = scenario.simulation.duration  # [s]
     out = Path(args.out)
     result = json.loads(out.read_text()) if out.exists() else {}
     result["machine"] = machine()
     parts = {"sampled": lambda: part_a(scenario),
-             "vector_profile": lambda: part_c(scenario),
-             "continuous": lambda: part_b(scenario, args.quick),
-             "consistency": lambda: part_d(scenario)}
+             "vector_profile": lambda: part_c(scenario, 4 if args.tiny else 1000),
+             "continuous": lambda: part_b(scenario, args.quick or args.tiny),
+             "consistency": lambda: part_d(scenario, min(1.0, horizon))}
     for name in args.parts.split(","):
         fn = parts[name]
         t0 = time.perf_counter()
@@ -315,6 +319,7 @@ def main(argv=None):
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {out}")
+    return result
 
 
 if __name__ == "__main__":

@@ -18,14 +18,12 @@ import argparse
 import json
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from lti_microbots import load_scenario  # noqa: E402
 from lti_microbots.montecarlo import run_study  # noqa: E402
@@ -34,6 +32,12 @@ from lti_microbots.simulation import (  # noqa: E402
     prepare_loop,
     simulate_batch,
 )
+
+
+def _sim1(duration=None):
+    """sim1 as shipped, or shortened to ``duration`` [s] (the tests' smoke run)."""
+    s = load_scenario("sim1")
+    return s if duration is None else s.with_simulation(duration=duration, stats_window=None)
 
 
 def timed(fn, repeat=1):
@@ -46,10 +50,11 @@ def timed(fn, repeat=1):
     return best, out
 
 
-def part_a(runs, workers):
-    s = load_scenario("sim1")
+def part_a(runs, workers, duration=None):
+    s = _sim1(duration)
     plan = prepare_loop(s)
-    out = {"runs": runs, "spread": 0.05, "what": "sim1, 5 s at 1 ms, noise 1e-4, backstepping"}
+    out = {"runs": runs, "spread": 0.05,
+           "what": f"sim1, {s.simulation.duration:g} s at 1 ms, noise 1e-4, backstepping"}
     for w in sorted({1, workers}):
         t, st = timed(lambda w=w: run_study(s, runs, 0.05, plan=plan, workers=w, worst=0))
         out[f"workers_{w}_s"] = t
@@ -58,14 +63,15 @@ def part_a(runs, workers):
     return out
 
 
-def part_b(R):
-    base = load_scenario("sim1").with_reference(start="measured")
+def part_b(R, duration=None):
+    base = _sim1(duration).with_reference(start="measured")
     rng = np.random.default_rng(0)
     c = base.coefficients
     params = {k: np.asarray(getattr(c, k)) * np.exp(0.001 * rng.standard_normal((R, 2)))
               for k in ("a", "alpha", "e")}
     x0 = np.tile(base.simulation.x0, (R, 1))
-    out = {"runs": R, "what": "sim1 (measured start), 5 s at 1 ms, one batch per controller"}
+    out = {"runs": R, "what": f"sim1 (measured start), {base.simulation.duration:g} s at 1 ms, "
+                               "one batch per controller"}
     for label, kind, measure in (("backstepping", "backstepping", None),
                                  ("tvlqr", "tvlqr", None), ("lqg_positions", "lqg", "positions"),
                                  ("lqg_full", "lqg", "full")):
@@ -83,8 +89,8 @@ def part_b(R):
     return out
 
 
-def part_c():
-    s = load_scenario("sim1")
+def part_c(duration=None):
+    s = _sim1(duration)
     plan = prepare_loop(s)
     noise = measurement_noise(s.simulation.noise_std, plan.t.size, 0)[None]
     x0 = np.asarray(s.simulation.x0)[None]
@@ -100,11 +106,15 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, default=1000)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default=str(ROOT / "reports" / "performance" / "kernel.json"))
+    ap.add_argument("--duration", type=float, default=None,
+                    help="shorten sim1's 5 s horizon [s] (smoke runs; not for the report)")
     args = ap.parse_args(argv)
+    d = args.duration
     result = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                           "numpy": np.__version__, "loadavg_at_start": list(os.getloadavg())}}
-    for name, fn in (("single_run", part_c), ("controllers_batch", lambda: part_b(args.batch)),
-                     ("study", lambda: part_a(args.runs, args.workers))):
+    for name, fn in (("single_run", lambda: part_c(d)),
+                     ("controllers_batch", lambda: part_b(args.batch, d)),
+                     ("study", lambda: part_a(args.runs, args.workers, d))):
         t0 = time.perf_counter()
         result[name] = fn()
         print(f"{name}: {time.perf_counter() - t0:.1f} s", json.dumps(result[name]), flush=True)

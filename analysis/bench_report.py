@@ -4,11 +4,12 @@ Reads ``reports/performance/engine.json`` (``analysis/bench_engine.py``),
 ``reports/performance/batch.json`` (``analysis/bench_batch.py``) and
 ``reports/performance/kernel.json`` (``analysis/bench_kernel.py``); every number
 in the report comes from those files, measured side by side in one process.
-Run: ``python analysis/bench_report.py``.
+Run: ``python analysis/bench_report.py [--perf DIR] [--out FILE]``.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -25,14 +26,19 @@ def um(v):
     return f"{v:.2g} m"
 
 
-def _load(name):
-    path = PERF / f"{name}.json"
+def _load(name, perf=PERF):
+    path = Path(perf) / f"{name}.json"
     return json.loads(path.read_text()) if path.exists() else None
 
 
-def main():
-    eng = json.loads((PERF / "engine.json").read_text())
-    bat = json.loads((PERF / "batch.json").read_text())
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--perf", default=str(PERF), help="folder of engine/batch/kernel.json")
+    ap.add_argument("--out", default=str(ROOT / "reports" / "performance.md"))
+    args = ap.parse_args(argv)
+    perf = Path(args.perf)
+    eng = json.loads((perf / "engine.json").read_text())
+    bat = json.loads((perf / "batch.json").read_text())
     a, b, c = eng["sampled"], eng["continuous"], eng["vector_profile"]
     # the default (4 substeps) is timed twice in the same process: take the best of both
     ours = min(a["ours_scalar_s"], a["substeps"]["4"]["s"])
@@ -228,7 +234,7 @@ def main():
         "with the committed reports);",
         f"* `ETDStepper(params)` for {c['runs']} distinct plants: {f(c['etd_stepper_init_s'])} s "
         "(a batched 16 x 16 `expm`); exact contact location about 8 ms per touching run.", ""]
-    k = _load("kernel")
+    k = _load("kernel", perf)
     if k:
         st, cb, sr = k["study"], k["controllers_batch"], k["single_run"]
         w = max(int(x.split("_")[1]) for x in st if x.startswith("workers_"))
@@ -249,8 +255,9 @@ def main():
             f"* **One run**: float lanes {f(sr['float_lanes_s'])} s, the same run in array lanes "
             f"{f(sr['array_lanes_s'])} s ({sr['ratio']:.0f}x), equal to "
             f"{sr['max_abs_difference_m']:.1g} m.", ""]
-    (ROOT / "reports" / "performance.md").write_text("\n".join(lines) + "\n")
-    print("wrote reports/performance.md")
+    Path(args.out).write_text("\n".join(lines) + "\n")
+    print(f"wrote {args.out}")
+    return 0
 
 
 if __name__ == "__main__":

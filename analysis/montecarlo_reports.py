@@ -15,12 +15,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from lti_microbots import montecarlo as mc  # noqa: E402
 from lti_microbots.reports import markdown_table  # noqa: E402
