@@ -1,6 +1,7 @@
 """Full-state vs observer-based feedback on sim1 and sim2 (lifting Assumption 1, issue 5).
 
-For each scenario this script writes into ``reports/observer/``:
+For each scenario this script writes into ``reports/observer/`` (``<scenario>`` is
+the scenario's name made file-safe, :func:`lti_microbots.reports.file_stem`):
 
 * ``observability_<scenario>.{md,json,png}``: rank and conditioning of the
   observability matrix along the reference per measurement model, the
@@ -22,8 +23,16 @@ last block runs a blood velocity vf = 5 mm/s unknown to the controller, with
 and without vf in the filter state. One noise rule for every case
 (:mod:`lti_microbots.observer`), never tuned per case.
 
-Run: ``python analysis/observer_comparison.py [--seeds 50] [--duration T] [--workers 2]
-[--out reports/observer]`` (about 5 minutes on 2 cores at the defaults).
+Run: ``python analysis/observer_comparison.py [--scenarios sim1 sim2 | FILE.toml ...]
+[--seeds 50] [--duration T] [--workers 2] [--out reports/observer]`` (about 5 minutes
+on 2 cores at the defaults).
+
+``lti-microbots compare`` puts the controllers (backstepping, TV-LQR, LQG on a
+measurement model) side by side on one scenario; it does not replace this
+study, which adds the observability along the reference, the EKF's NEES / NIS
+consistency over many seeds, the local and matched-plant settings and the vf
+block. The figures of the text (noise, prior, Q rule, start offsets) are
+computed from the scenarios given, whatever their names.
 """
 
 from __future__ import annotations
@@ -52,7 +61,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from lti_microbots import load_scenario  # noqa: E402
 from lti_microbots import observer as ob  # noqa: E402
 from lti_microbots.closed_loop_report import convergence_time  # noqa: E402
-from lti_microbots.reports import json_safe, markdown_table  # noqa: E402
+from lti_microbots.reports import file_stem, json_safe, markdown_table  # noqa: E402
 from lti_microbots.simulation import prepare_loop, sampled_loop_exponents, simulate  # noqa: E402
 
 #: Convergence: both position errors stay below this bound [m] (5 x the 0.1 mm noise std).
@@ -109,8 +118,9 @@ def run_case(spec: dict) -> dict:
         std, p = np.asarray(s.simulation.noise_std), 4
     noise = np.stack([np.random.default_rng(k).standard_normal((N, p)) * std for k in range(R)])
     accel = None
-    if spec["world"] == "matched":
-        a_std = np.asarray(ob.default_accel_std(s.coefficients, ob._u_lim(s, plan)))
+    if spec["world"] == "matched":  # the filter's Q model (its accel_std) made real
+        q_design = design or ob.design_filter(s, plan, measure="positions")
+        a_std = np.asarray(q_design.accel_std)
         accel = np.stack([np.random.default_rng([k, 1]).standard_normal((N, 2)) * a_std
                           for k in range(R)])
     start = time.perf_counter()
@@ -196,8 +206,9 @@ def _cases(names, seeds, duration, models=ob.MEASUREMENT_MODELS):
             specs.append({"scenario": name, "start": "local", "world": "vf", "model": model,
                           "estimate_vf": vf_state, "vf": VF_TRUE, "seeds": seeds,
                           "duration": duration})
-    # longest first (sim2 has 5x the samples) for a better spread over the workers
-    return sorted(specs, key=lambda sp: (sp["scenario"] != "sim2", sp["model"] == "state"))
+    # most samples first (sim2 has 5x sim1's) for a better spread over the workers
+    return sorted(specs, key=lambda sp: (-_setup(sp["scenario"], sp["duration"])[1].t.size,
+                                         sp["model"] == "state"))
 
 
 def _fmt(v, scale=1e3, digits=3):
@@ -325,9 +336,10 @@ def _plot_tracking(name, cases, path):
     plt.close(fig)
 
 
-def _notes(name, cases) -> list[str]:
-    """How to read the tables of one scenario, with the numbers that explain them."""
-    s, plan = _setup(name, cases[0]["duration"])
+def _notes(arg, cases, name) -> list[str]:
+    """How to read the tables of one scenario (``arg`` as given, shown as ``name``), with the
+    numbers that explain them (all computed from that scenario)."""
+    s, plan = _setup(arg, cases[0]["duration"])
     c = s.coefficients
     ts, sigma = plan.sample_time, float(s.simulation.noise_std[0])
     kv = np.abs(plan.K[0, 2:])
@@ -344,16 +356,19 @@ def _notes(name, cases) -> list[str]:
         f"{kv[0]:.3g}, {kv[1]:.3g} T/m per m/s, so the first inputs carry ~"
         f"{float(np.max(kv)) * dv_eff:.2g} T/m of error (u_max = {s.controller.u_max:g} T/m) "
         "for a few samples, while the noisy full state perturbs u by ~"
-        f"{float(np.linalg.norm(plan.K[0]) * sigma):.2g} T/m. The loop's gains are strongly "
-        "non-normal (a 0.3 mm offset grows to millimetres before it decays), so these early "
-        "input errors decide whether a run converges or leaves for a saturated runaway.")
+        f"{float(np.linalg.norm(plan.K[0]) * sigma):.2g} T/m. Where the loop's gains are strongly "
+        "non-normal (an offset grows before it decays), these early input errors decide "
+        "whether a run converges or leaves for a saturated runaway.")
+    lo, hi = s.simulation.stats_window or (0.0, s.simulation.duration)
+    width = hi - lo  # [s]
     if c.alpha and s.controller.u_max is not None:
         v = [a * s.controller.u_max / k for a, k in zip(c.alpha, c.a, strict=True)]
         lines.append(
             f"* *Runaway.* With u = -u_max for good both robots drift at alpha_i u_max / a_i = "
-            f"{v[0] * 1e3:.3g} and {v[1] * 1e3:.3g} mm/s: the tracking std over a 2 s window "
-            "is then that velocity error times 2 s / sqrt(12) (the identical large numbers in "
-            "the tables), and the gap opens at "
+            f"{v[0] * 1e3:.3g} and {v[1] * 1e3:.3g} mm/s: the tracking std over the "
+            f"{width:g} s stats window is then that velocity error times {width:g} s / "
+            "sqrt(12) (identical large numbers in the tables are such runs), and the gap "
+            "opens at "
             f"{abs(v[0] - v[1]) * 1e3:.3g} mm/s, so the dipole coupling, the only thing that "
             "makes `single` and `centroid` observable, vanishes along the flown trajectory "
             "(observability along the reference says nothing there).")
@@ -363,7 +378,8 @@ def _notes(name, cases) -> list[str]:
         "estimation error adds to the input; the slowest mode of the sampled loop "
         f"(largest Lyapunov exponent {lam:.3g} 1/s at Ts = {ts:g} s) integrates it into the "
         "tracking std. With the gains' large velocity entries, velocity errors dominate it: "
-        "the noisy full state feeds its white 0.1 mm/s; the `full` EKF follows the noisy "
+        f"the noisy full state feeds its white {s.simulation.noise_std[2] * 1e3:.3g} mm/s; "
+        "the `full` EKF follows the noisy "
         "velocity measurements (Q tells it the model is uncertain); `positions` rebuilds "
         "the velocities through the model, a low-pass, hence a smaller and slower input "
         "error where the plant is nominal.")
@@ -380,6 +396,22 @@ def _notes(name, cases) -> list[str]:
         "biases the tracking whatever is fed back; estimating vf removes the bias of the "
         "estimate (and the filter's inconsistency), not the loop's."]
     return lines
+
+
+def _rule_figures(args_scenarios, duration, label) -> dict:
+    """The per-scenario numbers quoted in the report's header (noise, Q rule, start offset)."""
+    noise, accel, offset = [], [], []
+    for arg in args_scenarios:
+        s, plan = _setup(arg, duration)
+        n = np.asarray(s.simulation.noise_std, float)
+        a = ob.design_filter(s, plan, measure="positions").accel_std
+        d = np.abs(np.asarray(s.simulation.x0, float) - plan.x_ref[0])
+        noise.append(f"{label[arg]}: {n[0] * 1e3:.3g}, {n[1] * 1e3:.3g} mm and "
+                     f"{n[2] * 1e3:.3g}, {n[3] * 1e3:.3g} mm/s")
+        accel.append(f"{', '.join(f'{v:.2g}' for v in a)} m/s^2 for {label[arg]}")
+        offset.append(f"{d[0] * 1e3:.3g}, {d[1] * 1e3:.3g} mm and {d[2]:.3g}, {d[3]:.3g} m/s "
+                      f"for {label[arg]}")
+    return {"noise": "; ".join(noise), "accel": "; ".join(accel), "offset": "; ".join(offset)}
 
 
 def _strip(c):
@@ -439,14 +471,19 @@ def main(argv=None) -> dict:
               "its eigenvalues are resolved only down to about 1e-12 of the largest (negative "
               "values below that are integration noise).", ""]
     obs_json = {}
-    for name in args.scenarios:
-        s, plan = _setup(name, args.duration)
+    # the shown name is the scenario's own; file names use its file-safe stem (a path given
+    # to --scenarios, spaces, slashes are fine)
+    label = {arg: _setup(arg, args.duration)[0].name for arg in args.scenarios}
+    stem = {arg: file_stem(label[arg]) for arg in args.scenarios}
+    for arg in args.scenarios:
+        s, plan = _setup(arg, args.duration)
+        name, png = label[arg], f"observability_{stem[arg]}.png"
         models = [ob.design_filter(s, plan, measure=m).measurement
                   for m in ob.MEASUREMENT_MODELS]
         res = ob.analyze_observability(plan.reference, models, sample_time=plan.sample_time,
                                        windows=args.windows)
-        ob.plot_observability(name, res, out / f"observability_{name}.png")
-        obs_md.append(ob.observability_markdown(name, res, f"observability_{name}.png"))
+        ob.plot_observability(name, res, out / png)
+        obs_md.append(ob.observability_markdown(name, res, png))
         obs_json[name] = ob.observability_dict(res)
         obs_json[name]["warnings"] = {
             m.name: ob.observer_warnings(plan.reference, ob.design_filter(s, plan,
@@ -470,6 +507,7 @@ def main(argv=None) -> dict:
     else:
         results = [run_case(sp) for sp in specs]
     check = _engine_check(args.scenarios[0], args.duration)
+    fig = _rule_figures(args.scenarios, args.duration, label)
 
     md = ["# Full-state vs observer-based feedback (lifting Assumption 1)", "",
           "Generated by `analysis/observer_comparison.py`; do not edit by hand. "
@@ -481,13 +519,14 @@ def main(argv=None) -> dict:
           f"shipped, seed 0, positions: {check['max_abs_state_difference']:.2g} m in the "
           f"state, {check['max_abs_estimate_difference']:.2g} in the estimate).", "",
           "**One noise rule for every case** (never tuned per case): R = diag(std^2) with "
-          "the measurement std 0.1 mm (and 0.1 mm/s on the velocities of `full`: the "
-          "scenarios' noise); Q = piecewise-constant white acceleration on each robot, std "
-          f"{ob.ACCEL_FRACTION:.0%} of alpha_i u_max (0.30 and 0.33 m/s^2 for sim1, 0.31 for "
-          "sim2), Q = Gamma diag(sigma_a^2) Gamma^T; prior mean x_r(0), std 5 mm and 0.5 m/s "
-          "(vf: 0 and 1 cm/s, random walk 1 mm/s per sqrt(s)).", "",
-          "**Settings**: *paper start*: the scenario as shipped (x0 2-2.5 mm and 0.15-0.25 m/s "
-          f"off the reference); *local start*: x_r(0) + {LOCAL_FRACTION:g} (x0 - x_r(0)); "
+          f"the scenarios' measurement noise ({fig['noise']}; the velocities only for "
+          "`full`); Q = piecewise-constant white acceleration on each robot, std "
+          f"{ob.ACCEL_FRACTION:.0%} of alpha_i u_max ({fig['accel']}), "
+          "Q = Gamma diag(sigma_a^2) Gamma^T; prior mean x_r(0), std "
+          f"{ob.INITIAL_STD[0] * 1e3:g} mm and {ob.INITIAL_STD[2]:g} m/s (vf: 0 and "
+          f"{ob.VF_STD * 1e3:g} mm/s, random walk {ob.VF_WALK * 1e3:g} mm/s per sqrt(s)).", "",
+          "**Settings**: *paper start*: the scenario as shipped (x0 off the reference by "
+          f"{fig['offset']}); *local start*: x_r(0) + {LOCAL_FRACTION:g} (x0 - x_r(0)); "
           "*nominal* plant: the model exactly (what `lti-microbots simulate` runs); "
           "*matched* plant: the Q model's accelerations act on the true plant too (the "
           "filter's assumptions hold: the consistency check of the implementation).", "",
@@ -500,9 +539,10 @@ def main(argv=None) -> dict:
           "that many runs; the share of window samples inside the bounds decides the "
           "verdict (>= 90 %: consistent; else conservative or optimistic, whichever side "
           "dominates).", ""]
-    for name in args.scenarios:
+    for arg in args.scenarios:
+        name, fs = label[arg], stem[arg]
         order = ("state",) + ob.MEASUREMENT_MODELS
-        mine = sorted((c for c in results if c["scenario"] == name),
+        mine = sorted((c for c in results if c["scenario"] == arg),
                       key=lambda c: (order.index(c["model"]), c.get("estimate_vf", False),
                                      c.get("prior_scale", 0)))
         md += [f"## {name}", ""]
@@ -515,14 +555,14 @@ def main(argv=None) -> dict:
         sel = [c for c in mine if c["world"] == "vf"]
         md += [f"### {name}: blood velocity vf = {VF_TRUE * 1e3:g} mm/s unknown to the "
                "controller (local start)", "", _vf_table(sel), ""]
-        md += _notes(name, mine) + [""]
-        _plot_consistency(name, mine, out / f"consistency_{name}.png")
-        _plot_tracking(name, mine, out / f"tracking_{name}.png")
-        md += [f"![consistency {name}](consistency_{name}.png)", "",
-               f"![tracking {name}](tracking_{name}.png)", ""]
+        md += _notes(arg, mine, name) + [""]
+        _plot_consistency(name, mine, out / f"consistency_{fs}.png")
+        _plot_tracking(name, mine, out / f"tracking_{fs}.png")
+        md += [f"![consistency {name}](consistency_{fs}.png)", "",
+               f"![tracking {name}](tracking_{fs}.png)", ""]
         for c in mine:
             if c["start"] == "paper" and c["model"] != "state":
-                png = f"estimates_{name}_{c['model']}.png"
+                png = f"estimates_{fs}_{c['model']}.png"
                 s0 = c["seed0"]
                 ob.plot_estimates(c["t"], s0["x"], s0["x_hat"], s0["sd"], out / png,
                                   title=f"{name}, EKF on '{c['model']}', paper start, seed 0",

@@ -1,6 +1,7 @@
 """The analysis scripts run at reduced size (they use only the public API)."""
 
 import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -33,3 +34,90 @@ def test_controllers_report_script(tmp_path):
     text = (tmp_path / "README.md").read_text()
     assert "| tvlqr |" in text and (tmp_path / "errors_sim1.png").exists()
     assert (tmp_path / "results.json").exists()
+
+
+def _renamed_sim1(tmp_path, name):
+    """sim1's shipped file under another name, at an absolute path (the user's own file)."""
+    src = ROOT / "lti_microbots" / "scenarios" / "sim1.toml"
+    text = src.read_text().replace('name = "sim1"', f'name = "{name}"', 1)
+    text = text.replace("Paper simulation 1", "A user's copy")
+    assert f'name = "{name}"' in text
+    path = tmp_path / "my scenarios" / "mine.toml"
+    path.parent.mkdir()
+    path.write_text(text)
+    return path.resolve()
+
+
+def test_observer_comparison_on_a_file_named_with_spaces(tmp_path):
+    """Issue 12 item 5: --scenarios /abs/path.toml; file names from the scenario's own name,
+    no sim1/sim2 sentence for another scenario."""
+    path = _renamed_sim1(tmp_path, "my run 1")
+    out = tmp_path / "out"
+    summary = _load("observer_comparison").main(
+        ["--scenarios", str(path), "--seeds", "2", "--duration", "0.04", "--workers", "1",
+         "--windows", "2", "--models", "positions", "--out", str(out)])
+    for name in ("comparison.md", "observability.md", "observability_my_run_1.png",
+                 "consistency_my_run_1.png", "tracking_my_run_1.png",
+                 "estimates_my_run_1_positions.png"):
+        assert (out / name).exists(), name
+    text = (out / "comparison.md").read_text() + (out / "observability.md").read_text()
+    assert "sim1" not in text and "sim2" not in text
+    assert "## my run 1" in text and "](consistency_my_run_1.png)" in text
+    # the quoted rule figures are this scenario's: sim1's noise 0.1 mm, Q rule 1 % alpha u_max
+    assert "my run 1: 0.1, 0.1 mm and 0.1, 0.1 mm/s" in text
+    assert json.loads((out / "observability.json").read_text()).keys() == {"my run 1"}
+    assert {c["scenario"] for c in summary["cases"]} == {str(path)}
+
+
+def test_bench_batch_tiny(tmp_path):
+    res = _load("bench_batch").main(["--tiny", "--out", str(tmp_path)])
+    data = json.loads((tmp_path / "batch_tiny.json").read_text())
+    assert data["thousand"]["runs"] == 4 and data == json.loads(json.dumps(res))
+    # the batched study and the single runs agree on the same draws
+    assert data["thousand"]["max_final_error_diff_study_vs_single_m"] < 1e-9
+    assert [r["runs"] for r in data["batch_sizes"]] == [1, 2]
+    assert all("error" not in r and r["peak_rss_bytes"] > 0 for r in data["memory"]), \
+        data["memory"]
+    assert (tmp_path / "scaling_tiny.png").exists()
+
+
+def test_bench_engine_tiny(tmp_path):
+    out = tmp_path / "engine.json"
+    # (the continuous-loop parts plan at Ts = 10-40 us: seconds even at 0.1 s, left out here)
+    res = _load("bench_engine").main(["--tiny", "--parts", "sampled,vector_profile",
+                                      "--out", str(out)])
+    assert json.loads(out.read_text()).keys() == res.keys()
+    a = res["sampled"]
+    assert "0.1 s" in a["what"] and a["samples"] == 101
+    # the engine against python-control's piecewise integration and a tight solve_ivp
+    assert a["max_pos_diff_ours_vs_python_control_m"] < 1e-6
+    assert a["max_pos_diff_vector_vs_scalar_m"] < 1e-12
+    assert res["vector_profile"]["runs"] == 4
+
+
+def test_bench_kernel_short(tmp_path):
+    out = tmp_path / "kernel.json"
+    res = _load("bench_kernel").main(["--runs", "4", "--batch", "2", "--workers", "1",
+                                      "--duration", "0.1", "--out", str(out)])
+    assert json.loads(out.read_text())["study"]["runs"] == 4
+    assert res["single_run"]["max_abs_difference_m"] < 1e-12  # float lanes = array lanes
+    assert res["controllers_batch"]["backstepping"]["completed"] == 2
+    assert "0.1 s" in res["study"]["what"]
+
+
+def test_bench_report_from_the_committed_results(tmp_path):
+    """The report is a pure function of reports/performance/*.json: it reproduces the file."""
+    out = tmp_path / "performance.md"
+    assert _load("bench_report").main(["--out", str(out)]) == 0
+    assert out.read_text() == (ROOT / "reports" / "performance.md").read_text()
+
+
+def test_montecarlo_reports_small(tmp_path):
+    _load("montecarlo_reports").main(["--quick", "--scenarios", "sim1", "--spreads", "0.05",
+                                      "--workers", "1", "--out", str(tmp_path)])
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    (study,) = summary["studies"]
+    assert study["scenario"] == "sim1" and study["runs"] == 20 and study["spread"] == 0.05
+    assert 0.0 <= study["success_rate"] <= 1.0
+    assert (tmp_path / "success_vs_spread.png").exists()
+    assert "sim1" in (tmp_path / "README.md").read_text()
