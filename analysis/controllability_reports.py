@@ -9,9 +9,12 @@ Usage::
 
     python analysis/controllability_reports.py [--out reports] [--points N]
                                                [--scenario sim1 ...] [--no-cross-check]
+                                               [--duration T]
 
 Only the public API of ``lti_microbots`` is used. A small ``--points`` (e.g.
-11) makes it fast; the committed reports use the default 501.
+11) and a short ``--duration`` make it fast; the committed reports use the
+default 501 points on the scenarios' own horizons. The folder of a scenario
+is its name made file-safe (:func:`lti_microbots.reports.file_stem`).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from pathlib import Path
 
 from lti_microbots import load_scenario
 from lti_microbots.controllability_report import controllability_report
+from lti_microbots.reports import file_stem
 
 
 def _cond(g: dict) -> str:
@@ -38,6 +42,8 @@ def main(argv=None) -> int:
                         help="scenario name or path (repeatable; default sim1 and sim2)")
     parser.add_argument("--no-cross-check", action="store_true",
                         help="skip the integrator cross-check of the whole-horizon Gramian")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="shorten each scenario's horizon [s] (quick runs, tests)")
     args = parser.parse_args(argv)
     if args.points < 2:
         parser.error(f"--points = {args.points}: must be >= 2")
@@ -45,7 +51,9 @@ def main(argv=None) -> int:
     for name in args.scenario or ["sim1", "sim2"]:
         start = time.perf_counter()
         scenario = load_scenario(name)
-        out = root / scenario.name
+        if args.duration is not None:
+            scenario = scenario.with_simulation(duration=args.duration, stats_window=None)
+        out = root / file_stem(scenario.name)
         _, result, scaled, d = controllability_report(
             scenario, points=args.points, out=out, cross_check=not args.no_cross_check)
         g = d["gramian"]

@@ -121,3 +121,18 @@ def test_montecarlo_reports_small(tmp_path):
     assert 0.0 <= study["success_rate"] <= 1.0
     assert (tmp_path / "success_vs_spread.png").exists()
     assert "sim1" in (tmp_path / "README.md").read_text()
+
+
+def test_controllability_reports_short_on_a_named_file(tmp_path, capsys):
+    """The full-size run of both paper scenarios is tests/test_cli_plan.py (slow); here one
+    user file (a name with spaces) on a 0.5 s horizon."""
+    path = _renamed_sim1(tmp_path, "my run 1")
+    out = tmp_path / "out"
+    assert _load("controllability_reports").main(
+        ["--scenario", str(path), "--duration", "0.5", "--points", "3", "--no-cross-check",
+         "--out", str(out)]) == 0
+    assert capsys.readouterr().out.startswith("my run 1: conditions")
+    folder = out / "my_run_1"
+    d = json.loads((folder / "controllability.json").read_text())
+    assert len(d["t"]) == 3 and d["t"][-1] == 0.5
+    assert "## Proposition 1" in (folder / "controllability.md").read_text()
