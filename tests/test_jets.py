@@ -3,7 +3,8 @@
 Every operation (Leibniz products, the inverse recursion, the power
 recursion, derivative / truncate / constant) is checked up to order 6 on
 functions drawn from a seeded generator: sums of sines, an exponential and a
-cubic with random coefficients.
+cubic with random coefficients (a pool of 32, differentiated by sympy once;
+each test picks its operands from the pool with its own seed).
 
 The independent route is sympy's differentiation. The operands' derivatives
 are sympy's derivatives of the random functions. The result's derivatives
@@ -51,8 +52,48 @@ def random_function(rng: np.random.Generator) -> sp.Expr:
             + c[7] * sp.cos(w[1] * T))
 
 
-def random_matrix(rng, rows: int, cols: int) -> sp.Matrix:
-    return sp.Matrix(rows, cols, lambda i, j: random_function(rng))
+POOL_SIZE = 32  # random functions, differentiated by sympy once for the whole file
+MAX_ORDER = ORDERS[-1]
+
+
+@functools.cache
+def _pool():
+    """POOL_SIZE seeded random functions and their sympy jets of order 6: (POOL, 7, N).
+
+    One lambdify call for all of them: printing the expressions is what costs.
+    """
+    rng = np.random.default_rng(20261215)
+    fs = [random_function(rng) for _ in range(POOL_SIZE)]
+    exprs = []
+    for f in fs:
+        d = f
+        for _ in range(MAX_ORDER + 1):
+            exprs.append(d)
+            d = sp.diff(d, T)
+    vals = sp.lambdify(T, exprs, "numpy")(TIMES)
+    vals = np.stack([np.broadcast_to(np.asarray(v, float), TIMES.shape) for v in vals])
+    return fs, vals.reshape(POOL_SIZE, MAX_ORDER + 1, TIMES.size)
+
+
+def pool_function(rng, k: int):
+    """A random function of the pool and its sympy jet of order k: (expr, (k+1, N))."""
+    fs, vals = _pool()
+    i = int(rng.integers(POOL_SIZE))
+    return fs[i], vals[i, :k + 1].copy()
+
+
+def pool_matrix(rng, rows: int, cols: int, k: int) -> np.ndarray:
+    """The sympy jet of order k of a matrix of distinct pool functions: (k+1, N, rows, cols)."""
+    _, vals = _pool()
+    idx = rng.choice(POOL_SIZE, rows * cols, replace=False)
+    return np.moveaxis(vals[idx, :k + 1], 0, -1).reshape(k + 1, TIMES.size, rows, cols)
+
+
+def affine(jet, offset, scale):
+    """Jet of offset + scale X from the jet of X (offset: a constant, the value only)."""
+    out = scale * np.asarray(jet, float)
+    out[0] = out[0] + offset
+    return out
 
 
 def sympy_jet(expr, k: int, t=TIMES) -> np.ndarray:
@@ -172,7 +213,7 @@ def inverse_2x2_rule_jet(X, k):
 @pytest.mark.parametrize("k", ORDERS)
 def test_mul_is_the_leibniz_rule(k):
     rng = np.random.default_rng(100 + k)
-    jf, jg = sympy_jet(random_function(rng), k), sympy_jet(random_function(rng), k)
+    (_, jf), (_, jg) = pool_function(rng, k), pool_function(rng, k)
     assert_jet_close(jets.mul(jf, jg), rule_jet(_product, [jf, jg], k))
 
 
@@ -180,16 +221,16 @@ def test_mul_is_the_leibniz_rule(k):
 def test_rule_route_equals_differentiating_the_concrete_product(k):
     """The route of this file against sympy on the concrete product (cheap at low order)."""
     rng = np.random.default_rng(150 + k)
-    f, g = random_function(rng), random_function(rng)
-    via_rule = rule_jet(_product, [sympy_jet(f, k), sympy_jet(g, k)], k)
-    assert_jet_close(via_rule, sympy_jet(f * g, k))
-    assert_jet_close(jets.mul(sympy_jet(f, k), sympy_jet(g, k)), sympy_jet(f * g, k))
+    (f, jf), (g, jg) = pool_function(rng, k), pool_function(rng, k)
+    concrete = sympy_jet(f * g, k)
+    assert_jet_close(rule_jet(_product, [jf, jg], k), concrete)
+    assert_jet_close(jets.mul(jf, jg), concrete)
 
 
 @pytest.mark.parametrize("k", ORDERS)
 def test_mul_broadcasts_a_scalar_over_a_matrix(k):
     rng = np.random.default_rng(200 + k)
-    jf, jM = sympy_jet(random_function(rng), k), sympy_jet(random_matrix(rng, 2, 3), k)
+    (_, jf), jM = pool_function(rng, k), pool_matrix(rng, 2, 3, k)
     got = jets.mul(jf[..., None, None], jM)
     assert got.shape == (k + 1, TIMES.size, 2, 3)
     for i in range(2):
@@ -200,7 +241,7 @@ def test_mul_broadcasts_a_scalar_over_a_matrix(k):
 @pytest.mark.parametrize("k", ORDERS)
 def test_matmul_is_the_leibniz_rule_for_matrices(k):
     rng = np.random.default_rng(300 + k)
-    jX, jY = sympy_jet(random_matrix(rng, 2, 3), k), sympy_jet(random_matrix(rng, 3, 2), k)
+    jX, jY = pool_matrix(rng, 2, 3, k), pool_matrix(rng, 3, 2, k)
     got = jets.matmul(jX, jY)
     assert got.shape == (k + 1, TIMES.size, 2, 2)
     assert_jet_close(got, matrix_rule_jet(jX, jY, k))
@@ -209,17 +250,22 @@ def test_matmul_is_the_leibniz_rule_for_matrices(k):
 @pytest.mark.parametrize("k", ORDERS)
 def test_matmul_order_is_the_smaller_operand_order(k):
     rng = np.random.default_rng(400 + k)
-    jX, jY = sympy_jet(random_matrix(rng, 2, 2), k), sympy_jet(random_matrix(rng, 2, 2), 6)
+    jX, jY = pool_matrix(rng, 2, 2, k), pool_matrix(rng, 2, 2, MAX_ORDER)
     got = jets.matmul(jX, jY)
     assert jets.order(got) == k
     assert_jet_close(got, matrix_rule_jet(jX, jY, k))
 
 
+def dominant(rng, n, k):
+    """Jet of 8 I + M / 6, M of pool functions (|f| < 12 on TIMES): strictly diagonally
+    dominant, so invertible with a bounded inverse."""
+    return affine(pool_matrix(rng, n, n, k), 8 * np.eye(n), 1 / 6)
+
+
 @pytest.mark.parametrize("k", ORDERS)
 def test_inv_against_the_2x2_closed_form(k):
     rng = np.random.default_rng(500 + k)
-    # |random_function| < 12 on TIMES, so 8 I + M / 6 is strictly diagonally dominant
-    jX = sympy_jet(8 * sp.eye(2) + random_matrix(rng, 2, 2) / 6, k)
+    jX = dominant(rng, 2, k)
     assert_jet_close(jets.inv(jX), inverse_2x2_rule_jet(jX, k))
 
 
@@ -228,7 +274,7 @@ def test_inv_3x3_satisfies_the_defining_identity(k):
     """X X^{-1} = X^{-1} X = I: value I, every derivative zero (the products use the
     Leibniz rule checked above)."""
     rng = np.random.default_rng(550 + k)
-    jX = sympy_jet(8 * sp.eye(3) + random_matrix(rng, 3, 3) / 6, k)
+    jX = dominant(rng, 3, k)
     got = jets.inv(jX)
     assert_allclose(got[0], np.linalg.inv(jX[0]), rtol=1e-13, atol=1e-15)
     for ident in (jets.matmul(jX, got), jets.matmul(got, jX)):
@@ -249,7 +295,7 @@ def test_inv_of_a_singular_matrix_raises():
 @pytest.mark.parametrize("p", [2, 3, 0.5, -1, -2.5, 1 / 3])
 def test_power_against_sympy(k, p):
     rng = np.random.default_rng(600 + k)
-    jx = sympy_jet(3 + random_function(rng) / 6, k)  # >= 1 on TIMES
+    jx = affine(pool_function(rng, k)[1], 3.0, 1 / 6)  # 3 + f / 6 >= 1 on TIMES
     assert np.min(jx[0]) >= 1.0
     assert_jet_close(jets.power(jx, p), rule_jet(_power_rule(p), [jx], k))
 
@@ -258,7 +304,7 @@ def test_power_against_sympy(k, p):
 @pytest.mark.parametrize("p", [-3, 4])
 def test_power_of_a_negative_base_with_an_integer_exponent(k, p):
     rng = np.random.default_rng(700 + k)
-    jx = sympy_jet(-3 - random_function(rng) / 6, k)  # <= -1 on TIMES
+    jx = affine(pool_function(rng, k)[1], -3.0, -1 / 6)  # <= -1 on TIMES
     assert np.max(jx[0]) <= -1.0
     assert_jet_close(jets.power(jx, p), rule_jet(_power_rule(p), [jx], k))
 
@@ -266,15 +312,17 @@ def test_power_of_a_negative_base_with_an_integer_exponent(k, p):
 @pytest.mark.parametrize("k", [0, 1, 2, 3])
 def test_power_against_the_concrete_expression(k):
     rng = np.random.default_rng(750 + k)
-    x = 3 + random_function(rng) / 6
-    assert_jet_close(jets.power(sympy_jet(x, k), -1.5), sympy_jet(x ** sp.Rational(-3, 2), k))
+    f, jf = pool_function(rng, k)
+    x = 3 + f / 6
+    assert_jet_close(jets.power(affine(jf, 3.0, 1 / 6), -1.5),
+                     sympy_jet(x ** sp.Rational(-3, 2), k))
 
 
 @pytest.mark.parametrize("k", ORDERS[1:])
 def test_derivative_shifts_the_jet(k):
     rng = np.random.default_rng(800 + k)
-    f = random_function(rng)
-    d = jets.derivative(sympy_jet(f, k))
+    f, jf = pool_function(rng, k)
+    d = jets.derivative(jf)
     assert jets.order(d) == k - 1
     assert_jet_close(d, sympy_jet(sp.diff(f, T), k - 1))
 
@@ -287,10 +335,10 @@ def test_derivative_of_order_zero_is_refused():
 @pytest.mark.parametrize("k", ORDERS)
 def test_truncate_keeps_the_low_orders(k):
     rng = np.random.default_rng(900 + k)
-    M = random_matrix(rng, 2, 2)
-    cut = jets.truncate(sympy_jet(M, 6), k)
+    f, jf = pool_function(rng, MAX_ORDER)
+    cut = jets.truncate(jf, k)
     assert jets.order(cut) == k
-    assert_jet_close(cut, sympy_jet(M, k))
+    assert_jet_close(cut, sympy_jet(f, k))
     with pytest.raises(ValueError, match="cannot raise"):
         jets.truncate(cut, k + 1)
 
@@ -299,19 +347,19 @@ def test_truncate_keeps_the_low_orders(k):
 def test_constant_times_a_function(k):
     rng = np.random.default_rng(1000 + k)
     A = rng.uniform(-2, 2, (2, 2))
-    Y = random_matrix(rng, 2, 2)
+    jY = pool_matrix(rng, 2, 2, k)
     c = jets.constant(np.broadcast_to(A, (TIMES.size, 2, 2)), k)
     assert c.shape == (k + 1, TIMES.size, 2, 2) and not c[1:].any()
-    assert_jet_close(jets.matmul(c, sympy_jet(Y, k)), sympy_jet(sp.Matrix(A) * Y, k))
+    # a constant factor passes through every derivative
+    assert_jet_close(jets.matmul(c, jY), np.einsum("ij,knjl->knil", A, jY))
 
 
 @pytest.mark.parametrize("k", ORDERS)
 def test_chained_operations_match_sympy(k):
     """X^{-1} Y g^(-1/2): a chain of the three operations (the pattern of the gains)."""
     rng = np.random.default_rng(1100 + k)
-    jX = sympy_jet(8 * sp.eye(2) + random_matrix(rng, 2, 2) / 6, k)
-    jY = sympy_jet(random_matrix(rng, 2, 1), k)
-    jg = sympy_jet(3 + random_function(rng) / 6, k)
+    jX, jY = dominant(rng, 2, k), pool_matrix(rng, 2, 1, k)
+    jg = affine(pool_function(rng, k)[1], 3.0, 1 / 6)
     got = jets.mul(jets.matmul(jets.inv(jX), jY), jets.power(jg, -0.5)[..., None, None])
     xinv_y = matrix_rule_jet(inverse_2x2_rule_jet(jX, k), jY, k)
     scale = rule_jet(_power_rule(-0.5), [jg], k)
