@@ -136,3 +136,13 @@ def test_controllability_reports_short_on_a_named_file(tmp_path, capsys):
     d = json.loads((folder / "controllability.json").read_text())
     assert len(d["t"]) == 3 and d["t"][-1] == 0.5
     assert "## Proposition 1" in (folder / "controllability.md").read_text()
+
+
+def test_every_analysis_script_runs_somewhere_in_the_tests():
+    """Each analysis/*.py is loaded by a test (here or next to the module it reports on)."""
+    tests = {p.name: p.read_text() for p in (ROOT / "tests").glob("test_*.py")}
+    for script in sorted((ROOT / "analysis").glob("*.py")):
+        stem = script.stem
+        users = [name for name, text in tests.items()
+                 if f'_load("{stem}")' in text or f'"{stem}.py"' in text]
+        assert users, f"analysis/{script.name} is run by no test"
