@@ -21,6 +21,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 from lti_microbots import montecarlo as mc  # noqa: E402
+from lti_microbots import montecarlo_report as mr  # noqa: E402
 from lti_microbots.reports import markdown_table  # noqa: E402
 from lti_microbots.scenario import load_scenario  # noqa: E402
 from lti_microbots.simulation import prepare_loop  # noqa: E402
@@ -64,7 +65,7 @@ def main(argv=None):
         for spread in spreads:
             res = mc.run_study(scenario, runs, spread, seed=args.seed, workers=args.workers,
                                plan=plan)
-            mc.write_study_files(res, out, csv=False)
+            mr.write_study_files(res, out, csv=False)
             print(f"{name} spread {spread:g}: success {100 * res.success_rate:.1f} % "
                   f"({res.n_contact} contact) in {res.elapsed:.1f} s", flush=True)
     elapsed = time.perf_counter() - t_all
@@ -75,7 +76,7 @@ def main(argv=None):
             summaries.append(d)
     summaries.sort(key=lambda d: (d["scenario"], d["spread"]))
     elapsed = sum(d["elapsed_s"] for d in summaries)
-    mc.plot_success_vs_spread(summaries, out / "success_vs_spread.png",
+    mr.plot_success_vs_spread(summaries, out / "success_vs_spread.png",
                               title="Success rate vs spread (controller nominal)")
     (out / "summary.json").write_text(json.dumps(
         {"elapsed_s": elapsed, "loadavg": list(os.getloadavg()), "studies": [

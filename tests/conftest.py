@@ -15,7 +15,7 @@ sim_coefficients : dict[str, Coefficients]
     Their coefficients of model (6).
 sim_references : dict[str, Reference]
     Their Lemma 1 references on ``[0, simulation.duration]``
-    (:func:`lti_microbots.controllability_report.plan_scenario`).
+    (:func:`lti_microbots.controllability_study.plan_scenario`).
 sim_case : tuple[str, Scenario, Reference]
     Parametrized over sim1 and sim2: ``(name, scenario, reference)``.
 """
@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import pytest
 
-from lti_microbots.controllability_report import plan_scenario
+from lti_microbots.controllability_study import plan_scenario
 from lti_microbots.scenario import load_scenario
 
 #: The paper's two built-in scenarios.
