@@ -22,7 +22,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import ComputationError, InputError, describe_times
-from .gramians import controllability_gramian, sliding_gramian
+from .gramians import (
+    GramianResult,
+    SlidingGramianResult,
+    controllability_gramian,
+    sliding_gramian,
+)
 from .limits import check_window
 from .linearization import input_matrix_jet, linearize_reference, state_matrix_jet
 from .ltv import silverman_meadows
@@ -473,7 +478,7 @@ class ControllabilityResult:
         C1, C2, C3 of Proposition 1 with reasons.
     critical_gaps : list or "all"
         Constant gaps solving (9) [m] (:func:`critical_gaps`).
-    gramian : GramianResult
+    gramian : GramianResult or None
         Over the whole horizon (state in SI units unless ``scaling``), with
         the resolution of each eigenvalue.
     window : float
@@ -496,8 +501,8 @@ class ControllabilityResult:
     det_closed_form: np.ndarray
     rank: np.ndarray
     conditions: Conditions
-    critical_gaps: object
-    gramian: object
+    critical_gaps: list | str
+    gramian: GramianResult | None
     window: float
     sliding_t: np.ndarray
     sliding_eigenvalues: np.ndarray
@@ -505,7 +510,7 @@ class ControllabilityResult:
     scaling: tuple | None = None
     far_apart: FarApart | None = None
     notes: tuple = field(default=())
-    sliding: object = None
+    sliding: SlidingGramianResult | None = None
 
 
 def _equilibrate(gamma, sweeps: int = 30):

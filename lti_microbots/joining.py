@@ -19,6 +19,7 @@ linearization (8) starts where it does not hold. Two pieces fix that:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -420,7 +421,7 @@ class CoastJoinReference:
     joined: Reference
     base_gap: TimeFunction
     warnings: tuple = ()
-    _coast: object = field(default=None, repr=False, compare=False)
+    _coast: Callable | None = field(default=None, repr=False, compare=False)
 
     def state(self, t) -> np.ndarray:
         """x_r(t), shape (N, 4)."""
