@@ -33,6 +33,7 @@ admissible reference starting exactly at the robots' state.
 from __future__ import annotations
 
 import warnings as _pywarnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -86,7 +87,7 @@ class Reference:
     x1_0: float
     v1_0: float
     warnings: tuple[str, ...] = ()
-    _dense: object = field(default=None, repr=False, compare=False)
+    _dense: Callable | None = field(default=None, repr=False, compare=False)
     join_time: float | None = None
     base_gap: TimeFunction | None = None
 
