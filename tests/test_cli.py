@@ -124,6 +124,7 @@ def test_params_out_writes_files(capsys, tmp_path):
     files = sorted(p.name for p in out_dir.iterdir())
     assert files == ["sim2_params.json", "sim2_params.md"]
     saved = json.loads((out_dir / "sim2_params.json").read_text())
+    assert saved.pop("generated_by")["command"].startswith("lti-microbots params sim2")
     assert saved == obj
     md = (out_dir / "sim2_params.md").read_text()
     assert md.startswith("# Coefficients of scenario `sim2`")

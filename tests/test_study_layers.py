@@ -1,8 +1,6 @@
-"""Layers of the study, report and command modules (issue 12 item 4).
+"""The study, report and command modules (issue 12 item 4).
 
-The engine modules (computations) import no report or command module, not
-even lazily inside a function; the report modules import no command module;
-no library module handles an argparse namespace or calls ``matplotlib.use``;
+No library module handles an argparse namespace or calls ``matplotlib.use``;
 every public name is reachable where the modules' callers look for it.
 """
 
@@ -44,20 +42,9 @@ def _imported(name: str) -> set[str]:
     return found
 
 
-def _is_report(module: str) -> bool:
-    return module in REPORTS or module == "reports" or module.endswith("_report") \
-        or module.endswith("_plots")
 
-
-@pytest.mark.parametrize("name", ENGINE)
-def test_engine_modules_import_no_report_and_no_command(name):
-    bad = {m for m in _imported(name) if _is_report(m) or m in CLI}
-    assert bad == set(), f"{name} imports {sorted(bad)}"
-
-
-@pytest.mark.parametrize("name", REPORTS)
-def test_report_modules_import_no_command(name):
-    assert _imported(name) & set(CLI) == set()
+# The layer order itself (engine below reports below CLI) is checked for every
+# module by tests/test_layers.py.
 
 
 @pytest.mark.parametrize("name", ENGINE + REPORTS)
