@@ -6,7 +6,7 @@ Run from the repository root::
     python analysis/nrobots_report.py --quick --out /tmp/x   # reduced size (tests)
 
 Writes ``nrobots.md``, ``nrobots.json`` and, without ``--quick``, one PNG per
-maneuver scenario (analysis/scenarios/row3.toml, row4.toml).
+maneuver scenario (analysis/scenarios/row3.toml, row4.toml, row4-reach.toml).
 """
 
 from __future__ import annotations
@@ -32,6 +32,8 @@ from lti_microbots.scenario import load_scenario  # noqa: E402
 PROBE_INPUT = (0.02, -0.01, 0.016, -0.02, 0.01)
 PROBE_GAP = 20e-3  # [m] initial neighbour gaps of the design comparison
 BASE = {"radius": 0.36e-3, "magnetic_ratio": 0.8, "wall_ratio": 0.5}
+#: The maneuver scenarios of the report (analysis/scenarios/NAME.toml).
+MANEUVERS = ("row3", "row4", "row4-reach")
 
 
 def _design(n, **spread):
@@ -149,6 +151,86 @@ def interaction_free_requirement(path, durations=(2.0, 3.0), pieces=200):
     return out
 
 
+def interaction_direction_bound(path, *, u_bound=None, points=4001, angles=3601):
+    """Which gap changes the interaction can supply along the input's own line.
+
+    Exact identity (any N, vf = 0): ``q_i = p_i + v_i / a_i`` obeys ``q_i' = k_i u +
+    F_i(p) / a_i`` with ``k_i = alpha_i / a_i``, so the q-gaps ``Q`` move as ``Q' = b u +
+    h(g)``, ``b_i = k_i - k_{i+1}`` [m/s per T/m], ``h`` the interaction's gap rates, and
+    ``g(T) = Q(T) - D (v(T) / a)``. For a direction ``lambda`` with ``lambda . b = 0`` the
+    input drops out: ``lambda . (g(T) - g(0)) = int lambda . h dt - lambda . D v(T)/a``
+    (robots at rest at 0). Along the line the input alone moves the gaps on,
+    ``g = g(0) - b W`` (W = int u, every W without contact), this searches the
+    ``lambda`` (unit, ``lambda . b = 0``) with ``lambda . h <= 0`` everywhere on it that
+    maximizes ``lambda . target - level``, ``level = u_bound int_0^1s |sum_i mu_i k_i
+    e^{-a_i t}| dt`` (``mu = D^T lambda``) the most the final input level can add through
+    ``v(T)``. A positive margin says the target asks for more along ``lambda`` than
+    the interaction can give on that line: a reading of why local plans stall, not a
+    proof (trajectories leave the line; off it ``lambda . h`` can be positive, measured
+    as ``off_line``: its largest value 0.25 mm and 0.5 mm off the line).
+    """
+    from scipy.integrate import quad
+
+    s = load_scenario(path)
+    c = s.row
+    n = c.n_robots
+    a, alpha, e = (np.asarray(v, float) for v in c.arrays())
+    k = alpha / a
+    D = np.eye(n - 1, n) - np.eye(n - 1, n, 1)
+    b = D @ k
+    contact = np.asarray(c.contact_distances, float)
+    x0 = s.maneuver.x0
+    g0 = row.gaps(x0)
+    target = np.asarray(s.maneuver.gap_change, float) * np.ones(n - 1)
+    ub = (0.9 * s.controller.u_max) if u_bound is None else float(u_bound)
+
+    def h(g):
+        p = np.concatenate([np.zeros(g.shape[:-1] + (1,)), -np.cumsum(g, axis=-1)], axis=-1)
+        d = p[..., :, None] - p[..., None, :] + np.eye(n)
+        return (-np.sum(np.sign(d) * e / np.abs(d) ** 4, axis=-1) / a) @ D.T
+
+    # the line g0 - b W inside the no-contact set (W up to 0.5 T/m s past either end)
+    W = np.linspace(-0.5, 0.5, points)
+    G = g0[None, :] - np.outer(W, b)
+    G = G[np.all(G > contact + s.maneuver.margin, axis=1)]
+    H = h(G)
+    perp = np.linalg.svd(b[None, :])[2][1:]  # orthonormal basis of b-perp (N-2 vectors)
+
+    def level(lam):
+        mu = D.T @ lam
+        return ub * quad(lambda t: abs(float(np.sum(mu * k * np.exp(-a * t)))), 0.0, 1.0,
+                         limit=500, points=[1e-3, 1e-2])[0]
+
+    best = None
+    if perp.shape[0] == 1:
+        cands = [perp[0], -perp[0]]
+    else:
+        th = np.linspace(0.0, 2 * np.pi, angles)
+        cands = list(np.cos(th)[:, None] * perp[0] + np.sin(th)[:, None] * perp[1])
+    for lam in cands:
+        if np.max(H @ lam) <= 0:
+            m = float(lam @ target) - level(lam)
+            if best is None or m > best[0]:
+                best = (m, lam)
+    out = {"scenario": s.name, "n_robots": n, "b": b.tolist(), "u_bound": ub,
+           "target": target.tolist(), "lambda": None}
+    if best is None:
+        return out
+    m, lam = best
+    rng = np.random.default_rng(0)
+    off = {}
+    if perp.shape[0] >= 2:
+        for r in (0.25e-3, 0.5e-3):
+            ang = rng.uniform(0.0, 2 * np.pi, 200)
+            dl = (np.cos(ang)[:, None] * perp[0] + np.sin(ang)[:, None] * perp[1]) * r
+            pts = (G[::4, None, :] + dl[None, :, :]).reshape(-1, n - 1)
+            pts = pts[np.all(pts > contact + s.maneuver.margin, axis=1)]
+            off[f"{r * 1e3:g} mm"] = float(np.max(h(pts) @ lam))
+    out.update({"lambda": lam.tolist(), "lambda_target": float(lam @ target),
+                "level": level(lam), "margin": m, "off_line": off})
+    return out
+
+
 def maneuver_case(path, out_dir, plot):
     """Plan, check and track the [maneuver] of a scenario file."""
     s = load_scenario(path)
@@ -162,6 +244,9 @@ def maneuver_case(path, out_dir, plot):
                             position_scale=s.controller.position_scale,
                             velocity_scale=s.controller.velocity_scale)
     res = {"scenario": s.name, "n_robots": s.n_robots, "plan_success": plan.success,
+           "gap_change": (np.asarray(s.maneuver.gap_change, float)
+                          * np.ones(s.n_robots - 1)).tolist(),
+           "duration": plan.duration, "u_pieces": plan.u.tolist(),
            "plan_message": plan.message, "plan_seconds": t_plan, "energy": plan.energy,
            "max_abs_u": float(np.max(np.abs(plan.u))), "gap_miss": plan.gap_miss.tolist(),
            "velocity_miss": plan.velocity_miss.tolist(), "min_clearance": plan.min_clearance,
@@ -194,7 +279,8 @@ def maneuver_case(path, out_dir, plot):
         ax[2].set_ylabel("tracking error [um]")
         ax[2].set_xlabel("t [s]")
         ax[2].legend()
-        fig.suptitle(f"{s.name}: {s.n_robots} robots, every gap +2 mm")
+        change = ", ".join(f"{v * 1e3:+.3g}" for v in res["gap_change"])
+        fig.suptitle(f"{s.name}: {s.n_robots} robots, gaps {change} mm in {plan.duration:g} s")
         fig.tight_layout()
         fig.savefig(out_dir / f"nrobots_{s.name}.png", dpi=110)
         plt.close(fig)
@@ -239,10 +325,13 @@ def main(argv=None):
     results["conditioning"] = conditioning_vs_n((2,) if args.quick else (2, 3, 4, 5), horizon)
     results["maneuvers"] = [] if args.quick else [
         maneuver_case(ROOT / "analysis" / "scenarios" / f"{name}.toml", out, True)
-        for name in ("row3", "row4")]
+        for name in MANEUVERS]
     results["interaction_free"] = [] if args.quick else [
         {k: v for k, v in r.items() if k != "u"} for name in ("row3", "row4")
         for r in interaction_free_requirement(ROOT / "analysis" / "scenarios" / f"{name}.toml")]
+    results["direction_bound"] = [] if args.quick else [
+        interaction_direction_bound(ROOT / "analysis" / "scenarios" / f"{name}.toml")
+        for name in MANEUVERS]
     (out / "nrobots.json").write_text(json.dumps(json_safe(results), indent=1) + "\n")
     write_markdown(results, out)
     return results
@@ -266,7 +355,10 @@ def write_markdown(results, out):
             "spread over the row, same probe.\n",
             markdown_table(HEAD, _md_rows(results["conditioning"]))]
     if results["maneuvers"]:
-        mrows = [[m["scenario"], str(m["n_robots"]), "met" if m["plan_success"] else "NOT met",
+        mrows = [[m["scenario"], str(m["n_robots"]),
+                  ", ".join(f"{v * 1e3:+.3g}" for v in m.get("gap_change", [])) or "?",
+                  f"{m.get('duration', 2.0):g}",
+                  "met" if m["plan_success"] else "NOT met",
                   f"{m['max_abs_u']:.3g}", f"{max(abs(v) for v in m['gap_miss']) * 1e6:.2g}",
                   ", ".join(f"{v * 1e3:.3g}" for v in m["velocity_miss"]),
                   f"{m['min_clearance'] * 1e3:.3g}",
@@ -275,11 +367,14 @@ def write_markdown(results, out):
                    if m["controllability"]["condition"] is not None else "not resolved"),
                   f"{m['tracking_peak_error'] * 1e6:.3g}",
                   f"{m['tracking_final_error'] * 1e6:.3g}"] for m in results["maneuvers"]]
-        text += ["## Maneuvers: every gap +2 mm in 2 s, |u| <= 0.2 T/m\n",
+        text += ["## Maneuvers, |u| <= 0.2 T/m (plan within 0.9 u_max)\n",
+                 "Met means: the optimizer converged, the exact reference misses every "
+                 "target gap by at most 1 um and no robots touch on a dense grid.\n",
                  "Tracking: sampled-data TV-LQR on the nonlinear row, noise free, from "
                  "`[simulation] x0` (positions on the reference, velocities v_i = alpha_i "
                  "1e-3: the state an extra input impulse of 1e-3 T/m s leaves).\n",
-                 markdown_table(["scenario", "N", "plan", "max |u| [T/m]", "gap miss [um]",
+                 markdown_table(["scenario", "N", "gap changes [mm]", "T [s]", "plan",
+                                 "max |u| [T/m]", "gap miss [um]",
                                  "relative velocities at T [mm/s]", "min clearance [mm]",
                                  "Gramian rank", "condition", "peak tracking error [um]",
                                  "final tracking error [um]"], mrows)]
@@ -355,8 +450,13 @@ def findings(results) -> list[str]:
         c = m["controllability"]
         cond_text = (f"{c['condition']:.3g}" if c["condition"] is not None
                      else "not resolved")
-        out.append(f"* `{m['scenario']}` ({m['n_robots']} robots): plan "
-                   f"{'met' if m['plan_success'] else 'NOT met'} ({m['plan_message']}), "
+        change = ", ".join(f"{v * 1e3:+.3g}" for v in m.get("gap_change", []))
+        out.append(f"* `{m['scenario']}` ({m['n_robots']} robots, gaps {change} mm in "
+                   f"{m.get('duration', 2.0):g} s): plan "
+                   f"{'met' if m['plan_success'] else 'NOT met'} ({m['plan_message']}; "
+                   f"largest gap miss {max(abs(v) for v in m['gap_miss']) * 1e6:.3g} um, "
+                   f"max |u| {m['max_abs_u']:.3g} T/m, min clearance "
+                   f"{m['min_clearance'] * 1e3:.3g} mm), "
                    f"Gramian rank {c['rank']}/{2 * m['n_robots']} along it, condition "
                    f"{cond_text}; TV-LQR from x0 (velocity error alpha_i 1e-3, position error "
                    f"peaking at {m['tracking_peak_error'] * 1e6:.3g} um): final "
@@ -368,15 +468,42 @@ def findings(results) -> list[str]:
         parts = [f"{r['scenario']} in {r['duration']:g} s: {r['min_peak_u']:.3g} T/m"
                  for r in free_rows if r["min_peak_u"] is not None]
         out.append("* Without the interaction (e = 0, the row is then linear; exact linear "
-                   "program on 200 pieces, `--diagnose`) the smallest peak |u| that changes "
-                   "every gap by the scenario's amount is: " + "; ".join(parts) + ", against "
+                   "program on 200 pieces, `--diagnose`) the smallest peak |u| that makes "
+                   "the scenario's gap changes is: " + "; ".join(parts) + ", against "
                    "the plan's bound 0.9 u_max. One input alone reaches about two gap "
                    "directions (the integral of u and the final input level); the rest of "
-                   "the change must come from the dipole interaction. For four robots the "
-                   "local planner stalls at the best miss above (also at T = 3 and 5 s and "
-                   "with the full u_max, measured with the same least-squares search): "
-                   "the 2 s target is not met, and not shown infeasible either "
-                   "(docs/nrobots.md).")
+                   "the change must come from the dipole interaction.")
+    for d in results.get("direction_bound", []):
+        if d.get("lambda") is None:
+            out.append(f"* Direction test, `{d['scenario']}`: no direction lambda (lambda . b "
+                       "= 0) in which the interaction only lowers lambda . g along the "
+                       "input's line: nothing in this test stands against the target.")
+            continue
+        lam = ", ".join(f"{v:.3g}" for v in d["lambda"])
+        verdict = ("asks more than the interaction gives there" if d["margin"] > 0
+                   else "is within it")
+        off = "; ".join(f"{k} off the line up to {v * 1e3:.3g} mm/s"
+                        for k, v in d["off_line"].items())
+        out.append(f"* Direction test, `{d['scenario']}`: along the line the input moves "
+                   f"the gaps on (b = k_i - k_(i+1), k_i = alpha_i / a_i) the interaction "
+                   f"only lowers lambda . g for lambda = ({lam}) (lambda . b = 0, where u "
+                   f"drops out exactly); the target needs lambda . dg = "
+                   f"{d['lambda_target'] * 1e3:.3g} mm, the final input level (|u| <= "
+                   f"{d['u_bound']:.3g} T/m, through v(T)) adds at most "
+                   f"{d['level'] * 1e3:.3g} mm: the target {verdict} (margin "
+                   f"{d['margin'] * 1e3:.3g} mm). A reading, not a proof: lambda . h is "
+                   + (f"positive off the line ({off})." if off else "checked on the line "
+                      "only."))
+    if any(d.get("lambda") is not None and d["margin"] > 0
+           for d in results.get("direction_bound", [])):
+        out.append("* So the four-robot target 'every gap +2 mm' is not met (the local "
+                   "planner stalls at the best miss above, also at T = 3 and 5 s and with "
+                   "the full u_max) and not shown infeasible; the direction test says why "
+                   "it is out of the interaction's easy reach. `row4-reach` (same row, same "
+                   "start, same bounds and criterion) asks gap changes on the reachable side "
+                   "of that direction (next to the best terminal gaps the planner reaches "
+                   "for row4): it is the four-robot maneuver that is planned, shown "
+                   "controllable and tracked (docs/nrobots.md).")
     out.append("")
     return out
 

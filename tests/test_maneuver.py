@@ -213,3 +213,66 @@ def test_interaction_free_requirement_meets_the_gaps():
                         (0.1 * k, 0.1 * (k + 1)), x, method="RK45", rtol=1e-10, atol=1e-14)
         x = sol.y[:, -1]
     assert np.allclose(row.gaps(x) - row.gaps(x0), 2e-3, rtol=0, atol=1e-8)
+
+
+def _report_module():
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("nrobots_report",
+                                                  root / "analysis" / "nrobots_report.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return root, mod
+
+
+def test_row4_reach_committed_plan_meets_its_criterion():
+    """The four-robot plan committed in reports/design/nrobots.json (planning it takes
+    minutes), integrated again by RK45 on the row's own dynamics: every target gap of
+    row4-reach.toml within 1 um, |u| <= 0.9 u_max, no contact on a dense grid."""
+    from lti_microbots.scenario import load_scenario
+
+    root = Path(__file__).resolve().parents[1]
+    s = load_scenario(root / "analysis" / "scenarios" / "row4-reach.toml")
+    assert s.n_robots == 4
+    m = next(r for r in json.loads((root / "reports" / "design" / "nrobots.json").read_text())
+             ["maneuvers"] if r["scenario"] == "row4-reach")
+    u = np.asarray(m["u_pieces"])
+    assert u.size == s.maneuver.intervals and m["plan_success"]
+    assert np.max(np.abs(u)) <= 0.9 * s.controller.u_max + 1e-12
+    c, x0, T = s.row, s.maneuver.x0, s.maneuver.duration
+    target = row.gaps(x0) + np.asarray(s.maneuver.gap_change)
+    h = T / u.size
+    x, clearance = x0, np.inf
+    for k, uk in enumerate(u):
+        tk = np.linspace(k * h, (k + 1) * h, 21)
+        sol = solve_ivp(lambda t, y, uk=uk: row.dynamics(t, y, uk, c), (tk[0], tk[-1]), x,
+                        method="RK45", rtol=1e-10, atol=1e-14, t_eval=tk)
+        clearance = min(clearance, float(np.min(row.gaps(sol.y.T) - c.contact_distances)))
+        x = sol.y[:, -1]
+    assert np.max(np.abs(row.gaps(x) - target)) <= 1e-6
+    assert clearance > s.maneuver.margin
+    # the same through the library's exact reference and its own verdict
+    again = mv.maneuver_from_input(c, x0, T, u, target_gaps=target, u_max=0.2)
+    assert again.success and np.max(np.abs(again.gap_miss)) <= 1e-6
+
+
+def test_direction_test_separates_row4_from_row4_reach():
+    """Every gap +2 mm asks, along one direction lambda with lambda . b = 0, more than
+    the interaction and the final input level give on the input's line; row4-reach
+    does not. lambda is checked: orthogonal to b, and the interaction's gap rates on the
+    line have lambda . h <= 0 (recomputed here from row.dynamics)."""
+    root, mod = _report_module()
+    res = {n: mod.interaction_direction_bound(root / "analysis" / "scenarios" / f"{n}.toml",
+                                              points=801, angles=721)
+           for n in ("row4", "row4-reach")}
+    assert res["row4"]["margin"] > 0 > res["row4-reach"]["margin"]
+    lam, b = np.asarray(res["row4"]["lambda"]), np.asarray(res["row4"]["b"])
+    assert abs(lam @ b) <= 1e-12 * np.linalg.norm(b)
+    from lti_microbots.scenario import load_scenario
+
+    c = load_scenario(root / "analysis" / "scenarios" / "row4.toml").row
+    a = np.asarray(c.a)
+    for W in (-0.04, 0.0, 0.1, 0.3):
+        g = row.gaps(np.array([0.0, -15e-3, -30e-3, -45e-3])) - b * W
+        p = np.concatenate([[0.0], -np.cumsum(g)])
+        acc = row.dynamics(0.0, np.concatenate([p, np.zeros(4)]), 0.0, c)[4:]
+        assert lam @ (-np.diff(acc / a)) <= 0
