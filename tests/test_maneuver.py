@@ -251,7 +251,7 @@ def test_row4_reach_committed_plan_meets_its_criterion():
     assert np.max(np.abs(row.gaps(x) - target)) <= 1e-6
     assert clearance > s.maneuver.margin
     # the same through the library's exact reference and its own verdict
-    again = mv.maneuver_from_input(c, x0, T, u, target_gaps=target, u_max=0.2)
+    again = mv.maneuver_from_input(c, x0, duration=T, u=u, target_gaps=target, u_max=0.2)
     assert again.success and np.max(np.abs(again.gap_miss)) <= 1e-6
 
 
