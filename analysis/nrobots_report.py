@@ -168,6 +168,27 @@ def interaction_direction_bound(path, *, u_bound=None, points=4001, angles=3601)
     the interaction can give on that line: a reading of why local plans stall, not a
     proof (trajectories leave the line; off it ``lambda . h`` can be positive, measured
     as ``off_line``: its largest value 0.25 mm and 0.5 mm off the line).
+
+    Parameters
+    ----------
+    path : str or Path
+        Scenario file with a ``[maneuver]`` table (N = 3 or 4).
+    u_bound : float, optional
+        Input bound [T/m] of the level term (default ``0.9 u_max``, the plan's bound).
+    points : int
+        Samples of the line ``g(0) - b W``, W in [-0.5, 0.5] T/m s.
+    angles : int
+        Directions tried in the plane ``lambda . b = 0`` (N = 4).
+
+    Returns
+    -------
+    dict
+        ``scenario``, ``n_robots``, ``b`` [m/s per T/m], ``u_bound`` [T/m],
+        ``target`` (gap changes [m]) and, when such a direction exists,
+        ``lambda`` (unit), ``lambda_target`` [m], ``level`` [m], ``margin`` [m]
+        (``lambda_target - level``; > 0: the target asks more than the line gives)
+        and ``off_line`` (largest ``lambda . h`` [m/s] at 0.25 and 0.5 mm off the
+        line); ``lambda`` is None otherwise.
     """
     from scipy.integrate import quad
 
@@ -195,6 +216,8 @@ def interaction_direction_bound(path, *, u_bound=None, points=4001, angles=3601)
     G = G[np.all(G > contact + s.maneuver.margin, axis=1)]
     H = h(G)
     perp = np.linalg.svd(b[None, :])[2][1:]  # orthonormal basis of b-perp (N-2 vectors)
+    if perp.shape[0] not in (1, 2):
+        raise ValueError(f"the direction test searches N = 3 or 4 robots, not {n}")
 
     def level(lam):
         mu = D.T @ lam
