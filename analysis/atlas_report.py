@@ -25,6 +25,8 @@ from __future__ import annotations
 import argparse
 import copy
 import os
+import shlex
+import sys
 import time
 from pathlib import Path
 
@@ -36,7 +38,7 @@ from dataclasses import replace  # noqa: E402
 
 from lti_microbots.atlas import run_atlas, scenario_data  # noqa: E402
 from lti_microbots.atlas_plots import display_unit, write_atlas_files  # noqa: E402
-from lti_microbots.outputs import write_text  # noqa: E402
+from lti_microbots.outputs import set_command, write_text  # noqa: E402
 from lti_microbots.reports import markdown_table  # noqa: E402
 from lti_microbots.scenario import load_scenario  # noqa: E402
 
@@ -207,7 +209,7 @@ def row_findings(result) -> list[str]:
     return out
 
 
-def row_readme(result, paths, *, command) -> str:
+def row_readme(result, paths) -> str:
     """atlas_row3.md: the three-robot atlas, what it shows and what it cost."""
     from lti_microbots.atlas import ROW_PROBE_DURATION, ROW_PROBE_GAP, ROW_PROBE_INPUT
 
@@ -216,10 +218,9 @@ def row_readme(result, paths, *, command) -> str:
     png = next((p.name for p in paths if p.suffix == ".png"), None)
     ok = sum(1 for p in pts if p.get("controllable"))
     lines = ["# Design atlas of a three-robot row", "",
-             f"Made by `{command}` (see `analysis/atlas_report.py`; definitions in "
-             "`docs/atlas.md`). The machine is shared with other jobs and the script runs "
-             f"under `nice` on {os.cpu_count()} cores: the wall time is an upper bound of the "
-             "cost on an idle machine; the CPU time is not affected by the load.", "",
+             "Definitions in `docs/atlas.md`. The machine is shared with other jobs and the "
+             f"script runs under `nice` on {os.cpu_count()} cores: the wall time is an upper "
+             "bound of the cost on an idle machine; the CPU time is not affected by the load.", "",
              "`analysis/scenarios/row3.toml` (robots 1 and 2: radius 0.30 and 0.36 mm, "
              "magnetic ratio 0.6 and 0.8) with robot 3's radius and magnetic ratio varied. "
              "There is no Lemma 1 or Proposition 1 for N > 2 and the maneuver planner is too "
@@ -283,13 +284,13 @@ def _section(title, intro, result, paths) -> list[str]:
     return lines
 
 
-def readme(sections, *, command) -> str:
+def readme(sections) -> str:
     """atlas.md of reports/design: one section per atlas."""
     lines = ["# Design atlases", "",
-             f"Made by `{command}` (see `analysis/atlas_report.py`; definitions in "
-             "`docs/atlas.md`). The machine is shared with other jobs and the script runs "
-             f"under `nice` on {os.cpu_count()} cores: the wall times are upper bounds of the "
-             "cost on an idle machine; the CPU times are not affected by the load.", "",
+             "Definitions in `docs/atlas.md`. The machine is shared with other jobs and the "
+             f"script runs under `nice` on {os.cpu_count()} cores: the wall times are upper "
+             "bounds of the cost on an idle machine; the CPU times are not affected by the "
+             "load.", "",
              "Stages of the cost tables: `scenario` = the loader's validation and the gap "
              "formula (sympy); `conditions` = the gap's jet, det Gamma on 501 samples, C1-C3; "
              "`gramian` = the Magnus Gramian with its step-doubling error (128 steps doubled "
@@ -315,6 +316,21 @@ def _run(data, axes, workers, out):
 
 
 def main(argv=None) -> dict:
+    """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
+
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    ``python analysis/atlas_report.py ARGS``).
+    """
+    set_command(shlex.join(["python", "analysis/atlas_report.py",
+                            *(sys.argv[1:] if argv is None else argv)]))
+    try:
+        return _main(argv)
+    finally:
+        set_command(None)
+
+
+def _main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default=str(ROOT / "reports" / "design"))
     parser.add_argument("--n", type=int, default=20, help="values per axis (default 20)")
@@ -358,10 +374,7 @@ def main(argv=None) -> dict:
               f"({result.workers} workers, {result.cpu_seconds_per_point * 1e3:.0f} ms per "
               f"design in a worker, {result.cpu_time_per_point * 1e3:.0f} ms CPU, load "
               f"{result.notes[0]})")
-    command = f"python analysis/atlas_report.py --n {args.n} --workers {args.workers}"
-    if args.atlas != "both":
-        command += f" --atlas {args.atlas}"
-    write_text(out / "atlas.md", readme(sections, command=command))
+    write_text(out / "atlas.md", readme(sections))
     print(f"-> {out} ({time.perf_counter() - start:.1f} s)")
     return runs
 
@@ -376,9 +389,7 @@ def _main_row(args, out) -> dict:
           f"({result.workers} workers, {result.cpu_seconds_per_point * 1e3:.0f} ms per "
           f"design in a worker, {result.cpu_time_per_point * 1e3:.0f} ms CPU, load "
           f"{result.notes[0]})")
-    command = (f"python analysis/atlas_report.py --atlas row3 --n {args.n} "
-               f"--workers {args.workers}")
-    paths.append(write_text(out / "atlas_row3.md", row_readme(result, paths, command=command)))
+    paths.append(write_text(out / "atlas_row3.md", row_readme(result, paths)))
     print(f"-> {out} ({time.perf_counter() - start:.1f} s)")
     return {"row3": {"result": result, "paths": paths}}
 

@@ -20,6 +20,7 @@ import argparse
 import json
 import os
 import pickle
+import shlex
 import subprocess
 import sys
 import time
@@ -31,6 +32,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 from lti_microbots import montecarlo as mc  # noqa: E402
+from lti_microbots.outputs import save_figure, set_command, write_json  # noqa: E402
 from lti_microbots.scenario import load_scenario  # noqa: E402
 from lti_microbots.simulation import (  # noqa: E402
     ETDStepper,
@@ -221,11 +223,26 @@ def plot(result, path):
     ax2.set_title("time per run vs horizon")
     ax2.grid(alpha=0.3)
     ax2.legend(fontsize=8)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
 def main(argv=None):
+    """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
+
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    ``python analysis/bench_batch.py ARGS``).
+    """
+    set_command(shlex.join(["python", "analysis/bench_batch.py",
+                            *(sys.argv[1:] if argv is None else argv)]))
+    try:
+        return _main(argv)
+    finally:
+        set_command(None)
+
+
+def _main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke test)")
     ap.add_argument("--parts", default="thousand,plan_shipping,batch_sizes,horizons,memory",
@@ -243,6 +260,7 @@ def main(argv=None):
     tag = "_tiny" if args.tiny else "_quick" if args.quick else ""
     path = out / f"batch{tag}.json"
     result = json.loads(path.read_text()) if path.exists() else {}
+    result.pop("generated_by", None)  # the earlier run's; write_json stamps this one
     result["machine"] = {"cpus": os.cpu_count(), "loadavg_at_start": list(os.getloadavg()),
                          "python": sys.version.split()[0], "numpy": np.__version__}
     runs = 4 if args.tiny else 100 if args.quick else 1000
@@ -270,7 +288,7 @@ def main(argv=None):
               flush=True)
     result["machine"]["loadavg_at_end"] = list(os.getloadavg())
     out.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=2) + "\n")
+    write_json(path, result, indent=2)
     plot(result, out / f"scaling{tag}.png")
     print("wrote", out)
     return result

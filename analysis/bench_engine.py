@@ -29,6 +29,8 @@ import json
 import os
 import platform
 import pstats
+import shlex
+import sys
 import time
 from pathlib import Path
 
@@ -39,6 +41,7 @@ ROOT = Path(__file__).resolve().parents[1]
 import control  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
+from lti_microbots.outputs import set_command, write_json  # noqa: E402
 from lti_microbots.plant import dynamics, plant_system  # noqa: E402
 from lti_microbots.scenario import load_scenario  # noqa: E402
 from lti_microbots.simulation import (  # noqa: E402
@@ -289,6 +292,21 @@ def _per_call(fn, n):
 
 
 def main(argv=None):
+    """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
+
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    ``python analysis/bench_engine.py ARGS``).
+    """
+    set_command(shlex.join(["python", "analysis/bench_engine.py",
+                            *(sys.argv[1:] if argv is None else argv)]))
+    try:
+        return _main(argv)
+    finally:
+        set_command(None)
+
+
+def _main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="1 s continuous loop (part B)")
     ap.add_argument("--out", default=str(ROOT / "reports" / "performance" / "engine.json"))
@@ -303,6 +321,7 @@ def main(argv=None):
     horizon = scenario.simulation.duration  # [s]
     out = Path(args.out)
     result = json.loads(out.read_text()) if out.exists() else {}
+    result.pop("generated_by", None)  # the earlier run's; write_json stamps this one
     result["machine"] = machine()
     parts = {"sampled": lambda: part_a(scenario),
              "vector_profile": lambda: part_c(scenario, 4 if args.tiny else 1000),
@@ -317,7 +336,7 @@ def main(argv=None):
                          indent=1), flush=True)
     result["machine"]["loadavg_at_end"] = list(os.getloadavg())
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+    write_json(out, result, indent=2)
     print(f"wrote {out}")
     return result
 

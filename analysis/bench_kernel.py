@@ -18,6 +18,8 @@ import argparse
 import json
 import os
 import platform
+import shlex
+import sys
 import time
 from pathlib import Path
 
@@ -27,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from lti_microbots import load_scenario  # noqa: E402
 from lti_microbots.montecarlo import run_study  # noqa: E402
+from lti_microbots.outputs import set_command, write_json  # noqa: E402
 from lti_microbots.simulation import (  # noqa: E402
     measurement_noise,
     prepare_loop,
@@ -101,6 +104,21 @@ def part_c(duration=None):
 
 
 def main(argv=None):
+    """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
+
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    ``python analysis/bench_kernel.py ARGS``).
+    """
+    set_command(shlex.join(["python", "analysis/bench_kernel.py",
+                            *(sys.argv[1:] if argv is None else argv)]))
+    try:
+        return _main(argv)
+    finally:
+        set_command(None)
+
+
+def _main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=10000)
     ap.add_argument("--batch", type=int, default=1000)
@@ -121,7 +139,7 @@ def main(argv=None):
     result["machine"]["loadavg_at_end"] = list(os.getloadavg())
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+    write_json(out, result, indent=2)
     print(f"wrote {out}")
     return result
 

@@ -12,6 +12,8 @@ Run: ``python analysis/block_diagram.py [--scenario sim1] [--duration 0.5] [--ou
 from __future__ import annotations
 
 import argparse
+import shlex
+import sys
 from pathlib import Path
 
 import control
@@ -23,6 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from lti_microbots import load_scenario, plant_system  # noqa: E402
 from lti_microbots.backstepping import controller_system, saturation_system  # noqa: E402
+from lti_microbots.outputs import save_figure, set_command  # noqa: E402
 from lti_microbots.simulation import prepare_loop, simulate  # noqa: E402
 from lti_microbots.trajectory import plan_reference  # noqa: E402
 
@@ -37,6 +40,21 @@ def build_loop(scenario, reference):
 
 
 def main(argv=None) -> dict:
+    """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
+
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    ``python analysis/block_diagram.py ARGS``).
+    """
+    set_command(shlex.join(["python", "analysis/block_diagram.py",
+                            *(sys.argv[1:] if argv is None else argv)]))
+    try:
+        return _main(argv)
+    finally:
+        set_command(None)
+
+
+def _main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="sim1")
     parser.add_argument("--duration", type=float, default=0.5)
@@ -82,7 +100,7 @@ def main(argv=None) -> dict:
     fig.tight_layout()
     path = Path(args.out)
     path.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path / f"block_diagram_{s.name}.png", dpi=100)
+    save_figure(fig, path / f"block_diagram_{s.name}.png", dpi=100)
     plt.close(fig)
     return out
 

@@ -20,12 +20,14 @@ is its name made file-safe (:func:`lti_microbots.reports.file_stem`).
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 import time
 from pathlib import Path
 
 from lti_microbots import load_scenario
 from lti_microbots.controllability_report import controllability_report
+from lti_microbots.outputs import set_command  # noqa: E402
 from lti_microbots.reports import file_stem
 
 
@@ -34,6 +36,21 @@ def _cond(g: dict) -> str:
 
 
 def main(argv=None) -> int:
+    """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
+
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    ``python analysis/controllability_reports.py ARGS``).
+    """
+    set_command(shlex.join(["python", "analysis/controllability_reports.py",
+                            *(sys.argv[1:] if argv is None else argv)]))
+    try:
+        return _main(argv)
+    finally:
+        set_command(None)
+
+
+def _main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default="reports", help="output root (default reports/)")
     parser.add_argument("--points", type=int, default=501,

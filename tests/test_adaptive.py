@@ -325,7 +325,7 @@ def test_robustness_report_script(tmp_path):
     assert set(rates) == {"tracking floor", "adaptive", "tvlqr"}
     assert all(0.0 <= v <= 1.0 for v in rates.values())
     assert set(res["identification"]["time_to_1pct"]) == set(PARAMETER_NAMES)
-    text = (tmp_path / "README.md").read_text()
+    text = (tmp_path / "summary.md").read_text()
     assert "| adaptive |" in text and "Fisher information rank" in text
     for png in ("success_sim1.png", "identification_sim1.png", "vf_sim1.png"):
         assert (tmp_path / png).exists()
