@@ -52,7 +52,7 @@ from lti_microbots.simulation import (  # noqa: E402
 
 SPREADS = (0.005, 0.01, 0.02, 0.05)
 MEASURES = ("full", "positions", "single", "centroid")
-#: The low-noise weighting of the lqg row that targets Table II (see the README).
+#: The low-noise weighting of the lqg row that targets Table II (see summary.md).
 LOW_NOISE = {"position_scale": 1e-2, "velocity_scale": 1e-2}
 
 
