@@ -82,6 +82,13 @@ def test_bench_batch_tiny(tmp_path):
     assert all("error" not in r and r["peak_rss_bytes"] > 0 for r in data["memory"]), \
         data["memory"]
     assert (tmp_path / "scaling_tiny.png").exists()
+    # re-running one part keeps the others from the file and stamps the new command only
+    argv = ["--tiny", "--parts", "plan_shipping", "--out", str(tmp_path)]
+    _load("bench_batch").main(argv)
+    again = json.loads((tmp_path / "batch_tiny.json").read_text())
+    assert again.pop("generated_by")["command"] == "python analysis/bench_batch.py " + " ".join(
+        argv)
+    assert again["batch_sizes"] == data["batch_sizes"] and again["memory"] == data["memory"]
 
 
 def test_bench_engine_tiny(tmp_path):
