@@ -9,7 +9,8 @@
   N-robot verdict along the probe, the resolved Gramian rank, the smallest
   eigenvalue, the condition, the clearance and the energy of every gap +1 mm.
 * :func:`atlas_markdown`: the same as tables, with the definitions.
-* :func:`write_atlas_files` and :func:`atlas_command` (``lti-microbots atlas``).
+* :func:`write_atlas_files` and :func:`atlas_text`: the files and the terminal
+  summary of ``lti-microbots atlas`` (handled by :func:`lti_microbots.commands.atlas`).
 
 Values are shown in mm, mm/s where people read; JSON stays SI.
 """
@@ -17,18 +18,17 @@ Values are shown in mm, mm/s where people read; JSON stays SI.
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from .atlas import GAP_CHANGE, AtlasResult, AtlasSettings, parse_vary, run_atlas
+from .atlas import GAP_CHANGE, AtlasResult
 from .errors import InputError
-from .outputs import emit_json, output_path, prepare_out, save_figure, write_json, write_text
+from .outputs import output_path, prepare_out, save_figure, write_json, write_text
 from .reports import file_stem, markdown_table
 
 __all__ = ["display_unit", "plot_atlas", "atlas_markdown", "write_atlas_files",
-           "atlas_command"]
+           "atlas_text"]
 
 #: (unit shown, factor from SI) per key name; anything else is shown in SI.
 _DISPLAY = {"radius": ("mm", 1e3), "magnetic_ratio": ("-", 1.0), "wall_ratio": ("-", 1.0),
@@ -537,43 +537,29 @@ def write_atlas_files(result: AtlasResult, out) -> list[Path]:
     return paths
 
 
-def atlas_command(args) -> int:
-    """``lti-microbots atlas SCENARIO --vary KEY=LO:HI[:N] ...``.
+def atlas_text(result: AtlasResult) -> str:
+    """The terminal summary of ``lti-microbots atlas`` (without ``--json``).
 
     Parameters
     ----------
-    args : argparse.Namespace
-        ``scenario``, ``vary`` (list of ``KEY=LO:HI[:N]``), ``workers``, ``json`` and ``out``.
+    result : AtlasResult
+        The atlas (:func:`lti_microbots.atlas.run_atlas`).
 
     Returns
     -------
-    int
-        The exit status (0).
-
-    Raises
-    ------
-    InputError
-        Bad axes, scenario or ``--out``.
+    str
+        One line counting the designs where C1-C3 hold, where the smallest
+        Gramian eigenvalue is resolved and where a reason is given, with the
+        run time [s]; over two axes the verdict grid as a Markdown table
+        (axis values in mm where people read). Ends with a newline.
     """
-    axes = [parse_vary(v) for v in args.vary or []]
-    if len(axes) > 2 and not args.json:
-        raise InputError("--vary", len(axes), "more than two axes need --json (no heatmap)")
-    if args.out:
-        prepare_out(args.out)  # a bad --out is refused before the work
-    result = run_atlas(args.scenario, axes, settings=AtlasSettings(), workers=args.workers)
-    if args.out:
-        write_atlas_files(result, args.out)
-    if args.json:
-        emit_json(result.to_dict())
-    else:
-        pts = result.points
-        ok = sum(1 for p in pts if p.get("controllable"))
-        res = sum(1 for p in pts if p.get("gramian_min_eigenvalue") is not None)
-        bad = sum(1 for p in pts if p.get("reason"))
-        sys.stdout.write(
-            f"atlas of {result.scenario} over {', '.join(result.keys)}: {len(pts)} designs, "
+    pts = result.points
+    ok = sum(1 for p in pts if p.get("controllable"))
+    res = sum(1 for p in pts if p.get("gramian_min_eigenvalue") is not None)
+    bad = sum(1 for p in pts if p.get("reason"))
+    text = (f"atlas of {result.scenario} over {', '.join(result.keys)}: {len(pts)} designs, "
             f"C1-C3 hold on {ok}, smallest Gramian eigenvalue resolved on {res}, "
             f"{bad} with a reason; {result.elapsed:.1f} s ({result.workers} worker(s))\n")
-        if len(result.axes) == 2:
-            sys.stdout.write(_grid_table(result, _verdict_cell) + "\n")
-    return 0
+    if len(result.axes) == 2:
+        text += _grid_table(result, _verdict_cell) + "\n"
+    return text

@@ -2,8 +2,8 @@
 
 Each takes the parsed ``argparse`` namespace, turns it into explicit
 keyword arguments of the library (the engine computes, the reports render)
-and returns the exit status. ``observability``, ``compare``, ``atlas`` and
-the row ``plan`` still hand the namespace to their modules' own handlers.
+and returns the exit status. No other module of the package reads the
+namespace (``tests/test_study_layers.py`` checks it).
 """
 
 from __future__ import annotations
@@ -46,9 +46,8 @@ def plan(args) -> int:
     """
     scenario = load_scenario(args.scenario)
     if scenario.n_robots > 2:
-        from .maneuver_report import plan_command as maneuver_plan
-
-        return maneuver_plan(args)
+        return _plan_row(scenario, points=getattr(args, "points", 501), json=args.json,
+                         out=args.out)
     from .controllability_study import plan_scenario
     from .outputs import emit_json
     from .plan_report import plan_dict, plan_text, write_plan_report
@@ -62,6 +61,25 @@ def plan(args) -> int:
         sys.stdout.write(plan_text(reference, points, name=scenario.name, u_max=u_max))
     if args.out:
         write_plan_report(scenario, reference, args.out, points, stem=scenario.name)
+    return 0
+
+
+def _plan_row(scenario, *, points: int, json: bool, out) -> int:
+    """``plan`` for a row of N > 2 robots (:func:`lti_microbots.maneuver_report.maneuver_report`).
+
+    Raises ComputationError (``partial`` the plan) when the maneuver is not met.
+    """
+    from .errors import ComputationError
+    from .maneuver_report import maneuver_report, plan_text
+    from .outputs import emit_json
+
+    plan, mc, data = maneuver_report(scenario, points=points, out=out)
+    if json:
+        emit_json(data)
+    else:
+        sys.stdout.write(plan_text(plan, mc))
+    if not plan.success:
+        raise ComputationError(f"maneuver not met: {plan.message}", partial=plan)
     return 0
 
 
@@ -184,7 +202,10 @@ def simulate(args) -> int:
 
 
 def observability(args) -> int:
-    """``lti-microbots observability SCENARIO``.
+    """``lti-microbots observability SCENARIO [--measure M] [--measure-std S] [...]``.
+
+    Rank, equilibrated condition, Gramian and Cramer-Rao bounds along the
+    reference for one measurement model (``--measure``) or all of them.
 
     Parameters
     ----------
@@ -195,12 +216,33 @@ def observability(args) -> int:
     Returns
     -------
     int
-        Exit status.
-    """
-    _two_robots(args, "observability")
-    from .observability_report import observability_command
+        Exit status 0 (errors are raised).
 
-    return observability_command(args)
+    Raises
+    ------
+    InputError
+        A bad scenario, model, std or ``--out``.
+    """
+    from .observability_report import (
+        observability_report,
+        observability_text,
+        write_observability_files,
+    )
+    from .outputs import emit_json
+
+    _two_robots(args, "observability")
+    scenario = load_scenario(args.scenario)
+    result, obj = observability_report(
+        scenario, measure=getattr(args, "measure", None),
+        measure_std=getattr(args, "measure_std", None),
+        points=getattr(args, "points", None) or 501, window=getattr(args, "window", None))
+    if args.out:
+        write_observability_files(scenario.name, result, obj, args.out)
+    if args.json:
+        emit_json(obj)
+    else:
+        sys.stdout.write(observability_text(scenario.name, result, obj))
+    return 0
 
 
 class _Progress:
@@ -320,7 +362,7 @@ def reproduce(args) -> int:
 
 
 def compare(args) -> int:
-    """``lti-microbots compare SCENARIO``.
+    """``lti-microbots compare SCENARIO [--controller K] [--measure M] [--sample-time TS]``.
 
     Parameters
     ----------
@@ -331,16 +373,43 @@ def compare(args) -> int:
     Returns
     -------
     int
-        Exit status.
-    """
-    _two_robots(args, "compare")
-    from .comparison_report import compare_command
+        Exit status 0 (errors are raised).
 
-    return compare_command(args)
+    Raises
+    ------
+    InputError
+        A bad scenario, ``--sample-time`` above the duration or a bad ``--out``.
+    """
+    from .comparison import compare as compare_rows
+    from .comparison_report import compare_dict, compare_markdown, write_compare_files
+    from .outputs import emit_json
+
+    _two_robots(args, "compare")
+    scenario = load_scenario(args.scenario)
+    controllers = tuple(dict.fromkeys(getattr(args, "controller", None)
+                                      or ("backstepping", "tvlqr", "lqg")))
+    measures = tuple(dict.fromkeys(getattr(args, "measure", None) or ("full", "positions")))
+    sample_times = getattr(args, "sample_time", None)
+    if sample_times is not None:
+        sample_times = sorted(set(sample_times))
+        for ts in sample_times:
+            if ts > scenario.simulation.duration:
+                raise InputError("--sample-time", ts, "must be <= simulation.duration", "s")
+    quiet = args.json or not sys.stderr.isatty()
+    rows = compare_rows(scenario, controllers=controllers, measures=measures,
+                        sample_times=sample_times,
+                        progress=None if quiet else (lambda m: sys.stderr.write(f"  {m}\n")))
+    if getattr(args, "out", None):
+        write_compare_files(scenario.name, rows, args.out)
+    if args.json:
+        emit_json(compare_dict(scenario.name, rows))
+    else:
+        sys.stdout.write(compare_markdown(scenario.name, rows))
+    return 0
 
 
 def atlas(args) -> int:
-    """``lti-microbots atlas SCENARIO --vary KEY=LO:HI[:N]``.
+    """``lti-microbots atlas SCENARIO --vary KEY=LO:HI[:N] [...] [--json] [--out DIR]``.
 
     Parameters
     ----------
@@ -350,8 +419,27 @@ def atlas(args) -> int:
     Returns
     -------
     int
-        Exit status.
-    """
-    from .atlas_plots import atlas_command
+        Exit status 0 (errors are raised).
 
-    return atlas_command(args)
+    Raises
+    ------
+    InputError
+        Bad axes (more than two without ``--json``), scenario or ``--out``.
+    """
+    from .atlas import AtlasSettings, parse_vary, run_atlas
+    from .atlas_plots import atlas_text, write_atlas_files
+    from .outputs import emit_json, prepare_out
+
+    axes = [parse_vary(v) for v in args.vary or []]
+    if len(axes) > 2 and not args.json:
+        raise InputError("--vary", len(axes), "more than two axes need --json (no heatmap)")
+    if args.out:
+        prepare_out(args.out)  # a bad --out is refused before the work
+    result = run_atlas(args.scenario, axes, settings=AtlasSettings(), workers=args.workers)
+    if args.out:
+        write_atlas_files(result, args.out)
+    if args.json:
+        emit_json(result.to_dict())
+    else:
+        sys.stdout.write(atlas_text(result))
+    return 0

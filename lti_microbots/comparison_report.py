@@ -1,23 +1,22 @@
-"""The ``lti-microbots compare`` report: the Markdown table and the command.
+"""The ``lti-microbots compare`` report: the Markdown table, the JSON object and the files.
 
-Renders the rows of :func:`lti_microbots.comparison.compare` (mm, mm/s, ms)
-and writes them to the terminal, ``--json`` or ``--out DIR``.
+Renders the rows of :func:`lti_microbots.comparison.compare` (mm, mm/s, ms);
+the command (:func:`lti_microbots.commands.compare`) writes them to the
+terminal, ``--json`` or ``--out DIR``.
 """
 
 from __future__ import annotations
 
-import sys
+from pathlib import Path
 
 import numpy as np
 
-from .comparison import CONVERGENCE_BOUND, compare
-from .errors import InputError
-from .outputs import emit_json, output_path, prepare_out, write_json, write_text
+from .comparison import CONVERGENCE_BOUND
+from .outputs import output_path, prepare_out, write_json, write_text
 from .reports import markdown_table
-from .scenario import load_scenario
 from .simulation import CONVERGED_RULE
 
-__all__ = ["compare_markdown", "compare_command"]
+__all__ = ["compare_markdown", "compare_dict", "write_compare_files"]
 
 def _mm(v, scale=1e3, digits=3):
     return "-" if v is None or not np.isfinite(v) else f"{v * scale:.{digits}g}"
@@ -59,50 +58,49 @@ def compare_markdown(name: str, rows, *, title: str | None = None) -> str:
     return text
 
 
-def compare_command(args) -> int:
-    """``lti-microbots compare SCENARIO [--json] [--out DIR]``.
+def compare_dict(name: str, rows) -> dict:
+    """The JSON object of ``lti-microbots compare`` (SI).
 
     Parameters
     ----------
-    args : argparse.Namespace
-        ``scenario``, ``controller``, ``measure``, ``sample_time`` [s],
-        ``json`` and ``out``.
+    name : str
+        Scenario name.
+    rows : sequence of lti_microbots.comparison.ComparisonRow
+        The rows (:func:`lti_microbots.comparison.compare`).
 
     Returns
     -------
-    int
-        The exit status (0).
+    dict
+        ``scenario``, ``converged_rule`` (the stated criterion),
+        ``convergence_bound`` [m] and ``rows`` (each row's ``to_dict``).
+    """
+    return {"scenario": name, "converged_rule": CONVERGED_RULE,
+            "convergence_bound": CONVERGENCE_BOUND, "rows": [r.to_dict() for r in rows]}
+
+
+def write_compare_files(name: str, rows, out) -> list[Path]:
+    """``<scenario>_compare.json`` (:func:`compare_dict`) and ``.md`` (:func:`compare_markdown`).
+
+    Parameters
+    ----------
+    name : str
+        Scenario name (the file stem and the heading).
+    rows : sequence of lti_microbots.comparison.ComparisonRow
+        The rows.
+    out : str or Path
+        Output directory (created if missing; files written atomically,
+        see :mod:`lti_microbots.outputs`).
+
+    Returns
+    -------
+    list of Path
+        The files written.
 
     Raises
     ------
     InputError
-        A bad scenario, ``--sample-time`` above the duration or a bad ``--out``.
+        ``out`` cannot be created or written.
     """
-    scenario = load_scenario(args.scenario)
-    controllers = tuple(dict.fromkeys(getattr(args, "controller", None)
-                                      or ("backstepping", "tvlqr", "lqg")))
-    measures = tuple(dict.fromkeys(getattr(args, "measure", None) or ("full", "positions")))
-    sample_times = getattr(args, "sample_time", None)
-    if sample_times is not None:
-        sample_times = sorted(set(sample_times))
-        for ts in sample_times:
-            if ts > scenario.simulation.duration:
-                raise InputError("--sample-time", ts, "must be <= simulation.duration", "s")
-    quiet = args.json or not sys.stderr.isatty()
-    rows = compare(scenario, controllers=controllers, measures=measures,
-                   sample_times=sample_times,
-                   progress=None if quiet else (lambda m: sys.stderr.write(f"  {m}\n")))
-    obj = {"scenario": scenario.name, "converged_rule": CONVERGED_RULE,
-           "convergence_bound": CONVERGENCE_BOUND, "rows": [r.to_dict() for r in rows]}
-    if getattr(args, "out", None):
-        out = prepare_out(args.out)
-        write_json(output_path(out, scenario.name, "compare", "json"), obj)
-        write_text(output_path(out, scenario.name, "compare", "md"),
-                   compare_markdown(scenario.name, rows))
-    if args.json:
-        emit_json(obj)
-    else:
-        sys.stdout.write(compare_markdown(scenario.name, rows))
-    return 0
-
-
+    out = prepare_out(out)
+    return [write_json(output_path(out, name, "compare", "json"), compare_dict(name, rows)),
+            write_text(output_path(out, name, "compare", "md"), compare_markdown(name, rows))]

@@ -1,4 +1,4 @@
-"""The ``plan`` command for a row of N > 2 robots: JSON and text of a planned maneuver.
+"""``plan`` for a row of N > 2 robots: the planned maneuver, its JSON, text and file.
 
 See :mod:`lti_microbots.maneuver` for the planning, the controllability check
 and the tracking; ``docs/nrobots.md`` for the keys.
@@ -6,15 +6,13 @@ and the tracking; ``docs/nrobots.md`` for the keys.
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 
 from . import row as rowmod
-from .errors import ComputationError, InputError
+from .errors import InputError
 from .maneuver import SM_RESOLUTION, ManeuverPlan, maneuver_controllability, plan_maneuver
 
-__all__ = ["plan_dict", "plan_text", "plan_command"]
+__all__ = ["plan_dict", "plan_text", "maneuver_report"]
 
 
 def plan_dict(plan: ManeuverPlan, points: int = 501, controllability=None) -> dict:
@@ -93,47 +91,50 @@ def plan_text(plan: ManeuverPlan, controllability=None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plan_command(args) -> int:
-    """``lti-microbots plan SCENARIO`` for a row of N > 2 robots: the [maneuver].
+def maneuver_report(scenario, *, points: int = 501, out=None):
+    """Plan the ``[maneuver]`` of a row of N > 2 robots, its JSON object and file.
+
+    The ``[maneuver]`` table is checked first, then ``out`` (a bad directory
+    is refused before the work), then the maneuver is planned with the
+    scenario's ``u_max`` (none without a ``[controller]`` table) and, when it
+    has segments, its controllability computed.
 
     Parameters
     ----------
-    args : argparse.Namespace
-        ``scenario``, ``points``, ``json`` and ``out``.
+    scenario : lti_microbots.scenario.Scenario
+        A row scenario with a ``[maneuver]`` table.
+    points : int, optional
+        Samples of the reference over [0, T] in the JSON (default 501).
+    out : str or Path, optional
+        Directory for ``<scenario>_maneuver.json`` (default: no file).
 
     Returns
     -------
-    int
-        The exit status (0).
+    plan : lti_microbots.maneuver.ManeuverPlan
+        The planned maneuver, met or not (see ``plan.success``).
+    controllability : lti_microbots.maneuver.ManeuverControllability or None
+        Its Gramian and Silverman-Meadows check (None when nothing was planned).
+    data : dict
+        :func:`plan_dict` of both (SI).
 
     Raises
     ------
     InputError
-        No ``[maneuver]`` table, or a bad scenario or ``--out``.
-    ComputationError
-        The maneuver is not met (``partial`` keeps the plan).
+        No ``[maneuver]`` table, or a bad ``out``.
     """
-    from .outputs import emit_json, output_path, prepare_out, write_json
-    from .scenario import load_scenario
+    from .outputs import output_path, prepare_out, write_json
 
-    scenario = load_scenario(args.scenario)
     if scenario.maneuver is None:
         raise InputError("[maneuver]", "<missing>", f"is required to plan a row of "
                          f"{scenario.n_robots} robots (there is no Lemma 1 for N > 2)")
-    out = prepare_out(args.out) if args.out else None  # a bad --out is refused first
+    out = prepare_out(out) if out else None  # a bad --out is refused first
     u_max = None if _missing(scenario.controller) else scenario.controller.u_max
     plan = plan_maneuver(scenario.row, scenario.maneuver, u_max=u_max, raise_on_failure=False)
     mc = maneuver_controllability(plan) if plan._segments else None
-    data = plan_dict(plan, args.points, mc)
+    data = plan_dict(plan, points, mc)
     if out is not None:
         write_json(output_path(out, scenario.name, "maneuver", "json"), data, indent=1)
-    if args.json:
-        emit_json(data)
-    else:
-        sys.stdout.write(plan_text(plan, mc))
-    if not plan.success:
-        raise ComputationError(f"maneuver not met: {plan.message}", partial=plan)
-    return 0
+    return plan, mc, data
 
 
 def _missing(table) -> bool:

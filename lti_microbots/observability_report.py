@@ -1,14 +1,14 @@
-"""Observability reports: JSON summary, Markdown section, figure, and the command handler.
+"""Observability reports: JSON summary, Markdown section, figure and files.
 
 Renders :class:`lti_microbots.observability.ObservabilityAnalysis` (reports
-layer); :func:`observability_command` is the ``observability`` command's
-handler, wired by :mod:`lti_microbots.commands`.
+layer); :func:`observability_report` analyses a scenario and builds the JSON
+object of the ``observability`` command (:func:`lti_microbots.commands.observability`).
 """
 
 from __future__ import annotations
 
 import math
-import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -16,13 +16,12 @@ from .filter_design import FilterDesign, ObserverOptions, design_filter, observe
 from .json_units import OBSERVABILITY_UNITS, units_for
 from .measurement import MEASUREMENT_MODELS
 from .observability import ObservabilityAnalysis, analyze_observability, observer_warnings
-from .outputs import emit_json, output_path, prepare_out, save_figure, write_json, write_text
+from .outputs import output_path, prepare_out, save_figure, write_json, write_text
 from .reports import markdown_table
-from .scenario import load_scenario
 from .trajectory import plan_reference
 
 __all__ = ["observability_dict", "observability_markdown", "plot_observability",
-           "observability_command"]
+           "observability_report", "write_observability_files", "observability_text"]
 
 
 def _finite(v):
@@ -185,44 +184,56 @@ def plot_observability(name: str, result: ObservabilityAnalysis, path) -> None:
     save_figure(fig, path, dpi=110)
 
 
-def observability_command(args) -> int:
-    """Handler of the ``observability`` command (wired by :mod:`lti_microbots.commands`).
+def observability_report(scenario, *, measure: str | None = None,
+                         measure_std: float | None = None, points: int = 501,
+                         window: float | None = None) -> tuple[ObservabilityAnalysis, dict]:
+    """Observability of the scenario's reference and the JSON object of ``observability``.
 
-    ``lti-microbots observability SCENARIO [--measure M] [--measure-std S]
-    [--points N] [--window S] [--json] [--out DIR]``: rank, equilibrated
-    condition, Gramian and Cramer-Rao bounds along the reference for one
-    measurement model (``--measure``) or all of them.
+    Plans the reference (:func:`lti_microbots.trajectory.plan_reference`),
+    builds each measurement model as the EKF would (the scenario's
+    ``[observer]`` options for its own model) and analyses them at the
+    scenario's sample time
+    (:func:`lti_microbots.observability.analyze_observability`).
 
     Parameters
     ----------
-    args : argparse.Namespace
-        Needs ``scenario, json, out``; ``measure, measure_std, points,
-        window`` are optional (``getattr`` defaults).
+    scenario : lti_microbots.scenario.Scenario
+        A two-robot scenario.
+    measure : str, optional
+        One measurement model of :data:`lti_microbots.measurement.MEASUREMENT_MODELS`
+        (default: all of them).
+    measure_std : float, optional
+        Measurement noise std [m] (default: the noise rule of
+        :func:`lti_microbots.filter_design.design_filter`).
+    points : int, optional
+        Times along [0, T] where rank and condition are evaluated (default 501).
+    window : float, optional
+        Length [s] of the sliding Cramer-Rao window (default: the analysis's).
 
     Returns
     -------
-    int
-        The exit status (0).
+    result : ObservabilityAnalysis
+        The analysis.
+    obj : dict
+        :func:`observability_dict` plus ``t`` [s], per model ``rank`` and
+        ``condition`` at every time, ``warnings`` and ``units``.
 
     Raises
     ------
     InputError
-        A bad scenario, model or std (the CLI prints one line and exits 2).
+        A bad model or std.
     """
-    s = load_scenario(args.scenario)
-    measure = getattr(args, "measure", None)
+    s = scenario
     names = [measure] if measure else list(MEASUREMENT_MODELS)
     plan_ts = s.simulation.sample_time
     ref = plan_reference(s.coefficients, s.gap, x1_0=s.reference.x1, v1_0=s.reference.v1,
                          duration=s.simulation.duration, u_max=s.controller.u_max)
     options = (observer_options(s.extensions["observer"]) if "observer" in s.extensions
                else ObserverOptions())
-    models = [design_filter(s, None, measure=n, measure_std=getattr(args, "measure_std", None),
+    models = [design_filter(s, None, measure=n, measure_std=measure_std,
                             options=options if n == (options.model or "full") else
                             ObserverOptions()).measurement for n in names]
-    res = analyze_observability(ref, models, sample_time=plan_ts,
-                                points=getattr(args, "points", None) or 501,
-                                window=getattr(args, "window", None))
+    res = analyze_observability(ref, models, sample_time=plan_ts, points=points, window=window)
     out = observability_dict(res)
     out["t"] = res.t.tolist()
     for name, e in res.models.items():
@@ -232,18 +243,61 @@ def observability_command(args) -> int:
         ref, FilterDesign(m, plan_ts, (0.0, 0.0)))]
     out["warnings"] += [w for e in out["models"].values() for w in e.get("warnings", [])]
     out["units"] = units_for(out, OBSERVABILITY_UNITS)
-    if args.out:
-        d = prepare_out(args.out)
-        png = output_path(d, s.name, "observability", "png")
-        plot_observability(s.name, res, png)
-        write_text(output_path(d, s.name, "observability", "md"),
-                   f"# Observability of `{s.name}`\n\n"
-                   + observability_markdown(s.name, res, png.name))
-        write_json(output_path(d, s.name, "observability", "json"), out, indent=None)
-    if args.json:
-        emit_json(out)
-    else:
-        sys.stdout.write(observability_markdown(s.name, res))
-        for w in out["warnings"]:
-            sys.stdout.write(f"warning: {w}\n")
-    return 0
+    return res, out
+
+
+def write_observability_files(name: str, result: ObservabilityAnalysis, obj: dict,
+                              out) -> list[Path]:
+    """``<scenario>_observability.png``, ``.md`` and ``.json`` into ``out``.
+
+    Parameters
+    ----------
+    name : str
+        Scenario name (file stem and title).
+    result : ObservabilityAnalysis
+        The analysis (figure and Markdown).
+    obj : dict
+        The JSON object (:func:`observability_report`).
+    out : str or Path
+        Output directory (created if missing; files written atomically,
+        see :mod:`lti_microbots.outputs`).
+
+    Returns
+    -------
+    list of Path
+        The files written.
+
+    Raises
+    ------
+    InputError
+        ``out`` cannot be created or written.
+    """
+    d = prepare_out(out)
+    png = output_path(d, name, "observability", "png")
+    plot_observability(name, result, png)
+    return [png,
+            write_text(output_path(d, name, "observability", "md"),
+                       f"# Observability of `{name}`\n\n"
+                       + observability_markdown(name, result, png.name)),
+            write_json(output_path(d, name, "observability", "json"), obj, indent=None)]
+
+
+def observability_text(name: str, result: ObservabilityAnalysis, obj: dict) -> str:
+    """The terminal output of ``observability`` (without ``--json``).
+
+    Parameters
+    ----------
+    name : str
+        Scenario name.
+    result : ObservabilityAnalysis
+        The analysis.
+    obj : dict
+        The JSON object (:func:`observability_report`), for its ``warnings``.
+
+    Returns
+    -------
+    str
+        :func:`observability_markdown` and one ``warning:`` line per warning.
+    """
+    return observability_markdown(name, result) + "".join(
+        f"warning: {w}\n" for w in obj["warnings"])

@@ -10,7 +10,8 @@ an EKF) now lives in one module per idea; import from them:
 * :mod:`lti_microbots.blocks`: the python-control blocks (EKF, sampled plant, controller);
 * :mod:`lti_microbots.observer_batch`: many closed loops with the EKF at once;
 * :mod:`lti_microbots.observability_report`, :mod:`lti_microbots.estimate_report`:
-  Markdown, figures, CSV and the ``observability`` command handler.
+  Markdown, figures and CSV (the ``observability`` command handler is
+  :func:`lti_microbots.commands.observability`).
 
 Every name this module used to define is still importable from it (the
 facade imports the reports layer, so library code below the reports must
@@ -67,7 +68,6 @@ from .observability import (
     unobservable_warning,
 )
 from .observability_report import (
-    observability_command,
     observability_dict,
     observability_markdown,
     plot_observability,
@@ -86,7 +86,7 @@ FORMER_NAMES = (
     "sampled_information", "crlb_std", "crlb_bounds", "EARLY_SAMPLES", "analyze_observability",
     "observability_dict", "observability_markdown", "plot_observability",
     "unobservable_warning", "observer_warnings", "WEAK_FRACTION", "observer_summary",
-    "write_estimate_files", "plot_estimates", "chi2_bounds", "observability_command",
+    "write_estimate_files", "plot_estimates", "chi2_bounds",
 )
 __all__: list[str] = []  # nothing is defined here: the API reference documents the new homes
 _PRIVATE = (_u_lim,)  # kept importable for callers not yet moved to filter_design.actuator_limit

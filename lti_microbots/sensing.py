@@ -85,7 +85,6 @@ __all__ = [
     "check_period",
     "check_delay",
     "with_sensing",
-    "apply_sensing_flags",
     "resolve_schedule",
     "artifact_diameters",
     "artifact_centroid",
@@ -138,30 +137,6 @@ def with_sensing(scenario, *, period=None, delay=None, key_period="--measure-per
     if not changes:
         return scenario
     return replace(scenario, sensing=replace(spec, **changes))
-
-
-def apply_sensing_flags(scenario, args):
-    """``--measure-period TP`` and ``--delay D`` of ``simulate``/``montecarlo`` applied.
-
-    Parameters
-    ----------
-    scenario : lti_microbots.scenario.Scenario
-        The scenario loaded from the command line.
-    args : argparse.Namespace
-        Parsed arguments (``measure_period`` [s] and ``delay``, either may be absent).
-
-    Returns
-    -------
-    lti_microbots.scenario.Scenario
-        The scenario with the flags applied (:func:`with_sensing`).
-
-    Raises
-    ------
-    InputError
-        As :func:`with_sensing`, naming the flag.
-    """
-    return with_sensing(scenario, period=getattr(args, "measure_period", None),
-                        delay=getattr(args, "delay", None))
 
 
 # ---------------------------------------------------------------------------

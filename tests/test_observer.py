@@ -556,14 +556,16 @@ def test_comparison_script_at_tiny_size(tmp_path):
 
 
 def test_observability_command(capsys, tmp_path):
-    """The ready-to-wire ``observability`` subcommand (controllability-report style)."""
+    """The ``observability`` subcommand's handler (:func:`lti_microbots.commands.observability`)."""
     from types import SimpleNamespace
+
+    from lti_microbots import commands
 
     path = tmp_path / "short.toml"
     path.write_text(short_text(0.5))
     args = SimpleNamespace(scenario=str(path), json=True, out=str(tmp_path / "o"),
                            measure="single", points=21, window=None)
-    assert obsrep.observability_command(args) == 0
+    assert commands.observability(args) == 0
     obj = json.loads(capsys.readouterr().out)
     d = obj["models"]["single"]
     assert d["observable"] and d["rank"] == [4] * 21 and len(d["sliding_crlb"]) == 21

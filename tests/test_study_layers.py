@@ -1,6 +1,7 @@
 """The study, report and command modules (issue 12 item 4).
 
-No library module handles an argparse namespace or calls ``matplotlib.use``;
+No module but the command line's (commands, cli) handles an argparse
+namespace; no library module calls ``matplotlib.use``;
 every public name is reachable where the modules' callers look for it.
 """
 
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import ast
 import math
+import re
 import tomllib
 from pathlib import Path
 
@@ -47,15 +49,48 @@ def _imported(name: str) -> set[str]:
 # module by tests/test_layers.py.
 
 
-@pytest.mark.parametrize("name", ENGINE + REPORTS)
-def test_library_modules_take_no_argparse_namespace(name):
-    tree = ast.parse((PACKAGE / f"{name}.py").read_text())
-    uses = [n.lineno for n in ast.walk(tree)
-            if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)
-            and n.value.id == "args"]
-    params = [a.arg for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)
-              for a in n.args.args + n.args.kwonlyargs if a.arg == "args"]
-    assert uses == [] and params == [], f"{name}: args. at lines {uses}"
+#: Every module of the package (subpackages included) but the command line's.
+LIBRARY = sorted(m for m in (p.relative_to(PACKAGE).with_suffix("").as_posix()
+                             for p in PACKAGE.rglob("*.py")) if m not in CLI)
+
+#: ``args.`` (not ``kwargs.``) or ``getattr(args`` anywhere in the text.
+_NAMESPACE_TEXT = re.compile(r"(?<![\w.])args\s*\.|getattr\(\s*args\b")
+
+
+def _namespace_uses(path: Path) -> list[int]:
+    """Lines of ``path`` that read an ``args`` namespace (AST and text)."""
+    text = path.read_text()
+    tree = ast.parse(text)
+    lines = {n.lineno for n in ast.walk(tree)
+             if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)
+             and n.value.id == "args"}
+    lines |= {n.lineno for n in ast.walk(tree) if isinstance(n, ast.Call)
+              and isinstance(n.func, ast.Name) and n.func.id == "getattr" and n.args
+              and isinstance(n.args[0], ast.Name) and n.args[0].id == "args"}
+    lines |= {n.lineno for n in ast.walk(tree)
+              if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+              for a in n.args.posonlyargs + n.args.args + n.args.kwonlyargs
+              if a.arg == "args"}
+    lines |= {i for i, line in enumerate(text.splitlines(), 1) if _NAMESPACE_TEXT.search(line)}
+    return sorted(lines)
+
+
+def test_only_the_command_line_reads_an_argparse_namespace():
+    """No module but commands.py and cli.py contains ``args.`` or ``getattr(args``."""
+    assert len(LIBRARY) > 60 and "atlas_plots" in LIBRARY and "commands" not in LIBRARY
+    found = {m: lines for m in LIBRARY
+             if (lines := _namespace_uses(PACKAGE / f"{m}.py"))}
+    assert found == {}, f"modules reading an argparse namespace (module: lines): {found}"
+
+
+def test_the_namespace_check_sees_the_handlers(tmp_path):
+    """The check is not vacuous: it finds the handlers' reads, and not ``kwargs.``."""
+    assert _namespace_uses(PACKAGE / "commands.py")
+    for line in ("x = args.out", "y = getattr(args, 'out', None)", "def f(args): pass"):
+        (tmp_path / "m.py").write_text(line + "\n")
+        assert _namespace_uses(tmp_path / "m.py") == [1], line
+    (tmp_path / "m.py").write_text("kwargs = {}\nkwargs.setdefault('a', 1)\n")
+    assert _namespace_uses(tmp_path / "m.py") == []
 
 
 @pytest.mark.parametrize("name", ENGINE + REPORTS + CLI)
