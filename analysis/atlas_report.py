@@ -25,8 +25,6 @@ from __future__ import annotations
 import argparse
 import copy
 import os
-import shlex
-import sys
 import time
 from pathlib import Path
 
@@ -38,7 +36,7 @@ from dataclasses import replace  # noqa: E402
 
 from lti_microbots.atlas import run_atlas, scenario_data  # noqa: E402
 from lti_microbots.atlas_plots import display_unit, write_atlas_files  # noqa: E402
-from lti_microbots.outputs import set_command, write_text  # noqa: E402
+from lti_microbots.outputs import command_recorded, script_command, write_text  # noqa: E402
 from lti_microbots.reports import markdown_table  # noqa: E402
 from lti_microbots.scenario import load_scenario  # noqa: E402
 
@@ -322,12 +320,8 @@ def main(argv=None) -> dict:
     (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
     ``python analysis/atlas_report.py ARGS``).
     """
-    set_command(shlex.join(["python", "analysis/atlas_report.py",
-                            *(sys.argv[1:] if argv is None else argv)]))
-    try:
+    with command_recorded(script_command("analysis/atlas_report.py", argv)):
         return _main(argv)
-    finally:
-        set_command(None)
 
 
 def _main(argv=None) -> dict:

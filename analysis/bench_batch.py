@@ -20,7 +20,6 @@ import argparse
 import json
 import os
 import pickle
-import shlex
 import subprocess
 import sys
 import time
@@ -32,7 +31,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 from lti_microbots import montecarlo as mc  # noqa: E402
-from lti_microbots.outputs import save_figure, set_command, write_json  # noqa: E402
+from lti_microbots.outputs import command_recorded, save_figure, script_command, write_json  # noqa: E402
 from lti_microbots.scenario import load_scenario  # noqa: E402
 from lti_microbots.simulation import (  # noqa: E402
     ETDStepper,
@@ -234,12 +233,8 @@ def main(argv=None):
     (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
     ``python analysis/bench_batch.py ARGS``).
     """
-    set_command(shlex.join(["python", "analysis/bench_batch.py",
-                            *(sys.argv[1:] if argv is None else argv)]))
-    try:
+    with command_recorded(script_command("analysis/bench_batch.py", argv)):
         return _main(argv)
-    finally:
-        set_command(None)
 
 
 def _main(argv=None):

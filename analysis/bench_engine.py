@@ -29,8 +29,6 @@ import json
 import os
 import platform
 import pstats
-import shlex
-import sys
 import time
 from pathlib import Path
 
@@ -41,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 import control  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
-from lti_microbots.outputs import set_command, write_json  # noqa: E402
+from lti_microbots.outputs import command_recorded, script_command, write_json  # noqa: E402
 from lti_microbots.plant import dynamics, plant_system  # noqa: E402
 from lti_microbots.scenario import load_scenario  # noqa: E402
 from lti_microbots.simulation import (  # noqa: E402
@@ -298,12 +296,8 @@ def main(argv=None):
     (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
     ``python analysis/bench_engine.py ARGS``).
     """
-    set_command(shlex.join(["python", "analysis/bench_engine.py",
-                            *(sys.argv[1:] if argv is None else argv)]))
-    try:
+    with command_recorded(script_command("analysis/bench_engine.py", argv)):
         return _main(argv)
-    finally:
-        set_command(None)
 
 
 def _main(argv=None):

@@ -18,8 +18,6 @@ import argparse
 import json
 import os
 import platform
-import shlex
-import sys
 import time
 from pathlib import Path
 
@@ -29,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from lti_microbots import load_scenario  # noqa: E402
 from lti_microbots.montecarlo import run_study  # noqa: E402
-from lti_microbots.outputs import set_command, write_json  # noqa: E402
+from lti_microbots.outputs import command_recorded, script_command, write_json  # noqa: E402
 from lti_microbots.simulation import (  # noqa: E402
     measurement_noise,
     prepare_loop,
@@ -110,12 +108,8 @@ def main(argv=None):
     (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
     ``python analysis/bench_kernel.py ARGS``).
     """
-    set_command(shlex.join(["python", "analysis/bench_kernel.py",
-                            *(sys.argv[1:] if argv is None else argv)]))
-    try:
+    with command_recorded(script_command("analysis/bench_kernel.py", argv)):
         return _main(argv)
-    finally:
-        set_command(None)
 
 
 def _main(argv=None):

@@ -11,11 +11,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
 import sys
 from pathlib import Path
 
-from lti_microbots.outputs import set_command, write_text
+from lti_microbots.outputs import command_recorded, script_command, write_text
 
 ROOT = Path(__file__).resolve().parents[1]
 PERF = ROOT / "reports" / "performance"
@@ -41,12 +40,8 @@ def main(argv=None):
     (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
     ``python analysis/bench_report.py ARGS``).
     """
-    set_command(shlex.join(["python", "analysis/bench_report.py",
-                            *(sys.argv[1:] if argv is None else argv)]))
-    try:
+    with command_recorded(script_command("analysis/bench_report.py", argv)):
         return _main(argv)
-    finally:
-        set_command(None)
 
 
 def _main(argv=None):

@@ -12,8 +12,6 @@ Run: ``python analysis/block_diagram.py [--scenario sim1] [--duration 0.5] [--ou
 from __future__ import annotations
 
 import argparse
-import shlex
-import sys
 from pathlib import Path
 
 import control
@@ -25,7 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from lti_microbots import load_scenario, plant_system  # noqa: E402
 from lti_microbots.backstepping import controller_system, saturation_system  # noqa: E402
-from lti_microbots.outputs import save_figure, set_command  # noqa: E402
+from lti_microbots.outputs import command_recorded, save_figure, script_command  # noqa: E402
 from lti_microbots.simulation import prepare_loop, simulate  # noqa: E402
 from lti_microbots.trajectory import plan_reference  # noqa: E402
 
@@ -46,12 +44,8 @@ def main(argv=None) -> dict:
     (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
     ``python analysis/block_diagram.py ARGS``).
     """
-    set_command(shlex.join(["python", "analysis/block_diagram.py",
-                            *(sys.argv[1:] if argv is None else argv)]))
-    try:
+    with command_recorded(script_command("analysis/block_diagram.py", argv)):
         return _main(argv)
-    finally:
-        set_command(None)
 
 
 def _main(argv=None) -> dict:

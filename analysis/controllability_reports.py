@@ -20,14 +20,13 @@ is its name made file-safe (:func:`lti_microbots.reports.file_stem`).
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
 import time
 from pathlib import Path
 
 from lti_microbots import load_scenario
 from lti_microbots.controllability_report import controllability_report
-from lti_microbots.outputs import set_command  # noqa: E402
+from lti_microbots.outputs import command_recorded, script_command  # noqa: E402
 from lti_microbots.reports import file_stem
 
 
@@ -42,12 +41,8 @@ def main(argv=None) -> int:
     (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
     ``python analysis/controllability_reports.py ARGS``).
     """
-    set_command(shlex.join(["python", "analysis/controllability_reports.py",
-                            *(sys.argv[1:] if argv is None else argv)]))
-    try:
+    with command_recorded(script_command("analysis/controllability_reports.py", argv)):
         return _main(argv)
-    finally:
-        set_command(None)
 
 
 def _main(argv=None) -> int:

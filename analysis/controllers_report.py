@@ -17,8 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shlex
-import sys
 import time
 from pathlib import Path
 
@@ -39,7 +37,13 @@ from lti_microbots.comparison import (  # noqa: E402
     steady_offset,
 )
 from lti_microbots.montecarlo import run_study  # noqa: E402
-from lti_microbots.outputs import save_figure, set_command, write_json, write_text  # noqa: E402
+from lti_microbots.outputs import (  # noqa: E402
+    command_recorded,
+    save_figure,
+    script_command,
+    write_json,
+    write_text,
+)
 from lti_microbots.paper import TABLE_II  # noqa: E402
 from lti_microbots.reports import markdown_table  # noqa: E402
 from lti_microbots.simulation import (  # noqa: E402
@@ -352,12 +356,8 @@ def main(argv=None):
     (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
     ``python analysis/controllers_report.py ARGS``).
     """
-    set_command(shlex.join(["python", "analysis/controllers_report.py",
-                            *(sys.argv[1:] if argv is None else argv)]))
-    try:
+    with command_recorded(script_command("analysis/controllers_report.py", argv)):
         return _main(argv)
-    finally:
-        set_command(None)
 
 
 def _main(argv=None):

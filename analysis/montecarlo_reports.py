@@ -15,8 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shlex
-import sys
 import time
 from pathlib import Path
 
@@ -24,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from lti_microbots import montecarlo as mc  # noqa: E402
 from lti_microbots import montecarlo_report as mr  # noqa: E402
-from lti_microbots.outputs import set_command, write_json, write_text  # noqa: E402
+from lti_microbots.outputs import command_recorded, script_command, write_json, write_text  # noqa: E402
 from lti_microbots.reports import markdown_table  # noqa: E402
 from lti_microbots.scenario import load_scenario  # noqa: E402
 from lti_microbots.simulation import prepare_loop  # noqa: E402
@@ -48,12 +46,8 @@ def main(argv=None):
     (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
     ``python analysis/montecarlo_reports.py ARGS``).
     """
-    set_command(shlex.join(["python", "analysis/montecarlo_reports.py",
-                            *(sys.argv[1:] if argv is None else argv)]))
-    try:
+    with command_recorded(script_command("analysis/montecarlo_reports.py", argv)):
         return _main(argv)
-    finally:
-        set_command(None)
 
 
 def _main(argv=None):

@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
-import sys
 import time
 from pathlib import Path
 
@@ -24,7 +22,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from lti_microbots import maneuver as mv  # noqa: E402
 from lti_microbots import row  # noqa: E402
-from lti_microbots.outputs import save_figure, set_command, write_json, write_text  # noqa: E402
+from lti_microbots.outputs import (  # noqa: E402
+    command_recorded,
+    save_figure,
+    script_command,
+    write_json,
+    write_text,
+)
 from lti_microbots.parameters import RowDesign  # noqa: E402
 from lti_microbots.reports import markdown_table  # noqa: E402
 from lti_microbots.scenario import load_scenario  # noqa: E402
@@ -329,12 +333,8 @@ def main(argv=None):
     (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
     ``python analysis/nrobots_report.py ARGS``).
     """
-    set_command(shlex.join(["python", "analysis/nrobots_report.py",
-                            *(sys.argv[1:] if argv is None else argv)]))
-    try:
+    with command_recorded(script_command("analysis/nrobots_report.py", argv)):
         return _main(argv)
-    finally:
-        set_command(None)
 
 
 def _main(argv=None):

@@ -38,8 +38,6 @@ computed from the scenarios given, whatever their names.
 from __future__ import annotations
 
 import os
-import shlex
-import sys
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny matrices: threads only cost
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -62,7 +60,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 from lti_microbots import load_scenario  # noqa: E402
 from lti_microbots import observer as ob  # noqa: E402
 from lti_microbots.closed_loop_report import convergence_time  # noqa: E402
-from lti_microbots.outputs import save_figure, set_command, write_json, write_text  # noqa: E402
+from lti_microbots.outputs import (  # noqa: E402
+    command_recorded,
+    save_figure,
+    script_command,
+    write_json,
+    write_text,
+)
 from lti_microbots.reports import file_stem, json_safe, markdown_table  # noqa: E402
 from lti_microbots.simulation import prepare_loop, sampled_loop_exponents, simulate  # noqa: E402
 
@@ -444,12 +448,8 @@ def main(argv=None) -> dict:
     (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
     ``python analysis/observer_comparison.py ARGS``).
     """
-    set_command(shlex.join(["python", "analysis/observer_comparison.py",
-                            *(sys.argv[1:] if argv is None else argv)]))
-    try:
+    with command_recorded(script_command("analysis/observer_comparison.py", argv)):
         return _main(argv)
-    finally:
-        set_command(None)
 
 
 def _main(argv=None) -> dict:

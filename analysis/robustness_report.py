@@ -24,8 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
-import sys
 import time
 from pathlib import Path
 
@@ -48,7 +46,13 @@ from lti_microbots.adaptive import (  # noqa: E402
 )
 from lti_microbots.comparison import steady_offset  # noqa: E402
 from lti_microbots.montecarlo import draw_runs, run_study  # noqa: E402
-from lti_microbots.outputs import save_figure, set_command, write_json, write_text  # noqa: E402
+from lti_microbots.outputs import (  # noqa: E402
+    command_recorded,
+    save_figure,
+    script_command,
+    write_json,
+    write_text,
+)
 from lti_microbots.reports import markdown_table  # noqa: E402
 from lti_microbots.simulation import prepare_loop, simulate_batch  # noqa: E402
 
@@ -355,12 +359,8 @@ def main(argv=None):
     (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
     ``python analysis/robustness_report.py ARGS``).
     """
-    set_command(shlex.join(["python", "analysis/robustness_report.py",
-                            *(sys.argv[1:] if argv is None else argv)]))
-    try:
+    with command_recorded(script_command("analysis/robustness_report.py", argv)):
         return _main(argv)
-    finally:
-        set_command(None)
 
 
 def _main(argv=None):

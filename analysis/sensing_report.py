@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
 import sys
 import time
 from dataclasses import replace
@@ -35,7 +34,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from lti_microbots import load_scenario  # noqa: E402
 from lti_microbots.montecarlo import run_study  # noqa: E402
-from lti_microbots.outputs import save_figure, set_command, write_json, write_text  # noqa: E402
+from lti_microbots.outputs import (  # noqa: E402
+    command_recorded,
+    save_figure,
+    script_command,
+    write_json,
+    write_text,
+)
 from lti_microbots.reports import markdown_table  # noqa: E402
 from lti_microbots.sensing import PRESETS, SensingSpec, with_sensing  # noqa: E402
 from lti_microbots.simulation import prepare_loop, scenario_reference  # noqa: E402
@@ -430,12 +435,8 @@ def main(argv=None):
     (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
     ``python analysis/sensing_report.py ARGS``).
     """
-    set_command(shlex.join(["python", "analysis/sensing_report.py",
-                            *(sys.argv[1:] if argv is None else argv)]))
-    try:
+    with command_recorded(script_command("analysis/sensing_report.py", argv)):
         return _main(argv)
-    finally:
-        set_command(None)
 
 
 def _main(argv=None):

@@ -19,11 +19,11 @@ import warnings
 from .errors import ComputationError, InputError
 from .interrupts import Terminated, received, terminate_as_exception
 from .outputs import (
+    command_recorded,
     emit_json,
     forget_written,
     output_path,
     prepare_out,
-    set_command,
     write_json,
     write_text,
     written_files,
@@ -338,11 +338,8 @@ def main(argv: list[str] | None = None) -> int:
         130 SIGINT, 143 SIGTERM; on 1, 2, 130 and 143 exactly one line on stderr.
     """
     argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
-    set_command(shlex.join(["lti-microbots", *argv]))
-    try:
+    with command_recorded(shlex.join(["lti-microbots", *argv])):
         return _main(argv)
-    finally:
-        set_command(None)
 
 
 def _main(argv: list[str]) -> int:

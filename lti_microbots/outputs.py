@@ -59,6 +59,8 @@ __all__ = [
     "forget_written",
     "set_command",
     "current_command",
+    "command_recorded",
+    "script_command",
     "stamp_text",
 ]
 
@@ -82,6 +84,45 @@ def set_command(command: str | None) -> None:
     _COMMAND.clear()
     if command is not None:
         _COMMAND.append(str(command))
+
+
+@contextlib.contextmanager
+def command_recorded(command: str):
+    """Record ``command`` (:func:`set_command`) for the ``with`` block, then forget it.
+
+    Parameters
+    ----------
+    command : str
+        The command line the files written inside the block name.
+
+    Yields
+    ------
+    str
+        ``command``.
+    """
+    set_command(command)
+    try:
+        yield command
+    finally:
+        set_command(None)
+
+
+def script_command(script: str, argv=None) -> str:
+    """The command line of an analysis script: ``python SCRIPT ARGS``.
+
+    Parameters
+    ----------
+    script : str
+        The script as a user types it, e.g. ``"analysis/atlas_report.py"``.
+    argv : list of str, optional
+        Its arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    str
+        The quoted command line (:func:`shlex.join`).
+    """
+    return shlex.join(["python", script, *(sys.argv[1:] if argv is None else argv)])
 
 
 def current_command() -> str:

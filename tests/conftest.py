@@ -18,6 +18,11 @@ sim_references : dict[str, Reference]
     (:func:`lti_microbots.controllability_study.plan_scenario`).
 sim_case : tuple[str, Scenario, Reference]
     Parametrized over sim1 and sim2: ``(name, scenario, reference)``.
+short_toml : str
+    A short sim1-like scenario (0.3 s, Ts = 1 ms, noise 0.1 mm, seed 3) as TOML
+    text, for tests that edit it (``str.replace``) or write it to a file.
+short : Scenario
+    That scenario, loaded once.
 """
 
 from __future__ import annotations
@@ -25,7 +30,31 @@ from __future__ import annotations
 import pytest
 
 from lti_microbots.controllability_study import plan_scenario
-from lti_microbots.scenario import load_scenario
+from lti_microbots.scenario import load_scenario, scenario_from_text
+
+#: The short scenario of ``short_toml`` (sim1's normalized coefficients, 0.3 s).
+SHORT_TOML = """
+name = "short"
+[normalized]
+a = [255.3, 174.6]
+alpha = [151.05, 162.99]
+e = [3.01e-8, 1.65e-8]
+[gap]
+expr = "1e-3*(12 - exp(0.01*chi4/chi3*t))"
+[reference]
+x1 = 5.54e-3
+v1 = -39.0e-3
+[controller]
+gains = [25.0, 25.0, 25.0, 3.0]
+u_max = 0.2
+[simulation]
+x0 = [5.6e-3, -5.5e-3, -0.03, -0.05]
+duration = 0.3
+sample_time = 1e-3
+noise_std = 1e-4
+seed = 3
+stats_window = [0.1, 0.3]
+"""
 
 #: The paper's two built-in scenarios.
 SIM_NAMES = ("sim1", "sim2")
@@ -54,3 +83,15 @@ def sim_case(request, sim_scenarios, sim_references):
     """``(name, scenario, reference)`` for sim1, then sim2."""
     name = request.param
     return name, sim_scenarios[name], sim_references[name]
+
+
+@pytest.fixture(scope="session")
+def short_toml():
+    """The short scenario as TOML text."""
+    return SHORT_TOML
+
+
+@pytest.fixture(scope="session")
+def short():
+    """The short scenario, loaded once."""
+    return scenario_from_text(SHORT_TOML, "<short>")

@@ -15,41 +15,12 @@ from lti_microbots.closed_loop import (
 )
 from lti_microbots.closed_loop_report import simulation_notes
 from lti_microbots.errors import InputError
-from lti_microbots.scenario import scenario_from_text
 from lti_microbots.simulation import (
     final_position_error,
     prepare_loop,
     sampled_loop_exponents,
     simulate,
 )
-
-SHORT = """
-name = "short"
-[normalized]
-a = [255.3, 174.6]
-alpha = [151.05, 162.99]
-e = [3.01e-8, 1.65e-8]
-[gap]
-expr = "1e-3*(12 - exp(0.01*chi4/chi3*t))"
-[reference]
-x1 = 5.54e-3
-v1 = -39.0e-3
-[controller]
-gains = [25.0, 25.0, 25.0, 3.0]
-u_max = 0.2
-[simulation]
-x0 = [5.6e-3, -5.5e-3, -0.03, -0.05]
-duration = 0.3
-sample_time = 1e-3
-noise_std = 1e-4
-seed = 3
-stats_window = [0.1, 0.3]
-"""
-
-
-@pytest.fixture(scope="module")
-def short():
-    return scenario_from_text(SHORT, "<short>")
 
 
 @pytest.fixture(scope="module")

@@ -12,39 +12,22 @@ from lti_microbots.reproduction import BasinRow, Reproduction, StabilityRow, run
 from lti_microbots.scenario import load_scenario
 from lti_microbots.simulation import convergence_time, sampled_loop_exponents, simulate
 
-SHORT_SIM = """
-name = "short"
-[normalized]
-a = [255.3, 174.6]
-alpha = [151.05, 162.99]
-e = [3.01e-8, 1.65e-8]
-[gap]
-expr = "1e-3*(12 - exp(0.01*chi4/chi3*t))"
-[reference]
-x1 = 5.54e-3
-v1 = -39.0e-3
-[controller]
-gains = [25.0, 25.0, 25.0, 3.0]
-u_max = 0.2
-[simulation]
-x0 = [{p1}, {p2}, {v1}, {v2}]
-duration = 0.3
-sample_time = 1e-3
-noise_std = 1e-4
-seed = 3
-stats_window = [0.1, 0.3]
-"""
+SHORT_X0 = "x0 = [5.6e-3, -5.5e-3, -0.03, -0.05]"
 
 
-def _write(tmp_path, **x0):
+def _short_sim(text: str, **x0) -> str:
     vals = {"p1": 5.6e-3, "p2": -5.5e-3, "v1": -0.03, "v2": -0.05} | x0
+    return text.replace(SHORT_X0, "x0 = [{p1}, {p2}, {v1}, {v2}]".format(**vals))
+
+
+def _write(tmp_path, text, **x0):
     path = tmp_path / "short.toml"
-    path.write_text(SHORT_SIM.format(**vals))
+    path.write_text(_short_sim(text, **x0))
     return path
 
 
-def test_simulate_json_contract(tmp_path, capsys):
-    path = _write(tmp_path)
+def test_simulate_json_contract(short_toml, tmp_path, capsys):
+    path = _write(tmp_path, short_toml)
     assert main(["simulate", str(path), "--json"]) == 0
     out = capsys.readouterr()
     data = json.loads(out.out)
@@ -59,8 +42,8 @@ def test_simulate_json_contract(tmp_path, capsys):
     assert data["max_abs_u"] <= 0.2 + 1e-15
 
 
-def test_simulate_out_files(tmp_path, capsys):
-    path = _write(tmp_path)
+def test_simulate_out_files(short_toml, tmp_path, capsys):
+    path = _write(tmp_path, short_toml)
     out = tmp_path / "out"
     assert main(["simulate", str(path), "--out", str(out)]) == 0
     text = capsys.readouterr().out
@@ -72,8 +55,8 @@ def test_simulate_out_files(tmp_path, capsys):
     assert json.loads((out / "short_simulation.json").read_text())["completed"] is True
 
 
-def test_simulate_contact_exit_1_keeps_samples(tmp_path, capsys):
-    path = _write(tmp_path, p1=1.0e-3, p2=0.9e-3, v1=-0.2, v2=0.2)
+def test_simulate_contact_exit_1_keeps_samples(short_toml, tmp_path, capsys):
+    path = _write(tmp_path, short_toml, p1=1.0e-3, p2=0.9e-3, v1=-0.2, v2=0.2)
     assert main(["simulate", str(path), "--json"]) == 1
     out = capsys.readouterr()
     data = json.loads(out.out)
@@ -148,9 +131,9 @@ def test_convergence_time():
     assert convergence_time(r) is None
 
 
-def test_simulate_terminal_warns_when_not_converged(tmp_path, capsys):
+def test_simulate_terminal_warns_when_not_converged(short_toml, tmp_path, capsys):
     """Issue 12: a run that ends far from the reference says so on the terminal too."""
-    path = _write(tmp_path, p1=8e-3, p2=-7.5e-3, v1=0.2, v2=0.2)
+    path = _write(tmp_path, short_toml, p1=8e-3, p2=-7.5e-3, v1=0.2, v2=0.2)
     assert main(["simulate", str(path), "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["completed"] is True and data["converged"] is False
@@ -161,15 +144,15 @@ def test_simulate_terminal_warns_when_not_converged(tmp_path, capsys):
     line = next(ln for ln in text.splitlines() if ln.startswith("warning: did not converge"))
     assert f"{final * 1e3:.4g} mm" in line
     # and a converging run prints no such warning
-    assert main(["simulate", str(_write(tmp_path))]) == 0
+    assert main(["simulate", str(_write(tmp_path, short_toml))]) == 0
     assert "did not converge" not in capsys.readouterr().out
 
 
-def test_ekf_markdown_has_the_terminal_lines_and_csv_units(tmp_path, capsys):
+def test_ekf_markdown_has_the_terminal_lines_and_csv_units(short_toml, tmp_path, capsys):
     """Issue 12: the --out Markdown carries RMSE and NEES/NIS; the estimate CSV states units."""
     import re
 
-    path = _write(tmp_path)
+    path = _write(tmp_path, short_toml)
     out = tmp_path / "o"
     argv = ["simulate", str(path), "--observer", "ekf", "--measure", "positions"]
     assert main(argv + ["--out", str(out)]) == 0
@@ -194,13 +177,12 @@ def test_ekf_markdown_has_the_terminal_lines_and_csv_units(tmp_path, capsys):
     assert_allclose(got, rmse_mm, rtol=1e-3)  # 4 significant digits printed
 
 
-def test_contact_advice_follows_the_measured_cause(tmp_path, capsys):
+def test_contact_advice_follows_the_measured_cause(short_toml, tmp_path, capsys):
     """Issue 12: with an infeasible reference the advice names it; Ts advice only if measured."""
     from lti_microbots.simulation import prepare_loop
 
     path = tmp_path / "weak.toml"
-    path.write_text(SHORT_SIM.replace("u_max = 0.2", "u_max = 0.01").format(
-        p1=5.6e-3, p2=-5.5e-3, v1=-0.03, v2=-0.05))
+    path.write_text(short_toml.replace("u_max = 0.2", "u_max = 0.01"))
     assert main(["simulate", str(path), "--json"]) == 1
     out = capsys.readouterr()
     data = json.loads(out.out)

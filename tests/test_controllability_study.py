@@ -31,33 +31,8 @@ from lti_microbots.controllability_study import (
 )
 from lti_microbots.errors import InputError
 from lti_microbots.plant import jacobian_state, plant_system
-from lti_microbots.scenario import load_scenario, scenario_from_text
+from lti_microbots.scenario import load_scenario
 from lti_microbots.trajectory import plan_reference
-
-SHORT = """
-name = "short"
-[normalized]
-a = [255.3, 174.6]
-alpha = [151.05, 162.99]
-e = [3.01e-8, 1.65e-8]
-[gap]
-expr = "1e-3*(12 - exp(0.01*chi4/chi3*t))"
-[reference]
-x1 = 5.54e-3
-v1 = -39.0e-3
-[controller]
-gains = [25.0, 25.0, 25.0, 3.0]
-u_max = 0.2
-[simulation]
-x0 = [5.6e-3, -5.5e-3, -0.03, -0.05]
-duration = 0.3
-sample_time = 1e-3
-"""
-
-
-@pytest.fixture(scope="module")
-def short():
-    return scenario_from_text(SHORT, "<short>")
 
 
 @pytest.fixture(scope="module")
