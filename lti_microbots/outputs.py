@@ -42,7 +42,7 @@ import sys
 from pathlib import Path
 
 from .errors import InputError
-from .provenance import generated_line, provenance
+from .provenance import generated_line, package_commit, provenance
 from .reports import file_stem, json_safe
 
 __all__ = [
@@ -90,6 +90,9 @@ def set_command(command: str | None) -> None:
 def command_recorded(command: str):
     """Record ``command`` (:func:`set_command`) for the ``with`` block, then forget it.
 
+    The package's commit is read on entry, so a long run names the commit it
+    started from even if the checkout moves on while it runs.
+
     Parameters
     ----------
     command : str
@@ -100,6 +103,7 @@ def command_recorded(command: str):
     str
         ``command``.
     """
+    package_commit()
     set_command(command)
     try:
         yield command
