@@ -11,7 +11,7 @@ measured in the workers) and the load of the machine while it ran.
 
 ``--atlas row3`` runs the three-robot atlas instead: ``analysis/scenarios/row3.toml``
 over robot 3's radius (0.30 to 0.50 mm) x magnetic ratio (0.50 to 1.00), each
-design along the fixed open-loop probe of :func:`lti_microbots.atlas.row_figures`,
+design along the fixed open-loop probe of :func:`lti_microbots.atlas_row.row_figures`,
 and writes its files and ``atlas_row3.md`` (what it shows, wall time, cost per
 stage).
 
@@ -34,7 +34,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from dataclasses import replace  # noqa: E402
 
-from lti_microbots.atlas import run_atlas, scenario_data  # noqa: E402
+from lti_microbots.atlas import run_atlas  # noqa: E402
+from lti_microbots.atlas_grid import scenario_data  # noqa: E402
 from lti_microbots.atlas_plots import display_unit, write_atlas_files  # noqa: E402
 from lti_microbots.outputs import command_recorded, script_command, write_text  # noqa: E402
 from lti_microbots.reports import markdown_table  # noqa: E402
@@ -209,7 +210,7 @@ def row_findings(result) -> list[str]:
 
 def row_readme(result, paths) -> str:
     """atlas_row3.md: the three-robot atlas, what it shows and what it cost."""
-    from lti_microbots.atlas import ROW_PROBE_DURATION, ROW_PROBE_GAP, ROW_PROBE_INPUT
+    from lti_microbots.atlas_row import ROW_PROBE_DURATION, ROW_PROBE_GAP, ROW_PROBE_INPUT
 
     pts = result.points
     names = ", ".join(f"[{p.suffix[1:]}]({p.name})" for p in paths)
@@ -300,7 +301,7 @@ def readme(sections) -> str:
     lines += ["## Three robots", "",
               "See [atlas_row3.md](atlas_row3.md) (`python analysis/atlas_report.py --atlas "
               "row3`): `analysis/scenarios/row3.toml` over robot 3's radius x magnetic ratio, "
-              "each design along a fixed open-loop probe (`lti_microbots.atlas.row_figures`, "
+              "each design along a fixed open-loop probe (`lti_microbots.atlas_row.row_figures`, "
               "registered in `ROW_EVALUATORS` for N >= 3).", ""]
     return "\n".join(lines)
 

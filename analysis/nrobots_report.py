@@ -20,8 +20,10 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from lti_microbots import maneuver as mv  # noqa: E402
 from lti_microbots import row  # noqa: E402
+from lti_microbots.maneuver_linearization import maneuver_controllability  # noqa: E402
+from lti_microbots.maneuver_plan import maneuver_from_input, plan_maneuver  # noqa: E402
+from lti_microbots.maneuver_tracking import track_maneuver  # noqa: E402
 from lti_microbots.outputs import (  # noqa: E402
     command_recorded,
     save_figure,
@@ -53,8 +55,8 @@ def _design(n, **spread):
 def _probe(c, horizon):
     n = c.n_robots
     x0 = np.concatenate([-PROBE_GAP * np.arange(n), np.zeros(n)])
-    plan = mv.maneuver_from_input(c, x0, duration=horizon, u=PROBE_INPUT)
-    return mv.maneuver_controllability(plan)
+    plan = maneuver_from_input(c, x0, duration=horizon, u=PROBE_INPUT)
+    return maneuver_controllability(plan)
 
 
 def _row(label, c, mc, extra=""):
@@ -263,12 +265,12 @@ def maneuver_case(path, out_dir, plot):
     """Plan, check and track the [maneuver] of a scenario file."""
     s = load_scenario(path)
     t0 = time.perf_counter()
-    plan = mv.plan_maneuver(s.row, s.maneuver, u_max=s.controller.u_max,
+    plan = plan_maneuver(s.row, s.maneuver, u_max=s.controller.u_max,
                             raise_on_failure=False)
     t_plan = time.perf_counter() - t0
-    mc = mv.maneuver_controllability(plan)
+    mc = maneuver_controllability(plan)
     sim = s.simulation
-    run = mv.track_maneuver(plan, sim.x0, sample_time=sim.sample_time,
+    run = track_maneuver(plan, sim.x0, sample_time=sim.sample_time,
                             position_scale=s.controller.position_scale,
                             velocity_scale=s.controller.velocity_scale)
     res = {"scenario": s.name, "n_robots": s.n_robots, "plan_success": plan.success,

@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .atlas import GAP_CHANGE, AtlasResult
+from .atlas import AtlasResult
+from .atlas_figures import GAP_CHANGE
 from .errors import InputError
 from .outputs import output_path, prepare_out, save_figure, write_json, write_text
 from .reports import file_stem, markdown_table
@@ -412,7 +413,7 @@ def atlas_markdown(result: AtlasResult, *, image: str | None = None) -> str:
 def _row_markdown(result: AtlasResult, axes_txt: str, nominal: str,
                   image: str | None) -> list[str]:
     """Summary, definitions and grid tables of a row atlas (N >= 3, along the probe)."""
-    from .atlas import ROW_PROBE_DURATION, ROW_PROBE_GAP, ROW_PROBE_INPUT
+    from .atlas_row import ROW_PROBE_DURATION, ROW_PROBE_GAP, ROW_PROBE_INPUT
 
     pts = result.points
     n = result.n_robots

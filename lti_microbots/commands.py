@@ -32,7 +32,7 @@ def _two_robots(args, name: str) -> None:
 def plan(args) -> int:
     """``lti-microbots plan SCENARIO [--json] [--out DIR] [--points N]``.
 
-    For a row of N > 2 robots: the ``[maneuver]`` of :mod:`lti_microbots.maneuver`.
+    For a row of N > 2 robots: the ``[maneuver]`` of :mod:`lti_microbots.maneuver_plan`.
 
     Parameters
     ----------
@@ -426,7 +426,9 @@ def atlas(args) -> int:
     InputError
         Bad axes (more than two without ``--json``), scenario or ``--out``.
     """
-    from .atlas import AtlasSettings, parse_vary, run_atlas
+    from .atlas import run_atlas
+    from .atlas_figures import AtlasSettings
+    from .atlas_grid import parse_vary
     from .atlas_plots import atlas_text, write_atlas_files
     from .outputs import emit_json, prepare_out
 

@@ -1,7 +1,8 @@
 """``plan`` for a row of N > 2 robots: the planned maneuver, its JSON, text and file.
 
-See :mod:`lti_microbots.maneuver` for the planning, the controllability check
-and the tracking; ``docs/nrobots.md`` for the keys.
+See :mod:`lti_microbots.maneuver_plan` for the planning,
+:mod:`lti_microbots.maneuver_linearization` for the controllability check and
+:mod:`lti_microbots.maneuver_tracking` for the tracking; ``docs/nrobots.md`` for the keys.
 """
 
 from __future__ import annotations
@@ -10,7 +11,8 @@ import numpy as np
 
 from . import row as rowmod
 from .errors import InputError
-from .maneuver import SM_RESOLUTION, ManeuverPlan, maneuver_controllability, plan_maneuver
+from .maneuver_linearization import SM_RESOLUTION, maneuver_controllability
+from .maneuver_plan import ManeuverPlan, plan_maneuver
 
 __all__ = ["plan_dict", "plan_text", "maneuver_report"]
 
@@ -20,11 +22,11 @@ def plan_dict(plan: ManeuverPlan, points: int = 501, controllability=None) -> di
 
     Parameters
     ----------
-    plan : lti_microbots.maneuver.ManeuverPlan
+    plan : lti_microbots.maneuver_plan.ManeuverPlan
         The planned maneuver.
     points : int, optional
         Samples of the reference over [0, T] (default 501).
-    controllability : lti_microbots.maneuver.ManeuverControllability, optional
+    controllability : lti_microbots.maneuver_linearization.ManeuverControllability, optional
         Added under ``controllability`` when given.
 
     Returns
@@ -55,9 +57,9 @@ def plan_text(plan: ManeuverPlan, controllability=None) -> str:
 
     Parameters
     ----------
-    plan : lti_microbots.maneuver.ManeuverPlan
+    plan : lti_microbots.maneuver_plan.ManeuverPlan
         The planned maneuver.
-    controllability : lti_microbots.maneuver.ManeuverControllability, optional
+    controllability : lti_microbots.maneuver_linearization.ManeuverControllability, optional
         Adds the Gramian and Silverman-Meadows lines.
 
     Returns
@@ -110,9 +112,9 @@ def maneuver_report(scenario, *, points: int = 501, out=None):
 
     Returns
     -------
-    plan : lti_microbots.maneuver.ManeuverPlan
+    plan : lti_microbots.maneuver_plan.ManeuverPlan
         The planned maneuver, met or not (see ``plan.success``).
-    controllability : lti_microbots.maneuver.ManeuverControllability or None
+    controllability : lti_microbots.maneuver_linearization.ManeuverControllability or None
         Its Gramian and Silverman-Meadows check (None when nothing was planned).
     data : dict
         :func:`plan_dict` of both (SI).

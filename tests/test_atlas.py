@@ -13,20 +13,11 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from lti_microbots.atlas import (
-    MM_SCALING,
-    AtlasSettings,
-    _state_matrix_along,
-    check_axes,
-    gap_change_energies,
-    gramian_figure,
-    grid_values,
-    parse_vary,
-    reference_input,
-    run_atlas,
-    scenario_data,
-)
+from lti_microbots.atlas import run_atlas
+from lti_microbots.atlas_figures import MM_SCALING, AtlasSettings, gramian_figure
 from lti_microbots.atlas_gramian import expm_batch_ps, magnus_reachability_gramian
+from lti_microbots.atlas_grid import check_axes, grid_values, parse_vary, scenario_data
+from lti_microbots.atlas_pair import _state_matrix_along, gap_change_energies, reference_input
 from lti_microbots.atlas_plots import write_atlas_files
 from lti_microbots.cli import main
 from lti_microbots.errors import InputError
@@ -382,7 +373,7 @@ ROW3 = ROOT / "analysis" / "scenarios" / "row3.toml"
 
 @pytest.fixture(scope="module")
 def row3_probe():
-    from lti_microbots.atlas import row_probe, row_state_matrix
+    from lti_microbots.atlas_row import row_probe, row_state_matrix
     from lti_microbots.row import input_matrix
 
     c = load_scenario(ROW3).row
@@ -393,8 +384,8 @@ def row3_probe():
 
 
 def test_row_probe_equals_maneuver_from_input(row3_probe):
-    from lti_microbots.atlas import ROW_PROBE_DURATION, ROW_PROBE_GAP, ROW_PROBE_INPUT
-    from lti_microbots.maneuver import maneuver_from_input
+    from lti_microbots.atlas_row import ROW_PROBE_DURATION, ROW_PROBE_GAP, ROW_PROBE_INPUT
+    from lti_microbots.maneuver_plan import maneuver_from_input
 
     c, plan, _ = row3_probe
     x0 = np.array([0.0, -ROW_PROBE_GAP, -2 * ROW_PROBE_GAP, 0.0, 0.0, 0.0])
@@ -407,8 +398,8 @@ def test_row_probe_equals_maneuver_from_input(row3_probe):
 
 def test_row_gramian_against_the_lyapunov_route(row3_probe):
     """The N = 3 Gramian equals controllability_gramian on maneuver_ltv within its floor."""
-    from lti_microbots.atlas import row_gap_change_energies
-    from lti_microbots.maneuver import maneuver_ltv
+    from lti_microbots.atlas_row import row_gap_change_energies
+    from lti_microbots.maneuver_linearization import maneuver_ltv
 
     c, plan, fig = row3_probe
     ly = controllability_gramian(maneuver_ltv(plan), 0.0, plan.duration,
@@ -429,7 +420,7 @@ def test_row_gramian_against_the_lyapunov_route(row3_probe):
 
 
 def test_row_energies_reduce_to_the_pair_for_two_robots():
-    from lti_microbots.atlas import row_gap_change_energies
+    from lti_microbots.atlas_row import row_gap_change_energies
 
     sc = load_scenario("sim2")
     c, T = sc.coefficients, sc.simulation.duration
@@ -458,7 +449,8 @@ def test_row_atlas_identical_robots_flagged_uncontrollable():
 
 
 def test_row_atlas_json_keys_and_verdicts(tmp_path):
-    from lti_microbots.atlas import ROW_EVALUATORS, row_figures
+    from lti_microbots.atlas import ROW_EVALUATORS
+    from lti_microbots.atlas_row import row_figures
 
     assert ROW_EVALUATORS.get(3) is row_figures and ROW_EVALUATORS.get(4) is row_figures
     res = run_atlas(str(ROW3), ["design.radius[2]=0.42e-3:0.5e-3:2",

@@ -21,7 +21,8 @@ LAYERS = {
     "core": """
         errors limits json_units jsonable provenance interrupts parameters paper
         expressions jets plant row trajectory joining ltv symbolic linearization
-        controllability gramians steering lqr backstepping atlas_gramian
+        controllability gramians steering lqr backstepping atlas_gramian atlas_figures
+        maneuver_plan maneuver_linearization
         scenario scenario_specs scenario_checks atlas_grid sensing_table sensing
         measurement filter_design ekf observability augmented identifiability
         adaptive controllers stepping loop_plan loop_stability
@@ -31,7 +32,8 @@ LAYERS = {
     # loops and studies
     "engine": """
         kernel simulation responses observer_batch montecarlo montecarlo_draws
-        montecarlo_replay montecarlo_results comparison maneuver atlas
+        montecarlo_replay montecarlo_results comparison maneuver maneuver_tracking
+        atlas atlas_pair atlas_row
         controllability_study reproduction
     """,
     # Markdown, PNG and JSON rendering of results

@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from lti_microbots import maneuver as mv
+from lti_microbots import maneuver_linearization as ml
+from lti_microbots import maneuver_plan as mp
+from lti_microbots import maneuver_tracking as mt
 from lti_microbots import row
 from lti_microbots.cli import main
 from lti_microbots.errors import ComputationError
@@ -28,7 +30,7 @@ SAME = row.RowCoefficients.from_design(RowDesign.from_lists([0.36e-3] * 3, [0.8]
 def plan():
     # the constant start (the default least-squares warm start is exercised by the CLI
     # test and reaches the same optimum here, measured 0.0117 T^2/m^2 s both ways)
-    return mv.plan_maneuver(C3, SPEC, u_max=0.5, warm_start="constant")
+    return mp.plan_maneuver(C3, SPEC, u_max=0.5, warm_start="constant")
 
 
 def test_plan_meets_its_conditions(plan):
@@ -52,12 +54,12 @@ def test_plan_meets_its_conditions(plan):
 def test_shot_sensitivities_against_finite_differences():
     t_nodes = np.linspace(0, 0.2, 5)
     u = np.array([0.05, -0.1, 0.02, 0.08])
-    xs, S = mv._shoot(C3, SPEC.x0, t_nodes, u, rtol=1e-11)
+    xs, S = mp._shoot(C3, SPEC.x0, t_nodes, u, rtol=1e-11)
     for j in range(u.size):
         du = np.zeros(u.size)
         du[j] = 1e-4
-        xp, _ = mv._shoot(C3, SPEC.x0, t_nodes, u + du, rtol=1e-11, sensitivities=False)
-        xm, _ = mv._shoot(C3, SPEC.x0, t_nodes, u - du, rtol=1e-11, sensitivities=False)
+        xp, _ = mp._shoot(C3, SPEC.x0, t_nodes, u + du, rtol=1e-11, sensitivities=False)
+        xm, _ = mp._shoot(C3, SPEC.x0, t_nodes, u - du, rtol=1e-11, sensitivities=False)
         fd = (xp - xm) / 2e-4
         assert np.allclose(S[:, :, j], fd, rtol=1e-5, atol=1e-7 * np.max(np.abs(fd)))
 
@@ -65,15 +67,15 @@ def test_shot_sensitivities_against_finite_differences():
 def test_unreachable_maneuver_fails_with_the_best_found():
     spec = ManeuverSpec(SPEC.positions, SPEC.velocities, (20e-3, 20e-3), 0.3, 3, 1e-4)
     with pytest.raises(ComputationError, match="maneuver not met.*best found") as info:
-        mv.plan_maneuver(C3, spec, u_max=0.01, max_iterations=3)
+        mp.plan_maneuver(C3, spec, u_max=0.01, max_iterations=3)
     best = info.value.partial
-    assert isinstance(best, mv.ManeuverPlan) and not best.success
+    assert isinstance(best, mp.ManeuverPlan) and not best.success
     assert np.all(np.abs(best.u) <= 0.01 + 1e-12)
     assert np.max(np.abs(best.gap_miss)) > 1e-3
 
 
 def test_fast_kernels_equal_the_row_functions():
-    f, jac = mv._single(C3)
+    f, jac = mp._single(C3)
     x = np.array([0.0, -12e-3, -25e-3, 0.1, -0.2, 0.05])
     assert np.allclose(f(x, 0.1, 0.01), row.dynamics(0.0, x, 0.1, C3, vf=0.01), rtol=1e-14,
                        atol=0)
@@ -82,7 +84,7 @@ def test_fast_kernels_equal_the_row_functions():
 
 
 def test_ltv_jets_against_finite_differences(plan):
-    sys = mv.maneuver_ltv(plan)
+    sys = ml.maneuver_ltv(plan)
     t = np.array([0.05, 0.23, 0.41])  # inside intervals
     A_jet, B_jet = sys.jets(t, 2)
     h = 1e-5
@@ -96,7 +98,7 @@ def test_ltv_jets_against_finite_differences(plan):
 
 
 def test_row_coordinates_keep_the_system():
-    T = mv.row_coordinates(4)
+    T = ml.row_coordinates(4)
     x = np.array([1.0, 0.2, -0.5, -2.0, 0.1, 0.0, 0.3, -0.1])
     z = T @ x
     assert z[0] == pytest.approx(np.mean(x[:4])) and z[1:4] == pytest.approx(-np.diff(x[:4]))
@@ -106,36 +108,36 @@ def test_row_coordinates_keep_the_system():
 def test_identical_robots_are_not_controllable():
     """Only the common mode moves: Gramian rank 2 (resolved), Silverman-Meadows deficient."""
     x0 = np.array([0.0, -20e-3, -40e-3, 0.0, 0.0, 0.0])
-    same = mv.maneuver_from_input(SAME, x0, duration=0.3, u=[0.1, -0.05, 0.02])
-    mc = mv.maneuver_controllability(same)
+    same = mp.maneuver_from_input(SAME, x0, duration=0.3, u=[0.1, -0.05, 0.02])
+    mc = ml.maneuver_controllability(same)
     assert mc.rank == 2 and not mc.controllable and mc.condition is None
     assert not np.any(mc.sm_full_rank)
     assert mc.as_dict()["eigenvalues"][:4] == [None] * 4
 
 
 def test_different_robots_controllable_along_the_plan(plan):
-    mc = mv.maneuver_controllability(plan)
+    mc = ml.maneuver_controllability(plan)
     assert mc.controllable and mc.rank == 6
     assert np.all(mc.resolved)
     assert mc.condition == pytest.approx(mc.eigenvalues[-1] / mc.eigenvalues[0])
     assert np.allclose(mc.eigenvalues, mc.eigenvalues_check, rtol=1e-2)
     # no interaction: (v_i + a_i p_i)/alpha_i - (v_j + a_j p_j)/alpha_j are invariant,
     # so the rank drops to N + 1 = 4
-    free = mv.maneuver_from_input(C3.replace(e_matrix=((0, 0, 0),) * 3), SPEC.x0, duration=1.0,
+    free = mp.maneuver_from_input(C3.replace(e_matrix=((0, 0, 0),) * 3), SPEC.x0, duration=1.0,
                                   u=plan.u)
-    assert mv.maneuver_controllability(free).rank == 4
+    assert ml.maneuver_controllability(free).rank == 4
 
 
 def test_tracking_on_the_nonlinear_row(plan):
-    exact = mv.track_maneuver(plan, SPEC.x0, sample_time=1e-2)
+    exact = mt.track_maneuver(plan, SPEC.x0, sample_time=1e-2)
     assert exact.completed and exact.final_error <= 1e-7
     x0 = SPEC.x0.copy()
     x0[3:] += np.array(C3.alpha) * 1e-3  # an extra input impulse of 1e-3 T/m s
-    run = mv.track_maneuver(plan, x0, sample_time=1e-2, position_scale=1e-4)
+    run = mt.track_maneuver(plan, x0, sample_time=1e-2, position_scale=1e-4)
     assert run.completed
     assert np.max(run.position_error[:3]) > 1e-4 and run.final_error < 10e-6
     with pytest.raises(Exception, match="must divide"):
-        mv.track_maneuver(plan, x0, sample_time=0.03)
+        mt.track_maneuver(plan, x0, sample_time=0.03)
 
 
 ROW3 = """
@@ -253,7 +255,7 @@ def test_row4_reach_committed_plan_meets_its_criterion():
     assert np.max(np.abs(row.gaps(x) - target)) <= 1e-6
     assert clearance > s.maneuver.margin
     # the same through the library's exact reference and its own verdict
-    again = mv.maneuver_from_input(c, x0, duration=T, u=u, target_gaps=target, u_max=0.2)
+    again = mp.maneuver_from_input(c, x0, duration=T, u=u, target_gaps=target, u_max=0.2)
     assert again.success and np.max(np.abs(again.gap_miss)) <= 1e-6
 
 
