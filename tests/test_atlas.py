@@ -515,3 +515,43 @@ def test_atlas_report_script_row3_at_reduced_size(tmp_path):
     text = (tmp_path / "atlas_row3.md").read_text()
     assert "Cost (measured)" in text and "| gramian |" in text and "probe" in text
     assert {p.suffix for p in out["row3"]["paths"]} == {".json", ".png", ".md"}
+
+
+#: The former ``lti_microbots.atlas.__all__`` (before the split into one module per idea).
+FORMER_ATLAS_ALL = (
+    "GAP_CHANGE MM_SCALING DEFAULT_POINTS_PER_AXIS MAX_POINTS ROW_EVALUATORS AtlasSettings "
+    "VaryAxis GramianFigure AtlasChunk AtlasResult scenario_data parse_vary resolve_axis "
+    "check_axes grid_values resolved_eigenvalues gramian_figure gap_change_energies "
+    "two_robot_figures ROW_PROBE_INPUT ROW_PROBE_GAP ROW_PROBE_DURATION row_probe "
+    "row_state_matrix row_gap_change_energies row_figures evaluate_point evaluate_chunk "
+    "run_atlas").split()
+
+
+def test_names_moved_out_of_atlas_still_import_from_it_and_are_listed_once():
+    import importlib
+
+    from lti_microbots import atlas
+
+    homes = [importlib.import_module(f"lti_microbots.{m}")
+             for m in ("atlas_figures", "atlas_grid", "atlas_pair", "atlas_row")]
+    for name in FORMER_ATLAS_ALL:
+        obj = getattr(atlas, name)  # still importable from the former home
+        listed = [m.__name__ for m in [atlas, *homes] if name in m.__all__]
+        assert len(listed) == 1, (name, listed)  # one documented target (Sphinx -W)
+        home = importlib.import_module(listed[0])
+        assert getattr(home, name) is obj, name
+        if callable(obj) and hasattr(obj, "__module__"):
+            assert obj.__module__ == home.__name__, (name, obj.__module__)
+    # every new module lists only names it defines, and atlas no longer lists moved ones
+    assert set(atlas.__all__) == {"ROW_EVALUATORS", "AtlasChunk", "AtlasResult",
+                                  "evaluate_point", "evaluate_chunk", "run_atlas"}
+
+
+@pytest.mark.parametrize("name", ["atlas_figures", "atlas"])
+def test_examples_of_the_split_atlas_modules_run(name):
+    import doctest
+    import importlib
+
+    module = importlib.import_module(f"lti_microbots.{name}")
+    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0

@@ -280,3 +280,39 @@ def test_direction_test_separates_row4_from_row4_reach():
         p = np.concatenate([[0.0], -np.cumsum(g)])
         acc = row.dynamics(0.0, np.concatenate([p, np.zeros(4)]), 0.0, c)[4:]
         assert lam @ (-np.diff(acc / a)) <= 0
+
+
+#: The former ``lti_microbots.maneuver.__all__`` (before the split into one module per idea).
+FORMER_MANEUVER_ALL = {
+    "maneuver_plan": ["ManeuverPlan", "plan_maneuver", "maneuver_from_input",
+                      "reference_segments"],
+    "maneuver_linearization": ["ManeuverControllability", "maneuver_ltv",
+                               "maneuver_controllability", "RESOLVED_AGREEMENT",
+                               "row_coordinates", "row_scales", "state_scales"],
+    "maneuver_tracking": ["TrackingResult", "track_maneuver"],
+}
+
+
+def test_names_moved_out_of_maneuver_still_import_from_it_and_are_listed_once():
+    import importlib
+
+    from lti_microbots import maneuver
+
+    assert maneuver.__all__ == []  # a facade: the API reference documents the new homes
+    for home_name, names in FORMER_MANEUVER_ALL.items():
+        home = importlib.import_module(f"lti_microbots.{home_name}")
+        assert sorted(home.__all__) == sorted(names)
+        for name in names:
+            assert getattr(maneuver, name) is getattr(home, name), name
+    assert maneuver.SM_RESOLUTION == ml.SM_RESOLUTION  # used by maneuver_report
+    assert maneuver.GRAMIAN_RTOLS == ml.GRAMIAN_RTOLS
+
+
+@pytest.mark.parametrize("name", ["maneuver_linearization", "maneuver"])
+def test_examples_of_the_split_maneuver_modules_run(name):
+    import doctest
+    import importlib
+
+    module = importlib.import_module(f"lti_microbots.{name}")
+    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0
