@@ -27,8 +27,9 @@ the coarser one's). The returned Gramian is the finest Magnus result or the
 finest R, whichever has the smaller error estimate, and the grid is doubled
 until that estimate is ``<= rtol * ||W||``, ``max_steps`` is reached, or the
 plain difference stops falling (rounding). By Weyl's inequality every eigenvalue is then known to
-``+- floor``, ``floor = error + 100 n eps ||W||``; :func:`lti_microbots.atlas.
-resolved_eigenvalues` reports only those above ``10 floor``.
+``+- floor``, ``floor = error + 100 n eps ||W||``;
+:func:`lti_microbots.atlas_figures.resolved_eigenvalues` reports only those above
+``10 floor``.
 """
 
 from __future__ import annotations

@@ -201,27 +201,5 @@ def test_blocks_refuse_plans_without_a_filter(short):
     assert blk.ninputs == 4 and blk.noutputs == 1 and blk.nstates == 0
 
 
-def _package_imports(module: str) -> set[str]:
-    """lti_microbots modules that ``module`` imports, at the top or inside functions."""
-    import ast
-    from pathlib import Path
-
-    src = (Path(__file__).resolve().parents[1] / "lti_microbots" / f"{module}.py").read_text()
-    out = set()
-    for node in ast.walk(ast.parse(src)):
-        if isinstance(node, ast.ImportFrom) and node.level == 1:
-            out.update([node.module.split(".")[0]] if node.module else
-                       [a.name for a in node.names])
-    return out
-
-
-@pytest.mark.parametrize("module", ["blocks", "stepping", "loop_plan", "loop_stability",
-                                    "measurement",
-                                    "filter_design", "ekf", "observability"])
-def test_core_and_blocks_import_no_engine_nor_report(module):
-    above = {"kernel", "simulation", "observer_batch", "montecarlo", "comparison", "maneuver",
-             "atlas", "observer", "observability_report", "estimate_report", "reports",
-             "outputs", "closed_loop_report", "controllability_report", "cli", "commands"}
-    assert _package_imports(module) & above == set()
-    if module != "blocks":
-        assert "blocks" not in _package_imports(module)
+# That core modules and blocks import no engine or report module is checked for every
+# module by tests/test_layers.py.

@@ -426,61 +426,8 @@ def test_gramian_overflow_still_reports_c1_c3_and_det(tmp_path, capsys):
     assert "C3: FAILS" in text and "C1: holds" in text and "det Gamma" in text
 
 
-def _package_imports() -> dict[str, set[str]]:
-    """Every lti_microbots module's imports of sibling modules, function-level ones included."""
-    import ast
-    import pathlib
-
-    import lti_microbots
-
-    root = pathlib.Path(lti_microbots.__file__).parent
-    graph: dict[str, set[str]] = {}
-    for path in root.glob("*.py"):
-        deps = set()
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom):
-                if node.level == 1 and node.module:
-                    deps.add(node.module.split(".")[0])
-                elif node.level == 1:  # from . import x, y
-                    deps.update(a.name for a in node.names)
-                elif node.module and node.module.startswith("lti_microbots."):
-                    deps.add(node.module.split(".")[1])
-            elif isinstance(node, ast.Import):
-                deps.update(a.name.split(".")[1] for a in node.names
-                            if a.name.startswith("lti_microbots."))
-        graph[path.stem] = deps
-    return graph
-
-
-def test_trajectory_and_controllability_do_not_import_each_other_in_a_cycle():
-    # issue 12 item 4: trajectory builds on controllability (check_conditions), never the
-    # reverse, not even lazily or through another module
-    graph = _package_imports()
-    assert "controllability" in graph["trajectory"]
-    seen, todo = set(), ["controllability"]
-    while todo:
-        for dep in graph.get(todo.pop(), ()):
-            if dep not in seen:
-                seen.add(dep)
-                todo.append(dep)
-    assert "trajectory" not in seen, sorted(seen)
-
-
-CORE_MATH = ["parameters", "paper", "errors", "json_units", "limits", "expressions", "jets",
-             "plant", "trajectory", "joining", "ltv", "linearization", "controllability",
-             "gramians", "steering", "symbolic", "lqr", "backstepping", "row", "atlas_gramian"]
-
-
-@pytest.mark.parametrize("module", CORE_MATH)
-def test_core_math_modules_are_not_on_an_import_cycle(module):
-    graph = _package_imports()
-    seen, todo = set(), [module]
-    while todo:
-        for dep in graph.get(todo.pop(), ()):
-            if dep not in seen:
-                seen.add(dep)
-                todo.append(dep)
-    assert module not in seen, f"{module} imports itself through {sorted(seen)}"
+# The import structure (no cycle through trajectory and controllability, the layer
+# order) is checked for every module by tests/test_layers.py.
 
 
 def test_place_controllable_refuses_a_wrong_number_of_poles():

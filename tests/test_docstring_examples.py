@@ -6,7 +6,8 @@ import importlib
 import pytest
 
 MODULES = ["augmented", "controllers", "sensing", "sensing_table", "scenario", "outputs",
-           "reports", "jsonable", "maneuver", "atlas"]
+           "reports", "jsonable", "maneuver", "atlas", "atlas_figures",
+           "maneuver_linearization"]
 
 
 @pytest.mark.parametrize("name", MODULES)
