@@ -35,7 +35,7 @@ __all__ = ["expm_small", "linearized_transition", "process_noise", "TwoRobotEKF"
            "quadratic_form", "nees", "BatchEKF", "chi2_bounds"]
 
 
-def expm_small(M) -> np.ndarray:
+def expm_small(M, *, per_matrix: bool = False) -> np.ndarray:
     """Matrix exponential of small matrices, batched over leading axes.
 
     Scaling and squaring with a degree-12 Taylor polynomial at 1-norm
@@ -47,6 +47,11 @@ def expm_small(M) -> np.ndarray:
     ----------
     M : array_like (..., n, n)
         The matrices (dimensionless: ``A Ts``).
+    per_matrix : bool, optional
+        Scale each matrix by its own 1-norm (default: one scaling, from the
+        largest norm of the batch). Then every matrix's exponential is the one
+        it gets alone, bit for bit, whatever the other matrices of the batch
+        (the independent runs of :class:`BatchEKF`).
 
     Returns
     -------
@@ -59,17 +64,37 @@ def expm_small(M) -> np.ndarray:
         A matrix with non-finite entries.
     """
     M = np.asarray(M, float)
+    if per_matrix and M.ndim > 2:
+        if not M.size:
+            return M.copy()
+        norms = np.max(np.sum(np.abs(M), axis=-2), axis=-1)
+        if not np.all(np.isfinite(norms)):
+            raise ComputationError("matrix exponential of a non-finite matrix (1-norm "
+                                   f"{float(norms[~np.isfinite(norms)].flat[0])})")
+        with np.errstate(divide="ignore"):
+            s = np.where(norms > 0.25, np.ceil(np.log2(np.where(norms > 0.25, norms, 1.0)
+                                                       / 0.25)), 0.0).astype(int)
+        E = _taylor(M / np.ldexp(1.0, s)[..., None, None])
+        for j in range(int(s.max())):
+            more = (s > j)[..., None, None]
+            E = np.where(more, E @ E, E)
+        return E
     norm = float(np.max(np.sum(np.abs(M), axis=-2))) if M.size else 0.0
     if not math.isfinite(norm):
         raise ComputationError(f"matrix exponential of a non-finite matrix (1-norm {norm})")
     s = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
-    X = M / 2.0**s
-    eye = np.eye(M.shape[-1])
+    E = _taylor(M / 2.0**s)
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
+def _taylor(X) -> np.ndarray:
+    """Degree-12 Taylor polynomial of ``expm(X)`` (Horner), batched."""
+    eye = np.eye(X.shape[-1])
     E = eye + X / 12.0
     for j in range(11, 0, -1):
         E = eye + (X @ E) / j
-    for _ in range(s):
-        E = E @ E
     return E
 
 
@@ -100,6 +125,13 @@ def linearized_transition(coefficients: Coefficients, x, sample_time: float,
     Gamma : numpy.ndarray (..., n, 2)
         Response to a held unit acceleration of each robot [s, s^2 entries].
     """
+    n = 5 if estimate_vf else 4
+    E = expm_small(_transition_generator(coefficients, x, estimate_vf) * sample_time)
+    return E[..., :n, :n], E[..., :n, n:]
+
+
+def _transition_generator(coefficients: Coefficients, x, estimate_vf: bool) -> np.ndarray:
+    """``[[A(x), G], [0, 0]]`` (..., n + 2, n + 2) of :func:`linearized_transition` [SI]."""
     x = np.asarray(x, float)
     n = 5 if estimate_vf else 4
     M = np.zeros(x.shape[:-1] + (n + 2, n + 2))
@@ -109,8 +141,7 @@ def linearized_transition(coefficients: Coefficients, x, sample_time: float,
         M[..., 3, 4] = coefficients.a[1]
     M[..., 2, n] = 1.0
     M[..., 3, n + 1] = 1.0
-    E = expm_small(M * sample_time)
-    return E[..., :n, :n], E[..., :n, n:]
+    return M
 
 
 def process_noise(gamma, design: FilterDesign) -> np.ndarray:
@@ -397,14 +428,16 @@ class BatchEKF:
         bad = ~(np.all(np.isfinite(self.x), axis=1) & np.all(np.isfinite(self.P), axis=(1, 2)))
         if bad.any():  # a prediction blew up: keep the batch's algebra finite
             self.reset(bad)
-        P = self.P
-        PHT = P @ H.T
-        S = H @ PHT + self.Rm
-        K = PHT @ np.linalg.inv(S)
-        innov = y - self.x @ H.T
-        self.x = self.x + np.einsum("rij,rj->ri", K, innov)
-        I_KH = np.eye(self.design.n) - K @ H
-        self.P = I_KH @ P @ np.swapaxes(I_KH, -1, -2) + K @ self.Rm @ np.swapaxes(K, -1, -2)
+        with np.errstate(all="ignore"):
+            P = self.P
+            PHT = P @ H.T
+            S = H @ PHT + self.Rm
+            K = PHT @ np.linalg.inv(S)
+            innov = y - self.x @ H.T
+            self.x = self.x + np.einsum("rij,rj->ri", K, innov)
+            I_KH = np.eye(self.design.n) - K @ H
+            self.P = (I_KH @ P @ np.swapaxes(I_KH, -1, -2)
+                      + K @ self.Rm @ np.swapaxes(K, -1, -2))
         self.innovation, self.S = innov, S
         if bad.any():
             self.x[bad] = np.nan  # the kernel stops these runs
@@ -412,6 +445,14 @@ class BatchEKF:
 
     def predict(self, k, u=None) -> None:
         """Propagate all runs over one period with held inputs ``u``.
+
+        Each run is propagated independently of the others (bit for bit the
+        same as alone: :func:`expm_small` with ``per_matrix``). A run whose
+        mean, covariance or linearization is not finite (a filter that
+        diverged, or a Jacobian that overflows at a vanishing estimated gap)
+        gets a NaN mean and covariance instead of stopping the batch; the
+        next :meth:`update` returns NaN for it, so the kernel stops that run
+        and keeps its data.
 
         Parameters
         ----------
@@ -422,19 +463,29 @@ class BatchEKF:
         """
         if u is None:
             u = k
-        d = self.design
-        F, gamma = linearized_transition(self.coefficients, self.x, d.sample_time,
-                                         d.estimate_vf)
-        Q = process_noise(gamma, d)
-        vf = self.x[:, 4] if d.estimate_vf else 0.0
-        xs = self.x[:, :4]
-        for _ in range(d.substeps):
-            xs = self._stepper.step(xs, u, vf)
-        new = self.x.copy()
-        new[:, :4] = xs
-        P = F @ self.P @ np.swapaxes(F, -1, -2) + Q
-        self.x = new
-        self.P = 0.5 * (P + np.swapaxes(P, -1, -2))
+        d, n = self.design, self.design.n
+        with np.errstate(all="ignore"):
+            M = _transition_generator(self.coefficients, self.x, d.estimate_vf) * d.sample_time
+            ok = (np.all(np.isfinite(M), axis=(1, 2)) & np.all(np.isfinite(self.x), axis=1)
+                  & np.all(np.isfinite(self.P), axis=(1, 2)))
+            if ok.all():
+                E = expm_small(M, per_matrix=True)
+            else:  # runs whose filter left the finite numbers: NaN, the others go on
+                E = np.full_like(M, np.nan)
+                if ok.any():
+                    E[ok] = expm_small(M[ok], per_matrix=True)
+            F, gamma = E[:, :n, :n], E[:, :n, n:]
+            Q = process_noise(gamma, d)
+            vf = self.x[:, 4] if d.estimate_vf else 0.0
+            xs = self.x[:, :4]
+            for _ in range(d.substeps):
+                xs = self._stepper.step(xs, u, vf)
+            new = self.x.copy()
+            new[:, :4] = xs
+            P = F @ self.P @ np.swapaxes(F, -1, -2) + Q
+            new[~ok] = np.nan
+            self.x = new
+            self.P = 0.5 * (P + np.swapaxes(P, -1, -2))
 
 
 def chi2_bounds(dof: int, runs: int, level: float = 0.95) -> tuple[float, float]:

@@ -253,10 +253,10 @@ def run_loop(t, plant: ETDStepper, controller, x0, noise, *, estimator=None, mea
                 for r in np.flatnonzero(bad):
                     status[r] = f"estimator diverged at t = {t[k]:.6g} s"
                     reached[r] = k
-                if bad.any():
-                    alive &= ~bad
-                    if hasattr(estimator, "reset"):
-                        estimator.reset(~alive)  # keep the stopped runs' filters finite
+                alive &= ~bad
+                if not alive.all():  # every step, as a stopped run's state is kept frozen:
+                    if hasattr(estimator, "reset"):  # its filter (whatever stopped it) stays
+                        estimator.reset(~alive)      # finite and cannot stop the others
                     est = np.where(alive[:, None], est, 0.0)
                 if on_update is not None:
                     on_update(k, xmat, est)
@@ -313,7 +313,11 @@ def _stop(r, plant, x_start, u, t_k, ts, contact, vf, w, t_contact, g_contact, s
     """Record why run ``r`` stops in [t_k, t_k + Ts): the exact contact, or a state that the
     step could not keep admissible (not finite, or a gap below contact without an exact
     contact in the period)."""
-    tc = locate_contact(plant.row_params(r), x_start, u, t_k, ts, contact, vf, w)
+    finite = np.all(np.isfinite(x_start)) and np.isfinite(u) and (w is None
+                                                                   or np.all(np.isfinite(w)))
+    # a non-finite input or acceleration has no contact to locate (and would hang solve_ivp)
+    tc = locate_contact(plant.row_params(r), x_start, u, t_k, ts, contact, vf, w) if finite \
+        else None
     if tc is not None:
         t_contact[r], g_contact[r] = tc, contact
         status[r] = f"contact at t = {tc:.6g} s"

@@ -22,7 +22,7 @@ from lti_microbots import observability as obs
 from lti_microbots import observability_report as obsrep
 from lti_microbots import observer_batch as batch
 from lti_microbots.cli import main
-from lti_microbots.errors import InputError
+from lti_microbots.errors import ComputationError, InputError
 from lti_microbots.expressions import TimeFunction
 from lti_microbots.parameters import Coefficients
 from lti_microbots.scenario import load_scenario, scenario_from_text
@@ -158,6 +158,27 @@ def test_expm_small_matches_scipy():
     got = ekfm.expm_small(M)
     want = scipy.linalg.expm(M)
     assert_allclose(got, want, rtol=1e-12, atol=1e-13 * np.abs(want).max())
+
+
+def test_expm_small_per_matrix_is_each_matrix_alone():
+    """per_matrix: each exponential is bit for bit the one of the matrix alone (and scipy's)."""
+    rng = np.random.default_rng(2)
+    M = rng.standard_normal((6, 5, 5)) * np.array([1e-3, 0.1, 0.3, 2.0, 6.0, 0.0])[:, None,
+                                                                                   None]
+    got = ekfm.expm_small(M, per_matrix=True)
+    for i in range(M.shape[0]):
+        alone = ekfm.expm_small(M[i])
+        assert np.array_equal(got[i], alone), i
+        assert np.array_equal(ekfm.expm_small(M[i:i + 1], per_matrix=True)[0], alone), i
+        assert_allclose(got[i], scipy.linalg.expm(M[i]), rtol=1e-12,
+                        atol=1e-13 * np.abs(got[i]).max())
+    # the batch scaling is the largest norm's: the small matrices get more squarings
+    assert not np.array_equal(ekfm.expm_small(M)[0], got[0])
+    bad = M.copy()
+    bad[3, 0, 0] = np.nan
+    for per in (False, True):
+        with pytest.raises(ComputationError, match="non-finite matrix"):
+            ekfm.expm_small(bad, per_matrix=per)
 
 
 def test_transition_and_gamma_are_exact():
@@ -342,6 +363,101 @@ def test_batch_loop_reproduces_the_engine(sim1_short):
     b0 = batch.run_batch(plan, s.coefficients, x0, noise4)
     e0 = simulate_batch(plan, s.coefficients, x0, noise4)
     assert_allclose(b0.x, e0["x"], rtol=0, atol=1e-13)
+
+
+def _same_runs(a, b, keep):
+    """Runs ``keep`` of batch ``a`` are bit for bit the runs of batch ``b``."""
+    for name in ("x", "u", "saturated", "x_hat", "sd", "nees", "nis"):
+        va, vb = getattr(a, name), getattr(b, name)
+        if va is None:
+            assert vb is None
+            continue
+        assert np.array_equal(va[keep], vb, equal_nan=True), name
+    assert np.array_equal(a.alive_until[keep], b.alive_until)
+    assert [a.status[r] for r in keep] == b.status
+
+
+@pytest.mark.parametrize("model", ["positions", "centroid"])
+def test_a_diverging_run_stops_alone(sim1_short, model):
+    """One run's filter goes non-finite twice (NaN measurements at samples 10 and 25: the
+    second hits the filter of a run already stopped, which once stopped the whole batch in
+    the prediction's matrix exponential): that run stops at the first with its data kept;
+    the other runs are bit for bit those of the batch without it."""
+    s, plan = sim1_short
+    R, N, j = 4, plan.t.size, 1
+    d = fd.design_filter(s, plan, measure=model)
+    noise = np.stack([np.random.default_rng(k).standard_normal((N, d.measurement.p))
+                      * d.measurement.std for k in range(R)])
+    x0 = np.repeat(np.asarray(s.simulation.x0)[None], R, axis=0)
+    bad = noise.copy()
+    bad[j, [10, 25]] = np.nan
+    cd = s.coefficients.contact_distance
+    b = batch.run_batch(plan, s.coefficients, x0, bad, d, contact_distance=cd)
+    keep = [r for r in range(R) if r != j]
+    rest = batch.run_batch(plan, s.coefficients, x0[keep], noise[keep], d,
+                           contact_distance=cd)
+    _same_runs(b, rest, keep)
+    assert rest.completed.any()  # the others really went on
+    assert b.status[j] == f"estimator diverged at t = {plan.t[10]:.6g} s"
+    assert b.alive_until[j] == 10 and not b.completed[j]
+    clean = batch.run_batch(plan, s.coefficients, x0[j:j + 1], noise[j:j + 1], d,
+                            contact_distance=cd)
+    for name in ("x", "u", "x_hat", "sd"):  # the data up to the stop are the run's own
+        got, want = getattr(b, name)[j], getattr(clean, name)[0]
+        assert np.array_equal(got[:10], want[:10]), name
+        assert np.all(np.isnan(got[10:])), name
+
+
+@pytest.mark.parametrize("model, what", [("positions", "accel"), (None, "accel"),
+                                         (None, "noise")])
+def test_a_run_whose_state_leaves_stops_alone(sim1_short, model, what):
+    """NaN from sample 12 on in one run's unmodelled acceleration (or, with full-state
+    feedback, in its measurement noise, hence its input): the kernel stops that run (not a
+    contact: nothing to locate, which once hung solve_ivp), keeps its samples, and the other
+    runs are bit for bit those of the batch without it."""
+    s, plan = sim1_short
+    R, N, j = 3, plan.t.size, 2
+    keep = [0, 1]
+    x0 = np.repeat(np.asarray(s.simulation.x0)[None], R, axis=0)
+    d = None if model is None else fd.design_filter(s, plan, measure=model)
+    p, std = (4, 1e-4) if d is None else (d.measurement.p, d.measurement.std)
+    noise = np.stack([np.random.default_rng(k).standard_normal((N, p)) * std
+                      for k in range(R)])
+    accel = np.zeros((R, N, 2))
+    (accel if what == "accel" else noise)[j, 12:] = np.nan
+    b = batch.run_batch(plan, s.coefficients, x0, noise, d, accel_noise=accel)
+    rest = batch.run_batch(plan, s.coefficients, x0[keep], noise[keep], d,
+                           accel_noise=accel[keep])
+    _same_runs(b, rest, keep)
+    assert b.status[j].startswith("the state left the admissible set")
+    assert b.alive_until[j] == 13 and np.all(np.isfinite(b.x[j, :13]))
+    assert np.all(np.isnan(b.x[j, 13:]))
+
+
+def test_batch_prediction_of_a_non_finite_run_does_not_raise(sim1_short):
+    """BatchEKF.predict: a run whose Jacobian overflows (estimated gap 1e-80 m) or whose mean
+    is NaN becomes NaN; the others are propagated as alone; the next update flags it."""
+    s, plan = sim1_short
+    d = fd.design_filter(s, plan, measure="positions")
+    mx, mP = d.prior(plan.x_ref[0])
+    x = np.repeat(mx[None], 4, axis=0)
+    x[1, :2] = [1e-80, 0.0]
+    x[3, 0] = np.nan
+    ekf = ekfm.BatchEKF(s.coefficients, d, x, mP)
+    alone = ekfm.BatchEKF(s.coefficients, d, x[[0, 2]], mP)
+    u = np.array([0.1, 0.1, -0.05, 0.1])
+    ekf.predict(0, u)
+    alone.predict(0, u[[0, 2]])
+    assert np.array_equal(ekf.x[[0, 2]], alone.x) and np.array_equal(ekf.P[[0, 2]], alone.P)
+    assert np.all(np.isnan(ekf.x[[1, 3]])) and np.all(np.isnan(ekf.P[[1, 3]]))
+    y = x[:, :2] + 1e-4
+    post = ekf.update(1, y)
+    assert np.all(np.isnan(post[[1, 3]])) and np.all(np.isfinite(post[[0, 2]]))
+    assert np.all(np.isfinite(ekf.P))  # reset to the prior: the batch's algebra stays finite
+    # the one-run filter keeps its contract: a diverged estimate raises ComputationError
+    one = ekfm.TwoRobotEKF(s.coefficients, d, mx, mP)
+    with pytest.raises(ComputationError, match="EKF diverged"):
+        one.update(0, 0.0, [np.nan, 0.0])
 
 
 def test_python_control_block_gives_the_class_estimates(sim1_short):
