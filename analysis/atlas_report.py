@@ -1,6 +1,6 @@
 """Design atlases of sim1's pair into ``reports/design/``, with the measured cost.
 
-Runs :func:`lti_microbots.atlas.run_atlas` over ``design.radius[1]`` x
+Runs :func:`lti_microbots.studies.atlas.grid_runner.run_atlas` over ``design.radius[1]`` x
 ``design.magnetic_ratio[1]`` of sim1 (robot 2: radius 0.30 to 0.50 mm, magnetic
 ratio 0.50 to 1.00, ``--n`` values each) twice: with sim1's own gap formula
 (which uses each design's chi4/chi3) and with that formula frozen at sim1's
@@ -11,7 +11,7 @@ measured in the workers) and the load of the machine while it ran.
 
 ``--atlas row3`` runs the three-robot atlas instead: ``analysis/scenarios/row3.toml``
 over robot 3's radius (0.30 to 0.50 mm) x magnetic ratio (0.50 to 1.00), each
-design along the fixed open-loop probe of :func:`lti_microbots.atlas_row.row_figures`,
+design along the fixed open-loop probe of :func:`lti_microbots.studies.atlas.row.row_figures`,
 and writes its files and ``atlas_row3.md`` (what it shows, wall time, cost per
 stage).
 
@@ -34,12 +34,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from dataclasses import replace  # noqa: E402
 
-from lti_microbots.atlas import run_atlas  # noqa: E402
-from lti_microbots.atlas_grid import scenario_data  # noqa: E402
-from lti_microbots.atlas_plots import display_unit, write_atlas_files  # noqa: E402
-from lti_microbots.outputs import command_recorded, script_command, write_text  # noqa: E402
-from lti_microbots.reports import markdown_table  # noqa: E402
-from lti_microbots.scenario import load_scenario  # noqa: E402
+from lti_microbots.reports.atlas import display_unit, write_atlas_files  # noqa: E402
+from lti_microbots.reports.markdown import markdown_table  # noqa: E402
+from lti_microbots.reports.outputs import command_recorded, script_command, write_text  # noqa: E402
+from lti_microbots.scenario.load import load_scenario  # noqa: E402
+from lti_microbots.studies.atlas.grid import scenario_data  # noqa: E402
+from lti_microbots.studies.atlas.grid_runner import run_atlas  # noqa: E402
 
 #: The sim1 pair's axes: robot 2's radius [m] and magnetic ratio.
 RADIUS = (0.30e-3, 0.50e-3)
@@ -210,7 +210,7 @@ def row_findings(result) -> list[str]:
 
 def row_readme(result, paths) -> str:
     """atlas_row3.md: the three-robot atlas, what it shows and what it cost."""
-    from lti_microbots.atlas_row import ROW_PROBE_DURATION, ROW_PROBE_GAP, ROW_PROBE_INPUT
+    from lti_microbots.studies.atlas.row import ROW_PROBE_DURATION, ROW_PROBE_GAP, ROW_PROBE_INPUT
 
     pts = result.points
     names = ", ".join(f"[{p.suffix[1:]}]({p.name})" for p in paths)
@@ -301,7 +301,8 @@ def readme(sections) -> str:
     lines += ["## Three robots", "",
               "See [atlas_row3.md](atlas_row3.md) (`python analysis/atlas_report.py --atlas "
               "row3`): `analysis/scenarios/row3.toml` over robot 3's radius x magnetic ratio, "
-              "each design along a fixed open-loop probe (`lti_microbots.atlas_row.row_figures`, "
+              "each design along a fixed open-loop probe "
+              "(`lti_microbots.studies.atlas.row.row_figures`, "
               "registered in `ROW_EVALUATORS` for N >= 3).", ""]
     return "\n".join(lines)
 
@@ -317,8 +318,8 @@ def _run(data, axes, workers, out):
 def main(argv=None) -> dict:
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
-    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
-    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.reports.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.base.provenance` naming
     ``python analysis/atlas_report.py ARGS``).
     """
     with command_recorded(script_command("analysis/atlas_report.py", argv)):

@@ -30,16 +30,16 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from lti_microbots import montecarlo as mc  # noqa: E402
-from lti_microbots.outputs import command_recorded, save_figure, script_command, write_json  # noqa: E402
-from lti_microbots.scenario import load_scenario  # noqa: E402
-from lti_microbots.simulation import (  # noqa: E402
+from lti_microbots.engine.simulation import (  # noqa: E402
     ETDStepper,
     measurement_noise,
     prepare_loop,
     simulate,
     simulate_batch,
 )
+from lti_microbots.reports.outputs import command_recorded, save_figure, script_command, write_json  # noqa: E402
+from lti_microbots.scenario.load import load_scenario  # noqa: E402
+from lti_microbots.studies.montecarlo import study as mc  # noqa: E402
 
 OUT = ROOT / "reports" / "performance"
 
@@ -141,9 +141,9 @@ def horizons(scenario, durations, runs):
 _MEM_CHILD = r"""
 import json, sys, time, tracemalloc, resource
 import numpy as np
-from lti_microbots import montecarlo as mc
-from lti_microbots.scenario import load_scenario
-from lti_microbots.simulation import prepare_loop, simulate_batch, measurement_noise
+from lti_microbots.studies.montecarlo import study as mc
+from lti_microbots.scenario.load import load_scenario
+from lti_microbots.engine.simulation import prepare_loop, simulate_batch, measurement_noise
 s = load_scenario("sim1"); D = {duration!r}
 if D is not None:
     s = s.with_simulation(duration=D, stats_window=None)
@@ -229,8 +229,8 @@ def plot(result, path):
 def main(argv=None):
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
-    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
-    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.reports.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.base.provenance` naming
     ``python analysis/bench_batch.py ARGS``).
     """
     with command_recorded(script_command("analysis/bench_batch.py", argv)):

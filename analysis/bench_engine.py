@@ -39,16 +39,16 @@ ROOT = Path(__file__).resolve().parents[1]
 import control  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
-from lti_microbots.outputs import command_recorded, script_command, write_json  # noqa: E402
-from lti_microbots.plant import dynamics, plant_system  # noqa: E402
-from lti_microbots.scenario import load_scenario  # noqa: E402
-from lti_microbots.simulation import (  # noqa: E402
+from lti_microbots.engine.simulation import (  # noqa: E402
     ETDStepper,
     closed_loop_system,
     prepare_loop,
     simulate,
     simulate_batch,
 )
+from lti_microbots.model.plant import dynamics, plant_system  # noqa: E402
+from lti_microbots.reports.outputs import command_recorded, script_command, write_json  # noqa: E402
+from lti_microbots.scenario.load import load_scenario  # noqa: E402
 
 
 def best_of(fn, repeat=3):
@@ -292,8 +292,8 @@ def _per_call(fn, n):
 def main(argv=None):
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
-    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
-    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.reports.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.base.provenance` naming
     ``python analysis/bench_engine.py ARGS``).
     """
     with command_recorded(script_command("analysis/bench_engine.py", argv)):

@@ -26,13 +26,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 from lti_microbots import load_scenario  # noqa: E402
-from lti_microbots.montecarlo import run_study  # noqa: E402
-from lti_microbots.outputs import command_recorded, script_command, write_json  # noqa: E402
-from lti_microbots.simulation import (  # noqa: E402
+from lti_microbots.engine.simulation import (  # noqa: E402
     measurement_noise,
     prepare_loop,
     simulate_batch,
 )
+from lti_microbots.reports.outputs import command_recorded, script_command, write_json  # noqa: E402
+from lti_microbots.studies.montecarlo.study import run_study  # noqa: E402
 
 
 def _sim1(duration=None):
@@ -104,8 +104,8 @@ def part_c(duration=None):
 def main(argv=None):
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
-    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
-    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.reports.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.base.provenance` naming
     ``python analysis/bench_kernel.py ARGS``).
     """
     with command_recorded(script_command("analysis/bench_kernel.py", argv)):

@@ -14,7 +14,7 @@ import json
 import sys
 from pathlib import Path
 
-from lti_microbots.outputs import command_recorded, script_command, write_text
+from lti_microbots.reports.outputs import command_recorded, script_command, write_text
 
 ROOT = Path(__file__).resolve().parents[1]
 PERF = ROOT / "reports" / "performance"
@@ -36,8 +36,8 @@ def _load(name, perf=PERF):
 def main(argv=None):
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
-    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
-    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.reports.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.base.provenance` naming
     ``python analysis/bench_report.py ARGS``).
     """
     with command_recorded(script_command("analysis/bench_report.py", argv)):
@@ -149,7 +149,8 @@ def _main(argv=None):
                   "test_converges_to_continuous_loop`.)"]
     lines += [
         "", "## 2. 1000 noisy sim1 runs: batched vs a loop of single runs", "",
-        f"The Monte Carlo study API (`lti_microbots.montecarlo.run_study`, 5 % spread, "
+        f"The Monte Carlo study API (`lti_microbots.studies.montecarlo.study.run_study`, "
+        "5 % spread, "
         f"{th['runs']} runs, sim1, 5 s at 1 ms, noise 1e-4) against a loop of "
         "`simulate(run_scenario(i), plan=plan)` on the same runs (same plants, x0, noise "
         "seeds; scenarios built beforehand; both reuse the nominal plan):", "",

@@ -22,10 +22,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from lti_microbots import load_scenario, plant_system  # noqa: E402
-from lti_microbots.backstepping import controller_system, saturation_system  # noqa: E402
-from lti_microbots.outputs import command_recorded, save_figure, script_command  # noqa: E402
-from lti_microbots.simulation import prepare_loop, simulate  # noqa: E402
-from lti_microbots.trajectory import plan_reference  # noqa: E402
+from lti_microbots.controllers.backstepping import controller_system, saturation_system  # noqa: E402
+from lti_microbots.engine.simulation import prepare_loop, simulate  # noqa: E402
+from lti_microbots.planning.trajectory import plan_reference  # noqa: E402
+from lti_microbots.reports.outputs import command_recorded, save_figure, script_command  # noqa: E402
 
 
 def build_loop(scenario, reference):
@@ -40,8 +40,8 @@ def build_loop(scenario, reference):
 def main(argv=None) -> dict:
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
-    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
-    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.reports.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.base.provenance` naming
     ``python analysis/block_diagram.py ARGS``).
     """
     with command_recorded(script_command("analysis/block_diagram.py", argv)):

@@ -14,7 +14,7 @@ Usage::
 Only the public API of ``lti_microbots`` is used. A small ``--points`` (e.g.
 11) and a short ``--duration`` make it fast; the committed reports use the
 default 501 points on the scenarios' own horizons. The folder of a scenario
-is its name made file-safe (:func:`lti_microbots.reports.file_stem`).
+is its name made file-safe (:func:`lti_microbots.reports.markdown.file_stem`).
 """
 
 from __future__ import annotations
@@ -25,9 +25,9 @@ import time
 from pathlib import Path
 
 from lti_microbots import load_scenario
-from lti_microbots.controllability_report import controllability_report
-from lti_microbots.outputs import command_recorded, script_command  # noqa: E402
-from lti_microbots.reports import file_stem
+from lti_microbots.reports.controllability import controllability_report
+from lti_microbots.reports.markdown import file_stem
+from lti_microbots.reports.outputs import command_recorded, script_command  # noqa: E402
 
 
 def _cond(g: dict) -> str:
@@ -37,8 +37,8 @@ def _cond(g: dict) -> str:
 def main(argv=None) -> int:
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
-    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
-    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.reports.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.base.provenance` naming
     ``python analysis/controllability_reports.py ARGS``).
     """
     with command_recorded(script_command("analysis/controllability_reports.py", argv)):

@@ -30,29 +30,29 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from lti_microbots import load_scenario  # noqa: E402
-from lti_microbots.comparison import (  # noqa: E402
-    compare_row,
-    largest_stable_period,
-    offset_basin,
-    steady_offset,
-)
-from lti_microbots.montecarlo import run_study  # noqa: E402
-from lti_microbots.outputs import (  # noqa: E402
-    command_recorded,
-    save_figure,
-    script_command,
-    write_json,
-    write_text,
-)
-from lti_microbots.paper import TABLE_II  # noqa: E402
-from lti_microbots.reports import markdown_table  # noqa: E402
-from lti_microbots.simulation import (  # noqa: E402
+from lti_microbots.engine.simulation import (  # noqa: E402
     measurement_noise,
     prepare_loop,
     scenario_reference,
     simulate,
     simulate_batch,
 )
+from lti_microbots.model.paper import TABLE_II  # noqa: E402
+from lti_microbots.reports.markdown import markdown_table  # noqa: E402
+from lti_microbots.reports.outputs import (  # noqa: E402
+    command_recorded,
+    save_figure,
+    script_command,
+    write_json,
+    write_text,
+)
+from lti_microbots.studies.comparison import (  # noqa: E402
+    compare_row,
+    largest_stable_period,
+    offset_basin,
+    steady_offset,
+)
+from lti_microbots.studies.montecarlo.study import run_study  # noqa: E402
 
 SPREADS = (0.005, 0.01, 0.02, 0.05)
 MEASURES = ("full", "positions", "single", "centroid")
@@ -352,8 +352,8 @@ def goals(results, seeds):
 def main(argv=None):
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
-    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
-    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.reports.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.base.provenance` naming
     ``python analysis/controllers_report.py ARGS``).
     """
     with command_recorded(script_command("analysis/controllers_report.py", argv)):

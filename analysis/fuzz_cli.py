@@ -215,7 +215,7 @@ def serve(ready: str) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
-    from lti_microbots.cli import main
+    from lti_microbots.cli.entry import main
 
     warnings.simplefilter("ignore")  # main() installs its own filters per run
     import lti_microbots

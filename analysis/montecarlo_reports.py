@@ -2,7 +2,7 @@
 
 For each scenario and each spread (0, i.e. the nominal plant with noise only,
 then 0.5 %, 1 %, 2 %, and the headline 5 %, 10 %, 20 %) runs a study with
-:func:`lti_microbots.montecarlo.run_study` and writes its Markdown, JSON,
+:func:`lti_microbots.studies.montecarlo.study.run_study` and writes its Markdown, JSON,
 histograms and worst-run scenario files, then ``summary.md`` (summary tables)
 and ``success_vs_spread.png`` (both scenarios).
 
@@ -20,12 +20,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from lti_microbots import montecarlo as mc  # noqa: E402
-from lti_microbots import montecarlo_report as mr  # noqa: E402
-from lti_microbots.outputs import command_recorded, script_command, write_json, write_text  # noqa: E402
-from lti_microbots.reports import markdown_table  # noqa: E402
-from lti_microbots.scenario import load_scenario  # noqa: E402
-from lti_microbots.simulation import prepare_loop  # noqa: E402
+from lti_microbots.engine.simulation import prepare_loop  # noqa: E402
+from lti_microbots.reports import montecarlo as mr  # noqa: E402
+from lti_microbots.reports.markdown import markdown_table  # noqa: E402
+from lti_microbots.reports.outputs import command_recorded, script_command, write_json, write_text  # noqa: E402
+from lti_microbots.scenario.load import load_scenario  # noqa: E402
+from lti_microbots.studies.montecarlo import study as mc  # noqa: E402
 
 SPREADS = (0.0, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
 HEADLINE = (0.05, 0.1, 0.2)
@@ -42,8 +42,8 @@ def mm(v, digits=3):
 def main(argv=None):
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
-    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
-    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.reports.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.base.provenance` naming
     ``python analysis/montecarlo_reports.py ARGS``).
     """
     with command_recorded(script_command("analysis/montecarlo_reports.py", argv)):
@@ -119,7 +119,7 @@ def readme(summaries, elapsed, args) -> str:
         "* Each study has its own page (`<scenario>_s<spread>_montecarlo.md`) with "
         "histograms and the worst runs as replayable scenario files "
         "(`<scenario>_s<spread>_run<i>.toml`, replay with "
-        "`lti_microbots.montecarlo.replay_run(\"sim1\", path)`).", "",
+        "`lti_microbots.studies.montecarlo.study.replay_run(\"sim1\", path)`).", "",
         "![success rate vs spread](success_vs_spread.png)", "",
         "## Success rate (bound 1 mm)", ""]
     rows = []

@@ -20,20 +20,20 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from lti_microbots import row  # noqa: E402
-from lti_microbots.maneuver_linearization import maneuver_controllability  # noqa: E402
-from lti_microbots.maneuver_plan import maneuver_from_input, plan_maneuver  # noqa: E402
-from lti_microbots.maneuver_tracking import track_maneuver  # noqa: E402
-from lti_microbots.outputs import (  # noqa: E402
+from lti_microbots.engine.maneuver_tracking import track_maneuver  # noqa: E402
+from lti_microbots.model import row  # noqa: E402
+from lti_microbots.model.parameters import RowDesign  # noqa: E402
+from lti_microbots.planning.maneuver import maneuver_from_input, plan_maneuver  # noqa: E402
+from lti_microbots.planning.maneuver_linearization import maneuver_controllability  # noqa: E402
+from lti_microbots.reports.markdown import markdown_table  # noqa: E402
+from lti_microbots.reports.outputs import (  # noqa: E402
     command_recorded,
     save_figure,
     script_command,
     write_json,
     write_text,
 )
-from lti_microbots.parameters import RowDesign  # noqa: E402
-from lti_microbots.reports import markdown_table  # noqa: E402
-from lti_microbots.scenario import load_scenario  # noqa: E402
+from lti_microbots.scenario.load import load_scenario  # noqa: E402
 
 #: The common test input of the design comparison: pieces [T/m] over the horizon.
 PROBE_INPUT = (0.02, -0.01, 0.016, -0.02, 0.01)
@@ -331,8 +331,8 @@ HEAD = ["design", "Gramian rank (resolved)", "controllable", "smallest resolved 
 def main(argv=None):
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
-    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
-    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.reports.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.base.provenance` naming
     ``python analysis/nrobots_report.py ARGS``).
     """
     with command_recorded(script_command("analysis/nrobots_report.py", argv)):

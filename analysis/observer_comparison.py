@@ -1,7 +1,7 @@
 """Full-state vs observer-based feedback on sim1 and sim2 (lifting Assumption 1, issue 5).
 
 For each scenario this script writes into ``reports/observer/`` (``<scenario>`` is
-the scenario's name made file-safe, :func:`lti_microbots.reports.file_stem`):
+the scenario's name made file-safe, :func:`lti_microbots.reports.markdown.file_stem`):
 
 * ``observability_<scenario>.{md,json,png}``: rank and conditioning of the
   observability matrix along the reference per measurement model, the
@@ -58,17 +58,33 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from lti_microbots import load_scenario  # noqa: E402
-from lti_microbots import observer as ob  # noqa: E402
-from lti_microbots.closed_loop_report import convergence_time  # noqa: E402
-from lti_microbots.outputs import (  # noqa: E402
+from lti_microbots.engine.observer_batch import run_batch  # noqa: E402
+from lti_microbots.engine.simulation import prepare_loop, sampled_loop_exponents, simulate  # noqa: E402
+from lti_microbots.estimation.ekf import TwoRobotEKF, chi2_bounds  # noqa: E402
+from lti_microbots.estimation.filter_design import (  # noqa: E402
+    ACCEL_FRACTION,
+    INITIAL_STD,
+    VF_STD,
+    VF_WALK,
+    design_filter,
+)
+from lti_microbots.estimation.measurement import MEASUREMENT_MODELS  # noqa: E402
+from lti_microbots.estimation.observability import analyze_observability, observer_warnings  # noqa: E402
+from lti_microbots.reports.closed_loop import convergence_time  # noqa: E402
+from lti_microbots.reports.estimate import plot_estimates  # noqa: E402
+from lti_microbots.reports.markdown import file_stem, json_safe, markdown_table  # noqa: E402
+from lti_microbots.reports.observability import (  # noqa: E402
+    observability_dict,
+    observability_markdown,
+    plot_observability,
+)
+from lti_microbots.reports.outputs import (  # noqa: E402
     command_recorded,
     save_figure,
     script_command,
     write_json,
     write_text,
 )
-from lti_microbots.reports import file_stem, json_safe, markdown_table  # noqa: E402
-from lti_microbots.simulation import prepare_loop, sampled_loop_exponents, simulate  # noqa: E402
 
 #: Convergence: both position errors stay below this bound [m] (5 x the 0.1 mm noise std).
 CONVERGENCE_BOUND = 0.5e-3
@@ -114,7 +130,7 @@ def run_case(spec: dict) -> dict:
     x0 = np.repeat(_start(s, plan, spec["start"])[None], R, axis=0)
     design = None
     if spec["model"] != "state":
-        design = ob.design_filter(s, plan, measure=spec["model"],
+        design = design_filter(s, plan, measure=spec["model"],
                                   estimate_vf=spec.get("estimate_vf", False))
         if spec.get("prior_scale"):  # the [observer].initial_std option, not the rule
             design = dataclasses.replace(design, initial_std=tuple(
@@ -125,12 +141,12 @@ def run_case(spec: dict) -> dict:
     noise = np.stack([np.random.default_rng(k).standard_normal((N, p)) * std for k in range(R)])
     accel = None
     if spec["world"] == "matched":  # the filter's Q model (its accel_std) made real
-        q_design = design or ob.design_filter(s, plan, measure="positions")
+        q_design = design or design_filter(s, plan, measure="positions")
         a_std = np.asarray(q_design.accel_std)
         accel = np.stack([np.random.default_rng([k, 1]).standard_normal((N, 2)) * a_std
                           for k in range(R)])
     start = time.perf_counter()
-    res = ob.run_batch(plan, s.coefficients, x0, noise, design, accel_noise=accel,
+    res = run_batch(plan, s.coefficients, x0, noise, design, accel_noise=accel,
                        vf=spec.get("vf", 0.0), contact_distance=s.coefficients.contact_distance)
     elapsed = time.perf_counter() - start
     t = plan.t
@@ -180,7 +196,7 @@ def run_case(spec: dict) -> dict:
         runs_w = int(cnt[win].min()) if win.any() else 0
         out["consistency"] = {}
         for key, series, dof in (("nees", anees, n), ("nis", anis, p)):
-            lo_b, hi_b = ob.chi2_bounds(dof, max(runs_w, 1))
+            lo_b, hi_b = chi2_bounds(dof, max(runs_w, 1))
             w = series[win]
             inside = float(np.mean((w >= lo_b) & (w <= hi_b))) if w.size else float("nan")
             below = float(np.mean(w < lo_b)) if w.size else float("nan")
@@ -197,7 +213,7 @@ def run_case(spec: dict) -> dict:
     return out
 
 
-def _cases(names, seeds, duration, models=ob.MEASUREMENT_MODELS):
+def _cases(names, seeds, duration, models=MEASUREMENT_MODELS):
     specs = []
     for name in names:
         for start, world in (("paper", "nominal"), ("local", "nominal"), ("local", "matched")):
@@ -292,7 +308,7 @@ def _vf_table(cases) -> str:
 
 
 def _plot_consistency(name, cases, path):
-    models = sorted({c["model"] for c in cases} - {"state"}, key=ob.MEASUREMENT_MODELS.index)
+    models = sorted({c["model"] for c in cases} - {"state"}, key=MEASUREMENT_MODELS.index)
     fig, axes = plt.subplots(len(models), 2, figsize=(11, 2.3 * len(models) + 1), sharex=True,
                              squeeze=False)
     for i, m in enumerate(models):
@@ -350,7 +366,7 @@ def _notes(arg, cases, name) -> list[str]:
     ts, sigma = plan.sample_time, float(s.simulation.noise_std[0])
     kv = np.abs(plan.K[0, 2:])
     dv = math.sqrt(2) * sigma / ts
-    prior_v = ob.INITIAL_STD[2]
+    prior_v = INITIAL_STD[2]
     dv_eff = 1.0 / math.sqrt(1.0 / prior_v**2 + 1.0 / dv**2)  # prior and first difference
     lines = [f"**Reading the {name} tables.**", ""]
     lines.append(
@@ -410,7 +426,7 @@ def _rule_figures(args_scenarios, duration, label) -> dict:
     for arg in args_scenarios:
         s, plan = _setup(arg, duration)
         n = np.asarray(s.simulation.noise_std, float)
-        a = ob.design_filter(s, plan, measure="positions").accel_std
+        a = design_filter(s, plan, measure="positions").accel_std
         d = np.abs(np.asarray(s.simulation.x0, float) - plan.x_ref[0])
         noise.append(f"{label[arg]}: {n[0] * 1e3:.3g}, {n[1] * 1e3:.3g} mm and "
                      f"{n[2] * 1e3:.3g}, {n[3] * 1e3:.3g} mm/s")
@@ -428,13 +444,13 @@ def _strip(c):
 def _engine_check(name, duration):
     """The batch loop against the engine with the filterpy class (seed 0, positions, as shipped)."""
     s, plan = _setup(name, duration)
-    d = ob.design_filter(s, plan, measure="positions")
+    d = design_filter(s, plan, measure="positions")
     x0, P0 = d.prior(plan.x_ref[0])
-    ekf = ob.TwoRobotEKF(s.coefficients, d, x0, P0)
+    ekf = TwoRobotEKF(s.coefficients, d, x0, P0)
     r = simulate(s, plan=plan, estimator=ekf, measurement=d.measurement.H,
                  measurement_std=d.measurement.std, seed=0)
     noise = np.random.default_rng(0).standard_normal((plan.t.size, 2)) * d.measurement.std
-    b = ob.run_batch(plan, s.coefficients, np.asarray(s.simulation.x0)[None], noise[None], d,
+    b = run_batch(plan, s.coefficients, np.asarray(s.simulation.x0)[None], noise[None], d,
                      contact_distance=s.coefficients.contact_distance)
     m = r.t.size
     return {"max_abs_state_difference": float(np.nanmax(np.abs(r.x - b.x[0, :m]))),
@@ -444,8 +460,8 @@ def _engine_check(name, duration):
 def main(argv=None) -> dict:
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
-    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
-    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.reports.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.base.provenance` naming
     ``python analysis/observer_comparison.py ARGS``).
     """
     with command_recorded(script_command("analysis/observer_comparison.py", argv)):
@@ -461,8 +477,8 @@ def _main(argv=None) -> dict:
                         help="shorten the horizon [s] (tests); the stats window is clipped")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--windows", type=int, default=21, help="sliding observability windows")
-    parser.add_argument("--models", nargs="+", default=list(ob.MEASUREMENT_MODELS),
-                        choices=ob.MEASUREMENT_MODELS, help="measurement models of the "
+    parser.add_argument("--models", nargs="+", default=list(MEASUREMENT_MODELS),
+                        choices=MEASUREMENT_MODELS, help="measurement models of the "
                                                             "Monte Carlo (default all)")
     parser.add_argument("--out", default="reports/observer")
     args = parser.parse_args(argv)
@@ -494,18 +510,18 @@ def _main(argv=None) -> dict:
     for arg in args.scenarios:
         s, plan = _setup(arg, args.duration)
         name, png = label[arg], f"observability_{stem[arg]}.png"
-        models = [ob.design_filter(s, plan, measure=m).measurement
-                  for m in ob.MEASUREMENT_MODELS]
-        res = ob.analyze_observability(plan.reference, models, sample_time=plan.sample_time,
+        models = [design_filter(s, plan, measure=m).measurement
+                  for m in MEASUREMENT_MODELS]
+        res = analyze_observability(plan.reference, models, sample_time=plan.sample_time,
                                        windows=args.windows)
-        ob.plot_observability(name, res, out / png)
-        obs_md.append(ob.observability_markdown(name, res, png))
-        obs_json[name] = ob.observability_dict(res)
+        plot_observability(name, res, out / png)
+        obs_md.append(observability_markdown(name, res, png))
+        obs_json[name] = observability_dict(res)
         obs_json[name]["warnings"] = {
-            m.name: ob.observer_warnings(plan.reference, ob.design_filter(s, plan,
+            m.name: observer_warnings(plan.reference, design_filter(s, plan,
                                                                            measure=m.name))
             for m in models}
-        res0 = ob.analyze_observability(plan.reference, models, sample_time=plan.sample_time,
+        res0 = analyze_observability(plan.reference, models, sample_time=plan.sample_time,
                                         windows=1, estimate_vf=True, gramians=False)
         obs_json[name]["with_vf"] = {m: {"observable": e.profile.observable,
                                          "condition_median": float(np.median(
@@ -535,10 +551,10 @@ def _main(argv=None) -> dict:
           "**One noise rule for every case** (never tuned per case): R = diag(std^2) with "
           f"the scenarios' measurement noise ({fig['noise']}; the velocities only for "
           "`full`); Q = piecewise-constant white acceleration on each robot, std "
-          f"{ob.ACCEL_FRACTION:.0%} of alpha_i u_max ({fig['accel']}), "
+          f"{ACCEL_FRACTION:.0%} of alpha_i u_max ({fig['accel']}), "
           "Q = Gamma diag(sigma_a^2) Gamma^T; prior mean x_r(0), std "
-          f"{ob.INITIAL_STD[0] * 1e3:g} mm and {ob.INITIAL_STD[2]:g} m/s (vf: 0 and "
-          f"{ob.VF_STD * 1e3:g} mm/s, random walk {ob.VF_WALK * 1e3:g} mm/s per sqrt(s)).", "",
+          f"{INITIAL_STD[0] * 1e3:g} mm and {INITIAL_STD[2]:g} m/s (vf: 0 and "
+          f"{VF_STD * 1e3:g} mm/s, random walk {VF_WALK * 1e3:g} mm/s per sqrt(s)).", "",
           "**Settings**: *paper start*: the scenario as shipped (x0 off the reference by "
           f"{fig['offset']}); *local start*: x_r(0) + {LOCAL_FRACTION:g} (x0 - x_r(0)); "
           "*nominal* plant: the model exactly (what `lti-microbots simulate` runs); "
@@ -555,7 +571,7 @@ def _main(argv=None) -> dict:
           "dominates).", ""]
     for arg in args.scenarios:
         name, fs = label[arg], stem[arg]
-        order = ("state",) + ob.MEASUREMENT_MODELS
+        order = ("state",) + MEASUREMENT_MODELS
         mine = sorted((c for c in results if c["scenario"] == arg),
                       key=lambda c: (order.index(c["model"]), c.get("estimate_vf", False),
                                      c.get("prior_scale", 0)))
@@ -578,7 +594,7 @@ def _main(argv=None) -> dict:
             if c["start"] == "paper" and c["model"] != "state":
                 png = f"estimates_{fs}_{c['model']}.png"
                 s0 = c["seed0"]
-                ob.plot_estimates(c["t"], s0["x"], s0["x_hat"], s0["sd"], out / png,
+                plot_estimates(c["t"], s0["x"], s0["x_hat"], s0["sd"], out / png,
                                   title=f"{name}, EKF on '{c['model']}', paper start, seed 0",
                                   zoom=min(0.3, float(c["t"][-1])))
                 md += [f"![estimates {name} {c['model']}]({png})", ""]

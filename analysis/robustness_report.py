@@ -7,7 +7,7 @@ the blood-viscosity design (``analysis/scenarios/blood.toml``):
   controller, every controller on the same draws (study seed 0), with the
   **tracking floor**: the share of draws whose true plant can hold the nominal
   reference at the final sample within 1 mm at all (the gap offset the true
-  coefficients force, split evenly; :func:`lti_microbots.adaptive.replan_offset`
+  coefficients force, split evenly; :func:`lti_microbots.controllers.adaptive.replan_offset`
   with the true coefficients);
 * the identification of each parameter: the posterior std along the reference
   (linearized, the adaptive prior at 5 %) and the estimation error of one
@@ -37,24 +37,24 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from lti_microbots import load_scenario  # noqa: E402
-from lti_microbots.adaptive import (  # noqa: E402
+from lti_microbots.controllers.adaptive import (  # noqa: E402
     PARAMETER_NAMES,
     VF_UNIT,
     AdaptiveController,
     AugmentedEKF,
     replan_offset,
 )
-from lti_microbots.comparison import steady_offset  # noqa: E402
-from lti_microbots.montecarlo import draw_runs, run_study  # noqa: E402
-from lti_microbots.outputs import (  # noqa: E402
+from lti_microbots.engine.simulation import prepare_loop, simulate_batch  # noqa: E402
+from lti_microbots.reports.markdown import markdown_table  # noqa: E402
+from lti_microbots.reports.outputs import (  # noqa: E402
     command_recorded,
     save_figure,
     script_command,
     write_json,
     write_text,
 )
-from lti_microbots.reports import markdown_table  # noqa: E402
-from lti_microbots.simulation import prepare_loop, simulate_batch  # noqa: E402
+from lti_microbots.studies.comparison import steady_offset  # noqa: E402
+from lti_microbots.studies.montecarlo.study import draw_runs, run_study  # noqa: E402
 
 SPREADS = (0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
 VFS = (2.5e-3, 5e-3, 1e-2)
@@ -168,7 +168,7 @@ def identification(name, scenario, *, spread=0.05, vf=5e-3, index=1):
 
 
 def _reference_std(plan):
-    from lti_microbots.identifiability import identifiability
+    from lti_microbots.estimation.identifiability import identifiability
 
     d = plan.estimator["design"]
     return identifiability(d, plan.t, plan.x_ref, plan.feedforward).std
@@ -355,8 +355,8 @@ def _clean(o):
 def main(argv=None):
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
-    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
-    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.reports.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.base.provenance` naming
     ``python analysis/robustness_report.py ARGS``).
     """
     with command_recorded(script_command("analysis/robustness_report.py", argv)):

@@ -6,7 +6,7 @@ measurement model) and ``sensing_centroid.png`` (the ``centroid`` model at 20 Hz
 success against the noise std and the parameter spread) for sim1, sim2 and the
 blood-viscosity design ``analysis/scenarios/blood.toml``.
 
-Every cell is a Monte Carlo study (:func:`lti_microbots.montecarlo.run_study`) of
+Every cell is a Monte Carlo study (:func:`lti_microbots.studies.montecarlo.study.run_study`) of
 the ``lqg`` controller (the tvlqr law on a time-varying Kalman filter whose gains are
 on the measurement grid and whose estimate is re-predicted through the stored inputs
 over the delay; docs/sensing.md) with the success rule of the Monte Carlo study.
@@ -33,17 +33,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from lti_microbots import load_scenario  # noqa: E402
-from lti_microbots.montecarlo import run_study  # noqa: E402
-from lti_microbots.outputs import (  # noqa: E402
+from lti_microbots.engine.simulation import prepare_loop, scenario_reference  # noqa: E402
+from lti_microbots.estimation.sensing import PRESETS, SensingSpec, with_sensing  # noqa: E402
+from lti_microbots.reports.markdown import markdown_table  # noqa: E402
+from lti_microbots.reports.outputs import (  # noqa: E402
     command_recorded,
     save_figure,
     script_command,
     write_json,
     write_text,
 )
-from lti_microbots.reports import markdown_table  # noqa: E402
-from lti_microbots.sensing import PRESETS, SensingSpec, with_sensing  # noqa: E402
-from lti_microbots.simulation import prepare_loop, scenario_reference  # noqa: E402
+from lti_microbots.studies.montecarlo.study import run_study  # noqa: E402
 
 #: Control period of every study [s] (sim2's own 0.2 ms is 5x more expensive; tvlqr/lqg
 #: are designed on the exact discretization at any period).
@@ -132,7 +132,7 @@ def centroid_floor(s, log, rows, quick=False):
     """The centroid filter's posterior std of the gap at the end [m] (no simulation): noise
     std x measurement period, with the filter's Q rule and with a 10x smaller acceleration
     noise (the rule covers model error; a smaller Q trusts the model more)."""
-    from lti_microbots.observer import default_accel_std
+    from lti_microbots.estimation.filter_design import default_accel_std
 
     ref = scenario_reference(s)
     base = default_accel_std(s.coefficients, s.controller.u_max)
@@ -162,7 +162,7 @@ def centroid_floor(s, log, rows, quick=False):
 def centroid_small_q(log, rows, runs, quick=False):
     """The centroid at 20 Hz with a filter that trusts the model more (acceleration noise
     std 10x below the Q rule): exact model and a 0.5 % spread."""
-    from lti_microbots.observer import default_accel_std
+    from lti_microbots.estimation.filter_design import default_accel_std
 
     s = scenario_for("sim1", quick)
     ref = scenario_reference(s)
@@ -431,8 +431,8 @@ def markdown(rows, cent, goal, runs, elapsed, names, floor=(), pres=(), smallq=(
 def main(argv=None):
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
-    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.outputs`
-    (atomically, with the provenance line of :mod:`lti_microbots.provenance` naming
+    Every Markdown, JSON and PNG file is written through :mod:`lti_microbots.reports.outputs`
+    (atomically, with the provenance line of :mod:`lti_microbots.base.provenance` naming
     ``python analysis/sensing_report.py ARGS``).
     """
     with command_recorded(script_command("analysis/sensing_report.py", argv)):

@@ -1,5 +1,5 @@
 """``python -m lti_microbots``: the command line."""
 
-from .cli import main
+from .cli.entry import main
 
 raise SystemExit(main())

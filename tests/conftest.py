@@ -10,12 +10,12 @@ between test files cannot leak state; derive a modified copy with
 Fixtures
 --------
 sim_scenarios : dict[str, Scenario]
-    ``{"sim1": ..., "sim2": ...}`` as shipped (:func:`lti_microbots.scenario.load_scenario`).
+    ``{"sim1": ..., "sim2": ...}`` as shipped (:func:`lti_microbots.scenario.load.load_scenario`).
 sim_coefficients : dict[str, Coefficients]
     Their coefficients of model (6).
 sim_references : dict[str, Reference]
     Their Lemma 1 references on ``[0, simulation.duration]``
-    (:func:`lti_microbots.controllability_study.plan_scenario`).
+    (:func:`lti_microbots.studies.controllability.plan_scenario`).
 sim_case : tuple[str, Scenario, Reference]
     Parametrized over sim1 and sim2: ``(name, scenario, reference)``.
 short_toml : str
@@ -29,8 +29,8 @@ from __future__ import annotations
 
 import pytest
 
-from lti_microbots.controllability_study import plan_scenario
-from lti_microbots.scenario import load_scenario, scenario_from_text
+from lti_microbots.scenario.load import load_scenario, scenario_from_text
+from lti_microbots.studies.controllability import plan_scenario
 
 #: The short scenario of ``short_toml`` (sim1's normalized coefficients, 0.3 s).
 SHORT_TOML = """

@@ -1,4 +1,4 @@
-"""Joint state and parameter estimation and the adaptive loop (lti_microbots.adaptive)."""
+"""Joint state and parameter estimation and the adaptive loop (controllers.adaptive)."""
 
 import json
 import math
@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from lti_microbots.adaptive import (
+from lti_microbots.base.errors import InputError
+from lti_microbots.cli.entry import main
+from lti_microbots.controllers.adaptive import (
     PARAMETER_NAMES,
     VF_UNIT,
     AdaptiveController,
@@ -21,13 +23,11 @@ from lti_microbots.adaptive import (
     parameter_prior,
     replan_offset,
 )
-from lti_microbots.cli import main
-from lti_microbots.controllers import GainScheduleController
-from lti_microbots.errors import InputError
-from lti_microbots.identifiability import identifiability, point_observability
-from lti_microbots.montecarlo import draw_runs
-from lti_microbots.scenario import load_scenario, scenario_from_text
-from lti_microbots.simulation import prepare_loop, simulate_batch
+from lti_microbots.controllers.schedule import GainScheduleController
+from lti_microbots.engine.simulation import prepare_loop, simulate_batch
+from lti_microbots.estimation.identifiability import identifiability, point_observability
+from lti_microbots.scenario.load import load_scenario, scenario_from_text
+from lti_microbots.studies.montecarlo.study import draw_runs
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM1 = ROOT / "lti_microbots" / "scenarios" / "sim1.toml"

@@ -132,8 +132,8 @@ def test_montecarlo_reports_small_say_where_they_came_from(tmp_path):
     provenance line per page."""
     from PIL import Image
 
-    from lti_microbots.outputs import current_command
-    from lti_microbots.provenance import package_commit, package_version
+    from lti_microbots.base.provenance import package_commit, package_version
+    from lti_microbots.reports.outputs import current_command
 
     argv = ["--quick", "--scenarios", "sim1", "--spreads", "0.05", "--workers", "1",
             "--out", str(tmp_path)]

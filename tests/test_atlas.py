@@ -13,18 +13,22 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from lti_microbots.atlas import run_atlas
-from lti_microbots.atlas_figures import MM_SCALING, AtlasSettings, gramian_figure
-from lti_microbots.atlas_gramian import expm_batch_ps, magnus_reachability_gramian
-from lti_microbots.atlas_grid import check_axes, grid_values, parse_vary, scenario_data
-from lti_microbots.atlas_pair import _state_matrix_along, gap_change_energies, reference_input
-from lti_microbots.atlas_plots import write_atlas_files
-from lti_microbots.cli import main
-from lti_microbots.errors import InputError
-from lti_microbots.gramians import controllability_gramian
-from lti_microbots.scenario import load_scenario, scenario_from_dict
-from lti_microbots.steering import minimum_energy_input
-from lti_microbots.trajectory import plan_reference
+from lti_microbots.base.errors import InputError
+from lti_microbots.cli.entry import main
+from lti_microbots.ltv.gramians import controllability_gramian
+from lti_microbots.ltv.steering import minimum_energy_input
+from lti_microbots.planning.trajectory import plan_reference
+from lti_microbots.reports.atlas import write_atlas_files
+from lti_microbots.scenario.load import load_scenario, scenario_from_dict
+from lti_microbots.studies.atlas.figures import MM_SCALING, AtlasSettings, gramian_figure
+from lti_microbots.studies.atlas.gramian import expm_batch_ps, magnus_reachability_gramian
+from lti_microbots.studies.atlas.grid import check_axes, grid_values, parse_vary, scenario_data
+from lti_microbots.studies.atlas.grid_runner import run_atlas
+from lti_microbots.studies.atlas.pair import (
+    _state_matrix_along,
+    gap_change_energies,
+    reference_input,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 BLOOD = ROOT / "analysis" / "scenarios" / "blood.toml"
@@ -36,8 +40,8 @@ def _B(c):
 
 def _ltv(sc):
     """(8) along the scenario's gap as an LTVSystem (the Gramian needs only f, not x_r)."""
-    from lti_microbots.linearization import ltv_jet_function
-    from lti_microbots.ltv import LTVSystem
+    from lti_microbots.ltv.linearization import ltv_jet_function
+    from lti_microbots.ltv.system import LTVSystem
 
     c, jet = sc.coefficients, ltv_jet_function(sc.coefficients, sc.gap)
 
@@ -257,7 +261,7 @@ def test_atlas_points_reasons_executor_and_json(tmp_path):
 
 
 def test_atlas_nominal_point_matches_the_closed_form_verdict():
-    from lti_microbots.controllability import check_conditions
+    from lti_microbots.ltv.controllability import check_conditions
 
     res = run_atlas("sim2", ["design.radius[1]=0.22e-3:0.22e-3:1"])
     p = res.points[0]
@@ -373,8 +377,8 @@ ROW3 = ROOT / "analysis" / "scenarios" / "row3.toml"
 
 @pytest.fixture(scope="module")
 def row3_probe():
-    from lti_microbots.atlas_row import row_probe, row_state_matrix
-    from lti_microbots.row import input_matrix
+    from lti_microbots.model.row import input_matrix
+    from lti_microbots.studies.atlas.row import row_probe, row_state_matrix
 
     c = load_scenario(ROW3).row
     plan = row_probe(c)
@@ -384,8 +388,8 @@ def row3_probe():
 
 
 def test_row_probe_equals_maneuver_from_input(row3_probe):
-    from lti_microbots.atlas_row import ROW_PROBE_DURATION, ROW_PROBE_GAP, ROW_PROBE_INPUT
-    from lti_microbots.maneuver_plan import maneuver_from_input
+    from lti_microbots.planning.maneuver import maneuver_from_input
+    from lti_microbots.studies.atlas.row import ROW_PROBE_DURATION, ROW_PROBE_GAP, ROW_PROBE_INPUT
 
     c, plan, _ = row3_probe
     x0 = np.array([0.0, -ROW_PROBE_GAP, -2 * ROW_PROBE_GAP, 0.0, 0.0, 0.0])
@@ -398,8 +402,8 @@ def test_row_probe_equals_maneuver_from_input(row3_probe):
 
 def test_row_gramian_against_the_lyapunov_route(row3_probe):
     """The N = 3 Gramian equals controllability_gramian on maneuver_ltv within its floor."""
-    from lti_microbots.atlas_row import row_gap_change_energies
-    from lti_microbots.maneuver_linearization import maneuver_ltv
+    from lti_microbots.planning.maneuver_linearization import maneuver_ltv
+    from lti_microbots.studies.atlas.row import row_gap_change_energies
 
     c, plan, fig = row3_probe
     ly = controllability_gramian(maneuver_ltv(plan), 0.0, plan.duration,
@@ -420,7 +424,7 @@ def test_row_gramian_against_the_lyapunov_route(row3_probe):
 
 
 def test_row_energies_reduce_to_the_pair_for_two_robots():
-    from lti_microbots.atlas_row import row_gap_change_energies
+    from lti_microbots.studies.atlas.row import row_gap_change_energies
 
     sc = load_scenario("sim2")
     c, T = sc.coefficients, sc.simulation.duration
@@ -449,8 +453,8 @@ def test_row_atlas_identical_robots_flagged_uncontrollable():
 
 
 def test_row_atlas_json_keys_and_verdicts(tmp_path):
-    from lti_microbots.atlas import ROW_EVALUATORS
-    from lti_microbots.atlas_row import row_figures
+    from lti_microbots.studies.atlas.grid_runner import ROW_EVALUATORS
+    from lti_microbots.studies.atlas.row import row_figures
 
     assert ROW_EVALUATORS.get(3) is row_figures and ROW_EVALUATORS.get(4) is row_figures
     res = run_atlas(str(ROW3), ["design.radius[2]=0.42e-3:0.5e-3:2",
@@ -530,10 +534,11 @@ FORMER_ATLAS_ALL = (
 def test_names_moved_out_of_atlas_still_import_from_it_and_are_listed_once():
     import importlib
 
-    from lti_microbots import atlas
+    from lti_microbots.studies.atlas import grid_runner as atlas
 
     homes = [importlib.import_module(f"lti_microbots.{m}")
-             for m in ("atlas_figures", "atlas_grid", "atlas_pair", "atlas_row")]
+             for m in ("studies.atlas.figures", "studies.atlas.grid", "studies.atlas.pair",
+                       "studies.atlas.row")]
     for name in FORMER_ATLAS_ALL:
         obj = getattr(atlas, name)  # still importable from the former home
         listed = [m.__name__ for m in [atlas, *homes] if name in m.__all__]
@@ -547,7 +552,7 @@ def test_names_moved_out_of_atlas_still_import_from_it_and_are_listed_once():
                                   "evaluate_point", "evaluate_chunk", "run_atlas"}
 
 
-@pytest.mark.parametrize("name", ["atlas_figures", "atlas"])
+@pytest.mark.parametrize("name", ["studies.atlas.figures", "studies.atlas.grid_runner"])
 def test_examples_of_the_split_atlas_modules_run(name):
     import doctest
     import importlib

@@ -5,8 +5,8 @@ import pytest
 import sympy as sp
 from numpy.testing import assert_allclose
 
-from lti_microbots import jets
-from lti_microbots.backstepping import (
+from lti_microbots.base.errors import ComputationError
+from lti_microbots.controllers.backstepping import (
     charpoly_jet,
     controller_system,
     gain_schedule,
@@ -18,12 +18,12 @@ from lti_microbots.backstepping import (
     strict_feedback_gains,
     triangular_form,
 )
-from lti_microbots.controllability import critical_gaps, det_gamma_closed_form
-from lti_microbots.errors import ComputationError
-from lti_microbots.expressions import TimeFunction
-from lti_microbots.linearization import input_matrix_jet, state_matrix_jet
-from lti_microbots.scenario import load_scenario
-from lti_microbots.trajectory import plan_reference
+from lti_microbots.ltv.controllability import critical_gaps, det_gamma_closed_form
+from lti_microbots.ltv.linearization import input_matrix_jet, state_matrix_jet
+from lti_microbots.numerics import jets
+from lti_microbots.numerics.expressions import TimeFunction
+from lti_microbots.planning.trajectory import plan_reference
+from lti_microbots.scenario.load import load_scenario
 
 TIMES = np.linspace(0.0, 5.0, 101)
 
@@ -210,7 +210,7 @@ def test_controller_and_saturation_blocks():
 
 def test_bad_arguments_are_input_errors():
     # issue 12: the package's InputError ("key = value: rule"), not a bare ValueError
-    from lti_microbots.errors import InputError
+    from lti_microbots.base.errors import InputError
 
     s = load_scenario("sim1")
     c = s.coefficients

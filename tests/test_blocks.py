@@ -1,7 +1,7 @@
 """The python-control blocks fit together and give the kernel's numbers.
 
 Sampled (dt = Ts) compositions are checked against the kernel
-(:func:`lti_microbots.kernel.run_loop` through ``simulate``/``simulate_batch``)
+(:func:`lti_microbots.engine.kernel.run_loop` through ``simulate``/``simulate_batch``)
 to 1e-12; the continuous one against ``solve_ivp`` on the closed loop written
 by hand. The params rule (plant coefficients honoured by the plant, anything
 else refused with the key named) is checked on both families.
@@ -14,8 +14,8 @@ from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
 from lti_microbots import load_scenario
-from lti_microbots.backstepping import gain_schedule
-from lti_microbots.blocks import (
+from lti_microbots.base.errors import InputError
+from lti_microbots.blocks.sampled import (
     HAT,
     PLANT_PARAMS,
     controller_block,
@@ -26,11 +26,8 @@ from lti_microbots.blocks import (
     sampled_saturation_system,
     state_feedback_loop_system,
 )
-from lti_microbots.errors import InputError
-from lti_microbots.filter_design import design_filter
-from lti_microbots.measurement import measurement_model
-from lti_microbots.plant import dynamics, plant_system
-from lti_microbots.simulation import (
+from lti_microbots.controllers.backstepping import gain_schedule
+from lti_microbots.engine.simulation import (
     closed_loop_system,
     measurement_noise,
     prepare_loop,
@@ -38,7 +35,10 @@ from lti_microbots.simulation import (
     simulate,
     simulate_batch,
 )
-from lti_microbots.stepping import saturate
+from lti_microbots.estimation.filter_design import design_filter
+from lti_microbots.estimation.measurement import measurement_model
+from lti_microbots.model.plant import dynamics, plant_system
+from lti_microbots.model.stepping import saturate
 
 
 @pytest.fixture(scope="module")

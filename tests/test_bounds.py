@@ -16,15 +16,15 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from lti_microbots import limits
-from lti_microbots.backstepping import triangular_form
-from lti_microbots.cli import main
-from lti_microbots.controllability import det_gamma_closed_form
-from lti_microbots.errors import ComputationError, InputError
-from lti_microbots.expressions import TimeFunction
-from lti_microbots.observer import design_filter
-from lti_microbots.parameters import Coefficients
-from lti_microbots.scenario import load_scenario, scenario_from_text
+from lti_microbots.base import limits
+from lti_microbots.base.errors import ComputationError, InputError
+from lti_microbots.cli.entry import main
+from lti_microbots.controllers.backstepping import triangular_form
+from lti_microbots.estimation.filter_design import design_filter
+from lti_microbots.ltv.controllability import det_gamma_closed_form
+from lti_microbots.model.parameters import Coefficients
+from lti_microbots.numerics.expressions import TimeFunction
+from lti_microbots.scenario.load import load_scenario, scenario_from_text
 
 SIM = {name: resources.files("lti_microbots").joinpath(f"scenarios/{name}.toml").read_text()
        for name in ("sim1", "sim2")}

@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 from numpy.testing import assert_allclose
 
-from lti_microbots.cli import build_parser, main
-from lti_microbots.scenario import load_scenario
+from lti_microbots.cli.entry import build_parser, main
+from lti_microbots.scenario.load import load_scenario
 
 SIM1_TEXT = (Path(__file__).resolve().parents[1] / "lti_microbots" / "scenarios"
              / "sim1.toml").read_text()

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from lti_microbots.cli import main
+from lti_microbots.cli.entry import main
 
 ROOT = Path(__file__).resolve().parents[1]
 PLAN_KEYS = {"t", "xr", "ur", "f", "residual_max", "warnings"}

@@ -1,4 +1,4 @@
-"""One closed-loop run as ``simulate`` makes it (lti_microbots.closed_loop), and its rendering."""
+"""One closed-loop run as ``simulate`` makes it (studies.closed_loop), and its rendering."""
 
 from __future__ import annotations
 
@@ -7,19 +7,19 @@ import dataclasses
 import numpy as np
 import pytest
 
-from lti_microbots.closed_loop import (
-    INFEASIBLE_PREFIXES,
-    ClosedLoopRun,
-    infeasible_warnings,
-    run_closed_loop,
-)
-from lti_microbots.closed_loop_report import simulation_notes
-from lti_microbots.errors import InputError
-from lti_microbots.simulation import (
+from lti_microbots.base.errors import InputError
+from lti_microbots.engine.simulation import (
     final_position_error,
     prepare_loop,
     sampled_loop_exponents,
     simulate,
+)
+from lti_microbots.reports.closed_loop import simulation_notes
+from lti_microbots.studies.closed_loop import (
+    INFEASIBLE_PREFIXES,
+    ClosedLoopRun,
+    infeasible_warnings,
+    run_closed_loop,
 )
 
 

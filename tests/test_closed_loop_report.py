@@ -6,11 +6,16 @@ import json
 import numpy as np
 import pytest
 
-from lti_microbots.cli import main
-from lti_microbots.closed_loop_report import PAPER_TABLE_II, write_reproduction
-from lti_microbots.reproduction import BasinRow, Reproduction, StabilityRow, run_reproduction
-from lti_microbots.scenario import load_scenario
-from lti_microbots.simulation import convergence_time, sampled_loop_exponents, simulate
+from lti_microbots.cli.entry import main
+from lti_microbots.engine.simulation import convergence_time, sampled_loop_exponents, simulate
+from lti_microbots.reports.closed_loop import PAPER_TABLE_II, write_reproduction
+from lti_microbots.scenario.load import load_scenario
+from lti_microbots.studies.reproduction import (
+    BasinRow,
+    Reproduction,
+    StabilityRow,
+    run_reproduction,
+)
 
 SHORT_X0 = "x0 = [5.6e-3, -5.5e-3, -0.03, -0.05]"
 
@@ -79,7 +84,7 @@ def test_simulate_bad_input(argv, capsys):
 
 def test_sampled_loop_exponents_flag_unstable_period():
     """sim2's gains make the 1 ms sampled loop unstable, 0.2 ms stable (the shipped choice)."""
-    from lti_microbots.simulation import prepare_loop
+    from lti_microbots.engine.simulation import prepare_loop
 
     s = load_scenario("sim2")
     fast = sampled_loop_exponents(prepare_loop(s))
@@ -179,7 +184,7 @@ def test_ekf_markdown_has_the_terminal_lines_and_csv_units(short_toml, tmp_path,
 
 def test_contact_advice_follows_the_measured_cause(short_toml, tmp_path, capsys):
     """Issue 12: with an infeasible reference the advice names it; Ts advice only if measured."""
-    from lti_microbots.simulation import prepare_loop
+    from lti_microbots.engine.simulation import prepare_loop
 
     path = tmp_path / "weak.toml"
     path.write_text(short_toml.replace("u_max = 0.2", "u_max = 0.01"))
@@ -203,8 +208,8 @@ def test_contact_advice_follows_the_measured_cause(short_toml, tmp_path, capsys)
 @pytest.mark.slow
 def test_unstable_loop_advice_sample_time_when_it_helps():
     """sim2 at 1 ms (u_max raised so the reference is feasible): Ts / 5 is measured stable."""
-    from lti_microbots.closed_loop import infeasible_warnings, unstable_loop_advice
-    from lti_microbots.simulation import prepare_loop
+    from lti_microbots.engine.simulation import prepare_loop
+    from lti_microbots.studies.closed_loop import infeasible_warnings, unstable_loop_advice
 
     s = load_scenario("sim2")
     s = s.with_controller(u_max=0.25)

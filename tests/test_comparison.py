@@ -12,9 +12,13 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from lti_microbots import scenario as scenario_module
-from lti_microbots.cli import main
-from lti_microbots.comparison import (
+from lti_microbots.base.errors import InputError
+from lti_microbots.cli.entry import main
+from lti_microbots.engine.simulation import SimulationResult, prepare_loop, scenario_reference
+from lti_microbots.model.plant import jacobian_input, jacobian_state
+from lti_microbots.scenario import load as scenario_module
+from lti_microbots.scenario.load import load_scenario
+from lti_microbots.studies.comparison import (
     CONVERGENCE_BOUND,
     ComparisonRow,
     compare_row,
@@ -22,10 +26,6 @@ from lti_microbots.comparison import (
     steady_offset,
     steady_offset_floor,
 )
-from lti_microbots.errors import InputError
-from lti_microbots.plant import jacobian_input, jacobian_state
-from lti_microbots.scenario import load_scenario
-from lti_microbots.simulation import SimulationResult, prepare_loop, scenario_reference
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM1_TEXT = (ROOT / "lti_microbots" / "scenarios" / "sim1.toml").read_text()
@@ -256,7 +256,7 @@ def test_scenario_file_controller_settings_are_read(tmp_path):
 
 def test_cli_simulate_vf_on_a_short_file(tmp_path, capsys):
     """--vf reaches the true plant (and only it): the JSON run equals simulate(..., vf=...)."""
-    from lti_microbots.simulation import simulate
+    from lti_microbots.engine.simulation import simulate
 
     text = SIM1_TEXT.replace("duration = 5.0", "duration = 0.3").replace(
         "stats_window = [3.0, 5.0]", "stats_window = [0.1, 0.3]")

@@ -1,4 +1,4 @@
-"""Proposition 1 along a reference (lti_microbots.controllability) against hand derivations.
+"""Proposition 1 along a reference (lti_microbots.ltv.controllability) against hand derivations.
 
 * det Gamma from the Silverman-Meadows recursion against the closed form (13)
   (and against hand formulas where (13) simplifies: a1 = a2, alpha1 = alpha2);
@@ -17,7 +17,8 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
-from lti_microbots.controllability import (
+from lti_microbots.base.errors import ComputationError, InputError
+from lti_microbots.ltv.controllability import (
     analyze_controllability,
     check_conditions,
     critical_gaps,
@@ -26,15 +27,14 @@ from lti_microbots.controllability import (
     gamma_along,
     place_controllable,
 )
-from lti_microbots.controllability_report import controllability_dict, plan_scenario
-from lti_microbots.errors import ComputationError, InputError
-from lti_microbots.expressions import TimeFunction
-from lti_microbots.gramians import controllability_gramian
-from lti_microbots.linearization import linearize_reference
-from lti_microbots.parameters import Coefficients
-from lti_microbots.scenario import load_scenario
-from lti_microbots.steering import minimum_energy_input
-from lti_microbots.trajectory import Reference, plan_reference
+from lti_microbots.ltv.gramians import controllability_gramian
+from lti_microbots.ltv.linearization import linearize_reference
+from lti_microbots.ltv.steering import minimum_energy_input
+from lti_microbots.model.parameters import Coefficients
+from lti_microbots.numerics.expressions import TimeFunction
+from lti_microbots.planning.trajectory import Reference, plan_reference
+from lti_microbots.reports.controllability import controllability_dict, plan_scenario
+from lti_microbots.scenario.load import load_scenario
 
 E = (3.0e-8, 1.6e-8)  # interaction coefficients of the size of sim1's [m^5/s^2]
 WAVY = "1e-2*(1 + 0.2*sin(2*t))"  # a gap with f' != 0 [m]
@@ -362,8 +362,8 @@ def test_identical_robots_controllability_answers_c2_fails(tmp_path, capsys):
     """Identical robots: exit 0, 'not controllable, C2 fails'; rank 2 = python-control's ctrb."""
     import control
 
-    from lti_microbots.cli import main
-    from lti_microbots.plant import jacobian_input, jacobian_state
+    from lti_microbots.cli.entry import main
+    from lti_microbots.model.plant import jacobian_input, jacobian_state
 
     path = _sim1_variant(tmp_path, "twins", **{
         "radius": "radius = [0.360e-3, 0.360e-3]", "magnetic_ratio": "magnetic_ratio = [0.7, 0.7]",
@@ -388,8 +388,8 @@ def test_identical_robots_controllability_answers_c2_fails(tmp_path, capsys):
 
 def test_gramian_overflow_still_reports_c1_c3_and_det(tmp_path, capsys):
     """At the critical gap f* the Gramian overflows: C1-C3 and det Gamma are still printed."""
-    from lti_microbots.cli import main
-    from lti_microbots.plant import jacobian_input, jacobian_state
+    from lti_microbots.cli.entry import main
+    from lti_microbots.model.plant import jacobian_input, jacobian_state
 
     c = load_scenario("sim1").coefficients
     (fstar,) = critical_gaps(c)
@@ -408,7 +408,7 @@ def test_gramian_overflow_still_reports_c1_c3_and_det(tmp_path, capsys):
             assert "C3 fails" in d["verdict"]
             continue
         ref = plan_scenario(load_scenario(path))
-        from lti_microbots.controllability import pointwise_controllability
+        from lti_microbots.ltv.controllability import pointwise_controllability
 
         pw = pointwise_controllability(c, ref.gap, np.linspace(0.0, 1.0, 11))
         # constant gap: det Gamma = det of the Kalman matrix (columns B, -AB, A^2 B, -A^3 B)

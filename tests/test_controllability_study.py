@@ -1,4 +1,4 @@
-"""The computations behind ``plan`` and ``controllability`` (lti_microbots.controllability_study).
+"""The computations behind ``plan`` and ``controllability`` (lti_microbots.studies.controllability).
 
 Each is checked against an independent route: the planner against
 plan_reference, the open-loop replay against python-control's
@@ -15,9 +15,13 @@ import control
 import numpy as np
 import pytest
 
-from lti_microbots.controllability import analyze_controllability
-from lti_microbots.controllability_report import cross_check_agreement, gramian_json
-from lti_microbots.controllability_study import (
+from lti_microbots.base.errors import InputError
+from lti_microbots.ltv.controllability import analyze_controllability
+from lti_microbots.model.plant import jacobian_state, plant_system
+from lti_microbots.planning.trajectory import plan_reference
+from lti_microbots.reports.controllability import cross_check_agreement, gramian_json
+from lti_microbots.scenario.load import load_scenario
+from lti_microbots.studies.controllability import (
     MM_SCALING,
     CrossCheckRun,
     OpenLoopReplay,
@@ -29,10 +33,6 @@ from lti_microbots.controllability_study import (
     replay_open_loop,
     scaled_gramians,
 )
-from lti_microbots.errors import InputError
-from lti_microbots.plant import jacobian_state, plant_system
-from lti_microbots.scenario import load_scenario
-from lti_microbots.trajectory import plan_reference
 
 
 @pytest.fixture(scope="module")

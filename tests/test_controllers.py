@@ -18,7 +18,7 @@ from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicSpline
 
-from lti_microbots.controllers import (
+from lti_microbots.controllers.schedule import (
     COMMON_MODE,
     GainScheduleController,
     KalmanEstimator,
@@ -27,18 +27,18 @@ from lti_microbots.controllers import (
     reference_model,
     tvlqr_gains,
 )
-from lti_microbots.kernel import ETDStepper, run_loop
-from lti_microbots.lqr import kalman_schedule
-from lti_microbots.observer import design_filter
-from lti_microbots.plant import dynamics, jacobian_state
-from lti_microbots.scenario import load_scenario
-from lti_microbots.simulation import (
+from lti_microbots.engine.kernel import ETDStepper, run_loop
+from lti_microbots.engine.simulation import (
     closed_loop_matrices,
     loop_controller,
     prepare_loop,
     sampled_loop_exponents,
     simulate_batch,
 )
+from lti_microbots.estimation.filter_design import design_filter
+from lti_microbots.ltv.lqr import kalman_schedule
+from lti_microbots.model.plant import dynamics, jacobian_state
+from lti_microbots.scenario.load import load_scenario
 
 
 def feedforward(plan):

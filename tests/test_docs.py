@@ -49,9 +49,9 @@ def test_guide_names_import():
 
 def test_api_reference_lists_every_module():
     api = (DOCS / "api.rst").read_text()
-    listed = set(re.findall(r"\.\. automodule:: (lti_microbots\.\w+)", api))
-    modules = {f"lti_microbots.{m.name}" for m in pkgutil.iter_modules(lti_microbots.__path__)
-               if not m.name.startswith("_")}
+    listed = set(re.findall(r"\.\. automodule:: (lti_microbots[\w.]*)", api))
+    modules = {m.name for m in pkgutil.walk_packages(lti_microbots.__path__, "lti_microbots.")
+               if not m.name.rpartition(".")[2].startswith("_")}
     assert modules - listed == set(), "modules missing from docs/api.rst"
     assert listed - modules == set(), "docs/api.rst lists modules that do not exist"
 

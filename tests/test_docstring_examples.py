@@ -5,9 +5,10 @@ import importlib
 
 import pytest
 
-MODULES = ["augmented", "controllers", "sensing", "sensing_table", "scenario", "outputs",
-           "reports", "jsonable", "maneuver", "atlas", "atlas_figures",
-           "maneuver_linearization"]
+MODULES = ["estimation.augmented", "controllers.schedule", "estimation.sensing",
+           "estimation.sensing_table", "scenario.load", "reports.outputs", "reports.markdown",
+           "base.jsonable", "base.lazy", "studies.atlas.grid_runner", "studies.atlas.figures",
+           "planning.maneuver_linearization"]
 
 
 @pytest.mark.parametrize("name", MODULES)

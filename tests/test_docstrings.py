@@ -36,11 +36,14 @@ import lti_microbots
 PENDING: set[str] = set()
 
 #: Modules whose docstring Examples (doctests citing the paper's equations) are run.
-DOCTESTED = ["plant", "linearization", "controllability", "trajectory", "backstepping",
-             "jets", "expressions", "parameters", "errors", "limits", "row", "ltv"]
+DOCTESTED = ["model.plant", "ltv.linearization", "ltv.controllability", "planning.trajectory",
+             "controllers.backstepping", "numerics.jets", "numerics.expressions",
+             "model.parameters", "base.errors", "base.limits", "model.row", "ltv.system"]
 
-MODULES = sorted(m.name for m in pkgutil.iter_modules(lti_microbots.__path__)
-                 if not m.name.startswith("_"))
+#: Every module and package of lti_microbots, as dotted paths below it ("model.plant").
+MODULES = sorted(m.name.removeprefix("lti_microbots.")
+                 for m in pkgutil.walk_packages(lti_microbots.__path__, "lti_microbots.")
+                 if not m.name.rpartition(".")[2].startswith("_"))
 
 
 def _public(module):
@@ -210,14 +213,14 @@ def test_examples_run(module_name):
 
 
 @pytest.mark.parametrize("qualname, equation", [
-    ("plant.dynamics", "(6)"),
-    ("linearization.state_matrix_jet", "(8)"),
-    ("controllability.det_gamma_closed_form", "(13)"),
-    ("trajectory.plan_reference", "Lemma 1"),
-    ("backstepping.paper_delta", "(22)"),
+    ("model.plant.dynamics", "(6)"),
+    ("ltv.linearization.state_matrix_jet", "(8)"),
+    ("ltv.controllability.det_gamma_closed_form", "(13)"),
+    ("planning.trajectory.plan_reference", "Lemma 1"),
+    ("controllers.backstepping.paper_delta", "(22)"),
 ])
 def test_key_functions_have_examples_citing_their_equation(qualname, equation):
-    module_name, name = qualname.split(".")
+    module_name, _, name = qualname.rpartition(".")
     obj = getattr(importlib.import_module(f"lti_microbots.{module_name}"), name)
     doc = FunctionDoc(obj)
     examples = "\n".join(doc["Examples"])

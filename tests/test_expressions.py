@@ -16,8 +16,8 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
-from lti_microbots.errors import InputError
-from lti_microbots.expressions import (
+from lti_microbots.base.errors import InputError
+from lti_microbots.numerics.expressions import (
     ALLOWED_FUNCTIONS,
     CONSTANT_NAMES,
     MAX_TEXT_LENGTH,

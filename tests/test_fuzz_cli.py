@@ -3,7 +3,7 @@
 Files derived from sim1 and sim2 (at the SHORT horizon, 0.2 s) with fields
 perturbed (scaled, zeroed, negated, made NaN/inf, replaced by strings, lists,
 tables or booleans, removed), hostile names and unknown keys, run through
-``lti_microbots.cli.main`` in this process. Every run must end with exit 0, 1
+``lti_microbots.cli.entry.main`` in this process. Every run must end with exit 0, 1
 or 2, exactly one stderr line on 1 and 2, strict JSON on stdout for ``--json``,
 no traceback, and no file outside ``--out``. The magnitudes stay moderate
 (factors 1e-3 to 1e3) so that the CI size fits in seconds; the extreme ones
@@ -23,7 +23,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from lti_microbots.cli import main
+from lti_microbots.cli.entry import main
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "lti_microbots" / "scenarios"

@@ -1,4 +1,4 @@
-"""Tests of lti_microbots.gramians: finite-horizon Gramians and minimum-energy steering."""
+"""Tests of lti_microbots.ltv.gramians: finite-horizon Gramians and minimum-energy steering."""
 
 from __future__ import annotations
 
@@ -13,16 +13,16 @@ import scipy.integrate
 import scipy.linalg
 from numpy.testing import assert_allclose
 
-from lti_microbots.errors import ComputationError, InputError
-from lti_microbots.gramians import (
+from lti_microbots.base.errors import ComputationError, InputError
+from lti_microbots.ltv.gramians import (
     GramianResult,
     SingularGramianError,
     controllability_gramian,
     observability_gramian,
     sliding_gramian,
 )
-from lti_microbots.ltv import LTVSystem
-from lti_microbots.steering import minimum_energy_input
+from lti_microbots.ltv.steering import minimum_energy_input
+from lti_microbots.ltv.system import LTVSystem
 
 A_STABLE = np.array([[-1.0, 2.0, 0.0], [0.0, -2.0, 1.0], [0.5, 0.0, -3.0]])
 B_STABLE = np.array([[0.0, 1.0], [1.0, 0.0], [1.0, 1.0]])
@@ -203,7 +203,7 @@ ROT = [[0.0, 1.0], [-1.0, 0.0]]
 
 
 def test_steering_module_is_the_home_of_minimum_energy_input():
-    from lti_microbots import steering
+    from lti_microbots.ltv import steering
 
     assert steering.minimum_energy_input is minimum_energy_input
 
@@ -264,12 +264,12 @@ def test_error_bounds_cover_the_actual_error_at_loose_tolerance():
 def test_blood_design_gramian_is_psd_and_its_verdicts_agree():
     """The issue-10 design (radii 0.25 and 0.30 mm in blood): once -1.4e9 and 'well resolved'."""
     from lti_microbots import load_scenario
-    from lti_microbots.controllability_report import (
+    from lti_microbots.ltv.linearization import linearize_reference
+    from lti_microbots.reports.controllability import (
         cross_check_agreement,
         gramian_json,
         plan_scenario,
     )
-    from lti_microbots.linearization import linearize_reference
 
     ref = plan_scenario(load_scenario(str(DATA / "blood_030.toml")))
     sys = linearize_reference(ref)
@@ -368,13 +368,15 @@ def test_closed_loop_interconnect_matches_ltv_simulation():
 
 def test_observability_of_the_blood_design_is_never_negative_nor_infinite():
     from lti_microbots import load_scenario
-    from lti_microbots import observer as ob
-    from lti_microbots.controllability_report import plan_scenario
+    from lti_microbots.estimation.measurement import measurement_model
+    from lti_microbots.estimation.observability import analyze_observability
+    from lti_microbots.reports.controllability import plan_scenario
+    from lti_microbots.reports.observability import observability_dict
 
     ref = plan_scenario(load_scenario(str(DATA / "blood_030.toml")))
-    models = [ob.measurement_model(m, 1e-4) for m in ("full", "single")]
-    res = ob.analyze_observability(ref, models, sample_time=1e-3, points=11, windows=2)
-    d = ob.observability_dict(res)
+    models = [measurement_model(m, 1e-4) for m in ("full", "single")]
+    res = analyze_observability(ref, models, sample_time=1e-3, points=11, windows=2)
+    d = observability_dict(res)
     json.dumps(d, allow_nan=False)
     for name, e in d["models"].items():
         g = res.models[name].gramian
@@ -393,7 +395,7 @@ def test_observability_of_the_blood_design_is_never_negative_nor_infinite():
 
 def test_controllability_cli_json_of_the_blood_design(capsys):
     """Contract section 4: gramian.eigenvalues never negative, null where not resolved."""
-    from lti_microbots.cli import main
+    from lti_microbots.cli.entry import main
 
     code = main(["controllability", str(DATA / "blood_030.toml"), "--json", "--points", "3"])
     out, err = capsys.readouterr()

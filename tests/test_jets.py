@@ -1,4 +1,4 @@
-"""The jet algebra (lti_microbots.jets) against sympy derivatives of random smooth functions.
+"""The jet algebra (numerics.jets) against sympy derivatives of random smooth functions.
 
 Every operation (Leibniz products, the inverse recursion, the power
 recursion, derivative / truncate / constant) is checked up to order 6 on
@@ -31,7 +31,7 @@ import pytest
 import sympy as sp
 from numpy.testing import assert_allclose
 
-from lti_microbots import jets
+from lti_microbots.numerics import jets
 
 T = sp.Symbol("t", real=True)
 TIMES = np.linspace(-0.7, 1.3, 9)  # sample times [s]

@@ -8,12 +8,12 @@ from importlib import resources
 import pytest
 import sympy as sp
 
-from lti_microbots.cli import main
-from lti_microbots.json_units import (
+from lti_microbots.base.json_units import (
     DET_GAMMA_UNIT,
     PARAMS_UNITS,
     STATE_UNITS,
 )
+from lti_microbots.cli.entry import main
 
 
 def _short_sim1(tmp_path, duration=0.3):
@@ -88,9 +88,9 @@ def test_simulate_units_cover_every_number(tmp_path, capsys):
 
 
 def test_controllability_units_cover_every_number(tmp_path, capsys):
-    from lti_microbots.controllability import analyze_controllability
-    from lti_microbots.controllability_report import controllability_dict, plan_scenario
-    from lti_microbots.scenario import load_scenario
+    from lti_microbots.ltv.controllability import analyze_controllability
+    from lti_microbots.reports.controllability import controllability_dict, plan_scenario
+    from lti_microbots.scenario.load import load_scenario
 
     ref = plan_scenario(load_scenario(_short_sim1(tmp_path, 0.5)))
     d = json.loads(json.dumps(controllability_dict(
@@ -134,7 +134,7 @@ def test_chi_and_det_units_follow_from_a_alpha_e():
 @pytest.mark.parametrize("table", ["PARAMS_UNITS", "CONTROLLABILITY_UNITS", "SIMULATE_UNITS",
                                    "OBSERVABILITY_UNITS"])
 def test_tables_are_strings_or_per_component_lists(table):
-    from lti_microbots import json_units
+    from lti_microbots.base import json_units
 
     for v in getattr(json_units, table).values():
         assert isinstance(v, str) or (isinstance(v, list) and all(isinstance(x, str) for x in v))

@@ -17,12 +17,12 @@ import scipy.linalg
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
-from lti_microbots.errors import InputError
-from lti_microbots.kernel import run_loop
-from lti_microbots.plant import dynamics, plant_system
-from lti_microbots.scenario import load_scenario
-from lti_microbots.simulation import loop_controller, prepare_loop, simulate, simulate_batch
-from lti_microbots.stepping import ETDStepper, saturate
+from lti_microbots.base.errors import InputError
+from lti_microbots.engine.kernel import run_loop
+from lti_microbots.engine.simulation import loop_controller, prepare_loop, simulate, simulate_batch
+from lti_microbots.model.plant import dynamics, plant_system
+from lti_microbots.model.stepping import ETDStepper, saturate
+from lti_microbots.scenario.load import load_scenario
 
 SUBSTEPS = 4
 

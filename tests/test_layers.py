@@ -1,10 +1,10 @@
-"""The package's layers: core <- blocks <- engine <- reports <- CLI.
+"""The package's layers: one folder a layer, imports pointing down only, no cycle.
 
-Each module of ``lti_microbots`` belongs to one layer; a module may import
-modules of its own layer or of a lower one, never of a higher one, not even
-lazily inside a function (every ``import`` statement in the file counts). The
-imports of a layer must also have no cycle among modules. The map below is the
-design (docs/architecture.md); a new module must be placed in it.
+``LAYERS`` is the one layer map of the package (docs/architecture.md draws
+it). A module belongs to the layer of its folder; it may import modules of
+its own layer or of a lower one, never of a higher one, not even lazily
+inside a function (every ``import`` statement in the file counts), and the
+module import graph has no cycle.
 """
 
 import ast
@@ -16,84 +16,77 @@ import lti_microbots
 
 PACKAGE = pathlib.Path(lti_microbots.__file__).parent
 
-LAYERS = {
-    # mathematics, laws and parsing: no loop over time samples of a closed loop
-    "core": """
-        errors limits json_units jsonable provenance interrupts parameters paper
-        expressions jets plant row trajectory joining ltv symbolic linearization
-        controllability gramians steering lqr backstepping atlas_gramian atlas_figures
-        maneuver_plan maneuver_linearization
-        scenario scenario_specs scenario_checks atlas_grid sensing_table sensing
-        measurement filter_design ekf observability augmented identifiability
-        adaptive controllers stepping loop_plan loop_stability
-    """,
-    # python-control system factories
-    "blocks": "blocks",
-    # loops and studies
-    "engine": """
-        kernel simulation responses observer_batch montecarlo montecarlo_draws
-        montecarlo_replay montecarlo_results comparison maneuver maneuver_tracking
-        atlas atlas_pair atlas_row
-        controllability_study reproduction
-    """,
-    # Markdown, PNG and JSON rendering of results
-    "reports": """
-        reports outputs closed_loop closed_loop_report controllability_report
-        plan_report gramian_report pointwise_report maneuver_report atlas_plots
-        comparison_report estimate_report montecarlo_report observability_report
-        observer
-    """,
-    "cli": "cli commands __main__ __init__",
-}
-ORDER = list(LAYERS)
-LAYER_OF = {m: layer for layer, names in LAYERS.items() for m in names.split()}
+#: The layers, lowest first: a module imports its own layer's modules or lower ones.
+LAYERS = ("base", "numerics", "model", "ltv", "planning", "estimation", "controllers",
+          "scenario", "engine", "blocks", "studies", "reports", "cli")
+
+#: Modules outside the layer folders: the curated namespace and ``python -m``.
+TOP = {"lti_microbots", "lti_microbots.__main__"}
 
 
-def modules():
-    return sorted(p.stem for p in PACKAGE.glob("*.py"))
+def module_name(path: pathlib.Path) -> str:
+    parts = ("lti_microbots",) + path.relative_to(PACKAGE).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {module_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def layer_of(name: str) -> str | None:
+    parts = name.split(".")
+    return parts[1] if len(parts) > 1 and parts[1] in LAYERS else None
+
+
+def _resolve(here: str, is_package: bool, node: ast.ImportFrom) -> list[str]:
+    if node.level:
+        base = here.split(".") if is_package else here.split(".")[:-1]
+        base = base[: len(base) - (node.level - 1)]
+        target = ".".join(base + ([node.module] if node.module else []))
+    else:
+        target = node.module or ""
+    found = [target] if target in MODULES else []
+    for alias in node.names:  # ``from . import jets``: a module imported by name
+        if f"{target}.{alias.name}" in MODULES:
+            found.append(f"{target}.{alias.name}")
+    if not found and target.startswith("lti_microbots"):  # a name of a module's package
+        while target and target not in MODULES:
+            target = target.rpartition(".")[0]
+        found = [target] if target else []
+    return found
 
 
 def imports_of(name: str) -> set[str]:
-    tree = ast.parse((PACKAGE / f"{name}.py").read_text())
+    path = MODULES[name]
+    tree = ast.parse(path.read_text())
     found = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
-            if node.level == 1:
-                if node.module:
-                    found.add(node.module.split(".")[0])
-                else:
-                    found.update(a.name for a in node.names)
-            elif node.module and node.module.split(".")[0] == "lti_microbots":
-                parts = node.module.split(".")
-                found.update([parts[1]] if len(parts) > 1 else [a.name for a in node.names])
+            found.update(_resolve(name, path.name == "__init__.py", node))
         elif isinstance(node, ast.Import):
             for a in node.names:
-                parts = a.name.split(".")
-                if parts[0] == "lti_microbots" and len(parts) > 1:
-                    found.add(parts[1])
-    return {m for m in found if (PACKAGE / f"{m}.py").exists()} - {name}
+                if a.name.startswith("lti_microbots.") and a.name in MODULES:
+                    found.add(a.name)
+    return found - {name}
 
 
-def test_every_module_has_a_layer():
-    missing = [m for m in modules() if m not in LAYER_OF]
-    assert not missing, f"place these modules in LAYERS: {missing}"
-    stale = [m for m in LAYER_OF if not (PACKAGE / f"{m}.py").exists()]
-    assert not stale, f"LAYERS names modules that do not exist: {stale}"
+def test_every_module_lives_in_a_layer():
+    stray = sorted(m for m in MODULES if m not in TOP and layer_of(m) is None)
+    assert not stray, f"put these modules in a layer folder ({', '.join(LAYERS)}): {stray}"
+    folders = {p.name for p in PACKAGE.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
+    assert folders == set(LAYERS), f"layer folders and LAYERS differ: {folders ^ set(LAYERS)}"
 
 
-@pytest.mark.parametrize("name", modules())
+@pytest.mark.parametrize("name", sorted(m for m in MODULES if m not in TOP))
 def test_no_upward_import(name):
-    if name not in LAYER_OF:
-        pytest.skip("not placed (test_every_module_has_a_layer fails)")
-    here = ORDER.index(LAYER_OF[name])
+    here = LAYERS.index(layer_of(name))
     upward = sorted(m for m in imports_of(name)
-                    if m in LAYER_OF and ORDER.index(LAYER_OF[m]) > here)
-    assert not upward, (f"{name} ({LAYER_OF[name]}) imports higher layers: "
-                        + ", ".join(f"{m} ({LAYER_OF[m]})" for m in upward))
+                    if layer_of(m) is not None and LAYERS.index(layer_of(m)) > here)
+    assert not upward, (f"{name} ({layer_of(name)}) imports higher layers: "
+                        + ", ".join(f"{m} ({layer_of(m)})" for m in upward))
 
 
 def test_no_import_cycle():
-    graph = {m: imports_of(m) for m in modules()}
+    graph = {m: imports_of(m) for m in MODULES}
     state: dict[str, int] = {}
     stack: list[str] = []
 
@@ -114,7 +107,17 @@ def test_no_import_cycle():
             visit(m)
 
 
-def test_layer_test_sees_a_real_import():
+def test_layer_test_sees_real_imports():
     # the parser must find known edges, or every test above passes vacuously
-    assert "parameters" in imports_of("plant")
-    assert "errors" in imports_of("scenario")
+    assert "lti_microbots.model.parameters" in imports_of("lti_microbots.model.plant")
+    assert "lti_microbots.numerics.jets" in imports_of("lti_microbots.model.row")  # from .. import
+    assert "lti_microbots.base.errors" in imports_of("lti_microbots.scenario.load")
+    assert len(MODULES) > 70
+
+
+def test_an_upward_import_is_seen(tmp_path, monkeypatch):
+    """A module of a low layer importing a high one is reported (the check can fail)."""
+    fake = PACKAGE / "base" / "errors.py"
+    node = ast.parse("from ..engine.kernel import run_loop").body[0]
+    assert _resolve("lti_microbots.base.errors", False, node) == ["lti_microbots.engine.kernel"]
+    assert fake.exists()

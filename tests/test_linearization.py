@@ -1,4 +1,4 @@
-"""The LTV linearization (8) along a planned reference (lti_microbots.linearization)."""
+"""The LTV linearization (8) along a planned reference (lti_microbots.ltv.linearization)."""
 
 from __future__ import annotations
 
@@ -8,14 +8,14 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
-from lti_microbots.linearization import (
+from lti_microbots.ltv.linearization import (
     input_matrix_jet,
     linearize_reference,
     ltv_jet_function,
     state_matrix_jet,
 )
-from lti_microbots.ltv import LTVSystem
-from lti_microbots.plant import dynamics, jacobian_input, jacobian_state
+from lti_microbots.ltv.system import LTVSystem
+from lti_microbots.model.plant import dynamics, jacobian_input, jacobian_state
 
 STATES = ["dp1", "dp2", "dv1", "dv2"]
 

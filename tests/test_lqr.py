@@ -1,4 +1,4 @@
-"""Tests of lti_microbots.lqr, each against an independent route.
+"""Tests of lti_microbots.ltv.lqr, each against an independent route.
 
 * ZOH discretization: scipy.linalg.expm of the augmented matrix, closed-form
   transition matrices of time-varying systems, the semigroup property.
@@ -29,8 +29,8 @@ import scipy.linalg
 from filterpy.kalman import KalmanFilter
 from numpy.testing import assert_allclose
 
-from lti_microbots.errors import ComputationError, InputError
-from lti_microbots.lqr import (
+from lti_microbots.base.errors import ComputationError, InputError
+from lti_microbots.ltv.lqr import (
     discretize_ltv,
     finite_horizon_lqr,
     kalman_schedule,

@@ -1,4 +1,4 @@
-"""Tests of lti_microbots.ltv: LTV systems, transition matrices, Silverman-Meadows matrices."""
+"""Tests of lti_microbots.ltv.system: LTV systems, transition matrices, Silverman-Meadows."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import pytest
 import scipy.linalg
 from numpy.testing import assert_allclose
 
-from lti_microbots import jets
-from lti_microbots.errors import InputError
-from lti_microbots.ltv import LTVSystem, observability_matrix_ltv, silverman_meadows
+from lti_microbots.base.errors import InputError
+from lti_microbots.ltv.system import LTVSystem, observability_matrix_ltv, silverman_meadows
+from lti_microbots.numerics import jets
 
 RNG = np.random.default_rng(20240607)
 

@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from lti_microbots import maneuver_linearization as ml
-from lti_microbots import maneuver_plan as mp
-from lti_microbots import maneuver_tracking as mt
-from lti_microbots import row
-from lti_microbots.cli import main
-from lti_microbots.errors import ComputationError
-from lti_microbots.parameters import RowDesign
-from lti_microbots.scenario import ManeuverSpec
+from lti_microbots.base.errors import ComputationError
+from lti_microbots.cli.entry import main
+from lti_microbots.engine import maneuver_tracking as mt
+from lti_microbots.model import row
+from lti_microbots.model.parameters import RowDesign
+from lti_microbots.planning import maneuver as mp
+from lti_microbots.planning import maneuver_linearization as ml
+from lti_microbots.scenario.load import ManeuverSpec
 
 DESIGN = RowDesign.from_lists([0.30e-3, 0.36e-3, 0.42e-3], [0.6, 0.8, 0.97], [0.5] * 3)
 C3 = row.RowCoefficients.from_design(DESIGN)
@@ -206,7 +206,7 @@ def test_interaction_free_requirement_meets_the_gaps():
                                               durations=(2.0,), pieces=20)
     u = np.asarray(res["u"])
     assert np.max(np.abs(u)) == pytest.approx(res["min_peak_u"], rel=1e-9)
-    from lti_microbots.scenario import load_scenario
+    from lti_microbots.scenario.load import load_scenario
 
     free = load_scenario(root / "analysis" / "scenarios" / "row3.toml").row
     free = free.replace(e_matrix=((0.0,) * 3,) * 3)
@@ -232,7 +232,7 @@ def test_row4_reach_committed_plan_meets_its_criterion():
     """The four-robot plan committed in reports/design/nrobots.json (planning it takes
     minutes), integrated again by RK45 on the row's own dynamics: every target gap of
     row4-reach.toml within 1 um, |u| <= 0.9 u_max, no contact on a dense grid."""
-    from lti_microbots.scenario import load_scenario
+    from lti_microbots.scenario.load import load_scenario
 
     root = Path(__file__).resolve().parents[1]
     s = load_scenario(root / "analysis" / "scenarios" / "row4-reach.toml")
@@ -271,7 +271,7 @@ def test_direction_test_separates_row4_from_row4_reach():
     assert res["row4"]["margin"] > 0 > res["row4-reach"]["margin"]
     lam, b = np.asarray(res["row4"]["lambda"]), np.asarray(res["row4"]["b"])
     assert abs(lam @ b) <= 1e-12 * np.linalg.norm(b)
-    from lti_microbots.scenario import load_scenario
+    from lti_microbots.scenario.load import load_scenario
 
     c = load_scenario(root / "analysis" / "scenarios" / "row4.toml").row
     a = np.asarray(c.a)
@@ -282,33 +282,7 @@ def test_direction_test_separates_row4_from_row4_reach():
         assert lam @ (-np.diff(acc / a)) <= 0
 
 
-#: The former ``lti_microbots.maneuver.__all__`` (before the split into one module per idea).
-FORMER_MANEUVER_ALL = {
-    "maneuver_plan": ["ManeuverPlan", "plan_maneuver", "maneuver_from_input",
-                      "reference_segments"],
-    "maneuver_linearization": ["ManeuverControllability", "maneuver_ltv",
-                               "maneuver_controllability", "RESOLVED_AGREEMENT",
-                               "row_coordinates", "row_scales", "state_scales"],
-    "maneuver_tracking": ["TrackingResult", "track_maneuver"],
-}
-
-
-def test_names_moved_out_of_maneuver_still_import_from_it_and_are_listed_once():
-    import importlib
-
-    from lti_microbots import maneuver
-
-    assert maneuver.__all__ == []  # a facade: the API reference documents the new homes
-    for home_name, names in FORMER_MANEUVER_ALL.items():
-        home = importlib.import_module(f"lti_microbots.{home_name}")
-        assert sorted(home.__all__) == sorted(names)
-        for name in names:
-            assert getattr(maneuver, name) is getattr(home, name), name
-    assert maneuver.SM_RESOLUTION == ml.SM_RESOLUTION  # used by maneuver_report
-    assert maneuver.GRAMIAN_RTOLS == ml.GRAMIAN_RTOLS
-
-
-@pytest.mark.parametrize("name", ["maneuver_linearization", "maneuver"])
+@pytest.mark.parametrize("name", ["planning.maneuver_linearization"])
 def test_examples_of_the_split_maneuver_modules_run(name):
     import doctest
     import importlib

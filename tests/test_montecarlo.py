@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from lti_microbots import montecarlo as mc
-from lti_microbots.cli import main
-from lti_microbots.errors import InputError
-from lti_microbots.scenario import load_scenario, scenario_from_text
-from lti_microbots.simulation import prepare_loop, simulate
+from lti_microbots.base.errors import InputError
+from lti_microbots.cli.entry import main
+from lti_microbots.engine.simulation import prepare_loop, simulate
+from lti_microbots.scenario.load import load_scenario, scenario_from_text
+from lti_microbots.studies.montecarlo import study as mc
 
 SIM1_TEXT = (Path(__file__).resolve().parents[1] / "lti_microbots" / "scenarios"
              / "sim1.toml").read_text()
@@ -377,7 +377,7 @@ def test_density_follows_drawn_tau_when_design_omits_it(tmp_path):
     """Issue 12: a [design] without density re-derives it from each drawn magnetic ratio."""
     from importlib import resources
 
-    from lti_microbots.parameters import Design, default_density
+    from lti_microbots.model.parameters import Design, default_density
 
     text = resources.files("lti_microbots").joinpath("scenarios/sim1.toml").read_text()
     lines = text.splitlines()

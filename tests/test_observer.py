@@ -13,21 +13,21 @@ import scipy.linalg
 from filterpy.kalman import KalmanFilter
 from numpy.testing import assert_allclose
 
-from lti_microbots import blocks
-from lti_microbots import ekf as ekfm
-from lti_microbots import estimate_report as estrep
-from lti_microbots import filter_design as fd
-from lti_microbots import measurement as meas
-from lti_microbots import observability as obs
-from lti_microbots import observability_report as obsrep
-from lti_microbots import observer_batch as batch
-from lti_microbots.cli import main
-from lti_microbots.errors import ComputationError, InputError
-from lti_microbots.expressions import TimeFunction
-from lti_microbots.parameters import Coefficients
-from lti_microbots.scenario import load_scenario, scenario_from_text
-from lti_microbots.simulation import prepare_loop, simulate, simulate_batch
-from lti_microbots.trajectory import plan_reference
+from lti_microbots.base.errors import ComputationError, InputError
+from lti_microbots.blocks import sampled as blocks
+from lti_microbots.cli.entry import main
+from lti_microbots.engine import observer_batch as batch
+from lti_microbots.engine.simulation import prepare_loop, simulate, simulate_batch
+from lti_microbots.estimation import ekf as ekfm
+from lti_microbots.estimation import filter_design as fd
+from lti_microbots.estimation import measurement as meas
+from lti_microbots.estimation import observability as obs
+from lti_microbots.estimation.consistency import observer_summary
+from lti_microbots.model.parameters import Coefficients
+from lti_microbots.numerics.expressions import TimeFunction
+from lti_microbots.planning.trajectory import plan_reference
+from lti_microbots.reports import observability as obsrep
+from lti_microbots.scenario.load import load_scenario, scenario_from_text
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM1_TEXT = (ROOT / "lti_microbots" / "scenarios" / "sim1.toml").read_text()
@@ -189,7 +189,7 @@ def test_transition_and_gamma_are_exact():
         F, G = ekfm.linearized_transition(c, x if vf else x[:4], ts, vf)
         n = 5 if vf else 4
         A = np.zeros((n, n))
-        from lti_microbots.plant import jacobian_state
+        from lti_microbots.model.plant import jacobian_state
         A[:4, :4] = jacobian_state(x[:4], c)
         if vf:
             A[2, 4], A[3, 4] = c.a
@@ -283,7 +283,7 @@ def test_observability_along_the_paper_references(ref1, ref2):
 def test_observability_matrix_is_obsv_for_a_constant_gap():
     c = load_scenario("sim1").coefficients
     gap = _constant_gap(11e-3)
-    from lti_microbots.plant import jacobian_state
+    from lti_microbots.model.plant import jacobian_state
     A = jacobian_state(np.array([11e-3, 0.0, 0.0, 0.0]), c)
     for m in meas.MEASUREMENT_MODELS:
         H = meas.measurement_model(m, 1e-4).H
@@ -481,22 +481,6 @@ def test_python_control_block_gives_the_class_estimates(sim1_short):
     assert_allclose(out["u"].to_numpy(), r.u, rtol=0, atol=1e-15)
 
 
-def test_observer_module_still_exports_its_former_names():
-    """The facade keeps every former name, each the object of its new module."""
-    from lti_microbots import observer
-
-    moved = 0
-    for name in observer.FORMER_NAMES:
-        obj = getattr(observer, name)
-        home = getattr(obj, "__module__", None)
-        if home is not None and callable(obj):
-            assert home != "lti_microbots.observer", name
-            assert getattr(importlib.import_module(home), name) is obj, name
-            moved += 1
-    assert moved >= 35
-    assert observer._u_lim is fd.actuator_limit
-
-
 @pytest.mark.parametrize("model", ["positions"])
 def test_observer_based_loop_converges_from_a_small_error(sim1_local, model):
     """The transient of the loop (0.3 mm grows to ~3 mm: non-normal gains) dies out on the EKF."""
@@ -514,7 +498,7 @@ def test_observer_based_loop_converges_from_a_small_error(sim1_local, model):
     late = r.t >= 1.8
     assert err[late].max() < 0.1 * peak and err[late].max() < 3e-4
     assert np.abs(r.error[late, :2] - nf.error[late, :2]).max() < 2e-4
-    summ = estrep.observer_summary(r, ekf, (1.0, 2.0))
+    summ = observer_summary(r, ekf, (1.0, 2.0))
     assert max(summ["estimation_rmse"][:2]) < 1e-4
 
 
@@ -672,10 +656,10 @@ def test_comparison_script_at_tiny_size(tmp_path):
 
 
 def test_observability_command(capsys, tmp_path):
-    """The ``observability`` subcommand's handler (:func:`lti_microbots.commands.observability`)."""
+    """The ``observability`` subcommand's handler (``cli.commands.observability``)."""
     from types import SimpleNamespace
 
-    from lti_microbots import commands
+    from lti_microbots.cli import commands
 
     path = tmp_path / "short.toml"
     path.write_text(short_text(0.5))

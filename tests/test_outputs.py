@@ -1,4 +1,4 @@
-"""Output files (lti_microbots.outputs, docs/outputs.md): inside --out, atomic, strict JSON;
+"""Output files (lti_microbots.reports.outputs, docs/outputs.md): inside --out, atomic, strict JSON;
 the CLI's last-resort guard, warnings, interrupts and size caps (issue 13)."""
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -17,11 +18,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from lti_microbots import outputs
-from lti_microbots.cli import main
-from lti_microbots.errors import InputError
-from lti_microbots.reports import MAX_STEM, file_stem
-from lti_microbots.scenario import MAX_SCENARIO_BYTES, load_scenario, scenario_from_text
+from lti_microbots.base.errors import InputError
+from lti_microbots.cli.entry import main
+from lti_microbots.reports import outputs
+from lti_microbots.reports.markdown import MAX_STEM, file_stem
+from lti_microbots.scenario.load import MAX_SCENARIO_BYTES, load_scenario, scenario_from_text
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "lti_microbots"
@@ -89,8 +90,9 @@ def test_output_path_never_leaves_the_directory(tmp_path, name, what, ext):
        | st.sampled_from(HOSTILE_NAMES))
 def test_no_scenario_name_places_a_file_outside_out(tmp_path, capsys, name):
     """The CLI end to end (params: cheap) over hypothesis-generated names."""
-    case = tmp_path / f"case{abs(hash(name)) % 10**9}"
-    case.mkdir()
+    # a fresh folder per example: hypothesis may try one name twice (a hash-named folder
+    # then exists already)
+    case = Path(tempfile.mkdtemp(dir=tmp_path))
     path = case / "s.toml"
     path.write_text(short(name=name), encoding="utf-8", errors="surrogatepass")
     out = case / "o1" / "o2"
@@ -136,7 +138,7 @@ def test_plan_with_a_slash_or_nul_name_writes_inside_out(tmp_path, capsys, name)
                                          f"{file_stem(name)}_plan_input.png"}
 
 
-# every writer goes through lti_microbots.outputs
+# every writer goes through lti_microbots.reports.outputs
 
 _WRITE_ATTRS = {"write_text", "write_bytes", "savefig", "mkdir", "dump", "touch"}
 _ALLOWED = {("montecarlo.py", "_toml_string")}  # json.dumps of one string: a TOML escape
@@ -350,7 +352,7 @@ def test_long_strings_are_refused_with_their_key(key, limit):
 
 
 def _patched(monkeypatch, body):
-    from lti_microbots import commands
+    from lti_microbots.cli import commands
 
     monkeypatch.setattr(commands, "plan", body)
 
@@ -399,7 +401,7 @@ def test_numeric_warnings_stay_off_stderr_and_ours_are_one_line(monkeypatch, cap
     (KeyboardInterrupt, 130, "SIGINT"), ("terminated", 143, "SIGTERM")])
 def test_an_interrupt_is_one_line_saying_what_was_written(monkeypatch, capsys, tmp_path, exc,
                                                           code, signame):
-    from lti_microbots.interrupts import Terminated
+    from lti_microbots.base.interrupts import Terminated
 
     def body(args):
         outputs.write_text(outputs.output_path(args.out, "sim1", "plan", "md"), "done\n")

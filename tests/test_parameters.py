@@ -15,8 +15,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
-from lti_microbots.errors import InputError
-from lti_microbots.parameters import (
+from lti_microbots.base.errors import InputError
+from lti_microbots.model.parameters import (
     NDFEB_DENSITY,
     NDFEB_MAGNETIZATION,
     PAYLOAD_DENSITY,

@@ -10,9 +10,9 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
-from lti_microbots.errors import InputError
-from lti_microbots.parameters import Coefficients
-from lti_microbots.plant import (
+from lti_microbots.base.errors import InputError
+from lti_microbots.model.parameters import Coefficients
+from lti_microbots.model.plant import (
     INPUT_NAMES,
     STATE_NAMES,
     coefficient_arrays,
@@ -21,7 +21,7 @@ from lti_microbots.plant import (
     jacobian_state,
     plant_system,
 )
-from lti_microbots.scenario import load_scenario
+from lti_microbots.scenario.load import load_scenario
 
 SCENARIOS = ["sim1", "sim2"]
 
@@ -309,7 +309,7 @@ def test_magnetic_input_terminal_velocity(sim_coefficients):
 
 
 def test_scalar_dynamics_equals_dynamics(sim_coefficients):
-    from lti_microbots.plant import scalar_dynamics
+    from lti_microbots.model.plant import scalar_dynamics
 
     rng = np.random.default_rng(11)
     for name in ("sim1", "sim2"):

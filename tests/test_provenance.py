@@ -4,8 +4,9 @@ import subprocess
 
 import pytest
 
-from lti_microbots import __version__, provenance
-from lti_microbots.provenance import generated_line, package_commit
+from lti_microbots import __version__
+from lti_microbots.base import provenance
+from lti_microbots.base.provenance import generated_line, package_commit
 
 
 @pytest.fixture(autouse=True)
@@ -54,8 +55,8 @@ def test_line_and_dict_carry_the_same_facts():
 def test_every_file_a_command_writes_says_where_it_came_from(tmp_path):
     import json
 
-    from lti_microbots.cli import main
-    from lti_microbots.outputs import current_command
+    from lti_microbots.cli.entry import main
+    from lti_microbots.reports.outputs import current_command
 
     assert main(["params", "sim1", "--out", str(tmp_path)]) == 0
     assert main(["montecarlo", "sim1", "--runs", "2", "--out", str(tmp_path)]) == 0
@@ -83,7 +84,7 @@ def test_every_file_a_command_writes_says_where_it_came_from(tmp_path):
 
 
 def test_stamping_twice_is_stamping_once(tmp_path):
-    from lti_microbots.outputs import stamp_text
+    from lti_microbots.reports.outputs import stamp_text
 
     once = stamp_text(tmp_path / "a.md", "# T\n")
     assert stamp_text(tmp_path / "a.md", once) == once

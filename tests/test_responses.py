@@ -7,8 +7,8 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
 from lti_microbots import load_scenario
-from lti_microbots.responses import batch_response
-from lti_microbots.simulation import prepare_loop, simulate, simulate_batch
+from lti_microbots.engine.responses import batch_response
+from lti_microbots.engine.simulation import prepare_loop, simulate, simulate_batch
 
 
 @pytest.fixture(scope="module")

@@ -12,19 +12,19 @@ import pytest
 from scipy.constants import mu_0
 from scipy.integrate import solve_ivp
 
-from lti_microbots import row
-from lti_microbots.cli import main
-from lti_microbots.controllers import reference_model, tvlqr_gains
-from lti_microbots.errors import InputError
-from lti_microbots.linearization import state_matrix_jet as pair_matrix_jet
-from lti_microbots.lqr import discretize_ltv
-from lti_microbots.ltv import silverman_meadows
-from lti_microbots.parameters import Design, RowDesign
-from lti_microbots.plant import dynamics as pair_dynamics
-from lti_microbots.plant import jacobian_state as pair_jacobian
-from lti_microbots.reports import params_dict
-from lti_microbots.scenario import load_scenario, scenario_from_text
-from lti_microbots.simulation import scenario_reference
+from lti_microbots.base.errors import InputError
+from lti_microbots.cli.entry import main
+from lti_microbots.controllers.schedule import reference_model, tvlqr_gains
+from lti_microbots.engine.simulation import scenario_reference
+from lti_microbots.ltv.linearization import state_matrix_jet as pair_matrix_jet
+from lti_microbots.ltv.lqr import discretize_ltv
+from lti_microbots.ltv.system import silverman_meadows
+from lti_microbots.model import row
+from lti_microbots.model.parameters import Design, RowDesign
+from lti_microbots.model.plant import dynamics as pair_dynamics
+from lti_microbots.model.plant import jacobian_state as pair_jacobian
+from lti_microbots.reports.markdown import params_dict
+from lti_microbots.scenario.load import load_scenario, scenario_from_text
 
 ROW3 = RowDesign.from_lists([0.30e-3, 0.36e-3, 0.42e-3], [0.6, 0.8, 0.97], [0.5, 0.45, 0.5])
 ROW4 = RowDesign.from_lists([0.30e-3, 0.36e-3, 0.42e-3, 0.33e-3], [0.6, 0.8, 0.97, 0.7],

@@ -15,9 +15,9 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
-from lti_microbots.errors import InputError
-from lti_microbots.expressions import TimeFunction
-from lti_microbots.scenario import (
+from lti_microbots.base.errors import InputError
+from lti_microbots.numerics.expressions import TimeFunction
+from lti_microbots.scenario.load import (
     BUILTIN_SCENARIOS,
     Scenario,
     load_scenario,
@@ -628,7 +628,7 @@ def test_random_text_mutations_of_sim1(data):
 
 def test_truth_table_sets_the_simulated_plant():
     """[truth]: the controller keeps the model, the simulation integrates the true plant."""
-    from lti_microbots.simulation import simulate
+    from lti_microbots.engine.simulation import simulate
 
     base = load_scenario("sim1").with_simulation(duration=0.2, stats_window=(0.0, 0.2))
     path_text = SIM_TEXT["sim1"].replace("duration = 5.0", "duration = 0.2").replace(

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from lti_microbots.cli import main
-from lti_microbots.errors import InputError
-from lti_microbots.scenario import load_scenario, scenario_from_text
-from lti_microbots.sensing import (
+from lti_microbots.base.errors import InputError
+from lti_microbots.cli.entry import main
+from lti_microbots.engine.simulation import prepare_loop, simulate_batch
+from lti_microbots.estimation.sensing import (
     PRESETS,
     SampledKalmanEstimator,
     Schedule,
@@ -24,7 +24,7 @@ from lti_microbots.sensing import (
     state_predictor,
     with_sensing,
 )
-from lti_microbots.simulation import prepare_loop, simulate_batch
+from lti_microbots.scenario.load import load_scenario, scenario_from_text
 
 
 def _short(name="sim1", duration=0.3):
@@ -170,7 +170,7 @@ def test_sampled_filter_matches_filterpy(stride, delay):
 
 
 def test_stride_one_gains_equal_the_per_step_schedule():
-    from lti_microbots.controllers import kalman_gains
+    from lti_microbots.controllers.schedule import kalman_gains
 
     sampled, _ = _linear_case()
     H, Rv = np.eye(4)[:2], np.diag([1e-4, 4e-4])
@@ -305,7 +305,7 @@ def test_sensing_report_script_at_reduced_size(tmp_path):
 
 
 def test_replay_files_keep_the_sensing():
-    from lti_microbots.montecarlo import draw_runs, scenario_toml
+    from lti_microbots.studies.montecarlo.study import draw_runs, scenario_toml
 
     s = scenario_from_text(SIM1_SENSING.format(extra='preset = "mri"\ndelay = 2'))
     inputs = draw_runs(s, 1, 0.01, seed=4)

@@ -6,10 +6,8 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
-from lti_microbots.errors import ContactError, InputError
-from lti_microbots.plant import dynamics
-from lti_microbots.scenario import load_scenario
-from lti_microbots.simulation import (
+from lti_microbots.base.errors import ContactError, InputError
+from lti_microbots.engine.simulation import (
     ETDStepper,
     closed_loop_system,
     measurement_noise,
@@ -19,7 +17,9 @@ from lti_microbots.simulation import (
     simulate_batch,
     tracking_statistics,
 )
-from lti_microbots.trajectory import plan_reference
+from lti_microbots.model.plant import dynamics
+from lti_microbots.planning.trajectory import plan_reference
+from lti_microbots.scenario.load import load_scenario
 
 
 @pytest.fixture(scope="module", params=["sim1", "sim2"])
@@ -182,7 +182,7 @@ def test_sample_grid_and_bad_period():
 def test_expm_batch_matches_scipy():
     import scipy.linalg
 
-    from lti_microbots.kernel import expm_batch
+    from lti_microbots.engine.kernel import expm_batch
 
     rng = np.random.default_rng(7)
     m = rng.standard_normal((50, 5, 5)) * np.array([0.1, 1.0, 3.0, 0.5, 2.0])[:, None, None][

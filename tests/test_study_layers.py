@@ -18,35 +18,18 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "lti_microbots"
 
-ENGINE = ("montecarlo", "montecarlo_draws", "montecarlo_replay", "montecarlo_results",
-          "controllability_study", "closed_loop", "reproduction")
-REPORTS = ("montecarlo_report", "controllability_report", "plan_report", "gramian_report",
-           "pointwise_report", "closed_loop_report")
-CLI = ("commands", "cli")
+def _modules(*layers: str) -> list[str]:
+    """Module paths (relative to the package, with slashes) of the given layer folders."""
+    return sorted(p.relative_to(PACKAGE).with_suffix("").as_posix()
+                  for layer in layers for p in (PACKAGE / layer).rglob("*.py"))
 
 
-def _imported(name: str) -> set[str]:
-    """Package modules imported anywhere in module ``name`` (top level and inside functions)."""
-    tree = ast.parse((PACKAGE / f"{name}.py").read_text())
-    found = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.ImportFrom) and node.level == 1:
-            if node.module:
-                found.add(node.module.split(".")[0])
-            else:  # from . import x
-                found.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("lti_microbots"):
-            found.add((node.module.split(".") + [""])[1])
-        elif isinstance(node, ast.Import):
-            for a in node.names:
-                if a.name.startswith("lti_microbots."):
-                    found.add(a.name.split(".")[1])
-    return found
+ENGINE = tuple(_modules("engine", "studies"))
+REPORTS = tuple(_modules("reports"))
+CLI = tuple(_modules("cli"))
 
 
-
-# The layer order itself (engine below reports below CLI) is checked for every
-# module by tests/test_layers.py.
+# The layer order itself is checked for every module by tests/test_layers.py.
 
 
 #: Every module of the package (subpackages included) but the command line's.
@@ -77,7 +60,7 @@ def _namespace_uses(path: Path) -> list[int]:
 
 def test_only_the_command_line_reads_an_argparse_namespace():
     """No module but commands.py and cli.py contains ``args.`` or ``getattr(args``."""
-    assert len(LIBRARY) > 60 and "atlas_plots" in LIBRARY and "commands" not in LIBRARY
+    assert len(LIBRARY) > 60 and "reports/atlas" in LIBRARY and "cli/commands" not in LIBRARY
     found = {m: lines for m in LIBRARY
              if (lines := _namespace_uses(PACKAGE / f"{m}.py"))}
     assert found == {}, f"modules reading an argparse namespace (module: lines): {found}"
@@ -85,7 +68,7 @@ def test_only_the_command_line_reads_an_argparse_namespace():
 
 def test_the_namespace_check_sees_the_handlers(tmp_path):
     """The check is not vacuous: it finds the handlers' reads, and not ``kwargs.``."""
-    assert _namespace_uses(PACKAGE / "commands.py")
+    assert _namespace_uses(PACKAGE / "cli" / "commands.py")
     for line in ("x = args.out", "y = getattr(args, 'out', None)", "def f(args): pass"):
         (tmp_path / "m.py").write_text(line + "\n")
         assert _namespace_uses(tmp_path / "m.py") == [1], line
@@ -112,8 +95,10 @@ def test_modules_stay_small(name):
 
 
 def test_names_moved_out_of_montecarlo_still_import_from_it():
-    from lti_microbots import montecarlo as mc
-    from lti_microbots import montecarlo_draws, montecarlo_replay, montecarlo_results
+    from lti_microbots.studies.montecarlo import draws as montecarlo_draws
+    from lti_microbots.studies.montecarlo import replay as montecarlo_replay
+    from lti_microbots.studies.montecarlo import results as montecarlo_results
+    from lti_microbots.studies.montecarlo import study as mc
 
     assert mc.draw_runs is montecarlo_draws.draw_runs
     assert mc.replay_run is montecarlo_replay.replay_run
@@ -122,8 +107,10 @@ def test_names_moved_out_of_montecarlo_still_import_from_it():
 
 
 def test_names_moved_out_of_controllability_report_still_import_from_it():
-    from lti_microbots import controllability_report as cr
-    from lti_microbots import controllability_study, gramian_report, plan_report
+    from lti_microbots.reports import controllability as cr
+    from lti_microbots.reports import gramian as gramian_report
+    from lti_microbots.reports import plan as plan_report
+    from lti_microbots.studies import controllability as controllability_study
 
     assert cr.plan_scenario is controllability_study.plan_scenario
     assert cr.plan_dict is plan_report.plan_dict
@@ -134,14 +121,14 @@ def test_names_moved_out_of_controllability_report_still_import_from_it():
 @pytest.mark.parametrize("text", ['plain', 'quote " and \\ backslash', "tab\tnew\nline\r",
                                   "nul\x00 esc\x1b del\x7f", "unicode é ∑ 😀", ""])
 def test_toml_string_round_trips(text):
-    from lti_microbots.montecarlo_replay import _toml_string
+    from lti_microbots.studies.montecarlo.replay import _toml_string
 
     assert tomllib.loads(f"x = {_toml_string(text)}")["x"] == text
 
 
 def test_toml_value_refuses_non_finite_numbers():
-    from lti_microbots.errors import InputError
-    from lti_microbots.montecarlo_replay import _toml_value
+    from lti_microbots.base.errors import InputError
+    from lti_microbots.studies.montecarlo.replay import _toml_value
 
     assert tomllib.loads(f"x = {_toml_value(np.float64(0.1))}")["x"] == 0.1
     with pytest.raises(InputError):

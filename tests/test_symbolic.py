@@ -1,4 +1,4 @@
-"""Tests of lti_microbots.symbolic: exact jets and LTV systems from sympy formulas.
+"""Tests of lti_microbots.ltv.symbolic: exact jets and LTV systems from sympy formulas.
 
 Independent routes: closed-form transition matrices, Gramians and
 Silverman-Meadows determinants worked out by hand (in the comments), sympy's
@@ -14,10 +14,10 @@ import scipy.integrate
 import sympy as sp
 from numpy.testing import assert_allclose
 
-from lti_microbots.backstepping import triangular_form
-from lti_microbots.errors import InputError
-from lti_microbots.gramians import controllability_gramian
-from lti_microbots.symbolic import ltv_from_matrices, ltv_from_model
+from lti_microbots.base.errors import InputError
+from lti_microbots.controllers.backstepping import triangular_form
+from lti_microbots.ltv.gramians import controllability_gramian
+from lti_microbots.ltv.symbolic import ltv_from_matrices, ltv_from_model
 
 t = sp.Symbol("t", real=True)
 TIMES = np.array([0.0, 0.3, 1.0, 1.7, 2.5])
@@ -116,10 +116,10 @@ def test_triangular_form_on_a_user_system_matches_sympy():
 def test_two_robot_linearization_from_plant_equations_matches_sim1():
     """(8) built from the plant equations (6) reproduces the package's jets and det Gamma."""
     from lti_microbots import load_scenario
-    from lti_microbots.controllability import gamma_along
-    from lti_microbots.controllability_report import plan_scenario
-    from lti_microbots.expressions import T as TIME
-    from lti_microbots.linearization import linearize_reference
+    from lti_microbots.ltv.controllability import gamma_along
+    from lti_microbots.ltv.linearization import linearize_reference
+    from lti_microbots.numerics.expressions import T as TIME
+    from lti_microbots.reports.controllability import plan_scenario
 
     sc = load_scenario("sim1")
     c = sc.coefficients

@@ -1,4 +1,4 @@
-"""The admissible reference of Lemma 1 (lti_microbots.trajectory) against independent routes.
+"""The admissible reference of Lemma 1 (planning.trajectory) against independent routes.
 
 * the nonlinear model (6) driven by u_r: the planner's residual, and a forward
   integration of (6) by solve_ivp from x_r(0) (an independent route);
@@ -16,25 +16,19 @@ import numpy as np
 import pytest
 from scipy.integrate import quad, solve_ivp
 
-from lti_microbots import (
-    controllability,
-    gramians,
-    joining,
-    limits,
-    lqr,
-    ltv,
-    parameters,
-    plant,
-    row,
-)
-from lti_microbots.controllability import critical_gaps
-from lti_microbots.controllability_report import plan_dict
-from lti_microbots.errors import InputError
-from lti_microbots.expressions import TimeFunction
-from lti_microbots.parameters import Coefficients
-from lti_microbots.plant import dynamics, jacobian_state
-from lti_microbots.scenario import load_scenario
-from lti_microbots.trajectory import plan_reference
+from lti_microbots.base import limits
+from lti_microbots.base.errors import InputError
+from lti_microbots.ltv import controllability, gramians, lqr
+from lti_microbots.ltv import system as ltv
+from lti_microbots.ltv.controllability import critical_gaps
+from lti_microbots.model import parameters, plant, row
+from lti_microbots.model.parameters import Coefficients
+from lti_microbots.model.plant import dynamics, jacobian_state
+from lti_microbots.numerics.expressions import TimeFunction
+from lti_microbots.planning import joining
+from lti_microbots.planning.trajectory import plan_reference
+from lti_microbots.reports.controllability import plan_dict
+from lti_microbots.scenario.load import load_scenario
 
 
 @pytest.fixture(scope="module")

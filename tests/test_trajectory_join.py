@@ -18,10 +18,10 @@ from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
 from lti_microbots import load_scenario
-from lti_microbots.errors import InputError
-from lti_microbots.expressions import TimeFunction
-from lti_microbots.joining import join_gap, plan_from_state, smoothstep_weight
-from lti_microbots.plant import dynamics, jacobian_state
+from lti_microbots.base.errors import InputError
+from lti_microbots.model.plant import dynamics, jacobian_state
+from lti_microbots.numerics.expressions import TimeFunction
+from lti_microbots.planning.joining import join_gap, plan_from_state, smoothstep_weight
 
 JOIN_TIMES = (0.5, 1.0)
 
@@ -231,7 +231,7 @@ def test_open_loop_replay_from_x0(scenarios, joined, name, horizon):
 
 
 def test_reference_knows_it_was_not_joined(joined):
-    from lti_microbots.joining import plan_reference
+    from lti_microbots.planning.joining import plan_reference
 
     ref = joined["sim2", 0.5]
     plain = plan_reference(ref.coefficients, ref.base_gap, x1_0=6.29e-3, v1_0=None, duration=0.2)
@@ -309,7 +309,7 @@ def test_plan_from_state_refuses_a_join_through_zero_gap(scenarios):
 
 @pytest.fixture(scope="module")
 def sim2_measured():
-    from lti_microbots.joining import measured_reference
+    from lti_microbots.planning.joining import measured_reference
 
     s = load_scenario("sim2")
     ref = measured_reference(s.coefficients, s.gap, s.simulation.x0, duration=s.simulation.duration,
@@ -340,7 +340,7 @@ def test_measured_reference_starts_at_x0_and_coasts_on_the_plant(sim2_measured):
 
 
 def test_measured_start_refused_for_backstepping():
-    from lti_microbots.simulation import prepare_loop
+    from lti_microbots.engine.simulation import prepare_loop
 
     s = load_scenario("sim1").with_reference(start="measured")
     with pytest.raises(InputError, match="reference.start"):

@@ -1,0 +1,48 @@
+"""Values made safe for ``json.dumps(allow_nan=False)`` (a core helper).
+
+Every JSON the package writes goes through :func:`json_safe`: numpy scalars
+and arrays become Python numbers and lists, inf and NaN become ``null``.
+Engine modules (atlas, comparison) and the reports import it from here;
+:mod:`lti_microbots.reports.markdown` re-exports it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["json_safe"]
+
+
+def json_safe(v):
+    """``v`` for ``json.dumps(allow_nan=False)``: numpy scalars to Python, inf and NaN to None.
+
+    Parameters
+    ----------
+    v : object
+        A value, or dicts, lists, tuples and numpy arrays of values (recursively).
+
+    Returns
+    -------
+    object
+        The same structure with Python numbers (tuples and arrays become lists).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lti_microbots.base.jsonable import json_safe
+    >>> json_safe({"x": np.array([1.0, np.inf]), "n": np.int64(3)})
+    {'x': [1.0, None], 'n': 3}
+    """
+    if isinstance(v, dict):
+        return {k: json_safe(x) for k, x in v.items()}
+    if isinstance(v, np.ndarray):
+        return json_safe(v.tolist())
+    if isinstance(v, (list, tuple)):
+        return [json_safe(x) for x in v]
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (float, np.floating)):
+        return float(v) if np.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v

@@ -1,0 +1,447 @@
+"""Implementations of the ``lti-microbots`` subcommands beyond ``params``.
+
+Each takes the parsed ``argparse`` namespace, turns it into explicit
+keyword arguments of the library (the engine computes, the reports render)
+and returns the exit status. No other module of the package reads the
+namespace (``tests/test_study_layers.py`` checks it).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ..base.errors import InputError
+from ..scenario.load import load_scenario
+
+__all__ = [
+    "plan", "controllability", "observability", "simulate", "montecarlo", "compare",
+    "reproduce", "atlas",
+]
+
+
+def _two_robots(args, name: str) -> None:
+    """InputError for a row of N > 2 robots: these commands are written for two."""
+    n = load_scenario(args.scenario).n_robots
+    if n > 2:
+        raise InputError("n_robots", n, f"`{name}` is written for two robots; a row of N "
+                         "robots has `params` and `plan` (its [maneuver], controllability "
+                         "along it)")
+
+
+def plan(args) -> int:
+    """``lti-microbots plan SCENARIO [--json] [--out DIR] [--points N]``.
+
+    For a row of N > 2 robots: the ``[maneuver]`` of :mod:`lti_microbots.planning.maneuver`.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``points``, ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status 0 (errors are raised).
+    """
+    scenario = load_scenario(args.scenario)
+    if scenario.n_robots > 2:
+        return _plan_row(scenario, points=getattr(args, "points", 501), json=args.json,
+                         out=args.out)
+    from ..reports.outputs import emit_json
+    from ..reports.plan import plan_dict, plan_text, write_plan_report
+    from ..studies.controllability import plan_scenario
+
+    points = getattr(args, "points", 501)
+    reference = plan_scenario(scenario)
+    u_max = scenario.controller.u_max
+    if args.json:
+        emit_json(plan_dict(reference, points, name=scenario.name, u_max=u_max))
+    else:
+        sys.stdout.write(plan_text(reference, points, name=scenario.name, u_max=u_max))
+    if args.out:
+        write_plan_report(scenario, reference, args.out, points, stem=scenario.name)
+    return 0
+
+
+def _plan_row(scenario, *, points: int, json: bool, out) -> int:
+    """``plan`` for a row of N > 2 robots (:func:`lti_microbots.reports.maneuver.maneuver_report`).
+
+    Raises ComputationError (``partial`` the plan) when the maneuver is not met.
+    """
+    from ..base.errors import ComputationError
+    from ..reports.maneuver import maneuver_report, plan_text
+    from ..reports.outputs import emit_json
+
+    plan, mc, data = maneuver_report(scenario, points=points, out=out)
+    if json:
+        emit_json(data)
+    else:
+        sys.stdout.write(plan_text(plan, mc))
+    if not plan.success:
+        raise ComputationError(f"maneuver not met: {plan.message}", partial=plan)
+    return 0
+
+
+def controllability(args) -> int:
+    """``lti-microbots controllability SCENARIO [--json] [--out DIR] [--points N] [--window S]``.
+
+    Identical robots get the pointwise answer (C2 fails, exit 0); a Gramian
+    that cannot be computed keeps C1-C3 and det Gamma (printed, and the JSON
+    file with ``--out``) and exits 1 with one line.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``points``, ``window`` [s], ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status: 0, or 1 when the Gramian failed (errors are raised).
+    """
+    from ..base.errors import ComputationError
+    from ..ltv.controllability import identical_robots
+    from ..reports.controllability import controllability_report, controllability_text
+    from ..reports.outputs import emit_json, output_path, prepare_out, write_json
+    from ..reports.pointwise import identical_robots_dict, pointwise_text
+
+    _two_robots(args, "controllability")
+    scenario = load_scenario(args.scenario)
+    points = getattr(args, "points", 501)
+    failed = None
+    if identical_robots(scenario.coefficients):  # an answer (C2 fails), exit 0
+        d = identical_robots_dict(scenario, points)
+    else:
+        try:
+            _, result, scaled, d = controllability_report(
+                scenario, points=points, window=getattr(args, "window", None), out=args.out,
+                stem=scenario.name)
+        except ComputationError as exc:
+            if not (isinstance(exc.partial, dict) and "conditions" in exc.partial):
+                raise
+            d, failed = exc.partial, str(exc)
+    if "gramian_error" in d:  # no Gramian: the pointwise answer, JSON file with --out
+        if args.json:
+            emit_json(d)
+        else:
+            sys.stdout.write(pointwise_text(d))
+        if args.out:
+            write_json(output_path(prepare_out(args.out), scenario.name, "controllability",
+                                   "json"), d)
+        if failed is None:
+            return 0
+        sys.stderr.write(" ".join(f"lti-microbots: failed: {failed}".split()) + "\n")
+        return 1
+    if args.json:
+        emit_json(d)
+    else:
+        sys.stdout.write(controllability_text(result, scaled=scaled, warnings=d["warnings"],
+                                              name=scenario.name))
+    return 0
+
+
+def simulate(args) -> int:
+    """``lti-microbots simulate SCENARIO [--json] [--out DIR] [--observer ekf --measure M]``.
+
+    The flags override the scenario (``--sample-time``, ``--noise-std`` on
+    all four states, ``--seed``, ``--measure-period``, ``--delay``) and
+    choose the loop (:func:`lti_microbots.studies.closed_loop.run_closed_loop`).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``sample_time`` [s], ``noise_std`` (SI), ``seed``,
+        ``observer``, ``measure``, ``measure_std`` [m], ``controller``, ``vf``
+        [m/s], ``measure_period`` [s], ``delay``, ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        0, or 1 when the run stopped early (contact, a non-finite state;
+        one line on stderr).
+    """
+    from ..estimation.sensing import with_sensing
+    from ..reports.closed_loop import simulation_notes, simulation_text, write_simulation_files
+    from ..reports.outputs import emit_json
+    from ..studies.closed_loop import run_closed_loop
+
+    _two_robots(args, "simulate")
+    scenario = load_scenario(args.scenario)
+    changes = {}
+    if getattr(args, "sample_time", None) is not None:
+        changes["sample_time"] = args.sample_time
+    if getattr(args, "noise_std", None) is not None:
+        changes["noise_std"] = (args.noise_std,) * 4
+    if getattr(args, "seed", None) is not None:
+        changes["seed"] = args.seed
+    if changes:
+        scenario = scenario.with_simulation(**changes)
+    scenario = with_sensing(scenario, period=getattr(args, "measure_period", None),
+                            delay=getattr(args, "delay", None))
+    run = run_closed_loop(scenario, controller=getattr(args, "controller", None),
+                          vf=getattr(args, "vf", None), observer=getattr(args, "observer", None),
+                          measure=getattr(args, "measure", None),
+                          measure_std=getattr(args, "measure_std", None))
+    result = run.result
+    notes = simulation_notes(run)
+    if args.json:
+        emit_json(result.summary())
+    else:
+        sys.stdout.write(simulation_text(scenario, result) + notes)
+    if args.out:
+        write_simulation_files(scenario, result, run.plan, Path(args.out), notes=notes)
+        if run.ekf is not None:
+            from ..reports.estimate import write_estimate_files
+
+            write_estimate_files(scenario, result, run.ekf, Path(args.out))
+    if not result.completed:
+        sys.stderr.write(" ".join(f"lti-microbots: failed: {result.message}".split("\n")) + "\n")
+        return 1
+    return 0
+
+
+def observability(args) -> int:
+    """``lti-microbots observability SCENARIO [--measure M] [--measure-std S] [...]``.
+
+    Rank, equilibrated condition, Gramian and Cramer-Rao bounds along the
+    reference for one measurement model (``--measure``) or all of them.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``measure``, ``measure_std`` [m], ``points``, ``window``
+        [s], ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status 0 (errors are raised).
+
+    Raises
+    ------
+    InputError
+        A bad scenario, model, std or ``--out``.
+    """
+    from ..reports.observability import (
+        observability_report,
+        observability_text,
+        write_observability_files,
+    )
+    from ..reports.outputs import emit_json
+
+    _two_robots(args, "observability")
+    scenario = load_scenario(args.scenario)
+    result, obj = observability_report(
+        scenario, measure=getattr(args, "measure", None),
+        measure_std=getattr(args, "measure_std", None),
+        points=getattr(args, "points", None) or 501, window=getattr(args, "window", None))
+    if args.out:
+        write_observability_files(scenario.name, result, obj, args.out)
+    if args.json:
+        emit_json(obj)
+    else:
+        sys.stdout.write(observability_text(scenario.name, result, obj))
+    return 0
+
+
+class _Progress:
+    """A tqdm bar on a terminal (optional dependency); silent otherwise."""
+
+    def __init__(self, total: int, enabled: bool):
+        self.bar = None
+        if enabled:
+            try:
+                from tqdm import tqdm
+            except ImportError:
+                return
+            self.bar = tqdm(total=total, unit="run", file=sys.stderr, leave=False)
+
+    def __call__(self, n: int):
+        if self.bar is not None:
+            self.bar.update(n)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def montecarlo(args) -> int:
+    """``lti-microbots montecarlo SCENARIO --runs N --spread S [...]``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``runs``, ``spread``, ``x0_spread``, ``seed``,
+        ``workers``, ``controller``, ``measure``, ``measure_period`` [s],
+        ``delay``, ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status 0 (errors are raised: InputError, MonteCarloError).
+    """
+    import math
+
+    from ..estimation.sensing import with_sensing
+    from ..reports.montecarlo import study_text, write_study_files
+    from ..reports.outputs import emit_json, prepare_out
+    from ..studies.montecarlo.study import run_study
+
+    _two_robots(args, "montecarlo")
+    runs = getattr(args, "runs", 100)
+    spread = getattr(args, "spread", 0.05)
+    x0_spread = getattr(args, "x0_spread", 0.0) or 0.0
+    seed = getattr(args, "seed", 0) or 0
+    workers = getattr(args, "workers", 1) or 1
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise InputError("runs", runs, "must be an integer >= 1")
+    if not (isinstance(spread, (int, float)) and math.isfinite(spread) and 0 <= spread < 1):
+        raise InputError("spread", spread, "must be in [0, 1)")
+    if not (isinstance(x0_spread, (int, float)) and math.isfinite(x0_spread)
+            and x0_spread >= 0):
+        raise InputError("x0-spread", x0_spread, "must be a number >= 0")
+    scenario = with_sensing(load_scenario(args.scenario),
+                            period=getattr(args, "measure_period", None),
+                            delay=getattr(args, "delay", None))
+    out = prepare_out(args.out) if getattr(args, "out", None) else None
+    bar = _Progress(runs, enabled=not args.json and sys.stderr.isatty())
+    try:
+        result = run_study(scenario, runs, float(spread), x0_spread=float(x0_spread),
+                           seed=int(seed), workers=int(workers), progress=bar,
+                           controller=getattr(args, "controller", None),
+                           measure=getattr(args, "measure", None))
+    finally:
+        bar.close()
+    if out is not None:
+        try:
+            write_study_files(result, out)
+        except OSError as exc:
+            raise InputError("--out", args.out,
+                             f"cannot write there ({exc.strerror or exc})") from None
+    if args.json:
+        emit_json(result.summary())
+    else:
+        sys.stdout.write(study_text(result))
+    return 0
+
+
+def reproduce(args) -> int:
+    """``lti-microbots reproduce [--out DIR] [--json]``: the paper's Figure 2 and Table II.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``out`` (default ``reports``), ``json``.
+
+    Returns
+    -------
+    int
+        Exit status 0 (errors are raised).
+    """
+    import time
+
+    from ..reports.closed_loop import reproduction_summary, reproduction_text, write_reproduction
+    from ..reports.outputs import emit_json
+    from ..studies.reproduction import run_reproduction
+
+    start = time.perf_counter()
+    quiet = args.json or not sys.stderr.isatty()
+    progress = None if quiet else (lambda msg: sys.stderr.write(f"  {msg}\n"))
+    run = run_reproduction(progress=progress)
+    elapsed = time.perf_counter() - start
+    paths = write_reproduction(run, Path(args.out), elapsed=elapsed)
+    summary = reproduction_summary(run, elapsed)
+    summary["files"] = [str(p) for p in paths]
+    if args.json:
+        emit_json(summary)
+    else:
+        sys.stdout.write(f"wrote {', '.join(str(p) for p in paths)} in {elapsed:.1f} s\n")
+        sys.stdout.write(reproduction_text(run))
+    return 0
+
+
+def compare(args) -> int:
+    """``lti-microbots compare SCENARIO [--controller K] [--measure M] [--sample-time TS]``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``sample_time`` (list, [s]), ``controller`` (list),
+        ``measure`` (list), ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status 0 (errors are raised).
+
+    Raises
+    ------
+    InputError
+        A bad scenario, ``--sample-time`` above the duration or a bad ``--out``.
+    """
+    from ..reports.comparison import compare_dict, compare_markdown, write_compare_files
+    from ..reports.outputs import emit_json
+    from ..studies.comparison import compare as compare_rows
+
+    _two_robots(args, "compare")
+    scenario = load_scenario(args.scenario)
+    controllers = tuple(dict.fromkeys(getattr(args, "controller", None)
+                                      or ("backstepping", "tvlqr", "lqg")))
+    measures = tuple(dict.fromkeys(getattr(args, "measure", None) or ("full", "positions")))
+    sample_times = getattr(args, "sample_time", None)
+    if sample_times is not None:
+        sample_times = sorted(set(sample_times))
+        for ts in sample_times:
+            if ts > scenario.simulation.duration:
+                raise InputError("--sample-time", ts, "must be <= simulation.duration", "s")
+    quiet = args.json or not sys.stderr.isatty()
+    rows = compare_rows(scenario, controllers=controllers, measures=measures,
+                        sample_times=sample_times,
+                        progress=None if quiet else (lambda m: sys.stderr.write(f"  {m}\n")))
+    if getattr(args, "out", None):
+        write_compare_files(scenario.name, rows, args.out)
+    if args.json:
+        emit_json(compare_dict(scenario.name, rows))
+    else:
+        sys.stdout.write(compare_markdown(scenario.name, rows))
+    return 0
+
+
+def atlas(args) -> int:
+    """``lti-microbots atlas SCENARIO --vary KEY=LO:HI[:N] [...] [--json] [--out DIR]``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``scenario``, ``vary`` (list of ``KEY=LO:HI[:N]``), ``workers``, ``json``, ``out``.
+
+    Returns
+    -------
+    int
+        Exit status 0 (errors are raised).
+
+    Raises
+    ------
+    InputError
+        Bad axes (more than two without ``--json``), scenario or ``--out``.
+    """
+    from ..reports.atlas import atlas_text, write_atlas_files
+    from ..reports.outputs import emit_json, prepare_out
+    from ..studies.atlas.figures import AtlasSettings
+    from ..studies.atlas.grid import parse_vary
+    from ..studies.atlas.grid_runner import run_atlas
+
+    axes = [parse_vary(v) for v in args.vary or []]
+    if len(axes) > 2 and not args.json:
+        raise InputError("--vary", len(axes), "more than two axes need --json (no heatmap)")
+    if args.out:
+        prepare_out(args.out)  # a bad --out is refused before the work
+    result = run_atlas(args.scenario, axes, settings=AtlasSettings(), workers=args.workers)
+    if args.out:
+        write_atlas_files(result, args.out)
+    if args.json:
+        emit_json(result.to_dict())
+    else:
+        sys.stdout.write(atlas_text(result))
+    return 0

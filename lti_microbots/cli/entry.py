@@ -1,0 +1,385 @@
+"""The ``lti-microbots`` command line (docs/contract.md section 3).
+
+Exit status: 0 success, 2 bad input (one line on stderr, no traceback),
+1 a failed computation (e.g. robots touching) or an internal error (one line;
+``LTI_MICROBOTS_DEBUG=1`` adds the traceback), 130 interrupted by SIGINT,
+143 terminated by SIGTERM (one line saying which files were written). Files
+go through :mod:`lti_microbots.reports.outputs` (docs/outputs.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import signal
+import sys
+import warnings
+
+from ..base.errors import ComputationError, InputError
+from ..base.interrupts import Terminated, received, terminate_as_exception
+from ..reports.outputs import (
+    command_recorded,
+    emit_json,
+    forget_written,
+    output_path,
+    prepare_out,
+    write_json,
+    write_text,
+    written_files,
+)
+from ..scenario.load import CONTROLLER_KINDS, load_scenario
+
+__all__ = ["main", "build_parser"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors raised as InputError (exit 2)."""
+
+    def error(self, message):  # noqa: D401 - argparse API
+        raise InputError("command line", " ".join(sys.argv[1:]), message)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--points = {text!r}: must be an integer") from None
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"--points = {value}: must be >= 2")
+    from ..base.limits import MAX_POINTS  # work limit (docs/limits.md)
+
+    if value > MAX_POINTS:
+        raise argparse.ArgumentTypeError(f"--points = {value}: must be <= {MAX_POINTS} "
+                                         "(work limit)")
+    return value
+
+
+def _number_parser(flag: str, kind, rule: str, ok):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} = {text!r}: must be {rule}") from None
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"{flag} = {text!r}: must be {rule}")
+        return value
+
+    return parse
+
+
+def _positive_float(flag):
+    import math
+
+    return _number_parser(flag, float, "a number > 0", lambda v: math.isfinite(v) and v > 0)
+
+
+def _nonnegative_float(flag):
+    import math
+
+    return _number_parser(flag, float, "a number >= 0", lambda v: math.isfinite(v) and v >= 0)
+
+
+def _nonnegative_int(flag):
+    return _number_parser(flag, int, "an integer >= 0", lambda v: v >= 0)
+
+
+def _positive_int_flag(flag):
+    return _number_parser(flag, int, "an integer >= 1", lambda v: v >= 1)
+
+
+def _emit_json(obj) -> None:
+    emit_json(obj)
+
+
+# ---------------------------------------------------------------------------
+# subcommands
+
+
+def _cmd_params(args) -> int:
+    from ..reports.markdown import params_dict, params_text
+
+    scenario = load_scenario(args.scenario)
+    if args.out:  # files first: a bad --out then leaves stdout empty
+        out = prepare_out(args.out)
+        write_json(output_path(out, scenario.name, "params", "json"), params_dict(scenario))
+        write_text(output_path(out, scenario.name, "params", "md"),
+                   params_text(scenario, markdown=True))
+    if args.json:
+        _emit_json(params_dict(scenario))
+    else:
+        sys.stdout.write(params_text(scenario))
+    return 0
+
+
+def _dispatch(name):
+    """Late import of a subcommand implementation (keeps ``params`` light)."""
+
+    def run(args):
+        from . import commands
+
+        return getattr(commands, name)(args)
+
+    return run
+
+
+CONTROLLERS = CONTROLLER_KINDS
+MEASURES = ("full", "positions", "single", "centroid")
+
+
+def _finite_float(flag):
+    import math
+
+    return _number_parser(flag, float, "a finite number", math.isfinite)
+
+
+def controller_flags(p) -> None:
+    """``--controller KIND`` (overrides ``[controller] kind``)."""
+    p.add_argument("--controller", choices=CONTROLLERS, default=None,
+                   help="backstepping (the paper's law), tvlqr or lqg (default: the "
+                        "scenario's [controller] kind, else backstepping)")
+
+
+def sensing_flags(p) -> None:
+    """``--measure-period TP`` and ``--delay D`` (override ``[sensing]``; docs/sensing.md)."""
+    p.add_argument("--measure-period", type=_positive_float("--measure-period"), default=None,
+                   metavar="TP", help="seconds between measurements, a multiple of the "
+                                      "control period (default: [sensing] period, else "
+                                      "the control period)")
+    p.add_argument("--delay", type=_nonnegative_int("--delay"), default=None, metavar="D",
+                   help="whole measurement periods from the instant measured to the "
+                        "controller (default: [sensing] delay, else 0)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``lti-microbots``.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The parser; its errors raise :class:`~lti_microbots.base.errors.InputError`
+        (exit 2, one line), and each subcommand sets ``func``.
+    """
+    parser = _Parser(prog="lti-microbots",
+                     description="Two magnetic microrobots driven by one shared input: "
+                                 "parameters, planning, controllability, closed loop.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    def common(p, scenario=True):
+        if scenario:
+            p.add_argument("scenario", metavar="SCENARIO",
+                           help="built-in name (sim1, sim2) or path to a .toml file")
+        p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+        p.add_argument("--out", metavar="DIR", help="write files (report, plots, data) there")
+
+    p = sub.add_parser("params", help="derived coefficients a, alpha, e, chi")
+    common(p)
+    p.set_defaults(func=_cmd_params)
+
+    p = sub.add_parser("plan", help="the admissible reference of Lemma 1")
+    common(p)
+    p.add_argument("--points", type=_positive_int, default=501, metavar="N",
+                   help="number of samples on [0, duration] (default 501)")
+    p.set_defaults(func=_dispatch("plan"))
+
+    p = sub.add_parser("controllability", help="Proposition 1 along the reference")
+    common(p)
+    p.add_argument("--points", type=_positive_int, default=501, metavar="N",
+                   help="number of samples on [0, duration] (default 501)")
+    p.add_argument("--window", type=float, default=None, metavar="S",
+                   help="sliding Gramian window [s] (default duration/10)")
+    p.set_defaults(func=_dispatch("controllability"))
+
+    p = sub.add_parser("simulate", help="the sampled-data closed loop")
+    common(p)
+    p.add_argument("--sample-time", type=_positive_float("--sample-time"), default=None,
+                   metavar="TS", help="controller period [s] (default: the scenario's)")
+    p.add_argument("--noise-std", type=_nonnegative_float("--noise-std"), default=None,
+                   metavar="S", help="measurement noise std on all states, SI (default: "
+                                     "the scenario's)")
+    p.add_argument("--seed", type=_nonnegative_int("--seed"), default=None, metavar="K",
+                   help="noise seed (default: the scenario's)")
+    p.add_argument("--observer", choices=["none", "ekf"], default=None,
+                   help="feed back the state (none) or an EKF estimate (default: the "
+                        "scenario's [observer] table, else none)")
+    p.add_argument("--measure", choices=MEASURES,
+                   default=None, help="measurement model of the observer (EKF) or of the "
+                                      "lqg filter (default: the scenario's, else full)")
+    p.add_argument("--measure-std", type=_positive_float("--measure-std"), default=None,
+                   metavar="S", help="measurement noise std of the observer's outputs [m]")
+    controller_flags(p)
+    p.add_argument("--vf", type=_finite_float("--vf"), default=None, metavar="V",
+                   help="constant blood velocity [m/s] on the true plant, unknown to the "
+                        "controller (default 0)")
+    sensing_flags(p)
+    p.set_defaults(func=_dispatch("simulate"))
+
+    p = sub.add_parser("observability", help="observability along the reference per "
+                                             "measurement model")
+    common(p)
+    p.add_argument("--measure", choices=["full", "positions", "single", "centroid"],
+                   default=None, help="one measurement model (default: all four)")
+    p.add_argument("--measure-std", type=_positive_float("--measure-std"), default=None,
+                   metavar="S", help="measurement noise std [m]")
+    p.add_argument("--points", type=_positive_int, default=501, metavar="N",
+                   help="number of samples on [0, duration] (default 501)")
+    p.add_argument("--window", type=_positive_float("--window"), default=None, metavar="S",
+                   help="sliding Gramian window [s]")
+    p.set_defaults(func=_dispatch("observability"))
+
+    p = sub.add_parser("montecarlo", help="robustness over parameter uncertainty")
+    common(p)
+    p.add_argument("--runs", type=_positive_int_flag("--runs"), default=100, metavar="N",
+                   help="number of closed-loop runs (default 100)")
+    p.add_argument("--spread", type=_nonnegative_float("--spread"), default=0.05, metavar="S",
+                   help="relative spread of the plant parameters, 0 <= S < 1 (default 0.05; "
+                        "0: noise and initial-state draws only)")
+    p.add_argument("--x0-spread", type=_nonnegative_float("--x0-spread"), default=0.0,
+                   metavar="S", help="relative spread of the initial state (default 0)")
+    p.add_argument("--seed", type=_nonnegative_int("--seed"), default=0, metavar="K",
+                   help="study seed; run i uses a seed derived from (K, i)")
+    p.add_argument("--workers", type=_positive_int_flag("--workers"), default=1, metavar="N",
+                   help="worker processes (default 1: in this process)")
+    controller_flags(p)
+    p.add_argument("--measure", choices=MEASURES, default=None,
+                   help="what the lqg filter sees (default: [observer] model, else full)")
+    sensing_flags(p)
+    p.set_defaults(func=_dispatch("montecarlo"))
+
+    p = sub.add_parser("compare", help="every controller side by side on the scenario")
+    common(p)
+    p.add_argument("--sample-time", type=_positive_float("--sample-time"), action="append",
+                   default=None, metavar="TS",
+                   help="controller period [s]; repeat for several (default: the "
+                        "scenario's and 10 ms)")
+    p.add_argument("--controller", choices=CONTROLLERS, action="append", default=None,
+                   help="controllers to compare; repeat for several (default: all)")
+    p.add_argument("--measure", choices=MEASURES, action="append", default=None,
+                   help="measurement models of lqg; repeat for several (default: full, "
+                        "positions)")
+    p.set_defaults(func=_dispatch("compare"))
+
+    p = sub.add_parser("atlas", help="controllability and its cost over a grid of designs")
+    common(p)
+    p.add_argument("--vary", action="append", default=None, metavar="KEY=LO:HI[:N]",
+                   help="a scenario key and its range, e.g. design.radius[1]=0.3e-3:0.5e-3:20 "
+                        "(N values, default 10); repeat for more axes (heatmaps: 1 or 2)")
+    p.add_argument("--workers", type=_positive_int_flag("--workers"), default=1, metavar="N",
+                   help="worker processes (default 1: in this process)")
+    p.set_defaults(func=_dispatch("atlas"))
+
+    p = sub.add_parser("reproduce", help="the paper's Figure 2 and Table II")
+    p.add_argument("--json", action="store_true", help="print one JSON summary on stdout")
+    p.add_argument("--out", metavar="DIR", default="reports",
+                   help="output directory (default reports/)")
+    p.set_defaults(func=_dispatch("reproduce"))
+    return parser
+
+
+DEBUG_ENV = "LTI_MICROBOTS_DEBUG"
+
+
+def _one_line(text: str) -> str:
+    return str(text).replace("\r", " ").replace("\n", " ").strip()
+
+
+class _WarningLog:
+    """Collects the warnings of a command instead of printing them (see :func:`main`)."""
+
+    def __init__(self):
+        self.messages: dict[str, int] = {}
+        self.numeric = 0
+
+    def __call__(self, message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, RuntimeWarning):  # numpy/scipy arithmetic: not for users
+            self.numeric += 1
+            return
+        text = _one_line(f"{category.__name__}: {message}")[:300]
+        if text in self.messages or len(self.messages) < 20:
+            self.messages[text] = self.messages.get(text, 0) + 1
+
+    def report(self, stream) -> None:
+        for text, n in list(self.messages.items())[:5]:
+            stream.write(f"lti-microbots: warning: {text}" + (f" ({n} times)" if n > 1 else "")
+                         + "\n")
+
+
+def _interrupted(signal_name: str) -> str:
+    files = written_files()
+    what = (f"wrote {len(files)} file(s) before stopping: " + ", ".join(str(p) for p in files)
+            if files else "no file was written")
+    return f"lti-microbots: interrupted by {signal_name}; {what}\n"
+
+
+def _run(argv: list[str]) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+    except InputError as exc:  # quote the arguments actually parsed, not sys.argv
+        if exc.key != "command line":
+            raise
+        raise InputError("command line", " ".join(argv), exc.rule) from None
+    if getattr(args, "out", None):  # a bad --out fails before any computation
+        prepare_out(args.out)
+    return int(args.func(args) or 0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; return the exit status.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        0 success, 1 failed computation or internal error, 2 bad input,
+        130 SIGINT, 143 SIGTERM; on 1, 2, 130 and 143 exactly one line on stderr.
+    """
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    with command_recorded(shlex.join(["lti-microbots", *argv])):
+        return _main(argv)
+
+
+def _main(argv: list[str]) -> int:
+    debug = os.environ.get(DEBUG_ENV, "") not in ("", "0")
+    forget_written()
+    log = _WarningLog()
+    try:
+        with terminate_as_exception(), warnings.catch_warnings():
+            if not debug:
+                warnings.simplefilter("default")
+                warnings.showwarning = log
+            try:
+                code = _run(argv)
+            except InputError as exc:
+                sys.stderr.write(_one_line(f"lti-microbots: error: {exc}") + "\n")
+                return 2
+            except ComputationError as exc:
+                sys.stderr.write(_one_line(f"lti-microbots: failed: {exc}") + "\n")
+                return 1
+            except BrokenPipeError:
+                return 0
+            except Exception as exc:  # noqa: BLE001 - the last-resort guard, one line
+                if debug:
+                    import traceback
+
+                    traceback.print_exc()
+                sys.stderr.write(_one_line(
+                    f"lti-microbots: internal error: {type(exc).__name__}: {exc}")[:1000]
+                    + f" (set {DEBUG_ENV}=1 for the traceback)\n")
+                return 1
+        late = received()  # a signal the interpreter dropped inside a finalizer
+        if late is not None:
+            sys.stderr.write(_interrupted("SIGINT" if late == signal.SIGINT else "SIGTERM"))
+            return 130 if late == signal.SIGINT else 143
+        if code == 0:
+            log.report(sys.stderr)
+        return code
+    except KeyboardInterrupt:
+        sys.stderr.write(_interrupted("SIGINT"))
+        return 130
+    except Terminated:
+        sys.stderr.write(_interrupted("SIGTERM"))
+        return 143

@@ -1,0 +1,593 @@
+"""Joint state and parameter estimation, and the adaptive loop (``--controller adaptive``).
+
+The filter
+----------
+An extended Kalman filter on the augmented state ``z = [p1, p2, v1, v2, theta]``
+where ``theta`` holds the uncertain coefficients as **log deviations** from
+the nominal model and the blood velocity in mm/s::
+
+    a_i = a_i,nom exp(theta_a,i),  alpha_i = alpha_i,nom exp(theta_alpha,i),
+    e_i = e_i,nom exp(theta_e,i),   vf = VF_UNIT theta_vf
+
+so every coefficient stays positive, a value of 0.01 means "1 % off", and the
+prior covariance comes straight from the Monte Carlo spread
+(:func:`parameter_prior`). The parameters are constant (plus a small random
+walk, :data:`PARAM_WALK`); the state obeys (6) with a piecewise-constant
+unmodelled acceleration (process noise, :data:`ACCEL_FRACTION` of
+``alpha_i u_lim``).
+
+One period of the prediction is one matrix exponential per run::
+
+    expm([[J, G, f], [0, 0, 0]] Ts) = [[Phi, Gamma_w, d], [0, I, *]]
+
+``J`` the Jacobian of the augmented dynamics at ``z_k``, ``G`` the noise
+input, ``f`` the right-hand side: ``Phi`` propagates the covariance,
+``Gamma_w`` the process noise, and ``z_k+1 = z_k + d`` is the exponential
+Euler step of the mean, exact for a model that is affine over the period
+(everything except the 1/gap^4 force, which varies by a relative 1e-6 per
+millisecond on sim1). :class:`AugmentedEKF` runs it vectorised over runs (the
+kernel's estimator protocol); :class:`FilterpyAugmentedEKF` is the same filter
+for one run on filterpy's ``ExtendedKalmanFilter``; a test checks they agree.
+
+The controller
+--------------
+:class:`AdaptiveController` is the tvlqr schedule with certainty equivalence
+(docs/adaptive.md). The reference x_r is fixed by the gap f; at every sample
+it re-plans, from the current estimate, the input and the achievable target::
+
+    F_i(theta_hat; f + delta, u_ff + du) = F_i(nominal; f, u_ff)   (i = 1, 2)
+
+(F_i the model acceleration of robot i at the reference velocities and
+blood velocity), two Newton steps for ``(du, delta)``: the held input that
+keeps the reference's accelerations under the estimated model and the gap
+offset ``delta`` the estimated plant needs (one input cannot hold both
+positions otherwise). The target is ``x_r + [delta/2, -delta/2, 0, 0]`` (zero
+common mode: the smallest max_i |p_i - p_ri| any controller can hold),
+``u = u_ff + du + K (x_hat - target)``. The gains ``K`` are the tvlqr schedule
+re-designed at the estimate to first order, ``K(theta_d) = K_0 + sum_j theta_d,j dK_j``
+(``dK_j`` by central differences of the tvlqr design), with the **re-design
+rule**: the design point ``theta_d`` of a run jumps to the estimate when the
+identifiable parameters' posterior std have all fallen below
+``REDESIGN_STD`` and the estimate has moved more than ``REDESIGN_SIGMA``
+standard deviations (Mahalanobis) from the last design point.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..estimation.augmented import (
+    _SIGN,
+    PARAMETER_NAMES,
+    THETA_BOUND,
+    VF_BOUND,
+    VF_UNIT,
+    AugmentedDesign,
+    augmented_rhs_jacobian,
+    augmented_step,
+    check_parameters,
+    coefficients_of,
+)
+
+__all__ = [
+    "PARAMETER_NAMES",
+    "VF_UNIT",
+    "PARAM_WALK",
+    "ACCEL_FRACTION",
+    "THETA_BOUND",
+    "VF_BOUND",
+    "COVARIANCE_BLOWUP",
+    "REDESIGN_STD",
+    "REDESIGN_SIGMA",
+    "MAX_OFFSET",
+    "AugmentedDesign",
+    "parameter_prior",
+    "check_parameters",
+    "coefficients_of",
+    "augmented_rhs_jacobian",
+    "augmented_step",
+    "AugmentedEKF",
+    "FilterpyAugmentedEKF",
+    "replan_offset",
+    "AdaptiveController",
+    "gain_sensitivities",
+    "adaptive_estimator_data",
+    "adaptive_loop",
+]
+
+#: Random walk of each log coefficient [1/sqrt(s)] and of theta_vf [mm/s/sqrt(s)].
+PARAM_WALK = 1e-4
+#: Q rule of the augmented filter: unmodelled acceleration std = this x alpha_i u_lim
+#: (a tenth of the lqg filter's rule: the coefficient errors are now modelled).
+ACCEL_FRACTION = 1e-3
+#: A variance beyond this multiple of its prior value: the covariance has diverged.
+COVARIANCE_BLOWUP = 1e8
+#: Re-design rule: all identifiable parameters' posterior std below this (log units) ...
+REDESIGN_STD = 0.01
+#: ... and the estimate this many standard deviations (Mahalanobis) from the last design.
+REDESIGN_SIGMA = 3.0
+
+
+#: The re-planned gap offset is used only while |delta| <= this fraction of the gap f.
+MAX_OFFSET = 0.5
+
+
+def parameter_prior(scenario, *, spread: float, names, vf_std: float) -> np.ndarray:
+    """Prior covariance of theta from the Monte Carlo spread ``spread``.
+
+    ``[design]`` scenarios: the study perturbs r_i, tau_i, beta_i and eta by
+    independent log-normal factors of log-std ``s = sqrt(ln(1 + spread^2))``; the
+    log coefficients are ``log c = J log(design)`` to first order, ``J`` by
+    central differences of :meth:`lti_microbots.model.parameters.Design.coefficients`,
+    so ``Cov(theta) = s^2 J J^T`` (correlated: a radius moves a_i and e_j).
+    ``[normalized]`` scenarios: ``s^2 I``.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.load.Scenario
+        The scenario (its ``design``, or None for a ``[normalized]`` one).
+    spread : float
+        Relative std of each physical parameter (dimensionless, e.g. 0.05).
+    names : sequence of str
+        Estimated parameters, a subset of :data:`PARAMETER_NAMES` in order.
+    vf_std : float
+        Prior std of the blood velocity vf [m/s].
+
+    Returns
+    -------
+    ndarray (m, m)
+        Prior covariance of theta (log units^2; (mm/s)^2 for vf).
+    """
+    from ..model.parameters import Design
+
+    s2 = math.log1p(float(spread) ** 2)
+    coef = [n for n in names if n != "vf"]
+    idx = [PARAMETER_NAMES.index(n) for n in coef]
+    design = scenario.design
+    if design is None:
+        J = np.eye(6)
+    else:
+        rob = design.robots
+        base = {"radius": [r.radius for r in rob], "tau": [r.magnetic_ratio for r in rob],
+                "beta": [r.wall_ratio for r in rob], "eta": design.viscosity}
+        dens = [r.density for r in rob]
+
+        def logc(v):
+            c = Design.from_lists(v["radius"], v["tau"], v["beta"], dens, design.magnetization,
+                                  v["eta"]).coefficients()
+            return np.log(np.concatenate([c.a, c.alpha, c.e]))
+
+        cols, h = [], 1e-6
+        for key, i in [("radius", 0), ("radius", 1), ("tau", 0), ("tau", 1), ("beta", 0),
+                       ("beta", 1), ("eta", None)]:
+            lo, hi = {k: list(v) if isinstance(v, list) else v for k, v in base.items()}, \
+                {k: list(v) if isinstance(v, list) else v for k, v in base.items()}
+            if i is None:
+                lo[key], hi[key] = base[key] * math.exp(-h), base[key] * math.exp(h)
+            else:
+                lo[key][i], hi[key][i] = base[key][i] * math.exp(-h), base[key][i] * math.exp(h)
+            cols.append((logc(hi) - logc(lo)) / (2 * h))
+        J = np.array(cols).T  # (6 log coefficients, 7 log design values)
+    m = len(names)
+    cov = np.zeros((m, m))
+    Jc = J[idx]
+    k = len(coef)
+    cov[:k, :k] = s2 * Jc @ Jc.T
+    if "vf" in names:
+        cov[k, k] = (vf_std / VF_UNIT) ** 2
+    return cov + np.eye(m) * 1e-12  # strictly positive definite
+
+
+class AugmentedEKF:
+    """The augmented EKF for R runs at once (the kernel's estimator protocol).
+
+    ``update(k, y)`` (Joseph form, as filterpy) returns the posterior means
+    (R, n): the first four columns the state, the rest theta. A run whose
+    covariance is not finite, or whose estimate left ``|theta| <= THETA_BOUND``
+    (a coefficient off by more than e^2, or |vf| > VF_BOUND), is returned as
+    NaN so the kernel stops it ("estimator diverged") and keeps its data;
+    ``diverged`` names the reason per run.
+
+    Parameters
+    ----------
+    design : lti_microbots.estimation.augmented.AugmentedDesign
+        The augmented model, prior and noise.
+    """
+
+    def __init__(self, design: AugmentedDesign):
+        self.design = design
+        self.H = design.H_aug
+        self.Rm = np.atleast_2d(design.Rm)
+        self.z = self.P = None
+        self.diverged: dict = {}
+
+    def start(self, runs: int) -> None:
+        """Every run from the prior."""
+        d = self.design
+        self.z = np.tile(d.prior_mean, (runs, 1))
+        self.P = np.tile(d.P_prior, (runs, 1, 1))
+        self.diverged = {}
+
+    def reset(self, mask) -> None:
+        """Put the runs in ``mask`` back on the prior."""
+        self.z[mask] = self.design.prior_mean
+        self.P[mask] = self.design.P_prior
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Current parameter estimates (R, m)."""
+        return self.z[:, 4:]
+
+    @property
+    def theta_std(self) -> np.ndarray:
+        """Posterior std of theta (R, m)."""
+        d = np.einsum("rii->ri", self.P)[:, 4:]
+        return np.sqrt(np.maximum(d, 0.0))
+
+    def update(self, k: int, y) -> np.ndarray:
+        """Measurement update with ``y`` (R, p) at sample ``k``."""
+        H = self.H
+        with np.errstate(all="ignore"):
+            diag = np.einsum("rii->ri", self.P)
+            ok_p = (np.all(np.isfinite(self.P), axis=(1, 2)) & np.all(np.isfinite(self.z), 1)
+                    & np.all(diag < COVARIANCE_BLOWUP * np.diag(self.design.P_prior), axis=1))
+            for r in np.flatnonzero(~ok_p):
+                if int(r) not in self.diverged:
+                    self.diverged[int(r)] = (f"covariance not finite (or beyond "
+                                             f"{COVARIANCE_BLOWUP:g} x the prior) at sample {k}")
+            if not ok_p.all():  # keep the batch's algebra finite; these runs are reported NaN
+                self.reset(~ok_p)
+            P = self.P
+            PHT = P @ H.T
+            S = H @ PHT + self.Rm
+            K = PHT @ np.linalg.inv(S)
+            innov = np.asarray(y, float) - self.z @ H.T
+            self.z = self.z + np.einsum("rij,rj->ri", K, innov)
+            I_KH = np.eye(self.design.n) - K @ H
+            P = I_KH @ P @ np.swapaxes(I_KH, -1, -2) + K @ self.Rm @ np.swapaxes(K, -1, -2)
+            self.P = 0.5 * (P + np.swapaxes(P, -1, -2))
+            good = ok_p & (np.all(np.isfinite(self.P), axis=(1, 2)) & np.all(np.isfinite(self.z), 1)
+                    & np.all(np.abs(self.z[:, 4:]) <= self.design.bounds, axis=1))
+        out = self.z.copy()
+        for r in np.flatnonzero(~good):
+            if r not in self.diverged:
+                self.diverged[int(r)] = self._reason(r, k)
+        out[~good] = np.nan
+        return out
+
+    def _reason(self, r, k) -> str:
+        if not np.all(np.isfinite(self.P[r])):
+            return f"covariance not finite at sample {k}"
+        bad = [n for n, v, b in zip(self.design.names, self.z[r, 4:], self.design.bounds,
+                                    strict=True) if not abs(v) <= b]
+        return (f"estimate of {', '.join(bad)} beyond its bound (a coefficient off by more than "
+                f"a factor e^{THETA_BOUND:g}, or |vf| > {VF_BOUND:g} m/s) at sample {k}")
+
+    def predict(self, k: int, u) -> None:
+        """Propagate every run over period ``k`` with the held input ``u`` (R,)."""
+        z, Phi, Q = augmented_step(self.z, u, self.design)
+        P = Phi @ self.P @ np.swapaxes(Phi, -1, -2) + Q
+        self.z, self.P = z, 0.5 * (P + np.swapaxes(P, -1, -2))
+
+
+class FilterpyAugmentedEKF:
+    """The augmented EKF of one run on filterpy's ``ExtendedKalmanFilter``.
+
+    ``update(k, t, y)`` / ``predict(k, u)`` (the one-run interface of
+    :class:`lti_microbots.controllers.schedule.SingleRunEstimator`): the update is
+    filterpy's, the prediction sets ``kf.F``, ``kf.Q`` and the mean from
+    :func:`augmented_step`.
+
+    Parameters
+    ----------
+    design : lti_microbots.estimation.augmented.AugmentedDesign
+        The augmented model, prior and noise.
+    """
+
+    def __init__(self, design: AugmentedDesign):
+        from filterpy.kalman import ExtendedKalmanFilter
+
+        self.design = design
+        self.kf = ExtendedKalmanFilter(dim_x=design.n, dim_z=design.H.shape[0])
+        self.kf.x = design.prior_mean.copy()
+        self.kf.P = design.P_prior.copy()
+        self.kf.R = np.atleast_2d(design.Rm).copy()
+        self._H = design.H_aug
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Parameter estimates (1, m)."""
+        return self.kf.x[None, 4:]
+
+    def update(self, k: int, t: float, y) -> np.ndarray:
+        """Filterpy's EKF update with ``y`` (p,); returns the posterior mean (n,)."""
+        self.kf.update(np.asarray(y, float).reshape(-1), lambda x: self._H,
+                       lambda x: self._H @ x)
+        return self.kf.x.copy()
+
+    def predict(self, k: int, u: float) -> None:
+        """Propagate over one period with the held input ``u`` [T/m]."""
+        z, Phi, Q = augmented_step(self.kf.x[None], np.array([float(u)]), self.design)
+        self.kf.F, self.kf.Q = Phi[0], Q[0]
+        P = Phi[0] @ self.kf.P @ Phi[0].T + Q[0]
+        self.kf.x = z[0]
+        self.kf.P = 0.5 * (P + P.T)
+
+
+# ---------------------------------------------------------------------------
+# the controller
+
+
+def replan_offset(theta, design: AugmentedDesign, x_ref, u0, *, iterations: int = 6):
+    """Input change and gap offset that hold the reference's accelerations under estimates.
+
+    Newton on ``F_i(theta; f + delta, u0 + du) = F_i(0; f, u0)``, i = 1, 2, at the
+    reference state (module docstring); exact zero at theta = 0.
+
+    Parameters
+    ----------
+    theta : array_like (R, m)
+        Parameter estimates per run (log deviations; theta_vf in mm/s).
+    design : lti_microbots.estimation.augmented.AugmentedDesign
+        The nominal model and the estimated names.
+    x_ref : array_like (4,)
+        Reference state ``[p1, p2, v1, v2]`` [m, m, m/s, m/s].
+    u0 : float
+        Reference feedforward input [T/m].
+    iterations : int, optional
+        Newton iterations (default 6).
+
+    Returns
+    -------
+    du : ndarray (R,)
+        Input change [T/m].
+    delta : ndarray (R,)
+        Gap offset [m].
+    """
+    a, al, e, vf = coefficients_of(theta, design)
+    f = x_ref[0] - x_ref[1]
+    v = np.asarray(x_ref[2:4], float)
+    g0 = f ** -4.0
+    target = [-design.a[i] * v[i] + _SIGN[i] * design.e[i] * g0 + design.alpha[i] * u0
+              for i in range(2)]
+    du = np.zeros(a.shape[0])
+    delta = np.zeros(a.shape[0])
+    for _ in range(iterations):
+        gap = f + delta
+        g, dg = gap ** -4.0, -4.0 * gap ** -5.0
+        r = [target[i] - (-a[:, i] * (v[i] - vf) + _SIGN[i] * e[:, i] * g
+                          + al[:, i] * (u0 + du)) for i in range(2)]
+        # [[al1, -e1 dg], [al2, e2 dg]] [ddu, ddelta] = r
+        m11, m12 = al[:, 0], -e[:, 0] * dg
+        m21, m22 = al[:, 1], e[:, 1] * dg
+        det = m11 * m22 - m12 * m21
+        du = du + (m22 * r[0] - m12 * r[1]) / det
+        delta = delta + (m11 * r[1] - m21 * r[0]) / det
+    return du, delta
+
+
+class AdaptiveController:
+    """Certainty-equivalence tvlqr on the augmented filter's estimates (kernel protocol).
+
+    Parameters
+    ----------
+    plan : LoopPlan
+        An ``adaptive`` plan (``plan.estimator`` from :func:`adaptive_estimator_data`).
+    estimator : AugmentedEKF
+        The filter whose ``theta`` (posterior at sample k) the controller reads.
+
+    Attributes
+    ----------
+    redesigns : ndarray of int (R,)
+        Re-designs per run so far; ``design_theta`` (R, m) the current design points.
+    """
+
+    def __init__(self, plan, estimator):
+        e = plan.estimator
+        self.design: AugmentedDesign = e["design"]
+        self.est = estimator
+        self.x_ref = np.asarray(plan.x_ref, float)
+        self.u_ff = np.asarray(plan.feedforward, float)
+        self.K0 = np.asarray(plan.K, float)
+        self.dK = e.get("dK")  # (m, N, 4) or None
+        self.identifiable = np.asarray(e["identifiable"], bool)
+        self.K_int, self.int_row = plan.K_int, plan.int_row
+        self.ts = plan.sample_time
+        self.replan = bool(e.get("replan", True))
+
+    def start(self, runs: int) -> None:
+        """Reset the design points, the integral state and the counters."""
+        m = self.design.m
+        self.design_theta = np.zeros((runs, m))
+        self.redesigns = np.zeros(runs, int)
+        self.xi = np.zeros(runs)
+        self._last = np.zeros(runs)
+        self.delta = np.zeros(runs)
+
+    def _redesign(self) -> None:
+        if self.dK is None or not self.identifiable.any():
+            return
+        th, P = self.est.theta, self.est.P[:, 4:, 4:]
+        sd = np.sqrt(np.maximum(np.einsum("rii->ri", P), 0.0))
+        ready = np.all(sd[:, self.identifiable] < REDESIGN_STD, axis=1)
+        if not ready.any():
+            return
+        d = th - self.design_theta
+        with np.errstate(all="ignore"):
+            dist2 = np.einsum("ri,ri->r", d, np.linalg.solve(P, d[..., None])[..., 0])
+        go = ready & (dist2 > REDESIGN_SIGMA ** 2) & np.all(np.isfinite(th), axis=1)
+        self.design_theta[go] = th[go]
+        self.redesigns += go
+
+    def command(self, k: int, x):
+        """u_cmd at sample ``k`` from the estimate lanes ``x`` (arrays (R,))."""
+        th = np.nan_to_num(self.est.theta, nan=0.0, posinf=0.0, neginf=0.0)
+        xr = self.x_ref[k]
+        if self.replan:
+            with np.errstate(all="ignore"):
+                du, delta = replan_offset(th, self.design, xr, float(self.u_ff[k]))
+            # an estimate for which the force balance has no admissible solution (early
+            # transients): no re-plan for that run at this sample, never a non-finite input
+            bad = ~(np.isfinite(du) & np.isfinite(delta)
+                    & (np.abs(delta) <= MAX_OFFSET * (xr[0] - xr[1])))
+            du, delta = np.where(bad, 0.0, du), np.where(bad, 0.0, delta)
+        else:
+            du = delta = np.zeros(th.shape[0])
+        self.delta = delta
+        self._redesign()
+        K = self.K0[k]
+        if self.dK is not None:
+            K = K + self.design_theta @ self.dK[:, k, :]
+        else:
+            K = np.broadcast_to(K, (th.shape[0], 4))
+        d0 = x[0] - (xr[0] + 0.5 * delta)
+        d1 = x[1] - (xr[1] - 0.5 * delta)
+        d2, d3 = x[2] - xr[2], x[3] - xr[3]
+        u = self.u_ff[k] + du + (d0 * K[:, 0] + d1 * K[:, 1] + d2 * K[:, 2] + d3 * K[:, 3])
+        if self.K_int is not None:
+            c = self.int_row
+            self._last = d0 * c[0] + d1 * c[1] + d2 * c[2] + d3 * c[3]
+            u = u + self.K_int[k] * self.xi
+        return u
+
+    def applied(self, k: int, u, saturated) -> None:
+        """Integrate the common-mode error unless saturated (as GainScheduleController)."""
+        if self.K_int is not None:
+            self.xi = self.xi + self.ts * self._last * (1.0 - saturated)
+
+
+def gain_sensitivities(reference, t, names, ctl, *, step: float = 0.01):
+    """Sensitivities ``dK_j = dK/dtheta_j`` of the tvlqr design, by central differences.
+
+    Each coefficient of ``names`` (vf excluded: the linearization does not
+    depend on it, its row is zero) is moved by ``exp(+-step)``; the reference
+    state is kept, the linearization (8) along it re-evaluated with the moved
+    coefficients and the finite-horizon LQR re-solved.
+
+    Parameters
+    ----------
+    reference : lti_microbots.planning.trajectory.Reference
+        The planned reference.
+    t : array_like (N,)
+        Control grid [s].
+    names : sequence of str
+        Estimated parameters (order of theta).
+    ctl : lti_microbots.scenario.load.ControllerSpec
+        The ``[controller]`` table (its weight scales).
+    step : float, optional
+        Log step of the central differences (default 0.01).
+
+    Returns
+    -------
+    ndarray (m, N, 4) or None
+        ``dK_j`` [T/m per SI state per log unit]; None for a reference without
+        one gap formula (a joined reference).
+    """
+    from dataclasses import replace
+
+    from .schedule import reference_model, tvlqr_gains
+
+    if hasattr(reference, "state_matrix"):
+        return None
+    c = reference.coefficients
+    out = np.zeros((len(names), len(t), 4))
+    kw = dict(position_scale=ctl.position_scale, velocity_scale=ctl.velocity_scale,
+              input_scale=ctl.input_weight_scale)
+    for j, name in enumerate(names):
+        if name == "vf":
+            continue
+        field_, i = name[:-1], int(name[-1]) - 1
+        Ks = []
+        for sgn in (1.0, -1.0):
+            vals = list(getattr(c, field_))
+            vals[i] *= math.exp(sgn * step)
+            ref = replace(reference, coefficients=c.replace(**{field_: tuple(vals)}))
+            K, _ = tvlqr_gains(reference_model(ref, t), **kw)
+            Ks.append(K)
+        out[j] = (Ks[0] - Ks[1]) / (2 * step)
+    return out
+
+
+def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -> dict:
+    """The ``plan.estimator`` mapping of an adaptive plan (built on a tvlqr plan).
+
+    Parameters come from ``[controller]``: ``adapt`` (names, default all of
+    :data:`PARAMETER_NAMES`), ``adapt_spread`` (prior relative std, default
+    0.05), ``adapt_vf_std`` [m/s] (default 0.01), ``adapt_schedule`` (first-order
+    gain re-design by the rule, default false: measured to destabilise a few runs at
+    5 % spread on sim1, see docs/adaptive.md). The identifiability along the reference
+    (:func:`lti_microbots.estimation.identifiability.identifiability`) decides which
+    parameters the re-design rule waits for, and warns about the others.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.load.Scenario
+        The scenario (its ``[controller]`` table and coefficients).
+    plan : lti_microbots.engine.simulation.LoopPlan
+        The tvlqr plan the adaptive loop is built on.
+    measure : str, optional
+        Measurement model (``"full"``, ``"positions"``, ...; default the scenario's).
+    measure_std : sequence of float, optional
+        Measurement noise std overriding the scenario's [m, m/s].
+
+    Returns
+    -------
+    dict
+        ``kind``, ``design`` (:class:`~lti_microbots.estimation.augmented.AugmentedDesign`),
+        ``H``, ``R``, ``std``, ``measure``, ``x_prior``, ``dK`` (or None),
+        ``identifiable``, ``identifiability`` (summary), ``describe`` and
+        ``warnings``.
+    """
+    from ..estimation.filter_design import INITIAL_STD, actuator_limit, design_filter
+    from ..estimation.identifiability import identifiability
+
+    ctl = scenario.controller
+    names = check_parameters(getattr(ctl, "adapt", None) or PARAMETER_NAMES)
+    spread = getattr(ctl, "adapt_spread", None)
+    spread = 0.05 if spread is None else float(spread)
+    vf_std = getattr(ctl, "adapt_vf_std", None)
+    vf_std = 1e-2 if vf_std is None else float(vf_std)
+    fd = design_filter(scenario, plan, measure=measure, measure_std=measure_std)
+    m = fd.measurement
+    cov = parameter_prior(scenario, spread=spread, names=names, vf_std=vf_std)
+    n = 4 + len(names)
+    P0 = np.zeros((n, n))
+    P0[:4, :4] = np.diag(np.square(INITIAL_STD))
+    P0[4:, 4:] = cov
+    c = scenario.coefficients
+    ulim = actuator_limit(scenario, plan)
+    design = AugmentedDesign(names, np.array(c.a), np.array(c.alpha), np.array(c.e), m.H,
+                             m.R, ACCEL_FRACTION * np.array(c.alpha) * ulim,
+                             np.full(len(names), PARAM_WALK), np.asarray(plan.x_ref[0], float),
+                             P0, plan.sample_time)
+    ident = identifiability(design, plan.t, plan.x_ref, plan.feedforward)
+    schedule = getattr(ctl, "adapt_schedule", None)
+    dK = gain_sensitivities(plan.reference, plan.t, names, ctl) if schedule else None
+    return {"kind": "adaptive", "design": design, "H": m.H, "R": m.R, "std": tuple(m.std),
+            "measure": m.name, "x_prior": design.x_prior, "dK": dK,
+            "identifiable": ident.identifiable, "identifiability": ident.summary(),
+            "describe": (f"augmented EKF on '{m.name}' estimating {', '.join(names)} (prior "
+                         f"spread {spread:g}, vf std {vf_std:g} m/s); tvlqr re-planned at the "
+                         "estimate every sample, gains re-designed by the rule"),
+            "warnings": tuple(ident.warnings)}
+
+
+def adaptive_loop(plan):
+    """The coupled controller and estimator of an adaptive plan (the controller reads theta).
+
+    Parameters
+    ----------
+    plan : lti_microbots.engine.simulation.LoopPlan
+        A plan from :func:`adaptive_estimator_data` (``plan.estimator["design"]``).
+
+    Returns
+    -------
+    controller : AdaptiveController
+        The certainty-equivalence controller.
+    estimator : AugmentedEKF
+        The filter it reads.
+    """
+    est = AugmentedEKF(plan.estimator["design"])
+    return AdaptiveController(plan, est), est

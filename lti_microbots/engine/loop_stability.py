@@ -1,0 +1,178 @@
+"""Stability of the sampled-data loop linearized along its reference.
+
+:func:`closed_loop_matrices` writes the loop of a :class:`~lti_microbots.engine.loop_plan.LoopPlan`
+(plant discretization, feedback, integral action, the lqg filter) as one
+matrix per period; :func:`sampled_loop_exponents` gives the Lyapunov
+exponents of their product (:class:`LoopExponents`). A positive largest
+exponent means the sampled loop is unstable at this controller period, even
+where the continuous loop is stable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..controllers.schedule import reference_model
+from ..ltv.linearization import input_matrix_jet, state_matrix_jet
+from ..model.stepping import expm_batch
+from .loop_plan import LoopPlan
+
+__all__ = ["closed_loop_matrices", "LoopExponents", "sampled_loop_exponents"]
+
+
+def closed_loop_matrices(plan: LoopPlan, Phi: np.ndarray, Gamma: np.ndarray) -> np.ndarray:
+    """Per-period matrices of the loop of ``plan`` linearized along its reference.
+
+    ``Phi`` (N, 4, 4), ``Gamma`` (N, 4, 1): the plant's discretization. The
+    state is the error ``d = x - x_r`` (4), then the integral ``xi`` (1) with
+    integral action, then for ``lqg`` the filter's prior error ``e = x_hat^- - x_r``
+    (4): ``e+ = e + L H (d - e)``, ``u - u_r = K e+ + K_i xi``,
+    ``d' = Phi d + Gamma (u - u_r)``, ``e' = Phi e+ + Gamma (u - u_r)``, ``xi' = xi
+    + Ts c^T e+``. Without a filter ``e+ = d``.
+
+    Parameters
+    ----------
+    plan : LoopPlan
+        The loop (gains, integral action, Kalman gains for lqg).
+    Phi : numpy.ndarray (N, 4, 4)
+        The plant's transition over each period.
+    Gamma : numpy.ndarray (N, 4, 1)
+        Its response to the held input [per T/m].
+
+    Returns
+    -------
+    numpy.ndarray (N, nx, nx)
+        The loop's per-period matrices, nx = 4 (+1 with integral action,
+        +4 for lqg).
+    """
+    N = Phi.shape[0]
+    K = plan.K[:N]
+    integral = plan.K_int is not None
+    lqg = plan.estimator is not None and "L" in plan.estimator  # adaptive: its tvlqr loop
+    nx = 4 + int(integral) + (4 if lqg else 0)
+    M = np.zeros((N, nx, nx))
+    eye = np.eye(4)
+    if lqg:
+        LH = plan.estimator["L"][:N] @ plan.estimator["H"]
+        post_d, post_e = LH, eye - LH  # e+ = post_d d + post_e e
+    else:
+        post_d, post_e = np.broadcast_to(eye, (N, 4, 4)), None
+    G = Gamma.reshape(N, 4, 1)
+    GK = G @ K[:, None, :]  # (N, 4, 4)
+    M[:, :4, :4] = Phi + GK @ post_d
+    if integral:
+        Ki = plan.K_int[:N]
+        c = plan.int_row
+        M[:, :4, 4] = G[:, :, 0] * Ki[:, None]
+        M[:, 4, 4] = 1.0
+        M[:, 4, :4] = plan.sample_time * (c @ post_d)
+    if lqg:
+        j = 4 + int(integral)
+        M[:, :4, j:] = GK @ post_e
+        M[:, j:, :4] = (Phi + GK) @ post_d
+        M[:, j:, j:] = (Phi + GK) @ post_e
+        if integral:
+            M[:, j:, 4] = G[:, :, 0] * Ki[:, None]
+            M[:, 4, j:] = plan.sample_time * (c @ post_e)
+    return M
+
+
+@dataclass(frozen=True)
+class LoopExponents:
+    """Lyapunov exponents of the linearized sampled-data loop (:func:`sampled_loop_exponents`).
+
+    Attributes
+    ----------
+    exponents : tuple of float
+        Over the whole horizon, descending [1/s].
+    sample_time : float
+        Ts [s].
+    t : tuple of float or None
+        Window starts [s] (with ``window``).
+    largest : tuple of float or None
+        Largest exponent per window [1/s] (with ``window``).
+    """
+
+    exponents: tuple[float, ...]
+    sample_time: float
+    t: tuple[float, ...] | None = None
+    largest: tuple[float, ...] | None = None
+
+    @property
+    def largest_exponent(self) -> float:
+        """The largest exponent over the whole horizon [1/s] (> 0: unstable at this Ts)."""
+        return self.exponents[0]
+
+
+def sampled_loop_exponents(plan: LoopPlan, *, window: float | None = None,
+                           exact: bool | None = None) -> LoopExponents:
+    """Lyapunov exponents [1/s] of the linearized sampled-data loop along the reference.
+
+    Per sample, the error of the loop linearized along the reference (no
+    saturation, no noise) obeys ``z_{k+1} = M_k z_k`` (:func:`closed_loop_matrices`:
+    ``M_k = Phi_k + Gamma_k K_k`` for full-state feedback without integral
+    action). ``exact`` (default: True for ``tvlqr``/``lqg``, False for
+    backstepping, the committed reports' choice) takes ``Phi_k, Gamma_k`` from
+    the exact discretization of (8) over each period; otherwise A is frozen at
+    t_k (``Phi_k = e^{A(t_k) Ts}``). The exponents are the growth rates of the
+    product (QR re-orthonormalised every few samples). A positive largest
+    exponent means the sampled loop is unstable at this controller period.
+
+    Parameters
+    ----------
+    plan : LoopPlan
+        The loop (reference, gains, Ts; the Kalman schedule for lqg).
+    window : float, optional
+        Window length [s] of the per-window largest exponent.
+    exact : bool, optional
+        Exact discretization of (8) over each period (default: True for
+        tvlqr/lqg, False for backstepping).
+
+    Returns
+    -------
+    LoopExponents
+        The exponents (descending) over the whole horizon and, with
+        ``window``, the window starts and the largest exponent per window.
+    """
+    ref = plan.reference
+    c = ref.coefficients
+    t = plan.t[:-1]
+    exact = plan.kind != "backstepping" if exact is None else exact
+    if exact:
+        if plan.estimator is not None and "Phi" in plan.estimator:  # lqg (adaptive: as tvlqr)
+            Phi, Gam = plan.estimator["Phi"], plan.estimator["Gamma"][:, :, None]
+        else:
+            sampled = reference_model(ref, plan.t)
+            Phi, Gam = sampled.Phi, sampled.Gamma
+    else:
+        a = state_matrix_jet(c, ref.gap.jet(t, 0))[0]
+        b = input_matrix_jet(c, 0, t.size)[0]
+        aug = np.zeros((t.size, 5, 5))
+        aug[:, :4, :4] = a * plan.sample_time
+        aug[:, :4, 4:] = b * plan.sample_time
+        ex = expm_batch(aug)
+        Phi, Gam = ex[:, :4, :4], ex[:, :4, 4:]
+    step = closed_loop_matrices(plan, Phi, Gam)
+    dim = step.shape[-1]
+    # QR re-orthonormalisation every `block` samples (products of a few steps cannot overflow)
+    block = 1 if window is not None else 8  # windows need the growth of every sample
+    q = np.eye(dim)
+    logs = np.zeros((t.size, dim))
+    for k0 in range(0, t.size, block):
+        m = q
+        for k in range(k0, min(k0 + block, t.size)):
+            m = step[k] @ m
+        q, r = np.linalg.qr(m)
+        d = np.abs(np.diag(r))
+        logs[k0] = np.log(np.where(d > 0, d, np.finfo(float).tiny))
+    span = t.size * plan.sample_time
+    exponents = tuple(sorted((logs.sum(axis=0) / span).tolist(), reverse=True))
+    if window is None:
+        return LoopExponents(exponents, plan.sample_time)
+    m = max(1, int(round(window / plan.sample_time)))
+    starts = np.arange(0, t.size - m + 1, m)
+    return LoopExponents(exponents, plan.sample_time, tuple(t[starts].tolist()),
+                         tuple(float(np.max(logs[s:s + m].sum(axis=0)) / (m * plan.sample_time))
+                               for s in starts))

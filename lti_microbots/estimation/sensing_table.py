@@ -1,0 +1,223 @@
+"""The ``[sensing]`` table of a scenario: its keys, presets and validation.
+
+A core module (parsing): :mod:`lti_microbots.scenario.load` validates the table
+with :func:`sensing_spec` without importing the sensing machinery of
+:mod:`lti_microbots.estimation.sensing` (schedules, estimators), which re-exports every
+name here. The table (docs/sensing.md)::
+
+    [sensing]
+    preset = "mri"              # or "camera": the named defaults of PRESETS (optional)
+    period = 0.05               # [s] between measurements, a multiple of sample_time
+    delay = 1                   # whole measurement periods of latency
+    position_std = [5e-4, 5e-4] # [m] position noise std per robot (one number: both)
+    artifact_size = 15e-3       # [m] diameter of the MRI artifact of the larger robot
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..base.errors import InputError
+
+__all__ = [
+    "PRESETS",
+    "SENSING_KEYS",
+    "PERIOD_RTOL",
+    "SensingSpec",
+    "sensing_spec",
+    "check_period",
+    "check_delay",
+]
+
+#: Keys of the ``[sensing]`` table.
+SENSING_KEYS = ("preset", "period", "delay", "position_std", "artifact_size")
+
+#: Named defaults (docs/sensing.md gives the figures they rest on). Keys given in the
+#: table override the preset's.
+PRESETS = {
+    # an optical camera on a microscope: 100 frames/s, one frame of latency (exposure,
+    # transfer, segmentation), centroid of a blob of tens of pixels of ~10 um: ~20 um
+    "camera": {"period": 0.01, "delay": 1, "position_std": (20e-6, 20e-6),
+               "artifact_size": None},
+    # real-time MRI tracking: 20 images/s, one image of latency (reconstruction and
+    # localization), sub-mm localization (0.5 mm) of an artifact 15 mm across
+    "mri": {"period": 0.05, "delay": 1, "position_std": (5e-4, 5e-4),
+            "artifact_size": 15e-3},
+}
+
+#: Relative tolerance of "a multiple of the control period".
+PERIOD_RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class SensingSpec:
+    """The validated ``[sensing]`` table (None: the default of each key).
+
+    Attributes
+    ----------
+    preset : str or None
+        ``"camera"`` or ``"mri"`` (its values fill the keys not given).
+    period : float or None
+        Measurement period Tp [s] (None: the control period).
+    delay : int
+        Measurement periods between the instant measured and its arrival.
+    position_std : tuple of 2 floats or None
+        Position noise std of robot 1 and robot 2 [m] (None: ``simulation.noise_std``).
+    artifact_size : float or None
+        Artifact diameter [m] of the robot with the larger magnetic moment
+        (``centroid`` model; None: the plain mean ``(p1 + p2)/2``).
+    """
+
+    preset: str | None = None
+    period: float | None = None
+    delay: int = 0
+    position_std: tuple | None = None
+    artifact_size: float | None = None
+
+
+def check_period(value, *, sample_time: float, key: str = "sensing.period") -> int:
+    """The stride ``m = Tp / Ts`` (an integer >= 1) of a measurement period.
+
+    Tolerance-aware: ``|Tp / Ts - round(Tp / Ts)| <= 1e-9 Tp / Ts``.
+
+    Parameters
+    ----------
+    value : float
+        Measurement period Tp [s].
+    sample_time : float
+        Control period Ts [s].
+    key : str, optional
+        Name of the entry in error messages (default ``"sensing.period"``).
+
+    Returns
+    -------
+    int
+        The stride m.
+
+    Raises
+    ------
+    InputError
+        Not a finite number > 0, or not a whole multiple of the control period.
+
+    Examples
+    --------
+    >>> from lti_microbots.estimation.sensing_table import check_period
+    >>> check_period(0.003, sample_time=0.001)
+    3
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise InputError(key, value, "must be a number (seconds between measurements)", "s")
+    value = float(value)
+    if not (math.isfinite(value) and value > 0):
+        raise InputError(key, value, "must be finite and > 0", "s")
+    ratio = value / float(sample_time)
+    m = round(ratio)
+    if m < 1 or abs(ratio - m) > PERIOD_RTOL * max(1.0, ratio):
+        raise InputError(key, value, f"must be a whole multiple of the control period "
+                                     f"sample_time = {sample_time:.6g} s (here {ratio:.6g} x)",
+                         "s")
+    return int(m)
+
+
+def check_delay(value, key: str = "sensing.delay") -> int:
+    """A delay in whole measurement periods: an integer >= 0 (TOML integer, or a CLI string).
+
+    Parameters
+    ----------
+    value : int or str
+        The delay (measurement periods).
+    key : str, optional
+        Name of the entry in error messages (default ``"sensing.delay"``).
+
+    Returns
+    -------
+    int
+        The delay.
+
+    Raises
+    ------
+    InputError
+        Not a non-negative integer.
+    """
+    if isinstance(value, str):
+        try:
+            value = int(value.strip())
+        except ValueError:
+            raise InputError(key, value, "must be a non-negative integer (measurement "
+                                         "periods)") from None
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise InputError(key, value, "must be a non-negative integer (measurement periods)")
+    return int(value)
+
+
+def _std_pair(key, value):
+    if isinstance(value, (list, tuple)):
+        if len(value) != 2:
+            raise InputError(key, list(value), "must be one number or a list of 2 (one per "
+                                               "robot)", "m")
+        vals = value
+    else:
+        vals = (value, value)
+    out = []
+    for i, v in enumerate(vals):
+        k = f"{key}[{i}]" if isinstance(value, (list, tuple)) else key
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
+                or not (math.isfinite(float(v)) and float(v) > 0):
+            raise InputError(k, v, "must be a finite number > 0", "m")
+        out.append(float(v))
+    return tuple(out)
+
+
+def sensing_spec(table, *, sample_time: float) -> SensingSpec:
+    """Validate a raw ``[sensing]`` table against the control period.
+
+    Parameters
+    ----------
+    table : dict
+        The raw table (untrusted).
+    sample_time : float
+        Control period Ts [s].
+
+    Returns
+    -------
+    SensingSpec
+        The validated table, a preset's values filling the keys not given.
+
+    Raises
+    ------
+    InputError
+        Unknown key or preset, a period that is not a multiple of the control
+        period, a delay that is not a non-negative integer, a std or artifact
+        size that is not > 0 (the key named: ``sensing.period``, ...).
+    """
+    if not isinstance(table, dict):
+        raise InputError("sensing", table, "must be a table")
+    for key in table:
+        if key not in SENSING_KEYS:
+            shown = key if str(key).isidentifier() else repr(key)
+            raise InputError(f"sensing.{shown}", table[key],
+                             f"unknown key (allowed in [sensing]: {', '.join(SENSING_KEYS)})")
+    preset = table.get("preset")
+    base = {}
+    if preset is not None:
+        if not isinstance(preset, str) or preset not in PRESETS:
+            raise InputError("sensing.preset", preset, f"must be one of {', '.join(PRESETS)}")
+        base = dict(PRESETS[preset])
+    vals = {**base, **{k: v for k, v in table.items() if k != "preset"}}
+    period = vals.get("period")
+    if period is not None:
+        check_period(period, sample_time=sample_time, key="sensing.period")
+        period = float(period)
+    delay = check_delay(vals.get("delay", 0), "sensing.delay")
+    std = vals.get("position_std")
+    std = None if std is None else _std_pair("sensing.position_std", std)
+    art = vals.get("artifact_size")
+    if art is not None:
+        if isinstance(art, bool) or not isinstance(art, (int, float)) \
+                or not (math.isfinite(float(art)) and float(art) > 0):
+            raise InputError("sensing.artifact_size", art, "must be a finite number > 0", "m")
+        art = float(art)
+    return SensingSpec(preset, period, delay, std, art)

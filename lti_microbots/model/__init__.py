@@ -1,0 +1,26 @@
+"""The physical model: parameters and coefficients, the plant (6) for two and N robots, its
+Jacobian (8), ETDRK4 steps with the input held and exact contact location.
+
+The names below load lazily (PEP 562): importing the package imports none of its
+modules.
+"""
+
+from ..base.lazy import attach
+
+__getattr__, __dir__, __all__ = attach(__name__, {
+    "paper": ("TABLE_I_X_R0", "TABLE_II"),
+    "parameters": (
+        "finite_number", "MU0", "NDFEB_DENSITY", "PAYLOAD_DENSITY", "NDFEB_MAGNETIZATION",
+        "default_density", "Robot", "Design", "Coefficients", "interaction_coefficient",
+        "RowDesign",
+    ),
+    "plant": (
+        "STATE_NAMES", "INPUT_NAMES", "coefficient_arrays", "scalar_dynamics", "state_matrix",
+        "jacobian_input", "plant_system",
+    ),
+    "row": (
+        "RowCoefficients", "state_names", "input_matrix", "state_matrix_jet", "solution_jet",
+        "gaps", "row_system",
+    ),
+    "stepping": ("ETDStepper", "expm_batch", "saturate", "locate_contact"),
+})

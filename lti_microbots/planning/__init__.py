@@ -1,0 +1,20 @@
+"""References and plans: Lemma 1, joining from a measured state, N-robot maneuvers.
+
+The names below load lazily (PEP 562): importing the package imports none of its
+modules.
+"""
+
+from ..base.lazy import attach
+
+__getattr__, __dir__, __all__ = attach(__name__, {
+    "joining": (
+        "join_gap", "plan_from_state", "smoothstep_weight", "shift_gap", "CoastJoinReference",
+        "measured_reference", "default_coast_time",
+    ),
+    "maneuver": ("ManeuverPlan", "plan_maneuver", "maneuver_from_input", "reference_segments"),
+    "maneuver_linearization": (
+        "ManeuverControllability", "maneuver_ltv", "maneuver_controllability",
+        "RESOLVED_AGREEMENT", "row_coordinates", "row_scales", "state_scales",
+    ),
+    "trajectory": ("Reference", "plan_reference", "describe_times"),
+})

@@ -1,0 +1,106 @@
+"""The ``lti-microbots compare`` report: the Markdown table, the JSON object and the files.
+
+Renders the rows of :func:`lti_microbots.studies.comparison.compare` (mm, mm/s, ms);
+the command (:func:`lti_microbots.cli.commands.compare`) writes them to the
+terminal, ``--json`` or ``--out DIR``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..engine.simulation import CONVERGED_RULE
+from ..studies.comparison import CONVERGENCE_BOUND
+from .markdown import markdown_table
+from .outputs import output_path, prepare_out, write_json, write_text
+
+__all__ = ["compare_markdown", "compare_dict", "write_compare_files"]
+
+def _mm(v, scale=1e3, digits=3):
+    return "-" if v is None or not np.isfinite(v) else f"{v * scale:.{digits}g}"
+
+
+def compare_markdown(name: str, rows, *, title: str | None = None) -> str:
+    """A Markdown table of ``rows`` (mm, mm/s, ms).
+
+    Parameters
+    ----------
+    name : str
+        Scenario name (the heading, unless ``title``).
+    rows : sequence of lti_microbots.studies.comparison.ComparisonRow
+        The rows.
+    title : str, optional
+        Heading instead of ``name``.
+
+    Returns
+    -------
+    str
+        A level-2 heading, the table and the criteria of its columns.
+    """
+    head = ["controller", "measure", "Ts [ms]", "converged", "std p1, p2 [mm]",
+            "std v1, v2 [mm/s]", "t_conv (10 um) [s]", "max |u| [T/m]", "saturated",
+            "runtime [s]"]
+    body = []
+    for r in rows:
+        std = r.tracking_std
+        label = r.controller + (" + integral" if r.integral else "")
+        body.append([label, r.measure, f"{r.sample_time * 1e3:g}",
+                     "yes" if r.converged else ("no" if r.completed else "no (stopped)"),
+                     f"{_mm(std[0])}, {_mm(std[1])}", f"{_mm(std[2])}, {_mm(std[3])}",
+                     "never" if r.convergence_time is None else f"{r.convergence_time:.3g}",
+                     _mm(r.max_abs_u, 1, 3), f"{100 * r.saturation_fraction:.1f} %",
+                     f"{r.runtime_s:.2f}"])
+    text = f"## {title or name}\n\n" + markdown_table(head, body) + "\n"
+    text += (f"\n`converged`: {CONVERGED_RULE}, on the run with the scenario's noise. "
+             "`t_conv`: noise-free run, first time after which max_i |p_i - p_ri| < 10 um.\n")
+    return text
+
+
+def compare_dict(name: str, rows) -> dict:
+    """The JSON object of ``lti-microbots compare`` (SI).
+
+    Parameters
+    ----------
+    name : str
+        Scenario name.
+    rows : sequence of lti_microbots.studies.comparison.ComparisonRow
+        The rows (:func:`lti_microbots.studies.comparison.compare`).
+
+    Returns
+    -------
+    dict
+        ``scenario``, ``converged_rule`` (the stated criterion),
+        ``convergence_bound`` [m] and ``rows`` (each row's ``to_dict``).
+    """
+    return {"scenario": name, "converged_rule": CONVERGED_RULE,
+            "convergence_bound": CONVERGENCE_BOUND, "rows": [r.to_dict() for r in rows]}
+
+
+def write_compare_files(name: str, rows, out) -> list[Path]:
+    """``<scenario>_compare.json`` (:func:`compare_dict`) and ``.md`` (:func:`compare_markdown`).
+
+    Parameters
+    ----------
+    name : str
+        Scenario name (the file stem and the heading).
+    rows : sequence of lti_microbots.studies.comparison.ComparisonRow
+        The rows.
+    out : str or Path
+        Output directory (created if missing; files written atomically,
+        see :mod:`lti_microbots.reports.outputs`).
+
+    Returns
+    -------
+    list of Path
+        The files written.
+
+    Raises
+    ------
+    InputError
+        ``out`` cannot be created or written.
+    """
+    out = prepare_out(out)
+    return [write_json(output_path(out, name, "compare", "json"), compare_dict(name, rows)),
+            write_text(output_path(out, name, "compare", "md"), compare_markdown(name, rows))]

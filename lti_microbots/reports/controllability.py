@@ -1,0 +1,621 @@
+"""Reports of the reference (Lemma 1) and of Proposition 1: ``plan`` and ``controllability``.
+
+* :func:`plan_dict` / :func:`plan_text`: the admissible reference of Lemma 1
+  (``lti-microbots plan``), JSON per docs/contract.md section 3 (SI units) or text
+  (mm, mm/s).
+* :func:`controllability_dict` / :func:`controllability_text`: Proposition 1
+  along the reference (``lti-microbots controllability``): det Gamma(t) from
+  the Silverman-Meadows recursion and from (13), conditions C1-C3 with
+  reasons, critical gaps of (9), whole-horizon and sliding-window Gramians.
+* :func:`write_plan_report` / :func:`write_controllability_report`: Markdown
+  report, PNG figures (matplotlib, Agg canvas, no pyplot state) and JSON in a
+  directory (``--out DIR``).
+* :func:`controllability_report`: plan, analyse and write one scenario.
+
+The computations (planning, the open-loop replay, scaled Gramians, the
+cross-check) are in :mod:`lti_microbots.studies.controllability`; the
+subcommands in :mod:`lti_microbots.cli.commands`.
+
+JSON never holds NaN or infinity: a reference that is not finite is refused
+with :class:`~lti_microbots.base.errors.InputError`; a condition number of a
+numerically singular Gramian is written as ``null``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..base.errors import ComputationError, InputError
+from ..ltv.controllability import (
+    ControllabilityResult,
+    analyze_controllability,
+    det_gamma_scale,
+    pointwise_controllability,
+)
+from ..planning.trajectory import Reference
+from ..scenario.load import Scenario
+from ..studies.controllability import (
+    MM_SCALING,
+    ScaledGramians,
+    default_replay_horizon,
+    frozen_growth_rate,
+    gramian_cross_check,
+    plan_scenario,
+    replay_open_loop,
+    scaled_gramians,
+)
+from .gramian import (
+    cross_check_agreement,
+    cross_check_json,
+    gramian_json,
+    gramian_verdict,
+    sliding_json,
+    sliding_range,
+)
+from .markdown import markdown_table
+from .outputs import output_path, prepare_out, save_figure, write_json, write_text
+from .plan import (  # noqa: F401 - plan_text, write_plan_report re-exported
+    check_points,
+    coefficients_markdown,
+    initial_state_markdown,
+    plan_dict,
+    plan_text,
+    plot_input,
+    plot_reference,
+    write_plan_report,
+)
+from .pointwise import identical_robots_dict, pointwise_dict, pointwise_text  # noqa: F401
+
+__all__ = [
+    "SLIDING_WINDOWS",
+    "controllability_dict",
+    "controllability_text",
+    "plot_det",
+    "plot_gramians",
+    "write_controllability_report",
+    "controllability_report",
+]
+
+#: Sliding windows of the controllability command: ``min(SLIDING_WINDOWS, N)``.
+SLIDING_WINDOWS = 41
+
+
+def controllability_dict(result: ControllabilityResult, *, scaled: ScaledGramians | None = None,
+                         warnings=None, name: str | None = None, ivp_method: str = "LSODA",
+                         cross_check: list | None = None) -> dict:
+    """JSON object of ``lti-microbots controllability`` (docs/contract.md section 3, plus extras).
+
+    Parameters
+    ----------
+    result : ControllabilityResult
+        From :func:`~lti_microbots.ltv.controllability.analyze_controllability`
+        (Gramian in SI units, i.e. ``scaling=None``).
+    scaled : ScaledGramians, optional
+        The same Gramians in scaled coordinates (mm, mm/s), reported under
+        ``"scaling"``.
+    warnings : list of str, optional
+        The planner's warnings (extra key).
+    name : str, optional
+        Scenario name (extra key).
+    ivp_method : str
+        Integrator the Gramians were computed with (reported).
+    cross_check : list of dict, optional
+        :func:`gramian_cross_check` runs (extra key ``gramian_cross_check``).
+
+    Returns
+    -------
+    dict
+        ``t``, ``det`` (Silverman-Meadows), ``det_closed_form`` (13),
+        ``conditions`` {C1, C2, C3: bool}, ``critical_gaps`` [m] (``[]`` when
+        none, and also ``[]`` with ``critical_gaps_all: true`` and a reason
+        when every constant gap solves (9)), ``gramian`` {t0, t1, eigenvalues
+        (ascending), condition_number (null if singular), kind}; extras
+        ``reasons``, ``rank``, ``det_relative_difference``, ``sliding``,
+        ``scaling``, ``warnings``, ``name``.
+    """
+    t = np.asarray(result.t, float)
+    det = np.asarray(result.det, float)
+    cf = np.asarray(result.det_closed_form, float)
+    if not (np.all(np.isfinite(det)) and np.all(np.isfinite(cf))):
+        raise InputError("gap.expr", "<reference>", "det Gamma is not finite on the horizon")
+    denom = np.maximum(np.abs(cf), np.abs(det))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rel = np.where(denom > 0, np.abs(det - cf) / np.where(denom > 0, denom, 1.0), 0.0)
+    gaps = result.critical_gaps
+    out = {
+        "t": t.tolist(),
+        "det": det.tolist(),
+        "det_closed_form": cf.tolist(),
+        "conditions": {k: bool(v) for k, v in result.conditions.satisfied.items()},
+        "critical_gaps": [] if gaps == "all" else [float(g) for g in gaps],
+        "gramian": dict(gramian_json(result.gramian), ivp_method=ivp_method,
+                        units="SI: x = [m, m, m/s, m/s], u in T/m"),
+        "name": name,
+        "reasons": dict(result.conditions.reasons),
+        "rank": [int(r) for r in result.rank],
+        "det_relative_difference": rel.tolist(),
+        "sliding": dict(sliding_json(result.sliding), window=float(result.window)),
+        "gramian_verdict": gramian_verdict(result.gramian),
+        "scaling": None,
+        "warnings": list(warnings or []),
+    }
+    if gaps == "all":
+        out["critical_gaps_all"] = True
+        out["critical_gaps_reason"] = (
+            "chi2 chi4 = 0 and chi1 chi3^2 = 0: every constant gap f > 0 solves (9), "
+            "det Gamma = 0 for any constant gap")
+    if result.far_apart is not None:
+        fa = result.far_apart
+        out["far_apart"] = {"rank": int(fa.rank),
+                            "uncontrollable_direction": fa.uncontrollable.tolist()}
+    if scaled is not None:
+        sc = {"state_scales": list(scaled.scaling), "units": "x = [mm, mm, mm/s, mm/s]",
+              "gramian": gramian_json(scaled.gramian)}
+        if scaled.sliding is not None:
+            sc["sliding"] = sliding_json(scaled.sliding)
+        out["scaling"] = sc
+    if cross_check is not None:
+        out["gramian_cross_check"] = cross_check
+    from ..base.json_units import CONTROLLABILITY_UNITS, units_for
+
+    out["units"] = units_for(out, CONTROLLABILITY_UNITS)
+    return out
+
+
+def controllability_text(result: ControllabilityResult, *, scaled: ScaledGramians | None = None,
+                         warnings=(), name: str = "") -> str:
+    """Readable summary of Proposition 1 along the reference (gaps in mm).
+
+    Parameters
+    ----------
+    result : ControllabilityResult
+        The SI analysis.
+    scaled : ScaledGramians, optional
+        The Gramians in mm and mm/s.
+    warnings : sequence of str
+        The planner's warnings.
+    name : str
+        Scenario name.
+
+    Returns
+    -------
+    str
+        C1-C3, det Gamma, rank, critical gaps [mm], Gramians, verdict, one per line.
+    """
+    t = result.t
+    det = np.abs(result.det)
+    i = int(np.argmin(det))
+    d = controllability_dict(result, scaled=scaled)
+    rel = np.asarray(d["det_relative_difference"])
+    lines = [f"scenario {name}: Proposition 1 along the reference, {t.size} samples on "
+             f"[0, {t[-1]:.6g}] s".replace("scenario : ", "")]
+    for key in ("C1", "C2", "C3"):
+        ok = result.conditions.satisfied[key]
+        lines.append(f"  {key}: {'holds' if ok else 'FAILS'} - {result.conditions.reasons[key]}")
+    lines.append(f"min |det Gamma| = {det[i]:.4g} (SI) at t = {t[i]:.4g} s; max relative "
+                 f"difference Silverman-Meadows vs (13) = {rel.max():.3g}")
+    lines.append(f"rank Gamma(t): {int(np.min(result.rank))} to {int(np.max(result.rank))}")
+    gaps = result.critical_gaps
+    if gaps == "all":
+        lines.append("critical gaps (9): every constant gap (chi2 chi4 = 0 and chi1 chi3^2 = 0)")
+    elif gaps:
+        lines.append("critical gaps (9), constant f with det Gamma = 0: "
+                     + ", ".join(f"{g * 1e3:.5g} mm" for g in gaps))
+    else:
+        lines.append("critical gaps (9): none")
+    g = result.gramian
+    lines.append(f"Gramian on [{g.t0:.4g}, {g.t1:.4g}] s (SI): eigenvalues "
+                 + ", ".join(g.eigenvalue_texts())
+                 + f"; condition number {g.condition_text()}; resolves {g.digits:.1f} digits")
+    if scaled is not None:
+        gs = scaled.gramian
+        lines.append("Gramian (mm, mm/s): eigenvalues " + ", ".join(gs.eigenvalue_texts())
+                     + f"; condition number {gs.condition_text()}")
+    lines.append("verdict: " + gramian_verdict(g))
+    lines.append(f"sliding windows of {result.window:.4g} s ({len(result.sliding.windows)}): "
+                 f"condition number {sliding_range(result.sliding)}")
+    if warnings:
+        lines.append("planner warnings:")
+        lines += [f"  - {w}" for w in warnings]
+    return "\n".join(lines) + "\n"
+
+
+
+
+# ---------------------------------------------------------------------------
+# figures (matplotlib Figure objects on an Agg canvas: no global pyplot state)
+
+
+def _figure(rows, height=2.4, width=7.5):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height * rows + 0.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    return fig, axes
+
+
+
+
+def plot_det(result: ControllabilityResult, path, *, title: str = "") -> Path:
+    """|det Gamma(t)| numeric and closed form (13), log axis, and their relative difference.
+
+    Parameters
+    ----------
+    result : ControllabilityResult
+        The analysis (det in SI units).
+    path : path
+        The PNG file.
+    title : str
+        Figure title.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    t = result.t
+    det, cf = np.abs(result.det), np.abs(result.det_closed_form)
+    tiny = np.finfo(float).tiny
+    fig, (a0, a1) = _figure(2, height=2.8)
+    a0.semilogy(t, np.maximum(det, tiny), "k-", lw=2,
+                label="|det Gamma(t)|, Silverman-Meadows recursion on A(t), B")
+    a0.semilogy(t, np.maximum(cf, tiny), "r--", lw=1.5, label="closed form (13)")
+    a0.set_ylabel("|det Gamma| [SI units]")
+    a0.legend(loc="best", fontsize=8)
+    denom = np.maximum(np.maximum(cf, det), tiny)
+    rel = np.abs(result.det - result.det_closed_form) / denom
+    a1.semilogy(t, np.maximum(rel, 1e-18), "b.-", ms=3,
+                label="|numeric - (13)| / |(13)|")
+    a1.axhline(np.finfo(float).eps, color="k", ls=":", lw=1, label="machine epsilon")
+    a1.set_ylabel("relative difference [-]")
+    a1.set_xlabel("time t [s]")
+    a1.legend(loc="best", fontsize=8)
+    fig.suptitle(title or "Determinant of the Silverman-Meadows matrix")
+    path = save_figure(fig, path, dpi=110)
+    return path
+
+
+def plot_gramians(result: ControllabilityResult, scaled: ScaledGramians | None, path, *,
+                  title: str = "") -> Path:
+    """Sliding-window Gramian eigenvalues (SI and scaled, log axes) and condition numbers.
+
+    Parameters
+    ----------
+    result : ControllabilityResult
+        The SI analysis with its sliding windows.
+    scaled : ScaledGramians or None
+        The same in mm and mm/s (a third panel when it has sliding windows).
+    path : path
+        The PNG file.
+    title : str
+        Figure title.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    rows = 3 if scaled is not None and scaled.sliding_t is not None else 2
+    fig, axes = _figure(rows, height=2.6)
+    t = result.sliding_t
+    h = result.window
+    colors = ("tab:blue", "tab:orange", "tab:green", "tab:red")
+    ev = np.asarray(result.sliding_eigenvalues)
+    ok = np.asarray(result.sliding.resolved) if result.sliding is not None else ev > 0
+    for k in range(ev.shape[1]):
+        axes[0].semilogy(t, np.where(ok[:, k] & (ev[:, k] > 0), ev[:, k], np.nan), ".-",
+                         color=colors[k], label=f"eigenvalue {k + 1} (resolved)")
+    axes[0].set_ylabel("eigenvalue, SI\n[m^2 or (m/s)^2 per (T/m)^2 s]", fontsize=8)
+    axes[0].legend(loc="best", fontsize=7, ncol=4)
+    axes[0].set_title(f"reachability Gramian W(t, t + {h:.3g} s), state in m, m/s", fontsize=9)
+    cond_ax = axes[-1]
+    cond_ax.semilogy(t, result.sliding_condition, "k.-",
+                     label="condition number, SI (gaps: not resolved)")
+    if rows == 3:
+        evs = np.asarray(scaled.sliding_eigenvalues)
+        oks = np.asarray(scaled.sliding.resolved) if scaled.sliding is not None else evs > 0
+        for k in range(evs.shape[1]):
+            axes[1].semilogy(t, np.where(oks[:, k] & (evs[:, k] > 0), evs[:, k], np.nan), ".-",
+                             color=colors[k], label=f"eigenvalue {k + 1} (resolved)")
+        axes[1].set_ylabel("eigenvalue, mm\n[mm^2 or (mm/s)^2 per (T/m)^2 s]", fontsize=8)
+        axes[1].legend(loc="best", fontsize=7, ncol=4)
+        axes[1].set_title("same, state in mm and mm/s (uniform scaling: eigenvalues x 1e6)",
+                          fontsize=9)
+        cond_ax.semilogy(t, scaled.sliding_condition, "m--", label="condition number, mm")
+    cond_ax.set_ylabel("condition number [-]")
+    cond_ax.set_xlabel(f"window start t [s] (window length {h:.3g} s)")
+    cond_ax.legend(loc="best", fontsize=8)
+    fig.suptitle(title or "Gramians over sliding windows")
+    path = save_figure(fig, path, dpi=110)
+    return path
+
+
+# ---------------------------------------------------------------------------
+# Markdown reports
+
+
+
+
+def _cross_check_md(runs_si, runs_mm) -> str:
+    rows = []
+    for label, runs in (("SI", runs_si), ("mm", runs_mm)):
+        for r in runs:
+            ev = [f"{v:.4g}" if ok else f"not resolved (< {b:.2g})" for v, ok, b in
+                  zip(r["eigenvalues_computed"], r["resolved"], r["eigenvalue_upper_bounds"],
+                      strict=True)]
+            rows.append([label, r["method"], f"{r['rtol']:.0e}", ", ".join(ev),
+                         r["condition"],
+                         ", ".join(f"{v:.1f}" for v in r["eigenvalue_digits"])])
+    return markdown_table(["units", "integrator", "rtol", "eigenvalues (ascending)",
+                           "condition number", "digits resolved (per eigenvalue)"], rows)
+
+
+def write_controllability_report(scenario: Scenario, reference: Reference,
+                                 result: ControllabilityResult, out, *,
+                                 scaled: ScaledGramians | None = None, cross_check: bool = True,
+                                 replay_horizon: float | None = None,
+                                 stem: str | None = None) -> list[Path]:
+    """``controllability --out DIR``: ``<stem>_controllability.md``, ``.json`` and four PNG
+    figures ``<stem>_controllability_<what>.png`` (no ``<stem>_`` when ``stem`` is None).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario analysed.
+    reference : Reference
+        Its reference.
+    result : ControllabilityResult
+        The analysis (SI units).
+    out : path
+        Directory (created).
+    scaled : ScaledGramians, optional
+        mm-scaled Gramians with sliding windows (computed if omitted).
+    cross_check : bool
+        Also integrate the whole-horizon Gramian with other integrators and
+        tolerances (a table of what is resolved).
+    replay_horizon : float, optional
+        Horizon [s] of the open-loop replay check of the plan; default
+        ``min(duration, 5 / max(growth rate, 1/duration))`` (a rounding error
+        is amplified at most about e^5 = 150 times).
+    stem : str, optional
+        File name prefix (sanitised; the CLI passes the scenario name). None:
+        the bare names, for one scenario per directory (``reports/sim1/``).
+
+    Returns
+    -------
+    list of Path
+        The JSON and Markdown files, then the four figures.
+    """
+    out = prepare_out(out)
+    name = scenario.name
+    if scaled is None or scaled.sliding_t is None:
+        scaled = scaled_gramians(reference, result)
+    runs_si = (cross_check_json(gramian_cross_check(reference, main=result.gramian))
+               if cross_check else None)
+    runs_mm = (cross_check_json(gramian_cross_check(reference, MM_SCALING, main=scaled.gramian,
+                                                    runs=(("LSODA", 1e-13), ("DOP853", 1e-10))))
+               if cross_check else None)
+    d = controllability_dict(result, scaled=scaled, warnings=reference.warnings, name=name,
+                             cross_check=runs_si)
+    if runs_mm is not None:
+        d["gramian_cross_check_mm"] = runs_mm
+    c = reference.coefficients
+    T = reference.duration
+    growth = frozen_growth_rate(reference)
+    if replay_horizon is None:
+        replay_horizon = default_replay_horizon(reference, growth)
+    replay = replay_open_loop(reference, replay_horizon)
+    plan = plan_dict(reference, result.t.size, name=name, u_max=scenario.controller.u_max)
+    d["plan"] = {k: plan[k] for k in ("residual_max", "x_r0", "max_abs_ur", "u_max")}
+    d["replay"] = {"horizon": replay.horizon,
+                   "max_abs_error": replay.max_abs_error.tolist(),
+                   "max_rel_error": replay.max_rel_error.tolist()}
+    d["max_frozen_eigenvalue"] = growth
+    files = [output_path(out, stem, "controllability", "json"),
+             output_path(out, stem, "controllability", "md")]
+    write_json(files[0], d, indent=1)
+    figs = [
+        plot_reference(reference, output_path(out, stem, "controllability_reference", "png"),
+                       title=f"{name}: admissible reference of Lemma 1",
+                       critical=result.critical_gaps),
+        plot_input(reference, output_path(out, stem, "controllability_input", "png"),
+                   u_max=scenario.controller.u_max, title=f"{name}: reference input (16)"),
+        plot_det(result, output_path(out, stem, "controllability_det", "png"),
+                 title=f"{name}: det Gamma(t) along the reference"),
+        plot_gramians(result, scaled, output_path(out, stem, "controllability_gramian", "png"),
+                      title=f"{name}: Gramians over sliding windows"),
+    ]
+    # --- Markdown -----------------------------------------------------------
+    det = np.abs(result.det)
+    i_min = int(np.argmin(det))
+    rel = np.asarray(d["det_relative_difference"])
+    scale = det_gamma_scale(c, reference.gap.jet(result.t, 1))
+    f = reference.gap(result.t)
+    md = [f"# Controllability along the reference: scenario `{name}`\n",
+          f"{scenario.description}\n",
+          "Paper sections III (Proposition 1) and IV (Lemma 1) "
+          f"({result.t.size} samples on [0, {T:.6g}] s; "
+          f"the data are in `{files[0].name}`, SI units).\n",
+          "## Coefficients\n", coefficients_markdown(scenario),
+          "## Reference (Lemma 1)\n", initial_state_markdown(scenario, reference),
+          f"\nGap f(t): {f.min() * 1e3:.4g} to {f.max() * 1e3:.4g} mm"
+          + (f" (contact at r1 + r2 = {c.contact_distance * 1e3:.4g} mm)"
+             if c.contact_distance > 0 else "") + ".\n",
+          "Checks of the plan:\n",
+          f"- largest relative residual of (6) along (x_r, u_r), on 10001 points: "
+          f"**{plan['residual_max']:.3g}**;",
+          f"- independent replay: (6) integrated by solve_ivp (LSODA, rtol 1e-12) from "
+          f"x_r(0) with u = u_r(t) over [0, {replay.horizon:.3g}] s stays on x_r(t) to a "
+          f"relative {np.max(replay.max_rel_error):.2g}"
+          + (f" (the open loop is only marginally stable, its frozen-time A(t) has "
+             f"eigenvalues up to {growth:.3g} 1/s, so a longer replay drifts away by "
+             "amplified rounding, not by a planning error).\n"
+             if replay.horizon < T else
+             f" over the whole horizon (frozen-time eigenvalues of A(t) up to "
+             f"{growth:.3g} 1/s).\n"),
+          f"![gap, positions and velocities]({figs[0].name})\n",
+          f"Reference input u_r(t) of (16): |u_r| <= {plan['max_abs_ur']:.4g} T/m"
+          + (f" against u_max = {scenario.controller.u_max:.3g} T/m"
+             if scenario.controller.u_max is not None else "") + ".\n",
+          f"![reference input]({figs[1].name})\n",
+          "Planner warnings:\n",
+          "\n".join(f"- {w}" for w in reference.warnings) or "None.", "",
+          "## Proposition 1\n"]
+    rows = [[k, "holds" if result.conditions.satisfied[k] else "**fails**",
+             result.conditions.reasons[k].replace("|", "\\|")] for k in ("C1", "C2", "C3")]
+    md.append(markdown_table(["condition", "status", "reason"], rows))
+    md.append(f"\ndet Gamma(t) from the Silverman-Meadows recursion (exact jets of A(t), no "
+              f"finite differences) against the closed form (13): largest relative "
+              f"difference **{rel.max():.2g}**. Smallest |det Gamma| = {det[i_min]:.4g} "
+              f"(SI) at t = {result.t[i_min]:.4g} s. Smallest ratio of |det Gamma| to the "
+              f"size of the terms of (13): {np.min(det / scale):.3g} (1 means no "
+              "cancellation; C3 fails where it falls below 1e-9 or det changes sign). "
+              "Rank of Gamma(t): "
+              f"{int(result.rank.min())} to {int(result.rank.max())}.\n")
+    md.append(f"![det Gamma]({figs[2].name})\n")
+    md.append("### Critical gaps\n")
+    gaps = result.critical_gaps
+    if gaps == "all":
+        md.append("Every constant gap solves (9) (chi2 chi4 = 0 and chi1 chi3^2 = 0).\n")
+    elif gaps:
+        md.append("Constant gaps f* with det Gamma = 0, from (9) with f' = 0, i.e. "
+                  "chi2 chi4 f^5 = 4 chi1 chi3^2: "
+                  + ", ".join(f"**f* = {g * 1e3:.5g} mm**" for g in gaps)
+                  + f". The reference stays between {f.min() * 1e3:.4g} and "
+                  f"{f.max() * 1e3:.4g} mm, away from it; a reference held at f = f* would "
+                  "lose controllability of (8) at every instant (C3 fails).\n")
+    else:
+        md.append("None: (9) has no constant positive solution "
+                  + ("(chi3 = 0: it reduces to chi2 chi4 f^5 = 0)."
+                     if c.same_sensitivity else "(chi2 chi4 and chi1 chi3^2 differ in sign).")
+                  + "\n")
+    md.append("## Gramians\n")
+    g, gs = result.gramian, scaled.gramian
+    md.append(markdown_table(
+        ["Gramian on [0, T]", "eigenvalues (ascending)", "condition number", "digits resolved"],
+        [["SI (m, m/s)", ", ".join(g.eigenvalue_texts()), g.condition_text(),
+          ", ".join(f"{v:.1f}" for v in g.eigenvalue_digits)],
+         ["mm (mm, mm/s)", ", ".join(gs.eigenvalue_texts()), gs.condition_text(),
+          ", ".join(f"{v:.1f}" for v in gs.eigenvalue_digits)]]))
+    md.append(
+        "\nReachability Gramian W(0, T) = int Phi(T, s) B B^T Phi(T, s)^T ds of (8), computed "
+        "in factored form W = L L^T (transition matrix by LSODA at rtol "
+        f"{g.rtol:.0e}, composite Gauss-Legendre quadrature; `lti_microbots.ltv.gramians`), so it "
+        "is symmetric positive semidefinite by construction and its eigenvalues are never "
+        "negative. Each eigenvalue carries an error bound from the integration (a second "
+        "pass at 10 x rtol), the quadrature and rounding; it is *resolved* when the bound is "
+        "below a tenth of it, and the condition number is a number only when every "
+        "eigenvalue is resolved (the JSON key `gramian` is the SI row, with `null` for an "
+        "unresolved eigenvalue).\n")
+    md.append(f"**Verdict: {gramian_verdict(g)}.**\n")
+    if runs_si is not None:
+        main = gramian_json(g)
+        bad = cross_check_agreement(main, runs_si)
+        bad_mm = cross_check_agreement(gramian_json(gs), runs_mm)
+        md.append(
+            "Cross-check of the whole-horizon Gramian with other integrators and tolerances "
+            "(mm rows are in mm units, i.e. 1e6 times SI). Each run states its own "
+            "resolution; an unresolved eigenvalue is shown by its upper bound:\n")
+        md.append(_cross_check_md(runs_si, runs_mm))
+        n_res = [sum(r["resolved"]) for r in runs_si + runs_mm]
+        if not bad and not bad_mm:
+            md.append(
+                f"\nAll {len(runs_si) + len(runs_mm)} runs agree with the main figure within "
+                "their stated error bounds (every pair of eigenvalue intervals overlaps); "
+                + (f"each resolves all {len(g.eigenvalues)} eigenvalues.\n"
+                   if min(n_res) == len(g.eigenvalues) else
+                   f"they resolve {min(n_res)} to {max(n_res)} of the {len(g.eigenvalues)} "
+                   "eigenvalues. A run that resolves fewer eigenvalues is not in conflict: it "
+                   "only bounds the smallest ones from above.\n"))
+        else:
+            md.append("\n**The runs disagree beyond their stated error bounds**: "
+                      + "; ".join(bad + [f"mm {b}" for b in bad_mm])
+                      + ". The error bounds of these runs are too optimistic; read the "
+                      "Gramian as not resolved.\n")
+    sl = result.sliding
+    md.append(
+        f"\nSliding windows W(t, t + {result.window:.3g} s), {len(sl.windows)} window starts "
+        f"(LSODA at rtol {sl.windows[0].rtol:.0e}, each window integrated on its own, "
+        f"factored): condition number {sliding_range(sl)} (SI), "
+        f"{sliding_range(scaled.sliding)} (mm); digits resolved "
+        f"{np.min(sl.digits):.1f} to {np.max(sl.digits):.1f}. Every eigenvalue of every "
+        f"window resolved: {'yes' if np.all(sl.resolved) else 'no'}.\n")
+    md.append(f"![sliding-window Gramians]({figs[3].name})\n")
+    md.append("## How to regenerate\n")
+    import shlex
+
+    again = shlex.quote(scenario.source or name)  # a file path or a built-in name
+    md.append(f"`lti-microbots controllability {again} --out DIR` or "
+              "`python analysis/controllability_reports.py --out reports`.\n")
+    write_text(files[1], "\n".join(md))
+    return files + figs
+
+
+# ---------------------------------------------------------------------------
+# end to end and the subcommands
+
+
+def controllability_report(scenario: Scenario, *, points: int = 501, window=None, out=None,
+                           cross_check: bool = True, stem: str | None = None):
+    """Plan, analyse and (with ``out``) write the report of one scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario (``start = "measured"`` is analysed along the Lemma 1
+        reference of its gap).
+    points : int
+        N >= 2 samples on ``[0, duration]``.
+    window : float, optional
+        Sliding Gramian window [s] (default duration / 10).
+    out : path, optional
+        Directory of the report (none written when omitted).
+    cross_check : bool
+        With ``out``: also the Gramian cross-check by other integrators.
+    stem : str, optional
+        File name prefix (sanitised); None: the bare names.
+
+    Raises
+    ------
+    InputError
+        ``points < 2``, or a reference that is not finite.
+    ComputationError
+        The Gramian failed; ``partial`` is :func:`pointwise_dict` (C1-C3,
+        det Gamma) with ``gramian_error``.
+
+    Returns
+    -------
+    (Reference, ControllabilityResult, ScaledGramians, dict)
+        The dict is :func:`controllability_dict` of the analysis.
+    """
+    points = check_points(points)
+    measured = scenario.reference.start == "measured"
+    if measured:  # Proposition 1 is about f(t): analyse the Lemma 1 reference of f
+        scenario = scenario.with_reference(start="reference")
+    reference = plan_scenario(scenario)
+    warnings = list(reference.warnings)
+    if measured:
+        warnings.append("start = 'measured': analysed along the Lemma 1 reference of f(t) "
+                        "from [reference] x1, v1 (the coast and join of the simulated "
+                        "reference have no gap formula to differentiate)")
+    try:
+        result = analyze_controllability(reference, points, window=window,
+                                         sliding_points=min(SLIDING_WINDOWS, points))
+    except ComputationError as exc:  # the Gramian failed: keep C1-C3 and det Gamma
+        pw = pointwise_controllability(reference.coefficients, reference.gap,
+                                       np.linspace(0.0, reference.duration, points))
+        raise ComputationError(str(exc), partial=pointwise_dict(
+            pw, name=scenario.name, warnings=warnings, gramian_error=str(exc))) from None
+    scaled = scaled_gramians(reference, result, sliding=out is not None)
+    d = controllability_dict(result, scaled=scaled, warnings=tuple(warnings),
+                             name=scenario.name)
+    if out is not None:
+        write_controllability_report(scenario, reference, result, out, scaled=scaled,
+                                     cross_check=cross_check, stem=stem)
+    return reference, result, scaled, d

@@ -1,0 +1,145 @@
+"""``plan`` for a row of N > 2 robots: the planned maneuver, its JSON, text and file.
+
+See :mod:`lti_microbots.planning.maneuver` for the planning,
+:mod:`lti_microbots.planning.maneuver_linearization` for the controllability check and
+:mod:`lti_microbots.engine.maneuver_tracking` for the tracking; ``docs/nrobots.md`` for the keys.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..base.errors import InputError
+from ..model import row as rowmod
+from ..planning.maneuver import ManeuverPlan, plan_maneuver
+from ..planning.maneuver_linearization import SM_RESOLUTION, maneuver_controllability
+
+__all__ = ["plan_dict", "plan_text", "maneuver_report"]
+
+
+def plan_dict(plan: ManeuverPlan, points: int = 501, controllability=None) -> dict:
+    """JSON object of ``plan`` on an N-robot scenario (SI; unresolved values None).
+
+    Parameters
+    ----------
+    plan : lti_microbots.planning.maneuver.ManeuverPlan
+        The planned maneuver.
+    points : int, optional
+        Samples of the reference over [0, T] (default 501).
+    controllability : ManeuverControllability, optional
+        Added under ``controllability`` when given.
+
+    Returns
+    -------
+    dict
+        ``t`` [s], ``xr`` [m, m/s], ``ur`` [T/m], ``gaps`` [m], the input
+        pieces, targets and misses, ``success``, ``message`` and ``warnings``.
+    """
+    from .markdown import json_safe
+
+    t = np.linspace(0.0, plan.duration, int(points))
+    x = plan.state(t) if plan._segments else np.full((t.size, plan.x0.size), np.nan)
+    out = {"n_robots": plan.coefficients.n_robots, "t": t.tolist(), "xr": x.tolist(),
+           "ur": plan.input(t).tolist(), "gaps": rowmod.gaps(x).tolist(),
+           "u_pieces": plan.u.tolist(), "t_nodes": plan.t_nodes.tolist(),
+           "target_gaps": plan.target_gaps.tolist(), "energy": plan.energy,
+           "gap_miss": plan.gap_miss.tolist(), "velocity_miss": plan.velocity_miss.tolist(),
+           "min_clearance": plan.min_clearance, "max_abs_u": float(np.max(np.abs(plan.u))),
+           "success": plan.success, "message": plan.message, "iterations": plan.iterations,
+           "warnings": [] if plan.success else [plan.message]}
+    if controllability is not None:
+        out["controllability"] = controllability.as_dict()
+    return json_safe(out)
+
+
+def plan_text(plan: ManeuverPlan, controllability=None) -> str:
+    """Readable summary of a planned maneuver (mm where people read).
+
+    Parameters
+    ----------
+    plan : lti_microbots.planning.maneuver.ManeuverPlan
+        The planned maneuver.
+    controllability : ManeuverControllability, optional
+        Adds the Gramian and Silverman-Meadows lines.
+
+    Returns
+    -------
+    str
+        Lines ending with a newline.
+    """
+    n = plan.coefficients.n_robots
+    lines = [f"maneuver of {n} robots over {plan.duration:.6g} s, {plan.u.size} input pieces: "
+             f"{'met' if plan.success else 'NOT met'} ({plan.message})",
+             "target gaps [mm]: " + ", ".join(f"{g * 1e3:.4g}" for g in plan.target_gaps),
+             "gap miss at T [um]: " + ", ".join(f"{g * 1e6:.3g}" for g in plan.gap_miss),
+             "relative velocities at T [mm/s]: "
+             + ", ".join(f"{v * 1e3:.3g}" for v in plan.velocity_miss),
+             f"min clearance above contact: {plan.min_clearance * 1e3:.4g} mm; "
+             f"max |u| = {np.max(np.abs(plan.u)):.4g} T/m; energy {plan.energy:.4g} T^2/m^2 s"]
+    if controllability is not None:
+        mc = controllability
+        ev = ", ".join(f"{v:.3g}" if r else "not resolved"
+                       for v, r in zip(mc.eigenvalues, mc.resolved, strict=True))
+        cond = (f"condition {mc.condition:.3g}" if mc.condition is not None
+                else f"condition not resolved (at least {mc.condition_bound:.3g})")
+        verdict = "controllable" if mc.controllable else "controllability not shown"
+        lines += [f"Gramian over [0, T] (row coordinates): eigenvalues {ev}",
+                  f"rank {mc.rank} of {2 * n} resolved: {verdict}; {cond}",
+                  f"Silverman-Meadows sigma_min/sigma_max in [{mc.sm_ratio.min():.3g}, "
+                  f"{mc.sm_ratio.max():.3g}] at {mc.sm_times.size} times "
+                  f"(rounding error up to {mc.sm_error.max():.2g}; full rank where "
+                  f"sigma_min > {SM_RESOLUTION:g} x error: "
+                  f"{int(mc.sm_full_rank.sum())} of {mc.sm_times.size})"]
+    return "\n".join(lines) + "\n"
+
+
+def maneuver_report(scenario, *, points: int = 501, out=None):
+    """Plan the ``[maneuver]`` of a row of N > 2 robots, its JSON object and file.
+
+    The ``[maneuver]`` table is checked first, then ``out`` (a bad directory
+    is refused before the work), then the maneuver is planned with the
+    scenario's ``u_max`` (none without a ``[controller]`` table) and, when it
+    has segments, its controllability computed.
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.load.Scenario
+        A row scenario with a ``[maneuver]`` table.
+    points : int, optional
+        Samples of the reference over [0, T] in the JSON (default 501).
+    out : str or Path, optional
+        Directory for ``<scenario>_maneuver.json`` (default: no file).
+
+    Returns
+    -------
+    plan : lti_microbots.planning.maneuver.ManeuverPlan
+        The planned maneuver, met or not (see ``plan.success``).
+    controllability : lti_microbots.planning.maneuver_linearization.ManeuverControllability or None
+        Its Gramian and Silverman-Meadows check (None when nothing was planned).
+    data : dict
+        :func:`plan_dict` of both (SI).
+
+    Raises
+    ------
+    InputError
+        No ``[maneuver]`` table, or a bad ``out``.
+    """
+    from .outputs import output_path, prepare_out, write_json
+
+    if scenario.maneuver is None:
+        raise InputError("[maneuver]", "<missing>", f"is required to plan a row of "
+                         f"{scenario.n_robots} robots (there is no Lemma 1 for N > 2)")
+    out = prepare_out(out) if out else None  # a bad --out is refused first
+    u_max = None if _missing(scenario.controller) else scenario.controller.u_max
+    plan = plan_maneuver(scenario.row, scenario.maneuver, u_max=u_max, raise_on_failure=False)
+    mc = maneuver_controllability(plan) if plan._segments else None
+    data = plan_dict(plan, points, mc)
+    if out is not None:
+        write_json(output_path(out, scenario.name, "maneuver", "json"), data, indent=1)
+    return plan, mc, data
+
+
+def _missing(table) -> bool:
+    from ..scenario.load import MissingTable
+
+    return isinstance(table, MissingTable)

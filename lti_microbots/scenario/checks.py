@@ -1,0 +1,305 @@
+"""Validators of the raw scenario tables (one rule per key; messages ``key = value unit: rule``).
+
+The schema of every table (``_SCHEMA``: allowed and required keys),
+number checks, and one validator per table: ``[controller]``,
+``[simulation]`` (two robots and rows), ``[maneuver]``, ``[reference]``.
+:func:`lti_microbots.scenario.load.scenario_from_dict` calls them in order; the
+names are private to the scenario package (nothing here is public API).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ..base.errors import InputError
+from ..model.parameters import Coefficients, finite_number
+from ..model.row import RowCoefficients
+from .specs import (
+    CONTROLLER_KINDS,
+    DEFAULT_JOIN_TIME,
+    DEFAULT_MANEUVER_INTERVALS,
+    DEFAULT_MANEUVER_MARGIN,
+    REFERENCE_STARTS,
+    ControllerSpec,
+    ManeuverSpec,
+    MissingTable,
+    ReferenceSpec,
+    SimulationSpec,
+)
+
+__all__: list[str] = []
+
+_SCHEMA = {
+    "": {"name": True, "description": False, "design": False, "normalized": False,
+         "gap": False, "reference": False, "controller": False, "simulation": False,
+         "truth": False, "maneuver": False, "sensing": False},
+    "design": {"radius": True, "magnetic_ratio": True, "magnetization": True,
+               "density": False, "wall_ratio": True, "viscosity": True},
+    "normalized": {"a": True, "alpha": True, "e": False, "e_matrix": False},
+    "truth": {"a": True, "alpha": True, "e": True, "contact_distance": False},
+    "gap": {"expr": True},
+    "reference": {"x1": True, "v1": False, "start": False, "join_time": False,
+                  "coast_time": False},
+    "controller": {"gains": False, "u_max": False, "kind": False, "position_scale": False,
+                   "velocity_scale": False, "input_scale": False, "integral": False,
+                   "integral_scale": False, "adapt": False, "adapt_spread": False,
+                   "adapt_vf_std": False, "adapt_schedule": False},
+    "simulation": {"x0": True, "duration": True, "sample_time": True, "noise_std": False,
+                   "seed": False, "stats_window": False, "vf": False},
+    "maneuver": {"positions": True, "velocities": False, "gap_change": True, "duration": True,
+                 "intervals": False, "margin": False, "settle": False},
+}
+#: Tables later stages add to the format; accepted and kept as raw dicts.
+_EXTENSION_TABLES = ("observer",)
+
+
+#: Units of the [design] keys, for messages re-raised from :mod:`.parameters`.
+_DESIGN_UNITS = {"radius": "m", "density": "kg/m^3", "magnetization": "A/m",
+                 "viscosity": "Pa.s", "a": "1/s", "alpha": "m/s^2 per T/m", "e": "m^5/s^2",
+                 "contact_distance": "m"}
+
+
+def _number(key, value, unit="") -> float:
+    return finite_number(key, value, unit)
+
+
+def _numbers(key, value, length, unit="") -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)):
+        raise InputError(key, value, f"must be a list of {length} numbers", unit)
+    if len(value) != length:
+        raise InputError(key, list(value), f"must have {length} values, not {len(value)}", unit)
+    return tuple(_number(f"{key}[{i}]", v, unit) for i, v in enumerate(value))
+
+
+def _positive_all(key, values, unit=""):
+    for i, v in enumerate(values):
+        if not v > 0:
+            raise InputError(f"{key}[{i}]", v, "must be > 0", unit)
+
+
+def _check_keys(data: dict, table: str):
+    allowed = _SCHEMA[table]
+    prefix = f"{table}." if table else ""
+    for key in data:
+        if key not in allowed and not (table == "" and key in _EXTENSION_TABLES):
+            names = ", ".join(sorted(allowed))
+            shown = key if key.isidentifier() else repr(key)  # a key from the file: quote it
+            raise InputError(f"{prefix}{shown}", data[key],
+                             f"unknown key (allowed in [{table or 'top level'}]: {names})")
+    for key, required in allowed.items():
+        if required and key not in data:
+            where = f"[{table}]" if table else "the top level"
+            raise InputError(f"{prefix}{key}", "<missing>", f"is required in {where}")
+
+
+def _table(data, key) -> dict:
+    value = data[key]
+    if not isinstance(value, dict):
+        raise InputError(key, value, "must be a table")
+    _check_keys(value, key)
+    return value
+
+
+def _check_controller(ctl: ControllerSpec) -> ControllerSpec:
+    """Validate ``ctl``; return it normalized (tuples of floats)."""
+    if not isinstance(ctl.kind, str) or ctl.kind not in CONTROLLER_KINDS:
+        raise InputError("controller.kind", ctl.kind,
+                         f"must be one of {', '.join(CONTROLLER_KINDS)}")
+    gains = None
+    if ctl.gains is not None:
+        gains = _numbers("controller.gains", ctl.gains, 4)
+        _positive_all("controller.gains", gains)
+    elif ctl.kind == "backstepping":
+        raise InputError("controller.gains", "<missing>",
+                         "is required with kind = 'backstepping'")
+    u_max = None
+    if ctl.u_max is not None:
+        u_max = _number("controller.u_max", ctl.u_max, "T/m")
+        if not u_max > 0:
+            raise InputError("controller.u_max", u_max, "must be > 0", "T/m")
+    scales = {}
+    for key, unit in (("position_scale", "m"), ("velocity_scale", "m/s"),
+                      ("input_scale", "T/m"), ("integral_scale", "m s")):
+        v = getattr(ctl, key)
+        if v is None:
+            scales[key] = None
+            continue
+        v = _number(f"controller.{key}", v, unit)
+        if not v > 0:
+            raise InputError(f"controller.{key}", v, "must be > 0 (a weight is 1/scale^2)",
+                             unit)
+        scales[key] = v
+    if not isinstance(ctl.integral, bool):
+        raise InputError("controller.integral", ctl.integral, "must be true or false")
+    adapt = ctl.adapt
+    if adapt is not None:
+        from ..estimation.augmented import check_parameters
+
+        adapt = check_parameters(list(adapt) if isinstance(adapt, (list, tuple)) else adapt)
+    extra = {}
+    for key, unit, hi in (("adapt_spread", "", 1.0), ("adapt_vf_std", "m/s", None)):
+        v = getattr(ctl, key)
+        if v is not None:
+            v = _number(f"controller.{key}", v, unit)
+            if not (v > 0 and (hi is None or v < hi)):
+                raise InputError(f"controller.{key}", v,
+                                 "must be > 0" + ("" if hi is None else f" and < {hi:g}"), unit)
+        extra[key] = v
+    if ctl.adapt_schedule is not None and not isinstance(ctl.adapt_schedule, bool):
+        raise InputError("controller.adapt_schedule", ctl.adapt_schedule,
+                         "must be true or false")
+    return ControllerSpec(gains, u_max, ctl.kind, scales["position_scale"],
+                          scales["velocity_scale"], scales["input_scale"], ctl.integral,
+                          scales["integral_scale"], adapt, extra["adapt_spread"],
+                          extra["adapt_vf_std"], ctl.adapt_schedule)
+
+
+def _check_row_order(key: str, positions, contact) -> None:
+    """Robots in order and not touching: ``p_i - p_{i+1} > contact[i]`` for every i."""
+    for i in range(len(positions) - 1):
+        gap = positions[i] - positions[i + 1]
+        if not gap > contact[i]:
+            rule = (f"must satisfy p{i + 1} - p{i + 2} > r{i + 1} + r{i + 2} = {contact[i]:.6g} m"
+                    if contact[i] > 0 else f"must satisfy p{i + 1} > p{i + 2}")
+            raise InputError(key, list(positions),
+                             f"{rule} (robots in order p1 > p2 > ... > pN, not overlapping at "
+                             f"t = 0; here p{i + 1} - p{i + 2} = {gap:.6g} m)")
+
+
+def _check_simulation(sim: SimulationSpec, coefficients) -> SimulationSpec:
+    """Validate ``sim``; return it normalized (tuples of floats, 2N noise values).
+
+    ``coefficients`` is the two-robot :class:`Coefficients` or, for N > 2, the
+    :class:`RowCoefficients`.
+    """
+    if isinstance(coefficients, RowCoefficients):
+        return _check_row_simulation(sim, coefficients)
+    x0 = _numbers("simulation.x0", sim.x0, 4)
+    gap = x0[0] - x0[1]
+    if not gap > coefficients.contact_distance:
+        rule = ("must satisfy p1 - p2 > r1 + r2 = "
+                f"{coefficients.contact_distance:.6g} m (robot 1 ahead, not touching)"
+                if coefficients.contact_distance > 0 else "must satisfy p1 > p2 (robot 1 ahead)")
+        raise InputError("simulation.x0", list(x0), rule)
+    duration = _number("simulation.duration", sim.duration, "s")
+    if not duration > 0:
+        raise InputError("simulation.duration", duration, "must be > 0", "s")
+    sample_time = _number("simulation.sample_time", sim.sample_time, "s")
+    if not sample_time > 0:
+        raise InputError("simulation.sample_time", sample_time, "must be > 0", "s")
+    if sample_time > duration:
+        raise InputError("simulation.sample_time", sample_time,
+                         f"must be <= duration = {duration:.6g} s", "s")
+    if isinstance(sim.noise_std, (list, tuple)):
+        noise = _numbers("simulation.noise_std", sim.noise_std, 4)
+    else:
+        noise = (_number("simulation.noise_std", sim.noise_std),) * 4
+    for i, v in enumerate(noise):
+        if not v >= 0:
+            key = f"simulation.noise_std[{i}]" if isinstance(sim.noise_std, (list, tuple)) \
+                else "simulation.noise_std"
+            raise InputError(key, v, "must be >= 0")
+    seed = sim.seed
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError("simulation.seed", seed, "must be an integer >= 0")
+    window = sim.stats_window
+    if window is not None:
+        window = _numbers("simulation.stats_window", window, 2, "s")
+        lo, hi = window
+        if not 0 <= lo <= hi <= duration:
+            raise InputError("simulation.stats_window", list(window),
+                             f"must satisfy 0 <= start <= end <= duration = {duration:.6g} s")
+    vf = _number("simulation.vf", sim.vf, "m/s")
+    return SimulationSpec(x0, duration, sample_time, noise, int(seed), window, vf)
+
+
+def _check_row_simulation(sim: SimulationSpec, row: RowCoefficients) -> SimulationSpec:
+    """:func:`_check_simulation` for N > 2 robots (x0 and noise_std of 2N values)."""
+    n = row.n_states
+    x0 = _numbers("simulation.x0", sim.x0, n)
+    _check_row_order("simulation.x0", x0[: n // 2], row.contact_distances)
+    four = _check_simulation(SimulationSpec(
+        (1.0, 0.0, 0.0, 0.0), sim.duration, sim.sample_time,
+        sim.noise_std if not isinstance(sim.noise_std, (list, tuple)) else 0.0,
+        sim.seed, sim.stats_window, sim.vf), Coefficients((1.0, 1.0), (1.0, 1.0), (0.0, 0.0)))
+    if isinstance(sim.noise_std, (list, tuple)):
+        noise = _numbers("simulation.noise_std", sim.noise_std, n)
+        for i, v in enumerate(noise):
+            if not v >= 0:
+                raise InputError(f"simulation.noise_std[{i}]", v, "must be >= 0")
+    else:
+        noise = (four.noise_std[0],) * n
+    return replace(four, x0=x0, noise_std=noise)
+
+
+def _check_maneuver(m: dict, row: RowCoefficients) -> ManeuverSpec:
+    """Validate a ``[maneuver]`` table against the row."""
+    n = row.n_robots
+    pos = _numbers("maneuver.positions", m["positions"], n, "m")
+    _check_row_order("maneuver.positions", pos, row.contact_distances)
+    vel = _numbers("maneuver.velocities", m["velocities"], n, "m/s") if "velocities" in m \
+        else (0.0,) * n
+    change = m["gap_change"]
+    if isinstance(change, (list, tuple)):
+        change = _numbers("maneuver.gap_change", change, n - 1, "m")
+    else:
+        change = (_number("maneuver.gap_change", change, "m"),) * (n - 1)
+    margin = _number("maneuver.margin", m.get("margin", DEFAULT_MANEUVER_MARGIN), "m")
+    if not margin >= 0:
+        raise InputError("maneuver.margin", margin, "must be >= 0", "m")
+    for i, dg in enumerate(change):
+        target = pos[i] - pos[i + 1] + dg
+        if not target > row.contact_distances[i] + margin:
+            raise InputError(f"maneuver.gap_change[{i}]", dg,
+                             f"must leave the final gap p{i + 1} - p{i + 2} = {target:.6g} m > "
+                             f"contact + margin = {row.contact_distances[i] + margin:.6g} m", "m")
+    duration = _number("maneuver.duration", m["duration"], "s")
+    if not duration > 0:
+        raise InputError("maneuver.duration", duration, "must be > 0", "s")
+    intervals = m.get("intervals", DEFAULT_MANEUVER_INTERVALS)
+    if isinstance(intervals, bool) or not isinstance(intervals, int) or not 1 <= intervals <= 2000:
+        raise InputError("maneuver.intervals", intervals, "must be an integer in [1, 2000]")
+    settle = m.get("settle", False)
+    if not isinstance(settle, bool):
+        raise InputError("maneuver.settle", settle, "must be true or false")
+    return ManeuverSpec(pos, vel, change, duration, intervals, margin, settle)
+
+
+def _two_robots_only(n: int, what: str) -> MissingTable:
+    return MissingTable("n_robots", f"{what} exists for two robots only (Lemma 1, Proposition "
+                        "1, the backstepping law); an N-robot row has params and the "
+                        "[maneuver] of `lti-microbots plan`", value=n)
+
+
+def _row_length(key: str, value) -> int:
+    """N of a per-robot list: >= 2 (InputError otherwise)."""
+    if not isinstance(value, (list, tuple)):
+        raise InputError(key, value, "must be a list of N >= 2 numbers (one per robot)")
+    if len(value) < 2:
+        raise InputError(key, list(value), f"must have N >= 2 values (one per robot), not "
+                                           f"{len(value)}")
+    return len(value)
+
+
+def _reference(r: dict, coefficients: Coefficients) -> ReferenceSpec:
+    """Validate a ``[reference]`` table (two robots)."""
+    x1 = _number("reference.x1", r["x1"], "m")
+    v1 = _number("reference.v1", r["v1"], "m/s") if "v1" in r else None
+    start = r.get("start", "reference")
+    if not isinstance(start, str) or start not in REFERENCE_STARTS:
+        raise InputError("reference.start", start, f"must be one of {', '.join(REFERENCE_STARTS)}")
+    join_time = _number("reference.join_time", r.get("join_time", DEFAULT_JOIN_TIME), "s")
+    if not join_time > 0:
+        raise InputError("reference.join_time", join_time, "must be > 0", "s")
+    coast_time = None
+    if "coast_time" in r:
+        coast_time = _number("reference.coast_time", r["coast_time"], "s")
+        if not coast_time >= 0:
+            raise InputError("reference.coast_time", coast_time, "must be >= 0", "s")
+    if v1 is None and not coefficients.same_sensitivity and start == "reference":
+        raise InputError("reference.v1", "<missing>",
+                         "is required when chi3 = alpha1 - alpha2 != 0 "
+                         f"(here chi3 = {coefficients.chi3:.6g})")
+    return ReferenceSpec(x1, v1, start, join_time, coast_time)

@@ -1,0 +1,500 @@
+"""Scenario files (TOML): one two-robot problem end to end.
+
+The format is fixed by ``docs/contract.md`` section 1; see the README for the
+full table of keys. A scenario is untrusted input: it is parsed with
+:mod:`tomllib`, every value is checked against its rule, and the gap formula
+goes through the whitelist parser of :mod:`lti_microbots.numerics.expressions`;
+nothing in the file is ever evaluated as code.
+
+Two built-in scenarios, ``sim1`` and ``sim2`` (Table I of the paper), ship in
+the package; :func:`load_scenario` takes such a name or a path.
+
+This module is the public entry: the table dataclasses live in
+:mod:`lti_microbots.scenario.specs`, the per-table validators in
+:mod:`lti_microbots.scenario.checks` and the ``[sensing]`` table in
+:mod:`lti_microbots.estimation.sensing_table`; every public name is re-exported here.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from ..base.errors import InputError
+from ..base.limits import check_magnitudes
+from ..estimation.sensing_table import SensingSpec, sensing_spec
+from ..model.parameters import Coefficients, Design, RowDesign
+from ..model.row import RowCoefficients
+from ..numerics.expressions import TimeFunction
+from .checks import (
+    _DESIGN_UNITS,
+    _EXTENSION_TABLES,
+    _check_controller,
+    _check_keys,
+    _check_maneuver,
+    _check_simulation,
+    _number,
+    _numbers,
+    _reference,
+    _row_length,
+    _table,
+    _two_robots_only,
+)
+from .specs import (
+    CONTROLLER_KINDS,
+    DEFAULT_INTEGRAL_TIME,
+    DEFAULT_JOIN_TIME,
+    DEFAULT_MANEUVER_INTERVALS,
+    DEFAULT_MANEUVER_MARGIN,
+    DEFAULT_SCALES,
+    REFERENCE_STARTS,
+    ControllerSpec,
+    ManeuverSpec,
+    MissingTable,
+    ReferenceSpec,
+    SimulationSpec,
+)
+
+__all__ = [
+    "BUILTIN_SCENARIOS",
+    "CONTROLLER_KINDS",
+    "REFERENCE_STARTS",
+    "DEFAULT_JOIN_TIME",
+    "DEFAULT_SCALES",
+    "DEFAULT_INTEGRAL_TIME",
+    "DEFAULT_MANEUVER_INTERVALS",
+    "DEFAULT_MANEUVER_MARGIN",
+    "MAX_SCENARIO_BYTES",
+    "MAX_NAME_LENGTH",
+    "MAX_STRING_LENGTH",
+    "ReferenceSpec",
+    "ControllerSpec",
+    "SimulationSpec",
+    "Scenario",
+    "ManeuverSpec",
+    "MissingTable",
+    "load_scenario",
+    "scenario_from_dict",
+    "scenario_from_text",
+]
+
+BUILTIN_SCENARIOS = ("sim1", "sim2")
+
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated two-robot (or N-robot row) problem.
+
+    Attributes
+    ----------
+    name : str
+        Scenario name (untrusted text;
+        :func:`lti_microbots.reports.markdown.file_stem` makes file names).
+    description : str
+        Free text.
+    coefficients : Coefficients
+        The a, alpha, e of (6), derived from ``design`` or given normalized.
+    design : Design or None
+        The physical robots, when the file has a ``[design]`` table.
+    gap : TimeFunction
+        Reference gap f(t) = x_r1(t) - x_r2(t) [m], with exact derivatives.
+    reference : ReferenceSpec
+        The ``[reference]`` table.
+    controller : ControllerSpec
+        The ``[controller]`` table.
+    simulation : SimulationSpec
+        The ``[simulation]`` table.
+    extensions : dict
+        Raw extension tables (e.g. ``observer``), validated by their users.
+    source : str
+        Built-in name or file path it came from.
+    truth : Coefficients or None
+        Optional ``[truth]`` table: the coefficients of the TRUE plant when it
+        differs from the model the controller is designed on (``coefficients``),
+        e.g. a Monte Carlo run replayed from its file. ``simulate`` integrates
+        this plant; the reference and gains stay those of ``coefficients``.
+    sensing : lti_microbots.estimation.sensing_table.SensingSpec or None
+        The ``[sensing]`` table (measurement period, delay, noise, artifact).
+    row : RowCoefficients or None
+        The coefficients of an N-robot row (``[row]`` or a row ``[design]``).
+    row_design : RowDesign or None
+        The physical robots of a row, when given by design.
+    maneuver : ManeuverSpec or None
+        The ``[maneuver]`` table of a row (target gaps, horizon).
+    """
+
+    name: str
+    description: str
+    coefficients: Coefficients
+    design: Design | None
+    gap: TimeFunction
+    reference: ReferenceSpec
+    controller: ControllerSpec
+    simulation: SimulationSpec
+    extensions: dict = field(default_factory=dict, compare=False)
+    source: str = ""
+    truth: Coefficients | None = None
+    sensing: SensingSpec | None = None  # the [sensing] table (sensing_table.py)
+    row: RowCoefficients | None = None
+    row_design: RowDesign | None = None
+    maneuver: ManeuverSpec | None = None
+
+    @property
+    def n_robots(self) -> int:
+        """Number of robots N (2 for the paper's problem)."""
+        return 2 if self.row is None else self.row.n_robots
+
+    @property
+    def plant_coefficients(self) -> Coefficients:
+        """The coefficients of the plant that is simulated (``truth`` if given)."""
+        return self.coefficients if self.truth is None else self.truth
+
+    def with_simulation(self, **changes) -> Scenario:
+        """Copy with some simulation settings changed (validated and normalized again).
+
+        ``noise_std`` may be a scalar (the same std on all four states).
+        """
+        sim = _check_simulation(replace(self.simulation, **changes),
+                                self.coefficients if self.n_robots == 2 else self.row)
+        return _check_limits(replace(self, simulation=sim))
+
+    def with_reference(self, **changes) -> Scenario:
+        """Copy with some ``[reference]`` settings changed (``start``, ``join_time``, ...)."""
+        ref = replace(self.reference, **changes)
+        if ref.start not in REFERENCE_STARTS:
+            raise InputError("reference.start", ref.start,
+                             f"must be one of {', '.join(REFERENCE_STARTS)}")
+        for key in ("join_time", "coast_time"):
+            v = getattr(ref, key)
+            if v is None:
+                continue
+            low_ok = v >= 0 if key == "coast_time" else v > 0
+            if not (np.isfinite(v) and low_ok):
+                rule = "must be >= 0" if key == "coast_time" else "must be > 0"
+                raise InputError(f"reference.{key}", v, rule, "s")
+        return replace(self, reference=ref)
+
+    def with_controller(self, **changes) -> Scenario:
+        """Copy with some controller settings changed (validated and normalized again)."""
+        ctl = _check_controller(replace(self.controller, **changes))
+        return _check_limits(replace(self, controller=ctl))
+
+
+def _check_limits(scenario: Scenario) -> Scenario:
+    """The work limits and magnitude rules of :mod:`.limits` (docs/limits.md)."""
+    if scenario.n_robots > 2:
+        return scenario  # N-robot rows: the maneuver planner bounds its own work
+
+    def present(part):
+        return None if isinstance(part, MissingTable) else part
+
+    check_magnitudes({"coefficients": scenario.coefficients,
+                      "design": scenario.design is not None, "truth": scenario.truth,
+                      "gap": present(scenario.gap), "reference": present(scenario.reference),
+                      "controller": present(scenario.controller),
+                      "simulation": present(scenario.simulation)})
+    return scenario
+
+
+# ---------------------------------------------------------------------------
+# loading
+
+
+def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
+    """Validate a parsed TOML document and build a :class:`Scenario`.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed document (untrusted; never evaluated).
+    source : str, optional
+        Where it came from, for :attr:`Scenario.source` (default ``"<dict>"``).
+
+    Returns
+    -------
+    Scenario
+        The validated scenario (SI units inside).
+
+    Raises
+    ------
+    InputError
+        On any violated rule; the message names the key, the value and the rule.
+    """
+    if not isinstance(data, dict):
+        raise InputError("scenario", data, "must be a TOML document (a table)")
+    _check_keys(data, "")
+    name = data["name"]
+    if not isinstance(name, str) or not name.strip():
+        raise InputError("name", name, "must be a non-empty string")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise InputError("description", description, "must be a string")
+
+    has_design, has_norm = "design" in data, "normalized" in data
+    if has_design == has_norm:
+        raise InputError("design/normalized", "both" if has_design else "neither",
+                         "exactly one of [design] and [normalized] is required")
+    design = row_design = None
+    if has_design:
+        d = _table(data, "design")
+        n_rob = _row_length("design.radius", d["radius"])
+        radius = _numbers("design.radius", d["radius"], n_rob, "m")
+        ratio = _numbers("design.magnetic_ratio", d["magnetic_ratio"], n_rob)
+        wall = _numbers("design.wall_ratio", d["wall_ratio"], n_rob)
+        density = _numbers("design.density", d["density"], n_rob, "kg/m^3") if "density" in d \
+            else None
+        magnetization = _number("design.magnetization", d["magnetization"], "A/m")
+        viscosity = _number("design.viscosity", d["viscosity"], "Pa.s")
+        try:
+            if n_rob == 2:  # first: the two-robot messages stay as they were
+                design = Design.from_lists(radius, ratio, wall, density, magnetization,
+                                           viscosity)
+                coefficients = design.coefficients()
+            row_design = RowDesign.from_lists(radius, ratio, wall, density, magnetization,
+                                              viscosity)
+            row = RowCoefficients.from_design(row_design)
+        except InputError as exc:
+            base = exc.key.removeprefix("derived ").split("[")[0]
+            key = exc.key if exc.key.startswith("derived ") else f"design.{exc.key}"
+            raise InputError(key, exc.value, exc.rule, _DESIGN_UNITS.get(base, "")) from None
+    else:
+        nt = _table(data, "normalized")
+        n_rob = _row_length("normalized.a", nt["a"])
+        a = _numbers("normalized.a", nt["a"], n_rob, "1/s")
+        alpha = _numbers("normalized.alpha", nt["alpha"], n_rob, "m/s^2 per T/m")
+        if ("e" in nt) == ("e_matrix" in nt):
+            raise InputError("normalized.e/e_matrix", "both" if "e" in nt else "neither",
+                             "exactly one of e (two robots) and e_matrix (N x N) is required")
+        try:
+            if "e" in nt:
+                if n_rob != 2:
+                    raise InputError("normalized.e", nt["e"], f"is for two robots; with N = "
+                                     f"{n_rob} robots give e_matrix ({n_rob} x {n_rob})")
+                e = _numbers("normalized.e", nt["e"], 2, "m^5/s^2")
+                coefficients = Coefficients(a, alpha, e)
+                row = RowCoefficients.from_coefficients(coefficients)
+            else:
+                em = nt["e_matrix"]
+                if not isinstance(em, (list, tuple)) or len(em) != n_rob:
+                    raise InputError("normalized.e_matrix", em,
+                                     f"must be an {n_rob} x {n_rob} matrix (a list of {n_rob} "
+                                     "lists)", "m^5/s^2")
+                em = tuple(_numbers(f"normalized.e_matrix[{i}]", r, n_rob, "m^5/s^2")
+                           for i, r in enumerate(em))
+                row = RowCoefficients(a, alpha, em)
+                if n_rob == 2:
+                    coefficients = row.pair()
+        except InputError as exc:
+            if exc.key.startswith("normalized."):
+                raise
+            base = exc.key.split("[")[0]
+            raise InputError(f"normalized.{exc.key}", exc.value, exc.rule,
+                             _DESIGN_UNITS.get(base, "")) from None
+    if n_rob > 2:
+        coefficients = _two_robots_only(n_rob, "Coefficients (a1, a2, e1, e2, chi)")
+        design = _two_robots_only(n_rob, "the two-robot Design") if has_design else None
+        for key in ("gap", "reference", "truth"):
+            if key in data:
+                raise InputError(key, "<table>", f"applies to two robots only (here N = "
+                                 f"{n_rob}); an N-robot row is planned by its [maneuver] table")
+
+    gap = MissingTable("gap")
+    if "gap" in data:
+        g = _table(data, "gap")
+        if not isinstance(g["expr"], str):
+            raise InputError("gap.expr", g["expr"], "must be a string formula in t")
+        gap = TimeFunction.from_text(g["expr"], coefficients.constants(), key="gap.expr")
+
+    reference = MissingTable("reference")
+    if "reference" in data:
+        reference = _reference(_table(data, "reference"), coefficients)
+
+    controller = MissingTable("controller")
+    if "controller" in data:
+        c = _table(data, "controller")
+        gains = _numbers("controller.gains", c["gains"], 4) if "gains" in c else None
+        u_max = _number("controller.u_max", c["u_max"], "T/m") if "u_max" in c else None
+        kind = c.get("kind", "backstepping" if n_rob == 2 else "tvlqr")
+        if n_rob > 2 and kind != "tvlqr":
+            raise InputError("controller.kind", kind,
+                             f"must be 'tvlqr' for N = {n_rob} robots (the others are "
+                             "written for two robots)")
+        controller = _check_controller(ControllerSpec(
+            gains, u_max, kind,
+            c.get("position_scale", DEFAULT_SCALES["position_scale"]),
+            c.get("velocity_scale", DEFAULT_SCALES["velocity_scale"]), c.get("input_scale"),
+            c.get("integral", False), c.get("integral_scale"), c.get("adapt"),
+            c.get("adapt_spread"), c.get("adapt_vf_std"), c.get("adapt_schedule")))
+
+    simulation = MissingTable("simulation")
+    if "simulation" in data:
+        s = _table(data, "simulation")
+        simulation = _check_simulation(
+            SimulationSpec(s["x0"], s["duration"], s["sample_time"], s.get("noise_std", 0.0),
+                           s.get("seed", 0), s.get("stats_window"), s.get("vf", 0.0)),
+            coefficients if n_rob == 2 else row,
+        )
+
+    maneuver = None
+    if "maneuver" in data:
+        maneuver = _check_maneuver(_table(data, "maneuver"), row)
+
+    truth = None
+    if "truth" in data:
+        tr = _table(data, "truth")
+        contact = (_number("truth.contact_distance", tr["contact_distance"], "m")
+                   if "contact_distance" in tr else coefficients.contact_distance)
+        try:
+            truth = Coefficients(_numbers("truth.a", tr["a"], 2, "1/s"),
+                                 _numbers("truth.alpha", tr["alpha"], 2, "m/s^2 per T/m"),
+                                 _numbers("truth.e", tr["e"], 2, "m^5/s^2"), contact)
+        except InputError as exc:
+            raise InputError(f"truth.{exc.key}", exc.value, exc.rule) from None
+        if "simulation" in data and not (simulation.x0[0] - simulation.x0[1]
+                                         > truth.contact_distance):
+            raise InputError("simulation.x0", list(simulation.x0),
+                             f"must satisfy p1 - p2 > truth.contact_distance = "
+                             f"{truth.contact_distance:.6g} m")
+
+    sensing = None
+    if "sensing" in data:  # measurement period, delay, per-robot noise, artifact (sensing.py)
+        if not isinstance(data["sensing"], dict):
+            raise InputError("sensing", data["sensing"], "must be a table")
+        if "simulation" not in data:
+            raise InputError("sensing", "<table>", "needs a [simulation] table (its "
+                             "sample_time is the control period)")
+        if n_rob > 2:
+            raise InputError("sensing", "<table>", f"applies to two robots only (here N = "
+                             f"{n_rob})")
+        sensing = sensing_spec(data["sensing"], sample_time=simulation.sample_time)
+        if sensing.position_std is not None:  # the position noise per robot
+            simulation = replace(simulation, noise_std=tuple(sensing.position_std)
+                                 + tuple(simulation.noise_std[2:]))
+
+    extensions = {}
+    for key in _EXTENSION_TABLES:
+        if key in data:
+            if not isinstance(data[key], dict):
+                raise InputError(key, data[key], "must be a table")
+            extensions[key] = dict(data[key])
+
+    return _check_limits(Scenario(name.strip(), description, coefficients, design, gap,
+                                  reference, controller, simulation, extensions, source, truth,
+                                  sensing=sensing, row=row, row_design=row_design,
+                                  maneuver=maneuver))
+
+
+#: Largest scenario file [bytes]; comments count (checked before the file is read).
+MAX_SCENARIO_BYTES = 1_000_000
+#: Longest ``name`` [characters].
+MAX_NAME_LENGTH = 200
+#: Longest other string in a scenario (description, gap formula, ...) [characters].
+MAX_STRING_LENGTH = 10_000
+
+
+def _check_string_lengths(value, key: str) -> None:
+    """Refuse over-long strings anywhere in parsed TOML (``name`` has its own cap)."""
+    if isinstance(value, str):
+        cap = MAX_NAME_LENGTH if key == "name" else MAX_STRING_LENGTH
+        if len(value) > cap:
+            raise InputError(key, value[:40] + "...", f"is {len(value)} characters long: must "
+                             f"be at most {cap}")
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            _check_string_lengths(v, f"{key}.{k}" if key else str(k))
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            _check_string_lengths(v, f"{key}[{i}]")
+
+
+def scenario_from_text(text: str, source: str = "<text>") -> Scenario:
+    """Parse TOML text and validate it (see :func:`scenario_from_dict`).
+
+    The text may be at most :data:`MAX_SCENARIO_BYTES` bytes (UTF-8), the name
+    :data:`MAX_NAME_LENGTH` characters and every other string
+    :data:`MAX_STRING_LENGTH` characters.
+
+    Parameters
+    ----------
+    text : str
+        The TOML text.
+    source : str, optional
+        Where it came from (default ``"<text>"``).
+
+    Returns
+    -------
+    Scenario
+        The validated scenario.
+
+    Raises
+    ------
+    InputError
+        Too long, not valid TOML, or any rule of :func:`scenario_from_dict`.
+    """
+    if len(text) > MAX_SCENARIO_BYTES or len(text.encode("utf-8", "surrogatepass")) > \
+            MAX_SCENARIO_BYTES:
+        raise InputError("scenario", source, f"is larger than the limit of "
+                         f"{MAX_SCENARIO_BYTES} bytes (comments count)")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError("scenario", source, f"is not valid TOML ({exc})") from None
+    except (ValueError, RecursionError) as exc:  # huge integers, absurd nesting
+        raise InputError("scenario", source,
+                         f"cannot be read as TOML ({type(exc).__name__}: {exc})") from None
+    _check_string_lengths(data, "")
+    return scenario_from_dict(data, source)
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a built-in scenario by name (``sim1``, ``sim2``, ...) or a TOML file by path.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A name of :data:`BUILTIN_SCENARIOS` or the path of a ``.toml`` file.
+
+    Returns
+    -------
+    Scenario
+        The validated scenario.
+
+    Raises
+    ------
+    InputError
+        Unknown name, unreadable file, or an invalid scenario.
+
+    Examples
+    --------
+    >>> from lti_microbots.scenario.load import load_scenario
+    >>> s = load_scenario("sim1")
+    >>> s.name, s.simulation.sample_time
+    ('sim1', 0.001)
+    """
+    key = str(name_or_path)
+    if key in BUILTIN_SCENARIOS:
+        text = resources.files("lti_microbots").joinpath(f"scenarios/{key}.toml").read_text()
+        return scenario_from_text(text, key)
+    path = Path(key)
+    if not path.is_file():
+        raise InputError("scenario", key, "must be a built-in name "
+                         f"({', '.join(BUILTIN_SCENARIOS)}) or an existing .toml file")
+    try:
+        size = path.stat().st_size
+        if size > MAX_SCENARIO_BYTES:
+            raise InputError("scenario", key, f"is {size} bytes: must be at most "
+                             f"{MAX_SCENARIO_BYTES} bytes (comments count)")
+        with path.open("rb") as fh:  # read at most the cap, even if the file grew
+            raw = fh.read(MAX_SCENARIO_BYTES + 1)
+        if len(raw) > MAX_SCENARIO_BYTES:
+            raise InputError("scenario", key, f"must be at most {MAX_SCENARIO_BYTES} bytes "
+                             "(comments count)")
+        text = raw.decode("utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError("scenario", key, f"cannot be read ({exc})") from None
+    return scenario_from_text(text, key)
