@@ -79,7 +79,7 @@ def part_b(R, duration=None):
         s = base.with_reference(start="reference") if kind == "backstepping" else base
         s = s.with_controller(kind=kind)
         t_plan, plan = timed(lambda s=s, measure=measure: prepare_loop(s, measure=measure))
-        std = plan.estimator["std"] if plan.estimator is not None else s.simulation.noise_std
+        std = plan.estimator.std if plan.estimator is not None else s.simulation.noise_std
         noise = np.stack([measurement_noise(std, plan.t.size, k) for k in range(R)])
         t_run, res = timed(lambda plan=plan, noise=noise: simulate_batch(
             plan, params, x0, noise, contact_distance=c.contact_distance))

@@ -177,7 +177,7 @@ def seeds_study(name, scenario, seeds, ts=1e-2, measure="positions", std=1e-4):
     s = scenario.with_reference(start="measured").with_controller(kind="lqg").with_simulation(
         sample_time=ts)
     plan = prepare_loop(s, measure=measure, measure_std=std)
-    p = plan.estimator["H"].shape[0]
+    p = plan.estimator.H.shape[0]
     noise = np.stack([measurement_noise((std,) * p, plan.t.size, k) for k in range(seeds)])
     x0 = np.repeat(np.asarray(s.simulation.x0)[None], seeds, axis=0)
     out = simulate_batch(plan, s.plant_coefficients, x0, noise,

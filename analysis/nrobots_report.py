@@ -20,7 +20,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from lti_microbots.engine.maneuver_tracking import track_maneuver  # noqa: E402
+from lti_microbots.engine.simulation import track_maneuver  # noqa: E402
+
 from lti_microbots.model import row  # noqa: E402
 from lti_microbots.model.parameters import RowDesign  # noqa: E402
 from lti_microbots.planning.maneuver import maneuver_from_input, plan_maneuver  # noqa: E402
@@ -283,7 +284,7 @@ def maneuver_case(path, out_dir, plot):
            "controllability": mc.as_dict(), "tracking_completed": run.completed,
            "tracking_initial_error": float(run.position_error[0]),
            "tracking_peak_error": float(np.max(run.position_error)),
-           "tracking_final_error": run.final_error,
+           "tracking_final_error": run.final_position_error,
            "tracking_saturation": float(np.mean(run.saturated)),
            "sample_time": sim.sample_time}
     if plot:

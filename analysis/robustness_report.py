@@ -79,7 +79,7 @@ def variant(scenario, kind, changes):
 def tracking_floor(scenario, inputs, bound=1e-3, plan=None):
     """Share of drawn plants that can hold the nominal reference at T within ``bound``."""
     plan = prepare_loop(scenario, kind="adaptive") if plan is None else plan
-    d = plan.estimator["design"]
+    d = plan.estimator.design
     c = scenario.coefficients
     th = np.zeros((len(inputs), d.m))
     for j, name in enumerate(d.names):
@@ -136,7 +136,7 @@ class _Recording(AugmentedEKF):
 def identification(name, scenario, *, spread=0.05, vf=5e-3, index=1):
     """Closed-loop identification of one drawn plant (run ``index`` of seed 0) with vf."""
     plan = prepare_loop(scenario, kind="adaptive")
-    d = plan.estimator["design"]
+    d = plan.estimator.design
     inp = draw_runs(scenario, index + 1, spread, seed=0).take(index, index + 1)
     c = scenario.coefficients
     true = np.zeros(d.m)
@@ -146,7 +146,7 @@ def identification(name, scenario, *, spread=0.05, vf=5e-3, index=1):
     est = _Recording(d)
     rng = np.random.default_rng(0)
     noise = rng.standard_normal((1, plan.t.size, d.H.shape[0])) * np.asarray(
-        plan.estimator["std"])
+        plan.estimator.std)
     out = simulate_batch(plan, {"a": inp.a, "alpha": inp.alpha, "e": inp.e}, inp.x0, noise,
                          vf=vf, estimator=est, controller=AdaptiveController(plan, est),
                          measurement=d.H, contact_distance=inp.contact_distance)
@@ -159,7 +159,7 @@ def identification(name, scenario, *, spread=0.05, vf=5e-3, index=1):
         bad = np.flatnonzero(~(err[:, j] <= target[j]))
         times.append(None if bad.size and bad[-1] == t.size - 1 else
                      float(t[bad[-1] + 1]) if bad.size else 0.0)
-    ident = plan.estimator["identifiability"]
+    ident = plan.estimator.identifiability
     return {"status": out["status"][0], "t": t, "error": err, "true": true.tolist(),
             "final_estimate": th[-1].tolist(), "time_to_1pct": dict(zip(d.names, times,
                                                                            strict=True)),
@@ -170,7 +170,7 @@ def identification(name, scenario, *, spread=0.05, vf=5e-3, index=1):
 def _reference_std(plan):
     from lti_microbots.estimation.identifiability import identifiability
 
-    d = plan.estimator["design"]
+    d = plan.estimator.design
     return identifiability(d, plan.t, plan.x_ref, plan.feedforward).std
 
 

@@ -72,7 +72,7 @@ def scenario_for(name, quick):
 
 def gap_std(plan) -> float:
     """Posterior std [m] of the gap p1 - p2 at the filter's last measurement."""
-    P = plan.estimator["P_post"][-1]
+    P = plan.estimator.P_post[-1]
     d = np.array([1.0, -1.0, 0.0, 0.0])
     return float(np.sqrt(d @ P @ d))
 
@@ -89,7 +89,7 @@ def study(s, measure, period, delay, runs, spread=0.0, reference=None):
              "final_mean_error_median": float(np.median(np.abs(fe[:, 0] + fe[:, 1]) / 2))
              if fe.size else float("nan")}
     return {**split, "measure": measure, "period": period, "delay": delay, "spread": spread,
-            "noise_std": list(plan.estimator["std"]), "runs": runs,
+            "noise_std": list(plan.estimator.std), "runs": runs,
             "success_rate": r.success_rate, "interval95": list(r.success_interval),
             "n_contact": r.n_contact, "final_error_median": fpe.median,
             "final_error_p95": fpe.p95, "gap_posterior_std": gap_std(plan),

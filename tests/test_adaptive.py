@@ -170,7 +170,7 @@ def test_a_steady_maneuver_identifies_two_combinations_and_warns():
 def test_sim1_reference_identifies_drag_and_sensitivities_within_1_percent():
     sc = load_scenario(SIM1).with_simulation(duration=0.5, stats_window=(0.0, 0.5))
     plan = prepare_loop(sc, kind="adaptive")
-    info = {p["name"]: p for p in plan.estimator["identifiability"]["parameters"]}
+    info = {p["name"]: p for p in plan.estimator.identifiability["parameters"]}
     for name in ("a1", "a2", "alpha1", "alpha2"):
         assert info[name]["identifiable"]
         assert info[name]["time_to_target"] is not None and info[name]["time_to_target"] < 0.5
@@ -222,7 +222,7 @@ def test_adaptive_on_the_exact_model_reduces_to_tvlqr():
     np.testing.assert_array_equal(ad.K, tv.K)
     np.testing.assert_array_equal(ad.feedforward, tv.feedforward)
     # the control law itself: theta = 0 gives the tvlqr command bit for bit
-    est = AugmentedEKF(ad.estimator["design"])
+    est = AugmentedEKF(ad.estimator.design)
     est.start(3)
     ctl, ref = AdaptiveController(ad, est), GainScheduleController(tv.feedforward, tv.x_ref,
                                                                    tv.K)
@@ -251,7 +251,7 @@ def test_adaptive_learns_a_perturbed_plant_and_vf():
     c = sc.coefficients
     true = {"a": np.array(c.a) * [1.06, 0.96], "alpha": np.array(c.alpha) * [0.97, 1.04],
             "e": np.array(c.e)}
-    est = AugmentedEKF(plan.estimator["design"])
+    est = AugmentedEKF(plan.estimator.design)
     ctl = AdaptiveController(plan, est)
     rng = np.random.default_rng(0)
     noise = rng.standard_normal((1, plan.t.size, 4)) * 1e-4
@@ -270,7 +270,7 @@ def test_a_divergent_estimate_stops_the_run_and_keeps_the_data():
     plan = prepare_loop(sc, kind="adaptive")
     noise = np.zeros((2, plan.t.size, 4))
     noise[1, 100, 2:] = [5.0, -5.0]
-    est = AugmentedEKF(plan.estimator["design"])
+    est = AugmentedEKF(plan.estimator.design)
     out = simulate_batch(plan, sc.coefficients, np.tile(plan.x_ref[0], (2, 1)), noise,
                          estimator=est, controller=AdaptiveController(plan, est),
                          measurement=np.eye(4))

@@ -71,9 +71,9 @@ def test_lqg_interconnect_equals_the_kernel(short, measure, integral):
     plan = prepare_loop(s, measure=measure)
     loop, x0_of = lqg_loop_system(plan, s.coefficients)
     assert loop.isdtime(strict=True) and loop.dt == plan.sample_time
-    p = plan.estimator["H"].shape[0]
+    p = plan.estimator.H.shape[0]
     noise = np.random.default_rng(3).standard_normal((plan.t.size, p)) * np.array(
-        plan.estimator["std"])
+        plan.estimator.std)
     resp = control.input_output_response(loop, plan.t, _inputs(noise),
                                          X0=x0_of(s.simulation.x0))
     r = simulate(s, plan=plan, seed=3)

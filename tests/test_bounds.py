@@ -161,9 +161,10 @@ def test_points_beyond_the_work_limit_refused(capsys):
 
 
 def test_sample_time_flag_beyond_the_work_limit_refused(capsys):
+    """The library keys the error by the scenario key; the command line names its flag."""
     assert main(["simulate", "sim1", "--sample-time", "1e-12"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "simulation.sample_time" in err and "work limit" in err
+    assert err.count("\n") == 1 and "--sample-time = 1e-12 s" in err and "work limit" in err
 
 
 # --- [observer] stds: refused when the filter is designed (no plan needed)

@@ -68,7 +68,7 @@ def test_ekf_notes_carry_rmse_and_nees(short):
 def test_lqg_refuses_an_ekf(short):
     with pytest.raises(InputError) as info:
         run_closed_loop(short, controller="lqg", observer="ekf")
-    assert str(info.value).startswith("--observer = 'ekf': lqg has its own Kalman filter")
+    assert str(info.value).startswith("observer = 'ekf': the lqg controller has its own filter")
 
 
 def test_infeasible_warnings_keep_only_the_infeasible_ones():

@@ -21,9 +21,6 @@ from scipy.interpolate import CubicSpline
 from lti_microbots.controllers.schedule import (
     COMMON_MODE,
     GainScheduleController,
-    KalmanEstimator,
-    SingleRunEstimator,
-    kalman_gains,
     reference_model,
     tvlqr_gains,
 )
@@ -36,6 +33,7 @@ from lti_microbots.engine.simulation import (
     simulate_batch,
 )
 from lti_microbots.estimation.filter_design import design_filter
+from lti_microbots.estimation.kalman import KalmanEstimator, SingleRunEstimator, kalman_gains
 from lti_microbots.ltv.lqr import kalman_schedule
 from lti_microbots.model.plant import dynamics, jacobian_state
 from lti_microbots.scenario.load import load_scenario
@@ -166,9 +164,9 @@ def test_kalman_gains_equal_a_hand_written_filter(lqg):
     L_hand = np.array(L_hand)
     ks = kalman_gains(sampled, H, Rv, accel_std=design.accel_std, initial_std=design.initial_std)
     by_schedule = kalman_schedule(sampled.Phi, H, Qd, Rv, np.diag(np.square(design.initial_std)))
-    for L in (ks.L, by_schedule.L, plan.estimator["L"]):
+    for L in (ks.L, by_schedule.L, plan.estimator.L):
         assert_allclose(L, L_hand, rtol=1e-8, atol=1e-10 * np.abs(L_hand).max())
-    assert_allclose(plan.estimator["H"], H, rtol=0, atol=0)
+    assert_allclose(plan.estimator.H, H, rtol=0, atol=0)
 
 
 def test_linear_kalman_estimator_equals_filterpy(lqg):
@@ -178,14 +176,14 @@ def test_linear_kalman_estimator_equals_filterpy(lqg):
                    sampled.Gamma_w)
     e = plan.estimator
     u_ff = feedforward(plan)
-    est = KalmanEstimator(plan.x_ref, u_ff, e["Phi"], e["Gamma"], e["L"], H, e["x_prior"])
+    est = KalmanEstimator(plan.x_ref, u_ff, e.Phi, e.Gamma, e.L, H, e.x_prior)
     rng = np.random.default_rng(7)
     n, R, p = plan.t.size, 3, H.shape[0]
     est.start(R)
     kfs = []
     for _ in range(R):
         kf = KalmanFilter(dim_x=4, dim_z=p, dim_u=1)
-        kf.x = np.asarray(e["x_prior"], float) - plan.x_ref[0]
+        kf.x = np.asarray(e.x_prior, float) - plan.x_ref[0]
         kf.P = np.diag(np.square(design.initial_std))
         kfs.append(kf)
     d = 1e-4 * rng.standard_normal((R, 4))
@@ -199,8 +197,8 @@ def test_linear_kalman_estimator_equals_filterpy(lqg):
             scale = np.array([1e-3, 1e-3, 1e-2, 1e-2])
             worst = max(worst, np.max(np.abs(got[r] - kf.x) / scale))
             if k < n - 1:
-                kf.predict(u=np.array([u[r] - u_ff[k]]), B=e["Gamma"][k][:, None],
-                           F=e["Phi"][k], Q=Qd[k])
+                kf.predict(u=np.array([u[r] - u_ff[k]]), B=e.Gamma[k][:, None],
+                           F=e.Phi[k], Q=Qd[k])
         if k < n - 1:
             est.predict(k, u)
             d = d @ sampled.Phi[k].T + 1e-5 * rng.standard_normal((R, 4))
@@ -212,8 +210,8 @@ def test_nonlinear_prediction_is_the_held_input_flow(lqg):
     e = plan.estimator
     c = s.coefficients
     ts = plan.sample_time
-    est = KalmanEstimator(plan.x_ref, plan.u_ref, e["Phi"], e["Gamma"], e["L"], e["H"],
-                          e["x_prior"], stepper=ETDStepper(c, ts / 4), substeps=4)
+    est = KalmanEstimator(plan.x_ref, plan.u_ref, e.Phi, e.Gamma, e.L, e.H,
+                          e.x_prior, stepper=ETDStepper(c, ts / 4), substeps=4)
     R = 3
     est.start(R)
     rng = np.random.default_rng(12)
@@ -355,8 +353,8 @@ LINEAR_CASES = [("sim1", "backstepping", False, None), ("sim1", "tvlqr", False, 
 
 def _linear_estimator(plan):
     e = plan.estimator
-    return KalmanEstimator(plan.x_ref, feedforward(plan), e["Phi"], e["Gamma"], e["L"], e["H"],
-                           e["x_prior"])
+    return KalmanEstimator(plan.x_ref, feedforward(plan), e.Phi, e.Gamma, e.L, e.H,
+                           e.x_prior)
 
 
 @pytest.mark.parametrize("name, kind, integral, measure", LINEAR_CASES)
@@ -385,7 +383,7 @@ def test_closed_loop_matrices_equal_the_objects_on_a_linear_plant(ref1, ref2, na
         if est is not None:
             est.start(nx)
             est.e = Z[:, j:].copy()
-            xh = est.update(k, x @ plan.estimator["H"].T)
+            xh = est.update(k, x @ plan.estimator.H.T)
         else:
             xh = x
         u = ctl.command(k, tuple(np.ascontiguousarray(xh[:, i]) for i in range(4)))
@@ -421,7 +419,7 @@ def test_closed_loop_matrices_predict_the_nonlinear_loop(ref1, ref2, name, kind,
     delta = np.array([[1e-7, -1e-7, 0.0, 0.0], [1e-7, 1e-7, 0.0, 0.0]])
     x0 = np.vstack([plan.x_ref[0], plan.x_ref[0] + delta])
     n = plan.t.size
-    p = 4 if plan.estimator is None else plan.estimator["H"].shape[0]
+    p = 4 if plan.estimator is None else plan.estimator.H.shape[0]
     out = simulate_batch(plan, plan.reference.coefficients, x0, np.zeros((3, n, p)))
     assert out["status"] == ["completed"] * 3
     assert not out["saturated"].any()

@@ -81,7 +81,7 @@ def test_float_lanes_equal_array_lanes_alone_and_in_a_batch(plans, kind):
     fl = loop(plan, one, x0[:1], noise[:1], lanes="float")
     ar = loop(plan, one, x0[:1], noise[:1], lanes="array")
     batch = loop(plan, params, x0, noise, lanes="array")
-    assert fl.status == ar.status == ["completed"]
+    assert list(fl.status) == list(ar.status) == ["completed"]
     assert batch.status[0] == "completed"
     for other in (ar, batch):
         for name in ("x", "x_hat"):
@@ -144,6 +144,9 @@ def test_etd_split_equals_dynamics(name):
     L = np.zeros((R, 4, 4))  # the drag part, written from (6) by hand
     L[:, 0, 2] = L[:, 1, 3] = 1.0
     L[:, 2, 2], L[:, 3, 3] = -params["a"][:, 0], -params["a"][:, 1]
+    blocks = np.zeros((R, 2, 2, 2))  # the scheme's: one [[0, 1], [0, -a_i]] per robot
+    blocks[:, :, 0, 1] = 1.0
+    blocks[:, :, 1, 1] = -params["a"]
     N = np.zeros((R, 4))
     N[:, 2:] = st.nonlinear(x[:, :2], u, vf)
     want = dynamics(0.0, x, u, params, vf=vf)
@@ -151,14 +154,17 @@ def test_etd_split_equals_dynamics(name):
                     atol=1e-13 * np.abs(want).max())
     # the held part the loop uses (forcing) with the dipole term of the scheme
     w = rng.standard_normal((R, 2))
-    c1, c2 = st.forcing(u, vf, w)
+    c1, c2 = st.forcing(u, vf, w.T)
     g = (x[:, 0] - x[:, 1]) ** -4
     held = np.column_stack([-params["e"][:, 0] * g + c1, params["e"][:, 1] * g + c2])
     assert_allclose(held, want[:, 2:] - np.einsum("rij,rj->ri", L, x)[:, 2:] + w,
                     rtol=1e-12, atol=1e-12 * np.abs(want).max())
-    # e^{hL} of the scheme is the matrix exponential of that L
+    # e^{hL} of the scheme (per robot) is the matrix exponential of that L
     E = np.stack([scipy.linalg.expm(st.h * m) for m in L])
-    assert_allclose(st.matrices["E"], E, rtol=1e-13, atol=1e-15)
+    assert_allclose(st.matrices["E"][:, 0], E[:, ::2, ::2], rtol=1e-13, atol=1e-15)
+    assert_allclose(st.matrices["E"][:, 1], E[:, 1::2, 1::2], rtol=1e-13, atol=1e-15)
+    assert_allclose(st.matrices["E"], np.stack([[scipy.linalg.expm(st.h * b) for b in bl]
+                                                 for bl in blocks]), rtol=1e-13, atol=1e-15)
 
 
 @pytest.mark.parametrize("name", ["sim1", "sim2"])
@@ -173,7 +179,7 @@ def test_advance_function_with_held_acceleration_matches_solve_ivp(name):
     x = np.column_stack([rng.uniform(5e-3, 9e-3, R), rng.uniform(-7e-3, -3e-3, R),
                          rng.uniform(-0.2, 0.2, R), rng.uniform(-0.2, 0.2, R)])
     u, vf, w = rng.uniform(-0.2, 0.2, R), 3e-3, rng.standard_normal((R, 2))
-    got = np.column_stack(adv(*x.T, *st.forcing(u, vf, w)))
+    got = np.column_stack(adv(tuple(x.T), st.forcing(u, vf, w.T)))
     for r in range(R):
         pr = {k: v[r] for k, v in params.items()}
         extra = np.r_[0.0, 0.0, w[r]]
@@ -218,7 +224,7 @@ def test_contact_located_and_samples_kept(lanes):
                       c.contact_distance)
     assert abs(tc - want) < 1e-9
     assert out.contact_gap[0] == c.contact_distance
-    assert out.status == [f"contact at t = {tc:.6g} s"]
+    assert list(out.status) == [f"contact at t = {tc:.6g} s"]
     assert np.all(np.isfinite(out.x[0, :m])) and np.all(np.isnan(out.x[0, m:]))
     assert np.all(np.isfinite(out.u[0, :m])) and np.all(np.isnan(out.u[0, m:]))
     assert np.all(out.x[0, :m, 0] - out.x[0, :m, 1] > c.contact_distance)
@@ -263,7 +269,7 @@ def test_accel_equals_per_period_integration(name):
     accel = rng.standard_normal((R, n, 2)) * 0.5
     x0 = np.asarray(s.simulation.x0) + np.r_[np.zeros((1, 4)), 1e-4 * rng.standard_normal((1, 4))]
     out = loop(plan, c, x0, np.zeros((R, n, 4)), accel=accel)
-    assert out.status == ["completed"] * R
+    assert list(out.status) == ["completed"] * R
     for r in range(R):
         x = x0[r].copy()
         xs = [x]
@@ -340,7 +346,7 @@ def test_measurement_without_estimator_must_be_the_state():
     # with an estimator the same H is fine
     out = loop(plan, s.coefficients, x0, np.zeros((1, n, 2)), measurement=H,
                estimator=_PadEstimator(plan))
-    assert out.y.shape == (1, n, 2) and out.status == ["completed"]
+    assert out.y.shape == (1, n, 2) and list(out.status) == ["completed"]
 
 
 def test_run_loop_refuses_a_stepper_of_another_period():

@@ -12,7 +12,7 @@ from scipy.integrate import solve_ivp
 
 from lti_microbots.base.errors import ComputationError
 from lti_microbots.cli.entry import main
-from lti_microbots.engine import maneuver_tracking as mt
+from lti_microbots.engine import simulation as mt
 from lti_microbots.model import row
 from lti_microbots.model.parameters import RowDesign
 from lti_microbots.planning import maneuver as mp
@@ -130,12 +130,12 @@ def test_different_robots_controllable_along_the_plan(plan):
 
 def test_tracking_on_the_nonlinear_row(plan):
     exact = mt.track_maneuver(plan, SPEC.x0, sample_time=1e-2)
-    assert exact.completed and exact.final_error <= 1e-7
+    assert exact.completed and exact.final_position_error <= 1e-7
     x0 = SPEC.x0.copy()
     x0[3:] += np.array(C3.alpha) * 1e-3  # an extra input impulse of 1e-3 T/m s
     run = mt.track_maneuver(plan, x0, sample_time=1e-2, position_scale=1e-4)
     assert run.completed
-    assert np.max(run.position_error[:3]) > 1e-4 and run.final_error < 10e-6
+    assert np.max(run.position_error[:3]) > 1e-4 and run.final_position_error < 10e-6
     with pytest.raises(Exception, match="must divide"):
         mt.track_maneuver(plan, x0, sample_time=0.03)
 

@@ -374,7 +374,7 @@ def _same_runs(a, b, keep):
             continue
         assert np.array_equal(va[keep], vb, equal_nan=True), name
     assert np.array_equal(a.alive_until[keep], b.alive_until)
-    assert [a.status[r] for r in keep] == b.status
+    assert [a.status[r] for r in keep] == list(b.status)
 
 
 @pytest.mark.parametrize("model", ["positions", "centroid"])

@@ -98,7 +98,7 @@ def test_delayed_lqg_recovers_the_undelayed_lqg_with_an_exact_prior():
 def replace_prior(plan, x0):
     from dataclasses import replace
 
-    return replace(plan, estimator={**plan.estimator, "x_prior": np.asarray(x0, float)})
+    return replace(plan, estimator=replace(plan.estimator, x_prior=np.asarray(x0, float)))
 
 
 # ---------------------------------------------------------------------------
@@ -170,7 +170,7 @@ def test_sampled_filter_matches_filterpy(stride, delay):
 
 
 def test_stride_one_gains_equal_the_per_step_schedule():
-    from lti_microbots.controllers.schedule import kalman_gains
+    from lti_microbots.estimation.kalman import kalman_gains
 
     sampled, _ = _linear_case()
     H, Rv = np.eye(4)[:2], np.diag([1e-4, 4e-4])

@@ -182,7 +182,7 @@ def test_sample_grid_and_bad_period():
 def test_expm_batch_matches_scipy():
     import scipy.linalg
 
-    from lti_microbots.engine.kernel import expm_batch
+    from lti_microbots.numerics.expm import expm_batch
 
     rng = np.random.default_rng(7)
     m = rng.standard_normal((50, 5, 5)) * np.array([0.1, 1.0, 3.0, 0.5, 2.0])[:, None, None][

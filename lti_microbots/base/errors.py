@@ -66,8 +66,24 @@ class InputError(ValueError):
         self.key = key
         self.value = value
         self.rule = rule
+        self.unit = unit
         shown = format_value(value) + (f" {unit}" if unit else "")
         super().__init__(f"{key} = {shown}: {rule}")
+
+    def rekeyed(self, key: str) -> InputError:
+        """The same error under another key (the command line names its flag).
+
+        Parameters
+        ----------
+        key : str
+            The new key.
+
+        Returns
+        -------
+        InputError
+            A new error with the same value, rule and unit.
+        """
+        return InputError(key, self.value, self.rule, self.unit)
 
 
 class ComputationError(RuntimeError):

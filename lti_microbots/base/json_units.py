@@ -54,6 +54,7 @@ CONTROLLABILITY_UNITS = {
 SIMULATE_UNITS = {
     "t_end": "s", "final_error": STATE_UNITS, "tracking_std": STATE_UNITS,
     "saturation_fraction": "1", "max_abs_u": "T/m", "samples": "1", "stats_window": "s",
+    "n_robots": "1",
     "contact_time": "s", "contact_gap": "m", "sampled_loop_exponent": "1/s", "vf": "m/s",
     "measure_std": "m (m/s for the velocities of 'full')", "accel_std": "m/s^2",
     "estimation_rmse": STATE_UNITS, "estimation_rmse_all": STATE_UNITS,

@@ -46,6 +46,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..base.errors import InputError
+from ..controllers.plan import KalmanPlan
 from ..engine.loop_plan import LoopPlan, loop_controller, loop_estimator
 from ..estimation.ekf import TwoRobotEKF
 from ..estimation.filter_design import FilterDesign
@@ -341,9 +342,9 @@ def ekf_system(coefficients: Coefficients, design: FilterDesign, *, name: str = 
         name=name)
 
 
-def _lqg_data(plan: LoopPlan) -> dict:
+def _lqg_data(plan: LoopPlan) -> KalmanPlan:
     e = plan.estimator
-    if e is None or "L" not in e:
+    if not isinstance(e, KalmanPlan):
         raise InputError("plan.kind", plan.kind, "has no Kalman filter: kalman_block and "
                          "lqg_loop_system need an lqg plan")
     return e
@@ -377,7 +378,7 @@ def kalman_block(plan: LoopPlan, *, name: str = "kalman", substeps: int = 4):
     """
     import control
 
-    p = _lqg_data(plan)["H"].shape[0]
+    p = _lqg_data(plan).H.shape[0]
     est = loop_estimator(plan, substeps=substeps)
 
     def posterior(t, x, u, params):
@@ -418,7 +419,7 @@ def kalman_x0(plan: LoopPlan) -> np.ndarray:
     InputError
         The plan has no Kalman filter.
     """
-    return np.asarray(_lqg_data(plan)["x_prior"], float) - plan.x_ref[0]
+    return np.asarray(_lqg_data(plan).x_prior, float) - plan.x_ref[0]
 
 
 def _loop(blocks, p, extra_outputs, name):
@@ -541,7 +542,7 @@ def lqg_loop_system(plan: LoopPlan, coefficients: Coefficients, *, substeps: int
         The plan has no Kalman filter.
     """
     e = _lqg_data(plan)
-    model = measurement_model(e["measure"], list(e["std"]))
+    model = measurement_model(e.measure, list(e.std))
     plant = sampled_plant_system(coefficients, model, plan.sample_time, substeps=substeps)
     kf = kalman_block(plan, substeps=substeps)
     ctrl = controller_block(plan)

@@ -386,8 +386,8 @@ def compare(args) -> int:
 
     _two_robots(args, "compare")
     scenario = load_scenario(args.scenario)
-    controllers = tuple(dict.fromkeys(getattr(args, "controller", None)
-                                      or ("backstepping", "tvlqr", "lqg")))
+    controllers = getattr(args, "controller", None)
+    controllers = tuple(dict.fromkeys(controllers)) if controllers else None
     measures = tuple(dict.fromkeys(getattr(args, "measure", None) or ("full", "positions")))
     sample_times = getattr(args, "sample_time", None)
     if sample_times is not None:

@@ -18,6 +18,7 @@ import warnings
 
 from ..base.errors import ComputationError, InputError
 from ..base.interrupts import Terminated, received, terminate_as_exception
+from ..controllers.registry import kind_names
 from ..reports.outputs import (
     command_recorded,
     emit_json,
@@ -135,9 +136,9 @@ def _finite_float(flag):
 
 def controller_flags(p) -> None:
     """``--controller KIND`` (overrides ``[controller] kind``)."""
-    p.add_argument("--controller", choices=CONTROLLERS, default=None,
-                   help="backstepping (the paper's law), tvlqr or lqg (default: the "
-                        "scenario's [controller] kind, else backstepping)")
+    p.add_argument("--controller", choices=kind_names(), default=None,
+                   help=f"{', '.join(kind_names())} (default: the scenario's [controller] "
+                        "kind, else backstepping)")
 
 
 def sensing_flags(p) -> None:
@@ -252,7 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
                    default=None, metavar="TS",
                    help="controller period [s]; repeat for several (default: the "
                         "scenario's and 10 ms)")
-    p.add_argument("--controller", choices=CONTROLLERS, action="append", default=None,
+    p.add_argument("--controller", choices=kind_names(), action="append", default=None,
                    help="controllers to compare; repeat for several (default: all)")
     p.add_argument("--measure", choices=MEASURES, action="append", default=None,
                    help="measurement models of lqg; repeat for several (default: full, "
@@ -311,6 +312,42 @@ def _interrupted(signal_name: str) -> str:
     return f"lti-microbots: interrupted by {signal_name}; {what}\n"
 
 
+#: The scenario keys the library names in its errors, and the flags that set them: an error
+#: about a value given on the command line names the flag (``--controller``), not the key.
+FLAG_OF_KEY = {"controller.kind": ("controller", "--controller"),
+               "observer.model": ("measure", "--measure"),
+               "observer": ("observer", "--observer"),
+               "simulation.sample_time": ("sample_time", "--sample-time"),
+               "simulation.noise_std": ("noise_std", "--noise-std"),
+               "simulation.seed": ("seed", "--seed"),
+               "simulation.vf": ("vf", "--vf"),
+               "reference.start": ("start", "--start"),
+               "controller.integral": ("integral", "--integral"),
+               "sensing.period": ("measure_period", "--measure-period"),
+               "sensing.delay": ("delay", "--delay")}
+
+
+def flag_error(exc: InputError, args) -> InputError:
+    """``exc`` keyed by the flag that set its value, when a flag did (else ``exc`` itself).
+
+    Parameters
+    ----------
+    exc : InputError
+        An error keyed by a scenario key.
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    InputError
+        The error to report.
+    """
+    dest, flag = FLAG_OF_KEY.get(exc.key, (None, None))
+    if dest is not None and getattr(args, dest, None) not in (None, False, []):
+        return exc.rekeyed(flag)
+    return exc
+
+
 def _run(argv: list[str]) -> int:
     try:
         args = build_parser().parse_args(argv)
@@ -320,7 +357,10 @@ def _run(argv: list[str]) -> int:
         raise InputError("command line", " ".join(argv), exc.rule) from None
     if getattr(args, "out", None):  # a bad --out fails before any computation
         prepare_out(args.out)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except InputError as exc:
+        raise flag_error(exc, args) from None
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,15 +14,21 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "parameter_prior", "check_parameters", "coefficients_of", "augmented_rhs_jacobian",
         "augmented_step", "AugmentedEKF", "FilterpyAugmentedEKF", "replan_offset",
         "AdaptiveController", "gain_sensitivities", "adaptive_estimator_data", "adaptive_loop",
+        "adaptive_runner", "plan_adaptive", "AdaptivePlan",
     ),
     "backstepping": (
         "charpoly_jet", "TriangularForm", "triangular_form", "strict_feedback_gains",
-        "lyapunov_rate", "GainSchedule", "gain_schedule", "paper_q", "paper_tz_inverse",
-        "paper_delta", "controller_system", "saturation_system",
+        "lyapunov_rate", "GainSchedule", "gain_schedule", "plan_backstepping", "paper_q",
+        "paper_tz_inverse", "paper_delta", "controller_system", "saturation_system",
+    ),
+    "plan": ("LoopPlan", "KalmanPlan", "frozen_array"),
+    "registry": (
+        "OptionSpec", "ControllerKind", "PlanRequest", "COMMON_KEYS", "BUILTIN_KINDS",
+        "register_kind", "unregister_kind", "get_kind", "kind_names", "option_specs", "resolve",
     ),
     "schedule": (
-        "GainScheduleController", "KalmanEstimator", "SingleRunEstimator", "ACCEL_INPUT",
-        "COMMON_MODE", "reference_model", "lqr_weights", "tvlqr_gains", "kalman_gains",
-        "sampled_feedforward", "filter_warnings",
+        "GainScheduleController", "COMMON_MODE", "common_mode", "reference_model", "lqr_weights",
+        "tvlqr_gains", "sampled_feedforward",
     ),
+    "tvlqr": ("held_reference_input", "tvlqr_plan", "plan_tvlqr", "plan_lqg"),
 }, former="controllers")

@@ -55,9 +55,11 @@ standard deviations (Mahalanobis) from the last design point.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from ..base.errors import InputError
 from ..estimation.augmented import (
     _SIGN,
     PARAMETER_NAMES,
@@ -95,6 +97,9 @@ __all__ = [
     "gain_sensitivities",
     "adaptive_estimator_data",
     "adaptive_loop",
+    "adaptive_runner",
+    "plan_adaptive",
+    "AdaptivePlan",
 ]
 
 #: Random walk of each log coefficient [1/sqrt(s)] and of theta_vf [mm/s/sqrt(s)].
@@ -386,16 +391,16 @@ class AdaptiveController:
 
     def __init__(self, plan, estimator):
         e = plan.estimator
-        self.design: AugmentedDesign = e["design"]
+        self.design: AugmentedDesign = e.design
         self.est = estimator
         self.x_ref = np.asarray(plan.x_ref, float)
         self.u_ff = np.asarray(plan.feedforward, float)
         self.K0 = np.asarray(plan.K, float)
-        self.dK = e.get("dK")  # (m, N, 4) or None
-        self.identifiable = np.asarray(e["identifiable"], bool)
+        self.dK = e.dK  # (m, N, 4) or None
+        self.identifiable = np.asarray(e.identifiable, bool)
         self.K_int, self.int_row = plan.K_int, plan.int_row
         self.ts = plan.sample_time
-        self.replan = bool(e.get("replan", True))
+        self.replan = bool(e.replan)
 
     def start(self, runs: int) -> None:
         """Reset the design points, the integral state and the counters."""
@@ -510,8 +515,8 @@ def gain_sensitivities(reference, t, names, ctl, *, step: float = 0.01):
     return out
 
 
-def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -> dict:
-    """The ``plan.estimator`` mapping of an adaptive plan (built on a tvlqr plan).
+def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -> AdaptivePlan:
+    """The ``plan.estimator`` of an adaptive plan (built on a tvlqr plan).
 
     Parameters come from ``[controller]``: ``adapt`` (names, default all of
     :data:`PARAMETER_NAMES`), ``adapt_spread`` (prior relative std, default
@@ -534,11 +539,9 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
 
     Returns
     -------
-    dict
-        ``kind``, ``design`` (:class:`~lti_microbots.estimation.augmented.AugmentedDesign`),
-        ``H``, ``R``, ``std``, ``measure``, ``x_prior``, ``dK`` (or None),
-        ``identifiable``, ``identifiability`` (summary), ``describe`` and
-        ``warnings``.
+    AdaptivePlan
+        The augmented filter's design, its measurement model, the gain
+        sensitivities and the identifiability verdicts.
     """
     from ..estimation.filter_design import INITIAL_STD, actuator_limit, design_filter
     from ..estimation.identifiability import identifiability
@@ -565,13 +568,12 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
     ident = identifiability(design, plan.t, plan.x_ref, plan.feedforward)
     schedule = getattr(ctl, "adapt_schedule", None)
     dK = gain_sensitivities(plan.reference, plan.t, names, ctl) if schedule else None
-    return {"kind": "adaptive", "design": design, "H": m.H, "R": m.R, "std": tuple(m.std),
-            "measure": m.name, "x_prior": design.x_prior, "dK": dK,
-            "identifiable": ident.identifiable, "identifiability": ident.summary(),
-            "describe": (f"augmented EKF on '{m.name}' estimating {', '.join(names)} (prior "
-                         f"spread {spread:g}, vf std {vf_std:g} m/s); tvlqr re-planned at the "
-                         "estimate every sample, gains re-designed by the rule"),
-            "warnings": tuple(ident.warnings)}
+    return AdaptivePlan(design, m.H, m.R, tuple(m.std), m.name, design.x_prior, dK,
+                        tuple(bool(v) for v in ident.identifiable), ident.summary(),
+                        f"augmented EKF on '{m.name}' estimating {', '.join(names)} (prior "
+                        f"spread {spread:g}, vf std {vf_std:g} m/s); tvlqr re-planned at the "
+                        "estimate every sample, gains re-designed by the rule",
+                        tuple(ident.warnings))
 
 
 def adaptive_loop(plan):
@@ -579,8 +581,8 @@ def adaptive_loop(plan):
 
     Parameters
     ----------
-    plan : lti_microbots.engine.simulation.LoopPlan
-        A plan from :func:`adaptive_estimator_data` (``plan.estimator["design"]``).
+    plan : lti_microbots.controllers.plan.LoopPlan
+        A plan from :func:`plan_adaptive` (``plan.estimator.design``).
 
     Returns
     -------
@@ -589,5 +591,111 @@ def adaptive_loop(plan):
     estimator : AugmentedEKF
         The filter it reads.
     """
-    est = AugmentedEKF(plan.estimator["design"])
+    est = AugmentedEKF(plan.estimator.design)
     return AdaptiveController(plan, est), est
+
+
+def adaptive_runner(plan, substeps: int = 4):
+    """The kernel's objects of an adaptive plan (the kind's ``runner``).
+
+    Parameters
+    ----------
+    plan : lti_microbots.controllers.plan.LoopPlan
+        The adaptive plan.
+    substeps : int, optional
+        ETDRK4 steps per period (the filter predicts with its own model).
+
+    Returns
+    -------
+    controller : AdaptiveController
+        The certainty-equivalence controller.
+    estimator : AugmentedEKF
+        The filter it reads.
+    """
+    return adaptive_loop(plan)
+
+
+def plan_adaptive(request):
+    """The ``adaptive`` kind's loop plan: a tvlqr plan and its augmented filter.
+
+    Parameters
+    ----------
+    request : lti_microbots.controllers.registry.PlanRequest
+        Scenario, reference, grid, sample time and measurement model.
+
+    Returns
+    -------
+    lti_microbots.controllers.plan.LoopPlan
+        The tvlqr schedule with an :class:`AdaptivePlan`.
+
+    Raises
+    ------
+    InputError
+        A ``[sensing]`` measurement period or delay (the filter measures at
+        every control step).
+    """
+    from dataclasses import replace
+
+    from ..estimation.sensing import resolve_schedule
+    from .schedule import reference_model
+    from .tvlqr import _schedule_plan
+
+    scenario, ts = request.scenario, request.sample_time
+    plan = _schedule_plan(request, reference_model(request.reference, request.t), "adaptive")
+    if (plan.sensing is not None
+            or resolve_schedule(scenario, sample_time=ts, measure="positions") is not None):
+        raise InputError("sensing", "period/delay", "the adaptive filter measures at every "
+                         "control step without delay (use lqg for a slower or delayed "
+                         "measurement)")
+    return replace(plan, estimator=adaptive_estimator_data(
+        scenario, plan, measure=request.measure, measure_std=request.measure_std))
+
+
+@dataclass(frozen=True, eq=False)
+class AdaptivePlan:
+    """The estimator plan of the ``adaptive`` kind (``LoopPlan.estimator``).
+
+    Attributes
+    ----------
+    design : AugmentedDesign
+        The augmented filter's design (states and coefficients).
+    H : ndarray (p, 4)
+        Measurement matrix.
+    R : ndarray (p, p)
+        Measurement noise covariance.
+    std : tuple of float
+        Measurement noise std per output [m or m/s].
+    measure : str
+        The measurement model's name.
+    x_prior : ndarray (4,)
+        Prior mean of the state.
+    dK : ndarray (m, T, 4) or None
+        Gain sensitivities of the re-design rule (None: no re-design).
+    identifiable : tuple of bool
+        Which estimated parameters the identifiability test resolves.
+    identifiability : dict
+        Its summary.
+    describe : str
+        One line for reports.
+    warnings : tuple of str
+        Parameters not identifiable along the reference.
+    replan : bool
+        Re-plan the feedforward at the estimate every sample.
+    """
+
+    design: AugmentedDesign
+    H: np.ndarray
+    R: np.ndarray
+    std: tuple
+    measure: str
+    x_prior: np.ndarray
+    dK: np.ndarray | None
+    identifiable: tuple
+    identifiability: dict
+    describe: str = ""
+    warnings: tuple = ()
+    replan: bool = True
+
+    def build(self, plan, *, substeps: int = 4):
+        """The augmented EKF of the plan (the controller reading it comes from the runner)."""
+        return AugmentedEKF(self.design)

@@ -49,6 +49,7 @@ __all__ = [
     "lyapunov_rate",
     "GainSchedule",
     "gain_schedule",
+    "plan_backstepping",
     "paper_q",
     "paper_tz_inverse",
     "paper_delta",
@@ -404,6 +405,31 @@ def _eval(exprs, f_jet):
     args = [f_jet[k] if k < f_jet.shape[0] else np.zeros_like(f_jet[0]) for k in range(len(_F))]
     return np.stack([np.broadcast_to(v, f_jet[0].shape) for v in _lambdify(exprs)(*args)],
                     axis=-1)
+
+
+def plan_backstepping(request):
+    """The ``backstepping`` kind's loop plan: the gain schedule (23) along the reference.
+
+    Parameters
+    ----------
+    request : lti_microbots.controllers.registry.PlanRequest
+        Scenario (its ``[controller] gains``), the Lemma 1 reference, grid and
+        sample time.
+
+    Returns
+    -------
+    lti_microbots.controllers.plan.LoopPlan
+        u_r, x_r and ``K = delta^T T_z`` on the grid.
+    """
+    from ..estimation.sensing import resolve_schedule
+    from .plan import LoopPlan
+
+    ctl = request.scenario.controller
+    sched = gain_schedule(request.reference, ctl.gains, request.t)
+    return LoopPlan(request.reference, request.t, sched.x_ref, sched.u_ref, sched.K,
+                    request.sample_time, ctl.u_max, tuple(ctl.gains), "backstepping",
+                    sensing=resolve_schedule(request.scenario, sample_time=request.sample_time,
+                                             measure="full"))
 
 
 def paper_q(coefficients: Coefficients, f_jet) -> np.ndarray:

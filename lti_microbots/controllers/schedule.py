@@ -1,24 +1,23 @@
-"""Controllers and estimators of the closed-loop kernel (:mod:`lti_microbots.engine.kernel`).
+"""The gain-schedule controller of the kernel and the TV-LQR design along a reference.
 
-Every controller of the toolbox is, on the sample grid, the schedule ::
+Every controller of the toolbox but NMPC is, on the sample grid, the schedule ::
 
-    u_k = u_r(t_k) + K_k (x_hat_k - x_r(t_k)) + K_i,k xi_k
+    u_k = u_ff,k + K_k (x_hat_k - x_r(t_k)) + K_i,k xi_k
     xi_{k+1} = xi_k + Ts c^T (x_hat_k - x_r(t_k))     (only while not saturated)
 
 with precomputed rows ``K_k`` (and, with integral action, gains ``K_i,k`` on
-the integral ``xi`` of a combination ``c`` of the state errors):
+the integral ``xi`` of a combination ``c`` of the state errors), for two or N
+robots:
 
 * ``backstepping``: ``K = delta^T T_z`` of (23), the paper's law;
 * ``tvlqr``: ``K = -K_lqr`` of the finite-horizon discrete LQR on the exact
-  sampled-data discretization of (8) (:mod:`lti_microbots.ltv.lqr`);
-* ``lqg``: the ``tvlqr`` schedule fed by :class:`KalmanEstimator`, a
-  time-varying Kalman filter along the reference with gains precomputed on
-  the grid.
+  sampled-data discretization of (8) along the reference
+  (:func:`reference_model`, :func:`tvlqr_gains`, :mod:`lti_microbots.ltv.lqr`);
+* ``lqg``: the ``tvlqr`` schedule fed by a time-varying Kalman filter
+  (:mod:`lti_microbots.estimation.kalman`).
 
-:class:`GainScheduleController` implements the controller protocol and
-:class:`KalmanEstimator` the estimator protocol of the kernel, batched over
-runs. :class:`SingleRunEstimator` adapts a one-run estimator with the
-``update(k, t, y)`` / ``predict(k, u)`` interface (the filterpy EKF).
+:class:`GainScheduleController` implements the controller protocol of the
+kernel (:mod:`lti_microbots.engine.kernel`), batched over runs.
 """
 
 from __future__ import annotations
@@ -29,40 +28,36 @@ from ..base.errors import InputError
 
 __all__ = [
     "GainScheduleController",
-    "KalmanEstimator",
-    "SingleRunEstimator",
-    "ACCEL_INPUT",
     "COMMON_MODE",
+    "common_mode",
     "reference_model",
     "lqr_weights",
     "tvlqr_gains",
-    "kalman_gains",
     "sampled_feedforward",
-    "filter_warnings",
 ]
 
 
 class GainScheduleController:
-    """``u_k = u_r,k + K_k (x_k - x_r,k) [+ K_i,k xi_k]`` on the sample grid (kernel protocol).
+    """``u_k = u_ff,k + K_k (x_k - x_r,k) [+ K_i,k xi_k]`` on the sample grid (kernel protocol).
 
     Parameters
     ----------
-    u_ref : array_like (N,)
-        u_r(t_k) [T/m].
-    x_ref : array_like (N, 4)
-        x_r(t_k) [m, m, m/s, m/s].
-    K : array_like (N, 4)
+    u_ref : array_like (T,)
+        The held feedforward u_ff(t_k) [T/m].
+    x_ref : array_like (T, 2N)
+        x_r(t_k) [m, m/s].
+    K : array_like (T, 2N)
         Feedback rows [T/m per state unit].
-    K_int : array_like (N,), optional
+    K_int : array_like (T,), optional
         Gain on the integral state [T/m per (m s)].
-    int_row : array_like (4,), optional
+    int_row : array_like (2N,), optional
         The combination ``c`` of the state errors that is integrated.
     sample_time : float
         Ts [s] (integration step of xi).
 
     Notes
     -----
-    The sum runs in a fixed order, ``((d1 K1 + d2 K2) + d3 K3) + d4 K4``, on
+    The sum runs in a fixed order, ``((d1 K1 + d2 K2) + d3 K3) + ...``, on
     floats or on arrays of runs alike, so a run's numbers do not depend on
     the batch it is in. The integral is frozen while the input saturates
     (conditional integration, the anti-windup rule).
@@ -75,6 +70,7 @@ class GainScheduleController:
         self._uref = self.u_ref.tolist()
         self._xref = self.x_ref.tolist()
         self._K = self.K.tolist()
+        self._n = range(1, self.x_ref.shape[1])
         self.integral = K_int is not None
         if self.integral:
             if int_row is None or sample_time is None:
@@ -92,13 +88,20 @@ class GainScheduleController:
         self._last = None
 
     def command(self, k: int, x):
-        """u_cmd at sample ``k`` from the state lanes ``x = (p1, p2, v1, v2)``."""
+        """u_cmd at sample ``k`` from the state lanes ``x = (p1..pN, v1..vN)``."""
         r, kk = self._xref[k], self._K[k]
-        d0, d1, d2, d3 = x[0] - r[0], x[1] - r[1], x[2] - r[2], x[3] - r[3]
-        u = self._uref[k] + (d0 * kk[0] + d1 * kk[1] + d2 * kk[2] + d3 * kk[3])
+        d = [x[0] - r[0]]
+        fb = d[0] * kk[0]
+        for i in self._n:
+            d.append(x[i] - r[i])
+            fb = fb + d[i] * kk[i]
+        u = self._uref[k] + fb
         if self.integral:
             c = self._c
-            self._last = d0 * c[0] + d1 * c[1] + d2 * c[2] + d3 * c[3]
+            last = d[0] * c[0]
+            for i in self._n:
+                last = last + d[i] * c[i]
+            self._last = last
             u = u + self._Ki[k] * self.xi
         return u
 
@@ -108,131 +111,29 @@ class GainScheduleController:
             self.xi = self.xi + self._ts * self._last * (1.0 - saturated)
 
 
-class KalmanEstimator:
-    """Time-varying Kalman filter along the reference, gains precomputed (kernel protocol).
+def common_mode(n_robots: int) -> np.ndarray:
+    """The integrated combination of the errors: the mean position error.
 
-    The filter runs on the deviation ``e = x_hat - x_r`` of the linearization
-    (8) discretized exactly at the controller period::
-
-        update:   e_k+ = e_k- + L_k (y_k - H x_r,k - H e_k-)
-        predict:  e_k+1- = Phi_k e_k+ + Gamma_k (u_k - u_r,k)
-
-    so a batch of runs costs two small matrix products per sample.
+    Under a constant blood velocity the gap errors cannot vanish with one
+    input (the steady state of (8) fixes them), but the common mode can: this
+    row is the one integral action can zero, and it minimises
+    max_i |p_i - p_ri| in steady state.
 
     Parameters
     ----------
-    x_ref : array_like (N, 4)
-        Reference states on the grid [m, m, m/s, m/s].
-    u_ref : array_like (N,)
-        Reference input on the grid [T/m].
-    Phi : array_like (N-1, 4, 4)
-        Transition matrices of (8) over each control period.
-    Gamma : array_like (N-1, 4)
-        Input columns of (8) over each period [SI per T/m].
-    L : array_like (N, 4, p)
-        Kalman gains on the grid [SI state per SI measurement].
-    H : array_like (p, 4)
-        Measurement matrix (``y = H x + v``).
-    x_prior : array_like (4,), optional
-        Prior mean at t = 0 [m, m, m/s, m/s] (the reference's start by default).
-    stepper : ETDStepper, optional
-        With it the prediction propagates the estimate through the nonlinear
-        model (6) (``substeps`` ETDRK4 steps, the held input), a constant-gain
-        extended filter that stays right far from the reference; without it,
-        the linear prediction above.
-    substeps : int, optional
-        ETDRK4 steps per control period of the nonlinear prediction (default 4;
-        used only with ``stepper``).
+    n_robots : int
+        N.
+
+    Returns
+    -------
+    numpy.ndarray (2N,)
+        ``[1/N, ..., 1/N, 0, ..., 0]``.
     """
-
-    def __init__(self, x_ref, u_ref, Phi, Gamma, L, H, x_prior=None, *, stepper=None,
-                 substeps: int = 4):
-        self.x_ref = np.asarray(x_ref, float)
-        self.u_ref = np.asarray(u_ref, float)
-        self.Phi = np.asarray(Phi, float)
-        self.Gamma = np.asarray(Gamma, float).reshape(self.Phi.shape[0], 4)
-        self.L = np.asarray(L, float)
-        self.H = np.atleast_2d(np.asarray(H, float))
-        self.e0 = (np.zeros(4) if x_prior is None
-                   else np.asarray(x_prior, float) - self.x_ref[0])
-        self.e = None
-        self._stepper = stepper
-        self._advance = None if stepper is None else stepper.advance_function(substeps)
-
-    def start(self, runs: int) -> None:
-        """All runs start from the prior mean."""
-        self.e = np.tile(self.e0, (runs, 1))
-
-    def reset(self, mask) -> None:
-        """Put the runs in ``mask`` back on the prior (finite values for stopped runs)."""
-        self.e[mask] = self.e0
-
-    def update(self, k: int, y) -> np.ndarray:
-        """Measurement update with ``y`` (R, p); returns the estimates (R, 4)."""
-        xr = self.x_ref[k]
-        innov = y - (xr + self.e) @ self.H.T
-        self.e = self.e + innov @ self.L[k].T
-        return xr + self.e
-
-    def predict(self, k: int, u) -> None:
-        """Prediction over period ``k`` with the applied input ``u`` (R,)."""
-        u = np.asarray(u, float)
-        if self._advance is None:
-            du = u - self.u_ref[k]
-            self.e = self.e @ self.Phi[k].T + du[:, None] * self.Gamma[k]
-            return
-        x = self.x_ref[k] + self.e
-        c1, c2 = self._stepper.forcing(u)
-        new = self._advance(x[:, 0], x[:, 1], x[:, 2], x[:, 3], c1, c2)
-        self.e = np.stack(new, -1) - self.x_ref[k + 1]
+    return np.concatenate([np.full(n_robots, 1.0 / n_robots), np.zeros(n_robots)])
 
 
-class SingleRunEstimator:
-    """A one-run estimator seen through the kernel's batched estimator protocol.
-
-    The wrapped object has ``update(k, t, y) -> x_hat`` and ``predict(k, u)``
-    (e.g. :class:`lti_microbots.observer.TwoRobotEKF`); this adapter gives it
-    the batch shapes of the kernel (one run, ``R = 1``).
-
-    Parameters
-    ----------
-    estimator : object
-        The one-run estimator (``update(k, t, y)``, ``predict(k, u)``).
-    t : array_like (N,)
-        Sample times [s] (``t[k]`` is passed to ``estimator.update``).
-
-    Raises
-    ------
-    InputError
-        From :meth:`start`, when asked to run more than one closed loop.
-    """
-
-    def __init__(self, estimator, t):
-        self.estimator = estimator
-        self.t = np.asarray(t, float)
-
-    def start(self, runs: int) -> None:
-        if runs != 1:
-            raise InputError("runs", runs, "a single-run estimator runs one closed loop (R = 1)")
-
-    def update(self, k: int, y) -> np.ndarray:
-        return np.asarray(self.estimator.update(k, self.t[k], np.asarray(y)[0]), float)[None]
-
-    def predict(self, k: int, u) -> None:
-        self.estimator.predict(k, float(np.asarray(u).reshape(-1)[0]))
-
-
-# ---------------------------------------------------------------------------
-# design along the reference (tvlqr, lqg)
-
-#: Disturbance inputs of the filter's process noise: one acceleration per robot.
-ACCEL_INPUT = np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
-
-#: The integrated combination of the errors: the mean position error (p1 + p2)/2 - (r1 + r2)/2.
-#: Under a constant blood velocity the gap error cannot vanish with one input (the steady
-#: state of (8) fixes it), but the common mode can: this row is the one integral action
-#: can zero, and it minimises max_i |p_i - p_ri| in steady state.
-COMMON_MODE = np.array([0.5, 0.5, 0.0, 0.0])
+#: :func:`common_mode` of two robots: (p1 + p2)/2 - (r1 + r2)/2.
+COMMON_MODE = common_mode(2)
 
 
 def reference_model(reference, t, *, accel: bool = False):
@@ -240,14 +141,18 @@ def reference_model(reference, t, *, accel: bool = False):
 
     ``Phi_k``, ``Gamma_k`` over each period come from the variational equations
     of A(t) (not frozen at t_k): :func:`lti_microbots.ltv.lqr.discretize_ltv`.
-    With ``accel``, ``Gamma_w`` maps a held acceleration on each robot
-    (:data:`ACCEL_INPUT`), for the filter's process noise.
+    A(t) comes from the reference: the exact jets of a Lemma 1 reference's gap
+    formula, or the reference's own ``state_matrix(t)`` (a joined reference, an
+    N-robot maneuver). With ``accel``, ``Gamma_w`` maps a held acceleration on
+    each robot (:func:`lti_microbots.estimation.kalman.accel_input`), for the
+    filter's process noise.
 
     Parameters
     ----------
-    reference : lti_microbots.planning.trajectory.Reference
-        The planned reference (its jets give A(t), B(t) of (8)).
-    t : array_like (N,)
+    reference : object
+        The planned reference: a :class:`~lti_microbots.planning.trajectory.Reference`
+        (its jets give A(t) of (8)), or any reference with ``state_matrix(t)``.
+    t : array_like (T,)
         Control grid [s], increasing.
     accel : bool, optional
         Also discretize the acceleration noise input (default False).
@@ -255,27 +160,31 @@ def reference_model(reference, t, *, accel: bool = False):
     Returns
     -------
     lti_microbots.ltv.lqr.SampledLTV
-        ``t``, ``Phi`` (N-1, 4, 4), ``Gamma`` (N-1, 4, 1) [SI per T/m] and,
-        with ``accel``, ``Gamma_w`` (N-1, 4, 2) [SI per m/s^2].
+        ``t``, ``Phi`` (T-1, 2N, 2N), ``Gamma`` (T-1, 2N, 1) [SI per T/m] and,
+        with ``accel``, ``Gamma_w`` (T-1, 2N, N) [SI per m/s^2].
     """
-    from ..ltv.linearization import state_matrix_jet
+    from ..estimation.kalman import accel_input
     from ..ltv.lqr import discretize_ltv
+    from ..model.row import input_matrix
 
     c = reference.coefficients
-    if hasattr(reference, "state_matrix"):  # a reference without one gap formula (coast + join)
+    if hasattr(reference, "state_matrix"):  # a joined reference, an N-robot maneuver
         A = reference.state_matrix
     else:
+        from ..ltv.linearization import state_matrix_jet
+
         gap = reference.gap
 
         def A(tt):
             return state_matrix_jet(c, gap.jet(np.atleast_1d(tt), 0))[0]
 
-    b = np.array([[0.0], [0.0], [c.alpha[0]], [c.alpha[1]]])
-    return discretize_ltv(A, b, np.asarray(t, float), extra=ACCEL_INPUT if accel else None)
+    b = input_matrix(c)[:, :1]
+    n = b.shape[0] // 2
+    return discretize_ltv(A, b, np.asarray(t, float), extra=accel_input(n) if accel else None)
 
 
 def lqr_weights(*, position_scale: float, velocity_scale: float, input_scale: float,
-                integral_scale: float | None = None):
+                integral_scale: float | None = None, n_robots: int = 2):
     """Bryson-style weights ``Q = diag(1/scale^2)``, ``R = 1/input_scale^2`` (per sample).
 
     Parameters
@@ -288,11 +197,13 @@ def lqr_weights(*, position_scale: float, velocity_scale: float, input_scale: fl
         Acceptable input deviation [T/m].
     integral_scale : float or None, optional
         Acceptable integral of the common-mode error [m s]; with it ``Q`` is
-        5 x 5 (the integral state appended).
+        (2N+1) x (2N+1) (the integral state appended).
+    n_robots : int, optional
+        N (default 2).
 
     Returns
     -------
-    Q : ndarray (4, 4) or (5, 5)
+    Q : ndarray (2N, 2N) or (2N+1, 2N+1)
         State weight [1/SI^2].
     R : ndarray (1, 1)
         Input weight [(T/m)^-2].
@@ -304,14 +215,14 @@ def lqr_weights(*, position_scale: float, velocity_scale: float, input_scale: fl
     >>> float(Q[0, 0]), float(Q[2, 2]), float(R[0, 0])
     (1000000.0, 10000.0, 4.0)
     """
-    q = [position_scale**-2] * 2 + [velocity_scale**-2] * 2
+    q = [position_scale**-2] * n_robots + [velocity_scale**-2] * n_robots
     if integral_scale is not None:
         q.append(integral_scale**-2)
     return np.diag(q), np.array([[input_scale**-2]])
 
 
 def tvlqr_gains(sampled, *, position_scale: float, velocity_scale: float, input_scale: float,
-                integral_scale: float | None = None, int_row=COMMON_MODE):
+                integral_scale: float | None = None, int_row=None, terminal="dare"):
     """Finite-horizon discrete LQR gains along the reference, in the kernel's sign.
 
     With ``integral_scale`` the state is augmented with
@@ -330,72 +241,44 @@ def tvlqr_gains(sampled, *, position_scale: float, velocity_scale: float, input_
         Acceptable input deviation [T/m].
     integral_scale : float or None, optional
         Acceptable integral error [m s]; None (default) for no integral action.
-    int_row : array_like (4,), optional
-        The row ``c`` of the integrated error (default :data:`COMMON_MODE`,
+    int_row : array_like (2N,), optional
+        The row ``c`` of the integrated error (default :func:`common_mode`,
         the mean position).
+    terminal : "dare", "Q" or array_like, optional
+        Terminal weight of the recursion (:func:`lti_microbots.ltv.lqr.finite_horizon_lqr`;
+        default the last period's DARE solution).
 
     Returns
     -------
-    K : ndarray (N+1, 4)
+    K : ndarray (T, 2N)
         State gains for ``u = u_r + K (x - x_r) + K_int xi`` (``K = -K_lqr``)
         [T/m per SI state].
-    K_int : ndarray (N+1,) or None
+    K_int : ndarray (T,) or None
         Integral gains [T/m per m s], None without ``integral_scale``.
     """
     from ..ltv.lqr import finite_horizon_lqr
 
     Phi, Gam = sampled.Phi, sampled.Gamma
-    N = Phi.shape[0]
+    T, n = Phi.shape[:2]
     if integral_scale is not None:
+        row = common_mode(n // 2) if int_row is None else np.asarray(int_row, float)
         h = np.diff(sampled.t)
-        Pa = np.zeros((N, 5, 5))
-        Pa[:, :4, :4] = Phi
-        Pa[:, 4, :4] = h[:, None] * np.asarray(int_row, float)
-        Pa[:, 4, 4] = 1.0
-        Ga = np.zeros((N, 5, 1))
-        Ga[:, :4] = Gam
+        Pa = np.zeros((T, n + 1, n + 1))
+        Pa[:, :n, :n] = Phi
+        Pa[:, n, :n] = h[:, None] * row
+        Pa[:, n, n] = 1.0
+        Ga = np.zeros((T, n + 1, 1))
+        Ga[:, :n] = Gam
         Phi, Gam = Pa, Ga
     Q, R = lqr_weights(position_scale=position_scale, velocity_scale=velocity_scale,
-                       input_scale=input_scale, integral_scale=integral_scale)
-    sched = finite_horizon_lqr(Phi, Gam, Q, R, terminal="dare", t=sampled.t)
+                       input_scale=input_scale, integral_scale=integral_scale,
+                       n_robots=n // 2)
+    sched = finite_horizon_lqr(Phi, Gam, Q, R, terminal=terminal, t=sampled.t)
     K = -sched.K[:, 0, :]
     K = np.vstack([K, K[-1:]])
     if integral_scale is None:
         return K, None
-    return np.ascontiguousarray(K[:, :4]), np.ascontiguousarray(K[:, 4])
-
-
-def kalman_gains(sampled, H, Rv, *, accel_std, initial_std):
-    """Time-varying Kalman gains on the grid with the EKF's Q/R rule.
-
-    ``Q_k = Gamma_w,k diag(accel_std^2) Gamma_w,k^T`` (a piecewise-constant
-    unmodelled acceleration on each robot), ``R = Rv``, prior covariance
-    ``diag(initial_std^2)``.
-
-    Parameters
-    ----------
-    sampled : lti_microbots.ltv.lqr.SampledLTV
-        The discretized model with ``Gamma_w`` (:func:`reference_model` with
-        ``accel=True``).
-    H : array_like (p, 4)
-        Measurement matrix.
-    Rv : array_like (p, p)
-        Measurement noise covariance [m^2, (m/s)^2].
-    accel_std : array_like (2,)
-        Unmodelled acceleration std per robot [m/s^2].
-    initial_std : array_like (4,)
-        Prior std of the state [m, m, m/s, m/s].
-
-    Returns
-    -------
-    lti_microbots.ltv.lqr.KalmanSchedule
-        Gains ``L`` (N, 4, p) and the prior and posterior covariances on the grid.
-    """
-    from ..ltv.lqr import kalman_schedule, process_noise_covariance
-
-    Qd = process_noise_covariance(sampled.Gamma_w, accel_std=accel_std)
-    return kalman_schedule(sampled.Phi, np.atleast_2d(H), Qd, np.atleast_2d(Rv),
-                           np.diag(np.square(initial_std)), t=sampled.t)
+    return np.ascontiguousarray(K[:, :n]), np.ascontiguousarray(K[:, n])
 
 
 def sampled_feedforward(coefficients, x_ref, u_ref, Gamma, *, sample_time: float,
@@ -438,61 +321,16 @@ def sampled_feedforward(coefficients, x_ref, u_ref, Gamma, *, sample_time: float
 
     x_ref = np.asarray(x_ref, float)
     u = np.array(u_ref, float)
-    G = np.asarray(Gamma, float).reshape(-1, 4)
-    w = 1.0 / np.asarray(scales, float)
+    n = x_ref.shape[1]
+    G = np.asarray(Gamma, float).reshape(-1, n)
+    w = 1.0 / np.broadcast_to(np.asarray(scales, float), (n,))
     stepper = ETDStepper(coefficients, sample_time / substeps)
     advance = stepper.advance_function(substeps)
     xs = x_ref[:-1]
     g = G * w
     gg = np.sum(g * g, axis=1)
     for _ in range(iterations):
-        c1, c2 = stepper.forcing(u[:-1])
-        pred = np.stack(advance(xs[:, 0], xs[:, 1], xs[:, 2], xs[:, 3], c1, c2), -1)
+        pred = np.stack(advance(tuple(xs.T), stepper.forcing(u[:-1])), -1)
         r = (x_ref[1:] - pred) * w
         u[:-1] += np.sum(g * r, axis=1) / gg
     return u
-
-
-def filter_warnings(schedule, t, *, initial_std, labels=("p1", "p2", "v1", "v2"),
-                    fraction: float = 0.5, settle: float = 0.2) -> list[str]:
-    """Warnings naming the times where the Kalman filter does not resolve a state.
-
-    Criterion: after ``settle`` of the horizon, a state whose posterior std
-    (sqrt of the diagonal of ``P_post``) stays above ``fraction`` of its prior
-    std is not resolved by the measurements there (unobservable or nearly so
-    along the reference).
-
-    Parameters
-    ----------
-    schedule : lti_microbots.ltv.lqr.KalmanSchedule
-        The filter's covariances on the grid (:func:`kalman_gains`).
-    t : array_like (N,)
-        Times of the schedule's samples [s].
-    initial_std : array_like (4,)
-        Prior std of the state [m, m, m/s, m/s].
-    labels : sequence of 4 str, optional
-        Names of the states in the messages.
-    fraction : float, optional
-        Posterior-to-prior std ratio above which a state is unresolved (default 0.5).
-    settle : float, optional
-        Fraction of the horizon ignored at the start (default 0.2).
-
-    Returns
-    -------
-    list of str
-        One warning per unresolved state, naming its times; empty if all resolve.
-    """
-    from ..planning.trajectory import describe_times
-
-    t = np.asarray(t, float)
-    sd = np.sqrt(np.maximum(np.einsum("kii->ki", np.asarray(schedule.P_post)), 0.0))
-    late = t >= t[0] + settle * (t[-1] - t[0])
-    out = []
-    for i, name in enumerate(labels):
-        bad = late & (sd[:, i] > fraction * float(initial_std[i]))
-        if bad.any():
-            out.append(f"the lqg filter does not resolve {name} (posterior std above "
-                       f"{fraction:g} x its prior std {initial_std[i]:.3g}) at "
-                       f"{describe_times(t, bad)}: the measurement model does not observe "
-                       "it along the reference")
-    return out

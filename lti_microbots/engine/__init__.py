@@ -8,15 +8,16 @@ from ..base.lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
     "kernel": ("LoopOutput", "run_loop"),
-    "loop_plan": ("LoopPlan", "loop_controller", "loop_estimator"),
+    "loop_plan": ("LoopPlan", "loop_controller", "loop_estimator", "loop_objects"),
     "loop_stability": ("closed_loop_matrices", "LoopExponents", "sampled_loop_exponents"),
-    "maneuver_tracking": ("TrackingResult", "track_maneuver"),
     "observer_batch": ("BatchResult", "run_batch"),
     "responses": ("result_response", "batch_response"),
+    "results": (
+        "SimulationResult", "stats_mask", "tracking_statistics", "CONVERGED_BOUND",
+        "CONVERGED_RULE", "converged", "convergence_time", "final_position_error",
+    ),
     "simulation": (
-        "prepare_loop", "scenario_reference", "SimulationResult", "simulate_batch", "simulate",
-        "tracking_statistics", "CONVERGED_BOUND", "CONVERGED_RULE", "converged",
-        "convergence_time", "final_position_error", "closed_loop_system", "measurement_noise",
-        "sample_grid",
+        "prepare_loop", "scenario_reference", "simulate_batch", "simulate", "track_maneuver",
+        "closed_loop_system", "measurement_noise", "sample_grid",
     ),
 })

@@ -1,29 +1,29 @@
-"""The sampled-data closed loop, written once (the engine's kernel).
+"""The sampled-data closed loop, written once (the engine's kernel), for N robots.
 
 Every closed loop of the toolbox (``simulate``, ``simulate_batch``, the Monte
-Carlo study, the observer loops, the python-control sampled blocks) runs
-through :func:`run_loop`::
+Carlo study, the observer loops, the python-control sampled blocks, N-robot
+tracking) runs through :func:`run_loop`::
 
     for k in samples:
         y_k     = H x_k + w_k                        # measurement (noise given)
         xhat_k  = estimator.update(k, y_k)           # y_k itself without an estimator
-        u_cmd_k = controller.command(k, xhat_k)      # backstepping, tvlqr, lqg ...
+        u_cmd_k = controller.command(k, xhat_k)      # whatever the registry holds
         u_k     = saturate(u_cmd_k, u_max)           # the time scaling of Section VI
         controller.applied(k, u_k, saturated_k)      # integral action, anti-windup
         estimator.predict(k, u_k)
         x_{k+1} = plant.advance(x_k, u_k, vf)        # ETDRK4 substeps of (6), input held
-        stop a run whose robots touch (contact located exactly) or whose estimate diverged
+        stop a run whose neighbours touch (contact located exactly) or whose estimate diverged
 
 Protocols (all batched over R runs)
 -----------------------------------
 controller
-    ``start(runs)`` resets its state; ``command(k, x)`` takes the four state
-    lanes ``x = (p1, p2, v1, v2)`` (each a float for the single-run fast path,
+    ``start(runs)`` resets its state; ``command(k, x)`` takes the 2N state
+    lanes ``x = (p1..pN, v1..vN)`` (each a float for the single-run fast path,
     or an array (R,)) and returns ``u_cmd`` [T/m] of the same kind;
     ``applied(k, u, saturated)`` is told the applied input (optional).
 estimator
     ``start(runs)``; ``update(k, y)`` with ``y`` (R, p) returns the estimate
-    (R, n >= 4) whose first four columns the controller gets;
+    (R, n >= 2N) whose first 2N columns the controller gets;
     ``predict(k, u)`` with ``u`` (R,); optional ``reset(mask)`` puts runs
     that stopped back on a finite state. No estimator = full-state feedback
     (the identity estimator: the controller gets ``y = x + w``).
@@ -35,49 +35,49 @@ sensing (optional, :class:`lti_microbots.estimation.sensing.Schedule`)
     ``predict`` as before. Without a schedule (or a trivial one) the loop is
     the one above, bit for bit.
 
-The state is kept as four contiguous lanes (structure of arrays): every
-ETDRK4 operation is elementwise on contiguous (R,) arrays, or on plain
-Python floats when one run is simulated (``lanes="float"``, the fast
-single-run path). The same code runs on both; tests check that they agree.
+The state is kept as 2N contiguous lanes (structure of arrays): every ETDRK4
+operation is elementwise on contiguous (R,) arrays, or on plain Python floats
+when one run is simulated (``lanes="float"``, the fast single-run path). The
+same code runs on both; tests check that they agree.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from operator import add
 
 import numpy as np
 
 from ..base.errors import InputError
-from ..model.stepping import ETDStepper, expm_batch, locate_contact, saturate  # noqa: F401
+from ..model.held import locate_contact
+from ..model.stepping import ETDStepper, saturate
 
-# ETDStepper, saturate, locate_contact and expm_batch (lti_microbots.model.stepping) stay
-# importable from here.
 __all__ = ["LoopOutput", "run_loop"]
 
 
 @dataclass(frozen=True, eq=False)
 class LoopOutput:
-    """What :func:`run_loop` recorded for R runs on a grid of N samples (NaN after a stop).
+    """What :func:`run_loop` recorded for R runs on a grid of T samples (NaN after a stop).
 
     Attributes
     ----------
-    t : ndarray (N,)
+    t : ndarray (T,)
         Sample times [s].
-    x : ndarray (R, N, 4)
-        True states [m, m, m/s, m/s].
-    x_hat : ndarray (R, N, 4)
+    x : ndarray (R, T, 2N)
+        True states [m, m/s].
+    x_hat : ndarray (R, T, 2N)
         What the controller used (the measured state, or the estimate).
-    y : ndarray (R, N, p) or None
+    y : ndarray (R, T, p) or None
         Measurements (with an estimator).
-    u_cmd, u : ndarray (R, N)
+    u_cmd, u : ndarray (R, T)
         Commanded and applied input [T/m].
-    saturated : ndarray of bool (R, N)
+    saturated : ndarray of bool (R, T)
         Whether the limit was active at each sample of each run.
     alive_until : ndarray of int (R,)
         Samples each run reached.
     contact_time, contact_gap : ndarray (R,)
         When [s] and at which gap [m] a run's robots touched (NaN otherwise).
-    status : list of str
+    status : tuple of str
         "completed", "contact at t = ... s" or "estimator diverged at t = ... s".
     """
 
@@ -91,7 +91,7 @@ class LoopOutput:
     alive_until: np.ndarray
     contact_time: np.ndarray
     contact_gap: np.ndarray
-    status: list = field(default_factory=list)
+    status: tuple = field(default_factory=tuple)
 
     @property
     def completed(self) -> np.ndarray:
@@ -103,16 +103,16 @@ class LoopOutput:
         out = {"x": self.x, "x_meas": self.x_hat, "u_cmd": self.u_cmd, "u": self.u,
                "saturated": self.saturated, "alive_until": self.alive_until,
                "contact_time": self.contact_time, "contact_gap": self.contact_gap,
-               "status": self.status}
+               "status": list(self.status)}
         if self.y is not None:
             out["y"] = self.y
         return out
 
 
-def _time_major(noise, R, n, p):
+def _time_major(noise, R, n, p, key="noise"):
     noise = np.asarray(noise, float)
     if noise.shape != (R, n, p):
-        raise InputError("noise", f"array of shape {noise.shape}",
+        raise InputError(key, f"array of shape {noise.shape}",
                          f"must have shape (runs, samples, outputs) = {(R, n, p)}")
     return np.ascontiguousarray(np.moveaxis(noise, 0, -1))  # (n, p, R)
 
@@ -124,20 +124,20 @@ def run_loop(t, plant: ETDStepper, controller, x0, noise, *, estimator=None, mea
 
     Parameters
     ----------
-    t : array_like (N,)
+    t : array_like (T,)
         Sample times t_k [s], uniform with period ``t[1] - t[0]``.
     plant : ETDStepper
-        The true plants (one, shared, or one per run), built with step
-        ``Ts / substeps``.
+        The true plants (one, shared, or one per run) of N robots, built with
+        step ``Ts / substeps``.
     controller : object
         The controller protocol (module docstring).
-    x0 : array_like (R, 4)
-        Initial true states [m, m, m/s, m/s].
-    noise : array_like (R, N, p)
+    x0 : array_like (R, 2N)
+        Initial true states [m, m/s].
+    noise : array_like (R, T, p)
         Measurement noise added at each sample (already scaled).
     estimator : object, optional
         The estimator protocol; None: the controller gets ``x + noise``.
-    measurement : array_like (p, 4), optional
+    measurement : array_like (p, 2N), optional
         H of ``y = H x + w``; default the identity. Without an estimator it
         must be the identity.
     u_max : float, optional
@@ -146,9 +146,10 @@ def run_loop(t, plant: ETDStepper, controller, x0, noise, *, estimator=None, mea
         Blood velocity [m/s] acting on the true plants.
     substeps : int
         ETDRK4 steps per period.
-    contact_distance : float or array (R,)
-        Gap [m] at or below which a run stops (located exactly).
-    accel : array_like (R, N, 2), optional
+    contact_distance : float or array_like (R,) or (1 or R, N-1)
+        Gap [m] at or below which a run stops (located exactly): one for all,
+        one per run (R,), or one per run and neighbour pair (2-D).
+    accel : array_like (R, T, N), optional
         Unmodelled accelerations [m/s^2] on the true plants, held over each
         period.
     lanes : "auto", "float" or "array"
@@ -156,12 +157,12 @@ def run_loop(t, plant: ETDStepper, controller, x0, noise, *, estimator=None, mea
         "auto" takes it for one run without an estimator.
     on_update : callable, optional
         ``on_update(k, x, x_hat)`` after each estimator update, with the true
-        states (R, 4) and the full estimate (R, n): for diagnostics (NEES).
+        states (R, 2N) and the full estimate (R, n): for diagnostics (NEES).
     sensing : Schedule, optional
         Measurement period (``stride`` steps) and latency (``lag`` steps), and
         an optional nonlinear measurement ``sensing.observe(x)``; needs an
-        estimator with ``receive`` (:mod:`lti_microbots.estimation.sensing`). ``y`` then
-        records the measurements at the instants taken (NaN between).
+        estimator with ``receive`` (:mod:`lti_microbots.estimation.sensing`).
+        ``y`` then records the measurements at the instants taken (NaN between).
 
     Returns
     -------
@@ -173,168 +174,209 @@ def run_loop(t, plant: ETDStepper, controller, x0, noise, *, estimator=None, mea
     InputError
         Inconsistent plant, grid, measurement, schedule or lanes.
     """
-    t = np.asarray(t, float)
-    n = t.size
-    ts = float(t[1] - t[0]) if n > 1 else plant.h * substeps
-    x = np.array(np.atleast_2d(x0), float)
-    R = x.shape[0]
-    if plant.plants not in (1, R):
-        raise InputError("plant", f"{plant.plants} plants",
-                         f"must be 1 or one per run ({R} runs)")
-    if n > 1 and not np.isclose(plant.h * substeps, ts, rtol=1e-9, atol=0.0):
-        raise InputError("plant.h", plant.h, f"times substeps = {substeps} must equal the "
-                         f"period t[1] - t[0] = {ts:.6g} s", "s")
-    H = np.eye(4) if measurement is None else np.atleast_2d(np.asarray(measurement, float))
-    identity = H.shape == (4, 4) and np.array_equal(H, np.eye(4))
-    if estimator is None and not identity:
-        raise InputError("measurement", H.tolist(), "must be the full state (identity) "
-                         "without an estimator")
-    sampled = sensing is not None and not sensing.trivial
-    if sampled and not hasattr(estimator, "receive"):
-        raise InputError("sensing", "period/delay", "a measurement schedule needs an "
-                         "estimator with receive(k, y, taken): lti_microbots.estimation.sensing")
-    stride, lag, pending = (sensing.stride, sensing.lag, {}) if sampled else (1, 0, None)
-    if lanes not in ("auto", "float", "array"):
-        raise InputError("lanes", lanes, "must be 'auto', 'float' or 'array'")
-    scalar = lanes == "float" or (lanes == "auto" and R == 1 and estimator is None
-                                  and accel is None)
-    if scalar and (R != 1 or estimator is not None or accel is not None):
-        raise InputError("lanes", lanes, "'float' runs one run without an estimator or "
-                         "accelerations")
-    nz = _time_major(noise, R, n, H.shape[0])
-    acc = None if accel is None else _time_major(accel, R, n, 2)
-    contact = np.broadcast_to(np.asarray(contact_distance, float), (R,))
-    advance = plant.advance_function(substeps, scalar)
-    controller.start(R)
-    if estimator is not None:
-        estimator.start(R)
-    applied = getattr(controller, "applied", None)
+    loop = _Loop(t, plant, controller, x0, estimator=estimator, measurement=measurement,
+                 u_max=u_max, vf=vf, substeps=substeps, contact_distance=contact_distance,
+                 lanes=lanes, on_update=on_update, sensing=sensing)
+    loop.prepare_inputs(noise, accel)
+    return loop.run()
 
-    if scalar:
-        lane = [float(v) for v in x[0]]
-        nzl = nz[:, :, 0].tolist()
-        rec = _ListRecorder(estimator is not None)
-    else:
-        lane = [np.ascontiguousarray(x[:, i]) for i in range(4)]
-        rec = _ArrayRecorder(n, R, H.shape[0] if estimator is not None else None)
-    alive = np.ones(R, bool)
-    reached = np.full(R, n, int)
-    t_contact = np.full(R, np.nan)
-    g_contact = np.full(R, np.nan)
-    status = ["completed"] * R
-    c_scalar = float(contact[0])
-    with np.errstate(all="ignore"):
-        for k in range(n):
-            p1, p2, v1, v2 = lane
-            rec.state(k, lane)
-            if estimator is None:
-                if scalar:
-                    w = nzl[k]
-                    m = (p1 + w[0], p2 + w[1], v1 + w[2], v2 + w[3])
-                else:
-                    w = nz[k]
-                    m = (p1 + w[0], p2 + w[1], v1 + w[2], v2 + w[3])
-            else:
-                xmat = np.stack(lane, -1)
-                if sampled:
-                    y = np.full((R, H.shape[0]), np.nan)
-                    if k % stride == 0:  # an image of step k, delivered at step k + lag
-                        h = sensing.observe(xmat)
-                        y = (xmat @ H.T if h is None else h) + nz[k].T
-                        pending[k + lag] = (k, y)
-                    got = pending.pop(k, None)
-                    est = np.asarray(estimator.receive(k, None, None) if got is None
-                                     else estimator.receive(k, got[1], got[0]), float)
-                else:
-                    y = xmat @ H.T + nz[k].T
-                    est = np.asarray(estimator.update(k, y), float)
-                ok = np.all(np.isfinite(est), axis=1) & (est[:, 0] > est[:, 1])
-                bad = alive & ~ok
-                for r in np.flatnonzero(bad):
-                    status[r] = f"estimator diverged at t = {t[k]:.6g} s"
-                    reached[r] = k
-                alive &= ~bad
-                if not alive.all():  # every step, as a stopped run's state is kept frozen:
-                    if hasattr(estimator, "reset"):  # its filter (whatever stopped it) stays
-                        estimator.reset(~alive)      # finite and cannot stop the others
-                    est = np.where(alive[:, None], est, 0.0)
-                if on_update is not None:
-                    on_update(k, xmat, est)
-                rec.measurement(k, y)
-                m = tuple(np.ascontiguousarray(est[:, i]) for i in range(4))
-            u = controller.command(k, m)
-            u_a, s = saturate(u, u_max)
-            if not scalar and not alive.all():
-                u_a = np.where(alive, u_a, 0.0)
-            rec.control(k, m, u, u_a, s)
-            if k == n - 1 or not alive.any():
-                break
-            if applied is not None:
-                applied(k, u_a, s)
-            if estimator is not None:
-                estimator.predict(k, u_a)
-            c1, c2 = plant.forcing(u_a, vf, None if acc is None else acc[k].T, scalar)
-            if scalar:
-                try:
-                    new = advance(p1, p2, v1, v2, c1, c2)
-                    good = (new[0] - new[1] > c_scalar) and all(
-                        v - v == 0.0 for v in new)  # finite
-                except (ZeroDivisionError, OverflowError):
-                    good = False
-                if not good:
-                    _stop(0, plant, (p1, p2, v1, v2), u_a, t[k], ts, c_scalar, vf, None,
-                          t_contact, g_contact, status)
-                    reached[0] = k + 1
+
+class _Loop:
+    """One call of :func:`run_loop`: its checked set-up and the steps of the loop."""
+
+    def __init__(self, t, plant, controller, x0, *, estimator, measurement, u_max, vf,
+                 substeps, contact_distance, lanes, on_update, sensing):
+        self.t = t = np.asarray(t, float)
+        self.T = t.size
+        self.ts = float(t[1] - t[0]) if t.size > 1 else plant.h * substeps
+        self.x = np.array(np.atleast_2d(x0), float)
+        self.R, width = self.x.shape
+        self.N = plant.n_robots
+        if width != 2 * self.N:
+            raise InputError("x0", f"{width} columns", f"must have 2N = {2 * self.N} (the "
+                             f"plant has N = {self.N} robots)")
+        if plant.plants not in (1, self.R):
+            raise InputError("plant", f"{plant.plants} plants",
+                             f"must be 1 or one per run ({self.R} runs)")
+        if t.size > 1 and not np.isclose(plant.h * substeps, self.ts, rtol=1e-9, atol=0.0):
+            raise InputError("plant.h", plant.h, f"times substeps = {substeps} must equal the "
+                             f"period t[1] - t[0] = {self.ts:.6g} s", "s")
+        self.H = (np.eye(2 * self.N) if measurement is None
+                  else np.atleast_2d(np.asarray(measurement, float)))
+        identity = self.H.shape == (2 * self.N,) * 2 and np.array_equal(self.H,
+                                                                        np.eye(2 * self.N))
+        if estimator is None and not identity:
+            raise InputError("measurement", self.H.tolist(), "must be the full state "
+                             "(identity) without an estimator")
+        self.sampled = sensing is not None and not sensing.trivial
+        if self.sampled and not hasattr(estimator, "receive"):
+            raise InputError("sensing", "period/delay", "a measurement schedule needs an "
+                             "estimator with receive(k, y, taken): estimation.sensing")
+        self.sensing = sensing
+        if lanes not in ("auto", "float", "array"):
+            raise InputError("lanes", lanes, "must be 'auto', 'float' or 'array'")
+        self.lanes = lanes
+        self.plant, self.controller, self.estimator = plant, controller, estimator
+        self.u_max, self.vf, self.substeps, self.on_update = u_max, vf, substeps, on_update
+        cd = np.asarray(contact_distance, float)
+        if cd.ndim == 1 and cd.size == self.R:  # one per run (a per-gap row is 2-D)
+            cd = cd[:, None]
+        self.contact = np.broadcast_to(cd, (self.R, self.N - 1))
+        self.contact_floats = [(i, float(v)) for i, v in enumerate(self.contact[0])]
+
+    def prepare_inputs(self, noise, accel) -> None:
+        """Noise and accelerations, time-major; the lane kind; the plant's step function."""
+        self.scalar = self.lanes == "float" or (self.lanes == "auto" and self.R == 1
+                                                and self.estimator is None and accel is None)
+        if self.scalar and (self.R != 1 or self.estimator is not None or accel is not None):
+            raise InputError("lanes", self.lanes, "'float' runs one run without an estimator "
+                             "or accelerations")
+        self.nz = _time_major(noise, self.R, self.T, self.H.shape[0])
+        self.acc = None if accel is None else _time_major(accel, self.R, self.T, self.N,
+                                                          "accel")
+        self.advance = self.plant.advance_function(self.substeps, self.scalar)
+
+    def run(self) -> LoopOutput:
+        """The loop of the module docstring."""
+        R, T = self.R, self.T
+        self.controller.start(R)
+        if self.estimator is not None:
+            self.estimator.start(R)
+        applied = getattr(self.controller, "applied", None)
+        n2 = 2 * self.N
+        if self.scalar:
+            lane = tuple(float(v) for v in self.x[0])
+            self.nzl = self.nz[:, :, 0].tolist()
+            rec = _ListRecorder(T, n2, self.estimator is not None)
+        else:
+            lane = tuple(np.ascontiguousarray(self.x[:, i]) for i in range(n2))
+            rec = _ArrayRecorder(T, R, n2, self.H.shape[0] if self.estimator else None)
+        self.alive = np.ones(R, bool)
+        self.reached = np.full(R, T, int)
+        self.t_contact, self.g_contact = np.full(R, np.nan), np.full(R, np.nan)
+        self.status = ["completed"] * R
+        self.pending = {}
+        with np.errstate(all="ignore"):
+            for k in range(T):
+                rec.state(k, lane)
+                m = self._observe(k, lane, rec)
+                u = self.controller.command(k, m)
+                u_a, s = saturate(u, self.u_max)
+                if not self.scalar and not self.alive.all():
+                    u_a = np.where(self.alive, u_a, 0.0)
+                rec.control(k, m, u, u_a, s)
+                if k == T - 1 or not self.alive.any():
                     break
-                lane = list(new)
-            else:
-                new = advance(p1, p2, v1, v2, c1, c2)
-                gap = new[0] - new[1]
-                fin = (np.isfinite(new[0]) & np.isfinite(new[1]) & np.isfinite(new[2])
-                       & np.isfinite(new[3]))
-                bad = alive & ~(fin & (gap > contact))
-                if bad.any():
-                    for r in np.flatnonzero(bad):
-                        _stop(r, plant, [p1[r], p2[r], v1[r], v2[r]], float(u_a[r]), t[k], ts,
-                              float(contact[r]), vf, None if acc is None else acc[k][:, r],
-                              t_contact, g_contact, status)
-                        reached[r] = k + 1
-                    alive &= ~bad
-                    # dead runs keep their last state frozen (never used again)
-                    new = tuple(np.where(alive, a, b) for a, b in zip(new, (p1, p2, v1, v2),
-                                                                       strict=True))
-                    if not alive.any():
-                        break
-                lane = list(new)
-    return rec.output(t, R, reached, t_contact, g_contact, status)
+                if applied is not None:
+                    applied(k, u_a, s)
+                if self.estimator is not None:
+                    self.estimator.predict(k, u_a)
+                lane = self._advance(k, lane, u_a)
+                if lane is None:
+                    break
+        return rec.output(self.t, self.reached, self.t_contact, self.g_contact,
+                          tuple(self.status))
 
+    def _observe(self, k, lane, rec):
+        """What the controller gets at step ``k``: ``x + w``, or the estimator's estimate."""
+        if self.estimator is None:
+            return tuple(map(add, lane, self.nzl[k] if self.scalar else self.nz[k]))
+        xmat = np.stack(lane, -1)
+        if self.sampled:
+            y = np.full((self.R, self.H.shape[0]), np.nan)
+            if k % self.sensing.stride == 0:  # an image of step k, delivered at step k + lag
+                h = self.sensing.observe(xmat)
+                y = (xmat @ self.H.T if h is None else h) + self.nz[k].T
+                self.pending[k + self.sensing.lag] = (k, y)
+            got = self.pending.pop(k, None)
+            est = np.asarray(self.estimator.receive(k, None, None) if got is None
+                             else self.estimator.receive(k, got[1], got[0]), float)
+        else:
+            y = xmat @ self.H.T + self.nz[k].T
+            est = np.asarray(self.estimator.update(k, y), float)
+        N = self.N
+        ok = np.all(np.isfinite(est), axis=1) & np.all(est[:, :N - 1] > est[:, 1:N], axis=1)
+        bad = self.alive & ~ok
+        for r in np.flatnonzero(bad):
+            self.status[r] = f"estimator diverged at t = {self.t[k]:.6g} s"
+            self.reached[r] = k
+        self.alive &= ~bad
+        if not self.alive.all():  # every step, as a stopped run's state is kept frozen:
+            if hasattr(self.estimator, "reset"):  # its filter (whatever stopped it) stays
+                self.estimator.reset(~self.alive)  # finite and cannot stop the others
+            est = np.where(self.alive[:, None], est, 0.0)
+        if self.on_update is not None:
+            self.on_update(k, xmat, est)
+        rec.measurement(k, y)
+        return tuple(np.ascontiguousarray(est[:, i]) for i in range(2 * N))
 
-def _stop(r, plant, x_start, u, t_k, ts, contact, vf, w, t_contact, g_contact, status):
-    """Record why run ``r`` stops in [t_k, t_k + Ts): the exact contact, or a state that the
-    step could not keep admissible (not finite, or a gap below contact without an exact
-    contact in the period)."""
-    finite = np.all(np.isfinite(x_start)) and np.isfinite(u) and (w is None
-                                                                   or np.all(np.isfinite(w)))
-    # a non-finite input or acceleration has no contact to locate (and would hang solve_ivp)
-    tc = locate_contact(plant.row_params(r), x_start, u, t_k, ts, contact, vf, w) if finite \
-        else None
-    if tc is not None:
-        t_contact[r], g_contact[r] = tc, contact
-        status[r] = f"contact at t = {tc:.6g} s"
-    else:
-        status[r] = (f"the state left the admissible set (not finite, or gap <= {contact:.4g} m) "
-                     f"between t = {t_k:.6g} and {t_k + ts:.6g} s without an exact contact")
+    def _advance(self, k, lane, u_a):
+        """The plant over period ``k``; stops runs that touch or leave the admissible set."""
+        w = None if self.acc is None else self.acc[k]
+        c = self.plant.forcing(u_a, self.vf, w, self.scalar)
+        N = self.N
+        if self.scalar:
+            try:
+                new = self.advance(lane, c)
+                total = sum(new)
+                good = total - total == 0.0  # every value finite (inf or nan would spread)
+                for i, cd in self.contact_floats:
+                    good = good and new[i] - new[i + 1] > cd
+            except (ZeroDivisionError, OverflowError):
+                good = False
+            if not good:
+                self._stop(0, lane, u_a, k, None)
+                self.reached[0] = k + 1
+                return None
+            return new
+        new = self.advance(lane, c)
+        fin = np.all([np.isfinite(v) for v in new], axis=0)
+        gaps = np.stack([new[i] - new[i + 1] for i in range(N - 1)], -1)
+        bad = self.alive & ~(fin & np.all(gaps > self.contact, axis=1))
+        if bad.any():
+            for r in np.flatnonzero(bad):
+                self._stop(r, [v[r] for v in lane], float(u_a[r]), k,
+                           None if w is None else w[:, r])
+                self.reached[r] = k + 1
+            self.alive &= ~bad
+            # dead runs keep their last state frozen (never used again)
+            new = tuple(np.where(self.alive, a, b) for a, b in zip(new, lane, strict=True))
+            if not self.alive.any():
+                return None
+        return new
+
+    def _stop(self, r, x_start, u, k, w):
+        """Record why run ``r`` stops in [t_k, t_k + Ts): the exact contact, or a state that
+        the step could not keep admissible (not finite, or a gap below contact without an
+        exact contact in the period)."""
+        t_k, contact = self.t[k], self.contact[r]
+        vf = self.vf if np.ndim(self.vf) == 0 else float(self.vf[r])
+        finite = np.all(np.isfinite(x_start)) and np.isfinite(u) and (
+            w is None or np.all(np.isfinite(w)))
+        # a non-finite input or acceleration has no contact to locate (and would hang solve_ivp)
+        tc = locate_contact(self.plant.row_params(r), x_start, u, t_k, self.ts, contact, vf,
+                            w) if finite else None
+        if tc is not None:
+            x = np.asarray(x_start, float)
+            pair = int(np.argmin(x[: self.N - 1] - x[1:self.N] - contact))
+            self.t_contact[r], self.g_contact[r] = tc, contact[pair]
+            self.status[r] = f"contact at t = {tc:.6g} s"
+        else:
+            self.status[r] = (f"the state left the admissible set (not finite, or a gap at or "
+                              f"below contact) between t = {t_k:.6g} and {t_k + self.ts:.6g} s "
+                              "without an exact contact")
 
 
 class _ListRecorder:
     """Samples of one run in plain floats (the fast path)."""
 
-    def __init__(self, measured: bool):
+    def __init__(self, T, n2, measured: bool):
+        self.T, self.n2 = T, n2
         self.xs, self.xh, self.ucmd, self.ua, self.sat = [], [], [], [], []
         self.ys = [] if measured else None
 
     def state(self, k, lane):
-        self.xs.append(tuple(lane))
+        self.xs.append(lane)
 
     def measurement(self, k, y):
         self.ys.append(y[0])
@@ -345,63 +387,65 @@ class _ListRecorder:
         self.ua.append(u_a)
         self.sat.append(s)
 
-    def output(self, t, R, reached, t_contact, g_contact, status):
-        n, m = t.size, len(self.xs)
-        x = np.full((1, n, 4), np.nan)
-        x[0, :m] = self.xs
-        x_hat = np.full((1, n, 4), np.nan)
+    def output(self, t, reached, t_contact, g_contact, status):
+        T, n2 = self.T, self.n2
+        x = np.full((1, T, n2), np.nan)
+        x[0, :len(self.xs)] = self.xs
+        x_hat = np.full((1, T, n2), np.nan)
         x_hat[0, :len(self.xh)] = self.xh
-        u_cmd, u = np.full((1, n), np.nan), np.full((1, n), np.nan)
-        sat = np.zeros((1, n), bool)
+        u_cmd, u = np.full((1, T), np.nan), np.full((1, T), np.nan)
+        sat = np.zeros((1, T), bool)
         j = len(self.ua)
         u_cmd[0, :j], u[0, :j], sat[0, :j] = self.ucmd, self.ua, self.sat
         y = None
         if self.ys is not None:
-            y = np.full((1, n, len(self.ys[0]) if self.ys else 0), np.nan)
+            y = np.full((1, T, len(self.ys[0]) if self.ys else 0), np.nan)
             y[0, :len(self.ys)] = self.ys
-        out = LoopOutput(t, x, x_hat, y, u_cmd, u, sat, reached, t_contact, g_contact, status)
-        _blank_after_stop(out)
-        return out
+        return _finished(LoopOutput(t, x, x_hat, y, u_cmd, u, sat, reached, t_contact,
+                                    g_contact, status))
 
 
 class _ArrayRecorder:
     """Samples of R runs, time-major (one contiguous (R,) row per sample and component)."""
 
-    def __init__(self, n, R, p):
+    def __init__(self, T, R, n2, p):
         # np.empty: every sample up to a run's stop is written, the rest blanked after it
-        self.x = np.empty((n, 4, R))
-        self.xh = np.empty((n, 4, R))
-        self.y = None if p is None else np.empty((n, R, p))
-        self.ucmd = np.empty((n, R))
-        self.ua = np.empty((n, R))
-        self.sat = np.zeros((n, R), bool)
+        self.x = np.empty((T, n2, R))
+        self.xh = np.empty((T, n2, R))
+        self.y = None if p is None else np.empty((T, R, p))
+        self.ucmd = np.empty((T, R))
+        self.ua = np.empty((T, R))
+        self.sat = np.zeros((T, R), bool)
 
     def state(self, k, lane):
-        row = self.x[k]
-        row[0], row[1], row[2], row[3] = lane
+        self.x[k] = lane
 
     def measurement(self, k, y):
         self.y[k] = y
 
     def control(self, k, m, u, u_a, s):
-        row = self.xh[k]
-        row[0], row[1], row[2], row[3] = m
+        self.xh[k] = m
         self.ucmd[k], self.ua[k], self.sat[k] = u, u_a, s
 
-    def output(self, t, R, reached, t_contact, g_contact, status):
-        out = LoopOutput(t, np.moveaxis(self.x, -1, 0), np.moveaxis(self.xh, -1, 0),
-                         None if self.y is None else np.moveaxis(self.y, 0, 1),
-                         self.ucmd.T, self.ua.T, self.sat.T, reached, t_contact, g_contact,
-                         status)
-        _blank_after_stop(out)
-        return out
+    def output(self, t, reached, t_contact, g_contact, status):
+        return _finished(LoopOutput(t, np.moveaxis(self.x, -1, 0), np.moveaxis(self.xh, -1, 0),
+                                    None if self.y is None else np.moveaxis(self.y, 0, 1),
+                                    self.ucmd.T, self.ua.T, self.sat.T, reached, t_contact,
+                                    g_contact, status))
 
 
-def _blank_after_stop(out: LoopOutput) -> None:
-    n = out.t.size
-    for r in np.flatnonzero(out.alive_until < n):
+def _finished(out: LoopOutput) -> LoopOutput:
+    """Blank every sample after a run's stop (NaN; not saturated), then freeze the arrays."""
+    T = out.t.size
+    arrays = (out.x, out.x_hat, out.u_cmd, out.u, out.y, out.saturated, out.alive_until,
+              out.contact_time, out.contact_gap)
+    for r in np.flatnonzero(out.alive_until < T):
         k = out.alive_until[r]
-        for arr in (out.x, out.x_hat, out.u_cmd, out.u, out.y):
+        for arr in arrays[:5]:
             if arr is not None:
                 arr[r, k:] = np.nan
         out.saturated[r, k:] = False
+    for arr in arrays:  # a result is immutable
+        if arr is not None:
+            arr.flags.writeable = False
+    return out

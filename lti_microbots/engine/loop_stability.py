@@ -14,9 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..controllers.plan import KalmanPlan
 from ..controllers.schedule import reference_model
 from ..ltv.linearization import input_matrix_jet, state_matrix_jet
-from ..model.stepping import expm_batch
+from ..numerics.expm import expm_batch
 from .loop_plan import LoopPlan
 
 __all__ = ["closed_loop_matrices", "LoopExponents", "sampled_loop_exponents"]
@@ -48,34 +49,35 @@ def closed_loop_matrices(plan: LoopPlan, Phi: np.ndarray, Gamma: np.ndarray) -> 
         +4 for lqg).
     """
     N = Phi.shape[0]
+    n = plan.x_ref.shape[1]
     K = plan.K[:N]
     integral = plan.K_int is not None
-    lqg = plan.estimator is not None and "L" in plan.estimator  # adaptive: its tvlqr loop
-    nx = 4 + int(integral) + (4 if lqg else 0)
+    lqg = isinstance(plan.estimator, KalmanPlan)  # adaptive: its tvlqr loop
+    nx = n + int(integral) + (n if lqg else 0)
     M = np.zeros((N, nx, nx))
-    eye = np.eye(4)
+    eye = np.eye(n)
     if lqg:
-        LH = plan.estimator["L"][:N] @ plan.estimator["H"]
+        LH = plan.estimator.L[:N] @ plan.estimator.H
         post_d, post_e = LH, eye - LH  # e+ = post_d d + post_e e
     else:
-        post_d, post_e = np.broadcast_to(eye, (N, 4, 4)), None
-    G = Gamma.reshape(N, 4, 1)
-    GK = G @ K[:, None, :]  # (N, 4, 4)
-    M[:, :4, :4] = Phi + GK @ post_d
+        post_d, post_e = np.broadcast_to(eye, (N, n, n)), None
+    G = Gamma.reshape(N, n, 1)
+    GK = G @ K[:, None, :]  # (N, n, n)
+    M[:, :n, :n] = Phi + GK @ post_d
     if integral:
         Ki = plan.K_int[:N]
         c = plan.int_row
-        M[:, :4, 4] = G[:, :, 0] * Ki[:, None]
-        M[:, 4, 4] = 1.0
-        M[:, 4, :4] = plan.sample_time * (c @ post_d)
+        M[:, :n, n] = G[:, :, 0] * Ki[:, None]
+        M[:, n, n] = 1.0
+        M[:, n, :n] = plan.sample_time * (c @ post_d)
     if lqg:
-        j = 4 + int(integral)
-        M[:, :4, j:] = GK @ post_e
-        M[:, j:, :4] = (Phi + GK) @ post_d
+        j = n + int(integral)
+        M[:, :n, j:] = GK @ post_e
+        M[:, j:, :n] = (Phi + GK) @ post_d
         M[:, j:, j:] = (Phi + GK) @ post_e
         if integral:
-            M[:, j:, 4] = G[:, :, 0] * Ki[:, None]
-            M[:, 4, j:] = plan.sample_time * (c @ post_e)
+            M[:, j:, n] = G[:, :, 0] * Ki[:, None]
+            M[:, n, j:] = plan.sample_time * (c @ post_e)
     return M
 
 
@@ -127,8 +129,10 @@ def sampled_loop_exponents(plan: LoopPlan, *, window: float | None = None,
     window : float, optional
         Window length [s] of the per-window largest exponent.
     exact : bool, optional
-        Exact discretization of (8) over each period (default: True for
-        tvlqr/lqg, False for backstepping).
+        Exact discretization of (8) over each period (default: when the plan
+        carries the discretization it was designed on, ``plan.model``: tvlqr,
+        lqg, adaptive; otherwise A frozen at each sample, as the continuous
+        design of backstepping assumes).
 
     Returns
     -------
@@ -139,13 +143,10 @@ def sampled_loop_exponents(plan: LoopPlan, *, window: float | None = None,
     ref = plan.reference
     c = ref.coefficients
     t = plan.t[:-1]
-    exact = plan.kind != "backstepping" if exact is None else exact
-    if exact:
-        if plan.estimator is not None and "Phi" in plan.estimator:  # lqg (adaptive: as tvlqr)
-            Phi, Gam = plan.estimator["Phi"], plan.estimator["Gamma"][:, :, None]
-        else:
-            sampled = reference_model(ref, plan.t)
-            Phi, Gam = sampled.Phi, sampled.Gamma
+    exact = plan.model is not None if exact is None else exact
+    if exact:  # the discretization the plan was designed on (tvlqr, lqg, adaptive)
+        sampled = plan.model if plan.model is not None else reference_model(ref, plan.t)
+        Phi, Gam = sampled.Phi, sampled.Gamma
     else:
         a = state_matrix_jet(c, ref.gap.jet(t, 0))[0]
         b = input_matrix_jet(c, 0, t.size)[0]

@@ -8,10 +8,9 @@ per run for a batch, and so ``.plot()`` and ``.to_pandas()`` work.
 
 Signals (SI units):
 
-* states and outputs ``p1 p2 v1 v2`` [m, m, m/s, m/s], the true plant state
+* states and outputs ``p1 .. pN v1 .. vN`` [m, m/s], the true plant state
   at the samples; with ``reference=True`` the outputs also carry the
-  reference ``p1_ref p2_ref v1_ref v2_ref`` so a plot shows real against
-  reference;
+  reference ``p1_ref .. vN_ref`` so a plot shows real against reference;
 * input ``u`` [T/m], the applied (limited) input held over each period.
 
 A run that stopped early (robots touching) keeps its samples up to the stop
@@ -23,11 +22,15 @@ from __future__ import annotations
 import control
 import numpy as np
 
-from ..model.plant import STATE_NAMES
+from ..model.row import state_names
 
 __all__ = ["result_response", "batch_response"]
 
-_REF_NAMES = tuple(f"{n}_ref" for n in STATE_NAMES)
+
+def _labels(width: int, reference: bool) -> tuple[list, list]:
+    """State names ``p1..pN v1..vN`` and, with ``reference``, ``p1_ref ...`` after them."""
+    names = state_names(width // 2)
+    return names, names + ([f"{n}_ref" for n in names] if reference else [])
 
 
 def result_response(result, *, reference: bool = True, title: str | None = None
@@ -61,11 +64,11 @@ def result_response(result, *, reference: bool = True, title: str | None = None
     """
     x = np.asarray(result.x, float).T
     outputs = np.vstack([x, np.asarray(result.x_ref, float).T]) if reference else x
-    labels = list(STATE_NAMES) + (list(_REF_NAMES) if reference else [])
+    names, labels = _labels(x.shape[0], reference)
     return control.TimeResponseData(
         np.asarray(result.t, float), outputs, states=x,
         inputs=np.asarray(result.u, float)[np.newaxis, :],
-        output_labels=labels, state_labels=list(STATE_NAMES), input_labels=["u"],
+        output_labels=labels, state_labels=names, input_labels=["u"],
         title=title, sysname="closed_loop", issiso=False,
         success=bool(result.completed), message=result.message)
 
@@ -97,9 +100,9 @@ def batch_response(plan, batch: dict, *, reference: bool = True,
         ``message`` lists the runs that did not.
     """
     t = np.asarray(plan.t, float)
-    x = np.asarray(batch["x"], float)                 # (R, N, 4)
+    x = np.asarray(batch["x"], float)                 # (R, T, 2N)
     R = x.shape[0]
-    states = np.moveaxis(x, 2, 0)                     # (4, R, N)
+    states = np.moveaxis(x, 2, 0)                     # (2N, R, T)
     outputs = states
     if reference:
         ref = np.broadcast_to(np.asarray(plan.x_ref, float).T[:, np.newaxis, :], states.shape)
@@ -108,10 +111,10 @@ def batch_response(plan, batch: dict, *, reference: bool = True,
     status = list(batch.get("status", []))
     failed = [f"run {r}: {status[r] if r < len(status) else 'stopped'}"
               for r in range(R) if alive[r] < t.size]
-    labels = list(STATE_NAMES) + (list(_REF_NAMES) if reference else [])
+    names, labels = _labels(states.shape[0], reference)
     return control.TimeResponseData(
         t, outputs, states=states, inputs=np.asarray(batch["u"], float)[np.newaxis, :, :],
-        output_labels=labels, state_labels=list(STATE_NAMES), input_labels=["u"],
+        output_labels=labels, state_labels=names, input_labels=["u"],
         multi_trace=True, trace_labels=list(trace_labels) if trace_labels is not None
         else [f"run {r}" for r in range(R)], title=title, sysname="closed_loop",
         issiso=False, success=not failed, message="; ".join(failed) or "all runs completed")

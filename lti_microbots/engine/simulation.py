@@ -1,65 +1,65 @@
-"""The sampled-data closed loop (docs/contract.md section 2), for one run or a batch.
+"""The sampled-data closed loop (docs/contract.md section 2), for one run or a batch, 2 or N robots.
 
 At ``t_k = k Ts`` the controller samples the state, adds Gaussian noise,
-computes ``u_k = u_r(t_k) + K(t_k) (x_meas - x_r(t_k))`` with
-``K = delta^T T_z`` (eq. 23), limits it by the time scaling of Section VI
-(for a scalar input the clip ``u_a = u_k / max(1, |u_k| / u_max)``) and holds
-``u_a`` on ``[t_k, t_{k+1})``. Between samples the nonlinear plant (6) is
-integrated by an exponential Runge-Kutta method (ETDRK4, Cox and Matthews
-2002): the linear part (velocity, drag) is propagated exactly by matrix
-exponentials computed once, the dipole term and the held input by the
-fourth-order scheme. Its local error is far below 1e-9 relative at the
-default ``substeps`` (tests compare it with ``solve_ivp`` at rtol 1e-12).
+computes its command (the paper's ``u_k = u_r(t_k) + K(t_k) (x_meas -
+x_r(t_k))`` with ``K = delta^T T_z`` (eq. 23), or whichever controller kind
+the registry holds: :mod:`lti_microbots.controllers.registry`), limits it by
+the time scaling of Section VI (for a scalar input the clip ``u_a = u_k /
+max(1, |u_k| / u_max)``) and holds ``u_a`` on ``[t_k, t_{k+1})``. Between
+samples the nonlinear plant (6) is integrated by an exponential Runge-Kutta
+method (ETDRK4, Cox and Matthews 2002): the linear part (velocity, drag) is
+propagated exactly by matrix exponentials computed once, the dipole term and
+the held input by the fourth-order scheme. Its local error is far below 1e-9
+relative at the default ``substeps`` (tests compare it with ``solve_ivp`` at
+rtol 1e-12).
 
 Everything that depends only on time (reference, u_r, gain row K) is
-precomputed on the sample grid (:class:`LoopPlan`); a run then costs a few
-small array operations per sample, and a batch of runs (perturbed plants,
-initial states, noise) shares the same precomputation.
+precomputed on the sample grid by the kind's plan builder (:func:`prepare_loop`
+returns a :class:`~lti_microbots.controllers.plan.LoopPlan`); a run then costs
+a few small array operations per sample, and a batch of runs (perturbed
+plants, initial states, noise) shares the same precomputation. A scenario of
+N > 2 robots is tracked along its ``[maneuver]``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
-
 import numpy as np
 
 from ..base.errors import ContactError, InputError
-from ..controllers.backstepping import gain_schedule
-from ..controllers.schedule import (
-    COMMON_MODE,
-    SingleRunEstimator,
-    filter_warnings,
-    kalman_gains,
-    reference_model,
-    sampled_feedforward,
-    tvlqr_gains,
-)
+from ..controllers.plan import LoopPlan
+from ..controllers.registry import PlanRequest, get_kind
+from ..estimation.kalman import SingleRunEstimator
 from ..model.stepping import ETDStepper
 from ..planning.trajectory import Reference, plan_reference
-from ..scenario.load import CONTROLLER_KINDS, Scenario
+from ..scenario.load import Scenario
 from .kernel import run_loop
-from .loop_plan import LoopPlan, loop_controller, loop_estimator
+from .loop_plan import loop_controller, loop_estimator, loop_objects
 from .loop_stability import (  # noqa: F401  (re-exported)
     LoopExponents,
     closed_loop_matrices,
     sampled_loop_exponents,
 )
+from .results import (  # noqa: F401  (re-exported)
+    CONVERGED_BOUND,
+    CONVERGED_RULE,
+    SimulationResult,
+    converged,
+    convergence_time,
+    final_position_error,
+    tracking_statistics,
+)
 
-# LoopPlan, loop_controller, loop_estimator (lti_microbots.engine.loop_plan), ETDStepper
-# (lti_microbots.model.stepping) and closed_loop_matrices, LoopExponents, sampled_loop_exponents
-# (lti_microbots.engine.loop_stability) stay importable from here.
+# LoopPlan, loop_controller, loop_estimator (engine.loop_plan), ETDStepper (model.stepping),
+# the loop exponents (engine.loop_stability) and the result type and its figures
+# (engine.results) stay importable from here.
+_REEXPORTED = (LoopPlan, loop_controller, loop_estimator, ETDStepper)
+
 __all__ = [
     "prepare_loop",
     "scenario_reference",
-    "SimulationResult",
     "simulate_batch",
     "simulate",
-    "tracking_statistics",
-    "CONVERGED_BOUND",
-    "CONVERGED_RULE",
-    "converged",
-    "convergence_time",
-    "final_position_error",
+    "track_maneuver",
     "closed_loop_system",
     "measurement_noise",
     "sample_grid",
@@ -78,7 +78,7 @@ def sample_grid(duration: float, sample_time: float) -> np.ndarray:
 
     Returns
     -------
-    numpy.ndarray (N+1,)
+    numpy.ndarray (T,)
         The sample times [s].
 
     Raises
@@ -92,14 +92,15 @@ def sample_grid(duration: float, sample_time: float) -> np.ndarray:
     return np.arange(n + 1) * sample_time
 
 
-def scenario_reference(scenario: Scenario, duration: float | None = None) -> Reference:
+def scenario_reference(scenario, duration: float | None = None):
     """The reference of ``scenario`` over ``duration`` (default the simulation's).
 
-    ``[reference] start = "reference"`` (default): Lemma 1 from the scenario's
-    x_r1(0), xdot_r1(0). ``start = "measured"``: the reference that starts at
-    the initial state ``simulation.x0`` and whose gap joins f(t) at
-    ``join_time`` after a coast under u = 0
-    (:func:`lti_microbots.planning.joining.measured_reference`).
+    Two robots: ``[reference] start = "reference"`` (default) plans Lemma 1
+    from the scenario's x_r1(0), xdot_r1(0); ``start = "measured"`` plans the
+    reference that starts at the initial state ``simulation.x0`` and whose
+    gap joins f(t) at ``join_time`` after a coast under u = 0
+    (:func:`lti_microbots.planning.joining.measured_reference`). N > 2 robots:
+    the ``[maneuver]`` plan (:func:`lti_microbots.planning.maneuver.plan_maneuver`).
 
     Parameters
     ----------
@@ -110,11 +111,21 @@ def scenario_reference(scenario: Scenario, duration: float | None = None) -> Ref
 
     Returns
     -------
-    Reference
-        The planned reference.
+    object
+        The planned reference (``state(t)``, ``input(t)``, ``coefficients``).
+
+    Raises
+    ------
+    InputError
+        An N-robot scenario without ``[maneuver]``, or a horizon past its end.
+    ComputationError
+        The maneuver could not be planned (its best plan as ``partial``).
     """
-    sim, ctl, ref = scenario.simulation, scenario.controller, scenario.reference
+    sim, ctl = scenario.simulation, scenario.controller
     duration = sim.duration if duration is None else duration
+    if scenario.n_robots > 2:
+        return _maneuver_reference(scenario, duration)
+    ref = scenario.reference
     if ref.start == "measured":
         from ..planning.joining import measured_reference
 
@@ -122,31 +133,47 @@ def scenario_reference(scenario: Scenario, duration: float | None = None) -> Ref
                                   join_time=ref.join_time, coast_time=ref.coast_time,
                                   u_max=ctl.u_max, sample_time=sim.sample_time)
     return plan_reference(scenario.coefficients, scenario.gap, x1_0=ref.x1, v1_0=ref.v1,
-                          duration=duration,
-                          u_max=ctl.u_max)
+                          duration=duration, u_max=ctl.u_max)
 
 
-def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
-                 sample_time: float | None = None, kind: str | None = None,
-                 measure: str | None = None, measure_std=None) -> LoopPlan:
-    """Plan the reference and precompute u_r and the controller's gains on the sample grid.
+def _maneuver_reference(scenario, duration: float):
+    from ..planning.maneuver import plan_maneuver
+
+    if scenario.maneuver is None:
+        raise InputError("maneuver", "<missing>", f"is required to track a row of N = "
+                         f"{scenario.n_robots} robots (the reference is the planned maneuver)")
+    plan = plan_maneuver(scenario.row, scenario.maneuver, u_max=scenario.controller.u_max)
+    if duration > plan.duration * (1 + 1e-12):
+        raise InputError("simulation.duration", duration, f"must be <= the maneuver's "
+                         f"duration = {plan.duration:.6g} s (the reference ends there)", "s")
+    return plan
+
+
+def prepare_loop(scenario, *, reference=None, sample_time: float | None = None,
+                 kind: str | None = None, measure: str | None = None,
+                 measure_std=None) -> LoopPlan:
+    """Plan the reference and the controller kind's schedules on the sample grid.
+
+    The kind (``[controller] kind``, or ``kind``) is looked up in the
+    registry (:mod:`lti_microbots.controllers.registry`), which says what it
+    needs and makes its plan.
 
     Parameters
     ----------
     scenario : Scenario
-        The scenario (design, gap, controller, simulation tables).
-    reference : Reference, optional
+        The scenario (design, gap or maneuver, controller, simulation tables).
+    reference : object, optional
         Reuse a planned reference (default :func:`scenario_reference`).
     sample_time : float, optional
         Controller period Ts [s] (default the scenario's).
     kind : str, optional
-        ``"backstepping"``, ``"tvlqr"`` or ``"lqg"`` (default ``[controller] kind``).
+        A registered controller kind (default ``[controller] kind``).
     measure, measure_std : optional
-        For ``lqg``: the measurement model its Kalman filter sees (``full``,
-        ``positions``, ``single``, ``centroid``; default ``[observer] model``
-        or ``full``) and its noise std (default: the scenario's noise std of
-        those states), as for the EKF
-        (:func:`lti_microbots.estimation.filter_design.design_filter`).
+        For a kind with an estimator (``lqg``, ``adaptive``): the measurement
+        model its filter sees (``full``, ``positions``, ``single``,
+        ``centroid``; default ``[observer] model`` or ``full``) and its noise
+        std (default: the scenario's noise std of those states), as for the
+        EKF (:func:`lti_microbots.estimation.filter_design.design_filter`).
 
     Returns
     -------
@@ -157,295 +184,46 @@ def prepare_loop(scenario: Scenario, *, reference: Reference | None = None,
     ------
     InputError
         An unknown controller, a bad sample time, or options that do not fit
-        the controller.
+        the controller (keyed by the scenario key: ``controller.kind``,
+        ``simulation.sample_time``, ``observer.model`` ...).
     """
     sim, ctl = scenario.simulation, scenario.controller
-    kind = ctl.kind if kind is None else kind
-    if kind not in CONTROLLER_KINDS:
-        raise InputError("--controller", kind, f"must be one of {', '.join(CONTROLLER_KINDS)}")
+    spec = get_kind(ctl.kind if kind is None else kind)
+    n = scenario.n_robots
+    if not spec.supports(n):
+        raise InputError("controller.kind", spec.name, f"runs rows of at most {spec.max_robots} "
+                         f"robots; this scenario has N = {n} (kinds for N = {n}: "
+                         f"{', '.join(_kinds_for(n))})")
     ts = sim.sample_time if sample_time is None else float(sample_time)
     if not (np.isfinite(ts) and 0 < ts <= sim.duration):
         raise InputError("simulation.sample_time", ts,
                          f"must be in (0, duration = {sim.duration:.6g}] s", "s")
-    if kind == "backstepping" and scenario.reference.start == "measured":
-        raise InputError("reference.start", "measured",
-                         "is offered for tvlqr and lqg: the reference coasts, then joins f(t), "
-                         "and backstepping needs the gap as one formula on the whole horizon")
-    if kind == "backstepping" and ctl.gains is None:
-        raise InputError("controller.gains", "<missing>", "is required by the backstepping "
-                         "controller")
-    if kind not in ("lqg", "adaptive") and (measure is not None or measure_std is not None):
-        raise InputError("--measure", measure if measure is not None else measure_std,
-                         "is what the lqg controller's filter sees: use --controller lqg "
-                         "(or --observer ekf)")
+    start = getattr(scenario.reference, "start", "reference")
+    if start not in spec.starts:
+        raise InputError("reference.start", start, f"is not offered by the {spec.name} "
+                         f"controller (it accepts: {', '.join(spec.starts)})")
+    for key in spec.required:
+        if getattr(ctl, key, None) is None:
+            raise InputError(f"controller.{key}", "<missing>", f"is required by the "
+                             f"{spec.name} controller")
+    if not spec.measures and (measure is not None or measure_std is not None):
+        raise InputError("observer.model", measure if measure is not None else measure_std,
+                         f"is what a controller's filter sees: {spec.name} has none (kinds "
+                         f"with one: {', '.join(k for k in _kinds_for(n) if get_kind(k).measures)}"
+                         "; or an EKF: --observer ekf)")
     if reference is None:
         reference = scenario_reference(scenario)
     t = sample_grid(sim.duration, ts)
-    from ..estimation.sensing import resolve_schedule
-
-    if kind == "backstepping":
-        sched = gain_schedule(reference, ctl.gains, t)
-        return LoopPlan(reference, t, sched.x_ref, sched.u_ref, sched.K, ts, ctl.u_max,
-                        tuple(ctl.gains),
-                        sensing=resolve_schedule(scenario, sample_time=ts, measure="full"))
-    sampled = reference_model(reference, t, accel=kind == "lqg")
-    K, K_int = tvlqr_gains(sampled, position_scale=ctl.position_scale,
-                           velocity_scale=ctl.velocity_scale,
-                           input_scale=ctl.input_weight_scale,
-                           integral_scale=ctl.integral_weight_scale)
-    x_ref, u_ref = reference.state(t), reference.input(t)
-    u_ff = sampled_feedforward(reference.coefficients, x_ref, u_ref, sampled.Gamma, sample_time=ts,
-                               scales=(ctl.position_scale,) * 2 + (ctl.velocity_scale,) * 2)
-    plan = LoopPlan(reference, t, x_ref, u_ref, K, ts, ctl.u_max,
-                    tuple(ctl.gains or ()), kind, K_int,
-                    None if K_int is None else COMMON_MODE.copy(), u_ff=u_ff,
-                    sensing=resolve_schedule(scenario, sample_time=ts, measure="full"))
-    if kind == "adaptive":
-        from ..controllers.adaptive import adaptive_estimator_data
-
-        if (plan.sensing is not None
-                or resolve_schedule(scenario, sample_time=ts, measure="positions") is not None):
-            raise InputError("sensing", "period/delay", "the adaptive filter measures at every "
-                             "control step without delay (use lqg for a slower or delayed "
-                             "measurement)")
-
-        plan = replace(plan, estimator=adaptive_estimator_data(
-            scenario, plan, measure=measure, measure_std=measure_std))
-    if kind == "lqg":
-        from ..estimation.filter_design import design_filter
-
-        design = design_filter(scenario, plan, measure=measure, measure_std=measure_std)
-        m = design.measurement
-        x_prior, _ = design.prior(plan.x_ref[0])
-        schedule = resolve_schedule(scenario, sample_time=ts, measure=m.name)
-        t_filter = t
-        if schedule is None:
-            ks = kalman_gains(sampled, m.H, m.R, accel_std=design.accel_std,
-                              initial_std=design.initial_std)
-            L = ks.L
-        else:  # gains on the measurement grid (sensing.py)
-            from ..estimation.sensing import centroid_jacobian, measurement_grid_gains
-
-            Hm = m.H
-            if schedule.artifact is not None:
-                d1, d2 = schedule.artifact
-                Hm = centroid_jacobian(plan.x_ref[:: schedule.stride], d1=d1, d2=d2)
-                Hm = Hm[: (t.size - 1) // schedule.stride + 1]
-            L, ks, t_filter = measurement_grid_gains(
-                sampled, Hm, m.R, accel_std=design.accel_std, initial_std=design.initial_std,
-                stride=schedule.stride)
-        plan = replace(plan, sensing=schedule, estimator={
-            "Phi": sampled.Phi, "Gamma": sampled.Gamma[:, :, 0], "L": L, "H": m.H,
-            "R": m.R, "std": tuple(m.std), "measure": m.name, "x_prior": x_prior[:4],
-            "P_post": ks.P_post, "coefficients": {"a": np.array(reference.coefficients.a),
-                                                  "alpha": np.array(reference.coefficients.alpha),
-                                                  "e": np.array(reference.coefficients.e)},
-            "describe": design.describe().replace("EKF", "Kalman filter (lqg)"),
-            "warnings": tuple(filter_warnings(ks, t_filter, initial_std=design.initial_std))})
+    plan = spec.call("plan", PlanRequest(scenario, reference, t, ts, measure, measure_std))
+    if not isinstance(plan, LoopPlan):
+        raise InputError("controller.kind", spec.name, "its plan builder must return a LoopPlan")
     return plan
 
 
-@dataclass(frozen=True)
-class SimulationResult:
-    """One sampled-data closed-loop run.
+def _kinds_for(n: int) -> tuple:
+    from ..controllers.registry import kind_names
 
-    Attributes
-    ----------
-    t : ndarray (M,)
-        Sample times reached [s] (all of them when ``completed``).
-    x : ndarray (M, 4)
-        True state at the samples [m, m, m/s, m/s].
-    x_ref : ndarray (M, 4)
-        Reference state at the samples.
-    x_meas : ndarray (M, 4)
-        Measured (noisy) state the controller used.
-    u_cmd : ndarray (M,)
-        Controller output before the limit [T/m].
-    u : ndarray (M,)
-        Applied input u_a [T/m], held on [t_k, t_k + Ts).
-    saturated : ndarray of bool (M,)
-        Whether the limit was active at each sample.
-    completed : bool
-        False when the run stopped early (robots touching).
-    message : str
-        Why it stopped, with time and gap, or "completed".
-    contact_time, contact_gap : float or None
-        When and at which gap p1 - p2 [m] the robots touched.
-    u_ref : ndarray (M,) or None
-        Reference input u_r at the samples [T/m].
-    y : ndarray (M, p) or None
-        Measurements, with observer-based feedback (``x_meas`` then holds
-        the estimates the controller used).
-    extra : dict
-        JSON-safe extras merged into :meth:`summary`.
-    stats_window : tuple
-        Window [s] of :attr:`tracking_std`.
-    """
-
-    t: np.ndarray
-    x: np.ndarray
-    x_ref: np.ndarray
-    x_meas: np.ndarray
-    u_cmd: np.ndarray
-    u: np.ndarray
-    saturated: np.ndarray
-    completed: bool
-    message: str
-    stats_window: tuple
-    contact_time: float | None = None
-    contact_gap: float | None = None
-    u_ref: np.ndarray | None = None
-    y: np.ndarray | None = None
-    extra: dict = field(default_factory=dict, compare=False)
-
-    @property
-    def error(self) -> np.ndarray:
-        """x - x_r at the samples."""
-        return self.x - self.x_ref
-
-    @property
-    def tracking_std(self) -> np.ndarray:
-        """Population std (ddof = 0) of x - x_r over the stats window samples (NaN if none)."""
-        return tracking_statistics(self.t, self.error, self.stats_window)
-
-    @property
-    def saturation_fraction(self) -> float:
-        """Share of samples at which the actuator limit was active."""
-        return float(np.mean(self.saturated)) if self.saturated.size else 0.0
-
-    def to_time_response(self, *, reference: bool = True, title: str | None = None):
-        """This run as a :class:`control.TimeResponseData` (signals ``p1 p2 v1 v2``,
-        reference ``p1_ref ...``, input ``u``); see
-        :func:`lti_microbots.engine.responses.result_response`.
-
-        Parameters
-        ----------
-        reference : bool, optional
-            Also output the reference state. Default True.
-        title : str, optional
-            Title of the response.
-
-        Returns
-        -------
-        control.TimeResponseData
-        """
-        from .responses import result_response
-
-        return result_response(self, reference=reference, title=title)
-
-    def summary(self) -> dict:
-        """The ``simulate --json`` object (docs/contract.md section 3, plus extras)."""
-        std = self.tracking_std
-        out = {
-            "t_end": float(self.t[-1]) if self.t.size else 0.0,
-            "completed": bool(self.completed),
-            "final_error": [float(v) for v in self.error[-1]] if self.t.size else [],
-            "tracking_std": [None if not np.isfinite(v) else float(v) for v in std],
-            "saturation_fraction": self.saturation_fraction,
-            "max_abs_u": float(np.max(np.abs(self.u))) if self.u.size else 0.0,
-            "samples": int(self.t.size),
-            "stats_window": list(self.stats_window),
-            "message": self.message,
-        }
-        if self.contact_time is not None:
-            out["contact_time"] = self.contact_time
-            out["contact_gap"] = self.contact_gap
-        out.update(self.extra)
-        return out
-
-
-#: The success rule of ``converged`` (the Monte Carlo rule): the final position errors bound.
-CONVERGED_BOUND = 1e-3
-CONVERGED_RULE = "completed and max_i |p_i - p_ri| <= 1 mm at the last sample"
-
-
-def final_position_error(result: SimulationResult) -> float:
-    """max_i |p_i - p_ri| at the last sample [m] (NaN without samples).
-
-    Parameters
-    ----------
-    result : SimulationResult
-        The run.
-
-    Returns
-    -------
-    float
-        The final position error [m].
-    """
-    if not result.t.size:
-        return float("nan")
-    return float(np.max(np.abs(result.error[-1, :2])))
-
-
-def converged(result: SimulationResult, bound: float = CONVERGED_BOUND) -> bool:
-    """The run completed and its final position errors are within ``bound``.
-
-    Parameters
-    ----------
-    result : SimulationResult
-        The run.
-    bound : float, optional
-        Position error bound [m] (default :data:`CONVERGED_BOUND`).
-
-    Returns
-    -------
-    bool
-        The verdict of :data:`CONVERGED_RULE`.
-    """
-    return bool(result.completed and final_position_error(result) <= bound)
-
-
-def convergence_time(result: SimulationResult, bound: float = 1e-5):
-    """First sample time after which max_i |p_i - p_ri| < ``bound`` [m] holds to the end [s].
-
-    Parameters
-    ----------
-    result : SimulationResult
-        The run.
-    bound : float, optional
-        Position error bound [m].
-
-    Returns
-    -------
-    float or None
-        The time [s]; None when it never settles, and for a run that stopped
-        early (NaN errors count as not settled).
-    """
-    if not getattr(result, "completed", True) or not np.size(result.t):
-        return None
-    err = np.max(np.abs(result.error[:, :2]), axis=1)
-    bad = np.flatnonzero(~(err < bound))
-    if bad.size == 0:
-        return float(result.t[0])
-    if bad[-1] == result.t.size - 1:
-        return None
-    return float(result.t[bad[-1] + 1])
-
-
-def tracking_statistics(t, error, window) -> np.ndarray:
-    """Population std of ``error`` over samples with window[0] <= t <= window[1] (per column).
-
-    Parameters
-    ----------
-    t : array_like (M,)
-        Sample times [s].
-    error : array_like (M, k)
-        Errors at the samples (any units).
-    window : tuple of 2 floats
-        Statistics window [s].
-
-    Returns
-    -------
-    numpy.ndarray (k,)
-        The std (ddof = 0) per column, in the units of ``error``; NaN when no
-        sample falls in the window.
-    """
-    t = np.asarray(t)
-    lo, hi = window
-    sel = (t >= lo - 1e-12) & (t <= hi + 1e-12)
-    if not sel.any():
-        return np.full(np.shape(error)[-1], np.nan)
-    return np.std(np.asarray(error)[sel], axis=0, ddof=0)
+    return kind_names(n_robots=n)
 
 
 def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
@@ -457,14 +235,14 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
     ----------
     plan : LoopPlan
         Shared reference and gains (the controller's nominal model).
-    params : Coefficients or mapping
-        The true plants: one, or a batch with arrays of shape (R, 2).
-    x0 : array_like (R, 4)
-        Initial states [m, m, m/s, m/s].
-    noise : array_like (R, N+1, p)
-        Measurement noise added at each sample (already scaled) [m, m, m/s, m/s].
-    contact_distance : float or array (R,)
-        Gap at or below which a run stops [m].
+    params : Coefficients, RowCoefficients or mapping
+        The true plants: one, or a batch with arrays of shape (R, N).
+    x0 : array_like (R, 2N)
+        Initial states [m, m/s].
+    noise : array_like (R, T, p)
+        Measurement noise added at each sample (already scaled) [m, m/s].
+    contact_distance : float or array
+        Gap at or below which a run stops [m] (see :func:`~lti_microbots.engine.kernel.run_loop`).
     substeps : int
         ETDRK4 steps per sample period.
     vf : float
@@ -479,17 +257,17 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
         a one-run estimator with ``update(k, t, y)`` / ``predict(k, u)`` (the
         filterpy :class:`~lti_microbots.estimation.ekf.TwoRobotEKF`), R = 1.
         ``y_k = H x_k + noise_k``.
-    measurement : array_like (p, 4), optional
+    measurement : array_like (p, 2N), optional
         H; default the identity (full state). Without an estimator it must
         be the identity (the controller uses the measured state).
     controller : object, optional
-        The kernel's controller protocol; default :func:`loop_controller` of
-        ``plan``.
+        The kernel's controller protocol; default the plan kind's
+        (:func:`~lti_microbots.engine.loop_plan.loop_objects`).
 
     Returns
     -------
     dict
-        ``x, x_meas, u_cmd, u, saturated`` arrays (R, N+1, ...), ``alive_until``
+        ``x, x_meas, u_cmd, u, saturated`` arrays (R, T, ...), ``alive_until``
         (number of samples each run reached), ``contact_time``, ``contact_gap``,
         ``status`` (and ``y`` with an estimator).
     """
@@ -497,13 +275,12 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
         raise InputError("engine", engine, "must be 'auto', 'vector' or 'scalar'")
     x = np.array(np.atleast_2d(x0), float)
     stepper = ETDStepper(params, plan.sample_time / substeps)
-    if estimator is None and plan.estimator is not None:
-        estimator = loop_estimator(plan, substeps=substeps)
-        measurement = plan.estimator["H"]
-        if controller is None and plan.kind == "adaptive":
-            from ..controllers.adaptive import AdaptiveController
-
-            controller = AdaptiveController(plan, estimator)  # reads the filter's theta
+    if estimator is None and controller is None:
+        controller, estimator = loop_objects(plan, substeps=substeps)
+        if estimator is not None and measurement is None:
+            measurement = plan.measurement[0]
+    elif controller is None:
+        controller = loop_controller(plan)
     if estimator is None and plan.sensing is not None:  # full-state feedback, predicted
         from ..estimation.sensing import state_predictor
 
@@ -513,24 +290,25 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
     lanes = {"auto": "auto", "vector": "array", "scalar": "float"}[engine]
     if lanes == "float" and (x.shape[0] != 1 or stepper.plants != 1):
         raise InputError("engine", engine, "'scalar' runs a single plant (R = 1)")
-    out = run_loop(plan.t, stepper, loop_controller(plan) if controller is None else controller,
-                   x, noise, estimator=estimator, measurement=measurement, u_max=plan.u_max,
-                   vf=vf, substeps=substeps, contact_distance=contact_distance, lanes=lanes,
-                   sensing=plan.sensing)
+    out = run_loop(plan.t, stepper, controller, x, noise, estimator=estimator,
+                   measurement=measurement, u_max=plan.u_max, vf=vf, substeps=substeps,
+                   contact_distance=contact_distance, lanes=lanes, sensing=plan.sensing)
     return out.as_dict()
 
 
-def measurement_noise(std, n_samples: int, seed: int) -> np.ndarray:
-    """Gaussian noise with per-output ``std``, from ``default_rng(seed)``.
+def measurement_noise(std, n_samples: int, seed: int, *, width: int = 4) -> np.ndarray:
+    """Gaussian noise with per-output ``std``, from ``default_rng(seed)`` (the one noise draw).
 
     Parameters
     ----------
     std : float or array_like (p,)
-        Std per output [m or m/s]; one number means the four states.
+        Std per output [m or m/s]; one number means every one of ``width`` outputs.
     n_samples : int
         Number of samples.
     seed : int
         Seed of :func:`numpy.random.default_rng`.
+    width : int, optional
+        Outputs when ``std`` is one number (default 4: the two-robot state).
 
     Returns
     -------
@@ -538,12 +316,21 @@ def measurement_noise(std, n_samples: int, seed: int) -> np.ndarray:
         The noise.
     """
     std = np.asarray(std, float)
-    p = 4 if std.ndim == 0 else std.size
+    p = width if std.ndim == 0 else std.size
     rng = np.random.default_rng(seed)
     return rng.standard_normal((n_samples, p)) * std
 
 
-def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int = 4,
+def _run_message(out: dict, m: int) -> tuple:
+    """``(message, contact_time, contact_gap)`` of run 0 of a batch that reached m samples."""
+    tc, gc = float(out["contact_time"][0]), float(out["contact_gap"][0])
+    if np.isfinite(tc):
+        return (f"robots touch at t = {tc:.6g} s (a neighbour gap = {gc * 1e3:.4g} mm "
+                f"<= contact distance); {m} samples kept", tc, gc)
+    return f"{out['status'][0]}; {m} samples kept", None, None
+
+
+def simulate(scenario, *, plan: LoopPlan | None = None, substeps: int = 4,
              noise_std=None, seed: int | None = None, raise_on_contact: bool = False,
              estimator=None, measurement=None, measurement_std=None,
              vf: float | None = None) -> SimulationResult:
@@ -551,7 +338,8 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
 
     The controller (reference, u_r, gains) is designed on
     ``scenario.coefficients``; the plant integrated is
-    ``scenario.plant_coefficients`` (the ``[truth]`` table when present).
+    ``scenario.plant_coefficients`` (the ``[truth]`` table when present; the
+    row of an N-robot scenario).
 
     Parameters
     ----------
@@ -561,7 +349,7 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
         Precomputed reference and gains (reuse across runs).
     substeps : int
         ETDRK4 steps per controller period.
-    noise_std : float or 4 floats, optional
+    noise_std : float or 2N floats, optional
         Override the scenario's measurement noise std.
     seed : int, optional
         Override the scenario's seed.
@@ -571,7 +359,7 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
     estimator : object, optional
         Observer-based feedback, see :func:`simulate_batch`; ``x_meas`` of
         the result then holds the estimates and ``y`` the measurements.
-    measurement : array_like (p, 4), optional
+    measurement : array_like (p, 2N), optional
         Measurement matrix H for the estimator (default identity).
     measurement_std : float or p floats, optional
         Measurement noise std of y [m or m/s] (default: ``noise_std`` of the
@@ -594,38 +382,29 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
     vf = sim.vf if vf is None else float(vf)
     plan = prepare_loop(scenario) if plan is None else plan
     seed = sim.seed if seed is None else seed
-    if measurement is None and estimator is None and plan.estimator is not None:
-        measurement = plan.estimator["H"]  # lqg: its filter's measurement model
+    width = 2 * plan.n_robots
+    if measurement is None and estimator is None and plan.measurement is not None:
+        measurement, std_plan = plan.measurement  # the kind's filter's measurement model
         if measurement_std is None:
-            measurement_std = (plan.estimator["std"] if noise_std is None
+            measurement_std = (std_plan if noise_std is None
                                else np.broadcast_to(noise_std, (measurement.shape[0],)))
     if measurement is None:
-        std = sim.noise_std if noise_std is None else np.broadcast_to(noise_std, (4,))
-        noise = measurement_noise(std, plan.t.size, seed)
+        std = sim.noise_std if noise_std is None else np.broadcast_to(noise_std, (width,))
     else:
-        H = np.atleast_2d(np.asarray(measurement, float))
-        std = (np.asarray(sim.noise_std)[: H.shape[0]] if measurement_std is None
-               else np.broadcast_to(measurement_std, (H.shape[0],)))
-        noise = np.random.default_rng(seed).standard_normal((plan.t.size, H.shape[0])) * std
+        p = np.atleast_2d(np.asarray(measurement, float)).shape[0]
+        std = (np.asarray(sim.noise_std)[:p] if measurement_std is None
+               else np.broadcast_to(measurement_std, (p,)))
+    noise = measurement_noise(std, plan.t.size, seed, width=width)
     plant = scenario.plant_coefficients  # the true plant ([truth]) or the model
+    contact = (plant.contact_distance if hasattr(plant, "contact_distance")
+               else np.asarray(plant.contact_distances)[None])
     out = simulate_batch(plan, plant, np.asarray(sim.x0)[None], noise[None],
-                         contact_distance=plant.contact_distance,
-                         substeps=substeps, estimator=estimator, measurement=measurement,
-                         vf=vf)
+                         contact_distance=contact, substeps=substeps, estimator=estimator,
+                         measurement=measurement, vf=vf)
     m = int(out["alive_until"][0])
     window = sim.stats_window if sim.stats_window is not None else (0.0, sim.duration)
     completed = m == plan.t.size
-    if completed:
-        message = "completed"
-        tc = gc = None
-    else:
-        tc, gc = float(out["contact_time"][0]), float(out["contact_gap"][0])
-        if np.isfinite(tc):
-            message = (f"robots touch at t = {tc:.6g} s (gap p1 - p2 = {gc * 1e3:.4g} mm "
-                       f"<= contact distance); {m} samples kept")
-        else:
-            message = f"{out['status'][0]}; {m} samples kept"
-            tc = gc = None
+    message, tc, gc = ("completed", None, None) if completed else _run_message(out, m)
     res = SimulationResult(plan.t[:m], out["x"][0, :m], plan.x_ref[:m], out["x_meas"][0, :m],
                            out["u_cmd"][0, :m], out["u"][0, :m], out["saturated"][0, :m],
                            completed, message, tuple(window), tc, gc, plan.u_ref[:m],
@@ -633,6 +412,75 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
     if raise_on_contact and not completed:
         raise ContactError(message, time=tc, gap=gc, partial=res)
     return res
+
+
+def track_maneuver(plan, x0, *, sample_time: float = 1e-3, position_scale: float = 1e-3,
+                   velocity_scale: float = 1e-2, input_scale: float | None = None,
+                   noise_std=0.0, seed: int = 0, vf: float = 0.0) -> SimulationResult:
+    """Track an N-robot maneuver from the true initial state ``x0`` with the sampled TV-LQR.
+
+    The ``tvlqr`` plan along the maneuver (:func:`lti_microbots.controllers.tvlqr.tvlqr_plan`:
+    exact ZOH discretization of the row's linearization, finite-horizon LQR
+    with ``Q = diag(1/position_scale^2 (N), 1/velocity_scale^2 (N))``,
+    ``R = 1/input_scale^2``, terminal weight ``Q``), run by the kernel on the
+    nonlinear row (ETDRK4 substeps, every neighbour gap checked, a contact
+    located exactly).
+
+    Parameters
+    ----------
+    plan : ManeuverPlan
+        The planned maneuver to track.
+    x0 : array_like (2N,)
+        True initial state [m, m/s].
+    sample_time : float
+        Ts [s]; every interval of the plan must be a whole number of periods.
+    position_scale, velocity_scale, input_scale : float
+        Weight scales [m], [m/s], [T/m] (``input_scale`` default ``u_max``,
+        else 0.2 T/m).
+    noise_std : float or array_like (2N,)
+        Measurement noise std [m, m/s] (0: noise free).
+    seed : int
+        Noise seed.
+    vf : float
+        Blood velocity [m/s] on the true plant (unknown to the controller).
+
+    Returns
+    -------
+    SimulationResult
+        The run (window of the statistics: the whole horizon).
+
+    Raises
+    ------
+    InputError
+        A bad initial state or a period that does not divide the plan's pieces.
+    """
+    from ..controllers.tvlqr import tvlqr_plan
+
+    c = plan.coefficients
+    n = c.n_robots
+    x0 = np.asarray(x0, float).reshape(-1)
+    if x0.size != 2 * n:
+        raise InputError("x0", x0.tolist(), f"must have {2 * n} values")
+    ts = float(sample_time)
+    h = float(np.diff(plan.t_nodes)[0])
+    per = h / ts
+    if not (ts > 0 and abs(per - round(per)) <= 1e-9 * per and round(per) >= 1):
+        raise InputError("simulation.sample_time", ts,
+                         f"must divide the maneuver's interval T / M = {h:.6g} s", "s")
+    t = np.arange(int(round(plan.duration / ts)) + 1) * ts
+    lp = tvlqr_plan(plan, t, sample_time=ts, u_max=plan.u_max, position_scale=position_scale,
+                    velocity_scale=velocity_scale,
+                    input_scale=input_scale if input_scale is not None else (plan.u_max or 0.2))
+    noise = measurement_noise(np.broadcast_to(np.asarray(noise_std, float), (2 * n,)),
+                              t.size, seed)
+    out = simulate_batch(lp, c, x0[None], noise[None], vf=vf,
+                         contact_distance=np.asarray(c.contact_distances)[None])
+    m = int(out["alive_until"][0])
+    completed = m == t.size
+    message, tc, gc = ("completed", None, None) if completed else _run_message(out, m)
+    return SimulationResult(t[:m], out["x"][0, :m], lp.x_ref[:m], out["x_meas"][0, :m],
+                            out["u_cmd"][0, :m], out["u"][0, :m], out["saturated"][0, :m],
+                            completed, message, (0.0, float(t[-1])), tc, gc, lp.u_ref[:m])
 
 
 def closed_loop_system(scenario: Scenario, reference: Reference | None = None, *,

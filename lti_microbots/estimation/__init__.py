@@ -26,6 +26,10 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "RESOLVED_FRACTION", "TARGET_STD", "VF_TARGET", "Identifiability", "point_observability",
         "reference_transitions", "covariance_along",
     ),
+    "kalman": (
+        "KalmanEstimator", "SingleRunEstimator", "accel_input", "ACCEL_INPUT", "kalman_gains",
+        "filter_warnings",
+    ),
     "measurement": (
         "MEASUREMENT_MODELS", "MODEL_DEFINITIONS", "MeasurementModel", "measurement_model",
         "check_model_name", "positive_number", "positive_numbers", "nonnegative_number",

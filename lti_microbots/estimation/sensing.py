@@ -467,8 +467,7 @@ class SampledKalmanEstimator:
         if self._advance is None:
             return e @ self.Phi[k].T + (u - self.u_ref[k])[:, None] * self.Gamma[k]
         x = self.x_ref[k] + e
-        c1, c2 = self._stepper.forcing(u)
-        new = self._advance(x[:, 0], x[:, 1], x[:, 2], x[:, 3], c1, c2)
+        new = self._advance(tuple(x.T), self._stepper.forcing(u))
         return np.stack(new, -1) - self.x_ref[k + 1]
 
     def start(self, runs: int) -> None:
@@ -539,12 +538,12 @@ def state_predictor(plan, schedule: Schedule, *, substeps: int = 4,
     """
     from ..model.stepping import ETDStepper
 
-    n = plan.t.size
-    L = np.zeros((n, 4, 4))
-    L[:: schedule.stride] = np.eye(4)
+    n, w = plan.t.size, plan.x_ref.shape[1]
+    L = np.zeros((n, w, w))
+    L[:: schedule.stride] = np.eye(w)
     stepper = ETDStepper(schedule.coefficients, plan.sample_time / substeps)
     prior = plan.x_ref[0] if x_prior is None else np.asarray(x_prior, float)
-    return SampledKalmanEstimator(plan.x_ref, plan.feedforward, L, np.eye(4), prior, schedule,
+    return SampledKalmanEstimator(plan.x_ref, plan.feedforward, L, np.eye(w), prior, schedule,
                                   stepper=stepper, substeps=substeps)
 
 

@@ -8,6 +8,7 @@ modules.
 from ..base.lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
+    "held": ("plant_arrays", "held_rhs", "HeldRun", "integrate_held", "locate_contact"),
     "paper": ("TABLE_I_X_R0", "TABLE_II"),
     "parameters": (
         "finite_number", "MU0", "NDFEB_DENSITY", "PAYLOAD_DENSITY", "NDFEB_MAGNETIZATION",
@@ -22,5 +23,5 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "RowCoefficients", "state_names", "input_matrix", "state_matrix_jet", "solution_jet",
         "gaps", "row_system",
     ),
-    "stepping": ("ETDStepper", "expm_batch", "saturate", "locate_contact"),
+    "stepping": ("ETDStepper", "saturate"),
 })

@@ -8,6 +8,7 @@ modules.
 from ..base.lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
+    "expm": ("expm_batch", "phi_functions"),
     "expressions": (
         "ALLOWED_FUNCTIONS", "CONSTANT_NAMES", "MAX_DEPTH", "MAX_DERIVATIVE_NODES", "MAX_EXPONENT",
         "MAX_NODES", "MAX_TEXT_LENGTH", "T", "TimeFunction", "parse_expression",

@@ -23,8 +23,9 @@ the plan's ``success`` is a verdict on it. :func:`maneuver_from_input` builds
 the same exact reference for a given input.
 
 The linearization and controllability along a plan are
-:mod:`lti_microbots.planning.maneuver_linearization`; tracking it,
-:mod:`lti_microbots.engine.maneuver_tracking`.
+:mod:`lti_microbots.planning.maneuver_linearization`; tracking it, the
+``tvlqr`` controller in the engine's kernel
+(:func:`lti_microbots.engine.simulation.track_maneuver`).
 """
 
 from __future__ import annotations
@@ -131,6 +132,11 @@ class ManeuverPlan:
         """Reference input u_r(t) [T/m] (right-continuous at the nodes)."""
         out = self.u[self.interval(t)]
         return out[0] if np.ndim(t) == 0 else out
+
+    def state_matrix(self, t) -> np.ndarray:
+        """A(t) of the row's linearization along the plan, ``(K, 2N, 2N)`` [1/s, 1/s^2]."""
+        return rowmod.jacobian_state(self.state(np.atleast_1d(np.asarray(t, float))),
+                                     self.coefficients)
 
 
 def _shoot(c, x0, t_nodes, u, *, rtol, sensitivities=True):

@@ -17,7 +17,6 @@ from ..base.errors import InputError
 from ..model.parameters import Coefficients, finite_number
 from ..model.row import RowCoefficients
 from .specs import (
-    CONTROLLER_KINDS,
     DEFAULT_JOIN_TIME,
     DEFAULT_MANEUVER_INTERVALS,
     DEFAULT_MANEUVER_MARGIN,
@@ -81,6 +80,10 @@ def _positive_all(key, values, unit=""):
 
 def _check_keys(data: dict, table: str):
     allowed = _SCHEMA[table]
+    if table == "controller":  # the keys the registered controller kinds bring
+        from ..controllers.registry import option_specs
+
+        allowed = {**allowed, **{k: False for k in option_specs()}}
     prefix = f"{table}." if table else ""
     for key in data:
         if key not in allowed and not (table == "" and key in _EXTENSION_TABLES):
@@ -103,17 +106,29 @@ def _table(data, key) -> dict:
 
 
 def _check_controller(ctl: ControllerSpec) -> ControllerSpec:
-    """Validate ``ctl``; return it normalized (tuples of floats)."""
-    if not isinstance(ctl.kind, str) or ctl.kind not in CONTROLLER_KINDS:
-        raise InputError("controller.kind", ctl.kind,
-                         f"must be one of {', '.join(CONTROLLER_KINDS)}")
+    """Validate ``ctl``; return it normalized (tuples of floats).
+
+    The kind must be registered (:mod:`lti_microbots.controllers.registry`);
+    the keys it requires must be present, the keys other kinds bring are
+    checked by their own rules.
+    """
+    from ..controllers.registry import get_kind, option_specs
+
+    kind = get_kind(ctl.kind)
+    for key in kind.required:
+        if getattr(ctl, key, None) is None:
+            raise InputError(f"controller.{key}", "<missing>",
+                             f"is required with kind = '{kind.name}'")
+    specs = option_specs()
+    options = {}
+    for key, value in dict(ctl.options).items():
+        if key not in specs:
+            raise InputError(f"controller.{key}", value, "is not a key of any controller kind")
+        options[key] = specs[key].check(f"controller.{key}", value)
     gains = None
     if ctl.gains is not None:
         gains = _numbers("controller.gains", ctl.gains, 4)
         _positive_all("controller.gains", gains)
-    elif ctl.kind == "backstepping":
-        raise InputError("controller.gains", "<missing>",
-                         "is required with kind = 'backstepping'")
     u_max = None
     if ctl.u_max is not None:
         u_max = _number("controller.u_max", ctl.u_max, "T/m")
@@ -153,7 +168,7 @@ def _check_controller(ctl: ControllerSpec) -> ControllerSpec:
     return ControllerSpec(gains, u_max, ctl.kind, scales["position_scale"],
                           scales["velocity_scale"], scales["input_scale"], ctl.integral,
                           scales["integral_scale"], adapt, extra["adapt_spread"],
-                          extra["adapt_vf_std"], ctl.adapt_schedule)
+                          extra["adapt_vf_std"], ctl.adapt_schedule, options)
 
 
 def _check_row_order(key: str, positions, contact) -> None:

@@ -26,6 +26,7 @@ import numpy as np
 
 from ..base.errors import InputError
 from ..base.limits import check_magnitudes
+from ..controllers.registry import COMMON_KEYS, get_kind, kind_names
 from ..estimation.sensing_table import SensingSpec, sensing_spec
 from ..model.parameters import Coefficients, Design, RowDesign
 from ..model.row import RowCoefficients
@@ -150,8 +151,11 @@ class Scenario:
         return 2 if self.row is None else self.row.n_robots
 
     @property
-    def plant_coefficients(self) -> Coefficients:
-        """The coefficients of the plant that is simulated (``truth`` if given)."""
+    def plant_coefficients(self) -> Coefficients | RowCoefficients:
+        """The coefficients of the plant that is simulated (``truth`` if given; the row's
+        for N > 2)."""
+        if self.n_robots > 2:
+            return self.row
         return self.coefficients if self.truth is None else self.truth
 
     def with_simulation(self, **changes) -> Scenario:
@@ -320,16 +324,18 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
         gains = _numbers("controller.gains", c["gains"], 4) if "gains" in c else None
         u_max = _number("controller.u_max", c["u_max"], "T/m") if "u_max" in c else None
         kind = c.get("kind", "backstepping" if n_rob == 2 else "tvlqr")
-        if n_rob > 2 and kind != "tvlqr":
+        spec = get_kind(kind)
+        if not spec.supports(n_rob):
             raise InputError("controller.kind", kind,
-                             f"must be 'tvlqr' for N = {n_rob} robots (the others are "
-                             "written for two robots)")
+                             f"runs rows of at most {spec.max_robots} robots; for N = {n_rob} "
+                             f"robots use one of {', '.join(kind_names(n_robots=n_rob))}")
+        options = {k: v for k, v in c.items() if k not in COMMON_KEYS}
         controller = _check_controller(ControllerSpec(
             gains, u_max, kind,
             c.get("position_scale", DEFAULT_SCALES["position_scale"]),
             c.get("velocity_scale", DEFAULT_SCALES["velocity_scale"]), c.get("input_scale"),
             c.get("integral", False), c.get("integral_scale"), c.get("adapt"),
-            c.get("adapt_spread"), c.get("adapt_vf_std"), c.get("adapt_schedule")))
+            c.get("adapt_spread"), c.get("adapt_vf_std"), c.get("adapt_schedule"), options))
 
     simulation = MissingTable("simulation")
     if "simulation" in data:

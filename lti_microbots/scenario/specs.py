@@ -8,7 +8,9 @@ builds them from the raw TOML tables and :mod:`lti_microbots.scenario.load`
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from types import MappingProxyType
 
 import numpy as np
 
@@ -65,7 +67,8 @@ class ReferenceSpec:
     coast_time: float | None = None
 
 
-#: Controllers of ``[controller] kind`` (the paper's backstepping is the default).
+#: The built-in controller kinds (the paper's backstepping is the default); the registry
+#: (:func:`lti_microbots.controllers.registry.kind_names`) holds every registered kind.
 CONTROLLER_KINDS = ("backstepping", "tvlqr", "lqg", "adaptive")
 #: Default physical scales of the tvlqr/lqg weights: 1 mm, 10 mm/s, and the input
 #: scale u_max (0.2 T/m without a limit).
@@ -97,6 +100,8 @@ class ControllerSpec:
     adapt, adapt_spread, adapt_vf_std, adapt_schedule : optional
         ``adaptive``: estimated parameters (names), prior relative std, prior
         std of vf [m/s], first-order gain re-design (docs/adaptive.md).
+    options : mapping
+        The keys other controller kinds bring (read-only; :meth:`option`).
     """
 
     gains: tuple[float, ...] | None = None
@@ -111,6 +116,37 @@ class ControllerSpec:
     adapt_spread: float | None = None
     adapt_vf_std: float | None = None
     adapt_schedule: bool | None = None
+    options: Mapping = field(default_factory=dict)
+
+    def __post_init__(self):
+        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+
+    def __reduce__(self):  # the read-only options travel as a plain dict
+        return (type(self), tuple(dict(self.options) if f.name == "options"
+                                  else getattr(self, f.name) for f in fields(self)))
+
+    def option(self, name: str):
+        """The value of a key a controller kind brings (its default when absent).
+
+        Parameters
+        ----------
+        name : str
+            The key (:class:`~lti_microbots.controllers.registry.OptionSpec`).
+
+        Returns
+        -------
+        object
+            The value.
+        """
+        if name in self.options:
+            return self.options[name]
+        from ..controllers.registry import option_specs
+
+        spec = option_specs().get(name)
+        if spec is None:
+            raise InputError(f"controller.{name}", "<unknown>", "is not a key of any "
+                             "controller kind")
+        return spec.default
 
     @property
     def input_weight_scale(self) -> float:

@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..base.errors import ComputationError, InputError
+from ..controllers.registry import get_kind
 from ..engine.simulation import (
     CONVERGED_RULE,
     LoopPlan,
@@ -125,19 +126,16 @@ def unstable_loop_advice(scenario: Scenario, plan: LoopPlan, infeasible) -> str:
         parts.append("the reference itself cannot be tracked as planned (" + "; ".join(
             w.split(":")[0] for w in infeasible) + ", see below), which no sample time "
             "fixes: change the gap, the horizon or u_max")
-    if plan.kind == "backstepping":
-        ts = plan.sample_time / 5
-        lam_small = sampled_loop_exponents(
-            prepare_loop(scenario, kind=plan.kind, reference=plan.reference,
-                         sample_time=ts)).exponents[0]
-        parts.append(
-            (f"at Ts = {ts:g} s the same loop is stable (exponent {lam_small:.3g} 1/s), so a "
-             "smaller --sample-time fixes the instability") if lam_small < 0 else
-            (f"at Ts = {ts:g} s it is still unstable (exponent {lam_small:.3g} 1/s): a smaller "
-             "--sample-time does not help"))
-    else:
-        parts.append("the finite-horizon design does not make this reference's loop contract "
-                     "at this weighting (try other [controller] scales, or start = 'measured')")
+    ts = plan.sample_time / 5  # the same kind, planned again at a fifth of the period
+    lam_small = sampled_loop_exponents(
+        prepare_loop(scenario, kind=plan.kind, reference=plan.reference,
+                     sample_time=ts)).exponents[0]
+    parts.append(
+        (f"at Ts = {ts:g} s the same loop is stable (exponent {lam_small:.3g} 1/s), so a "
+         "smaller --sample-time fixes the instability") if lam_small < 0 else
+        (f"at Ts = {ts:g} s it is still unstable (exponent {lam_small:.3g} 1/s): a smaller "
+         "--sample-time does not help (try other [controller] settings, or start = "
+         "'measured')"))
     return "; ".join(parts)
 
 
@@ -187,10 +185,10 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
     """
     kind = controller or scenario.controller.kind
     vf = scenario.simulation.vf if vf is None else vf
-    if kind in ("lqg", "adaptive"):
+    if get_kind(kind).measures:  # the kind runs its own filter on the measurement model
         if observer == "ekf":
-            raise InputError("--observer", observer, "lqg has its own Kalman filter: drop "
-                             "--observer or choose --controller backstepping/tvlqr")
+            raise InputError("observer", observer, f"the {kind} controller has its own filter: "
+                             "drop the EKF or choose a full-state controller")
         if measure is None and "observer" in scenario.extensions:
             measure = scenario.extensions["observer"].get("model")
         plan = prepare_loop(scenario, kind=kind, measure=measure, measure_std=measure_std)
@@ -205,12 +203,13 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
                              "full-state feedback, predicted through the model)")
     warnings, ekf = list(plan.reference.warnings), None
     if plan.estimator is not None:
-        warnings += list(plan.estimator.get("warnings", ()))
+        warnings += list(plan.estimator.warnings)
+    extra = {}
     if design is None:
         result = simulate(scenario, plan=plan, vf=vf)
-        m = plan.estimator["measure"] if plan.estimator is not None else "full"
-        result.extra.update({"observer": "kalman" if plan.estimator is not None else "none",
-                             "measure": m})
+        m = plan.estimator.measure if plan.estimator is not None else "full"
+        extra.update({"observer": "kalman" if plan.estimator is not None else "none",
+                      "measure": m})
     else:
         warnings += observer_warnings(plan.reference, design)
         x0, P0 = design.prior(plan.x_ref[0])
@@ -222,17 +221,16 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
         except ComputationError as exc:  # a diverging filter: say what was known before
             raise ComputationError("; ".join([str(exc)] + [f"warning: {w}" for w in warnings]),
                                    partial=exc.partial) from None
-        result.extra.update({"observer": "ekf", "measure": design.measurement.name,
-                             "measure_std": design.measurement.std.tolist(),
-                             "estimate_vf": design.estimate_vf,
-                             "accel_std": list(design.accel_std)})
-        result.extra.update(observer_summary(result, ekf, result.stats_window))
+        extra.update({"observer": "ekf", "measure": design.measurement.name,
+                      "measure_std": design.measurement.std.tolist(),
+                      "estimate_vf": design.estimate_vf, "accel_std": list(design.accel_std)})
+        extra.update(observer_summary(result, ekf, result.stats_window))
 
     from ..estimation.sensing import sensing_summary
 
-    result.extra.update(sensing_summary(plan))
+    extra.update(sensing_summary(plan))
     lam = sampled_loop_exponents(plan).exponents[0]
-    result.extra["sampled_loop_exponent"] = lam
+    extra["sampled_loop_exponent"] = lam
     infeasible = infeasible_warnings(plan.reference.warnings)
     if lam > 0:
         warnings.insert(0,
@@ -246,16 +244,17 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
             f"linearized along the reference is stable (exponent {lam:.3g} 1/s): the cause is "
             f"the reference ({infeasible[0].split(':')[0]}), not the sample time")
     conv = converged(result)
-    result.extra.update({"controller": plan.kind, "converged": conv, "vf": vf,
-                         "converged_rule": CONVERGED_RULE})
+    extra.update({"controller": plan.kind, "converged": conv, "vf": vf,
+                  "converged_rule": CONVERGED_RULE})
     if not conv:
         warnings.append(f"did not converge: {CONVERGED_RULE} fails ("
                         + ("the run stopped early" if not result.completed else
                            f"final max |p_i - p_ri| = {final_position_error(result) * 1e3:.4g} mm")
                         + ")")
-    result.extra["warnings"] = warnings
+    extra["warnings"] = warnings
     from ..base.json_units import SIMULATE_UNITS, units_for
 
-    result.extra["units"] = units_for(result.summary(), SIMULATE_UNITS)
+    result = result.with_extra(**extra)
+    result = result.with_extra(units=units_for(result.summary(), SIMULATE_UNITS))
     return ClosedLoopRun(scenario=scenario, plan=plan, result=result, design=design, ekf=ekf,
                          exponent=float(lam), converged=bool(conv), warnings=tuple(warnings))

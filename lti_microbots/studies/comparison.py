@@ -20,6 +20,7 @@ import numpy as np
 
 from ..base.errors import ComputationError, InputError
 from ..base.jsonable import json_safe
+from ..controllers.registry import get_kind, kind_names
 from ..engine.simulation import (
     converged,
     convergence_time,
@@ -107,9 +108,30 @@ def _scenario_for(scenario: Scenario, controller: str, sample_time: float,
                   integral: bool | None) -> Scenario:
     s = scenario.with_simulation(sample_time=sample_time)
     changes = {"kind": controller}
-    if integral is not None and controller != "backstepping":
+    if integral is not None:  # a kind without integral action ignores the key
         changes["integral"] = bool(integral)
     return s.with_controller(**changes)
+
+
+def default_controllers(n_robots: int = 2) -> tuple[str, ...]:
+    """The kinds ``compare`` runs by default: registered, marked ``in_compare``, supporting N.
+
+    Parameters
+    ----------
+    n_robots : int, optional
+        N (default 2).
+
+    Returns
+    -------
+    tuple of str
+        The kinds, in registration order.
+    """
+    return tuple(k for k in kind_names(n_robots=n_robots) if get_kind(k).in_compare)
+
+
+def _filter_measure(controller: str, measure):
+    """``measure`` for a kind whose estimator sees a measurement model, else None."""
+    return measure if get_kind(controller).measures else None
 
 
 def compare_row(scenario: Scenario, controller: str, *, measure: str = "full",
@@ -148,21 +170,21 @@ def compare_row(scenario: Scenario, controller: str, *, measure: str = "full",
     s = _scenario_for(scenario, controller, ts, integral)
     t0 = time.perf_counter()
     plan = prepare_loop(s, reference=reference,
-                        measure=measure if controller == "lqg" else None)
+                        measure=_filter_measure(controller, measure))
     noisy = simulate(s, plan=plan)
     runtime = time.perf_counter() - t0
     clean = simulate(s, plan=plan, noise_std=0.0)
     summ = noisy.summary()
-    fe = (float(np.max(np.abs(clean.error[-1, :2]))) if clean.completed else float("nan"))
+    fe = clean.final_position_error if clean.completed else float("nan")
     return ComparisonRow(
-        controller, measure if controller == "lqg" else "full", ts,
-        bool(s.controller.integral) if controller != "backstepping" else False,
+        controller, _filter_measure(controller, measure) or "full", ts,
+        plan.K_int is not None,
         bool(noisy.completed), converged(noisy), summ["tracking_std"], summ["final_error"],
         summ["max_abs_u"], summ["saturation_fraction"], convergence_time(clean), fe, runtime,
         noisy.message)
 
 
-def compare(scenario: Scenario, *, controllers=("backstepping", "tvlqr", "lqg"),
+def compare(scenario: Scenario, *, controllers=None,
             measures=("full", "positions"), sample_times=None, integral: bool | None = None,
             progress=None) -> list[ComparisonRow]:
     """All rows: each controller at each period; lqg once per measurement model.
@@ -175,7 +197,8 @@ def compare(scenario: Scenario, *, controllers=("backstepping", "tvlqr", "lqg"),
     scenario : lti_microbots.scenario.load.Scenario
         The scenario.
     controllers : sequence of str, optional
-        Controller kinds (default backstepping, tvlqr, lqg).
+        Controller kinds (default every registered kind marked for ``compare``
+        that supports the scenario's number of robots: backstepping, tvlqr, lqg).
     measures : sequence of str, optional
         Measurement models of lqg (default ``"full"``, ``"positions"``).
     sample_times : sequence of float, optional
@@ -192,18 +215,22 @@ def compare(scenario: Scenario, *, controllers=("backstepping", "tvlqr", "lqg"),
     """
     if sample_times is None:
         sample_times = sorted({scenario.simulation.sample_time, 1e-2})
+    if controllers is None:
+        controllers = default_controllers(scenario.n_robots)
     ref = scenario_reference(scenario)
     rows = []
     for ts in sample_times:
         for kind in controllers:
-            for m in (measures if kind == "lqg" else ("full",)):
+            spec = get_kind(kind)
+            for m in (measures if spec.measures else ("full",)):
                 if progress:
                     progress(f"{kind} / {m} / Ts = {ts:g} s")
                 try:
                     rows.append(compare_row(scenario, kind, measure=m, sample_time=ts,
                                             integral=integral, reference=ref))
                 except InputError as exc:
-                    if kind == "backstepping" and scenario.controller.gains is None:
+                    if any(getattr(scenario.controller, key, None) is None
+                           for key in spec.required):  # a key the kind needs is missing
                         rows.append(ComparisonRow(kind, m, ts, False, False, False, [None] * 4,
                                                   [None] * 4, float("nan"), float("nan"), None,
                                                   float("nan"), 0.0, f"not run: {exc}"))
@@ -260,7 +287,7 @@ def largest_stable_period(scenario: Scenario, controller: str, *, measure: str =
         s = _scenario_for(scenario, controller, ts, integral)
         try:
             plan = prepare_loop(s, reference=ref,
-                                measure=measure if controller == "lqg" else None)
+                                measure=_filter_measure(controller, measure))
             lam = float(sampled_loop_exponents(plan, exact=True).exponents[0])
         except ComputationError:
             lam = float("nan")
@@ -318,7 +345,7 @@ def offset_basin(scenario: Scenario, controller: str, *, measure: str = "full",
                              duration=s.simulation.duration).state(np.array([0.0]))[0]
     x0 = np.asarray(s.simulation.x0, float)
     plan = None if measured else prepare_loop(s, reference=ref0,
-                                              measure=measure if controller == "lqg" else None)
+                                              measure=_filter_measure(controller, measure))
     results, best, failed = [], 0.0, False
     for f in grid:
         start = xr0 + f * (x0 - xr0)
@@ -328,7 +355,7 @@ def offset_basin(scenario: Scenario, controller: str, *, measure: str = "full",
             sf = s.with_simulation(x0=tuple(start), noise_std=0.0)
             try:
                 p = plan if plan is not None else prepare_loop(
-                    sf, measure=measure if controller == "lqg" else None)
+                    sf, measure=_filter_measure(controller, measure))
                 ok = converged(simulate(sf, plan=p, noise_std=0.0))
             except (InputError, ComputationError):
                 ok = False
@@ -378,7 +405,7 @@ def steady_offset(scenario: Scenario, controller: str, *, vf: float = 5e-3,
     """
     ts = scenario.simulation.sample_time if sample_time is None else float(sample_time)
     s = _scenario_for(scenario, controller, ts, integral)
-    plan = prepare_loop(s, reference=reference, measure=measure if controller == "lqg" else None)
+    plan = prepare_loop(s, reference=reference, measure=_filter_measure(controller, measure))
     r = simulate(s, plan=plan, noise_std=0.0, vf=vf)
     lo, hi = r.stats_window
     sel = (r.t >= lo - 1e-12) & (r.t <= hi + 1e-12)
@@ -452,8 +479,7 @@ def row_extras(scenario: Scenario, row: ComparisonRow, *, spreads=(0.005, 0.01, 
     """
     from .montecarlo.study import run_study
 
-    kw = {"measure": row.measure, "integral": row.integral if row.controller != "backstepping"
-          else None, "reference": reference}
+    kw = {"measure": row.measure, "integral": row.integral, "reference": reference}
     out = {"largest_stable_period": largest_stable_period(scenario, row.controller, **kw),
            "offset_basin": offset_basin(scenario, row.controller, sample_time=row.sample_time,
                                         **kw),
@@ -461,7 +487,7 @@ def row_extras(scenario: Scenario, row: ComparisonRow, *, spreads=(0.005, 0.01, 
                                       sample_time=row.sample_time, **kw)}
     s = _scenario_for(scenario, row.controller, row.sample_time, kw["integral"])
     plan = prepare_loop(s, reference=reference,
-                        measure=row.measure if row.controller == "lqg" else None)
+                        measure=_filter_measure(row.controller, row.measure))
     mc = []
     for sp in spreads:
         t0 = time.perf_counter()

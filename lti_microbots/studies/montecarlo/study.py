@@ -33,6 +33,7 @@ import numpy as np
 
 from ...base.errors import ComputationError, InputError
 from ...base.interrupts import stop_pool, worker_pool
+from ...controllers.registry import get_kind
 from ...engine.simulation import (
     LoopPlan,
     measurement_noise,
@@ -297,7 +298,7 @@ def run_study(scenario, runs: int = 100, spread: float = 0.05, *, x0_spread: flo
     if plan is None:
         plan = prepare_loop(scenario, kind=controller, measure=measure)
     lite = replace(plan, reference=None)
-    noise_std = (tuple(plan.estimator["std"]) if plan.estimator is not None
+    noise_std = (tuple(plan.estimator.std) if plan.estimator is not None
                  else tuple(sim.noise_std))
     window = tuple(sim.stats_window) if sim.stats_window is not None else (0.0, sim.duration)
     inputs = draw_runs(scenario, runs, spread, x0_spread=x0_spread, seed=seed)
@@ -309,11 +310,11 @@ def run_study(scenario, runs: int = 100, spread: float = 0.05, *, x0_spread: flo
     outputs = {k: np.concatenate([parts[s][k] for s in starts]) for k in _OUTPUT_KEYS}
     outputs["success"] = success_mask(outputs, position_bound)
     notes = []
-    if "observer" in scenario.extensions and plan.kind not in ("lqg", "adaptive"):
+    if "observer" in scenario.extensions and not get_kind(plan.kind).measures:
         notes.append("the scenario's [observer] table is ignored: the study feeds back the "
                      "measured state")
     if plan.estimator is not None:
-        notes.append(f"{plan.kind}: {plan.estimator['describe']}")
+        notes.append(f"{plan.kind}: {plan.estimator.describe}")
     sens = plan.sensing
     if sens is not None:
         notes.append(f"sensing: a measurement every {sens.stride} control step(s) "
@@ -327,9 +328,9 @@ def run_study(scenario, runs: int = 100, spread: float = 0.05, *, x0_spread: flo
                             elapsed=time.perf_counter() - t_start, workers=workers, chunk_size=size,
                             sample_time=plan.sample_time, duration=float(plan.t[-1]),
                             notes=tuple(notes), controller=plan.kind,
-                            measure=plan.estimator["measure"] if plan.estimator else "full",
+                            measure=plan.estimator.measure if plan.estimator else "full",
                             observer=(None if plan.estimator is None
-                                      else (plan.estimator["measure"], plan.estimator["std"])))
+                                      else (plan.estimator.measure, plan.estimator.std)))
     return replace(result, measure_period=plan.sample_time * (1 if sens is None else sens.stride),
                    delay=0 if sens is None else sens.delay)
 

@@ -1,0 +1,288 @@
+"""The model (6) of N robots with the input held: coefficient arrays, a fast right-hand side,
+and integration over held-input pieces that stops exactly where neighbours touch.
+
+Every loop and planner of the toolbox integrates (6) over periods on which
+the input ``u``, the blood velocity ``vf`` and an optional extra acceleration
+``w`` are constant. :func:`integrate_held` is that integration, written once:
+``solve_ivp`` (DOP853) over each piece, with an event on every neighbour gap
+``p_i - p_{i+1} - contact_i`` so that a contact is located exactly (to the
+solver's tolerance) and the integration stops there. The kernel's contact
+location (:func:`locate_contact`), the N-robot planners and the atlas use it.
+
+:func:`plant_arrays` turns any description of one plant or of a batch of
+plants (two-robot :class:`~lti_microbots.model.parameters.Coefficients`,
+:class:`~lti_microbots.model.row.RowCoefficients`, python-control ``params``
+``a1 .. e2``, or a mapping of arrays) into the arrays ``a (P, N)``,
+``alpha (P, N)`` and ``E (P, N, N)`` (``E[i, j]``: the dipole force of robot
+``j`` on robot ``i`` per unit mass, zero diagonal).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..base.errors import InputError
+from .parameters import Coefficients
+
+__all__ = ["plant_arrays", "held_rhs", "HeldRun", "integrate_held", "locate_contact"]
+
+
+def plant_arrays(params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(a, alpha, E)`` of one plant or a batch: shapes (P, N), (P, N), (P, N, N).
+
+    Parameters
+    ----------
+    params : Coefficients, RowCoefficients or mapping
+        Two-robot :class:`~lti_microbots.model.parameters.Coefficients`, an
+        N-robot :class:`~lti_microbots.model.row.RowCoefficients`, python-control
+        plant params (``a1 a2 alpha1 alpha2 e1 e2``), or a mapping with arrays
+        ``a`` and ``alpha`` of shape (N,) or (P, N) and either ``e_matrix``
+        ((N, N) or (P, N, N)) or, for two robots, ``e`` ((2,) or (P, 2):
+        ``e1`` the pull on robot 1, ``e2`` on robot 2).
+
+    Returns
+    -------
+    a : numpy.ndarray (P, N)
+        Drag coefficients a_i [1/s].
+    alpha : numpy.ndarray (P, N)
+        Magnetic sensitivities alpha_i [m/s^2 per T/m].
+    E : numpy.ndarray (P, N, N)
+        Interaction coefficients e_ij [m^5/s^2], zero diagonal.
+
+    Raises
+    ------
+    InputError
+        An unknown type, a mapping without the keys, or inconsistent shapes.
+    """
+    if isinstance(params, Coefficients):
+        a, alpha, e = (np.asarray(params.a, float), np.asarray(params.alpha, float),
+                       np.asarray(params.e, float))
+        return a[None], alpha[None], _pair_matrix(e[None])
+    if hasattr(params, "e_matrix") and hasattr(params, "arrays"):  # RowCoefficients
+        a, alpha, e = params.arrays()
+        return a[None], alpha[None], e[None]
+    if not isinstance(params, Mapping):
+        raise InputError("params", type(params).__name__,
+                         "must be Coefficients, RowCoefficients or a mapping")
+    if "a" not in params:
+        try:
+            a = np.array([[params["a1"], params["a2"]]], float)
+            alpha = np.array([[params["alpha1"], params["alpha2"]]], float)
+            e = np.array([[params["e1"], params["e2"]]], float)
+        except KeyError as exc:
+            raise InputError(f"params[{exc.args[0]!r}]", "<missing>",
+                             "python-control plant params need a1 a2 alpha1 alpha2 e1 e2"
+                             ) from None
+        return a, alpha, _pair_matrix(e)
+    a = np.atleast_2d(np.asarray(params["a"], float))
+    alpha = np.atleast_2d(np.asarray(params["alpha"], float))
+    if "e_matrix" in params:
+        e = np.asarray(params["e_matrix"], float)
+        e = e[None] if e.ndim == 2 else e
+    else:
+        e = _pair_matrix(np.atleast_2d(np.asarray(params["e"], float)))
+    n = a.shape[-1]
+    if alpha.shape[-1] != n or e.shape[-2:] != (n, n) or n < 2:
+        raise InputError("params", f"a {a.shape}, alpha {alpha.shape}, e {e.shape}",
+                         "must describe N >= 2 robots consistently")
+    P = max(a.shape[0], alpha.shape[0], e.shape[0])
+    return (np.broadcast_to(a, (P, n)), np.broadcast_to(alpha, (P, n)),
+            np.broadcast_to(e, (P, n, n)))
+
+
+def _pair_matrix(e: np.ndarray) -> np.ndarray:
+    """Two-robot ``e (P, 2)`` as the matrix ``[[0, e1], [e2, 0]]`` (P, 2, 2)."""
+    E = np.zeros(e.shape[:-1] + (2, 2))
+    E[..., 0, 1] = e[..., 0]
+    E[..., 1, 0] = e[..., 1]
+    return E
+
+
+def held_rhs(params, u: float, *, vf: float = 0.0, w=None):
+    """``f(t, x) -> list``: (6) for ONE plant of N robots with ``u``, ``vf`` and ``w`` held.
+
+    Plain floats (no array overhead per call), for integrators that call it
+    many times on one state; the same equations as
+    :func:`lti_microbots.model.row.dynamics` (tested equal), with the robots in
+    order (``p_1 > ... > p_N``).
+
+    Parameters
+    ----------
+    params : Coefficients, RowCoefficients or mapping
+        One plant (:func:`plant_arrays`; the first of a batch).
+    u : float
+        Held field gradient [T/m].
+    vf : float, optional
+        Held blood velocity [m/s].
+    w : array_like (N,), optional
+        Held extra acceleration of each robot [m/s^2].
+
+    Returns
+    -------
+    callable
+        ``f(t, x)`` with ``x = [p1..pN, v1..vN]`` [m, m/s]; returns ``dx/dt``
+        as a list of 2N floats.
+    """
+    a, alpha, E = (v[0] for v in plant_arrays(params))
+    n = a.size
+    wv = np.zeros(n) if w is None else np.asarray(w, float).reshape(n)
+    c = (alpha * float(u) + a * float(vf) + wv).tolist()
+    a = a.tolist()
+    pairs = [(i, j, float(E[i, j]), float(E[j, i])) for i in range(n) for j in range(i + 1, n)
+             if E[i, j] != 0.0 or E[j, i] != 0.0]
+    rn = range(n)
+
+    def f(t, x):
+        acc = [c[i] - a[i] * x[n + i] for i in rn]
+        for i, j, eij, eji in pairs:
+            g = (x[i] - x[j]) ** -4
+            acc[i] -= eij * g
+            acc[j] += eji * g
+        return [x[n + i] for i in rn] + acc
+
+    return f
+
+
+@dataclass(frozen=True, eq=False)
+class HeldRun:
+    """An integration of (6) over held-input pieces (:func:`integrate_held`).
+
+    Attributes
+    ----------
+    t : numpy.ndarray (K,)
+        Times reached: the piece boundaries, and the contact time last when the
+        robots touched [s].
+    x : numpy.ndarray (K, 2N)
+        States at those times [m, m/s].
+    contact_time : float or None
+        When a neighbour gap reached its contact distance [s], or None.
+    contact_pair : int or None
+        Which gap touched (``i`` for ``p_{i+1} - p_{i+2}``, 0-based), or None.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    contact_time: float | None = None
+    contact_pair: int | None = None
+
+
+def integrate_held(params, x0, t_nodes, u, *, vf: float = 0.0, w=None, contact=0.0,
+                   rtol: float = 1e-10, atol=None) -> HeldRun:
+    """Integrate (6) over pieces ``[t_k, t_{k+1})`` with ``u_k`` held; stop at a contact.
+
+    DOP853 with an event on every neighbour gap ``p_i - p_{i+1} - contact_i``
+    (terminal): the contact time is located to the solver's tolerance. When
+    the ``1/gap^4`` force stops the integrator first (it can, as the gap
+    closes fast), that time counts as the contact.
+
+    Parameters
+    ----------
+    params : Coefficients, RowCoefficients or mapping
+        One plant (:func:`plant_arrays`).
+    x0 : array_like (2N,)
+        State at ``t_nodes[0]`` [m, m/s], robots in order.
+    t_nodes : array_like (K+1,)
+        Piece boundaries [s], increasing.
+    u : array_like (K,)
+        The held input of each piece [T/m].
+    vf : float, optional
+        Blood velocity [m/s].
+    w : array_like (K, N) or (N,), optional
+        Held extra accelerations per piece [m/s^2].
+    contact : float or array_like (N-1,)
+        Contact distance of each neighbour gap [m].
+    rtol : float, optional
+        Relative tolerance of DOP853.
+    atol : float or array_like (2N,), optional
+        Absolute tolerance (default 1e-14 m on positions, 1e-13 m/s on velocities).
+
+    Returns
+    -------
+    HeldRun
+        The states at the piece boundaries reached, and the contact if any.
+
+    Raises
+    ------
+    InputError
+        Inconsistent shapes.
+    """
+    from scipy.integrate import solve_ivp
+
+    x = np.asarray(x0, float).reshape(-1)
+    n = x.size // 2
+    t_nodes = np.asarray(t_nodes, float).reshape(-1)
+    u = np.asarray(u, float).reshape(-1)
+    if u.size != t_nodes.size - 1:
+        raise InputError("u", f"{u.size} pieces", f"must have len(t_nodes) - 1 = "
+                         f"{t_nodes.size - 1} values")
+    ws = None if w is None else np.broadcast_to(np.asarray(w, float), (u.size, n))
+    cd = np.broadcast_to(np.asarray(contact, float), (n - 1,))
+    if atol is None:
+        atol = np.concatenate([np.full(n, 1e-14), np.full(n, 1e-13)])
+    events = [_gap_event(i, float(cd[i])) for i in range(n - 1)]
+    ts, xs = [t_nodes[0]], [x.copy()]
+    for k in range(u.size):
+        gaps = x[: n - 1] - x[1:n] - cd
+        if np.any(~(gaps > 0)):
+            return HeldRun(np.array(ts), np.array(xs), float(t_nodes[k]),
+                           int(np.argmin(gaps)))
+        f = held_rhs(params, float(u[k]), vf=vf, w=None if ws is None else ws[k])
+        sol = solve_ivp(f, (t_nodes[k], t_nodes[k + 1]), x, method="DOP853", rtol=rtol,
+                        atol=atol, events=events)
+        hit = [(ev[0], i) for i, ev in enumerate(sol.t_events) if ev.size]
+        if hit or sol.status == -1 or not np.all(np.isfinite(sol.y[:, -1])):
+            tc, pair = min(hit) if hit else (float(sol.t[-1]), None)
+            if pair is None:  # stopped by the force: the closest gap is the one touching
+                last = sol.y[:, -1]
+                pair = int(np.nanargmin(last[: n - 1] - last[1:n] - cd))
+            return HeldRun(np.array(ts), np.array(xs), float(tc), pair)
+        x = sol.y[:, -1]
+        ts.append(t_nodes[k + 1])
+        xs.append(x.copy())
+    return HeldRun(np.array(ts), np.array(xs))
+
+
+def _gap_event(i: int, contact: float):
+    def event(t, x):
+        return (x[i] - x[i + 1]) - contact
+
+    event.terminal = True
+    return event
+
+
+def locate_contact(params, x_start, u, t_start, h, contact, vf=0.0, w=None) -> float | None:
+    """Exact time in [t_start, t_start + h] at which a neighbour gap reaches ``contact``.
+
+    One held-input piece of :func:`integrate_held` (DOP853, rtol 1e-10).
+
+    Parameters
+    ----------
+    params : Coefficients, RowCoefficients or mapping
+        One plant (:func:`plant_arrays`).
+    x_start : array_like (2N,)
+        State at ``t_start`` [m, m/s].
+    u : float
+        Held input [T/m].
+    t_start : float
+        Start of the period [s].
+    h : float
+        Length of the period [s].
+    contact : float or array_like (N-1,)
+        Contact gap of each neighbour pair [m].
+    vf : float, optional
+        Blood velocity [m/s].
+    w : array_like (N,), optional
+        Held extra acceleration per robot [m/s^2].
+
+    Returns
+    -------
+    float or None
+        The contact time [s] (``t_start`` when already touching), or None
+        when the robots do not touch within the period.
+    """
+    run = integrate_held(params, x_start, [t_start, t_start + h], [u], vf=vf,
+                         w=None if w is None else np.asarray(w, float)[None], contact=contact)
+    return run.contact_time
