@@ -21,7 +21,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 from lti_microbots.engine.simulation import track_maneuver  # noqa: E402
-
 from lti_microbots.model import row  # noqa: E402
 from lti_microbots.model.parameters import RowDesign  # noqa: E402
 from lti_microbots.planning.maneuver import maneuver_from_input, plan_maneuver  # noqa: E402
