@@ -1,0 +1,1 @@
+"""Model-level results of the row that hold for every input (input-free invariants)."""

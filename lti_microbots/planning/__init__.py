@@ -1,0 +1,1 @@
+"""Open-loop planning of the row: nonlinear optimal control and reachability verdicts."""
