@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 import sympy as sp
 from scipy.integrate import solve_ivp
+from scipy.interpolate import CubicSpline
 
 from lti_microbots import row as rowmod
 from lti_microbots.controllability_study import plan_scenario
@@ -15,6 +18,11 @@ from lti_microbots.parameters import Coefficients
 from lti_microbots.scenario import load_scenario
 
 ROWS = {n: load_scenario(f"analysis/scenarios/row{n}.toml").row for n in (3, 4)}
+
+
+@functools.cache
+def _reference(name):
+    return plan_scenario(load_scenario(name))
 
 
 def _sim(name):
@@ -81,11 +89,13 @@ def test_pair_rate_numeric_matches_sympy():
 @pytest.mark.parametrize("name, vf", [("sim1", 0.0), ("sim2", 0.0), ("sim1", 0.02)])
 def test_rate_matches_finite_differences_along_a_simulation(name, vf):
     s, c = _sim(name)
-    ref = plan_scenario(s)
+    ref = _reference(name)
     x0 = ref.state(0.0)[0] + np.array([2e-4, -1e-4, 0.01, 0.0])
+    grid = np.linspace(0.0, 0.6, 121)
+    u_r = CubicSpline(grid, ref.input(grid))  # the reference input, cheap to evaluate
 
-    def u(t):  # the reference input plus an arbitrary wiggle
-        return ref.input(t) + 0.02 * np.sin(2 * np.pi * 3.0 * t) + 0.01 * np.cos(11.0 * t)
+    def u(t):  # ... plus an arbitrary wiggle
+        return u_r(t) + 0.02 * np.sin(2 * np.pi * 3.0 * t) + 0.01 * np.cos(11.0 * t)
 
     sol = solve_ivp(lambda t, x: rowmod.dynamics(t, x, u(t), c, vf=vf), (0.0, 0.6), x0,
                     method="DOP853", rtol=1e-13, atol=1e-16, dense_output=True)

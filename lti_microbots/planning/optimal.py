@@ -343,9 +343,13 @@ def _target_guess(problem):
 
 
 def _initial_guess(problem, piece, T, u_guess):
-    """(X0 (2N, M+1) in mm, z0 (M,)): a rollout of ``u_guess``, else a straight line."""
+    """(X0 (2N, M+1) in mm, z0 (M,)): a rollout of ``u_guess``, else a straight line.
+
+    A ``u_guess`` whose rollout touches keeps its input, the states on the line.
+    """
     M = problem.pieces
     x0 = np.asarray(problem.x0) / SCALE
+    z = np.zeros(M)
     if u_guess is not None:
         z = np.clip(np.asarray(u_guess, float).reshape(-1) / problem.u_max, -1, 1)
         if z.size != M:  # resample a plan of another length onto M pieces
@@ -358,7 +362,7 @@ def _initial_guess(problem, piece, T, u_guess):
             return X, z
     xt = _target_guess(problem) / SCALE
     s = np.linspace(0.0, 1.0, M + 1)
-    return x0[:, None] + (xt - x0)[:, None] * s[None, :], np.zeros(M)
+    return x0[:, None] + (xt - x0)[:, None] * s[None, :], z
 
 
 def _nlp(problem, piece):
@@ -428,8 +432,9 @@ def solve_optimal(problem: OptimalControlProblem, *, initial_guess=None,
         The problem.
     initial_guess : array_like, shape (K,), optional
         An input [T/m] to start from (resampled onto the M pieces; its rollout
-        gives the node states when it keeps the gaps clear). Default: zero
-        input, states on the straight line from x0 to the target.
+        gives the node states when it keeps the gaps clear, else the states
+        start on the straight line from x0 to the target). Default: zero
+        input, states on that line.
     max_iterations : int
         IPOPT iteration limit.
     tol : float
