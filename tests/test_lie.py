@@ -8,7 +8,7 @@ import sympy as sp
 from scipy.integrate import solve_ivp
 
 from lti_microbots import row as rowmod
-from lti_microbots.controllability import _rank, gamma_along
+from lti_microbots.controllability import _rank, critical_gaps, gamma_along
 from lti_microbots.controllability_study import plan_scenario
 from lti_microbots.errors import InputError
 from lti_microbots.ltv import lie
@@ -109,3 +109,15 @@ def test_sympy_work_is_cached_and_bad_inputs():
         lie.accessibility(c, np.zeros(6))
     with pytest.raises(InputError, match=r"^n = 1"):
         lie.vector_fields(1)
+
+
+def test_at_a_critical_gap_the_linear_test_fails_but_the_lie_rank_is_full():
+    # C3: at a constant critical gap (9) Gamma is singular; deeper brackets restore rank 4
+    c = load_scenario("sim1").coefficients
+    f = critical_gaps(c)[0]
+    x = np.array([[f * 0.999, 0.0, 0.01, 0.01], [f, 0.0, 0.01, 0.01], [f * 1.001, 0.0, 0.01, 0.01]])
+    chain = lie.accessibility(c, x, g_brackets=False)  # depth 2N = 4: Silverman-Meadows
+    np.testing.assert_array_equal(chain.rank, [4, 3, 4])
+    assert chain.drops() == "t = 1 s"
+    deeper = lie.accessibility(c, x[1], depth=5)
+    assert deeper.rank[0] == 4 and deeper.full_depth[0] == 5

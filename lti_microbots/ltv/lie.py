@@ -32,6 +32,12 @@ in mm and mm/s (every component times 1e3), each column is scaled to unit
 2-norm (brackets of depth k grow like a^k), and the rank is the number of
 singular values above ``rel_tol`` (default 1e-9) times the largest.
 
+Where the linear test fails. At a constant critical gap (C3, (9): ``f' = 0``
+and ``f^5 = 4 chi1 chi3^2 / (chi2 chi4)``) Gamma is singular and the chain of
+depth 2N = 4 has rank 3, but the depth-5 brackets restore rank 4 (sim1,
+tested): the nonlinear pair stays accessible there (Remark 2 of the paper:
+C3 is not necessary). The default depth 2N does not look that deep.
+
 Consequence of the invariant (:mod:`lti_microbots.model.invariants`). The pair
 reaches rank 4 at depth 4 wherever the robots interact (C1) and differ (C2):
 it is accessible, the reachable set from x0 has a non-empty interior. But it is
