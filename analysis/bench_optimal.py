@@ -15,7 +15,8 @@ B. The sim2 join from Table I's x0 onto the paper's reference x_r(T), |u| <=
    status, iterations, solve time, max |u|, replay misses.
 C. (not with ``--quick``) The shortest join times of sim1 and sim2 (bisection,
    5 ms resolution) and the row3/row4 maneuver verdicts
-   (:func:`lti_microbots.planning.reachability.reachability`).
+   (:func:`lti_microbots.planning.reachability.reachability`, shortest horizon
+   bisected on [0.01 s, T] at 5 ms).
 
 No timing is asserted anywhere; the numbers are this machine's, under its load.
 """
@@ -126,7 +127,7 @@ def maneuvers() -> dict:
         s = load_scenario(str(ROOT / "analysis" / "scenarios" / f"{name}.toml"))
         p = maneuver_problem(s.row, s.maneuver, u_max=s.controller.u_max)
         t0 = time.perf_counter()
-        v = reachability(p, time_bracket=(0.2, p.horizon), time_tol=0.02)
+        v = reachability(p, time_bracket=(0.01, p.horizon), time_tol=0.005)
         rec = {"verdict": v.verdict, "reason": v.reason, "minimum_time_s": v.minimum_time,
                "wall_s": time.perf_counter() - t0, "plan": _row(p.horizon, v.plan)}
         if v.closest is not None:
@@ -168,7 +169,8 @@ def main(argv=None):
 def _main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pieces", type=int, default=5, help="pieces of the side-by-side problem")
-    ap.add_argument("--repeat", type=int, default=1, help="best of this many runs")
+    ap.add_argument("--repeat", type=int, default=2,
+                    help="best of this many runs (the first loads IPOPT's library)")
     ap.add_argument("--quick", action="store_true", help="parts A and B (T = 3 s) only")
     ap.add_argument("--out", default=str(ROOT / "reports" / "performance"))
     args = ap.parse_args(argv)

@@ -536,7 +536,9 @@ class MinimumTime:
     Attributes
     ----------
     minimum_time : float or None
-        Shortest T [s] whose solve succeeded (None: none in the bracket).
+        Shortest T [s] whose solve succeeded (None: none in the bracket). When
+        ``t_low`` itself succeeds it is ``t_low``, only an upper bound
+        (``infeasible_time`` is then None).
     infeasible_time : float or None
         Longest T [s] tried that failed (the bracket's lower end).
     best : OptimalResult or None

@@ -213,8 +213,13 @@ def reachability(problem: OptimalControlProblem, *, make_problem=None,
 
     lo, hi = time_bracket if time_bracket is not None else (T / 20.0, T)
     found = minimum_time(make_problem, lo, hi, tol=time_tol, **solve_options)
-    shortest = "none in the bracket" if found.minimum_time is None else \
-        f"{found.minimum_time:.6g} s (longest failed {found.infeasible_time})"
+    if found.minimum_time is None:
+        shortest = "none in the bracket"
+    elif found.infeasible_time is None:
+        shortest = f"<= {found.minimum_time:.6g} s (the bracket's lower end succeeds)"
+    else:
+        shortest = (f"{found.minimum_time:.6g} s (longest failed "
+                    f"{found.infeasible_time:.6g} s)")
     return ReachabilityVerdict(
         "reachable", f"a plan meets the target at T = {T:.6g} s ({plan.message}); shortest "
         f"horizon found: {shortest}", found.minimum_time, bound, inv, plan, None, found)
