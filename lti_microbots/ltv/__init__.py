@@ -19,6 +19,10 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "GramianResult", "SlidingGramianResult", "SingularGramianError", "RESOLVED_FRACTION",
         "controllability_gramian", "observability_gramian", "sliding_gramian", "format_condition",
     ),
+    "lie": (
+        "MM", "vector_fields", "lie_bracket", "bracket_functions", "casadi_bracket_function",
+        "bracket_matrix", "AccessibilityResult", "accessibility", "accessibility_along",
+    ),
     "linearization": (
         "state_matrix_jet", "input_matrix_jet", "linearize_reference", "ltv_jet_function",
     ),

@@ -9,6 +9,12 @@ from ..base.lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
     "held": ("plant_arrays", "held_rhs", "HeldRun", "integrate_held", "locate_contact"),
+    "invariants": (
+        "InputFreeFamily", "input_free_family", "q_coordinates", "pair_weights",
+        "invariant_values", "invariant_rates", "pair_invariant", "pair_invariant_rate",
+        "gap_subfamily", "distance_upper_bound", "AttainableChange", "attainable_change",
+        "MemberCheck", "InvariantVerdict", "invariant_verdict",
+    ),
     "paper": ("TABLE_I_X_R0", "TABLE_II"),
     "parameters": (
         "finite_number", "MU0", "NDFEB_DENSITY", "PAYLOAD_DENSITY", "NDFEB_MAGNETIZATION",

@@ -16,5 +16,15 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "ManeuverControllability", "maneuver_ltv", "maneuver_controllability",
         "RESOLVED_AGREEMENT", "row_coordinates", "row_scales", "state_scales",
     ),
+    "optimal": (
+        "SCALE", "SUCCESS_STATUS", "default_substeps", "OptimalResult", "solve_optimal", "replay",
+        "Replay", "MinimumTime", "minimum_time",
+    ),
+    "optimal_problem": (
+        "OBJECTIVES", "TARGET_KINDS", "TerminalTarget", "OptimalControlProblem", "join_problem",
+        "maneuver_problem",
+    ),
+    "optimal_pycontrol": ("PythonControlResult", "piece_system", "solve_with_python_control"),
+    "reachability": ("InputBoundCheck", "input_bound_check", "ReachabilityVerdict"),
     "trajectory": ("Reference", "plan_reference", "describe_times"),
 })
