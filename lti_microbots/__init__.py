@@ -24,6 +24,8 @@ install_former_modules()  # the flat modules of earlier releases, with a Depreca
 
 __getattr__, __dir__, __all__ = attach(__name__, {
     "base.errors": ("InputError", "ComputationError", "ContactError"),
+    "base.warnings": ("LtiMicrobotsWarning", "ConvergenceWarning", "AccuracyWarning",
+                      "ObservabilityWarning"),
     "model.parameters": ("Robot", "Design", "Coefficients"),
     "model.row": ("RowCoefficients",),
     "model.plant": ("dynamics", "jacobian_state", "jacobian_input", "plant_system"),

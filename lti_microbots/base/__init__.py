@@ -27,5 +27,8 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "check_window", "check_magnitudes", "input_reach", "check_gap_rates",
         "check_observer_stds", "scales_of",
     ),
+    "progress": ("Progress", "progress_bar", "set_enabled", "report"),
     "provenance": ("generated_line", "package_commit", "package_version"),
+    "warnings": ("LtiMicrobotsWarning", "ConvergenceWarning", "AccuracyWarning",
+                 "ObservabilityWarning", "warn"),
 })

@@ -19,4 +19,9 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "convergence_time", "final_position_error", "closed_loop_system", "measurement_noise",
         "sample_grid",
     ),
+    "verdicts": (
+        "CONVERGED", "NOT_CONVERGED", "CONTACT", "DIVERGED", "ESTIMATOR_DIVERGED", "VERDICTS",
+        "DIVERGED_FACTOR", "DIVERGED_RULE", "EXIT_CODES", "verdict", "batch_verdicts", "exit_code",
+        "result_verdict", "verdict_line", "warn_verdict",
+    ),
 })

@@ -44,6 +44,7 @@ from .loop_stability import (  # noqa: F401  (re-exported)
     closed_loop_matrices,
     sampled_loop_exponents,
 )
+from .verdicts import CONVERGED_BOUND, CONVERGED_RULE, result_verdict, warn_verdict
 
 # LoopPlan, loop_controller, loop_estimator (lti_microbots.engine.loop_plan), ETDStepper
 # (lti_microbots.model.stepping) and closed_loop_matrices, LoopExponents, sampled_loop_exponents
@@ -268,7 +269,8 @@ class SimulationResult:
     completed : bool
         False when the run stopped early (robots touching).
     message : str
-        Why it stopped, with time and gap, or "completed".
+        Why it stopped, with time and gap, or "ran to the end: no contact, finite state"
+        (the verdict is :attr:`verdict`).
     contact_time, contact_gap : float or None
         When and at which gap p1 - p2 [m] the robots touched.
     u_ref : ndarray (M,) or None
@@ -309,6 +311,24 @@ class SimulationResult:
         return tracking_statistics(self.t, self.error, self.stats_window)
 
     @property
+    def tracking_bias(self) -> np.ndarray:
+        """Mean of x - x_r over the stats window samples (NaN if none); std hides it."""
+        return tracking_statistics(self.t, self.error, self.stats_window, "mean")
+
+    @property
+    def tracking_rms(self) -> np.ndarray:
+        """RMS of x - x_r over the stats window samples (NaN if none): sqrt(bias^2 + std^2)."""
+        return tracking_statistics(self.t, self.error, self.stats_window, "rms")
+
+    @property
+    def verdict(self) -> str:
+        """``converged``, ``not converged``, ``diverged``, ``estimator diverged`` or ``contact``.
+
+        The rules are those of :mod:`lti_microbots.engine.verdicts`.
+        """
+        return result_verdict(self)
+
+    @property
     def saturation_fraction(self) -> float:
         """Share of samples at which the actuator limit was active."""
         return float(np.mean(self.saturated)) if self.saturated.size else 0.0
@@ -336,11 +356,21 @@ class SimulationResult:
     def summary(self) -> dict:
         """The ``simulate --json`` object (docs/contract.md section 3, plus extras)."""
         std = self.tracking_std
+        verdict = self.verdict
+
+        def listed(v):
+            return [None if not np.isfinite(e) else float(e) for e in v]
+
         out = {
+            "verdict": verdict,
+            "converged": verdict == "converged",
             "t_end": float(self.t[-1]) if self.t.size else 0.0,
             "completed": bool(self.completed),
+            "final_position_error": final_position_error(self),
             "final_error": [float(v) for v in self.error[-1]] if self.t.size else [],
-            "tracking_std": [None if not np.isfinite(v) else float(v) for v in std],
+            "tracking_std": listed(std),
+            "tracking_bias": listed(self.tracking_bias),
+            "tracking_rms": listed(self.tracking_rms),
             "saturation_fraction": self.saturation_fraction,
             "max_abs_u": float(np.max(np.abs(self.u))) if self.u.size else 0.0,
             "samples": int(self.t.size),
@@ -354,9 +384,7 @@ class SimulationResult:
         return out
 
 
-#: The success rule of ``converged`` (the Monte Carlo rule): the final position errors bound.
-CONVERGED_BOUND = 1e-3
-CONVERGED_RULE = "completed and max_i |p_i - p_ri| <= 1 mm at the last sample"
+# CONVERGED_BOUND, CONVERGED_RULE (the Monte Carlo rule): lti_microbots.engine.verdicts
 
 
 def final_position_error(result: SimulationResult) -> float:
@@ -422,8 +450,8 @@ def convergence_time(result: SimulationResult, bound: float = 1e-5):
     return float(result.t[bad[-1] + 1])
 
 
-def tracking_statistics(t, error, window) -> np.ndarray:
-    """Population std of ``error`` over samples with window[0] <= t <= window[1] (per column).
+def tracking_statistics(t, error, window, statistic: str = "std") -> np.ndarray:
+    """Population std (or mean, RMS) of ``error`` over samples with window[0] <= t <= window[1].
 
     Parameters
     ----------
@@ -433,11 +461,14 @@ def tracking_statistics(t, error, window) -> np.ndarray:
         Errors at the samples (any units).
     window : tuple of 2 floats
         Statistics window [s].
+    statistic : {"std", "mean", "rms"}, optional
+        The population std (ddof = 0, default), the mean (bias) or the root
+        mean square.
 
     Returns
     -------
     numpy.ndarray (k,)
-        The std (ddof = 0) per column, in the units of ``error``; NaN when no
+        The statistic per column, in the units of ``error``; NaN when no
         sample falls in the window.
     """
     t = np.asarray(t)
@@ -445,7 +476,12 @@ def tracking_statistics(t, error, window) -> np.ndarray:
     sel = (t >= lo - 1e-12) & (t <= hi + 1e-12)
     if not sel.any():
         return np.full(np.shape(error)[-1], np.nan)
-    return np.std(np.asarray(error)[sel], axis=0, ddof=0)
+    e = np.asarray(error)[sel]
+    if statistic == "mean":
+        return np.mean(e, axis=0)
+    if statistic == "rms":
+        return np.sqrt(np.mean(e**2, axis=0))
+    return np.std(e, axis=0, ddof=0)
 
 
 def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
@@ -616,7 +652,7 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
     window = sim.stats_window if sim.stats_window is not None else (0.0, sim.duration)
     completed = m == plan.t.size
     if completed:
-        message = "completed"
+        message = "ran to the end: no contact, finite state"
         tc = gc = None
     else:
         tc, gc = float(out["contact_time"][0]), float(out["contact_gap"][0])
@@ -632,6 +668,7 @@ def simulate(scenario: Scenario, *, plan: LoopPlan | None = None, substeps: int 
                            out["y"][0, :m] if "y" in out else None)
     if raise_on_contact and not completed:
         raise ContactError(message, time=tc, gap=gc, partial=res)
+    warn_verdict(res)  # a ConvergenceWarning unless it converged (engine.verdicts)
     return res
 
 
