@@ -45,13 +45,18 @@ def test_verdicts_follow_their_stated_criteria(short, run):
     expected = run.result.completed and final_position_error(run.result) <= 1e-3
     assert run.converged is expected and run.result.extra["converged"] is expected
     assert list(run.warnings) == run.result.extra["warnings"]
-    assert any(w.startswith("did not converge") for w in run.warnings) == (not expected)
+    assert run.verdict == run.result.verdict == run.result.summary()["verdict"]
+    assert (run.verdict == "converged") is expected
+    assert any(w.startswith(f"{run.verdict}: the rule of converged")
+               for w in run.warnings) == (not expected)
     assert ("unstable" in (run.warnings[0] if run.warnings else "")) == (lam > 0)
 
 
 def test_notes_render_the_exponent_and_every_warning(run):
     notes = simulation_notes(run)
-    assert notes.startswith(f"sampled-loop Lyapunov exponent (linearized): {run.exponent:.3g} 1/s")
+    assert notes.startswith("sampled-loop Lyapunov exponent of the loop that ran (backstepping "
+                            f"on the full state; linearized along the reference): "
+                            f"{run.exponent:.3g} 1/s")
     for w in run.warnings:
         assert f"warning: {w}\n" in notes
 
@@ -62,7 +67,16 @@ def test_ekf_notes_carry_rmse_and_nees(short):
     notes = simulation_notes(run)
     rmse = run.result.extra["estimation_rmse"]
     assert f"p1 {rmse[0] * 1e3:.4g} mm" in notes
-    assert f"NEES mean {run.result.extra['nees_mean']:.3g}" in notes
+    ex = run.result.extra
+    assert f"NEES mean {ex['nees_mean']:.3g}" in notes
+    # the NEES gets a verdict against its chi-square bounds
+    lo, hi = ex["nees_bounds_95"]
+    expected = ("pessimistic" if ex["nees_mean"] < lo else
+                "optimistic" if ex["nees_mean"] > hi else "consistent")
+    assert ex["nees_verdict"] == expected and f"{hi:.3g}): {expected}" in notes
+    # the stability figure is that of the loop that ran: controller + EKF (8 states)
+    assert "backstepping + EKF on positions" in run.exponent_of and np.isfinite(run.exponent)
+    assert run.exponent != run.full_state_exponent
 
 
 def test_lqg_refuses_an_ekf(short):

@@ -52,12 +52,20 @@ def test_simulate_out_files(short_toml, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["simulate", str(path), "--out", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "mm" in text and "completed" in text
-    rows = list(csv.reader((out / "short_simulation.csv").open()))
+    assert text.startswith("verdict: converged (final max |p_i - p_ri| = ")
+    assert "completed" not in text  # never a success word
+    assert text.splitlines()[1].startswith("run short: backstepping, full-state feedback")
+    stem = "short_backstepping_state_ts1ms"  # what ran names the files
+    rows = list(csv.reader((out / f"{stem}_simulation.csv").open()))
     assert rows[0][:5] == ["t_s", "p1_m", "p2_m", "v1_m_s", "v2_m_s"]
     assert len(rows) == 1 + 301
-    assert (out / "short_simulation.png").stat().st_size > 10_000
-    assert json.loads((out / "short_simulation.json").read_text())["completed"] is True
+    assert (out / f"{stem}_simulation.png").stat().st_size > 10_000
+    data = json.loads((out / f"{stem}_simulation.json").read_text())
+    assert data["completed"] is True and data["verdict"] == "converged"
+    # another run does not overwrite it
+    assert main(["simulate", str(path), "--sample-time", "5e-4", "--out", str(out)]) == 0
+    assert (out / "short_backstepping_state_ts0p5ms_simulation.json").exists()
+    assert (out / f"{stem}_simulation.json").exists()
 
 
 def test_simulate_contact_exit_1_keeps_samples(short_toml, tmp_path, capsys):
@@ -139,18 +147,25 @@ def test_convergence_time():
 def test_simulate_terminal_warns_when_not_converged(short_toml, tmp_path, capsys):
     """Issue 12: a run that ends far from the reference says so on the terminal too."""
     path = _write(tmp_path, short_toml, p1=8e-3, p2=-7.5e-3, v1=0.2, v2=0.2)
-    assert main(["simulate", str(path), "--json"]) == 0
+    assert main(["simulate", str(path), "--json"]) == 3  # ran, did not converge
     data = json.loads(capsys.readouterr().out)
     assert data["completed"] is True and data["converged"] is False
+    assert data["verdict"] in ("not converged", "diverged")
     final = max(abs(e) for e in data["final_error"][:2])
     assert final > 1e-3  # the stated criterion fails by the measured figure
-    assert main(["simulate", str(path)]) == 0
-    text = capsys.readouterr().out
-    line = next(ln for ln in text.splitlines() if ln.startswith("warning: did not converge"))
+    assert main(["simulate", str(path)]) == 3
+    out = capsys.readouterr()
+    assert out.out.startswith(f"verdict: {data['verdict']} (final max |p_i - p_ri| = "
+                              f"{final * 1e3:.4g} mm")
+    line = next(ln for ln in out.out.splitlines()
+                if ln.startswith(f"warning: {data['verdict']}: the rule of converged"))
     assert f"{final * 1e3:.4g} mm" in line
+    assert "ConvergenceWarning" in out.err  # the library's warning, on stderr once
+    assert out.err.count("ConvergenceWarning") == 1
     # and a converging run prints no such warning
     assert main(["simulate", str(_write(tmp_path, short_toml))]) == 0
-    assert "did not converge" not in capsys.readouterr().out
+    out = capsys.readouterr()
+    assert "the rule of converged" not in out.out and "ConvergenceWarning" not in out.err
 
 
 def test_ekf_markdown_has_the_terminal_lines_and_csv_units(short_toml, tmp_path, capsys):
@@ -160,18 +175,21 @@ def test_ekf_markdown_has_the_terminal_lines_and_csv_units(short_toml, tmp_path,
     path = _write(tmp_path, short_toml)
     out = tmp_path / "o"
     argv = ["simulate", str(path), "--observer", "ekf", "--measure", "positions"]
-    assert main(argv + ["--out", str(out)]) == 0
+    code = main(argv + ["--out", str(out)])
     terminal = capsys.readouterr().out
-    md = (out / "short_simulation.md").read_text()
+    verdict = terminal.splitlines()[0].split(" (")[0].removeprefix("verdict: ")
+    assert code == {"converged": 0, "not converged": 3, "diverged": 3}[verdict]
+    stem = "short_backstepping_ekf-positions_ts1ms"
+    md = (out / f"{stem}_simulation.md").read_text()
     for start in ("estimation RMSE over", "NEES mean", "observer: EKF", "sampled-loop"):
         (line,) = [ln for ln in terminal.splitlines() if ln.startswith(start)]
         assert line in md.splitlines()
-    rows = list(csv.reader((out / "short_estimates.csv").open()))
+    rows = list(csv.reader((out / f"{stem}_estimates.csv").open()))
     assert rows[0] == ["t_s", "p1_hat_m", "p2_hat_m", "v1_hat_m_s", "v2_hat_m_s", "p1_sd_m",
                        "p2_sd_m", "v1_sd_m_s", "v2_sd_m_s", "nis_1"]
     # the RMSE in the Markdown, recomputed from the two CSVs (x_hat - x over [0.1, 0.3] s)
     est = np.array(rows[1:], float)
-    sim = np.array(list(csv.reader((out / "short_simulation.csv").open()))[1:], float)
+    sim = np.array(list(csv.reader((out / f"{stem}_simulation.csv").open()))[1:], float)
     m = min(len(est), len(sim))
     t, err = sim[:m, 0], est[:m, 1:5] - sim[:m, 1:5]
     sel = (t >= 0.1 - 1e-12) & (t <= 0.3 + 1e-12)

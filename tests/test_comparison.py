@@ -196,6 +196,11 @@ def test_cli_compare_json(capsys):
     assert row["sample_time"] == 0.01
     assert row["completed"] is True and isinstance(row["converged"], bool)
     assert len(row["tracking_std"]) == 4 and len(row["final_error"]) == 4
+    assert row["verdict"] in ("converged", "not converged", "diverged")
+    assert (row["verdict"] == "converged") is row["converged"]
+    assert len(row["tracking_bias"]) == len(row["tracking_rms"]) == 4  # beside the std
+    np.testing.assert_allclose(np.square(row["tracking_rms"]), np.square(row["tracking_bias"])
+                               + np.square(row["tracking_std"]), rtol=1e-9)
 
 
 @pytest.mark.parametrize("command", ["compare", "simulate", "montecarlo"])

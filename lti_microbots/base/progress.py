@@ -55,6 +55,7 @@ class Progress:
     def __init__(self, total: int | None = None, *, unit: str = "step", desc: str = "",
                  enabled: bool | None = None):
         self.bar = None
+        self._named = False
         on = (ENABLED and _isatty()) if enabled is None else bool(enabled)
         if on:
             try:
@@ -75,11 +76,15 @@ class Progress:
         Parameters
         ----------
         step : int or str
-            Steps done since the last call, or a description of the current one.
+            Steps done since the last call, or the name of the step now
+            starting (the previous named step then counts as done).
         """
         if self.bar is None:
             return
-        if isinstance(step, str):
+        if isinstance(step, str):  # a named step: shown, and counted once it is done
+            if self._named:
+                self.bar.update(1)
+            self._named = True
             self.bar.set_postfix_str(step[:60], refresh=True)
         else:
             self.bar.update(int(step))

@@ -70,14 +70,16 @@ def _plan_row(scenario, *, points: int, json: bool, out) -> int:
     Raises ComputationError (``partial`` the plan) when the maneuver is not met.
     """
     from ..base.errors import ComputationError
-    from ..reports.maneuver import maneuver_report, plan_text
+    from ..base.progress import progress_bar
+    from ..reports.maneuver import maneuver_report, plan_text, tracking_text
     from ..reports.outputs import emit_json
 
-    plan, mc, data = maneuver_report(scenario, points=points, out=out)
+    with progress_bar(3, unit="step", desc=f"plan {scenario.name}") as bar:
+        plan, mc, data = maneuver_report(scenario, points=points, out=out, progress=bar)
     if json:
         emit_json(data)
     else:
-        sys.stdout.write(plan_text(plan, mc))
+        sys.stdout.write(plan_text(plan, mc) + tracking_text(data["tracking"]))
     if not plan.success:
         raise ComputationError(f"maneuver not met: {plan.message}", partial=plan)
     return 0
@@ -113,10 +115,14 @@ def controllability(args) -> int:
     if identical_robots(scenario.coefficients):  # an answer (C2 fails), exit 0
         d = identical_robots_dict(scenario, points)
     else:
+        from ..base.progress import progress_bar
+
         try:
-            _, result, scaled, d = controllability_report(
-                scenario, points=points, window=getattr(args, "window", None), out=args.out,
-                stem=scenario.name)
+            with progress_bar(4 if args.out else 3, unit="step",
+                              desc=f"controllability {scenario.name}") as bar:
+                _, result, scaled, d = controllability_report(
+                    scenario, points=points, window=getattr(args, "window", None),
+                    out=args.out, stem=scenario.name, progress=bar)
         except ComputationError as exc:
             if not (isinstance(exc.partial, dict) and "conditions" in exc.partial):
                 raise
@@ -158,11 +164,18 @@ def simulate(args) -> int:
     Returns
     -------
     int
-        0, or 1 when the run stopped early (contact, a non-finite state;
-        one line on stderr).
+        By the verdict (:func:`lti_microbots.engine.verdicts.exit_code`): 0
+        converged, 3 not converged or diverged, 1 contact or estimator
+        diverged (one line on stderr when not converged).
     """
+    from ..engine.verdicts import exit_code
     from ..estimation.sensing import with_sensing
-    from ..reports.closed_loop import simulation_notes, simulation_text, write_simulation_files
+    from ..reports.closed_loop import (
+        run_stem,
+        simulation_notes,
+        simulation_text,
+        write_simulation_files,
+    )
     from ..reports.outputs import emit_json
     from ..studies.closed_loop import run_closed_loop
 
@@ -177,6 +190,8 @@ def simulate(args) -> int:
         changes["seed"] = args.seed
     if changes:
         scenario = scenario.with_simulation(**changes)
+    if getattr(args, "integral", False):
+        scenario = scenario.with_controller(integral=True)
     scenario = with_sensing(scenario, period=getattr(args, "measure_period", None),
                             delay=getattr(args, "delay", None))
     run = run_closed_loop(scenario, controller=getattr(args, "controller", None),
@@ -194,11 +209,13 @@ def simulate(args) -> int:
         if run.ekf is not None:
             from ..reports.estimate import write_estimate_files
 
-            write_estimate_files(scenario, result, run.ekf, Path(args.out))
-    if not result.completed:
-        sys.stderr.write(" ".join(f"lti-microbots: failed: {result.message}".split("\n")) + "\n")
-        return 1
-    return 0
+            write_estimate_files(scenario, result, run.ekf, Path(args.out),
+                                 stem=run_stem(scenario, result))
+    code = exit_code(run.verdict)
+    if code == 1:  # exit 3 (not converged, diverged): the ConvergenceWarning says it on stderr
+        sys.stderr.write(" ".join(f"lti-microbots: {run.verdict}: {result.message}"
+                                  .split("\n")) + "\n")
+    return code
 
 
 def observability(args) -> int:
@@ -245,27 +262,6 @@ def observability(args) -> int:
     return 0
 
 
-class _Progress:
-    """A tqdm bar on a terminal (optional dependency); silent otherwise."""
-
-    def __init__(self, total: int, enabled: bool):
-        self.bar = None
-        if enabled:
-            try:
-                from tqdm import tqdm
-            except ImportError:
-                return
-            self.bar = tqdm(total=total, unit="run", file=sys.stderr, leave=False)
-
-    def __call__(self, n: int):
-        if self.bar is not None:
-            self.bar.update(n)
-
-    def close(self):
-        if self.bar is not None:
-            self.bar.close()
-
-
 def montecarlo(args) -> int:
     """``lti-microbots montecarlo SCENARIO --runs N --spread S [...]``.
 
@@ -305,7 +301,9 @@ def montecarlo(args) -> int:
                             period=getattr(args, "measure_period", None),
                             delay=getattr(args, "delay", None))
     out = prepare_out(args.out) if getattr(args, "out", None) else None
-    bar = _Progress(runs, enabled=not args.json and sys.stderr.isatty())
+    from ..base.progress import progress_bar
+
+    bar = progress_bar(runs, unit="run", desc=f"montecarlo {scenario.name}")
     try:
         result = run_study(scenario, runs, float(spread), x0_spread=float(x0_spread),
                            seed=int(seed), workers=int(workers), progress=bar,
@@ -341,14 +339,14 @@ def reproduce(args) -> int:
     """
     import time
 
+    from ..base.progress import progress_bar
     from ..reports.closed_loop import reproduction_summary, reproduction_text, write_reproduction
     from ..reports.outputs import emit_json
     from ..studies.reproduction import run_reproduction
 
     start = time.perf_counter()
-    quiet = args.json or not sys.stderr.isatty()
-    progress = None if quiet else (lambda msg: sys.stderr.write(f"  {msg}\n"))
-    run = run_reproduction(progress=progress)
+    with progress_bar(None, unit="step", desc="reproduce") as bar:
+        run = run_reproduction(progress=bar)
     elapsed = time.perf_counter() - start
     paths = write_reproduction(run, Path(args.out), elapsed=elapsed)
     summary = reproduction_summary(run, elapsed)
@@ -395,10 +393,13 @@ def compare(args) -> int:
         for ts in sample_times:
             if ts > scenario.simulation.duration:
                 raise InputError("--sample-time", ts, "must be <= simulation.duration", "s")
-    quiet = args.json or not sys.stderr.isatty()
-    rows = compare_rows(scenario, controllers=controllers, measures=measures,
-                        sample_times=sample_times,
-                        progress=None if quiet else (lambda m: sys.stderr.write(f"  {m}\n")))
+    from ..base.progress import progress_bar
+
+    n_ts = len(sample_times or {scenario.simulation.sample_time, 1e-2})
+    total = n_ts * sum(len(measures) if k == "lqg" else 1 for k in controllers)
+    with progress_bar(total, unit="row", desc=f"compare {scenario.name}") as bar:
+        rows = compare_rows(scenario, controllers=controllers, measures=measures,
+                            sample_times=sample_times, progress=bar)
     if getattr(args, "out", None):
         write_compare_files(scenario.name, rows, args.out)
     if args.json:

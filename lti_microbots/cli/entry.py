@@ -1,7 +1,9 @@
 """The ``lti-microbots`` command line (docs/contract.md section 3).
 
-Exit status: 0 success, 2 bad input (one line on stderr, no traceback),
-1 a failed computation (e.g. robots touching) or an internal error (one line;
+Exit status: 0 success (a run that converged, or a study that ran), 3 a run
+that ran but did not converge (``not converged``, ``diverged``), 2 bad input
+(one line on stderr, no traceback), 1 a failed computation (robots touching,
+a diverged estimator) or an internal error (one line;
 ``LTI_MICROBOTS_DEBUG=1`` adds the traceback), 130 interrupted by SIGINT,
 143 terminated by SIGTERM (one line saying which files were written). Files
 go through :mod:`lti_microbots.reports.outputs` (docs/outputs.md).
@@ -151,6 +153,12 @@ def sensing_flags(p) -> None:
                         "controller (default: [sensing] delay, else 0)")
 
 
+def quiet_flag(p) -> None:
+    """``--quiet``: no progress bar on stderr (bars show only on a terminal anyway)."""
+    p.add_argument("--quiet", "-q", action="store_true",
+                   help="no progress bar on stderr (shown only on a terminal, never with --json)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``lti-microbots``.
 
@@ -163,6 +171,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="lti-microbots",
                      description="Two magnetic microrobots driven by one shared input: "
                                  "parameters, planning, controllability, closed loop.")
+    from .. import __version__
+
+    parser.add_argument("--version", action="version", version=f"lti-microbots {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     def common(p, scenario=True):
@@ -171,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
                            help="built-in name (sim1, sim2) or path to a .toml file")
         p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
         p.add_argument("--out", metavar="DIR", help="write files (report, plots, data) there")
+        quiet_flag(p)
 
     p = sub.add_parser("params", help="derived coefficients a, alpha, e, chi")
     common(p)
@@ -206,8 +218,12 @@ def build_parser() -> argparse.ArgumentParser:
                    default=None, help="measurement model of the observer (EKF) or of the "
                                       "lqg filter (default: the scenario's, else full)")
     p.add_argument("--measure-std", type=_positive_float("--measure-std"), default=None,
-                   metavar="S", help="measurement noise std of the observer's outputs [m]")
+                   metavar="S", help="measurement noise std of the observer's outputs, SI: "
+                                     "[m] for positions, [m/s] for the velocities of 'full'")
     controller_flags(p)
+    p.add_argument("--integral", action="store_true",
+                   help="integral action on the mean position error (tvlqr, lqg; sets "
+                        "[controller] integral = true)")
     p.add_argument("--vf", type=_finite_float("--vf"), default=None, metavar="V",
                    help="constant blood velocity [m/s] on the true plant, unknown to the "
                         "controller (default 0)")
@@ -253,7 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="controller period [s]; repeat for several (default: the "
                         "scenario's and 10 ms)")
     p.add_argument("--controller", choices=CONTROLLERS, action="append", default=None,
-                   help="controllers to compare; repeat for several (default: all)")
+                   help="controllers to compare; repeat for several (default: backstepping, "
+                        "tvlqr, lqg; adaptive only when named)")
     p.add_argument("--measure", choices=MEASURES, action="append", default=None,
                    help="measurement models of lqg; repeat for several (default: full, "
                         "positions)")
@@ -272,6 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON summary on stdout")
     p.add_argument("--out", metavar="DIR", default="reports",
                    help="output directory (default reports/)")
+    quiet_flag(p)
     p.set_defaults(func=_dispatch("reproduce"))
     return parser
 
@@ -320,6 +338,9 @@ def _run(argv: list[str]) -> int:
         raise InputError("command line", " ".join(argv), exc.rule) from None
     if getattr(args, "out", None):  # a bad --out fails before any computation
         prepare_out(args.out)
+    from ..base import progress
+
+    progress.set_enabled(not (getattr(args, "quiet", False) or getattr(args, "json", False)))
     return int(args.func(args) or 0)
 
 
@@ -334,8 +355,9 @@ def main(argv: list[str] | None = None) -> int:
     Returns
     -------
     int
-        0 success, 1 failed computation or internal error, 2 bad input,
-        130 SIGINT, 143 SIGTERM; on 1, 2, 130 and 143 exactly one line on stderr.
+        0 success, 3 a run that did not converge, 1 failed computation or
+        internal error, 2 bad input, 130 SIGINT, 143 SIGTERM; on 1, 2, 130 and
+        143 exactly one line on stderr.
     """
     argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     with command_recorded(shlex.join(["lti-microbots", *argv])):
@@ -374,7 +396,7 @@ def _main(argv: list[str]) -> int:
         if late is not None:
             sys.stderr.write(_interrupted("SIGINT" if late == signal.SIGINT else "SIGTERM"))
             return 130 if late == signal.SIGINT else 143
-        if code == 0:
+        if code in (0, 3):  # the library's warnings, once each, on stderr
             log.report(sys.stderr)
         return code
     except KeyboardInterrupt:

@@ -10,7 +10,7 @@ where the continuous loop is stable.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -19,7 +19,8 @@ from ..ltv.linearization import input_matrix_jet, state_matrix_jet
 from ..model.stepping import expm_batch
 from .loop_plan import LoopPlan
 
-__all__ = ["closed_loop_matrices", "LoopExponents", "sampled_loop_exponents"]
+__all__ = ["closed_loop_matrices", "LoopExponents", "sampled_loop_exponents",
+           "estimator_loop_exponents"]
 
 
 def closed_loop_matrices(plan: LoopPlan, Phi: np.ndarray, Gamma: np.ndarray) -> np.ndarray:
@@ -176,3 +177,44 @@ def sampled_loop_exponents(plan: LoopPlan, *, window: float | None = None,
     return LoopExponents(exponents, plan.sample_time, tuple(t[starts].tolist()),
                          tuple(float(np.max(logs[s:s + m].sum(axis=0)) / (m * plan.sample_time))
                                for s in starts))
+
+
+def estimator_loop_exponents(plan: LoopPlan, P_post, H, R, *,
+                             exact: bool | None = None) -> LoopExponents:
+    """Lyapunov exponents [1/s] of the loop that ran with an EKF: controller AND filter.
+
+    The EKF's gain at each update is recovered from its recorded posterior
+    covariance, ``L_k = P_k H^T R^-1`` (exact for the optimal gain, whatever
+    the form of the covariance update), and put in the place of the lqg
+    Kalman schedule of :func:`closed_loop_matrices`: the loop is linearized
+    along the reference with the gains the filter actually used (its own
+    linearization along the estimate). Only the four plant states enter; an
+    estimated blood velocity (a fifth filter state) is left out. Over the
+    samples the filter reached (all of them unless it diverged).
+
+    Parameters
+    ----------
+    plan : LoopPlan
+        The loop without its filter (backstepping or tvlqr gains).
+    P_post : array_like (M, n, n)
+        The EKF's posterior covariances at samples 0..M-1 (n = 4 or 5) [SI].
+    H : array_like (p, n)
+        Its measurement matrix.
+    R : array_like (p, p)
+        Its measurement noise covariance [SI].
+    exact : bool, optional
+        As in :func:`sampled_loop_exponents`.
+
+    Returns
+    -------
+    LoopExponents
+        The exponents of the 8 (+1 with integral action) -dimensional loop.
+    """
+    P = np.asarray(P_post, float)
+    H = np.atleast_2d(np.asarray(H, float))
+    m = min(P.shape[0], plan.t.size - 1)
+    if m < 1:
+        raise ValueError("no filter update recorded")
+    L = P[:m] @ H.T @ np.linalg.inv(np.atleast_2d(R))  # (m, n, p)
+    est = {"L": L[:, :4, :], "H": H[:, :4]}
+    return sampled_loop_exponents(replace(plan, t=plan.t[: m + 1], estimator=est), exact=exact)

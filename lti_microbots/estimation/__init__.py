@@ -12,7 +12,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "PARAMETER_NAMES", "VF_UNIT", "THETA_BOUND", "VF_BOUND", "check_parameters",
         "AugmentedDesign", "coefficients_of", "augmented_rhs_jacobian", "augmented_step",
     ),
-    "consistency": ("observer_summary",),
+    "consistency": ("observer_summary", "consistency_verdict"),
     "ekf": (
         "expm_small", "linearized_transition", "process_noise", "TwoRobotEKF", "quadratic_form",
         "nees", "BatchEKF", "chi2_bounds",

@@ -30,6 +30,8 @@ __all__ = [
     "TABLE_I_REFERENCE",
     "STATE_LABELS",
     "UNITS_MM",
+    "run_label",
+    "run_stem",
     "simulation_text",
     "simulation_notes",
     "write_simulation_files",
@@ -66,37 +68,123 @@ def _mm(v):
     return np.asarray(v, float) * 1e3
 
 
-def simulation_text(scenario: Scenario, result: SimulationResult) -> str:
-    """Human summary of one run (mm and mm/s).
+def run_label(scenario: Scenario, result: SimulationResult) -> str:
+    """What ran, in words: controller, feedback/measurement, periods, delay, start, seed.
 
     Parameters
     ----------
     scenario : Scenario
-        The scenario run (its Ts, noise std and seed are stated).
+        The scenario as run (Ts [s], noise std, seed, reference start).
+    result : SimulationResult
+        The run (``extra`` keys ``controller``, ``observer``, ``measure``,
+        ``measure_period`` [s], ``delay``, ``vf`` [m/s] when present).
+
+    Returns
+    -------
+    str
+        One line, e.g. ``sim1: backstepping, EKF on positions, Ts = 1 ms, measured
+        every 1 ms, delay 0, start reference, seed 0``.
+    """
+    sim, ex = scenario.simulation, result.extra
+    kind = ex.get("controller", scenario.controller.kind)
+    integral = " + integral" if scenario.controller.integral and kind != "backstepping" else ""
+    obs, measure = ex.get("observer", "none"), ex.get("measure", "full")
+    feedback = {"none": "full-state feedback (noisy state)", "ekf": f"EKF on {measure}",
+                "kalman": f"its Kalman filter on {measure}"}.get(obs, f"{obs} on {measure}")
+    period = ex.get("measure_period", sim.sample_time) or sim.sample_time
+    parts = [f"{kind}{integral}", feedback, f"Ts = {sim.sample_time * 1e3:.4g} ms",
+             f"measured every {period * 1e3:.4g} ms", f"delay {ex.get('delay', 0)}",
+             f"start {scenario.reference.start}", f"seed {sim.seed}"]
+    if ex.get("vf"):
+        parts.append(f"vf = {ex['vf'] * 1e3:.4g} mm/s")
+    return f"{scenario.name}: " + ", ".join(parts)
+
+
+def run_stem(scenario: Scenario, result: SimulationResult) -> str:
+    """File stem of a run under ``--out``: scenario, controller, measurement, Ts, delay, start.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario as run.
+    result : SimulationResult
+        The run (its ``extra`` names the controller and the measurement).
+
+    Returns
+    -------
+    str
+        E.g. ``sim1_backstepping_ekf-positions_ts1ms`` (``_dN`` with a delay,
+        ``_pT`` with a slower measurement period, ``_measured`` for a reference
+        planned from x0, ``_vfV`` with blood flow [mm/s]); distinct runs get
+        distinct stems.
+    """
+    sim, ex = scenario.simulation, result.extra
+    kind = ex.get("controller", scenario.controller.kind)
+    if scenario.controller.integral and kind != "backstepping":
+        kind += "-int"
+    obs, measure = ex.get("observer", "none"), ex.get("measure", "full")
+    parts = [scenario.name, kind, "state" if obs == "none" else
+             f"{'ekf' if obs == 'ekf' else 'kf'}-{measure}", f"ts{sim.sample_time * 1e3:g}ms"]
+    period = ex.get("measure_period")
+    if period and abs(period - sim.sample_time) > 1e-12:
+        parts.append(f"p{period * 1e3:g}ms")
+    if ex.get("delay"):
+        parts.append(f"d{ex['delay']}")
+    if scenario.reference.start != "reference":
+        parts.append(scenario.reference.start)
+    if ex.get("vf"):
+        parts.append(f"vf{ex['vf'] * 1e3:g}")
+    return "_".join(parts).replace(".", "p")
+
+
+def simulation_text(scenario: Scenario, result: SimulationResult) -> str:
+    """Human summary of one run (mm and mm/s), its verdict on the first line.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario run (:func:`run_label` says what ran).
     result : SimulationResult
         The run.
 
     Returns
     -------
     str
-        Status, saturation, max |u| [T/m], tracking std and final error per
-        state [mm, mm/s], one per line.
+        The verdict (:mod:`lti_microbots.engine.verdicts`), what ran, the stop,
+        saturation, max |u| [T/m], then per state the tracking bias, std and RMS
+        over the stats window and the final error [mm, mm/s], one per line.
     """
+    from ..engine.simulation import final_position_error
+    from ..engine.verdicts import verdict_line
+
     sim = scenario.simulation
-    std = result.tracking_std
+    v = result.verdict
     lines = [
-        f"scenario {scenario.name}: sampled-data closed loop, Ts = {sim.sample_time * 1e3:.4g} ms,"
-        f" noise std = {', '.join(f'{v:.3g}' for v in sim.noise_std)} (SI), seed {sim.seed}",
-        f"status: {result.message}",
-        f"t_end = {result.t[-1]:.6g} s, samples = {result.t.size}",
+        verdict_line(v, final_error=final_position_error(result),
+                     detail="" if result.completed else result.message.split(";")[0]),
+        f"run {run_label(scenario, result)}; noise std = "
+        f"{', '.join(f'{x:.3g}' for x in sim.noise_std)} (SI)",
+        f"t_end = {result.t[-1]:.6g} s, samples = {result.t.size}"
+        + ("" if result.completed else f" (stopped: {result.message})"),
         f"saturation fraction = {result.saturation_fraction:.4f}, "
         f"max |u| = {np.max(np.abs(result.u)):.4g} T/m",
-        f"tracking std over [{result.stats_window[0]:.4g}, {result.stats_window[1]:.4g}] s:",
     ]
+    std, bias, rms = result.tracking_std, result.tracking_bias, result.tracking_rms
     err = result.error[-1]
+    lo, hi = result.stats_window
+    if not np.all(np.isfinite(std)):  # no sample in the window: no rows of nan
+        lines.append(f"no tracking statistics: no sample in the stats window [{lo:.4g}, "
+                     f"{hi:.4g}] s (the run stopped at t = {result.t[-1]:.6g} s)")
+        lines.append("final error: " + ", ".join(
+            f"{n} {e * 1e3:.4g} {u}" for n, e, u in zip(STATE_LABELS, err, UNITS_MM,
+                                                        strict=True)))
+        return "\n".join(lines) + "\n"
+    lines.append(f"tracking error x - x_r over [{lo:.4g}, {hi:.4g}] s (bias = mean; "
+                 "std hides the bias, RMS does not):")
     for i, name in enumerate(STATE_LABELS):
-        lines.append(f"  {name}: std {std[i] * 1e3:10.4g} {UNITS_MM[i]:5s}  final error "
-                     f"{err[i] * 1e3:10.4g} {UNITS_MM[i]}")
+        u = UNITS_MM[i]
+        lines.append(f"  {name}: bias {bias[i] * 1e3:10.4g}  std {std[i] * 1e3:10.4g}  RMS "
+                     f"{rms[i] * 1e3:10.4g} {u:5s}  final error {err[i] * 1e3:10.4g} {u}")
     return "\n".join(lines) + "\n"
 
 
@@ -107,7 +195,8 @@ def write_simulation_files(scenario: Scenario, result: SimulationResult, plan: L
     Parameters
     ----------
     scenario : Scenario
-        The scenario run (names the files ``<name>_simulation.*``).
+        The scenario run (names the files ``<stem>_simulation.*``, the stem
+        :func:`run_stem`: scenario, controller, measurement, Ts, delay, start).
     result : SimulationResult
         The run (CSV columns in SI units, named with their unit).
     plan : LoopPlan
@@ -125,7 +214,8 @@ def write_simulation_files(scenario: Scenario, result: SimulationResult, plan: L
         The CSV, JSON, PNG and Markdown files.
     """
     out = prepare_out(out)
-    csv_path = output_path(out, scenario.name, "simulation", "csv")
+    stem = run_stem(scenario, result)
+    csv_path = output_path(out, stem, "simulation", "csv")
     with atomic_open(csv_path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["t_s", "p1_m", "p2_m", "v1_m_s", "v2_m_s", "p1_ref_m", "p2_ref_m",
@@ -134,12 +224,13 @@ def write_simulation_files(scenario: Scenario, result: SimulationResult, plan: L
             w.writerow([f"{result.t[k]:.9g}", *(f"{v:.12g}" for v in result.x[k]),
                         *(f"{v:.12g}" for v in result.x_ref[k]), f"{result.u_cmd[k]:.12g}",
                         f"{result.u[k]:.12g}", int(result.saturated[k])])
-    json_path = write_json(output_path(out, scenario.name, "simulation", "json"),
+    json_path = write_json(output_path(out, stem, "simulation", "json"),
                            result.summary())
-    png = output_path(out, scenario.name, "simulation", "png")
+    png = output_path(out, stem, "simulation", "png")
     plot_run(scenario, result, png)
-    md = write_text(output_path(out, scenario.name, "simulation", "md"),
-                    f"# Closed loop of `{scenario.name}`\n\n```\n"
+    md = write_text(output_path(out, stem, "simulation", "md"),
+                    f"# Closed loop of `{scenario.name}`: {result.verdict}\n\n"
+                    f"{run_label(scenario, result)}\n\n```\n"
                     f"{simulation_text(scenario, result)}{notes}```\n\n"
                     f"![closed loop]({png.name})\n")
     return [csv_path, json_path, png, md]
@@ -155,7 +246,7 @@ def _axes_run(axes, scenario: Scenario, result: SimulationResult, title: str = "
         ax.axhline(_mm(scenario.coefficients.contact_distance), color="0.5", ls=":", lw=1,
                    label="contact $r_1 + r_2$")
     ax.set_ylabel("gap [mm]")
-    ax.set_title(title)
+    ax.set_title(title, fontsize=8)
     ax = axes[1]
     ax.plot(t, _mm(x[:, 0]), "k-", lw=1.2, label="robot 1 real")
     ax.plot(t, _mm(xr[:, 0]), "r:", lw=1.5, label="robot 1 reference")
@@ -205,7 +296,8 @@ def plot_run(scenario: Scenario, result: SimulationResult, path: Path) -> Path:
     """
     fig = _figure((7, 10))
     axes = fig.subplots(4, 1, sharex=True)
-    _axes_run(axes, scenario, result, title=f"{scenario.name}: closed loop (real vs reference)")
+    _axes_run(axes, scenario, result,
+              title=f"{run_label(scenario, result)}\n{result.verdict}: real vs reference")
     fig.tight_layout()
     return save_figure(fig, path, dpi=110)
 
@@ -472,7 +564,7 @@ def _notes(run, elapsed) -> str:
 
 
 def reproduction_text(run: Reproduction) -> str:
-    """Per scenario one line: tracking std ours against the paper's, and the run's status.
+    """Per scenario one line: tracking std ours against the paper's, and the run's verdict.
 
     Parameters
     ----------
@@ -490,8 +582,18 @@ def reproduction_text(run: Reproduction) -> str:
         paper = PAPER_TABLE_II.get(c.scenario.name, (np.nan,) * 4)
         lines.append(f"{c.scenario.name}: tracking std [mm, mm, mm/s, mm/s] ours "
                      f"{', '.join(f'{v:.3g}' for v in ours)} | paper "
-                     f"{', '.join(f'{v:.3g}' for v in paper)} | {c.result.message}\n")
+                     f"{', '.join(f'{v:.3g}' for v in paper)} | verdict: {c.result.verdict}"
+                     + ("" if c.result.completed else f" ({c.result.message.split(';')[0]})")
+                     + "\n")
     return "".join(lines)
+
+
+_CONSISTENCY_HINT = {
+    "pessimistic": " (the filter's covariance is larger than its errors: it could trust its "
+                   "measurements more, e.g. a smaller accel_std)",
+    "optimistic": " (its errors are larger than its covariance says: raise accel_std or "
+                  "the measurement std)",
+}
 
 
 def simulation_notes(run: ClosedLoopRun) -> str:
@@ -509,7 +611,11 @@ def simulation_notes(run: ClosedLoopRun) -> str:
         [mm, mm/s] and NEES/NIS (with an EKF), and the warnings, one per line.
     """
     result, design = run.result, run.design
-    notes = [f"sampled-loop Lyapunov exponent (linearized): {run.exponent:.3g} 1/s\n"]
+    notes = [f"sampled-loop Lyapunov exponent of the loop that ran ({run.exponent_of}; "
+             f"linearized along the reference): {run.exponent:.3g} 1/s"
+             + ("" if run.exponent_of.endswith("on the full state") else
+                f"; the same controller on the full state: {run.full_state_exponent:.3g} 1/s")
+             + "\n"]
     if design is not None:
         ex = result.extra
         rmse = ex["estimation_rmse"]
@@ -522,8 +628,10 @@ def simulation_notes(run: ClosedLoopRun) -> str:
                             zip(STATE_LABELS, rmse, UNITS_MM, strict=True)) + "\n")
             notes.append(
                 f"NEES mean {ex['nees_mean']:.3g} (95 % bounds "
-                f"{ex['nees_bounds_95'][0]:.3g}-{ex['nees_bounds_95'][1]:.3g}), NIS mean "
+                f"{ex['nees_bounds_95'][0]:.3g}-{ex['nees_bounds_95'][1]:.3g}): "
+                f"{ex['nees_verdict']}; NIS mean "
                 f"{ex['nis_mean']:.3g} ({ex['nis_bounds_95'][0]:.3g}-"
-                f"{ex['nis_bounds_95'][1]:.3g})\n")
+                f"{ex['nis_bounds_95'][1]:.3g}): {ex['nis_verdict']}"
+                + _CONSISTENCY_HINT.get(ex["nees_verdict"], "") + "\n")
     notes += [f"warning: {w}\n" for w in run.warnings]
     return "".join(notes)

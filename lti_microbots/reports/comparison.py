@@ -39,21 +39,26 @@ def compare_markdown(name: str, rows, *, title: str | None = None) -> str:
     str
         A level-2 heading, the table and the criteria of its columns.
     """
-    head = ["controller", "measure", "Ts [ms]", "converged", "std p1, p2 [mm]",
-            "std v1, v2 [mm/s]", "t_conv (10 um) [s]", "max |u| [T/m]", "saturated",
-            "runtime [s]"]
+    head = ["controller", "measure", "Ts [ms]", "verdict", "bias p1, p2 [mm]",
+            "std p1, p2 [mm]", "RMS p1, p2 [mm]", "std v1, v2 [mm/s]", "t_conv (10 um) [s]",
+            "max |u| [T/m]", "saturated", "runtime [s]"]
     body = []
     for r in rows:
         std = r.tracking_std
+        bias = r.tracking_bias or [None] * 4
+        rms = r.tracking_rms or [None] * 4
         label = r.controller + (" + integral" if r.integral else "")
         body.append([label, r.measure, f"{r.sample_time * 1e3:g}",
-                     "yes" if r.converged else ("no" if r.completed else "no (stopped)"),
-                     f"{_mm(std[0])}, {_mm(std[1])}", f"{_mm(std[2])}, {_mm(std[3])}",
+                     r.verdict or ("converged" if r.converged else "not run"),
+                     f"{_mm(bias[0])}, {_mm(bias[1])}", f"{_mm(std[0])}, {_mm(std[1])}",
+                     f"{_mm(rms[0])}, {_mm(rms[1])}", f"{_mm(std[2])}, {_mm(std[3])}",
                      "never" if r.convergence_time is None else f"{r.convergence_time:.3g}",
                      _mm(r.max_abs_u, 1, 3), f"{100 * r.saturation_fraction:.1f} %",
                      f"{r.runtime_s:.2f}"])
     text = f"## {title or name}\n\n" + markdown_table(head, body) + "\n"
-    text += (f"\n`converged`: {CONVERGED_RULE}, on the run with the scenario's noise. "
+    text += (f"\n`verdict`: of the run with the scenario's noise; `converged`: {CONVERGED_RULE}. "
+             "bias: mean of x - x_r over the stats window (the std hides it; RMS^2 = "
+             "bias^2 + std^2). "
              "`t_conv`: noise-free run, first time after which max_i |p_i - p_ri| < 10 um.\n")
     return text
 

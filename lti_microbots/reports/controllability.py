@@ -562,7 +562,7 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
 
 
 def controllability_report(scenario: Scenario, *, points: int = 501, window=None, out=None,
-                           cross_check: bool = True, stem: str | None = None):
+                           cross_check: bool = True, stem: str | None = None, progress=None):
     """Plan, analyse and (with ``out``) write the report of one scenario.
 
     Parameters
@@ -580,6 +580,8 @@ def controllability_report(scenario: Scenario, *, points: int = 501, window=None
         With ``out``: also the Gramian cross-check by other integrators.
     stem : str, optional
         File name prefix (sanitised); None: the bare names.
+    progress : callable, optional
+        Called with the name of each step (:mod:`lti_microbots.base.progress`).
 
     Raises
     ------
@@ -598,6 +600,9 @@ def controllability_report(scenario: Scenario, *, points: int = 501, window=None
     measured = scenario.reference.start == "measured"
     if measured:  # Proposition 1 is about f(t): analyse the Lemma 1 reference of f
         scenario = scenario.with_reference(start="reference")
+    from ..base.progress import report
+
+    report(progress, "planning the reference")
     reference = plan_scenario(scenario)
     warnings = list(reference.warnings)
     if measured:
@@ -605,6 +610,7 @@ def controllability_report(scenario: Scenario, *, points: int = 501, window=None
                         "from [reference] x1, v1 (the coast and join of the simulated "
                         "reference have no gap formula to differentiate)")
     try:
+        report(progress, "det Gamma, C1-C3, Gramians")
         result = analyze_controllability(reference, points, window=window,
                                          sliding_points=min(SLIDING_WINDOWS, points))
     except ComputationError as exc:  # the Gramian failed: keep C1-C3 and det Gamma
@@ -612,10 +618,12 @@ def controllability_report(scenario: Scenario, *, points: int = 501, window=None
                                        np.linspace(0.0, reference.duration, points))
         raise ComputationError(str(exc), partial=pointwise_dict(
             pw, name=scenario.name, warnings=warnings, gramian_error=str(exc))) from None
+    report(progress, "scaled Gramians")
     scaled = scaled_gramians(reference, result, sliding=out is not None)
     d = controllability_dict(result, scaled=scaled, warnings=tuple(warnings),
                              name=scenario.name)
     if out is not None:
+        report(progress, "writing the report")
         write_controllability_report(scenario, reference, result, out, scaled=scaled,
                                      cross_check=cross_check, stem=stem)
     return reference, result, scaled, d

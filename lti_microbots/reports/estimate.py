@@ -70,7 +70,8 @@ def plot_estimates(t, x, x_hat, sd, path, *, title: str = "", zoom: float | None
     save_figure(fig, path, dpi=100)
 
 
-def write_estimate_files(scenario, result, ekf: TwoRobotEKF, out) -> list:
+def write_estimate_files(scenario, result, ekf: TwoRobotEKF, out, *,
+                         stem: str | None = None) -> list:
     """CSV of the estimates and their std, and the estimate-vs-truth plot, into ``out``.
 
     Parameters
@@ -83,6 +84,9 @@ def write_estimate_files(scenario, result, ekf: TwoRobotEKF, out) -> list:
         The filter that ran in it.
     out : str or Path
         Output directory (created).
+    stem : str, optional
+        File stem (default the scenario's name; ``simulate`` passes
+        :func:`lti_microbots.reports.closed_loop.run_stem`).
 
     Returns
     -------
@@ -90,11 +94,12 @@ def write_estimate_files(scenario, result, ekf: TwoRobotEKF, out) -> list:
         The CSV (SI units in the column names) and the PNG.
     """
     out = prepare_out(out)
+    stem = scenario.name if stem is None else stem
     h = ekf.history()
     m = min(result.t.size, h["x"].shape[0])
     n = ekf.design.n
     names = list(STATE_NAMES) + (["vf"] if n == 5 else [])
-    path = output_path(out, scenario.name, "estimates", "csv")
+    path = output_path(out, stem, "estimates", "csv")
     with atomic_open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         units = ["m", "m", "m_s", "m_s", "m_s"][:n]  # SI, as the simulation CSV
@@ -103,8 +108,9 @@ def write_estimate_files(scenario, result, ekf: TwoRobotEKF, out) -> list:
         for k in range(m):
             w.writerow([f"{result.t[k]:.9g}", *(f"{v:.12g}" for v in h["x"][k]),
                         *(f"{v:.6g}" for v in h["sd"][k]), f"{h['nis'][k]:.6g}"])
-    png = output_path(out, scenario.name, "estimates", "png")
+    png = output_path(out, stem, "estimates", "png")
     plot_estimates(result.t[:m], result.x[:m], h["x"][:m, :4], h["sd"][:m, :4], png,
-                   title=f"{scenario.name}, EKF on '{ekf.design.measurement.name}'",
+                   title=f"{scenario.name}: {result.extra.get('controller', '')} behind the EKF "
+                         f"on '{ekf.design.measurement.name}' ({result.verdict})",
                    zoom=min(0.3, float(result.t[m - 1])))
     return [path, png]

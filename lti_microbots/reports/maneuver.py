@@ -14,7 +14,7 @@ from ..model import row as rowmod
 from ..planning.maneuver import ManeuverPlan, plan_maneuver
 from ..planning.maneuver_linearization import SM_RESOLUTION, maneuver_controllability
 
-__all__ = ["plan_dict", "plan_text", "maneuver_report"]
+__all__ = ["plan_dict", "plan_text", "maneuver_report", "tracking_summary", "tracking_text"]
 
 
 def plan_dict(plan: ManeuverPlan, points: int = 501, controllability=None) -> dict:
@@ -93,7 +93,7 @@ def plan_text(plan: ManeuverPlan, controllability=None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def maneuver_report(scenario, *, points: int = 501, out=None):
+def maneuver_report(scenario, *, points: int = 501, out=None, progress=None):
     """Plan the ``[maneuver]`` of a row of N > 2 robots, its JSON object and file.
 
     The ``[maneuver]`` table is checked first, then ``out`` (a bad directory
@@ -109,6 +109,8 @@ def maneuver_report(scenario, *, points: int = 501, out=None):
         Samples of the reference over [0, T] in the JSON (default 501).
     out : str or Path, optional
         Directory for ``<scenario>_maneuver.json`` (default: no file).
+    progress : callable, optional
+        Called with the name of each step (:mod:`lti_microbots.base.progress`).
 
     Returns
     -------
@@ -130,13 +132,80 @@ def maneuver_report(scenario, *, points: int = 501, out=None):
         raise InputError("[maneuver]", "<missing>", f"is required to plan a row of "
                          f"{scenario.n_robots} robots (there is no Lemma 1 for N > 2)")
     out = prepare_out(out) if out else None  # a bad --out is refused first
+    from ..base.progress import report
+
     u_max = None if _missing(scenario.controller) else scenario.controller.u_max
+    report(progress, "planning the maneuver")
     plan = plan_maneuver(scenario.row, scenario.maneuver, u_max=u_max, raise_on_failure=False)
+    report(progress, "controllability along it")
     mc = maneuver_controllability(plan) if plan._segments else None
+    report(progress, "TV-LQR tracking from x0")
     data = plan_dict(plan, points, mc)
+    data["tracking"] = tracking_summary(scenario, plan)
     if out is not None:
         write_json(output_path(out, scenario.name, "maneuver", "json"), data, indent=1)
     return plan, mc, data
+
+
+def tracking_summary(scenario, plan: ManeuverPlan) -> dict | None:
+    """Track a met maneuver from ``[simulation] x0`` with the sampled TV-LQR, and judge it.
+
+    The scenario's ``[controller]`` scales and ``[simulation]`` sample time and
+    noise are used (:func:`lti_microbots.engine.maneuver_tracking.track_maneuver`).
+
+    Parameters
+    ----------
+    scenario : lti_microbots.scenario.load.Scenario
+        The row scenario (``[simulation] x0`` [m, m/s] and ``sample_time`` [s]).
+    plan : lti_microbots.planning.maneuver.ManeuverPlan
+        The planned maneuver.
+
+    Returns
+    -------
+    dict or None
+        ``verdict`` (:mod:`lti_microbots.engine.verdicts`), ``final_position_error``
+        [m], ``max_position_error`` [m], ``saturation_fraction``, ``sample_time``
+        [s], ``message``; None without a ``[simulation]`` table or a met plan.
+    """
+    from ..engine.maneuver_tracking import track_maneuver
+    from ..engine.verdicts import verdict
+
+    sim, ctl = scenario.simulation, scenario.controller
+    if _missing(sim) or not plan.success or getattr(sim, "x0", None) is None:
+        return None
+    kw = {} if _missing(ctl) else {"position_scale": ctl.position_scale,
+                                    "velocity_scale": ctl.velocity_scale}
+    tr = track_maneuver(plan, np.asarray(sim.x0, float), sample_time=sim.sample_time,
+                        noise_std=np.asarray(sim.noise_std, float), seed=sim.seed, **kw)
+    err = tr.position_error
+    v = verdict(completed=tr.completed, contact=not tr.completed and "contact" in tr.message,
+                finite=bool(np.all(np.isfinite(tr.x))), final_error=float(err[-1]),
+                initial_error=float(err[0]))
+    return {"verdict": v, "final_position_error": float(err[-1]),
+            "max_position_error": float(np.max(err)), "sample_time": float(sim.sample_time),
+            "saturation_fraction": float(np.mean(tr.saturated)), "message": tr.message}
+
+
+def tracking_text(tracking: dict | None) -> str:
+    """One line: the TV-LQR tracking of the maneuver from x0 (:func:`tracking_summary`).
+
+    Parameters
+    ----------
+    tracking : dict or None
+        From :func:`tracking_summary`.
+
+    Returns
+    -------
+    str
+        The line with a newline ("" for None).
+    """
+    if tracking is None:
+        return ""
+    return (f"TV-LQR tracking from [simulation] x0 at Ts = {tracking['sample_time'] * 1e3:.4g} "
+            f"ms: {tracking['verdict']} (final max |p_i - p_ri| = "
+            f"{tracking['final_position_error'] * 1e6:.3g} um, largest "
+            f"{tracking['max_position_error'] * 1e6:.3g} um, saturated "
+            f"{tracking['saturation_fraction']:.0%})\n")
 
 
 def _missing(table) -> bool:

@@ -69,14 +69,20 @@ def study_text(result: StudyResult) -> str:
         f"{100 * lo:.1f} to {100 * hi:.1f} %); contact in {r.n_contact} run(s)",
         f"final position error (completed runs): median {_mm(r.final_position_error.median)} "
         f"mm, 5-95 % {_mm(r.final_position_error.p5)} to {_mm(r.final_position_error.p95)} mm",
-        "tracking std (completed runs), median [5 %, 95 %]:",
+        "verdicts: " + (", ".join(f"{k} {n}" for k, n in r.verdicts.items()) or "none"),
+        "tracking error over the stats window (completed runs), median [5 %, 95 %] of the "
+        "bias (mean), std and RMS:",
     ]
+
+    def q(stat, k):
+        if stat is None or not stat.count:
+            return "n/a"
+        return f"{_mm(stat.median[k], 4)} [{_mm(stat.p5[k], 4)}, {_mm(stat.p95[k], 4)}]"
+
     for k, (name, unit) in enumerate(zip(("p1", "p2", "v1", "v2"),
                                          ("mm", "mm", "mm/s", "mm/s"), strict=True)):
-        med = ts.median[k] if ts.count else math.nan
-        p5 = ts.p5[k] if ts.count else math.nan
-        p95 = ts.p95[k] if ts.count else math.nan
-        lines.append(f"  {name}: {_mm(med, 4)} [{_mm(p5, 4)}, {_mm(p95, 4)}] {unit}")
+        lines.append(f"  {name}: bias {q(r.tracking_bias, k)}  std {q(ts, k)}  "
+                     f"RMS {q(r.tracking_rms, k)} {unit}")
     s = r.saturation
     lines.append(f"saturation fraction: mean {s['mean']:.4f}, median {s['median']:.4f}, "
                  f"5-95 % {s['p5']:.4f} to {s['p95']:.4f}, max {s['max']:.4f}")

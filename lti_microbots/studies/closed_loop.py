@@ -13,19 +13,20 @@ renders a :class:`ClosedLoopRun`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from ..base.errors import ComputationError, InputError
+from ..engine.loop_stability import estimator_loop_exponents
 from ..engine.simulation import (
     CONVERGED_RULE,
     LoopPlan,
     SimulationResult,
-    converged,
     final_position_error,
     prepare_loop,
     sampled_loop_exponents,
     simulate,
 )
+from ..engine.verdicts import CONVERGED, DIVERGED_RULE
 from ..estimation.consistency import observer_summary
 from ..estimation.ekf import TwoRobotEKF
 from ..estimation.filter_design import FilterDesign, resolve_observer
@@ -65,12 +66,20 @@ class ClosedLoopRun:
     ekf : TwoRobotEKF or None
         The EKF after the run (None: no EKF).
     exponent : float
-        Largest Lyapunov exponent of the loop linearized along the reference
-        and sampled at Ts [1/s] (> 0: unstable).
+        Largest Lyapunov exponent of the loop that ran (controller and
+        estimator: the lqg Kalman filter, the EKF with its gains as run),
+        linearized along the reference and sampled at Ts [1/s] (> 0: unstable).
     converged : bool
         The verdict of :data:`lti_microbots.engine.simulation.CONVERGED_RULE`.
     warnings : tuple of str
         Everything the user should know, most important first.
+    verdict : str
+        ``converged``, ``not converged``, ``diverged``, ``estimator diverged``
+        or ``contact`` (:mod:`lti_microbots.engine.verdicts`).
+    exponent_of : str
+        What loop ``exponent`` is the exponent of.
+    full_state_exponent : float
+        The same controller's loop on the full state [1/s].
     """
 
     scenario: Scenario
@@ -81,6 +90,37 @@ class ClosedLoopRun:
     exponent: float
     converged: bool
     warnings: tuple
+    verdict: str = "not converged"
+    exponent_of: str = ""
+    full_state_exponent: float = float("nan")
+
+
+class _StoppingEKF:
+    """A :class:`TwoRobotEKF` whose divergence stops the run instead of raising.
+
+    Its ``update`` returns a NaN estimate when the filter raises (non-finite or
+    crossed estimate); the kernel then stops the run with "estimator
+    diverged at t = ..." and keeps the samples up to there.
+    """
+
+    def __init__(self, ekf, progress=None):
+        self.ekf, self.error, self.progress = ekf, None, progress
+
+    def update(self, k, t, y):
+        if self.progress is not None and k % 100 == 0:
+            self.progress(100)
+        if self.error is None:
+            try:
+                return self.ekf.update(k, t, y)
+            except ComputationError as exc:
+                self.error = str(exc)
+        import numpy as np
+
+        return np.full(4, np.nan)
+
+    def predict(self, k, u):
+        if self.error is None:
+            self.ekf.predict(k, u)
 
 
 def infeasible_warnings(warnings) -> list:
@@ -215,13 +255,15 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
         warnings += observer_warnings(plan.reference, design)
         x0, P0 = design.prior(plan.x_ref[0])
         ekf = TwoRobotEKF(scenario.coefficients, design, x0, P0)
-        try:
-            result = simulate(scenario, plan=plan, estimator=ekf,
+        from ..base.progress import progress_bar
+
+        with progress_bar(plan.t.size, unit="sample", desc="EKF closed loop") as bar:
+            stopping = _StoppingEKF(ekf, bar)  # a diverging filter stops the run
+            result = simulate(scenario, plan=plan, estimator=stopping,
                               measurement=design.measurement.H,
                               measurement_std=design.measurement.std, vf=vf)
-        except ComputationError as exc:  # a diverging filter: say what was known before
-            raise ComputationError("; ".join([str(exc)] + [f"warning: {w}" for w in warnings]),
-                                   partial=exc.partial) from None
+        if stopping.error is not None:
+            warnings.insert(0, stopping.error)
         result.extra.update({"observer": "ekf", "measure": design.measurement.name,
                              "measure_std": design.measurement.std.tolist(),
                              "estimate_vf": design.estimate_vf,
@@ -231,31 +273,67 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
     from ..estimation.sensing import sensing_summary
 
     result.extra.update(sensing_summary(plan))
-    lam = sampled_loop_exponents(plan).exponents[0]
-    result.extra["sampled_loop_exponent"] = lam
+    lam, lam_full, loop_of = _loop_exponent(plan, design, ekf)
+    result.extra.update({"sampled_loop_exponent": lam, "sampled_loop_exponent_of": loop_of,
+                         "full_state_loop_exponent": lam_full})
     infeasible = infeasible_warnings(plan.reference.warnings)
     if lam > 0:
         warnings.insert(0,
-            f"the loop linearized along the reference and sampled at Ts = "
-            f"{plan.sample_time:g} s is unstable (largest Lyapunov exponent {lam:.3g} 1/s): "
-            + unstable_loop_advice(scenario, plan, infeasible))
+            f"the loop that ran ({loop_of}), linearized along the reference and sampled at "
+            f"Ts = {plan.sample_time:g} s, is unstable (largest Lyapunov exponent {lam:.3g} "
+            "1/s): " + (unstable_loop_advice(scenario, plan, infeasible) if lam_full > 0 else
+                        f"the same controller on the full state is stable ({lam_full:.3g} 1/s): "
+                        "the estimator is the cause (measure more, or a smaller sample time)"))
     elif infeasible and not result.completed:
         warnings.insert(0,
             f"{result.message.split(';')[0]} with the input saturated "
             f"{result.saturation_fraction:.0%} of the samples, while the sampled loop "
             f"linearized along the reference is stable (exponent {lam:.3g} 1/s): the cause is "
             f"the reference ({infeasible[0].split(':')[0]}), not the sample time")
-    conv = converged(result)
+    verdict = result.verdict
+    conv = verdict == CONVERGED
     result.extra.update({"controller": plan.kind, "converged": conv, "vf": vf,
-                         "converged_rule": CONVERGED_RULE})
+                         "converged_rule": CONVERGED_RULE, "diverged_rule": DIVERGED_RULE})
     if not conv:
-        warnings.append(f"did not converge: {CONVERGED_RULE} fails ("
-                        + ("the run stopped early" if not result.completed else
+        warnings.append(f"{verdict}: the rule of converged ({CONVERGED_RULE}) fails ("
+                        + ("the run stopped early: " + result.message.split(";")[0]
+                           if not result.completed else
                            f"final max |p_i - p_ri| = {final_position_error(result) * 1e3:.4g} mm")
                         + ")")
+    if ekf is not None and result.extra.get("nees_verdict") not in (None, "consistent"):
+        warnings.append(f"the EKF is {result.extra['nees_verdict']} (NEES mean "
+                        f"{result.extra['nees_mean']:.3g} outside its 95 % bounds "
+                        f"{result.extra['nees_bounds_95'][0]:.3g}-"
+                        f"{result.extra['nees_bounds_95'][1]:.3g})")
     result.extra["warnings"] = warnings
     from ..base.json_units import SIMULATE_UNITS, units_for
 
     result.extra["units"] = units_for(result.summary(), SIMULATE_UNITS)
     return ClosedLoopRun(scenario=scenario, plan=plan, result=result, design=design, ekf=ekf,
-                         exponent=float(lam), converged=bool(conv), warnings=tuple(warnings))
+                         exponent=float(lam), converged=bool(conv), warnings=tuple(warnings),
+                         verdict=verdict, exponent_of=loop_of, full_state_exponent=lam_full)
+
+
+def _loop_exponent(plan: LoopPlan, design, ekf) -> tuple:
+    """(exponent of the loop that ran, of the full-state loop, what the first is of) [1/s]."""
+    full = plan
+    if plan.kind == "lqg":  # the same law on the full state (the filter's discretization kept)
+        full = replace(plan, estimator={k: plan.estimator[k] for k in ("Phi", "Gamma")})
+    lam_full = float(sampled_loop_exponents(full).exponents[0])
+    if plan.kind == "lqg":
+        lam = float(sampled_loop_exponents(plan).exponents[0])
+        return lam, lam_full, f"lqg: tvlqr gains + its Kalman filter on {plan.estimator['measure']}"
+    if ekf is not None:
+        h = ekf.history()
+        if h["P"].shape[0] >= 1:
+            lam = float(estimator_loop_exponents(plan, h["P"], design.measurement.matrix(
+                design.n), design.measurement.R).exponents[0])
+            return lam, lam_full, (f"{plan.kind} + EKF on {design.measurement.name}, the "
+                                   "EKF's gains as run" + (" (vf state left out)"
+                                                          if design.estimate_vf else ""))
+    if plan.kind == "adaptive":
+        return lam_full, lam_full, "adaptive: its tvlqr law on the full state, filter left out"
+    if plan.sensing is not None:
+        return lam_full, lam_full, f"{plan.kind} on the full state every sample (the sensing " \
+                                   "period, delay and predictor left out)"
+    return lam_full, lam_full, f"{plan.kind} on the full state"

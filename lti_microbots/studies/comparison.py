@@ -80,6 +80,11 @@ class ComparisonRow:
         How the noisy run ended.
     extras : dict
         The columns of :func:`row_extras`, when computed.
+    verdict : str
+        Of the noisy run (:mod:`lti_microbots.engine.verdicts`; "" when not run).
+    tracking_bias, tracking_rms : list of 4 floats or None
+        Of the noisy run: mean and RMS of x - x_r over the stats window
+        [m, m, m/s, m/s] (std hides a bias).
     """
 
     controller: str
@@ -97,6 +102,9 @@ class ComparisonRow:
     runtime_s: float
     message: str
     extras: dict = field(default_factory=dict)
+    verdict: str = ""
+    tracking_bias: list | None = None
+    tracking_rms: list | None = None
 
     def to_dict(self) -> dict:
         """JSON-safe (non-finite values as null)."""
@@ -159,7 +167,8 @@ def compare_row(scenario: Scenario, controller: str, *, measure: str = "full",
         bool(s.controller.integral) if controller != "backstepping" else False,
         bool(noisy.completed), converged(noisy), summ["tracking_std"], summ["final_error"],
         summ["max_abs_u"], summ["saturation_fraction"], convergence_time(clean), fe, runtime,
-        noisy.message)
+        noisy.message, verdict=summ["verdict"], tracking_bias=summ["tracking_bias"],
+        tracking_rms=summ["tracking_rms"])
 
 
 def compare(scenario: Scenario, *, controllers=("backstepping", "tvlqr", "lqg"),

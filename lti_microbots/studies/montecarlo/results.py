@@ -187,6 +187,11 @@ class StudyResult:
         Seconds between measurements [s].
     delay : int
         Measurement periods of latency.
+    tracking_bias, tracking_rms : Quantiles or None
+        Of the 4 tracking biases (mean error) and RMS [m, m, m/s, m/s] over the
+        completed runs: the std hides a bias.
+    verdicts : dict
+        Number of runs per verdict (:mod:`lti_microbots.engine.verdicts`).
     """
 
     scenario: str
@@ -218,6 +223,9 @@ class StudyResult:
     measure: str = "full"
     measure_period: float | None = None
     delay: int = 0
+    tracking_bias: Quantiles | None = None
+    tracking_rms: Quantiles | None = None
+    verdicts: dict = field(default_factory=dict)
 
     def success_rate_at(self, bound: float) -> float:
         """Share of runs that succeed with a different position bound [m]."""
@@ -251,6 +259,9 @@ class StudyResult:
             "success_rate_by_bound": [{"bound": b, "success_rate": self.success_rate_at(b)}
                                       for b in REPORT_BOUNDS],
             "tracking_std": self.tracking_std.to_dict(),
+            "tracking_bias": None if self.tracking_bias is None else self.tracking_bias.to_dict(),
+            "tracking_rms": None if self.tracking_rms is None else self.tracking_rms.to_dict(),
+            "verdicts": dict(self.verdicts),
             "final_position_error": self.final_position_error.to_dict(),
             "saturation_fraction": {k: _json(v) for k, v in self.saturation.items()},
             "sample_time": self.sample_time, "duration": self.duration,
@@ -290,6 +301,18 @@ def success_mask(outputs: dict, bound: float) -> np.ndarray:
     with np.errstate(invalid="ignore"):
         return outputs["completed"] & np.all(np.isfinite(fe), axis=1) \
             & (np.max(np.abs(fe), axis=1) <= bound)
+
+
+def _verdict_counts(outputs, bound) -> dict:
+    """Runs per verdict (:func:`lti_microbots.engine.verdicts.batch_verdicts`)."""
+    from ...engine.verdicts import VERDICTS, batch_verdicts
+
+    fe = outputs["final_error"]
+    v = batch_verdicts(outputs["completed"], np.isfinite(outputs["contact_time"])
+                       & ~outputs["completed"], np.all(np.isfinite(fe), axis=1), False,
+                       np.max(np.abs(fe[:, :2]), axis=1),
+                       outputs.get("initial_error", 0.0), bound=bound)
+    return {k: int(np.count_nonzero(v == k)) for k in VERDICTS if np.any(v == k)}
 
 
 def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple:
@@ -418,6 +441,11 @@ def assemble_study(scenario, inputs: RunInputs, outputs: dict, *, runs, spread, 
         success_rate=n_success / runs,
         success_interval=wilson_interval(n_success, runs),
         tracking_std=Quantiles.of(outputs["tracking_std"][completed]),
+        tracking_bias=(Quantiles.of(outputs["tracking_bias"][completed])
+                       if "tracking_bias" in outputs else None),
+        tracking_rms=(Quantiles.of(outputs["tracking_rms"][completed])
+                      if "tracking_rms" in outputs else None),
+        verdicts=_verdict_counts(outputs, position_bound),
         final_position_error=Quantiles.of(fpe[completed]),
         saturation={"mean": float(np.mean(sat)), "median": float(np.median(sat)),
                     "p5": float(np.percentile(sat, 5)), "p95": float(np.percentile(sat, 95)),

@@ -132,7 +132,8 @@ class ChunkTask:
 
 
 _OUTPUT_KEYS = ("alive_until", "completed", "contact_time", "final_error", "tracking_std",
-                "saturation_fraction", "max_abs_u")
+                "saturation_fraction", "max_abs_u", "tracking_bias", "tracking_rms",
+                "initial_error")
 
 
 def run_chunk(task: ChunkTask) -> dict:
@@ -153,8 +154,9 @@ def run_chunk(task: ChunkTask) -> dict:
     dict
         ``start`` and per run: ``alive_until`` (samples simulated),
         ``completed``, ``contact_time`` [s] (NaN: none), ``final_error`` and
-        ``tracking_std`` (R x 4, [m, m, m/s, m/s]), ``saturation_fraction``
-        [-], ``max_abs_u`` [T/m].
+        ``tracking_std``, ``tracking_bias``, ``tracking_rms`` (R x 4, [m, m, m/s,
+        m/s]), ``saturation_fraction`` [-], ``max_abs_u`` [T/m],
+        ``initial_error`` (max_i |p_i - p_ri| at t = 0 [m], for the verdicts).
     """
     inp, plan = task.inputs, task.plan
     R, n = len(inp), plan.t.size
@@ -162,7 +164,9 @@ def run_chunk(task: ChunkTask) -> dict:
            "alive_until": np.zeros(R, np.int64), "completed": np.zeros(R, bool),
            "contact_time": np.full(R, np.nan), "final_error": np.full((R, 4), np.nan),
            "tracking_std": np.full((R, 4), np.nan), "saturation_fraction": np.zeros(R),
-           "max_abs_u": np.zeros(R)}
+           "max_abs_u": np.zeros(R), "tracking_bias": np.full((R, 4), np.nan),
+           "tracking_rms": np.full((R, 4), np.nan),
+           "initial_error": np.max(np.abs(inp.x0[:, :2] - plan.x_ref[0, :2]), axis=1)}
     ok = np.flatnonzero((inp.x0[:, 0] - inp.x0[:, 1]) > inp.contact_distance)
     out["contact_time"][np.setdiff1d(np.arange(R), ok)] = 0.0
     if ok.size == 0:
@@ -185,6 +189,8 @@ def run_chunk(task: ChunkTask) -> dict:
             out["contact_time"][r] = res["contact_time"][j]
         out["final_error"][r] = err[-1]
         out["tracking_std"][r] = tracking_statistics(plan.t[:m], err, task.window)
+        out["tracking_bias"][r] = tracking_statistics(plan.t[:m], err, task.window, "mean")
+        out["tracking_rms"][r] = tracking_statistics(plan.t[:m], err, task.window, "rms")
         out["saturation_fraction"][r] = float(np.mean(res["saturated"][j, :m]))
         out["max_abs_u"][r] = float(np.max(np.abs(res["u"][j, :m])))
     return out
