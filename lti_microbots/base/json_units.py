@@ -53,6 +53,8 @@ CONTROLLABILITY_UNITS = {
 
 SIMULATE_UNITS = {
     "t_end": "s", "final_error": STATE_UNITS, "tracking_std": STATE_UNITS,
+    "tracking_bias": STATE_UNITS, "tracking_rms": STATE_UNITS, "final_position_error": "m",
+    "full_state_loop_exponent": "1/s",
     "saturation_fraction": "1", "max_abs_u": "T/m", "samples": "1", "stats_window": "s",
     "contact_time": "s", "contact_gap": "m", "sampled_loop_exponent": "1/s", "vf": "m/s",
     "measure_std": "m (m/s for the velocities of 'full')", "accel_std": "m/s^2",
@@ -63,7 +65,7 @@ SIMULATE_UNITS = {
 }
 
 OBSERVABILITY_UNITS = {
-    "t": "s", "window": "s", "sample_time": "s",
+    "t": "s", "window": "s", "sample_time": "s", "min_gap": "m",
     "models.*.rank_min": "1", "models.*.condition_max": "1", "models.*.condition_max_at": "s",
     "models.*.condition_median": "1", "models.*.condition": "1", "models.*.rank": "1",
     "models.*.rank_deficient_times": "s",

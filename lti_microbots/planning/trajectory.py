@@ -49,7 +49,7 @@ from ..numerics import jets
 from ..numerics.expressions import T as TIME
 from ..numerics.expressions import TimeFunction
 
-__all__ = ["Reference", "plan_reference", "describe_times"]
+__all__ = ["Reference", "plan_reference", "as_gap", "describe_times"]
 
 
 @dataclass(frozen=True)
@@ -171,6 +171,36 @@ def _scalar_forcing(coefficients: Coefficients, gap: TimeFunction):
     return sp.lambdify(TIME, expr, modules="math")
 
 
+def as_gap(gap) -> TimeFunction:
+    """``gap`` as a :class:`TimeFunction`: one already, or a formula in ``t`` (a str).
+
+    Parameters
+    ----------
+    gap : TimeFunction or str
+        The gap f(t) [m], or its formula (``"1e-3*(12 - 0.5*t)"``).
+
+    Returns
+    -------
+    TimeFunction
+        The gap with exact derivatives.
+
+    Raises
+    ------
+    InputError
+        A Python function or anything else: the planner needs the exact
+        derivatives of f (up to order 7 for backstepping), which a callable
+        does not give.
+    """
+    if isinstance(gap, str):
+        return TimeFunction.from_text(gap)
+    if hasattr(gap, "jet") and hasattr(gap, "check_finite"):
+        return gap
+    raise InputError("gap", gap, "must be a TimeFunction or a formula in t (a str), e.g. "
+                     "TimeFunction.from_text('1e-3*(12 - 0.5*t)') or plan_reference(c, "
+                     "'1e-3*(12 - 0.5*t)', ...): the planner needs f's exact derivatives, "
+                     "which a Python function does not give")
+
+
 def plan_reference(coefficients: Coefficients, gap: TimeFunction, *, x1_0: float,
                    v1_0: float | None, duration: float, u_max: float | None = None,
                    check_points: int = 2001, rtol: float = 1e-13) -> Reference:
@@ -180,9 +210,9 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, *, x1_0: float
     ----------
     coefficients : Coefficients
         Coefficients of (6).
-    gap : TimeFunction
-        Gap f(t) [m]; must be positive and smooth (derivatives up to 5
-        finite) on the horizon.
+    gap : TimeFunction or str
+        Gap f(t) [m] (or its formula in ``t``, :func:`as_gap`); must be
+        positive and smooth (derivatives up to 5 finite) on the horizon.
     x1_0 : float
         x_r1(0) [m]; x_r2(0) = x_r1(0) - f(0).
     v1_0 : float or None
@@ -242,6 +272,7 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, *, x1_0: float
     if check_points < 2:
         raise InputError("points", check_points, "must be >= 2")
     c = coefficients
+    gap = as_gap(gap)
     grid = np.linspace(0.0, duration, check_points)
     gap.check_finite(grid, 5, key="gap.expr")
     fvals = gap(grid)

@@ -70,6 +70,8 @@ from .pointwise import identical_robots_dict, pointwise_dict, pointwise_text  # 
 
 __all__ = [
     "SLIDING_WINDOWS",
+    "UNRESOLVED_HINT",
+    "rank_line",
     "controllability_dict",
     "controllability_text",
     "plot_det",
@@ -196,7 +198,7 @@ def controllability_text(result: ControllabilityResult, *, scaled: ScaledGramian
         lines.append(f"  {key}: {'holds' if ok else 'FAILS'} - {result.conditions.reasons[key]}")
     lines.append(f"min |det Gamma| = {det[i]:.4g} (SI) at t = {t[i]:.4g} s; max relative "
                  f"difference Silverman-Meadows vs (13) = {rel.max():.3g}")
-    lines.append(f"rank Gamma(t): {int(np.min(result.rank))} to {int(np.max(result.rank))}")
+    lines.append(rank_line(result.rank, result.conditions.satisfied["C3"]))
     gaps = result.critical_gaps
     if gaps == "all":
         lines.append("critical gaps (9): every constant gap (chi2 chi4 = 0 and chi1 chi3^2 = 0)")
@@ -214,6 +216,8 @@ def controllability_text(result: ControllabilityResult, *, scaled: ScaledGramian
         lines.append("Gramian (mm, mm/s): eigenvalues " + ", ".join(gs.eigenvalue_texts())
                      + f"; condition number {gs.condition_text()}")
     lines.append("verdict: " + gramian_verdict(g))
+    if not g.all_resolved:
+        lines.append(UNRESOLVED_HINT)
     lines.append(f"sliding windows of {result.window:.4g} s ({len(result.sliding.windows)}): "
                  f"condition number {sliding_range(result.sliding)}")
     if warnings:
@@ -559,6 +563,36 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
 
 # ---------------------------------------------------------------------------
 # end to end and the subcommands
+
+
+#: What to try when an eigenvalue of the Gramian is not resolved.
+UNRESOLVED_HINT = ("to resolve it, try: the scaled Gramian (states in mm, mm/s) or your own "
+                   "`scaling` in lti_microbots.ltv.gramians.controllability_gramian; a smaller "
+                   "rtol (1e-12); a shorter horizon or --window (fewer decades of drag "
+                   "between the ends); a gap that stays away from the critical gaps")
+
+
+def rank_line(rank, c3: bool) -> str:
+    """``rank Gamma(t) at the N samples: lo to hi``, and where it drops between them (C3).
+
+    Parameters
+    ----------
+    rank : array_like of int
+        rank Gamma(t_k) at the samples.
+    c3 : bool
+        Whether C3 holds (det Gamma(t) != 0 on the whole horizon).
+
+    Returns
+    -------
+    str
+        One line.
+    """
+    rank = np.asarray(rank, int)
+    text = f"rank Gamma(t) at the {rank.size} samples: {rank.min()} to {rank.max()}"
+    if not c3 and rank.min() == rank.max():
+        text += (" (full at every sample; it drops below full only at the isolated instants "
+                 "where det Gamma = 0, between the samples: C3 above)")
+    return text
 
 
 def controllability_report(scenario: Scenario, *, points: int = 501, window=None, out=None,

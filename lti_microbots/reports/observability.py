@@ -29,7 +29,8 @@ from ..planning.trajectory import plan_reference
 from .markdown import markdown_table
 from .outputs import output_path, prepare_out, save_figure, write_json, write_text
 
-__all__ = ["observability_dict", "observability_markdown", "plot_observability",
+__all__ = ["observability_dict", "observability_verdict", "observability_markdown",
+           "plot_observability",
            "observability_report", "write_observability_files", "observability_text"]
 
 
@@ -38,20 +39,66 @@ def _finite(v):
     return v if math.isfinite(v) else None
 
 
-def observability_dict(result: ObservabilityAnalysis) -> dict:
+def observability_verdict(entry: dict, min_gap: float | None = None) -> str:
+    """The verdict on one measurement model, accounting for Ts and the measurement noise.
+
+    ``no``: the dual Silverman-Meadows rank drops along the reference.
+    ``not shown``: an eigenvalue of the observability Gramian is not resolved
+    (the computation cannot tell it from zero: "yes" would be a guess).
+    ``weakly``: resolved, but from a sliding window of samples at the
+    scenario's Ts with the model's noise std the Cramer-Rao std of p1 or p2
+    exceeds :data:`~lti_microbots.estimation.observability.WEAK_FRACTION` x
+    the smallest reference gap (the EKF cannot place the robots).
+    ``yes``: otherwise. :func:`observability_dict` then makes the verdicts
+    monotone: a model that measures a function of another's outputs
+    (:data:`RICHER`: centroid and single of positions, positions of full) is
+    never shown better than that one.
+
+    Parameters
+    ----------
+    entry : dict
+        One model of :func:`observability_dict` (``observable``, ``gramian``,
+        ``sliding_crlb`` [m, m, m/s, m/s]).
+    min_gap : float, optional
+        Smallest reference gap [m] (the weak test needs it).
+
+    Returns
+    -------
+    str
+        ``"yes"``, ``"weakly"``, ``"not shown"`` or ``"no"``.
+    """
+    from ..estimation.observability import WEAK_FRACTION
+
+    if not entry["observable"]:
+        return "no"
+    g = entry.get("gramian")
+    if g is not None and not all(g["resolved"]):
+        return "not shown"
+    if min_gap is not None and entry.get("sliding_crlb"):
+        sl = np.array([[np.inf if v is None else v for v in row[:2]]
+                       for row in entry["sliding_crlb"]], float)
+        if np.any(sl > WEAK_FRACTION * min_gap):
+            return "weakly"
+    return "yes"
+
+
+def observability_dict(result: ObservabilityAnalysis, min_gap: float | None = None) -> dict:
     """JSON-safe summary of an observability analysis (SI; ``None`` for infinity).
 
     Parameters
     ----------
     result : ObservabilityAnalysis
         What :func:`lti_microbots.estimation.observability.analyze_observability` returned.
+    min_gap : float, optional
+        Smallest reference gap [m], for the ``weakly`` verdict
+        (:func:`observability_verdict`).
 
     Returns
     -------
     dict
         ``window`` [s], ``sample_time`` [s] and per model (``models[name]``)
-        the rank, conditioning, noise std and, with Gramians, the Gramian
-        eigenvalues (mm, mm/s), Cramer-Rao stds (SI) and warnings.
+        the rank, conditioning, noise std, ``verdict`` and, with Gramians,
+        the Gramian eigenvalues (mm, mm/s), Cramer-Rao stds (SI) and warnings.
     """
     out = {"window": result.window, "sample_time": result.sample_time, "models": {}}
     for name, e in result.models.items():
@@ -82,12 +129,39 @@ def observability_dict(result: ObservabilityAnalysis) -> dict:
             d["sliding_t0"] = [float(v) for v in result.starts]
             d["sliding_crlb"] = [[_finite(v) for v in row] for row in e.sliding_crlb]
             d["sliding_condition"] = [_finite(v) for v in e.sliding_condition]
+        d["verdict"] = observability_verdict(d, min_gap)
         out["models"][name] = d
+    _monotone_verdicts(out["models"])
     return out
 
 
+#: Each model's richer model: it measures a linear function of what the richer one measures,
+#: with the same noise per output, so its information is no larger (Loewner order).
+RICHER = {"centroid": "positions", "single": "positions", "positions": "full"}
+_RANK = {"yes": 0, "weakly": 1, "not shown": 2, "no": 3}
+
+
+def _monotone_verdicts(models: dict) -> None:
+    """A model cannot be shown better observable than one that measures more (RICHER)."""
+    for name in ("positions", "centroid", "single"):
+        richer = models.get(RICHER[name])
+        e = models.get(name)
+        if e is None or richer is None or _RANK[richer["verdict"]] <= _RANK[e["verdict"]]:
+            continue
+        rs, es = np.asarray(richer["noise_std"], float), np.asarray(e["noise_std"], float)
+        floor = {"centroid": 0.5 * np.hypot(rs[0], rs[1]) if rs.size >= 2 else np.inf,
+                 "single": rs[0], "positions": max(rs[0], rs[1]) if rs.size >= 2 else np.inf
+                 }[name]
+        if not np.all(es >= floor * (1 - 1e-12)):  # it may then know more: no order
+            continue
+        if richer["verdict"] in ("not shown", "no"):
+            e["verdict"] = richer["verdict"]
+            e["verdict_reason"] = (f"'{RICHER[name]}' measures more (with the same noise) and "
+                                   f"is {richer['verdict']}")
+
+
 def observability_markdown(name: str, result: ObservabilityAnalysis,
-                           plot: str | None = None) -> str:
+                           plot: str | None = None, min_gap: float | None = None) -> str:
     """Markdown section for one scenario: rank, conditioning, Gramian, Cramer-Rao bounds.
 
     Parameters
@@ -98,17 +172,20 @@ def observability_markdown(name: str, result: ObservabilityAnalysis,
         The analysis.
     plot : str, optional
         Relative path of the figure to embed.
+    min_gap : float, optional
+        Smallest reference gap [m], for the ``weakly`` verdict.
 
     Returns
     -------
     str
         The section (stds in mm and mm/s).
     """
-    d = observability_dict(result)
+    d = observability_dict(result, min_gap)
     rows = []
     for model, e in d["models"].items():
         row = [f"`{model}`", ", ".join(f"{v:.3g}" for v in e["noise_std"]),
-               "yes" if e["observable"] else "**no**", f"{e['rank_min']}",
+               e["verdict"] if e["verdict"] == "yes" else f"**{e['verdict']}**",
+               f"{e['rank_min']}",
                e["rank_deficient_times"], _fmt_g(e["condition_median"]),
                f"{_fmt_g(e['condition_max'])} at {e['condition_max_at']:.3g} s"]
         if "crlb_x0" in e:
@@ -126,14 +203,24 @@ def observability_markdown(name: str, result: ObservabilityAnalysis,
                              zip(e["gramian"]["eigenvalues_computed"], e["gramian"]["resolved"],
                                  e["gramian"]["eigenvalue_upper_bounds"], strict=True))]
         rows.append(row)
-    header = ["model", "noise std (SI)", "observable along the reference", "min rank",
+    header = ["model", "noise std (SI)",
+              f"observable along the reference at Ts = {d['sample_time'] * 1e3:.3g} ms", "min rank",
               "rank deficient at", "equilibrated cond O(t), median",
               "equilibrated cond O(t), worst (at)"]
     if rows and len(rows[0]) > len(header):
         header += ["CRLB std of x(0) from all samples of [0, T]",
                    f"CRLB std of p1, p2 from a {d['window']:.3g} s window: worst (start)",
                    "... best", "Gramian eigenvalues on [0, T] (states in mm, mm/s)"]
-    lines = [f"## {name}", "", markdown_table(header, rows)]
+    lines = [f"## {name}", "", markdown_table(header, rows),
+             "`observable`: `no` the rank drops; `not shown` a Gramian eigenvalue is not "
+             "resolved; `weakly` the Cramer-Rao std of p1 or p2 from a window of samples at "
+             "this Ts and noise exceeds 0.1 x the smallest gap; `yes` otherwise. The "
+             "eigenvalues' `resolved` flag comes from two integrations agreeing "
+             "(docs/gramians.md), "
+             "not from an a-priori bound, and it is per model: an eigenvalue far below its "
+             "largest (a ratio under 1e-17) can pass for one model and fail for another. A "
+             "model that measures a function of another's outputs (centroid, single: of "
+             "positions) carries no more information, so it is never shown better.", ""]
     if plot:
         lines += [f"![observability {name}]({plot})", ""]
     return "\n".join(lines) + "\n"
@@ -243,7 +330,9 @@ def observability_report(scenario, *, measure: str | None = None,
                             options=options if n == (options.model or "full") else
                             ObserverOptions()).measurement for n in names]
     res = analyze_observability(ref, models, sample_time=plan_ts, points=points, window=window)
-    out = observability_dict(res)
+    min_gap = float(np.min(ref.gap.jet(res.t, 0)[0]))
+    out = observability_dict(res, min_gap)
+    out["min_gap"] = min_gap
     out["t"] = res.t.tolist()
     for name, e in res.models.items():
         out["models"][name]["rank"] = e.profile.rank.tolist()
@@ -287,7 +376,7 @@ def write_observability_files(name: str, result: ObservabilityAnalysis, obj: dic
     return [png,
             write_text(output_path(d, name, "observability", "md"),
                        f"# Observability of `{name}`\n\n"
-                       + observability_markdown(name, result, png.name)),
+                       + observability_markdown(name, result, png.name, obj.get("min_gap"))),
             write_json(output_path(d, name, "observability", "json"), obj, indent=None)]
 
 
@@ -308,5 +397,5 @@ def observability_text(name: str, result: ObservabilityAnalysis, obj: dict) -> s
     str
         :func:`observability_markdown` and one ``warning:`` line per warning.
     """
-    return observability_markdown(name, result) + "".join(
+    return observability_markdown(name, result, min_gap=obj.get("min_gap")) + "".join(
         f"warning: {w}\n" for w in obj["warnings"])

@@ -115,7 +115,9 @@ def pointwise_text(d: dict) -> str:
         v = np.array([np.nan if x is None else abs(x) for x in d[k]])
         lines.append(f"max |det Gamma| {label} = {np.nanmax(v):.4g} (SI)" if np.isfinite(v).any()
                      else f"det Gamma {label}: not finite")
-    lines.append(f"rank Gamma(t): {min(d['rank'])} to {max(d['rank'])}")
+    from .controllability import rank_line
+
+    lines.append(rank_line(d["rank"], bool(d["conditions"]["C3"])))
     lines.append("verdict: " + d["verdict"])
     if d["warnings"]:
         lines.append("warnings:")

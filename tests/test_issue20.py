@@ -1,0 +1,74 @@
+"""Issue 20's smaller defects, each with its test (what a new user meets)."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from lti_microbots import __version__, load_scenario, plan_reference
+from lti_microbots.base.errors import InputError
+from lti_microbots.cli.entry import build_parser, main
+
+
+def test_plan_reference_takes_a_formula_and_refuses_a_python_function():
+    c = load_scenario("sim1").coefficients
+    with pytest.raises(InputError, match="must be a TimeFunction or a formula in t"):
+        plan_reference(c, lambda t: 1e-2 + 0 * t, x1_0=5e-3, v1_0=0.0, duration=1.0)
+    ref = plan_reference(c, "1e-2*(1 + 0.1*t)", x1_0=5e-3, v1_0=-0.039, duration=1.0)
+    t = np.array([0.0, 1.0])
+    np.testing.assert_allclose(ref.state(t)[:, 0] - ref.state(t)[:, 1], [1e-2, 1.1e-2],
+                               rtol=1e-12)
+
+
+def test_version_flag(capsys):
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.strip() == f"lti-microbots {__version__}"
+
+
+def test_help_texts_say_what_they_mean():
+    p = build_parser()
+    sub = p._subparsers._group_actions[0].choices
+    compare = sub["compare"].format_help()
+    assert "default: all" not in compare and "adaptive only when named" in compare
+    simulate = " ".join(sub["simulate"].format_help().split())
+    assert "[m/s] for the velocities of 'full'" in simulate
+    assert "--integral" in simulate and "--quiet" in simulate
+
+
+def test_rank_line_says_where_the_rank_drops():
+    from lti_microbots.reports.controllability import rank_line
+
+    assert rank_line([4, 4, 4], True) == "rank Gamma(t) at the 3 samples: 4 to 4"
+    assert "drops below full only at the isolated instants" in rank_line([4, 4], False)
+
+
+def test_a_run_that_touched_prints_no_rows_of_nan(tmp_path, capsys, short_toml):
+    text = short_toml.replace("x0 = [", "x0 = [1.0e-3, 0.9e-3, -0.2, 0.2] #")
+    path = tmp_path / "touch.toml"
+    path.write_text(text)
+    assert main(["simulate", str(path)]) == 1
+    out = capsys.readouterr()
+    assert out.out.startswith("verdict: contact")
+    assert "nan" not in out.out
+    assert "no tracking statistics: no sample in the stats window" in out.out
+
+
+def test_integral_flag_runs_integral_action(tmp_path, capsys, short_toml):
+    """--integral sets [controller] integral: the header and the file stem say so."""
+    path = tmp_path / "short.toml"
+    path.write_text(short_toml)
+    code = main(["simulate", str(path), "--controller", "tvlqr", "--integral", "--out",
+                 str(tmp_path / "o")])
+    out = capsys.readouterr().out
+    assert code in (0, 3)
+    assert out.splitlines()[1].startswith("run short: tvlqr + integral, full-state feedback")
+    assert (tmp_path / "o" / "short_tvlqr-int_state_ts1ms_simulation.json").exists()
+
+
+def test_python_dash_m_version():
+    out = subprocess.run([sys.executable, "-m", "lti_microbots", "--version"],
+                         capture_output=True, text=True, check=True).stdout
+    assert out.strip() == f"lti-microbots {__version__}"
