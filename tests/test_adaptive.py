@@ -330,3 +330,29 @@ def test_robustness_report_script(tmp_path):
     for png in ("success_sim1.png", "identification_sim1.png", "vf_sim1.png"):
         assert (tmp_path / png).exists()
     assert json.loads((tmp_path / "results_sim1.json").read_text())["runs"] == 2
+
+
+def test_simulate_adaptive_shows_what_it_learned():
+    """Issue 20: the adaptive run reports each learned parameter against the truth; the figures
+    are those of the filter that ran (replayed on the run's measurements: same theta)."""
+    from lti_microbots.reports.closed_loop import simulation_notes
+    from lti_microbots.studies.closed_loop import run_closed_loop
+
+    sc = _short_sim1(duration=0.5)
+    run = run_closed_loop(sc, controller="adaptive", vf=3e-3)
+    learned = run.result.extra["learned"]
+    design = run.plan.estimator["design"]
+    assert list(learned) == list(design.names) and "vf" in learned
+    # the filter of the run, driven by the kernel itself on the same noise
+    plan = run.plan
+    est = AugmentedEKF(design)
+    ctl = AdaptiveController(plan, est)
+    H = plan.estimator["H"]
+    noise = (np.random.default_rng(sc.simulation.seed).standard_normal((plan.t.size, H.shape[0]))
+             * np.asarray(plan.estimator["std"]))[None]
+    simulate_batch(plan, sc.coefficients, np.asarray(sc.simulation.x0)[None], noise, vf=3e-3,
+                   estimator=est, controller=ctl, measurement=H)
+    assert learned["vf"]["estimate"] == pytest.approx(est.theta[0][-1] * VF_UNIT, rel=1e-9)
+    assert learned["vf"]["error"] == pytest.approx(learned["vf"]["estimate"] - 3e-3)
+    notes = simulation_notes(run)
+    assert "learned by the adaptive filter" in notes and "  vf: " in notes

@@ -72,3 +72,43 @@ def test_python_dash_m_version():
     out = subprocess.run([sys.executable, "-m", "lti_microbots", "--version"],
                          capture_output=True, text=True, check=True).stdout
     assert out.strip() == f"lti-microbots {__version__}"
+
+
+def test_controllability_across_the_critical_gap_keeps_the_pointwise_answer():
+    """A gap crossing sim1's critical gap: the Gramian overflows; C1-C3 and det Gamma remain."""
+    from lti_microbots import analyze_controllability, critical_gaps
+    from lti_microbots.base.errors import ComputationError
+    from lti_microbots.ltv.controllability import PointwiseResult
+
+    c = load_scenario("sim1").coefficients
+    g = critical_gaps(c)[0]
+    ref = plan_reference(c, f"{g!r}*(1.2 - 0.2*t)", x1_0=5e-3, v1_0=0.0, duration=2.0)
+    with pytest.raises(ComputationError, match="pointwise answer") as exc:
+        analyze_controllability(ref, 201)
+    pw = exc.value.partial
+    assert isinstance(pw, PointwiseResult)
+    assert pw.conditions.satisfied["C3"] is False  # f crosses the critical gap at t = 1 s
+    assert pw.t.size == 201 and np.min(np.abs(pw.det)) < 1e-3 * np.max(np.abs(pw.det))
+
+
+def test_tracking_response_plots_real_over_reference():
+    """TimeResponseData.plot with p1 and p1_ref on the same axes (tracking_response)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lti_microbots.engine.responses import tracking_response
+    from lti_microbots.engine.simulation import SimulationResult
+
+    t = np.linspace(0, 1, 11)
+    xr = np.column_stack([1e-2 + 0 * t, 0 * t, 0 * t, 0 * t])
+    x = xr + 1e-4 * np.exp(-t)[:, None]
+    r = SimulationResult(t, x, xr, x, 0 * t, 0 * t, np.zeros(11, bool), True, "ok", (0, 1))
+    resp = tracking_response(r)
+    assert resp.outputs.shape == (4, 2, 11) and resp.trace_labels == ["real", "reference"]
+    cplt = resp.plot(overlay_traces=True)
+    ax_p1 = cplt.axes[0, 0]
+    assert len(ax_p1.get_lines()) == 2  # real and reference on the p1 axes
+    np.testing.assert_allclose(ax_p1.get_lines()[1].get_ydata(), xr[:, 0])
+    plt.close("all")

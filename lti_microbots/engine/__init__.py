@@ -12,7 +12,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "loop_stability": ("closed_loop_matrices", "LoopExponents", "sampled_loop_exponents"),
     "maneuver_tracking": ("TrackingResult", "track_maneuver"),
     "observer_batch": ("BatchResult", "run_batch"),
-    "responses": ("result_response", "batch_response"),
+    "responses": ("result_response", "batch_response", "tracking_response"),
     "simulation": (
         "prepare_loop", "scenario_reference", "SimulationResult", "simulate_batch", "simulate",
         "tracking_statistics", "CONVERGED_BOUND", "CONVERGED_RULE", "converged",

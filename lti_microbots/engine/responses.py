@@ -25,7 +25,7 @@ import numpy as np
 
 from ..model.plant import STATE_NAMES
 
-__all__ = ["result_response", "batch_response"]
+__all__ = ["result_response", "batch_response", "tracking_response"]
 
 _REF_NAMES = tuple(f"{n}_ref" for n in STATE_NAMES)
 
@@ -68,6 +68,41 @@ def result_response(result, *, reference: bool = True, title: str | None = None
         output_labels=labels, state_labels=list(STATE_NAMES), input_labels=["u"],
         title=title, sysname="closed_loop", issiso=False,
         success=bool(result.completed), message=result.message)
+
+
+def tracking_response(result, *, title: str | None = None) -> control.TimeResponseData:
+    """One run and its reference as two traces of the same signals, for ``.plot()``.
+
+    ``tracking_response(r).plot(overlay_traces=True)`` draws p1 over p1_ref (and
+    p2, v1, v2 over theirs) on the same axes, real against reference;
+    :func:`result_response` puts ``p1`` and ``p1_ref`` on separate axes
+    (they are different signals there).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run.
+    title : str, optional
+        Title of the response.
+
+    Returns
+    -------
+    control.TimeResponseData
+        ``outputs`` (4, 2, M) [m, m, m/s, m/s]: trace 0 ``real``, trace 1
+        ``reference``; ``inputs`` (1, 2, M) the applied ``u`` and the reference
+        ``u_r`` [T/m] (``u`` twice when the run has no ``u_ref``).
+    """
+    x = np.asarray(result.x, float).T
+    xr = np.asarray(result.x_ref, float).T
+    u = np.asarray(result.u, float)
+    ur = u if getattr(result, "u_ref", None) is None else np.asarray(result.u_ref, float)
+    return control.TimeResponseData(
+        np.asarray(result.t, float), np.stack([x, xr], axis=1),
+        inputs=np.stack([u, ur])[np.newaxis], output_labels=list(STATE_NAMES),
+        input_labels=["u"], trace_labels=["real", "reference"], trace_types=["run"] * 2,
+        title=title,
+        sysname="closed_loop", issiso=False, success=bool(result.completed),
+        message=result.message)
 
 
 def batch_response(plan, batch: dict, *, reference: bool = True,

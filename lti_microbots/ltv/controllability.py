@@ -579,7 +579,8 @@ def analyze_controllability(reference, points: int = 501, *, window=None,
         ``points < 2`` or a window outside ``(0, duration]``.
     ComputationError
         If a Gramian cannot be integrated (e.g. it overflows along a gap with
-        a violently unstable linearization).
+        a violently unstable linearization, as near a critical gap); its
+        ``partial`` is the :class:`PointwiseResult` (det Gamma, rank, C1-C3).
     """
     if isinstance(points, bool) or not isinstance(points, (int, np.integer)) or points < 2:
         raise InputError("points", points, "must be an integer >= 2")
@@ -607,10 +608,12 @@ def analyze_controllability(reference, points: int = 501, *, window=None,
     growth = float(np.max(np.real(np.linalg.eigvals(frozen))))
     how = (f"the frozen-time A(t) of (8) has eigenvalues up to {growth:.4g} 1/s, "
            f"i.e. growth like exp({growth * T:.3g}) over the horizon")
+    pointwise = PointwiseResult(t, det, det_cf, _rank(gamma), conditions, critical_gaps(c))
     if growth * T > 300.0:  # the Gramian grows like exp(2 growth T): beyond double range
         raise ComputationError(
             f"the controllability Gramian of (8) on [0, {T:.6g}] s overflows double precision: "
-            + how)
+            + how + "; the pointwise answer (det Gamma, C1-C3) is in the error's `partial`",
+            partial=pointwise)
     try:
         gram = controllability_gramian(sys, 0.0, T, scaling=scaling, rtol=rtol,
                                        ivp_method=ivp_method)
@@ -619,7 +622,8 @@ def analyze_controllability(reference, points: int = 501, *, window=None,
     except ComputationError as exc:
         raise ComputationError(
             f"the controllability Gramian of (8) on [0, {T:.6g}] s could not be computed "
-            f"({exc}); " + how, partial=exc.partial) from None
+            f"({exc}); " + how + "; the pointwise answer (det Gamma, C1-C3) is in the error's "
+            "`partial`", partial=pointwise) from None
     far = far_apart_analysis(c) if not conditions.satisfied["C1"] else None
     return ControllabilityResult(
         t, det, det_cf, _rank(gamma), conditions, critical_gaps(c), gram, window,

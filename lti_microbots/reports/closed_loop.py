@@ -633,5 +633,18 @@ def simulation_notes(run: ClosedLoopRun) -> str:
                 f"{ex['nis_mean']:.3g} ({ex['nis_bounds_95'][0]:.3g}-"
                 f"{ex['nis_bounds_95'][1]:.3g}): {ex['nis_verdict']}"
                 + _CONSISTENCY_HINT.get(ex["nees_verdict"], "") + "\n")
+    learned = result.extra.get("learned")
+    if learned:
+        notes.append("learned by the adaptive filter (estimate +- std; truth; error):\n")
+        for name, v in learned.items():
+            if name == "vf":
+                notes.append(f"  vf: {v['estimate'] * 1e3:.4g} +- {v['std'] * 1e3:.2g} mm/s; "
+                             f"true {v['true'] * 1e3:.4g} mm/s; error "
+                             f"{v['error'] * 1e3:+.3g} mm/s\n")
+            else:
+                err = v["relative_error"]
+                notes.append(f"  {name}: {v['estimate']:.5g} +- {v['std']:.2g}; nominal "
+                             f"{v['nominal']:.5g}, true {v['true']:.5g}; error "
+                             + ("n/a" if err is None else f"{100 * err:+.2f} %") + "\n")
     notes += [f"warning: {w}\n" for w in run.warnings]
     return "".join(notes)

@@ -35,6 +35,7 @@ from ..scenario.load import Scenario
 
 __all__ = [
     "INFEASIBLE_PREFIXES",
+    "adaptive_learned",
     "ClosedLoopRun",
     "infeasible_warnings",
     "unstable_loop_advice",
@@ -121,6 +122,65 @@ class _StoppingEKF:
     def predict(self, k, u):
         if self.error is None:
             self.ekf.predict(k, u)
+
+
+def adaptive_learned(plan: LoopPlan, result: SimulationResult, scenario: Scenario,
+                     vf: float) -> dict:
+    """What an adaptive run learned: each estimated parameter, its std, the truth, the error.
+
+    The augmented EKF of the run is replayed on the run's own measurements and
+    inputs (the filter is deterministic given them, so this is the filter of
+    the run), up to its last sample.
+
+    Parameters
+    ----------
+    plan : LoopPlan
+        The adaptive plan (``plan.estimator["design"]``).
+    result : SimulationResult
+        The run (``y`` the measurements, ``u`` the applied input [T/m]).
+    scenario : Scenario
+        Its ``plant_coefficients`` are the truth.
+    vf : float
+        The true blood velocity [m/s].
+
+    Returns
+    -------
+    dict
+        Per parameter name (``a1`` ... ``vf``): ``estimate``, ``std``,
+        ``nominal``, ``true`` (SI: 1/s, m/s^2 per T/m, m^5/s^2, m/s) and
+        ``relative_error`` (estimate / true - 1; for vf the error [m/s] ``error``).
+    """
+    import numpy as np
+
+    from ..controllers.adaptive import AugmentedEKF
+    from ..estimation.augmented import VF_UNIT, coefficients_of
+
+    design = plan.estimator["design"]
+    est = AugmentedEKF(design)
+    est.start(1)
+    m = result.t.size
+    for k in range(m):
+        est.update(k, np.asarray(result.y[k], float)[None])
+        if k < m - 1:
+            est.predict(k, np.array([float(result.u[k])]))
+    th, sd = est.theta[0], est.theta_std[0]
+    a, alpha, e, vf_hat = coefficients_of(th, design)
+    truth = scenario.plant_coefficients
+    values = {"a": (a[0], truth.a, design.a), "alpha": (alpha[0], truth.alpha, design.alpha),
+              "e": (e[0], truth.e, design.e)}
+    out = {}
+    for j, name in enumerate(design.names):
+        if name == "vf":
+            out[name] = {"estimate": float(vf_hat[0]), "std": float(sd[j] * VF_UNIT),
+                         "nominal": 0.0, "true": float(vf),
+                         "error": float(vf_hat[0] - vf)}
+            continue
+        key, i = name[:-1], int(name[-1]) - 1
+        hat, true, nom = values[key]
+        out[name] = {"estimate": float(hat[i]), "std": float(hat[i] * sd[j]),
+                     "nominal": float(nom[i]), "true": float(true[i]),
+                     "relative_error": float(hat[i] / true[i] - 1) if true[i] else None}
+    return out
 
 
 def infeasible_warnings(warnings) -> list:
@@ -273,6 +333,8 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
     from ..estimation.sensing import sensing_summary
 
     result.extra.update(sensing_summary(plan))
+    if plan.kind == "adaptive" and result.y is not None and result.t.size:
+        result.extra["learned"] = adaptive_learned(plan, result, scenario, vf)
     lam, lam_full, loop_of = _loop_exponent(plan, design, ekf)
     result.extra.update({"sampled_loop_exponent": lam, "sampled_loop_exponent_of": loop_of,
                          "full_state_loop_exponent": lam_full})
