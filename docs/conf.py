@@ -25,9 +25,24 @@ extensions = [
     "sphinx.ext.mathjax",
     "numpydoc",
     "myst_parser",
+    "sphinx_gallery.gen_gallery",
 ]
+
+# The examples gallery (examples/plot_*.py), executed headless by the html build; the
+# doctest build only renders it (each example already ran in the html build).
+sphinx_gallery_conf = {
+    "examples_dirs": "../examples",
+    "gallery_dirs": "auto_examples",
+    "filename_pattern": r"/plot_",
+    "plot_gallery": "False" if "doctest" in sys.argv else "True",
+    "write_computation_times": False,
+    "download_all_examples": False,
+    "abort_on_example_error": True,
+    "matplotlib_animations": False,
+    "reset_modules": ("matplotlib",),
+}
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
-exclude_patterns = ["_build"]
+exclude_patterns = ["_build", "auto_examples/*.ipynb", "auto_examples/*.py", "auto_examples/*.zip"]
 master_doc = "index"
 html_theme = "alabaster"
 autodoc_default_options = {"members": True, "show-inheritance": False}

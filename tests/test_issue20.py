@@ -112,3 +112,27 @@ def test_tracking_response_plots_real_over_reference():
     assert len(ax_p1.get_lines()) == 2  # real and reference on the p1 axes
     np.testing.assert_allclose(ax_p1.get_lines()[1].get_ydata(), xr[:, 0])
     plt.close("all")
+
+
+def test_a_diverged_ekf_keeps_stdout_and_says_estimator_diverged(monkeypatch, tmp_path, capsys,
+                                                                 short_toml):
+    """The EKF raising at t = 0.1 s: the run stops there, stdout has the verdict, exit 1."""
+    from lti_microbots.base.errors import ComputationError
+    from lti_microbots.estimation.ekf import TwoRobotEKF
+
+    original = TwoRobotEKF.update
+
+    def update(self, k, t, y):
+        if k == 100:
+            raise ComputationError(f"the EKF diverged at t = {t:.6g} s (estimate [nan])")
+        return original(self, k, t, y)
+
+    monkeypatch.setattr(TwoRobotEKF, "update", update)
+    path = tmp_path / "short.toml"
+    path.write_text(short_toml)
+    code = main(["simulate", str(path), "--observer", "ekf", "--measure", "positions"])
+    out = capsys.readouterr()
+    assert code == 1
+    assert out.out.startswith("verdict: estimator diverged")
+    assert "samples = 100" in out.out and "the EKF diverged at t = 0.1 s" in out.out
+    assert "estimator diverged" in out.err and len(out.err.strip().splitlines()) == 1

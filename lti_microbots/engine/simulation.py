@@ -44,7 +44,7 @@ from .loop_stability import (  # noqa: F401  (re-exported)
     closed_loop_matrices,
     sampled_loop_exponents,
 )
-from .verdicts import CONVERGED_BOUND, CONVERGED_RULE, result_verdict, warn_verdict
+from .verdicts import CONVERGED_BOUND, CONVERGED_RULE, error_statistics, summary_keys, warn_verdict
 
 # LoopPlan, loop_controller, loop_estimator (lti_microbots.engine.loop_plan), ETDStepper
 # (lti_microbots.model.stepping) and closed_loop_matrices, LoopExponents, sampled_loop_exponents
@@ -312,21 +312,18 @@ class SimulationResult:
 
     @property
     def tracking_bias(self) -> np.ndarray:
-        """Mean of x - x_r over the stats window samples (NaN if none); std hides it."""
-        return tracking_statistics(self.t, self.error, self.stats_window, "mean")
+        """Mean of x - x_r over the stats window samples (NaN if none): what the std hides."""
+        return error_statistics(self.t, self.error, self.stats_window, "mean")
 
     @property
     def tracking_rms(self) -> np.ndarray:
         """RMS of x - x_r over the stats window samples (NaN if none): sqrt(bias^2 + std^2)."""
-        return tracking_statistics(self.t, self.error, self.stats_window, "rms")
+        return error_statistics(self.t, self.error, self.stats_window, "rms")
 
     @property
     def verdict(self) -> str:
-        """``converged``, ``not converged``, ``diverged``, ``estimator diverged`` or ``contact``.
-
-        The rules are those of :mod:`lti_microbots.engine.verdicts`.
-        """
-        return result_verdict(self)
+        """``converged``, ``not converged``, ``diverged``, ``estimator diverged``, ``contact``."""
+        return summary_keys(self)["verdict"]  # the rules of lti_microbots.engine.verdicts
 
     @property
     def saturation_fraction(self) -> float:
@@ -356,21 +353,12 @@ class SimulationResult:
     def summary(self) -> dict:
         """The ``simulate --json`` object (docs/contract.md section 3, plus extras)."""
         std = self.tracking_std
-        verdict = self.verdict
-
-        def listed(v):
-            return [None if not np.isfinite(e) else float(e) for e in v]
-
         out = {
-            "verdict": verdict,
-            "converged": verdict == "converged",
+            **summary_keys(self),  # verdict, converged, final_position_error, bias, RMS
             "t_end": float(self.t[-1]) if self.t.size else 0.0,
             "completed": bool(self.completed),
-            "final_position_error": final_position_error(self),
             "final_error": [float(v) for v in self.error[-1]] if self.t.size else [],
-            "tracking_std": listed(std),
-            "tracking_bias": listed(self.tracking_bias),
-            "tracking_rms": listed(self.tracking_rms),
+            "tracking_std": [None if not np.isfinite(v) else float(v) for v in std],
             "saturation_fraction": self.saturation_fraction,
             "max_abs_u": float(np.max(np.abs(self.u))) if self.u.size else 0.0,
             "samples": int(self.t.size),
@@ -382,9 +370,6 @@ class SimulationResult:
             out["contact_gap"] = self.contact_gap
         out.update(self.extra)
         return out
-
-
-# CONVERGED_BOUND, CONVERGED_RULE (the Monte Carlo rule): lti_microbots.engine.verdicts
 
 
 def final_position_error(result: SimulationResult) -> float:
@@ -450,8 +435,8 @@ def convergence_time(result: SimulationResult, bound: float = 1e-5):
     return float(result.t[bad[-1] + 1])
 
 
-def tracking_statistics(t, error, window, statistic: str = "std") -> np.ndarray:
-    """Population std (or mean, RMS) of ``error`` over samples with window[0] <= t <= window[1].
+def tracking_statistics(t, error, window) -> np.ndarray:
+    """Population std of ``error`` over samples with window[0] <= t <= window[1] (per column).
 
     Parameters
     ----------
@@ -461,14 +446,11 @@ def tracking_statistics(t, error, window, statistic: str = "std") -> np.ndarray:
         Errors at the samples (any units).
     window : tuple of 2 floats
         Statistics window [s].
-    statistic : {"std", "mean", "rms"}, optional
-        The population std (ddof = 0, default), the mean (bias) or the root
-        mean square.
 
     Returns
     -------
     numpy.ndarray (k,)
-        The statistic per column, in the units of ``error``; NaN when no
+        The std (ddof = 0) per column, in the units of ``error``; NaN when no
         sample falls in the window.
     """
     t = np.asarray(t)
@@ -476,12 +458,7 @@ def tracking_statistics(t, error, window, statistic: str = "std") -> np.ndarray:
     sel = (t >= lo - 1e-12) & (t <= hi + 1e-12)
     if not sel.any():
         return np.full(np.shape(error)[-1], np.nan)
-    e = np.asarray(error)[sel]
-    if statistic == "mean":
-        return np.mean(e, axis=0)
-    if statistic == "rms":
-        return np.sqrt(np.mean(e**2, axis=0))
-    return np.std(e, axis=0, ddof=0)
+    return np.std(np.asarray(error)[sel], axis=0, ddof=0)
 
 
 def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,

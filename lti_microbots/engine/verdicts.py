@@ -39,6 +39,7 @@ __all__ = [
     "CONVERGED", "NOT_CONVERGED", "CONTACT", "DIVERGED", "ESTIMATOR_DIVERGED", "VERDICTS",
     "CONVERGED_BOUND", "CONVERGED_RULE", "DIVERGED_FACTOR", "DIVERGED_RULE", "EXIT_CODES",
     "verdict", "batch_verdicts", "exit_code", "result_verdict", "verdict_line", "warn_verdict",
+    "error_statistics", "summary_keys",
 ]
 
 CONVERGED = "converged"
@@ -240,3 +241,65 @@ def warn_verdict(result, *, stacklevel: int = 3) -> str:
              + (f" ({CONVERGED_RULE} fails)" if v == NOT_CONVERGED else ""),
              ConvergenceWarning, stacklevel=stacklevel)
     return v
+
+
+def error_statistics(t, error, window, statistic: str = "std") -> np.ndarray:
+    """Population std, mean (bias) or RMS of ``error`` over the samples with t in ``window``.
+
+    Parameters
+    ----------
+    t : array_like (M,)
+        Sample times [s].
+    error : array_like (M, k)
+        Errors at the samples (any units).
+    window : tuple of 2 floats
+        Statistics window [s] (inclusive, to 1e-12 s).
+    statistic : {"std", "mean", "rms"}, optional
+        The population std (ddof = 0, default), the mean or the root mean square.
+
+    Returns
+    -------
+    numpy.ndarray (k,)
+        Per column, in the units of ``error``; NaN when no sample falls in the window.
+    """
+    t = np.asarray(t)
+    lo, hi = window
+    sel = (t >= lo - 1e-12) & (t <= hi + 1e-12)
+    if not sel.any():
+        return np.full(np.shape(error)[-1], np.nan)
+    e = np.asarray(error)[sel]
+    if statistic == "mean":
+        return np.mean(e, axis=0)
+    if statistic == "rms":
+        return np.sqrt(np.mean(e**2, axis=0))
+    if statistic != "std":
+        raise ValueError(f"statistic {statistic!r}: must be 'std', 'mean' or 'rms'")
+    return np.std(e, axis=0, ddof=0)
+
+
+def summary_keys(result) -> dict:
+    """The verdict keys of a run's ``summary()``: ``verdict``, ``converged``,
+    ``final_position_error`` [m], ``tracking_bias`` and ``tracking_rms`` [m, m, m/s, m/s].
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run (``t``, ``x``, ``x_ref``, ``stats_window``, ``completed``, ``message``).
+
+    Returns
+    -------
+    dict
+        JSON-safe (non-finite numbers as None).
+    """
+    v = result_verdict(result)
+    t = np.asarray(result.t)
+    err = np.asarray(result.x) - np.asarray(result.x_ref)
+    fe = float(np.max(np.abs(err[-1, :2]))) if t.size else math.nan
+
+    def listed(a):
+        return [float(x) if np.isfinite(x) else None for x in a]
+
+    return {"verdict": v, "converged": v == CONVERGED,
+            "final_position_error": fe if math.isfinite(fe) else None,
+            "tracking_bias": listed(error_statistics(t, err, result.stats_window, "mean")),
+            "tracking_rms": listed(error_statistics(t, err, result.stats_window, "rms"))}

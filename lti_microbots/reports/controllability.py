@@ -66,12 +66,16 @@ from .plan import (  # noqa: F401 - plan_text, write_plan_report re-exported
     plot_reference,
     write_plan_report,
 )
-from .pointwise import identical_robots_dict, pointwise_dict, pointwise_text  # noqa: F401
+from .pointwise import (  # noqa: F401
+    identical_robots_dict,
+    pointwise_dict,
+    pointwise_text,
+    rank_line,
+)
 
 __all__ = [
     "SLIDING_WINDOWS",
     "UNRESOLVED_HINT",
-    "rank_line",
     "controllability_dict",
     "controllability_text",
     "plot_det",
@@ -570,29 +574,6 @@ UNRESOLVED_HINT = ("to resolve it, try: the scaled Gramian (states in mm, mm/s) 
                    "`scaling` in lti_microbots.ltv.gramians.controllability_gramian; a smaller "
                    "rtol (1e-12); a shorter horizon or --window (fewer decades of drag "
                    "between the ends); a gap that stays away from the critical gaps")
-
-
-def rank_line(rank, c3: bool) -> str:
-    """``rank Gamma(t) at the N samples: lo to hi``, and where it drops between them (C3).
-
-    Parameters
-    ----------
-    rank : array_like of int
-        rank Gamma(t_k) at the samples.
-    c3 : bool
-        Whether C3 holds (det Gamma(t) != 0 on the whole horizon).
-
-    Returns
-    -------
-    str
-        One line.
-    """
-    rank = np.asarray(rank, int)
-    text = f"rank Gamma(t) at the {rank.size} samples: {rank.min()} to {rank.max()}"
-    if not c3 and rank.min() == rank.max():
-        text += (" (full at every sample; it drops below full only at the isolated instants "
-                 "where det Gamma = 0, between the samples: C3 above)")
-    return text
 
 
 def controllability_report(scenario: Scenario, *, points: int = 501, window=None, out=None,

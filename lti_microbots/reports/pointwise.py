@@ -16,7 +16,30 @@ import numpy as np
 from ..ltv.controllability import PointwiseResult, pointwise_controllability
 from ..scenario.load import Scenario
 
-__all__ = ["pointwise_dict", "pointwise_text", "identical_robots_dict"]
+__all__ = ["pointwise_dict", "pointwise_text", "identical_robots_dict", "rank_line"]
+
+
+def rank_line(rank, c3: bool) -> str:
+    """``rank Gamma(t) at the N samples: lo to hi``, and where it drops between them (C3).
+
+    Parameters
+    ----------
+    rank : array_like of int
+        rank Gamma(t_k) at the samples.
+    c3 : bool
+        Whether C3 holds (det Gamma(t) != 0 on the whole horizon).
+
+    Returns
+    -------
+    str
+        One line.
+    """
+    rank = np.asarray(rank, int)
+    text = f"rank Gamma(t) at the {rank.size} samples: {rank.min()} to {rank.max()}"
+    if not c3 and rank.min() == rank.max():
+        text += (" (full at every sample; it drops below full only at the isolated instants "
+                 "where det Gamma = 0, between the samples: C3 above)")
+    return text
 
 
 def _finite_or_none(x):
@@ -115,8 +138,6 @@ def pointwise_text(d: dict) -> str:
         v = np.array([np.nan if x is None else abs(x) for x in d[k]])
         lines.append(f"max |det Gamma| {label} = {np.nanmax(v):.4g} (SI)" if np.isfinite(v).any()
                      else f"det Gamma {label}: not finite")
-    from .controllability import rank_line
-
     lines.append(rank_line(d["rank"], bool(d["conditions"]["C3"])))
     lines.append("verdict: " + d["verdict"])
     if d["warnings"]:

@@ -40,6 +40,7 @@ from ...engine.simulation import (
     simulate_batch,
     tracking_statistics,
 )
+from ...engine.verdicts import error_statistics
 from ...scenario.load import Scenario, load_scenario
 from .draws import (
     RunInputs,
@@ -189,8 +190,8 @@ def run_chunk(task: ChunkTask) -> dict:
             out["contact_time"][r] = res["contact_time"][j]
         out["final_error"][r] = err[-1]
         out["tracking_std"][r] = tracking_statistics(plan.t[:m], err, task.window)
-        out["tracking_bias"][r] = tracking_statistics(plan.t[:m], err, task.window, "mean")
-        out["tracking_rms"][r] = tracking_statistics(plan.t[:m], err, task.window, "rms")
+        out["tracking_bias"][r] = error_statistics(plan.t[:m], err, task.window, "mean")
+        out["tracking_rms"][r] = error_statistics(plan.t[:m], err, task.window, "rms")
         out["saturation_fraction"][r] = float(np.mean(res["saturated"][j, :m]))
         out["max_abs_u"][r] = float(np.max(np.abs(res["u"][j, :m])))
     return out
