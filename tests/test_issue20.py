@@ -136,3 +136,39 @@ def test_a_diverged_ekf_keeps_stdout_and_says_estimator_diverged(monkeypatch, tm
     assert out.out.startswith("verdict: estimator diverged")
     assert "samples = 100" in out.out and "the EKF diverged at t = 0.1 s" in out.out
     assert "estimator diverged" in out.err and len(out.err.strip().splitlines()) == 1
+
+
+def test_progress_bar_only_on_a_terminal(capsys):
+    from lti_microbots.base import progress
+
+    with progress.progress_bar(3, desc="x") as bar:  # pytest's stderr is no terminal
+        assert not bar.active
+        bar(1)
+        bar("step")
+    assert capsys.readouterr().err == ""
+    with progress.progress_bar(2, desc="forced", enabled=True) as bar:
+        assert bar.active
+        bar("one")
+        bar("two")  # a named step counts the previous one as done
+        assert bar.bar.n == 1
+    progress.set_enabled(False)
+    try:
+        assert not progress.progress_bar(1, enabled=None).active
+    finally:
+        progress.set_enabled(True)
+
+
+def test_reproduce_lines_end_with_the_verdict():
+    from types import SimpleNamespace
+
+    from lti_microbots.engine.simulation import SimulationResult
+    from lti_microbots.reports.closed_loop import reproduction_text
+
+    t = np.linspace(0, 1, 5)
+    xr = np.zeros((5, 4))
+    x = xr.copy()
+    x[:, 0] = 1.33e-3  # 1.33 mm off at the end: not converged
+    r = SimulationResult(t, x, xr, x, 0 * t, 0 * t, np.zeros(5, bool), True, "ran", (0, 1))
+    case = SimpleNamespace(scenario=SimpleNamespace(name="sim2"), result=r)
+    line = reproduction_text(SimpleNamespace(cases=[case]))
+    assert line.rstrip().endswith("| verdict: not converged") and "completed" not in line
