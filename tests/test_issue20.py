@@ -172,3 +172,15 @@ def test_reproduce_lines_end_with_the_verdict():
     case = SimpleNamespace(scenario=SimpleNamespace(name="sim2"), result=r)
     line = reproduction_text(SimpleNamespace(cases=[case]))
     assert line.rstrip().endswith("| verdict: not converged") and "completed" not in line
+
+
+def test_observer_warnings_reach_scripts(monkeypatch, short):
+    """The EKF's observability warnings go through warnings.warn (ObservabilityWarning)."""
+    from lti_microbots import ObservabilityWarning
+    from lti_microbots.studies import closed_loop
+
+    monkeypatch.setattr(closed_loop, "observer_warnings",
+                        lambda ref, design: ["measurement model 'positions' observes weakly"])
+    with pytest.warns(ObservabilityWarning, match="observes weakly"):
+        run = closed_loop.run_closed_loop(short, observer="ekf", measure="positions")
+    assert "measurement model 'positions' observes weakly" in run.warnings

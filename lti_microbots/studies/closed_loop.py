@@ -312,7 +312,11 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
         result.extra.update({"observer": "kalman" if plan.estimator is not None else "none",
                              "measure": m})
     else:
-        warnings += observer_warnings(plan.reference, design)
+        from ..base.warnings import ObservabilityWarning, warn
+
+        for w in observer_warnings(plan.reference, design):  # scripts see them too
+            warn(w, ObservabilityWarning)
+            warnings.append(w)
         x0, P0 = design.prior(plan.x_ref[0])
         ekf = TwoRobotEKF(scenario.coefficients, design, x0, P0)
         from ..base.progress import progress_bar
@@ -363,10 +367,13 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
                            f"final max |p_i - p_ri| = {final_position_error(result) * 1e3:.4g} mm")
                         + ")")
     if ekf is not None and result.extra.get("nees_verdict") not in (None, "consistent"):
+        from ..base.warnings import ObservabilityWarning, warn
+
         warnings.append(f"the EKF is {result.extra['nees_verdict']} (NEES mean "
                         f"{result.extra['nees_mean']:.3g} outside its 95 % bounds "
                         f"{result.extra['nees_bounds_95'][0]:.3g}-"
                         f"{result.extra['nees_bounds_95'][1]:.3g})")
+        warn(warnings[-1], ObservabilityWarning)
     result.extra["warnings"] = warnings
     from ..base.json_units import SIMULATE_UNITS, units_for
 
