@@ -2,7 +2,7 @@
 A Monte Carlo study
 ===================
 
-Twelve sim1 loops (tvlqr at Ts = 10 ms, 2.5 s, the reference planned from
+Eight sim1 loops (tvlqr at Ts = 10 ms, 2.5 s, the reference planned from
 where the robots start) on plants whose physical parameters are drawn with a
 2 % spread: the success rate with its 95 % interval, the verdict of every
 run, and the final position errors against the 1 mm rule.
@@ -15,7 +15,7 @@ from lti_microbots import load_scenario, run_study
 
 s = (load_scenario("sim1").with_reference(start="measured").with_controller(kind="tvlqr")
      .with_simulation(duration=2.5, sample_time=0.01, stats_window=(2.0, 2.5)))
-study = run_study(s, 12, 0.02, seed=1)
+study = run_study(s, 8, 0.02, seed=1)
 lo, hi = study.success_interval
 print(f"success rate {100 * study.success_rate:.0f} % (95 % interval {100 * lo:.0f} to "
       f"{100 * hi:.0f} %); verdicts: {study.verdicts}")

@@ -92,6 +92,7 @@ def verdict(*, completed: bool, contact: bool = False, finite: bool = True,
 
     Examples
     --------
+    >>> from lti_microbots.engine.verdicts import verdict
     >>> verdict(completed=True, final_error=2e-4)
     'converged'
     >>> verdict(completed=True, final_error=4e-3, initial_error=2e-3)

@@ -33,6 +33,7 @@ def consistency_verdict(mean: float, bounds) -> str:
 
     Examples
     --------
+    >>> from lti_microbots.estimation.consistency import consistency_verdict
     >>> consistency_verdict(1.33, (3.88, 4.12))
     'pessimistic'
     >>> consistency_verdict(4.0, (3.88, 4.12)), consistency_verdict(9.0, (3.88, 4.12))
