@@ -286,10 +286,12 @@ def test_simulate_cli_adaptive_json(tmp_path, capsys):
     path = tmp_path / "short.toml"
     path.write_text(SIM1.read_text().replace("duration = 5.0", "duration = 0.4").replace(
         "stats_window = [3.0, 5.0]", "stats_window = [0.0, 0.4]"))
-    assert main(["simulate", str(path), "--controller", "adaptive", "--measure", "positions",
-                 "--json"]) == 0
+    code = main(["simulate", str(path), "--controller", "adaptive", "--measure", "positions",
+                 "--json"])
     s = json.loads(capsys.readouterr().out)
     assert s["controller"] == "adaptive" and s["measure"] == "positions"
+    assert code == {"converged": 0, "not converged": 3, "diverged": 3}[s["verdict"]]
+    assert set(s["learned"]) >= {"a1", "a2", "alpha1", "alpha2", "vf"}
 
 
 def test_montecarlo_cli_adaptive_keeps_its_keys(tmp_path, capsys):

@@ -269,7 +269,8 @@ def test_cli_simulate_vf_on_a_short_file(tmp_path, capsys):
     path.write_text(text)
     code = main(["simulate", str(path), "--controller", "tvlqr", "--vf", "0.005", "--json"])
     obj = json.loads(capsys.readouterr().out)
-    assert code == 0 and obj["vf"] == 0.005 and obj["controller"] == "tvlqr"
+    assert obj["vf"] == 0.005 and obj["controller"] == "tvlqr"
+    assert code == {"converged": 0, "not converged": 3}[obj["verdict"]]  # 0.3 s: not yet
     s = load_scenario(path).with_controller(kind="tvlqr")
     want = simulate(s, vf=5e-3).summary()
     plain = simulate(s).summary()

@@ -60,8 +60,10 @@ def _covered(path, units, models=()):
 
 
 def _json(capsys, *argv):
-    assert main(list(argv)) == 0
-    return json.loads(capsys.readouterr().out)
+    code = main(list(argv))
+    obj = json.loads(capsys.readouterr().out)
+    assert code == (0 if obj.get("verdict", "converged") == "converged" else 3)  # ran
+    return obj
 
 
 def _check(obj, skip=(), models=()):

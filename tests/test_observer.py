@@ -567,8 +567,8 @@ def test_cli_simulate_with_observer(capsys, tmp_path):
     path.write_text(short_text(0.1))
     code, out, err = run_main(capsys, "simulate", str(path), "--observer", "ekf", "--measure",
                               "positions", "--measure-std", "2e-4", "--json")
-    assert code == 0, err
     obj = json.loads(out)
+    assert code == {"converged": 0, "not converged": 3, "diverged": 3}[obj["verdict"]], err
     assert obj["observer"] == "ekf" and obj["measure"] == "positions"
     assert obj["measure_std"] == [2e-4, 2e-4]
     assert len(obj["estimation_rmse"]) == 4 and all(v > 0 for v in obj["estimation_rmse"])
@@ -577,10 +577,10 @@ def test_cli_simulate_with_observer(capsys, tmp_path):
     # the human output names the filter
     code, out, _ = run_main(capsys, "simulate", str(path), "--observer", "ekf", "--measure",
                             "single", "--out", str(tmp_path / "o"))
-    assert code == 0
+    assert code in (0, 3)
     assert "observer: EKF on 'single'" in out and "estimation RMSE" in out
     assert "warning: measurement model 'single' observes the robots only weakly" in out
-    assert (tmp_path / "o" / "sim1_estimates.csv").exists()
+    assert (tmp_path / "o" / "sim1_backstepping_ekf-single_ts1ms_estimates.csv").exists()
     # an [observer] table switches the EKF on by default; --observer none switches it off
     path.write_text(short_text(0.1, observer='model = "centroid"\n'))
     code, out, _ = run_main(capsys, "simulate", str(path), "--json", "--observer", "none")

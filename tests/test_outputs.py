@@ -112,7 +112,7 @@ def test_simulate_with_an_escaping_name_and_the_ekf_writes_inside_out(tmp_path, 
     path.write_text(short(name="../../ESCAPED"))
     out = tmp_path / "o1" / "o2"
     code, _, err = run(capsys, "simulate", path, "--observer", "ekf", "--out", out)
-    assert code in (0, 1), err
+    assert code in (0, 1, 3), err
     written = files_under(tmp_path) - {path}
     names = sorted(p.name for p in written)
     assert all(p.parent == out for p in written), written
@@ -120,7 +120,9 @@ def test_simulate_with_an_escaping_name_and_the_ekf_writes_inside_out(tmp_path, 
         "estimates.csv", "estimates.png", "simulation.csv", "simulation.json", "simulation.md",
         "simulation.png"]
     md = next(p for p in written if p.name.endswith("simulation.md")).read_text()
-    assert "](_.._ESCAPED_simulation.png)" in md  # the Markdown image resolves
+    png = next(p.name for p in written if p.name.endswith("simulation.png"))
+    assert png.startswith("_.._ESCAPED_backstepping_ekf-")  # the name escapes nothing
+    assert f"]({png})" in md  # the Markdown image resolves
 
 
 @pytest.mark.parametrize("name", ["a/b", "nul\x00byte"])

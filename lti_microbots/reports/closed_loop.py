@@ -123,18 +123,22 @@ def run_stem(scenario: Scenario, result: SimulationResult) -> str:
     if scenario.controller.integral and kind != "backstepping":
         kind += "-int"
     obs, measure = ex.get("observer", "none"), ex.get("measure", "full")
+
+    def num(v):  # 0.5 -> "0p5": no dot in a file stem
+        return f"{v:g}".replace(".", "p")
+
     parts = [scenario.name, kind, "state" if obs == "none" else
-             f"{'ekf' if obs == 'ekf' else 'kf'}-{measure}", f"ts{sim.sample_time * 1e3:g}ms"]
+             f"{'ekf' if obs == 'ekf' else 'kf'}-{measure}", f"ts{num(sim.sample_time * 1e3)}ms"]
     period = ex.get("measure_period")
     if period and abs(period - sim.sample_time) > 1e-12:
-        parts.append(f"p{period * 1e3:g}ms")
+        parts.append(f"p{num(period * 1e3)}ms")
     if ex.get("delay"):
         parts.append(f"d{ex['delay']}")
     if scenario.reference.start != "reference":
         parts.append(scenario.reference.start)
     if ex.get("vf"):
-        parts.append(f"vf{ex['vf'] * 1e3:g}")
-    return "_".join(parts).replace(".", "p")
+        parts.append(f"vf{num(ex['vf'] * 1e3)}")
+    return "_".join(parts)
 
 
 def simulation_text(scenario: Scenario, result: SimulationResult) -> str:

@@ -70,8 +70,8 @@ def study_text(result: StudyResult) -> str:
         f"final position error (completed runs): median {_mm(r.final_position_error.median)} "
         f"mm, 5-95 % {_mm(r.final_position_error.p5)} to {_mm(r.final_position_error.p95)} mm",
         "verdicts: " + (", ".join(f"{k} {n}" for k, n in r.verdicts.items()) or "none"),
-        "tracking error over the stats window (completed runs), median [5 %, 95 %] of the "
-        "bias (mean), std and RMS:",
+        "tracking std, with the bias (mean error: the std hides it) and RMS beside it, over "
+        "the stats window (completed runs), median [5 %, 95 %]:",
     ]
 
     def q(stat, k):
