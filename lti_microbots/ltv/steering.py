@@ -270,6 +270,24 @@ def _refine(u, sys_s, W_solve, d, method, steps: int = 4):
     return taken
 
 
+def _refusal(result, n, rtol, max_condition) -> str | None:
+    """Why the Gramian cannot give eta (module docstring, point 1), or None."""
+    why = None
+    if not result.all_resolved:
+        k = int(np.sum(~result.resolved))
+        why = (f"{k} of its {n} eigenvalues not resolved (smallest < "
+               f"{result.eigenvalue_upper_bounds[0]:.3g} against a largest of "
+               f"{result.eigenvalues[-1]:.3g}; condition number {result.condition_text()}, "
+               f"rtol {rtol:.0e} resolves {result.digits:.1f} digits)")
+    elif result.condition_number * np.finfo(float).eps > SOLVE_LIMIT:
+        why = (f"condition number {result.condition_number:.3g} x eps "
+               f"{np.finfo(float).eps:.2g} > {SOLVE_LIMIT:g}: no double-precision solve "
+               "resolves eta")
+    elif max_condition is not None and result.condition_number > max_condition:
+        why = f"condition number {result.condition_number:.3g} > max_condition {max_condition:.3g}"
+    return why
+
+
 def minimum_energy_input(
     sys,
     t0: float,
@@ -356,19 +374,7 @@ def minimum_energy_input(
     method = _check_method(ivp_method)
     rtol = _check_rtol(rtol)
     result, Phi = _compute(sys, t0, t1, "reachability", s, rtol, method)
-    why = None
-    if not result.all_resolved:
-        k = int(np.sum(~result.resolved))
-        why = (f"{k} of its {n} eigenvalues not resolved (smallest < "
-               f"{result.eigenvalue_upper_bounds[0]:.3g} against a largest of "
-               f"{result.eigenvalues[-1]:.3g}; condition number {result.condition_text()}, "
-               f"rtol {rtol:.0e} resolves {result.digits:.1f} digits)")
-    elif result.condition_number * np.finfo(float).eps > SOLVE_LIMIT:
-        why = (f"condition number {result.condition_number:.3g} x eps "
-               f"{np.finfo(float).eps:.2g} > {SOLVE_LIMIT:g}: no double-precision solve "
-               "resolves eta")
-    elif max_condition is not None and result.condition_number > max_condition:
-        why = f"condition number {result.condition_number:.3g} > max_condition {max_condition:.3g}"
+    why = _refusal(result, n, rtol, max_condition)
     if why is not None:
         raise SingularGramianError(
             f"reachability Gramian on [{t0:.6g}, {t1:.6g}] s is singular to the precision of "

@@ -339,6 +339,19 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
     result.extra.update(sensing_summary(plan))
     if plan.kind == "adaptive" and result.y is not None and result.t.size:
         result.extra["learned"] = adaptive_learned(plan, result, scenario, vf)
+    lam, lam_full, loop_of, verdict = _judge(scenario, plan, design, ekf, result, warnings, vf)
+    conv = verdict == CONVERGED
+    result.extra["warnings"] = warnings
+    from ..base.json_units import SIMULATE_UNITS, units_for
+
+    result.extra["units"] = units_for(result.summary(), SIMULATE_UNITS)
+    return ClosedLoopRun(scenario=scenario, plan=plan, result=result, design=design, ekf=ekf,
+                         exponent=float(lam), converged=bool(conv), warnings=tuple(warnings),
+                         verdict=verdict, exponent_of=loop_of, full_state_exponent=lam_full)
+
+
+def _judge(scenario, plan, design, ekf, result, warnings: list, vf) -> tuple:
+    """Stability of the loop that ran, the verdict and their warnings (into ``warnings``)."""
     lam, lam_full, loop_of = _loop_exponent(plan, design, ekf)
     result.extra.update({"sampled_loop_exponent": lam, "sampled_loop_exponent_of": loop_of,
                          "full_state_loop_exponent": lam_full})
@@ -374,13 +387,7 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
                         f"{result.extra['nees_bounds_95'][0]:.3g}-"
                         f"{result.extra['nees_bounds_95'][1]:.3g})")
         warn(warnings[-1], ObservabilityWarning)
-    result.extra["warnings"] = warnings
-    from ..base.json_units import SIMULATE_UNITS, units_for
-
-    result.extra["units"] = units_for(result.summary(), SIMULATE_UNITS)
-    return ClosedLoopRun(scenario=scenario, plan=plan, result=result, design=design, ekf=ekf,
-                         exponent=float(lam), converged=bool(conv), warnings=tuple(warnings),
-                         verdict=verdict, exponent_of=loop_of, full_state_exponent=lam_full)
+    return lam, lam_full, loop_of, verdict
 
 
 def _loop_exponent(plan: LoopPlan, design, ekf) -> tuple:
