@@ -196,6 +196,11 @@ def test_cli_compare_json(capsys):
     assert row["sample_time"] == 0.01
     assert row["completed"] is True and isinstance(row["converged"], bool)
     assert len(row["tracking_std"]) == 4 and len(row["final_error"]) == 4
+    assert row["verdict"] in ("converged", "not converged", "diverged")
+    assert (row["verdict"] == "converged") is row["converged"]
+    assert len(row["tracking_bias"]) == len(row["tracking_rms"]) == 4  # beside the std
+    np.testing.assert_allclose(np.square(row["tracking_rms"]), np.square(row["tracking_bias"])
+                               + np.square(row["tracking_std"]), rtol=1e-9)
 
 
 @pytest.mark.parametrize("command", ["compare", "simulate", "montecarlo"])
@@ -264,7 +269,8 @@ def test_cli_simulate_vf_on_a_short_file(tmp_path, capsys):
     path.write_text(text)
     code = main(["simulate", str(path), "--controller", "tvlqr", "--vf", "0.005", "--json"])
     obj = json.loads(capsys.readouterr().out)
-    assert code == 0 and obj["vf"] == 0.005 and obj["controller"] == "tvlqr"
+    assert obj["vf"] == 0.005 and obj["controller"] == "tvlqr"
+    assert code == {"converged": 0, "not converged": 3}[obj["verdict"]]  # 0.3 s: not yet
     s = load_scenario(path).with_controller(kind="tvlqr")
     want = simulate(s, vf=5e-3).summary()
     plain = simulate(s).summary()

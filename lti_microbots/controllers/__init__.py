@@ -14,7 +14,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "parameter_prior", "check_parameters", "coefficients_of", "augmented_rhs_jacobian",
         "augmented_step", "AugmentedEKF", "FilterpyAugmentedEKF", "replan_offset",
         "AdaptiveController", "gain_sensitivities", "adaptive_estimator_data", "adaptive_loop",
-        "adaptive_runner", "plan_adaptive", "AdaptivePlan",
+        "adaptive_runner", "plan_adaptive", "AdaptivePlan", "adaptive_learned", "adaptive_summary",
     ),
     "backstepping": (
         "charpoly_jet", "TriangularForm", "triangular_form", "strict_feedback_gains",

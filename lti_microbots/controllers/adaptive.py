@@ -100,6 +100,8 @@ __all__ = [
     "adaptive_runner",
     "plan_adaptive",
     "AdaptivePlan",
+    "adaptive_learned",
+    "adaptive_summary",
 ]
 
 #: Random walk of each log coefficient [1/sqrt(s)] and of theta_vf [mm/s/sqrt(s)].
@@ -699,3 +701,82 @@ class AdaptivePlan:
     def build(self, plan, *, substeps: int = 4):
         """The augmented EKF of the plan (the controller reading it comes from the runner)."""
         return AugmentedEKF(self.design)
+
+
+def adaptive_learned(plan, result, scenario, vf: float) -> dict:
+    """What an adaptive run learned: each estimated parameter, its std, the truth, the error.
+
+    The augmented EKF of the run is replayed on the run's own measurements and
+    inputs (the filter is deterministic given them, so this is the filter of
+    the run), up to its last sample.
+
+    Parameters
+    ----------
+    plan : LoopPlan
+        The adaptive plan (``plan.estimator.design``).
+    result : SimulationResult
+        The run (``y`` the measurements, ``u`` the applied input [T/m]).
+    scenario : Scenario
+        Its ``plant_coefficients`` are the truth.
+    vf : float
+        The true blood velocity [m/s].
+
+    Returns
+    -------
+    dict
+        Per parameter name (``a1`` ... ``vf``): ``estimate``, ``std``,
+        ``nominal``, ``true`` (SI: 1/s, m/s^2 per T/m, m^5/s^2, m/s) and
+        ``relative_error`` (estimate / true - 1; for vf the error [m/s] ``error``).
+    """
+    from ..estimation.augmented import VF_UNIT
+
+    design = plan.estimator.design
+    est = AugmentedEKF(design)
+    est.start(1)
+    m = result.t.size
+    for k in range(m):
+        est.update(k, np.asarray(result.y[k], float)[None])
+        if k < m - 1:
+            est.predict(k, np.array([float(result.u[k])]))
+    th, sd = est.theta[0], est.theta_std[0]
+    a, alpha, e, vf_hat = coefficients_of(th, design)
+    truth = scenario.plant_coefficients
+    values = {"a": (a[0], truth.a, design.a), "alpha": (alpha[0], truth.alpha, design.alpha),
+              "e": (e[0], truth.e, design.e)}
+    out = {}
+    for j, name in enumerate(design.names):
+        if name == "vf":
+            out[name] = {"estimate": float(vf_hat[0]), "std": float(sd[j] * VF_UNIT),
+                         "nominal": 0.0, "true": float(vf),
+                         "error": float(vf_hat[0] - vf)}
+            continue
+        key, i = name[:-1], int(name[-1]) - 1
+        hat, true, nom = values[key]
+        out[name] = {"estimate": float(hat[i]), "std": float(hat[i] * sd[j]),
+                     "nominal": float(nom[i]), "true": float(true[i]),
+                     "relative_error": float(hat[i] / true[i] - 1) if true[i] else None}
+    return out
+
+
+def adaptive_summary(plan, result, scenario, vf: float) -> dict:
+    """The ``adaptive`` kind's summary fields of a run: ``learned`` (:func:`adaptive_learned`).
+
+    Parameters
+    ----------
+    plan : lti_microbots.controllers.plan.LoopPlan
+        The adaptive plan.
+    result : lti_microbots.engine.results.SimulationResult
+        The run.
+    scenario : lti_microbots.scenario.load.Scenario
+        The scenario (its true plant).
+    vf : float
+        The true blood velocity [m/s].
+
+    Returns
+    -------
+    dict
+        ``{"learned": ...}``, or empty for a run without measurements.
+    """
+    if result.y is None or not result.t.size:
+        return {}
+    return {"learned": adaptive_learned(plan, result, scenario, vf)}

@@ -122,7 +122,8 @@ class ControllerKind:
         objects for a plan; None: the gain schedule of the plan and the
         estimator its plan builds (:func:`lti_microbots.engine.loop_plan.loop_objects`).
     summary : callable, str or None
-        ``summary(plan) -> dict``: extra summary fields of a run's plan.
+        ``summary(plan, result, scenario, vf) -> dict``: extra summary fields of
+        a run (the adaptive kind: what its filter learned).
     in_compare : bool
         ``compare`` runs it by default.
     """
@@ -311,5 +312,5 @@ BUILTIN_KINDS = (
         "adaptive", f"{_PKG}.adaptive:plan_adaptive",
         description="tvlqr re-planned on an augmented EKF's estimate of a, alpha, e and vf",
         measures=True, sensing=False, runner=f"{_PKG}.adaptive:adaptive_runner",
-        in_compare=False),
+        summary=f"{_PKG}.adaptive:adaptive_summary", in_compare=False),
 )

@@ -6,9 +6,10 @@ object, ``to_time_response()`` a :class:`control.TimeResponseData`. It is
 immutable (frozen, its arrays read-only, its extras a read-only mapping;
 :meth:`SimulationResult.with_extra` makes a copy with more summary fields).
 
-The figures are written once here: the statistics window
-(:func:`stats_mask`), the tracking statistics (std, bias, RMS), the
-convergence rule (:data:`CONVERGED_RULE`) and the settling time.
+The figures are written once: the statistics window and the std, bias and
+RMS over it (:mod:`lti_microbots.engine.statistics`), the verdict and the
+convergence rule (:mod:`lti_microbots.engine.verdicts`), the settling time
+(:func:`convergence_time`).
 """
 
 from __future__ import annotations
@@ -18,40 +19,21 @@ from types import MappingProxyType
 
 import numpy as np
 
+from .statistics import error_statistics
+from .verdicts import CONVERGED_BOUND, summary_keys
+
 __all__ = [
     "SimulationResult",
-    "stats_mask",
+    "RAN_TO_THE_END",
     "tracking_statistics",
-    "CONVERGED_BOUND",
-    "CONVERGED_RULE",
     "converged",
     "convergence_time",
     "final_position_error",
 ]
 
-#: The success rule of ``converged`` (the Monte Carlo rule): the final position errors bound.
-CONVERGED_BOUND = 1e-3
-CONVERGED_RULE = "completed and max_i |p_i - p_ri| <= 1 mm at the last sample"
-
-
-def stats_mask(t, window) -> np.ndarray:
-    """The samples of ``t`` inside the statistics window (both ends included, 1e-12 s slack).
-
-    Parameters
-    ----------
-    t : array_like (M,)
-        Sample times [s].
-    window : tuple of 2 floats
-        The window [s].
-
-    Returns
-    -------
-    numpy.ndarray of bool (M,)
-        ``window[0] <= t_k <= window[1]``.
-    """
-    t = np.asarray(t, float)
-    lo, hi = window
-    return (t >= lo - 1e-12) & (t <= hi + 1e-12)
+#: The message of a run that reached its horizon (no contact, finite state); its verdict
+#: says whether it converged (:mod:`lti_microbots.engine.verdicts`).
+RAN_TO_THE_END = "ran to the end: no contact, finite state"
 
 
 def tracking_statistics(t, error, window) -> np.ndarray:
@@ -70,12 +52,9 @@ def tracking_statistics(t, error, window) -> np.ndarray:
     -------
     numpy.ndarray (k,)
         The std (ddof = 0) per column, in the units of ``error``; NaN when no
-        sample falls in the window.
+        sample falls in the window (:func:`~lti_microbots.engine.statistics.error_statistics`).
     """
-    sel = stats_mask(t, window)
-    if not sel.any():
-        return np.full(np.shape(error)[-1], np.nan)
-    return np.std(np.asarray(error)[sel], axis=0, ddof=0)
+    return error_statistics(t, error, window, "std")
 
 
 def _frozen(value):
@@ -109,7 +88,8 @@ class SimulationResult:
     completed : bool
         False when the run stopped early (robots touching, estimate diverged).
     message : str
-        Why it stopped, with time and gap, or "completed".
+        Why it stopped, with time and gap, or :data:`RAN_TO_THE_END` (the verdict
+        is :attr:`verdict`).
     stats_window : tuple
         Window [s] of :attr:`tracking_std`.
     contact_time, contact_gap : float or None
@@ -189,6 +169,21 @@ class SimulationResult:
         return tracking_statistics(self.t, self.error, self.stats_window)
 
     @property
+    def tracking_bias(self) -> np.ndarray:
+        """Mean of x - x_r over the stats window samples (NaN if none): what the std hides."""
+        return error_statistics(self.t, self.error, self.stats_window, "mean")
+
+    @property
+    def tracking_rms(self) -> np.ndarray:
+        """RMS of x - x_r over the stats window samples (NaN if none): sqrt(bias^2 + std^2)."""
+        return error_statistics(self.t, self.error, self.stats_window, "rms")
+
+    @property
+    def verdict(self) -> str:
+        """``converged``, ``not converged``, ``diverged``, ``estimator diverged``, ``contact``."""
+        return summary_keys(self)["verdict"]  # the rules of lti_microbots.engine.verdicts
+
+    @property
     def saturation_fraction(self) -> float:
         """Share of samples at which the actuator limit was active."""
         return float(np.mean(self.saturated)) if self.saturated.size else 0.0
@@ -217,6 +212,7 @@ class SimulationResult:
         """The ``simulate --json`` object (docs/contract.md section 3, plus extras)."""
         std = self.tracking_std
         out = {
+            **summary_keys(self),  # verdict, converged, final_position_error, bias, RMS
             "t_end": float(self.t[-1]) if self.t.size else 0.0,
             "completed": bool(self.completed),
             "n_robots": self.n_robots,

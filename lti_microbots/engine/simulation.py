@@ -42,12 +42,14 @@ from .loop_stability import (  # noqa: F401  (re-exported)
 from .results import (  # noqa: F401  (re-exported)
     CONVERGED_BOUND,
     CONVERGED_RULE,
+    RAN_TO_THE_END,
     SimulationResult,
     converged,
     convergence_time,
     final_position_error,
     tracking_statistics,
 )
+from .verdicts import warn_verdict
 
 # LoopPlan, loop_controller, loop_estimator (engine.loop_plan), ETDStepper (model.stepping),
 # the loop exponents (engine.loop_stability) and the result type and its figures
@@ -404,13 +406,14 @@ def simulate(scenario, *, plan: LoopPlan | None = None, substeps: int = 4,
     m = int(out["alive_until"][0])
     window = sim.stats_window if sim.stats_window is not None else (0.0, sim.duration)
     completed = m == plan.t.size
-    message, tc, gc = ("completed", None, None) if completed else _run_message(out, m)
+    message, tc, gc = (RAN_TO_THE_END, None, None) if completed else _run_message(out, m)
     res = SimulationResult(plan.t[:m], out["x"][0, :m], plan.x_ref[:m], out["x_meas"][0, :m],
                            out["u_cmd"][0, :m], out["u"][0, :m], out["saturated"][0, :m],
                            completed, message, tuple(window), tc, gc, plan.u_ref[:m],
                            out["y"][0, :m] if "y" in out else None)
     if raise_on_contact and not completed:
         raise ContactError(message, time=tc, gap=gc, partial=res)
+    warn_verdict(res)  # a ConvergenceWarning unless it converged (engine.verdicts)
     return res
 
 
@@ -477,7 +480,7 @@ def track_maneuver(plan, x0, *, sample_time: float = 1e-3, position_scale: float
                          contact_distance=np.asarray(c.contact_distances)[None])
     m = int(out["alive_until"][0])
     completed = m == t.size
-    message, tc, gc = ("completed", None, None) if completed else _run_message(out, m)
+    message, tc, gc = (RAN_TO_THE_END, None, None) if completed else _run_message(out, m)
     return SimulationResult(t[:m], out["x"][0, :m], lp.x_ref[:m], out["x_meas"][0, :m],
                             out["u_cmd"][0, :m], out["u"][0, :m], out["saturated"][0, :m],
                             completed, message, (0.0, float(t[-1])), tc, gc, lp.u_ref[:m])

@@ -30,7 +30,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "SampledLTV", "LQRSchedule", "KalmanSchedule", "discretize_ltv", "finite_horizon_lqr",
         "kalman_schedule", "process_noise_covariance", "lyapunov_exponents",
     ),
-    "steering": ("MinimumEnergyInput", "minimum_energy_input"),
+    "steering": ("MinimumEnergyInput", "minimum_energy_input", "SOLVE_LIMIT", "DEFAULT_TOL"),
     "symbolic": ("SymbolicJet", "as_matrix", "ltv_from_matrices", "ltv_from_model"),
     "system": ("LTVSystem", "silverman_meadows", "observability_matrix_ltv"),
 }, former="ltv")

@@ -26,5 +26,5 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     ),
     "optimal_pycontrol": ("PythonControlResult", "piece_system", "solve_with_python_control"),
     "reachability": ("InputBoundCheck", "input_bound_check", "ReachabilityVerdict"),
-    "trajectory": ("Reference", "plan_reference", "describe_times"),
+    "trajectory": ("Reference", "plan_reference", "as_gap", "describe_times"),
 })

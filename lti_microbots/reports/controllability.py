@@ -66,10 +66,16 @@ from .plan import (  # noqa: F401 - plan_text, write_plan_report re-exported
     plot_reference,
     write_plan_report,
 )
-from .pointwise import identical_robots_dict, pointwise_dict, pointwise_text  # noqa: F401
+from .pointwise import (  # noqa: F401
+    identical_robots_dict,
+    pointwise_dict,
+    pointwise_text,
+    rank_line,
+)
 
 __all__ = [
     "SLIDING_WINDOWS",
+    "UNRESOLVED_HINT",
     "controllability_dict",
     "controllability_text",
     "plot_det",
@@ -196,7 +202,7 @@ def controllability_text(result: ControllabilityResult, *, scaled: ScaledGramian
         lines.append(f"  {key}: {'holds' if ok else 'FAILS'} - {result.conditions.reasons[key]}")
     lines.append(f"min |det Gamma| = {det[i]:.4g} (SI) at t = {t[i]:.4g} s; max relative "
                  f"difference Silverman-Meadows vs (13) = {rel.max():.3g}")
-    lines.append(f"rank Gamma(t): {int(np.min(result.rank))} to {int(np.max(result.rank))}")
+    lines.append(rank_line(result.rank, result.conditions.satisfied["C3"]))
     gaps = result.critical_gaps
     if gaps == "all":
         lines.append("critical gaps (9): every constant gap (chi2 chi4 = 0 and chi1 chi3^2 = 0)")
@@ -214,6 +220,8 @@ def controllability_text(result: ControllabilityResult, *, scaled: ScaledGramian
         lines.append("Gramian (mm, mm/s): eigenvalues " + ", ".join(gs.eigenvalue_texts())
                      + f"; condition number {gs.condition_text()}")
     lines.append("verdict: " + gramian_verdict(g))
+    if not g.all_resolved:
+        lines.append(UNRESOLVED_HINT)
     lines.append(f"sliding windows of {result.window:.4g} s ({len(result.sliding.windows)}): "
                  f"condition number {sliding_range(result.sliding)}")
     if warnings:
@@ -561,8 +569,15 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
 # end to end and the subcommands
 
 
+#: What to try when an eigenvalue of the Gramian is not resolved.
+UNRESOLVED_HINT = ("to resolve it, try: the scaled Gramian (states in mm, mm/s) or your own "
+                   "`scaling` in lti_microbots.ltv.gramians.controllability_gramian; a smaller "
+                   "rtol (1e-12); a shorter horizon or --window (fewer decades of drag "
+                   "between the ends); a gap that stays away from the critical gaps")
+
+
 def controllability_report(scenario: Scenario, *, points: int = 501, window=None, out=None,
-                           cross_check: bool = True, stem: str | None = None):
+                           cross_check: bool = True, stem: str | None = None, progress=None):
     """Plan, analyse and (with ``out``) write the report of one scenario.
 
     Parameters
@@ -580,6 +595,8 @@ def controllability_report(scenario: Scenario, *, points: int = 501, window=None
         With ``out``: also the Gramian cross-check by other integrators.
     stem : str, optional
         File name prefix (sanitised); None: the bare names.
+    progress : callable, optional
+        Called with the name of each step (:mod:`lti_microbots.base.progress`).
 
     Raises
     ------
@@ -598,6 +615,9 @@ def controllability_report(scenario: Scenario, *, points: int = 501, window=None
     measured = scenario.reference.start == "measured"
     if measured:  # Proposition 1 is about f(t): analyse the Lemma 1 reference of f
         scenario = scenario.with_reference(start="reference")
+    from ..base.progress import report
+
+    report(progress, "planning the reference")
     reference = plan_scenario(scenario)
     warnings = list(reference.warnings)
     if measured:
@@ -605,6 +625,7 @@ def controllability_report(scenario: Scenario, *, points: int = 501, window=None
                         "from [reference] x1, v1 (the coast and join of the simulated "
                         "reference have no gap formula to differentiate)")
     try:
+        report(progress, "det Gamma, C1-C3, Gramians")
         result = analyze_controllability(reference, points, window=window,
                                          sliding_points=min(SLIDING_WINDOWS, points))
     except ComputationError as exc:  # the Gramian failed: keep C1-C3 and det Gamma
@@ -612,10 +633,12 @@ def controllability_report(scenario: Scenario, *, points: int = 501, window=None
                                        np.linspace(0.0, reference.duration, points))
         raise ComputationError(str(exc), partial=pointwise_dict(
             pw, name=scenario.name, warnings=warnings, gramian_error=str(exc))) from None
+    report(progress, "scaled Gramians")
     scaled = scaled_gramians(reference, result, sliding=out is not None)
     d = controllability_dict(result, scaled=scaled, warnings=tuple(warnings),
                              name=scenario.name)
     if out is not None:
+        report(progress, "writing the report")
         write_controllability_report(scenario, reference, result, out, scaled=scaled,
                                      cross_check=cross_check, stem=stem)
     return reference, result, scaled, d
