@@ -10,9 +10,9 @@ then tracked from an initial state off the plan by the sampled TV-LQR.
 
 import matplotlib.pyplot as plt
 import numpy as np
-from lti_microbots.engine.maneuver_tracking import track_maneuver
 
 from lti_microbots import scenario_from_text
+from lti_microbots.engine.simulation import track_maneuver
 from lti_microbots.planning.maneuver import plan_maneuver
 
 s = scenario_from_text("""
@@ -35,7 +35,7 @@ plan = plan_maneuver(s.row, s.maneuver, u_max=0.5, warm_start="constant",
 print("maneuver:", "met" if plan.success else "NOT met", "-", plan.message)
 x0 = np.array([0.0, -15e-3, -30e-3, 0.02, 0.02, 0.02])  # velocities off the plan [m/s]
 tr = track_maneuver(plan, x0, sample_time=1e-2, position_scale=1e-4)
-print(f"TV-LQR tracking: final max |p_i - p_ri| = {tr.final_error * 1e6:.3g} um")
+print(f"TV-LQR tracking: final max |p_i - p_ri| = {tr.final_position_error * 1e6:.3g} um")
 
 fig, ax = plt.subplots(figsize=(6.5, 3.8))
 for i, col in enumerate("kbg"):

@@ -343,15 +343,15 @@ def test_simulate_adaptive_shows_what_it_learned():
     sc = _short_sim1(duration=0.5)
     run = run_closed_loop(sc, controller="adaptive", vf=3e-3)
     learned = run.result.extra["learned"]
-    design = run.plan.estimator["design"]
+    design = run.plan.estimator.design
     assert list(learned) == list(design.names) and "vf" in learned
     # the filter of the run, driven by the kernel itself on the same noise
     plan = run.plan
     est = AugmentedEKF(design)
     ctl = AdaptiveController(plan, est)
-    H = plan.estimator["H"]
+    H = plan.estimator.H
     noise = (np.random.default_rng(sc.simulation.seed).standard_normal((plan.t.size, H.shape[0]))
-             * np.asarray(plan.estimator["std"]))[None]
+             * np.asarray(plan.estimator.std))[None]
     simulate_batch(plan, sc.coefficients, np.asarray(sc.simulation.x0)[None], noise, vf=3e-3,
                    estimator=est, controller=ctl, measurement=H)
     assert learned["vf"]["estimate"] == pytest.approx(est.theta[0][-1] * VF_UNIT, rel=1e-9)

@@ -238,7 +238,7 @@ FORMER: dict[str, dict[str, str]] = {
         "written_files": "reports.outputs",
     },
     "closed_loop": {
-        "CONVERGED_RULE": "engine.results",
+        "CONVERGED_RULE": "engine.verdicts",
         "ClosedLoopRun": "studies.closed_loop",
         "ComputationError": "base.errors",
         "FilterDesign": "estimation.filter_design",
@@ -326,7 +326,7 @@ FORMER: dict[str, dict[str, str]] = {
         "steady_offset_floor": "studies.comparison",
     },
     "comparison_report": {
-        "CONVERGED_RULE": "engine.results",
+        "CONVERGED_RULE": "engine.verdicts",
         "CONVERGENCE_BOUND": "studies.comparison",
         "compare_dict": "reports.comparison",
         "compare_markdown": "reports.comparison",
@@ -1205,8 +1205,8 @@ FORMER: dict[str, dict[str, str]] = {
     "simulation": {
         "COMMON_MODE": "controllers.schedule",
         "CONTROLLER_KINDS": "scenario.specs",
-        "CONVERGED_BOUND": "engine.results",
-        "CONVERGED_RULE": "engine.results",
+        "CONVERGED_BOUND": "engine.verdicts",
+        "CONVERGED_RULE": "engine.verdicts",
         "ContactError": "base.errors",
         "ETDStepper": "model.stepping",
         "InputError": "base.errors",

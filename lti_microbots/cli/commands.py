@@ -179,13 +179,12 @@ def simulate(args) -> int:
     from ..reports.outputs import emit_json
     from ..studies.closed_loop import run_closed_loop
 
-    _two_robots(args, "simulate")
     scenario = load_scenario(args.scenario)
     changes = {}
     if getattr(args, "sample_time", None) is not None:
         changes["sample_time"] = args.sample_time
     if getattr(args, "noise_std", None) is not None:
-        changes["noise_std"] = (args.noise_std,) * 4
+        changes["noise_std"] = (args.noise_std,) * (2 * scenario.n_robots)
     if getattr(args, "seed", None) is not None:
         changes["seed"] = args.seed
     if changes:

@@ -53,7 +53,7 @@ def closed_loop_matrices(plan: LoopPlan, Phi: np.ndarray, Gamma: np.ndarray) -> 
     n = plan.x_ref.shape[1]
     K = plan.K[:N]
     integral = plan.K_int is not None
-    lqg = isinstance(plan.estimator, KalmanPlan)  # adaptive: its tvlqr loop
+    lqg = isinstance(plan.estimator, (KalmanPlan, _FilterGains))  # adaptive: its tvlqr loop
     nx = n + int(integral) + (n if lqg else 0)
     M = np.zeros((N, nx, nx))
     eye = np.eye(n)
@@ -80,6 +80,15 @@ def closed_loop_matrices(plan: LoopPlan, Phi: np.ndarray, Gamma: np.ndarray) -> 
             M[:, j:, n] = G[:, :, 0] * Ki[:, None]
             M[:, n, j:] = plan.sample_time * (c @ post_e)
     return M
+
+
+@dataclass(frozen=True)
+class _FilterGains:
+    """The gains an EKF used, ``L`` (M, n, p) and ``H`` (p, n), in the place of the lqg
+    schedule (:func:`estimator_loop_exponents`)."""
+
+    L: np.ndarray
+    H: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -217,5 +226,6 @@ def estimator_loop_exponents(plan: LoopPlan, P_post, H, R, *,
     if m < 1:
         raise ValueError("no filter update recorded")
     L = P[:m] @ H.T @ np.linalg.inv(np.atleast_2d(R))  # (m, n, p)
-    est = {"L": L[:, :4, :], "H": H[:, :4]}
+    n = plan.x_ref.shape[1]
+    est = _FilterGains(L[:, :n, :], H[:, :n])
     return sampled_loop_exponents(replace(plan, t=plan.t[: m + 1], estimator=est), exact=exact)

@@ -40,8 +40,6 @@ from .loop_stability import (  # noqa: F401  (re-exported)
     sampled_loop_exponents,
 )
 from .results import (  # noqa: F401  (re-exported)
-    CONVERGED_BOUND,
-    CONVERGED_RULE,
     RAN_TO_THE_END,
     SimulationResult,
     converged,
@@ -49,7 +47,7 @@ from .results import (  # noqa: F401  (re-exported)
     final_position_error,
     tracking_statistics,
 )
-from .verdicts import warn_verdict
+from .verdicts import CONVERGED_BOUND, CONVERGED_RULE, warn_verdict  # noqa: F401
 
 # LoopPlan, loop_controller, loop_estimator (engine.loop_plan), ETDStepper (model.stepping),
 # the loop exponents (engine.loop_stability) and the result type and its figures
@@ -200,7 +198,7 @@ def prepare_loop(scenario, *, reference=None, sample_time: float | None = None,
     if not (np.isfinite(ts) and 0 < ts <= sim.duration):
         raise InputError("simulation.sample_time", ts,
                          f"must be in (0, duration = {sim.duration:.6g}] s", "s")
-    start = getattr(scenario.reference, "start", "reference")
+    start = scenario.start
     if start not in spec.starts:
         raise InputError("reference.start", start, f"is not offered by the {spec.name} "
                          f"controller (it accepts: {', '.join(spec.starts)})")

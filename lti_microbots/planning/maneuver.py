@@ -113,6 +113,18 @@ class ManeuverPlan:
         """T [s]."""
         return float(self.t_nodes[-1])
 
+    @property
+    def warnings(self) -> tuple:
+        """What a tracking loop must know of this plan, as :class:`Reference` says it.
+
+        ``("infeasible under the actuator limit: ...",)`` when the planner did not
+        meet its target (``success`` false), else ``()``.
+        """
+        if self.success:
+            return ()
+        return (f"infeasible under the actuator limit: the maneuver planner missed its "
+                f"target ({self.message}; gap miss {np.max(np.abs(self.gap_miss)):.3g} m)",)
+
     def interval(self, t) -> np.ndarray:
         """Index of the interval of each time (the last interval includes T)."""
         t = np.atleast_1d(np.asarray(t, float))

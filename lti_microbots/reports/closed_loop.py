@@ -54,6 +54,15 @@ STATE_LABELS = ("p1", "p2", "v1", "v2")
 UNITS_MM = ("mm", "mm", "mm/s", "mm/s")
 
 
+def _labels(n_robots: int) -> tuple[tuple, tuple]:
+    """State labels ``p1 .. pN, v1 .. vN`` and their units in mm for N robots."""
+    if n_robots == 2:
+        return STATE_LABELS, UNITS_MM
+    from ..model.row import state_names
+
+    return tuple(state_names(n_robots)), ("mm",) * n_robots + ("mm/s",) * n_robots
+
+
 def _figure(size):
     """A Figure of ``size`` inches on an Agg canvas (no pyplot state)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -94,7 +103,7 @@ def run_label(scenario: Scenario, result: SimulationResult) -> str:
     period = ex.get("measure_period", sim.sample_time) or sim.sample_time
     parts = [f"{kind}{integral}", feedback, f"Ts = {sim.sample_time * 1e3:.4g} ms",
              f"measured every {period * 1e3:.4g} ms", f"delay {ex.get('delay', 0)}",
-             f"start {scenario.reference.start}", f"seed {sim.seed}"]
+             f"start {scenario.start}", f"seed {sim.seed}"]
     if ex.get("vf"):
         parts.append(f"vf = {ex['vf'] * 1e3:.4g} mm/s")
     return f"{scenario.name}: " + ", ".join(parts)
@@ -134,8 +143,8 @@ def run_stem(scenario: Scenario, result: SimulationResult) -> str:
         parts.append(f"p{num(period * 1e3)}ms")
     if ex.get("delay"):
         parts.append(f"d{ex['delay']}")
-    if scenario.reference.start != "reference":
-        parts.append(scenario.reference.start)
+    if scenario.start != "reference":
+        parts.append(scenario.start)
     if ex.get("vf"):
         parts.append(f"vf{num(ex['vf'] * 1e3)}")
     return "_".join(parts)
@@ -175,18 +184,18 @@ def simulation_text(scenario: Scenario, result: SimulationResult) -> str:
     ]
     std, bias, rms = result.tracking_std, result.tracking_bias, result.tracking_rms
     err = result.error[-1]
+    labels, units = _labels(result.n_robots)
     lo, hi = result.stats_window
     if not np.all(np.isfinite(std)):  # no sample in the window: no rows of nan
         lines.append(f"no tracking statistics: no sample in the stats window [{lo:.4g}, "
                      f"{hi:.4g}] s (the run stopped at t = {result.t[-1]:.6g} s)")
         lines.append("final error: " + ", ".join(
-            f"{n} {e * 1e3:.4g} {u}" for n, e, u in zip(STATE_LABELS, err, UNITS_MM,
-                                                        strict=True)))
+            f"{n} {e * 1e3:.4g} {u}" for n, e, u in zip(labels, err, units, strict=True)))
         return "\n".join(lines) + "\n"
     lines.append(f"tracking error x - x_r over [{lo:.4g}, {hi:.4g}] s (bias = mean; "
                  "std hides the bias, RMS does not):")
-    for i, name in enumerate(STATE_LABELS):
-        u = UNITS_MM[i]
+    for i, name in enumerate(labels):
+        u = units[i]
         lines.append(f"  {name}: bias {bias[i] * 1e3:10.4g}  std {std[i] * 1e3:10.4g}  RMS "
                      f"{rms[i] * 1e3:10.4g} {u:5s}  final error {err[i] * 1e3:10.4g} {u}")
     return "\n".join(lines) + "\n"
@@ -222,8 +231,10 @@ def write_simulation_files(scenario: Scenario, result: SimulationResult, plan: L
     csv_path = output_path(out, stem, "simulation", "csv")
     with atomic_open(csv_path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["t_s", "p1_m", "p2_m", "v1_m_s", "v2_m_s", "p1_ref_m", "p2_ref_m",
-                    "v1_ref_m_s", "v2_ref_m_s", "u_cmd_T_m", "u_T_m", "saturated"])
+        labels, _ = _labels(result.n_robots)
+        cols = [f"{name}_{'m' if name[0] == 'p' else 'm_s'}" for name in labels]
+        w.writerow(["t_s", *cols, *(c.replace("_m", "_ref_m", 1) for c in cols),
+                    "u_cmd_T_m", "u_T_m", "saturated"])
         for k in range(result.t.size):
             w.writerow([f"{result.t[k]:.9g}", *(f"{v:.12g}" for v in result.x[k]),
                         *(f"{v:.12g}" for v in result.x_ref[k]), f"{result.u_cmd[k]:.12g}",
@@ -240,32 +251,44 @@ def write_simulation_files(scenario: Scenario, result: SimulationResult, plan: L
     return [csv_path, json_path, png, md]
 
 
+def _contact_distances(scenario: Scenario) -> tuple:
+    """Contact distance of each neighbour gap [m] (r_i + r_{i+1}; zeros if not given)."""
+    if scenario.n_robots > 2:
+        return tuple(scenario.row.contact_distances)
+    return (scenario.coefficients.contact_distance,)
+
+
 def _axes_run(axes, scenario: Scenario, result: SimulationResult, title: str = ""):
-    """Fill a column of 4 axes (gap, positions, velocities, input) with one run."""
+    """Fill a column of 4 axes (gaps, positions, velocities, input) with one run of N robots."""
     t, x, xr = result.t, result.x, result.x_ref
+    n = result.n_robots
+    colors = ("k", "b", "g", "m", "tab:orange", "tab:brown")
     ax = axes[0]
-    ax.plot(t, _mm(x[:, 0] - x[:, 1]), "k-", lw=1.2, label="real gap $x_1 - x_2$")
-    ax.plot(t, _mm(xr[:, 0] - xr[:, 1]), "r--", lw=1.2, label="reference $f(t)$")
-    if scenario.coefficients.contact_distance > 0:
-        ax.axhline(_mm(scenario.coefficients.contact_distance), color="0.5", ls=":", lw=1,
-                   label="contact $r_1 + r_2$")
+    for i, dc in enumerate(_contact_distances(scenario)):
+        c = colors[i % len(colors)]
+        gap = f"x_{i + 1} - x_{i + 2}"
+        ax.plot(t, _mm(x[:, i] - x[:, i + 1]), "-", color=c, lw=1.2, label=f"real gap ${gap}$")
+        ax.plot(t, _mm(xr[:, i] - xr[:, i + 1]), "--", color="r" if n == 2 else c, lw=1.0,
+                label="reference $f(t)$" if n == 2 else f"reference ${gap}$")
+        if dc > 0 and (i == 0 or n > 2):
+            ax.axhline(_mm(dc), color="0.5", ls=":", lw=1,
+                       label="contact $r_1 + r_2$" if n == 2 else
+                       ("contact $r_i + r_{i+1}$" if i == 0 else None))
     ax.set_ylabel("gap [mm]")
     ax.set_title(title, fontsize=8)
-    ax = axes[1]
-    ax.plot(t, _mm(x[:, 0]), "k-", lw=1.2, label="robot 1 real")
-    ax.plot(t, _mm(xr[:, 0]), "r:", lw=1.5, label="robot 1 reference")
-    ax.plot(t, _mm(x[:, 1]), "b-", lw=1.2, label="robot 2 real")
-    ax.plot(t, _mm(xr[:, 1]), "c--", lw=1.2, label="robot 2 reference")
-    ax.set_ylabel("position [mm]")
-    ax = axes[2]
-    ax.plot(t, _mm(x[:, 2]), "k-", lw=0.8, label="robot 1 real")
-    ax.plot(t, _mm(xr[:, 2]), "r:", lw=1.5, label="robot 1 reference")
-    ax.plot(t, _mm(x[:, 3]), "b-", lw=0.8, label="robot 2 real")
-    ax.plot(t, _mm(xr[:, 3]), "c--", lw=1.2, label="robot 2 reference")
-    ax.set_ylabel("velocity [mm/s]")
-    lo, hi = np.percentile(_mm(xr[:, 2:]), [0, 100])
+    for ax, offset, width, unit in ((axes[1], 0, 1.2, "position [mm]"),
+                                    (axes[2], n, 0.8, "velocity [mm/s]")):
+        for i in range(n):
+            c = colors[i % len(colors)]
+            ax.plot(t, _mm(x[:, offset + i]), "-", color=c, lw=width,
+                    label=f"robot {i + 1} real")
+            ax.plot(t, _mm(xr[:, offset + i]), ":" if i % 2 == 0 else "--",
+                    color="r" if c == "k" else "c" if c == "b" else c, lw=1.5 if i % 2 == 0
+                    else 1.2, label=f"robot {i + 1} reference")
+        ax.set_ylabel(unit)
+    lo, hi = np.percentile(_mm(xr[:, n:]), [0, 100])
     span = max(hi - lo, 1.0)
-    ax.set_ylim(min(lo - 2 * span, -250), max(hi + 2 * span, 250))
+    axes[2].set_ylim(min(lo - 2 * span, -250), max(hi + 2 * span, 250))
     ax = axes[3]
     ax.plot(t, result.u, "k-", lw=0.8, label="applied $u_a$")
     if result.u_ref is not None:

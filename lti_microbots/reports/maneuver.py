@@ -2,7 +2,7 @@
 
 See :mod:`lti_microbots.planning.maneuver` for the planning,
 :mod:`lti_microbots.planning.maneuver_linearization` for the controllability check and
-:mod:`lti_microbots.engine.maneuver_tracking` for the tracking; ``docs/nrobots.md`` for the keys.
+:mod:`lti_microbots.engine.simulation` for the tracking; ``docs/nrobots.md`` for the keys.
 """
 
 from __future__ import annotations
@@ -151,7 +151,7 @@ def tracking_summary(scenario, plan: ManeuverPlan) -> dict | None:
     """Track a met maneuver from ``[simulation] x0`` with the sampled TV-LQR, and judge it.
 
     The scenario's ``[controller]`` scales and ``[simulation]`` sample time and
-    noise are used (:func:`lti_microbots.engine.maneuver_tracking.track_maneuver`).
+    noise are used (:func:`lti_microbots.engine.simulation.track_maneuver`).
 
     Parameters
     ----------
@@ -167,7 +167,7 @@ def tracking_summary(scenario, plan: ManeuverPlan) -> dict | None:
         [m], ``max_position_error`` [m], ``saturation_fraction``, ``sample_time``
         [s], ``message``; None without a ``[simulation]`` table or a met plan.
     """
-    from ..engine.maneuver_tracking import track_maneuver
+    from ..engine.simulation import track_maneuver
     from ..engine.verdicts import verdict
 
     sim, ctl = scenario.simulation, scenario.controller

@@ -151,6 +151,14 @@ class Scenario:
         return 2 if self.row is None else self.row.n_robots
 
     @property
+    def start(self) -> str:
+        """Where the loop starts its reference: ``reference.start`` (``"reference"`` for a
+        row of N > 2 robots, whose reference is its ``[maneuver]``)."""
+        if isinstance(self.reference, MissingTable):
+            return "reference"
+        return getattr(self.reference, "start", "reference")
+
+    @property
     def plant_coefficients(self) -> Coefficients | RowCoefficients:
         """The coefficients of the plant that is simulated (``truth`` if given; the row's
         for N > 2)."""

@@ -242,7 +242,7 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
             raise InputError("observer", "ekf", "runs on every control step without delay: "
                              "with a [sensing] period or delay use --controller lqg (or "
                              "full-state feedback, predicted through the model)")
-    warnings, ekf = list(plan.reference.warnings), None
+    warnings, ekf = list(getattr(plan.reference, "warnings", ())), None
     if plan.estimator is not None:
         warnings += list(plan.estimator.warnings)
     extra = {}
