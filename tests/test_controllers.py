@@ -16,7 +16,6 @@ import scipy.linalg
 from filterpy.kalman import KalmanFilter
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
-from scipy.interpolate import CubicSpline
 
 from lti_microbots.controllers import (
     COMMON_MODE,
@@ -266,25 +265,40 @@ def test_reference_model_is_the_flow_jacobian_along_the_reference(ref1):
     c = ref1.coefficients
     x_ref = ref1.state(t)
     scale = np.array([1e-3, 1e-3, 1e-2, 1e-2])
-    fine = np.linspace(0.0, 0.12, 1201)
-    u_r = CubicSpline(fine, ref1.input(fine))  # u_r(t) inside the periods (not held)
+    rtol = 1e-13
 
     def flow(k, x0, du=0.0):
+        # the exact u_r(t) inside the periods (not held): an interpolant of it would put
+        # knots (kinks in its higher derivatives) inside every period, and DOP853 at this
+        # rtol across them makes the finite differences noisy (4e-5 instead of 1e-10)
         def rhs(tt, y):
-            return dynamics(tt, y, float(u_r(tt)) + du, c)
+            return dynamics(tt, y, float(ref1.input(np.array([tt]))[0]) + du, c)
 
-        return solve_ivp(rhs, (t[k], t[k + 1]), x0, method="DOP853", rtol=1e-13,
+        return solve_ivp(rhs, (t[k], t[k + 1]), x0, method="DOP853", rtol=rtol,
                          atol=1e-17).y[:, -1]
 
+    def central(k, h):
+        """Central differences in the scaled state z = x / scale, step h (in z)."""
+        e = h * scale
+        return np.column_stack([(flow(k, x_ref[k] + e[j] * np.eye(4)[j])
+                                 - flow(k, x_ref[k] - e[j] * np.eye(4)[j])) / (2 * e[j])
+                                for j in range(4)])
+
+    phys = scale[None, :] / scale[:, None]  # entries in physical units (1 mm ~ 10 mm/s)
     for k in (0, 11):
         base = flow(k, x_ref[k])
         assert_allclose(base / scale, x_ref[k + 1] / scale, rtol=0, atol=1e-7)  # the reference
-        eps = 1e-4 * scale
-        cols = [(flow(k, x_ref[k] + eps[j] * np.eye(4)[j])
-                 - flow(k, x_ref[k] - eps[j] * np.eye(4)[j])) / (2 * eps[j]) for j in range(4)]
-        Phi = np.column_stack(cols)
-        phys = scale[None, :] / scale[:, None]  # entries in physical units (1 mm ~ 10 mm/s)
-        assert_allclose(sm.Phi[k] * phys, Phi * phys, rtol=0, atol=2e-5)
+        # the tolerance follows from the two errors of a central difference of step h:
+        # truncation ~ C h^2, estimated from h and 2h (Phi(2h) - Phi(h) = 3 C h^2), and the
+        # solver's noise, each flow within ~rtol of |z|, so <= rtol max|z| / h in a
+        # difference; twice their sum (measured here: 2e-10 against a tolerance 1e-8..2e-8)
+        h = 1e-4
+        Phi, Phi2 = central(k, h), central(k, 2 * h)
+        truncation = np.max(np.abs((Phi2 - Phi) * phys)) / 3
+        noise = rtol * np.max(np.abs(x_ref[k:k + 2] / scale)) / h
+        tol = 2 * (truncation + noise)
+        assert tol < 1e-6  # small against the 1e-3 the frozen A would be off: it can fail
+        assert_allclose(sm.Phi[k] * phys, Phi * phys, rtol=0, atol=tol)
         # A frozen at t_k would be 1e-3..1e-2 off here: the test sees the difference
         frozen = scipy.linalg.expm(jacobian_state(x_ref[k], c) * (t[k + 1] - t[k]))
         assert np.max(np.abs((frozen - Phi) * phys)) > 1e-3
@@ -307,6 +321,82 @@ def frozen_system(name, t_freeze, ts):
     return ex[:4, :4], ex[:4, 4:], s.controller
 
 
+def kleinman_step(A, B, Q, R, K, P_near):
+    """One Newton (Kleinman) step of the DARE from the stabilising gain K (u = -K x).
+
+    Policy evaluation P_K = Fc' P_K Fc + Q + K' R K (Fc = A - B K), solved exactly by
+    Kronecker (n <= 5) in correction form around P_near (so its rounding is relative to the
+    small correction), then K+ = (R + B' P_K B)^-1 B' P_K A. Newton converges quadratically:
+    |K+ - K*| = O(|K - K*|^2), so |K - K+| is K's own first-order error.
+    """
+    n = A.shape[0]
+    Fc = A - B @ K
+    rhs = Fc.T @ P_near @ Fc + Q + K.T @ R @ K - P_near
+    X = np.linalg.solve(np.eye(n * n) - np.kron(Fc.T, Fc.T), rhs.ravel()).reshape(n, n)
+    P = P_near + 0.5 * (X + X.T)
+    return np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+
+
+def gain_condition(A, B, Q, R, K, P):
+    """Relative condition number kappa of the stationary LQR gain K of (A, B, Q, R)
+    (u = -K x, P the DARE solution) under normwise relative perturbations of the data.
+
+    Linearising the DARE at (P, K), Fc = A - B K, M = R + B' P B: a perturbation moves the
+    residual by r = Fc' P dA + dA' P Fc - Fc' P dB K - K' dB' P Fc + dQ + K' dR K, so
+    dP = L^-1(r) with L: X -> X - Fc' X Fc (the DARE's Lyapunov operator, inverted exactly by
+    Kronecker for n <= 5), and dK = J r + M^-1 (dB' P Fc + B' P (dA - dB K) - dR K) with
+    J: E -> M^-1 B' L^-1(E) Fc. Per unit relative perturbation of each of A, B, Q, R,
+    ||r|| <= 2 ||P Fc|| (||A|| + ||B|| ||K||) + ||Q|| + ||R|| ||K||^2.
+    """
+    nrm = lambda X: np.linalg.norm(X, 2)  # noqa: E731
+    n = A.shape[0]
+    Fc = A - B @ K
+    Linv = np.linalg.inv(np.eye(n * n) - np.kron(Fc.T, Fc.T))  # row-major vec
+    M = R + B.T @ P @ B
+    J = np.kron(np.linalg.solve(M, B.T), Fc.T) @ Linv
+    r = 2 * nrm(P @ Fc) * (nrm(A) + nrm(B) * nrm(K)) + nrm(Q) + nrm(R) * nrm(K) ** 2
+    direct = nrm(np.linalg.inv(M)) * (nrm(B) * nrm(P @ Fc) + nrm(R) * nrm(K)
+                                      + nrm(B.T @ P) * (nrm(A) + nrm(B) * nrm(K)))
+    return (nrm(J) * r + direct) / nrm(K)
+
+
+def assert_same_stationary_gain(A, B, Q, R, K_ours, K_dlqr, P_dlqr, scale, steps):
+    """K_ours (our recursion, ``steps`` backward steps after its terminal P_N) and K_dlqr
+    (u = -K x, shape (1, n)) are the stationary gain of (A, B, Q, R) to what the DARE allows
+    (issue 23), in scaled units z = x / scale (Q -> I, gains in input per unit scale).
+
+    Not a fixed rtol: both routes start from a Schur-method DARE solution (scipy's, inside
+    control.dlqr without slycot, and our terminal P_N), whose error on an ill-conditioned
+    DARE is not bounded by eps x condition (the basis of its invariant subspace is
+    ill-conditioned too): on sim2 it is up to 4 n eps kappa under last-bit changes of the
+    data, and on sim2 + integral the gain moves by 3e-6 relative when R changes in its last
+    bit (lqr_weights' 0.2**-2 is 25 - 3.6e-15). Our recursion contracts P_N's error only
+    by rho(Fc)^(2 steps) (0.91 on sim2), so it keeps that error. Hence, by norms:
+
+    * each route's own error e = |K - K+| (one Kleinman step, first order), measured;
+    * a refined gain K+ is K* to n eps kappa (kappa: gain_condition, through the exact
+      Kronecker L^-1; the step is a backward-stable solve; its second-order remainder,
+      ~ 15 e^2 here, is far below), so the two refined gains agree to 2 n eps kappa: both
+      routes solve this DARE (a route off by d leaves its refined gain off by ~ d^2);
+    * the claim |K_ours - K_dlqr| <= e_ours + e_dlqr + 2 n eps kappa, with that bound small
+      (< 1e-3 relative): a gain wrong by more fails.
+    """
+    n, eps = A.shape[0], np.finfo(float).eps
+    D = np.outer(scale, scale)
+    As, Bs = A * scale[None, :] / scale[:, None], B / scale[:, None]
+    Qs, Ps = Q * D, 0.5 * (P_dlqr + P_dlqr.T) * D
+    Ko, Kd = K_ours * scale, K_dlqr * scale
+    Ko1, Kd1 = (kleinman_step(As, Bs, Qs, R, k, Ps) for k in (Ko, Kd))
+    size = np.linalg.norm(Kd1, 2)
+    e_o, e_d = (np.linalg.norm(k - k1, 2) / size for k, k1 in ((Ko, Ko1), (Kd, Kd1)))
+    floor = n * eps * gain_condition(As, Bs, Qs, R, Kd1, Ps)
+    rho = np.max(np.abs(np.linalg.eigvals(As - Bs @ Kd1)))
+    info = dict(e_ours=e_o, e_dlqr=e_d, floor=floor, contraction=rho ** (2 * steps))
+    assert e_o + e_d + 2 * floor < 1e-3, info  # the bound is small: the test can fail
+    assert np.linalg.norm(Ko1 - Kd1, 2) / size <= 2 * floor, info
+    assert np.linalg.norm(Ko - Kd, 2) / size <= e_o + e_d + 2 * floor, info
+
+
 @pytest.mark.parametrize("name", ["sim1", "sim2"])
 def test_tvlqr_gains_on_a_constant_system_are_minus_dlqr(name):
     ts, N = 1e-3, 300
@@ -316,17 +406,13 @@ def test_tvlqr_gains_on_a_constant_system_are_minus_dlqr(name):
     scales = dict(position_scale=1e-3, velocity_scale=1e-2, input_scale=0.2)
     K, K_int = tvlqr_gains(sampled, **scales)
     assert K_int is None and K.shape == (N + 1, 4)
-    Q = np.diag([1e6, 1e6, 1e4, 1e4])
-    Kd, _, _ = control.dlqr(Phi, Gam, Q, np.array([[25.0]]))
-    # sim2's gap mode is barely controllable (chi3 = 0: DARE condition ~1e8, a closed-loop
-    # eigenvalue 0.99985), so compare the gains in physical units against the row's size
+    Q, R = np.diag([1e6, 1e6, 1e4, 1e4]), np.array([[25.0]])
+    Kd, Pd, _ = control.dlqr(Phi, Gam, Q, R)
+    # sim2's gap mode is barely controllable (chi3 = 0, a closed-loop eigenvalue 0.99985):
+    # the tolerance is the one the DARE allows, measured (assert_same_stationary_gain)
     sc = np.array([1e-3, 1e-3, 1e-2, 1e-2])
-
-    def close(a, b, tol=1e-6):
-        assert_allclose(a * sc, b * sc, rtol=0, atol=tol * np.max(np.abs(b * sc)))
-
     for k in (0, N // 2):  # far from the horizon's end
-        close(K[k], -Kd[0])
+        assert_same_stationary_gain(Phi, Gam, Q, R, -K[k:k + 1], Kd, Pd, sc, N - 1 - k)
     assert_allclose(K[-1], K[-2], rtol=0, atol=0)
     assert np.max(np.abs(np.linalg.eigvals(Phi + Gam @ K[:1]))) < 1
 
@@ -335,9 +421,10 @@ def test_tvlqr_gains_on_a_constant_system_are_minus_dlqr(name):
     Pa = np.zeros((5, 5))
     Pa[:4, :4], Pa[4, :4], Pa[4, 4] = Phi, ts * COMMON_MODE, 1.0
     Ga = np.vstack([Gam, [[0.0]]])
-    Ka, _, _ = control.dlqr(Pa, Ga, np.diag([1e6, 1e6, 1e4, 1e4, 0.25e6]), np.array([[25.0]]))
-    close(K[0], -Ka[0, :4])
-    assert_allclose(K_int[0], -Ka[0, 4], rtol=1e-6)
+    Qa = np.diag([1e6, 1e6, 1e4, 1e4, 0.25e6])
+    Ka, Pka, _ = control.dlqr(Pa, Ga, Qa, R)
+    assert_same_stationary_gain(Pa, Ga, Qa, R, -np.r_[K[0], K_int[0]][None], Ka, Pka,
+                                np.r_[sc, 2e-3], N - 1)
     assert K_int[0] != 0.0
     closed = Pa + Ga @ np.r_[K[0], K_int[0]][None]
     assert np.max(np.abs(np.linalg.eigvals(closed))) < 1 - 1e-6
