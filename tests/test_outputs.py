@@ -89,7 +89,9 @@ def test_output_path_never_leaves_the_directory(tmp_path, name, what, ext):
        | st.sampled_from(HOSTILE_NAMES))
 def test_no_scenario_name_places_a_file_outside_out(tmp_path, capsys, name):
     """The CLI end to end (params: cheap) over hypothesis-generated names."""
-    case = tmp_path / f"case{abs(hash(name)) % 10**9}"
+    # one directory per example, numbered (hypothesis may draw a name twice, and tmp_path is
+    # shared by the examples: a name's hash collided there under pytest-xdist)
+    case = tmp_path / f"case{len(list(tmp_path.iterdir()))}"
     case.mkdir()
     path = case / "s.toml"
     path.write_text(short(name=name), encoding="utf-8", errors="surrogatepass")
