@@ -77,12 +77,12 @@ def test_converges_to_continuous_loop():
     that the Richardson extrapolation 2 x(Ts/2) - x(Ts) agrees to 1 um.
     """
     s = load_scenario("sim1")
-    T = 0.2
+    T = 0.1  # the offset's transient is inside it (coarse error 34 um): 0.2 s showed no more
     ref = plan_reference(s.coefficients, s.gap, x1_0=s.reference.x1, v1_0=s.reference.v1,
                          duration=T)
     x0 = ref.state(np.array([0.0]))[0] + np.array([0.3e-3, -0.2e-3, 10e-3, -10e-3])
     s = s.with_simulation(duration=T, stats_window=(0.0, T), x0=tuple(x0))
-    t = np.linspace(0.0, T, 41)
+    t = np.linspace(0.0, T, 21)
     loop = closed_loop_system(s, ref)
     resp = control.input_output_response(
         loop, t, 0.0, X0=list(x0), solve_ivp_method="LSODA",
