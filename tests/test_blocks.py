@@ -77,6 +77,9 @@ def test_lqg_interconnect_equals_the_kernel(short, measure, integral):
     resp = control.input_output_response(loop, plan.t, _inputs(noise),
                                          X0=x0_of(s.simulation.x0))
     r = simulate(s, plan=plan, seed=3)
+    # the same ETD steps, filter and law, called through the interconnect: rounding only;
+    # 1e-14 m is 1e-12 of the positions (1e-2 m), 1e-12 T/m ~ 5e-12 of u_max: far above
+    # the rounding's growth over 0.08 s
     assert_allclose(_signals(resp, ["p1", "p2", "v1", "v2"]), r.x, rtol=0, atol=1e-14)
     assert_allclose(_signals(resp, HAT), r.x_meas, rtol=0, atol=1e-12)
     assert_allclose(_signals(resp, ["u_cmd"])[:, 0], r.u_cmd, rtol=0, atol=1e-12)

@@ -225,6 +225,8 @@ def test_lqr_constant_system_converges_to_dlqr():
     assert np.max(np.abs(E)) < 0.95  # so 400 steps are far from the end
     sch = finite_horizon_lqr(stack(A, 400), stack(B, 400), Q, R, terminal="Q")
     assert sch.K.shape == (400, 1, 4) and sch.P.shape == (401, 4, 4)
+    # this DARE is well conditioned: n eps kappa = 1e-14 for K (gain_condition of
+    # test_controllers), |E| < 0.95 leaves 0.95^200 of the terminal's error: 1e-8 is room
     assert_allclose(sch.K[:100], stack(K_inf, 100), rtol=1e-8)
     assert_allclose(sch.P[0], S_inf, rtol=1e-8)
     assert_allclose(sch.P[-1], Q, rtol=0, atol=0)
@@ -242,6 +244,7 @@ def test_lqr_double_integrator_and_cross_term_match_dlqr():
     assert_allclose(Ad, [[1, 0.05], [0, 1]], rtol=1e-14)
     assert_allclose(Bd, [[0.05**2 / 2], [0.05]], rtol=1e-12)
     Q, R, S = np.diag([1.0, 0.1]), np.array([[0.01]]), np.array([[0.02], [0.005]])
+    # well conditioned (n eps kappa = 2e-14 without the cross term): 1e-8 is rounding room
     for cross in (None, S):
         args = () if cross is None else (cross,)
         K_inf, S_inf, _ = control.dlqr(Ad, Bd, Q, R, *args)
@@ -399,7 +402,8 @@ def test_kalman_constant_system_converges_to_dlqe():
     assert ks.L.shape == (601, 3, 2) and ks.P_prior.shape == ks.P_post.shape == (601, 3, 3)
     A, G = sys.Phi[0], sys.Gamma_w[0]
     L_pc, P_pc, E_pc = control.dlqe(A, G, H, np.array([[0.09]]), Rv)
-    # python-control: predictor gain A P H' (H P H' + R)^-1 and a priori P
+    # python-control: predictor gain A P H' (H P H' + R)^-1 and a priori P; the filter's
+    # DARE is well conditioned (dual n eps kappa = 5e-14), 600 steps converge: 1e-8 is room
     assert_allclose(ks.P_prior[-1], P_pc, rtol=1e-8)
     assert_allclose(A @ ks.L[-1], L_pc, rtol=1e-8)
     assert_allclose(np.sort_complex(np.linalg.eigvals(ks.error_transition[-1])),

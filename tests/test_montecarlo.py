@@ -60,6 +60,8 @@ def test_batch_equals_single_runs(short, plan, study):
         assert true.simulation.seed == study.inputs.noise_seed[i]
         assert_allclose(true.plant_coefficients.a, study.inputs.a[i], rtol=0)
         one = simulate(true, plan=plan)  # the single-run API (scalar engine)
+        # the same arithmetic on float and array lanes: rounding only, of a few eps per
+        # period (test_kernel.assert_lanes_agree); 1e-12 of these run-level sizes is room
         assert bool(out["completed"][i]) == one.completed
         assert out["alive_until"][i] == one.t.size
         assert_allclose(out["final_error"][i], one.error[-1], rtol=1e-12, atol=1e-15)

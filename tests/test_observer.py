@@ -253,7 +253,9 @@ def test_ekf_equals_linear_kalman_filter(model, vf):
         assert_allclose(ekf.x, kf.x, rtol=1e-10, atol=1e-10 * np.abs(kf.x).max())
         assert_allclose(ekf.P, kf.P, rtol=1e-10, atol=1e-10 * np.abs(kf.P).max())
     # python-control's steady state (dlqe) is a fixed point of the EKF's covariance
-    # recursion; with e = 0, 'single' leaves p2 unobservable (no steady state)
+    # recursion; with e = 0, 'single' leaves p2 unobservable (no steady state). A fixed
+    # point measures dlqe's residual (backward error), not its forward error, so it holds
+    # to ~1e-11 of max|P| even where that DARE is ill conditioned: 1e-8 is room
     if model == "positions":
         _, P_ss, _ = control.dlqe(F, Gd, kf.H, np.diag(np.square(d.accel_std)), kf.R)
         ekf.kf.P = np.array(P_ss)
