@@ -130,12 +130,14 @@ def test_closed_loop_error_decays(case):
     V = 0.5 * np.sum(zbar**2, axis=1)
     kmin = min(s.controller.gains)
     assert np.all(V <= V[0] * np.exp(-2 * kmin * t) * (1 + 1e-6) + 1e-15)
-    # and V(t) = V(0) - int sum k_i zbar_i^2: the identity of the proof, integrated
-    from scipy.integrate import cumulative_simpson
-
+    # and V(t) = V(0) - int sum k_i zbar_i^2: the identity of the proof, integrated by
+    # composite Simpson at the even nodes (scipy's cumulative_simpson needs scipy 1.12;
+    # pyproject allows 1.11)
     dissipation = zbar**2 @ np.asarray(s.controller.gains)
-    V_pred = V[0] - cumulative_simpson(dissipation, x=t, initial=0.0)
-    assert_allclose(V, V_pred, rtol=0, atol=1e-6 * V[0])
+    panels = (t[2::2] - t[:-2:2]) / 6 * (dissipation[:-2:2] + 4 * dissipation[1:-1:2]
+                                         + dissipation[2::2])
+    V_pred = V[0] - np.r_[0.0, np.cumsum(panels)]
+    assert_allclose(V[::2], V_pred, rtol=0, atol=1e-6 * V[0])
 
 
 def test_generic_backstepping_against_sympy():

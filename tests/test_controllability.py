@@ -274,8 +274,10 @@ def test_minimum_energy_steering_arrives(planned):
     assert np.max(np.abs(got - x1)) < 1e-7 * np.max(np.abs(x0))
     free = sys.simulate(t, x0, ivp_method="LSODA", rtol=1e-12).states[:, -1]
     assert np.max(np.abs(free - x1)) > 1e-1 * np.max(np.abs(x0))  # it had to be steered
+    from scipy.integrate import trapezoid  # np.trapezoid needs numpy 2; pyproject allows 1.26
+
     fine = np.linspace(1.0, 2.0, 20001)
-    assert np.trapezoid(u(fine)[:, 0] ** 2, fine) == pytest.approx(u.energy, rel=1e-5)
+    assert trapezoid(u(fine)[:, 0] ** 2, fine) == pytest.approx(u.energy, rel=1e-5)
 
 
 def test_gramian_scaling_transforms_as_documented(planned):
