@@ -25,7 +25,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "GAP_TAYLOR_TOL", "POSITION_RANGE", "NOISE_GAP_FRACTION", "COEFFICIENT_RANGE", "STD_RANGE",
         "NOMINAL_INPUT_SCALE", "Scales", "check_samples", "check_points", "check_time_scales",
         "check_window", "check_magnitudes", "input_reach", "check_gap_rates",
-        "check_observer_stds", "scales_of",
+        "check_observer_stds", "check_std_ceiling", "scales_of",
     ),
     "provenance": ("generated_line", "package_commit", "package_version"),
 })

@@ -38,10 +38,11 @@ def format_value(value) -> str:
     """
     if isinstance(value, float):
         text = f"{value:.6g}"
-    elif isinstance(value, str):
-        text = repr(value)
     else:
-        text = repr(value)
+        try:
+            text = repr(value)
+        except RecursionError:  # a value nested past the interpreter's limit
+            text = f"<{type(value).__name__} nested too deep to show>"
     if len(text) > 80:
         text = text[:77] + "..."
     return text

@@ -56,6 +56,7 @@ __all__ = [
     "input_reach",
     "check_gap_rates",
     "check_observer_stds",
+    "check_std_ceiling",
     "scales_of",
 ]
 
@@ -567,3 +568,43 @@ def check_observer_stds(stds: dict, scales: Scales | None, *, alpha_max: float) 
                                  f"must be in [{lo:g}, {hi:g}] x {what} = [{_g(lo * s)}, "
                                  f"{_g(hi * s)}] (the filter's covariances must stay "
                                  "invertible in double precision)", units[kind])
+
+
+def check_std_ceiling(key: str, value: float, *, spread: float, scales: Scales | None,
+                      unit: str, what: str = "") -> None:
+    """A std that may be tiny (even 0) but not huge: ``spread <= 1e3 V`` (:data:`STD_RANGE`).
+
+    For the random walk of the blood velocity (``spread`` its std over the horizon,
+    ``vf_walk sqrt(duration)``) and the adaptive filter's prior std of vf: a small value
+    only makes the filter confident, a huge one overflows its covariances (an
+    ``OverflowError`` or a singular matrix before this rule).
+
+    Parameters
+    ----------
+    key : str
+        The key in the message (``observer.vf_walk``).
+    value : float
+        The key's value [its ``unit``].
+    spread : float
+        The velocity std [m/s] it gives (``value`` itself, or over the horizon).
+    scales : Scales or None
+        The scenario's scales (None: only finiteness is checked).
+    unit : str
+        Unit of ``value``.
+    what : str, optional
+        How ``spread`` follows from ``value`` (``"vf_walk sqrt(duration)"``).
+
+    Raises
+    ------
+    InputError
+        ``spread`` or its square is not finite, or ``spread`` exceeds 1e3 V.
+    """
+    hi = STD_RANGE[1]
+    if not (math.isfinite(spread) and math.isfinite(spread * spread)):
+        raise InputError(key, value, "must be finite, with a finite square (a variance of the "
+                                     "filter)", unit)
+    if scales is not None and spread > hi * scales.velocity:
+        how = f"{what} = {_g(spread)} m/s " if what else ""
+        raise InputError(key, value, f"{how}must be <= {hi:g} x f(0) a_max = "
+                                     f"{_g(hi * scales.velocity)} m/s (the filter's covariances "
+                                     "must stay finite and invertible)", unit)

@@ -58,6 +58,7 @@ import math
 
 import numpy as np
 
+from ..base.limits import check_std_ceiling, scales_of
 from ..estimation.augmented import (
     _SIGN,
     PARAMETER_NAMES,
@@ -549,6 +550,10 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
     spread = 0.05 if spread is None else float(spread)
     vf_std = getattr(ctl, "adapt_vf_std", None)
     vf_std = 1e-2 if vf_std is None else float(vf_std)
+    if ctl.adapt_vf_std is not None:
+        check_std_ceiling("controller.adapt_vf_std", vf_std, spread=vf_std, unit="m/s",
+                          scales=scales_of(scenario.coefficients, scenario.gap,
+                                           u_max=ctl.u_max))
     fd = design_filter(scenario, plan, measure=measure, measure_std=measure_std)
     m = fd.measurement
     cov = parameter_prior(scenario, spread=spread, names=names, vf_std=vf_std)

@@ -43,6 +43,6 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     ),
     "sensing_table": (
         "PRESETS", "SENSING_KEYS", "PERIOD_RTOL", "SensingSpec", "sensing_spec", "check_period",
-        "check_delay",
+        "check_delay", "check_latency",
     ),
 })

@@ -65,8 +65,8 @@ def check_parameters(names, key: str = "controller.adapt") -> tuple:
     Raises
     ------
     InputError
-        ``names`` is a string, holds a non-string, an unknown or repeated
-        name, or is empty.
+        ``names`` is not a list or tuple (a string, a number, a boolean, a
+        table), holds a non-string, an unknown or repeated name, or is empty.
 
     Examples
     --------
@@ -74,8 +74,9 @@ def check_parameters(names, key: str = "controller.adapt") -> tuple:
     >>> check_parameters(["vf", "a1"])
     ('a1', 'vf')
     """
-    if isinstance(names, str) or not all(isinstance(n, str) for n in names):
+    if not isinstance(names, (list, tuple)) or not all(isinstance(n, str) for n in names):
         raise InputError(key, names, f"must be a list of names among {', '.join(PARAMETER_NAMES)}")
+    names = list(names)
     bad = [n for n in names if n not in PARAMETER_NAMES]
     if bad or len(set(names)) != len(names) or not names:
         raise InputError(key, list(names), "must be a non-empty list of distinct names among "

@@ -19,12 +19,13 @@ Noise rule (one rule, the same for every scenario, never tuned per case):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..base.errors import InputError
-from ..base.limits import check_observer_stds, scales_of
+from ..base.limits import check_observer_stds, check_std_ceiling, scales_of
 from ..model.parameters import Coefficients
 from .measurement import (
     MODEL_DEFINITIONS,
@@ -342,6 +343,10 @@ def _check_stds(scenario, key, model, accel, options) -> None:
         stds["observer.vf_std"] = ((float(options.vf_std),), ("v",))
     scales = scales_of(scenario.coefficients, scenario.gap, u_max=scenario.controller.u_max)
     check_observer_stds(stds, scales, alpha_max=max(scenario.coefficients.alpha))
+    if options.vf_walk:  # 0 or tiny: no walk; its std over the horizon must stay finite
+        check_std_ceiling("observer.vf_walk", options.vf_walk, scales=scales,
+                          spread=options.vf_walk * math.sqrt(scenario.simulation.duration),
+                          unit="m/s/sqrt(s)", what="vf_walk sqrt(duration)")
 
 
 def resolve_observer(scenario, plan=None, *, observer: str | None = None,

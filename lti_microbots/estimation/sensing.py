@@ -72,6 +72,7 @@ from .sensing_table import (
     SENSING_KEYS,
     SensingSpec,
     check_delay,
+    check_latency,
     check_period,
     sensing_spec,
 )
@@ -84,6 +85,7 @@ __all__ = [
     "sensing_spec",
     "check_period",
     "check_delay",
+    "check_latency",
     "with_sensing",
     "resolve_schedule",
     "artifact_diameters",
@@ -129,13 +131,19 @@ def with_sensing(scenario, *, period=None, delay=None, key_period="--measure-per
     """
     spec = getattr(scenario, "sensing", None) or SensingSpec()
     changes = {}
+    sim = scenario.simulation
     if period is not None:
-        check_period(period, sample_time=scenario.simulation.sample_time, key=key_period)
+        check_period(period, sample_time=sim.sample_time, key=key_period,
+                     duration=sim.duration)
         changes["period"] = float(period)
     if delay is not None:
         changes["delay"] = check_delay(delay, key_delay)
     if not changes:
         return scenario
+    p = changes.get("period", spec.period)
+    stride = 1 if p is None else check_period(p, sample_time=sim.sample_time, key=key_period)
+    check_latency(changes.get("delay", spec.delay), stride=stride, sample_time=sim.sample_time,
+                  duration=sim.duration, key=key_delay if "delay" in changes else "sensing.delay")
     return replace(scenario, sensing=replace(spec, **changes))
 
 
@@ -210,7 +218,10 @@ def resolve_schedule(scenario, *, sample_time: float, measure: str | None) -> Sc
     spec = getattr(scenario, "sensing", None)
     if spec is None:
         return None
-    stride = 1 if spec.period is None else check_period(spec.period, sample_time=sample_time)
+    duration = scenario.simulation.duration
+    stride = 1 if spec.period is None else check_period(spec.period, sample_time=sample_time,
+                                                        duration=duration)
+    check_latency(spec.delay, stride=stride, sample_time=sample_time, duration=duration)
     art = None
     if spec.artifact_size is not None and measure == "centroid":
         art = artifact_diameters(scenario, size=spec.artifact_size)

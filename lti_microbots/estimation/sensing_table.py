@@ -30,6 +30,7 @@ __all__ = [
     "sensing_spec",
     "check_period",
     "check_delay",
+    "check_latency",
 ]
 
 #: Keys of the ``[sensing]`` table.
@@ -78,10 +79,12 @@ class SensingSpec:
     artifact_size: float | None = None
 
 
-def check_period(value, *, sample_time: float, key: str = "sensing.period") -> int:
+def check_period(value, *, sample_time: float, key: str = "sensing.period",
+                 duration: float | None = None) -> int:
     """The stride ``m = Tp / Ts`` (an integer >= 1) of a measurement period.
 
-    Tolerance-aware: ``|Tp / Ts - round(Tp / Ts)| <= 1e-9 Tp / Ts``.
+    Tolerance-aware: ``|Tp / Ts - round(Tp / Ts)| <= 1e-9 Tp / Ts``. With
+    ``duration``, also ``Tp <= duration`` (a longer period measures once).
 
     Parameters
     ----------
@@ -91,6 +94,8 @@ def check_period(value, *, sample_time: float, key: str = "sensing.period") -> i
         Control period Ts [s].
     key : str, optional
         Name of the entry in error messages (default ``"sensing.period"``).
+    duration : float, optional
+        The horizon [s] (default: not checked against it).
 
     Returns
     -------
@@ -113,7 +118,13 @@ def check_period(value, *, sample_time: float, key: str = "sensing.period") -> i
     value = float(value)
     if not (math.isfinite(value) and value > 0):
         raise InputError(key, value, "must be finite and > 0", "s")
+    if duration is not None and not value <= duration:
+        raise InputError(key, value, f"must be <= the horizon duration = {duration:.6g} s", "s")
     ratio = value / float(sample_time)
+    if not ratio < 2.0**53:  # beyond, a float is no longer a whole number of periods
+        raise InputError(key, value, f"must be a whole multiple of the control period "
+                                     f"sample_time = {sample_time:.6g} s (here {ratio:.6g} x)",
+                         "s")
     m = round(ratio)
     if m < 1 or abs(ratio - m) > PERIOD_RTOL * max(1.0, ratio):
         raise InputError(key, value, f"must be a whole multiple of the control period "
@@ -153,6 +164,41 @@ def check_delay(value, key: str = "sensing.delay") -> int:
     return int(value)
 
 
+def check_latency(delay: int, *, stride: int, sample_time: float, duration: float,
+                  key: str = "sensing.delay") -> int:
+    """A delay that lets a measurement arrive within the horizon: ``d m Ts < duration``.
+
+    Parameters
+    ----------
+    delay : int
+        Latency d in measurement periods (already an integer >= 0).
+    stride : int
+        Control steps per measurement period m.
+    sample_time : float
+        Control period Ts [s].
+    duration : float
+        The horizon [s].
+    key : str, optional
+        Name of the entry in error messages (default ``"sensing.delay"``).
+
+    Returns
+    -------
+    int
+        The delay.
+
+    Raises
+    ------
+    InputError
+        The first measurement would arrive at or after the end of the horizon.
+    """
+    latency = delay * stride * float(sample_time)
+    if delay and not latency < duration:
+        raise InputError(key, delay, f"the latency delay x period = {delay} x "
+                         f"{stride * float(sample_time):.6g} s = {latency:.6g} s must be < the "
+                         f"horizon duration = {duration:.6g} s (no measurement would arrive)")
+    return int(delay)
+
+
 def _std_pair(key, value):
     if isinstance(value, (list, tuple)):
         if len(value) != 2:
@@ -171,8 +217,8 @@ def _std_pair(key, value):
     return tuple(out)
 
 
-def sensing_spec(table, *, sample_time: float) -> SensingSpec:
-    """Validate a raw ``[sensing]`` table against the control period.
+def sensing_spec(table, *, sample_time: float, duration: float | None = None) -> SensingSpec:
+    """Validate a raw ``[sensing]`` table against the control period (and the horizon).
 
     Parameters
     ----------
@@ -180,6 +226,9 @@ def sensing_spec(table, *, sample_time: float) -> SensingSpec:
         The raw table (untrusted).
     sample_time : float
         Control period Ts [s].
+    duration : float, optional
+        The horizon [s]: the period must not exceed it, and a measurement must
+        arrive before it ends (default: not checked).
 
     Returns
     -------
@@ -190,8 +239,9 @@ def sensing_spec(table, *, sample_time: float) -> SensingSpec:
     ------
     InputError
         Unknown key or preset, a period that is not a multiple of the control
-        period, a delay that is not a non-negative integer, a std or artifact
-        size that is not > 0 (the key named: ``sensing.period``, ...).
+        period or exceeds the horizon, a delay that is not a non-negative
+        integer or lets no measurement arrive within the horizon, a std or
+        artifact size that is not > 0 (the key named: ``sensing.period``, ...).
     """
     if not isinstance(table, dict):
         raise InputError("sensing", table, "must be a table")
@@ -208,10 +258,14 @@ def sensing_spec(table, *, sample_time: float) -> SensingSpec:
         base = dict(PRESETS[preset])
     vals = {**base, **{k: v for k, v in table.items() if k != "preset"}}
     period = vals.get("period")
+    stride = 1
     if period is not None:
-        check_period(period, sample_time=sample_time, key="sensing.period")
+        stride = check_period(period, sample_time=sample_time, key="sensing.period",
+                              duration=duration)
         period = float(period)
     delay = check_delay(vals.get("delay", 0), "sensing.delay")
+    if duration is not None:
+        check_latency(delay, stride=stride, sample_time=sample_time, duration=duration)
     std = vals.get("position_std")
     std = None if std is None else _std_pair("sensing.position_std", std)
     art = vals.get("artifact_size")

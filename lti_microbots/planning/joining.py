@@ -600,7 +600,7 @@ def _coast_and_join(coefficients: Coefficients, gap: TimeFunction, x0, duration:
     tc = finite_number("reference.coast_time", coast_time, "s")
     if not tc >= 0:
         raise InputError("reference.coast_time", tc, "must be >= 0", "s")
-    if sample_time is not None and tc > 0:
+    if sample_time is not None and 0 < tc < duration:  # (1e308 / Ts overflows: test first)
         tc = math.ceil(tc / sample_time - 1e-9) * sample_time
     if not tc < duration:
         raise InputError("reference.coast_time", tc,

@@ -10,6 +10,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "checks": (),
     "load": (
         "BUILTIN_SCENARIOS", "MAX_SCENARIO_BYTES", "MAX_NAME_LENGTH", "MAX_STRING_LENGTH",
+        "MAX_NESTING_DEPTH",
         "Scenario", "load_scenario", "scenario_from_dict", "scenario_from_text",
     ),
     "specs": (

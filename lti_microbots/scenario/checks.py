@@ -84,7 +84,7 @@ def _check_keys(data: dict, table: str):
     prefix = f"{table}." if table else ""
     for key in data:
         if key not in allowed and not (table == "" and key in _EXTENSION_TABLES):
-            names = ", ".join(sorted(allowed))
+            names = ", ".join(sorted([*allowed, *(_EXTENSION_TABLES if table == "" else ())]))
             shown = key if key.isidentifier() else repr(key)  # a key from the file: quote it
             raise InputError(f"{prefix}{shown}", data[key],
                              f"unknown key (allowed in [{table or 'top level'}]: {names})")
@@ -137,7 +137,7 @@ def _check_controller(ctl: ControllerSpec) -> ControllerSpec:
     if adapt is not None:
         from ..estimation.augmented import check_parameters
 
-        adapt = check_parameters(list(adapt) if isinstance(adapt, (list, tuple)) else adapt)
+        adapt = check_parameters(adapt)
     extra = {}
     for key, unit, hi in (("adapt_spread", "", 1.0), ("adapt_vf_std", "m/s", None)):
         v = getattr(ctl, key)

@@ -71,6 +71,7 @@ __all__ = [
     "MAX_SCENARIO_BYTES",
     "MAX_NAME_LENGTH",
     "MAX_STRING_LENGTH",
+    "MAX_NESTING_DEPTH",
     "ReferenceSpec",
     "ControllerSpec",
     "SimulationSpec",
@@ -354,7 +355,10 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
                                  _numbers("truth.alpha", tr["alpha"], 2, "m/s^2 per T/m"),
                                  _numbers("truth.e", tr["e"], 2, "m^5/s^2"), contact)
         except InputError as exc:
-            raise InputError(f"truth.{exc.key}", exc.value, exc.rule) from None
+            if exc.key.startswith("truth."):
+                raise
+            raise InputError(f"truth.{exc.key}", exc.value, exc.rule,
+                             _DESIGN_UNITS.get(exc.key.split("[")[0], "")) from None
         if "simulation" in data and not (simulation.x0[0] - simulation.x0[1]
                                          > truth.contact_distance):
             raise InputError("simulation.x0", list(simulation.x0),
@@ -371,7 +375,8 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
         if n_rob > 2:
             raise InputError("sensing", "<table>", f"applies to two robots only (here N = "
                              f"{n_rob})")
-        sensing = sensing_spec(data["sensing"], sample_time=simulation.sample_time)
+        sensing = sensing_spec(data["sensing"], sample_time=simulation.sample_time,
+                               duration=simulation.duration)
         if sensing.position_std is not None:  # the position noise per robot
             simulation = replace(simulation, noise_std=tuple(sensing.position_std)
                                  + tuple(simulation.noise_std[2:]))
@@ -397,19 +402,45 @@ MAX_NAME_LENGTH = 200
 MAX_STRING_LENGTH = 10_000
 
 
-def _check_string_lengths(value, key: str) -> None:
-    """Refuse over-long strings anywhere in parsed TOML (``name`` has its own cap)."""
-    if isinstance(value, str):
-        cap = MAX_NAME_LENGTH if key == "name" else MAX_STRING_LENGTH
-        if len(value) > cap:
-            raise InputError(key, value[:40] + "...", f"is {len(value)} characters long: must "
-                             f"be at most {cap}")
-    elif isinstance(value, dict):
-        for k, v in value.items():
-            _check_string_lengths(v, f"{key}.{k}" if key else str(k))
-    elif isinstance(value, list):
-        for i, v in enumerate(value):
-            _check_string_lengths(v, f"{key}[{i}]")
+#: Deepest nesting of tables and arrays [levels] (the format's deepest is 4:
+#: ``normalized.e_matrix[i][j]``); deeper documents are refused before any walk.
+MAX_NESTING_DEPTH = 16
+
+
+def _shown_path(parts: list) -> str:
+    """The dotted key of ``parts`` (``a.b[0]``), cut after a few levels."""
+    text = ""
+    for i, p in enumerate(parts):
+        if i == 8:
+            return text + "..."
+        text += f"[{p}]" if isinstance(p, int) else (f".{p}" if text else str(p))
+    return text
+
+
+def _check_string_lengths(value, key: str = "") -> None:
+    """Refuse over-long strings and too deep nesting anywhere in parsed TOML.
+
+    ``name`` has its own cap. The walk uses its own stack (no recursion), so a
+    dotted header ``[a.a.a...]`` a million levels deep is refused, not a
+    :class:`RecursionError`.
+    """
+    stack = [(value, [key] if key else [])]
+    while stack:
+        value, parts = stack.pop()
+        if len(parts) > MAX_NESTING_DEPTH:
+            what = "<table>" if isinstance(value, dict) else "<nested value>"
+            raise InputError(_shown_path(parts), what,
+                             f"is nested more than {MAX_NESTING_DEPTH} levels deep (tables "
+                             "and arrays; a scenario needs at most 4)")
+        if isinstance(value, str):
+            cap = MAX_NAME_LENGTH if parts == ["name"] else MAX_STRING_LENGTH
+            if len(value) > cap:
+                raise InputError(_shown_path(parts), value[:40] + "...",
+                                 f"is {len(value)} characters long: must be at most {cap}")
+        elif isinstance(value, dict):
+            stack.extend((v, [*parts, str(k)]) for k, v in reversed(value.items()))
+        elif isinstance(value, list):
+            stack.extend((v, [*parts, i]) for i, v in reversed(list(enumerate(value))))
 
 
 def scenario_from_text(text: str, source: str = "<text>") -> Scenario:
@@ -447,7 +478,7 @@ def scenario_from_text(text: str, source: str = "<text>") -> Scenario:
     except (ValueError, RecursionError) as exc:  # huge integers, absurd nesting
         raise InputError("scenario", source,
                          f"cannot be read as TOML ({type(exc).__name__}: {exc})") from None
-    _check_string_lengths(data, "")
+    _check_string_lengths(data)
     return scenario_from_dict(data, source)
 
 
