@@ -1,5 +1,6 @@
 """``python -m lti_microbots``: the command line."""
 
-from .cli.entry import main
+from .cli import entry as _entry  # light: the heavy imports happen inside main()
 
-raise SystemExit(main())
+_entry.guard_startup()  # Ctrl-C from here on: one line and status 130
+raise SystemExit(_entry.main())

@@ -9,34 +9,74 @@ go through :mod:`lti_microbots.reports.outputs` (docs/outputs.md).
 
 from __future__ import annotations
 
-import argparse
 import os
-import shlex
 import signal
 import sys
-import warnings
 
-from ..base.errors import ComputationError, InputError
-from ..base.interrupts import Terminated, received, terminate_as_exception
-from ..reports.outputs import (
-    command_recorded,
-    emit_json,
-    forget_written,
-    output_path,
-    prepare_out,
-    write_json,
-    write_text,
-    written_files,
-)
-from ..scenario.load import CONTROLLER_KINDS, load_scenario
+
+def _exit_at_once(signum, frame):  # noqa: ARG001 - signal handler signature
+    """Start-up handler: one line, exit 130 (SIGINT) or 143 (SIGTERM), no traceback.
+
+    In force from the import of this module (when it is the program) until the
+    command's own handlers take over, and again between their end and the end
+    of :func:`main`: no file is being written then.
+    """
+    name = "SIGINT" if signum == signal.SIGINT else "SIGTERM"
+    outputs = sys.modules.get("lti_microbots.reports.outputs")
+    files = list(outputs.written_files()) if hasattr(outputs, "written_files") else []
+    what = (f"wrote {len(files)} file(s) before stopping: " + ", ".join(map(str, files))
+            if files else "no file was written")
+    os.write(2, f"lti-microbots: interrupted by {name}; {what}\n".encode(errors="replace"))
+    os._exit(128 + signum)
+
+
+def _is_program() -> bool:
+    """True when this process is the ``lti-microbots`` console script (not a library user)."""
+    arg0 = sys.argv[0] if sys.argv else ""
+    return (os.path.basename(arg0).startswith("lti-microbots")
+            or arg0.endswith(os.path.join("lti_microbots", "__main__.py")))
+
+
+def guard_startup() -> None:
+    """Install :func:`_exit_at_once` for SIGINT and SIGTERM (main thread only).
+
+    Called first thing by the console script (on import of this module) and by
+    ``python -m lti_microbots``, before the heavy imports (numpy, scipy,
+    python-control, sympy: seconds on a loaded machine), so that Ctrl-C at any
+    moment of the start-up gives one line and status 130, not a traceback.
+    """
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        for s in (signal.SIGINT, signal.SIGTERM):
+            if signal.getsignal(s) is not signal.SIG_IGN:  # as Python: an ignored signal
+                signal.signal(s, _exit_at_once)            # stays ignored
+
+
+if _is_program():
+    guard_startup()
+
+import argparse  # noqa: E402 - after the start-up guard
+import shlex  # noqa: E402
+import warnings  # noqa: E402
 
 __all__ = ["main", "build_parser"]
+
+
+def __getattr__(name):  # PEP 562: CONTROLLERS without importing the scenario layer
+    if name == "CONTROLLERS":
+        from ..scenario.specs import CONTROLLER_KINDS
+
+        return CONTROLLER_KINDS
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors raised as InputError (exit 2)."""
 
     def error(self, message):  # noqa: D401 - argparse API
+        from ..base.errors import InputError
+
         raise InputError("command line", " ".join(sys.argv[1:]), message)
 
 
@@ -89,6 +129,8 @@ def _positive_int_flag(flag):
 
 
 def _emit_json(obj) -> None:
+    from ..reports.outputs import emit_json
+
     emit_json(obj)
 
 
@@ -98,6 +140,8 @@ def _emit_json(obj) -> None:
 
 def _cmd_params(args) -> int:
     from ..reports.markdown import params_dict, params_text
+    from ..reports.outputs import output_path, prepare_out, write_json, write_text
+    from ..scenario.load import load_scenario
 
     scenario = load_scenario(args.scenario)
     if args.out:  # files first: a bad --out then leaves stdout empty
@@ -123,7 +167,6 @@ def _dispatch(name):
     return run
 
 
-CONTROLLERS = CONTROLLER_KINDS
 MEASURES = ("full", "positions", "single", "centroid")
 
 
@@ -135,7 +178,9 @@ def _finite_float(flag):
 
 def controller_flags(p) -> None:
     """``--controller KIND`` (overrides ``[controller] kind``)."""
-    p.add_argument("--controller", choices=CONTROLLERS, default=None,
+    from ..scenario.specs import CONTROLLER_KINDS
+
+    p.add_argument("--controller", choices=CONTROLLER_KINDS, default=None,
                    help="backstepping (the paper's law), tvlqr or lqg (default: the "
                         "scenario's [controller] kind, else backstepping)")
 
@@ -252,7 +297,9 @@ def build_parser() -> argparse.ArgumentParser:
                    default=None, metavar="TS",
                    help="controller period [s]; repeat for several (default: the "
                         "scenario's and 10 ms)")
-    p.add_argument("--controller", choices=CONTROLLERS, action="append", default=None,
+    from ..scenario.specs import CONTROLLER_KINDS
+
+    p.add_argument("--controller", choices=CONTROLLER_KINDS, action="append", default=None,
                    help="controllers to compare; repeat for several (default: all)")
     p.add_argument("--measure", choices=MEASURES, action="append", default=None,
                    help="measurement models of lqg; repeat for several (default: full, "
@@ -305,13 +352,21 @@ class _WarningLog:
 
 
 def _interrupted(signal_name: str) -> str:
-    files = written_files()
+    try:
+        from ..reports.outputs import written_files
+
+        files = written_files()
+    except BaseException:  # noqa: BLE001 - interrupted while importing it: nothing written
+        files = []
     what = (f"wrote {len(files)} file(s) before stopping: " + ", ".join(str(p) for p in files)
             if files else "no file was written")
     return f"lti-microbots: interrupted by {signal_name}; {what}\n"
 
 
 def _run(argv: list[str]) -> int:
+    from ..base.errors import InputError
+    from ..reports.outputs import prepare_out
+
     try:
         args = build_parser().parse_args(argv)
     except InputError as exc:  # quote the arguments actually parsed, not sys.argv
@@ -338,11 +393,30 @@ def main(argv: list[str] | None = None) -> int:
         130 SIGINT, 143 SIGTERM; on 1, 2, 130 and 143 exactly one line on stderr.
     """
     argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
-    with command_recorded(shlex.join(["lti-microbots", *argv])):
-        return _main(argv)
+    try:  # the heavy imports; SIGINT here is one line and 130 too
+        from ..base.interrupts import Terminated
+        from ..reports.outputs import command_recorded
+
+        try:
+            with command_recorded(shlex.join(["lti-microbots", *argv])):
+                return _main(argv)
+        except Terminated:  # between the command's end and command_recorded's exit
+            sys.stderr.write(_interrupted("SIGTERM"))
+            return 143
+    except KeyboardInterrupt:
+        sys.stderr.write(_interrupted("SIGINT"))
+        return 130
+    finally:
+        if _is_program():  # the command is over: a late signal ends the process the
+            for s in (signal.SIGINT, signal.SIGTERM):  # default way (no traceback)
+                signal.signal(s, signal.SIG_DFL)
 
 
 def _main(argv: list[str]) -> int:
+    from ..base.errors import ComputationError, InputError
+    from ..base.interrupts import Terminated, received, terminate_as_exception
+    from ..reports.outputs import forget_written
+
     debug = os.environ.get(DEBUG_ENV, "") not in ("", "0")
     forget_written()
     log = _WarningLog()
