@@ -265,8 +265,9 @@ def maneuver_case(path, out_dir, plot):
     """Plan, check and track the [maneuver] of a scenario file."""
     s = load_scenario(path)
     t0 = time.perf_counter()
+    # no work limit: row4-reach needs more than the CLI's MAX_MANEUVER_EVALUATIONS
     plan = plan_maneuver(s.row, s.maneuver, u_max=s.controller.u_max,
-                            raise_on_failure=False)
+                            raise_on_failure=False, max_evaluations=None)
     t_plan = time.perf_counter() - t0
     mc = maneuver_controllability(plan)
     sim = s.simulation

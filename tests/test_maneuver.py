@@ -290,3 +290,79 @@ def test_examples_of_the_split_maneuver_modules_run(name):
     module = importlib.import_module(f"lti_microbots.{name}")
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
     assert result.attempted > 0 and result.failed == 0
+
+
+# --- work limits (issue 22 item 3, docs/limits.md) -----------------------------------------
+
+
+def _row3_text(**maneuver) -> str:
+    text = (Path(__file__).resolve().parents[1] / "analysis" / "scenarios" / "row3.toml"
+            ).read_text()
+    for key, value in maneuver.items():
+        text = "\n".join(f"{key} = {value}" if line.startswith(f"{key} ") else line
+                         for line in text.splitlines())
+    return text
+
+
+def test_intervals_beyond_the_work_limit_are_refused():
+    from lti_microbots.base.errors import InputError
+    from lti_microbots.base.limits import MAX_MANEUVER_INTERVALS
+    from lti_microbots.scenario.load import scenario_from_text
+
+    assert MAX_MANEUVER_INTERVALS == 100
+    assert scenario_from_text(_row3_text(intervals=100)).maneuver.intervals == 100
+    for bad in (101, 2000, 0):
+        with pytest.raises(InputError) as info:
+            scenario_from_text(_row3_text(intervals=bad))
+        assert str(info.value) == (f"maneuver.intervals = {bad}: must be an integer in [1, 100] "
+                                   "(work limit of the maneuver planner, docs/limits.md)")
+
+
+def test_a_maneuver_horizon_beyond_the_drag_limit_is_refused():
+    from lti_microbots.base.errors import InputError
+    from lti_microbots.scenario.load import scenario_from_text
+
+    with pytest.raises(InputError, match=r"maneuver.duration = 1e\+308 s: spans duration \* "
+                                         r"max\(a\) = inf drag time constants; the work limit "
+                                         r"is 20000"):
+        scenario_from_text(_row3_text(duration=1e308))
+
+
+def test_the_planner_stops_at_its_work_limit_with_the_best_found():
+    """A budget of 3000 evaluations: the shots stop, the plan says so (exit 1 in the CLI)."""
+    import time
+
+    start = time.process_time()
+    best = mp.plan_maneuver(C3, SPEC, u_max=0.5, raise_on_failure=False, max_evaluations=3000)
+    assert time.process_time() - start < 5.0
+    assert not best.success and "work limit of 3e+03 right-hand-side evaluations" in best.message
+    assert best.u.shape == (SPEC.intervals,) and np.all(np.abs(best.u) <= 0.5)
+    with pytest.raises(ComputationError, match="maneuver not met: stopped at the planner's "
+                                               "work limit"):
+        mp.plan_maneuver(C3, SPEC, u_max=0.5, max_evaluations=3000)
+    import inspect
+
+    from lti_microbots.base.limits import MAX_MANEUVER_EVALUATIONS
+
+    default = inspect.signature(mp.plan_maneuver).parameters["max_evaluations"].default
+    assert default == MAX_MANEUVER_EVALUATIONS == 1_000_000  # row3 needs 5.1e5, row4 9.2e5
+
+
+def test_cli_plan_of_a_row_that_used_to_run_for_minutes_is_bounded(tmp_path, capsys,
+                                                                    monkeypatch):
+    """duration 0.5 s, 2 intervals: 1602 shots and 155 s of CPU before the limit. Under a
+    limit of 20 000 evaluations (the CLI reads base.limits at call time) it ends at once."""
+    import time
+
+    from lti_microbots.base import limits
+
+    monkeypatch.setattr(limits, "MAX_MANEUVER_EVALUATIONS", 20_000)
+    path = tmp_path / "row.toml"
+    path.write_text(_row3_text(duration=0.5, intervals=2))
+    start = time.process_time()
+    code = main(["plan", str(path), "--json", "--points", "3"])
+    captured = capsys.readouterr()
+    assert time.process_time() - start < 20.0
+    assert code == 1 and captured.err.count("\n") == 1
+    assert "work limit of 2e+04 right-hand-side evaluations" in captured.err
+    assert json.loads(captured.out)["success"] is False

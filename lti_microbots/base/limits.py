@@ -47,6 +47,8 @@ __all__ = [
     "COEFFICIENT_RANGE",
     "STD_RANGE",
     "NOMINAL_INPUT_SCALE",
+    "MAX_MANEUVER_INTERVALS",
+    "MAX_MANEUVER_EVALUATIONS",
     "Scales",
     "check_samples",
     "check_points",
@@ -102,6 +104,15 @@ COEFFICIENT_RANGE = 1e12
 STD_RANGE = (1e-9, 1e3)
 #: Input scale [T/m] without ``u_max`` (the default input weight scale).
 NOMINAL_INPUT_SCALE = 0.2
+#: Largest ``[maneuver] intervals``: every shot of the planner integrates M pieces (and
+#: their sensitivities), SLSQP has M unknowns and M (N - 1) path constraints; measured on
+#: row3 (docs/limits.md): 39, 45, 53 and 69 us of one core per evaluation at M = 20, 50,
+#: 100, 200, so at M <= 100 the work limit below is spent in at most ~55 s.
+MAX_MANEUVER_INTERVALS = 100
+#: Work limit of one maneuver plan: right-hand-side evaluations of the row's model (with
+#: its sensitivities) in the optimizer's shots (docs/limits.md); row3 needs 5.1e5, row4
+#: 9.2e5 (row4-reach more: analysis/nrobots_report.py lifts the limit).
+MAX_MANEUVER_EVALUATIONS = 1_000_000
 
 
 def _g(x: float) -> str:

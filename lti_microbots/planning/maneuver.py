@@ -36,6 +36,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import minimize
 
 from ..base.errors import ComputationError, InputError
+from ..base.limits import MAX_MANEUVER_EVALUATIONS
 from ..model import row as rowmod
 
 __all__ = [
@@ -133,12 +134,41 @@ class ManeuverPlan:
         return out[0] if np.ndim(t) == 0 else out
 
 
-def _shoot(c, x0, t_nodes, u, *, rtol, sensitivities=True):
+class _Budget:
+    """Right-hand-side evaluations left to the planner (:data:`MAX_MANEUVER_EVALUATIONS`)."""
+
+    def __init__(self, evaluations: int | None):
+        self.limit = None if evaluations is None else int(evaluations)
+        self.used = 0
+
+    def spend(self) -> None:
+        self.used += 1
+        if self.limit is not None and self.used > self.limit:
+            raise _OverBudget(self.limit)
+
+
+class _OverBudget(Exception):
+    """The planner's work limit is spent (caught by :func:`plan_maneuver`)."""
+
+
+def _counted(f, budget):
+    if budget is None:
+        return f
+
+    def g(*args):
+        budget.spend()
+        return f(*args)
+
+    return g
+
+
+def _shoot(c, x0, t_nodes, u, *, rtol, sensitivities=True, budget=None):
     """States at the nodes and their sensitivities d x_k / d u (M+1, 2N, M)."""
     n2 = x0.size
     M = u.size
     B = rowmod.input_matrix(c)[:, 0]
     f, jac = _single(c)
+    f = _counted(f, budget)
     xs = np.empty((M + 1, n2))
     xs[0] = x0
     S = np.zeros((M + 1, n2, M)) if sensitivities else None
@@ -255,7 +285,7 @@ def _smoothstep(s):
     return s**3 * (10 - 15 * s + 6 * s * s), 30 * s * s * (1 - s) ** 2
 
 
-def _constant_start(c, x0, t_nodes, target, u_bound, candidates: int = 41):
+def _constant_start(c, x0, t_nodes, target, u_bound, candidates: int = 41, budget=None):
     """Initial guess: the constant input (of ``candidates`` in ``[-u_bound, u_bound]``)
     with no contact on ``[0, T]`` whose final gaps are nearest the targets (zeros if
     every one ends in contact).
@@ -264,6 +294,7 @@ def _constant_start(c, x0, t_nodes, target, u_bound, candidates: int = 41):
     the optimizer's first shots need a start that keeps them apart.
     """
     f, _ = _single(c)
+    f = _counted(f, budget)
     contact = np.asarray(c.contact_distances)
     n = c.n_robots
 
@@ -288,7 +319,8 @@ def plan_maneuver(coefficients: rowmod.RowCoefficients, spec, *, u_max: float | 
                   rtol: float = 1e-9, max_iterations: int = 200,
                   raise_on_failure: bool = True, settle: bool | None = None,
                   velocity_weight: float = 0.0, headroom: float = 0.9,
-                  warm_start: str = "least_squares", warm_evaluations: int = 50) -> ManeuverPlan:
+                  warm_start: str = "least_squares", warm_evaluations: int = 50,
+                  max_evaluations: int | None = MAX_MANEUVER_EVALUATIONS) -> ManeuverPlan:
     """Plan the maneuver of ``spec`` (a :class:`~lti_microbots.scenario.load.ManeuverSpec`).
 
     Parameters
@@ -329,6 +361,13 @@ def plan_maneuver(coefficients: rowmod.RowCoefficients, spec, *, u_max: float | 
         instead of 6.4 s.
     warm_evaluations : int
         Shot limit of the least-squares warm start.
+    max_evaluations : int or None
+        Work limit: right-hand-side evaluations of the row's model (with its
+        sensitivities) for the constant start, the warm start and SLSQP
+        together (default :data:`~lti_microbots.base.limits.MAX_MANEUVER_EVALUATIONS`,
+        about 40 s of one core; None: no limit). When it is spent the planner
+        stops with the last SLSQP iterate (or the warm start), a plan with
+        ``success = False`` (docs/limits.md).
     velocity_weight : float
         Without ``settle``: weight of ``sum ((v_i - v_{i+1})(T) / 10 mm/s)^2``
         added to the energy (in units of ``u_scale^2 s``; default 0).
@@ -359,6 +398,7 @@ def plan_maneuver(coefficients: rowmod.RowCoefficients, spec, *, u_max: float | 
     per = len(_INNER) + 1
     cache = {}
     good = {}
+    budget = _Budget(max_evaluations)
 
     def shots(z):
         """(xs, S, failed): a shot that ends in contact returns the last good one, failed."""
@@ -368,7 +408,7 @@ def plan_maneuver(coefficients: rowmod.RowCoefficients, spec, *, u_max: float | 
             cache.clear()
             try:
                 # fine grid: piecewise-constant input repeated on the sub-intervals
-                xs, S = _shoot(c, x0, fine, np.repeat(u, per), rtol=rtol)
+                xs, S = _shoot(c, x0, fine, np.repeat(u, per), rtol=rtol, budget=budget)
                 S = S.reshape(S.shape[0], S.shape[1], M, per).sum(-1) * us
                 cache[key] = good["last"] = (xs, S, False)
             except _ShotFailed:
@@ -410,18 +450,31 @@ def plan_maneuver(coefficients: rowmod.RowCoefficients, spec, *, u_max: float | 
     cons = [{"type": "eq", "fun": lambda z: terminal(z)[0], "jac": lambda z: terminal(z)[1]},
             {"type": "ineq", "fun": lambda z: path(z)[0], "jac": lambda z: path(z)[1]}]
     bounds = [(-1.0, 1.0)] * M if u_max is not None else None
-    z0 = _constant_start(c, x0, t_nodes, target, us) / us
     if warm_start not in ("constant", "least_squares"):
         raise InputError("warm_start", warm_start, "must be 'constant' or 'least_squares'")
-    if warm_start == "least_squares" and u_max is not None:
-        z0 = _least_squares_start(terminal, z0, n, M, warm_evaluations)
+    spent = (f"stopped at the planner's work limit of {budget.limit or 0:.3g} right-hand-side "
+             "evaluations (docs/limits.md)")
+    iterate = {"z": np.zeros(M), "nit": 0}
     try:
+        z0 = _constant_start(c, x0, t_nodes, target, us, budget=budget) / us
+        iterate["z"] = z0
+        if warm_start == "least_squares" and u_max is not None:
+            z0 = _least_squares_start(terminal, z0, n, M, warm_evaluations)
+            iterate["z"] = z0
+
+        def keep(zk):
+            iterate["z"], iterate["nit"] = np.array(zk), iterate["nit"] + 1
+
         res = minimize(lambda z: cost(z)[0], z0, jac=lambda z: cost(z)[1], method="SLSQP",
-                       bounds=bounds, constraints=cons,
+                       bounds=bounds, constraints=cons, callback=keep,
                        options={"maxiter": int(max_iterations), "ftol": 1e-12})
         z, message, nit, ok = res.x, str(res.message), int(res.nit), bool(res.success)
     except ComputationError as exc:
-        z, message, nit, ok = z0, str(exc), 0, False
+        z0 = iterate["z"]
+        z, message, nit, ok = z0, str(exc), iterate["nit"], False
+    except _OverBudget:
+        z0 = iterate["z"]
+        z, message, nit, ok = z0, spent, iterate["nit"], False
     if u_max is not None:
         z = np.clip(z, -1.0, 1.0)
     if warm_start == "least_squares" and not ok and _miss(terminal, z, n) > _miss(terminal,
@@ -438,7 +491,7 @@ def _miss(terminal, z, n):
     """Largest terminal gap miss [mm] of a shot (inf when it fails)."""
     try:
         g = terminal(z)[0][: n - 1]
-    except ComputationError:
+    except (ComputationError, _OverBudget):
         return float("inf")
     return float(np.max(np.abs(g)))
 

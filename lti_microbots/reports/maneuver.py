@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..base import limits
 from ..base.errors import InputError
 from ..model import row as rowmod
 from ..planning.maneuver import ManeuverPlan, plan_maneuver
@@ -131,7 +132,8 @@ def maneuver_report(scenario, *, points: int = 501, out=None):
                          f"{scenario.n_robots} robots (there is no Lemma 1 for N > 2)")
     out = prepare_out(out) if out else None  # a bad --out is refused first
     u_max = None if _missing(scenario.controller) else scenario.controller.u_max
-    plan = plan_maneuver(scenario.row, scenario.maneuver, u_max=u_max, raise_on_failure=False)
+    plan = plan_maneuver(scenario.row, scenario.maneuver, u_max=u_max, raise_on_failure=False,
+                         max_evaluations=limits.MAX_MANEUVER_EVALUATIONS)  # read now (tests)
     mc = maneuver_controllability(plan) if plan._segments else None
     data = plan_dict(plan, points, mc)
     if out is not None:

@@ -14,6 +14,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..base.errors import InputError
+from ..base.limits import MAX_DRAG_TIME_CONSTANTS, MAX_MANEUVER_INTERVALS
 from ..model.parameters import Coefficients, finite_number
 from ..model.row import RowCoefficients
 from .specs import (
@@ -258,9 +259,17 @@ def _check_maneuver(m: dict, row: RowCoefficients) -> ManeuverSpec:
     duration = _number("maneuver.duration", m["duration"], "s")
     if not duration > 0:
         raise InputError("maneuver.duration", duration, "must be > 0", "s")
+    spans = duration * max(row.a)
+    if not spans <= MAX_DRAG_TIME_CONSTANTS:
+        raise InputError("maneuver.duration", duration,
+                         f"spans duration * max(a) = {spans:.3g} drag time constants; the work "
+                         f"limit is {MAX_DRAG_TIME_CONSTANTS:g} (docs/limits.md)", "s")
     intervals = m.get("intervals", DEFAULT_MANEUVER_INTERVALS)
-    if isinstance(intervals, bool) or not isinstance(intervals, int) or not 1 <= intervals <= 2000:
-        raise InputError("maneuver.intervals", intervals, "must be an integer in [1, 2000]")
+    if isinstance(intervals, bool) or not isinstance(intervals, int) \
+            or not 1 <= intervals <= MAX_MANEUVER_INTERVALS:
+        raise InputError("maneuver.intervals", intervals,
+                         f"must be an integer in [1, {MAX_MANEUVER_INTERVALS}] (work limit of "
+                         "the maneuver planner, docs/limits.md)")
     settle = m.get("settle", False)
     if not isinstance(settle, bool):
         raise InputError("maneuver.settle", settle, "must be true or false")
