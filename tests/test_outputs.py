@@ -120,7 +120,7 @@ def test_simulate_with_an_escaping_name_and_the_ekf_writes_inside_out(tmp_path, 
         "estimates.csv", "estimates.png", "simulation.csv", "simulation.json", "simulation.md",
         "simulation.png"]
     md = next(p for p in written if p.name.endswith("simulation.md")).read_text()
-    assert "](_.._ESCAPED_simulation.png)" in md  # the Markdown image resolves
+    assert f"]({file_stem('../../ESCAPED')}_simulation.png)" in md  # the image resolves
 
 
 @pytest.mark.parametrize("name", ["a/b", "nul\x00byte"])

@@ -373,8 +373,8 @@ def _run(argv: list[str]) -> int:
         if exc.key != "command line":
             raise
         raise InputError("command line", " ".join(argv), exc.rule) from None
-    if getattr(args, "out", None):  # a bad --out fails before any computation
-        prepare_out(args.out)
+    if getattr(args, "out", None) is not None:  # a bad --out (even '') fails before any
+        prepare_out(args.out)                     # computation
     return int(args.func(args) or 0)
 
 

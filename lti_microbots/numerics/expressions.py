@@ -400,7 +400,7 @@ def parse_expression(
     Raises
     ------
     InputError
-        For anything outside the whitelist, a syntax error, a formula that is
+        For anything outside the whitelist (``#`` included), a syntax error, a formula that is
         too long, too large or too deeply nested, an exponent with
         ``|p| > 100``, and constants that are not finite real numbers
         (``log(0)``, ``sqrt(-1)``, ``1/0``, overflow).
@@ -422,6 +422,10 @@ def parse_expression(
     source = text.replace("\r", " ").replace("\n", " ").strip()
     if not source:
         raise InputError(key, text, "formula is empty")
+    if "#" in source:  # Python's tokenizer would drop the rest as a comment
+        raise InputError(key, text, f"'#' at column {source.index('#') + 1} is not part of a "
+                         "formula (inside the string it would cut the formula short; a TOML "
+                         "comment goes after the closing quote)")
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

@@ -26,19 +26,32 @@ def file_stem(name: str) -> str:
     Returns
     -------
     str
-        ``[A-Za-z0-9_.-]`` only (runs of anything else become ``_``), no leading
-        dot, never empty, at most :data:`MAX_STEM` characters (a longer name
-        keeps its head and gets a hash of the whole, so distinct long names stay
-        distinct). It never contains a path separator, so it cannot leave the
-        directory it is joined to.
-    """
-    stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", str(name)).lstrip(".")
-    if len(stem) > MAX_STEM:
-        import hashlib
+        ``[A-Za-z0-9_.-]`` only, no leading dot, never empty, at most
+        :data:`MAX_STEM` characters. A name that is already such a stem is
+        kept as it is; any other (characters replaced or dropped, a leading
+        dot, too long) keeps a readable part (runs of other characters become
+        ``_``) and gets ``_`` and 12 hex digits of the SHA-256 of the whole
+        name, so distinct names give distinct stems (200 x "é" and 200 x "𝔸"
+        no longer both give ``_``). It never contains a path separator, so it
+        cannot leave the directory it is joined to.
 
-        digest = hashlib.sha256(str(name).encode("utf-8", "surrogateescape")).hexdigest()[:12]
-        stem = stem[:MAX_STEM - 13] + "_" + digest
-    return stem or "scenario"
+    Examples
+    --------
+    >>> from lti_microbots.reports.markdown import file_stem
+    >>> file_stem("sim1")
+    'sim1'
+    >>> file_stem("../../ESCAPED")
+    'ESCAPED_667db170214e'
+    """
+    name = str(name)
+    stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", name).lstrip(".")
+    if stem == name and 0 < len(stem) <= MAX_STEM:
+        return stem
+    import hashlib
+
+    digest = hashlib.sha256(name.encode("utf-8", "surrogateescape")).hexdigest()[:12]
+    head = stem.strip("_.")[:MAX_STEM - 13].rstrip("_.") or "scenario"
+    return f"{head}_{digest}"
 
 
 def params_dict(scenario: Scenario) -> dict:
