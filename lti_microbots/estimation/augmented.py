@@ -283,7 +283,7 @@ def augmented_step(z, u, design: AugmentedDesign):
         M[:, :n, n + 2] = f
         M *= h
         M[~np.all(np.isfinite(M), axis=(1, 2))] = 0.0  # diverged runs: kept finite, flagged
-        E = expm_small(M)
+        E = expm_small(M, per_matrix=True)  # each run as alone, bit for bit (replays)
         F, Gw, d = E[:, :n, :n], E[:, :n, n:n + 2], E[:, :n, n + 2]
         z = z + d
         Q = F @ Q @ np.swapaxes(F, -1, -2) + (Gw * var) @ np.swapaxes(Gw, -1, -2)

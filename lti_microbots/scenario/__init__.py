@@ -18,4 +18,5 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "DEFAULT_SCALES", "DEFAULT_INTEGRAL_TIME", "ControllerSpec", "SimulationSpec",
         "MissingTable", "DEFAULT_MANEUVER_INTERVALS", "DEFAULT_MANEUVER_MARGIN", "ManeuverSpec",
     ),
+    "write": ("scenario_to_dict", "scenario_toml", "toml_comment"),
 }, former="scenario")

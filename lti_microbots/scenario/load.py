@@ -180,6 +180,19 @@ class Scenario:
                 raise InputError(f"reference.{key}", v, rule, "s")
         return replace(self, reference=ref)
 
+    def to_dict(self) -> dict:
+        """The TOML document of this scenario (:func:`.write.scenario_to_dict`).
+
+        Returns
+        -------
+        dict
+            Every table and key the loader reads, SI units; loading it gives an
+            equal scenario.
+        """
+        from .write import scenario_to_dict
+
+        return scenario_to_dict(self)
+
     def with_controller(self, **changes) -> Scenario:
         """Copy with some controller settings changed (validated and normalized again)."""
         ctl = _check_controller(replace(self.controller, **changes))

@@ -197,6 +197,15 @@ class MissingTable:
     def __repr__(self):
         return f"MissingTable({self._table!r})"
 
+    def __eq__(self, other):  # two scenarios without the same table are equal there
+        if not isinstance(other, MissingTable):
+            return NotImplemented
+        return (self._table, self._rule, self._value) == (other._table, other._rule,
+                                                          other._value)
+
+    def __hash__(self):
+        return hash((MissingTable, self._table, self._rule, str(self._value)))
+
 
 #: Default number of piecewise-constant input pieces of a maneuver.
 DEFAULT_MANEUVER_INTERVALS = 40

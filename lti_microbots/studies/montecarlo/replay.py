@@ -8,60 +8,31 @@ seed; :func:`replay_run` simulates it again, bit for bit.
 
 from __future__ import annotations
 
-import math
-import re
 from pathlib import Path
 
 import numpy as np
 
-from ...base.errors import InputError
 from ...engine.simulation import LoopPlan, SimulationResult, prepare_loop, simulate
 from ...scenario.load import Scenario, load_scenario, scenario_from_text
+from ...scenario.write import scenario_to_dict
+from ...scenario.write import scenario_toml as toml_text
 from .draws import RunInputs
 
 __all__ = ["scenario_toml", "run_scenario", "replay_run"]
 
 
-_TOML_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n",
-                 "\f": "\\f", "\r": "\\r"}
-
-
-def _toml_string(text: str) -> str:
-    """A TOML basic string: quotes, backslashes and control characters escaped."""
-    out = []
-    for ch in str(text):
-        if ch in _TOML_ESCAPES:
-            out.append(_TOML_ESCAPES[ch])
-        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
-            out.append(f"\\u{ord(ch):04x}")
-        else:
-            out.append(ch)
-    return '"' + "".join(out) + '"'
-
-
-def _toml_value(v) -> str:
-    if isinstance(v, (bool, np.bool_)):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        v = float(v)
-        if not math.isfinite(v):
-            raise InputError("scenario value", v, "must be finite to be written to a scenario")
-        return repr(v)
-    if isinstance(v, str):
-        return _toml_string(v)
-    return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-
-
-def _comment(text: str) -> str:
-    return re.sub(r"[\x00-\x1f\x7f]+", " ", str(text))
+def _floats(values) -> list:
+    return [float(v) for v in values]
 
 
 def scenario_toml(nominal: Scenario, inputs: RunInputs, index: int, *, spread: float = 0.0,
                   seed: int = 0, local: int | None = None, controller: str | None = None,
                   observer: tuple | None = None) -> str:
     """Scenario file (TOML text) of run ``index``: nominal model, ``[truth]`` plant, x0, seed.
+
+    The nominal scenario's own document (:func:`~lti_microbots.scenario.write.scenario_to_dict`:
+    every table and key, the adaptive and integral keys, ``[sensing]``, ``[observer]``)
+    with the run's ``[truth]``, initial state and noise seed, written by :mod:`tomli_w`.
 
     Parameters
     ----------
@@ -80,7 +51,7 @@ def scenario_toml(nominal: Scenario, inputs: RunInputs, index: int, *, spread: f
     controller : str, optional
         The controller kind the study ran (default the scenario's).
     observer : tuple, optional
-        The lqg filter's ``(model, noise_std)`` (noise std in SI units).
+        The lqg/adaptive filter's ``(model, noise_std)`` (noise std in SI units).
 
     Returns
     -------
@@ -93,81 +64,30 @@ def scenario_toml(nominal: Scenario, inputs: RunInputs, index: int, *, spread: f
         A non-finite number in the run's inputs.
     """
     j = index if local is None else local
-    sim, ctl, ref = nominal.simulation, nominal.controller, nominal.reference
-    name = f"{nominal.name}-mc-s{spread:g}-run{index}"
-    lines = [
-        f"# Monte Carlo run {index} of scenario {_comment(nominal.name)} (spread {spread:g}, "
-        f"study seed {seed}).",
-        "# The model tables ([design]/[normalized]) are the study's NOMINAL model, on which the",
-        "# controller is designed; [truth] holds the run's TRUE plant. Replay it exactly with",
-        "#   lti-microbots simulate <this file>",
-        f"name = {_toml_string(name)}",
-        f"description = {_toml_string(f'Monte Carlo run {index} of {nominal.name}')}",
-        "",
-    ]
-    if nominal.design is not None:
-        d = nominal.design
-        lines += ["[design]",
-                  f"radius = {_toml_value([r.radius for r in d.robots])}",
-                  f"magnetic_ratio = {_toml_value([r.magnetic_ratio for r in d.robots])}",
-                  f"magnetization = {_toml_value(d.magnetization)}",
-                  f"density = {_toml_value([r.density for r in d.robots])}",
-                  f"wall_ratio = {_toml_value([r.wall_ratio for r in d.robots])}",
-                  f"viscosity = {_toml_value(d.viscosity)}"]
+    doc = scenario_to_dict(nominal)
+    doc["name"] = f"{nominal.name}-mc-s{spread:g}-run{index}"
+    doc["description"] = f"Monte Carlo run {index} of {nominal.name}"
+    doc["truth"] = {"a": _floats(inputs.a[j]), "alpha": _floats(inputs.alpha[j]),
+                    "e": _floats(inputs.e[j]),
+                    "contact_distance": float(inputs.contact_distance[j])}
+    doc["simulation"].update(x0=_floats(inputs.x0[j]), seed=int(inputs.noise_seed[j]))
+    if controller is not None:
+        doc["controller"]["kind"] = controller
+    if observer is None:  # the study fed back the measured state: no EKF in the replay
+        doc.pop("observer", None)
     else:
-        c = nominal.coefficients
-        lines += ["[normalized]", f"a = {_toml_value(c.a)}", f"alpha = {_toml_value(c.alpha)}",
-                  f"e = {_toml_value(c.e)}"]
-    lines += ["", "[truth]"]
+        doc["observer"] = {**doc.get("observer", {}), "model": str(observer[0]),
+                           "noise_std": _floats(observer[1])}
+    header = (f"Monte Carlo run {index} of scenario {nominal.name} (spread {spread:g}, study "
+              f"seed {seed}).\nThe model tables ([design]/[normalized]) are the study's "
+              "NOMINAL model, on which the\ncontroller is designed; [truth] holds the run's "
+              "TRUE plant. Replay it exactly with\n  lti-microbots simulate <this file>")
     if inputs.design is not None:
-        lines += [f"# true design: radius = {_toml_value(inputs.design['radius'][j])}, "
-                  f"magnetic_ratio = {_toml_value(inputs.design['magnetic_ratio'][j])},",
-                  f"# wall_ratio = {_toml_value(inputs.design['wall_ratio'][j])}, "
-                  f"viscosity = {_toml_value(inputs.design['viscosity'][j])}, "
-                  f"density = {_toml_value(inputs.design['density'][j])}"]
-    lines += [f"a = {_toml_value(inputs.a[j])}", f"alpha = {_toml_value(inputs.alpha[j])}",
-              f"e = {_toml_value(inputs.e[j])}",
-              f"contact_distance = {_toml_value(inputs.contact_distance[j])}"]
-    lines += ["", "[gap]", f"expr = {_toml_string(nominal.gap.text)}", "", "[reference]",
-              f"x1 = {_toml_value(ref.x1)}"]
-    if ref.v1 is not None:
-        lines.append(f"v1 = {_toml_value(ref.v1)}")
-    if ref.start != "reference":
-        lines += [f"start = {_toml_string(ref.start)}", f"join_time = {_toml_value(ref.join_time)}"]
-    lines += ["", "[controller]"]
-    kind = controller or ctl.kind
-    if ctl.gains is not None:
-        lines.append(f"gains = {_toml_value(ctl.gains)}")
-    if ctl.u_max is not None:
-        lines.append(f"u_max = {_toml_value(ctl.u_max)}")
-    lines.append(f"kind = {_toml_string(kind)}")
-    if kind != "backstepping":
-        lines += [f"position_scale = {_toml_value(ctl.position_scale)}",
-                  f"velocity_scale = {_toml_value(ctl.velocity_scale)}",
-                  f"input_scale = {_toml_value(ctl.input_weight_scale)}",
-                  f"integral = {'true' if ctl.integral else 'false'}"]
-        if ctl.integral:
-            lines.append(f"integral_scale = {_toml_value(ctl.integral_weight_scale)}")
-    if observer is not None:
-        lines += ["", "[observer]", f"model = {_toml_string(observer[0])}",
-                  f"noise_std = {_toml_value(list(observer[1]))}"]
-    lines += ["", "[simulation]", f"x0 = {_toml_value(inputs.x0[j])}",
-              f"duration = {_toml_value(sim.duration)}",
-              f"sample_time = {_toml_value(sim.sample_time)}",
-              f"noise_std = {_toml_value(sim.noise_std)}",
-              f"seed = {int(inputs.noise_seed[j])}"]
-    if sim.stats_window is not None:
-        lines.append(f"stats_window = {_toml_value(sim.stats_window)}")
-    if sim.vf:
-        lines.append(f"vf = {_toml_value(sim.vf)}")
-    sens = nominal.sensing
-    if sens is not None:  # measurement period, delay, artifact (position_std is in noise_std)
-        lines += ["", "[sensing]", f"delay = {int(sens.delay)}"]
-        if sens.period is not None:
-            lines.append(f"period = {_toml_value(sens.period)}")
-        if sens.artifact_size is not None:
-            lines.append(f"artifact_size = {_toml_value(sens.artifact_size)}")
-    return "\n".join(lines) + "\n"
+        d = {k: inputs.design[k][j] for k in ("radius", "magnetic_ratio", "wall_ratio",
+                                               "viscosity", "density")}
+        header += "\ntrue design: " + ", ".join(
+            f"{k} = {np.asarray(v).tolist()}" for k, v in d.items())
+    return toml_text(doc, header=header)
 
 
 def run_scenario(nominal: Scenario, inputs: RunInputs, index: int, **kw) -> Scenario:
@@ -204,7 +124,8 @@ def replay_run(nominal, run, *, plan: LoopPlan | None = None) -> SimulationResul
     run : RunRecord, Scenario, str or Path
         The run (a record, a true-plant scenario, its TOML text or a path to it).
     plan : LoopPlan, optional
-        The nominal plan (computed when omitted).
+        The nominal plan (default: planned on ``nominal`` with the run's
+        controller kind and, for lqg/adaptive, its ``[observer] model``).
 
     Returns
     -------
@@ -220,5 +141,9 @@ def replay_run(nominal, run, *, plan: LoopPlan | None = None) -> SimulationResul
         true = load_scenario(run)
     else:
         true = scenario_from_text(run, "<replay>")
-    plan = prepare_loop(nominal) if plan is None else plan
+    if plan is None:  # the study's plan: the nominal model, the run's controller and filter
+        kind = true.controller.kind
+        measure = (true.extensions.get("observer", {}).get("model")
+                   if kind in ("lqg", "adaptive") else None)
+        plan = prepare_loop(nominal, kind=kind, measure=measure)
     return simulate(true, plan=plan)
