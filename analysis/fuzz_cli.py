@@ -1,12 +1,19 @@
 """Fuzz campaign of the command line on mutated scenario files (issue 13).
 
 Each case is sim1 or sim2 (full horizon or SHORT: duration 0.2 s, stats window
-[0, 0.2]) with one to three mutations drawn from the whole range (values
-scaled by 1e-12 to 1e12, set to 0, -1, 1e308, 1e-300, 5e-324, NaN, inf;
-replaced by strings, lists, tables, booleans; removed; hostile names; odd gap
-formulas; odd [observer] tables; unknown keys; padded descriptions), run with
-one command (params, plan, controllability, simulate, simulate --observer ekf,
-observability, montecarlo, compare) and, for some, ``--out``.
+[0, 0.2]) or row3 (a 0.1 s maneuver of 2 intervals) with one to three mutations
+drawn from the whole range (values scaled by 1e-12 to 1e12, set to 0, -1,
+1e308, 1e-300, 5e-324, NaN, inf; replaced by a value of every TOML type:
+strings, integers, floats, booleans, arrays, nested arrays, inline tables,
+datetimes, dates, times; removed; keys sim1/sim2 lack -- every controller
+kind's keys, [reference] start/join/coast, [sensing], [observer], [truth] --
+with good and bad values; tables and arrays nested 5 to 100 000 levels deep;
+hostile names; odd gap formulas; odd [observer] tables; unknown keys; padded
+descriptions), run with one command (params, plan, controllability, simulate,
+simulate --observer ekf, observability, montecarlo, compare) and, for some,
+``--out``. The maneuver planner's work limit is lowered to 20 000 evaluations
+in the worker (``FUZZ_MANEUVER_EVALUATIONS``) so that a row case ends in
+seconds; the limit itself is tested in tests/test_maneuver.py.
 
 Cases run one after another in a worker process that imports the package once
 (``--serve``); its stdout and stderr file descriptors are redirected per case,
@@ -16,8 +23,9 @@ process group), is counted "over", and a fresh worker takes the next case.
 
 Printed counts: tried, refused (exit 2), failed (exit 1), accepted (exit 0),
 other exit status, tracebacks, more than one stderr line on exit 1 or 2,
-internal errors (the CLI's last-resort guard), files outside ``--out``, over the
-timeout, crashed workers. ``--report FILE`` writes every case that is not clean
+internal errors (the CLI's last-resort guard), ``--json`` output that is not
+one line of strict JSON, files outside ``--out``, over the timeout (hangs),
+crashed workers. ``--report FILE`` writes every case that is not clean
 (with its mutations, so that it can be rebuilt) as JSON.
 
     nice -n 10 python analysis/fuzz_cli.py --cases 200 --seed 1 --report fuzz.json
@@ -27,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import datetime as dt
 import json
 import math
 import os
@@ -57,6 +66,28 @@ GAPS = ["1e-3*(12 - exp(0.01*chi4/chi3*t))", "t/0", "__import__('os').system('tr
 OBSERVER_KEYS = ["accel_std", "initial_std", "noise_std", "model", "estimate_vf", "vf_std"]
 OBSERVER_VALUES = [0.0, 1e-300, 1e300, -1.0, "full", "positions", "none", [0.1, 0.1], 1e3,
                    True, [1e300, 1e300, 1e300, 1e300]]
+#: One value of every TOML type, for the "typed" mutation (issue 22: every key, every type).
+TYPED = ["x", "", 3, 0, -1, 2**63 - 1, 0.5, float("inf"), -float("inf"), float("nan"), -0.0,
+         1e308, True, False, [1.0, 2.0], [], ["a1", "b"], {"k": 1}, {},
+         dt.datetime(1979, 5, 27, 7, 32, tzinfo=dt.UTC), dt.datetime(1979, 5, 27, 7, 32),
+         dt.date(1979, 5, 27), dt.time(7, 32), [[1.0, [2.0]], [[]]]]
+#: Keys the mutations add (they are not in sim1/sim2), with a value each.
+EXTRA_KEYS = {
+    "controller": {"kind": ["tvlqr", "lqg", "adaptive", "nope"], "adapt": [["a1", "vf"], True, 1],
+                   "adapt_spread": [0.05, 1.0], "adapt_vf_std": [0.01, 1e30],
+                   "adapt_schedule": [True, 3], "integral": [True, "yes"],
+                   "integral_scale": [1e-4, -1.0], "input_scale": [0.1, 0.0],
+                   "position_scale": [1e-3, 1e300], "velocity_scale": [1e-2]},
+    "reference": {"start": ["measured", "other"], "join_time": [0.5, 1e308, 0.0],
+                  "coast_time": [0.01, 1e308, -1.0]},
+    "sensing": {"preset": ["camera", "mri", "x"], "period": [0.002, 1e9, 1e308, 0.0015],
+                "delay": [1, 10**9, -1], "position_std": [[1e-4, 1e-4], 0.0],
+                "artifact_size": [1e-3, 1e308]},
+    "observer": {"vf_walk": [1e-3, 1e308, 0.0], "estimate_vf": [True, 1],
+                 "initial_std": [[5e-3, 5e-3, 0.5, 0.5], 1.0]},
+    "truth": {"a": [[255.3, 174.6]], "alpha": [[151.0, 163.0]], "e": [[3.01e-8, 1.65e-8]],
+              "contact_distance": [7.6e-4, 1e308]},
+}
 COMMANDS = [
     ["params"], ["params", "--json"], ["plan", "--points", "21"], ["plan", "--json"],
     ["controllability", "--points", "21"], ["controllability", "--json", "--points", "21"],
@@ -71,7 +102,9 @@ COMMANDS = [
 
 
 def toml_value(v) -> str:
-    """TOML text of a scalar, list or inline table."""
+    """TOML text of a scalar, list, inline table or date/time."""
+    if isinstance(v, (dt.datetime, dt.date, dt.time)):
+        return v.isoformat()
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int):
@@ -101,9 +134,15 @@ def to_toml(data: dict) -> str:
     return "\n".join(top) + "\n" + "\n".join(tables) + "\n"
 
 
+ROW_COMMANDS = [["params", "--json"], ["plan", "--json", "--points", "5"], ["plan"]]
+
+
 def base_scenarios() -> dict:
-    """sim1, sim2 as shipped and at the SHORT horizon."""
-    out = {}
+    """sim1, sim2 as shipped and at the SHORT horizon; row3 with a short maneuver."""
+    row = tomllib.loads((ROOT / "analysis" / "scenarios" / "row3.toml").read_text())
+    row["maneuver"].update(duration=0.1, intervals=2)
+    row["simulation"]["duration"] = 0.1
+    out = {"row3-short": row}
     for name in ("sim1", "sim2"):
         data = tomllib.loads((SCENARIOS / f"{name}.toml").read_text())
         out[name] = data
@@ -133,7 +172,8 @@ def mutate(rng: random.Random, data: dict) -> list:
     done = []
     for _ in range(rng.randint(1, 3)):
         kind = rng.choice(["scale", "scale", "scale", "extreme", "extreme", "odd", "delete",
-                           "name", "gap", "observer", "unknown", "pad"])
+                           "name", "gap", "observer", "unknown", "pad", "typed", "typed",
+                           "extra", "extra", "deep"])
         table, key, idx = rng.choice(leaves(data) or [("", "name", None)])
         holder = data[table] if table else data
         if not isinstance(holder, dict) or key not in holder:
@@ -145,9 +185,27 @@ def mutate(rng: random.Random, data: dict) -> list:
             f = rng.choice(FACTORS)
             new = old * f
             value = f"x{f:g}"
-        elif kind in ("extreme", "odd"):
-            new = rng.choice(EXTREME if kind == "extreme" else ODD)
+        elif kind in ("extreme", "odd", "typed"):
+            new = rng.choice({"extreme": EXTREME, "odd": ODD, "typed": TYPED}[kind])
             value = repr(new)
+        elif kind == "extra":  # a key sim1/sim2 do not have, or a whole [sensing] table
+            t = rng.choice(sorted(EXTRA_KEYS))
+            k = rng.choice(sorted(EXTRA_KEYS[t]))
+            v = rng.choice(EXTRA_KEYS[t][k] + TYPED[:4])
+            if t == "truth" and "truth" not in data:
+                data["truth"] = {kk: vv[0] for kk, vv in EXTRA_KEYS["truth"].items()}
+            table_ = data.setdefault(t, {})
+            if isinstance(table_, dict):
+                table_[k] = v
+            done.append(["extra", t, k, None, repr(v)])
+            continue
+        elif kind == "deep":  # nesting: a dotted header or nested arrays (raw text)
+            depth = rng.choice([5, 16, 17, 100, 1000, 100_000])
+            raw = ("\n[" + ".".join(["a"] * depth) + "]\n" if rng.random() < 0.5
+                   else "\ndeep_array = " + "[" * min(depth, 5000) + "]" * min(depth, 5000) + "\n")
+            data["__raw__"] = data.get("__raw__", "") + raw
+            done.append(["deep", "", "deep", None, f"{depth} levels"])
+            continue
         elif kind == "delete":
             del holder[key]
             done.append(["delete", table, key, None, None])
@@ -191,8 +249,9 @@ def make_cases(n: int, seed: int) -> list[dict]:
         base = rng.choice(sorted(bases))
         data = copy.deepcopy(bases[base])
         done = mutate(rng, data)
-        cmd = rng.choice(COMMANDS)
-        cases.append({"index": i, "base": base, "mutations": done, "text": to_toml(data),
+        raw = data.pop("__raw__", "")
+        cmd = rng.choice(ROW_COMMANDS if base.startswith("row") else COMMANDS)
+        cases.append({"index": i, "base": base, "mutations": done, "text": to_toml(data) + raw,
                       "command": cmd, "out": rng.random() < 0.3})
     return cases
 
@@ -215,8 +274,12 @@ def serve(ready: str) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
+    from lti_microbots.base import limits
     from lti_microbots.cli.entry import main
 
+    budget = os.environ.get("FUZZ_MANEUVER_EVALUATIONS")
+    if budget:  # the planner's work limit, lowered so that a row case ends in seconds
+        limits.MAX_MANEUVER_EVALUATIONS = int(budget)
     warnings.simplefilter("ignore")  # main() installs its own filters per run
     import lti_microbots
 
@@ -259,9 +322,10 @@ def serve(ready: str) -> int:
 class Worker:
     """The ``--serve`` process, restarted after a timeout or a crash."""
 
-    def __init__(self):
+    def __init__(self, maneuver_evaluations: int = 20_000):
         self.proc = None
         self.package = None  # the lti_microbots/__init__.py the worker imported
+        self.maneuver_evaluations = int(maneuver_evaluations)
 
     def start(self):
         """Start a worker and wait until it has imported the package (not timed)."""
@@ -269,6 +333,7 @@ class Worker:
         env = dict(os.environ)  # this checkout's package, not an installed one
         env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [p for p in env.get(
             "PYTHONPATH", "").split(os.pathsep) if p])
+        env["FUZZ_MANEUVER_EVALUATIONS"] = str(self.maneuver_evaluations)
         self.proc = subprocess.Popen(
             [sys.executable, str(Path(__file__).resolve()), "--serve", str(ready)], cwd=ROOT,
             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
@@ -313,6 +378,18 @@ class Worker:
 # the campaign
 
 
+def _strict_json(text: str) -> bool:
+    """One line of JSON without NaN or Infinity."""
+    def refuse(constant):
+        raise ValueError(constant)
+
+    try:
+        json.loads(text, parse_constant=refuse)
+    except ValueError:
+        return False
+    return text.count("\n") == 1 and text.endswith("\n")
+
+
 def _files(root: Path) -> set[Path]:
     return {p for p in root.rglob("*") if p.is_file() or p.is_symlink()}
 
@@ -321,7 +398,7 @@ def run_campaign(cases: list[dict], *, timeout: float, workdir: Path,
                  progress=None) -> dict:
     """Run ``cases``; return the counts and the cases that are not clean."""
     counts = {k: 0 for k in ("tried", "refused", "failed", "accepted", "other_status",
-                             "tracebacks", "multiline_stderr", "internal_errors",
+                             "tracebacks", "multiline_stderr", "internal_errors", "bad_json",
                              "outside_out", "over_timeout", "crashed")}
     problems, times = [], []
     worker = Worker()
@@ -362,6 +439,10 @@ def run_campaign(cases: list[dict], *, timeout: float, workdir: Path,
                 if "internal error" in err:
                     counts["internal_errors"] += 1
                     issues.append("internal error")
+                out_text = Path(req["stdout"]).read_bytes().decode("utf-8", "replace")
+                if "--json" in argv and out_text and not _strict_json(out_text):
+                    counts["bad_json"] += 1
+                    issues.append("stdout is not one line of strict JSON")
                 case["result"] = {"code": code, "seconds": round(res["seconds"], 3),
                                   "stderr": err[-2000:]}
             out = (d / "o1" / "o2").resolve()
@@ -416,7 +497,8 @@ def main(argv=None) -> int:
     print(f"tried {c['tried']}, refused (2) {c['refused']}, failed (1) {c['failed']}, "
           f"accepted (0) {c['accepted']}, other exit {c['other_status']}, "
           f"tracebacks {c['tracebacks']}, >1 stderr line on 1/2 {c['multiline_stderr']}, "
-          f"internal errors {c['internal_errors']}, files outside --out {c['outside_out']}, "
+          f"internal errors {c['internal_errors']}, bad JSON {c['bad_json']}, "
+          f"files outside --out {c['outside_out']}, "
           f"over {args.timeout:g} s {c['over_timeout']}, crashed {c['crashed']}; "
           f"median {c['median_seconds'] or 0:.2f} s, max {c['max_seconds'] or 0:.1f} s; "
           f"{time.perf_counter() - start:.0f} s in all (seed {args.seed}; package "

@@ -167,7 +167,7 @@ def test_any_mutated_file_gives_0_1_or_2_with_one_line(tmp_path_factory, capsys,
     cap = capsys.readouterr()
     what = f"{argv[0]} on {base} with {done}: exit {code}, stderr {cap.err!r}"
     assert code in (0, 1, 2), what
-    assert "Traceback" not in cap.err, what
+    assert "Traceback" not in cap.err and "internal error" not in cap.err, what
     if code in (1, 2):
         assert cap.err.count("\n") == 1 and cap.err.endswith("\n"), what
     if code == 0 and "--json" in argv:
@@ -238,16 +238,34 @@ def test_issue_reproducers_end_in_one_line_or_strict_json(tmp_path, capsys, labe
         json.loads(cap.out, parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
 
 
-def test_the_fuzz_script_runs_at_reduced_size(tmp_path):
-    """analysis/fuzz_cli.py: three cases in its worker process; the counts add up."""
+#: The CI size of the seeded campaign (issue 22 item 5; ~1 minute at most): the long one is
+#: ``python analysis/fuzz_cli.py --cases 1600`` (docs/outputs.md).
+CI_CASES = 16
+
+
+def test_the_seeded_fuzz_campaign_is_clean(tmp_path):
+    """analysis/fuzz_cli.py at CI size, in its worker process, each case under a timeout: no
+    traceback, no internal error, strict JSON, nothing outside --out, no hang."""
     fuzz = _FUZZ
-    cases = fuzz.make_cases(3, seed=7)
-    assert [c["index"] for c in cases] == [0, 1, 2] and all(c["text"] for c in cases)
-    assert fuzz.make_cases(3, seed=7) == cases  # reproducible from the seed
-    result = fuzz.run_campaign(cases, timeout=120.0, workdir=tmp_path)
+    cases = fuzz.make_cases(CI_CASES, seed=22)
+    assert [c["index"] for c in cases] == list(range(CI_CASES)) and all(c["text"] for c in cases)
+    assert fuzz.make_cases(CI_CASES, seed=22) == cases  # reproducible from the seed
+    kinds = {m[0] for c in cases for m in c["mutations"]}
+    assert {"typed", "extra"} & kinds  # the new mutations are drawn
+    result = fuzz.run_campaign(cases, timeout=60.0, workdir=tmp_path)
     c = result["counts"]
-    assert c["tried"] == 3
+    assert c["tried"] == CI_CASES
     assert c["refused"] + c["failed"] + c["accepted"] + c["other_status"] + c["over_timeout"] \
-        + c["crashed"] == 3
+        + c["crashed"] == CI_CASES
     assert c["package"] == str(ROOT / "lti_microbots" / "__init__.py")
     assert c["tracebacks"] == c["outside_out"] == c["multiline_stderr"] == 0, result
+    assert c["internal_errors"] == c["bad_json"] == c["over_timeout"] == c["crashed"] == 0, result
+    assert c["other_status"] == 0, result
+
+
+def test_the_campaign_flags_what_it_must(tmp_path):
+    """The checks can fail: non-strict JSON and a stray file are counted."""
+    fuzz = _FUZZ
+    assert fuzz._strict_json('{"a": 1}\n') and not fuzz._strict_json('{"a": NaN}\n')
+    assert not fuzz._strict_json('{"a": 1}\n{"b": 2}\n') and not fuzz._strict_json("{")
+    assert fuzz.toml_value(__import__("datetime").date(1979, 5, 27)) == "1979-05-27"
