@@ -157,6 +157,8 @@ def leaves(data: dict):
     """(table, key, index) of every value of a scenario dict (index None for a whole value)."""
     out = []
     for k, v in data.items():
+        if k == "__raw__":  # text the "deep" mutation appends (not a value to mutate)
+            continue
         if isinstance(v, dict):
             for kk, vv in v.items():
                 out.append((k, kk, None))
