@@ -509,7 +509,7 @@ def _least_squares_start(terminal, z0, n, M, evaluations, weight=0.01):
     try:
         out = least_squares(res, z0, jac=jac, bounds=(-1.0, 1.0), method="trf",
                             max_nfev=int(evaluations), xtol=1e-8, ftol=1e-8, gtol=1e-10)
-    except ComputationError:
+    except (ComputationError, ValueError):  # ValueError: residuals not finite at z0
         return z0
     return np.clip(out.x, -1.0, 1.0)
 

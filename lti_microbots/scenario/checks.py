@@ -235,6 +235,11 @@ def _check_row_simulation(sim: SimulationSpec, row: RowCoefficients) -> Simulati
     return replace(four, x0=x0, noise_std=noise)
 
 
+#: A maneuver changes a gap by at most this many times the gap (the rule of
+#: ``limits.POSITION_RANGE`` for two robots: positions within 1e3 f(0)).
+_GAP_CHANGE_RANGE = 1e3
+
+
 def _check_maneuver(m: dict, row: RowCoefficients) -> ManeuverSpec:
     """Validate a ``[maneuver]`` table against the row."""
     n = row.n_robots
@@ -251,7 +256,12 @@ def _check_maneuver(m: dict, row: RowCoefficients) -> ManeuverSpec:
     if not margin >= 0:
         raise InputError("maneuver.margin", margin, "must be >= 0", "m")
     for i, dg in enumerate(change):
-        target = pos[i] - pos[i + 1] + dg
+        gap0 = pos[i] - pos[i + 1]
+        if not abs(dg) <= _GAP_CHANGE_RANGE * gap0:  # 1e308 overflowed in the planner
+            raise InputError(f"maneuver.gap_change[{i}]", dg,
+                             f"must satisfy |change| <= {_GAP_CHANGE_RANGE:g} x the gap "
+                             f"p{i + 1} - p{i + 2} = {gap0:.6g} m", "m")
+        target = gap0 + dg
         if not target > row.contact_distances[i] + margin:
             raise InputError(f"maneuver.gap_change[{i}]", dg,
                              f"must leave the final gap p{i + 1} - p{i + 2} = {target:.6g} m > "
