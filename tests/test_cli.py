@@ -139,7 +139,10 @@ def test_params_out_file_names_are_safe(capsys, tmp_path):
     code, _, err = run_main(capsys, "params", str(path), "--out", str(out_dir))
     assert code == 0 and err == ""
     written = sorted(p.name for p in out_dir.iterdir())
-    assert len(written) == 2 and written[0].endswith("escaped_params.json"), written
+    from lti_microbots.reports.markdown import file_stem
+
+    assert written == [f"{file_stem('../../escaped')}_params.json",
+                       f"{file_stem('../../escaped')}_params.md"], written
     assert "/" not in written[0] and not written[0].startswith(".")
     assert [p.parent for p in tmp_path.rglob("*escaped*")] == [out_dir, out_dir]
 
