@@ -47,6 +47,8 @@ __all__ = [
     "COEFFICIENT_RANGE",
     "STD_RANGE",
     "NOMINAL_INPUT_SCALE",
+    "MAX_MANEUVER_INTERVALS",
+    "MAX_MANEUVER_EVALUATIONS",
     "Scales",
     "check_samples",
     "check_points",
@@ -56,6 +58,7 @@ __all__ = [
     "input_reach",
     "check_gap_rates",
     "check_observer_stds",
+    "check_std_ceiling",
     "scales_of",
 ]
 
@@ -101,6 +104,15 @@ COEFFICIENT_RANGE = 1e12
 STD_RANGE = (1e-9, 1e3)
 #: Input scale [T/m] without ``u_max`` (the default input weight scale).
 NOMINAL_INPUT_SCALE = 0.2
+#: Largest ``[maneuver] intervals``: every shot of the planner integrates M pieces (and
+#: their sensitivities), SLSQP has M unknowns and M (N - 1) path constraints; measured on
+#: row3 (docs/limits.md): 39, 45, 53 and 69 us of one core per evaluation at M = 20, 50,
+#: 100, 200, so at M <= 100 the work limit below is spent in at most ~55 s.
+MAX_MANEUVER_INTERVALS = 100
+#: Work limit of one maneuver plan: right-hand-side evaluations of the row's model (with
+#: its sensitivities) in the optimizer's shots (docs/limits.md); row3 needs 5.1e5, row4
+#: 9.2e5 (row4-reach more: analysis/nrobots_report.py lifts the limit).
+MAX_MANEUVER_EVALUATIONS = 1_000_000
 
 
 def _g(x: float) -> str:
@@ -567,3 +579,43 @@ def check_observer_stds(stds: dict, scales: Scales | None, *, alpha_max: float) 
                                  f"must be in [{lo:g}, {hi:g}] x {what} = [{_g(lo * s)}, "
                                  f"{_g(hi * s)}] (the filter's covariances must stay "
                                  "invertible in double precision)", units[kind])
+
+
+def check_std_ceiling(key: str, value: float, *, spread: float, scales: Scales | None,
+                      unit: str, what: str = "") -> None:
+    """A std that may be tiny (even 0) but not huge: ``spread <= 1e3 V`` (:data:`STD_RANGE`).
+
+    For the random walk of the blood velocity (``spread`` its std over the horizon,
+    ``vf_walk sqrt(duration)``) and the adaptive filter's prior std of vf: a small value
+    only makes the filter confident, a huge one overflows its covariances (an
+    ``OverflowError`` or a singular matrix before this rule).
+
+    Parameters
+    ----------
+    key : str
+        The key in the message (``observer.vf_walk``).
+    value : float
+        The key's value [its ``unit``].
+    spread : float
+        The velocity std [m/s] it gives (``value`` itself, or over the horizon).
+    scales : Scales or None
+        The scenario's scales (None: only finiteness is checked).
+    unit : str
+        Unit of ``value``.
+    what : str, optional
+        How ``spread`` follows from ``value`` (``"vf_walk sqrt(duration)"``).
+
+    Raises
+    ------
+    InputError
+        ``spread`` or its square is not finite, or ``spread`` exceeds 1e3 V.
+    """
+    hi = STD_RANGE[1]
+    if not (math.isfinite(spread) and math.isfinite(spread * spread)):
+        raise InputError(key, value, "must be finite, with a finite square (a variance of the "
+                                     "filter)", unit)
+    if scales is not None and spread > hi * scales.velocity:
+        how = f"{what} = {_g(spread)} m/s " if what else ""
+        raise InputError(key, value, f"{how}must be <= {hi:g} x f(0) a_max = "
+                                     f"{_g(hi * scales.velocity)} m/s (the filter's covariances "
+                                     "must stay finite and invertible)", unit)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..base import limits
 from ..base.errors import InputError
 from ..model import row as rowmod
 from ..planning.maneuver import ManeuverPlan, plan_maneuver
@@ -136,7 +137,8 @@ def maneuver_report(scenario, *, points: int = 501, out=None, progress=None):
 
     u_max = None if _missing(scenario.controller) else scenario.controller.u_max
     report(progress, "planning the maneuver")
-    plan = plan_maneuver(scenario.row, scenario.maneuver, u_max=u_max, raise_on_failure=False)
+    plan = plan_maneuver(scenario.row, scenario.maneuver, u_max=u_max, raise_on_failure=False,
+                         max_evaluations=limits.MAX_MANEUVER_EVALUATIONS)  # read now (tests)
     report(progress, "controllability along it")
     mc = maneuver_controllability(plan) if plan._segments else None
     report(progress, "TV-LQR tracking from x0")

@@ -14,6 +14,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..base.errors import InputError
+from ..base.limits import MAX_DRAG_TIME_CONSTANTS, MAX_MANEUVER_INTERVALS
 from ..model.parameters import Coefficients, finite_number
 from ..model.row import RowCoefficients
 from .specs import (
@@ -87,7 +88,7 @@ def _check_keys(data: dict, table: str):
     prefix = f"{table}." if table else ""
     for key in data:
         if key not in allowed and not (table == "" and key in _EXTENSION_TABLES):
-            names = ", ".join(sorted(allowed))
+            names = ", ".join(sorted([*allowed, *(_EXTENSION_TABLES if table == "" else ())]))
             shown = key if key.isidentifier() else repr(key)  # a key from the file: quote it
             raise InputError(f"{prefix}{shown}", data[key],
                              f"unknown key (allowed in [{table or 'top level'}]: {names})")
@@ -152,7 +153,7 @@ def _check_controller(ctl: ControllerSpec) -> ControllerSpec:
     if adapt is not None:
         from ..estimation.augmented import check_parameters
 
-        adapt = check_parameters(list(adapt) if isinstance(adapt, (list, tuple)) else adapt)
+        adapt = check_parameters(adapt)
     extra = {}
     for key, unit, hi in (("adapt_spread", "", 1.0), ("adapt_vf_std", "m/s", None)):
         v = getattr(ctl, key)
@@ -249,6 +250,11 @@ def _check_row_simulation(sim: SimulationSpec, row: RowCoefficients) -> Simulati
     return replace(four, x0=x0, noise_std=noise)
 
 
+#: A maneuver changes a gap by at most this many times the gap (the rule of
+#: ``limits.POSITION_RANGE`` for two robots: positions within 1e3 f(0)).
+_GAP_CHANGE_RANGE = 1e3
+
+
 def _check_maneuver(m: dict, row: RowCoefficients) -> ManeuverSpec:
     """Validate a ``[maneuver]`` table against the row."""
     n = row.n_robots
@@ -265,7 +271,12 @@ def _check_maneuver(m: dict, row: RowCoefficients) -> ManeuverSpec:
     if not margin >= 0:
         raise InputError("maneuver.margin", margin, "must be >= 0", "m")
     for i, dg in enumerate(change):
-        target = pos[i] - pos[i + 1] + dg
+        gap0 = pos[i] - pos[i + 1]
+        if not abs(dg) <= _GAP_CHANGE_RANGE * gap0:  # 1e308 overflowed in the planner
+            raise InputError(f"maneuver.gap_change[{i}]", dg,
+                             f"must satisfy |change| <= {_GAP_CHANGE_RANGE:g} x the gap "
+                             f"p{i + 1} - p{i + 2} = {gap0:.6g} m", "m")
+        target = gap0 + dg
         if not target > row.contact_distances[i] + margin:
             raise InputError(f"maneuver.gap_change[{i}]", dg,
                              f"must leave the final gap p{i + 1} - p{i + 2} = {target:.6g} m > "
@@ -273,9 +284,17 @@ def _check_maneuver(m: dict, row: RowCoefficients) -> ManeuverSpec:
     duration = _number("maneuver.duration", m["duration"], "s")
     if not duration > 0:
         raise InputError("maneuver.duration", duration, "must be > 0", "s")
+    spans = duration * max(row.a)
+    if not spans <= MAX_DRAG_TIME_CONSTANTS:
+        raise InputError("maneuver.duration", duration,
+                         f"spans duration * max(a) = {spans:.3g} drag time constants; the work "
+                         f"limit is {MAX_DRAG_TIME_CONSTANTS:g} (docs/limits.md)", "s")
     intervals = m.get("intervals", DEFAULT_MANEUVER_INTERVALS)
-    if isinstance(intervals, bool) or not isinstance(intervals, int) or not 1 <= intervals <= 2000:
-        raise InputError("maneuver.intervals", intervals, "must be an integer in [1, 2000]")
+    if isinstance(intervals, bool) or not isinstance(intervals, int) \
+            or not 1 <= intervals <= MAX_MANEUVER_INTERVALS:
+        raise InputError("maneuver.intervals", intervals,
+                         f"must be an integer in [1, {MAX_MANEUVER_INTERVALS}] (work limit of "
+                         "the maneuver planner, docs/limits.md)")
     settle = m.get("settle", False)
     if not isinstance(settle, bool):
         raise InputError("maneuver.settle", settle, "must be true or false")
