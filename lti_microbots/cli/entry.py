@@ -28,7 +28,7 @@ from ..reports.outputs import (
     write_text,
     written_files,
 )
-from ..scenario.load import CONTROLLER_KINDS, load_scenario
+from ..scenario.specs import CONTROLLER_KINDS  # light: load_scenario is imported by the commands
 
 __all__ = ["main", "build_parser"]
 
@@ -98,6 +98,7 @@ def _emit_json(obj) -> None:
 
 def _cmd_params(args) -> int:
     from ..reports.markdown import params_dict, params_text
+    from ..scenario.load import load_scenario
 
     scenario = load_scenario(args.scenario)
     if args.out:  # files first: a bad --out then leaves stdout empty

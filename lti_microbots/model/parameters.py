@@ -21,7 +21,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.constants import mu_0
 
 from ..base.errors import InputError
 
@@ -39,8 +38,10 @@ __all__ = [
     "RowDesign",
 ]
 
-#: Vacuum permeability [H/m] (CODATA, scipy.constants.mu_0).
-MU0 = mu_0
+#: Vacuum permeability [H/m]: CODATA 2022, the value of ``scipy.constants.mu_0`` (scipy >= 1.15)
+#: that the committed reports were computed with, written out so that ``params`` does not
+#: import scipy (tests/test_cli_imports.py compares it with scipy's).
+MU0 = 1.25663706127e-06
 #: Density of NdFeB35 [kg/m^3] (Section VI).
 NDFEB_DENSITY = 7500.0
 #: Density of the non-magnetic payload [kg/m^3] (Section VI).

@@ -29,13 +29,16 @@ those jets follow from the dynamics themselves (:func:`solution_jet`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 
 from ..base.errors import InputError
 from ..numerics import jets
 from .parameters import Coefficients, RowDesign, finite_number
+
+if TYPE_CHECKING:  # python-control loads when a block is built (keeps the CLI start light)
+    import control
 
 __all__ = [
     "RowCoefficients",
@@ -433,6 +436,8 @@ def row_system(coefficients: RowCoefficients, *, name: str = "row") -> control.N
 
     def outfcn(t, x, u, params):
         return np.asarray(x, float)
+
+    import control
 
     return control.NonlinearIOSystem(updfcn, outfcn, inputs=["u", "vf"], outputs=names,
                                      states=names, params=coefficients.as_params(), name=name)

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import re
+from typing import TYPE_CHECKING
 
 from ..base.jsonable import json_safe
-from ..scenario.load import Scenario
+
+if TYPE_CHECKING:  # the scenario layer (sympy for the gap) loads only when a command needs it
+    from ..scenario.load import Scenario
 
 __all__ = ["params_dict", "row_params_dict", "params_text", "markdown_table", "file_stem",
            "json_safe"]

@@ -1,0 +1,69 @@
+"""What the command line imports before it computes anything (issue 21: speed where users wait).
+
+``--help`` and ``params`` are answered in a fraction of a second only while they
+leave python-control (which pulls in scipy.signal, about 3 s), matplotlib and,
+for ``--help``, sympy and scipy unimported. Each case runs in a fresh
+interpreter (a subprocess) and reports ``sys.modules`` after the command.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+PROBE = """
+import json, sys
+from lti_microbots.cli.entry import main
+try:
+    code = main(sys.argv[1:])
+except SystemExit as exc:  # --help exits through argparse
+    code = exc.code
+heavy = ("control", "scipy", "scipy.signal", "scipy.integrate", "scipy.linalg", "sympy",
+         "matplotlib", "filterpy")
+print(json.dumps({"code": code, "loaded": [m for m in heavy if m in sys.modules]}),
+      file=sys.stderr)
+"""
+
+
+def _loaded(*argv: str) -> dict:
+    proc = subprocess.run([sys.executable, "-c", PROBE, *argv], capture_output=True, text=True,
+                          timeout=120, env={"MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin"})
+    return json.loads(proc.stderr.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("argv", [("--help",), ("simulate", "--help"), ("compare", "--help")])
+def test_help_imports_no_heavy_module(argv):
+    got = _loaded(*argv)
+    assert got["code"] == 0
+    assert got["loaded"] == []
+
+
+def test_params_imports_neither_control_nor_matplotlib():
+    """``params`` parses and checks the scenario (its gap formula with sympy, the one
+    heavy module it needs) and prints the coefficients: no python-control, scipy or
+    matplotlib."""
+    got = _loaded("params", "sim1")
+    assert got["code"] == 0
+    assert got["loaded"] == ["sympy"]
+
+
+def test_import_package_is_light():
+    code = ("import sys, lti_microbots; print(sorted(m for m in ('control', 'scipy', 'sympy', "
+            "'matplotlib') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True).stdout.strip()
+    assert out == "[]"
+
+
+def test_written_out_mu0_is_scipys():
+    """model.parameters writes mu_0 out (no scipy import for ``params``): CODATA 2022, the
+    value of the installed scipy to 1e-9 relative (CODATA 2018, scipy < 1.15, differs by
+    7e-10)."""
+    from scipy.constants import mu_0
+
+    from lti_microbots.model.parameters import MU0
+
+    assert MU0 == pytest.approx(mu_0, rel=1e-9, abs=0)
