@@ -81,11 +81,11 @@ def charpoly_jet(a_jet: np.ndarray) -> np.ndarray:
     n = a_jet.shape[-1]
     eye = np.eye(n)
     coef = np.zeros(a_jet.shape[:-1])  # (K+1, N, n): p_0..p_{n-1}
-    m = np.zeros_like(a_jet)
+    am = np.zeros_like(a_jet)  # A M_{k-1}, with M_0 = 0
     c_prev = np.zeros(a_jet.shape[:-2])
     c_prev[0] = 1.0  # c_n = 1
     for k in range(1, n + 1):
-        m = jets.matmul(a_jet, m) + c_prev[..., None, None] * eye
+        m = am + c_prev[..., None, None] * eye  # M_k = A M_{k-1} + c_{n-k+1} I (reused)
         am = jets.matmul(a_jet, m)
         c_k = -np.trace(am, axis1=-2, axis2=-1) / k
         coef[..., n - k] = c_k

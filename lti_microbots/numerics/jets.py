@@ -124,16 +124,41 @@ def truncate(a: np.ndarray, k: int) -> np.ndarray:
     return np.asarray(a)[: k + 1]
 
 
+def _vanishing(a, k: int) -> list[bool]:
+    """For each order j <= k: whether ``a[j]`` is exactly zero everywhere."""
+    return [not np.any(a[j]) for j in range(k + 1)]
+
+
 def _leibniz(a, b, op):
+    """``out[m] = sum_j C(m, j) op(a[j], b[m - j])``, the terms with an all-zero factor skipped.
+
+    Jets of constants (``constant``, the input matrix of (8), identity jets)
+    carry zero derivatives; a product with such a factor adds exactly zero
+    to the sum, so it is not formed (the other factor finite: a zero times
+    inf or NaN is kept). The remaining terms are added in the same order as
+    the full sum, so the result is the full sum's, bit for bit, up to the
+    sign of an exact zero.
+    """
     k = min(order(a), order(b))
     first = op(a[0], b[0])
     out = np.empty((k + 1,) + np.shape(first), dtype=np.result_type(first))
     out[0] = first
+    if k == 0:
+        return out
+    zero_a, zero_b = _vanishing(a, k), _vanishing(b, k)
+    finite_a = [bool(np.isfinite(a[j]).all()) for j in range(k + 1)]
+    finite_b = [bool(np.isfinite(b[j]).all()) for j in range(k + 1)]
     for m in range(1, k + 1):
-        acc = op(a[0], b[m])
-        for j in range(1, m + 1):
-            acc = acc + comb(m, j) * op(a[j], b[m - j])
-        out[m] = acc
+        acc = None
+        for j in range(m + 1):
+            i = m - j
+            if (zero_a[j] and finite_b[i]) or (zero_b[i] and finite_a[j]):
+                continue  # adds exactly zero
+            term = op(a[j], b[i])
+            if j:
+                term = comb(m, j) * term
+            acc = term if acc is None else acc + term
+        out[m] = 0.0 if acc is None else acc
     return out
 
 

@@ -49,7 +49,87 @@ from ..numerics import jets
 from ..numerics.expressions import T as TIME
 from ..numerics.expressions import TimeFunction
 
-__all__ = ["Reference", "plan_reference", "describe_times"]
+__all__ = ["Reference", "plan_reference", "describe_times", "StackedDenseOutput"]
+
+
+class StackedDenseOutput:
+    """The dense output of a DOP853 ``solve_ivp`` run, evaluated on all segments at once.
+
+    :class:`scipy.integrate.OdeSolution` evaluates an array of times one
+    segment at a time (a Python call per integration step touched: thousands
+    for a reference sampled at 1e-4 s). This class stacks the segments'
+    polynomial coefficients and evaluates every time in one pass, with the
+    same segment choice (``searchsorted``, side ``"left"``: a time on a step
+    boundary belongs to the earlier step) and the same arithmetic, in the
+    same order, as scipy's ``Dop853DenseOutput``, so its values are scipy's
+    bit for bit (tests/test_trajectory.py).
+
+    Parameters
+    ----------
+    solution : scipy.integrate.OdeSolution
+        ``sol.sol`` of an ascending DOP853 integration.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from scipy.integrate import solve_ivp
+    >>> from lti_microbots.planning.trajectory import StackedDenseOutput
+    >>> sol = solve_ivp(lambda t, y: [y[1], -y[0]], (0.0, 3.0), [0.0, 1.0],
+    ...                 method="DOP853", dense_output=True, rtol=1e-10)
+    >>> t = np.linspace(0.0, 3.0, 7)
+    >>> bool(np.array_equal(StackedDenseOutput.of(sol.sol)(t), sol.sol(t)))
+    True
+    """
+
+    def __init__(self, solution):
+        self.solution = solution
+        parts = solution.interpolants
+        self.ts = np.asarray(solution.ts_sorted, float)
+        self.side = solution.side
+        self.t_old = np.array([p.t_old for p in parts], float)
+        self.h = np.array([p.h for p in parts], float)
+        self.y_old = np.stack([p.y_old for p in parts])  # (segments, n)
+        self.F = np.stack([p.F for p in parts])  # (segments, order, n)
+
+    @classmethod
+    def of(cls, solution):
+        """This class for an ascending DOP853 solution, else ``solution`` itself.
+
+        Parameters
+        ----------
+        solution : scipy.integrate.OdeSolution
+            A dense output.
+
+        Returns
+        -------
+        StackedDenseOutput or scipy.integrate.OdeSolution
+            A callable ``t -> y`` of the same values.
+        """
+        from scipy.integrate._ivp.rk import Dop853DenseOutput
+
+        if (solution.ascending and solution.n_segments > 0
+                and all(type(p) is Dop853DenseOutput for p in solution.interpolants)):
+            return cls(solution)
+        return solution
+
+    def __call__(self, t):
+        """Values at ``t`` [s]: shape (n,) for a scalar, (n, len(t)) for an array."""
+        t = np.asarray(t)
+        if t.ndim == 0:
+            return self.solution(t)
+        seg = np.searchsorted(self.ts, t, side=self.side) - 1
+        seg = np.clip(seg, 0, self.t_old.size - 1)
+        x = ((t - self.t_old[seg]) / self.h[seg])[:, None]
+        y = np.zeros((t.size, self.y_old.shape[1]), dtype=self.y_old.dtype)
+        F = self.F[seg]
+        for i in range(F.shape[1]):  # scipy: for i, f in enumerate(reversed(self.F))
+            y += F[:, F.shape[1] - 1 - i]
+            if i % 2 == 0:
+                y *= x
+            else:
+                y *= 1 - x
+        y += self.y_old[seg]
+        return y.T
 
 
 @dataclass(frozen=True)
@@ -110,12 +190,13 @@ class Reference:
         t = np.atleast_1d(np.asarray(t, float))
         c = self.coefficients
         x1 = np.empty((k + 1,) + t.shape)
-        x1[0] = self._dense(t)[0]
+        dense = self._dense(t)  # once: [x_r1, xdot_r1] (the second row unused when chi3 = 0)
+        x1[0] = dense[0]
         if k >= 1:
             if c.same_sensitivity:
                 x1[1:] = -self._h_jet(t, k - 1) / c.chi4
             else:
-                x1[1] = self._dense(t)[1]
+                x1[1] = dense[1]
                 if k >= 2:
                     h = self._h_jet(t, k - 2)
                     lam = c.chi4 / c.chi3
@@ -281,9 +362,11 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, *, x1_0: float
         sol = solve_ivp(rhs, (0.0, duration), [x1_0], method="DOP853", rtol=rtol,
                         atol=atol_x, dense_output=True)
 
+        positions = StackedDenseOutput.of(sol.sol)
+
         def dense(t):
             t = np.asarray(t, float)
-            return np.stack([sol.sol(t)[0], -proto._h_jet(t, 0)[0] / c.chi4])
+            return np.stack([positions(t)[0], -proto._h_jet(t, 0)[0] / c.chi4])
     else:
         if v1_0 is None:
             raise InputError("reference.v1", "<missing>", "is required when chi3 != 0")
@@ -305,7 +388,7 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, *, x1_0: float
             _pywarnings.simplefilter("ignore", RuntimeWarning)
             sol = solve_ivp(rhs, (0.0, duration), [x1_0, v1_0], method="DOP853", rtol=rtol,
                             atol=[atol_x, 1e-15 * max(vscale, 1e-3)], dense_output=True)
-        dense = sol.sol
+        dense = StackedDenseOutput.of(sol.sol)
     lam = 0.0 if c.same_sensitivity else c.chi4 / c.chi3
 
     def unstable_reason(t_fail: float) -> str:

@@ -1,0 +1,117 @@
+"""Each speed-up of issue 21 against the route it replaced (same numbers).
+
+Where the faster route performs the same floating-point operations in the
+same order the comparison is exact (``array_equal``); where it reorders sums
+the tolerance is stated with its reason at the assertion.
+"""
+
+from __future__ import annotations
+
+from math import comb
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from lti_microbots.controllers.backstepping import charpoly_jet
+from lti_microbots.numerics import jets
+from lti_microbots.planning.trajectory import StackedDenseOutput
+
+
+def full_leibniz(a, b, op):
+    """The Leibniz sum of numerics.jets before issue 21: every term formed."""
+    k = min(a.shape[0], b.shape[0]) - 1
+    first = op(a[0], b[0])
+    out = np.empty((k + 1,) + np.shape(first))
+    out[0] = first
+    for m in range(1, k + 1):
+        acc = op(a[0], b[m])
+        for j in range(1, m + 1):
+            acc = acc + comb(m, j) * op(a[j], b[m - j])
+        out[m] = acc
+    return out
+
+
+def _jet(rng, k, shape, zero_from=None):
+    a = rng.standard_normal((k + 1,) + shape) * 10.0 ** rng.integers(-3, 4, size=k + 1).reshape(
+        (k + 1,) + (1,) * len(shape))
+    if zero_from is not None:
+        a[zero_from:] = 0.0  # a polynomial / constant factor: its high derivatives vanish
+    return a
+
+
+@pytest.mark.parametrize("zero_a, zero_b", [(None, None), (1, None), (None, 1), (3, 2), (0, 5)])
+@pytest.mark.parametrize("k", [0, 1, 4, 7])
+def test_leibniz_skipping_zero_terms_is_the_full_sum_bit_for_bit(k, zero_a, zero_b):
+    rng = np.random.default_rng(100 * k + 7)
+    a, b = _jet(rng, k, (9, 4, 4), zero_a), _jet(rng, k, (9, 4, 3), zero_b)
+    got, want = jets.matmul(a, b), full_leibniz(a, b, np.matmul)
+    # skipping x + 0.0 terms changes at most the sign of an exact zero
+    assert np.array_equal(got, want)
+    x, y = _jet(rng, k, (9, 4), zero_a), _jet(rng, k, (9, 4), zero_b)
+    assert np.array_equal(jets.mul(x, y), full_leibniz(x, y, np.multiply))
+
+
+def test_leibniz_keeps_zero_times_inf():
+    """A zero derivative times a non-finite one is NaN in the full sum: not skipped."""
+    a = np.zeros((3, 2))
+    a[0] = 1.0
+    b = np.ones((3, 2))
+    b[2, 0] = np.inf
+    got, want = jets.mul(a, b), full_leibniz(a, b, np.multiply)
+    assert np.array_equal(got, want, equal_nan=True)
+    assert np.isnan(got[2, 0]) or np.isinf(got[2, 0])
+
+
+def _charpoly_previous(a_jet):
+    """charpoly_jet before issue 21 (A M computed twice per Faddeev-LeVerrier step)."""
+    n = a_jet.shape[-1]
+    eye = np.eye(n)
+    coef = np.zeros(a_jet.shape[:-1])
+    m = np.zeros_like(a_jet)
+    c_prev = np.zeros(a_jet.shape[:-2])
+    c_prev[0] = 1.0
+    for k in range(1, n + 1):
+        m = full_leibniz(a_jet, m, np.matmul) + c_prev[..., None, None] * eye
+        am = full_leibniz(a_jet, m, np.matmul)
+        c_k = -np.trace(am, axis1=-2, axis2=-1) / k
+        coef[..., n - k] = c_k
+        c_prev = c_k
+    return coef
+
+
+def test_charpoly_reusing_a_m_equals_the_previous_route():
+    rng = np.random.default_rng(3)
+    a = _jet(rng, 6, (11, 4, 4))
+    assert np.array_equal(charpoly_jet(a), _charpoly_previous(a))
+    # and it is the characteristic polynomial
+    p = charpoly_jet(a)[0]
+    for i in range(3):
+        assert np.allclose(np.poly(a[0, i])[1:][::-1], p[i], rtol=1e-10, atol=1e-9)
+
+
+def _solution(seed):
+    rng = np.random.default_rng(seed)
+    w = rng.uniform(0.5, 3.0)
+    sol = solve_ivp(lambda t, y: [y[1], -w * w * y[0] - 0.1 * y[1]], (0.0, 4.0),
+                    rng.standard_normal(2), method="DOP853", rtol=1e-11, atol=1e-14,
+                    dense_output=True)
+    return sol
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_stacked_dense_output_is_scipys_bit_for_bit(seed):
+    sol = _solution(seed)
+    rng = np.random.default_rng(seed)
+    # random times, every step boundary (where the segment choice matters) and the ends
+    t = np.concatenate([rng.uniform(0.0, 4.0, 500), sol.t, [0.0, 4.0]])
+    fast = StackedDenseOutput.of(sol.sol)
+    assert isinstance(fast, StackedDenseOutput)
+    assert np.array_equal(fast(t), sol.sol(t))
+    assert np.array_equal(fast(np.sort(t)), sol.sol(np.sort(t)))
+    assert np.array_equal(fast(1.2345), sol.sol(1.2345))
+
+
+def test_stacked_dense_output_falls_back_for_other_methods():
+    sol = solve_ivp(lambda t, y: -y, (0.0, 1.0), [1.0], method="RK45", dense_output=True)
+    assert StackedDenseOutput.of(sol.sol) is sol.sol
