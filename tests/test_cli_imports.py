@@ -67,3 +67,11 @@ def test_written_out_mu0_is_scipys():
     from lti_microbots.model.parameters import MU0
 
     assert MU0 == pytest.approx(mu_0, rel=1e-9, abs=0)
+
+
+def test_simulate_without_out_imports_neither_control_nor_matplotlib():
+    """The closed loop runs on the kernel: python-control (its blocks, Gramians) and
+    matplotlib (figures: ``--out``) stay unimported, about 1 s of start-up."""
+    got = _loaded("simulate", "sim1", "--json")
+    assert got["code"] == 0
+    assert not {"control", "scipy.signal", "matplotlib", "filterpy"} & set(got["loaded"])

@@ -28,5 +28,6 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     ),
     "steering": ("MinimumEnergyInput", "minimum_energy_input"),
     "symbolic": ("SymbolicJet", "as_matrix", "ltv_from_matrices", "ltv_from_model"),
-    "system": ("LTVSystem", "silverman_meadows", "observability_matrix_ltv"),
+    "silverman": ("silverman_meadows", "observability_matrix_ltv"),
+    "system": ("LTVSystem",),
 }, former="ltv")

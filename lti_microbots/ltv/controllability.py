@@ -18,20 +18,18 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..base.errors import ComputationError, InputError, describe_times
 from ..base.limits import check_window
 from ..model.parameters import Coefficients
-from .gramians import (
-    GramianResult,
-    SlidingGramianResult,
-    controllability_gramian,
-    sliding_gramian,
-)
 from .linearization import input_matrix_jet, linearize_reference, state_matrix_jet
-from .system import silverman_meadows
+from .silverman import silverman_meadows
+
+if TYPE_CHECKING:  # the Gramians (python-control) load in analyze_controllability
+    from .gramians import GramianResult, SlidingGramianResult
 
 __all__ = [
     "det_gamma_closed_form",
@@ -594,6 +592,8 @@ def analyze_controllability(reference, points: int = 501, *, window=None,
     c = reference.coefficients
     t = np.linspace(0.0, T, int(points))
     gamma = gamma_along(reference, t)
+    from .gramians import controllability_gramian, sliding_gramian
+
     det = np.linalg.det(gamma)
     det_cf = det_gamma_closed_form(c, reference.gap.jet(t, 1))
     conditions = check_conditions(c, reference.gap, t, det=det, gamma=gamma)

@@ -12,12 +12,16 @@ generic LTV algorithms need.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from ..model.parameters import Coefficients
 from ..model.plant import STATE_NAMES, state_matrix
 from ..numerics import jets
-from .system import LTVSystem
+
+if TYPE_CHECKING:  # the LTV block (python-control) loads when linearize_reference builds one
+    from .system import LTVSystem
 
 __all__ = ["state_matrix_jet", "input_matrix_jet", "linearize_reference", "ltv_jet_function"]
 
@@ -141,5 +145,7 @@ def linearize_reference(reference, *, name: str = "ltv") -> LTVSystem:
         return A_0 + g[..., np.newaxis, np.newaxis] * E
 
     b = np.array([[0.0], [0.0], [c.alpha[0]], [c.alpha[1]]])
+    from .system import LTVSystem
+
     return LTVSystem(A, b, jet=jet, inputs=["du"], outputs=[f"d{s}" for s in STATE_NAMES],
                      states=[f"d{s}" for s in STATE_NAMES], name=name)

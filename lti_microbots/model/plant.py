@@ -16,12 +16,15 @@ and coefficients of shape ``(2,)`` or ``(..., 2)`` (a batch of plants).
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 
 from ..base.errors import InputError
 from .parameters import Coefficients
+
+if TYPE_CHECKING:  # python-control loads when a block is built (plant_system)
+    import control
 
 __all__ = [
     "STATE_NAMES",
@@ -271,6 +274,7 @@ def plant_system(coefficients: Coefficients, *, name: str = "plant") -> control.
     control.NonlinearIOSystem
         States and outputs ``p1 p2 v1 v2``; inputs ``u`` [T/m] and ``vf`` [m/s].
     """
+    import control
 
     def updfcn(t, x, u, params):
         return dynamics(t, x, u[0], params, vf=u[1])

@@ -29,7 +29,6 @@ from ..engine.simulation import (
 from ..estimation.consistency import observer_summary
 from ..estimation.ekf import TwoRobotEKF
 from ..estimation.filter_design import FilterDesign, resolve_observer
-from ..estimation.observability import observer_warnings
 from ..scenario.load import Scenario
 
 __all__ = [
@@ -212,6 +211,8 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
         result.extra.update({"observer": "kalman" if plan.estimator is not None else "none",
                              "measure": m})
     else:
+        from ..estimation.observability import observer_warnings  # Gramians: python-control
+
         warnings += observer_warnings(plan.reference, design)
         x0, P0 = design.prior(plan.x_ref[0])
         ekf = TwoRobotEKF(scenario.coefficients, design, x0, P0)
