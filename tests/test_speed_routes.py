@@ -115,3 +115,57 @@ def test_stacked_dense_output_is_scipys_bit_for_bit(seed):
 def test_stacked_dense_output_falls_back_for_other_methods():
     sol = solve_ivp(lambda t, y: -y, (0.0, 1.0), [1.0], method="RK45", dense_output=True)
     assert StackedDenseOutput.of(sol.sol) is sol.sol
+
+
+def _previous_logs(step, block):
+    """The QR iteration of sampled_loop_exponents before issue 21 (one block at a time)."""
+    dim = step.shape[-1]
+    q = np.eye(dim)
+    logs = np.zeros((step.shape[0], dim))
+    for k0 in range(0, step.shape[0], block):
+        m = q
+        for k in range(k0, min(k0 + block, step.shape[0])):
+            m = step[k] @ m
+        q, r = np.linalg.qr(m)
+        logs[k0] = np.log(np.abs(np.diag(r)))
+    return logs
+
+
+@pytest.mark.parametrize("kind", ["backstepping", "lqg"])
+def test_loop_exponents_equal_the_previous_qr_iteration(short, kind):
+    """Blocks of 8 steps multiplied at once (windows: blocks that tile them) against the
+    previous route (one sample per QR with a window, blocks of 8 without). The largest
+    exponent (what the reports show) to 1e-9 1/s absolute: the products associate
+    differently, so the logarithms differ by rounding (measured 1e-10 on sim1 and sim2 at
+    0.1 ms); so are the exponents down to -1000 1/s (1e-9 relative). The faster ones to
+    1e-4 relative: an 8-step product resolves a direction that decays
+    e^((lambda_1 - lambda_i) 8 Ts) faster than the leading one (e^24 for lqg's -3000 1/s
+    at 1 ms) only to a few digits, in either route (the previous route's own blocks of 1
+    and of 8 differ by 5e-5 there)."""
+    from lti_microbots.controllers.schedule import reference_model
+    from lti_microbots.engine.loop_stability import (
+        closed_loop_matrices,
+        sampled_loop_exponents,
+    )
+    from lti_microbots.engine.simulation import prepare_loop
+
+    s = short.with_controller(kind=kind)
+    plan = prepare_loop(s)
+    ex = sampled_loop_exponents(plan, window=0.1, exact=True)
+    whole = sampled_loop_exponents(plan, exact=True)
+    sampled = reference_model(plan.reference, plan.t)
+    phi, gam = ((plan.estimator["Phi"], plan.estimator["Gamma"][:, :, None]) if kind == "lqg"
+                else (sampled.Phi, sampled.Gamma))
+    step = closed_loop_matrices(plan, phi, gam)
+    span = step.shape[0] * plan.sample_time
+    old_win = _previous_logs(step, 1)
+    old_all = sorted((_previous_logs(step, 8).sum(axis=0) / span).tolist(), reverse=True)
+    m = 100  # 0.1 s at 1 ms
+    old_largest = [np.max(old_win[k:k + m].sum(axis=0)) / (m * plan.sample_time)
+                   for k in range(0, step.shape[0] - m + 1, m)]
+    assert abs(whole.exponents[0] - old_all[0]) < 1e-9
+    slow = np.array(old_all) > -1000.0
+    assert np.allclose(np.array(whole.exponents)[slow], np.array(old_all)[slow], rtol=1e-9)
+    assert np.allclose(whole.exponents, old_all, rtol=1e-4)
+    assert np.allclose(ex.largest, old_largest, rtol=0, atol=1e-9)
+    assert np.allclose(ex.exponents, whole.exponents, rtol=1e-4)

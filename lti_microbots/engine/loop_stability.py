@@ -155,24 +155,56 @@ def sampled_loop_exponents(plan: LoopPlan, *, window: float | None = None,
         ex = expm_batch(aug)
         Phi, Gam = ex[:, :4, :4], ex[:, :4, 4:]
     step = closed_loop_matrices(plan, Phi, Gam)
-    dim = step.shape[-1]
-    # QR re-orthonormalisation every `block` samples (products of a few steps cannot overflow)
-    block = 1 if window is not None else 8  # windows need the growth of every sample
-    q = np.eye(dim)
-    logs = np.zeros((t.size, dim))
-    for k0 in range(0, t.size, block):
-        m = q
-        for k in range(k0, min(k0 + block, t.size)):
-            m = step[k] @ m
-        q, r = np.linalg.qr(m)
-        d = np.abs(np.diag(r))
-        logs[k0] = np.log(np.where(d > 0, d, np.finfo(float).tiny))
+    m = None if window is None else max(1, int(round(window / plan.sample_time)))
+    logs = _block_logs(step, _BLOCK if m is None else _block_dividing(m))
     span = t.size * plan.sample_time
     exponents = tuple(sorted((logs.sum(axis=0) / span).tolist(), reverse=True))
     if window is None:
         return LoopExponents(exponents, plan.sample_time)
-    m = max(1, int(round(window / plan.sample_time)))
     starts = np.arange(0, t.size - m + 1, m)
     return LoopExponents(exponents, plan.sample_time, tuple(t[starts].tolist()),
                          tuple(float(np.max(logs[s:s + m].sum(axis=0)) / (m * plan.sample_time))
                                for s in starts))
+
+
+#: Samples multiplied together between two QR re-orthonormalisations (a product of a few
+#: sampled-loop steps, each close to the identity, cannot overflow or lose the small
+#: directions).
+_BLOCK = 8
+
+
+def _block_dividing(m: int) -> int:
+    """The largest block of 8, 4, 2, 1 samples that tiles a window of ``m`` samples."""
+    return next(b for b in (_BLOCK, 4, 2, 1) if m % b == 0)
+
+
+def _block_logs(step: np.ndarray, block: int) -> np.ndarray:
+    """log |diag R| of the QR iteration on products of ``block`` steps, at each block's start.
+
+    ``logs[k0]`` (k0 a multiple of ``block``) holds the growth over samples
+    ``k0 .. k0 + block - 1``; the other rows are zero, so sums over windows
+    aligned with the blocks are the windows' growth. The products of each
+    block are formed for all blocks at once; only the QR iteration is
+    sequential.
+    """
+    n, dim = step.shape[0], step.shape[-1]
+    logs = np.zeros((n, dim))
+    full = n - n % block
+    blocks = step[:full].reshape(full // block, block, dim, dim)
+    prod = blocks[:, 0]
+    for j in range(1, block):
+        prod = blocks[:, j] @ prod
+    tail = step[full:]
+    q = np.eye(dim)
+    tiny = np.finfo(float).tiny
+    for b in range(prod.shape[0] + (1 if tail.shape[0] else 0)):
+        if b < prod.shape[0]:
+            m = prod[b] @ q
+        else:  # the last samples, fewer than a block
+            m = q
+            for s in tail:
+                m = s @ m
+        q, r = np.linalg.qr(m)
+        d = np.abs(np.diag(r))
+        logs[b * block] = np.log(np.where(d > 0, d, tiny))
+    return logs

@@ -1,0 +1,177 @@
+"""Several closed-loop runs of one scenario on one plan, handed to the kernel together.
+
+A study (``reproduce``'s seed spread and sensitivity tables, ``compare``'s
+noisy and noise-free runs) runs the same loop plan (reference, u_r, gains,
+Kalman schedule) many times with other noise seeds, noise levels or initial
+states. :func:`simulate_runs` takes them as one batch: identical runs are
+simulated once, and the rest go to the kernel in the way that costs least
+for their number:
+
+* runs whose loop steps on array lanes anyway (a Kalman filter or a sensing
+  schedule: lqg, adaptive) and any batch of at least :data:`VECTOR_MIN_RUNS`
+  runs go to :func:`~lti_microbots.engine.simulation.simulate_batch` as one
+  batch of R runs (the vector engine's cost per sample is nearly flat in R);
+* fewer full-state runs go one by one through the scalar fast path (plain
+  floats, about 20 times cheaper per sample than a batch of one; below about
+  20 runs a loop of them is the cheaper batch).
+
+Either way every run's numbers are those of
+:func:`~lti_microbots.engine.simulation.simulate` with the same arguments:
+bit for bit on the scalar path, to rounding on the vector lanes (1e-12 of
+each signal's scale: the lanes round the ETDRK4 sums in their own order, and
+a filter's (R, 4) @ (4, 4) products round differently for R = 1 and R > 1;
+tests/test_runs.py).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+
+import numpy as np
+
+from ..base.errors import InputError
+from ..scenario.load import Scenario
+from .loop_plan import LoopPlan
+from .simulation import SimulationResult, measurement_noise, simulate, simulate_batch
+
+__all__ = ["VECTOR_MIN_RUNS", "run_key", "simulate_runs"]
+
+#: Full-state runs from which one vector batch beats a loop of scalar runs (measured:
+#: reports/performance.md, section 3: a batch of R costs about 0.17 ms + R x 0.004 ms per
+#: sample, a scalar run about 0.008 ms per sample).
+VECTOR_MIN_RUNS = 32
+
+_KEYS = ("noise_std", "seed", "x0")
+
+
+def run_key(scenario: Scenario, run: Mapping, *, full_state: bool = True) -> tuple:
+    """What makes a run distinct: its noise std, seed and initial state (the scenario's by default).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario whose defaults fill the missing keys.
+    run : mapping
+        Any of ``noise_std`` (one float or one per measured output, SI),
+        ``seed`` (int), ``x0`` (4 floats [m, m, m/s, m/s]).
+    full_state : bool, optional
+        The controller measures the full state (no filter): a missing
+        ``noise_std`` is then the scenario's, and every std is spread over the
+        four states (as :func:`~lti_microbots.engine.simulation.simulate` does).
+
+    Returns
+    -------
+    tuple
+        ``(noise_std, seed, x0)``, hashable; ``noise_std`` None (the plan's
+        filter default), a float or a tuple of floats.
+
+    Raises
+    ------
+    InputError
+        An unknown key.
+    """
+    unknown = set(run) - set(_KEYS)
+    if unknown:
+        raise InputError("runs", sorted(unknown)[0], f"must be one of {', '.join(_KEYS)}")
+    sim = scenario.simulation
+    std = run.get("noise_std")
+    if full_state:
+        std = tuple(float(v) for v in np.broadcast_to(sim.noise_std if std is None else std,
+                                                      (4,)))
+    elif std is not None:
+        std = float(std) if np.ndim(std) == 0 else tuple(float(v) for v in std)
+    seed = int(sim.seed if run.get("seed") is None else run["seed"])
+    x0 = tuple(float(v) for v in (sim.x0 if run.get("x0") is None else run["x0"]))
+    return std, seed, x0
+
+
+def _noise(scenario: Scenario, plan: LoopPlan, std, seed: int):
+    """The measurement noise and matrix :func:`simulate` draws for ``(std, seed)`` on ``plan``."""
+    sim = scenario.simulation
+    if plan.estimator is None:  # full state: y = x + w
+        std = sim.noise_std if std is None else std
+        return measurement_noise(std, plan.t.size, seed), None
+    H = np.atleast_2d(np.asarray(plan.estimator["H"], float))  # lqg: its filter's model
+    std = (plan.estimator["std"] if std is None else np.broadcast_to(std, (H.shape[0],)))
+    std = np.broadcast_to(std, (H.shape[0],))
+    return np.random.default_rng(seed).standard_normal((plan.t.size, H.shape[0])) * std, H
+
+
+def _result(scenario: Scenario, plan: LoopPlan, out: dict, i: int) -> SimulationResult:
+    """Run ``i`` of a :func:`simulate_batch` output as :func:`simulate` returns it."""
+    sim = scenario.simulation
+    m = int(out["alive_until"][i])
+    window = sim.stats_window if sim.stats_window is not None else (0.0, sim.duration)
+    completed = m == plan.t.size
+    tc = gc = None
+    message = "completed"
+    if not completed:
+        tc, gc = float(out["contact_time"][i]), float(out["contact_gap"][i])
+        if np.isfinite(tc):
+            message = (f"robots touch at t = {tc:.6g} s (gap p1 - p2 = {gc * 1e3:.4g} mm "
+                       f"<= contact distance); {m} samples kept")
+        else:
+            message = f"{out['status'][i]}; {m} samples kept"
+            tc = gc = None
+    return SimulationResult(plan.t[:m], out["x"][i, :m], plan.x_ref[:m], out["x_meas"][i, :m],
+                            out["u_cmd"][i, :m], out["u"][i, :m], out["saturated"][i, :m],
+                            completed, message, tuple(window), tc, gc, plan.u_ref[:m],
+                            out["y"][i, :m] if "y" in out else None)
+
+
+def _batch(scenario: Scenario, plan: LoopPlan, keys: list, substeps: int) -> list:
+    """The runs ``keys`` as one :func:`simulate_batch` call (vector lanes)."""
+    noises = [_noise(scenario, plan, std, seed) for std, seed, _ in keys]
+    H = noises[0][1]
+    x0 = np.array([x0 for _, _, x0 in keys], float)
+    plant = scenario.plant_coefficients
+    out = simulate_batch(plan, plant, x0, np.stack([n for n, _ in noises]),
+                         contact_distance=plant.contact_distance, substeps=substeps,
+                         measurement=H, vf=scenario.simulation.vf,
+                         engine="vector")
+    return [_result(scenario, plan, out, i) for i in range(len(keys))]
+
+
+def simulate_runs(scenario: Scenario, plan: LoopPlan, runs: Sequence[Mapping], *,
+                  substeps: int = 4) -> list[SimulationResult]:
+    """Simulate ``runs`` (noise std, seed, initial state each) of ``scenario`` on ``plan``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario (true plant, noise, seed, x0, blood velocity).
+    plan : LoopPlan
+        The shared plan (:func:`~lti_microbots.engine.simulation.prepare_loop`).
+    runs : sequence of mapping
+        Per run, the overrides of :func:`run_key` (``noise_std`` SI, ``seed``,
+        ``x0`` [m, m, m/s, m/s]); ``{}`` is the scenario's own run.
+    substeps : int, optional
+        ETDRK4 steps per controller period (default 4).
+
+    Returns
+    -------
+    list of SimulationResult
+        One per run, in order; equal runs share their arrays (each has its
+        own ``extra`` dict).
+
+    Raises
+    ------
+    InputError
+        An unknown key in a run, or an ``x0`` that the scenario refuses
+        (robots touching).
+    """
+    full_state = plan.estimator is None
+    keys = [run_key(scenario, r, full_state=full_state) for r in runs]
+    unique = list(dict.fromkeys(keys))
+    own = tuple(float(v) for v in scenario.simulation.x0)
+    starts = {x0: scenario if x0 == own else scenario.with_simulation(x0=x0)  # checks x0
+              for _, _, x0 in unique}
+    arrays = not full_state or plan.sensing is not None
+    if len(unique) > 1 and (arrays or len(unique) >= VECTOR_MIN_RUNS):
+        done = dict(zip(unique, _batch(scenario, plan, unique, substeps), strict=True))
+    else:
+        done = {(std, seed, x0): simulate(starts[x0], plan=plan, substeps=substeps,
+                                          noise_std=std, seed=seed)
+                for std, seed, x0 in unique}
+    return [replace(done[k], extra=dict(done[k].extra)) for k in keys]
