@@ -17,13 +17,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..base.errors import InputError
+from ..engine.runs import simulate_runs
 from ..engine.simulation import (
     LoopPlan,
     SimulationResult,
     convergence_time,
     prepare_loop,
     sampled_loop_exponents,
-    simulate,
 )
 from ..scenario.load import Scenario, load_scenario
 
@@ -229,7 +229,7 @@ def run_reproduction(names=("sim1", "sim2"), *, seeds: int = 5,
     if isinstance(seeds, bool) or not isinstance(seeds, (int, np.integer)) or seeds < 1:
         raise InputError("seeds", seeds, "must be an integer >= 1")
     say = progress or (lambda msg: None)
-    cases, sens, stability = [], [], []
+    cases, sens, stability, basin = [], [], [], []
     for name in names:
         s = load_scenario(name)
         if duration is not None:
@@ -238,38 +238,54 @@ def run_reproduction(names=("sim1", "sim2"), *, seeds: int = 5,
                                   stats_window=(min(lo, duration * 0.6), min(hi, duration)))
         say(f"{s.name}: planning and gains at Ts = {s.simulation.sample_time:g} s")
         plan = prepare_loop(s)
-        res = simulate(s, plan=plan)
-        nf = simulate(s, plan=plan, noise_std=0.0)
-        spread = np.array([simulate(s, plan=plan, seed=k).tracking_std for k in range(seeds)])
-        cases.append(ReproductionCase(s, plan, res, nf, spread))
-        noise_models = [
-            ("0.1 mm and 0.1 mm/s (default)", tuple(s.simulation.noise_std)),
-            ("0.1 mm on positions only", (1e-4, 1e-4, 0.0, 0.0)),
-            ("none", (0.0,) * 4),
-        ]
         periods = sorted(set(sample_times) | {s.simulation.sample_time}, reverse=True)
         for ts in periods:
             say(f"{s.name}: sensitivity at Ts = {ts:g} s")
-            p = plan if ts == s.simulation.sample_time else prepare_loop(
-                s, reference=plan.reference, sample_time=ts)
+            own = ts == s.simulation.sample_time
+            p = plan if own else prepare_loop(s, reference=plan.reference, sample_time=ts)
             ex = sampled_loop_exponents(p, window=1.0)
             stability.append(StabilityRow(s.name, ts, float(ex.exponents[0]),
                                           tuple(float(v) for v in ex.largest)))
-            for label, std in noise_models:
-                n_seeds = 1 if not any(std) else min(seeds, 3)
-                stds = np.array([simulate(s, plan=p, noise_std=std, seed=k).tracking_std
-                                 for k in range(n_seeds)])
-                r0 = simulate(s, plan=p, noise_std=std, seed=0)
-                sens.append(SensitivityRow(
-                    scenario=s.name, sample_time=ts, noise=label, std_mean=stds.mean(axis=0),
-                    std_sd=stds.std(axis=0), seeds=n_seeds, completed=bool(r0.completed),
-                    saturation_fraction=float(r0.saturation_fraction),
-                    error_at_3s=error_at(r0, 3.0)))
-    basin = []
-    for case in cases:
-        say(f"{case.scenario.name}: initial-error study")
-        basin += initial_error_study(case.scenario, case.plan)
+            case_runs = ([{}, {"noise_std": 0.0}] + [{"seed": k} for k in range(seeds)]
+                         if own else [])
+            rows = _sensitivity_runs(s, seeds)
+            results = simulate_runs(s, p, case_runs + [r for _, runs in rows for r in runs])
+            if own:  # Table II: the run as shipped, without noise, over the seeds
+                spread = np.array([r.tracking_std for r in results[2:2 + seeds]])
+                cases.append(ReproductionCase(s, plan, results[0], results[1], spread))
+            sens += _sensitivity_rows(s.name, ts, rows, results[len(case_runs):])
+        say(f"{s.name}: initial-error study")
+        basin += initial_error_study(s, plan)
     return Reproduction(tuple(cases), tuple(sens), tuple(basin), tuple(stability))
+
+
+def _sensitivity_runs(s: Scenario, seeds: int) -> list:
+    """Per noise model of the sensitivity table: its label and runs (seeds, then seed 0)."""
+    noise_models = [
+        ("0.1 mm and 0.1 mm/s (default)", tuple(s.simulation.noise_std)),
+        ("0.1 mm on positions only", (1e-4, 1e-4, 0.0, 0.0)),
+        ("none", (0.0,) * 4),
+    ]
+    rows = []
+    for label, std in noise_models:
+        n_seeds = 1 if not any(std) else min(seeds, 3)
+        rows.append((label, [{"noise_std": std, "seed": k} for k in range(n_seeds)]))
+    return rows
+
+
+def _sensitivity_rows(name: str, ts: float, rows: list, results: list) -> list:
+    """The :class:`SensitivityRow` of each noise model from its runs' results, in order."""
+    out, i = [], 0
+    for label, runs in rows:
+        got = results[i:i + len(runs)]
+        i += len(runs)
+        stds = np.array([r.tracking_std for r in got])
+        r0 = got[0]  # seed 0
+        out.append(SensitivityRow(
+            scenario=name, sample_time=ts, noise=label, std_mean=stds.mean(axis=0),
+            std_sd=stds.std(axis=0), seeds=len(runs), completed=bool(r0.completed),
+            saturation_fraction=float(r0.saturation_fraction), error_at_3s=error_at(r0, 3.0)))
+    return out
 
 
 def initial_error_study(scenario: Scenario, plan: LoopPlan,
@@ -293,15 +309,23 @@ def initial_error_study(scenario: Scenario, plan: LoopPlan,
     """
     x0 = np.asarray(scenario.simulation.x0, float)
     xr0 = plan.x_ref[0]
-    rows = []
+    starts = {}
     for frac in fractions:
         start = xr0 + frac * (x0 - xr0)
         try:
-            s = scenario.with_simulation(x0=tuple(start))
+            scenario.with_simulation(x0=tuple(start))
         except Exception:  # noqa: BLE001 - an offset that makes robots touch is reported
+            continue
+        starts[frac] = start
+    results = dict(zip(starts, simulate_runs(
+        scenario, plan, [{"x0": tuple(v), "noise_std": 0.0} for v in starts.values()]),
+        strict=True))
+    rows = []
+    for frac in fractions:
+        if frac not in starts:
             rows.append(BasinRow(scenario.name, frac, False))
             continue
-        r = simulate(s, plan=plan, noise_std=0.0)
+        r, start = results[frac], starts[frac]
         errs = {}
         for t in (1.0, 2.0, 3.0):
             e = error_at(r, t)
