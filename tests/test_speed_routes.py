@@ -169,3 +169,21 @@ def test_loop_exponents_equal_the_previous_qr_iteration(short, kind):
     assert np.allclose(whole.exponents, old_all, rtol=1e-4)
     assert np.allclose(ex.largest, old_largest, rtol=0, atol=1e-9)
     assert np.allclose(ex.exponents, whole.exponents, rtol=1e-4)
+
+
+def test_reference_model_is_computed_once_per_reference_and_grid(short):
+    from lti_microbots.controllers.schedule import reference_model
+    from lti_microbots.engine.simulation import prepare_loop
+
+    ref = prepare_loop(short).reference
+    t = np.arange(101) * 1e-3
+    a = reference_model(ref, t, accel=True)
+    assert reference_model(ref, t.copy(), accel=True) is a
+    assert reference_model(ref, t, accel=False) is not a
+    b = reference_model(ref, t[:51])
+    assert b.Phi.shape[0] == 50
+    with pytest.raises(ValueError, match="read-only"):
+        a.Phi[0, 0, 0] = 1.0
+    # the same numbers as a fresh discretization of another (equal) reference object
+    other = prepare_loop(short).reference
+    assert np.array_equal(reference_model(other, t, accel=True).Phi, a.Phi)

@@ -23,6 +23,8 @@ runs. :class:`SingleRunEstimator` adapts a one-run estimator with the
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from ..base.errors import InputError
@@ -241,7 +243,10 @@ def reference_model(reference, t, *, accel: bool = False):
     ``Phi_k``, ``Gamma_k`` over each period come from the variational equations
     of A(t) (not frozen at t_k): :func:`lti_microbots.ltv.lqr.discretize_ltv`.
     With ``accel``, ``Gamma_w`` maps a held acceleration on each robot
-    (:data:`ACCEL_INPUT`), for the filter's process noise.
+    (:data:`ACCEL_INPUT`), for the filter's process noise. The last few
+    results are kept (per reference object, grid and ``accel``): designing
+    tvlqr and lqg along one reference on one grid discretizes (8) once; the
+    shared arrays are read-only.
 
     Parameters
     ----------
@@ -271,7 +276,29 @@ def reference_model(reference, t, *, accel: bool = False):
             return state_matrix_jet(c, gap.jet(np.atleast_1d(tt), 0))[0]
 
     b = np.array([[0.0], [0.0], [c.alpha[0]], [c.alpha[1]]])
-    return discretize_ltv(A, b, np.asarray(t, float), extra=ACCEL_INPUT if accel else None)
+    t = np.asarray(t, float)
+    key = (id(reference), bool(accel), t.size, float(t[0]), float(t[-1]))
+    hit = _MODELS.get(key)
+    if hit is not None and hit[0]() is reference and np.array_equal(hit[1], t):
+        return hit[2]  # the same reference on the same grid (compare's lqg rows, tvlqr + lqg)
+    sampled = discretize_ltv(A, b, t, extra=ACCEL_INPUT if accel else None)
+    for arr in (sampled.t, sampled.Phi, sampled.Gamma, sampled.Gamma_w):
+        if arr is not None:
+            arr.setflags(write=False)  # shared between plans: never written in place
+    try:
+        ref = weakref.ref(reference)
+    except TypeError:  # not weak-referenceable: not cached
+        return sampled
+    if len(_MODELS) >= _MODELS_KEPT:
+        _MODELS.pop(next(iter(_MODELS)))
+    _MODELS[key] = (ref, t.copy(), sampled)
+    return sampled
+
+
+#: reference_model's last results (weak reference to the reference, grid, result): a study
+#: that designs several controllers along one reference on one grid discretizes (8) once.
+_MODELS: dict = {}
+_MODELS_KEPT = 8
 
 
 def lqr_weights(*, position_scale: float, velocity_scale: float, input_scale: float,

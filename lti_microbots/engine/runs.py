@@ -32,8 +32,8 @@ import numpy as np
 
 from ..base.errors import InputError
 from ..scenario.load import Scenario
-from .loop_plan import LoopPlan
-from .simulation import SimulationResult, measurement_noise, simulate, simulate_batch
+from .loop_plan import LoopPlan, loop_controller
+from .simulation import SimulationResult, measurement_noise, simulate_batch
 
 __all__ = ["VECTOR_MIN_RUNS", "run_key", "simulate_runs"]
 
@@ -120,16 +120,17 @@ def _result(scenario: Scenario, plan: LoopPlan, out: dict, i: int) -> Simulation
                             out["y"][i, :m] if "y" in out else None)
 
 
-def _batch(scenario: Scenario, plan: LoopPlan, keys: list, substeps: int) -> list:
-    """The runs ``keys`` as one :func:`simulate_batch` call (vector lanes)."""
+def _batch(scenario: Scenario, plan: LoopPlan, keys: list, substeps: int, *,
+           engine: str = "vector", controller=None) -> list:
+    """The runs ``keys`` as one :func:`simulate_batch` call (what :func:`simulate` does for one)."""
     noises = [_noise(scenario, plan, std, seed) for std, seed, _ in keys]
     H = noises[0][1]
     x0 = np.array([x0 for _, _, x0 in keys], float)
     plant = scenario.plant_coefficients
     out = simulate_batch(plan, plant, x0, np.stack([n for n, _ in noises]),
                          contact_distance=plant.contact_distance, substeps=substeps,
-                         measurement=H, vf=scenario.simulation.vf,
-                         engine="vector")
+                         measurement=H, vf=scenario.simulation.vf, engine=engine,
+                         controller=controller)
     return [_result(scenario, plan, out, i) for i in range(len(keys))]
 
 
@@ -165,13 +166,14 @@ def simulate_runs(scenario: Scenario, plan: LoopPlan, runs: Sequence[Mapping], *
     keys = [run_key(scenario, r, full_state=full_state) for r in runs]
     unique = list(dict.fromkeys(keys))
     own = tuple(float(v) for v in scenario.simulation.x0)
-    starts = {x0: scenario if x0 == own else scenario.with_simulation(x0=x0)  # checks x0
-              for _, _, x0 in unique}
+    for _, _, x0 in unique:
+        if x0 != own:
+            scenario.with_simulation(x0=x0)  # refuses a start where the robots touch
     arrays = not full_state or plan.sensing is not None
     if len(unique) > 1 and (arrays or len(unique) >= VECTOR_MIN_RUNS):
         done = dict(zip(unique, _batch(scenario, plan, unique, substeps), strict=True))
-    else:
-        done = {(std, seed, x0): simulate(starts[x0], plan=plan, substeps=substeps,
-                                          noise_std=std, seed=seed)
-                for std, seed, x0 in unique}
+    else:  # one scalar run each, sharing the controller (its gain lists built once)
+        controller = loop_controller(plan) if full_state and plan.kind != "adaptive" else None
+        done = {key: _batch(scenario, plan, [key], substeps, engine="auto",
+                            controller=controller)[0] for key in unique}
     return [replace(done[k], extra=dict(done[k].extra)) for k in keys]

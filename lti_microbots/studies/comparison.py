@@ -20,6 +20,7 @@ import numpy as np
 
 from ..base.errors import ComputationError, InputError
 from ..base.jsonable import json_safe
+from ..engine.runs import simulate_runs
 from ..engine.simulation import (
     converged,
     convergence_time,
@@ -74,8 +75,8 @@ class ComparisonRow:
     noise_free_final_error : float
         Noise-free run: max_i |p_i - p_ri| at the last sample [m].
     runtime_s : float
-        Planning (gains, filter; and the reference unless one was given) and the noisy
-        run [s].
+        Planning (gains, filter; and the reference unless one was given) and the row's
+        two runs, noisy and noise-free, handed to the kernel as one batch [s].
     message : str
         How the noisy run ended.
     extras : dict
@@ -149,9 +150,8 @@ def compare_row(scenario: Scenario, controller: str, *, measure: str = "full",
     t0 = time.perf_counter()
     plan = prepare_loop(s, reference=reference,
                         measure=measure if controller == "lqg" else None)
-    noisy = simulate(s, plan=plan)
+    noisy, clean = simulate_runs(s, plan, [{}, {"noise_std": 0.0}])  # one batch
     runtime = time.perf_counter() - t0
-    clean = simulate(s, plan=plan, noise_std=0.0)
     summ = noisy.summary()
     fe = (float(np.max(np.abs(clean.error[-1, :2]))) if clean.completed else float("nan"))
     return ComparisonRow(
