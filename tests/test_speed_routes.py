@@ -40,9 +40,12 @@ def _jet(rng, k, shape, zero_from=None):
     return a
 
 
+@pytest.mark.parametrize("skip_from", [0, 10**9])  # zero terms looked for / never
 @pytest.mark.parametrize("zero_a, zero_b", [(None, None), (1, None), (None, 1), (3, 2), (0, 5)])
 @pytest.mark.parametrize("k", [0, 1, 4, 7])
-def test_leibniz_skipping_zero_terms_is_the_full_sum_bit_for_bit(k, zero_a, zero_b):
+def test_leibniz_skipping_zero_terms_is_the_full_sum_bit_for_bit(k, zero_a, zero_b, skip_from,
+                                                                  monkeypatch):
+    monkeypatch.setattr(jets, "_SKIP_FROM", skip_from)
     rng = np.random.default_rng(100 * k + 7)
     a, b = _jet(rng, k, (9, 4, 4), zero_a), _jet(rng, k, (9, 4, 3), zero_b)
     got, want = jets.matmul(a, b), full_leibniz(a, b, np.matmul)
@@ -52,8 +55,9 @@ def test_leibniz_skipping_zero_terms_is_the_full_sum_bit_for_bit(k, zero_a, zero
     assert np.array_equal(jets.mul(x, y), full_leibniz(x, y, np.multiply))
 
 
-def test_leibniz_keeps_zero_times_inf():
+def test_leibniz_keeps_zero_times_inf(monkeypatch):
     """A zero derivative times a non-finite one is NaN in the full sum: not skipped."""
+    monkeypatch.setattr(jets, "_SKIP_FROM", 0)
     a = np.zeros((3, 2))
     a[0] = 1.0
     b = np.ones((3, 2))
@@ -187,3 +191,49 @@ def test_reference_model_is_computed_once_per_reference_and_grid(short):
     # the same numbers as a fresh discretization of another (equal) reference object
     other = prepare_loop(short).reference
     assert np.array_equal(reference_model(other, t, accel=True).Phi, a.Phi)
+
+
+def test_gain_table_interpolates_gain_schedule(short):
+    """The controller block's table against the exact route at times it was not built on:
+    within its own acceptance, 1e-11 of each quantity's largest magnitude."""
+    from lti_microbots.controllers.backstepping import GainTable, gain_schedule
+    from lti_microbots.engine.simulation import prepare_loop
+
+    ref = prepare_loop(short).reference
+    table = GainTable(ref, short.controller.gains)
+    assert table.edges[0] == 0.0 and table.edges[-1] == ref.duration
+    t = np.concatenate([np.random.default_rng(5).uniform(0.0, ref.duration, 300),
+                        table.edges, [ref.duration * 1.5]])  # edges, and outside: exact
+    sched = gain_schedule(ref, short.controller.gains, t)
+    want = np.column_stack([sched.u_ref, sched.x_ref, sched.K])
+    got = np.array([table(v) for v in t])
+    scale = np.max(np.abs(want[:-1]), axis=0)
+    assert np.all(np.abs(got - want) <= 1e-11 * scale)
+    assert np.array_equal(got[-1], want[-1])
+
+
+def test_ordered_interconnection_equals_python_controls(short):
+    """One ordered pass gives the signals of python-control's repeated passes, bit for bit."""
+    import control
+
+    from lti_microbots.controllers.backstepping import controller_system, saturation_system
+    from lti_microbots.engine.continuous import ordered_interconnect
+    from lti_microbots.engine.simulation import closed_loop_system, prepare_loop
+    from lti_microbots.model.plant import plant_system
+
+    ref = prepare_loop(short).reference
+    fast = closed_loop_system(short, ref)
+    blocks = [plant_system(short.coefficients), controller_system(ref, short.controller.gains),
+              saturation_system(short.controller.u_max)]
+    plain = control.interconnect(blocks, inputs=["vf"],
+                                 outputs=["p1", "p2", "v1", "v2", "u", "u_cmd"])
+    assert type(plain) is control.InterconnectedSystem and fast.isctime(strict=True)
+    rng = np.random.default_rng(8)
+    x0 = np.asarray(short.simulation.x0)
+    for _ in range(20):
+        t, x = rng.uniform(0.0, 0.3), x0 + rng.normal(0.0, 1e-4, 4)
+        u = rng.normal(0.0, 1e-3, 1)
+        assert np.array_equal(fast._rhs(t, x, u), plain._rhs(t, x, u))
+        assert np.array_equal(fast._out(t, x, u), plain._out(t, x, u))
+    with pytest.raises(ValueError, match="reorder"):
+        ordered_interconnect(blocks[::-1], inputs=["vf"], outputs=["u"])

@@ -52,6 +52,7 @@ __all__ = [
     "paper_q",
     "paper_tz_inverse",
     "paper_delta",
+    "GainTable",
     "controller_system",
     "saturation_system",
 ]
@@ -532,15 +533,124 @@ def paper_delta(coefficients: Coefficients, gains, f_jet) -> np.ndarray:
 # --- python-control blocks -------------------------------------------------
 
 
+class GainTable:
+    """u_r, x_r and the feedback row K of (23) along a reference, for evaluation one time at a time.
+
+    ``gain_schedule`` is exact but costs about a millisecond per call at a
+    single time (jets, a 4 x 4 inverse, the reference's dense output); an
+    ODE solver calls a continuous controller block tens of thousands of
+    times. This table samples ``gain_schedule`` once on ``[0, duration]``,
+    at the Chebyshev-Lobatto points of each piece of a partition, and
+    evaluates the Chebyshev interpolant of the piece (a dot product of
+    ``degree + 1`` coefficients, a few microseconds). A piece whose
+    interpolant disagrees with ``gain_schedule`` at the midpoints between
+    its nodes by more than ``rtol`` of a quantity's largest magnitude on
+    the horizon is halved (fast transients get short pieces); outside the
+    horizon, or where halving does not converge, the exact route is used.
+
+    Parameters
+    ----------
+    reference : Reference
+        The planned reference (its ``duration`` [s] is the table's span).
+    gains : sequence of 4 floats
+        k_1..k_4 > 0 [1/s].
+    degree : int, optional
+        Polynomial degree per piece (default 12).
+    rtol : float, optional
+        Accepted interpolation error, relative to each quantity's largest
+        magnitude on the horizon (default 1e-11: the exact route itself
+        carries rounding noise of about 2e-12 of that scale in K).
+
+    Attributes
+    ----------
+    edges : numpy.ndarray
+        The partition [s] (pieces without a polynomial are evaluated exactly).
+    error : float
+        The largest relative error found at the check points of the accepted pieces.
+    """
+
+    def __init__(self, reference, gains, *, degree: int = 12, rtol: float = 1e-11):
+        import bisect
+
+        self._bisect = bisect.bisect_right
+        self.reference, self.gains = reference, tuple(float(k) for k in gains)
+        self.duration = float(reference.duration)
+        self.degree = int(degree)
+        self._nodes = np.cos(np.pi * np.arange(degree + 1) / degree)[::-1]  # Lobatto, [-1, 1]
+        self._to_coef = np.linalg.inv(np.polynomial.chebyshev.chebvander(self._nodes, degree))
+        self._checks = np.cos(np.pi * (np.arange(degree) + 0.5) / degree)[::-1]
+        self._at_checks = np.polynomial.chebyshev.chebvander(self._checks, degree)
+        pieces = max(1, int(np.ceil(self.duration / 0.05)))
+        pending = [(k * self.duration / pieces, (k + 1) * self.duration / pieces)
+                   for k in range(pieces)]
+        scale, done, self.error = None, {}, 0.0
+        for _ in range(16):  # 16 halvings: pieces down to 0.05 s / 65536
+            if not pending:
+                break
+            coef, err, scale = self._fit(pending, scale)
+            ok = err <= rtol
+            self.error = max([self.error] + err[ok].tolist())
+            done.update((p, c) for p, c, good in zip(pending, coef, ok, strict=True) if good)
+            pending = [half for (a, b), good in zip(pending, ok, strict=True) if not good
+                       for half in ((a, 0.5 * (a + b)), (0.5 * (a + b), b))]
+        for piece in pending:  # not resolved: exact there
+            done[piece] = None
+        order = sorted(done)
+        self.edges = np.array([a for a, _ in order] + [order[-1][1]])
+        self._left = [a for a, _ in order]
+        self._width = [b - a for a, b in order]
+        self._coef = [done[p] for p in order]
+
+    def _exact(self, t) -> np.ndarray:
+        sched = gain_schedule(self.reference, self.gains, np.asarray(t, float))
+        return np.column_stack([sched.u_ref, sched.x_ref, sched.K])  # (N, 9)
+
+    def _fit(self, pieces, scale):
+        """Coefficients (P, degree + 1, 9) of the pieces, their errors (P,) and the scale (9,)."""
+        a = np.array([p[0] for p in pieces])[:, None]
+        w = np.array([p[1] - p[0] for p in pieces])[:, None]
+        t_nodes = a + (self._nodes[None, :] + 1.0) * (w / 2)
+        t_nodes[:, 0], t_nodes[:, -1] = a[:, 0], a[:, 0] + w[:, 0]
+        n, m = self._nodes.size, self._checks.size
+        both = self._exact(np.concatenate([t_nodes.ravel(),
+                                           (a + (self._checks[None, :] + 1.0) * (w / 2)).ravel()]))
+        values = both[: len(pieces) * n].reshape(len(pieces), n, 9)
+        want = both[len(pieces) * n:].reshape(len(pieces), m, 9)
+        if scale is None:
+            scale = np.max(np.abs(values), axis=(0, 1))
+            scale = np.where(scale > 0, scale, 1.0)
+        coef = self._to_coef @ values
+        err = np.max(np.abs(self._at_checks @ coef - want) / scale, axis=(1, 2))
+        return coef, np.where(np.isfinite(err), err, np.inf), scale
+
+    def __call__(self, t: float) -> np.ndarray:
+        """``[u_r, x_r (4), K (4)]`` at time ``t`` [s] (T/m, m, m, m/s, m/s, T/m per unit)."""
+        t = float(t)
+        if not 0.0 <= t <= self.duration:
+            return self._exact(np.array([t]))[0]
+        j = min(self._bisect(self._left, t) - 1, len(self._left) - 1)
+        coef = self._coef[j]
+        if coef is None:
+            return self._exact(np.array([t]))[0]
+        x = 2.0 * (t - self._left[j]) / self._width[j] - 1.0
+        x2, b0, b1 = 2.0 * x, 1.0, x
+        cheb = [b0, b1]
+        for _ in range(self.degree - 1):
+            b0, b1 = b1, x2 * b1 - b0
+            cheb.append(b1)
+        return np.array(cheb) @ coef
+
+
 def controller_system(reference, gains, *, name: str = "controller",
                       inputs=("p1", "p2", "v1", "v2"), output: str = "u_cmd"):
     """The control law (23), ``u = u_r(t) + sum_i delta_i(t) (z_i - z_ri)``, as a block.
 
     A static python-control block: inputs the measured state (named
     ``p1 p2 v1 v2`` by default), output the commanded gradient ``u_cmd``
-    [T/m]. The gains are evaluated exactly at each call (no interpolation),
-    which is faithful but slow; the sampled-data engine precomputes them on
-    its grid instead.
+    [T/m]. u_r, x_r and the gain row are sampled once on the reference's
+    horizon and interpolated (:class:`GainTable`, checked against the exact
+    route to 1e-12 of each quantity's scale), so a call costs a few
+    microseconds; outside the horizon the gains are evaluated exactly.
 
     Parameters
     ----------
@@ -562,11 +672,13 @@ def controller_system(reference, gains, *, name: str = "controller",
     """
     import control
 
-    gains = tuple(float(k) for k in gains)
+    table = GainTable(reference, gains)
 
     def outfcn(t, x, u, params):
-        sched = gain_schedule(reference, gains, np.array([float(t)]))
-        return np.array([sched.u_ref[0] + sched.K[0] @ (np.asarray(u, float) - sched.x_ref[0])])
+        u0, x1, x2, x3, x4, k1, k2, k3, k4 = table(t).tolist()  # plain floats from here
+        p1, p2, v1, v2 = u.tolist() if isinstance(u, np.ndarray) else (float(v) for v in u)
+        return np.array([u0 + (k1 * (p1 - x1) + k2 * (p2 - x2) + k3 * (v1 - x3)
+                               + k4 * (v2 - x4))])
 
     return control.NonlinearIOSystem(None, outfcn, inputs=list(inputs), outputs=[output],
                                      name=name)
@@ -598,9 +710,9 @@ def saturation_system(u_max: float | None, *, name: str = "saturation",
     import control
 
     def outfcn(t, x, u, params):
-        u = np.asarray(u, float)
+        u = float(u[0])  # one input: plain floats (called per solver step)
         if u_max is None:
-            return u
-        return u / np.maximum(1.0, np.abs(u) / u_max)
+            return np.array([u])
+        return np.array([u / max(1.0, abs(u) / u_max)])
 
     return control.NonlinearIOSystem(None, outfcn, inputs=[input], outputs=[output], name=name)

@@ -661,12 +661,14 @@ def closed_loop_system(scenario: Scenario, reference: Reference | None = None, *
     -------
     control.InterconnectedSystem
         External input ``vf`` [m/s]; outputs ``p1 p2 v1 v2`` [m, m, m/s, m/s],
-        ``u`` and ``u_cmd`` [T/m]; states those of the plant.
+        ``u`` and ``u_cmd`` [T/m]; states those of the plant. Its static signals
+        are computed in one pass (:func:`lti_microbots.engine.continuous.ordered_interconnect`)
+        and the controller interpolates its precomputed gains
+        (:class:`lti_microbots.controllers.backstepping.GainTable`).
     """
-    import control
-
     from ..controllers.backstepping import controller_system, saturation_system
     from ..model.plant import plant_system
+    from .continuous import ordered_interconnect
 
     sim, ctl = scenario.simulation, scenario.controller
     if reference is None:
@@ -676,6 +678,6 @@ def closed_loop_system(scenario: Scenario, reference: Reference | None = None, *
     plant = plant_system(scenario.coefficients)
     ctrl = controller_system(reference, ctl.gains)
     sat = saturation_system(ctl.u_max)
-    return control.interconnect(
-        [plant, ctrl, sat], inputs=["vf"], outputs=["p1", "p2", "v1", "v2", "u", "u_cmd"],
-        name=name)
+    return ordered_interconnect(  # one pass: plant (output = state), controller, saturation
+        [plant, ctrl, sat], no_feedthrough=(plant.name,), inputs=["vf"],
+        outputs=["p1", "p2", "v1", "v2", "u", "u_cmd"], name=name)

@@ -277,7 +277,17 @@ def plant_system(coefficients: Coefficients, *, name: str = "plant") -> control.
     import control
 
     def updfcn(t, x, u, params):
-        return dynamics(t, x, u[0], params, vf=u[1])
+        # (6) in plain floats, the operations of dynamics() in its order (called per solver step)
+        try:
+            a1, a2, al1, al2 = params["a1"], params["a2"], params["alpha1"], params["alpha2"]
+            e1, e2 = params["e1"], params["e2"]
+        except (KeyError, TypeError):
+            return dynamics(t, x, u[0], params, vf=u[1])  # the error message of dynamics()
+        p1, p2, v1, v2 = (float(v) for v in x)
+        ui, vf = float(u[0]), float(u[1])
+        g = (p1 - p2) ** -4
+        return np.array([v1, v2, -float(a1) * (v1 - vf) - float(e1) * g + float(al1) * ui,
+                         -float(a2) * (v2 - vf) + float(e2) * g + float(al2) * ui])
 
     def outfcn(t, x, u, params):
         return np.asarray(x, float)

@@ -124,6 +124,11 @@ def truncate(a: np.ndarray, k: int) -> np.ndarray:
     return np.asarray(a)[: k + 1]
 
 
+#: Result entries per order from which _leibniz looks for all-zero factors (below, the
+#: scans cost more than the products they save).
+_SKIP_FROM = 4096
+
+
 def _vanishing(a, k: int) -> list[bool]:
     """For each order j <= k: whether ``a[j]`` is exactly zero everywhere."""
     return [not np.any(a[j]) for j in range(k + 1)]
@@ -145,9 +150,12 @@ def _leibniz(a, b, op):
     out[0] = first
     if k == 0:
         return out
-    zero_a, zero_b = _vanishing(a, k), _vanishing(b, k)
-    finite_a = [bool(np.isfinite(a[j]).all()) for j in range(k + 1)]
-    finite_b = [bool(np.isfinite(b[j]).all()) for j in range(k + 1)]
+    if np.size(first) < _SKIP_FROM:  # small batches: checking costs more than the products
+        zero_a = zero_b = finite_a = finite_b = [False] * (k + 1)
+    else:
+        zero_a, zero_b = _vanishing(a, k), _vanishing(b, k)
+        finite_a = [bool(np.isfinite(a[j]).all()) for j in range(k + 1)]
+        finite_b = [bool(np.isfinite(b[j]).all()) for j in range(k + 1)]
     for m in range(1, k + 1):
         acc = None
         for j in range(m + 1):
