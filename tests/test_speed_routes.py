@@ -237,3 +237,21 @@ def test_ordered_interconnection_equals_python_controls(short):
         assert np.array_equal(fast._out(t, x, u), plain._out(t, x, u))
     with pytest.raises(ValueError, match="reorder"):
         ordered_interconnect(blocks[::-1], inputs=["vf"], outputs=["u"])
+
+
+def test_linearization_a_at_one_time_is_the_jet_route_bit_for_bit(sim_references):
+    """A(t) of linearize_reference at a scalar time (ODE right-hand sides) skips the jet's
+    bookkeeping: the same operations on the same values as through TimeFunction.__call__."""
+    from lti_microbots.ltv.linearization import linearize_reference
+    from lti_microbots.model.plant import state_matrix
+
+    for ref in sim_references.values():
+        A = linearize_reference(ref)._A_fun
+        c = ref.coefficients
+        a0 = state_matrix(c, 0.0)
+        e = state_matrix(c, 1.0) - a0
+        for t in np.random.default_rng(2).uniform(0.0, ref.duration, 400):
+            g = 4.0 * np.asarray(ref.gap(np.asarray(t)), float) ** -5.0
+            assert np.array_equal(A(t), a0 + g[..., None, None] * e)
+        ts = np.linspace(0.0, ref.duration, 7)
+        assert np.array_equal(A(ts)[3], A(ts[3:4])[0])

@@ -139,8 +139,18 @@ def linearize_reference(reference, *, name: str = "ltv") -> LTVSystem:
     A_0 = state_matrix(c, 0.0)
     E = state_matrix(c, 1.0) - A_0
 
+    value_of = []  # gap's compiled f(t), fetched on the first scalar call
+
     def A(t):
         t = np.asarray(t, float)
+        if t.ndim == 0:  # an ODE right-hand side: f(t) without the jet's bookkeeping
+            if not value_of:
+                value_of.append(gap._function(0))
+            with np.errstate(all="ignore"):
+                f = value_of[0](t)
+            if not np.iscomplexobj(f):
+                g = 4.0 * np.asarray(f, float) ** -5.0  # 0-d: the ufunc power, as below
+                return A_0 + g[..., np.newaxis, np.newaxis] * E
         g = 4.0 * np.asarray(gap(t), float) ** -5.0  # as state_matrix_jet computes it
         return A_0 + g[..., np.newaxis, np.newaxis] * E
 
