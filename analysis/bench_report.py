@@ -1,9 +1,11 @@
 """Write ``reports/performance.md`` from the benchmark results.
 
 Reads ``reports/performance/engine.json`` (``analysis/bench_engine.py``),
-``reports/performance/batch.json`` (``analysis/bench_batch.py``) and
-``reports/performance/kernel.json`` (``analysis/bench_kernel.py``); every number
-in the report comes from those files, measured side by side in one process.
+``reports/performance/batch.json`` (``analysis/bench_batch.py``),
+``reports/performance/kernel.json`` (``analysis/bench_kernel.py``) and
+``reports/performance/speed_before.json`` / ``speed_after.json``
+(``python benchmarks/run.py``, pytest-benchmark); every number in the report
+comes from those files.
 Run: ``python analysis/bench_report.py [--perf DIR] [--out FILE]``.
 """
 
@@ -31,6 +33,88 @@ def um(v):
 def _load(name, perf=PERF):
     path = Path(perf) / f"{name}.json"
     return json.loads(path.read_text()) if path.exists() else None
+
+
+#: The rows of issue 21's table: benchmark name, what it times, the goal [s] (None: none).
+SPEED_ROWS = [
+    ("test_cli[reproduce]", "`lti-microbots reproduce` (the README's main job)", 15.0),
+    ("test_cli[help]", "`lti-microbots --help`", 0.3),
+    ("test_cli[params]", "`lti-microbots params sim1`", 1.0),
+    ("test_cli[simulate]", "`lti-microbots simulate sim1`", 2.0),
+    ("test_cli[controllability]", "`lti-microbots controllability sim1`", 4.0),
+    ("test_cli[compare]", "`lti-microbots compare sim1`", 10.0),
+    ("test_cli[plan_row3]", "`lti-microbots plan analysis/scenarios/row3.toml` (the planner "
+     "being replaced: not issue 21's)", 10.0),
+    ("test_closed_loop_system_response[0.5]", "`input_output_response(closed_loop_system(s, "
+     "ref), T)`, sim1 0.5 s (building the loop included)", None),
+    ("test_handwritten_loop_response[0.5]", "the same loop hand-written (benchmarks/"
+     "handwritten.py), 0.5 s (building it included)", None),
+    ("test_closed_loop_system_response[5.0]", "`input_output_response(closed_loop_system(s, "
+     "ref), T)`, sim1 5 s", None),
+    ("test_handwritten_loop_response[5.0]", "the hand-written loop, sim1 5 s", None),
+    ("test_batched_study_1000_noisy_runs", "Monte Carlo study, 1000 noisy sim1 runs, "
+     "1 process", None),
+]
+
+
+def _speed(perf):
+    """{label: {benchmark name: benchmark record}} of reports/performance/speed_*.json."""
+    out = {}
+    for label in ("before", "after"):
+        data = _load(f"speed_{label}", perf)
+        if data:
+            out[label] = {b["name"]: b for b in data["benchmarks"]}
+            out[label]["_machine"] = data["machine_info"]
+            out[label]["_datetime"] = data["datetime"]
+    return out
+
+
+def _cell(b, digits=3):
+    if b is None:
+        return "-"
+    loads = b["extra_info"].get("load_before_rounds") or [float("nan")]
+    return (f"{f(b['stats']['median'], digits)} (load {min(loads):.1f}-{max(loads):.1f}, "
+            f"{b['stats']['rounds']} runs)")
+
+
+def _speed_section(perf) -> list:
+    """Section 0 of the report: issue 21's table, before and after, with the load."""
+    sp = _speed(perf)
+    if "after" not in sp:
+        return []
+    after, before = sp["after"], sp.get("before", {})
+    m = after["_machine"]
+    lines = ["## 0. Where users wait (issue 21)", "",
+             "Measured by `python benchmarks/run.py` (pytest-benchmark, three runs each, the "
+             "median; the CLI rows as subprocesses, interpreter start included) on this "
+             f"machine (Python {m.get('python_version')}, {m.get('machine')}), the 'before' "
+             "column on the tree before issue 21 (`--source`, the commit after the layer "
+             "split), the 'after' column on this checkout. **The machine was shared**: the "
+             "load average (range over the runs, 2 cores) is given with every median; at "
+             "a load of 6 to 9 every time is two to four times what a quiet machine gives, "
+             "so the ratio of the two columns is the comparable number, and a goal is judged "
+             "met only on the after column as measured.", "",
+             "| what | before [s] | after [s] | goal [s] | after / before |",
+             "|---|---|---|---|---|"]
+    for name, what, goal in SPEED_ROWS:
+        a, b = after.get(name), before.get(name)
+        if a is None and b is None:
+            continue
+        ratio = (f"{a['stats']['median'] / b['stats']['median']:.2f}" if a and b else "-")
+        met = "" if goal is None or a is None else (
+            " (met)" if a["stats"]["median"] < goal else " (not met)")
+        lines.append(f"| {what} | {_cell(b)} | {_cell(a)} | "
+                     f"{'-' if goal is None else f'< {goal:g}'}{met} | {ratio} |")
+    steps = [(lab, sp[lab].get(f"test_kernel_step[{r}]"), r) for lab in ("before", "after")
+             for r in (1, 1000) if lab in sp]
+    if any(b for _, b, _ in steps):
+        lines += ["", "One kernel step per run (`simulate_batch`, sim1, 5001 samples; median "
+                  "time / (samples x runs)): " + "; ".join(
+                      f"{lab}, {r} run{'s' if r > 1 else ''} "
+                      f"({b['extra_info'].get('lanes')} lanes): "
+                      f"{b['stats']['median'] / (b['extra_info']['samples'] * r) * 1e6:.3g} us"
+                      for lab, b, r in steps if b) + ".", ""]
+    return lines
 
 
 def main(argv=None):
@@ -71,6 +155,7 @@ def _main(argv=None):
         f"benchmark, {bat['machine']['loadavg_at_start'][0]:.1f} at the start of the batch "
         "benchmark on 2 cores), so absolute times carry tens of percent of noise; the "
         "ratios are the point.", "",
+        *_speed_section(perf),
         "## 1. One sim1 run (5 s, Ts = 1 ms, noise 0): our engine vs python-control", "",
         "**What is compared.** Our engine simulates the *sampled-data* loop of docs/contract.md "
         "section 2 (zero-order hold of u at Ts). `closed_loop_system(scenario)` is the "
