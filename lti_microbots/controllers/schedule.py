@@ -22,6 +22,8 @@ kernel (:mod:`lti_microbots.engine.kernel`), batched over runs.
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from ..base.errors import InputError
@@ -145,7 +147,9 @@ def reference_model(reference, t, *, accel: bool = False):
     formula, or the reference's own ``state_matrix(t)`` (a joined reference, an
     N-robot maneuver). With ``accel``, ``Gamma_w`` maps a held acceleration on
     each robot (:func:`lti_microbots.estimation.kalman.accel_input`), for the
-    filter's process noise.
+    filter's process noise. The last few results are kept (per reference
+    object, grid and ``accel``): designing tvlqr and lqg along one reference on
+    one grid discretizes (8) once; the shared arrays are read-only.
 
     Parameters
     ----------
@@ -179,8 +183,29 @@ def reference_model(reference, t, *, accel: bool = False):
             return state_matrix_jet(c, gap.jet(np.atleast_1d(tt), 0))[0]
 
     b = input_matrix(c)[:, :1]
-    n = b.shape[0] // 2
-    return discretize_ltv(A, b, np.asarray(t, float), extra=accel_input(n) if accel else None)
+    t = np.asarray(t, float)
+    key = (id(reference), bool(accel), t.size, float(t[0]), float(t[-1]))
+    hit = _MODELS.get(key)
+    if hit is not None and hit[0]() is reference and np.array_equal(hit[1], t):
+        return hit[2]  # the same reference on the same grid (compare's lqg rows, tvlqr + lqg)
+    sampled = discretize_ltv(A, b, t, extra=accel_input(b.shape[0] // 2) if accel else None)
+    for arr in (sampled.t, sampled.Phi, sampled.Gamma, sampled.Gamma_w):
+        if arr is not None:
+            arr.setflags(write=False)  # shared between plans: never written in place
+    try:
+        ref = weakref.ref(reference)
+    except TypeError:  # not weak-referenceable: not cached
+        return sampled
+    if len(_MODELS) >= _MODELS_KEPT:
+        _MODELS.pop(next(iter(_MODELS)))
+    _MODELS[key] = (ref, t.copy(), sampled)
+    return sampled
+
+
+#: reference_model's last results (weak reference to the reference, grid, result): a study
+#: that designs several controllers along one reference on one grid discretizes (8) once.
+_MODELS: dict = {}
+_MODELS_KEPT = 8
 
 
 def lqr_weights(*, position_scale: float, velocity_scale: float, input_scale: float,

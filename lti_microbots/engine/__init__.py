@@ -7,6 +7,7 @@ modules.
 from ..base.lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
+    "continuous": ("OrderedInterconnection", "ordered_interconnect"),
     "kernel": ("LoopOutput", "run_loop"),
     "loop_plan": ("LoopPlan", "loop_controller", "loop_estimator", "loop_objects"),
     "loop_stability": (
@@ -19,6 +20,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "SimulationResult", "RAN_TO_THE_END", "tracking_statistics", "converged",
         "convergence_time", "final_position_error",
     ),
+    "runs": ("VECTOR_MIN_RUNS", "run_key", "simulate_runs"),
     "simulation": (
         "prepare_loop", "scenario_reference", "simulate_batch", "simulate", "track_maneuver",
         "closed_loop_system", "measurement_noise", "sample_grid",

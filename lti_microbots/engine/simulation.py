@@ -62,6 +62,9 @@ __all__ = [
     "track_maneuver",
     "closed_loop_system",
     "measurement_noise",
+    "run_noise",
+    "run_result",
+    "plant_contact",
     "sample_grid",
 ]
 
@@ -321,13 +324,87 @@ def measurement_noise(std, n_samples: int, seed: int, *, width: int = 4) -> np.n
     return rng.standard_normal((n_samples, p)) * std
 
 
-def _run_message(out: dict, m: int) -> tuple:
-    """``(message, contact_time, contact_gap)`` of run 0 of a batch that reached m samples."""
-    tc, gc = float(out["contact_time"][0]), float(out["contact_gap"][0])
+def _run_message(out: dict, m: int, i: int = 0) -> tuple:
+    """``(message, contact_time, contact_gap)`` of run ``i`` of a batch that reached m samples."""
+    tc, gc = float(out["contact_time"][i]), float(out["contact_gap"][i])
     if np.isfinite(tc):
         return (f"robots touch at t = {tc:.6g} s (a neighbour gap = {gc * 1e3:.4g} mm "
                 f"<= contact distance); {m} samples kept", tc, gc)
-    return f"{out['status'][0]}; {m} samples kept", None, None
+    return f"{out['status'][i]}; {m} samples kept", None, None
+
+
+def run_noise(scenario: Scenario, plan: LoopPlan, *, noise_std=None, seed: int | None = None,
+              measurement=None, measurement_std=None, plan_measurement: bool = True) -> tuple:
+    """The measurement noise :func:`simulate` draws, and the measurement matrix it uses.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its ``[simulation]`` noise std and seed are the defaults.
+    plan : LoopPlan
+        The loop (its grid; its kind's filter's measurement model, if any).
+    noise_std, seed, measurement, measurement_std
+        As in :func:`simulate`.
+    plan_measurement : bool, optional
+        Without ``measurement``, measure what the plan's own filter measures
+        (default True; False for a caller's estimator, which sees the state).
+
+    Returns
+    -------
+    noise : numpy.ndarray (T, p)
+        The noise added to each measurement [m or m/s].
+    measurement : numpy.ndarray (p, 2N) or None
+        The matrix ``H`` of ``y = H x + noise`` (None: the full state).
+    """
+    sim = scenario.simulation
+    seed = sim.seed if seed is None else seed
+    width = 2 * plan.n_robots
+    if measurement is None and plan_measurement and plan.measurement is not None:
+        measurement, std_plan = plan.measurement  # the kind's filter's measurement model
+        if measurement_std is None:
+            measurement_std = (std_plan if noise_std is None
+                               else np.broadcast_to(noise_std, (measurement.shape[0],)))
+    if measurement is None:
+        std = sim.noise_std if noise_std is None else np.broadcast_to(noise_std, (width,))
+    else:
+        p = np.atleast_2d(np.asarray(measurement, float)).shape[0]
+        std = (np.asarray(sim.noise_std)[:p] if measurement_std is None
+               else np.broadcast_to(measurement_std, (p,)))
+    return measurement_noise(std, plan.t.size, seed, width=width), measurement
+
+
+def plant_contact(plant):
+    """The contact distance(s) of a true plant, as :func:`simulate_batch` takes them [m]."""
+    return (plant.contact_distance if hasattr(plant, "contact_distance")
+            else np.asarray(plant.contact_distances)[None])
+
+
+def run_result(plan: LoopPlan, out: dict, i: int, window) -> SimulationResult:
+    """Run ``i`` of a :func:`simulate_batch` output, as :func:`simulate` returns it.
+
+    Parameters
+    ----------
+    plan : LoopPlan
+        The loop that ran (its grid, reference and u_r).
+    out : dict
+        :func:`simulate_batch`'s output.
+    i : int
+        The run.
+    window : tuple of 2 floats
+        The stats window [s].
+
+    Returns
+    -------
+    SimulationResult
+        The run up to its last sample (all of them unless it stopped).
+    """
+    m = int(out["alive_until"][i])
+    completed = m == plan.t.size
+    message, tc, gc = (RAN_TO_THE_END, None, None) if completed else _run_message(out, m, i)
+    return SimulationResult(plan.t[:m], out["x"][i, :m], plan.x_ref[:m], out["x_meas"][i, :m],
+                            out["u_cmd"][i, :m], out["u"][i, :m], out["saturated"][i, :m],
+                            completed, message, tuple(window), tc, gc, plan.u_ref[:m],
+                            out["y"][i, :m] if "y" in out else None)
 
 
 def simulate(scenario, *, plan: LoopPlan | None = None, substeps: int = 4,
@@ -381,34 +458,16 @@ def simulate(scenario, *, plan: LoopPlan | None = None, substeps: int = 4,
     sim = scenario.simulation
     vf = sim.vf if vf is None else float(vf)
     plan = prepare_loop(scenario) if plan is None else plan
-    seed = sim.seed if seed is None else seed
-    width = 2 * plan.n_robots
-    if measurement is None and estimator is None and plan.measurement is not None:
-        measurement, std_plan = plan.measurement  # the kind's filter's measurement model
-        if measurement_std is None:
-            measurement_std = (std_plan if noise_std is None
-                               else np.broadcast_to(noise_std, (measurement.shape[0],)))
-    if measurement is None:
-        std = sim.noise_std if noise_std is None else np.broadcast_to(noise_std, (width,))
-    else:
-        p = np.atleast_2d(np.asarray(measurement, float)).shape[0]
-        std = (np.asarray(sim.noise_std)[:p] if measurement_std is None
-               else np.broadcast_to(measurement_std, (p,)))
-    noise = measurement_noise(std, plan.t.size, seed, width=width)
+    noise, measurement = run_noise(scenario, plan, noise_std=noise_std, seed=seed,
+                                   measurement=measurement, measurement_std=measurement_std,
+                                   plan_measurement=estimator is None)
     plant = scenario.plant_coefficients  # the true plant ([truth]) or the model
-    contact = (plant.contact_distance if hasattr(plant, "contact_distance")
-               else np.asarray(plant.contact_distances)[None])
     out = simulate_batch(plan, plant, np.asarray(sim.x0)[None], noise[None],
-                         contact_distance=contact, substeps=substeps, estimator=estimator,
-                         measurement=measurement, vf=vf)
-    m = int(out["alive_until"][0])
+                         contact_distance=plant_contact(plant), substeps=substeps,
+                         estimator=estimator, measurement=measurement, vf=vf)
     window = sim.stats_window if sim.stats_window is not None else (0.0, sim.duration)
-    completed = m == plan.t.size
-    message, tc, gc = (RAN_TO_THE_END, None, None) if completed else _run_message(out, m)
-    res = SimulationResult(plan.t[:m], out["x"][0, :m], plan.x_ref[:m], out["x_meas"][0, :m],
-                           out["u_cmd"][0, :m], out["u"][0, :m], out["saturated"][0, :m],
-                           completed, message, tuple(window), tc, gc, plan.u_ref[:m],
-                           out["y"][0, :m] if "y" in out else None)
+    res = run_result(plan, out, 0, window)
+    completed, message, tc, gc = res.completed, res.message, res.contact_time, res.contact_gap
     if raise_on_contact and not completed:
         raise ContactError(message, time=tc, gap=gc, partial=res)
     warn_verdict(res)  # a ConvergenceWarning unless it converged (engine.verdicts)
@@ -476,12 +535,7 @@ def track_maneuver(plan, x0, *, sample_time: float = 1e-3, position_scale: float
                               t.size, seed)
     out = simulate_batch(lp, c, x0[None], noise[None], vf=vf,
                          contact_distance=np.asarray(c.contact_distances)[None])
-    m = int(out["alive_until"][0])
-    completed = m == t.size
-    message, tc, gc = (RAN_TO_THE_END, None, None) if completed else _run_message(out, m)
-    return SimulationResult(t[:m], out["x"][0, :m], lp.x_ref[:m], out["x_meas"][0, :m],
-                            out["u_cmd"][0, :m], out["u"][0, :m], out["saturated"][0, :m],
-                            completed, message, (0.0, float(t[-1])), tc, gc, lp.u_ref[:m])
+    return run_result(lp, out, 0, (0.0, float(t[-1])))
 
 
 def closed_loop_system(scenario: Scenario, reference: Reference | None = None, *,
@@ -510,12 +564,14 @@ def closed_loop_system(scenario: Scenario, reference: Reference | None = None, *
     -------
     control.InterconnectedSystem
         External input ``vf`` [m/s]; outputs ``p1 p2 v1 v2`` [m, m, m/s, m/s],
-        ``u`` and ``u_cmd`` [T/m]; states those of the plant.
+        ``u`` and ``u_cmd`` [T/m]; states those of the plant. Its static signals
+        are computed in one pass (:func:`lti_microbots.engine.continuous.ordered_interconnect`)
+        and the controller interpolates its precomputed gains
+        (:class:`lti_microbots.controllers.backstepping.GainTable`).
     """
-    import control
-
     from ..controllers.backstepping import controller_system, saturation_system
     from ..model.plant import plant_system
+    from .continuous import ordered_interconnect
 
     sim, ctl = scenario.simulation, scenario.controller
     if reference is None:
@@ -525,6 +581,6 @@ def closed_loop_system(scenario: Scenario, reference: Reference | None = None, *
     plant = plant_system(scenario.coefficients)
     ctrl = controller_system(reference, ctl.gains)
     sat = saturation_system(ctl.u_max)
-    return control.interconnect(
-        [plant, ctrl, sat], inputs=["vf"], outputs=["p1", "p2", "v1", "v2", "u", "u_cmd"],
-        name=name)
+    return ordered_interconnect(  # one pass: plant (output = state), controller, saturation
+        [plant, ctrl, sat], no_feedthrough=(plant.name,), inputs=["vf"],
+        outputs=["p1", "p2", "v1", "v2", "u", "u_cmd"], name=name)

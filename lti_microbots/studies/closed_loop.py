@@ -32,7 +32,6 @@ from ..engine.verdicts import CONVERGED, DIVERGED_RULE
 from ..estimation.consistency import observer_summary
 from ..estimation.ekf import TwoRobotEKF
 from ..estimation.filter_design import FilterDesign, resolve_observer
-from ..estimation.observability import observer_warnings
 from ..scenario.load import Scenario
 
 __all__ = [
@@ -253,6 +252,7 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
                       "measure": m})
     else:
         from ..base.warnings import ObservabilityWarning, warn
+        from ..estimation.observability import observer_warnings  # Gramians: python-control
 
         for w in observer_warnings(plan.reference, design):  # scripts see them too
             warn(w, ObservabilityWarning)
