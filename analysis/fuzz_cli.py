@@ -22,7 +22,8 @@ counted. A case that runs past ``--timeout`` seconds kills the worker (and its
 process group), is counted "over", and a fresh worker takes the next case.
 
 Printed counts: tried, refused (exit 2), failed (exit 1), accepted (exit 0),
-other exit status, tracebacks, more than one stderr line on exit 1 or 2,
+accepted but not converged (exit 3: the run ended, its verdict is not converged or
+diverged), other exit status, tracebacks, more than one stderr line on exit 1 or 2,
 internal errors (the CLI's last-resort guard), ``--json`` output that is not
 one line of strict JSON, files outside ``--out``, over the timeout (hangs),
 crashed workers. ``--report FILE`` writes every case that is not clean
@@ -399,7 +400,8 @@ def _files(root: Path) -> set[Path]:
 def run_campaign(cases: list[dict], *, timeout: float, workdir: Path,
                  progress=None) -> dict:
     """Run ``cases``; return the counts and the cases that are not clean."""
-    counts = {k: 0 for k in ("tried", "refused", "failed", "accepted", "other_status",
+    counts = {k: 0 for k in ("tried", "refused", "failed", "accepted",
+                             "accepted_not_converged", "other_status",
                              "tracebacks", "multiline_stderr", "internal_errors", "bad_json",
                              "outside_out", "over_timeout", "crashed")}
     problems, times = [], []
@@ -428,7 +430,8 @@ def run_campaign(cases: list[dict], *, timeout: float, workdir: Path,
                 times.append(res["seconds"])
                 err = Path(req["stderr"]).read_bytes().decode("utf-8", "replace")
                 code = res["code"]
-                key = {0: "accepted", 1: "failed", 2: "refused"}.get(code, "other_status")
+                key = {0: "accepted", 3: "accepted_not_converged", 1: "failed",
+                       2: "refused"}.get(code, "other_status")
                 counts[key] += 1
                 if key == "other_status":
                     issues.append(f"exit {code}")

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import pytest
 
+from lti_microbots.reports.outputs import file_stem
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -56,13 +58,15 @@ def test_observer_comparison_on_a_file_named_with_spaces(tmp_path):
     summary = _load("observer_comparison").main(
         ["--scenarios", str(path), "--seeds", "2", "--duration", "0.04", "--workers", "1",
          "--windows", "2", "--models", "positions", "--out", str(out)])
-    for name in ("comparison.md", "observability.md", "observability_my_run_1.png",
-                 "consistency_my_run_1.png", "tracking_my_run_1.png",
-                 "estimates_my_run_1_positions.png"):
+    stem = file_stem("my run 1")  # readable, plus a hash of the name (characters replaced)
+    assert stem.startswith("my_run_1_")
+    for name in ("comparison.md", "observability.md", f"observability_{stem}.png",
+                 f"consistency_{stem}.png", f"tracking_{stem}.png",
+                 f"estimates_{stem}_positions.png"):
         assert (out / name).exists(), name
     text = (out / "comparison.md").read_text() + (out / "observability.md").read_text()
     assert "sim1" not in text and "sim2" not in text
-    assert "## my run 1" in text and "](consistency_my_run_1.png)" in text
+    assert "## my run 1" in text and f"](consistency_{stem}.png)" in text
     # the quoted rule figures are this scenario's: sim1's noise 0.1 mm, Q rule 1 % alpha u_max
     assert "my run 1: 0.1, 0.1 mm and 0.1, 0.1 mm/s" in text
     obs = json.loads((out / "observability.json").read_text())
@@ -179,7 +183,7 @@ def test_controllability_reports_short_on_a_named_file(tmp_path, capsys):
         ["--scenario", str(path), "--duration", "0.5", "--points", "3", "--no-cross-check",
          "--out", str(out)]) == 0
     assert capsys.readouterr().out.startswith("my run 1: conditions")
-    folder = out / "my_run_1"
+    folder = out / file_stem("my run 1")
     d = json.loads((folder / "controllability.json").read_text())
     assert len(d["t"]) == 3 and d["t"][-1] == 0.5
     assert "## Proposition 1" in (folder / "controllability.md").read_text()

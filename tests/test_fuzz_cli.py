@@ -166,11 +166,12 @@ def test_any_mutated_file_gives_0_1_or_2_with_one_line(tmp_path_factory, capsys,
         os.chdir(cwd)
     cap = capsys.readouterr()
     what = f"{argv[0]} on {base} with {done}: exit {code}, stderr {cap.err!r}"
-    assert code in (0, 1, 2), what
+    # 0 converged, 3 ran but did not converge (engine.verdicts.EXIT_CODES), 1 failed, 2 refused
+    assert code in (0, 1, 2, 3), what
     assert "Traceback" not in cap.err and "internal error" not in cap.err, what
     if code in (1, 2):
         assert cap.err.count("\n") == 1 and cap.err.endswith("\n"), what
-    if code == 0 and "--json" in argv:
+    if code in (0, 3) and "--json" in argv:
         assert cap.out.count("\n") == 1, what
         json.loads(cap.out, parse_constant=lambda c: pytest.fail(f"{c} in JSON: {what}"))
     out = (where / "out").resolve()
@@ -228,7 +229,7 @@ def test_issue_reproducers_end_in_one_line_or_strict_json(tmp_path, capsys, labe
     code = main([command[0], str(path), *command[1:]])
     cap = capsys.readouterr()
     assert "Traceback" not in cap.err
-    assert code in (0, 1, 2)
+    assert code in (0, 1, 2, 3)
     if code in (1, 2):
         assert cap.err.count("\n") == 1, cap.err
     if code == 2:

@@ -162,7 +162,8 @@ def run_cli(argv: list[str]) -> tuple[int, str, str]:
 
 
 def _clean(code: int, err: str, what: str) -> None:
-    assert code in (0, 1, 2), what
+    # 0 converged, 3 ran but did not converge (engine.verdicts.EXIT_CODES), 1 failed, 2 refused
+    assert code in (0, 1, 2, 3), what
     assert "Traceback" not in err and "internal error" not in err, what
     if code in (1, 2):
         assert err.count("\n") == 1 and err.endswith("\n"), what
@@ -258,7 +259,7 @@ def test_every_base_is_accepted(tmp_path):
         file.write_text(tomli_w.dumps(BASES[base]))
         argv = [COMMANDS[base][0], str(file), *COMMANDS[base][1:]]
         code, _, err = run_cli(argv)
-        assert code == 0, (base, err)
+        assert code in (0, 3), (base, err)  # it ran (3: ran, did not converge)
 
 
 def test_the_matrix_covers_every_key_of_the_schema():
@@ -381,7 +382,7 @@ def test_sensing_flags_are_bounded_by_the_horizon_too(tmp_path):
     code, _, err = run_cli(["simulate", str(tmp_path / "t.toml"), "--delay", "100"])
     assert code == 2 and "--delay = 100: the latency" in err, err
     code, _, err = run_cli(["simulate", str(tmp_path / "t.toml"), "--delay", "3", "--json"])
-    assert code == 0, err  # 3 ms of latency in a 10 ms run: accepted
+    assert code in (0, 3), err  # 3 ms of latency in a 10 ms run: accepted (it ran)
 
 
 def test_a_hash_inside_the_gap_formula_is_refused_not_a_comment(tmp_path):

@@ -121,7 +121,7 @@ def test_simulate_with_an_escaping_name_and_the_ekf_writes_inside_out(tmp_path, 
         "simulation.png"]
     md = next(p for p in written if p.name.endswith("simulation.md")).read_text()
     png = next(p.name for p in written if p.name.endswith("simulation.png"))
-    assert png.startswith(file_stem("../../ESCAPED") + "_backstepping_ekf-")  # escapes nothing
+    assert png.startswith("ESCAPED_backstepping_ekf-")  # the name escapes nothing (its "../")
     assert f"]({png})" in md  # the Markdown image resolves
 
 

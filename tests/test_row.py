@@ -339,14 +339,23 @@ e_matrix = [[0, 2e-8, 3e-8], [1e-8, 0, 3e-8], [1e-8, 2e-8, 0]]
         scenario_from_text(text + '[gap]\nexpr = "1e-2"\n')
 
 
-@pytest.mark.parametrize("command", ["controllability", "simulate", "observability",
-                                     "compare", "montecarlo"])
+@pytest.mark.parametrize("command", ["controllability", "observability", "compare",
+                                     "montecarlo"])
 def test_two_robot_commands_refuse_a_row(command, tmp_path, capsys):
     path = tmp_path / "row3.toml"
     path.write_text(ROW3_TOML)
     assert main([command, str(path)]) == 2
     err = capsys.readouterr().err
     assert "n_robots = 3" in err and "two robots" in err and err.count("\n") == 1
+
+
+def test_simulate_of_a_row_needs_its_controller_table(tmp_path, capsys):
+    """simulate runs rows (tests/test_registry.py); without [controller] it says so."""
+    path = tmp_path / "row3.toml"
+    path.write_text(ROW3_TOML)
+    assert main(["simulate", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "[controller] = '<missing>': is required" in err and err.count("\n") == 1
 
 
 def test_bad_coefficients_are_input_errors():

@@ -8,12 +8,11 @@ every public name is reachable where the modules' callers look for it.
 from __future__ import annotations
 
 import ast
-import math
 import re
 import tomllib
+from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "lti_microbots"
@@ -120,16 +119,12 @@ def test_names_moved_out_of_controllability_report_still_import_from_it():
 
 @pytest.mark.parametrize("text", ['plain', 'quote " and \\ backslash', "tab\tnew\nline\r",
                                   "nul\x00 esc\x1b del\x7f", "unicode é ∑ 😀", ""])
-def test_toml_string_round_trips(text):
-    from lti_microbots.studies.montecarlo.replay import _toml_string
+def test_replay_names_round_trip_through_the_toml_writer(text):
+    """The replay files are written by scenario.write (tomli_w): any name survives."""
+    from lti_microbots.scenario.load import scenario_from_text
+    from lti_microbots.scenario.write import scenario_toml
 
-    assert tomllib.loads(f"x = {_toml_string(text)}")["x"] == text
-
-
-def test_toml_value_refuses_non_finite_numbers():
-    from lti_microbots.base.errors import InputError
-    from lti_microbots.studies.montecarlo.replay import _toml_value
-
-    assert tomllib.loads(f"x = {_toml_value(np.float64(0.1))}")["x"] == 0.1
-    with pytest.raises(InputError):
-        _toml_value(math.inf)
+    base = scenario_from_text((Path(__file__).parents[1] / "lti_microbots" / "scenarios"
+                               / "sim1.toml").read_text())
+    named = replace(base, name=text)
+    assert tomllib.loads(scenario_toml(named))["name"] == text

@@ -105,7 +105,7 @@ def run_label(scenario: Scenario, result: SimulationResult) -> str:
              f"measured every {period * 1e3:.4g} ms", f"delay {ex.get('delay', 0)}",
              f"start {scenario.start}", f"seed {sim.seed}"]
     if ex.get("vf"):
-        parts.append(f"vf = {ex['vf'] * 1e3:.4g} mm/s")
+        parts.append(f"vf {ex['vf'] * 1e3:.4g} mm/s")
     return f"{scenario.name}: " + ", ".join(parts)
 
 
