@@ -61,7 +61,7 @@ def test_cli(benchmark, row, tmp_path):
     def run():
         proc = subprocess.run([sys.executable, "-m", "lti_microbots", *argv], env=env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        if proc.returncode not in (0, 1):  # 1: a computation that reports a failure
+        if proc.returncode not in (0, 1, 3):  # 1: a failed computation; 3: ran, not converged
             raise RuntimeError(proc.stderr)
 
     benchmark.extra_info["command"] = "lti-microbots " + " ".join(CLI[row])

@@ -116,11 +116,42 @@ def test_an_n_robot_scenario_with_a_two_robot_kind_is_refused(capsys):
     assert "--controller = 'lqg'" in err and "N = 3" in err and "tvlqr" in err
 
 
-def test_simulate_runs_a_row_of_three_through_the_one_kernel(tmp_path, capsys):
+ROW3_SMALL = """
+name = "row3-small"
+[design]
+radius = [0.30e-3, 0.36e-3, 0.42e-3]
+magnetic_ratio = [0.6, 0.8, 0.97]
+magnetization = 1.23e6
+wall_ratio = [0.5, 0.5, 0.5]
+viscosity = 0.0211
+[maneuver]
+positions = [0.0, -15e-3, -30e-3]
+gap_change = 0.4e-3
+duration = 0.4
+intervals = 4
+[controller]
+kind = "tvlqr"
+u_max = 0.5
+position_scale = 1e-4
+[simulation]
+x0 = [0.0, -15e-3, -30e-3, 0.02, 0.02, 0.02]
+duration = 0.4
+sample_time = 1e-2
+"""
+
+
+@pytest.fixture(scope="module")
+def row3_small(tmp_path_factory):
+    path = tmp_path_factory.mktemp("row3") / "row3-small.toml"
+    path.write_text(ROW3_SMALL)
+    return path
+
+
+def test_simulate_runs_a_row_of_three_through_the_one_kernel(row3_small, tmp_path, capsys):
     """N = 3 through the command line: the tvlqr kind, the kernel's 2N lanes, N-robot files."""
     import json
 
-    code = main(["simulate", "analysis/scenarios/row3.toml", "--json", "--out", str(tmp_path)])
+    code = main(["simulate", str(row3_small), "--json", "--out", str(tmp_path)])
     summary = json.loads(capsys.readouterr().out)
     assert summary["n_robots"] == 3 and len(summary["final_error"]) == 6
     assert code == (0 if summary["verdict"] == "converged" else 3)
@@ -132,9 +163,22 @@ def test_simulate_runs_a_row_of_three_through_the_one_kernel(tmp_path, capsys):
     from lti_microbots.engine.simulation import track_maneuver
     from lti_microbots.scenario.load import load_scenario
 
-    s = load_scenario("analysis/scenarios/row3.toml")
+    s = load_scenario(str(row3_small))
     plan = prepare_loop(s).reference
     tr = track_maneuver(plan, s.simulation.x0, sample_time=s.simulation.sample_time,
                         position_scale=s.controller.position_scale,
                         velocity_scale=s.controller.velocity_scale)
     assert_allclose(summary["final_position_error"], tr.final_position_error, rtol=1e-9)
+
+
+def test_compare_runs_a_row_of_three_with_the_kinds_for_n_3(row3_small, capsys):
+    import json
+
+    code = main(["compare", str(row3_small), "--sample-time", "0.01", "--json"])
+    assert code == 0
+    rows = json.loads(capsys.readouterr().out)["rows"]
+    assert [r["controller"] for r in rows] == list(kind_names(n_robots=3))
+    assert all(len(r["tracking_std"]) == 6 for r in rows)
+    code = main(["compare", str(row3_small), "--sample-time", "0.01", "--controller", "lqg"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--controller = 'lqg'" in err and "N = 3" in err

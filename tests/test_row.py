@@ -339,8 +339,7 @@ e_matrix = [[0, 2e-8, 3e-8], [1e-8, 0, 3e-8], [1e-8, 2e-8, 0]]
         scenario_from_text(text + '[gap]\nexpr = "1e-2"\n')
 
 
-@pytest.mark.parametrize("command", ["controllability", "observability", "compare",
-                                     "montecarlo"])
+@pytest.mark.parametrize("command", ["controllability", "observability", "montecarlo"])
 def test_two_robot_commands_refuse_a_row(command, tmp_path, capsys):
     path = tmp_path / "row3.toml"
     path.write_text(ROW3_TOML)

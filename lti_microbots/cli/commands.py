@@ -377,14 +377,16 @@ def compare(args) -> int:
     InputError
         A bad scenario, ``--sample-time`` above the duration or a bad ``--out``.
     """
+    from ..controllers.registry import get_kind
     from ..reports.comparison import compare_dict, compare_markdown, write_compare_files
     from ..reports.outputs import emit_json
     from ..studies.comparison import compare as compare_rows
+    from ..studies.comparison import default_controllers
 
-    _two_robots(args, "compare")
     scenario = load_scenario(args.scenario)
     controllers = getattr(args, "controller", None)
-    controllers = tuple(dict.fromkeys(controllers)) if controllers else None
+    controllers = (tuple(dict.fromkeys(controllers)) if controllers
+                   else default_controllers(scenario.n_robots))
     measures = tuple(dict.fromkeys(getattr(args, "measure", None) or ("full", "positions")))
     sample_times = getattr(args, "sample_time", None)
     if sample_times is not None:
@@ -395,7 +397,7 @@ def compare(args) -> int:
     from ..base.progress import progress_bar
 
     n_ts = len(sample_times or {scenario.simulation.sample_time, 1e-2})
-    total = n_ts * sum(len(measures) if k == "lqg" else 1 for k in controllers)
+    total = n_ts * sum(len(measures) if get_kind(k).measures else 1 for k in controllers)
     with progress_bar(total, unit="row", desc=f"compare {scenario.name}") as bar:
         rows = compare_rows(scenario, controllers=controllers, measures=measures,
                             sample_times=sample_times, progress=bar)

@@ -39,19 +39,24 @@ def compare_markdown(name: str, rows, *, title: str | None = None) -> str:
     str
         A level-2 heading, the table and the criteria of its columns.
     """
-    head = ["controller", "measure", "Ts [ms]", "verdict", "bias p1, p2 [mm]",
-            "std p1, p2 [mm]", "RMS p1, p2 [mm]", "std v1, v2 [mm/s]", "t_conv (10 um) [s]",
+    n = max((len(r.tracking_std) // 2 for r in rows), default=2)
+    ps = ", ".join(f"p{i + 1}" for i in range(n))
+    vs = ", ".join(f"v{i + 1}" for i in range(n))
+    head = ["controller", "measure", "Ts [ms]", "verdict", f"bias {ps} [mm]",
+            f"std {ps} [mm]", f"RMS {ps} [mm]", f"std {vs} [mm/s]", "t_conv (10 um) [s]",
             "max |u| [T/m]", "saturated", "runtime [s]"]
+
+    def cells(values, part):  # positions (part 0) or velocities (part 1) of 2N values
+        values = values or [None] * (2 * n)
+        return ", ".join(_mm(v) for v in values[part * n:(part + 1) * n])
+
     body = []
     for r in rows:
-        std = r.tracking_std
-        bias = r.tracking_bias or [None] * 4
-        rms = r.tracking_rms or [None] * 4
         label = r.controller + (" + integral" if r.integral else "")
         body.append([label, r.measure, f"{r.sample_time * 1e3:g}",
                      r.verdict or ("converged" if r.converged else "not run"),
-                     f"{_mm(bias[0])}, {_mm(bias[1])}", f"{_mm(std[0])}, {_mm(std[1])}",
-                     f"{_mm(rms[0])}, {_mm(rms[1])}", f"{_mm(std[2])}, {_mm(std[3])}",
+                     cells(r.tracking_bias, 0), cells(r.tracking_std, 0),
+                     cells(r.tracking_rms, 0), cells(r.tracking_std, 1),
                      "never" if r.convergence_time is None else f"{r.convergence_time:.3g}",
                      _mm(r.max_abs_u, 1, 3), f"{100 * r.saturation_fraction:.1f} %",
                      f"{r.runtime_s:.2f}"])

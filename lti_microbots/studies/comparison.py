@@ -240,8 +240,10 @@ def compare(scenario: Scenario, *, controllers=None,
                 except InputError as exc:
                     if any(getattr(scenario.controller, key, None) is None
                            for key in spec.required):  # a key the kind needs is missing
-                        rows.append(ComparisonRow(kind, m, ts, False, False, False, [None] * 4,
-                                                  [None] * 4, float("nan"), float("nan"), None,
+                        width = 2 * scenario.n_robots
+                        rows.append(ComparisonRow(kind, m, ts, False, False, False,
+                                                  [None] * width, [None] * width,
+                                                  float("nan"), float("nan"), None,
                                                   float("nan"), 0.0, f"not run: {exc}"))
                         continue
                     raise
