@@ -26,7 +26,14 @@ imports none of the numerical modules.
   the reference; any N; no estimator;
 * ``lqg``: ``tvlqr`` fed by a time-varying Kalman filter; 2 robots;
 * ``adaptive``: ``tvlqr`` re-planned on an augmented EKF's estimate of a_i,
-  alpha_i, e_i and vf; 2 robots.
+  alpha_i, e_i and vf; 2 robots;
+* ``nmpc``: receding-horizon control on the nonlinear model (6) (CasADi:
+  fatrop or IPOPT), |u| <= u_max and the contact constraint; 2 robots; its
+  own ``[controller]`` keys ``nmpc_*`` (:data:`NMPC_OPTIONS`); not in
+  ``compare``'s default set (a solve every sample).
+
+Option checks that any kind can use: :func:`number_check` (a number in a
+range, with its unit), :func:`integer_check` and :func:`choice_check`.
 """
 
 from __future__ import annotations
@@ -38,8 +45,8 @@ from dataclasses import dataclass
 from ..base.errors import InputError
 
 __all__ = ["OptionSpec", "ControllerKind", "PlanRequest", "COMMON_KEYS", "BUILTIN_KINDS",
-           "register_kind", "unregister_kind", "get_kind", "kind_names", "option_specs",
-           "resolve"]
+           "NMPC_OPTIONS", "register_kind", "unregister_kind", "get_kind", "kind_names",
+           "option_specs", "resolve", "number_check", "integer_check", "choice_check"]
 
 
 @dataclass(frozen=True)
@@ -293,6 +300,118 @@ def option_specs() -> dict[str, OptionSpec]:
     return {o.name: o for k in _KINDS.values() for o in k.options}
 
 
+def number_check(unit: str = "", *, minimum: float | None = None, above: float | None = None,
+                 maximum: float | None = None, optional: bool = False) -> Callable:
+    """An :attr:`OptionSpec.check`: a finite number (not a bool) in a range.
+
+    Parameters
+    ----------
+    unit : str, optional
+        The unit named in the message.
+    minimum, above, maximum : float, optional
+        ``value >= minimum``, ``value > above``, ``value <= maximum``.
+    optional : bool, optional
+        Accept None (the kind's default, e.g. "one sample period").
+
+    Returns
+    -------
+    callable
+        ``check(key, value) -> float`` raising :class:`InputError` naming ``key``.
+    """
+
+    def check(key, value):
+        if value is None and optional:
+            return None
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                value != value or value in (float("inf"), float("-inf")):
+            raise InputError(key, value, "must be a finite number", unit)
+        v = float(value)
+        if minimum is not None and not v >= minimum:
+            raise InputError(key, v, f"must be >= {minimum:g}", unit)
+        if above is not None and not v > above:
+            raise InputError(key, v, f"must be > {above:g}", unit)
+        if maximum is not None and not v <= maximum:
+            raise InputError(key, v, f"must be <= {maximum:g}", unit)
+        return v
+
+    return check
+
+
+def integer_check(*, minimum: int = 1, maximum: int | None = None,
+                  optional: bool = False) -> Callable:
+    """An :attr:`OptionSpec.check`: an integer (not a bool) in ``[minimum, maximum]``.
+
+    Parameters
+    ----------
+    minimum, maximum : int, optional
+        The range (default ``>= 1``, no upper bound).
+    optional : bool, optional
+        Accept None.
+
+    Returns
+    -------
+    callable
+        ``check(key, value) -> int`` raising :class:`InputError` naming ``key``.
+    """
+
+    def check(key, value):
+        if value is None and optional:
+            return None
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise InputError(key, value, "must be an integer")
+        if value < minimum or (maximum is not None and value > maximum):
+            raise InputError(key, value, f"must be an integer >= {minimum}"
+                             + ("" if maximum is None else f" and <= {maximum}"))
+        return int(value)
+
+    return check
+
+
+def choice_check(choices: tuple) -> Callable:
+    """An :attr:`OptionSpec.check`: one of ``choices`` (strings).
+
+    Parameters
+    ----------
+    choices : tuple of str
+        The accepted values.
+
+    Returns
+    -------
+    callable
+        ``check(key, value) -> str`` raising :class:`InputError` naming ``key``.
+    """
+
+    def check(key, value):
+        if not isinstance(value, str) or value not in choices:
+            raise InputError(key, value, f"must be one of {', '.join(choices)}")
+        return value
+
+    return check
+
+
+#: The ``[controller]`` keys of the ``nmpc`` kind (:mod:`lti_microbots.controllers.nmpc`).
+NMPC_OPTIONS = (
+    OptionSpec("nmpc_horizon", number_check("s", above=0.0, maximum=60.0), 0.5,
+               "prediction horizon [s] (default 0.5 s)"),
+    OptionSpec("nmpc_step", number_check("s", above=0.0, optional=True), None,
+               "length of one input piece of the prediction [s], a whole number of control "
+               "periods (default: the multiple of Ts nearest 10 ms, at least Ts)"),
+    OptionSpec("nmpc_substeps", integer_check(minimum=1, maximum=64, optional=True), None,
+               "ETDRK4 steps of the prediction per input piece (default: one per control "
+               "period)"),
+    OptionSpec("nmpc_max_iter", integer_check(minimum=1, maximum=10000), 100,
+               "iteration limit of one solve (default 100); a solve that stops there fails"),
+    OptionSpec("nmpc_margin", number_check("m", minimum=0.0), 1e-4,
+               "clearance kept above every contact distance at the prediction's nodes [m] "
+               "(default 1e-4 m)"),
+    OptionSpec("nmpc_final_weight", number_check(minimum=0.0), 100.0,
+               "multiple of the position weight 1/position_scale^2 added to the terminal "
+               "weight at the run's last sample (default 100; 0: the LQR cost-to-go alone)"),
+    OptionSpec("nmpc_solver", choice_check(("fatrop", "ipopt")), "fatrop",
+               "the NLP solver: fatrop (structure-exploiting interior point, default) or "
+               "ipopt (warm-started primal-dual)"),
+)
+
 _PKG = "lti_microbots.controllers"
 
 #: The built-in kinds, registered on first use of the registry.
@@ -313,4 +432,10 @@ BUILTIN_KINDS = (
         description="tvlqr re-planned on an augmented EKF's estimate of a, alpha, e and vf",
         measures=True, sensing=False, runner=f"{_PKG}.adaptive:adaptive_runner",
         summary=f"{_PKG}.adaptive:adaptive_summary", in_compare=False),
+    ControllerKind(
+        "nmpc", f"{_PKG}.nmpc:plan_nmpc",
+        description="receding horizon on the nonlinear model (6): |u| <= u_max, gaps above "
+                    "contact (CasADi; [controller] nmpc_* keys)",
+        required=("u_max",), options=NMPC_OPTIONS, runner=f"{_PKG}.nmpc:nmpc_runner",
+        in_compare=False),
 )

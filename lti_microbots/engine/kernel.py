@@ -20,7 +20,10 @@ controller
     ``start(runs)`` resets its state; ``command(k, x)`` takes the 2N state
     lanes ``x = (p1..pN, v1..vN)`` (each a float for the single-run fast path,
     or an array (R,)) and returns ``u_cmd`` [T/m] of the same kind;
-    ``applied(k, u, saturated)`` is told the applied input (optional).
+    ``applied(k, u, saturated)`` is told the applied input (optional);
+    ``report(run) -> dict`` (optional) gives JSON-safe summary fields of run
+    ``run`` after the loop (the nmpc kind: its solve times and failures),
+    which :func:`~lti_microbots.engine.simulation.simulate_batch` collects.
 estimator
     ``start(runs)``; ``update(k, y)`` with ``y`` (R, p) returns the estimate
     (R, n >= 2N) whose first 2N columns the controller gets;

@@ -16,7 +16,7 @@ from ..controllers.plan import LoopPlan
 from ..controllers.registry import get_kind
 from ..controllers.schedule import GainScheduleController
 
-__all__ = ["LoopPlan", "loop_controller", "loop_estimator", "loop_objects"]
+__all__ = ["LoopPlan", "loop_controller", "plan_controller", "loop_estimator", "loop_objects"]
 
 
 def loop_controller(plan: LoopPlan) -> GainScheduleController:
@@ -34,6 +34,31 @@ def loop_controller(plan: LoopPlan) -> GainScheduleController:
     """
     return GainScheduleController(plan.feedforward, plan.x_ref, plan.K, K_int=plan.K_int,
                                   int_row=plan.int_row, sample_time=plan.sample_time)
+
+
+def plan_controller(plan: LoopPlan, *, substeps: int = 4):
+    """The kernel's controller of ``plan`` alone (for an estimator the caller supplies).
+
+    A kind whose ``runner`` makes its own controller and has no estimator plan
+    (``nmpc``) runs that controller; otherwise the plan's gain schedule
+    (:func:`loop_controller`; the adaptive kind's schedule without its filter).
+
+    Parameters
+    ----------
+    plan : LoopPlan
+        The plan.
+    substeps : int, optional
+        Passed to the kind's runner.
+
+    Returns
+    -------
+    object
+        The kernel's controller.
+    """
+    kind = get_kind(plan.kind)
+    if kind.runner is not None and plan.estimator is None:
+        return kind.call("runner", plan, substeps)[0]
+    return loop_controller(plan)
 
 
 def loop_estimator(plan: LoopPlan, *, substeps: int = 4):

@@ -31,7 +31,7 @@ import numpy as np
 
 from ..base.errors import InputError
 from ..scenario.load import Scenario
-from .loop_plan import LoopPlan, loop_controller
+from .loop_plan import LoopPlan, plan_controller
 from .results import SimulationResult
 from .simulation import plant_contact, run_noise, run_result, simulate_batch
 from .verdicts import warn_verdict
@@ -143,7 +143,7 @@ def simulate_runs(scenario: Scenario, plan: LoopPlan, runs: Sequence[Mapping], *
     if len(unique) > 1 and (arrays or len(unique) >= VECTOR_MIN_RUNS):
         done = dict(zip(unique, _batch(scenario, plan, unique, substeps), strict=True))
     else:  # one scalar run each, sharing the controller (its gain lists built once)
-        controller = loop_controller(plan) if not arrays else None
+        controller = plan_controller(plan, substeps=substeps) if not arrays else None
         done = {key: _batch(scenario, plan, [key], substeps, engine="auto",
                             controller=controller)[0] for key in unique}
     for key in unique:

@@ -33,7 +33,7 @@ from ..model.stepping import ETDStepper
 from ..planning.trajectory import Reference, plan_reference
 from ..scenario.load import Scenario
 from .kernel import run_loop
-from .loop_plan import loop_controller, loop_estimator, loop_objects
+from .loop_plan import loop_controller, loop_estimator, loop_objects, plan_controller
 from .loop_stability import (  # noqa: F401  (re-exported)
     LoopExponents,
     closed_loop_matrices,
@@ -272,7 +272,8 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
     dict
         ``x, x_meas, u_cmd, u, saturated`` arrays (R, T, ...), ``alive_until``
         (number of samples each run reached), ``contact_time``, ``contact_gap``,
-        ``status`` (and ``y`` with an estimator).
+        ``status`` (and ``y`` with an estimator; ``controller_reports``, one
+        dict of summary fields per run, when the controller has ``report``).
     """
     if engine not in ("auto", "vector", "scalar"):
         raise InputError("engine", engine, "must be 'auto', 'vector' or 'scalar'")
@@ -282,8 +283,8 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
         controller, estimator = loop_objects(plan, substeps=substeps)
         if estimator is not None and measurement is None:
             measurement = plan.measurement[0]
-    elif controller is None:
-        controller = loop_controller(plan)
+    elif controller is None:  # the caller's estimator: the kind's own controller
+        controller = plan_controller(plan, substeps=substeps)
     if estimator is None and plan.sensing is not None:  # full-state feedback, predicted
         from ..estimation.sensing import state_predictor
 
@@ -296,7 +297,11 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
     out = run_loop(plan.t, stepper, controller, x, noise, estimator=estimator,
                    measurement=measurement, u_max=plan.u_max, vf=vf, substeps=substeps,
                    contact_distance=contact_distance, lanes=lanes, sensing=plan.sensing)
-    return out.as_dict()
+    out = out.as_dict()
+    report = getattr(controller, "report", None)
+    if report is not None:  # what the controller says of each run (nmpc: solve times)
+        out["controller_reports"] = [report(i) for i in range(x.shape[0])]
+    return out
 
 
 def measurement_noise(std, n_samples: int, seed: int, *, width: int = 4) -> np.ndarray:
@@ -396,15 +401,18 @@ def run_result(plan: LoopPlan, out: dict, i: int, window) -> SimulationResult:
     Returns
     -------
     SimulationResult
-        The run up to its last sample (all of them unless it stopped).
+        The run up to its last sample (all of them unless it stopped); its
+        ``extra`` holds the controller's report of the run, if any.
     """
     m = int(out["alive_until"][i])
     completed = m == plan.t.size
     message, tc, gc = (RAN_TO_THE_END, None, None) if completed else _run_message(out, m, i)
+    reports = out.get("controller_reports")
     return SimulationResult(plan.t[:m], out["x"][i, :m], plan.x_ref[:m], out["x_meas"][i, :m],
                             out["u_cmd"][i, :m], out["u"][i, :m], out["saturated"][i, :m],
                             completed, message, tuple(window), tc, gc, plan.u_ref[:m],
-                            out["y"][i, :m] if "y" in out else None)
+                            out["y"][i, :m] if "y" in out else None,
+                            extra=reports[i] if reports is not None else {})
 
 
 def simulate(scenario, *, plan: LoopPlan | None = None, substeps: int = 4,
