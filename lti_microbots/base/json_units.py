@@ -63,6 +63,13 @@ SIMULATE_UNITS = {
     "nees_mean": "1", "nis_mean": "1", "nees_bounds_95": "1", "nis_bounds_95": "1",
     "vf_estimate_final": "m/s", "vf_std_final": "m/s",
     "measure_period": "s", "delay": "measurement periods", "artifact_diameters": "m",
+    # the nmpc kind (lti_microbots.controllers.nmpc)
+    "solve_time.median": "s", "solve_time.p95": "s", "solve_time.max": "s",
+    "solve_cpu_time.median": "s", "solve_cpu_time.p95": "s", "solve_cpu_time.max": "s",
+    "real_time_factor": "1 (total solve time / simulated time)", "nmpc_failures": "1",
+    "nmpc_solves": "1", "nmpc_iterations.median": "1", "nmpc_iterations.max": "1",
+    "nmpc.horizon": "s", "nmpc.step": "s", "nmpc.pieces": "1", "nmpc.substeps": "1",
+    "nmpc.margin": "m", "nmpc.max_iter": "1", "nmpc.final_weight": "1",
 }
 
 OBSERVABILITY_UNITS = {

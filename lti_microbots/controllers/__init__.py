@@ -1,5 +1,5 @@
 """The control laws (backstepping, TV-LQR, LQG, adaptive) as kernel controllers with
-precomputed schedules.
+precomputed schedules, and the receding-horizon controller (nmpc) on the nonlinear model.
 
 The names below load lazily (PEP 562): importing the package imports none of its
 modules.
@@ -21,10 +21,13 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "lyapunov_rate", "GainSchedule", "gain_schedule", "plan_backstepping", "paper_q",
         "paper_tz_inverse", "paper_delta", "controller_system", "saturation_system",
     ),
+    "nmpc": ("DEFAULT_PIECE", "NMPCLaw", "NMPCProblem", "NMPCController", "plan_nmpc",
+             "nmpc_runner", "nmpc_law"),
     "plan": ("LoopPlan", "KalmanPlan", "frozen_array"),
     "registry": (
         "OptionSpec", "ControllerKind", "PlanRequest", "COMMON_KEYS", "BUILTIN_KINDS",
-        "register_kind", "unregister_kind", "get_kind", "kind_names", "option_specs", "resolve",
+        "NMPC_OPTIONS", "register_kind", "unregister_kind", "get_kind", "kind_names",
+        "option_specs", "resolve", "number_check", "integer_check", "choice_check",
     ),
     "schedule": (
         "GainScheduleController", "COMMON_MODE", "common_mode", "reference_model", "lqr_weights",

@@ -264,8 +264,11 @@ class NMPCProblem:
     Parameters: ``x_k``, the reference at the nodes 1..M, the node weights
     ``W_1..W_M``, the feedforward ``z_ff`` of each piece and its activity
     (1 within the run; 0 past its last sample, where the defect holds the
-    state, ``X_{j+1} = X_j``, and the node's gap bound is released: the
-    horizon shrinks at the end of a run within one NLP).
+    state, ``X_{j+1} = X_j``, and the node's gap row is a constant above its
+    bound: the horizon shrinks at the end of a run within one NLP). The
+    bounds never change between calls: fatrop's interface sets the problem
+    up again, with its default options, when the pattern of infinite bounds
+    changes (measured: ``max_iter`` ignored from then on).
 
     Parameters
     ----------
@@ -310,15 +313,16 @@ class NMPCProblem:
                 lbg += [0.0] * n2
                 ubg += [0.0] * n2
                 equality += [True] * n2
-            else:
-                g.append(Xs[j][: n - 1] - Xs[j][1:n])
+            else:  # a node past the run's end: a constant, satisfied row (see the docstring)
+                g.append(act[j - 1] * (Xs[j][: n - 1] - Xs[j][1:n])
+                         + (1 - act[j - 1]) * ca.DM(floor) * 2)
                 lbg += floor
                 ubg += [math.inf] * (n - 1)
                 equality += [False] * (n - 1)
             e = Xs[j + 1] - Xr[:, j]
             cost += ca.bilin(ca.reshape(W[:, j], n2, n2), e, e) + rz * (zs[j] - zr[j]) ** 2
         w.append(Xs[M])
-        g.append(Xs[M][: n - 1] - Xs[M][1:n])
+        g.append(act[M - 1] * (Xs[M][: n - 1] - Xs[M][1:n]) + (1 - act[M - 1]) * ca.DM(floor) * 2)
         lbg += floor
         ubg += [math.inf] * (n - 1)
         equality += [False] * (n - 1)
@@ -330,10 +334,6 @@ class NMPCProblem:
         self.z_index = np.arange(M) * (n2 + 1) + n2
         self.lbx[self.z_index], self.ubx[self.z_index] = -1.0, 1.0
         self.lbg, self.ubg = np.array(lbg), np.array(ubg)
-        # the rows of the gap constraints of nodes 1..M (released past the run's end)
-        g_nodes = [2 * n2 + (j - 1) * (n2 + n - 1) + n2 for j in range(1, M)]
-        g_nodes.append(len(lbg) - (n - 1))
-        self.gap_rows = np.array([[r + i for i in range(n - 1)] for r in g_nodes], int)
         if law.solver == "fatrop":
             opts = {"expand": True, "print_time": False, "structure_detection": "auto",
                     "equality": equality,
@@ -495,17 +495,15 @@ class NMPCController:
         fallback = float(z[0])
         status, iters, ok = "non-finite state", 0, False
         if finite:
-            lbg = prob.lbg
-            if valid < self.law.pieces:  # past the run's end: no gap bound
-                lbg = lbg.copy()
-                lbg[prob.gap_rows[valid:].ravel()] = -np.inf
             args = {"x0": prob.pack(X, z), "p": p, "lbx": prob.lbx, "ubx": prob.ubx,
-                    "lbg": lbg, "ubg": prob.ubg}
+                    "lbg": prob.lbg, "ubg": prob.ubg}
             if law.solver == "ipopt" and lam_x is not None:
                 args.update(lam_x0=lam_x, lam_g0=lam_g)
             sol = prob.solver(**args)
             stats = prob.solver.stats()
             status = str(stats.get("return_status", "unknown"))
+            if status.lstrip("-").isdigit():  # fatrop returns a code
+                status = f"{law.solver} return code {status}"
             iters = int(stats.get("iter_count", -1))
             w = np.array(sol["x"]).ravel()
             Xs, zs = prob.unpack(w)
@@ -536,7 +534,8 @@ class NMPCController:
             ``solve_time`` ``{median, p95, max}`` [s] (wall time of each
             command), ``real_time_factor`` (total solve time / (commands x
             Ts)), ``solve_cpu_time`` (process CPU time, same statistics),
-            ``nmpc_failures``, ``nmpc_solves``, ``nmpc_failure_statuses``,
+            ``nmpc_failures``, ``nmpc_solves``, ``nmpc_failure_statuses``
+            (``[status, count]`` pairs of the failed solves),
             ``nmpc_iterations`` ``{median, max}``, ``nmpc`` (the settings).
         """
         rec = self.runs[run]
@@ -546,7 +545,7 @@ class NMPCController:
         return {"solve_time": _spread(t), "real_time_factor": rtf,
                 "solve_cpu_time": _spread(np.asarray(rec.cpu_times, float)),
                 "nmpc_failures": int(rec.failures), "nmpc_solves": int(t.size),
-                "nmpc_failure_statuses": dict(rec.statuses),
+                "nmpc_failure_statuses": [[k, int(v)] for k, v in sorted(rec.statuses.items())],
                 "nmpc_iterations": {"median": float(np.median(it)) if it.size else None,
                                     "max": int(it.max()) if it.size else None},
                 "nmpc": self.law.describe()}

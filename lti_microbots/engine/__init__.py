@@ -9,7 +9,8 @@ from ..base.lazy import attach
 __getattr__, __dir__, __all__ = attach(__name__, {
     "continuous": ("OrderedInterconnection", "ordered_interconnect"),
     "kernel": ("LoopOutput", "run_loop"),
-    "loop_plan": ("LoopPlan", "loop_controller", "loop_estimator", "loop_objects"),
+    "loop_plan": ("LoopPlan", "loop_controller", "plan_controller", "loop_estimator",
+                  "loop_objects"),
     "loop_stability": (
         "closed_loop_matrices", "LoopExponents", "sampled_loop_exponents",
         "estimator_loop_exponents",
