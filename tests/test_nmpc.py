@@ -1,0 +1,248 @@
+"""The ``nmpc`` kind: receding horizon on the nonlinear model, through simulate and the CLI.
+
+Every run here is the short scenario of ``conftest`` (sim1's coefficients,
+0.3 s) at Ts = 10 ms: 31 solves of a 50-piece problem (0.5 s horizon, its
+tail past the run's end inactive). The claims are checked against routes
+that do not go through the NLP: the plant's own gap trajectory for the
+contact constraint, the tvlqr gain schedule for the linearized law, the
+feedforward for the fallback, the other solver for the solution, the wall
+clock for the real-time factor.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+import time
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from lti_microbots.cli.entry import main
+from lti_microbots.controllers.registry import get_kind, kind_names
+from lti_microbots.engine.simulation import prepare_loop, simulate
+from lti_microbots.scenario.load import scenario_from_text
+
+TS = 1e-2
+TABLE_I_X0 = (8e-3, -7.5e-3, 0.2, 0.2)  # sim1's x0 (Table I)
+
+
+@pytest.fixture(scope="module")
+def short10(short_toml):
+    """The short scenario at Ts = 10 ms (31 samples)."""
+    return scenario_from_text(short_toml.replace("sample_time = 1e-3", f"sample_time = {TS}"),
+                              "<short10>")
+
+
+@pytest.fixture(scope="module")
+def tvlqr_plan(short10):
+    return prepare_loop(short10.with_controller(kind="tvlqr"))
+
+
+def _nmpc(scenario, **options):
+    return scenario.with_controller(kind="nmpc", options=options)
+
+
+def test_nmpc_is_a_builtin_kind_for_two_robots_outside_compare():
+    from lti_microbots.studies.comparison import default_controllers
+
+    kind = get_kind("nmpc")
+    assert "nmpc" in kind_names() and "nmpc" not in kind_names(n_robots=3)
+    assert kind.required == ("u_max",) and not kind.measures and not kind.in_compare
+    assert {o.name for o in kind.options} >= {"nmpc_horizon", "nmpc_step", "nmpc_max_iter",
+                                              "nmpc_margin", "nmpc_solver"}
+    assert dict((o.name, o.default) for o in kind.options)["nmpc_horizon"] >= 0.5
+    assert "nmpc" not in default_controllers()
+
+
+def test_the_command_line_runs_nmpc_and_reports_its_solve_times(short_toml, tmp_path, capsys):
+    path = tmp_path / "short.toml"
+    path.write_text(short_toml.replace("sample_time = 1e-3", f"sample_time = {TS}"))
+    started = time.perf_counter()
+    code = main(["simulate", str(path), "--controller", "nmpc", "--json"])
+    wall = time.perf_counter() - started
+    d = json.loads(capsys.readouterr().out)
+    assert code == (0 if d["verdict"] == "converged" else 3)
+    assert d["controller"] == "nmpc" and d["nmpc_solves"] == d["samples"] == 31
+    st = d["solve_time"]
+    assert 0 < st["median"] <= st["p95"] <= st["max"]
+    # the real-time factor is the total solve time over the simulated time: it cannot
+    # exceed what the whole command took on the wall clock
+    total = d["real_time_factor"] * d["samples"] * TS
+    assert st["max"] <= total <= wall
+    assert total >= st["median"] * (d["samples"] // 2)  # half the solves took >= the median
+    assert d["nmpc"]["horizon"] == pytest.approx(0.5) and d["nmpc"]["pieces"] == 50
+    units = d["units"]
+    for key in ("solve_time.median", "solve_time.p95", "solve_time.max", "real_time_factor",
+                "nmpc.horizon", "nmpc.margin", "solve_cpu_time.median"):
+        assert key in units
+    assert units["solve_time.median"] == "s" and units["nmpc.margin"] == "m"
+
+
+def test_simulate_carries_the_controllers_report_into_the_summary(short10):
+    r = simulate(_nmpc(short10), noise_std=0.0)
+    s = r.summary()
+    assert set(s["solve_time"]) == {"median", "p95", "max"}
+    assert s["nmpc_failures"] == 0 and s["nmpc_solves"] == r.t.size
+    assert s["real_time_factor"] == pytest.approx(
+        r.extra["real_time_factor"]) and s["real_time_factor"] > 0
+
+
+def test_the_input_bound_is_respected_and_reached(short10):
+    """From Table I's x0 with u_max = 0.1 T/m the optimum sits on the bound; tvlqr's law
+    asks for more (the kernel clips it)."""
+    s = _nmpc(short10.with_simulation(x0=TABLE_I_X0).with_controller(u_max=0.1))
+    r = simulate(s, noise_std=0.0)
+    assert np.max(np.abs(r.u_cmd)) <= 0.1 * (1 + 1e-9)
+    assert np.sum(np.abs(r.u_cmd) >= 0.1 * (1 - 1e-6)) >= 2  # the bound is active
+    assert not r.saturated.any() and r.summary()["nmpc_failures"] == 0
+    lqr = simulate(s.with_controller(kind="tvlqr"), noise_std=0.0)
+    assert lqr.saturated.any() and np.max(np.abs(lqr.u_cmd)) > 0.1
+
+
+def test_the_contact_constraint_holds_on_the_plant(short10):
+    """A margin that puts the floor (11.5 mm) above the reference gap (11 mm): the plant's gap
+    (integrated by the kernel, not by the NLP) stays on the floor, where the same controller
+    without the margin goes below it."""
+    x0 = (6.5e-3, -5.5e-3, -0.03, -0.05)  # gap 12 mm
+    floor = 11.5e-3 + short10.coefficients.contact_distance
+    r = simulate(_nmpc(short10.with_simulation(x0=x0), nmpc_margin=11.5e-3), noise_std=0.0)
+    gap = r.x[:, 0] - r.x[:, 1]
+    assert r.completed and gap.min() >= floor - 1e-8  # the prediction model's 1e-9 m
+    assert np.sum(np.abs(gap - floor) < 1e-6) >= 5  # active for a while
+    free = simulate(_nmpc(short10.with_simulation(x0=x0), nmpc_margin=0.0), noise_std=0.0)
+    assert (free.x[:, 0] - free.x[:, 1]).min() < floor - 5e-4
+
+
+def test_from_the_reference_noise_free_it_tracks_the_reference(short10):
+    """On the reference without noise the error is the sampled-data residual of the
+    reference under a held input (tens of um at Ts = 10 ms); tvlqr's is larger."""
+    plan = prepare_loop(_nmpc(short10))
+    s = _nmpc(short10).with_simulation(x0=tuple(plan.x_ref[0]))
+    r = simulate(s, plan=plan, noise_std=0.0)
+    err = np.abs(r.x[:, :2] - plan.x_ref[:, :2]).max()
+    lqr = simulate(s.with_controller(kind="tvlqr"), noise_std=0.0)
+    assert err < 1e-4 and err <= np.abs(lqr.error[:, :2]).max()
+    assert r.summary()["verdict"] == "converged"
+
+
+def test_near_the_reference_the_law_is_the_tvlqr_gain(short10, tvlqr_plan):
+    """Linearized about the reference, the NMPC's first input is tvlqr's u_ff + K dx (its
+    terminal weight is tvlqr's cost-to-go): central differences of the NLP's answer against
+    the gain schedule designed on the exact discretization of (8)."""
+    from lti_microbots.controllers.nmpc import NMPCController
+
+    plan = prepare_loop(_nmpc(short10, nmpc_final_weight=0.0))
+    ctl = NMPCController(plan)
+    for k in (5, 15):
+        for i, h in enumerate((1e-6, 1e-6, 1e-5, 1e-5)):
+            d = np.zeros(4)
+            d[i] = h
+            ctl.start(1)
+            up = ctl.command(k, tuple(plan.x_ref[k] + d))
+            ctl.start(1)
+            um = ctl.command(k, tuple(plan.x_ref[k] - d))
+            assert (up - um) / 2 == pytest.approx(tvlqr_plan.K[k] @ d, rel=5e-3)
+
+
+def test_a_failed_solve_falls_back_to_the_shifted_plan_and_is_counted(short10, tvlqr_plan):
+    """max_iter = 1: every solve stops unconverged; the first plan is the feedforward's
+    rollout, so every input is the feedforward, clipped."""
+    r = simulate(_nmpc(short10, nmpc_max_iter=1), noise_std=0.0)
+    s = r.summary()
+    assert s["nmpc_failures"] == s["nmpc_solves"] == r.t.size
+    assert [n for _, n in s["nmpc_failure_statuses"]] == [r.t.size]
+    assert_allclose(r.u_cmd, np.clip(tvlqr_plan.feedforward, -0.2, 0.2), rtol=0, atol=1e-12)
+
+
+def test_a_failure_between_successes_applies_the_last_plan_shifted(short10):
+    """max_iter = 5 from Table I's x0: some solves fail (14 of 31 when written). At each
+    failure the input is the one the last successful plan scheduled for that sample (pieces
+    of one period)."""
+    from lti_microbots.controllers.nmpc import NMPCController
+    from lti_microbots.model.stepping import ETDStepper
+
+    s = _nmpc(short10.with_simulation(x0=TABLE_I_X0), nmpc_max_iter=5)
+    plan = prepare_loop(s)
+    ctl = NMPCController(plan)
+    ctl.start(1)
+    step = ETDStepper(s.coefficients, TS / 4)
+    advance = step.advance_function(4, scalar=True)
+    x, checked = tuple(TABLE_I_X0), 0
+    for k in range(plan.t.size - 1):
+        before = ctl.runs[0].plan
+        u = ctl.command(k, x)
+        if ctl.runs[0].failed_at[-1:] == [k] and before is not None:
+            _, z, _, _, ks = before
+            want = z[k - ks] * 0.2 if k - ks < z.size else None
+            if want is not None:
+                assert u == pytest.approx(want, abs=1e-15)
+                checked += 1
+        x = advance(x, step.forcing(max(-0.2, min(0.2, u)), 0.0, None, True))
+    assert ctl.runs[0].failures >= 1 and checked >= 1
+    assert ctl.runs[0].failures < plan.t.size - 1  # and some succeeded
+
+
+def test_fatrop_and_ipopt_give_the_same_run(short10):
+    a = simulate(_nmpc(short10.with_simulation(x0=TABLE_I_X0)), noise_std=0.0)
+    b = simulate(_nmpc(short10.with_simulation(x0=TABLE_I_X0), nmpc_solver="ipopt"),
+                 noise_std=0.0)
+    assert a.summary()["nmpc_failures"] == b.summary()["nmpc_failures"] == 0
+    assert_allclose(a.u_cmd, b.u_cmd, rtol=0, atol=1e-6)
+    assert_allclose(a.x[:, :2], b.x[:, :2], rtol=0, atol=1e-8)
+
+
+@pytest.mark.parametrize("line, key", [
+    ("nmpc_horizon = -1.0", "controller.nmpc_horizon"),
+    ("nmpc_horizon = 0.015", "controller.nmpc_horizon"),  # not a whole number of pieces
+    ("nmpc_step = 0.015", "controller.nmpc_step"),  # not a whole number of periods
+    ("nmpc_max_iter = 0", "controller.nmpc_max_iter"),
+    ("nmpc_max_iter = 2.5", "controller.nmpc_max_iter"),
+    ("nmpc_margin = -1e-4", "controller.nmpc_margin"),
+    ("nmpc_solver = \"snopt\"", "controller.nmpc_solver"),
+    ("nmpc_final_weight = true", "controller.nmpc_final_weight"),
+    ("integral = true", "controller.integral"),
+])
+def test_bad_options_exit_2_naming_the_key(short_toml, tmp_path, capsys, line, key):
+    path = tmp_path / "bad.toml"
+    path.write_text(short_toml.replace("sample_time = 1e-3", f"sample_time = {TS}").replace(
+        "[controller]", f"[controller]\nkind = \"nmpc\"\n{line}"))
+    code = main(["simulate", str(path), "--json"])
+    err = capsys.readouterr().err
+    assert code == 2 and key in err
+
+
+def test_nmpc_without_u_max_exits_2(short_toml, tmp_path, capsys):
+    path = tmp_path / "free.toml"
+    path.write_text(short_toml.replace("u_max = 0.2\n", ""))
+    code = main(["simulate", str(path), "--controller", "nmpc"])
+    assert code == 2 and "controller.u_max" in capsys.readouterr().err
+
+
+def test_simulate_runs_and_an_ekf_drive_the_nmpc_not_the_gain_schedule(short10, tvlqr_plan):
+    """The engine's other entries (simulate_runs' scalar runs, a caller's estimator) run the
+    kind's own controller."""
+    from lti_microbots.engine.runs import simulate_runs
+    from lti_microbots.studies.closed_loop import run_closed_loop
+
+    s = _nmpc(short10.with_simulation(x0=TABLE_I_X0))
+    plan = prepare_loop(s)
+    one = simulate(s, plan=plan)
+    (again,) = simulate_runs(s, plan, [{}])
+    assert_allclose(again.u_cmd, one.u_cmd, rtol=0, atol=1e-9)
+    assert again.extra["nmpc_solves"] == one.t.size
+    lqr = simulate(s.with_controller(kind="tvlqr"), plan=None)
+    assert np.max(np.abs(lqr.u_cmd - one.u_cmd)) > 1e-3
+    run = run_closed_loop(s, observer="ekf", measure="positions")
+    summary = run.result.summary()
+    assert summary["controller"] == "nmpc" and summary["observer"] == "ekf"
+    assert summary["nmpc_solves"] == run.result.t.size and summary["solve_time"]["max"] > 0
+
+
+def test_the_law_pickles(short10):
+    """The plan's NMPC data (arrays, coefficients; the NLP is built by the runner)."""
+    law = prepare_loop(_nmpc(short10)).law
+    back = pickle.loads(pickle.dumps(law))
+    assert back.pieces == law.pieces and back.solver == law.solver
+    assert_allclose(back.P, law.P, rtol=0, atol=0)
