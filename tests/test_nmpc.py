@@ -246,3 +246,18 @@ def test_the_law_pickles(short10):
     back = pickle.loads(pickle.dumps(law))
     assert back.pieces == law.pieces and back.solver == law.solver
     assert_allclose(back.P, law.P, rtol=0, atol=0)
+
+
+def test_a_sensing_schedule_feeds_the_nmpc_the_predicted_state(short10):
+    """An image every 20 ms, one period late: full-state feedback through the predictor,
+    which starts from x_r(0) before the first image arrives."""
+    from lti_microbots.estimation.sensing import with_sensing
+
+    s = with_sensing(_nmpc(short10), period=0.02, delay=1)
+    plan = prepare_loop(s)
+    assert plan.sensing is not None and plan.sensing.stride == 2
+    r = simulate(s, plan=plan, noise_std=0.0)
+    assert_allclose(r.x_meas[0], plan.x_ref[0], rtol=0, atol=1e-15)
+    assert np.abs(r.x[0] - plan.x_ref[0]).max() > 1e-5  # the robots start elsewhere
+    summary = r.summary()
+    assert summary["nmpc_solves"] == r.t.size and summary["nmpc_failures"] == 0
