@@ -34,12 +34,14 @@ one the sampled-loop exponent of ``simulate`` is computed from
 shrinks at the end of the run: nodes past the last sample carry no weight,
 the last node within it carries ``P`` there (the DARE weight at the end),
 plus ``nmpc_final_weight`` times the position weight when that node is the
-run's last sample. That last term is for the convergence rule, which reads
-the final sample only: with the LQR cost-to-go alone, sim2 from Table I's
-x0 ends 1.3 mm off (noise free), the cost spent on the input-free
-combination of (6) that the interaction barely moves, the positions left
-in a direction that costs the quadratic cost little; with the default 100
-it ends 0.26 mm off (docs/contract.md, the measured figures).
+run's last sample (default 0). That term acts on the final sample only,
+the one the convergence rule reads: on sim2 from Table I's x0 (Ts = 10 ms)
+the run ends 2.66 mm off without it and 0.48 mm off with 100, while its
+tracking over [3, 5] s stays about 3.3 mm RMS either way (the cost-to-go
+spends the effort on the input-free combination of (6) that only the
+interaction moves, and leaves the positions in a direction the quadratic
+cost barely charges): it changes the verdict, not the tracking, hence off
+by default (docs/contract.md section 4.4, the measured figures).
 
 Warm start and failures. Each solve starts from the last successful
 solution shifted to the current sample (its states interpolated at the new

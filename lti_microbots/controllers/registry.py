@@ -404,9 +404,9 @@ NMPC_OPTIONS = (
     OptionSpec("nmpc_margin", number_check("m", minimum=0.0), 1e-4,
                "clearance kept above every contact distance at the prediction's nodes [m] "
                "(default 1e-4 m)"),
-    OptionSpec("nmpc_final_weight", number_check(minimum=0.0), 100.0,
+    OptionSpec("nmpc_final_weight", number_check(minimum=0.0), 0.0,
                "multiple of the position weight 1/position_scale^2 added to the terminal "
-               "weight at the run's last sample (default 100; 0: the LQR cost-to-go alone)"),
+               "weight at the run's last sample (default 0: the LQR cost-to-go alone)"),
     OptionSpec("nmpc_solver", choice_check(("fatrop", "ipopt")), "fatrop",
                "the NLP solver: fatrop (structure-exploiting interior point, default) or "
                "ipopt (warm-started primal-dual)"),
