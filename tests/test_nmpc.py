@@ -271,3 +271,14 @@ def test_the_final_weight_pulls_the_last_sample_in(short10):
     final = simulate(_nmpc(s, nmpc_final_weight=100.0), noise_std=0.0)
     assert final.final_position_error < 0.5 * plain.final_position_error
     assert final.summary()["nmpc"]["final_weight"] == 100.0
+
+
+def test_a_written_scenario_keeps_the_nmpc_keys(short10, tmp_path):
+    """A replayable scenario file (montecarlo's worst runs) carries the kind's own keys."""
+    from lti_microbots.scenario.write import scenario_toml
+
+    s = _nmpc(short10, nmpc_horizon=0.3, nmpc_solver="ipopt", nmpc_max_iter=7)
+    back = scenario_from_text(scenario_toml(s), "<replay>")
+    assert back.controller.kind == "nmpc"
+    assert (back.controller.option("nmpc_horizon"), back.controller.option("nmpc_solver"),
+            back.controller.option("nmpc_max_iter")) == (0.3, "ipopt", 7)

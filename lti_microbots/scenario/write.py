@@ -84,6 +84,9 @@ def _controller_table(ctl) -> dict:
         out["adapt"] = list(ctl.adapt)
     if ctl.adapt_schedule is not None:
         out["adapt_schedule"] = bool(ctl.adapt_schedule)
+    for key, value in dict(ctl.options).items():  # the keys other kinds bring (nmpc_*)
+        if value is not None:
+            out[key] = value
     return out
 
 
