@@ -44,11 +44,11 @@ def _nmpc(scenario, **options):
     return scenario.with_controller(kind="nmpc", options=options)
 
 
-def test_nmpc_is_a_builtin_kind_for_two_robots_outside_compare():
+def test_nmpc_is_a_builtin_kind_for_any_n_outside_compare():
     from lti_microbots.studies.comparison import default_controllers
 
     kind = get_kind("nmpc")
-    assert "nmpc" in kind_names() and "nmpc" not in kind_names(n_robots=3)
+    assert "nmpc" in kind_names() and "nmpc" in kind_names(n_robots=3)
     assert kind.required == ("u_max",) and not kind.measures and not kind.in_compare
     assert {o.name for o in kind.options} >= {"nmpc_horizon", "nmpc_step", "nmpc_max_iter",
                                               "nmpc_margin", "nmpc_solver"}
@@ -282,3 +282,43 @@ def test_a_written_scenario_keeps_the_nmpc_keys(short10, tmp_path):
     assert back.controller.kind == "nmpc"
     assert (back.controller.option("nmpc_horizon"), back.controller.option("nmpc_solver"),
             back.controller.option("nmpc_max_iter")) == (0.3, "ipopt", 7)
+
+
+ROW3 = """
+name = "row3-nmpc"
+[design]
+radius = [0.30e-3, 0.36e-3, 0.42e-3]
+magnetic_ratio = [0.6, 0.8, 0.97]
+magnetization = 1.23e6
+wall_ratio = [0.5, 0.5, 0.5]
+viscosity = 0.0211
+[maneuver]
+positions = [0.0, -15e-3, -30e-3]
+gap_change = 0.4e-3
+duration = 0.4
+intervals = 4
+[controller]
+kind = "nmpc"
+u_max = 0.5
+position_scale = 1e-4
+[simulation]
+x0 = [0.0, -15e-3, -30e-3, 0.02, 0.02, 0.02]
+duration = 0.4
+sample_time = 1e-2
+"""
+
+
+def test_a_row_of_three_runs_through_the_command_line(tmp_path, capsys):
+    """N = 3 along the [maneuver]: unconstrained, the NMPC is tvlqr's law to first order, so
+    the two runs end within a small fraction of their (um) final errors."""
+    path = tmp_path / "row3.toml"
+    path.write_text(ROW3)
+    code = main(["simulate", str(path), "--json"])
+    d = json.loads(capsys.readouterr().out)
+    assert code == (0 if d["verdict"] == "converged" else 3)
+    assert d["n_robots"] == 3 and d["nmpc_solves"] == 41 and d["nmpc_failures"] == 0
+    code = main(["simulate", str(path), "--json", "--controller", "tvlqr"])
+    lqr = json.loads(capsys.readouterr().out)
+    err, err_lqr = np.array(d["final_error"][:3]), np.array(lqr["final_error"][:3])
+    assert np.abs(err).max() < 1e-5
+    assert_allclose(err, err_lqr, rtol=0, atol=0.05 * np.abs(err_lqr).max())

@@ -58,7 +58,7 @@ def toy():
 
 def test_the_builtin_kinds_are_registered():
     assert kind_names()[:4] == ("backstepping", "tvlqr", "lqg", "adaptive")
-    assert kind_names(n_robots=3) == ("tvlqr",)
+    assert kind_names(n_robots=3) == ("tvlqr", "nmpc")
     assert get_kind("lqg").measures and not get_kind("tvlqr").measures
     assert get_kind("backstepping").required == ("gains",)
 
@@ -177,7 +177,8 @@ def test_compare_runs_a_row_of_three_with_the_kinds_for_n_3(row3_small, capsys):
     code = main(["compare", str(row3_small), "--sample-time", "0.01", "--json"])
     assert code == 0
     rows = json.loads(capsys.readouterr().out)["rows"]
-    assert [r["controller"] for r in rows] == list(kind_names(n_robots=3))
+    assert [r["controller"] for r in rows] == [k for k in kind_names(n_robots=3)
+                                               if get_kind(k).in_compare]
     assert all(len(r["tracking_std"]) == 6 for r in rows)
     code = main(["compare", str(row3_small), "--sample-time", "0.01", "--controller", "lqg"])
     err = capsys.readouterr().err

@@ -63,7 +63,10 @@ Solvers (``nmpc_solver``): ``fatrop`` (default; CasADi's structure-
 exploiting interior point, its Riccati factorization of the stage-wise
 problem) or ``ipopt`` (warm-started primal-dual: ``warm_start_init_point``
 with the shifted multipliers). Both on the expanded SX graph, exact Hessian.
-Full-state feedback, or an EKF's estimate (``--observer ekf``); two robots.
+Full-state feedback, or an EKF's estimate (``--observer ekf``, two robots).
+N robots: the same problem with every neighbour gap constrained, along the
+``[maneuver]`` (terminal weight: tvlqr's recursion with the terminal weight
+``Q``, as tvlqr for N > 2).
 """
 
 from __future__ import annotations

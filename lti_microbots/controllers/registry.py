@@ -28,7 +28,7 @@ imports none of the numerical modules.
 * ``adaptive``: ``tvlqr`` re-planned on an augmented EKF's estimate of a_i,
   alpha_i, e_i and vf; 2 robots;
 * ``nmpc``: receding-horizon control on the nonlinear model (6) (CasADi:
-  fatrop or IPOPT), |u| <= u_max and the contact constraint; 2 robots; its
+  fatrop or IPOPT), |u| <= u_max and the contact constraint; any N; its
   own ``[controller]`` keys ``nmpc_*`` (:data:`NMPC_OPTIONS`); not in
   ``compare``'s default set (a solve every sample).
 
@@ -436,6 +436,6 @@ BUILTIN_KINDS = (
         "nmpc", f"{_PKG}.nmpc:plan_nmpc",
         description="receding horizon on the nonlinear model (6): |u| <= u_max, gaps above "
                     "contact (CasADi; [controller] nmpc_* keys)",
-        required=("u_max",), options=NMPC_OPTIONS, runner=f"{_PKG}.nmpc:nmpc_runner",
-        in_compare=False),
+        required=("u_max",), options=NMPC_OPTIONS, max_robots=None,
+        runner=f"{_PKG}.nmpc:nmpc_runner", in_compare=False),
 )
