@@ -184,3 +184,27 @@ def test_bad_input_messages_are_scipy_style():
         opt.solve_optimal(p, max_iterations=0)
     with pytest.raises(InputError, match=r"^t_low, t_high"):
         opt.minimum_time(lambda T: p, 1.0, 0.5)
+
+
+def test_replay_that_touches_before_the_first_sample_of_a_piece():
+    """Robots 3 mm apart meet within ~2 ms under u = 0: solve_ivp stops before the first
+    dense sample of the 0.1 s piece (its t, y are then empty lists); the replay says
+    where, the contact time found by an event-free integration of the gap."""
+    from scipy.integrate import solve_ivp
+
+    from lti_microbots.model import row as rowmod
+
+    c = load_scenario("analysis/scenarios/row3.toml").row
+    x0 = (0.0, -3e-3, -6e-3, 0.0, 0.0, 0.0)
+    p = OptimalControlProblem(c, x0, TerminalTarget("gaps", (3e-3, 3e-3)), 1.0, 10, 0.01)
+    rep = opt.replay(p, np.zeros(10))
+    assert not rep.completed and rep.message.startswith("contact at t = ")
+    t_stop = float(rep.message.split("= ")[1].split(" s")[0])
+    sol = solve_ivp(lambda t, x: rowmod.dynamics(t, x, 0.0, c), (0.0, t_stop * 0.999), x0,
+                    method="LSODA", rtol=1e-10, atol=1e-14)
+    contact = np.asarray(c.contact_distances)
+    assert sol.success and np.all(gaps(sol.y[:, -1]) > contact)  # clear just before it
+    sol = solve_ivp(lambda t, x: rowmod.dynamics(t, x, 0.0, c), (0.0, t_stop * 1.001), x0,
+                    method="LSODA", rtol=1e-10, atol=1e-14)
+    assert np.any(gaps(sol.y[:, -1]) < contact)  # and touching just after it
+    assert 0.0 < t_stop < 0.1 / 8 and rep.t.tolist() == [0.0]

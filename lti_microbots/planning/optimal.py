@@ -195,12 +195,16 @@ def replay(problem: OptimalControlProblem, u, horizon: float | None = None, *,
         sol = solve_ivp(lambda t, x, uk=uk: dynamics(t, x, uk, c, vf=problem.vf),
                         (nodes[k], nodes[k + 1]), xs[-1], method="DOP853", rtol=rtol,
                         atol=atol, t_eval=grid, events=touch)
-        ts.extend(sol.t.tolist())
-        xs.extend(sol.y.T)
-        if sol.status != 0 or sol.t.size < grid.size:
+        # with t_eval, solve_ivp leaves t and y as empty lists when it stops (contact)
+        # before the first sample of the piece
+        st = np.asarray(sol.t, float).reshape(-1)
+        ts.extend(st.tolist())
+        xs.extend(np.asarray(sol.y, float).reshape(2 * n, st.size).T)
+        if sol.status != 0 or st.size < grid.size:
             why = "contact" if sol.status == 1 else sol.message
-            return Replay(np.array(ts), np.array(xs), False,
-                          f"{why} at t = {sol.t[-1] if sol.t.size else nodes[k]:.6g} s")
+            stop = sol.t_events[0][0] if sol.status == 1 and len(sol.t_events[0]) else (
+                st[-1] if st.size else nodes[k])
+            return Replay(np.array(ts), np.array(xs), False, f"{why} at t = {stop:.6g} s")
     return Replay(np.array(ts), np.array(xs), True, "completed")
 
 

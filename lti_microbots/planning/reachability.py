@@ -154,17 +154,17 @@ class ReachabilityVerdict:
     minimum: MinimumTime | None
 
 
-def _closest(problem, plan):
+def _closest(problem, plan, **solve_options):
     """The weighted terminal-cost problem from the failed plan (1/mm^2 weights)."""
     n = len(problem.target.values)
     soft = TerminalTarget(problem.target.kind, problem.target.values, weights=(1.0,) * n)
     return solve_optimal(problem.replace(target=soft, objective="terminal"),
-                         initial_guess=plan.u)
+                         initial_guess=plan.u, **solve_options)
 
 
 def reachability(problem: OptimalControlProblem, *, make_problem=None,
                  time_bracket: tuple[float, float] | None = None, time_tol: float = 0.01,
-                 **solve_options) -> ReachabilityVerdict:
+                 search_minimum_time: bool = True, **solve_options) -> ReachabilityVerdict:
     """Verdict on ``problem``'s target: necessary conditions, then optimal control.
 
     Parameters
@@ -179,6 +179,9 @@ def reachability(problem: OptimalControlProblem, *, make_problem=None,
         searched only when the horizon is reachable.
     time_tol : float
         Bisection resolution [s].
+    search_minimum_time : bool
+        Bisect for the shortest horizon once the horizon is reachable (each
+        step is one IPOPT solve); False leaves ``minimum_time`` None.
     **solve_options
         Passed to :func:`~lti_microbots.planning.optimal.solve_optimal`.
 
@@ -199,12 +202,24 @@ def reachability(problem: OptimalControlProblem, *, make_problem=None,
             return ReachabilityVerdict("unreachable", f"invariant: {inv.reason}", None, bound,
                                        inv, None, None, None)
     plan = solve_optimal(problem, **solve_options)
+    checked = ("necessary conditions pass" if problem.target.kind == "state" else
+               "no necessary condition applies to a gap target")
     if not plan.success:
-        closest = _closest(problem, plan)
+        closest = _closest(problem, plan, **solve_options)
+        misses = [r.replay_terminal_miss for r in (plan, closest)
+                  if np.isfinite(r.replay_terminal_miss)]
+        best = f"{min(misses) * 1e3:.4g} mm" if misses else "none (both replays stopped)"
+        near = (f"misses by {closest.replay_terminal_miss * 1e3:.4g} mm"
+                if np.isfinite(closest.replay_terminal_miss) else
+                f"does not get there either ({closest.message})")
         return ReachabilityVerdict(
-            "undecided", f"necessary conditions pass; no plan found at T = {T:.6g} s "
-            f"({plan.message}); closest approach found misses by "
-            f"{closest.replay_terminal_miss * 1e3:.4g} mm", None, bound, inv, plan, closest, None)
+            "undecided", f"{checked}; no plan found at T = {T:.6g} s ({plan.message}); the "
+            f"weighted terminal-cost solve (closest approach) {near}; smallest replayed miss "
+            f"found: {best}", None, bound, inv, plan, closest, None)
+    if not search_minimum_time:
+        return ReachabilityVerdict(
+            "reachable", f"a plan meets the target at T = {T:.6g} s ({plan.message}); "
+            "shortest horizon not searched", None, bound, inv, plan, None, None)
     if make_problem is None:
         piece = T / problem.pieces
 
