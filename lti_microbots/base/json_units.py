@@ -49,6 +49,19 @@ CONTROLLABILITY_UNITS = {
     "gramian.eigenvalues": "SI mixed: W = int Phi B B^T Phi^T dt with x = [m, m, m/s, m/s], "
                            "u in T/m (entry ij in x_i x_j / (T/m)^2 s)",
     "gramian.condition_number": "1", "sliding.window": "s",
+    # the nonlinear keys (lti_microbots.reports.nonlinear)
+    "accessibility.rank": "1", "accessibility.depth": "1", "accessibility.full_rank": "1",
+    "accessibility.drop_times": "s", "accessibility.points": "1", "accessibility.t": "s",
+    "accessibility.ranks": "1", "accessibility.depths": "1", "accessibility.max_depth": "1",
+    "accessibility.sigma_ratio": "1", "accessibility.rel_tol": "1",
+    "accessibility.linear_rank": "1", "accessibility.linear_sigma_ratio": "1",
+    "accessibility.bracket_depths": "1",
+    "accessibility.vf": "m/s", "accessibility.silverman_meadows_rank": "1",
+    "invariants.k": "m/s per T/m", "invariants.members": "1", "invariants.lambda": "1",
+    "invariants.pair_weights": "m^5/s", "invariants.vf_weights": "1", "invariants.vf": "m/s",
+    "invariants.t": "s", "invariants.values": "m", "invariants.rates": "m/s",
+    "invariants.rate_closed_form": "m/s", "invariants.front_tail.lambda": "1",
+    "invariants.front_tail.values": "m", "invariants.front_tail.rates": "m/s",
 }
 
 SIMULATE_UNITS = {

@@ -49,6 +49,9 @@ __all__ = [
     "NOMINAL_INPUT_SCALE",
     "MAX_MANEUVER_INTERVALS",
     "MAX_MANEUVER_EVALUATIONS",
+    "MAX_SHOOTING_STEPS",
+    "MAX_SHOOTING_SUBSTEPS",
+    "MAX_SHOOTING_WORK",
     "Scales",
     "check_samples",
     "check_points",
@@ -113,6 +116,20 @@ MAX_MANEUVER_INTERVALS = 100
 #: its sensitivities) in the optimizer's shots (docs/limits.md); row3 needs 5.1e5, row4
 #: 9.2e5 (row4-reach more: analysis/nrobots_report.py lifts the limit).
 MAX_MANEUVER_EVALUATIONS = 1_000_000
+#: Largest transcription of the reachability check of a row's ``[maneuver]``
+#: (``reports.nonlinear.maneuver_reachability``): RK4 steps in the CasADi graph, pieces x
+#: ``ceil(2 a_max h)``. row3 and row4 need 1660 (built in 0.8 and 1.8 s); a larger one is
+#: not posed (the verdict says so). docs/limits.md.
+MAX_SHOOTING_STEPS = 2500
+#: And at most this many RK4 steps in one piece: the piece function is one SX graph that
+#: CasADi expands and differentiates twice, at a cost growing with its length (row3 and
+#: row4: 83; a 2-piece ``duration = 3`` row, 1200 a piece, took 2 x 30 s to build).
+MAX_SHOOTING_SUBSTEPS = 200
+#: Work limit of one reachability solve: RK4 steps x IPOPT iterations (IPOPT's
+#: ``max_iter = min(500, MAX_SHOOTING_WORK // steps)``). Measured: about 6e-5 s of one core
+#: per step-iteration (row4 at 2 s: 1660 x 79 = 1.3e5 in 7.5 s, then IPOPT reports
+#: Infeasible_Problem_Detected; row3 1660 x 12), so a solve stays under ~20 s.
+MAX_SHOOTING_WORK = 300_000
 
 
 def _g(x: float) -> str:

@@ -118,7 +118,7 @@ def controllability(args) -> int:
         from ..base.progress import progress_bar
 
         try:
-            with progress_bar(4 if args.out else 3, unit="step",
+            with progress_bar(5 if args.out else 4, unit="step",
                               desc=f"controllability {scenario.name}") as bar:
                 _, result, scaled, d = controllability_report(
                     scenario, points=points, window=getattr(args, "window", None),
@@ -143,7 +143,7 @@ def controllability(args) -> int:
         emit_json(d)
     else:
         sys.stdout.write(controllability_text(result, scaled=scaled, warnings=d["warnings"],
-                                              name=scenario.name))
+                                              name=scenario.name, nonlinear=d))
     return 0
 
 

@@ -33,6 +33,11 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "study_text", "study_markdown", "study_stem", "plot_histograms", "plot_success_vs_spread",
         "write_study_files",
     ),
+    "nonlinear": (
+        "ACCESSIBILITY_POINTS", "sample_indices", "accessibility_dict", "invariants_dict",
+        "add_nonlinear_keys", "nonlinear_text", "maneuver_reachability", "reachability_dict",
+        "reachability_text",
+    ),
     "observability": (
         "observability_dict", "observability_verdict", "observability_markdown",
         "plot_observability", "observability_report", "write_observability_files",

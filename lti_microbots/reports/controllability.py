@@ -171,7 +171,7 @@ def controllability_dict(result: ControllabilityResult, *, scaled: ScaledGramian
 
 
 def controllability_text(result: ControllabilityResult, *, scaled: ScaledGramians | None = None,
-                         warnings=(), name: str = "") -> str:
+                         warnings=(), name: str = "", nonlinear: dict | None = None) -> str:
     """Readable summary of Proposition 1 along the reference (gaps in mm).
 
     Parameters
@@ -184,6 +184,10 @@ def controllability_text(result: ControllabilityResult, *, scaled: ScaledGramian
         The planner's warnings.
     name : str
         Scenario name.
+    nonlinear : dict, optional
+        The command's object with ``accessibility`` and ``invariants``
+        (:func:`lti_microbots.reports.nonlinear.add_nonlinear_keys`): adds
+        their section.
 
     Returns
     -------
@@ -227,7 +231,20 @@ def controllability_text(result: ControllabilityResult, *, scaled: ScaledGramian
     if warnings:
         lines.append("planner warnings:")
         lines += [f"  - {w}" for w in warnings]
-    return "\n".join(lines) + "\n"
+    text = "\n".join(lines) + "\n"
+    return text + (_nonlinear_lines(nonlinear, result) if nonlinear else "")
+
+
+def _nonlinear_lines(d: dict, result: ControllabilityResult) -> str:
+    """The nonlinear section, set against Silverman-Meadows and the Gramian of ``result``."""
+    from .nonlinear import nonlinear_text
+
+    c3 = result.conditions.satisfied["C3"]
+    linear = (f"rank Gamma(t) {int(result.rank.min())} to {int(result.rank.max())} at the "
+              f"{result.rank.size} samples, C3 {'holds' if c3 else 'fails'}; "
+              + gramian_verdict(result.gramian))
+    return nonlinear_text(d["accessibility"], d["invariants"], linear=linear,
+                          linear_controllable=bool(np.all(result.gramian.resolved)))
 
 
 
@@ -409,8 +426,8 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
     runs_mm = (cross_check_json(gramian_cross_check(reference, MM_SCALING, main=scaled.gramian,
                                                     runs=(("LSODA", 1e-13), ("DOP853", 1e-10))))
                if cross_check else None)
-    d = controllability_dict(result, scaled=scaled, warnings=reference.warnings, name=name,
-                             cross_check=runs_si)
+    d = _nonlinear(controllability_dict(result, scaled=scaled, warnings=reference.warnings,
+                                        name=name, cross_check=runs_si), reference, result)
     if runs_mm is not None:
         d["gramian_cross_check_mm"] = runs_mm
     c = reference.coefficients
@@ -555,6 +572,8 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
         f"{np.min(sl.digits):.1f} to {np.max(sl.digits):.1f}. Every eigenvalue of every "
         f"window resolved: {'yes' if np.all(sl.resolved) else 'no'}.\n")
     md.append(f"![sliding-window Gramians]({figs[3].name})\n")
+    md.append("## Nonlinear (6): accessibility and the input-free invariant\n")
+    md.append("```\n" + _nonlinear_lines(d, result) + "```\n")
     md.append("## How to regenerate\n")
     import shlex
 
@@ -567,6 +586,15 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
 
 # ---------------------------------------------------------------------------
 # end to end and the subcommands
+
+
+def _nonlinear(d: dict, reference: Reference, result) -> dict:
+    """``d`` with ``accessibility`` and ``invariants`` along the reference at result's samples."""
+    from .nonlinear import add_nonlinear_keys
+
+    t = np.asarray(result.t, float)
+    return add_nonlinear_keys(d, reference.coefficients, t, reference.state(t),
+                              reference.input(t), sm_rank=result.rank)
 
 
 #: What to try when an eigenvalue of the Gramian is not resolved.
@@ -631,12 +659,15 @@ def controllability_report(scenario: Scenario, *, points: int = 501, window=None
     except ComputationError as exc:  # the Gramian failed: keep C1-C3 and det Gamma
         pw = pointwise_controllability(reference.coefficients, reference.gap,
                                        np.linspace(0.0, reference.duration, points))
-        raise ComputationError(str(exc), partial=pointwise_dict(
-            pw, name=scenario.name, warnings=warnings, gramian_error=str(exc))) from None
+        partial = pointwise_dict(pw, name=scenario.name, warnings=warnings,
+                                 gramian_error=str(exc))
+        raise ComputationError(str(exc), partial=_nonlinear(partial, reference, pw)) from None
     report(progress, "scaled Gramians")
     scaled = scaled_gramians(reference, result, sliding=out is not None)
     d = controllability_dict(result, scaled=scaled, warnings=tuple(warnings),
                              name=scenario.name)
+    report(progress, "Lie brackets and invariants")
+    _nonlinear(d, reference, result)
     if out is not None:
         report(progress, "writing the report")
         write_controllability_report(scenario, reference, result, out, scaled=scaled,

@@ -143,7 +143,15 @@ def pointwise_text(d: dict) -> str:
     if d["warnings"]:
         lines.append("warnings:")
         lines += [f"  - {w}" for w in d["warnings"]]
-    return "\n".join(lines) + "\n"
+    text = "\n".join(lines) + "\n"
+    if "accessibility" in d:
+        from .nonlinear import nonlinear_text
+
+        rank = np.asarray(d["rank"], int)
+        text += nonlinear_text(d["accessibility"], d["invariants"], linear=(
+            f"rank Gamma(t) {rank.min()} to {rank.max()} at the {rank.size} samples; "
+            + d["verdict"]), linear_controllable=d["controllable"])
+    return text
 
 
 def identical_robots_dict(scenario: Scenario, points: int) -> dict:
@@ -162,9 +170,19 @@ def identical_robots_dict(scenario: Scenario, points: int) -> dict:
         :func:`pointwise_dict` along the gap f(t) of ``[gap]``, with a warning
         saying why there is no reference.
     """
+    from .nonlinear import add_nonlinear_keys
+
     T = scenario.simulation.duration
-    pw = pointwise_controllability(scenario.coefficients, scenario.gap,
-                                   np.linspace(0.0, T, points))
-    return pointwise_dict(pw, name=scenario.name, warnings=[
+    t = np.linspace(0.0, T, points)
+    pw = pointwise_controllability(scenario.coefficients, scenario.gap, t)
+    d = pointwise_dict(pw, name=scenario.name, warnings=[
         "identical robots: chi3 = chi4 = 0, Lemma 1 plans no reference, so C1-C3, det Gamma "
         "and its rank are evaluated along the gap f(t) of [gap] (Gamma(t) depends on f only)"])
+    # the brackets and W = q1 - q2 of identical robots depend on (f, f') only, not on u
+    # or on where the pair is: the states [f, 0, f', 0] stand for every pair with gap f
+    fj = scenario.gap.jet(t, 1)
+    zero = np.zeros_like(t)
+    return add_nonlinear_keys(d, scenario.coefficients, t,
+                              np.column_stack([fj[0], zero, fj[1], zero]), zero,
+                              sm_rank=pw.rank, states_note="along f(t) of [gap], as "
+                              "[f, 0, f', 0] (identical robots: the brackets see f, f' only)")
