@@ -186,12 +186,13 @@ def check_case(tmp: Path, base: str, path: tuple, value) -> int:
         argv = [COMMANDS[base][0], str(file), *COMMANDS[base][1:]]
         from lti_microbots.base import limits
 
-        saved = limits.MAX_MANEUVER_EVALUATIONS
+        saved = limits.MAX_MANEUVER_EVALUATIONS, limits.MAX_SHOOTING_WORK
         limits.MAX_MANEUVER_EVALUATIONS = 20_000  # a row plans within seconds (its own test)
+        limits.MAX_SHOOTING_WORK = 20_000  # and its reachability check too
         try:
             code, out, err = run_cli(argv)
         finally:
-            limits.MAX_MANEUVER_EVALUATIONS = saved
+            limits.MAX_MANEUVER_EVALUATIONS, limits.MAX_SHOOTING_WORK = saved
         _clean(code, err, f"{argv[0]}: {what}: {err!r}")
     return code
 

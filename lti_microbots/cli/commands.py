@@ -30,14 +30,15 @@ def _two_robots(args, name: str) -> None:
 
 
 def plan(args) -> int:
-    """``lti-microbots plan SCENARIO [--json] [--out DIR] [--points N]``.
+    """``lti-microbots plan SCENARIO [--json] [--out DIR] [--points N] [--minimum-time]``.
 
-    For a row of N > 2 robots: the ``[maneuver]`` of :mod:`lti_microbots.planning.maneuver`.
+    For a row of N > 2 robots: the ``[maneuver]`` of :mod:`lti_microbots.planning.maneuver`,
+    with its reachability verdict (``--minimum-time``: and the shortest horizon).
 
     Parameters
     ----------
     args : argparse.Namespace
-        ``scenario``, ``points``, ``json``, ``out``.
+        ``scenario``, ``points``, ``json``, ``out``, ``minimum_time``.
 
     Returns
     -------
@@ -45,9 +46,13 @@ def plan(args) -> int:
         Exit status 0 (errors are raised).
     """
     scenario = load_scenario(args.scenario)
+    minimum_time = bool(getattr(args, "minimum_time", False))
     if scenario.n_robots > 2:
         return _plan_row(scenario, points=getattr(args, "points", 501), json=args.json,
-                         out=args.out)
+                         out=args.out, minimum_time=minimum_time)
+    if minimum_time:
+        raise InputError("--minimum-time", True, "is for the [maneuver] of a row of N > 2 "
+                         "robots (its reachability check)")
     from ..reports.outputs import emit_json
     from ..reports.plan import plan_dict, plan_text, write_plan_report
     from ..studies.controllability import plan_scenario
@@ -64,7 +69,7 @@ def plan(args) -> int:
     return 0
 
 
-def _plan_row(scenario, *, points: int, json: bool, out) -> int:
+def _plan_row(scenario, *, points: int, json: bool, out, minimum_time: bool = False) -> int:
     """``plan`` for a row of N > 2 robots (:func:`lti_microbots.reports.maneuver.maneuver_report`).
 
     Raises ComputationError (``partial`` the plan) when the maneuver is not met.
@@ -72,14 +77,25 @@ def _plan_row(scenario, *, points: int, json: bool, out) -> int:
     from ..base.errors import ComputationError
     from ..base.progress import progress_bar
     from ..reports.maneuver import maneuver_report, plan_text, tracking_text
+    from ..reports.nonlinear import reachability_text
     from ..reports.outputs import emit_json
 
-    with progress_bar(3, unit="step", desc=f"plan {scenario.name}") as bar:
-        plan, mc, data = maneuver_report(scenario, points=points, out=out, progress=bar)
+    with progress_bar(4, unit="step", desc=f"plan {scenario.name}") as bar:
+        plan, mc, data = maneuver_report(scenario, points=points, out=out, progress=bar,
+                                         minimum_time=minimum_time)
     if json:
         emit_json(data)
     else:
-        sys.stdout.write(plan_text(plan, mc) + tracking_text(data["tracking"]))
+        text = plan_text(plan, mc) + tracking_text(data["tracking"])
+        if "accessibility" in data:
+            from ..reports.nonlinear import nonlinear_text
+
+            sm = data["accessibility"]["silverman_meadows_full"]
+            text += nonlinear_text(data["accessibility"], data["invariants"], linear=(
+                f"full rank at {sum(sm)} of {len(sm)} mid-pieces; Gramian "
+                + ("controllable" if mc.controllable else "controllability not shown")),
+                linear_controllable=mc.controllable)
+        sys.stdout.write(text + reachability_text(data["reachability"]))
     if not plan.success:
         raise ComputationError(f"maneuver not met: {plan.message}", partial=plan)
     return 0

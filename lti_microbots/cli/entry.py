@@ -241,6 +241,9 @@ def build_parser() -> argparse.ArgumentParser:
     common(p)
     p.add_argument("--points", type=_positive_int, default=501, metavar="N",
                    help="number of samples on [0, duration] (default 501)")
+    p.add_argument("--minimum-time", action="store_true",
+                   help="a row's [maneuver]: also bisect for the shortest horizon of its "
+                        "reachability check (about a dozen IPOPT solves)")
     p.set_defaults(func=_dispatch("plan"))
 
     p = sub.add_parser("controllability", help="Proposition 1 along the reference")

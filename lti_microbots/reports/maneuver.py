@@ -94,7 +94,8 @@ def plan_text(plan: ManeuverPlan, controllability=None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def maneuver_report(scenario, *, points: int = 501, out=None, progress=None):
+def maneuver_report(scenario, *, points: int = 501, out=None, progress=None,
+                    minimum_time: bool = False):
     """Plan the ``[maneuver]`` of a row of N > 2 robots, its JSON object and file.
 
     The ``[maneuver]`` table is checked first, then ``out`` (a bad directory
@@ -112,6 +113,9 @@ def maneuver_report(scenario, *, points: int = 501, out=None, progress=None):
         Directory for ``<scenario>_maneuver.json`` (default: no file).
     progress : callable, optional
         Called with the name of each step (:mod:`lti_microbots.base.progress`).
+    minimum_time : bool
+        Also bisect for the shortest horizon of the reachability check
+        (:func:`lti_microbots.reports.nonlinear.maneuver_reachability`).
 
     Returns
     -------
@@ -120,7 +124,10 @@ def maneuver_report(scenario, *, points: int = 501, out=None, progress=None):
     controllability : lti_microbots.planning.maneuver_linearization.ManeuverControllability or None
         Its Gramian and Silverman-Meadows check (None when nothing was planned).
     data : dict
-        :func:`plan_dict` of both (SI).
+        :func:`plan_dict` of both (SI), with ``tracking``, ``reachability``
+        (:func:`lti_microbots.reports.nonlinear.reachability_dict`) and, when
+        something was planned, ``accessibility`` and ``invariants`` along the
+        plan at the Silverman-Meadows times.
 
     Raises
     ------
@@ -144,6 +151,23 @@ def maneuver_report(scenario, *, points: int = 501, out=None, progress=None):
     report(progress, "TV-LQR tracking from x0")
     data = plan_dict(plan, points, mc)
     data["tracking"] = tracking_summary(scenario, plan)
+    from .nonlinear import (
+        accessibility_dict,
+        invariants_dict,
+        maneuver_reachability,
+        reachability_dict,
+    )
+
+    if mc is not None:  # Lie rank and invariants where Silverman-Meadows was evaluated
+        t = mc.sm_times
+        x = plan.state(t)
+        data["accessibility"] = accessibility_dict(
+            plan.coefficients, t, x, plan.input(t), sm_full=mc.sm_full_rank,
+            states_note="along the planned maneuver (mid-pieces)")
+        data["invariants"] = invariants_dict(plan.coefficients, t, x)
+    report(progress, "reachability (CasADi + IPOPT)")
+    data["reachability"] = reachability_dict(*maneuver_reachability(
+        scenario, minimum_time=minimum_time))
     if out is not None:
         write_json(output_path(out, scenario.name, "maneuver", "json"), data, indent=1)
     return plan, mc, data
