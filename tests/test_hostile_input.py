@@ -76,9 +76,13 @@ def _bases() -> dict:
     rownorm = {"name": "rownorm", "normalized": {
         "a": [300.0, 250.0, 200.0], "alpha": [140.0, 150.0, 160.0],
         "e_matrix": [[0.0, 1e-8, 1e-9], [1e-8, 0.0, 1e-8], [1e-9, 1e-8, 0.0]]}}
+    rowtruth = copy.deepcopy(rownorm)  # a row's true plant (a Monte Carlo replay of a row)
+    rowtruth["truth"] = {"a": [310.0, 240.0, 210.0], "alpha": [141.0, 152.0, 158.0],
+                         "e_matrix": [[0.0, 1.1e-8, 1e-9], [1e-8, 0.0, 1.2e-8],
+                                      [1e-9, 0.9e-8, 0.0]], "contact_distances": [1e-4, 2e-4]}
     return {"sim1": sim1, "norm": norm, "truth": truth, "measured": measured,
             "adaptive": adaptive, "sensing": sensing, "observer": observer, "row": row,
-            "rownorm": rownorm}
+            "rownorm": rownorm, "rowtruth": rowtruth}
 
 
 BASES = _bases()
@@ -87,7 +91,8 @@ COMMANDS = {"sim1": ["simulate", "--json"], "norm": ["simulate", "--json"],
             "truth": ["simulate", "--json"], "measured": ["simulate", "--json"],
             "adaptive": ["simulate", "--json"], "sensing": ["simulate", "--json"],
             "observer": ["simulate", "--observer", "ekf", "--json"],
-            "row": ["plan", "--json", "--points", "3"], "rownorm": ["params", "--json"]}
+            "row": ["plan", "--json", "--points", "3"], "rownorm": ["params", "--json"],
+            "rowtruth": ["params", "--json"]}
 TABLE_BASE = {"design": "sim1", "normalized": "norm", "truth": "truth", "gap": "sim1",
               "reference": "measured", "simulation": "sim1", "sensing": "sensing",
               "observer": "observer", "maneuver": "row"}
@@ -108,6 +113,8 @@ def _keys() -> list[tuple[str, tuple]]:
            "adaptive": ("adapt", "adapt_spread", "adapt_vf_std", "adapt_schedule")}
     out += [(base, ("controller", key)) for base, keys in ctl.items() for key in keys]
     out += [("rownorm", ("normalized", key)) for key in ("a", "alpha", "e_matrix")]
+    out += [("rowtruth", ("truth", key)) for key in ("a", "alpha", "e_matrix",
+                                                     "contact_distances")]
     # one element of every list-valued key
     out += [(base, (*path, 0)) for base, path in list(out)
             if len(path) == 2 and isinstance(BASES[base][path[0]].get(path[1]), list)]

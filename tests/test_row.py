@@ -357,6 +357,78 @@ def test_simulate_of_a_row_needs_its_controller_table(tmp_path, capsys):
     assert "[controller] = '<missing>': is required" in err and err.count("\n") == 1
 
 
+ROW3_NORMALIZED = """
+name = "n3"
+[normalized]
+a = [250.0, 180.0, 140.0]
+alpha = [150.0, 160.0, 165.0]
+e_matrix = [[0, 2e-8, 3e-8], [1e-8, 0, 3e-8], [1e-8, 2e-8, 0]]
+[simulation]
+x0 = [0.0, -10e-3, -20e-3, 0.0, 0.0, 0.0]
+duration = 0.1
+sample_time = 1e-2
+"""
+ROW3_TRUTH = """
+[truth]
+a = [251.0, 181.0, 141.0]
+alpha = [151.0, 161.0, 166.0]
+e_matrix = [[0, 2.1e-8, 3.1e-8], [1.1e-8, 0, 3.1e-8], [1.1e-8, 2.1e-8, 0]]
+contact_distances = [5e-4, 6e-4]
+"""
+
+
+def test_a_row_truth_table_is_the_simulated_plant():
+    """[truth] of a row (a Monte Carlo replay): a, alpha, e_matrix, contact_distances; the
+    model stays the controller's."""
+    s = scenario_from_text(ROW3_NORMALIZED + ROW3_TRUTH)
+    assert s.row.a == (250.0, 180.0, 140.0) and s.row.contact_distances == (0.0, 0.0)
+    assert s.plant_coefficients is s.truth
+    assert s.truth == row.RowCoefficients((251.0, 181.0, 141.0), (151.0, 161.0, 166.0),
+                                          ((0, 2.1e-8, 3.1e-8), (1.1e-8, 0, 3.1e-8),
+                                           (1.1e-8, 2.1e-8, 0)), (5e-4, 6e-4))
+    default = scenario_from_text(ROW3_NORMALIZED + ROW3_TRUTH.replace(
+        "contact_distances = [5e-4, 6e-4]\n", ""))
+    assert default.truth.contact_distances == default.row.contact_distances
+    plain = scenario_from_text(ROW3_NORMALIZED)
+    assert plain.truth is None and plain.plant_coefficients is plain.row
+
+
+@pytest.mark.parametrize("change, message", [
+    (("e_matrix = [[0, 2.1e-8, 3.1e-8], [1.1e-8, 0, 3.1e-8], [1.1e-8, 2.1e-8, 0]]",
+      "e = [1e-8, 1e-8]"), "truth.e = [1e-08, 1e-08]: is for two robots; with N = 3"),
+    (("contact_distances = [5e-4, 6e-4]", "contact_distance = 5e-4"),
+     "truth.contact_distance = 0.0005: is for two robots"),
+    (("contact_distances = [5e-4, 6e-4]", "contact_distances = [5e-4]"),
+     "truth.contact_distances = [0.0005] m: must have 2 values"),
+    (("[1.1e-8, 2.1e-8, 0]]", "[1.1e-8, 2.1e-8, 1e-9]]"), "truth.e_matrix[2][2] = 1e-09"),
+    (("[1.1e-8, 2.1e-8, 0]]", "[1.1e-8, 2.1e-8]]"), "truth.e_matrix[2]"),
+    (("a = [251.0, 181.0, 141.0]", "a = [251.0, -1.0, 141.0]"), "truth.a[1] = -1"),
+    (("contact_distances = [5e-4, 6e-4]", "contact_distances = [5e-4, 0.0105]"),
+     "simulation.x0 = [0.0, -0.01, -0.02, 0.0, 0.0, 0.0]: must satisfy p2 - p3 > "
+     "truth.contact_distances[1] = 0.0105 m"),
+])
+def test_a_bad_row_truth_table_is_refused_naming_the_key(change, message):
+    text = ROW3_NORMALIZED + ROW3_TRUTH
+    assert change[0] in text
+    with pytest.raises(InputError) as info:
+        scenario_from_text(text.replace(*change))
+    assert message in str(info.value)
+
+
+def test_a_two_robot_truth_table_keeps_its_keys():
+    text = ROW3_NORMALIZED.replace("250.0, 180.0, 140.0", "250.0, 180.0").replace(
+        "150.0, 160.0, 165.0", "150.0, 160.0").replace(
+        "e_matrix = [[0, 2e-8, 3e-8], [1e-8, 0, 3e-8], [1e-8, 2e-8, 0]]", "e = [2e-8, 1e-8]"
+    ).replace("x0 = [0.0, -10e-3, -20e-3, 0.0, 0.0, 0.0]", "x0 = [0.0, -10e-3, 0.0, 0.0]")
+    truth = "[truth]\na = [251.0, 181.0]\nalpha = [151.0, 161.0]\n"
+    with pytest.raises(InputError, match=r"^truth.e = '<missing>': is required in \[truth\]"):
+        scenario_from_text(text + truth)
+    with pytest.raises(InputError, match="truth.e_matrix = .*is for a row of N > 2 robots"):
+        scenario_from_text(text + truth + "e_matrix = [[0, 1e-8], [1e-8, 0]]\n")
+    s = scenario_from_text(text + truth + "e = [2.5e-8, 1.5e-8]\n")
+    assert s.plant_coefficients.e == (2.5e-8, 1.5e-8) and s.coefficients.e == (2e-8, 1e-8)
+
+
 def test_bad_coefficients_are_input_errors():
     with pytest.raises(InputError, match=r"^coefficients = 'list': must be RowCoefficients"):
         row.input_matrix([1.0, 2.0])

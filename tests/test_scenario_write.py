@@ -3,9 +3,10 @@
 ``scenario_to_dict`` gives every table and key of a loaded scenario and
 ``scenario_toml`` writes it with tomli_w; loading the text gives an equal
 scenario, for every controller kind and its keys, ``[sensing]``, ``[truth]``,
-``[observer]``, ``[normalized]`` and N-robot rows (hypothesis over generated
-scenarios). Monte Carlo replay files are that document with the run's truth:
-an adaptive run replays bit for bit (its ``adapt*`` keys used to be dropped).
+``[observer]``, ``[normalized]`` and N-robot rows with their ``[truth]``
+(hypothesis over generated scenarios). Monte Carlo replay files are that
+document with the run's truth: an adaptive run replays bit for bit (its
+``adapt*`` keys used to be dropped), and so does a run of a row of three robots.
 """
 
 from __future__ import annotations
@@ -176,6 +177,15 @@ def row_scenarios(draw):
                               "e_matrix": [[0.0, 1e-8, 1e-9], [1e-8, 0.0, 1e-8],
                                            [1e-9, 1e-8, 0.0]]}
     data["simulation"]["seed"] = draw(st.integers(0, 1000))
+    if draw(st.booleans()):  # a row's true plant (a Monte Carlo replay of a row)
+        e = [[0.0 if i == j else draw(st.floats(1e-10, 1e-7)) for j in range(3)]
+             for i in range(3)]
+        data["truth"] = {"a": draw(st.lists(st.floats(100.0, 500.0), min_size=3, max_size=3)),
+                         "alpha": draw(st.lists(st.floats(100.0, 200.0), min_size=3,
+                                                max_size=3)), "e_matrix": e}
+        if draw(st.booleans()):
+            data["truth"]["contact_distances"] = draw(st.lists(st.floats(0.0, 1e-3),
+                                                               min_size=2, max_size=2))
     return data
 
 
@@ -290,3 +300,4 @@ def test_replay_files_round_trip_and_keep_every_table(adaptive_study):
     assert back.simulation.x0 == tuple(study.inputs.x0[run.index].tolist())
     assert back.simulation.seed == int(study.inputs.noise_seed[run.index])
     assert_round_trip(back)
+

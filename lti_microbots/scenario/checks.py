@@ -38,7 +38,10 @@ _SCHEMA = {
     "design": {"radius": True, "magnetic_ratio": True, "magnetization": True,
                "density": False, "wall_ratio": True, "viscosity": True},
     "normalized": {"a": True, "alpha": True, "e": False, "e_matrix": False},
-    "truth": {"a": True, "alpha": True, "e": True, "contact_distance": False},
+    # two robots: e (required) and contact_distance; a row of N > 2: e_matrix (required)
+    # and contact_distances (checked per N by scenario.load)
+    "truth": {"a": True, "alpha": True, "e": False, "contact_distance": False,
+              "e_matrix": False, "contact_distances": False},
     "gap": {"expr": True},
     "reference": {"x1": True, "v1": False, "start": False, "join_time": False,
                   "coast_time": False},
@@ -58,7 +61,7 @@ _EXTENSION_TABLES = ("observer",)
 #: Units of the [design] keys, for messages re-raised from :mod:`.parameters`.
 _DESIGN_UNITS = {"radius": "m", "density": "kg/m^3", "magnetization": "A/m",
                  "viscosity": "Pa.s", "a": "1/s", "alpha": "m/s^2 per T/m", "e": "m^5/s^2",
-                 "contact_distance": "m"}
+                 "contact_distance": "m", "e_matrix": "m^5/s^2", "contact_distances": "m"}
 
 
 def _number(key, value, unit="") -> float:
@@ -337,3 +340,71 @@ def _reference(r: dict, coefficients: Coefficients) -> ReferenceSpec:
                          "is required when chi3 = alpha1 - alpha2 != 0 "
                          f"(here chi3 = {coefficients.chi3:.6g})")
     return ReferenceSpec(x1, v1, start, join_time, coast_time)
+
+
+def _check_truth(tr: dict, coefficients, simulation) -> Coefficients | RowCoefficients:
+    """Validate a ``[truth]`` table: the TRUE plant of a run (a Monte Carlo replay).
+
+    ``coefficients`` is the model's two-robot :class:`Coefficients` or, for
+    N > 2, its :class:`RowCoefficients`; ``simulation`` the checked
+    ``[simulation]`` (or None). Two robots: ``a``, ``alpha``, ``e`` (2 values
+    each) and ``contact_distance`` (default the model's). A row of N > 2:
+    ``a``, ``alpha`` (N values), ``e_matrix`` (N x N, zero diagonal) and
+    ``contact_distances`` (N-1 values, default the model's). ``simulation.x0``
+    must not touch on the true plant.
+    """
+    row = isinstance(coefficients, RowCoefficients)
+    n = coefficients.n_robots if row else 2
+    two, many = ("e", "contact_distance"), ("e_matrix", "contact_distances")
+    for key in (two if row else many):
+        if key in tr:
+            rule = (f"is for two robots; with N = {n} robots give e_matrix ({n} x {n}) and "
+                    f"contact_distances ({n - 1} values)" if row else
+                    "is for a row of N > 2 robots; two robots give e = [e1, e2] and "
+                    "contact_distance")
+            raise InputError(f"truth.{key}", tr[key], rule)
+    needed = "e_matrix" if row else "e"
+    if needed not in tr:
+        raise InputError(f"truth.{needed}", "<missing>", "is required in [truth]")
+    if not row:
+        contact = (_number("truth.contact_distance", tr["contact_distance"], "m")
+                   if "contact_distance" in tr else coefficients.contact_distance)
+        try:
+            truth = Coefficients(_numbers("truth.a", tr["a"], 2, "1/s"),
+                                 _numbers("truth.alpha", tr["alpha"], 2, "m/s^2 per T/m"),
+                                 _numbers("truth.e", tr["e"], 2, "m^5/s^2"), contact)
+        except InputError as exc:
+            if exc.key.startswith("truth."):
+                raise
+            raise InputError(f"truth.{exc.key}", exc.value, exc.rule,
+                             _DESIGN_UNITS.get(exc.key.split("[")[0], "")) from None
+        if simulation is not None and not (simulation.x0[0] - simulation.x0[1]
+                                           > truth.contact_distance):
+            raise InputError("simulation.x0", list(simulation.x0),
+                             f"must satisfy p1 - p2 > truth.contact_distance = "
+                             f"{truth.contact_distance:.6g} m")
+        return truth
+    em = tr["e_matrix"]
+    if not isinstance(em, (list, tuple)) or len(em) != n:
+        raise InputError("truth.e_matrix", em, f"must be an {n} x {n} matrix (a list of {n} "
+                         "lists)", "m^5/s^2")
+    em = tuple(_numbers(f"truth.e_matrix[{i}]", r, n, "m^5/s^2") for i, r in enumerate(em))
+    contact = (_numbers("truth.contact_distances", tr["contact_distances"], n - 1, "m")
+               if "contact_distances" in tr else coefficients.contact_distances)
+    try:
+        truth = RowCoefficients(_numbers("truth.a", tr["a"], n, "1/s"),
+                                _numbers("truth.alpha", tr["alpha"], n, "m/s^2 per T/m"),
+                                em, contact)
+    except InputError as exc:
+        if exc.key.startswith("truth."):
+            raise
+        raise InputError(f"truth.{exc.key}", exc.value, exc.rule,
+                         _DESIGN_UNITS.get(exc.key.split("[")[0], "")) from None
+    if simulation is not None:
+        x0 = simulation.x0
+        for i in range(n - 1):
+            if not x0[i] - x0[i + 1] > truth.contact_distances[i]:
+                raise InputError("simulation.x0", list(x0),
+                                 f"must satisfy p{i + 1} - p{i + 2} > truth.contact_distances"
+                                 f"[{i}] = {truth.contact_distances[i]:.6g} m")
+    return truth

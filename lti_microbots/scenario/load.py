@@ -38,6 +38,7 @@ from .checks import (
     _check_keys,
     _check_maneuver,
     _check_simulation,
+    _check_truth,
     _number,
     _numbers,
     _reference,
@@ -115,11 +116,12 @@ class Scenario:
         Raw extension tables (e.g. ``observer``), validated by their users.
     source : str
         Built-in name or file path it came from.
-    truth : Coefficients or None
+    truth : Coefficients, RowCoefficients or None
         Optional ``[truth]`` table: the coefficients of the TRUE plant when it
-        differs from the model the controller is designed on (``coefficients``),
-        e.g. a Monte Carlo run replayed from its file. ``simulate`` integrates
-        this plant; the reference and gains stay those of ``coefficients``.
+        differs from the model the controller is designed on (``coefficients``,
+        or ``row`` for N > 2), e.g. a Monte Carlo run replayed from its file.
+        ``simulate`` integrates this plant; the reference and gains stay those
+        of the model.
     sensing : lti_microbots.estimation.sensing_table.SensingSpec or None
         The ``[sensing]`` table (measurement period, delay, noise, artifact).
     row : RowCoefficients or None
@@ -140,7 +142,7 @@ class Scenario:
     simulation: SimulationSpec
     extensions: dict = field(default_factory=dict, compare=False)
     source: str = ""
-    truth: Coefficients | None = None
+    truth: Coefficients | RowCoefficients | None = None
     sensing: SensingSpec | None = None  # the [sensing] table (sensing_table.py)
     row: RowCoefficients | None = None
     row_design: RowDesign | None = None
@@ -161,9 +163,9 @@ class Scenario:
 
     @property
     def plant_coefficients(self) -> Coefficients | RowCoefficients:
-        """The coefficients of the plant that is simulated (``truth`` if given; the row's
-        for N > 2)."""
-        if self.n_robots > 2:
+        """The coefficients of the plant that is simulated (``truth`` if given; else the
+        model's: the row's for N > 2)."""
+        if self.n_robots > 2 and self.truth is None:
             return self.row
         return self.coefficients if self.truth is None else self.truth
 
@@ -324,7 +326,7 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
     if n_rob > 2:
         coefficients = _two_robots_only(n_rob, "Coefficients (a1, a2, e1, e2, chi)")
         design = _two_robots_only(n_rob, "the two-robot Design") if has_design else None
-        for key in ("gap", "reference", "truth"):
+        for key in ("gap", "reference"):
             if key in data:
                 raise InputError(key, "<table>", f"applies to two robots only (here N = "
                                  f"{n_rob}); an N-robot row is planned by its [maneuver] table")
@@ -373,24 +375,9 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
         maneuver = _check_maneuver(_table(data, "maneuver"), row)
 
     truth = None
-    if "truth" in data:
-        tr = _table(data, "truth")
-        contact = (_number("truth.contact_distance", tr["contact_distance"], "m")
-                   if "contact_distance" in tr else coefficients.contact_distance)
-        try:
-            truth = Coefficients(_numbers("truth.a", tr["a"], 2, "1/s"),
-                                 _numbers("truth.alpha", tr["alpha"], 2, "m/s^2 per T/m"),
-                                 _numbers("truth.e", tr["e"], 2, "m^5/s^2"), contact)
-        except InputError as exc:
-            if exc.key.startswith("truth."):
-                raise
-            raise InputError(f"truth.{exc.key}", exc.value, exc.rule,
-                             _DESIGN_UNITS.get(exc.key.split("[")[0], "")) from None
-        if "simulation" in data and not (simulation.x0[0] - simulation.x0[1]
-                                         > truth.contact_distance):
-            raise InputError("simulation.x0", list(simulation.x0),
-                             f"must satisfy p1 - p2 > truth.contact_distance = "
-                             f"{truth.contact_distance:.6g} m")
+    if "truth" in data:  # the TRUE plant (two robots, or a row of N > 2)
+        truth = _check_truth(_table(data, "truth"), coefficients if n_rob == 2 else row,
+                             simulation if "simulation" in data else None)
 
     sensing = None
     if "sensing" in data:  # measurement period, delay, per-robot noise, artifact (sensing.py)

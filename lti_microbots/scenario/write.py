@@ -22,7 +22,7 @@ import tomli_w
 from ..base.errors import InputError
 from .specs import MissingTable
 
-__all__ = ["scenario_to_dict", "scenario_toml", "toml_comment"]
+__all__ = ["scenario_to_dict", "scenario_toml", "toml_comment", "truth_table"]
 
 
 def _present(part):
@@ -118,6 +118,29 @@ def _maneuver_table(m) -> dict:
             "settle": bool(m.settle)}
 
 
+def truth_table(truth) -> dict:
+    """The ``[truth]`` table of a true plant (two robots or a row of N > 2).
+
+    Parameters
+    ----------
+    truth : Coefficients or RowCoefficients
+        The true plant's coefficients.
+
+    Returns
+    -------
+    dict
+        Two robots: ``a``, ``alpha``, ``e`` and ``contact_distance``; a row:
+        ``a``, ``alpha``, ``e_matrix`` (N x N) and ``contact_distances`` (N-1),
+        SI units.
+    """
+    if hasattr(truth, "e_matrix"):  # RowCoefficients
+        return {"a": _floats(truth.a), "alpha": _floats(truth.alpha),
+                "e_matrix": [_floats(r) for r in truth.e_matrix],
+                "contact_distances": _floats(truth.contact_distances)}
+    return {"a": _floats(truth.a), "alpha": _floats(truth.alpha), "e": _floats(truth.e),
+            "contact_distance": float(truth.contact_distance)}
+
+
 def scenario_to_dict(scenario) -> dict:
     """The TOML document (a dict of tables) of ``scenario``: every table it has, every key.
 
@@ -162,9 +185,7 @@ def scenario_to_dict(scenario) -> dict:
     if _present(scenario.maneuver):
         doc["maneuver"] = _maneuver_table(scenario.maneuver)
     if _present(scenario.truth):
-        t = scenario.truth
-        doc["truth"] = {"a": _floats(t.a), "alpha": _floats(t.alpha), "e": _floats(t.e),
-                        "contact_distance": float(t.contact_distance)}
+        doc["truth"] = truth_table(scenario.truth)
     return doc
 
 
