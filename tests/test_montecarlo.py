@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import tomllib
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 
@@ -406,3 +407,308 @@ def test_density_follows_drawn_tau_when_design_omits_it(tmp_path):
     fixed = mc.draw_runs(load_scenario("sim1"), 6, 0.1, seed=4)
     assert_allclose(fixed.design["density"], [[5700.0, 7320.0]] * 6, rtol=0)
     assert not np.allclose(fixed.a, inputs.a)
+
+
+# --- N robots: a row of three (docs/nrobots.md, "Monte Carlo") ---------------------------
+
+#: A 4-piece 0.4 s three-robot maneuver (plans in a few seconds), with measurement noise;
+#: its densities are given (the default rule's values), so a file and a text draw alike.
+ROW_TEXT = """
+name = "row3-mc"
+[design]
+radius = [0.30e-3, 0.36e-3, 0.42e-3]
+magnetic_ratio = [0.6, 0.8, 0.97]
+magnetization = 1.23e6
+density = [5100.0, 6300.0, 7320.0]
+wall_ratio = [0.5, 0.5, 0.5]
+viscosity = 0.0211
+[maneuver]
+positions = [0.0, -15e-3, -30e-3]
+gap_change = 0.4e-3
+duration = 0.4
+intervals = 4
+[controller]
+kind = "tvlqr"
+u_max = 0.5
+position_scale = 1e-4
+[simulation]
+x0 = [0.0, -15e-3, -30e-3, 0.02, 0.02, 0.02]
+duration = 0.4
+sample_time = 1e-2
+noise_std = [1e-5, 1e-5, 1e-5, 1e-4, 1e-4, 1e-4]
+seed = 4
+"""
+#: Settings of a row study in which some runs touch and the others end at various errors.
+ROW_STUDY = {"runs": 10, "spread": 0.15, "x0_spread": 0.05, "seed": 0}
+
+
+@pytest.fixture(scope="module")
+def row():
+    return scenario_from_text(ROW_TEXT, "row")
+
+
+@pytest.fixture(scope="module")
+def row_plan(row):
+    return prepare_loop(row)
+
+
+@pytest.fixture(scope="module")
+def row_study(row, row_plan):
+    return mc.run_study(row, plan=row_plan, **ROW_STUDY)
+
+
+@pytest.fixture(scope="module")
+def row_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("mcrow") / "row3-mc.toml"
+    path.write_text(ROW_TEXT)
+    return path
+
+
+def _lognormal_factors(z, spread):
+    """The documented rule m = exp(sigma z - sigma^2 / 2), sigma^2 = ln(1 + S^2)."""
+    sigma = math.sqrt(math.log(1.0 + spread**2))
+    return np.exp(sigma * z - sigma**2 / 2)
+
+
+def test_row_draws_follow_the_documented_rule(row):
+    """Run i of a row [design]: 3N + 1 standard normals from SeedSequence(K, spawn_key=(i,))'s
+    first child -> r_1..r_N, tau_1..tau_N (clipped to 1), beta_1..beta_N, eta; then 2N for x0;
+    the second child gives the noise seed. Reconstructed here from numpy alone."""
+    n, spread, x0_spread, seed = 3, 0.1, 0.05, 9
+    inputs = mc.draw_runs(row, 5, spread, x0_spread=x0_spread, seed=seed)
+    rob = row.row_design.robots
+    nominal = np.array([[r.radius for r in rob], [r.magnetic_ratio for r in rob],
+                        [r.wall_ratio for r in rob]])
+    for i in range(5):
+        par, noise = np.random.SeedSequence(seed, spawn_key=(i,)).spawn(2)
+        rng = np.random.default_rng(par)
+        m = _lognormal_factors(rng.standard_normal(3 * n + 1), spread)
+        z_x0 = rng.standard_normal(2 * n)
+        d = inputs.design
+        assert_allclose(d["radius"][i], nominal[0] * m[:n], rtol=1e-15)
+        assert_allclose(d["magnetic_ratio"][i], np.minimum(nominal[1] * m[n:2 * n], 1.0),
+                        rtol=1e-15)
+        assert_allclose(d["wall_ratio"][i], nominal[2] * m[2 * n:3 * n], rtol=1e-15)
+        assert_allclose(d["viscosity"][i], row.row_design.viscosity * m[3 * n], rtol=1e-15)
+        assert_allclose(inputs.x0[i], np.asarray(row.simulation.x0) * (1 + x0_spread * z_x0),
+                        rtol=1e-15)
+        assert inputs.noise_seed[i] == int(noise.generate_state(1, np.uint64)[0] >> 1)
+    assert inputs.x0.shape == (5, 6) and inputs.e.shape == (5, 3, 3)
+    assert inputs.contact_distance.shape == (5, 2)
+    assert_allclose(inputs.design["density"], [[5100.0, 6300.0, 7320.0]] * 5, rtol=0)
+
+
+def test_row_draws_re_derive_the_coefficients_as_a_design_table(tmp_path):
+    """The drawn row's a, alpha, e_ij and contact distances are those of the [design] table
+    of the drawn values (the loader's route); without density in the file, the densities
+    follow each drawn tau."""
+    from lti_microbots.model.parameters import default_density
+
+    text = "\n".join(ln for ln in ROW_TEXT.splitlines() if not ln.startswith("density"))
+    path = tmp_path / "nodensity.toml"
+    path.write_text(text)
+    s = load_scenario(path)
+    assert mc.density_follows_tau(s) and not mc.density_follows_tau(load_scenario(
+        _written(tmp_path / "given.toml", ROW_TEXT)))
+    inputs = mc.draw_runs(s, 4, 0.2, seed=1)
+    d = inputs.design
+    assert not np.any(d["magnetic_ratio"] == [r.magnetic_ratio for r in s.row_design.robots])
+    assert_allclose(d["density"], [[default_density(t) for t in row] for row in
+                                   d["magnetic_ratio"]], rtol=0)
+    header = text[text.index("[design]"):text.index("[maneuver]")]
+    for j in range(4):
+        table = ("[design]\n" + f"radius = {d['radius'][j].tolist()}\n"
+                 f"magnetic_ratio = {d['magnetic_ratio'][j].tolist()}\n"
+                 f"wall_ratio = {d['wall_ratio'][j].tolist()}\n"
+                 f"viscosity = {float(d['viscosity'][j])!r}\nmagnetization = 1.23e6\n\n")
+        drawn = scenario_from_text(text.replace(header, table), "drawn").row
+        assert inputs.a[j].tolist() == list(drawn.a)
+        assert inputs.alpha[j].tolist() == list(drawn.alpha)
+        assert inputs.e[j].tolist() == [list(r) for r in drawn.e_matrix]
+        assert inputs.contact_distance[j].tolist() == list(drawn.contact_distances)
+        assert_allclose(drawn.contact_distances, d["radius"][j][:-1] + d["radius"][j][1:],
+                        rtol=1e-15)
+    # a ~ eta / (beta rho r^2), the drag (1), for every robot of every run
+    ratio = inputs.a * d["wall_ratio"] * d["density"] * d["radius"] ** 2 / d["viscosity"][:, None]
+    assert_allclose(ratio, 4.5, rtol=1e-12)
+
+
+def _written(path, text):
+    path.write_text(text)
+    return path
+
+
+def test_row_draws_mean_one_relative_std_s(row):
+    s, runs = 0.2, 2000
+    inputs = mc.draw_runs(row, runs, s, seed=11)
+    rob = row.row_design.robots
+    factors = np.hstack([inputs.design["radius"] / [r.radius for r in rob],
+                         inputs.design["wall_ratio"] / [r.wall_ratio for r in rob],
+                         inputs.design["viscosity"][:, None] / row.row_design.viscosity])
+    assert np.all(factors > 0)
+    assert_allclose(factors.mean(axis=0), 1.0, atol=4 * s / math.sqrt(runs))
+    assert_allclose(factors.std(axis=0), s, rtol=0.1)
+    # the factors are independent: no two columns correlate beyond sampling noise
+    corr = np.corrcoef(factors.T) - np.eye(factors.shape[1])
+    assert np.max(np.abs(corr)) < 4 / math.sqrt(runs)
+
+
+def test_normalized_row_draws_perturb_a_alpha_and_each_e_ij():
+    text = ROW_TEXT.replace(ROW_TEXT[ROW_TEXT.index("[design]"):ROW_TEXT.index("[maneuver]")],
+                            "[normalized]\na = [300.0, 250.0, 200.0]\nalpha = [140.0, 150.0, "
+                            "160.0]\ne_matrix = [[0.0, 1e-8, 1e-9], [2e-8, 0.0, 3e-8], [4e-9, "
+                            "5e-8, 0.0]]\n")
+    s = scenario_from_text(text, "rownorm")
+    inputs = mc.draw_runs(s, 3, 0.1, seed=2)
+    a, alpha, e = s.row.arrays()
+    off = ~np.eye(3, dtype=bool)
+    for i in range(3):
+        rng = np.random.default_rng(np.random.SeedSequence(2, spawn_key=(i,)).spawn(2)[0])
+        m = _lognormal_factors(rng.standard_normal(6 + 6), 0.1)
+        assert_allclose(inputs.a[i], a * m[:3], rtol=1e-15)
+        assert_allclose(inputs.alpha[i], alpha * m[3:6], rtol=1e-15)
+        assert_allclose(inputs.e[i][off], e[off] * m[6:], rtol=1e-15)  # row-major e_12, e_13..
+        assert np.all(np.diag(inputs.e[i]) == 0.0)
+    assert inputs.design is None and np.all(inputs.contact_distance == 0.0)
+    assert inputs.contact_distance.shape == (3, 2)
+    obj = mc.assemble_study(s, inputs, {
+        "completed": np.ones(3, bool), "contact_time": np.full(3, np.nan),
+        "final_error": np.zeros((3, 6)), "tracking_std": np.zeros((3, 6)),
+        "saturation_fraction": np.zeros(3), "max_abs_u": np.zeros(3),
+        "success": np.ones(3, bool)}, runs=3, spread=0.1, x0_spread=0.0, seed=2,
+        position_bound=1e-3, worst=1, elapsed=0.0, workers=1, chunk_size=3, sample_time=0.01,
+        duration=0.4, notes=())
+    assert "e_ij (per ordered pair)" in obj.distribution
+    doc = tomllib.loads(obj.worst[0].scenario_toml)
+    assert doc["truth"]["e_matrix"] == inputs.e[obj.worst[0].index].tolist()
+
+
+def test_a_row_study_is_simulate_of_each_replayed_run(row, row_plan, row_study):
+    """Every run of the batched row study = simulate() of its true-plant scenario, bit for
+    bit (the one kernel on its float lanes there, its array lanes in the study)."""
+    from lti_microbots.model.row import RowCoefficients
+
+    out, inp = row_study.outputs, row_study.inputs
+    assert 0 < row_study.n_contact < row_study.runs  # both kinds of run are compared
+    assert out["final_error"].shape == (10, 6) and out["tracking_std"].shape == (10, 6)
+    bound = row_study.position_bound
+    ok = []
+    for i in range(row_study.runs):
+        true = mc.run_scenario(row, inp, i, spread=0.15)
+        assert true.plant_coefficients == RowCoefficients(
+            tuple(inp.a[i].tolist()), tuple(inp.alpha[i].tolist()),
+            tuple(map(tuple, inp.e[i].tolist())), tuple(inp.contact_distance[i].tolist()))
+        assert true.row == row.row  # the controller keeps the nominal row
+        assert true.simulation.seed == inp.noise_seed[i]
+        one = simulate(true, plan=row_plan)
+        assert bool(out["completed"][i]) == one.completed
+        assert out["alive_until"][i] == one.t.size
+        assert np.array_equal(out["final_error"][i], one.error[-1])
+        assert np.array_equal(out["tracking_std"][i], one.tracking_std)
+        assert out["saturation_fraction"][i] == one.saturation_fraction
+        assert out["max_abs_u"][i] == np.max(np.abs(one.u))
+        if one.completed:
+            assert np.isnan(out["contact_time"][i])
+        else:
+            assert out["contact_time"][i] == one.contact_time
+        ok.append(one.completed and np.max(np.abs(one.error[-1][:3])) <= bound)
+    assert row_study.n_success == sum(ok) and row_study.success_rate == sum(ok) / 10
+    assert out["success"].tolist() == ok
+    for w in row_study.worst:
+        assert w.final_position_error == np.max(np.abs(out["final_error"][w.index, :3]))
+    # chunking never changes a row study either
+    assert mc.run_study(row, plan=row_plan, chunk_size=3, **ROW_STUDY).equals(row_study)
+
+
+def test_a_row_replay_file_reproduces_its_run_bit_for_bit(row, row_plan, row_study, tmp_path):
+    out = row_study.outputs
+    completed = [w for w in row_study.worst if w.completed]
+    touched = [w for w in row_study.worst if not w.completed]
+    assert completed and touched
+    for w in (touched[0], completed[0]):
+        doc = tomllib.loads(w.scenario_toml)
+        assert doc["truth"] == {"a": w.coefficients["a"], "alpha": w.coefficients["alpha"],
+                                "e_matrix": row_study.inputs.e[w.index].tolist(),
+                                "contact_distances":
+                                    row_study.inputs.contact_distance[w.index].tolist()}
+        back = scenario_from_text(w.scenario_toml, "replay")
+        assert back.row == row.row and back.maneuver == row.maneuver
+        assert back.controller == row.controller
+        path = tmp_path / f"run{w.index}.toml"
+        path.write_text(w.scenario_toml)
+        rep = mc.replay_run(row, str(path), plan=row_plan)
+        assert np.array_equal(rep.error[-1], out["final_error"][w.index])
+        assert rep.completed == w.completed
+        assert tuple(rep.error[-1].tolist()) == w.final_error
+    # the file alone: the nominal row's maneuver planned again, the [truth] plant integrated
+    alone = simulate(load_scenario(path))
+    assert np.array_equal(alone.error[-1], out["final_error"][completed[0].index])
+    assert np.array_equal(alone.tracking_std, out["tracking_std"][completed[0].index])
+
+
+def test_command_runs_a_row(capsys, row, row_plan, row_file, row_study, tmp_path):
+    out_dir = tmp_path / "mc"
+    code, out, err = run_main(capsys, "montecarlo", str(row_file), "--runs", "10",
+                              "--spread", "0.15", "--x0-spread", "0.05", "--json", "--out",
+                              str(out_dir))
+    assert code == 0 and err == ""
+    obj = json.loads(out)
+    # the command is the library's study of the same file (its densities are given)
+    assert {k: v for k, v in obj.items() if k not in ("elapsed_s", "workers", "chunk_size")} \
+        == row_study.summary(timing=False)
+    assert obj["n_robots"] == 3
+    for key in ("tracking_std", "tracking_bias", "tracking_rms"):
+        assert all(len(obj[key][q]) == 6 for q in ("median", "p5", "p95"))
+    assert all(len(w["final_error"]) == 6 and len(w["tracking_std"]) == 6
+               for w in obj["worst_runs"])
+    stem = "row3-mc_s0.15_x0.05"
+    rows = (out_dir / f"{stem}_runs.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    assert len(rows) == 11
+    states = ["p1_m", "p2_m", "p3_m", "v1_m_s", "v2_m_s", "v3_m_s"]
+    assert header[5:11] == [f"final_error_{s}" for s in states]
+    assert header[11:17] == [f"std_{s}" for s in states]
+    assert header[19:25] == [f"x0_{s}" for s in states]
+    assert header[25:31] == ["a1", "a2", "a3", "alpha1", "alpha2", "alpha3"]
+    assert header[31:37] == ["e1_2", "e1_3", "e2_1", "e2_3", "e3_1", "e3_2"]
+    assert header[37:39] == ["contact_distance1_m", "contact_distance2_m"]
+    assert header[39:] == ["radius1_m", "radius2_m", "radius3_m", "magnetic_ratio1",
+                           "magnetic_ratio2", "magnetic_ratio3", "wall_ratio1", "wall_ratio2",
+                           "wall_ratio3", "viscosity_Pa_s"]
+    inp = row_study.inputs
+    for i, line in enumerate(rows[1:]):
+        cells = line.split(",")
+        assert len(cells) == len(header)
+        assert [float(c) for c in cells[31:37]] == inp.e[i][~np.eye(3, dtype=bool)].tolist()
+        assert [float(c) for c in cells[37:39]] == inp.contact_distance[i].tolist()
+    for name in (f"{stem}_montecarlo.md", f"{stem}_hist.png", "row3-mc_success_vs_spread.png"):
+        assert (out_dir / name).is_file(), name
+    first = obj["worst_runs"][0]
+    rep = mc.replay_run(row, out_dir / f"{stem}_run{first['index']}.toml", plan=row_plan)
+    assert rep.error[-1].tolist() == first["final_error"]
+    md = (out_dir / f"{stem}_montecarlo.md").read_text()
+    assert "| p3 |" in md and "| v3 |" in md and "e_matrix" in md
+
+
+def test_command_text_of_a_row(capsys, row_file):
+    code, out, err = run_main(capsys, "montecarlo", str(row_file), "--runs", "3",
+                              "--spread", "0.05")
+    assert code == 0 and err == ""
+    lines = out.splitlines()
+    assert [ln.split(":")[0].strip() for ln in lines if ln.startswith("  p") or
+            ln.startswith("  v")] == ["p1", "p2", "p3", "v1", "v2", "v3"]
+    worst = [ln for ln in lines if ln.startswith("  run ")]
+    taus = [ln.split("tau = [")[1].split("]")[0] for ln in worst]
+    assert worst and all(t.count(",") == 2 for t in taus)  # one magnetic ratio per robot
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["--controller", "lqg"], "--controller = 'lqg': runs rows of at most 2 robots"),
+    (["--controller", "backstepping"], "--controller = 'backstepping'"),
+    (["--measure-period", "0.02"], "--measure-period = 0.02: applies to two robots only"),
+    (["--delay", "1"], "--delay = 1: applies to two robots only"),
+])
+def test_command_refuses_what_a_row_does_not_have(capsys, row_file, argv, fragment):
+    code, out, err = run_main(capsys, "montecarlo", str(row_file), "--runs", "2", *argv)
+    assert code == 2 and out == ""
+    assert err.count("\n") == 1 and fragment in err and "N = 3" in err

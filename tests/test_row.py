@@ -339,7 +339,7 @@ e_matrix = [[0, 2e-8, 3e-8], [1e-8, 0, 3e-8], [1e-8, 2e-8, 0]]
         scenario_from_text(text + '[gap]\nexpr = "1e-2"\n')
 
 
-@pytest.mark.parametrize("command", ["controllability", "observability", "montecarlo"])
+@pytest.mark.parametrize("command", ["controllability", "observability"])
 def test_two_robot_commands_refuse_a_row(command, tmp_path, capsys):
     path = tmp_path / "row3.toml"
     path.write_text(ROW3_TOML)
@@ -348,11 +348,13 @@ def test_two_robot_commands_refuse_a_row(command, tmp_path, capsys):
     assert "n_robots = 3" in err and "two robots" in err and err.count("\n") == 1
 
 
-def test_simulate_of_a_row_needs_its_controller_table(tmp_path, capsys):
-    """simulate runs rows (tests/test_registry.py); without [controller] it says so."""
+@pytest.mark.parametrize("command", ["simulate", "montecarlo"])
+def test_simulate_of_a_row_needs_its_controller_table(command, tmp_path, capsys):
+    """simulate and montecarlo run rows (tests/test_registry.py, tests/test_montecarlo.py);
+    without [controller] they say so."""
     path = tmp_path / "row3.toml"
     path.write_text(ROW3_TOML)
-    assert main(["simulate", str(path)]) == 2
+    assert main([command, str(path)]) == 2
     err = capsys.readouterr().err
     assert "[controller] = '<missing>': is required" in err and err.count("\n") == 1
 

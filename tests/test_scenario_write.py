@@ -301,3 +301,24 @@ def test_replay_files_round_trip_and_keep_every_table(adaptive_study):
     assert back.simulation.seed == int(study.inputs.noise_seed[run.index])
     assert_round_trip(back)
 
+
+def test_replay_files_of_a_row_round_trip_with_its_truth():
+    """A row's replay file: the nominal row and [maneuver], a [truth] of e_matrix and
+    contact_distances equal to the drawn run bit for bit (the study's bit-for-bit replay
+    through simulate is in tests/test_montecarlo.py)."""
+    nominal = scenario_from_dict(copy.deepcopy(ROW3), "row3")
+    inputs = mc.draw_runs(nominal, 3, 0.1, x0_spread=0.01, seed=5)
+    for i in range(3):
+        text = mc.scenario_toml(nominal, inputs, i, spread=0.1, seed=5)
+        back = scenario_from_text(text)
+        assert back.row == nominal.row and back.maneuver == nominal.maneuver
+        assert back.row_design == nominal.row_design
+        t = back.truth
+        assert t.a == tuple(inputs.a[i].tolist()) and t.alpha == tuple(inputs.alpha[i].tolist())
+        assert [list(r) for r in t.e_matrix] == inputs.e[i].tolist()
+        assert t.contact_distances == tuple(inputs.contact_distance[i].tolist())
+        assert back.plant_coefficients == t and t != nominal.row
+        assert back.simulation.x0 == tuple(inputs.x0[i].tolist())
+        assert back.simulation.seed == int(inputs.noise_seed[i])
+        assert "true design: radius = [" in text
+        assert_round_trip(back)

@@ -264,6 +264,9 @@ def observability(args) -> int:
 def montecarlo(args) -> int:
     """``lti-microbots montecarlo SCENARIO --runs N --spread S [...]``.
 
+    Two robots or a row of N (tracked along its ``[maneuver]`` by a kind
+    registered for N; another kind is refused naming ``--controller``).
+
     Parameters
     ----------
     args : argparse.Namespace
@@ -283,7 +286,6 @@ def montecarlo(args) -> int:
     from ..reports.outputs import emit_json, prepare_out
     from ..studies.montecarlo.study import run_study
 
-    _two_robots(args, "montecarlo")
     runs = getattr(args, "runs", 100)
     spread = getattr(args, "spread", 0.05)
     x0_spread = getattr(args, "x0_spread", 0.0) or 0.0

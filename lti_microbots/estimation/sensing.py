@@ -126,12 +126,18 @@ def with_sensing(scenario, *, period=None, delay=None, key_period="--measure-per
     Raises
     ------
     InputError
-        A period that is not a positive multiple of the control period, or a
-        delay that is not a non-negative integer.
+        A period that is not a positive multiple of the control period, a
+        delay that is not a non-negative integer, or either of them for a row
+        of N > 2 robots (the ``[sensing]`` table is for two robots).
     """
     spec = getattr(scenario, "sensing", None) or SensingSpec()
     changes = {}
     sim = scenario.simulation
+    n = getattr(scenario, "n_robots", 2)
+    if n > 2 and (period is not None or delay is not None):  # as the [sensing] table
+        key, value = (key_period, period) if period is not None else (key_delay, delay)
+        raise InputError(key, value, f"applies to two robots only (here N = {n}): a row is "
+                         "measured at every control period, without delay")
     if period is not None:
         check_period(period, sample_time=sim.sample_time, key=key_period,
                      duration=sim.duration)

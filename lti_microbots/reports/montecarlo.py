@@ -42,6 +42,14 @@ def _mm(v, digits=3):
     return "n/a" if v is None or not math.isfinite(v) else f"{v * 1e3:.{digits}g}"
 
 
+def _states(result: StudyResult) -> list[tuple[str, str]]:
+    """``(name, unit)`` of the 2N states: ``p1..pN`` in mm, then ``v1..vN`` in mm/s."""
+    from ..model.row import state_names
+
+    n = result.inputs.n_robots
+    return [(name, "mm" if k < n else "mm/s") for k, name in enumerate(state_names(n))]
+
+
 def study_text(result: StudyResult) -> str:
     """Human summary of a study for the terminal (mm, mm/s, %).
 
@@ -79,8 +87,7 @@ def study_text(result: StudyResult) -> str:
             return "n/a"
         return f"{_mm(stat.median[k], 4)} [{_mm(stat.p5[k], 4)}, {_mm(stat.p95[k], 4)}]"
 
-    for k, (name, unit) in enumerate(zip(("p1", "p2", "v1", "v2"),
-                                         ("mm", "mm", "mm/s", "mm/s"), strict=True)):
+    for k, (name, unit) in enumerate(_states(r)):
         lines.append(f"  {name}: bias {q(r.tracking_bias, k)}  std {q(ts, k)}  "
                      f"RMS {q(r.tracking_rms, k)} {unit}")
     s = r.saturation
@@ -99,15 +106,23 @@ def study_text(result: StudyResult) -> str:
 
 
 def _params_short(w: RunRecord) -> str:
+    """The run's true parameters in one line (N values per robot quantity)."""
+    def vec(values, scale=1.0):
+        return "[" + ", ".join(f"{v * scale:.4g}" for v in values) + "]"
+
     if w.design is not None:
         d = w.design
-        return ("r = [{:.4g}, {:.4g}] mm, tau = [{:.4g}, {:.4g}], beta = [{:.4g}, {:.4g}], "
-                "eta = {:.4g} Pa.s").format(d["radius"][0] * 1e3, d["radius"][1] * 1e3,
-                                            *d["magnetic_ratio"], *d["wall_ratio"],
-                                            d["viscosity"])
-    c = w.coefficients
-    return "a = [{:.4g}, {:.4g}], alpha = [{:.4g}, {:.4g}], e = [{:.4g}, {:.4g}]".format(
-        *c["a"], *c["alpha"], *c["e"])
+        parts = [("r", vec(d["radius"], 1e3) + " mm"), ("tau", vec(d["magnetic_ratio"])),
+                 ("beta", vec(d["wall_ratio"])), ("eta", f"{d['viscosity']:.4g} Pa.s")]
+    else:
+        c = w.coefficients
+        parts = [("a", vec(c["a"])), ("alpha", vec(c["alpha"]))]
+        if "e" in c:  # two robots
+            parts.append(("e", vec(c["e"])))
+        else:  # a row: the off-diagonal e_ij, row-major
+            parts.append(("e_ij", vec([v for i, r in enumerate(c["e_matrix"])
+                                       for j, v in enumerate(r) if i != j])))
+    return ", ".join(f"{name} = {value}" for name, value in parts)
 
 
 def study_stem(result: StudyResult) -> str:
@@ -132,7 +147,7 @@ def study_stem(result: StudyResult) -> str:
 
 
 def plot_histograms(result: StudyResult, path: Path) -> Path:
-    """Histograms: tracking std of p1 and p2, final position error, saturation fraction.
+    """Histograms: tracking std of p1..pN, final position error, saturation fraction.
 
     Parameters
     ----------
@@ -148,25 +163,27 @@ def plot_histograms(result: StudyResult, path: Path) -> Path:
     """
     out = result.outputs
     done = out["completed"]
-    fig = _figure((9, 6.5))
-    axes = fig.subplots(2, 2)
+    n = result.inputs.n_robots
+    fig = _figure((max(9, 3 * n), 6.5))
+    grid = fig.add_gridspec(2, 2 * n)  # N robots above (two columns each), two panels below
     fig.suptitle(f"{result.scenario}: {result.runs} runs, spread {result.spread:g} "
                  f"(success {100 * result.success_rate:.1f} %)")
-    for k, ax in enumerate(axes[0]):
+    for k in range(n):
+        ax = fig.add_subplot(grid[0, 2 * k:2 * k + 2])
         v = out["tracking_std"][done, k] * 1e3
         v = v[np.isfinite(v)]
         _log_hist(ax, v)
         ax.set_xlabel(f"tracking std of p{k + 1} [mm]")
         ax.set_ylabel("runs")
-    fpe = np.max(np.abs(out["final_error"][done, :2]), axis=1) * 1e3
-    ax = axes[1, 0]
+    fpe = np.max(np.abs(out["final_error"][done, :n]), axis=1) * 1e3
+    ax = fig.add_subplot(grid[1, :n])
     _log_hist(ax, fpe[np.isfinite(fpe)])
     ax.axvline(result.position_bound * 1e3, color="k", ls="--", lw=1,
                label=f"bound {result.position_bound * 1e3:g} mm")
     ax.set_xlabel("final position error max_i |p_i - p_ri| [mm]")
     ax.set_ylabel("runs")
     ax.legend(loc="best", fontsize=8)
-    ax = axes[1, 1]
+    ax = fig.add_subplot(grid[1, n:])
     ax.hist(out["saturation_fraction"], bins=30, color="C1")
     ax.set_xlabel("saturation fraction")
     ax.set_ylabel("runs")
@@ -267,8 +284,7 @@ def study_markdown(result: StudyResult, *, images: dict | None = None) -> str:
                               for b in s["success_rate_by_bound"]]), ""]
     ts = r.tracking_std
     rows = []
-    for k, (name, unit) in enumerate(zip(("p1", "p2", "v1", "v2"),
-                                         ("mm", "mm", "mm/s", "mm/s"), strict=True)):
+    for k, (name, unit) in enumerate(_states(r)):
         if ts.count:
             rows.append([name, _mm(ts.median[k], 4), _mm(ts.p5[k], 4), _mm(ts.p95[k], 4),
                          unit])
@@ -375,14 +391,22 @@ def _write_csv(result: StudyResult, path: Path) -> None:
     import csv
 
     inp, out = result.inputs, result.outputs
-    header = ["run", "noise_seed", "success", "completed", "contact_time_s",
-              "final_error_p1_m", "final_error_p2_m", "final_error_v1_m_s", "final_error_v2_m_s",
-              "std_p1_m", "std_p2_m", "std_v1_m_s", "std_v2_m_s", "saturation_fraction",
-              "max_abs_u_T_m", "x0_p1_m", "x0_p2_m", "x0_v1_m_s", "x0_v2_m_s", "a1", "a2",
-              "alpha1", "alpha2", "e1", "e2", "contact_distance_m"]
+    n = inp.n_robots
+    states = [f"{name}_{'m' if unit == 'mm' else 'm_s'}" for name, unit in _states(result)]
+    robots = range(1, n + 1)
+    row_e = inp.e.ndim == 3  # a row: e_ij (i != j) and the N-1 contact distances
+    off = ~np.eye(n, dtype=bool)
+    header = (["run", "noise_seed", "success", "completed", "contact_time_s"]
+              + [f"final_error_{s}" for s in states] + [f"std_{s}" for s in states]
+              + ["saturation_fraction", "max_abs_u_T_m"] + [f"x0_{s}" for s in states]
+              + [f"a{i}" for i in robots] + [f"alpha{i}" for i in robots]
+              + ([f"e{i}_{j}" for i in robots for j in robots if i != j] if row_e
+                 else ["e1", "e2"])
+              + ([f"contact_distance{i}_m" for i in range(1, n)] if row_e
+                 else ["contact_distance_m"]))
     if inp.design is not None:
-        header += ["radius1_m", "radius2_m", "magnetic_ratio1", "magnetic_ratio2",
-                   "wall_ratio1", "wall_ratio2", "viscosity_Pa_s"]
+        header += ([f"radius{i}_m" for i in robots] + [f"magnetic_ratio{i}" for i in robots]
+                   + [f"wall_ratio{i}" for i in robots] + ["viscosity_Pa_s"])
     with atomic_open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(header)
@@ -390,7 +414,8 @@ def _write_csv(result: StudyResult, path: Path) -> None:
             row = [i, int(inp.noise_seed[i]), int(out["success"][i]), int(out["completed"][i]),
                    out["contact_time"][i], *out["final_error"][i], *out["tracking_std"][i],
                    out["saturation_fraction"][i], out["max_abs_u"][i], *inp.x0[i], *inp.a[i],
-                   *inp.alpha[i], *inp.e[i], inp.contact_distance[i]]
+                   *inp.alpha[i], *(inp.e[i][off] if row_e else inp.e[i]),
+                   *np.atleast_1d(inp.contact_distance[i])]
             if inp.design is not None:
                 d = inp.design
                 row += [*d["radius"][i], *d["magnetic_ratio"][i], *d["wall_ratio"][i],

@@ -7,7 +7,8 @@ modules.
 from ...base.lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
-    "draws": ("RunInputs", "draw_runs", "density_follows_tau", "check_study_args"),
+    "draws": ("RunInputs", "draw_runs", "density_follows_tau", "physical_design",
+              "check_study_args"),
     "replay": ("scenario_toml", "run_scenario", "replay_run"),
     "results": (
         "REPORT_BOUNDS", "Quantiles", "RunRecord", "StudyResult", "success_mask",

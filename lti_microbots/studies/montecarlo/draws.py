@@ -9,20 +9,31 @@ Distribution (relative spread ``S``)
 Each perturbed parameter is ``p = p_nom * m`` with an independent log-normal
 factor ``m = exp(sigma z - sigma^2 / 2)``, ``z`` standard normal,
 ``sigma^2 = ln(1 + S^2)``: mean of ``m`` exactly 1, relative standard
-deviation exactly ``S``, always positive.
+deviation exactly ``S``, always positive. The same rule for two robots and
+for a row of N robots (docs/nrobots.md); for N = 2 the draws below are the
+two-robot ones, number for number.
 
-* ``[design]`` scenarios: radius r_1, r_2, magnetic ratio tau_1, tau_2
-  (clipped to 1 so it stays in (0, 1]), wall ratio beta_1, beta_2 and the
-  viscosity eta (7 draws); a, alpha, e and the contact distance r_1 + r_2 are
-  re-derived by :class:`lti_microbots.model.parameters.Design`. The magnetization
-  stays at the scenario's value; the densities stay at the scenario's values
-  when its ``[design]`` gives ``density``, and otherwise follow each drawn tau
-  by the default rule ``tau*7500 + (1 - tau)*1500`` kg/m^3
+* ``[design]`` scenarios of N robots: radius r_1..r_N, magnetic ratio
+  tau_1..tau_N (clipped to 1 so it stays in (0, 1]), wall ratio
+  beta_1..beta_N and the viscosity eta (3N + 1 draws, in that order: 7 for
+  two robots); a_i, alpha_i, the interaction e (e_1, e_2 for two robots, the
+  matrix e_ij of a row) and the contact distances r_i + r_{i+1} are
+  re-derived by :class:`lti_microbots.model.parameters.Design` (two robots) or
+  :class:`lti_microbots.model.parameters.RowDesign` and
+  :meth:`lti_microbots.model.row.RowCoefficients.from_design` (a row), the
+  path of a ``[design]`` table. The magnetization stays at the scenario's
+  value; the densities stay at the scenario's values when its ``[design]``
+  gives ``density``, and otherwise follow each drawn tau by the default rule
+  ``tau*7500 + (1 - tau)*1500`` kg/m^3
   (:func:`lti_microbots.model.parameters.default_density`), as the scenario file
   would give them for that tau (:func:`density_follows_tau`).
-* ``[normalized]`` scenarios: a_1, a_2, alpha_1, alpha_2, e_1, e_2 (6 draws).
-* Initial state, with ``x0_spread = s > 0``: ``x0 = x0_nom * (1 + s z)``
-  component-wise, z standard normal (a run drawn in contact is a failure).
+* ``[normalized]`` scenarios: a_1..a_N, alpha_1..alpha_N and each
+  off-diagonal e_ij in row-major order (e_12, e_13, ..., e_21, ...): 2N +
+  N(N-1) draws; for two robots a_1, a_2, alpha_1, alpha_2, e_1, e_2 (6). The
+  contact distances stay 0.
+* Initial state (2N entries), with ``x0_spread = s > 0``: ``x0 = x0_nom *
+  (1 + s z)`` component-wise, z standard normal (a run drawn in contact is a
+  failure).
 
 Seeds
 -----
@@ -44,10 +55,12 @@ from pathlib import Path
 import numpy as np
 
 from ...base.errors import InputError
-from ...model.parameters import Design
+from ...model.parameters import Design, RowDesign
+from ...model.row import RowCoefficients
 from ...scenario.load import Scenario
 
-__all__ = ["RunInputs", "draw_runs", "density_follows_tau", "check_study_args"]
+__all__ = ["RunInputs", "draw_runs", "density_follows_tau", "physical_design",
+           "check_study_args"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,15 +71,20 @@ class RunInputs:
     ----------
     noise_seed : ndarray of int (R,)
         Seed of each run's measurement noise (``measurement_noise(std, N+1, seed)``).
-    x0 : ndarray (R, 4)
-        Initial states [m, m, m/s, m/s].
-    a, alpha, e : ndarray (R, 2)
-        True plant coefficients of (6).
-    contact_distance : ndarray (R,)
-        Gap at which the robots touch [m] (r1 + r2, or 0 for a normalized scenario).
+    x0 : ndarray (R, 2N)
+        Initial states [p1..pN, v1..vN] [m, m/s].
+    a, alpha : ndarray (R, N)
+        True drag [1/s] and magnetic coefficients [m/s^2 per T/m] of (6).
+    e : ndarray (R, 2) or (R, N, N)
+        True interaction [m^5/s^2]: ``e1, e2`` of two robots, or the matrix
+        ``e_ij`` of a row of N > 2 (zero diagonal).
+    contact_distance : ndarray (R,) or (R, N-1)
+        Gap at which neighbours touch [m] (r_i + r_{i+1}, or 0 for a
+        normalized scenario): one per run for two robots, one per run and
+        neighbour pair for a row.
     design : dict of ndarray or None
         ``radius`` [m], ``magnetic_ratio``, ``wall_ratio``, ``density`` [kg/m^3]
-        (R, 2) and ``viscosity`` [Pa.s] (R,) for a ``[design]`` scenario.
+        (R, N) and ``viscosity`` [Pa.s] (R,) for a ``[design]`` scenario.
     """
 
     noise_seed: np.ndarray
@@ -79,6 +97,29 @@ class RunInputs:
 
     def __len__(self) -> int:
         return int(self.noise_seed.size)
+
+    @property
+    def n_robots(self) -> int:
+        """Number of robots N."""
+        return int(self.a.shape[1])
+
+    def plants(self, rows=slice(None)) -> dict:
+        """The true plants of some runs, as ``simulate_batch`` takes them.
+
+        Parameters
+        ----------
+        rows : slice or array of int
+            The runs (rows of the arrays; default all).
+
+        Returns
+        -------
+        dict
+            ``a`` and ``alpha`` (R, N) and ``e`` (R, 2) of two robots, or
+            ``e_matrix`` (R, N, N) of a row
+            (:func:`lti_microbots.engine.simulation.simulate_batch`).
+        """
+        key = "e" if self.e.ndim == 2 else "e_matrix"
+        return {"a": self.a[rows], "alpha": self.alpha[rows], key: self.e[rows]}
 
     def take(self, start: int, stop: int) -> RunInputs:
         """Runs ``start .. stop - 1``.
@@ -148,7 +189,8 @@ def draw_runs(scenario: Scenario, runs: int, spread: float, *, x0_spread: float 
     Parameters
     ----------
     scenario : Scenario
-        The nominal scenario (its ``[design]`` or ``[normalized]`` model and x0).
+        The nominal scenario of two robots or a row of N (its ``[design]`` or
+        ``[normalized]`` model and x0).
     runs : int
         Number of runs to draw, >= 1.
     spread : float
@@ -163,7 +205,8 @@ def draw_runs(scenario: Scenario, runs: int, spread: float, *, x0_spread: float 
     Returns
     -------
     RunInputs
-        The true plants, initial states [m, m, m/s, m/s] and noise seeds of the runs.
+        The true plants, initial states [p1..pN, v1..vN] [m, m/s] and noise seeds of
+        the runs.
 
     Raises
     ------
@@ -172,43 +215,79 @@ def draw_runs(scenario: Scenario, runs: int, spread: float, *, x0_spread: float 
     """
     check_study_args(runs, spread, x0_spread, seed)
     nominal_x0 = np.asarray(scenario.simulation.x0, float)
-    design = scenario.design
-    n_par = 7 if design is not None else 6
+    n = scenario.n_robots
+    design = physical_design(scenario)
+    n_par = 3 * n + 1 if design is not None else 2 * n + n * (n - 1)  # 7 and 6 for N = 2
     z_par = np.empty((runs, n_par))
-    z_x0 = np.empty((runs, 4))
+    z_x0 = np.empty((runs, 2 * n))
     noise_seed = np.empty(runs, dtype=np.int64)
     for j in range(runs):
         par_ss, noise_ss = np.random.SeedSequence(int(seed), spawn_key=(start + j,)).spawn(2)
         rng = np.random.default_rng(par_ss)
         z_par[j] = rng.standard_normal(n_par)
-        z_x0[j] = rng.standard_normal(4)  # always drawn: x0_spread never shifts the rest
+        z_x0[j] = rng.standard_normal(2 * n)  # always drawn: x0_spread never shifts the rest
         noise_seed[j] = int(noise_ss.generate_state(1, np.uint64)[0] >> np.uint64(1))
     m = _lognormal(z_par, float(spread))
     x0 = nominal_x0 * (1.0 + float(x0_spread) * z_x0)
-    if design is None:
+    if design is None and n == 2:
         c = scenario.coefficients
         a = np.asarray(c.a) * m[:, 0:2]
         alpha = np.asarray(c.alpha) * m[:, 2:4]
         e = np.asarray(c.e) * m[:, 4:6]
         return RunInputs(noise_seed, x0, a, alpha, e, np.zeros(runs))
+    if design is None:  # a normalized row: a_i, alpha_i, then e_ij row-major off the diagonal
+        a_nom, alpha_nom, e_nom = scenario.row.arrays()
+        off = ~np.eye(n, dtype=bool)
+        e = np.zeros((runs, n, n))
+        e[:, off] = e_nom[off] * m[:, 2 * n:]
+        return RunInputs(noise_seed, x0, a_nom * m[:, 0:n], alpha_nom * m[:, n:2 * n], e,
+                         np.broadcast_to(np.asarray(scenario.row.contact_distances),
+                                         (runs, n - 1)).copy())
     rob = design.robots
-    radius = np.array([r.radius for r in rob]) * m[:, 0:2]
-    tau = np.minimum(np.array([r.magnetic_ratio for r in rob]) * m[:, 2:4], 1.0)
-    beta = np.array([r.wall_ratio for r in rob]) * m[:, 4:6]
-    eta = design.viscosity * m[:, 6]
+    radius = np.array([r.radius for r in rob]) * m[:, 0:n]
+    tau = np.minimum(np.array([r.magnetic_ratio for r in rob]) * m[:, n:2 * n], 1.0)
+    beta = np.array([r.wall_ratio for r in rob]) * m[:, 2 * n:3 * n]
+    eta = design.viscosity * m[:, 3 * n]
     # a [design] without density: the drawn tau re-derives it by the default rule
     density = None if density_follows_tau(scenario) else [r.density for r in rob]
-    a, alpha, e, rho = (np.empty((runs, 2)) for _ in range(4))
-    contact = np.empty(runs)
+    a, alpha, rho = (np.empty((runs, n)) for _ in range(3))
+    e = np.empty((runs, 2) if n == 2 else (runs, n, n))
+    contact = np.empty(runs if n == 2 else (runs, n - 1))
     for j in range(runs):  # the same path as a [design] table: replays are exact
-        dj = Design.from_lists(radius[j].tolist(), tau[j].tolist(), beta[j].tolist(), density,
-                               design.magnetization, float(eta[j]))
-        c = dj.coefficients()
-        a[j], alpha[j], e[j], contact[j] = c.a, c.alpha, c.e, c.contact_distance
+        args = (radius[j].tolist(), tau[j].tolist(), beta[j].tolist(), density,
+                design.magnetization, float(eta[j]))
+        if n == 2:
+            dj = Design.from_lists(*args)
+            c = dj.coefficients()
+            a[j], alpha[j], e[j], contact[j] = c.a, c.alpha, c.e, c.contact_distance
+        else:
+            dj = RowDesign.from_lists(*args)
+            c = RowCoefficients.from_design(dj)
+            a[j], alpha[j], e[j], contact[j] = c.a, c.alpha, c.e_matrix, c.contact_distances
         rho[j] = [r.density for r in dj.robots]
     return RunInputs(noise_seed, x0, a, alpha, e, contact,
                      {"radius": radius, "magnetic_ratio": tau, "wall_ratio": beta,
                       "viscosity": eta, "density": rho})
+
+
+def physical_design(scenario: Scenario) -> Design | RowDesign | None:
+    """The scenario's physical robots (its ``[design]``), two robots or a row.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A loaded scenario.
+
+    Returns
+    -------
+    Design, RowDesign or None
+        The two-robot :class:`~lti_microbots.model.parameters.Design`, the
+        :class:`~lti_microbots.model.parameters.RowDesign` of a row of N > 2,
+        or None for a ``[normalized]`` scenario.
+    """
+    if scenario.n_robots > 2:
+        return scenario.row_design
+    return scenario.design
 
 
 def density_follows_tau(scenario: Scenario) -> bool:
@@ -234,7 +313,8 @@ def density_follows_tau(scenario: Scenario) -> bool:
     from ...model.parameters import default_density
     from ...scenario.load import BUILTIN_SCENARIOS, MAX_SCENARIO_BYTES
 
-    if scenario.design is None:
+    design = physical_design(scenario)
+    if design is None:
         return False
     src = str(scenario.source)
     try:
@@ -249,4 +329,4 @@ def density_follows_tau(scenario: Scenario) -> bool:
         return False
     if not isinstance(table, dict) or "density" in table:
         return False
-    return all(r.density == default_density(r.magnetic_ratio) for r in scenario.design.robots)
+    return all(r.density == default_density(r.magnetic_ratio) for r in design.robots)

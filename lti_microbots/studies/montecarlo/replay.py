@@ -3,7 +3,10 @@
 :func:`scenario_toml` writes run ``i`` of a study as a scenario file: the
 model tables are the study's **nominal** model (the controller's), ``[truth]``
 holds the run's **true** plant, ``[simulation]`` its initial state and noise
-seed; :func:`replay_run` simulates it again, bit for bit.
+seed; :func:`replay_run` simulates it again, bit for bit. A row of N > 2
+robots is written the same way: its nominal ``[design]``/``[normalized]`` and
+``[maneuver]`` (the controller's reference), and a ``[truth]`` of ``a``,
+``alpha`` (N values), ``e_matrix`` (N x N) and ``contact_distances`` (N-1).
 """
 
 from __future__ import annotations
@@ -67,9 +70,14 @@ def scenario_toml(nominal: Scenario, inputs: RunInputs, index: int, *, spread: f
     doc = scenario_to_dict(nominal)
     doc["name"] = f"{nominal.name}-mc-s{spread:g}-run{index}"
     doc["description"] = f"Monte Carlo run {index} of {nominal.name}"
-    doc["truth"] = {"a": _floats(inputs.a[j]), "alpha": _floats(inputs.alpha[j]),
-                    "e": _floats(inputs.e[j]),
-                    "contact_distance": float(inputs.contact_distance[j])}
+    if inputs.e.ndim == 2:  # two robots
+        doc["truth"] = {"a": _floats(inputs.a[j]), "alpha": _floats(inputs.alpha[j]),
+                        "e": _floats(inputs.e[j]),
+                        "contact_distance": float(inputs.contact_distance[j])}
+    else:  # a row of N > 2: the interaction matrix and the N-1 contact distances
+        doc["truth"] = {"a": _floats(inputs.a[j]), "alpha": _floats(inputs.alpha[j]),
+                        "e_matrix": [_floats(r) for r in inputs.e[j]],
+                        "contact_distances": _floats(inputs.contact_distance[j])}
     doc["simulation"].update(x0=_floats(inputs.x0[j]), seed=int(inputs.noise_seed[j]))
     if controller is not None:
         doc["controller"]["kind"] = controller
@@ -145,5 +153,5 @@ def replay_run(nominal, run, *, plan: LoopPlan | None = None) -> SimulationResul
         kind = true.controller.kind
         measure = (true.extensions.get("observer", {}).get("model")
                    if kind in ("lqg", "adaptive") else None)
-        plan = prepare_loop(nominal, kind=kind, measure=measure)
+        plan = prepare_loop(nominal, kind=kind, measure=measure)  # a row: replans its maneuver
     return simulate(true, plan=plan)

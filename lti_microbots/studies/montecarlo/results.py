@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .draws import RunInputs
+from .draws import RunInputs, physical_design
 from .replay import scenario_toml
 
 __all__ = ["REPORT_BOUNDS", "Quantiles", "RunRecord", "StudyResult", "success_mask",
@@ -76,25 +76,27 @@ class RunRecord:
         The run's index in the study.
     noise_seed : int
         Seed of its measurement noise.
-    x0 : tuple of 4 floats
-        Initial state [m, m, m/s, m/s].
+    x0 : tuple of 2N floats
+        Initial state [p1..pN, v1..vN] [m, m/s].
     coefficients : dict
-        True ``a`` [1/s], ``alpha`` [m/s^2 per T/m], ``e`` [m^5/s^2] (per robot)
-        and ``contact_distance`` [m].
+        True ``a`` [1/s], ``alpha`` [m/s^2 per T/m] (per robot) and, for two
+        robots, ``e`` [m^5/s^2] (per robot) and ``contact_distance`` [m]; for a
+        row of N > 2, ``e_matrix`` (N x N) [m^5/s^2] and ``contact_distances``
+        (N-1) [m] (the keys of its ``[truth]`` table).
     design : dict or None
         True ``radius`` [m], ``magnetic_ratio``, ``wall_ratio``, ``viscosity``
         [Pa.s], ``density`` [kg/m^3], ``magnetization`` [A/m] of a
-        ``[design]`` scenario.
+        ``[design]`` scenario (lists of N).
     completed : bool
         No contact and a finite state to the end.
     success : bool
         Completed within the study's position bound.
     contact_time : float or None
         When the robots touched [s] (None: never).
-    final_error : tuple of 4 floats
-        x - x_r at the last sample [m, m, m/s, m/s].
-    tracking_std : tuple of 4 floats
-        Std of x - x_r over the stats window [m, m, m/s, m/s].
+    final_error : tuple of 2N floats
+        x - x_r at the last sample [p1..pN, v1..vN] [m, m/s].
+    tracking_std : tuple of 2N floats
+        Std of x - x_r over the stats window [m, m/s].
     saturation_fraction : float
         Share of samples with a saturated input [-].
     max_abs_u : float
@@ -122,7 +124,7 @@ class RunRecord:
     @property
     def final_position_error(self) -> float:
         """max_i |p_i - p_ri| at the last sample [m] (NaN if not reached)."""
-        return float(max(abs(self.final_error[0]), abs(self.final_error[1])))
+        return float(max(abs(v) for v in self.final_error[: len(self.final_error) // 2]))
 
     def to_dict(self) -> dict:
         out = {"index": self.index, "noise_seed": self.noise_seed, "x0": list(self.x0),
@@ -160,7 +162,7 @@ class StudyResult:
     success_interval : tuple
         Wilson 95 % interval of the success rate.
     tracking_std : Quantiles
-        Of the 4 tracking stds [m, m, m/s, m/s] over the completed runs.
+        Of the 2N tracking stds [p1..pN, v1..vN] [m, m/s] over the completed runs.
     final_position_error : Quantiles
         Of max_i |p_i - p_ri| at the end [m] over the completed runs.
     saturation : dict
@@ -188,7 +190,7 @@ class StudyResult:
     delay : int
         Measurement periods of latency.
     tracking_bias, tracking_rms : Quantiles or None
-        Of the 4 tracking biases (mean error) and RMS [m, m, m/s, m/s] over the
+        Of the 2N tracking biases (mean error) and RMS [m, m/s] over the
         completed runs: the std hides a bias.
     verdicts : dict
         Number of runs per verdict (:mod:`lti_microbots.engine.verdicts`).
@@ -246,7 +248,8 @@ class StudyResult:
     def summary(self, *, timing: bool = True) -> dict:
         """JSON-safe object of ``montecarlo --json`` (SI units)."""
         out = {
-            "scenario": self.scenario, "controller": self.controller,
+            "scenario": self.scenario, "n_robots": self.inputs.n_robots,
+            "controller": self.controller,
             "measure": self.measure, "measure_period": self.measure_period,
             "delay": self.delay, "runs": self.runs, "spread": self.spread,
             "x0_spread": self.x0_spread, "seed": self.seed,
@@ -288,7 +291,8 @@ def success_mask(outputs: dict, bound: float) -> np.ndarray:
     Parameters
     ----------
     outputs : dict of ndarray
-        Per-run outcomes (``completed``, ``final_error`` R x 4 [m, m, m/s, m/s]).
+        Per-run outcomes (``completed``, ``final_error`` R x 2N [p1..pN, v1..vN],
+        m and m/s).
     bound : float
         Bound on max_i |p_i(T) - p_ri(T)| [m].
 
@@ -297,7 +301,7 @@ def success_mask(outputs: dict, bound: float) -> np.ndarray:
     ndarray of bool (R,)
         Completed, finite and within the bound.
     """
-    fe = outputs["final_error"][:, :2]
+    fe = _positions(outputs["final_error"])
     with np.errstate(invalid="ignore"):
         return outputs["completed"] & np.all(np.isfinite(fe), axis=1) \
             & (np.max(np.abs(fe), axis=1) <= bound)
@@ -310,9 +314,14 @@ def _verdict_counts(outputs, bound) -> dict:
     fe = outputs["final_error"]
     v = batch_verdicts(outputs["completed"], np.isfinite(outputs["contact_time"])
                        & ~outputs["completed"], np.all(np.isfinite(fe), axis=1), False,
-                       np.max(np.abs(fe[:, :2]), axis=1),
+                       np.max(np.abs(_positions(fe)), axis=1),
                        outputs.get("initial_error", 0.0), bound=bound)
     return {k: int(np.count_nonzero(v == k)) for k in VERDICTS if np.any(v == k)}
+
+
+def _positions(final_error: np.ndarray) -> np.ndarray:
+    """The position columns p1..pN of per-run errors (R, 2N)."""
+    return final_error[:, : final_error.shape[1] // 2]
 
 
 def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple:
@@ -350,12 +359,17 @@ def _record(scenario, inputs, outputs, i, spread, seed, controller=None,
                   "wall_ratio": d["wall_ratio"][i].tolist(),
                   "viscosity": float(d["viscosity"][i]),
                   "density": d["density"][i].tolist(),
-                  "magnetization": scenario.design.magnetization}
+                  "magnetization": physical_design(scenario).magnetization}
     ct = outputs["contact_time"][i]
+    coefficients = {"a": inputs.a[i].tolist(), "alpha": inputs.alpha[i].tolist()}
+    if inputs.e.ndim == 2:  # two robots
+        coefficients.update(e=inputs.e[i].tolist(),
+                            contact_distance=float(inputs.contact_distance[i]))
+    else:  # a row: the keys of its [truth] table
+        coefficients.update(e_matrix=inputs.e[i].tolist(),
+                            contact_distances=inputs.contact_distance[i].tolist())
     return RunRecord(
-        int(i), int(inputs.noise_seed[i]), tuple(inputs.x0[i].tolist()),
-        {"a": inputs.a[i].tolist(), "alpha": inputs.alpha[i].tolist(),
-         "e": inputs.e[i].tolist(), "contact_distance": float(inputs.contact_distance[i])},
+        int(i), int(inputs.noise_seed[i]), tuple(inputs.x0[i].tolist()), coefficients,
         design, bool(outputs["completed"][i]), bool(outputs["success"][i]),
         None if not np.isfinite(ct) else float(ct), tuple(fe.tolist()),
         tuple(outputs["tracking_std"][i].tolist()), float(outputs["saturation_fraction"][i]),
@@ -416,7 +430,7 @@ def assemble_study(scenario, inputs: RunInputs, outputs: dict, *, runs, spread, 
         The study.
     """
     completed = outputs["completed"]
-    fpe = np.max(np.abs(outputs["final_error"][:, :2]), axis=1)
+    fpe = np.max(np.abs(_positions(outputs["final_error"])), axis=1)
     sat = outputs["saturation_fraction"]
     n_success = int(np.count_nonzero(outputs["success"]))
     # worst first: contact runs by earliest contact, then completed runs by final error
@@ -426,7 +440,8 @@ def assemble_study(scenario, inputs: RunInputs, outputs: dict, *, runs, spread, 
     done_idx = done_idx[np.argsort(-np.nan_to_num(fpe[done_idx], nan=np.inf), kind="stable")]
     order = np.concatenate([contact_idx, done_idx])[: max(0, int(worst))]
     names = ("radius, magnetic ratio, wall ratio (per robot) and viscosity"
-             if inputs.design is not None else "a, alpha, e (per robot)")
+             if inputs.design is not None else "a, alpha, e (per robot)" if inputs.e.ndim == 2
+             else "a, alpha (per robot) and e_ij (per ordered pair)")
     clip = "; magnetic ratio clipped to 1" if inputs.design is not None else ""
     distribution = _DISTRIBUTION.format(names=names, clip=clip)
     if x0_spread > 0:

@@ -81,9 +81,13 @@ DEFAULT_POSITION_BOUND = 1e-3
 CHUNK_MEMORY = 1 << 30
 #: Largest default chunk (beyond it the per-run cost no longer falls).
 MAX_CHUNK = 500
-#: Bytes per run and sample held by one chunk (noise, x, x_meas: 3 x 4 floats;
-#: u_cmd, u: 2 floats; flags; and the float temporaries of the statistics).
-_BYTES_PER_SAMPLE = 8 * (3 * 4 + 2 + 4) + 1
+
+
+def _bytes_per_sample(states: int) -> int:
+    """Bytes per run and sample held by one chunk of ``states`` = 2N states (noise, x,
+    x_meas: 3 x 2N floats; u_cmd, u: 2 floats; flags; and the float temporaries of the
+    statistics): 145 for two robots."""
+    return 8 * (3 * states + 2 + 4) + 1
 
 
 class MonteCarloError(ComputationError):
@@ -156,20 +160,22 @@ def run_chunk(task: ChunkTask) -> dict:
     dict
         ``start`` and per run: ``alive_until`` (samples simulated),
         ``completed``, ``contact_time`` [s] (NaN: none), ``final_error`` and
-        ``tracking_std``, ``tracking_bias``, ``tracking_rms`` (R x 4, [m, m, m/s,
-        m/s]), ``saturation_fraction`` [-], ``max_abs_u`` [T/m],
+        ``tracking_std``, ``tracking_bias``, ``tracking_rms`` (R x 2N, [p1..pN,
+        v1..vN] in m and m/s), ``saturation_fraction`` [-], ``max_abs_u`` [T/m],
         ``initial_error`` (max_i |p_i - p_ri| at t = 0 [m], for the verdicts).
     """
     inp, plan = task.inputs, task.plan
     R, n = len(inp), plan.t.size
+    N = inp.n_robots
     out = {"start": task.start,
            "alive_until": np.zeros(R, np.int64), "completed": np.zeros(R, bool),
-           "contact_time": np.full(R, np.nan), "final_error": np.full((R, 4), np.nan),
-           "tracking_std": np.full((R, 4), np.nan), "saturation_fraction": np.zeros(R),
-           "max_abs_u": np.zeros(R), "tracking_bias": np.full((R, 4), np.nan),
-           "tracking_rms": np.full((R, 4), np.nan),
-           "initial_error": np.max(np.abs(inp.x0[:, :2] - plan.x_ref[0, :2]), axis=1)}
-    ok = np.flatnonzero((inp.x0[:, 0] - inp.x0[:, 1]) > inp.contact_distance)
+           "contact_time": np.full(R, np.nan), "final_error": np.full((R, 2 * N), np.nan),
+           "tracking_std": np.full((R, 2 * N), np.nan), "saturation_fraction": np.zeros(R),
+           "max_abs_u": np.zeros(R), "tracking_bias": np.full((R, 2 * N), np.nan),
+           "tracking_rms": np.full((R, 2 * N), np.nan),
+           "initial_error": np.max(np.abs(inp.x0[:, :N] - plan.x_ref[0, :N]), axis=1)}
+    gaps = inp.x0[:, :N - 1] - inp.x0[:, 1:N]  # every neighbour gap above its contact
+    ok = np.flatnonzero(np.all(gaps > inp.contact_distance.reshape(R, N - 1), axis=1))
     out["contact_time"][np.setdiff1d(np.arange(R), ok)] = 0.0
     if ok.size == 0:
         return out
@@ -177,8 +183,7 @@ def run_chunk(task: ChunkTask) -> dict:
     noise = np.empty((sel.size, n, len(task.noise_std)))
     for j, r in enumerate(sel):
         noise[j] = measurement_noise(task.noise_std, n, int(inp.noise_seed[r]))
-    params = {"a": inp.a[sel], "alpha": inp.alpha[sel], "e": inp.e[sel]}
-    res = simulate_batch(plan, params, inp.x0[sel], noise,
+    res = simulate_batch(plan, inp.plants(sel), inp.x0[sel], noise,
                          contact_distance=inp.contact_distance[sel], substeps=task.substeps,
                          engine="vector", vf=task.vf)
     del noise
@@ -210,7 +215,7 @@ def _as_scenario(scenario) -> Scenario:
     return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
 
 
-def default_chunk_size(runs: int, samples: int, workers: int = 1) -> int:
+def default_chunk_size(runs: int, samples: int, workers: int = 1, states: int = 4) -> int:
     """Runs per chunk: the runs split over the workers, capped by memory and MAX_CHUNK.
 
     Parameters
@@ -221,13 +226,15 @@ def default_chunk_size(runs: int, samples: int, workers: int = 1) -> int:
         Samples per run (N + 1).
     workers : int
         Worker processes.
+    states : int
+        States per run, 2N (default 4: two robots).
 
     Returns
     -------
     int
         Runs per chunk, >= 1 (:data:`CHUNK_MEMORY` bytes at most per chunk).
     """
-    by_memory = max(1, CHUNK_MEMORY // (samples * _BYTES_PER_SAMPLE))
+    by_memory = max(1, CHUNK_MEMORY // (samples * _bytes_per_sample(states)))
     return int(max(1, min(math.ceil(runs / max(1, workers)), by_memory, MAX_CHUNK)))
 
 
@@ -242,7 +249,9 @@ def run_study(scenario, runs: int = 100, spread: float = 0.05, *, x0_spread: flo
     Parameters
     ----------
     scenario : Scenario, str or Path
-        Nominal scenario (the controller's model).
+        Nominal scenario (the controller's model): two robots, or a row of N
+        robots (``[design]`` arrays of length N, tracked along its ``[maneuver]``
+        by a kind registered for N, :mod:`lti_microbots.controllers.registry`).
     runs : int
         Number of closed-loop runs (>= 1).
     spread : float
@@ -271,7 +280,8 @@ def run_study(scenario, runs: int = 100, spread: float = 0.05, *, x0_spread: flo
         Called with the number of runs of each finished chunk.
     controller : str, optional
         ``"backstepping"``, ``"tvlqr"``, ``"lqg"`` or ``"adaptive"`` (default
-        ``[controller] kind``).
+        ``[controller] kind``); for a row, a kind that supports N robots
+        (``tvlqr``; another is refused with ``controller.kind`` named).
     measure : str, optional
         What the lqg (or adaptive) filter sees (``full``, ``positions``, ``single``, ``centroid``).
 
@@ -309,7 +319,8 @@ def run_study(scenario, runs: int = 100, spread: float = 0.05, *, x0_spread: flo
                  else tuple(sim.noise_std))
     window = tuple(sim.stats_window) if sim.stats_window is not None else (0.0, sim.duration)
     inputs = draw_runs(scenario, runs, spread, x0_spread=x0_spread, seed=seed)
-    size = chunk_size or default_chunk_size(runs, plan.t.size, workers)
+    size = chunk_size or default_chunk_size(runs, plan.t.size, workers,
+                                            2 * scenario.n_robots)
     starts = list(range(0, runs, size))
     tasks = [ChunkTask(s, inputs.take(s, min(s + size, runs)), lite, noise_std,
                        window, int(substeps), float(sim.vf)) for s in starts]
