@@ -343,7 +343,7 @@ def run_noise(scenario: Scenario, plan: LoopPlan, *, noise_std=None, seed: int |
         Its ``[simulation]`` noise std and seed are the defaults.
     plan : LoopPlan
         The loop (its grid; its kind's filter's measurement model, if any).
-    noise_std, seed, measurement, measurement_std
+    noise_std, seed, measurement, measurement_std : optional
         As in :func:`simulate`.
     plan_measurement : bool, optional
         Without ``measurement``, measure what the plan's own filter measures
@@ -374,7 +374,19 @@ def run_noise(scenario: Scenario, plan: LoopPlan, *, noise_std=None, seed: int |
 
 
 def plant_contact(plant):
-    """The contact distance(s) of a true plant, as :func:`simulate_batch` takes them [m]."""
+    """The contact distance(s) of a true plant, as :func:`simulate_batch` takes them.
+
+    Parameters
+    ----------
+    plant : Coefficients or RowCoefficients
+        The true plant (two robots, or a row of N).
+
+    Returns
+    -------
+    float or numpy.ndarray (1, N-1)
+        ``contact_distance`` [m] of two robots, or the row's N-1 neighbour
+        contact distances [m] as one run's row.
+    """
     return (plant.contact_distance if hasattr(plant, "contact_distance")
             else np.asarray(plant.contact_distances)[None])
 
