@@ -63,6 +63,7 @@ SIMULATE_UNITS = {
     "nees_mean": "1", "nis_mean": "1", "nees_bounds_95": "1", "nis_bounds_95": "1",
     "vf_estimate_final": "m/s", "vf_std_final": "m/s",
     "measure_period": "s", "delay": "measurement periods", "artifact_diameters": "m",
+    "join_time": "s", "join_solve_time": "s", "join_max_abs_u": "T/m", "join_miss": "m",
 }
 
 OBSERVABILITY_UNITS = {

@@ -29,6 +29,13 @@ def _two_robots(args, name: str) -> None:
                          "along it)")
 
 
+def _with_start(scenario, args):
+    """``scenario`` with ``--start`` and ``--join-time`` applied to ``[reference]``."""
+    changes = {k: getattr(args, k, None) for k in ("start", "join_time")}
+    changes = {k: v for k, v in changes.items() if v is not None}
+    return scenario.with_reference(**changes) if changes and scenario.n_robots == 2 else scenario
+
+
 def plan(args) -> int:
     """``lti-microbots plan SCENARIO [--json] [--out DIR] [--points N]``.
 
@@ -179,7 +186,7 @@ def simulate(args) -> int:
     from ..reports.outputs import emit_json
     from ..studies.closed_loop import run_closed_loop
 
-    scenario = load_scenario(args.scenario)
+    scenario = _with_start(load_scenario(args.scenario), args)
     changes = {}
     if getattr(args, "sample_time", None) is not None:
         changes["sample_time"] = args.sample_time
@@ -296,7 +303,7 @@ def montecarlo(args) -> int:
     if not (isinstance(x0_spread, (int, float)) and math.isfinite(x0_spread)
             and x0_spread >= 0):
         raise InputError("x0-spread", x0_spread, "must be a number >= 0")
-    scenario = with_sensing(load_scenario(args.scenario),
+    scenario = with_sensing(_with_start(load_scenario(args.scenario), args),
                             period=getattr(args, "measure_period", None),
                             delay=getattr(args, "delay", None))
     out = prepare_out(args.out) if getattr(args, "out", None) else None
@@ -383,7 +390,7 @@ def compare(args) -> int:
     from ..studies.comparison import compare as compare_rows
     from ..studies.comparison import default_controllers
 
-    scenario = load_scenario(args.scenario)
+    scenario = _with_start(load_scenario(args.scenario), args)
     controllers = getattr(args, "controller", None)
     controllers = (tuple(dict.fromkeys(controllers)) if controllers
                    else default_controllers(scenario.n_robots))

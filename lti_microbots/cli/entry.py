@@ -191,6 +191,19 @@ def controller_flags(p) -> None:
                         "kind, else backstepping)")
 
 
+def start_flags(p) -> None:
+    """``--start {reference,measured,optimal}`` and ``--join-time T`` (override ``[reference]``)."""
+    p.add_argument("--start", choices=["reference", "measured", "optimal"], default=None,
+                   help="where the reference starts: the scenario's x_r(0), a coast and "
+                        "join from x0 (measured), or an optimal plan of (6) from x0 onto the "
+                        "reference (default: [reference] start, else the controller's: "
+                        "optimal for tvlqr and lqg when x0 is off the reference)")
+    p.add_argument("--join-time", type=_positive_float("--join-time"), default=None,
+                   metavar="T", help="time [s] at which a measured or optimal start joins "
+                                     "(default: [reference] join_time, else 1 s measured, "
+                                     "2 s optimal)")
+
+
 def sensing_flags(p) -> None:
     """``--measure-period TP`` and ``--delay D`` (override ``[sensing]``; docs/sensing.md)."""
     p.add_argument("--measure-period", type=_positive_float("--measure-period"), default=None,
@@ -270,6 +283,7 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="S", help="measurement noise std of the observer's outputs, SI: "
                                      "[m] for positions, [m/s] for the velocities of 'full'")
     controller_flags(p)
+    start_flags(p)
     p.add_argument("--integral", action="store_true",
                    help="integral action on the mean position error (tvlqr, lqg; sets "
                         "[controller] integral = true)")
@@ -306,6 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_positive_int_flag("--workers"), default=1, metavar="N",
                    help="worker processes (default 1: in this process)")
     controller_flags(p)
+    start_flags(p)
     p.add_argument("--measure", choices=MEASURES, default=None,
                    help="what the lqg filter sees (default: [observer] model, else full)")
     sensing_flags(p)
@@ -326,6 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--measure", choices=MEASURES, action="append", default=None,
                    help="measurement models of lqg; repeat for several (default: full, "
                         "positions)")
+    start_flags(p)
     p.set_defaults(func=_dispatch("compare"))
 
     p = sub.add_parser("atlas", help="controllability and its cost over a grid of designs")
@@ -396,6 +412,7 @@ FLAG_OF_KEY = {"controller.kind": ("controller", "--controller"),
                "simulation.seed": ("seed", "--seed"),
                "simulation.vf": ("vf", "--vf"),
                "reference.start": ("start", "--start"),
+               "reference.join_time": ("join_time", "--join-time"),
                "controller.integral": ("integral", "--integral"),
                "sensing.period": ("measure_period", "--measure-period"),
                "sensing.delay": ("delay", "--delay")}

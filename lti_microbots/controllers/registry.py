@@ -115,6 +115,10 @@ class ControllerKind:
         The largest N it supports (None: any N).
     starts : tuple of str
         The ``[reference] start`` values it accepts.
+    default_start : str
+        The start when ``[reference] start`` is not given: ``"reference"``, or
+        ``"optimal"`` (an optimal join from x0 when x0 is off the reference, else
+        the reference itself).
     sensing : bool
         It accepts a ``[sensing]`` measurement period and delay.
     runner : callable, str or None
@@ -135,7 +139,8 @@ class ControllerKind:
     options: tuple[OptionSpec, ...] = ()
     measures: bool = False
     max_robots: int | None = 2
-    starts: tuple[str, ...] = ("reference", "measured")
+    starts: tuple[str, ...] = ("reference", "measured", "optimal")
+    default_start: str = "reference"
     sensing: bool = True
     runner: Callable | str | None = None
     summary: Callable | str | None = None
@@ -304,10 +309,11 @@ BUILTIN_KINDS = (
     ControllerKind(
         "tvlqr", f"{_PKG}.tvlqr:plan_tvlqr",
         description="finite-horizon LQR on the exact sampled-data discretization of (8)",
-        max_robots=None),
+        max_robots=None, default_start="optimal"),
     ControllerKind(
         "lqg", f"{_PKG}.tvlqr:plan_lqg",
-        description="tvlqr fed by a time-varying Kalman filter (--measure)", measures=True),
+        description="tvlqr fed by a time-varying Kalman filter (--measure)", measures=True,
+        default_start="optimal"),
     ControllerKind(
         "adaptive", f"{_PKG}.adaptive:plan_adaptive",
         description="tvlqr re-planned on an augmented EKF's estimate of a, alpha, e and vf",

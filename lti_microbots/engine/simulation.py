@@ -56,6 +56,7 @@ _REEXPORTED = (LoopPlan, loop_controller, loop_estimator, ETDStepper)
 
 __all__ = [
     "prepare_loop",
+    "reference_start",
     "scenario_reference",
     "simulate_batch",
     "simulate",
@@ -95,15 +96,50 @@ def sample_grid(duration: float, sample_time: float) -> np.ndarray:
     return np.arange(n + 1) * sample_time
 
 
-def scenario_reference(scenario, duration: float | None = None):
+#: x0 is on the reference when no component differs from x_r(0) by more than this (SI).
+ON_REFERENCE = 1e-9
+
+
+def reference_start(scenario, kind: str | None = None) -> str:
+    """The ``[reference] start`` in force: the scenario's, else the controller kind's default.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+    kind : str, optional
+        The controller kind (default ``[controller] kind``).
+
+    Returns
+    -------
+    str
+        ``"reference"``, ``"measured"`` or ``"optimal"`` (the last as the default
+        of tvlqr and lqg: :attr:`~lti_microbots.controllers.registry.ControllerKind.default_start`).
+    """
+    if scenario.start is not None:
+        return scenario.start
+    try:
+        spec = get_kind(scenario.controller.kind if kind is None else kind)
+    except InputError:  # no [controller] table: the reference as planned
+        return "reference"
+    return spec.default_start
+
+
+def scenario_reference(scenario, duration: float | None = None, *, kind: str | None = None,
+                       start: str | None = None):
     """The reference of ``scenario`` over ``duration`` (default the simulation's).
 
     Two robots: ``[reference] start = "reference"`` (default) plans Lemma 1
     from the scenario's x_r1(0), xdot_r1(0); ``start = "measured"`` plans the
     reference that starts at the initial state ``simulation.x0`` and whose
     gap joins f(t) at ``join_time`` after a coast under u = 0
-    (:func:`lti_microbots.planning.joining.measured_reference`). N > 2 robots:
-    the ``[maneuver]`` plan (:func:`lti_microbots.planning.maneuver.plan_maneuver`).
+    (:func:`lti_microbots.planning.joining.measured_reference`); ``start =
+    "optimal"`` (the default of tvlqr and lqg, :func:`reference_start`) plans
+    Lemma 1 and, when x0 is off it (any component by more than
+    :data:`ON_REFERENCE`), the minimum-energy plan of (6) from x0 onto it at
+    ``join_time`` (:func:`lti_microbots.planning.optimal_join.optimal_join_reference`).
+    N > 2 robots: the ``[maneuver]`` plan
+    (:func:`lti_microbots.planning.maneuver.plan_maneuver`).
 
     Parameters
     ----------
@@ -111,6 +147,10 @@ def scenario_reference(scenario, duration: float | None = None):
         The scenario.
     duration : float, optional
         Horizon [s] (default ``simulation.duration``).
+    kind : str, optional
+        The controller kind whose default start applies (default ``[controller] kind``).
+    start : str, optional
+        The start to plan (default :func:`reference_start`).
 
     Returns
     -------
@@ -122,21 +162,32 @@ def scenario_reference(scenario, duration: float | None = None):
     InputError
         An N-robot scenario without ``[maneuver]``, or a horizon past its end.
     ComputationError
-        The maneuver could not be planned (its best plan as ``partial``).
+        The maneuver or the optimal join could not be planned (its best plan as
+        ``partial``).
     """
     sim, ctl = scenario.simulation, scenario.controller
     duration = sim.duration if duration is None else duration
     if scenario.n_robots > 2:
         return _maneuver_reference(scenario, duration)
     ref = scenario.reference
-    if ref.start == "measured":
+    start = reference_start(scenario, kind) if start is None else start
+    if start == "measured":
         from ..planning.joining import measured_reference
 
         return measured_reference(scenario.coefficients, scenario.gap, sim.x0, duration=duration,
-                                  join_time=ref.join_time, coast_time=ref.coast_time,
+                                  join_time=ref.join_time_for(start), coast_time=ref.coast_time,
                                   u_max=ctl.u_max, sample_time=sim.sample_time)
-    return plan_reference(scenario.coefficients, scenario.gap, x1_0=ref.x1, v1_0=ref.v1,
+    base = plan_reference(scenario.coefficients, scenario.gap, x1_0=ref.x1, v1_0=ref.v1,
                           duration=duration, u_max=ctl.u_max)
+    x0 = np.asarray(sim.x0, float)
+    if start != "optimal" or np.max(np.abs(x0 - base.state(0.0)[0])) <= ON_REFERENCE:
+        return base
+    from ..planning.optimal_join import JOIN_PIECE, optimal_join_reference
+
+    return optimal_join_reference(scenario.coefficients, base, x0,
+                                  join_time=ref.join_time_for(start), u_max=ctl.u_max,
+                                  duration=duration,
+                                  piece=max(JOIN_PIECE, sim.sample_time))
 
 
 def _maneuver_reference(scenario, duration: float):
@@ -201,7 +252,7 @@ def prepare_loop(scenario, *, reference=None, sample_time: float | None = None,
     if not (np.isfinite(ts) and 0 < ts <= sim.duration):
         raise InputError("simulation.sample_time", ts,
                          f"must be in (0, duration = {sim.duration:.6g}] s", "s")
-    start = scenario.start
+    start = reference_start(scenario, spec.name)
     if start not in spec.starts:
         raise InputError("reference.start", start, f"is not offered by the {spec.name} "
                          f"controller (it accepts: {', '.join(spec.starts)})")
@@ -215,7 +266,7 @@ def prepare_loop(scenario, *, reference=None, sample_time: float | None = None,
                          f"with one: {', '.join(k for k in _kinds_for(n) if get_kind(k).measures)}"
                          "; or an EKF: --observer ekf)")
     if reference is None:
-        reference = scenario_reference(scenario)
+        reference = scenario_reference(scenario, kind=spec.name)
     t = sample_grid(sim.duration, ts)
     plan = spec.call("plan", PlanRequest(scenario, reference, t, ts, measure, measure_std))
     if not isinstance(plan, LoopPlan):

@@ -161,16 +161,20 @@ class HeldRun:
         When a neighbour gap reached its contact distance [s], or None.
     contact_pair : int or None
         Which gap touched (``i`` for ``p_{i+1} - p_{i+2}``, 0-based), or None.
+    dense : tuple of scipy.integrate.OdeSolution, or None
+        With ``dense=True``: each piece's dense output ``t -> x(t)`` (the
+        pieces completed), else None.
     """
 
     t: np.ndarray
     x: np.ndarray
     contact_time: float | None = None
     contact_pair: int | None = None
+    dense: tuple | None = None
 
 
 def integrate_held(params, x0, t_nodes, u, *, vf: float = 0.0, w=None, contact=0.0,
-                   rtol: float = 1e-10, atol=None) -> HeldRun:
+                   rtol: float = 1e-10, atol=None, dense: bool = False) -> HeldRun:
     """Integrate (6) over pieces ``[t_k, t_{k+1})`` with ``u_k`` held; stop at a contact.
 
     DOP853 with an event on every neighbour gap ``p_i - p_{i+1} - contact_i``
@@ -198,6 +202,9 @@ def integrate_held(params, x0, t_nodes, u, *, vf: float = 0.0, w=None, contact=0
         Relative tolerance of DOP853.
     atol : float or array_like (2N,), optional
         Absolute tolerance (default 1e-14 m on positions, 1e-13 m/s on velocities).
+    dense : bool, optional
+        Keep each piece's dense output (DOP853's interpolant, of the solver's
+        order) in :attr:`HeldRun.dense`.
 
     Returns
     -------
@@ -223,26 +230,29 @@ def integrate_held(params, x0, t_nodes, u, *, vf: float = 0.0, w=None, contact=0
     if atol is None:
         atol = np.concatenate([np.full(n, 1e-14), np.full(n, 1e-13)])
     events = [_gap_event(i, float(cd[i])) for i in range(n - 1)]
-    ts, xs = [t_nodes[0]], [x.copy()]
+    ts, xs, pieces = [t_nodes[0]], [x.copy()], []
+    kept = (lambda: tuple(pieces)) if dense else (lambda: None)
     for k in range(u.size):
         gaps = x[: n - 1] - x[1:n] - cd
         if np.any(~(gaps > 0)):
             return HeldRun(np.array(ts), np.array(xs), float(t_nodes[k]),
-                           int(np.argmin(gaps)))
+                           int(np.argmin(gaps)), kept())
         f = held_rhs(params, float(u[k]), vf=vf, w=None if ws is None else ws[k])
         sol = solve_ivp(f, (t_nodes[k], t_nodes[k + 1]), x, method="DOP853", rtol=rtol,
-                        atol=atol, events=events)
+                        atol=atol, events=events, dense_output=dense)
         hit = [(ev[0], i) for i, ev in enumerate(sol.t_events) if ev.size]
         if hit or sol.status == -1 or not np.all(np.isfinite(sol.y[:, -1])):
             tc, pair = min(hit) if hit else (float(sol.t[-1]), None)
             if pair is None:  # stopped by the force: the closest gap is the one touching
                 last = sol.y[:, -1]
                 pair = int(np.nanargmin(last[: n - 1] - last[1:n] - cd))
-            return HeldRun(np.array(ts), np.array(xs), float(tc), pair)
+            return HeldRun(np.array(ts), np.array(xs), float(tc), pair, kept())
         x = sol.y[:, -1]
         ts.append(t_nodes[k + 1])
         xs.append(x.copy())
-    return HeldRun(np.array(ts), np.array(xs))
+        if dense:
+            pieces.append(sol.sol)
+    return HeldRun(np.array(ts), np.array(xs), dense=kept())
 
 
 def _gap_event(i: int, contact: float):

@@ -103,7 +103,9 @@ def run_label(scenario: Scenario, result: SimulationResult) -> str:
     period = ex.get("measure_period", sim.sample_time) or sim.sample_time
     parts = [f"{kind}{integral}", feedback, f"Ts = {sim.sample_time * 1e3:.4g} ms",
              f"measured every {period * 1e3:.4g} ms", f"delay {ex.get('delay', 0)}",
-             f"start {scenario.start}", f"seed {sim.seed}"]
+             f"start {ex.get('start', scenario.start or 'reference')}"
+             + (f" (joined at {ex['join_time']:g} s)" if "join_time" in ex else ""),
+             f"seed {sim.seed}"]
     if ex.get("vf"):
         parts.append(f"vf {ex['vf'] * 1e3:.4g} mm/s")
     return f"{scenario.name}: " + ", ".join(parts)
@@ -123,8 +125,8 @@ def run_stem(scenario: Scenario, result: SimulationResult) -> str:
     -------
     str
         E.g. ``sim1_backstepping_ekf-positions_ts1ms`` (``_dN`` with a delay,
-        ``_pT`` with a slower measurement period, ``_measured`` for a reference
-        planned from x0, ``_vfV`` with blood flow [mm/s]); distinct runs get
+        ``_pT`` with a slower measurement period, ``_measured`` or ``_optimal`` for a
+        reference planned from x0, ``_vfV`` with blood flow [mm/s]); distinct runs get
         distinct stems.
     """
     sim, ex = scenario.simulation, result.extra
@@ -143,8 +145,9 @@ def run_stem(scenario: Scenario, result: SimulationResult) -> str:
         parts.append(f"p{num(period * 1e3)}ms")
     if ex.get("delay"):
         parts.append(f"d{ex['delay']}")
-    if scenario.start != "reference":
-        parts.append(scenario.start)
+    start = ex.get("start", scenario.start or "reference")
+    if start != "reference":
+        parts.append(start)
     if ex.get("vf"):
         parts.append(f"vf{num(ex['vf'] * 1e3)}")
     return "_".join(parts)

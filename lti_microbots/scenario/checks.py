@@ -18,7 +18,6 @@ from ..base.limits import MAX_DRAG_TIME_CONSTANTS, MAX_MANEUVER_INTERVALS
 from ..model.parameters import Coefficients, finite_number
 from ..model.row import RowCoefficients
 from .specs import (
-    DEFAULT_JOIN_TIME,
     DEFAULT_MANEUVER_INTERVALS,
     DEFAULT_MANEUVER_MARGIN,
     REFERENCE_STARTS,
@@ -321,18 +320,20 @@ def _reference(r: dict, coefficients: Coefficients) -> ReferenceSpec:
     """Validate a ``[reference]`` table (two robots)."""
     x1 = _number("reference.x1", r["x1"], "m")
     v1 = _number("reference.v1", r["v1"], "m/s") if "v1" in r else None
-    start = r.get("start", "reference")
-    if not isinstance(start, str) or start not in REFERENCE_STARTS:
+    start = r.get("start")
+    if start is not None and (not isinstance(start, str) or start not in REFERENCE_STARTS):
         raise InputError("reference.start", start, f"must be one of {', '.join(REFERENCE_STARTS)}")
-    join_time = _number("reference.join_time", r.get("join_time", DEFAULT_JOIN_TIME), "s")
-    if not join_time > 0:
-        raise InputError("reference.join_time", join_time, "must be > 0", "s")
+    join_time = None
+    if "join_time" in r:
+        join_time = _number("reference.join_time", r["join_time"], "s")
+        if not join_time > 0:
+            raise InputError("reference.join_time", join_time, "must be > 0", "s")
     coast_time = None
     if "coast_time" in r:
         coast_time = _number("reference.coast_time", r["coast_time"], "s")
         if not coast_time >= 0:
             raise InputError("reference.coast_time", coast_time, "must be >= 0", "s")
-    if v1 is None and not coefficients.same_sensitivity and start == "reference":
+    if v1 is None and not coefficients.same_sensitivity and start != "measured":
         raise InputError("reference.v1", "<missing>",
                          "is required when chi3 = alpha1 - alpha2 != 0 "
                          f"(here chi3 = {coefficients.chi3:.6g})")

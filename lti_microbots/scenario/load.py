@@ -152,9 +152,10 @@ class Scenario:
         return 2 if self.row is None else self.row.n_robots
 
     @property
-    def start(self) -> str:
-        """Where the loop starts its reference: ``reference.start`` (``"reference"`` for a
-        row of N > 2 robots, whose reference is its ``[maneuver]``)."""
+    def start(self) -> str | None:
+        """``reference.start`` as configured: None when not given (the controller kind's
+        default applies, :func:`lti_microbots.engine.simulation.reference_start`);
+        ``"reference"`` for a row of N > 2 robots, whose reference is its ``[maneuver]``."""
         if isinstance(self.reference, MissingTable):
             return "reference"
         return getattr(self.reference, "start", "reference")
@@ -179,7 +180,7 @@ class Scenario:
     def with_reference(self, **changes) -> Scenario:
         """Copy with some ``[reference]`` settings changed (``start``, ``join_time``, ...)."""
         ref = replace(self.reference, **changes)
-        if ref.start not in REFERENCE_STARTS:
+        if ref.start is not None and ref.start not in REFERENCE_STARTS:
             raise InputError("reference.start", ref.start,
                              f"must be one of {', '.join(REFERENCE_STARTS)}")
         for key in ("join_time", "coast_time"):

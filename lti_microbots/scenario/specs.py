@@ -18,6 +18,7 @@ from ..base.errors import InputError
 
 __all__ = [
     "REFERENCE_STARTS",
+    "DEFAULT_OPTIMAL_JOIN_TIME",
     "DEFAULT_JOIN_TIME",
     "ReferenceSpec",
     "CONTROLLER_KINDS",
@@ -32,10 +33,14 @@ __all__ = [
 ]
 
 
-#: Where the reference starts: the scenario's x_r(0), or the measured initial state x0.
-REFERENCE_STARTS = ("reference", "measured")
+#: Where the reference starts: the scenario's x_r(0); the measured initial state x0 (a coast,
+#: then a Lemma 1 join of the gap); or an optimal plan from x0 onto the reference itself.
+REFERENCE_STARTS = ("reference", "measured", "optimal")
 #: Default time [s] in which a reference planned from the measured state joins f(t).
 DEFAULT_JOIN_TIME = 1.0
+#: Default join time [s] of ``start = "optimal"`` (sim2's shortest join at |u| <= 0.18 T/m is
+#: about 1.4 s: 2 s leaves the plan room below the bound).
+DEFAULT_OPTIMAL_JOIN_TIME = 2.0
 
 
 @dataclass(frozen=True)
@@ -45,6 +50,11 @@ class ReferenceSpec:
     ``start = "measured"`` plans instead a reference that starts at the
     initial state ``simulation.x0``: it coasts under u = 0 for ``coast_time``
     (None: 10 / min(a_i)), then its gap joins f(t) ``join_time`` later.
+    ``start = "optimal"`` solves the minimum-energy plan of (6) from ``x0`` onto
+    the reference's own state at ``join_time``
+    (:func:`lti_microbots.planning.optimal_join.optimal_join_reference`). Without
+    ``start``, the controller kind's default applies (``optimal`` for tvlqr and
+    lqg when x0 is off the reference, else ``reference``).
 
     Attributes
     ----------
@@ -52,19 +62,28 @@ class ReferenceSpec:
         Initial reference position of robot 1, x_r1(0) [m].
     v1 : float or None
         Initial reference velocity of robot 1, xdot_r1(0) [m/s] (None: not used).
-    start : str
-        ``"reference"`` (plan from ``x1``, ``v1``) or ``"measured"`` (from ``simulation.x0``).
-    join_time : float
-        Time [s] the measured start's gap takes to join f(t).
+    start : str or None
+        ``"reference"`` (plan from ``x1``, ``v1``), ``"measured"`` or ``"optimal"``
+        (from ``simulation.x0``); None: the controller kind's default.
+    join_time : float or None
+        Time [s] at which a measured or optimal start joins (None: the start's
+        default, :meth:`join_time_for`).
     coast_time : float or None
         Coasting time [s] of the measured start under u = 0 (None: 10 / min(a_i)).
     """
 
     x1: float
     v1: float | None = None
-    start: str = "reference"
-    join_time: float = DEFAULT_JOIN_TIME
+    start: str | None = None
+    join_time: float | None = None
     coast_time: float | None = None
+
+    def join_time_for(self, start: str) -> float:
+        """The join time in force for ``start`` [s]: ``join_time``, else the start's default
+        (:data:`DEFAULT_OPTIMAL_JOIN_TIME` for ``"optimal"``, :data:`DEFAULT_JOIN_TIME`)."""
+        if self.join_time is not None:
+            return self.join_time
+        return DEFAULT_OPTIMAL_JOIN_TIME if start == "optimal" else DEFAULT_JOIN_TIME
 
 
 #: The built-in controller kinds (the paper's backstepping is the default); the registry

@@ -60,8 +60,10 @@ def _reference_table(ref) -> dict:
     out = {"x1": float(ref.x1)}
     if ref.v1 is not None:
         out["v1"] = float(ref.v1)
-    out["start"] = ref.start
-    out["join_time"] = float(ref.join_time)
+    if ref.start is not None:
+        out["start"] = ref.start
+    if ref.join_time is not None:
+        out["join_time"] = float(ref.join_time)
     if ref.coast_time is not None:
         out["coast_time"] = float(ref.coast_time)
     return out

@@ -276,6 +276,10 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
     from ..estimation.sensing import sensing_summary
 
     extra.update(sensing_summary(plan))
+    from ..engine.simulation import reference_start
+    from ..planning.optimal_join import start_summary
+
+    extra.update(start_summary(plan.reference, reference_start(scenario, plan.kind)))
     spec = get_kind(plan.kind)
     if spec.summary is not None:  # what the kind adds to a run's summary (adaptive: learned)
         extra.update(spec.call("summary", plan, result, scenario, vf))

@@ -26,10 +26,12 @@ from ..engine.simulation import (
     converged,
     convergence_time,
     prepare_loop,
+    reference_start,
     sampled_loop_exponents,
     scenario_reference,
     simulate,
 )
+from ..planning.optimal_join import JOIN_PIECE
 from ..scenario.load import Scenario
 
 __all__ = [
@@ -226,20 +228,26 @@ def compare(scenario: Scenario, *, controllers=None,
         sample_times = sorted({scenario.simulation.sample_time, 1e-2})
     if controllers is None:
         controllers = default_controllers(scenario.n_robots)
-    ref = scenario_reference(scenario)
+    refs = {}  # one reference per start in force (and per join piece of an optimal one)
     rows = []
     for ts in sample_times:
         for kind in controllers:
             spec = get_kind(kind)
+            start = reference_start(scenario, kind)
+            key = (start, max(JOIN_PIECE, ts) if start == "optimal" else None)
             for m in (measures if spec.measures else ("full",)):
                 if progress:
                     progress(f"{kind} / {m} / Ts = {ts:g} s")
                 try:
+                    if key not in refs and start in spec.starts:
+                        refs[key] = scenario_reference(
+                            scenario.with_simulation(sample_time=ts), kind=kind)
                     rows.append(compare_row(scenario, kind, measure=m, sample_time=ts,
-                                            integral=integral, reference=ref))
+                                            integral=integral, reference=refs.get(key)))
                 except InputError as exc:
-                    if any(getattr(scenario.controller, key, None) is None
-                           for key in spec.required):  # a key the kind needs is missing
+                    if exc.key == "reference.start" or any(
+                            getattr(scenario.controller, k, None) is None
+                            for k in spec.required):  # a start or key the kind lacks
                         width = 2 * scenario.n_robots
                         rows.append(ComparisonRow(kind, m, ts, False, False, False,
                                                   [None] * width, [None] * width,
@@ -290,7 +298,8 @@ def largest_stable_period(scenario: Scenario, controller: str, *, measure: str =
         and ``tried``: ``{"sample_time", "largest_exponent"}`` per period
         [s, 1/s] (NaN where the design failed).
     """
-    ref = scenario_reference(scenario) if reference is None else reference
+    ref = (scenario_reference(scenario, start=scenario.start or "reference")
+           if reference is None else reference)
     tried, best, first_bad = [], None, None
     for ts in grid:
         if scenario.simulation.duration / ts > max_samples or ts > scenario.simulation.duration:
@@ -347,7 +356,8 @@ def offset_basin(scenario: Scenario, controller: str, *, measure: str = "full",
     ts = scenario.simulation.sample_time if sample_time is None else float(sample_time)
     s = _scenario_for(scenario, controller, ts, integral)
     measured = s.reference.start == "measured"
-    ref0 = scenario_reference(s) if reference is None else reference
+    ref0 = (scenario_reference(s, start=s.start or "reference")
+            if reference is None else reference)
     xr0 = np.asarray(ref0.state(np.array([0.0]))[0], float)
     if measured:  # the offset from the reference the scenario's [reference] gives
         from ..planning.trajectory import plan_reference
