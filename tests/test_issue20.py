@@ -177,9 +177,11 @@ def test_reproduce_lines_end_with_the_verdict():
 def test_observer_warnings_reach_scripts(monkeypatch, short):
     """The EKF's observability warnings go through warnings.warn (ObservabilityWarning)."""
     from lti_microbots import ObservabilityWarning
+    from lti_microbots.estimation import observability
     from lti_microbots.studies import closed_loop
 
-    monkeypatch.setattr(closed_loop, "observer_warnings",
+    # closed_loop imports it where it runs an EKF (python-control: not at start-up)
+    monkeypatch.setattr(observability, "observer_warnings",
                         lambda ref, design: ["measurement model 'positions' observes weakly"])
     with pytest.warns(ObservabilityWarning, match="observes weakly"):
         run = closed_loop.run_closed_loop(short, observer="ekf", measure="positions")

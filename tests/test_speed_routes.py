@@ -157,9 +157,8 @@ def test_loop_exponents_equal_the_previous_qr_iteration(short, kind):
     plan = prepare_loop(s)
     ex = sampled_loop_exponents(plan, window=0.1, exact=True)
     whole = sampled_loop_exponents(plan, exact=True)
-    sampled = reference_model(plan.reference, plan.t)
-    phi, gam = ((plan.estimator["Phi"], plan.estimator["Gamma"][:, :, None]) if kind == "lqg"
-                else (sampled.Phi, sampled.Gamma))
+    sampled = plan.model if plan.model is not None else reference_model(plan.reference, plan.t)
+    phi, gam = sampled.Phi, sampled.Gamma
     step = closed_loop_matrices(plan, phi, gam)
     span = step.shape[0] * plan.sample_time
     old_win = _previous_logs(step, 1)

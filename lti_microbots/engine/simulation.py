@@ -343,7 +343,13 @@ def run_noise(scenario: Scenario, plan: LoopPlan, *, noise_std=None, seed: int |
         Its ``[simulation]`` noise std and seed are the defaults.
     plan : LoopPlan
         The loop (its grid; its kind's filter's measurement model, if any).
-    noise_std, seed, measurement, measurement_std
+    noise_std : float or array_like, optional
+        As in :func:`simulate`.
+    seed : int, optional
+        As in :func:`simulate`.
+    measurement : array_like (p, 2N), optional
+        As in :func:`simulate`.
+    measurement_std : float or array_like (p,), optional
         As in :func:`simulate`.
     plan_measurement : bool, optional
         Without ``measurement``, measure what the plan's own filter measures
@@ -374,7 +380,18 @@ def run_noise(scenario: Scenario, plan: LoopPlan, *, noise_std=None, seed: int |
 
 
 def plant_contact(plant):
-    """The contact distance(s) of a true plant, as :func:`simulate_batch` takes them [m]."""
+    """The contact distance(s) of a true plant, as :func:`simulate_batch` takes them [m].
+
+    Parameters
+    ----------
+    plant : Coefficients or RowCoefficients
+        The true plant.
+
+    Returns
+    -------
+    float or numpy.ndarray (1, N-1)
+        ``contact_distance`` of two robots, or the row's ``contact_distances``.
+    """
     return (plant.contact_distance if hasattr(plant, "contact_distance")
             else np.asarray(plant.contact_distances)[None])
 
