@@ -55,8 +55,8 @@ def test_the_document_has_every_key_the_loader_resolved():
     assert set(doc) == {"name", "description", "design", "gap", "reference", "controller",
                         "simulation"}
     assert doc["design"]["density"] == [5700.0, 7320.0]
-    assert doc["reference"] == {"x1": 5.54e-3, "v1": -39.0e-3, "start": "reference",
-                                "join_time": 1.0}
+    # no start, no join_time in the file: the controller kind's defaults, not written
+    assert doc["reference"] == {"x1": 5.54e-3, "v1": -39.0e-3}
     assert doc["controller"] == {"kind": "backstepping", "gains": [25.0, 25.0, 25.0, 3.0],
                                  "u_max": 0.2, "position_scale": 1e-3, "velocity_scale": 1e-2,
                                  "integral": False}

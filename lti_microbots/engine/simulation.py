@@ -182,12 +182,35 @@ def scenario_reference(scenario, duration: float | None = None, *, kind: str | N
     x0 = np.asarray(sim.x0, float)
     if start != "optimal" or np.max(np.abs(x0 - base.state(0.0)[0])) <= ON_REFERENCE:
         return base
+    return _optimal_join(scenario, base, x0, duration, explicit=scenario.start == "optimal")
+
+
+def _optimal_join(scenario, base, x0, duration: float, *, explicit: bool):
+    """The optimal join onto ``base``; as the kind's default (not ``explicit``), ``base``
+    itself with a warning when the join does not fit the horizon or is infeasible."""
+    from dataclasses import replace
+
+    from ..base.errors import ComputationError
     from ..planning.optimal_join import JOIN_PIECE, optimal_join_reference
 
-    return optimal_join_reference(scenario.coefficients, base, x0,
-                                  join_time=ref.join_time_for(start), u_max=ctl.u_max,
-                                  duration=duration,
-                                  piece=max(JOIN_PIECE, sim.sample_time))
+    sim, ctl = scenario.simulation, scenario.controller
+    join = scenario.reference.join_time_for("optimal")
+    why = None
+    if not explicit and join >= duration:
+        why = f"the join time {join:g} s is not inside the horizon {duration:g} s"
+    else:
+        try:
+            return optimal_join_reference(scenario.coefficients, base, x0, join_time=join,
+                                          u_max=ctl.u_max, duration=duration,
+                                          piece=max(JOIN_PIECE, sim.sample_time))
+        except (ComputationError, InputError) as exc:
+            if explicit:
+                raise
+            why = str(exc).removeprefix("start = 'optimal': ")
+    note = (f"start: the default optimal join from x0 was not planned ({why}); the loop "
+            "tracks the reference as planned from its own x_r(0) ([reference] start = "
+            "'optimal' makes the join required, 'reference' silences this)")
+    return replace(base, warnings=tuple(base.warnings) + (note,))
 
 
 def _maneuver_reference(scenario, duration: float):

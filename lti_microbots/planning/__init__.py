@@ -20,11 +20,16 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "SCALE", "SUCCESS_STATUS", "default_substeps", "OptimalResult", "solve_optimal", "replay",
         "Replay", "MinimumTime", "minimum_time",
     ),
+    "optimal_join": (
+        "PLAN_INPUT_SHARE", "JOIN_MARGIN", "JOIN_PIECE", "OptimalJoinReference",
+        "optimal_join_reference", "start_summary",
+    ),
     "optimal_problem": (
         "OBJECTIVES", "TARGET_KINDS", "TerminalTarget", "OptimalControlProblem", "join_problem",
         "maneuver_problem",
     ),
     "optimal_pycontrol": ("PythonControlResult", "piece_system", "solve_with_python_control"),
     "reachability": ("InputBoundCheck", "input_bound_check", "ReachabilityVerdict"),
-    "trajectory": ("Reference", "plan_reference", "as_gap", "describe_times"),
+    "trajectory": ("Reference", "plan_reference", "as_gap", "describe_times",
+                   "StackedDenseOutput"),
 })

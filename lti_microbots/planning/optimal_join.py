@@ -67,6 +67,8 @@ class OptimalJoinReference:
         The solved plan (input pieces, solver status and times, margins).
     warnings : tuple of str
         The base reference's warnings.
+    _dense : callable
+        Internal: ``t -> x(t)`` on the plan (its pieces' DOP853 dense outputs).
     """
 
     coefficients: object
@@ -76,7 +78,7 @@ class OptimalJoinReference:
     base: object
     plan: object
     warnings: tuple = ()
-    _dense: tuple = field(default=(), repr=False)
+    _dense: object = field(default=None, repr=False)
 
     def _piece(self, t: np.ndarray) -> np.ndarray:
         nodes = self.plan.t_nodes
@@ -88,13 +90,7 @@ class OptimalJoinReference:
         out = np.empty((t.size, 4))
         on_plan = t < self.join_time
         if on_plan.any():
-            tt = t[on_plan]
-            idx = self._piece(tt)
-            x = np.empty((tt.size, 4))
-            for k in np.unique(idx):
-                sel = idx == k
-                x[sel] = self._dense[k](tt[sel]).T
-            out[on_plan] = x
+            out[on_plan] = self._dense(t[on_plan]).T
         if (~on_plan).any():
             out[~on_plan] = self.base.state(t[~on_plan])
         return out
@@ -187,7 +183,25 @@ def optimal_join_reference(coefficients, base, x0, *, join_time: float, u_max: f
         raise ComputationError(f"start = 'optimal': the plan's exact integration touches at "
                                f"t = {run.contact_time:.6g} s", partial=result)
     return OptimalJoinReference(coefficients, float(duration), tuple(x0.tolist()), tj, base,
-                                result, tuple(getattr(base, "warnings", ())), run.dense)
+                                result, tuple(getattr(base, "warnings", ())),
+                                _joined_dense(run.dense))
+
+
+def _joined_dense(pieces):
+    """One dense output ``t -> x(t)`` of the pieces' DOP853 solutions, evaluated in one pass.
+
+    The pieces' steps are laid end to end (a node ends one piece and starts the
+    next: it is kept once) as one :class:`scipy.integrate.OdeSolution`,
+    evaluated by :class:`~lti_microbots.planning.trajectory.StackedDenseOutput`
+    (scipy's arithmetic, all times at once).
+    """
+    from scipy.integrate import OdeSolution
+
+    from .trajectory import StackedDenseOutput
+
+    ts = np.concatenate([pieces[0].ts] + [p.ts[1:] for p in pieces[1:]])
+    interpolants = [f for p in pieces for f in p.interpolants]
+    return StackedDenseOutput.of(OdeSolution(ts, interpolants))
 
 
 def start_summary(reference, start: str) -> dict:
