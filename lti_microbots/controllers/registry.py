@@ -130,6 +130,9 @@ class ControllerKind:
         a run (the adaptive kind: what its filter learned).
     in_compare : bool
         ``compare`` runs it by default.
+    integral : bool
+        ``[controller] integral`` (integral action on the mean position error)
+        applies to it.
     """
 
     name: str
@@ -145,6 +148,7 @@ class ControllerKind:
     runner: Callable | str | None = None
     summary: Callable | str | None = None
     in_compare: bool = True
+    integral: bool = True
 
     def __post_init__(self):
         object.__setattr__(self, "_resolved", {})  # the resolved string targets (a cache)
@@ -305,7 +309,7 @@ BUILTIN_KINDS = (
     ControllerKind(
         "backstepping", f"{_PKG}.backstepping:plan_backstepping",
         description="the paper's backstepping law (Lemma 2, Proposition 2; [controller] gains)",
-        required=("gains",), starts=("reference",)),
+        required=("gains",), starts=("reference",), integral=False),
     ControllerKind(
         "tvlqr", f"{_PKG}.tvlqr:plan_tvlqr",
         description="finite-horizon LQR on the exact sampled-data discretization of (8)",

@@ -77,6 +77,14 @@ def _mm(v):
     return np.asarray(v, float) * 1e3
 
 
+def _integral(scenario: Scenario, kind: str) -> bool:
+    """Integral action ran: asked for, and the kind applies it (the registry says)."""
+    from ..controllers.registry import get_kind, kind_names
+
+    return bool(scenario.controller.integral) and kind in kind_names() and \
+        get_kind(kind).integral
+
+
 def run_label(scenario: Scenario, result: SimulationResult) -> str:
     """What ran, in words: controller, feedback/measurement, periods, delay, start, seed.
 
@@ -96,7 +104,7 @@ def run_label(scenario: Scenario, result: SimulationResult) -> str:
     """
     sim, ex = scenario.simulation, result.extra
     kind = ex.get("controller", scenario.controller.kind)
-    integral = " + integral" if scenario.controller.integral and kind != "backstepping" else ""
+    integral = " + integral" if _integral(scenario, kind) else ""
     obs, measure = ex.get("observer", "none"), ex.get("measure", "full")
     feedback = {"none": "full-state feedback (noisy state)", "ekf": f"EKF on {measure}",
                 "kalman": f"its Kalman filter on {measure}"}.get(obs, f"{obs} on {measure}")
@@ -131,7 +139,7 @@ def run_stem(scenario: Scenario, result: SimulationResult) -> str:
     """
     sim, ex = scenario.simulation, result.extra
     kind = ex.get("controller", scenario.controller.kind)
-    if scenario.controller.integral and kind != "backstepping":
+    if _integral(scenario, kind):
         kind += "-int"
     obs, measure = ex.get("observer", "none"), ex.get("measure", "full")
 

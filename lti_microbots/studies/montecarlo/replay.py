@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ...controllers.registry import get_kind
 from ...engine.simulation import LoopPlan, SimulationResult, prepare_loop, simulate
 from ...scenario.load import Scenario, load_scenario, scenario_from_text
 from ...scenario.write import scenario_to_dict
@@ -152,6 +153,6 @@ def replay_run(nominal, run, *, plan: LoopPlan | None = None) -> SimulationResul
     if plan is None:  # the study's plan: the nominal model, the run's controller and filter
         kind = true.controller.kind
         measure = (true.extensions.get("observer", {}).get("model")
-                   if kind in ("lqg", "adaptive") else None)
+                   if get_kind(kind).measures else None)  # a kind with a filter
         plan = prepare_loop(nominal, kind=kind, measure=measure)  # a row: replans its maneuver
     return simulate(true, plan=plan)
