@@ -366,3 +366,19 @@ def test_cli_plan_of_a_row_that_used_to_run_for_minutes_is_bounded(tmp_path, cap
     assert code == 1 and captured.err.count("\n") == 1
     assert "work limit of 2e+04 right-hand-side evaluations" in captured.err
     assert json.loads(captured.out)["success"] is False
+
+
+def test_the_tracking_of_a_row_keeps_the_sample_work_limit(tmp_path, capsys):
+    """Found by the long fuzz run of issue 22: a row's ``sample_time = 1e-14`` reached the
+    tracking's grid unchecked (MemoryError: 72.8 TiB, an internal error). Now exit 2."""
+    text = (Path(__file__).resolve().parents[1] / "analysis" / "scenarios" / "row3.toml"
+            ).read_text()
+    text = (text.replace("duration = 2.0                         # T [s]", "duration = 0.1")
+            .replace("intervals = 20 ", "intervals = 2 ")
+            .replace("duration = 2.0", "duration = 0.1").replace("sample_time = 1e-2", "sample_time = 1e-14"))
+    path = tmp_path / "row3-short.toml"
+    path.write_text(text)
+    code = main(["plan", str(path), "--json"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1, err
+    assert "simulation.sample_time = 1e-14 s: gives duration / sample_time = 1e+13" in err

@@ -618,7 +618,7 @@ def track_maneuver(plan, x0, *, sample_time: float = 1e-3, position_scale: float
     if not (ts > 0 and abs(per - round(per)) <= 1e-9 * per and round(per) >= 1):
         raise InputError("simulation.sample_time", ts,
                          f"must divide the maneuver's interval T / M = {h:.6g} s", "s")
-    t = np.arange(int(round(plan.duration / ts)) + 1) * ts
+    t = sample_grid(plan.duration, ts)  # refuses more than the work limit of samples
     lp = tvlqr_plan(plan, t, sample_time=ts, u_max=plan.u_max, position_scale=position_scale,
                     velocity_scale=velocity_scale,
                     input_scale=input_scale if input_scale is not None else (plan.u_max or 0.2))
