@@ -375,7 +375,8 @@ def test_the_tracking_of_a_row_keeps_the_sample_work_limit(tmp_path, capsys):
             ).read_text()
     text = (text.replace("duration = 2.0                         # T [s]", "duration = 0.1")
             .replace("intervals = 20 ", "intervals = 2 ")
-            .replace("duration = 2.0", "duration = 0.1").replace("sample_time = 1e-2", "sample_time = 1e-14"))
+            .replace("duration = 2.0", "duration = 0.1")
+            .replace("sample_time = 1e-2", "sample_time = 1e-14"))
     path = tmp_path / "row3-short.toml"
     path.write_text(text)
     code = main(["plan", str(path), "--json"])
