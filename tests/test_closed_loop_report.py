@@ -243,6 +243,20 @@ def test_unstable_loop_advice_sample_time_when_it_helps():
     assert ("cannot be tracked as planned" in advice) == bool(infeasible)
 
 
+def test_unstable_loop_advice_past_the_work_limit_says_it_was_not_measured(short):
+    """The long fuzz run of issue 22 (seed 8, case 428): at Ts = 2e-4 s over 5 s, Ts / 5
+    needs 125 000 samples; the advice's re-plan raised the work limit's InputError about a
+    sample time the user never gave (exit 2 after a minute). It now says so and goes on."""
+    from lti_microbots.engine.simulation import prepare_loop
+    from lti_microbots.studies.closed_loop import unstable_loop_advice
+
+    s = short.with_simulation(sample_time=1e-5)  # 0.3 s: 30 000 samples, Ts / 5: 150 000
+    plan = prepare_loop(s)
+    advice = unstable_loop_advice(s, plan, [])
+    assert advice.startswith("at Ts = 2e-06 s the loop was not measured (gives duration / "
+                             "sample_time = 1.5e+05 samples; the work limit is 100000")
+
+
 def test_contact_with_a_stable_loop_names_the_infeasible_reference(tmp_path, capsys):
     """sim1 with u_max = 5 mT/m: the robots touch although the sampled loop is stable."""
     from importlib import resources

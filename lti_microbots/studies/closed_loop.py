@@ -167,9 +167,14 @@ def unstable_loop_advice(scenario: Scenario, plan: LoopPlan, infeasible) -> str:
             w.split(":")[0] for w in infeasible) + ", see below), which no sample time "
             "fixes: change the gap, the horizon or u_max")
     ts = plan.sample_time / 5  # the same kind, planned again at a fifth of the period
-    lam_small = sampled_loop_exponents(
-        prepare_loop(scenario, kind=plan.kind, reference=plan.reference,
-                     sample_time=ts)).exponents[0]
+    try:
+        small = prepare_loop(scenario, kind=plan.kind, reference=plan.reference, sample_time=ts)
+    except InputError as exc:  # Ts / 5 past the work limit of samples: not measured
+        if exc.key != "simulation.sample_time":
+            raise
+        parts.append(f"at Ts = {ts:g} s the loop was not measured ({exc.rule})")
+        return "; ".join(parts)
+    lam_small = sampled_loop_exponents(small).exponents[0]
     parts.append(
         (f"at Ts = {ts:g} s the same loop is stable (exponent {lam_small:.3g} 1/s), so a "
          "smaller --sample-time fixes the instability") if lam_small < 0 else
