@@ -85,7 +85,8 @@ class StackedDenseOutput:
         self.solution = solution
         parts = solution.interpolants
         self.ts = np.asarray(solution.ts_sorted, float)
-        self.side = solution.side
+        # scipy < 1.12 has no `side`: its ascending solutions search with side "left"
+        self.side = getattr(solution, "side", "left")
         self.t_old = np.array([p.t_old for p in parts], float)
         self.h = np.array([p.h for p in parts], float)
         self.y_old = np.stack([p.y_old for p in parts])  # (segments, n)
