@@ -9,7 +9,6 @@ from dataclasses import replace
 import control
 import numpy as np
 import pytest
-from scipy.constants import mu_0
 from scipy.integrate import solve_ivp
 
 from lti_microbots.base.errors import InputError
@@ -61,6 +60,7 @@ def test_pair_coefficient_is_the_two_robot_e(design):
                for r in design.robots]
     masses = [r.density * 4 / 3 * math.pi * r.radius**3 for r in design.robots]
     d = 5e-3
+    mu_0 = 1.25663706127e-6  # CODATA 2022 by hand (scipy < 1.15 has CODATA 2018's, 7e-10 off)
     force = 3 * mu_0 * moments[0] * moments[2] / (2 * math.pi * d**4)
     assert c.e_matrix[0][2] / d**4 == pytest.approx(force / masses[0], rel=1e-13)
     assert c.contact_distances == pytest.approx(
