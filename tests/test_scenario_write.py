@@ -3,9 +3,10 @@
 ``scenario_to_dict`` gives every table and key of a loaded scenario and
 ``scenario_toml`` writes it with tomli_w; loading the text gives an equal
 scenario, for every controller kind and its keys, ``[sensing]``, ``[truth]``,
-``[observer]``, ``[normalized]`` and N-robot rows (hypothesis over generated
-scenarios). Monte Carlo replay files are that document with the run's truth:
-an adaptive run replays bit for bit (its ``adapt*`` keys used to be dropped).
+``[observer]``, ``[normalized]`` and N-robot rows with their ``[truth]``
+(hypothesis over generated scenarios). Monte Carlo replay files are that
+document with the run's truth: an adaptive run replays bit for bit (its
+``adapt*`` keys used to be dropped), and so does a run of a row of three robots.
 """
 
 from __future__ import annotations
@@ -55,8 +56,8 @@ def test_the_document_has_every_key_the_loader_resolved():
     assert set(doc) == {"name", "description", "design", "gap", "reference", "controller",
                         "simulation"}
     assert doc["design"]["density"] == [5700.0, 7320.0]
-    assert doc["reference"] == {"x1": 5.54e-3, "v1": -39.0e-3, "start": "reference",
-                                "join_time": 1.0}
+    # no start, no join_time in the file: the controller kind's defaults, not written
+    assert doc["reference"] == {"x1": 5.54e-3, "v1": -39.0e-3}
     assert doc["controller"] == {"kind": "backstepping", "gains": [25.0, 25.0, 25.0, 3.0],
                                  "u_max": 0.2, "position_scale": 1e-3, "velocity_scale": 1e-2,
                                  "integral": False}
@@ -176,6 +177,15 @@ def row_scenarios(draw):
                               "e_matrix": [[0.0, 1e-8, 1e-9], [1e-8, 0.0, 1e-8],
                                            [1e-9, 1e-8, 0.0]]}
     data["simulation"]["seed"] = draw(st.integers(0, 1000))
+    if draw(st.booleans()):  # a row's true plant (a Monte Carlo replay of a row)
+        e = [[0.0 if i == j else draw(st.floats(1e-10, 1e-7)) for j in range(3)]
+             for i in range(3)]
+        data["truth"] = {"a": draw(st.lists(st.floats(100.0, 500.0), min_size=3, max_size=3)),
+                         "alpha": draw(st.lists(st.floats(100.0, 200.0), min_size=3,
+                                                max_size=3)), "e_matrix": e}
+        if draw(st.booleans()):
+            data["truth"]["contact_distances"] = draw(st.lists(st.floats(0.0, 1e-3),
+                                                               min_size=2, max_size=2))
     return data
 
 
@@ -290,3 +300,25 @@ def test_replay_files_round_trip_and_keep_every_table(adaptive_study):
     assert back.simulation.x0 == tuple(study.inputs.x0[run.index].tolist())
     assert back.simulation.seed == int(study.inputs.noise_seed[run.index])
     assert_round_trip(back)
+
+
+def test_replay_files_of_a_row_round_trip_with_its_truth():
+    """A row's replay file: the nominal row and [maneuver], a [truth] of e_matrix and
+    contact_distances equal to the drawn run bit for bit (the study's bit-for-bit replay
+    through simulate is in tests/test_montecarlo.py)."""
+    nominal = scenario_from_dict(copy.deepcopy(ROW3), "row3")
+    inputs = mc.draw_runs(nominal, 3, 0.1, x0_spread=0.01, seed=5)
+    for i in range(3):
+        text = mc.scenario_toml(nominal, inputs, i, spread=0.1, seed=5)
+        back = scenario_from_text(text)
+        assert back.row == nominal.row and back.maneuver == nominal.maneuver
+        assert back.row_design == nominal.row_design
+        t = back.truth
+        assert t.a == tuple(inputs.a[i].tolist()) and t.alpha == tuple(inputs.alpha[i].tolist())
+        assert [list(r) for r in t.e_matrix] == inputs.e[i].tolist()
+        assert t.contact_distances == tuple(inputs.contact_distance[i].tolist())
+        assert back.plant_coefficients == t and t != nominal.row
+        assert back.simulation.x0 == tuple(inputs.x0[i].tolist())
+        assert back.simulation.seed == int(inputs.noise_seed[i])
+        assert "true design: radius = [" in text
+        assert_round_trip(back)

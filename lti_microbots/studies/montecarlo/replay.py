@@ -3,7 +3,10 @@
 :func:`scenario_toml` writes run ``i`` of a study as a scenario file: the
 model tables are the study's **nominal** model (the controller's), ``[truth]``
 holds the run's **true** plant, ``[simulation]`` its initial state and noise
-seed; :func:`replay_run` simulates it again, bit for bit.
+seed; :func:`replay_run` simulates it again, bit for bit. A row of N > 2
+robots is written the same way: its nominal ``[design]``/``[normalized]`` and
+``[maneuver]`` (the controller's reference), and a ``[truth]`` of ``a``,
+``alpha`` (N values), ``e_matrix`` (N x N) and ``contact_distances`` (N-1).
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ...controllers.registry import get_kind
 from ...engine.simulation import LoopPlan, SimulationResult, prepare_loop, simulate
 from ...scenario.load import Scenario, load_scenario, scenario_from_text
 from ...scenario.write import scenario_to_dict
@@ -67,9 +71,14 @@ def scenario_toml(nominal: Scenario, inputs: RunInputs, index: int, *, spread: f
     doc = scenario_to_dict(nominal)
     doc["name"] = f"{nominal.name}-mc-s{spread:g}-run{index}"
     doc["description"] = f"Monte Carlo run {index} of {nominal.name}"
-    doc["truth"] = {"a": _floats(inputs.a[j]), "alpha": _floats(inputs.alpha[j]),
-                    "e": _floats(inputs.e[j]),
-                    "contact_distance": float(inputs.contact_distance[j])}
+    if inputs.e.ndim == 2:  # two robots
+        doc["truth"] = {"a": _floats(inputs.a[j]), "alpha": _floats(inputs.alpha[j]),
+                        "e": _floats(inputs.e[j]),
+                        "contact_distance": float(inputs.contact_distance[j])}
+    else:  # a row of N > 2: the interaction matrix and the N-1 contact distances
+        doc["truth"] = {"a": _floats(inputs.a[j]), "alpha": _floats(inputs.alpha[j]),
+                        "e_matrix": [_floats(r) for r in inputs.e[j]],
+                        "contact_distances": _floats(inputs.contact_distance[j])}
     doc["simulation"].update(x0=_floats(inputs.x0[j]), seed=int(inputs.noise_seed[j]))
     if controller is not None:
         doc["controller"]["kind"] = controller
@@ -144,6 +153,6 @@ def replay_run(nominal, run, *, plan: LoopPlan | None = None) -> SimulationResul
     if plan is None:  # the study's plan: the nominal model, the run's controller and filter
         kind = true.controller.kind
         measure = (true.extensions.get("observer", {}).get("model")
-                   if kind in ("lqg", "adaptive") else None)
-        plan = prepare_loop(nominal, kind=kind, measure=measure)
+                   if get_kind(kind).measures else None)  # a kind with a filter
+        plan = prepare_loop(nominal, kind=kind, measure=measure)  # a row: replans its maneuver
     return simulate(true, plan=plan)
