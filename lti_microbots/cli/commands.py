@@ -29,15 +29,23 @@ def _two_robots(args, name: str) -> None:
                          "along it)")
 
 
-def plan(args) -> int:
-    """``lti-microbots plan SCENARIO [--json] [--out DIR] [--points N]``.
+def _with_start(scenario, args):
+    """``scenario`` with ``--start`` and ``--join-time`` applied to ``[reference]``."""
+    changes = {k: getattr(args, k, None) for k in ("start", "join_time")}
+    changes = {k: v for k, v in changes.items() if v is not None}
+    return scenario.with_reference(**changes) if changes and scenario.n_robots == 2 else scenario
 
-    For a row of N > 2 robots: the ``[maneuver]`` of :mod:`lti_microbots.planning.maneuver`.
+
+def plan(args) -> int:
+    """``lti-microbots plan SCENARIO [--json] [--out DIR] [--points N] [--minimum-time]``.
+
+    For a row of N > 2 robots: the ``[maneuver]`` of :mod:`lti_microbots.planning.maneuver`,
+    with its reachability verdict (``--minimum-time``: and the shortest horizon).
 
     Parameters
     ----------
     args : argparse.Namespace
-        ``scenario``, ``points``, ``json``, ``out``.
+        ``scenario``, ``points``, ``json``, ``out``, ``minimum_time``.
 
     Returns
     -------
@@ -45,9 +53,13 @@ def plan(args) -> int:
         Exit status 0 (errors are raised).
     """
     scenario = load_scenario(args.scenario)
+    minimum_time = bool(getattr(args, "minimum_time", False))
     if scenario.n_robots > 2:
         return _plan_row(scenario, points=getattr(args, "points", 501), json=args.json,
-                         out=args.out)
+                         out=args.out, minimum_time=minimum_time)
+    if minimum_time:
+        raise InputError("--minimum-time", True, "is for the [maneuver] of a row of N > 2 "
+                         "robots (its reachability check)")
     from ..reports.outputs import emit_json
     from ..reports.plan import plan_dict, plan_text, write_plan_report
     from ..studies.controllability import plan_scenario
@@ -64,7 +76,7 @@ def plan(args) -> int:
     return 0
 
 
-def _plan_row(scenario, *, points: int, json: bool, out) -> int:
+def _plan_row(scenario, *, points: int, json: bool, out, minimum_time: bool = False) -> int:
     """``plan`` for a row of N > 2 robots (:func:`lti_microbots.reports.maneuver.maneuver_report`).
 
     Raises ComputationError (``partial`` the plan) when the maneuver is not met.
@@ -72,14 +84,25 @@ def _plan_row(scenario, *, points: int, json: bool, out) -> int:
     from ..base.errors import ComputationError
     from ..base.progress import progress_bar
     from ..reports.maneuver import maneuver_report, plan_text, tracking_text
+    from ..reports.nonlinear import reachability_text
     from ..reports.outputs import emit_json
 
-    with progress_bar(3, unit="step", desc=f"plan {scenario.name}") as bar:
-        plan, mc, data = maneuver_report(scenario, points=points, out=out, progress=bar)
+    with progress_bar(4, unit="step", desc=f"plan {scenario.name}") as bar:
+        plan, mc, data = maneuver_report(scenario, points=points, out=out, progress=bar,
+                                         minimum_time=minimum_time)
     if json:
         emit_json(data)
     else:
-        sys.stdout.write(plan_text(plan, mc) + tracking_text(data["tracking"]))
+        text = plan_text(plan, mc) + tracking_text(data["tracking"])
+        if "accessibility" in data:
+            from ..reports.nonlinear import nonlinear_text
+
+            sm = data["accessibility"]["silverman_meadows_full"]
+            text += nonlinear_text(data["accessibility"], data["invariants"], linear=(
+                f"full rank at {sum(sm)} of {len(sm)} mid-pieces; Gramian "
+                + ("controllable" if mc.controllable else "controllability not shown")),
+                linear_controllable=mc.controllable)
+        sys.stdout.write(text + reachability_text(data["reachability"]))
     if not plan.success:
         raise ComputationError(f"maneuver not met: {plan.message}", partial=plan)
     return 0
@@ -118,7 +141,7 @@ def controllability(args) -> int:
         from ..base.progress import progress_bar
 
         try:
-            with progress_bar(4 if args.out else 3, unit="step",
+            with progress_bar(5 if args.out else 4, unit="step",
                               desc=f"controllability {scenario.name}") as bar:
                 _, result, scaled, d = controllability_report(
                     scenario, points=points, window=getattr(args, "window", None),
@@ -143,7 +166,7 @@ def controllability(args) -> int:
         emit_json(d)
     else:
         sys.stdout.write(controllability_text(result, scaled=scaled, warnings=d["warnings"],
-                                              name=scenario.name))
+                                              name=scenario.name, nonlinear=d))
     return 0
 
 
@@ -179,7 +202,7 @@ def simulate(args) -> int:
     from ..reports.outputs import emit_json
     from ..studies.closed_loop import run_closed_loop
 
-    scenario = load_scenario(args.scenario)
+    scenario = _with_start(load_scenario(args.scenario), args)
     changes = {}
     if getattr(args, "sample_time", None) is not None:
         changes["sample_time"] = args.sample_time
@@ -264,6 +287,9 @@ def observability(args) -> int:
 def montecarlo(args) -> int:
     """``lti-microbots montecarlo SCENARIO --runs N --spread S [...]``.
 
+    Two robots or a row of N (tracked along its ``[maneuver]`` by a kind
+    registered for N; another kind is refused naming ``--controller``).
+
     Parameters
     ----------
     args : argparse.Namespace
@@ -283,7 +309,6 @@ def montecarlo(args) -> int:
     from ..reports.outputs import emit_json, prepare_out
     from ..studies.montecarlo.study import run_study
 
-    _two_robots(args, "montecarlo")
     runs = getattr(args, "runs", 100)
     spread = getattr(args, "spread", 0.05)
     x0_spread = getattr(args, "x0_spread", 0.0) or 0.0
@@ -296,7 +321,7 @@ def montecarlo(args) -> int:
     if not (isinstance(x0_spread, (int, float)) and math.isfinite(x0_spread)
             and x0_spread >= 0):
         raise InputError("x0-spread", x0_spread, "must be a number >= 0")
-    scenario = with_sensing(load_scenario(args.scenario),
+    scenario = with_sensing(_with_start(load_scenario(args.scenario), args),
                             period=getattr(args, "measure_period", None),
                             delay=getattr(args, "delay", None))
     out = prepare_out(args.out) if getattr(args, "out", None) else None
@@ -383,7 +408,7 @@ def compare(args) -> int:
     from ..studies.comparison import compare as compare_rows
     from ..studies.comparison import default_controllers
 
-    scenario = load_scenario(args.scenario)
+    scenario = _with_start(load_scenario(args.scenario), args)
     controllers = getattr(args, "controller", None)
     controllers = (tuple(dict.fromkeys(controllers)) if controllers
                    else default_controllers(scenario.n_robots))

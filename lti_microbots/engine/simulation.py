@@ -56,6 +56,7 @@ _REEXPORTED = (LoopPlan, loop_controller, loop_estimator, ETDStepper)
 
 __all__ = [
     "prepare_loop",
+    "reference_start",
     "scenario_reference",
     "simulate_batch",
     "simulate",
@@ -95,15 +96,50 @@ def sample_grid(duration: float, sample_time: float) -> np.ndarray:
     return np.arange(n + 1) * sample_time
 
 
-def scenario_reference(scenario, duration: float | None = None):
+#: x0 is on the reference when no component differs from x_r(0) by more than this (SI).
+ON_REFERENCE = 1e-9
+
+
+def reference_start(scenario, kind: str | None = None) -> str:
+    """The ``[reference] start`` in force: the scenario's, else the controller kind's default.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+    kind : str, optional
+        The controller kind (default ``[controller] kind``).
+
+    Returns
+    -------
+    str
+        ``"reference"``, ``"measured"`` or ``"optimal"`` (the last as the default
+        of tvlqr and lqg: :attr:`~lti_microbots.controllers.registry.ControllerKind.default_start`).
+    """
+    if scenario.start is not None:
+        return scenario.start
+    try:
+        spec = get_kind(scenario.controller.kind if kind is None else kind)
+    except InputError:  # no [controller] table: the reference as planned
+        return "reference"
+    return spec.default_start
+
+
+def scenario_reference(scenario, duration: float | None = None, *, kind: str | None = None,
+                       start: str | None = None):
     """The reference of ``scenario`` over ``duration`` (default the simulation's).
 
     Two robots: ``[reference] start = "reference"`` (default) plans Lemma 1
     from the scenario's x_r1(0), xdot_r1(0); ``start = "measured"`` plans the
     reference that starts at the initial state ``simulation.x0`` and whose
     gap joins f(t) at ``join_time`` after a coast under u = 0
-    (:func:`lti_microbots.planning.joining.measured_reference`). N > 2 robots:
-    the ``[maneuver]`` plan (:func:`lti_microbots.planning.maneuver.plan_maneuver`).
+    (:func:`lti_microbots.planning.joining.measured_reference`); ``start =
+    "optimal"`` (the default of tvlqr and lqg, :func:`reference_start`) plans
+    Lemma 1 and, when x0 is off it (any component by more than
+    :data:`ON_REFERENCE`), the minimum-energy plan of (6) from x0 onto it at
+    ``join_time`` (:func:`lti_microbots.planning.optimal_join.optimal_join_reference`).
+    N > 2 robots: the ``[maneuver]`` plan
+    (:func:`lti_microbots.planning.maneuver.plan_maneuver`).
 
     Parameters
     ----------
@@ -111,6 +147,10 @@ def scenario_reference(scenario, duration: float | None = None):
         The scenario.
     duration : float, optional
         Horizon [s] (default ``simulation.duration``).
+    kind : str, optional
+        The controller kind whose default start applies (default ``[controller] kind``).
+    start : str, optional
+        The start to plan (default :func:`reference_start`).
 
     Returns
     -------
@@ -122,21 +162,55 @@ def scenario_reference(scenario, duration: float | None = None):
     InputError
         An N-robot scenario without ``[maneuver]``, or a horizon past its end.
     ComputationError
-        The maneuver could not be planned (its best plan as ``partial``).
+        The maneuver or the optimal join could not be planned (its best plan as
+        ``partial``).
     """
     sim, ctl = scenario.simulation, scenario.controller
     duration = sim.duration if duration is None else duration
     if scenario.n_robots > 2:
         return _maneuver_reference(scenario, duration)
     ref = scenario.reference
-    if ref.start == "measured":
+    start = reference_start(scenario, kind) if start is None else start
+    if start == "measured":
         from ..planning.joining import measured_reference
 
         return measured_reference(scenario.coefficients, scenario.gap, sim.x0, duration=duration,
-                                  join_time=ref.join_time, coast_time=ref.coast_time,
+                                  join_time=ref.join_time_for(start), coast_time=ref.coast_time,
                                   u_max=ctl.u_max, sample_time=sim.sample_time)
-    return plan_reference(scenario.coefficients, scenario.gap, x1_0=ref.x1, v1_0=ref.v1,
+    base = plan_reference(scenario.coefficients, scenario.gap, x1_0=ref.x1, v1_0=ref.v1,
                           duration=duration, u_max=ctl.u_max)
+    x0 = np.asarray(sim.x0, float)
+    if start != "optimal" or np.max(np.abs(x0 - base.state(0.0)[0])) <= ON_REFERENCE:
+        return base
+    return _optimal_join(scenario, base, x0, duration, explicit=scenario.start == "optimal")
+
+
+def _optimal_join(scenario, base, x0, duration: float, *, explicit: bool):
+    """The optimal join onto ``base``; as the kind's default (not ``explicit``), ``base``
+    itself with a warning when the join does not fit the horizon or is infeasible."""
+    from dataclasses import replace
+
+    from ..base.errors import ComputationError
+    from ..planning.optimal_join import JOIN_PIECE, optimal_join_reference
+
+    sim, ctl = scenario.simulation, scenario.controller
+    join = scenario.reference.join_time_for("optimal")
+    why = None
+    if not explicit and join >= duration:
+        why = f"the join time {join:g} s is not inside the horizon {duration:g} s"
+    else:
+        try:
+            return optimal_join_reference(scenario.coefficients, base, x0, join_time=join,
+                                          u_max=ctl.u_max, duration=duration,
+                                          piece=max(JOIN_PIECE, sim.sample_time))
+        except (ComputationError, InputError) as exc:
+            if explicit:
+                raise
+            why = str(exc).removeprefix("start = 'optimal': ")
+    note = (f"start: the default optimal join from x0 was not planned ({why}); the loop "
+            "tracks the reference as planned from its own x_r(0) ([reference] start = "
+            "'optimal' makes the join required, 'reference' silences this)")
+    return replace(base, warnings=tuple(base.warnings) + (note,))
 
 
 def _maneuver_reference(scenario, duration: float):
@@ -201,7 +275,7 @@ def prepare_loop(scenario, *, reference=None, sample_time: float | None = None,
     if not (np.isfinite(ts) and 0 < ts <= sim.duration):
         raise InputError("simulation.sample_time", ts,
                          f"must be in (0, duration = {sim.duration:.6g}] s", "s")
-    start = scenario.start
+    start = reference_start(scenario, spec.name)
     if start not in spec.starts:
         raise InputError("reference.start", start, f"is not offered by the {spec.name} "
                          f"controller (it accepts: {', '.join(spec.starts)})")
@@ -215,7 +289,7 @@ def prepare_loop(scenario, *, reference=None, sample_time: float | None = None,
                          f"with one: {', '.join(k for k in _kinds_for(n) if get_kind(k).measures)}"
                          "; or an EKF: --observer ekf)")
     if reference is None:
-        reference = scenario_reference(scenario)
+        reference = scenario_reference(scenario, kind=spec.name)
     t = sample_grid(sim.duration, ts)
     plan = spec.call("plan", PlanRequest(scenario, reference, t, ts, measure, measure_std))
     if not isinstance(plan, LoopPlan):
@@ -348,7 +422,13 @@ def run_noise(scenario: Scenario, plan: LoopPlan, *, noise_std=None, seed: int |
         Its ``[simulation]`` noise std and seed are the defaults.
     plan : LoopPlan
         The loop (its grid; its kind's filter's measurement model, if any).
-    noise_std, seed, measurement, measurement_std
+    noise_std : float or array_like, optional
+        As in :func:`simulate`.
+    seed : int, optional
+        As in :func:`simulate`.
+    measurement : array_like (p, 2N), optional
+        As in :func:`simulate`.
+    measurement_std : float or array_like (p,), optional
         As in :func:`simulate`.
     plan_measurement : bool, optional
         Without ``measurement``, measure what the plan's own filter measures
@@ -379,7 +459,18 @@ def run_noise(scenario: Scenario, plan: LoopPlan, *, noise_std=None, seed: int |
 
 
 def plant_contact(plant):
-    """The contact distance(s) of a true plant, as :func:`simulate_batch` takes them [m]."""
+    """The contact distance(s) of a true plant, as :func:`simulate_batch` takes them [m].
+
+    Parameters
+    ----------
+    plant : Coefficients or RowCoefficients
+        The true plant.
+
+    Returns
+    -------
+    float or numpy.ndarray (1, N-1)
+        ``contact_distance`` of two robots, or the row's ``contact_distances``.
+    """
     return (plant.contact_distance if hasattr(plant, "contact_distance")
             else np.asarray(plant.contact_distances)[None])
 
@@ -535,7 +626,7 @@ def track_maneuver(plan, x0, *, sample_time: float = 1e-3, position_scale: float
     if not (ts > 0 and abs(per - round(per)) <= 1e-9 * per and round(per) >= 1):
         raise InputError("simulation.sample_time", ts,
                          f"must divide the maneuver's interval T / M = {h:.6g} s", "s")
-    t = np.arange(int(round(plan.duration / ts)) + 1) * ts
+    t = sample_grid(plan.duration, ts)  # refuses more than the work limit of samples
     lp = tvlqr_plan(plan, t, sample_time=ts, u_max=plan.u_max, position_scale=position_scale,
                     velocity_scale=velocity_scale,
                     input_scale=input_scale if input_scale is not None else (plan.u_max or 0.2))

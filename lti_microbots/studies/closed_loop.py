@@ -167,9 +167,14 @@ def unstable_loop_advice(scenario: Scenario, plan: LoopPlan, infeasible) -> str:
             w.split(":")[0] for w in infeasible) + ", see below), which no sample time "
             "fixes: change the gap, the horizon or u_max")
     ts = plan.sample_time / 5  # the same kind, planned again at a fifth of the period
-    lam_small = sampled_loop_exponents(
-        prepare_loop(scenario, kind=plan.kind, reference=plan.reference,
-                     sample_time=ts)).exponents[0]
+    try:
+        small = prepare_loop(scenario, kind=plan.kind, reference=plan.reference, sample_time=ts)
+    except InputError as exc:  # Ts / 5 past the work limit of samples: not measured
+        if exc.key != "simulation.sample_time":
+            raise
+        parts.append(f"at Ts = {ts:g} s the loop was not measured ({exc.rule})")
+        return "; ".join(parts)
+    lam_small = sampled_loop_exponents(small).exponents[0]
     parts.append(
         (f"at Ts = {ts:g} s the same loop is stable (exponent {lam_small:.3g} 1/s), so a "
          "smaller --sample-time fixes the instability") if lam_small < 0 else
@@ -276,6 +281,10 @@ def run_closed_loop(scenario: Scenario, *, controller: str | None = None,
     from ..estimation.sensing import sensing_summary
 
     extra.update(sensing_summary(plan))
+    from ..engine.simulation import reference_start
+    from ..planning.optimal_join import start_summary
+
+    extra.update(start_summary(plan.reference, reference_start(scenario, plan.kind)))
     spec = get_kind(plan.kind)
     if spec.summary is not None:  # what the kind adds to a run's summary (adaptive: learned)
         extra.update(spec.call("summary", plan, result, scenario, vf))
