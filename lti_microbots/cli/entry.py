@@ -197,7 +197,7 @@ def start_flags(p) -> None:
                    help="where the reference starts: the scenario's x_r(0), a coast and "
                         "join from x0 (measured), or an optimal plan of (6) from x0 onto the "
                         "reference (default: [reference] start, else the controller's: "
-                        "optimal for tvlqr and lqg when x0 is off the reference)")
+                        "optimal for tvlqr, lqg and nmpc when x0 is off the reference)")
     p.add_argument("--join-time", type=_positive_float("--join-time"), default=None,
                    metavar="T", help="time [s] at which a measured or optimal start joins "
                                      "(default: [reference] join_time, else 1 s measured, "
