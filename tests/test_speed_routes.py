@@ -171,7 +171,14 @@ def test_loop_exponents_equal_the_previous_qr_iteration(short, kind):
     assert np.allclose(np.array(whole.exponents)[slow], np.array(old_all)[slow], rtol=1e-9)
     assert np.allclose(whole.exponents, old_all, rtol=1e-4)
     assert np.allclose(ex.largest, old_largest, rtol=0, atol=1e-9)
-    assert np.allclose(ex.exponents, whole.exponents, rtol=1e-4)
+    # windows (blocks of 4) against the whole horizon (blocks of 8): the slow exponents to
+    # 1e-9, the fast ones as far as a block resolves them, i.e. within 10 x the previous
+    # route's own disagreement between blocks of 1 and of 8 (5e-5 on numpy 2.4, more on 1.26)
+    old_one = np.array(sorted((old_win.sum(axis=0) / span).tolist(), reverse=True))
+    spread = np.max(np.abs(old_one - np.array(old_all)) / np.abs(np.array(old_all)))
+    assert np.allclose(np.array(ex.exponents)[slow], np.array(whole.exponents)[slow],
+                       rtol=1e-9)
+    assert np.allclose(ex.exponents, whole.exponents, rtol=max(10 * spread, 1e-9), atol=0)
 
 
 def test_reference_model_is_computed_once_per_reference_and_grid(short):
