@@ -92,7 +92,8 @@ def test_sigint_during_reproduce_is_one_line_and_130(tmp_path, delay):
 @pytest.mark.slow
 @pytest.mark.parametrize("delay", DELAYS[::2])
 def test_sigint_during_montecarlo_is_one_line_and_130(tmp_path, delay):
-    argv = [EXE, "montecarlo", "sim1", "--runs", "20", "--spread", "0.05", "--json"]
+    # 2000 runs: still running at the last delay (20 runs end within 2.5 s since issue 21)
+    argv = [EXE, "montecarlo", "sim1", "--runs", "2000", "--spread", "0.05", "--json"]
     code, err, ready = _interrupt(argv, delay, signal.SIGINT, tmp_path)
     _check(code, err, signal.SIGINT, f"montecarlo, {delay} s after the handler ({ready:.2f} s)")
 

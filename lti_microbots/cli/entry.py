@@ -479,6 +479,16 @@ def main(argv: list[str] | None = None) -> int:
         143 exactly one line on stderr.
     """
     argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    code = _entry(argv)
+    if code in (130, 143) and _is_program():  # interrupted: the line is out; end here, not
+        sys.stdout.flush()                     # in the interpreter's teardown (the threads
+        sys.stderr.flush()                     # of a stopped worker pool print noise there)
+        os._exit(code)
+    return code
+
+
+def _entry(argv: list[str]) -> int:
+    """:func:`main` up to its exit status (the command inside its signal handlers)."""
     try:  # the heavy imports; SIGINT here is one line and 130 too
         from ..base.interrupts import Terminated
         from ..reports.outputs import command_recorded

@@ -500,11 +500,11 @@ class NMPCController:
         fallback = float(z[0])
         status, iters, ok = "non-finite state", 0, False
         if finite:
-            args = {"x0": prob.pack(X, z), "p": p, "lbx": prob.lbx, "ubx": prob.ubx,
+            solve_in = {"x0": prob.pack(X, z), "p": p, "lbx": prob.lbx, "ubx": prob.ubx,
                     "lbg": prob.lbg, "ubg": prob.ubg}
             if law.solver == "ipopt" and lam_x is not None:
-                args.update(lam_x0=lam_x, lam_g0=lam_g)
-            sol = prob.solver(**args)
+                solve_in.update(lam_x0=lam_x, lam_g0=lam_g)
+            sol = prob.solver(**solve_in)
             stats = prob.solver.stats()
             status = str(stats.get("return_status", "unknown"))
             if status.lstrip("-").isdigit():  # fatrop returns a code
