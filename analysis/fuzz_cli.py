@@ -500,7 +500,8 @@ def main(argv=None) -> int:
         result = run_campaign(cases, timeout=args.timeout, workdir=Path(tmp), progress=progress)
     c = result["counts"]
     print(f"tried {c['tried']}, refused (2) {c['refused']}, failed (1) {c['failed']}, "
-          f"accepted (0) {c['accepted']}, other exit {c['other_status']}, "
+          f"accepted (0) {c['accepted']}, ran but not converged (3) "
+          f"{c['accepted_not_converged']}, other exit {c['other_status']}, "
           f"tracebacks {c['tracebacks']}, >1 stderr line on 1/2 {c['multiline_stderr']}, "
           f"internal errors {c['internal_errors']}, bad JSON {c['bad_json']}, "
           f"files outside --out {c['outside_out']}, "
