@@ -57,6 +57,32 @@ stats_window = [0.1, 0.3]
 """
 
 #: The paper's two built-in scenarios.
+#: A small three-robot row: a 4-piece 0.4 s maneuver (plans in a few seconds), tracked by
+#: tvlqr from a state off the plan; tests that need a row start from it
+#: (:func:`row3_small_text`), changing only what they are about.
+ROW3_SMALL = """
+name = "row3-small"
+[design]
+radius = [0.30e-3, 0.36e-3, 0.42e-3]
+magnetic_ratio = [0.6, 0.8, 0.97]
+magnetization = 1.23e6
+wall_ratio = [0.5, 0.5, 0.5]
+viscosity = 0.0211
+[maneuver]
+positions = [0.0, -15e-3, -30e-3]
+gap_change = 0.4e-3
+duration = 0.4
+intervals = 4
+[controller]
+kind = "tvlqr"
+u_max = 0.5
+position_scale = 1e-4
+[simulation]
+x0 = [0.0, -15e-3, -30e-3, 0.02, 0.02, 0.02]
+duration = 0.4
+sample_time = 1e-2
+"""
+
 SIM_NAMES = ("sim1", "sim2")
 
 
@@ -95,3 +121,9 @@ def short_toml():
 def short():
     """The short scenario, loaded once."""
     return scenario_from_text(SHORT_TOML, "<short>")
+
+
+@pytest.fixture(scope="session")
+def row3_small_text():
+    """The text of :data:`ROW3_SMALL` (a small three-robot row scenario)."""
+    return ROW3_SMALL

@@ -29,24 +29,10 @@ from lti_microbots.planning.optimal import solve_optimal
 from lti_microbots.scenario.load import load_scenario
 from lti_microbots.studies.controllability import plan_scenario
 
-ROW3_SMALL = """
-name = "row3-small"
-[design]
-radius = [0.30e-3, 0.36e-3, 0.42e-3]
-magnetic_ratio = [0.6, 0.8, 0.97]
-magnetization = 1.23e6
-wall_ratio = [0.5, 0.5, 0.5]
-viscosity = 0.0211
-[maneuver]
-positions = [0.0, -15e-3, -30e-3]
-gap_change = 0.4e-3
-duration = 0.4
-intervals = 4
-[controller]
-kind = "tvlqr"
-u_max = 0.5
-position_scale = 1e-4
-"""
+
+def _plan_only(text: str) -> str:
+    """The shared small row (tests/conftest.py) without its [simulation] table (planning only)."""
+    return text.split("[simulation]")[0]
 
 
 #: The replayed miss that makes a plan a certificate (solve_optimal's ``tolerance``) [m].
@@ -219,9 +205,9 @@ def test_identical_robots_have_lie_rank_two_and_the_invariant_q1_minus_q2(tmp_pa
 
 
 @pytest.fixture(scope="module")
-def small_row(tmp_path_factory):
+def small_row(tmp_path_factory, row3_small_text):
     path = tmp_path_factory.mktemp("row") / "row3-small.toml"
-    path.write_text(ROW3_SMALL)
+    path.write_text(_plan_only(row3_small_text))
     code, out, _ = _run("plan", str(path), "--json")
     assert code == 0
     return json.loads(out), load_scenario(str(path))
@@ -290,7 +276,7 @@ def test_row_accessibility_and_the_n_minus_one_invariants(small_row):
     assert front["rates"][0] == pytest.approx((ends[0] - ends[1]) / (2 * h), rel=1e-5)
 
 
-def test_row_undecided_verdict_reports_a_real_closest_approach(tmp_path):
+def test_row_undecided_verdict_reports_a_real_closest_approach(tmp_path, row3_small_text):
     """+0.4 mm on every gap in 4 ms: IPOPT finds no plan; no necessary condition applies to
     a gap target, so the verdict is 'undecided', and the closest approach replayed here
     misses by what the JSON says."""
@@ -299,7 +285,7 @@ def test_row_undecided_verdict_reports_a_real_closest_approach(tmp_path):
     from lti_microbots.reports.nonlinear import maneuver_reachability, reachability_dict
 
     path = tmp_path / "row3-small.toml"
-    path.write_text(ROW3_SMALL)
+    path.write_text(_plan_only(row3_small_text))
     s = load_scenario(str(path))
     s = replace(s, maneuver=replace(s.maneuver, duration=0.004))
     r = json.loads(json.dumps(reachability_dict(*maneuver_reachability(s))))

@@ -284,35 +284,14 @@ def test_a_written_scenario_keeps_the_nmpc_keys(short10, tmp_path):
             back.controller.option("nmpc_max_iter")) == (0.3, "ipopt", 7)
 
 
-ROW3 = """
-name = "row3-nmpc"
-[design]
-radius = [0.30e-3, 0.36e-3, 0.42e-3]
-magnetic_ratio = [0.6, 0.8, 0.97]
-magnetization = 1.23e6
-wall_ratio = [0.5, 0.5, 0.5]
-viscosity = 0.0211
-[maneuver]
-positions = [0.0, -15e-3, -30e-3]
-gap_change = 0.4e-3
-duration = 0.4
-intervals = 4
-[controller]
-kind = "nmpc"
-u_max = 0.5
-position_scale = 1e-4
-[simulation]
-x0 = [0.0, -15e-3, -30e-3, 0.02, 0.02, 0.02]
-duration = 0.4
-sample_time = 1e-2
-"""
 
 
-def test_a_row_of_three_runs_through_the_command_line(tmp_path, capsys):
+def test_a_row_of_three_runs_through_the_command_line(tmp_path, capsys, row3_small_text):
     """N = 3 along the [maneuver]: unconstrained, the NMPC is tvlqr's law to first order, so
     the two runs end within a small fraction of their (um) final errors."""
     path = tmp_path / "row3.toml"
-    path.write_text(ROW3)
+    path.write_text(row3_small_text.replace('name = "row3-small"', 'name = "row3-nmpc"')
+                    .replace('kind = "tvlqr"', 'kind = "nmpc"'))
     code = main(["simulate", str(path), "--json"])
     d = json.loads(capsys.readouterr().out)
     assert code == (0 if d["verdict"] == "converged" else 3)

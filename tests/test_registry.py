@@ -116,34 +116,12 @@ def test_an_n_robot_scenario_with_a_two_robot_kind_is_refused(capsys):
     assert "--controller = 'lqg'" in err and "N = 3" in err and "tvlqr" in err
 
 
-ROW3_SMALL = """
-name = "row3-small"
-[design]
-radius = [0.30e-3, 0.36e-3, 0.42e-3]
-magnetic_ratio = [0.6, 0.8, 0.97]
-magnetization = 1.23e6
-wall_ratio = [0.5, 0.5, 0.5]
-viscosity = 0.0211
-[maneuver]
-positions = [0.0, -15e-3, -30e-3]
-gap_change = 0.4e-3
-duration = 0.4
-intervals = 4
-[controller]
-kind = "tvlqr"
-u_max = 0.5
-position_scale = 1e-4
-[simulation]
-x0 = [0.0, -15e-3, -30e-3, 0.02, 0.02, 0.02]
-duration = 0.4
-sample_time = 1e-2
-"""
 
 
 @pytest.fixture(scope="module")
-def row3_small(tmp_path_factory):
+def row3_small(tmp_path_factory, row3_small_text):
     path = tmp_path_factory.mktemp("row3") / "row3-small.toml"
-    path.write_text(ROW3_SMALL)
+    path.write_text(row3_small_text)
     return path
 
 
