@@ -18,7 +18,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from lti_microbots.base.errors import InputError
+from lti_microbots.base.errors import InputError, format_value
 from lti_microbots.cli.entry import main
 from lti_microbots.reports import outputs
 from lti_microbots.reports.markdown import MAX_STEM, file_stem
@@ -50,6 +50,28 @@ def files_under(root: Path) -> set[Path]:
 
 HOSTILE_NAMES = ["../../ESCAPED", "/abs/ESCAPED", "a/b", "nul\x00byte", "with spaces",
                  "x" * 190, "..", ".hidden", "a\\b", "C:\\x", "~/home", "ünï/cödé"]
+
+
+@pytest.mark.parametrize("depth", [0, 12], ids=["short", "long path"])
+def test_an_out_under_a_file_is_refused_by_its_whole_path(tmp_path, capsys, depth):
+    # root writes anywhere, but not into a regular file: this runs on CI too
+    folder = tmp_path.joinpath(*["a_folder_of_ten"] * depth)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "file").write_text("")
+    out_dir = folder / "file" / "sub"
+    for cmd in (["simulate", "sim1"], ["params", "sim1"]):
+        code, out, err = run(capsys, *cmd, "--out", out_dir)
+        assert code == 2 and out == "" and err.count("\n") == 1
+        assert f"--out = {str(out_dir)!r}: cannot write there" in err
+
+
+def test_format_value_names_a_path_whole_and_cuts_other_text():
+    long = "x" * 300
+    assert format_value(long) == repr(long)[:77] + "..."
+    path = Path("/", *["a_folder_of_ten"] * 20, "x.toml")
+    assert format_value(path) == repr(str(path))
+    assert format_value(Path("/" + "y" * 5000)).endswith("...")
+    assert len(format_value(Path("/" + "y" * 5000))) == 4096
 
 
 # ---------------------------------------------------------------------------

@@ -24,6 +24,7 @@ from lti_microbots.scenario.load import (
     scenario_from_dict,
     scenario_from_text,
 )
+from lti_microbots.studies.atlas.grid import scenario_data
 
 SIM_TEXT = {
     name: resources.files("lti_microbots").joinpath(f"scenarios/{name}.toml").read_text()
@@ -171,17 +172,28 @@ def test_load_from_path(tmp_path):
     assert load_scenario(str(path)).name == "mine"
 
 
-@pytest.mark.parametrize("kind", ["missing", "directory", "binary"])
-def test_load_bad_paths(tmp_path, kind):
-    path = tmp_path / "x.toml"
+@pytest.mark.parametrize("kind", ["missing", "directory", "binary", "not toml"])
+@pytest.mark.parametrize("depth", [0, 12], ids=["short", "long path"])
+def test_load_bad_paths(tmp_path, kind, depth):
+    # the message names the whole path, however long the machine's tmp_path is
+    # (CI's /tmp/pytest-of-root/pytest-101/popen-gw0/... once pushed it past 80)
+    folder = tmp_path.joinpath(*["a_folder_of_ten"] * depth)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "x.toml"
+    assert depth == 0 or len(str(path)) > 200
     if kind == "directory":
         path.mkdir()
     elif kind == "binary":
         path.write_bytes(b"\xff\xfe\x00name = 1")
+    elif kind == "not toml":
+        path.write_text("name = = 1")
     with pytest.raises(InputError) as info:
         load_scenario(path)
     assert info.value.key == "scenario"
-    assert str(path) in str(info.value)
+    assert f"scenario = {str(path)!r}: " in str(info.value)
+    with pytest.raises(InputError) as info:
+        scenario_data(path)  # the atlas reads a scenario through the same door
+    assert f"scenario = {str(path)!r}: " in str(info.value)
 
 
 def test_extension_table_kept():

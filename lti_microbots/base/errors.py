@@ -12,9 +12,29 @@ partial result was computed up to that point.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
-__all__ = ["InputError", "ComputationError", "ContactError", "format_value", "describe_times"]
+__all__ = ["PathText", "InputError", "ComputationError", "ContactError", "format_value",
+           "describe_times"]
+
+
+class PathText(str):
+    """A path exactly as the user typed it (``''``, ``a//b``): a :class:`str` that is
+    also :class:`os.PathLike`, so :func:`format_value` shows it whole.
+
+    Examples
+    --------
+    >>> from lti_microbots.base.errors import PathText, format_value
+    >>> format_value(PathText("")), format_value(PathText("a//b.toml"))
+    ("''", "'a//b.toml'")
+    """
+
+    __slots__ = ()
+
+    def __fspath__(self) -> str:
+        return str.__str__(self)
 
 
 def format_value(value) -> str:
@@ -23,12 +43,14 @@ def format_value(value) -> str:
     Parameters
     ----------
     value : object
-        The offending value; floats are shown with 6 significant digits.
+        The offending value; floats are shown with 6 significant digits, a
+        path (:class:`os.PathLike`) in full: a user must be able to find the file.
 
     Returns
     -------
     str
-        Its text, cut to 80 characters (``...`` marks a cut).
+        Its text, cut to 80 characters (``...`` marks a cut); a path is cut only
+        past 4096 characters (Linux's ``PATH_MAX``).
 
     Examples
     --------
@@ -36,15 +58,18 @@ def format_value(value) -> str:
     >>> format_value(0.000123456789), format_value("abc")
     ('0.000123457', "'abc'")
     """
+    limit = 80
     if isinstance(value, float):
         text = f"{value:.6g}"
+    elif isinstance(value, os.PathLike):
+        text, limit = repr(str(os.fspath(value))), 4096
     else:
         try:
             text = repr(value)
         except RecursionError:  # a value nested past the interpreter's limit
             text = f"<{type(value).__name__} nested too deep to show>"
-    if len(text) > 80:
-        text = text[:77] + "..."
+    if len(text) > limit:
+        text = text[:limit - 3] + "..."
     return text
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..base.errors import InputError
+from ..base.errors import InputError, PathText
 from ..scenario.load import load_scenario
 
 __all__ = [
@@ -339,7 +339,7 @@ def montecarlo(args) -> int:
         try:
             write_study_files(result, out)
         except OSError as exc:
-            raise InputError("--out", args.out,
+            raise InputError("--out", PathText(str(args.out)),
                              f"cannot write there ({exc.strerror or exc})") from None
     if args.json:
         emit_json(result.summary())

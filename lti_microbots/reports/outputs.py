@@ -41,7 +41,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from ..base.errors import InputError
+from ..base.errors import InputError, PathText
 from ..base.provenance import generated_line, package_commit, provenance
 from .markdown import file_stem, json_safe
 
@@ -184,7 +184,7 @@ class OutputError(InputError):
     """
 
     def __init__(self, where, reason: str):
-        super().__init__("--out", str(where), reason)
+        super().__init__("--out", PathText(str(where)), reason)
 
 
 def _reason(exc: BaseException) -> str:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..base.errors import InputError
+from ..base.errors import InputError, PathText
 from ..base.limits import check_magnitudes
 from ..controllers.registry import COMMON_KEYS, get_kind, kind_names
 from ..estimation.sensing_table import SensingSpec, sensing_spec
@@ -81,6 +81,8 @@ __all__ = [
     "ManeuverSpec",
     "MissingTable",
     "load_scenario",
+    "parse_scenario_text",
+    "read_scenario_source",
     "scenario_from_dict",
     "scenario_from_text",
 ]
@@ -458,7 +460,86 @@ def _check_string_lengths(value, key: str = "") -> None:
             stack.extend((v, [*parts, i]) for i, v in reversed(list(enumerate(value))))
 
 
-def scenario_from_text(text: str, source: str = "<text>") -> Scenario:
+def parse_scenario_text(text: str, source: str = "<text>") -> dict:
+    """The TOML document of a scenario text, checked for size and string lengths only.
+
+    Parameters
+    ----------
+    text : str
+        The TOML text.
+    source : str, optional
+        Where it came from (default ``"<text>"``); a
+        :class:`~lti_microbots.base.errors.PathText` is named in full in errors.
+
+    Returns
+    -------
+    dict
+        The parsed document (not validated against the scenario rules).
+
+    Raises
+    ------
+    InputError
+        Too long, or not valid TOML.
+    """
+    if len(text) > MAX_SCENARIO_BYTES or len(text.encode("utf-8", "surrogatepass")) > \
+            MAX_SCENARIO_BYTES:
+        raise InputError("scenario", source, f"is larger than the limit of "
+                         f"{MAX_SCENARIO_BYTES} bytes (comments count)")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError("scenario", source, f"is not valid TOML ({exc})") from None
+    except (ValueError, RecursionError) as exc:  # huge integers, absurd nesting
+        raise InputError("scenario", source,
+                         f"cannot be read as TOML ({type(exc).__name__}: {exc})") from None
+    _check_string_lengths(data)
+    return data
+
+
+def read_scenario_source(name_or_path: str | Path) -> tuple[str, str]:
+    """The TOML text of a built-in scenario or a file, and where it came from.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A name of :data:`BUILTIN_SCENARIOS` or the path of a ``.toml`` file.
+
+    Returns
+    -------
+    text : str
+        The TOML text (a file is read up to :data:`MAX_SCENARIO_BYTES`).
+    source : str
+        The built-in name, or the path as given, a :class:`~lti_microbots.base.errors.PathText`
+        (errors name it in full).
+
+    Raises
+    ------
+    InputError
+        Unknown name, missing, too large or unreadable file.
+    """
+    key = str(name_or_path)
+    if key in BUILTIN_SCENARIOS:
+        return resources.files("lti_microbots").joinpath(f"scenarios/{key}.toml").read_text(), key
+    path, shown = Path(key), PathText(key)  # errors name the path as it was given
+    if not path.is_file():
+        raise InputError("scenario", shown, "must be a built-in name "
+                         f"({', '.join(BUILTIN_SCENARIOS)}) or an existing .toml file")
+    try:
+        size = path.stat().st_size
+        if size > MAX_SCENARIO_BYTES:
+            raise InputError("scenario", shown, f"is {size} bytes: must be at most "
+                             f"{MAX_SCENARIO_BYTES} bytes (comments count)")
+        with path.open("rb") as fh:  # read at most the cap, even if the file grew
+            raw = fh.read(MAX_SCENARIO_BYTES + 1)
+        if len(raw) > MAX_SCENARIO_BYTES:
+            raise InputError("scenario", shown, f"must be at most {MAX_SCENARIO_BYTES} bytes "
+                             "(comments count)")
+        return raw.decode("utf-8"), shown
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError("scenario", shown, f"cannot be read ({exc})") from None
+
+
+def scenario_from_text(text: str, source: str | Path = "<text>") -> Scenario:
     """Parse TOML text and validate it (see :func:`scenario_from_dict`).
 
     The text may be at most :data:`MAX_SCENARIO_BYTES` bytes (UTF-8), the name
@@ -482,19 +563,7 @@ def scenario_from_text(text: str, source: str = "<text>") -> Scenario:
     InputError
         Too long, not valid TOML, or any rule of :func:`scenario_from_dict`.
     """
-    if len(text) > MAX_SCENARIO_BYTES or len(text.encode("utf-8", "surrogatepass")) > \
-            MAX_SCENARIO_BYTES:
-        raise InputError("scenario", source, f"is larger than the limit of "
-                         f"{MAX_SCENARIO_BYTES} bytes (comments count)")
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError("scenario", source, f"is not valid TOML ({exc})") from None
-    except (ValueError, RecursionError) as exc:  # huge integers, absurd nesting
-        raise InputError("scenario", source,
-                         f"cannot be read as TOML ({type(exc).__name__}: {exc})") from None
-    _check_string_lengths(data)
-    return scenario_from_dict(data, source)
+    return scenario_from_dict(parse_scenario_text(text, source), str(source))
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
@@ -522,25 +591,5 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     >>> s.name, s.simulation.sample_time
     ('sim1', 0.001)
     """
-    key = str(name_or_path)
-    if key in BUILTIN_SCENARIOS:
-        text = resources.files("lti_microbots").joinpath(f"scenarios/{key}.toml").read_text()
-        return scenario_from_text(text, key)
-    path = Path(key)
-    if not path.is_file():
-        raise InputError("scenario", key, "must be a built-in name "
-                         f"({', '.join(BUILTIN_SCENARIOS)}) or an existing .toml file")
-    try:
-        size = path.stat().st_size
-        if size > MAX_SCENARIO_BYTES:
-            raise InputError("scenario", key, f"is {size} bytes: must be at most "
-                             f"{MAX_SCENARIO_BYTES} bytes (comments count)")
-        with path.open("rb") as fh:  # read at most the cap, even if the file grew
-            raw = fh.read(MAX_SCENARIO_BYTES + 1)
-        if len(raw) > MAX_SCENARIO_BYTES:
-            raise InputError("scenario", key, f"must be at most {MAX_SCENARIO_BYTES} bytes "
-                             "(comments count)")
-        text = raw.decode("utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError("scenario", key, f"cannot be read ({exc})") from None
-    return scenario_from_text(text, key)
+    text, source = read_scenario_source(name_or_path)
+    return scenario_from_dict(parse_scenario_text(text, source), str(name_or_path))

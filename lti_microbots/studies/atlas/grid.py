@@ -14,15 +14,12 @@ from __future__ import annotations
 import copy
 import math
 import re
-import tomllib
 from dataclasses import dataclass
-from importlib import resources
-from pathlib import Path
 
 import numpy as np
 
 from ...base.errors import InputError
-from ...scenario.load import BUILTIN_SCENARIOS, scenario_from_dict
+from ...scenario.load import parse_scenario_text, read_scenario_source, scenario_from_dict
 
 __all__ = ["DEFAULT_POINTS_PER_AXIS", "MAX_POINTS", "VaryAxis", "scenario_data", "parse_vary",
            "resolve_axis", "check_axes", "grid_values", "set_value"]
@@ -85,25 +82,11 @@ def scenario_data(name_or_path) -> tuple[dict, str]:
     Raises
     ------
     InputError
-        Unknown name, unreadable file, invalid TOML.
+        Unknown name, unreadable or too large file, invalid TOML (the rules of
+        :func:`~lti_microbots.scenario.load.read_scenario_source`).
     """
-    key = str(name_or_path)
-    if key in BUILTIN_SCENARIOS:
-        text = resources.files("lti_microbots").joinpath(f"scenarios/{key}.toml").read_text()
-    else:
-        path = Path(key)
-        if not path.is_file():
-            raise InputError("scenario", key, "must be a built-in name "
-                             f"({', '.join(BUILTIN_SCENARIOS)}) or an existing .toml file")
-        try:
-            text = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise InputError("scenario", key, f"cannot be read ({exc})") from None
-    try:
-        data = tomllib.loads(text)
-    except (tomllib.TOMLDecodeError, ValueError, RecursionError) as exc:
-        raise InputError("scenario", key, f"is not valid TOML ({exc})") from None
-    return data, key
+    text, source = read_scenario_source(name_or_path)
+    return parse_scenario_text(text, source), str(name_or_path)
 
 
 def _float(key, text):
