@@ -47,6 +47,38 @@ def test_guide_names_import():
         _resolve(name)
 
 
+LAYERS = ("base", "numerics", "model", "ltv", "planning", "estimation", "controllers",
+          "scenario", "engine", "blocks", "studies", "reports", "cli")
+#: Former homes named on purpose: the page that says how moved names still import.
+FORMER_EXAMPLES = {"lti_microbots.kernel"}
+
+
+def _markdown_names(text: str) -> set[str]:
+    """Dotted package names in a Markdown page: ``lti_microbots.a.b`` and `` `layer.name` ``."""
+    full = set(re.findall(r"lti_microbots(?:\.[A-Za-z_]\w*)+", text))
+    layer = "|".join(LAYERS)
+    short = re.findall(rf"`((?:{layer})(?:\.[A-Za-z_]\w*)+)[`(]", text)
+    return full | {f"lti_microbots.{name}" for name in short}
+
+
+@pytest.mark.parametrize("page", ["README.md", *sorted(p.name for p in DOCS.glob("*.md"))])
+def test_markdown_pages_name_current_homes(page):
+    # a name that moved still imports, with a DeprecationWarning (an error in this suite):
+    # the pages a user reads must name where things live now
+    path = ROOT / page if page == "README.md" else DOCS / page
+    for name in sorted(_markdown_names(path.read_text()) - FORMER_EXAMPLES):
+        parts = name.rstrip(".").split(".")
+        module = None
+        for k in range(1, len(parts) + 1):
+            try:
+                module = importlib.import_module(".".join(parts[:k]))
+            except ModuleNotFoundError:
+                break
+        # a former module (lti_microbots.observer) imports too, but has no file
+        assert getattr(module, "__file__", None), (page, name)
+        _resolve(name.rstrip("."))
+
+
 def test_api_reference_lists_every_module():
     api = (DOCS / "api.rst").read_text()
     listed = set(re.findall(r"\.\. automodule:: (lti_microbots[\w.]*)", api))
