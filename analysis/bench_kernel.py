@@ -10,6 +10,11 @@ B. One batch of R runs (default 1000, 0.1 % spread so that none touches) for eac
    feedback of the noisy state) and lqg (Kalman filter from positions); the
    ratio lqg / full-state is the cost of the filter.
 C. One run: the float-lane fast path against the same run in array lanes (R = 1).
+D. N robots: one batch of R runs for N = 2 (sim1, tvlqr along the paper's
+   reference) and rows of N = 3, 4 (row4's design laid out for N, tvlqr along a
+   4-piece 0.4 s maneuver to the gaps of the coast under u = 0), 0.4 s at 1 ms,
+   every robot 0.1 mm off: the kernel's cost per run and step against N = 2 (the
+   plans are made before the clock starts).
 """
 
 from __future__ import annotations
@@ -25,13 +30,18 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
+from scipy.integrate import solve_ivp  # noqa: E402
+
 from lti_microbots import load_scenario  # noqa: E402
 from lti_microbots.engine.simulation import (  # noqa: E402
     measurement_noise,
+    plant_contact,
     prepare_loop,
     simulate_batch,
 )
+from lti_microbots.model.row import dynamics, gaps  # noqa: E402
 from lti_microbots.reports.outputs import command_recorded, script_command, write_json  # noqa: E402
+from lti_microbots.scenario.load import scenario_from_dict  # noqa: E402
 from lti_microbots.studies.montecarlo.study import run_study  # noqa: E402
 
 
@@ -101,6 +111,57 @@ def part_c(duration=None):
             "max_abs_difference_m": float(np.max(np.abs(a["x"] - b["x"])))}
 
 
+def _row(n, duration=None, change=None):
+    """A row of ``n`` robots (row4's design laid out for ``n``), tvlqr along a 4-piece
+    maneuver whose gap targets are the coast's under u = 0 (so a plan surely exists)."""
+    ends = lambda lo, hi: [float(v) for v in np.linspace(lo, hi, n)]  # noqa: E731
+    positions = [-15e-3 * i for i in range(n)]
+    s = scenario_from_dict({
+        "name": f"row{n}-bench",
+        "design": {"radius": ends(0.30e-3, 0.42e-3), "magnetic_ratio": ends(0.6, 0.97),
+                   "magnetization": 1.23e6, "wall_ratio": [0.5] * n, "viscosity": 0.0211},
+        "maneuver": {"positions": positions, "gap_change": change or 0.0, "duration": 0.4,
+                     "intervals": 4, "margin": 1e-4},
+        "controller": {"kind": "tvlqr", "u_max": 0.5, "position_scale": 1e-4,
+                       "velocity_scale": 1e-2},
+        "simulation": {"x0": [p + 1e-4 for p in positions] + [0.0] * n,
+                       "duration": 0.4 if duration is None else duration, "sample_time": 1e-3},
+    }, f"<row{n}>")
+    if change is not None:
+        return s
+    coast = solve_ivp(dynamics, (0.0, 0.4), positions + [0.0] * n, rtol=1e-10, atol=1e-13,
+                      args=(0.0, s.row))
+    return _row(n, duration, [float(g) for g in gaps(coast.y[:, -1]) - gaps(coast.y[:, 0])])
+
+
+def part_d(R, duration=None):
+    out = {"runs": R, "what": "N = 2: sim1, tvlqr on the paper's reference; N = 3, 4: rows "
+                              "(row4's design laid out for N), tvlqr along a 4-piece maneuver "
+                              "to the coast's gaps in 0.4 s; 0.4 s at 1 ms, one batch of R runs"}
+    rng = np.random.default_rng(0)
+    for n in (2, 3, 4):
+        if n == 2:  # a two-robot [maneuver] has no loop plan: the paper's pair instead
+            s = _sim1(0.4 if duration is None else duration).with_controller(kind="tvlqr")
+            s = s.with_reference(start="reference")
+        else:
+            s = _row(n, duration)
+        t_plan, plan = timed(lambda s=s: prepare_loop(s))
+        start = s.simulation.x0 if n > 2 else plan.x_ref[0] + [1e-4, 1e-4, 0.0, 0.0]
+        x0 = np.asarray(start) + np.concatenate(
+            [1e-5 * rng.standard_normal((R, n)), np.zeros((R, n))], axis=1)
+        noise = np.stack([measurement_noise(s.simulation.noise_std, plan.t.size, k)
+                          for k in range(R)])
+        c = s.plant_coefficients
+        t_run, res = timed(lambda plan=plan, x0=x0, noise=noise, c=c: simulate_batch(
+            plan, c, x0, noise, contact_distance=plant_contact(c)))
+        out[f"n{n}"] = {"plan_s": t_plan, "batch_s": t_run, "samples": int(plan.t.size),
+                        "per_run_step_us": 1e6 * t_run / (R * plan.t.size),
+                        "completed": int(np.sum(res["alive_until"] == plan.t.size))}
+    for n in (3, 4):
+        out[f"n{n}_over_n2"] = out[f"n{n}"]["per_run_step_us"] / out["n2"]["per_run_step_us"]
+    return out
+
+
 def main(argv=None):
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
@@ -126,6 +187,7 @@ def _main(argv=None):
                           "numpy": np.__version__, "loadavg_at_start": list(os.getloadavg())}}
     for name, fn in (("single_run", lambda: part_c(d)),
                      ("controllers_batch", lambda: part_b(args.batch, d)),
+                     ("rows", lambda: part_d(args.batch, d)),
                      ("study", lambda: part_a(args.runs, args.workers, d))):
         t0 = time.perf_counter()
         result[name] = fn()
