@@ -237,38 +237,48 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser.add_argument("--version", action="version", version=f"lti-microbots {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for name, what, add_flags, func in _SUBCOMMANDS:
+        p = sub.add_parser(name, help=what)
+        add_flags(p)
+        p.set_defaults(func=func)
+    return parser
 
-    def common(p, scenario=True):
-        if scenario:
-            p.add_argument("scenario", metavar="SCENARIO",
-                           help="built-in name (sim1, sim2) or path to a .toml file")
-        p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-        p.add_argument("--out", metavar="DIR", help="write files (report, plots, data) there")
-        quiet_flag(p)
 
-    p = sub.add_parser("params", help="derived coefficients a, alpha, e, chi")
-    common(p)
-    p.set_defaults(func=_cmd_params)
+def _common_flags(p) -> None:
+    """``SCENARIO``, ``--json``, ``--out DIR`` and ``--quiet``: every subcommand on a scenario."""
+    p.add_argument("scenario", metavar="SCENARIO",
+                   help="built-in name (sim1, sim2) or path to a .toml file")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--out", metavar="DIR", help="write files (report, plots, data) there")
+    quiet_flag(p)
 
-    p = sub.add_parser("plan", help="the admissible reference of Lemma 1")
-    common(p)
+
+def _points_flag(p) -> None:
+    """``--points N``: samples on the horizon."""
     p.add_argument("--points", type=_positive_int, default=501, metavar="N",
                    help="number of samples on [0, duration] (default 501)")
+
+
+def _plan_flags(p) -> None:
+    """Flags of ``plan``: the reference of Lemma 1 (or a row's maneuver)."""
+    _common_flags(p)
+    _points_flag(p)
     p.add_argument("--minimum-time", action="store_true",
                    help="a row's [maneuver]: also bisect for the shortest horizon of its "
                         "reachability check (about a dozen IPOPT solves)")
-    p.set_defaults(func=_dispatch("plan"))
 
-    p = sub.add_parser("controllability", help="Proposition 1 along the reference")
-    common(p)
-    p.add_argument("--points", type=_positive_int, default=501, metavar="N",
-                   help="number of samples on [0, duration] (default 501)")
+
+def _controllability_flags(p) -> None:
+    """Flags of ``controllability``: Proposition 1 along the reference."""
+    _common_flags(p)
+    _points_flag(p)
     p.add_argument("--window", type=float, default=None, metavar="S",
                    help="sliding Gramian window [s] (default duration/10)")
-    p.set_defaults(func=_dispatch("controllability"))
 
-    p = sub.add_parser("simulate", help="the sampled-data closed loop")
-    common(p)
+
+def _simulate_flags(p) -> None:
+    """Flags of ``simulate``: the closed loop, with its noise, observer and plant overrides."""
+    _common_flags(p)
     p.add_argument("--sample-time", type=_positive_float("--sample-time"), default=None,
                    metavar="TS", help="controller period [s] (default: the scenario's)")
     p.add_argument("--noise-std", type=_nonnegative_float("--noise-std"), default=None,
@@ -294,23 +304,29 @@ def build_parser() -> argparse.ArgumentParser:
                    help="constant blood velocity [m/s] on the true plant, unknown to the "
                         "controller (default 0)")
     sensing_flags(p)
-    p.set_defaults(func=_dispatch("simulate"))
 
-    p = sub.add_parser("observability", help="observability along the reference per "
-                                             "measurement model")
-    common(p)
+
+def _observability_flags(p) -> None:
+    """Flags of ``observability``: observability along the reference per measurement model."""
+    _common_flags(p)
     p.add_argument("--measure", choices=["full", "positions", "single", "centroid"],
                    default=None, help="one measurement model (default: all four)")
     p.add_argument("--measure-std", type=_positive_float("--measure-std"), default=None,
                    metavar="S", help="measurement noise std [m]")
-    p.add_argument("--points", type=_positive_int, default=501, metavar="N",
-                   help="number of samples on [0, duration] (default 501)")
+    _points_flag(p)
     p.add_argument("--window", type=_positive_float("--window"), default=None, metavar="S",
                    help="sliding Gramian window [s]")
-    p.set_defaults(func=_dispatch("observability"))
 
-    p = sub.add_parser("montecarlo", help="robustness over parameter uncertainty")
-    common(p)
+
+def _workers_flag(p) -> None:
+    """``--workers N``: worker processes of a study."""
+    p.add_argument("--workers", type=_positive_int_flag("--workers"), default=1, metavar="N",
+                   help="worker processes (default 1: in this process)")
+
+
+def _montecarlo_flags(p) -> None:
+    """Flags of ``montecarlo``: robustness over parameter uncertainty."""
+    _common_flags(p)
     p.add_argument("--runs", type=_positive_int_flag("--runs"), default=100, metavar="N",
                    help="number of closed-loop runs (default 100)")
     p.add_argument("--spread", type=_nonnegative_float("--spread"), default=0.05, metavar="S",
@@ -320,17 +336,17 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="S", help="relative spread of the initial state (default 0)")
     p.add_argument("--seed", type=_nonnegative_int("--seed"), default=0, metavar="K",
                    help="study seed; run i uses a seed derived from (K, i)")
-    p.add_argument("--workers", type=_positive_int_flag("--workers"), default=1, metavar="N",
-                   help="worker processes (default 1: in this process)")
+    _workers_flag(p)
     controller_flags(p)
     start_flags(p)
     p.add_argument("--measure", choices=MEASURES, default=None,
                    help="what the lqg filter sees (default: [observer] model, else full)")
     sensing_flags(p)
-    p.set_defaults(func=_dispatch("montecarlo"))
 
-    p = sub.add_parser("compare", help="every controller side by side on the scenario")
-    common(p)
+
+def _compare_flags(p) -> None:
+    """Flags of ``compare``: controllers, periods and measurement models side by side."""
+    _common_flags(p)
     p.add_argument("--sample-time", type=_positive_float("--sample-time"), action="append",
                    default=None, metavar="TS",
                    help="controller period [s]; repeat for several (default: the "
@@ -345,24 +361,42 @@ def build_parser() -> argparse.ArgumentParser:
                    help="measurement models of lqg; repeat for several (default: full, "
                         "positions)")
     start_flags(p)
-    p.set_defaults(func=_dispatch("compare"))
 
-    p = sub.add_parser("atlas", help="controllability and its cost over a grid of designs")
-    common(p)
+
+def _atlas_flags(p) -> None:
+    """Flags of ``atlas``: controllability and its cost over a grid of designs."""
+    _common_flags(p)
     p.add_argument("--vary", action="append", default=None, metavar="KEY=LO:HI[:N]",
                    help="a scenario key and its range, e.g. design.radius[1]=0.3e-3:0.5e-3:20 "
                         "(N values, default 10); repeat for more axes (heatmaps: 1 or 2)")
-    p.add_argument("--workers", type=_positive_int_flag("--workers"), default=1, metavar="N",
-                   help="worker processes (default 1: in this process)")
-    p.set_defaults(func=_dispatch("atlas"))
+    _workers_flag(p)
 
-    p = sub.add_parser("reproduce", help="the paper's Figure 2 and Table II")
+
+def _reproduce_flags(p) -> None:
+    """Flags of ``reproduce``: the paper's figures and tables (no scenario; ``--out`` defaults)."""
     p.add_argument("--json", action="store_true", help="print one JSON summary on stdout")
     p.add_argument("--out", metavar="DIR", default="reports",
                    help="output directory (default reports/)")
     quiet_flag(p)
-    p.set_defaults(func=_dispatch("reproduce"))
-    return parser
+
+
+#: The subcommands in the order of ``lti-microbots --help``: name, help, flags, function.
+_SUBCOMMANDS = (
+    ("params", "derived coefficients a, alpha, e, chi", _common_flags, _cmd_params),
+    ("plan", "the admissible reference of Lemma 1", _plan_flags, _dispatch("plan")),
+    ("controllability", "Proposition 1 along the reference", _controllability_flags,
+     _dispatch("controllability")),
+    ("simulate", "the sampled-data closed loop", _simulate_flags, _dispatch("simulate")),
+    ("observability", "observability along the reference per measurement model",
+     _observability_flags, _dispatch("observability")),
+    ("montecarlo", "robustness over parameter uncertainty", _montecarlo_flags,
+     _dispatch("montecarlo")),
+    ("compare", "every controller side by side on the scenario", _compare_flags,
+     _dispatch("compare")),
+    ("atlas", "controllability and its cost over a grid of designs", _atlas_flags,
+     _dispatch("atlas")),
+    ("reproduce", "the paper's Figure 2 and Table II", _reproduce_flags, _dispatch("reproduce")),
+)
 
 
 DEBUG_ENV = "LTI_MICROBOTS_DEBUG"
