@@ -55,8 +55,10 @@ from .gramian import (
     sliding_range,
 )
 from .markdown import markdown_table
-from .outputs import output_path, prepare_out, save_figure, write_json, write_text
+from .outputs import output_path, prepare_out, write_json, write_text
 from .plan import (  # noqa: F401 - plan_text, write_plan_report re-exported
+    _figure,
+    _save_titled,
     check_points,
     coefficients_markdown,
     initial_state_markdown,
@@ -247,24 +249,8 @@ def _nonlinear_lines(d: dict, result: ControllabilityResult) -> str:
                           linear_controllable=bool(np.all(result.gramian.resolved)))
 
 
-
-
 # ---------------------------------------------------------------------------
 # figures (matplotlib Figure objects on an Agg canvas: no global pyplot state)
-
-
-def _figure(rows, height=2.4, width=7.5):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width, height * rows + 0.6), layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
-    for ax in axes:
-        ax.grid(True, alpha=0.3)
-    return fig, axes
-
-
 
 
 def plot_det(result: ControllabilityResult, path, *, title: str = "") -> Path:
@@ -277,7 +263,7 @@ def plot_det(result: ControllabilityResult, path, *, title: str = "") -> Path:
     path : path
         The PNG file.
     title : str
-        Figure title.
+        Figure title (default "Determinant of the Silverman-Meadows matrix").
 
     Returns
     -------
@@ -301,9 +287,7 @@ def plot_det(result: ControllabilityResult, path, *, title: str = "") -> Path:
     a1.set_ylabel("relative difference [-]")
     a1.set_xlabel("time t [s]")
     a1.legend(loc="best", fontsize=8)
-    fig.suptitle(title or "Determinant of the Silverman-Meadows matrix")
-    path = save_figure(fig, path, dpi=110)
-    return path
+    return _save_titled(fig, path, title or "Determinant of the Silverman-Meadows matrix")
 
 
 def plot_gramians(result: ControllabilityResult, scaled: ScaledGramians | None, path, *,
@@ -319,7 +303,7 @@ def plot_gramians(result: ControllabilityResult, scaled: ScaledGramians | None, 
     path : path
         The PNG file.
     title : str
-        Figure title.
+        Figure title (default "Gramians over sliding windows").
 
     Returns
     -------
@@ -330,44 +314,45 @@ def plot_gramians(result: ControllabilityResult, scaled: ScaledGramians | None, 
     fig, axes = _figure(rows, height=2.6)
     t = result.sliding_t
     h = result.window
-    colors = ("tab:blue", "tab:orange", "tab:green", "tab:red")
-    ev = np.asarray(result.sliding_eigenvalues)
-    ok = np.asarray(result.sliding.resolved) if result.sliding is not None else ev > 0
-    for k in range(ev.shape[1]):
-        axes[0].semilogy(t, np.where(ok[:, k] & (ev[:, k] > 0), ev[:, k], np.nan), ".-",
-                         color=colors[k], label=f"eigenvalue {k + 1} (resolved)")
-    axes[0].set_ylabel("eigenvalue, SI\n[m^2 or (m/s)^2 per (T/m)^2 s]", fontsize=8)
-    axes[0].legend(loc="best", fontsize=7, ncol=4)
-    axes[0].set_title(f"reachability Gramian W(t, t + {h:.3g} s), state in m, m/s", fontsize=9)
+    _eigenvalue_panel(axes[0], t, result, "eigenvalue, SI\n[m^2 or (m/s)^2 per (T/m)^2 s]",
+                      f"reachability Gramian W(t, t + {h:.3g} s), state in m, m/s")
     cond_ax = axes[-1]
     cond_ax.semilogy(t, result.sliding_condition, "k.-",
                      label="condition number, SI (gaps: not resolved)")
     if rows == 3:
-        evs = np.asarray(scaled.sliding_eigenvalues)
-        oks = np.asarray(scaled.sliding.resolved) if scaled.sliding is not None else evs > 0
-        for k in range(evs.shape[1]):
-            axes[1].semilogy(t, np.where(oks[:, k] & (evs[:, k] > 0), evs[:, k], np.nan), ".-",
-                             color=colors[k], label=f"eigenvalue {k + 1} (resolved)")
-        axes[1].set_ylabel("eigenvalue, mm\n[mm^2 or (mm/s)^2 per (T/m)^2 s]", fontsize=8)
-        axes[1].legend(loc="best", fontsize=7, ncol=4)
-        axes[1].set_title("same, state in mm and mm/s (uniform scaling: eigenvalues x 1e6)",
-                          fontsize=9)
+        _eigenvalue_panel(axes[1], t, scaled, "eigenvalue, mm\n[mm^2 or (mm/s)^2 per (T/m)^2 s]",
+                          "same, state in mm and mm/s (uniform scaling: eigenvalues x 1e6)")
         cond_ax.semilogy(t, scaled.sliding_condition, "m--", label="condition number, mm")
     cond_ax.set_ylabel("condition number [-]")
     cond_ax.set_xlabel(f"window start t [s] (window length {h:.3g} s)")
     cond_ax.legend(loc="best", fontsize=8)
-    fig.suptitle(title or "Gramians over sliding windows")
-    path = save_figure(fig, path, dpi=110)
-    return path
+    return _save_titled(fig, path, title or "Gramians over sliding windows")
+
+
+def _eigenvalue_panel(ax, t, gramians, ylabel: str, title: str) -> None:
+    """Sliding-window eigenvalues of ``gramians`` on a log axis, each where it is resolved.
+
+    ``gramians`` is a ControllabilityResult or ScaledGramians: its
+    ``sliding_eigenvalues`` and, when it has them, the ``sliding`` windows'
+    ``resolved`` flags (else every positive eigenvalue is drawn).
+    """
+    colors = ("tab:blue", "tab:orange", "tab:green", "tab:red")
+    ev = np.asarray(gramians.sliding_eigenvalues)
+    ok = np.asarray(gramians.sliding.resolved) if gramians.sliding is not None else ev > 0
+    for k in range(ev.shape[1]):
+        ax.semilogy(t, np.where(ok[:, k] & (ev[:, k] > 0), ev[:, k], np.nan), ".-",
+                    color=colors[k], label=f"eigenvalue {k + 1} (resolved)")
+    ax.set_ylabel(ylabel, fontsize=8)
+    ax.legend(loc="best", fontsize=7, ncol=4)
+    ax.set_title(title, fontsize=9)
 
 
 # ---------------------------------------------------------------------------
 # Markdown reports
 
 
-
-
 def _cross_check_md(runs_si, runs_mm) -> str:
+    """Markdown table of the cross-check runs, SI rows then mm rows."""
     rows = []
     for label, runs in (("SI", runs_si), ("mm", runs_mm)):
         for r in runs:
@@ -430,8 +415,6 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
                                         name=name, cross_check=runs_si), reference, result)
     if runs_mm is not None:
         d["gramian_cross_check_mm"] = runs_mm
-    c = reference.coefficients
-    T = reference.duration
     growth = frozen_growth_rate(reference)
     if replay_horizon is None:
         replay_horizon = default_replay_horizon(reference, growth)
@@ -456,72 +439,102 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
         plot_gramians(result, scaled, output_path(out, stem, "controllability_gramian", "png"),
                       title=f"{name}: Gramians over sliding windows"),
     ]
-    # --- Markdown -----------------------------------------------------------
+    md = (_reference_markdown(scenario, reference, result, plan, replay, growth, files[0].name,
+                              figs)
+          + _proposition_markdown(reference, result, d, figs[2])
+          + _gramians_markdown(result, scaled, runs_si, runs_mm, figs[3])
+          + _closing_markdown(scenario, result, d))
+    write_text(files[1], "\n".join(md))
+    return files + figs
+
+
+def _reference_markdown(scenario: Scenario, reference: Reference,
+                        result: ControllabilityResult, plan: dict, replay, growth: float,
+                        json_name: str, figs: list[Path]) -> list[str]:
+    """Title, coefficients and the Lemma 1 reference with the checks of the plan."""
+    c = reference.coefficients
+    T = reference.duration
+    f = reference.gap(result.t)
+    return [f"# Controllability along the reference: scenario `{scenario.name}`\n",
+            f"{scenario.description}\n",
+            "Paper sections III (Proposition 1) and IV (Lemma 1) "
+            f"({result.t.size} samples on [0, {T:.6g}] s; "
+            f"the data are in `{json_name}`, SI units).\n",
+            "## Coefficients\n", coefficients_markdown(scenario),
+            "## Reference (Lemma 1)\n", initial_state_markdown(scenario, reference),
+            f"\nGap f(t): {f.min() * 1e3:.4g} to {f.max() * 1e3:.4g} mm"
+            + (f" (contact at r1 + r2 = {c.contact_distance * 1e3:.4g} mm)"
+               if c.contact_distance > 0 else "") + ".\n",
+            "Checks of the plan:\n",
+            f"- largest relative residual of (6) along (x_r, u_r), on 10001 points: "
+            f"**{plan['residual_max']:.3g}**;",
+            f"- independent replay: (6) integrated by solve_ivp (LSODA, rtol 1e-12) from "
+            f"x_r(0) with u = u_r(t) over [0, {replay.horizon:.3g}] s stays on x_r(t) to a "
+            f"relative {np.max(replay.max_rel_error):.2g}"
+            + (f" (the open loop is only marginally stable, its frozen-time A(t) has "
+               f"eigenvalues up to {growth:.3g} 1/s, so a longer replay drifts away by "
+               "amplified rounding, not by a planning error).\n"
+               if replay.horizon < T else
+               f" over the whole horizon (frozen-time eigenvalues of A(t) up to "
+               f"{growth:.3g} 1/s).\n"),
+            f"![gap, positions and velocities]({figs[0].name})\n",
+            f"Reference input u_r(t) of (16): |u_r| <= {plan['max_abs_ur']:.4g} T/m"
+            + (f" against u_max = {scenario.controller.u_max:.3g} T/m"
+               if scenario.controller.u_max is not None else "") + ".\n",
+            f"![reference input]({figs[1].name})\n",
+            "Planner warnings:\n",
+            "\n".join(f"- {w}" for w in reference.warnings) or "None.", ""]
+
+
+def _proposition_markdown(reference: Reference, result: ControllabilityResult, d: dict,
+                          det_figure: Path) -> list[str]:
+    """Proposition 1: C1-C3, det Gamma against (13), the critical gaps of (9)."""
     det = np.abs(result.det)
     i_min = int(np.argmin(det))
     rel = np.asarray(d["det_relative_difference"])
-    scale = det_gamma_scale(c, reference.gap.jet(result.t, 1))
-    f = reference.gap(result.t)
-    md = [f"# Controllability along the reference: scenario `{name}`\n",
-          f"{scenario.description}\n",
-          "Paper sections III (Proposition 1) and IV (Lemma 1) "
-          f"({result.t.size} samples on [0, {T:.6g}] s; "
-          f"the data are in `{files[0].name}`, SI units).\n",
-          "## Coefficients\n", coefficients_markdown(scenario),
-          "## Reference (Lemma 1)\n", initial_state_markdown(scenario, reference),
-          f"\nGap f(t): {f.min() * 1e3:.4g} to {f.max() * 1e3:.4g} mm"
-          + (f" (contact at r1 + r2 = {c.contact_distance * 1e3:.4g} mm)"
-             if c.contact_distance > 0 else "") + ".\n",
-          "Checks of the plan:\n",
-          f"- largest relative residual of (6) along (x_r, u_r), on 10001 points: "
-          f"**{plan['residual_max']:.3g}**;",
-          f"- independent replay: (6) integrated by solve_ivp (LSODA, rtol 1e-12) from "
-          f"x_r(0) with u = u_r(t) over [0, {replay.horizon:.3g}] s stays on x_r(t) to a "
-          f"relative {np.max(replay.max_rel_error):.2g}"
-          + (f" (the open loop is only marginally stable, its frozen-time A(t) has "
-             f"eigenvalues up to {growth:.3g} 1/s, so a longer replay drifts away by "
-             "amplified rounding, not by a planning error).\n"
-             if replay.horizon < T else
-             f" over the whole horizon (frozen-time eigenvalues of A(t) up to "
-             f"{growth:.3g} 1/s).\n"),
-          f"![gap, positions and velocities]({figs[0].name})\n",
-          f"Reference input u_r(t) of (16): |u_r| <= {plan['max_abs_ur']:.4g} T/m"
-          + (f" against u_max = {scenario.controller.u_max:.3g} T/m"
-             if scenario.controller.u_max is not None else "") + ".\n",
-          f"![reference input]({figs[1].name})\n",
-          "Planner warnings:\n",
-          "\n".join(f"- {w}" for w in reference.warnings) or "None.", "",
-          "## Proposition 1\n"]
+    scale = det_gamma_scale(reference.coefficients, reference.gap.jet(result.t, 1))
     rows = [[k, "holds" if result.conditions.satisfied[k] else "**fails**",
              result.conditions.reasons[k].replace("|", "\\|")] for k in ("C1", "C2", "C3")]
-    md.append(markdown_table(["condition", "status", "reason"], rows))
-    md.append(f"\ndet Gamma(t) from the Silverman-Meadows recursion (exact jets of A(t), no "
-              f"finite differences) against the closed form (13): largest relative "
-              f"difference **{rel.max():.2g}**. Smallest |det Gamma| = {det[i_min]:.4g} "
-              f"(SI) at t = {result.t[i_min]:.4g} s. Smallest ratio of |det Gamma| to the "
-              f"size of the terms of (13): {np.min(det / scale):.3g} (1 means no "
-              "cancellation; C3 fails where it falls below 1e-9 or det changes sign). "
-              "Rank of Gamma(t): "
-              f"{int(result.rank.min())} to {int(result.rank.max())}.\n")
-    md.append(f"![det Gamma]({figs[2].name})\n")
-    md.append("### Critical gaps\n")
+    return ["## Proposition 1\n",
+            markdown_table(["condition", "status", "reason"], rows),
+            f"\ndet Gamma(t) from the Silverman-Meadows recursion (exact jets of A(t), no "
+            f"finite differences) against the closed form (13): largest relative "
+            f"difference **{rel.max():.2g}**. Smallest |det Gamma| = {det[i_min]:.4g} "
+            f"(SI) at t = {result.t[i_min]:.4g} s. Smallest ratio of |det Gamma| to the "
+            f"size of the terms of (13): {np.min(det / scale):.3g} (1 means no "
+            "cancellation; C3 fails where it falls below 1e-9 or det changes sign). "
+            "Rank of Gamma(t): "
+            f"{int(result.rank.min())} to {int(result.rank.max())}.\n",
+            f"![det Gamma]({det_figure.name})\n",
+            "### Critical gaps\n",
+            _critical_gaps_markdown(reference, result)]
+
+
+def _critical_gaps_markdown(reference: Reference, result: ControllabilityResult) -> str:
+    """The constant gaps solving (9) (det Gamma = 0), set against the reference's range."""
+    c = reference.coefficients
     gaps = result.critical_gaps
     if gaps == "all":
-        md.append("Every constant gap solves (9) (chi2 chi4 = 0 and chi1 chi3^2 = 0).\n")
-    elif gaps:
-        md.append("Constant gaps f* with det Gamma = 0, from (9) with f' = 0, i.e. "
-                  "chi2 chi4 f^5 = 4 chi1 chi3^2: "
-                  + ", ".join(f"**f* = {g * 1e3:.5g} mm**" for g in gaps)
-                  + f". The reference stays between {f.min() * 1e3:.4g} and "
-                  f"{f.max() * 1e3:.4g} mm, away from it; a reference held at f = f* would "
-                  "lose controllability of (8) at every instant (C3 fails).\n")
-    else:
-        md.append("None: (9) has no constant positive solution "
-                  + ("(chi3 = 0: it reduces to chi2 chi4 f^5 = 0)."
-                     if c.same_sensitivity else "(chi2 chi4 and chi1 chi3^2 differ in sign).")
-                  + "\n")
-    md.append("## Gramians\n")
+        return "Every constant gap solves (9) (chi2 chi4 = 0 and chi1 chi3^2 = 0).\n"
+    if gaps:
+        f = reference.gap(result.t)
+        return ("Constant gaps f* with det Gamma = 0, from (9) with f' = 0, i.e. "
+                "chi2 chi4 f^5 = 4 chi1 chi3^2: "
+                + ", ".join(f"**f* = {g * 1e3:.5g} mm**" for g in gaps)
+                + f". The reference stays between {f.min() * 1e3:.4g} and "
+                f"{f.max() * 1e3:.4g} mm, away from it; a reference held at f = f* would "
+                "lose controllability of (8) at every instant (C3 fails).\n")
+    return ("None: (9) has no constant positive solution "
+            + ("(chi3 = 0: it reduces to chi2 chi4 f^5 = 0)."
+               if c.same_sensitivity else "(chi2 chi4 and chi1 chi3^2 differ in sign).")
+            + "\n")
+
+
+def _gramians_markdown(result: ControllabilityResult, scaled: ScaledGramians, runs_si, runs_mm,
+                       gramian_figure: Path) -> list[str]:
+    """The whole-horizon Gramians (SI and mm), their verdict and cross-check, sliding windows."""
     g, gs = result.gramian, scaled.gramian
+    md = ["## Gramians\n"]
     md.append(markdown_table(
         ["Gramian on [0, T]", "eigenvalues (ascending)", "condition number", "digits resolved"],
         [["SI (m, m/s)", ", ".join(g.eigenvalue_texts()), g.condition_text(),
@@ -540,29 +553,7 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
         "unresolved eigenvalue).\n")
     md.append(f"**Verdict: {gramian_verdict(g)}.**\n")
     if runs_si is not None:
-        main = gramian_json(g)
-        bad = cross_check_agreement(main, runs_si)
-        bad_mm = cross_check_agreement(gramian_json(gs), runs_mm)
-        md.append(
-            "Cross-check of the whole-horizon Gramian with other integrators and tolerances "
-            "(mm rows are in mm units, i.e. 1e6 times SI). Each run states its own "
-            "resolution; an unresolved eigenvalue is shown by its upper bound:\n")
-        md.append(_cross_check_md(runs_si, runs_mm))
-        n_res = [sum(r["resolved"]) for r in runs_si + runs_mm]
-        if not bad and not bad_mm:
-            md.append(
-                f"\nAll {len(runs_si) + len(runs_mm)} runs agree with the main figure within "
-                "their stated error bounds (every pair of eigenvalue intervals overlaps); "
-                + (f"each resolves all {len(g.eigenvalues)} eigenvalues.\n"
-                   if min(n_res) == len(g.eigenvalues) else
-                   f"they resolve {min(n_res)} to {max(n_res)} of the {len(g.eigenvalues)} "
-                   "eigenvalues. A run that resolves fewer eigenvalues is not in conflict: it "
-                   "only bounds the smallest ones from above.\n"))
-        else:
-            md.append("\n**The runs disagree beyond their stated error bounds**: "
-                      + "; ".join(bad + [f"mm {b}" for b in bad_mm])
-                      + ". The error bounds of these runs are too optimistic; read the "
-                      "Gramian as not resolved.\n")
+        md += _cross_check_paragraphs(g, gs, runs_si, runs_mm)
     sl = result.sliding
     md.append(
         f"\nSliding windows W(t, t + {result.window:.3g} s), {len(sl.windows)} window starts "
@@ -571,17 +562,46 @@ def write_controllability_report(scenario: Scenario, reference: Reference,
         f"{sliding_range(scaled.sliding)} (mm); digits resolved "
         f"{np.min(sl.digits):.1f} to {np.max(sl.digits):.1f}. Every eigenvalue of every "
         f"window resolved: {'yes' if np.all(sl.resolved) else 'no'}.\n")
-    md.append(f"![sliding-window Gramians]({figs[3].name})\n")
-    md.append("## Nonlinear (6): accessibility and the input-free invariant\n")
-    md.append("```\n" + _nonlinear_lines(d, result) + "```\n")
-    md.append("## How to regenerate\n")
+    md.append(f"![sliding-window Gramians]({gramian_figure.name})\n")
+    return md
+
+
+def _cross_check_paragraphs(g, gs, runs_si: list, runs_mm: list) -> list[str]:
+    """The cross-check table of the Gramians ``g`` (SI), ``gs`` (mm) and whether the runs agree."""
+    bad = cross_check_agreement(gramian_json(g), runs_si)
+    bad_mm = cross_check_agreement(gramian_json(gs), runs_mm)
+    md = ["Cross-check of the whole-horizon Gramian with other integrators and tolerances "
+          "(mm rows are in mm units, i.e. 1e6 times SI). Each run states its own "
+          "resolution; an unresolved eigenvalue is shown by its upper bound:\n",
+          _cross_check_md(runs_si, runs_mm)]
+    n_res = [sum(r["resolved"]) for r in runs_si + runs_mm]
+    if not bad and not bad_mm:
+        md.append(
+            f"\nAll {len(runs_si) + len(runs_mm)} runs agree with the main figure within "
+            "their stated error bounds (every pair of eigenvalue intervals overlaps); "
+            + (f"each resolves all {len(g.eigenvalues)} eigenvalues.\n"
+               if min(n_res) == len(g.eigenvalues) else
+               f"they resolve {min(n_res)} to {max(n_res)} of the {len(g.eigenvalues)} "
+               "eigenvalues. A run that resolves fewer eigenvalues is not in conflict: it "
+               "only bounds the smallest ones from above.\n"))
+    else:
+        md.append("\n**The runs disagree beyond their stated error bounds**: "
+                  + "; ".join(bad + [f"mm {b}" for b in bad_mm])
+                  + ". The error bounds of these runs are too optimistic; read the "
+                  "Gramian as not resolved.\n")
+    return md
+
+
+def _closing_markdown(scenario: Scenario, result: ControllabilityResult, d: dict) -> list[str]:
+    """The nonlinear section (accessibility, invariant) and how to regenerate the report."""
     import shlex
 
-    again = shlex.quote(scenario.source or name)  # a file path or a built-in name
-    md.append(f"`lti-microbots controllability {again} --out DIR` or "
-              "`python analysis/controllability_reports.py --out reports`.\n")
-    write_text(files[1], "\n".join(md))
-    return files + figs
+    again = shlex.quote(scenario.source or scenario.name)  # a file path or a built-in name
+    return ["## Nonlinear (6): accessibility and the input-free invariant\n",
+            "```\n" + _nonlinear_lines(d, result) + "```\n",
+            "## How to regenerate\n",
+            f"`lti-microbots controllability {again} --out DIR` or "
+            "`python analysis/controllability_reports.py --out reports`.\n"]
 
 
 # ---------------------------------------------------------------------------

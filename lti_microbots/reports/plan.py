@@ -199,6 +199,8 @@ def plan_text(reference: Reference, points: int, *, name: str = "", u_max=None,
 
 
 def _figure(rows, height=2.4, width=7.5):
+    """A Figure of ``rows`` gridded panels sharing the time axis (this module and
+    :mod:`.controllability`)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -208,6 +210,12 @@ def _figure(rows, height=2.4, width=7.5):
     for ax in axes:
         ax.grid(True, alpha=0.3)
     return fig, axes
+
+
+def _save_titled(fig, path, title: str) -> Path:
+    """Give ``fig`` its title and write it as a PNG at 110 dpi (every report figure)."""
+    fig.suptitle(title)
+    return save_figure(fig, path, dpi=110)
 
 
 def plot_reference(reference: Reference, path, *, title: str = "", critical=None,
@@ -256,9 +264,7 @@ def plot_reference(reference: Reference, path, *, title: str = "", critical=None
     a2.set_ylabel("velocity [mm/s]")
     a2.set_xlabel("time t [s]")
     a2.legend(loc="best", fontsize=8)
-    fig.suptitle(title or "Admissible reference of Lemma 1")
-    path = save_figure(fig, path, dpi=110)
-    return path
+    return _save_titled(fig, path, title or "Admissible reference of Lemma 1")
 
 
 def plot_input(reference: Reference, path, *, u_max=None, title: str = "",
@@ -303,9 +309,7 @@ def plot_input(reference: Reference, path, *, u_max=None, title: str = "",
     ax.set_ylabel("field gradient u_r [T/m]")
     ax.set_xlabel("time t [s]")
     ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
-    fig.suptitle(title or "Reference input")
-    path = save_figure(fig, path, dpi=110)
-    return path
+    return _save_titled(fig, path, title or "Reference input")
 
 
 # ---------------------------------------------------------------------------
