@@ -265,74 +265,8 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
     description = data.get("description", "")
     if not isinstance(description, str):
         raise InputError("description", description, "must be a string")
-
-    has_design, has_norm = "design" in data, "normalized" in data
-    if has_design == has_norm:
-        raise InputError("design/normalized", "both" if has_design else "neither",
-                         "exactly one of [design] and [normalized] is required")
-    design = row_design = None
-    if has_design:
-        d = _table(data, "design")
-        n_rob = _row_length("design.radius", d["radius"])
-        radius = _numbers("design.radius", d["radius"], n_rob, "m")
-        ratio = _numbers("design.magnetic_ratio", d["magnetic_ratio"], n_rob)
-        wall = _numbers("design.wall_ratio", d["wall_ratio"], n_rob)
-        density = _numbers("design.density", d["density"], n_rob, "kg/m^3") if "density" in d \
-            else None
-        magnetization = _number("design.magnetization", d["magnetization"], "A/m")
-        viscosity = _number("design.viscosity", d["viscosity"], "Pa.s")
-        try:
-            if n_rob == 2:  # first: the two-robot messages stay as they were
-                design = Design.from_lists(radius, ratio, wall, density, magnetization,
-                                           viscosity)
-                coefficients = design.coefficients()
-            row_design = RowDesign.from_lists(radius, ratio, wall, density, magnetization,
-                                              viscosity)
-            row = RowCoefficients.from_design(row_design)
-        except InputError as exc:
-            base = exc.key.removeprefix("derived ").split("[")[0]
-            key = exc.key if exc.key.startswith("derived ") else f"design.{exc.key}"
-            raise InputError(key, exc.value, exc.rule, _DESIGN_UNITS.get(base, "")) from None
-    else:
-        nt = _table(data, "normalized")
-        n_rob = _row_length("normalized.a", nt["a"])
-        a = _numbers("normalized.a", nt["a"], n_rob, "1/s")
-        alpha = _numbers("normalized.alpha", nt["alpha"], n_rob, "m/s^2 per T/m")
-        if ("e" in nt) == ("e_matrix" in nt):
-            raise InputError("normalized.e/e_matrix", "both" if "e" in nt else "neither",
-                             "exactly one of e (two robots) and e_matrix (N x N) is required")
-        try:
-            if "e" in nt:
-                if n_rob != 2:
-                    raise InputError("normalized.e", nt["e"], f"is for two robots; with N = "
-                                     f"{n_rob} robots give e_matrix ({n_rob} x {n_rob})")
-                e = _numbers("normalized.e", nt["e"], 2, "m^5/s^2")
-                coefficients = Coefficients(a, alpha, e)
-                row = RowCoefficients.from_coefficients(coefficients)
-            else:
-                em = nt["e_matrix"]
-                if not isinstance(em, (list, tuple)) or len(em) != n_rob:
-                    raise InputError("normalized.e_matrix", em,
-                                     f"must be an {n_rob} x {n_rob} matrix (a list of {n_rob} "
-                                     "lists)", "m^5/s^2")
-                em = tuple(_numbers(f"normalized.e_matrix[{i}]", r, n_rob, "m^5/s^2")
-                           for i, r in enumerate(em))
-                row = RowCoefficients(a, alpha, em)
-                if n_rob == 2:
-                    coefficients = row.pair()
-        except InputError as exc:
-            if exc.key.startswith("normalized."):
-                raise
-            base = exc.key.split("[")[0]
-            raise InputError(f"normalized.{exc.key}", exc.value, exc.rule,
-                             _DESIGN_UNITS.get(base, "")) from None
-    if n_rob > 2:
-        coefficients = _two_robots_only(n_rob, "Coefficients (a1, a2, e1, e2, chi)")
-        design = _two_robots_only(n_rob, "the two-robot Design") if has_design else None
-        for key in ("gap", "reference"):
-            if key in data:
-                raise InputError(key, "<table>", f"applies to two robots only (here N = "
-                                 f"{n_rob}); an N-robot row is planned by its [maneuver] table")
+    n_rob, coefficients, row, design, row_design = _robots(data)
+    plant = coefficients if n_rob == 2 else row  # what [simulation] and [truth] are checked on
 
     gap = MissingTable("gap")
     if "gap" in data:
@@ -340,75 +274,176 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
         if not isinstance(g["expr"], str):
             raise InputError("gap.expr", g["expr"], "must be a string formula in t")
         gap = TimeFunction.from_text(g["expr"], coefficients.constants(), key="gap.expr")
-
     reference = MissingTable("reference")
     if "reference" in data:
         reference = _reference(_table(data, "reference"), coefficients)
-
     controller = MissingTable("controller")
     if "controller" in data:
-        c = _table(data, "controller")
-        gains = _numbers("controller.gains", c["gains"], 4) if "gains" in c else None
-        u_max = _number("controller.u_max", c["u_max"], "T/m") if "u_max" in c else None
-        kind = c.get("kind", "backstepping" if n_rob == 2 else "tvlqr")
-        spec = get_kind(kind)
-        if not spec.supports(n_rob):
-            raise InputError("controller.kind", kind,
-                             f"runs rows of at most {spec.max_robots} robots; for N = {n_rob} "
-                             f"robots use one of {', '.join(kind_names(n_robots=n_rob))}")
-        options = {k: v for k, v in c.items() if k not in COMMON_KEYS}
-        controller = _check_controller(ControllerSpec(
-            gains, u_max, kind,
-            c.get("position_scale", DEFAULT_SCALES["position_scale"]),
-            c.get("velocity_scale", DEFAULT_SCALES["velocity_scale"]), c.get("input_scale"),
-            c.get("integral", False), c.get("integral_scale"), c.get("adapt"),
-            c.get("adapt_spread"), c.get("adapt_vf_std"), c.get("adapt_schedule"), options))
-
+        controller = _controller_table(_table(data, "controller"), n_rob)
     simulation = MissingTable("simulation")
     if "simulation" in data:
         s = _table(data, "simulation")
         simulation = _check_simulation(
             SimulationSpec(s["x0"], s["duration"], s["sample_time"], s.get("noise_std", 0.0),
                            s.get("seed", 0), s.get("stats_window"), s.get("vf", 0.0)),
-            coefficients if n_rob == 2 else row,
+            plant,
         )
-
     maneuver = None
     if "maneuver" in data:
         maneuver = _check_maneuver(_table(data, "maneuver"), row)
-
     truth = None
     if "truth" in data:  # the TRUE plant (two robots, or a row of N > 2)
-        truth = _check_truth(_table(data, "truth"), coefficients if n_rob == 2 else row,
+        truth = _check_truth(_table(data, "truth"), plant,
                              simulation if "simulation" in data else None)
-
     sensing = None
-    if "sensing" in data:  # measurement period, delay, per-robot noise, artifact (sensing.py)
-        if not isinstance(data["sensing"], dict):
-            raise InputError("sensing", data["sensing"], "must be a table")
-        if "simulation" not in data:
-            raise InputError("sensing", "<table>", "needs a [simulation] table (its "
-                             "sample_time is the control period)")
-        if n_rob > 2:
-            raise InputError("sensing", "<table>", f"applies to two robots only (here N = "
-                             f"{n_rob})")
-        sensing = sensing_spec(data["sensing"], sample_time=simulation.sample_time,
-                               duration=simulation.duration)
-        if sensing.position_std is not None:  # the position noise per robot
-            simulation = replace(simulation, noise_std=tuple(sensing.position_std)
-                                 + tuple(simulation.noise_std[2:]))
+    if "sensing" in data:
+        sensing, simulation = _sensing_table(data, simulation, n_rob)
 
+    return _check_limits(Scenario(name.strip(), description, coefficients, design, gap,
+                                  reference, controller, simulation, _extension_tables(data),
+                                  source, truth, sensing=sensing, row=row,
+                                  row_design=row_design, maneuver=maneuver))
+
+
+def _robots(data: dict) -> tuple:
+    """The robots of ``[design]`` or ``[normalized]`` (exactly one of them).
+
+    Returns ``(N, coefficients, row, design, row_design)``: for a row of
+    N > 2 robots ``coefficients`` (and ``design``, given by design) are
+    :class:`MissingTable` placeholders, and ``[gap]`` and ``[reference]`` are
+    refused.
+    """
+    has_design, has_norm = "design" in data, "normalized" in data
+    if has_design == has_norm:
+        raise InputError("design/normalized", "both" if has_design else "neither",
+                         "exactly one of [design] and [normalized] is required")
+    if has_design:
+        n_rob, coefficients, row, design, row_design = _design_robots(_table(data, "design"))
+    else:
+        n_rob, coefficients, row = _normalized_robots(_table(data, "normalized"))
+        design = row_design = None
+    if n_rob > 2:
+        coefficients = _two_robots_only(n_rob, "Coefficients (a1, a2, e1, e2, chi)")
+        design = _two_robots_only(n_rob, "the two-robot Design") if has_design else None
+        for key in ("gap", "reference"):
+            if key in data:
+                raise InputError(key, "<table>", f"applies to two robots only (here N = "
+                                 f"{n_rob}); an N-robot row is planned by its [maneuver] table")
+    return n_rob, coefficients, row, design, row_design
+
+
+def _design_robots(d: dict) -> tuple:
+    """``(N, Coefficients or None, RowCoefficients, Design or None, RowDesign)`` of a
+    ``[design]`` table (the two-robot ``Design`` and ``Coefficients`` for N = 2 only)."""
+    n_rob = _row_length("design.radius", d["radius"])
+    radius = _numbers("design.radius", d["radius"], n_rob, "m")
+    ratio = _numbers("design.magnetic_ratio", d["magnetic_ratio"], n_rob)
+    wall = _numbers("design.wall_ratio", d["wall_ratio"], n_rob)
+    density = _numbers("design.density", d["density"], n_rob, "kg/m^3") if "density" in d \
+        else None
+    magnetization = _number("design.magnetization", d["magnetization"], "A/m")
+    viscosity = _number("design.viscosity", d["viscosity"], "Pa.s")
+    design = coefficients = None
+    try:
+        if n_rob == 2:  # first: the two-robot messages stay as they were
+            design = Design.from_lists(radius, ratio, wall, density, magnetization,
+                                       viscosity)
+            coefficients = design.coefficients()
+        row_design = RowDesign.from_lists(radius, ratio, wall, density, magnetization,
+                                          viscosity)
+        row = RowCoefficients.from_design(row_design)
+    except InputError as exc:
+        base = exc.key.removeprefix("derived ").split("[")[0]
+        key = exc.key if exc.key.startswith("derived ") else f"design.{exc.key}"
+        raise InputError(key, exc.value, exc.rule, _DESIGN_UNITS.get(base, "")) from None
+    return n_rob, coefficients, row, design, row_design
+
+
+def _normalized_robots(nt: dict) -> tuple:
+    """``(N, Coefficients or None, RowCoefficients)`` of a ``[normalized]`` table: ``e``
+    for two robots, or an N x N ``e_matrix`` (Coefficients for N = 2 only)."""
+    n_rob = _row_length("normalized.a", nt["a"])
+    a = _numbers("normalized.a", nt["a"], n_rob, "1/s")
+    alpha = _numbers("normalized.alpha", nt["alpha"], n_rob, "m/s^2 per T/m")
+    if ("e" in nt) == ("e_matrix" in nt):
+        raise InputError("normalized.e/e_matrix", "both" if "e" in nt else "neither",
+                         "exactly one of e (two robots) and e_matrix (N x N) is required")
+    coefficients = None
+    try:
+        if "e" in nt:
+            if n_rob != 2:
+                raise InputError("normalized.e", nt["e"], f"is for two robots; with N = "
+                                 f"{n_rob} robots give e_matrix ({n_rob} x {n_rob})")
+            e = _numbers("normalized.e", nt["e"], 2, "m^5/s^2")
+            coefficients = Coefficients(a, alpha, e)
+            row = RowCoefficients.from_coefficients(coefficients)
+        else:
+            em = nt["e_matrix"]
+            if not isinstance(em, (list, tuple)) or len(em) != n_rob:
+                raise InputError("normalized.e_matrix", em,
+                                 f"must be an {n_rob} x {n_rob} matrix (a list of {n_rob} "
+                                 "lists)", "m^5/s^2")
+            em = tuple(_numbers(f"normalized.e_matrix[{i}]", r, n_rob, "m^5/s^2")
+                       for i, r in enumerate(em))
+            row = RowCoefficients(a, alpha, em)
+            if n_rob == 2:
+                coefficients = row.pair()
+    except InputError as exc:
+        if exc.key.startswith("normalized."):
+            raise
+        base = exc.key.split("[")[0]
+        raise InputError(f"normalized.{exc.key}", exc.value, exc.rule,
+                         _DESIGN_UNITS.get(base, "")) from None
+    return n_rob, coefficients, row
+
+
+def _controller_table(c: dict, n_rob: int) -> ControllerSpec:
+    """The ``[controller]`` table: its kind must run N robots; unknown keys are its options."""
+    gains = _numbers("controller.gains", c["gains"], 4) if "gains" in c else None
+    u_max = _number("controller.u_max", c["u_max"], "T/m") if "u_max" in c else None
+    kind = c.get("kind", "backstepping" if n_rob == 2 else "tvlqr")
+    spec = get_kind(kind)
+    if not spec.supports(n_rob):
+        raise InputError("controller.kind", kind,
+                         f"runs rows of at most {spec.max_robots} robots; for N = {n_rob} "
+                         f"robots use one of {', '.join(kind_names(n_robots=n_rob))}")
+    options = {k: v for k, v in c.items() if k not in COMMON_KEYS}
+    return _check_controller(ControllerSpec(
+        gains, u_max, kind,
+        c.get("position_scale", DEFAULT_SCALES["position_scale"]),
+        c.get("velocity_scale", DEFAULT_SCALES["velocity_scale"]), c.get("input_scale"),
+        c.get("integral", False), c.get("integral_scale"), c.get("adapt"),
+        c.get("adapt_spread"), c.get("adapt_vf_std"), c.get("adapt_schedule"), options))
+
+
+def _sensing_table(data: dict, simulation, n_rob: int) -> tuple[SensingSpec, SimulationSpec]:
+    """The ``[sensing]`` table (measurement period, delay, per-robot noise, artifact;
+    two robots, with a ``[simulation]``), and the simulation with its position noise."""
+    if not isinstance(data["sensing"], dict):
+        raise InputError("sensing", data["sensing"], "must be a table")
+    if "simulation" not in data:
+        raise InputError("sensing", "<table>", "needs a [simulation] table (its "
+                         "sample_time is the control period)")
+    if n_rob > 2:
+        raise InputError("sensing", "<table>", f"applies to two robots only (here N = "
+                         f"{n_rob})")
+    sensing = sensing_spec(data["sensing"], sample_time=simulation.sample_time,
+                           duration=simulation.duration)
+    if sensing.position_std is not None:  # the position noise per robot
+        simulation = replace(simulation, noise_std=tuple(sensing.position_std)
+                             + tuple(simulation.noise_std[2:]))
+    return sensing, simulation
+
+
+def _extension_tables(data: dict) -> dict:
+    """The extension tables present (``[observer]``), as raw dicts."""
     extensions = {}
     for key in _EXTENSION_TABLES:
         if key in data:
             if not isinstance(data[key], dict):
                 raise InputError(key, data[key], "must be a table")
             extensions[key] = dict(data[key])
-
-    return _check_limits(Scenario(name.strip(), description, coefficients, design, gap,
-                                  reference, controller, simulation, extensions, source, truth,
-                                  sensing=sensing, row=row, row_design=row_design,
-                                  maneuver=maneuver))
+    return extensions
 
 
 #: Largest scenario file [bytes]; comments count (checked before the file is read).
