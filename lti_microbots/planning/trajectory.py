@@ -349,11 +349,30 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, *, x1_0: float
     >>> ref.warnings
     ()
     """
+    gap, grid, fvals = _checked_gap(gap, duration, check_points)
+    c = coefficients
+    _refuse_identical_robots(c, gap)
+    scale = max(abs(x1_0), float(np.max(np.abs(fvals))))
+    atol_x = 1e-15 * max(scale, 1e-3)
+    if c.same_sensitivity:
+        sol, dense, v1_0, warnings = _integrate_position(c, gap, x1_0, v1_0, duration,
+                                                         rtol=rtol, atol=atol_x)
+    else:
+        sol, dense, warnings = _integrate_velocity(c, gap, x1_0, v1_0, duration,
+                                                   rtol=rtol, atol=atol_x)
+    ref = Reference(c, gap, duration, float(x1_0), float(v1_0), (), dense)
+    _refuse_unfollowed(ref, sol, grid)
+    warnings += _plan_warnings(ref, grid, fvals, u_max)
+    return Reference(c, gap, duration, float(x1_0), float(v1_0), tuple(warnings), dense)
+
+
+def _checked_gap(gap, duration: float, check_points: int):
+    """``(gap, grid, f(grid))``: the gap as a TimeFunction, finite with its rates and
+    positive on ``check_points`` points of ``[0, duration]`` (InputError otherwise)."""
     if not (np.isfinite(duration) and duration > 0):
         raise InputError("duration", duration, "must be > 0", "s")
     if check_points < 2:
         raise InputError("points", check_points, "must be >= 2")
-    c = coefficients
     gap = as_gap(gap)
     grid = np.linspace(0.0, duration, check_points)
     gap.check_finite(grid, 5, key="gap.expr")
@@ -365,62 +384,87 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, *, x1_0: float
                          f"f(t) must be > 0 on [0, {duration:.6g}] s: "
                          f"f({grid[i]:.6g} s) = {fvals[i]:.6g} m")
     check_gap_rates(gap, duration=duration)  # work limit: refuse a gap the ODE (15) cannot follow
+    return gap, grid, fvals
 
-    warnings: list[str] = []
-    scale = max(abs(x1_0), float(np.max(np.abs(fvals))))
-    atol_x = 1e-15 * max(scale, 1e-3)
-    proto = Reference(c, gap, duration, x1_0, 0.0 if v1_0 is None else v1_0)
+
+def _refuse_identical_robots(c: Coefficients, gap: TimeFunction) -> None:
+    """Identical robots: (15) degenerates to 0 = h(t), a constraint on f, not an ODE."""
     if c.same_sensitivity and abs(c.chi4) <= 1e-12 * c.alpha[0] * max(c.a):
-        # identical robots: (15) degenerates to 0 = h(t), a constraint on f, not an ODE
         raise InputError(
             "gap.expr", gap.text,
             f"identical robots (a1 = a2 = {c.a[0]:.6g} 1/s, alpha1 = alpha2 = "
             f"{c.alpha[0]:.6g}): chi3 = chi4 = 0, so (15) reduces to alpha1 f'' + "
             "alpha1 a2 f' + chi1 f^-4 = 0, a condition on f alone; Lemma 1 gives no "
             "reference for this gap")
-    if c.same_sensitivity:
-        v_f = float(-proto._h_jet(np.array([0.0]), 0)[0, 0] / c.chi4)
-        if v1_0 is not None and not np.isclose(v1_0, v_f, rtol=1e-3, atol=1e-9):
-            warnings.append(
-                f"chi3 = 0: xdot_r1(0) is fixed by f to {v_f * 1e3:.4g} mm/s; "
-                f"the given v1 = {v1_0 * 1e3:.4g} mm/s is ignored")
-        v1_0 = v_f
 
-        h_fast = _scalar_forcing(c, gap)
 
-        def rhs(t, y):
-            return [-h_fast(t) / c.chi4]
+def _integrate_position(c: Coefficients, gap: TimeFunction, x1_0: float, v1_0, duration: float,
+                        *, rtol: float, atol: float):
+    """Lemma 1.2 (chi3 = 0): the velocity is fixed by f, ``w = -h / chi4``; integrate x_r1.
 
-        sol = solve_ivp(rhs, (0.0, duration), [x1_0], method="DOP853", rtol=rtol,
-                        atol=atol_x, dense_output=True)
+    Returns ``(sol, dense, v1_0, warnings)``: the solve_ivp result, the dense
+    output ``t -> [x_r1, xdot_r1]``, the velocity f fixes at t = 0 [m/s], and a
+    warning when the given ``v1_0`` disagrees with it.
+    """
+    warnings = []
+    proto = Reference(c, gap, duration, x1_0, 0.0 if v1_0 is None else v1_0)
+    v_f = float(-proto._h_jet(np.array([0.0]), 0)[0, 0] / c.chi4)
+    if v1_0 is not None and not np.isclose(v1_0, v_f, rtol=1e-3, atol=1e-9):
+        warnings.append(
+            f"chi3 = 0: xdot_r1(0) is fixed by f to {v_f * 1e3:.4g} mm/s; "
+            f"the given v1 = {v1_0 * 1e3:.4g} mm/s is ignored")
 
-        positions = StackedDenseOutput.of(sol.sol)
+    h_fast = _scalar_forcing(c, gap)
 
-        def dense(t):
-            t = np.asarray(t, float)
-            return np.stack([positions(t)[0], -proto._h_jet(t, 0)[0] / c.chi4])
-    else:
-        if v1_0 is None:
-            raise InputError("reference.v1", "<missing>", "is required when chi3 != 0")
-        lam = c.chi4 / c.chi3
-        if lam > 0:
-            warnings.append(
-                f"internal dynamics unstable: chi4/chi3 = {lam:.4g} 1/s > 0, the reference "
-                f"grows like exp({lam:.4g} t) (factor {np.exp(min(lam * duration, 700)):.3g} "
-                f"over the horizon)")
+    def rhs(t, y):
+        return [-h_fast(t) / c.chi4]
 
-        h_fast = _scalar_forcing(c, gap)
+    sol = solve_ivp(rhs, (0.0, duration), [x1_0], method="DOP853", rtol=rtol,
+                    atol=atol, dense_output=True)
 
-        def rhs(t, y):
-            return [y[1], (c.chi4 * y[1] + h_fast(t)) / c.chi3]
+    positions = StackedDenseOutput.of(sol.sol)
 
-        vscale = max(abs(v1_0), 1e-6)
-        with _pywarnings.catch_warnings(), np.errstate(all="ignore"):
-            # an unstable (15) overflows: say why below instead of scipy's RuntimeWarnings
-            _pywarnings.simplefilter("ignore", RuntimeWarning)
-            sol = solve_ivp(rhs, (0.0, duration), [x1_0, v1_0], method="DOP853", rtol=rtol,
-                            atol=[atol_x, 1e-15 * max(vscale, 1e-3)], dense_output=True)
-        dense = StackedDenseOutput.of(sol.sol)
+    def dense(t):
+        t = np.asarray(t, float)
+        return np.stack([positions(t)[0], -proto._h_jet(t, 0)[0] / c.chi4])
+
+    return sol, dense, v_f, warnings
+
+
+def _integrate_velocity(c: Coefficients, gap: TimeFunction, x1_0: float, v1_0, duration: float,
+                        *, rtol: float, atol: float):
+    """Lemma 1.1 (chi3 != 0): integrate (15) for ``[x_r1, xdot_r1]`` from ``(x1_0, v1_0)``.
+
+    Returns ``(sol, dense, warnings)``: the solve_ivp result, its dense output
+    and a warning when the internal dynamics are unstable (chi4/chi3 > 0).
+    """
+    if v1_0 is None:
+        raise InputError("reference.v1", "<missing>", "is required when chi3 != 0")
+    warnings = []
+    lam = c.chi4 / c.chi3
+    if lam > 0:
+        warnings.append(
+            f"internal dynamics unstable: chi4/chi3 = {lam:.4g} 1/s > 0, the reference "
+            f"grows like exp({lam:.4g} t) (factor {np.exp(min(lam * duration, 700)):.3g} "
+            f"over the horizon)")
+
+    h_fast = _scalar_forcing(c, gap)
+
+    def rhs(t, y):
+        return [y[1], (c.chi4 * y[1] + h_fast(t)) / c.chi3]
+
+    vscale = max(abs(v1_0), 1e-6)
+    with _pywarnings.catch_warnings(), np.errstate(all="ignore"):
+        # an unstable (15) overflows: say why below instead of scipy's RuntimeWarnings
+        _pywarnings.simplefilter("ignore", RuntimeWarning)
+        sol = solve_ivp(rhs, (0.0, duration), [x1_0, v1_0], method="DOP853", rtol=rtol,
+                        atol=[atol, 1e-15 * max(vscale, 1e-3)], dense_output=True)
+    return sol, StackedDenseOutput.of(sol.sol), warnings
+
+
+def _refuse_unfollowed(ref: Reference, sol, grid) -> None:
+    """Refuse a failed integration of (15), or a reference not finite on ``grid``, saying why."""
+    c, gap, duration = ref.coefficients, ref.gap, ref.duration
     lam = 0.0 if c.same_sensitivity else c.chi4 / c.chi3
 
     def unstable_reason(t_fail: float) -> str:
@@ -435,8 +479,6 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, *, x1_0: float
         if lam > 0:
             raise InputError("gap.expr", gap.text, unstable_reason(float(sol.t[-1])))
         raise InputError("gap.expr", gap.text, f"the reference ODE (15) failed: {sol.message}")
-
-    ref = Reference(c, gap, duration, float(x1_0), float(v1_0), (), dense)
     with np.errstate(all="ignore"):
         states = ref.state(grid)
     if not np.all(np.isfinite(states)):
@@ -446,6 +488,12 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, *, x1_0: float
         raise InputError("gap.expr", gap.text,
                          f"the reference is not finite at t = {grid[i]:.6g} s")
 
+
+def _plan_warnings(ref: Reference, grid, fvals, u_max: float | None) -> list[str]:
+    """What the planned reference is worth warning about on ``grid``: contact, an input
+    beyond ``u_max``, and the failures of C1-C3."""
+    c = ref.coefficients
+    warnings = []
     if c.contact_distance > 0:
         touch = fvals <= c.contact_distance
         if touch.any():
@@ -459,8 +507,8 @@ def plan_reference(coefficients: Coefficients, gap: TimeFunction, *, x1_0: float
             warnings.append(
                 f"infeasible under the actuator limit: |u_r| > u_max = {u_max:.4g} T/m at "
                 f"{describe_times(grid, over)} (max |u_r| = {np.max(np.abs(ur)):.4g} T/m)")
-    conditions = check_conditions(c, gap, grid)
+    conditions = check_conditions(c, ref.gap, grid)
     for key in ("C1", "C2", "C3"):
         if not conditions.satisfied[key]:
             warnings.append(f"{key} fails: {conditions.reasons[key]}")
-    return Reference(c, gap, duration, float(x1_0), float(v1_0), tuple(warnings), dense)
+    return warnings
