@@ -395,96 +395,148 @@ def plan_maneuver(coefficients: rowmod.RowCoefficients, spec, *, u_max: float | 
     ManeuverPlan
     """
     c = coefficients
-    n = c.n_robots
     settle = bool(getattr(spec, "settle", False)) if settle is None else bool(settle)
     x0 = spec.x0
     M = int(spec.intervals)
     T = float(spec.duration)
     t_nodes = np.linspace(0.0, T, M + 1)
-    h = T / M
-    gaps0 = rowmod.gaps(x0)
-    target = gaps0 + np.asarray(spec.gap_change, float)
-    contact = np.asarray(c.contact_distances, float)
-    floor = contact + spec.margin
-    gs, vs = 1e-3, 1e-2  # constraint scales: mm, 10 mm/s
+    target = rowmod.gaps(x0) + np.asarray(spec.gap_change, float)
+    floor = np.asarray(c.contact_distances, float) + spec.margin
     if not 0 < headroom <= 1:
         raise InputError("headroom", headroom, "must be in (0, 1]")
     us = headroom * u_max if u_max is not None else 0.2
-    # path points: nodes and 4 points inside each interval (denser grid, same input)
-    fine = np.concatenate([t_nodes[k] + h * np.array((0.0,) + _INNER) for k in range(M)]
-                          + [[T]])
-    per = len(_INNER) + 1
-    cache = {}
-    good = {}
-    budget = _Budget(max_evaluations)
+    problem = _Shooting(c, x0, t_nodes, target, floor, us, rtol=rtol, settle=settle,
+                        velocity_weight=velocity_weight, budget=_Budget(max_evaluations))
+    if warm_start not in ("constant", "least_squares"):
+        raise InputError("warm_start", warm_start, "must be 'constant' or 'least_squares'")
+    z, message, nit, ok = _solve(problem, t_nodes, u_max, warm_start=warm_start,
+                                 warm_evaluations=warm_evaluations,
+                                 max_iterations=max_iterations)
+    u = z * us
+    plan = _finish(c, x0, t_nodes, u, target, u_max, spec.margin, message, nit, ok, settle)
+    if not plan.success and raise_on_failure:
+        raise ComputationError(f"maneuver not met: {plan.message}", partial=plan)
+    return plan
 
-    def shots(z):
+
+class _Shooting:
+    """The single-shooting transcription of a maneuver, in the scaled input ``z = u / us``.
+
+    A shot integrates the row's model and its sensitivities from ``x0`` under
+    the piecewise-constant input on the equal intervals of ``t_nodes``; the
+    energy (:meth:`cost`), the terminal gaps and velocities (:meth:`terminal`)
+    and the no-contact path constraint (:meth:`path`) follow with their exact
+    gradients. Gaps are scaled by 1 mm, relative velocities by 10 mm/s. The
+    last shot is cached; a shot that ends in contact returns the last good one,
+    marked failed (a penalty of 1e3 on the constraints).
+    """
+
+    #: Constraint scales: gaps [m] (1 mm), relative velocities [m/s] (10 mm/s).
+    GAP_SCALE, VELOCITY_SCALE = 1e-3, 1e-2
+
+    def __init__(self, c, x0, t_nodes, target, floor, us: float, *, rtol: float,
+                 settle: bool, velocity_weight: float, budget: _Budget):
+        M, T = t_nodes.size - 1, t_nodes[-1]
+        self.c, self.x0, self.M, self.us = c, x0, M, us
+        self.n = c.n_robots
+        self.h = T / M
+        self.target, self.floor = target, floor
+        self.rtol, self.settle, self.velocity_weight = rtol, settle, velocity_weight
+        self.budget = budget
+        # path points: the nodes and the _INNER points of each interval (same input)
+        self.fine = np.concatenate([t_nodes[k] + self.h * np.array((0.0,) + _INNER)
+                                    for k in range(M)] + [[T]])
+        self.per = len(_INNER) + 1
+        self._cache = {}
+        self._last_good = None
+
+    def shots(self, z):
         """(xs, S, failed): a shot that ends in contact returns the last good one, failed."""
         key = z.tobytes()
-        if key not in cache:
-            u = z * us
-            cache.clear()
+        if key not in self._cache:
+            u = z * self.us
+            self._cache.clear()
             try:
                 # fine grid: piecewise-constant input repeated on the sub-intervals
-                xs, S = _shoot(c, x0, fine, np.repeat(u, per), rtol=rtol, budget=budget)
-                S = S.reshape(S.shape[0], S.shape[1], M, per).sum(-1) * us
-                cache[key] = good["last"] = (xs, S, False)
+                xs, S = _shoot(self.c, self.x0, self.fine, np.repeat(u, self.per),
+                               rtol=self.rtol, budget=self.budget)
+                S = S.reshape(S.shape[0], S.shape[1], self.M, self.per).sum(-1) * self.us
+                self._cache[key] = self._last_good = (xs, S, False)
             except _ShotFailed:
-                if "last" not in good:
+                if self._last_good is None:
                     raise ComputationError("the optimizer's first shot ends in contact "
                                            "(no constant input in the bounds avoids it)"
                                            ) from None
-                cache[key] = good["last"][:2] + (True,)
-        return cache[key]
+                self._cache[key] = self._last_good[:2] + (True,)
+        return self._cache[key]
 
-    def cost(z):
+    def cost(self, z):
         """Energy in units of u_scale^2 s, plus (without ``settle``) the weighted squared
         relative velocities at T in units of 10 mm/s."""
-        val, grad = float(np.sum(z**2) * h), 2.0 * z * h
-        if not settle and velocity_weight > 0:
-            xs, S, failed = shots(z)
+        n, vs = self.n, self.VELOCITY_SCALE
+        val, grad = float(np.sum(z**2) * self.h), 2.0 * z * self.h
+        if not self.settle and self.velocity_weight > 0:
+            xs, S, failed = self.shots(z)
             dv = (xs[-1, n:-1] - xs[-1, n + 1:]) / vs
             Dv = (S[-1, n:-1] - S[-1, n + 1:]) / vs
-            val += velocity_weight * float(dv @ dv) + (1e3 if failed else 0.0)
-            grad = grad + 2.0 * velocity_weight * (dv @ Dv)
+            val += self.velocity_weight * float(dv @ dv) + (1e3 if failed else 0.0)
+            grad = grad + 2.0 * self.velocity_weight * (dv @ Dv)
         return val, grad
 
-    def terminal(z):
-        xs, S, failed = shots(z)
-        g = (rowmod.gaps(xs[-1]) - target) / gs + (1e3 if failed else 0.0)
+    def terminal(self, z):
+        """Scaled terminal gap misses (and, with ``settle``, relative velocities), Jacobian."""
+        n, gs, vs = self.n, self.GAP_SCALE, self.VELOCITY_SCALE
+        xs, S, failed = self.shots(z)
+        g = (rowmod.gaps(xs[-1]) - self.target) / gs + (1e3 if failed else 0.0)
         dv = (xs[-1, n:-1] - xs[-1, n + 1:]) / vs
         Dg = (S[-1, : n - 1] - S[-1, 1:n]) / gs
         Dv = (S[-1, n:-1] - S[-1, n + 1:]) / vs
-        if not settle:
+        if not self.settle:
             return g, Dg
         return np.concatenate([g, dv]), np.vstack([Dg, Dv])
 
-    def path(z):
-        xs, S, failed = shots(z)
-        g = (xs[1:, : n - 1] - xs[1:, 1:n] - floor) / gs - (1e3 if failed else 0.0)
+    def path(self, z):
+        """Scaled clearance above ``floor`` of every gap at the path points, Jacobian."""
+        n, gs = self.n, self.GAP_SCALE
+        xs, S, failed = self.shots(z)
+        g = (xs[1:, : n - 1] - xs[1:, 1:n] - self.floor) / gs - (1e3 if failed else 0.0)
         Dg = (S[1:, : n - 1] - S[1:, 1:n]) / gs
-        return g.ravel(), Dg.reshape(-1, M)
+        return g.ravel(), Dg.reshape(-1, self.M)
 
-    cons = [{"type": "eq", "fun": lambda z: terminal(z)[0], "jac": lambda z: terminal(z)[1]},
-            {"type": "ineq", "fun": lambda z: path(z)[0], "jac": lambda z: path(z)[1]}]
+    def constraints(self) -> list[dict]:
+        """SLSQP's constraints: terminal (equality) and path (inequality)."""
+        return [{"type": "eq", "fun": lambda z: self.terminal(z)[0],
+                 "jac": lambda z: self.terminal(z)[1]},
+                {"type": "ineq", "fun": lambda z: self.path(z)[0],
+                 "jac": lambda z: self.path(z)[1]}]
+
+
+def _solve(problem: _Shooting, t_nodes, u_max: float | None, *, warm_start: str,
+           warm_evaluations: int, max_iterations: int):
+    """Warm start and SLSQP on ``problem``: ``(z, message, iterations, converged)``.
+
+    A failed shot or the spent work limit stops with the last iterate (or the
+    warm start); without convergence the least-squares warm start is kept
+    when its terminal miss is smaller.
+    """
+    c, n, M, us, budget = problem.c, problem.n, problem.M, problem.us, problem.budget
     bounds = [(-1.0, 1.0)] * M if u_max is not None else None
-    if warm_start not in ("constant", "least_squares"):
-        raise InputError("warm_start", warm_start, "must be 'constant' or 'least_squares'")
     spent = (f"stopped at the planner's work limit of {budget.limit or 0:.3g} right-hand-side "
              "evaluations (docs/limits.md)")
     iterate = {"z": np.zeros(M), "nit": 0}
     try:
-        z0 = _constant_start(c, x0, t_nodes, target, us, budget=budget) / us
+        z0 = _constant_start(c, problem.x0, t_nodes, problem.target, us, budget=budget) / us
         iterate["z"] = z0
         if warm_start == "least_squares" and u_max is not None:
-            z0 = _least_squares_start(terminal, z0, n, M, warm_evaluations)
+            z0 = _least_squares_start(problem.terminal, z0, n, M, warm_evaluations)
             iterate["z"] = z0
 
         def keep(zk):
             iterate["z"], iterate["nit"] = np.array(zk), iterate["nit"] + 1
 
-        res = minimize(lambda z: cost(z)[0], z0, jac=lambda z: cost(z)[1], method="SLSQP",
-                       bounds=bounds, constraints=cons, callback=keep,
+        res = minimize(lambda z: problem.cost(z)[0], z0, jac=lambda z: problem.cost(z)[1],
+                       method="SLSQP", bounds=bounds, constraints=problem.constraints(),
+                       callback=keep,
                        options={"maxiter": int(max_iterations), "ftol": 1e-12})
         z, message, nit, ok = res.x, str(res.message), int(res.nit), bool(res.success)
     except ComputationError as exc:
@@ -495,14 +547,11 @@ def plan_maneuver(coefficients: rowmod.RowCoefficients, spec, *, u_max: float | 
         z, message, nit, ok = z0, spent, iterate["nit"], False
     if u_max is not None:
         z = np.clip(z, -1.0, 1.0)
+    terminal = problem.terminal
     if warm_start == "least_squares" and not ok and _miss(terminal, z, n) > _miss(terminal,
                                                                                   z0, n):
         z, message = z0, f"{message}; kept the least-squares warm start (smaller miss)"
-    u = z * us
-    plan = _finish(c, x0, t_nodes, u, target, u_max, spec.margin, message, nit, ok, settle)
-    if not plan.success and raise_on_failure:
-        raise ComputationError(f"maneuver not met: {plan.message}", partial=plan)
-    return plan
+    return z, message, nit, ok
 
 
 def _miss(terminal, z, n):
