@@ -16,6 +16,28 @@ from ..numerics import jets
 __all__ = ["silverman_meadows", "observability_matrix_ltv"]
 
 
+def _checked_jets(A_jet, other_jet, name):
+    """``(A_jet, other_jet, n)``: the jets as float arrays, their shapes and orders checked.
+
+    ``other_jet`` is the input jet (``name == "B_jet"``, shape ``(K+1, ..., n, m)``)
+    or the output jet (``"C_jet"``, shape ``(K+1, ..., p, n)``). Raises
+    :class:`InputError` if the shapes do not fit or a jet has order ``< n - 1``.
+    """
+    A_jet = np.asarray(A_jet, dtype=float)
+    other_jet = np.asarray(other_jet, dtype=float)
+    if A_jet.ndim < 3 or A_jet.shape[-1] != A_jet.shape[-2]:
+        raise InputError("A_jet", A_jet.shape, "must have shape (K+1, ..., n, n)")
+    n = A_jet.shape[-1]
+    axis, shape = (-2, f"(K+1, ..., {n}, m)") if name == "B_jet" else (-1, f"(K+1, ..., p, {n})")
+    if other_jet.ndim < 3 or other_jet.shape[axis] != n:
+        raise InputError(name, other_jet.shape, f"must have shape {shape}")
+    need = n - 1
+    for label, jet in (("A_jet", A_jet), (name, other_jet)):
+        if jets.order(jet) < need:
+            raise InputError(
+                f"order({label})", jets.order(jet), f"must be >= n - 1 = {need} for n = {n} states"
+            )
+    return A_jet, other_jet, n
 
 
 def silverman_meadows(A_jet, B_jet) -> np.ndarray:
@@ -47,19 +69,8 @@ def silverman_meadows(A_jet, B_jet) -> np.ndarray:
     InputError
         If the shapes do not fit or the jets have order ``< n - 1``.
     """
-    A_jet = np.asarray(A_jet, dtype=float)
-    B_jet = np.asarray(B_jet, dtype=float)
-    if A_jet.ndim < 3 or A_jet.shape[-1] != A_jet.shape[-2]:
-        raise InputError("A_jet", A_jet.shape, "must have shape (K+1, ..., n, n)")
-    n = A_jet.shape[-1]
-    if B_jet.ndim < 3 or B_jet.shape[-2] != n:
-        raise InputError("B_jet", B_jet.shape, f"must have shape (K+1, ..., {n}, m)")
+    A_jet, B_jet, n = _checked_jets(A_jet, B_jet, "B_jet")
     need = n - 1
-    for name, jet in (("A_jet", A_jet), ("B_jet", B_jet)):
-        if jets.order(jet) < need:
-            raise InputError(
-                f"order({name})", jets.order(jet), f"must be >= n - 1 = {need} for n = {n} states"
-            )
     A_jet = jets.truncate(A_jet, need)
     gamma = jets.truncate(B_jet, need)
     blocks = [gamma[0]]
@@ -97,19 +108,7 @@ def observability_matrix_ltv(A_jet, C_jet) -> np.ndarray:
     InputError
         If the shapes do not fit or the jets have order ``< n - 1``.
     """
-    A_jet = np.asarray(A_jet, dtype=float)
-    C_jet = np.asarray(C_jet, dtype=float)
-    if A_jet.ndim < 3 or A_jet.shape[-1] != A_jet.shape[-2]:
-        raise InputError("A_jet", A_jet.shape, "must have shape (K+1, ..., n, n)")
-    n = A_jet.shape[-1]
-    if C_jet.ndim < 3 or C_jet.shape[-1] != n:
-        raise InputError("C_jet", C_jet.shape, f"must have shape (K+1, ..., p, {n})")
-    need = n - 1
-    for name, jet in (("A_jet", A_jet), ("C_jet", C_jet)):
-        if jets.order(jet) < need:
-            raise InputError(
-                f"order({name})", jets.order(jet), f"must be >= n - 1 = {need} for n = {n} states"
-            )
+    A_jet, C_jet, n = _checked_jets(A_jet, C_jet, "C_jet")
     # duality: with Gamma the Silverman-Meadows matrix of (-A^T, C^T),
     # O_i = (-1)^i Gamma_i^T (O_{i+1}^T = A^T O_i^T + d O_i^T/dt)
     p = C_jet.shape[-2]
