@@ -534,6 +534,16 @@ def _compute(sys, t0, t1, kind, s, rtol, method):
                                 measured=measured), phi
 
 
+def _checked_compute(sys, t0, t1, kind, kinds, scaling, rtol, ivp_method) -> GramianResult:
+    """The Gramian of one horizon after the public functions' checks (``kind`` one of ``kinds``)."""
+    sys = _as_ltv(sys)
+    t0, t1 = _check_horizon(t0, t1)
+    if kind not in kinds:
+        raise InputError("kind", kind, f"must be one of {kinds}")
+    s = _scales(sys, scaling)
+    return _compute(sys, t0, t1, kind, s, _check_rtol(rtol), _check_method(ivp_method))[0]
+
+
 # ----------------------------------------------------------------------------
 # Public functions
 # ----------------------------------------------------------------------------
@@ -578,12 +588,7 @@ def controllability_gramian(
         With the eigenvalues' error bounds, ``resolved``, ``digits`` and the
         condition number (``None`` if not resolved).
     """
-    sys = _as_ltv(sys)
-    t0, t1 = _check_horizon(t0, t1)
-    if kind not in _CTRB_KINDS:
-        raise InputError("kind", kind, f"must be one of {_CTRB_KINDS}")
-    s = _scales(sys, scaling)
-    return _compute(sys, t0, t1, kind, s, _check_rtol(rtol), _check_method(ivp_method))[0]
+    return _checked_compute(sys, t0, t1, kind, _CTRB_KINDS, scaling, rtol, ivp_method)
 
 
 def observability_gramian(
@@ -617,12 +622,7 @@ def observability_gramian(
     -------
     GramianResult
     """
-    sys = _as_ltv(sys)
-    t0, t1 = _check_horizon(t0, t1)
-    if kind not in _OBSV_KINDS:
-        raise InputError("kind", kind, f"must be one of {_OBSV_KINDS}")
-    s = _scales(sys, scaling)
-    return _compute(sys, t0, t1, kind, s, _check_rtol(rtol), _check_method(ivp_method))[0]
+    return _checked_compute(sys, t0, t1, kind, _OBSV_KINDS, scaling, rtol, ivp_method)
 
 
 def sliding_gramian(
