@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from pathlib import Path
 
 import control
@@ -178,6 +179,24 @@ def test_sliding_gramian_matches_direct():
     sl_s = sliding_gramian(TV, starts, window=h, t_end=starts[-1] + h)
     assert_allclose(sl_s.t, starts)
     assert rel(sl_s.W[-1], controllability_gramian(TV, 4.0, 4.0 + h).W) < 1e-12
+
+
+def test_sliding_gramian_window_by_position_still_works_and_warns():
+    # window became keyword-only (a751ff3); the old call sliding_gramian(sys, t_grid, h) works,
+    # with a DeprecationWarning that names the keyword, and gives the same result
+    grid = np.linspace(0.0, 2.0, 5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the keyword form does not warn
+        new = sliding_gramian(TV, grid, window=1.0)
+    with pytest.warns(DeprecationWarning, match="window.*keyword-only"):
+        old = sliding_gramian(TV, grid, 1.0)
+    assert np.array_equal(old.t, new.t) and np.array_equal(old.W, new.W)
+    with pytest.raises(TypeError, match="multiple values for argument 'window'"):
+        sliding_gramian(TV, grid, 1.0, window=1.0)
+    with pytest.raises(TypeError, match="positional arguments"):
+        sliding_gramian(TV, grid, 1.0, "reachability")
+    with pytest.raises(TypeError, match="'window'"):
+        sliding_gramian(TV, grid)
 
 
 def test_uncontrollable_system_is_refused():
