@@ -36,6 +36,7 @@ from .measurement import (
     positive_number,
     positive_numbers,
 )
+from .sensing_table import _check_table
 
 __all__ = ["OBSERVER_KEYS", "ACCEL_FRACTION", "INITIAL_STD", "VF_STD", "VF_WALK",
            "ObserverOptions", "observer_options", "FilterDesign", "default_accel_std",
@@ -106,13 +107,7 @@ def observer_options(table) -> ObserverOptions:
         Unknown keys and bad values, naming the key (``observer.model``, ...),
         the value and the rule.
     """
-    if not isinstance(table, dict):
-        raise InputError("observer", table, "must be a table")
-    for key in table:
-        if key not in OBSERVER_KEYS:
-            shown = key if str(key).isidentifier() else repr(key)
-            raise InputError(f"observer.{shown}", table[key],
-                             f"unknown key (allowed in [observer]: {', '.join(OBSERVER_KEYS)})")
+    _check_table(table, "observer", OBSERVER_KEYS)
     model = None
     if "model" in table:
         model = check_model_name("observer.model", table["model"])

@@ -199,6 +199,20 @@ def check_latency(delay: int, *, stride: int, sample_time: float, duration: floa
     return int(delay)
 
 
+def _check_table(table, name: str, keys) -> None:
+    """Raise :class:`InputError` unless ``table`` is a dict with no key outside ``keys``.
+
+    ``name`` is the table's name (``"sensing"``): the errors name ``sensing.<key>``.
+    """
+    if not isinstance(table, dict):
+        raise InputError(name, table, "must be a table")
+    for key in table:
+        if key not in keys:
+            shown = key if str(key).isidentifier() else repr(key)
+            raise InputError(f"{name}.{shown}", table[key],
+                             f"unknown key (allowed in [{name}]: {', '.join(keys)})")
+
+
 def _std_pair(key, value):
     if isinstance(value, (list, tuple)):
         if len(value) != 2:
@@ -243,13 +257,7 @@ def sensing_spec(table, *, sample_time: float, duration: float | None = None) ->
         integer or lets no measurement arrive within the horizon, a std or
         artifact size that is not > 0 (the key named: ``sensing.period``, ...).
     """
-    if not isinstance(table, dict):
-        raise InputError("sensing", table, "must be a table")
-    for key in table:
-        if key not in SENSING_KEYS:
-            shown = key if str(key).isidentifier() else repr(key)
-            raise InputError(f"sensing.{shown}", table[key],
-                             f"unknown key (allowed in [sensing]: {', '.join(SENSING_KEYS)})")
+    _check_table(table, "sensing", SENSING_KEYS)
     preset = table.get("preset")
     base = {}
     if preset is not None:
