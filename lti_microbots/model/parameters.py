@@ -115,6 +115,20 @@ def _is_pair(values) -> bool:
         return False
 
 
+def _checked_items(key: str, values, rule: str) -> tuple[float, ...]:
+    """The items of ``values`` as finite floats, each ``> 0`` (``rule="pos"``) or ``>= 0``
+    (``"nonneg"``), else :class:`InputError` naming ``key[i]``."""
+    out = []
+    for i, v in enumerate(values):
+        v = finite_number(f"{key}[{i}]", v)
+        if rule == "pos" and not v > 0:
+            raise InputError(f"{key}[{i}]", v, "must be > 0")
+        if rule == "nonneg" and not v >= 0:
+            raise InputError(f"{key}[{i}]", v, "must be >= 0")
+        out.append(v)
+    return tuple(out)
+
+
 def _positive(key: str, value: float, unit: str = "") -> float:
     value = finite_number(key, value, unit)
     if not value > 0:
@@ -202,15 +216,7 @@ class Coefficients:
             values = getattr(self, name)
             if not _is_pair(values):
                 raise InputError(name, values, "must be a list of 2 numbers")
-            out = []
-            for i, v in enumerate(values):
-                v = finite_number(f"{name}[{i}]", v)
-                if rule == "pos" and not v > 0:
-                    raise InputError(f"{name}[{i}]", v, "must be > 0")
-                if rule == "nonneg" and not v >= 0:
-                    raise InputError(f"{name}[{i}]", v, "must be >= 0")
-                out.append(v)
-            object.__setattr__(self, name, tuple(out))
+            object.__setattr__(self, name, _checked_items(name, values, rule))
         d = finite_number("contact_distance", self.contact_distance, "m")
         if d < 0:
             raise InputError("contact_distance", d, "must be >= 0", "m")
@@ -273,8 +279,51 @@ class Coefficients:
         return Coefficients(**data)
 
 
+class _RobotsInFluid:
+    """What :class:`Design` and :class:`RowDesign` share: ``robots`` in one fluid.
+
+    The subclasses are frozen dataclasses with the fields ``robots`` (tuple of
+    :class:`Robot`), ``magnetization`` [A/m] and ``viscosity`` [Pa s].
+    """
+
+    def _check_fluid(self):
+        """Set ``magnetization`` and ``viscosity`` to their checked floats (both > 0)."""
+        object.__setattr__(
+            self, "magnetization", _positive("magnetization", self.magnetization, "A/m")
+        )
+        object.__setattr__(self, "viscosity", _positive("viscosity", self.viscosity, "Pa.s"))
+
+    @property
+    def moments(self) -> tuple[float, ...]:
+        """Magnetic moments M_i [A m^2], robot 1 first."""
+        return tuple(r.magnetic_moment(self.magnetization) for r in self.robots)
+
+    @property
+    def masses(self) -> tuple[float, ...]:
+        """Masses m_i [kg], robot 1 first."""
+        return tuple(r.mass for r in self.robots)
+
+    def _drag_and_magnetic(self):
+        """``(r, a, alpha, moments, masses)`` per robot, as arrays (floating-point errors ignored).
+
+        Radii [m], drag ``a_i = 9 eta / (2 beta_i rho_i r_i^2)`` [1/s] (1), magnetic
+        ``alpha_i = tau_i M / rho_i`` [m/s^2 per T/m] (2), moments [A m^2], masses [kg].
+        """
+        rob = self.robots
+        with np.errstate(all="ignore"):  # over/underflow -> inf/0/nan, refused by the callers
+            r = np.array([x.radius for x in rob])
+            tau = np.array([x.magnetic_ratio for x in rob])
+            rho = np.array([x.density for x in rob])
+            beta = np.array([x.wall_ratio for x in rob])
+            moments = np.array(self.moments)
+            masses = np.array(self.masses)
+            a = 9.0 * self.viscosity / (2.0 * beta * rho * r**2)
+            alpha = tau * self.magnetization / rho
+        return r, a, alpha, moments, masses
+
+
 @dataclass(frozen=True)
-class Design:
+class Design(_RobotsInFluid):
     """Two physical robots in a fluid (Table I).
 
     Parameters
@@ -295,10 +344,7 @@ class Design:
         if len(self.robots) != 2:
             raise InputError("robots", len(self.robots), "must be exactly 2 robots")
         object.__setattr__(self, "robots", tuple(self.robots))
-        object.__setattr__(
-            self, "magnetization", _positive("magnetization", self.magnetization, "A/m")
-        )
-        object.__setattr__(self, "viscosity", _positive("viscosity", self.viscosity, "Pa.s"))
+        self._check_fluid()
 
     @classmethod
     def from_lists(cls, radius, magnetic_ratio, wall_ratio, density=None,
@@ -317,16 +363,6 @@ class Design:
         )
         return cls(robots, magnetization, viscosity)
 
-    @property
-    def moments(self) -> tuple[float, float]:
-        """Magnetic moments M_1, M_2 [A m^2]."""
-        return tuple(r.magnetic_moment(self.magnetization) for r in self.robots)
-
-    @property
-    def masses(self) -> tuple[float, float]:
-        """Masses m_1, m_2 [kg]."""
-        return tuple(r.mass for r in self.robots)
-
     def coefficients(self) -> Coefficients:
         """The coefficients a, alpha, e of (6) derived from the physics (1), (2), (4).
 
@@ -336,16 +372,8 @@ class Design:
             If the design is so extreme that a derived coefficient is not a
             finite positive double (key ``"derived a[0]"`` etc.).
         """
-        rob = self.robots
+        r, a, alpha, moments, masses = self._drag_and_magnetic()
         with np.errstate(all="ignore"):  # over/underflow -> inf/0/nan, refused below
-            r = np.array([x.radius for x in rob])
-            tau = np.array([x.magnetic_ratio for x in rob])
-            rho = np.array([x.density for x in rob])
-            beta = np.array([x.wall_ratio for x in rob])
-            moments = np.array(self.moments)
-            masses = np.array(self.masses)
-            a = 9.0 * self.viscosity / (2.0 * beta * rho * r**2)
-            alpha = tau * self.magnetization / rho
             e = 3.0 * MU0 * moments[0] * moments[1] / (2.0 * math.pi * masses)
             contact = r[0] + r[1]
         try:
@@ -399,7 +427,7 @@ def _list_of(key: str, values, length: int | None):
 
 
 @dataclass(frozen=True)
-class RowDesign:
+class RowDesign(_RobotsInFluid):
     """N >= 2 physical robots in a row on the vessel axis, in one fluid.
 
     Parameters
@@ -421,10 +449,7 @@ class RowDesign:
         if len(robots) < 2:
             raise InputError("robots", len(robots), "must be N >= 2 robots")
         object.__setattr__(self, "robots", robots)
-        object.__setattr__(
-            self, "magnetization", _positive("magnetization", self.magnetization, "A/m")
-        )
-        object.__setattr__(self, "viscosity", _positive("viscosity", self.viscosity, "Pa.s"))
+        self._check_fluid()
 
     @classmethod
     def from_lists(cls, radius, magnetic_ratio, wall_ratio, density=None,
@@ -444,16 +469,6 @@ class RowDesign:
         """Number of robots N."""
         return len(self.robots)
 
-    @property
-    def moments(self) -> tuple[float, ...]:
-        """Magnetic moments M_i [A m^2]."""
-        return tuple(r.magnetic_moment(self.magnetization) for r in self.robots)
-
-    @property
-    def masses(self) -> tuple[float, ...]:
-        """Masses m_i [kg]."""
-        return tuple(r.mass for r in self.robots)
-
     def pair(self) -> Design:
         """The two-robot :class:`Design` (N = 2 only)."""
         if self.n_robots != 2:
@@ -469,16 +484,8 @@ class RowDesign:
         (:func:`interaction_coefficient`, zero diagonal) [m^5/s^2] and the
         neighbour contact distances ``r_i + r_{i+1}`` [m].
         """
-        rob = self.robots
+        r, a, alpha, moments, masses = self._drag_and_magnetic()
         with np.errstate(all="ignore"):
-            r = np.array([x.radius for x in rob])
-            rho = np.array([x.density for x in rob])
-            tau = np.array([x.magnetic_ratio for x in rob])
-            beta = np.array([x.wall_ratio for x in rob])
-            moments = np.array(self.moments)
-            masses = np.array(self.masses)
-            a = 9.0 * self.viscosity / (2.0 * beta * rho * r**2)
-            alpha = tau * self.magnetization / rho
             n = r.size
             e = np.zeros((n, n))
             for i in range(n):

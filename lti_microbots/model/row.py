@@ -35,7 +35,7 @@ import numpy as np
 
 from ..base.errors import InputError
 from ..numerics import jets
-from .parameters import Coefficients, RowDesign, finite_number
+from .parameters import Coefficients, RowDesign, _checked_items
 
 if TYPE_CHECKING:  # python-control loads when a block is built (keeps the CLI start light)
     import control
@@ -59,15 +59,7 @@ def _vector(key: str, values, rule: str, length: int | None = None) -> tuple[flo
     values = list(values)
     if length is not None and len(values) != length:
         raise InputError(key, values, f"must have {length} values, not {len(values)}")
-    out = []
-    for i, v in enumerate(values):
-        v = finite_number(f"{key}[{i}]", v)
-        if rule == "pos" and not v > 0:
-            raise InputError(f"{key}[{i}]", v, "must be > 0")
-        if rule == "nonneg" and not v >= 0:
-            raise InputError(f"{key}[{i}]", v, "must be >= 0")
-        out.append(v)
-    return tuple(out)
+    return _checked_items(key, values, rule)
 
 
 @dataclass(frozen=True)
