@@ -224,7 +224,7 @@ def nmpc_law(scenario, plan: LoopPlan) -> NMPCLaw:
     sched = finite_horizon_lqr(model.Phi, model.Gamma, Q, R,
                                terminal="dare" if n == 2 else "Q", t=model.t)
     c = plan.reference.coefficients
-    row = c if isinstance(c, RowCoefficients) else RowCoefficients.from_coefficients(c)
+    row = RowCoefficients.of(c)
     return NMPCLaw(float(m * ts * pieces), m, pieces, int(substeps),
                    float(ctl.option("nmpc_margin")), int(ctl.option("nmpc_max_iter")),
                    ctl.option("nmpc_solver"), Q, float(R[0, 0]), sched.P,

@@ -55,7 +55,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..base.errors import InputError, describe_times
-from ..model.parameters import Coefficients
 from ..model.row import RowCoefficients
 
 __all__ = [
@@ -72,15 +71,6 @@ __all__ = [
 
 #: Scale of the rank test: the state in mm and mm/s [1/m].
 MM = 1e3
-
-
-def _row(coefficients) -> RowCoefficients:
-    if isinstance(coefficients, RowCoefficients):
-        return coefficients
-    if isinstance(coefficients, Coefficients):
-        return RowCoefficients.from_coefficients(coefficients)
-    raise InputError("coefficients", type(coefficients).__name__,
-                     "must be RowCoefficients or Coefficients")
 
 
 def vector_fields(n: int):
@@ -300,7 +290,7 @@ def bracket_matrix(coefficients, x, *, u: float = 0.0, vf: float = 0.0,
     numpy.ndarray, shape (2N, m)
         Columns in :func:`bracket_functions` order (SI units of each bracket).
     """
-    c = _row(coefficients)
+    c = RowCoefficients.of(coefficients)
     fn, _, _ = _evaluator(c, depth or 2 * c.n_robots, g_brackets, backend)
     x = np.asarray(x, float).reshape(-1)
     return fn(x, float(u), float(vf))
@@ -396,7 +386,7 @@ def accessibility(coefficients, states, *, u=0.0, vf: float = 0.0, depth: int | 
     -------
     AccessibilityResult
     """
-    c = _row(coefficients)
+    c = RowCoefficients.of(coefficients)
     if not 0 < rel_tol < 1:
         raise InputError("rel_tol", rel_tol, "must be in (0, 1)")
     n2 = c.n_states

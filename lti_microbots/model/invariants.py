@@ -55,7 +55,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..base.errors import InputError
-from .parameters import Coefficients
 from .row import RowCoefficients
 
 __all__ = [
@@ -75,15 +74,6 @@ __all__ = [
     "InvariantVerdict",
     "invariant_verdict",
 ]
-
-
-def _row(coefficients) -> RowCoefficients:
-    if isinstance(coefficients, RowCoefficients):
-        return coefficients
-    if isinstance(coefficients, Coefficients):
-        return RowCoefficients.from_coefficients(coefficients)
-    raise InputError("coefficients", type(coefficients).__name__,
-                     "must be RowCoefficients or Coefficients")
 
 
 def _gains(c: RowCoefficients) -> np.ndarray:
@@ -106,7 +96,7 @@ def q_coordinates(x, coefficients) -> np.ndarray:
     numpy.ndarray, shape (..., N)
         q [m].
     """
-    c = _row(coefficients)
+    c = RowCoefficients.of(coefficients)
     a, _, _ = c.arrays()
     x = np.asarray(x, float)
     n = c.n_robots
@@ -131,7 +121,7 @@ def pair_weights(lam, coefficients) -> np.ndarray:
         ``c_ij = -lam_i e_ij / a_i + lam_j e_ji / a_j`` [m^5/s] for ``i < j``,
         zero on and below the diagonal.
     """
-    c = _row(coefficients)
+    c = RowCoefficients.of(coefficients)
     a, _, e = c.arrays()
     lam = np.asarray(lam, float)
     if lam.shape != a.shape:
@@ -202,7 +192,7 @@ def input_free_family(coefficients) -> InputFreeFamily:
     >>> fam.basis.tolist(), fam.monotone
     ([[1.0, -0.5]], ('decreasing',))
     """
-    c = _row(coefficients)
+    c = RowCoefficients.of(coefficients)
     k = _gains(c)
     n = k.size
     basis = np.zeros((n - 1, n))
@@ -242,7 +232,7 @@ def invariant_values(x, coefficients, lam=None) -> np.ndarray:
     numpy.ndarray, shape (..., m)
         W [m].
     """
-    c = _row(coefficients)
+    c = RowCoefficients.of(coefficients)
     return q_coordinates(x, c) @ _lambdas(lam, c).T
 
 
@@ -266,7 +256,7 @@ def invariant_rates(x, coefficients, lam=None, *, vf=0.0) -> np.ndarray:
     numpy.ndarray, shape (..., m)
         dW/dt [m/s], independent of u.
     """
-    c = _row(coefficients)
+    c = RowCoefficients.of(coefficients)
     lams = _lambdas(lam, c)
     k = _gains(c)
     bad = np.abs(lams @ k) > 1e-12 * np.abs(lams) @ k
@@ -282,7 +272,7 @@ def invariant_rates(x, coefficients, lam=None, *, vf=0.0) -> np.ndarray:
 
 
 def _pair(coefficients):
-    c = _row(coefficients)
+    c = RowCoefficients.of(coefficients)
     if c.n_robots != 2:
         raise InputError("n_robots", c.n_robots, "must be 2 for the pair invariant")
     return c
@@ -363,7 +353,7 @@ def gap_subfamily(coefficients) -> tuple[np.ndarray, np.ndarray]:
     mu : numpy.ndarray, shape (N-2, N-1)
         Gap weights: ``lambda . p = mu . gaps(p)`` (``mu_m = sum_{i<=m} lambda_i``).
     """
-    c = _row(coefficients)
+    c = RowCoefficients.of(coefficients)
     k = _gains(c)
     a = np.vstack([k, np.ones_like(k)])
     _, s, vt = np.linalg.svd(a)
@@ -439,7 +429,7 @@ def distance_upper_bound(x0, coefficients, t, u_max: float, *, vf: float = 0.0) 
     numpy.ndarray, shape (K,)
         D(t) [m].
     """
-    c = _row(coefficients)
+    c = RowCoefficients.of(coefficients)
     n = c.n_robots
     a, _, _ = c.arrays()
     k = _gains(c)
@@ -533,7 +523,7 @@ def attainable_change(lam, x0, T: float, coefficients, *, u_max: float | None = 
     AttainableChange
         ``lower <= Delta W <= upper``.
     """
-    c = _row(coefficients)
+    c = RowCoefficients.of(coefficients)
     T = _check_positive("T", T, "s")
     u_max = _check_positive("u_max", u_max, "T/m", allow_none=True)
     if not (np.isfinite(margin) and margin >= 0):
@@ -625,7 +615,7 @@ def invariant_verdict(x0, x_target, T: float, coefficients, *, u_max: float | No
         ``"unreachable"`` with the failing member and its numbers, or
         ``"reachable-not-excluded"``.
     """
-    c = _row(coefficients)
+    c = RowCoefficients.of(coefficients)
     fam = input_free_family(c)
     members = list(fam.basis) + ([fam.front_tail] if c.n_robots > 2 else [])
     w0 = invariant_values(x0, c, np.array(members))

@@ -131,6 +131,32 @@ class RowCoefficients:
         """The two-robot :class:`Coefficients` as a row (N = 2)."""
         return cls(c.a, c.alpha, ((0.0, c.e[0]), (c.e[1], 0.0)), (c.contact_distance,))
 
+    @classmethod
+    def of(cls, coefficients) -> RowCoefficients:
+        """The row of ``coefficients``: a :class:`RowCoefficients` as it is, a pair converted.
+
+        Parameters
+        ----------
+        coefficients : RowCoefficients or Coefficients
+            A row, or the two-robot coefficients (see :meth:`from_coefficients`).
+
+        Returns
+        -------
+        RowCoefficients
+            The row (N = 2 for a pair).
+
+        Raises
+        ------
+        InputError
+            If ``coefficients`` is neither type.
+        """
+        if isinstance(coefficients, RowCoefficients):
+            return coefficients
+        if isinstance(coefficients, Coefficients):
+            return cls.from_coefficients(coefficients)
+        raise InputError("coefficients", type(coefficients).__name__,
+                         "must be RowCoefficients or Coefficients")
+
     def pair(self) -> Coefficients:
         """The two-robot :class:`Coefficients` (N = 2 only)."""
         if self.n_robots != 2:
@@ -189,10 +215,8 @@ def state_names(n_robots: int) -> list[str]:
 
 
 def _arrays(coefficients):
-    if isinstance(coefficients, RowCoefficients):
-        return coefficients.arrays()
-    if isinstance(coefficients, Coefficients):
-        return RowCoefficients.from_coefficients(coefficients).arrays()
+    if isinstance(coefficients, (RowCoefficients, Coefficients)):
+        return RowCoefficients.of(coefficients).arrays()
     try:
         return (np.asarray(coefficients["a"], float), np.asarray(coefficients["alpha"], float),
                 np.asarray(coefficients["e_matrix"], float))

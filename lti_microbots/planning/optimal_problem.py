@@ -24,7 +24,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..base.errors import InputError
-from ..model.parameters import Coefficients
 from ..model.row import RowCoefficients, gaps
 
 __all__ = [
@@ -145,12 +144,7 @@ class OptimalControlProblem:
     substeps: int | None = None
 
     def __post_init__(self):
-        c = self.coefficients
-        if isinstance(c, Coefficients):
-            c = RowCoefficients.from_coefficients(c)
-        if not isinstance(c, RowCoefficients):
-            raise InputError("coefficients", type(c).__name__,
-                             "must be RowCoefficients or Coefficients")
+        c = RowCoefficients.of(self.coefficients)
         object.__setattr__(self, "coefficients", c)
         n = c.n_robots
         object.__setattr__(self, "x0", _vector("x0", self.x0, 2 * n))
