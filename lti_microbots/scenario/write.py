@@ -56,36 +56,35 @@ def _model_tables(scenario) -> dict:
                            "e_matrix": [_floats(r) for r in row.e_matrix]}}
 
 
-def _reference_table(ref) -> dict:
-    out = {"x1": float(ref.x1)}
-    if ref.v1 is not None:
-        out["v1"] = float(ref.v1)
-    if ref.start is not None:
-        out["start"] = ref.start
-    if ref.join_time is not None:
-        out["join_time"] = float(ref.join_time)
-    if ref.coast_time is not None:
-        out["coast_time"] = float(ref.coast_time)
+def _given(part, **converters) -> dict:
+    """``{key: convert(part.<key>)}`` for the keys whose value is not None, in the order given.
+
+    A converter None keeps the value as it is.
+    """
+    out = {}
+    for key, convert in converters.items():
+        value = getattr(part, key)
+        if value is not None:
+            out[key] = value if convert is None else convert(value)
     return out
 
 
+def _gap_table(gap) -> dict:
+    return {"expr": gap.text}
+
+
+def _reference_table(ref) -> dict:
+    return {"x1": float(ref.x1),
+            **_given(ref, v1=float, start=None, join_time=float, coast_time=float)}
+
+
 def _controller_table(ctl) -> dict:
-    out = {"kind": ctl.kind}
-    if ctl.gains is not None:
-        out["gains"] = _floats(ctl.gains)
-    if ctl.u_max is not None:
-        out["u_max"] = float(ctl.u_max)
-    out["position_scale"] = float(ctl.position_scale)
-    out["velocity_scale"] = float(ctl.velocity_scale)
-    for key in ("input_scale", "integral_scale", "adapt_spread", "adapt_vf_std"):
-        v = getattr(ctl, key)
-        if v is not None:
-            out[key] = float(v)
-    out["integral"] = bool(ctl.integral)
-    if ctl.adapt is not None:
-        out["adapt"] = list(ctl.adapt)
-    if ctl.adapt_schedule is not None:
-        out["adapt_schedule"] = bool(ctl.adapt_schedule)
+    out = {"kind": ctl.kind, **_given(ctl, gains=_floats, u_max=float),
+           "position_scale": float(ctl.position_scale),
+           "velocity_scale": float(ctl.velocity_scale),
+           **_given(ctl, input_scale=float, integral_scale=float, adapt_spread=float,
+                    adapt_vf_std=float),
+           "integral": bool(ctl.integral), **_given(ctl, adapt=list, adapt_schedule=bool)}
     for key, value in dict(ctl.options).items():  # the keys other kinds bring (nmpc_*)
         if value is not None:
             out[key] = value
@@ -93,27 +92,14 @@ def _controller_table(ctl) -> dict:
 
 
 def _simulation_table(sim) -> dict:
-    out = {"x0": _floats(sim.x0), "duration": float(sim.duration),
-           "sample_time": float(sim.sample_time), "noise_std": _floats(sim.noise_std),
-           "seed": int(sim.seed)}
-    if sim.stats_window is not None:
-        out["stats_window"] = _floats(sim.stats_window)
-    out["vf"] = float(sim.vf)
-    return out
+    return {"x0": _floats(sim.x0), "duration": float(sim.duration),
+            "sample_time": float(sim.sample_time), "noise_std": _floats(sim.noise_std),
+            "seed": int(sim.seed), **_given(sim, stats_window=_floats), "vf": float(sim.vf)}
 
 
 def _sensing_table(spec) -> dict:
-    out = {}
-    if spec.preset is not None:
-        out["preset"] = spec.preset
-    if spec.period is not None:
-        out["period"] = float(spec.period)
-    out["delay"] = int(spec.delay)
-    if spec.position_std is not None:
-        out["position_std"] = _floats(spec.position_std)
-    if spec.artifact_size is not None:
-        out["artifact_size"] = float(spec.artifact_size)
-    return out
+    return {**_given(spec, preset=None, period=float), "delay": int(spec.delay),
+            **_given(spec, position_std=_floats, artifact_size=float)}
 
 
 def _maneuver_table(m) -> dict:
@@ -175,23 +161,22 @@ def scenario_to_dict(scenario) -> dict:
     """
     doc = {"name": scenario.name, "description": scenario.description}
     doc.update(_model_tables(scenario))
-    if _present(scenario.gap):
-        doc["gap"] = {"expr": scenario.gap.text}
-    if _present(scenario.reference):
-        doc["reference"] = _reference_table(scenario.reference)
-    if _present(scenario.controller):
-        doc["controller"] = _controller_table(scenario.controller)
-    if _present(scenario.simulation):
-        doc["simulation"] = _simulation_table(scenario.simulation)
+    _add_tables(doc, scenario, (("gap", _gap_table), ("reference", _reference_table),
+                                ("controller", _controller_table),
+                                ("simulation", _simulation_table)))
     for key, table in scenario.extensions.items():  # [observer]: as the file gave it
         doc[key] = dict(table)
-    if _present(scenario.sensing):
-        doc["sensing"] = _sensing_table(scenario.sensing)
-    if _present(scenario.maneuver):
-        doc["maneuver"] = _maneuver_table(scenario.maneuver)
-    if _present(scenario.truth):
-        doc["truth"] = truth_table(scenario.truth)
+    _add_tables(doc, scenario, (("sensing", _sensing_table), ("maneuver", _maneuver_table),
+                                ("truth", truth_table)))
     return doc
+
+
+def _add_tables(doc: dict, scenario, writers) -> None:
+    """``doc[key] = write(scenario.<key>)`` for each ``(key, write)`` the scenario has."""
+    for key, write in writers:
+        part = getattr(scenario, key)
+        if _present(part):
+            doc[key] = write(part)
 
 
 def toml_comment(text: str) -> str:
