@@ -31,6 +31,7 @@ from ..model.parameters import Coefficients, finite_number
 from ..model.plant import dynamics, jacobian_state
 from ..numerics.expressions import T as TIME
 from ..numerics.expressions import TimeFunction
+from .optimal_join import _two_pieces
 from .trajectory import Reference, describe_times, plan_reference
 
 __all__ = ["join_gap", "plan_from_state", "smoothstep_weight", "shift_gap",
@@ -425,14 +426,8 @@ class CoastJoinReference:
 
     def state(self, t) -> np.ndarray:
         """x_r(t), shape (N, 4)."""
-        t = np.atleast_1d(np.asarray(t, float))
-        out = np.empty((t.size, 4))
-        m = t < self.coast_time
-        if m.any():
-            out[m] = self._coast(t[m]).T
-        if (~m).any():
-            out[~m] = self.joined.state(t[~m] - self.coast_time)
-        return out
+        return _two_pieces(t, self.coast_time, lambda s: self._coast(s).T,
+                           lambda s: self.joined.state(s - self.coast_time))
 
     def input(self, t) -> np.ndarray:
         """u_r(t) [T/m], shape (N,): 0 during the coast."""

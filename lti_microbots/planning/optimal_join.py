@@ -42,6 +42,22 @@ JOIN_MARGIN = 1e-4
 JOIN_PIECE = 0.01
 
 
+def _two_pieces(t, switch: float, before, after) -> np.ndarray:
+    """States (K, 4) at times ``t`` [s]: ``before(t)`` before ``switch``, ``after(t)`` from it on.
+
+    The states of a reference that joins another (this module's, and
+    :class:`~lti_microbots.planning.joining.CoastJoinReference`).
+    """
+    t = np.atleast_1d(np.asarray(t, float))
+    out = np.empty((t.size, 4))
+    first = t < switch
+    if first.any():
+        out[first] = before(t[first])
+    if (~first).any():
+        out[~first] = after(t[~first])
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class OptimalJoinReference:
     """The optimal join from ``x0`` onto ``base`` at ``join_time``, then ``base`` itself.
@@ -86,14 +102,7 @@ class OptimalJoinReference:
 
     def state(self, t) -> np.ndarray:
         """x_r(t) [m, m/s], shape (K, 4)."""
-        t = np.atleast_1d(np.asarray(t, float))
-        out = np.empty((t.size, 4))
-        on_plan = t < self.join_time
-        if on_plan.any():
-            out[on_plan] = self._dense(t[on_plan]).T
-        if (~on_plan).any():
-            out[~on_plan] = self.base.state(t[~on_plan])
-        return out
+        return _two_pieces(t, self.join_time, lambda s: self._dense(s).T, self.base.state)
 
     def input(self, t) -> np.ndarray:
         """u_r(t) [T/m], shape (K,): the plan's held pieces, then the base's input."""
