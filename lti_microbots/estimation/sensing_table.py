@@ -121,11 +121,8 @@ def check_period(value, *, sample_time: float, key: str = "sensing.period",
     if duration is not None and not value <= duration:
         raise InputError(key, value, f"must be <= the horizon duration = {duration:.6g} s", "s")
     ratio = value / float(sample_time)
-    if not ratio < 2.0**53:  # beyond, a float is no longer a whole number of periods
-        raise InputError(key, value, f"must be a whole multiple of the control period "
-                                     f"sample_time = {sample_time:.6g} s (here {ratio:.6g} x)",
-                         "s")
-    m = round(ratio)
+    # from 2^53 on (or nan), a float is no longer a whole number of periods
+    m = round(ratio) if ratio < 2.0**53 else 0
     if m < 1 or abs(ratio - m) > PERIOD_RTOL * max(1.0, ratio):
         raise InputError(key, value, f"must be a whole multiple of the control period "
                                      f"sample_time = {sample_time:.6g} s (here {ratio:.6g} x)",
