@@ -375,10 +375,12 @@ def gamma_along(reference, t) -> np.ndarray:
     numpy.ndarray, shape (N, 4, 4)
         Gamma(t) (SI units).
     """
-    t = np.atleast_1d(np.asarray(t, float))
-    c = reference.coefficients
-    a_jet = state_matrix_jet(c, reference.gap.jet(t, 3))
-    return silverman_meadows(a_jet, input_matrix_jet(c, 3, t.size))
+    return _gamma(reference.coefficients, reference.gap, np.atleast_1d(np.asarray(t, float)))
+
+
+def _gamma(c: Coefficients, gap, t: np.ndarray) -> np.ndarray:
+    """Gamma(t) of (8) for the gap f(t), shape (N, 4, 4), from the jets of order 3 of f."""
+    return silverman_meadows(state_matrix_jet(c, gap.jet(t, 3)), input_matrix_jet(c, 3, t.size))
 
 
 def identical_robots(coefficients: Coefficients) -> bool:
@@ -451,8 +453,7 @@ def pointwise_controllability(coefficients: Coefficients, gap, t) -> PointwiseRe
     c = coefficients
     t = np.atleast_1d(np.asarray(t, float))
     with np.errstate(all="ignore"):
-        gamma = silverman_meadows(state_matrix_jet(c, gap.jet(t, 3)),
-                                  input_matrix_jet(c, 3, t.size))
+        gamma = _gamma(c, gap, t)
         det = np.linalg.det(gamma)
         det_cf = det_gamma_closed_form(c, gap.jet(t, 1))
         conditions = check_conditions(c, gap, t, det=det, gamma=gamma)
