@@ -82,6 +82,7 @@ the scaled Gramian.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import control
@@ -534,6 +535,16 @@ def _compute(sys, t0, t1, kind, s, rtol, method):
                                 measured=measured), phi
 
 
+def _checked_compute(sys, t0, t1, kind, kinds, scaling, rtol, ivp_method) -> GramianResult:
+    """The Gramian of one horizon after the public functions' checks (``kind`` one of ``kinds``)."""
+    sys = _as_ltv(sys)
+    t0, t1 = _check_horizon(t0, t1)
+    if kind not in kinds:
+        raise InputError("kind", kind, f"must be one of {kinds}")
+    s = _scales(sys, scaling)
+    return _compute(sys, t0, t1, kind, s, _check_rtol(rtol), _check_method(ivp_method))[0]
+
+
 # ----------------------------------------------------------------------------
 # Public functions
 # ----------------------------------------------------------------------------
@@ -578,12 +589,7 @@ def controllability_gramian(
         With the eigenvalues' error bounds, ``resolved``, ``digits`` and the
         condition number (``None`` if not resolved).
     """
-    sys = _as_ltv(sys)
-    t0, t1 = _check_horizon(t0, t1)
-    if kind not in _CTRB_KINDS:
-        raise InputError("kind", kind, f"must be one of {_CTRB_KINDS}")
-    s = _scales(sys, scaling)
-    return _compute(sys, t0, t1, kind, s, _check_rtol(rtol), _check_method(ivp_method))[0]
+    return _checked_compute(sys, t0, t1, kind, _CTRB_KINDS, scaling, rtol, ivp_method)
 
 
 def observability_gramian(
@@ -617,19 +623,31 @@ def observability_gramian(
     -------
     GramianResult
     """
-    sys = _as_ltv(sys)
-    t0, t1 = _check_horizon(t0, t1)
-    if kind not in _OBSV_KINDS:
-        raise InputError("kind", kind, f"must be one of {_OBSV_KINDS}")
-    s = _scales(sys, scaling)
-    return _compute(sys, t0, t1, kind, s, _check_rtol(rtol), _check_method(ivp_method))[0]
+    return _checked_compute(sys, t0, t1, kind, _OBSV_KINDS, scaling, rtol, ivp_method)
+
+
+def _window_argument(args, window):
+    """``window`` of :func:`sliding_gramian`, also from the old positional form (with a warning)."""
+    if len(args) > 1:
+        raise TypeError(f"sliding_gramian() takes from 2 to 3 positional arguments but "
+                        f"{2 + len(args)} were given")
+    if not args:
+        if window is None:
+            raise TypeError("sliding_gramian() missing 1 required keyword-only argument: 'window'")
+        return window
+    if window is not None:
+        raise TypeError("sliding_gramian() got multiple values for argument 'window'")
+    warnings.warn("sliding_gramian: passing window by position is deprecated and will become "
+                  "keyword-only; use sliding_gramian(sys, t_grid, window=...)",
+                  DeprecationWarning, stacklevel=3)
+    return args[0]
 
 
 def sliding_gramian(
     sys,
     t_grid,
-    *,
-    window: float,
+    *args,
+    window: float | None = None,
     kind: str = "reachability",
     scaling=None,
     rtol: float = 1e-10,
@@ -651,8 +669,11 @@ def sliding_gramian(
         The system.
     t_grid : array_like, shape (K,)
         Increasing times [s].
+    *args : float, optional
+        Deprecated: ``window`` by position, ``sliding_gramian(sys, t_grid, 1.5)``
+        (as before it became keyword-only); gives a :class:`DeprecationWarning`.
     window : float
-        Window length [s], ``> 0``.
+        Window length [s], ``> 0``; required (keyword-only).
     kind : {"reachability", "controllability"}, optional
         As in :func:`controllability_gramian`.
     scaling : array_like, shape (n,), optional
@@ -668,6 +689,7 @@ def sliding_gramian(
     -------
     SlidingGramianResult
     """
+    window = _window_argument(args, window)
     sys = _as_ltv(sys)
     if kind not in _CTRB_KINDS:
         raise InputError("kind", kind, f"must be one of {_CTRB_KINDS}")
