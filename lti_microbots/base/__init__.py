@@ -7,7 +7,11 @@ modules.
 from .lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
-    "errors": ("InputError", "ComputationError", "ContactError", "format_value", "describe_times"),
+    "deprecation": ("keyword_only_since",),
+    "errors": (
+        "PathText", "InputError", "ComputationError", "ContactError", "format_value",
+        "describe_times",
+    ),
     "former_names": (),
     "interrupts": (
         "Terminated", "WATCHDOG_PERIOD", "terminate_as_exception", "received", "worker_pool",

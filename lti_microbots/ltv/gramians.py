@@ -82,12 +82,12 @@ the scaled Gramian.
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass
 
 import control
 import numpy as np
 
+from ..base.deprecation import keyword_only_since
 from ..base.errors import ComputationError, InputError
 from .system import LTVSystem, _check_method, _default_atol, _solve
 
@@ -626,28 +626,12 @@ def observability_gramian(
     return _checked_compute(sys, t0, t1, kind, _OBSV_KINDS, scaling, rtol, ivp_method)
 
 
-def _window_argument(args, window):
-    """``window`` of :func:`sliding_gramian`, also from the old positional form (with a warning)."""
-    if len(args) > 1:
-        raise TypeError(f"sliding_gramian() takes from 2 to 3 positional arguments but "
-                        f"{2 + len(args)} were given")
-    if not args:
-        if window is None:
-            raise TypeError("sliding_gramian() missing 1 required keyword-only argument: 'window'")
-        return window
-    if window is not None:
-        raise TypeError("sliding_gramian() got multiple values for argument 'window'")
-    warnings.warn("sliding_gramian: passing window by position is deprecated and will become "
-                  "keyword-only; use sliding_gramian(sys, t_grid, window=...)",
-                  DeprecationWarning, stacklevel=3)
-    return args[0]
-
-
+@keyword_only_since("window", change="a751ff3")
 def sliding_gramian(
     sys,
     t_grid,
-    *args,
-    window: float | None = None,
+    *,
+    window: float,
     kind: str = "reachability",
     scaling=None,
     rtol: float = 1e-10,
@@ -669,11 +653,10 @@ def sliding_gramian(
         The system.
     t_grid : array_like, shape (K,)
         Increasing times [s].
-    *args : float, optional
-        Deprecated: ``window`` by position, ``sliding_gramian(sys, t_grid, 1.5)``
-        (as before it became keyword-only); gives a :class:`DeprecationWarning`.
     window : float
-        Window length [s], ``> 0``; required (keyword-only).
+        Window length [s], ``> 0``; required, keyword-only (the former positional
+        call ``sliding_gramian(sys, t_grid, 1.5)`` still works, with a
+        :class:`DeprecationWarning`: :func:`~lti_microbots.base.deprecation.keyword_only_since`).
     kind : {"reachability", "controllability"}, optional
         As in :func:`controllability_gramian`.
     scaling : array_like, shape (n,), optional
@@ -689,7 +672,6 @@ def sliding_gramian(
     -------
     SlidingGramianResult
     """
-    window = _window_argument(args, window)
     sys = _as_ltv(sys)
     if kind not in _CTRB_KINDS:
         raise InputError("kind", kind, f"must be one of {_CTRB_KINDS}")
