@@ -35,7 +35,8 @@ import warnings
 __all__ = ["attach", "former_attribute", "install_former_modules"]
 
 
-def attach(package: str, submodules: dict[str, tuple[str, ...]], *, former: str | None = None):
+def attach(package: str, submodules: dict[str, tuple[str, ...]], *,
+           subpackages: tuple[str, ...] = (), former: str | None = None):
     """Lazy ``__getattr__``, ``__dir__`` and ``__all__`` for ``package``.
 
     Parameters
@@ -45,6 +46,11 @@ def attach(package: str, submodules: dict[str, tuple[str, ...]], *, former: str 
     submodules : dict of str to tuple of str
         For each submodule (relative name), the public names it exports
         through the package.
+    subpackages : tuple of str, optional
+        Subpackages (relative names, themselves lazy namespaces made by
+        :func:`attach`) whose whole ``__all__`` the package exports too: their
+        table is written once, in the subpackage. Importing ``package`` imports
+        these subpackages' ``__init__`` (which import none of their modules).
     former : str, optional
         The name of the flat module this package replaces (``"scenario"`` for
         ``lti_microbots.scenario``): names it used to hold that now live
@@ -59,8 +65,10 @@ def attach(package: str, submodules: dict[str, tuple[str, ...]], *, former: str 
     __all__ : list of str
         The exported names, sorted.
     """
-    where = {name: sub for sub, names in submodules.items() for name in names}
-    clash = sorted(set(where) & set(submodules))
+    where = {name: sub for sub in subpackages
+             for name in importlib.import_module(f"{package}.{sub}").__all__}
+    where.update({name: sub for sub, names in submodules.items() for name in names})
+    clash = sorted(set(where) & (set(submodules) | set(subpackages)))
     if clash:  # a name that shadows a submodule would hide it
         raise RuntimeError(f"{package}: names equal to submodules {clash}")
 
@@ -77,7 +85,8 @@ def attach(package: str, submodules: dict[str, tuple[str, ...]], *, former: str 
         raise AttributeError(f"module {package!r} has no attribute {name!r}")
 
     def __dir__():
-        return sorted(set(where) | set(submodules) | set(vars(sys.modules[package])))
+        return sorted(set(where) | set(submodules) | set(subpackages)
+                      | set(vars(sys.modules[package])))
 
     return __getattr__, __dir__, sorted(where)
 
