@@ -33,6 +33,7 @@ from ..ltv.linearization import linearize_reference
 from ..model.plant import dynamics, jacobian_state
 from ..planning.trajectory import Reference, plan_reference
 from ..scenario.load import Scenario
+from .atlas.figures import MM_SCALING
 
 __all__ = [
     "MM_SCALING",
@@ -48,8 +49,6 @@ __all__ = [
     "default_replay_horizon",
 ]
 
-#: State scales [m, m, m/s, m/s] that express the state in mm and mm/s.
-MM_SCALING = (1e-3, 1e-3, 1e-3, 1e-3)
 #: Integrators and tolerances of the whole-horizon cross-check (the first is the main run).
 CROSS_CHECK_RUNS = (("LSODA", 1e-13), ("LSODA", 1e-12), ("Radau", 1e-9), ("DOP853", 1e-12))
 

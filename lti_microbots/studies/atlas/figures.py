@@ -118,6 +118,45 @@ class GramianFigure:
         lo = self.min_eigenvalue
         return None if lo is None else float(self.eigenvalues[-1] / lo)
 
+    def atlas_keys(self) -> dict:
+        """The ``gramian_*`` keys of an atlas point (two robots or a row).
+
+        Returns
+        -------
+        dict
+            ``gramian_eigenvalues`` (None where not resolved),
+            ``gramian_min_resolved``, ``gramian_min_eigenvalue``,
+            ``gramian_condition``, ``gramian_condition_limit`` (scaled state:
+            mm^2 / ((T/m)^2 s); the condition numbers dimensionless) and
+            ``gramian_steps``.
+        """
+        return {"gramian_eigenvalues": [float(v) if ok else None
+                                        for v, ok in zip(self.eigenvalues, self.resolved,
+                                                         strict=True)],
+                "gramian_min_resolved": self.min_resolved,
+                "gramian_min_eigenvalue": self.min_eigenvalue,
+                "gramian_condition": self.condition,
+                "gramian_condition_limit": self.condition_limit,
+                "gramian_steps": self.steps}
+
+    def energy(self, d) -> float | None:
+        """Minimum input energy ``d^T W^-1 d`` to reach the deviation ``d``, if resolved.
+
+        Parameters
+        ----------
+        d : array_like (n,)
+            The final deviation in the Gramian's scaled state (mm, mm/s).
+
+        Returns
+        -------
+        float or None
+            The energy [(T/m)^2 s]; None unless every eigenvalue is resolved.
+        """
+        if not self.resolved.all():
+            return None
+        vals, vecs = np.linalg.eigh(self.W)
+        return float(np.sum((vecs.T @ np.asarray(d, float)) ** 2 / vals))
+
 
 def resolved_eigenvalues(eigenvalues, *, floor: float) -> np.ndarray:
     """Mask of the eigenvalues ``lambda >= 10 floor`` (and finite).

@@ -81,14 +81,9 @@ def gap_change_energies(fig: GramianFigure, *, gap_change: float = GAP_CHANGE) -
     d[:2] = [0.5 * g_mm, -0.5 * g_mm]
     c = np.zeros(n)
     c[:2] = [1.0, -1.0]
-    W = fig.W
-    full = None
-    if fig.resolved.all():
-        vals, vecs = np.linalg.eigh(W)
-        full = float(np.sum((vecs.T @ d) ** 2 / vals))
-    quad = float(c @ W @ c)
+    quad = float(c @ fig.W @ c)
     free = g_mm**2 / quad if quad >= 10.0 * fig.floor * float(c @ c) and quad > 0 else None
-    return {"energy_gap_change": full, "energy_gap_free": free}
+    return {"energy_gap_change": fig.energy(d), "energy_gap_free": free}
 
 
 def _state_matrix_along(coefficients, gap):
@@ -248,14 +243,7 @@ def two_robot_figures(scenario, settings: AtlasSettings) -> dict:
     try:
         B = np.array([[0.0], [0.0], [c.alpha[0]], [c.alpha[1]]])
         fig = gramian_figure(_state_matrix_along(c, gap), B, horizon=T, settings=settings)
-        out["gramian_eigenvalues"] = [float(v) if ok else None
-                                      for v, ok in zip(fig.eigenvalues, fig.resolved,
-                                                       strict=True)]
-        out["gramian_min_resolved"] = fig.min_resolved
-        out["gramian_min_eigenvalue"] = fig.min_eigenvalue
-        out["gramian_condition"] = fig.condition
-        out["gramian_condition_limit"] = fig.condition_limit
-        out["gramian_steps"] = fig.steps
+        out.update(fig.atlas_keys())
         out.update(gap_change_energies(fig))
     except _ERRORS as exc:
         out["reason"] = _reason("gramian", exc)

@@ -200,23 +200,18 @@ def row_gap_change_energies(fig: GramianFigure, n_robots: int, *,
     """
     g_mm = gap_change / MM_SCALING[0]
     n = int(n_robots)
-    W = fig.W
     d = np.zeros(2 * n)
     d[:n] = g_mm * ((n - 1) / 2.0 - np.arange(n))
     C = np.zeros((n - 1, 2 * n))
     C[np.arange(n - 1), np.arange(n - 1)] = 1.0
     C[np.arange(n - 1), np.arange(1, n)] = -1.0
-    full = None
-    if fig.resolved.all():
-        vals, vecs = np.linalg.eigh(W)
-        full = float(np.sum((vecs.T @ d) ** 2 / vals))
-    G = C @ W @ C.T
+    G = C @ fig.W @ C.T
     gv, gV = np.linalg.eigh(0.5 * (G + G.T))
     free = None
     if gv[0] > 0 and gv[0] >= 10.0 * fig.floor * np.linalg.norm(C, 2) ** 2:
         g = np.full(n - 1, g_mm)
         free = float(np.sum((gV.T @ g) ** 2 / gv))
-    return {"energy_gap_change": full, "energy_gap_free": free}
+    return {"energy_gap_change": fig.energy(d), "energy_gap_free": free}
 
 
 def row_figures(scenario, settings: AtlasSettings) -> dict:
@@ -283,15 +278,8 @@ def row_figures(scenario, settings: AtlasSettings) -> dict:
         B = rowmod.input_matrix(c)[:, :1]
         fig = gramian_figure(row_state_matrix(plan), B, horizon=plan.duration, settings=settings,
                              rtol=settings.row_gramian_rtol)
-        out["gramian_eigenvalues"] = [float(v) if ok else None
-                                      for v, ok in zip(fig.eigenvalues, fig.resolved,
-                                                       strict=True)]
+        out.update(fig.atlas_keys())
         out["gramian_rank"] = int(np.sum(fig.resolved))
-        out["gramian_min_resolved"] = fig.min_resolved
-        out["gramian_min_eigenvalue"] = fig.min_eigenvalue
-        out["gramian_condition"] = fig.condition
-        out["gramian_condition_limit"] = fig.condition_limit
-        out["gramian_steps"] = fig.steps
         out.update(row_gap_change_energies(fig, n))
         out["C3"] = bool(fig.resolved.all())
         out["checked"] = True
