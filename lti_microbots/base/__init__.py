@@ -17,7 +17,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
         "STATE_UNITS", "DET_GAMMA_UNIT", "PARAMS_UNITS", "CONTROLLABILITY_UNITS", "SIMULATE_UNITS",
         "OBSERVABILITY_UNITS", "units_for",
     ),
-    "jsonable": ("json_safe",),
+    "jsonable": ("json_safe", "finite_or_none"),
     "lazy": ("attach", "former_attribute", "install_former_modules"),
     "limits": (
         "MAX_SAMPLES", "MAX_POINTS", "MAX_DRAG_TIME_CONSTANTS", "MAX_TIME_CONSTANTS",

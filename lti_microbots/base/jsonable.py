@@ -8,9 +8,11 @@ Engine modules (atlas, comparison) and the reports import it from here;
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-__all__ = ["json_safe"]
+__all__ = ["json_safe", "finite_or_none"]
 
 
 def json_safe(v):
@@ -46,3 +48,29 @@ def json_safe(v):
     if isinstance(v, np.integer):
         return int(v)
     return v
+
+
+def finite_or_none(x) -> float | None:
+    """``x`` as a Python float, or None when it is None, infinite or NaN.
+
+    Parameters
+    ----------
+    x : float, numpy scalar or None
+        A value (any units).
+
+    Returns
+    -------
+    float or None
+        ``float(x)`` (same units) when finite, else None.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lti_microbots.base.jsonable import finite_or_none
+    >>> finite_or_none(np.float64(2.5)), finite_or_none(np.inf), finite_or_none(None)
+    (2.5, None, None)
+    """
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None

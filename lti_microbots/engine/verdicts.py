@@ -33,6 +33,7 @@ import math
 
 import numpy as np
 
+from ..base.jsonable import finite_or_none
 from ..base.warnings import ConvergenceWarning, warn
 from .statistics import error_statistics
 
@@ -267,9 +268,9 @@ def summary_keys(result) -> dict:
     fe = float(np.max(np.abs(err[-1, :err.shape[1] // 2]))) if t.size else math.nan
 
     def listed(a):
-        return [float(x) if np.isfinite(x) else None for x in a]
+        return [finite_or_none(x) for x in a]
 
     return {"verdict": v, "converged": v == CONVERGED,
-            "final_position_error": fe if math.isfinite(fe) else None,
+            "final_position_error": finite_or_none(fe),
             "tracking_bias": listed(error_statistics(t, err, result.stats_window, "mean")),
             "tracking_rms": listed(error_statistics(t, err, result.stats_window, "rms"))}

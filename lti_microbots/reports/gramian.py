@@ -9,9 +9,9 @@ what the Gramian proves.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+
+from ..base.jsonable import finite_or_none
 
 __all__ = [
     "gramian_json",
@@ -57,13 +57,6 @@ def cross_check_agreement(main: dict, runs: list[dict]) -> list[str]:
             bad.append(f"{r.get('method')} rtol {r.get('rtol', 0):.0e} (eigenvalue(s) "
                        + ", ".join(str(i + 1) for i in np.flatnonzero(clash)) + ")")
     return bad
-
-
-def _finite_or_none(x):
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 def cross_check_json(runs) -> list[dict]:
@@ -112,7 +105,7 @@ def gramian_json(g) -> dict:
         "resolved": [bool(v) for v in g.resolved],
         "eigenvalue_digits": [float(v) for v in g.eigenvalue_digits],
         "digits": float(g.digits),
-        "condition_number": _finite_or_none(g.condition_number),
+        "condition_number": finite_or_none(g.condition_number),
         "condition_at_least": float(g.condition_at_least),
         "condition": g.condition_text(),
         "kind": g.kind,
@@ -140,7 +133,7 @@ def sliding_json(sl) -> dict:
     return {
         "t": [float(w.t0) for w in sl.windows],
         "eigenvalues": [w.resolved_eigenvalues for w in sl.windows],
-        "condition_number": [_finite_or_none(w.condition_number) for w in sl.windows],
+        "condition_number": [finite_or_none(w.condition_number) for w in sl.windows],
         "condition_at_least": [float(w.condition_at_least) for w in sl.windows],
         "digits": [float(w.digits) for w in sl.windows],
         "all_resolved": bool(np.all(sl.resolved)),

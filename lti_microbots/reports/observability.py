@@ -7,12 +7,12 @@ object of the ``observability`` command (:func:`lti_microbots.cli.commands.obser
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 
 from ..base.json_units import OBSERVABILITY_UNITS, units_for
+from ..base.jsonable import finite_or_none
 from ..estimation.filter_design import (
     FilterDesign,
     ObserverOptions,
@@ -32,11 +32,6 @@ from .outputs import output_path, prepare_out, save_figure, write_json, write_te
 __all__ = ["observability_dict", "observability_verdict", "observability_markdown",
            "plot_observability",
            "observability_report", "write_observability_files", "observability_text"]
-
-
-def _finite(v):
-    v = float(v)
-    return v if math.isfinite(v) else None
 
 
 def observability_verdict(entry: dict, min_gap: float | None = None) -> str:
@@ -106,8 +101,8 @@ def observability_dict(result: ObservabilityAnalysis, min_gap: float | None = No
         worst, at = prof.worst()
         d = {"observable": prof.observable, "rank_min": int(prof.rank.min()),
              "rank_deficient_times": prof.deficient_times,
-             "condition_max": _finite(worst), "condition_max_at": at,
-             "condition_median": _finite(np.median(prof.condition)),
+             "condition_max": finite_or_none(worst), "condition_max_at": at,
+             "condition_median": finite_or_none(np.median(prof.condition)),
              "noise_std": e.std.tolist()}
         if e.gramian is not None:
             g = e.gramian
@@ -118,17 +113,17 @@ def observability_dict(result: ObservabilityAnalysis, min_gap: float | None = No
                                                         for v in g.eigenvalue_upper_bounds],
                             "resolved": [bool(v) for v in g.resolved],
                             "digits": float(g.digits),
-                            "condition_number": _finite(np.nan if g.condition_number is None
-                                                        else g.condition_number),
+                            "condition_number": finite_or_none(g.condition_number),
                             "condition_at_least": float(g.condition_at_least)}
-            d["crlb_x0"] = [_finite(v) for v in e.crlb_x0]
+            d["crlb_x0"] = [finite_or_none(v) for v in e.crlb_x0]
             lo, hi = e.crlb_x0_bounds.lower, e.crlb_x0_bounds.upper
-            d["crlb_x0_bounds"] = [[_finite(a), _finite(b)] for a, b in zip(lo, hi, strict=True)]
+            d["crlb_x0_bounds"] = [[finite_or_none(a), finite_or_none(b)]
+                                   for a, b in zip(lo, hi, strict=True)]
             d["warnings"] = list(e.warnings)
-            d["info_condition_x0"] = _finite(e.info_condition_x0)
+            d["info_condition_x0"] = finite_or_none(e.info_condition_x0)
             d["sliding_t0"] = [float(v) for v in result.starts]
-            d["sliding_crlb"] = [[_finite(v) for v in row] for row in e.sliding_crlb]
-            d["sliding_condition"] = [_finite(v) for v in e.sliding_condition]
+            d["sliding_crlb"] = [[finite_or_none(v) for v in row] for row in e.sliding_crlb]
+            d["sliding_condition"] = [finite_or_none(v) for v in e.sliding_condition]
         d["verdict"] = observability_verdict(d, min_gap)
         out["models"][name] = d
     _monotone_verdicts(out["models"])
@@ -336,7 +331,7 @@ def observability_report(scenario, *, measure: str | None = None,
     out["t"] = res.t.tolist()
     for name, e in res.models.items():
         out["models"][name]["rank"] = e.profile.rank.tolist()
-        out["models"][name]["condition"] = [_finite(v) for v in e.profile.condition]
+        out["models"][name]["condition"] = [finite_or_none(v) for v in e.profile.condition]
     out["warnings"] = [w for m in models for w in observer_warnings(
         ref, FilterDesign(m, plan_ts, (0.0, 0.0)))]
     out["warnings"] += [w for e in out["models"].values() for w in e.get("warnings", [])]

@@ -9,10 +9,9 @@ verdict that follows from them and says when they cannot decide.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from ..base.jsonable import finite_or_none
 from ..ltv.controllability import PointwiseResult, pointwise_controllability
 from ..scenario.load import Scenario
 
@@ -40,13 +39,6 @@ def rank_line(rank, c3: bool) -> str:
         text += (" (full at every sample; it drops below full only at the isolated instants "
                  "where det Gamma = 0, between the samples: C3 above)")
     return text
-
-
-def _finite_or_none(x):
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 def _pointwise_verdict(pw: PointwiseResult, gramian_error: str | None) -> tuple:
@@ -97,8 +89,8 @@ def pointwise_dict(pw: PointwiseResult, *, name: str | None = None, warnings=(),
     gaps = pw.critical_gaps
     out = {
         "t": np.asarray(pw.t, float).tolist(),
-        "det": [_finite_or_none(v) for v in np.asarray(pw.det, float)],
-        "det_closed_form": [_finite_or_none(v) for v in np.asarray(pw.det_closed_form, float)],
+        "det": [finite_or_none(v) for v in np.asarray(pw.det, float)],
+        "det_closed_form": [finite_or_none(v) for v in np.asarray(pw.det_closed_form, float)],
         "conditions": {k: bool(v) for k, v in pw.conditions.satisfied.items()},
         "critical_gaps": [] if gaps == "all" else [float(g) for g in gaps],
         "critical_gaps_all": gaps == "all",

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ...base.jsonable import finite_or_none
 from .draws import RunInputs, physical_design
 from .replay import scenario_toml
 
@@ -281,8 +282,7 @@ def _json(v):
     """Floats (or tuples of them) with NaN as None."""
     if isinstance(v, (tuple, list, np.ndarray)):
         return [_json(x) for x in v]
-    v = float(v)
-    return v if math.isfinite(v) else None
+    return finite_or_none(v)
 
 
 def success_mask(outputs: dict, bound: float) -> np.ndarray:
