@@ -422,12 +422,25 @@ def kalman_x0(plan: LoopPlan) -> np.ndarray:
     return np.asarray(_lqg_data(plan).x_prior, float) - plan.x_ref[0]
 
 
-def _loop(blocks, p, extra_outputs, name):
+def _loop(plan: LoopPlan, blocks, p, extra_outputs, name, estimator_x0=()):
+    """``blocks`` -> saturation -> plant as one system, and its ``x0_of``.
+
+    The saturation block (``plan.u_max``) closes the loop; ``x0_of(x0)`` stacks
+    the true initial state, ``estimator_x0`` and the controller's integral
+    state (zero; present when ``plan`` has integral action).
+    """
     import control
 
-    return control.interconnect(
-        blocks, inputs=[f"w[{i}]" for i in range(p)] + ["vf"],
+    sat = sampled_saturation_system(plan.u_max, plan.sample_time)
+    loop = control.interconnect(
+        [*blocks, sat], inputs=[f"w[{i}]" for i in range(p)] + ["vf"],
         outputs=list(STATE_NAMES) + extra_outputs + ["u_cmd", "u"], name=name)
+    tail = [*estimator_x0, np.zeros(1 if plan.K_int is not None else 0)]
+
+    def x0_of(x0):
+        return np.concatenate([np.asarray(x0, float), *tail])
+
+    return loop, x0_of
 
 
 def state_feedback_loop_system(plan: LoopPlan, coefficients: Coefficients, *,
@@ -461,14 +474,7 @@ def state_feedback_loop_system(plan: LoopPlan, coefficients: Coefficients, *,
     full = measurement_model("full", 1.0)  # the plant uses H only; the noise is w
     plant = sampled_plant_system(coefficients, full, plan.sample_time, substeps=substeps)
     ctrl = controller_block(plan, inputs=[f"y[{i}]" for i in range(4)])
-    sat = sampled_saturation_system(plan.u_max, plan.sample_time)
-    loop = _loop([plant, ctrl, sat], 4, [f"y[{i}]" for i in range(4)], name)
-    n_ctrl = 1 if plan.K_int is not None else 0
-
-    def x0_of(x0):
-        return np.concatenate([np.asarray(x0, float), np.zeros(n_ctrl)])
-
-    return loop, x0_of
+    return _loop(plan, [plant, ctrl], 4, [f"y[{i}]" for i in range(4)], name)
 
 
 def observer_loop_system(plan: LoopPlan, coefficients: Coefficients, design: FilterDesign, *,
@@ -502,15 +508,8 @@ def observer_loop_system(plan: LoopPlan, coefficients: Coefficients, design: Fil
                                  substeps=substeps)
     ekf = ekf_system(coefficients, design)
     ctrl = controller_block(plan)
-    sat = sampled_saturation_system(plan.u_max, plan.sample_time)
-    loop = _loop([plant, ekf, ctrl, sat], p, list(HAT), name)
     mx, mP = design.prior(plan.x_ref[0])
-    n_ctrl = 1 if plan.K_int is not None else 0
-
-    def x0_of(x0):
-        return np.concatenate([np.asarray(x0, float), mx, mP.ravel(), np.zeros(n_ctrl)])
-
-    return loop, x0_of
+    return _loop(plan, [plant, ekf, ctrl], p, list(HAT), name, (mx, mP.ravel()))
 
 
 def lqg_loop_system(plan: LoopPlan, coefficients: Coefficients, *, substeps: int = 4,
@@ -546,11 +545,4 @@ def lqg_loop_system(plan: LoopPlan, coefficients: Coefficients, *, substeps: int
     plant = sampled_plant_system(coefficients, model, plan.sample_time, substeps=substeps)
     kf = kalman_block(plan, substeps=substeps)
     ctrl = controller_block(plan)
-    sat = sampled_saturation_system(plan.u_max, plan.sample_time)
-    loop = _loop([plant, kf, ctrl, sat], model.p, list(HAT), name)
-    n_ctrl = 1 if plan.K_int is not None else 0
-
-    def x0_of(x0):
-        return np.concatenate([np.asarray(x0, float), kalman_x0(plan), np.zeros(n_ctrl)])
-
-    return loop, x0_of
+    return _loop(plan, [plant, kf, ctrl], model.p, list(HAT), name, (kalman_x0(plan),))
