@@ -117,11 +117,24 @@ class ComparisonRow:
 
 def _scenario_for(scenario: Scenario, controller: str, sample_time: float,
                   integral: bool | None) -> Scenario:
+    """``scenario`` with the row's controller kind, period Ts [s] and integral action."""
     s = scenario.with_simulation(sample_time=sample_time)
     changes = {"kind": controller}
     if integral is not None:  # a kind without integral action ignores the key
         changes["integral"] = bool(integral)
     return s.with_controller(**changes)
+
+
+def _sample_time(scenario: Scenario, sample_time: float | None) -> float:
+    """The row's period Ts [s]: ``sample_time``, or the scenario's when None."""
+    return scenario.simulation.sample_time if sample_time is None else float(sample_time)
+
+
+def _row_loop(scenario: Scenario, controller: str, sample_time: float, integral: bool | None,
+              measure, reference):
+    """The row's scenario (:func:`_scenario_for`) and its loop plan along ``reference``."""
+    s = _scenario_for(scenario, controller, sample_time, integral)
+    return s, prepare_loop(s, reference=reference, measure=_filter_measure(controller, measure))
 
 
 def default_controllers(n_robots: int = 2) -> tuple[str, ...]:
@@ -177,11 +190,9 @@ def compare_row(scenario: Scenario, controller: str, *, measure: str = "full",
     ComputationError
         The planner or the run failed.
     """
-    ts = scenario.simulation.sample_time if sample_time is None else float(sample_time)
-    s = _scenario_for(scenario, controller, ts, integral)
+    ts = _sample_time(scenario, sample_time)
     t0 = time.perf_counter()
-    plan = prepare_loop(s, reference=reference,
-                        measure=_filter_measure(controller, measure))
+    s, plan = _row_loop(scenario, controller, ts, integral, measure, reference)
     noisy, clean = simulate_runs(s, plan, [{}, {"noise_std": 0.0}])  # one batch
     runtime = time.perf_counter() - t0
     summ = noisy.summary()
@@ -304,10 +315,8 @@ def largest_stable_period(scenario: Scenario, controller: str, *, measure: str =
     for ts in grid:
         if scenario.simulation.duration / ts > max_samples or ts > scenario.simulation.duration:
             continue
-        s = _scenario_for(scenario, controller, ts, integral)
         try:
-            plan = prepare_loop(s, reference=ref,
-                                measure=_filter_measure(controller, measure))
+            _, plan = _row_loop(scenario, controller, ts, integral, measure, ref)
             lam = float(sampled_loop_exponents(plan, exact=True).exponents[0])
         except ComputationError:
             lam = float("nan")
@@ -353,8 +362,7 @@ def offset_basin(scenario: Scenario, controller: str, *, measure: str = "full",
         ``fraction`` (None if the smallest did not converge) and ``tried``:
         ``{"fraction", "converged"}`` per fraction.
     """
-    ts = scenario.simulation.sample_time if sample_time is None else float(sample_time)
-    s = _scenario_for(scenario, controller, ts, integral)
+    s = _scenario_for(scenario, controller, _sample_time(scenario, sample_time), integral)
     measured = s.reference.start == "measured"
     ref0 = (scenario_reference(s, start=s.start or "reference")
             if reference is None else reference)
@@ -424,9 +432,8 @@ def steady_offset(scenario: Scenario, controller: str, *, vf: float = 5e-3,
         ``vf`` [m/s], ``completed``, ``floor`` [m] (or None), ``offset``,
         ``common_mode`` and ``gap`` [m] (None when the run did not complete).
     """
-    ts = scenario.simulation.sample_time if sample_time is None else float(sample_time)
-    s = _scenario_for(scenario, controller, ts, integral)
-    plan = prepare_loop(s, reference=reference, measure=_filter_measure(controller, measure))
+    s, plan = _row_loop(scenario, controller, _sample_time(scenario, sample_time), integral,
+                        measure, reference)
     r = simulate(s, plan=plan, noise_std=0.0, vf=vf)
     lo, hi = r.stats_window
     sel = (r.t >= lo - 1e-12) & (r.t <= hi + 1e-12)
@@ -506,9 +513,8 @@ def row_extras(scenario: Scenario, row: ComparisonRow, *, spreads=(0.005, 0.01, 
                                         **kw),
            "vf_offset": steady_offset(scenario, row.controller, vf=vf,
                                       sample_time=row.sample_time, **kw)}
-    s = _scenario_for(scenario, row.controller, row.sample_time, kw["integral"])
-    plan = prepare_loop(s, reference=reference,
-                        measure=_filter_measure(row.controller, row.measure))
+    s, plan = _row_loop(scenario, row.controller, row.sample_time, row.integral, row.measure,
+                        reference)
     mc = []
     for sp in spreads:
         t0 = time.perf_counter()
