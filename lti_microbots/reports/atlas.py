@@ -333,11 +333,8 @@ def atlas_markdown(result: AtlasResult, *, image: str | None = None) -> str:
     """
     pts = result.points
     n = len(pts)
-    computed = [p for p in pts if p.get("checked")]
-    ctrl = [p for p in computed if p.get("controllable")]
-    resolved = [p for p in pts if p.get("gramian_min_eigenvalue") is not None]
+    computed, ctrl, resolved, failed = _tally(pts)
     within = [p for p in pts if p.get("ur_within_limit")]
-    failed = [p for p in pts if p.get("reason")]
     md = [f"# Design atlas: {result.scenario}", ""]
     axes_txt = ", ".join(
         f"`{a.key}` from {_with_unit(a.lo, a)} to {_with_unit(a.hi, a)} ({a.n} values)"
@@ -357,12 +354,7 @@ def atlas_markdown(result: AtlasResult, *, image: str | None = None) -> str:
                f"- Smallest Gramian eigenvalue resolved on {len(resolved)} designs.",
                f"- Reference input within u_max on {len(within)} designs.",
                f"- {len(failed)} designs with a reason (planning or analysis failed, see the end).",
-               f"- Wall time {result.elapsed:.1f} s with {result.workers} worker(s), chunks of "
-               f"{result.chunk_size}; {result.cpu_seconds_per_point:.3f} s per design in a worker.",
-               ""]
-        if image:
-            md += [f"![atlas heatmaps]({image})", ""]
-        md += ["## Definitions", "",
+               *_summary_end(result, image),
                "- **C1, C2, C3**: Proposition 1 on 501 samples of [0, T] (C3: det Gamma(t) of the "
                "Silverman-Meadows recursion is not negligible against the size of the terms of "
                "(13) and keeps its sign).",
@@ -379,33 +371,16 @@ def atlas_markdown(result: AtlasResult, *, image: str | None = None) -> str:
                "(centroid and velocities on the reference), only when every eigenvalue is "
                "resolved.",
                ""]
-        if len(result.axes) == 2:
-            md += ["## Verdict (ok: C1-C3 hold; C1/C2/C3: the first that fails; n/c: not "
-                   "computed)", "", _grid_table(result, _verdict_cell), "",
-                   "## log10 of the smallest Gramian eigenvalue [mm^2/((T/m)^2 s)] "
-                   "(`>cN`: not resolved, condition at least 1eN)", "",
-                   _grid_table(result, _lmin_cell), "",
-                   "## Peak |u_r| [T/m] (`*`: beyond u_max)", "",
-                   _grid_table(result, _ur_cell), "",
-                   f"## log10 of the energy of a {GAP_CHANGE * 1e3:.3g} mm gap change, rest free "
-                   "[(T/m)^2 s]", "",
-                   _grid_table(result, lambda p: _log_cell(p.get("energy_gap_free"))), ""]
-        else:
-            head = [f"{a.key} [{display_unit(a)[0]}]" for a in result.axes] + [
-                "verdict", "min det scaled", "lambda_min", "cond", "peak |u_r| [T/m]",
-                "energy rest free", "energy full"]
-            rows = [[f"{v * display_unit(a)[1]:.4g}" for a, v in zip(result.axes, p["values"],
-                                                                       strict=True)]
-                    + [_verdict_cell(p), _fmt(p.get("min_det_scaled")),
-                       _fmt(p.get("gramian_min_eigenvalue")), _fmt(p.get("gramian_condition")),
-                       _fmt(p.get("peak_ur")), _fmt(p.get("energy_gap_free")),
-                       _fmt(p.get("energy_gap_change"))] for p in pts]
-            md += ["## Designs", "", markdown_table(head, rows), ""]
+        md += _figure_tables(
+            result, lambda: [*_lmin_grid(result), "## Peak |u_r| [T/m] (`*`: beyond u_max)",
+                             "", _grid_table(result, _ur_cell), ""],
+            f"a {GAP_CHANGE * 1e3:.3g} mm gap change",
+            ["min det scaled", "lambda_min", "cond", "peak |u_r| [T/m]"],
+            lambda p: [_fmt(p.get("min_det_scaled")), _fmt(p.get("gramian_min_eigenvalue")),
+                       _fmt(p.get("gramian_condition")), _fmt(p.get("peak_ur"))])
     if failed:
         md += ["## Designs with a reason", ""]
-        rows = [[", ".join(f"{v * display_unit(a)[1]:.4g}" for a, v in
-                           zip(result.axes, p["values"], strict=True)),
-                 p["reason"][:160]] for p in failed]
+        rows = [[", ".join(_value_cells(result, p)), p["reason"][:160]] for p in failed]
         md += [markdown_table(["values", "reason"], rows), ""]
     return "\n".join(md) + "\n"
 
@@ -417,10 +392,7 @@ def _row_markdown(result: AtlasResult, axes_txt: str, nominal: str,
 
     pts = result.points
     n = result.n_robots
-    computed = [p for p in pts if p.get("checked")]
-    ctrl = [p for p in computed if p.get("controllable")]
-    resolved = [p for p in pts if p.get("gramian_min_eigenvalue") is not None]
-    failed = [p for p in pts if p.get("reason")]
+    computed, ctrl, resolved, failed = _tally(pts)
     probe = ", ".join(f"{u:g}" for u in ROW_PROBE_INPUT)
     md = [f"Grid: {axes_txt}; {len(pts)} designs of {n} robots. The scenario's own design: "
           f"{nominal}.", "",
@@ -435,13 +407,8 @@ def _row_markdown(result: AtlasResult, axes_txt: str, nominal: str,
           f"i.e. controllable along the probe, on **{len(ctrl)}**.",
           f"- Smallest Gramian eigenvalue resolved (rank {2 * n}) on {len(resolved)} designs.",
           f"- {len(failed)} designs with a reason (probe or analysis failed, see the end).",
-          f"- Wall time {result.elapsed:.1f} s with {result.workers} worker(s), chunks of "
-          f"{result.chunk_size}; {result.cpu_seconds_per_point:.3f} s per design in a worker.",
-          ""]
-    if image:
-        md += [f"![atlas heatmaps]({image})", ""]
-    md += ["## Definitions", "",
-           "- **C1**: interaction present (some e_ij > 0); necessary (without it the N-1 "
+          *_summary_end(result, image),
+          "- **C1**: interaction present (some e_ij > 0); necessary (without it the N-1 "
            "differences of w_i = (v_i + a_i p_i)/alpha_i are invariant under u).",
            "- **C2**: not all robots identical (not all a_i equal, or not all alpha_i "
            "equal); necessary (identical robots have an autonomous relative motion).",
@@ -459,35 +426,76 @@ def _row_markdown(result: AtlasResult, axes_txt: str, nominal: str,
            "and velocities on the probe, only when every eigenvalue is resolved.",
            "- min det Gamma, critical gaps and u_r have no closed form for N > 2: null.",
            ""]
+    return md + _figure_tables(
+        result, lambda: [
+            f"## Resolved Gramian rank (of {2 * n})", "",
+            _grid_table(result, lambda p: _fmt(p.get("gramian_rank"))), "",
+            *_lmin_grid(result),
+            "## log10 of the Gramian condition number (`-`: not resolved)", "",
+            _grid_table(result, lambda p: _log_cell(p.get("gramian_condition"))), "",
+            "## Smallest clearance along the probe [mm]", "",
+            _grid_table(result, _clearance_cell), ""],
+        f"every gap +{GAP_CHANGE * 1e3:.3g} mm",
+        ["rank", "lambda_min", "cond", "clearance [mm]"],
+        lambda p: [_fmt(p.get("gramian_rank")), _fmt(p.get("gramian_min_eigenvalue")),
+                   _fmt(p.get("gramian_condition")), _clearance_cell(p)])
+
+
+def _tally(pts) -> tuple[list, list, list, list]:
+    """The designs checked, controllable (of those), with lambda_min resolved, with a reason."""
+    computed = [p for p in pts if p.get("checked")]
+    return (computed, [p for p in computed if p.get("controllable")],
+            [p for p in pts if p.get("gramian_min_eigenvalue") is not None],
+            [p for p in pts if p.get("reason")])
+
+
+def _summary_end(result: AtlasResult, image: str | None) -> list[str]:
+    """The summary's wall-time line, the heatmaps' link and the Definitions heading."""
+    md = [f"- Wall time {result.elapsed:.1f} s with {result.workers} worker(s), chunks of "
+          f"{result.chunk_size}; {result.cpu_seconds_per_point:.3f} s per design in a worker.",
+          ""]
+    if image:
+        md += [f"![atlas heatmaps]({image})", ""]
+    return md + ["## Definitions", ""]
+
+
+def _lmin_grid(result: AtlasResult) -> list[str]:
+    """log10 of the smallest Gramian eigenvalue over two axes (heading, table)."""
+    return ["## log10 of the smallest Gramian eigenvalue [mm^2/((T/m)^2 s)] "
+            "(`>cN`: not resolved, condition at least 1eN)", "",
+            _grid_table(result, _lmin_cell), ""]
+
+
+def _value_cells(result: AtlasResult, p: dict) -> list[str]:
+    """The varied values of the point ``p``, in display units."""
+    return [f"{v * display_unit(a)[1]:.4g}" for a, v in zip(result.axes, p["values"],
+                                                             strict=True)]
+
+
+def _figure_tables(result: AtlasResult, grids, gap_change: str, columns, cells) -> list[str]:
+    """The figures of every design: heatmap-like grids over two axes, else one table.
+
+    Over two axes: the verdict, then ``grids()`` (Markdown lines), then the rest-free
+    energy of ``gap_change`` (its words). Otherwise one row per design: its
+    varied values, the verdict, ``cells(p)`` under ``columns``, and the two energies.
+    """
     if len(result.axes) == 2:
-        md += ["## Verdict (ok: C1-C3 hold; C1/C2/C3: the first that fails; n/c: not "
-               "computed)", "", _grid_table(result, _verdict_cell), "",
-               f"## Resolved Gramian rank (of {2 * n})", "",
-               _grid_table(result, lambda p: _fmt(p.get("gramian_rank"))), "",
-               "## log10 of the smallest Gramian eigenvalue [mm^2/((T/m)^2 s)] "
-               "(`>cN`: not resolved, condition at least 1eN)", "",
-               _grid_table(result, _lmin_cell), "",
-               "## log10 of the Gramian condition number (`-`: not resolved)", "",
-               _grid_table(result, lambda p: _log_cell(p.get("gramian_condition"))), "",
-               "## Smallest clearance along the probe [mm]", "",
-               _grid_table(result, lambda p: "-" if p.get("min_clearance") is None
-                           else f"{p['min_clearance'] * 1e3:.3g}"), "",
-               f"## log10 of the energy of every gap +{GAP_CHANGE * 1e3:.3g} mm, rest free "
-               "[(T/m)^2 s]", "",
-               _grid_table(result, lambda p: _log_cell(p.get("energy_gap_free"))), ""]
-    else:
-        head = [f"{a.key} [{display_unit(a)[0]}]" for a in result.axes] + [
-            "verdict", "rank", "lambda_min", "cond", "clearance [mm]", "energy rest free",
-            "energy full"]
-        rows = [[f"{v * display_unit(a)[1]:.4g}" for a, v in zip(result.axes, p["values"],
-                                                                   strict=True)]
-                + [_verdict_cell(p), _fmt(p.get("gramian_rank")),
-                   _fmt(p.get("gramian_min_eigenvalue")), _fmt(p.get("gramian_condition")),
-                   "-" if p.get("min_clearance") is None else f"{p['min_clearance'] * 1e3:.3g}",
-                   _fmt(p.get("energy_gap_free")), _fmt(p.get("energy_gap_change"))]
-                for p in pts]
-        md += ["## Designs", "", markdown_table(head, rows), ""]
-    return md
+        return ["## Verdict (ok: C1-C3 hold; C1/C2/C3: the first that fails; n/c: not "
+                "computed)", "", _grid_table(result, _verdict_cell), "", *grids(),
+                f"## log10 of the energy of {gap_change}, rest free [(T/m)^2 s]", "",
+                _grid_table(result, lambda p: _log_cell(p.get("energy_gap_free"))), ""]
+    head = ([f"{a.key} [{display_unit(a)[0]}]" for a in result.axes]
+            + ["verdict", *columns, "energy rest free", "energy full"])
+    rows = [_value_cells(result, p) + [_verdict_cell(p), *cells(p),
+                                       _fmt(p.get("energy_gap_free")),
+                                       _fmt(p.get("energy_gap_change"))]
+            for p in result.points]
+    return ["## Designs", "", markdown_table(head, rows), ""]
+
+
+def _clearance_cell(p) -> str:
+    v = p.get("min_clearance")
+    return "-" if v is None else f"{v * 1e3:.3g}"
 
 
 def _log_cell(v) -> str:
