@@ -45,8 +45,8 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     ),
     "outputs": (
         "OutputError", "prepare_out", "output_path", "atomic_open", "write_text", "write_json",
-        "save_figure", "dumps_json", "emit_json", "written_files", "forget_written", "set_command",
-        "current_command", "command_recorded", "script_command", "stamp_text",
+        "agg_figure", "save_figure", "dumps_json", "emit_json", "written_files", "forget_written",
+        "set_command", "current_command", "command_recorded", "script_command", "stamp_text",
     ),
     "plan": (
         "PAPER_X_R0", "RESIDUAL_CHECK_POINTS", "check_points", "plot_reference", "plot_input",

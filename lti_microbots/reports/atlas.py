@@ -26,7 +26,7 @@ from ..base.errors import InputError
 from ..studies.atlas.figures import GAP_CHANGE
 from ..studies.atlas.grid_runner import AtlasResult
 from .markdown import file_stem, markdown_table
-from .outputs import output_path, prepare_out, save_figure, write_json, write_text
+from .outputs import agg_figure, output_path, prepare_out, save_figure, write_json, write_text
 
 __all__ = ["display_unit", "plot_atlas", "atlas_markdown", "write_atlas_files",
            "atlas_text"]
@@ -191,9 +191,7 @@ def plot_atlas(result: AtlasResult, path) -> Path:
         The file cannot be written.
     """
     from matplotlib import colormaps
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.colors import BoundaryNorm, ListedColormap
-    from matplotlib.figure import Figure
 
     axes = result.axes
     if len(axes) not in (1, 2):
@@ -201,8 +199,7 @@ def plot_atlas(result: AtlasResult, path) -> Path:
     panels = _panels(result)
     ok = _field(result, "", lambda p: p["controllable"] if p.get("checked") else None)
     names = _verdict_names(result)
-    fig = Figure(figsize=(13.5, 8.2), layout="constrained")
-    FigureCanvasAgg(fig)
+    fig = agg_figure((13.5, 8.2), layout="constrained")
     grid = fig.subplots(2, 3, squeeze=False).ravel()
     unit0, f0 = display_unit(axes[0])
     x = axes[0].values * f0

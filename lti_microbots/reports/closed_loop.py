@@ -23,7 +23,15 @@ from ..scenario.load import Scenario
 from ..studies.closed_loop import ClosedLoopRun
 from ..studies.reproduction import Reproduction, error_at
 from .markdown import markdown_table
-from .outputs import atomic_open, output_path, prepare_out, save_figure, write_json, write_text
+from .outputs import (
+    agg_figure,
+    atomic_open,
+    output_path,
+    prepare_out,
+    save_figure,
+    write_json,
+    write_text,
+)
 
 __all__ = [
     "PAPER_TABLE_II",
@@ -61,16 +69,6 @@ def _labels(n_robots: int) -> tuple[tuple, tuple]:
     from ..model.row import state_names
 
     return tuple(state_names(n_robots)), ("mm",) * n_robots + ("mm/s",) * n_robots
-
-
-def _figure(size):
-    """A Figure of ``size`` inches on an Agg canvas (no pyplot state)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size)
-    FigureCanvasAgg(fig)
-    return fig
 
 
 def _mm(v):
@@ -332,7 +330,7 @@ def plot_run(scenario: Scenario, result: SimulationResult, path: Path) -> Path:
     Path
         The file written.
     """
-    fig = _figure((7, 10))
+    fig = agg_figure((7, 10))
     axes = fig.subplots(4, 1, sharex=True)
     _axes_run(axes, scenario, result,
               title=f"{run_label(scenario, result)}\n{result.verdict}: real vs reference")
@@ -355,7 +353,7 @@ def plot_figure2(cases, path: Path) -> Path:
     Path
         The file written.
     """
-    fig = _figure((6.5 * len(cases), 11))
+    fig = agg_figure((6.5 * len(cases), 11))
     axes = fig.subplots(4, len(cases), sharex="col", squeeze=False)
     axes = np.atleast_2d(axes).reshape(4, len(cases))
     letters = "abcdefgh"

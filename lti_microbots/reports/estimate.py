@@ -8,7 +8,7 @@ import numpy as np
 
 from ..estimation.ekf import TwoRobotEKF
 from ..model.plant import STATE_NAMES
-from .outputs import atomic_open, output_path, prepare_out, save_figure
+from .outputs import agg_figure, atomic_open, output_path, prepare_out, save_figure
 
 __all__ = ["plot_estimates", "write_estimate_files"]
 
@@ -34,11 +34,7 @@ def plot_estimates(t, x, x_hat, sd, path, *, title: str = "", zoom: float | None
         Length [s] of the left column's window (default the whole run).
     """
     labels = ("p1 [mm]", "p2 [mm]", "v1 [mm/s]", "v2 [mm/s]")
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(11, 9))
-    FigureCanvasAgg(fig)
+    fig = agg_figure((11, 9))
     axes = fig.subplots(4, 2, sharex="col")
     zoom = t[-1] if zoom is None else zoom
     z = t <= zoom + 1e-12

@@ -16,7 +16,15 @@ import numpy as np
 
 from ..studies.montecarlo.results import RunRecord, StudyResult
 from .markdown import file_stem
-from .outputs import atomic_open, output_path, prepare_out, save_figure, write_json, write_text
+from .outputs import (
+    agg_figure,
+    atomic_open,
+    output_path,
+    prepare_out,
+    save_figure,
+    write_json,
+    write_text,
+)
 
 __all__ = [
     "study_text",
@@ -26,16 +34,6 @@ __all__ = [
     "plot_success_vs_spread",
     "write_study_files",
 ]
-
-
-def _figure(size):
-    """A constrained-layout Figure of ``size`` inches on an Agg canvas."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
 
 
 def _mm(v, digits=3):
@@ -164,7 +162,7 @@ def plot_histograms(result: StudyResult, path: Path) -> Path:
     out = result.outputs
     done = out["completed"]
     n = result.inputs.n_robots
-    fig = _figure((max(9, 3 * n), 6.5))
+    fig = agg_figure((max(9, 3 * n), 6.5), layout="constrained")
     grid = fig.add_gridspec(2, 2 * n)  # N robots above (two columns each), two panels below
     fig.suptitle(f"{result.scenario}: {result.runs} runs, spread {result.spread:g} "
                  f"(success {100 * result.success_rate:.1f} %)")
@@ -225,7 +223,7 @@ def plot_success_vs_spread(studies, path: Path, *, title: str = "") -> Path:
         The file written.
     """
     rows = [s.summary(timing=False) if isinstance(s, StudyResult) else s for s in studies]
-    fig = _figure((6.5, 4.2))
+    fig = agg_figure((6.5, 4.2), layout="constrained")
     ax = fig.subplots()
     for name in sorted({r["scenario"] for r in rows}):
         sel = sorted((r for r in rows if r["scenario"] == name), key=lambda r: r["spread"])

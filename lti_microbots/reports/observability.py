@@ -27,7 +27,7 @@ from ..estimation.observability import (
 )
 from ..planning.trajectory import plan_reference
 from .markdown import markdown_table
-from .outputs import output_path, prepare_out, save_figure, write_json, write_text
+from .outputs import agg_figure, output_path, prepare_out, save_figure, write_json, write_text
 
 __all__ = ["observability_dict", "observability_verdict", "observability_markdown",
            "plot_observability",
@@ -243,11 +243,7 @@ def plot_observability(name: str, result: ObservabilityAnalysis, path) -> None:
     path : str or Path
         PNG file to write (atomically, :func:`lti_microbots.reports.outputs.save_figure`).
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(7.5, 7.5))
-    FigureCanvasAgg(fig)
+    fig = agg_figure((7.5, 7.5))
     axes = fig.subplots(2, 1, sharex=True)
     for model, e in result.models.items():
         prof = e.profile

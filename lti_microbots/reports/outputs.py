@@ -52,6 +52,7 @@ __all__ = [
     "atomic_open",
     "write_text",
     "write_json",
+    "agg_figure",
     "save_figure",
     "dumps_json",
     "emit_json",
@@ -430,6 +431,29 @@ def emit_json(obj, stream=None) -> None:
     import sys
 
     (stream or sys.stdout).write(dumps_json(obj) + "\n")
+
+
+def agg_figure(size, *, layout: str | None = None):
+    """A matplotlib Figure on its own Agg canvas: no pyplot state, nothing shown.
+
+    Parameters
+    ----------
+    size : tuple of 2 floats
+        Width and height [inch].
+    layout : str, optional
+        The Figure's layout engine (``"constrained"``; default none).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The empty figure, ready for :func:`save_figure`.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, layout=layout)
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def save_figure(fig, path, **kwargs) -> Path:
