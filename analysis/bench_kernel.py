@@ -15,6 +15,9 @@ D. N robots: one batch of R runs for N = 2 (sim1, tvlqr along the paper's
    4-piece 0.4 s maneuver to the gaps of the coast under u = 0), 0.4 s at 1 ms,
    every robot 0.1 mm off: the kernel's cost per run and step against N = 2 (the
    plans are made before the clock starts).
+E. One python-control run of the same loop: ``control.input_output_response`` of
+   ``closed_loop_system(sim1)`` (LSODA, rtol 1e-8, output on the 1 ms grid), and
+   its time over the per-run time of part A's study on the most workers.
 """
 
 from __future__ import annotations
@@ -162,6 +165,21 @@ def part_d(R, duration=None):
     return out
 
 
+def part_e(duration=None):
+    import control
+
+    from lti_microbots.engine.simulation import closed_loop_system, scenario_reference
+
+    s = _sim1(duration)
+    T = np.arange(int(round(s.simulation.duration / 1e-3)) + 1) * 1e-3
+    t, _ = timed(lambda: control.input_output_response(
+        closed_loop_system(s, scenario_reference(s)), T, np.zeros_like(T),
+        X0=np.asarray(s.simulation.x0),
+        solve_ivp_kwargs={"method": "LSODA", "rtol": 1e-8, "atol": 1e-12}))
+    return {"what": f"input_output_response(closed_loop_system(sim1)), {T[-1]:g} s, LSODA "
+                    "rtol 1e-8, building the loop included", "seconds": t}
+
+
 def main(argv=None):
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
@@ -188,10 +206,15 @@ def _main(argv=None):
     for name, fn in (("single_run", lambda: part_c(d)),
                      ("controllers_batch", lambda: part_b(args.batch, d)),
                      ("rows", lambda: part_d(args.batch, d)),
-                     ("study", lambda: part_a(args.runs, args.workers, d))):
+                     ("study", lambda: part_a(args.runs, args.workers, d)),
+                     ("python_control_run", lambda: part_e(d))):
         t0 = time.perf_counter()
         result[name] = fn()
         print(f"{name}: {time.perf_counter() - t0:.1f} s", json.dumps(result[name]), flush=True)
+    study = result["study"]
+    per_run = study[f"workers_{max(1, args.workers)}_s"] / study["runs"]
+    result["python_control_run"]["over_study_per_run"] = \
+        result["python_control_run"]["seconds"] / per_run
     result["machine"]["loadavg_at_end"] = list(os.getloadavg())
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -353,9 +353,35 @@ def _main(argv=None):
             f"* **One run**: float lanes {f(sr['float_lanes_s'])} s, the same run in array lanes "
             f"{f(sr['array_lanes_s'])} s ({sr['ratio']:.0f}x), equal to "
             f"{sr['max_abs_difference_m']:.1g} m.", ""]
+        lines += _kernel_n_and_python_control(k, f)
     write_text(Path(args.out), "\n".join(lines) + "\n")
     print(f"wrote {args.out}")
     return 0
+
+
+def _kernel_n_and_python_control(k, f) -> list[str]:
+    """Issue 18's two kernel goals, when kernel.json has them: N = 4 against N = 2, and the
+    python-control run against the study's per-run time."""
+    lines = []
+    if "rows" in k:
+        r = k["rows"]
+        lines += [
+            f"* **N robots, one batch of {r['runs']} runs** ({r['what']}): per run and step "
+            + ", ".join(f"N = {n} {f(r[f'n{n}']['per_run_step_us'])} us" for n in (2, 3, 4))
+            + f"; N = 4 costs {r['n4_over_n2']:.2f}x N = 2 (goal: within 2.5x: "
+            f"{'met' if r['n4_over_n2'] <= 2.5 else 'not met'}; the state has 2x the lanes and "
+            "the interaction 6 pairs instead of 1).", ""]
+    if "python_control_run" in k:
+        e = k["python_control_run"]
+        lines += [
+            f"* **One python-control run** ({e['what']}): {f(e['seconds'])} s, "
+            f"**{e['over_study_per_run']:.0f}x** the per-run time of the study above on the "
+            f"most workers (goal: at least 1500x: "
+            f"{'met' if e['over_study_per_run'] >= 1500 else 'not met'}). The two loops "
+            "differ (python-control's is continuous, ours sampled at 1 ms, section 1 (B)): "
+            "this is the cost a user pays per run on each route, not a matched-accuracy ratio.",
+            ""]
+    return lines
 
 
 if __name__ == "__main__":

@@ -117,6 +117,10 @@ def test_bench_kernel_short(tmp_path):
     assert res["single_run"]["max_abs_difference_m"] < 1e-12  # float lanes = array lanes
     assert res["controllers_batch"]["backstepping"]["completed"] == 2
     assert "0.1 s" in res["study"]["what"]
+    rows = res["rows"]  # N = 2, 3, 4 on the same kernel, each run to its end
+    assert [rows[f"n{n}"]["completed"] for n in (2, 3, 4)] == [2, 2, 2]
+    assert {rows[f"n{n}"]["samples"] for n in (2, 3, 4)} == {101}  # one grid: 0.1 s at 1 ms
+    assert res["python_control_run"]["seconds"] > 0
 
 
 def test_bench_report_from_the_committed_results(tmp_path):
