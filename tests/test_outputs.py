@@ -381,6 +381,30 @@ def _patched(monkeypatch, body):
     monkeypatch.setattr(commands, "plan", body)
 
 
+@pytest.mark.parametrize("how", ["cause", "context", "recorded"])
+def test_a_signal_turned_into_an_import_error_is_still_an_interrupt(monkeypatch, capsys, how):
+    # CI: SIGINT 1.2 s into `reproduce` landed in an extension's module initialisation,
+    # which raised "ImportError: initialization failed" (pybind11 style) instead of
+    # KeyboardInterrupt, and the CLI said "internal error", exit 1
+    from lti_microbots.base import interrupts
+
+    def body(args):
+        if how == "recorded":  # no chain: the handler's record says what happened
+            interrupts._RECEIVED.append(signal.SIGINT)
+            raise ImportError("initialization failed")
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            if how == "cause":
+                raise ImportError("initialization failed") from exc
+            raise ImportError("initialization failed")  # noqa: B904 - the context route
+
+    _patched(monkeypatch, body)
+    code, out, err = run(capsys, "plan", "sim1")
+    assert code == 130 and err.count("\n") == 1
+    assert err.startswith("lti-microbots: interrupted by SIGINT; ")
+
+
 def test_an_unexpected_exception_is_one_line(monkeypatch, capsys):
     def body(args):
         raise ZeroDivisionError("float division\nby zero")

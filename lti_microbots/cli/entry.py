@@ -427,6 +427,27 @@ class _WarningLog:
                          + "\n")
 
 
+def _signal_behind(exc: BaseException, terminated: type, late: int | None) -> str | None:
+    """``"SIGINT"``/``"SIGTERM"`` when ``exc`` stands for a signal, else None.
+
+    A C extension interrupted inside its module initialisation raises its own
+    error (pybind11: ``ImportError: initialization failed``) with the
+    KeyboardInterrupt as its cause, or with none; ``late`` is the signal the
+    command's handler recorded (:func:`~lti_microbots.base.interrupts.received`).
+    """
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, KeyboardInterrupt):
+            return "SIGINT"
+        if isinstance(exc, terminated):
+            return "SIGTERM"
+        exc = exc.__cause__ or exc.__context__
+    if late is not None:
+        return "SIGINT" if late == signal.SIGINT else "SIGTERM"
+    return None
+
+
 def _interrupted(signal_name: str) -> str:
     try:
         from ..reports.outputs import written_files
@@ -566,6 +587,10 @@ def _main(argv: list[str]) -> int:
             except BrokenPipeError:
                 return 0
             except Exception as exc:  # noqa: BLE001 - the last-resort guard, one line
+                signame = _signal_behind(exc, Terminated, received())
+                if signame is not None:  # an extension's import turned the signal into
+                    sys.stderr.write(_interrupted(signame))  # its own ImportError
+                    return 130 if signame == "SIGINT" else 143
                 if debug:
                     import traceback
 
