@@ -201,3 +201,30 @@ def test_every_analysis_script_runs_somewhere_in_the_tests():
         users = [name for name, text in tests.items()
                  if f'_load("{stem}")' in text or f'"{stem}.py"' in text]
         assert users, f"analysis/{script.name} is run by no test"
+
+
+def test_paper_start_report_tiny(tmp_path):
+    from lti_microbots import load_scenario
+    from lti_microbots.engine.simulation import simulate
+
+    rows = _load("paper_start_report").main(["--tiny", "--scenario", "sim1",
+                                             "--out", str(tmp_path)])
+    # one noisy and one noise-free run per (controller, period); sim1's own 1 ms once
+    assert len(rows) == 2 * 5
+    assert {(r["controller"], r["sample_time"]) for r in rows} == {
+        ("backstepping", 1e-3), ("tvlqr", 1e-3), ("tvlqr", 1e-2), ("lqg", 1e-2),
+        ("nmpc", 1e-2)}
+    # a row is the run it names: simulate the noise-free tvlqr at 10 ms on its own
+    s = load_scenario("sim1").with_simulation(duration=0.3, stats_window=None)
+    r = simulate(s.with_controller(kind="tvlqr").with_simulation(sample_time=1e-2),
+                 noise_std=0.0)
+    row = next(x for x in rows if x["controller"] == "tvlqr" and x["sample_time"] == 1e-2
+               and not x["noise"])
+    assert row["verdict"] == r.verdict and row["start"] == "optimal"
+    assert row["final_position_error"] == pytest.approx(r.summary()["final_position_error"],
+                                                        rel=1e-12)
+    assert all("solve_time" in x for x in rows if x["controller"] == "nmpc")
+    text = (tmp_path / "paper_start.md").read_text()
+    assert text.count("| sim1 |") == 10 and (tmp_path / "figure2_sim1.png").exists()
+    assert json.loads((tmp_path / "paper_start.json").read_text())["runs"] == \
+        json.loads(json.dumps(rows))
