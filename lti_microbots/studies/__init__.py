@@ -1,5 +1,5 @@
 """Studies over many runs: Monte Carlo, the design atlas, controller comparison,
-controllability studies, the paper's reproduction.
+controllability studies, the paper's reproduction, regions of attraction.
 
 The names below load lazily (PEP 562): importing the package imports none of its
 modules. It also exports every name of its subpackages ``atlas`` and
@@ -9,6 +9,11 @@ modules. It also exports every name of its subpackages ``atlas`` and
 from ..base.lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
+    "attraction": (
+        "SLICES", "STANDARD_BOX", "REFUSED", "PLANNING_FAILED", "STATUSES", "ControllerSetting",
+        "DEFAULT_SETTINGS", "ExclusionBound", "convergence_excluded", "slice_offsets",
+        "setting_join_time", "AttractionGrid", "attraction_grid",
+    ),
     "closed_loop": (
         "INFEASIBLE_PREFIXES", "ClosedLoopRun", "infeasible_warnings", "unstable_loop_advice",
         "run_closed_loop",

@@ -67,6 +67,7 @@ __all__ = [
     "ExclusionBound",
     "convergence_excluded",
     "slice_offsets",
+    "setting_join_time",
     "AttractionGrid",
     "attraction_grid",
 ]
