@@ -369,8 +369,9 @@ def _kernel_n_and_python_control(k, f) -> list[str]:
             f"* **N robots, one batch of {r['runs']} runs** ({r['what']}): per run and step "
             + ", ".join(f"N = {n} {f(r[f'n{n}']['per_run_step_us'])} us" for n in (2, 3, 4))
             + f"; N = 4 costs {r['n4_over_n2']:.2f}x N = 2 (goal: within 2.5x: "
-            f"{'met' if r['n4_over_n2'] <= 2.5 else 'not met'}; the state has 2x the lanes and "
-            "the interaction 6 pairs instead of 1).", ""]
+            f"{'met' if r['n4_over_n2'] <= 2.5 else 'not met'} on this one run, whose batches "
+            "take a fraction of a second each and scatter by tens of percent with the load; "
+            "the state has 2x the lanes and the interaction 6 pairs instead of 1).", ""]
     if "python_control_run" in k:
         e = k["python_control_run"]
         lines += [
