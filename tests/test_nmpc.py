@@ -12,8 +12,12 @@ clock for the real-time factor.
 from __future__ import annotations
 
 import json
+import os
 import pickle
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -147,23 +151,72 @@ def test_near_the_reference_the_law_is_the_tvlqr_gain(short10, tvlqr_plan):
 
 
 def test_a_failed_solve_falls_back_to_the_shifted_plan_and_is_counted(short10, tvlqr_plan):
-    """max_iter = 1: every solve stops unconverged; the first plan is the feedforward's
-    rollout, so every input is the feedforward, clipped."""
-    r = simulate(_nmpc(short10, nmpc_max_iter=1), noise_std=0.0)
+    """max_iter = 1: every fatrop solve stops unconverged (IPOPT converges one of the 31
+    in one iteration); the first plan is the feedforward's rollout, so every input is the
+    feedforward, clipped."""
+    r = simulate(_nmpc(short10, nmpc_max_iter=1, nmpc_solver="fatrop"), noise_std=0.0)
     s = r.summary()
     assert s["nmpc_failures"] == s["nmpc_solves"] == r.t.size
     assert [n for _, n in s["nmpc_failure_statuses"]] == [r.t.size]
     assert_allclose(r.u_cmd, np.clip(tvlqr_plan.feedforward, -0.2, 0.2), rtol=0, atol=1e-12)
 
 
+#: sim1 from x_r(0) + (3, 9, 0, 0) mm (the position slice's corner (-6, +6) mm) at
+#: Ts = 10 ms: the first fatrop solve does not return (nmpc_max_iter does not stop it).
+_HANGING_START = """
+import json
+import numpy as np
+from lti_microbots.engine.simulation import scenario_reference, simulate
+from lti_microbots.scenario.load import load_scenario
+s = (load_scenario("sim1").with_controller(kind="nmpc")
+     .with_simulation(sample_time=1e-2, noise_std=0.0, duration=0.5, stats_window=None)
+     .with_reference(start="reference"))
+x0 = np.asarray(scenario_reference(s, start="reference").state(0.0)[0], float)
+s = s.with_simulation(x0=tuple(float(v) for v in x0 + [3e-3, 9e-3, 0.0, 0.0]))
+d = simulate(s).summary()
+print(json.dumps({k: d[k] for k in ("nmpc", "nmpc_solves", "nmpc_failures", "solve_time")}))
+"""
+
+
+def test_the_default_solver_returns_from_the_start_where_fatrop_hangs():
+    """In a subprocess with a timeout: with fatrop (the old default) this run never ends."""
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(root)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
+    try:
+        proc = subprocess.run([sys.executable, "-W", "ignore", "-c", _HANGING_START],
+                              capture_output=True, text=True, timeout=120, cwd=root, env=env)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the nmpc run from sim1's x_r(0) + (3, 9, 0, 0) mm did not return in 120 s")
+    assert proc.returncode == 0, proc.stderr
+    d = json.loads(proc.stdout)
+    assert d["nmpc"]["solver"] == "ipopt" and d["nmpc_solves"] >= 1
+    assert d["solve_time"]["max"] <= 1.0 + 0.5  # MAX_SOLVE_TIME, plus the warm start
+
+
+def test_a_solve_that_reaches_the_wall_time_bound_fails_and_is_counted(short10, tvlqr_plan,
+                                                                       monkeypatch):
+    """A bound below any solve's time: every IPOPT solve stops at it and falls back (the
+    feedforward's rollout, as for max_iter = 1)."""
+    from lti_microbots.controllers import nmpc
+
+    monkeypatch.setattr(nmpc, "MAX_SOLVE_TIME", 1e-9)
+    r = simulate(_nmpc(short10), noise_std=0.0)
+    s = r.summary()
+    assert s["nmpc"]["solver"] == "ipopt"
+    assert s["nmpc_failures"] == s["nmpc_solves"] == r.t.size
+    assert s["nmpc_failure_statuses"] == [["Maximum_WallTime_Exceeded", r.t.size]]
+    assert_allclose(r.u_cmd, np.clip(tvlqr_plan.feedforward, -0.2, 0.2), rtol=0, atol=1e-12)
+
+
 def test_a_failure_between_successes_applies_the_last_plan_shifted(short10):
-    """max_iter = 5 from Table I's x0: some solves fail (14 of 31 when written). At each
-    failure the input is the one the last successful plan scheduled for that sample (pieces
-    of one period)."""
+    """max_iter = 5 from Table I's x0: some fatrop solves fail (14 of 31 when written; IPOPT
+    30 of 31). At each failure the input is the one the last successful plan
+    scheduled for that sample (pieces of one period)."""
     from lti_microbots.controllers.nmpc import NMPCController
     from lti_microbots.model.stepping import ETDStepper
 
-    s = _nmpc(short10.with_simulation(x0=TABLE_I_X0), nmpc_max_iter=5)
+    s = _nmpc(short10.with_simulation(x0=TABLE_I_X0), nmpc_max_iter=5, nmpc_solver="fatrop")
     plan = prepare_loop(s)
     ctl = NMPCController(plan)
     ctl.start(1)
@@ -185,7 +238,8 @@ def test_a_failure_between_successes_applies_the_last_plan_shifted(short10):
 
 
 def test_fatrop_and_ipopt_give_the_same_run(short10):
-    a = simulate(_nmpc(short10.with_simulation(x0=TABLE_I_X0)), noise_std=0.0)
+    a = simulate(_nmpc(short10.with_simulation(x0=TABLE_I_X0), nmpc_solver="fatrop"),
+                 noise_std=0.0)
     b = simulate(_nmpc(short10.with_simulation(x0=TABLE_I_X0), nmpc_solver="ipopt"),
                  noise_std=0.0)
     assert a.summary()["nmpc_failures"] == b.summary()["nmpc_failures"] == 0

@@ -47,7 +47,8 @@ Warm start and failures. Each solve starts from the last successful
 solution shifted to the current sample (its states interpolated at the new
 nodes, the part past its horizon rolled out with ``u_ff``); the first from
 the rollout of ``u_ff``. A solve that fails (the solver does not report
-success within ``nmpc_max_iter`` iterations, or returns a non-finite input)
+success within ``nmpc_max_iter`` iterations or, IPOPT, within
+:data:`MAX_SOLVE_TIME`, or returns a non-finite input)
 falls back to that shifted solution's input for the sample and is counted:
 the run's summary carries ``nmpc_failures`` and the solvers' statuses.
 
@@ -59,10 +60,16 @@ keeps up with the loop on average. On a loaded machine the wall time
 includes the waits for a core, so the process CPU time of each command is
 recorded as well (``solve_cpu_time``, same statistics).
 
-Solvers (``nmpc_solver``): ``fatrop`` (default; CasADi's structure-
-exploiting interior point, its Riccati factorization of the stage-wise
-problem) or ``ipopt`` (warm-started primal-dual: ``warm_start_init_point``
-with the shifted multipliers). Both on the expanded SX graph, exact Hessian.
+Solvers (``nmpc_solver``): ``ipopt`` (default; warm-started primal-dual:
+``warm_start_init_point`` with the shifted multipliers) or ``fatrop``
+(CasADi's structure-exploiting interior point, its Riccati factorization of
+the stage-wise problem). Both on the expanded SX graph, exact Hessian. An
+IPOPT solve is bounded in wall time (``max_wall_time`` =
+:data:`MAX_SOLVE_TIME`); one that reaches the bound stops
+(``Maximum_WallTime_Exceeded``) and fails as above. fatrop has no time
+bound (no option bounds its time, and ``max_iter`` does not stop it): from
+sim1's x_r(0) + (3, 9, 0, 0) mm at Ts = 10 ms its first solve did not
+return (measured, 60 s), so a fatrop run may not end.
 Full-state feedback, or an EKF's estimate (``--observer ekf``, two robots).
 N robots: the same problem with every neighbour gap constrained, along the
 ``[maneuver]`` (terminal weight: tvlqr's recursion with the terminal weight
@@ -91,6 +98,12 @@ DEFAULT_PIECE = 0.01
 MAX_PIECES = 400
 #: State scale [m per mm] of the decision variables (as planning.optimal).
 SCALE = 1e-3
+#: Wall-time bound of one IPOPT solve [s] (``max_wall_time``). Fixed, not a multiple
+#: of Ts: a solve that reaches it is a stuck solve, not a slow one, whatever the
+#: period (IPOPT's solves on sim1 and sim2 at Ts = 10 ms: median 4-6 ms, the slowest
+#: 9-76 ms; docs/contract.md section 4.4), so a loaded machine does not turn slow
+#: solves into failures; it bounds a run at this much per sample.
+MAX_SOLVE_TIME = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -348,7 +361,8 @@ class NMPCProblem:
                     "ipopt": {"print_level": 0, "sb": "yes", "max_iter": law.max_iter,
                               "warm_start_init_point": "yes", "mu_init": 1e-3,
                               "warm_start_bound_push": 1e-6,
-                              "warm_start_mult_bound_push": 1e-6}}
+                              "warm_start_mult_bound_push": 1e-6,
+                              "max_wall_time": MAX_SOLVE_TIME}}
         self.solver = ca.nlpsol("nmpc", law.solver, nlp, opts)
         self.rollout = self.F.mapaccum(M)
 

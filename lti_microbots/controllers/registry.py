@@ -28,7 +28,7 @@ imports none of the numerical modules.
 * ``adaptive``: ``tvlqr`` re-planned on an augmented EKF's estimate of a_i,
   alpha_i, e_i and vf; 2 robots;
 * ``nmpc``: receding-horizon control on the nonlinear model (6) (CasADi:
-  fatrop or IPOPT), |u| <= u_max and the contact constraint; any N; its
+  IPOPT or fatrop), |u| <= u_max and the contact constraint; any N; its
   own ``[controller]`` keys ``nmpc_*`` (:data:`NMPC_OPTIONS`); not in
   ``compare``'s default set (a solve every sample).
 
@@ -416,9 +416,10 @@ NMPC_OPTIONS = (
     OptionSpec("nmpc_final_weight", number_check(minimum=0.0), 0.0,
                "multiple of the position weight 1/position_scale^2 added to the terminal "
                "weight at the run's last sample (default 0: the LQR cost-to-go alone)"),
-    OptionSpec("nmpc_solver", choice_check(("fatrop", "ipopt")), "fatrop",
-               "the NLP solver: fatrop (structure-exploiting interior point, default) or "
-               "ipopt (warm-started primal-dual)"),
+    OptionSpec("nmpc_solver", choice_check(("fatrop", "ipopt")), "ipopt",
+               "the NLP solver: ipopt (warm-started primal-dual, each solve bounded to 1 s "
+               "of wall time, default) or fatrop (structure-exploiting interior point; no "
+               "time bound: a solve may not return)"),
 )
 
 _PKG = "lti_microbots.controllers"
