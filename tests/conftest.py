@@ -27,6 +27,8 @@ short : Scenario
 
 from __future__ import annotations
 
+from importlib import resources
+
 import pytest
 
 from lti_microbots.scenario.load import load_scenario, scenario_from_text
@@ -121,6 +123,23 @@ def short_toml():
 def short():
     """The short scenario, loaded once."""
     return scenario_from_text(SHORT_TOML, "<short>")
+
+
+@pytest.fixture(scope="session")
+def sim1_variant():
+    """``sim1_variant(folder, stem, **subs)``: sim1.toml written to ``folder/stem.toml``
+    with whole lines replaced (``subs = {line prefix: new line}``); returns the path."""
+    def write(folder, stem, **subs):
+        text = resources.files("lti_microbots").joinpath("scenarios/sim1.toml").read_text()
+        lines = []
+        for ln in text.splitlines():
+            key = next((k for k in subs if ln.startswith(k)), None)
+            lines.append(subs[key] if key else ln)
+        path = folder / f"{stem}.toml"
+        path.write_text("\n".join(lines) + "\n")
+        return path
+
+    return write
 
 
 @pytest.fixture(scope="session")

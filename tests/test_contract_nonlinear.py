@@ -17,7 +17,6 @@ import contextlib
 import inspect
 import io
 import json
-from importlib import resources
 
 import numpy as np
 import pytest
@@ -49,22 +48,10 @@ def _run(*argv) -> tuple[int, dict, str]:
     return code, out.getvalue(), err.getvalue()
 
 
-def _sim1_variant(tmp_path, stem, **subs):
-    """sim1.toml with whole lines replaced: ``subs = {prefix: new line}``."""
-    text = resources.files("lti_microbots").joinpath("scenarios/sim1.toml").read_text()
-    lines = []
-    for ln in text.splitlines():
-        key = next((k for k in subs if ln.startswith(k)), None)
-        lines.append(subs[key] if key else ln)
-    path = tmp_path / f"{stem}.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
 @pytest.fixture(scope="module")
-def short_sim1(tmp_path_factory):
+def short_sim1(tmp_path_factory, sim1_variant):
     """sim1 on 0.5 s: the controllability JSON, its text and the scenario."""
-    path = _sim1_variant(tmp_path_factory.mktemp("sim1"), "short", duration="duration = 0.5",
+    path = sim1_variant(tmp_path_factory.mktemp("sim1"), "short", duration="duration = 0.5",
                          stats_window="stats_window = [0.25, 0.5]")
     code, out, _ = _run("controllability", str(path), "--json", "--points", "51")
     assert code == 0
@@ -128,7 +115,8 @@ def test_lie_rank_agrees_with_silverman_meadows_along_the_reference(short_sim1):
     assert acc["agrees_with_silverman_meadows"] is True
 
 
-def test_at_a_critical_gap_the_lie_rank_is_full_where_silverman_meadows_drops(tmp_path):
+def test_at_a_critical_gap_the_lie_rank_is_full_where_silverman_meadows_drops(
+        tmp_path, sim1_variant):
     """Constant critical gap f* of (9): Gamma (= python-control's ctrb, (8) is LTI) has rank
     3; the depth-5 brackets give rank 4. The Gramian overflows (exit 1), the keys stay."""
     import control
@@ -138,7 +126,7 @@ def test_at_a_critical_gap_the_lie_rank_is_full_where_silverman_meadows_drops(tm
 
     c = load_scenario("sim1").coefficients
     (fstar,) = critical_gaps(c)
-    path = _sim1_variant(tmp_path, "critical", expr=f'expr = "{fstar!r}"',
+    path = sim1_variant(tmp_path, "critical", expr=f'expr = "{fstar!r}"',
                          duration="duration = 1.0", stats_window="stats_window = [0.5, 1.0]")
     code, out, err = _run("controllability", str(path), "--json", "--points", "11")
     assert code == 1 and "overflows" in err
@@ -186,8 +174,8 @@ def test_invariant_rate_is_the_derivative_of_w_along_a_simulated_motion(short_si
         assert inv["rates"][i][0] < 0
 
 
-def test_identical_robots_have_lie_rank_two_and_the_invariant_q1_minus_q2(tmp_path):
-    path = _sim1_variant(tmp_path, "twins", **{
+def test_identical_robots_have_lie_rank_two_and_the_invariant_q1_minus_q2(tmp_path, sim1_variant):
+    path = sim1_variant(tmp_path, "twins", **{
         "radius": "radius = [0.360e-3, 0.360e-3]", "magnetic_ratio": "magnetic_ratio = [0.7, 0.7]",
         "density": "density = [5700.0, 5700.0]", "wall_ratio": "wall_ratio = [0.5034, 0.5034]",
         "name": 'name = "twins"', "expr": 'expr = "12e-3"'})

@@ -346,28 +346,14 @@ def test_analysis_refusals(planned):
 # ----------------------------------------------------------------------------
 
 
-def _sim1_variant(tmp_path, stem, **subs):
-    """sim1.toml with whole lines replaced: ``subs = {prefix: new line}``."""
-    from importlib import resources
-
-    text = resources.files("lti_microbots").joinpath("scenarios/sim1.toml").read_text()
-    lines = []
-    for ln in text.splitlines():
-        key = next((k for k in subs if ln.startswith(k)), None)
-        lines.append(subs[key] if key else ln)
-    path = tmp_path / f"{stem}.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
-def test_identical_robots_controllability_answers_c2_fails(tmp_path, capsys):
+def test_identical_robots_controllability_answers_c2_fails(tmp_path, capsys, sim1_variant):
     """Identical robots: exit 0, 'not controllable, C2 fails'; rank 2 = python-control's ctrb."""
     import control
 
     from lti_microbots.cli.entry import main
     from lti_microbots.model.plant import jacobian_input, jacobian_state
 
-    path = _sim1_variant(tmp_path, "twins", **{
+    path = sim1_variant(tmp_path, "twins", **{
         "radius": "radius = [0.360e-3, 0.360e-3]", "magnetic_ratio": "magnetic_ratio = [0.7, 0.7]",
         "density": "density = [5700.0, 5700.0]", "wall_ratio": "wall_ratio = [0.5034, 0.5034]",
         "name": 'name = "twins"', "expr": 'expr = "12e-3"'})
@@ -388,7 +374,7 @@ def test_identical_robots_controllability_answers_c2_fails(tmp_path, capsys):
     assert "C2: FAILS" in text and "verdict: not controllable: C2 fails" in text
 
 
-def test_gramian_overflow_still_reports_c1_c3_and_det(tmp_path, capsys):
+def test_gramian_overflow_still_reports_c1_c3_and_det(tmp_path, capsys, sim1_variant):
     """At the critical gap f* the Gramian overflows: C1-C3 and det Gamma are still printed."""
     from lti_microbots.cli.entry import main
     from lti_microbots.model.plant import jacobian_input, jacobian_state
@@ -397,7 +383,7 @@ def test_gramian_overflow_still_reports_c1_c3_and_det(tmp_path, capsys):
     (fstar,) = critical_gaps(c)
     other = 1.5 * fstar
     for gap, c3 in ((fstar, False), (other, True)):
-        path = _sim1_variant(tmp_path, "critical", expr=f'expr = "{gap!r}"',
+        path = sim1_variant(tmp_path, "critical", expr=f'expr = "{gap!r}"',
                              duration="duration = 1.0", stats_window="stats_window = [0.5, 1.0]")
         if not c3:
             assert main(["controllability", str(path), "--json", "--points", "11"]) == 1
@@ -421,7 +407,7 @@ def test_gramian_overflow_still_reports_c1_c3_and_det(tmp_path, capsys):
         assert_allclose(pw.det, pw.det_closed_form, rtol=1e-9)
         assert pw.conditions.satisfied["C3"] and set(pw.rank) == {4}
     # the text form on the critical gap
-    path = _sim1_variant(tmp_path, "critical", expr=f'expr = "{fstar!r}"',
+    path = sim1_variant(tmp_path, "critical", expr=f'expr = "{fstar!r}"',
                          duration="duration = 1.0", stats_window="stats_window = [0.5, 1.0]")
     assert main(["controllability", str(path), "--points", "11"]) == 1
     text = capsys.readouterr().out
