@@ -23,6 +23,7 @@ kernel (:mod:`lti_microbots.engine.kernel`), batched over runs.
 from __future__ import annotations
 
 import weakref
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,6 +31,7 @@ from ..base.errors import InputError
 
 __all__ = [
     "GainScheduleController",
+    "ScheduleArrays",
     "COMMON_MODE",
     "common_mode",
     "reference_model",
@@ -37,6 +39,37 @@ __all__ = [
     "tvlqr_gains",
     "sampled_feedforward",
 ]
+
+
+@dataclass(frozen=True, eq=False)
+class ScheduleArrays:
+    """A :class:`GainScheduleController`'s schedule as arrays (the kernel's compiled loop).
+
+    Attributes
+    ----------
+    u_ref : ndarray (T,)
+        Feedforward [T/m].
+    x_ref : ndarray (T, 2N)
+        Reference states [m, m/s].
+    K : ndarray (T, 2N)
+        Feedback rows.
+    K_int : ndarray (T,)
+        Gains on the integral (zeros without integral action).
+    int_row : ndarray (2N,)
+        The integrated combination (zeros without).
+    integral : bool
+        Integral action.
+    sample_time : float
+        Ts [s] of the integral (0 without).
+    """
+
+    u_ref: np.ndarray
+    x_ref: np.ndarray
+    K: np.ndarray
+    K_int: np.ndarray
+    int_row: np.ndarray
+    integral: bool
+    sample_time: float
 
 
 class GainScheduleController:
@@ -83,6 +116,22 @@ class GainScheduleController:
             self._ts = float(sample_time)
         self.xi = 0.0
         self._last = None
+
+    def schedule_arrays(self) -> ScheduleArrays | None:
+        """The schedule as arrays, for the kernel's compiled loop (None for a subclass that
+        changes :meth:`command` or :meth:`applied`: its law is not this one)."""
+        cls = type(self)
+        if (cls.command is not GainScheduleController.command
+                or cls.applied is not GainScheduleController.applied):
+            return None
+        n2 = self.x_ref.shape[1]
+        T = self.u_ref.shape[0]
+        return ScheduleArrays(
+            np.ascontiguousarray(self.u_ref), np.ascontiguousarray(self.x_ref),
+            np.ascontiguousarray(self.K),
+            np.array(self._Ki, float) if self.integral else np.zeros(T),
+            np.array(self._c, float) if self.integral else np.zeros(n2),
+            bool(self.integral), float(self._ts) if self.integral else 0.0)
 
     def start(self, runs: int) -> None:
         """Reset the integral state for ``runs`` runs."""

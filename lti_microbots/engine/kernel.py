@@ -54,6 +54,7 @@ import numpy as np
 from ..base.errors import InputError
 from ..model.held import locate_contact
 from ..model.stepping import ETDStepper, saturate
+from . import compiled
 
 __all__ = ["LoopOutput", "run_loop"]
 
@@ -112,12 +113,21 @@ class LoopOutput:
         return out
 
 
-def _time_major(noise, R, n, p, key="noise"):
+def _checked(noise, R, n, p, key="noise"):
     noise = np.asarray(noise, float)
     if noise.shape != (R, n, p):
         raise InputError(key, f"array of shape {noise.shape}",
                          f"must have shape (runs, samples, outputs) = {(R, n, p)}")
-    return np.ascontiguousarray(np.moveaxis(noise, 0, -1))  # (n, p, R)
+    return noise
+
+
+def _arg(a, dtype=float):
+    """An argument of the compiled loop: C-contiguous and writeable (one numba signature)."""
+    return np.require(a, dtype, ("C", "W"))
+
+
+def _time_major(noise, R, n, p, key="noise"):
+    return np.ascontiguousarray(np.moveaxis(_checked(noise, R, n, p, key), 0, -1))  # (n, p, R)
 
 
 def run_loop(t, plant: ETDStepper, controller, x0, noise, *, estimator=None, measurement=None,
@@ -155,9 +165,13 @@ def run_loop(t, plant: ETDStepper, controller, x0, noise, *, estimator=None, mea
     accel : array_like (R, T, N), optional
         Unmodelled accelerations [m/s^2] on the true plants, held over each
         period.
-    lanes : "auto", "float" or "array"
+    lanes : "auto", "float", "array" or "compiled"
         "float" runs one run in plain Python floats (far less overhead);
-        "auto" takes it for one run without an estimator.
+        "compiled" runs the loop compiled by numba
+        (:mod:`lti_microbots.engine.compiled`: a controller with
+        ``schedule_arrays()`` fed the measured state); "auto" takes the
+        compiled loop where it applies and pays (its ``choose``), else floats
+        for one run without an estimator, else arrays. Same numbers on all.
     on_update : callable, optional
         ``on_update(k, x, x_hat)`` after each estimator update, with the true
         states (R, 2N) and the full estimate (R, n): for diagnostics (NEES).
@@ -180,8 +194,11 @@ def run_loop(t, plant: ETDStepper, controller, x0, noise, *, estimator=None, mea
     loop = _Loop(t, plant, controller, x0, estimator=estimator, measurement=measurement,
                  u_max=u_max, vf=vf, substeps=substeps, contact_distance=contact_distance,
                  lanes=lanes, on_update=on_update, sensing=sensing)
-    loop.prepare_inputs(noise, accel)
-    return loop.run()
+    out = loop.run_compiled(noise, accel)
+    if out is None:  # the numpy path (the reference; any controller and estimator)
+        loop.prepare_inputs(noise, accel)
+        out = loop.run()
+    return out
 
 
 class _Loop:
@@ -216,8 +233,8 @@ class _Loop:
             raise InputError("sensing", "period/delay", "a measurement schedule needs an "
                              "estimator with receive(k, y, taken): estimation.sensing")
         self.sensing = sensing
-        if lanes not in ("auto", "float", "array"):
-            raise InputError("lanes", lanes, "must be 'auto', 'float' or 'array'")
+        if lanes not in ("auto", "float", "array", "compiled"):
+            raise InputError("lanes", lanes, "must be 'auto', 'float', 'array' or 'compiled'")
         self.lanes = lanes
         self.plant, self.controller, self.estimator = plant, controller, estimator
         self.u_max, self.vf, self.substeps, self.on_update = u_max, vf, substeps, on_update
@@ -238,6 +255,55 @@ class _Loop:
         self.acc = None if accel is None else _time_major(accel, self.R, self.T, self.N,
                                                           "accel")
         self.advance = self.plant.advance_function(self.substeps, self.scalar)
+
+    def run_compiled(self, noise, accel) -> LoopOutput | None:
+        """The loop by :mod:`lti_microbots.engine.compiled`, or None where it does not apply.
+
+        It applies to a controller that gives its ``schedule_arrays()`` (the
+        gain schedule) fed the measured state, with ``lanes`` "auto" (when
+        :func:`~lti_microbots.engine.compiled.choose` takes it) or "compiled".
+        """
+        form = getattr(self.controller, "schedule_arrays", None)
+        arrays = None if form is None or self.estimator is not None else form()
+        if arrays is not None and (arrays.u_ref.shape[0] < self.T
+                                   or arrays.K.shape[1:] != (2 * self.N,)
+                                   or arrays.x_ref.shape[1:] != (2 * self.N,)):
+            arrays = None  # a schedule that does not fit the grid: the numpy path says so
+        if self.lanes == "compiled" and arrays is None:
+            raise InputError("lanes", "compiled", "runs a gain-schedule controller fed the "
+                             "measured state (no estimator); this loop has "
+                             + ("an estimator" if self.estimator is not None
+                                else f"controller {type(self.controller).__name__}"))
+        if arrays is None or self.lanes in ("float", "array") or not compiled.choose(
+                self.R, self.T, self.lanes == "compiled"):
+            return None
+        R, T, N, plant = self.R, self.T, self.N, self.plant
+        acc = (np.zeros((0, 0, 0)) if accel is None
+               else _arg(_checked(accel, R, T, N, "accel")))
+        xs, xh = np.empty((R, T, 2 * N)), np.empty((R, T, 2 * N))
+        u_cmd, u_app, sat = np.empty((R, T)), np.empty((R, T)), np.zeros((R, T), bool)
+        stop = np.empty(R, np.int64)
+        mats = np.stack([getattr(plant, f"{m}{c}") for m in ("E", "E2", "Q", "F1", "F2", "F3")
+                         for c in ("pv", "vv")])
+        self.controller.start(R)
+        compiled.compiled_loop()(
+            _arg(self.x), _arg(_checked(noise, R, T, 2 * N)), _arg(arrays.u_ref),
+            _arg(arrays.x_ref[:T]), _arg(arrays.K[:T]), _arg(arrays.K_int), _arg(arrays.int_row),
+            bool(arrays.integral), float(arrays.sample_time),
+            np.inf if self.u_max is None else float(self.u_max),
+            _arg(np.broadcast_to(np.asarray(self.vf, float), (R,))), acc, _arg(mats),
+            _arg(plant.a), _arg(plant.alpha), _arg(plant.e),
+            _arg(np.array(plant.pairs, np.int64).reshape(-1, 2), np.int64), int(self.substeps),
+            _arg(self.contact), xs, xh, u_cmd, u_app, sat, stop)
+        self.reached = np.full(R, T, int)
+        self.t_contact, self.g_contact = np.full(R, np.nan), np.full(R, np.nan)
+        self.status = ["completed"] * R
+        for r in np.flatnonzero(stop >= 0):
+            k = int(stop[r])
+            self._stop(r, xs[r, k], float(u_app[r, k]), k, None if accel is None else acc[r, k])
+            self.reached[r] = k + 1
+        return _finished(LoopOutput(self.t, xs, xh, None, u_cmd, u_app, sat, self.reached,
+                                    self.t_contact, self.g_contact, tuple(self.status)))
 
     def run(self) -> LoopOutput:
         """The loop of the module docstring."""
