@@ -31,18 +31,17 @@ from scipy.integrate import solve_ivp
 
 from ..base.errors import InputError
 from ..base.warnings import AccuracyWarning, warn
-from .gramians import (
+from .gramian_factor import (
     _GL8,
-    SingularGramianError,
     _as_ltv,
     _check_horizon,
     _check_rtol,
     _compute,
-    _frozen,
     _nodes,
     _scaled,
     _scales,
 )
+from .gramian_result import SingularGramianError, _frozen
 from .system import _check_method, _default_atol, _solve
 
 __all__ = ["MinimumEnergyInput", "minimum_energy_input", "SOLVE_LIMIT", "DEFAULT_TOL"]
