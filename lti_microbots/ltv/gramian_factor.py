@@ -15,7 +15,8 @@ import numpy as np
 
 from ..base.errors import ComputationError, InputError
 from .gramian_result import RESOLVED_FRACTION, GramianResult, _frozen
-from .system import LTVSystem, _default_atol, _solve
+from .integration import _default_atol, _solve
+from .system import LTVSystem
 
 __all__ = ["CHECK_FACTOR"]
 

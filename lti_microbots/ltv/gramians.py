@@ -103,7 +103,7 @@ from .gramian_result import (
     _frozen,
     format_condition,
 )
-from .system import _check_method
+from .integration import _check_method
 
 __all__ = [
     "GramianResult",

@@ -42,7 +42,7 @@ from .gramian_factor import (
     _scales,
 )
 from .gramian_result import SingularGramianError, _frozen
-from .system import _check_method, _default_atol, _solve
+from .integration import _check_method, _default_atol, _solve
 
 __all__ = ["MinimumEnergyInput", "minimum_energy_input", "SOLVE_LIMIT", "DEFAULT_TOL"]
 
