@@ -1,10 +1,11 @@
 """Time formulas ``f(t)``: safe parsing and exact differentiation.
 
 The reference gap ``[gap].expr`` of a scenario file is a formula in ``t``,
-untrusted input: :func:`parse_expression` (defined in
-:mod:`lti_microbots.numerics.formula_parser`, with :data:`T`, the allowed names
-and functions and the limits on size, depth and exponents) turns it into a
-sympy expression without ever evaluating the text.
+untrusted input: :func:`~lti_microbots.numerics.formula_parser.parse_expression`
+(defined in :mod:`lti_microbots.numerics.formula_parser`, with the time symbol
+:data:`~lti_microbots.numerics.formula_parser.T`, the allowed names and functions
+and the limits on size, depth and exponents) turns it into a sympy expression
+without ever evaluating the text.
 
 :class:`TimeFunction` wraps a parsed expression and evaluates it and its
 exact derivatives ("jets", see :mod:`lti_microbots.numerics.jets`) on numpy
@@ -108,7 +109,8 @@ class TimeFunction:
     Parameters
     ----------
     expr : sympy.Expr
-        Expression in :data:`T` only (e.g. from :func:`parse_expression`).
+        Expression in :data:`~lti_microbots.numerics.formula_parser.T` only (e.g. from
+        :func:`~lti_microbots.numerics.formula_parser.parse_expression`).
     text : str, optional
         The formula as written, quoted in error messages.
     max_order : int, optional
@@ -126,7 +128,8 @@ class TimeFunction:
     ------
     InputError
         If ``expr`` is not a sympy expression, depends on a symbol other
-        than :data:`T`, or ``max_order`` is not an integer >= 0.
+        than :data:`~lti_microbots.numerics.formula_parser.T`, or ``max_order`` is not an
+        integer >= 0.
 
     Notes
     -----
@@ -179,7 +182,7 @@ class TimeFunction:
         key: str = "gap.expr",
         max_order: int = 6,
     ) -> TimeFunction:
-        """Parse ``text`` with :func:`parse_expression` and wrap it.
+        """Parse ``text`` with :func:`.formula_parser.parse_expression` and wrap it.
 
         Parameters
         ----------
