@@ -37,7 +37,7 @@ PENDING: set[str] = set()
 
 #: Modules whose docstring Examples (doctests citing the paper's equations) are run.
 DOCTESTED = ["model.plant", "ltv.linearization", "ltv.controllability", "planning.trajectory",
-             "controllers.backstepping", "numerics.jets", "numerics.expressions",
+             "controllers.backstepping_paper", "numerics.jets", "numerics.expressions",
              "numerics.formula_parser",
              "model.parameters", "base.errors", "base.limits", "model.row", "ltv.system"]
 
