@@ -270,13 +270,15 @@ def observer_warnings(reference: Reference, design: FilterDesign, *,
         out.append(
             f"measurement model '{design.measurement.name}' observes the robots only weakly: "
             f"from {window:.3g} s of samples the Cramer-Rao std of (p1, p2) reaches "
-            f"({_fmt_mm(worst[0])}, {_fmt_mm(worst[1])}) mm, more than {WEAK_FRACTION:g} x the "
-            f"smallest reference gap ({gap * 1e3:.3g} mm), for windows starting at "
+            f"({std_mm_text(worst[0])}, {std_mm_text(worst[1])}) mm, more than "
+            f"{WEAK_FRACTION:g} x the smallest reference gap ({gap * 1e3:.3g} mm), "
+            "for windows starting at "
             + ", ".join(f"{v:.3g}" for v in starts[weak]) + " s")
     return out
 
 
-def _fmt_mm(v):
+def std_mm_text(v) -> str:
+    """A std [m] in mm to 3 digits; ``not resolved`` for None or NaN, ``inf`` when infinite."""
     if v is None or np.isnan(v):
         return "not resolved"
     return "inf" if not np.isfinite(v) else f"{v * 1e3:.3g}"

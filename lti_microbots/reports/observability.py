@@ -24,6 +24,7 @@ from ..estimation.observability import (
     ObservabilityAnalysis,
     analyze_observability,
     observer_warnings,
+    std_mm_text,
 )
 from ..planning.trajectory import plan_reference
 from .markdown import markdown_table
@@ -188,11 +189,11 @@ def observability_markdown(name: str, result: ObservabilityAnalysis,
             sl = np.array([[np.nan if v is None else v for v in r] for r in e["sliding_crlb"]])
             worst = np.max(np.where(np.isnan(sl[:, :2]), np.inf, sl[:, :2]), axis=1)
             k = int(np.argmax(worst))
-            row += [", ".join(_fmt_mm(v) for v in crlb[:2]) + " mm; "
-                    + ", ".join(_fmt_mm(v) for v in crlb[2:]) + " mm/s",
-                    ", ".join(_fmt_mm(v) for v in sl[k, :2]) + f" mm at t0 = "
+            row += [", ".join(std_mm_text(v) for v in crlb[:2]) + " mm; "
+                    + ", ".join(std_mm_text(v) for v in crlb[2:]) + " mm/s",
+                    ", ".join(std_mm_text(v) for v in sl[k, :2]) + f" mm at t0 = "
                     f"{e['sliding_t0'][k]:.3g} s",
-                    ", ".join(_fmt_mm(v) for v in np.nanmin(
+                    ", ".join(std_mm_text(v) for v in np.nanmin(
                         np.where(np.isnan(sl[:, :2]), np.inf, sl[:, :2]), axis=0)) + " mm",
                     " ".join(f"{v:.3g}" if ok else f"not resolved (< {b:.2g})" for v, ok, b in
                              zip(e["gramian"]["eigenvalues_computed"], e["gramian"]["resolved"],
@@ -223,12 +224,6 @@ def observability_markdown(name: str, result: ObservabilityAnalysis,
 
 def _fmt_g(v, digits=3):
     return "inf" if v is None else f"{v:.{digits}g}"
-
-
-def _fmt_mm(v):
-    if v is None or np.isnan(v):
-        return "not resolved"
-    return "inf" if not np.isfinite(v) else f"{v * 1e3:.3g}"
 
 
 def plot_observability(name: str, result: ObservabilityAnalysis, path) -> None:
