@@ -21,14 +21,13 @@ check its consistency.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from ..base.errors import ComputationError
 from ..model.parameters import Coefficients
 from ..model.plant import jacobian_state
 from ..model.stepping import ETDStepper
+from ..numerics.expm import quarter_norm_squarings
 from .filter_design import FilterDesign
 
 __all__ = ["expm_small", "linearized_transition", "process_noise", "TwoRobotEKF",
@@ -79,10 +78,7 @@ def expm_small(M, *, per_matrix: bool = False) -> np.ndarray:
             more = (s > j)[..., None, None]
             E = np.where(more, E @ E, E)
         return E
-    norm = float(np.max(np.sum(np.abs(M), axis=-2))) if M.size else 0.0
-    if not math.isfinite(norm):
-        raise ComputationError(f"matrix exponential of a non-finite matrix (1-norm {norm})")
-    s = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
+    s = quarter_norm_squarings(M)
     E = _taylor(M / 2.0**s)
     for _ in range(s):
         E = E @ E

@@ -13,6 +13,8 @@ augmented matrix.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = ["expm_batch", "phi_functions"]
@@ -67,6 +69,24 @@ def expm_batch(m, order: int = 14) -> np.ndarray:
         square = s > k  # only the matrices that were scaled this many times
         out = np.where(square[..., None, None], out @ out, out)
     return out
+
+
+def quarter_norm_squarings(M) -> int:
+    """Squarings ``s`` of scaling and squaring to 1-norm <= 1/4, one ``s`` for the whole batch.
+
+    ``s`` is the smallest integer >= 0 with ``||M / 2^s||_1 <= 1/4`` for the
+    largest column-sum norm of the batch ``M`` (..., n, n) (0 for an empty
+    batch): the scaling of the degree-12 Taylor exponentials of
+    :func:`lti_microbots.estimation.ekf.expm_small` and
+    :func:`lti_microbots.studies.atlas.gramian.expm_batch_ps`. Raises
+    :class:`~lti_microbots.base.errors.ComputationError` for non-finite entries.
+    """
+    norm = float(np.max(np.sum(np.abs(M), axis=-2))) if M.size else 0.0
+    if not math.isfinite(norm):
+        from ..base.errors import ComputationError
+
+        raise ComputationError(f"matrix exponential of a non-finite matrix (1-norm {norm})")
+    return max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
 
 
 def phi_functions(L, h: float):

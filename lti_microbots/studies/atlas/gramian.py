@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...base.errors import ComputationError, InputError
+from ...numerics.expm import quarter_norm_squarings
 
 __all__ = ["MagnusGramian", "expm_batch_ps", "magnus_reachability_gramian"]
 
@@ -66,10 +67,7 @@ def expm_batch_ps(M) -> np.ndarray:
         ``expm(M)`` for each matrix of the batch.
     """
     M = np.asarray(M, float)
-    norm = float(np.max(np.sum(np.abs(M), axis=-2))) if M.size else 0.0
-    if not math.isfinite(norm):
-        raise ComputationError(f"matrix exponential of a non-finite matrix (1-norm {norm})")
-    s = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
+    s = quarter_norm_squarings(M)
     X = M / 2.0**s
     eye = np.eye(M.shape[-1])
     X2 = X @ X
