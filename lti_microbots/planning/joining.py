@@ -98,6 +98,15 @@ def _join_correction(d: list[float], rate: float | None) -> sp.Expr:
     return sp.Add(*terms)
 
 
+def _join_time(key: str, join_time) -> float:
+    """``join_time`` [s] as a float if it is a finite number > 0 (errors name ``key``)."""
+    join_time = finite_number(key, join_time, "s")
+    if not join_time > 0:
+        raise InputError(key, join_time, "must be > 0 (the time at which the gap joins f(t))",
+                         "s")
+    return join_time
+
+
 def join_gap(gap: TimeFunction, g_init, *, join_time: float,
              key: str = "reference.join_time", rate: float | None = None) -> TimeFunction:
     """A gap g(t) that starts with prescribed derivatives and equals f(t) from ``join_time`` on.
@@ -164,10 +173,7 @@ def join_gap(gap: TimeFunction, g_init, *, join_time: float,
     hence a large reference input (u_r involves g'' for chi3 != 0 and the
     third derivative of g for chi3 = 0).
     """
-    join_time = finite_number(key, join_time, "s")
-    if not join_time > 0:
-        raise InputError(key, join_time, "must be > 0 (the time at which the gap joins f(t))",
-                         "s")
+    join_time = _join_time(key, join_time)
     if rate is not None:
         rate = finite_number("reference.join_rate", rate, "1/s")
         if not rate > 0:
@@ -270,10 +276,7 @@ def plan_from_state(coefficients: Coefficients, gap: TimeFunction, x0, *, durati
         and whatever :func:`plan_reference` refuses.
     """
     key = "reference.join_time"
-    join_time = finite_number(key, join_time, "s")
-    if not join_time > 0:
-        raise InputError(key, join_time, "must be > 0 (the time at which the gap joins f(t))",
-                         "s")
+    join_time = _join_time(key, join_time)
     try:
         state = np.asarray(x0, dtype=float)
     except (TypeError, ValueError):
