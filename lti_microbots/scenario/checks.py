@@ -9,6 +9,7 @@ names are private to the scenario package (nothing here is public API).
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import replace
 
 import numpy as np
@@ -61,6 +62,23 @@ _EXTENSION_TABLES = ("observer",)
 _DESIGN_UNITS = {"radius": "m", "density": "kg/m^3", "magnetization": "A/m",
                  "viscosity": "Pa.s", "a": "1/s", "alpha": "m/s^2 per T/m", "e": "m^5/s^2",
                  "contact_distance": "m", "e_matrix": "m^5/s^2", "contact_distances": "m"}
+
+
+@contextmanager
+def _keyed_under(table: str):
+    """Re-raise an :class:`InputError` of the block under ``<table>.<key>``.
+
+    An error whose key already starts with ``<table>.`` passes unchanged; any
+    other (a key of :mod:`.parameters`, e.g. ``e[0]``) is raised again as
+    ``<table>.<key>`` with the unit of that design key.
+    """
+    try:
+        yield
+    except InputError as exc:
+        if exc.key.startswith(f"{table}."):
+            raise
+        raise InputError(f"{table}.{exc.key}", exc.value, exc.rule,
+                         _DESIGN_UNITS.get(exc.key.split("[")[0], "")) from None
 
 
 def _number(key, value, unit="") -> float:
@@ -370,15 +388,10 @@ def _check_truth(tr: dict, coefficients, simulation) -> Coefficients | RowCoeffi
     if not row:
         contact = (_number("truth.contact_distance", tr["contact_distance"], "m")
                    if "contact_distance" in tr else coefficients.contact_distance)
-        try:
+        with _keyed_under("truth"):
             truth = Coefficients(_numbers("truth.a", tr["a"], 2, "1/s"),
                                  _numbers("truth.alpha", tr["alpha"], 2, "m/s^2 per T/m"),
                                  _numbers("truth.e", tr["e"], 2, "m^5/s^2"), contact)
-        except InputError as exc:
-            if exc.key.startswith("truth."):
-                raise
-            raise InputError(f"truth.{exc.key}", exc.value, exc.rule,
-                             _DESIGN_UNITS.get(exc.key.split("[")[0], "")) from None
         if simulation is not None and not (simulation.x0[0] - simulation.x0[1]
                                            > truth.contact_distance):
             raise InputError("simulation.x0", list(simulation.x0),
@@ -392,15 +405,10 @@ def _check_truth(tr: dict, coefficients, simulation) -> Coefficients | RowCoeffi
     em = tuple(_numbers(f"truth.e_matrix[{i}]", r, n, "m^5/s^2") for i, r in enumerate(em))
     contact = (_numbers("truth.contact_distances", tr["contact_distances"], n - 1, "m")
                if "contact_distances" in tr else coefficients.contact_distances)
-    try:
+    with _keyed_under("truth"):
         truth = RowCoefficients(_numbers("truth.a", tr["a"], n, "1/s"),
                                 _numbers("truth.alpha", tr["alpha"], n, "m/s^2 per T/m"),
                                 em, contact)
-    except InputError as exc:
-        if exc.key.startswith("truth."):
-            raise
-        raise InputError(f"truth.{exc.key}", exc.value, exc.rule,
-                         _DESIGN_UNITS.get(exc.key.split("[")[0], "")) from None
     if simulation is not None:
         x0 = simulation.x0
         for i in range(n - 1):

@@ -39,6 +39,7 @@ from .checks import (
     _check_maneuver,
     _check_simulation,
     _check_truth,
+    _keyed_under,
     _number,
     _numbers,
     _reference,
@@ -369,7 +370,7 @@ def _normalized_robots(nt: dict) -> tuple:
         raise InputError("normalized.e/e_matrix", "both" if "e" in nt else "neither",
                          "exactly one of e (two robots) and e_matrix (N x N) is required")
     coefficients = None
-    try:
+    with _keyed_under("normalized"):
         if "e" in nt:
             if n_rob != 2:
                 raise InputError("normalized.e", nt["e"], f"is for two robots; with N = "
@@ -388,12 +389,6 @@ def _normalized_robots(nt: dict) -> tuple:
             row = RowCoefficients(a, alpha, em)
             if n_rob == 2:
                 coefficients = row.pair()
-    except InputError as exc:
-        if exc.key.startswith("normalized."):
-            raise
-        base = exc.key.split("[")[0]
-        raise InputError(f"normalized.{exc.key}", exc.value, exc.rule,
-                         _DESIGN_UNITS.get(base, "")) from None
     return n_rob, coefficients, row
 
 
