@@ -55,7 +55,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..base.errors import InputError, describe_times
-from ..model.row import RowCoefficients
+from ..model.row import RowCoefficients, symbolic_interaction
 
 __all__ = [
     "MM",
@@ -100,14 +100,7 @@ def vector_fields(n: int):
     al = sp.symbols(f"alpha1:{n + 1}", positive=True)
     e = {(i, j): sp.Symbol(f"e{i + 1}_{j + 1}", nonnegative=True)
          for i in range(n) for j in range(n) if i != j}
-    acc = []
-    for i in range(n):
-        force = 0
-        for j in range(n):
-            if j != i:
-                d = p[i] - p[j] if i < j else p[j] - p[i]
-                force += (-1 if i < j else 1) * e[i, j] / d**4
-        acc.append(-a[i] * v[i] + force)
+    acc = [-a[i] * v[i] + symbolic_interaction(p, e, n, i) for i in range(n)]
     x = sp.Matrix(p + v)
     f = sp.Matrix(list(v) + acc)
     g = sp.Matrix([0] * n + list(al))
@@ -217,14 +210,8 @@ def casadi_bracket_function(n: int, params: tuple[float, ...], depth: int,
     e = dict(zip(pairs, params[2 * n:], strict=True))
     x = ca.SX.sym("x", 2 * n)
     u, vf = ca.SX.sym("u"), ca.SX.sym("vf")
-    acc = []
-    for i in range(n):
-        force = 0
-        for j in range(n):
-            if j != i and e[i, j] != 0.0:
-                d = x[i] - x[j] if i < j else x[j] - x[i]
-                force = force + (-1 if i < j else 1) * e[i, j] / d**4
-        acc.append(-a[i] * (x[n + i] - vf) + al[i] * u + force)
+    acc = [-a[i] * (x[n + i] - vf) + al[i] * u + symbolic_interaction(x, e, n, i)
+           for i in range(n)]
     drift = ca.vertcat(x[n:], *acc)
     g = ca.DM([0.0] * n + list(al))
     chain = [ca.SX(g)]

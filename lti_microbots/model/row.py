@@ -254,6 +254,24 @@ def _interaction(p: np.ndarray, e: np.ndarray) -> np.ndarray:
     return -np.sum(term, axis=-1)
 
 
+def symbolic_interaction(p, e, n: int, i: int):
+    """Dipole acceleration of robot ``i`` of ``n`` as an expression: sympy or CasADi ``p``.
+
+    ``sum_j -+ e_ij / d_ij^4`` over ``j != i`` with ``e_ij != 0`` (a symbolic
+    ``e_ij`` always counts), ``d_ij`` the distance of the ordered row
+    (``p_i - p_j`` for ``i < j``, ``p_j - p_i`` otherwise) and ``-`` for a robot
+    ``j`` behind ``i``: the term of :func:`_interaction`, written with scalar
+    operations so that it builds a symbolic expression. ``e[i, j]`` any
+    indexable by pairs (a dict, an array), ``p`` by ``0..n-1``; starts from 0.
+    """
+    force = 0
+    for j in range(n):
+        if j != i and e[i, j] != 0.0:
+            d = p[i] - p[j] if i < j else p[j] - p[i]
+            force = force + (-1 if i < j else 1) * e[i, j] / d**4
+    return force
+
+
 def dynamics(t, x, u, coefficients, *, vf=0.0) -> np.ndarray:
     """Right-hand side of the row's model.
 

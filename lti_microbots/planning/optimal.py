@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..base.errors import ComputationError, InputError
-from ..model.row import dynamics, gaps, state_names
+from ..model.row import dynamics, gaps, state_names, symbolic_interaction
 from .optimal_problem import OptimalControlProblem
 
 __all__ = [
@@ -97,15 +97,8 @@ def _rhs_scaled(c, u_max, vf):
 
     def rhs(X, z):
         P, V = X[:n], X[n:]
-        acc = []
-        for i in range(n):
-            force = 0
-            for j in range(n):
-                if j == i or e[i, j] == 0.0:
-                    continue
-                d = P[i] - P[j] if i < j else P[j] - P[i]  # > 0 in order
-                force = force + (-1.0 if i < j else 1.0) * e_mm[i, j] / d**4
-            acc.append(-a[i] * (V[i] - vf / SCALE) + alpha[i] * u_max / SCALE * z + force)
+        acc = [-a[i] * (V[i] - vf / SCALE) + alpha[i] * u_max / SCALE * z
+               + symbolic_interaction(P, e_mm, n, i) for i in range(n)]
         return ca.vertcat(V, *acc)
 
     return rhs
