@@ -245,6 +245,13 @@ _ERRORS = (InputError, ComputationError, FloatingPointError, ValueError, ZeroDiv
 
 
 
+def _contact_reason(out: dict) -> None:
+    """Robots that touch give the figures their ``reason`` (if no stage failed): the warning."""
+    if out["contact"] and out["reason"] is None:  # the robots would touch: no usable plan
+        out["reason"] = "planning: " + next(w for w in out["warnings"]
+                                            if w.startswith("contact"))
+
+
 def _stage_timer(timing: dict):
     """``lap(stage)``: store the seconds since the previous lap (or creation) under ``stage``."""
     clock = [time.perf_counter()]

@@ -46,6 +46,7 @@ from .figures import (
     MM_SCALING,
     AtlasSettings,
     GramianFigure,
+    _contact_reason,
     _reason,
     _stage_timer,
     gramian_figure,
@@ -270,8 +271,6 @@ def two_robot_figures(scenario, settings: AtlasSettings) -> dict:
     except _ERRORS as exc:
         if out["reason"] is None:
             out["reason"] = _reason("planning", exc)
-    if out["contact"] and out["reason"] is None:  # the robots would touch: no usable plan
-        out["reason"] = "planning: " + next(w for w in out["warnings"]
-                                            if w.startswith("contact"))
+    _contact_reason(out)
     lap("planning")
     return out

@@ -43,6 +43,7 @@ from .figures import (
     MM_SCALING,
     AtlasSettings,
     GramianFigure,
+    _contact_reason,
     _reason,
     _stage_timer,
     gramian_figure,
@@ -290,9 +291,7 @@ def row_figures(scenario, settings: AtlasSettings) -> dict:
     except _ERRORS as exc:
         out["reason"] = _reason("gramian", exc)
     lap("gramian")
-    if out["contact"] and out["reason"] is None:
-        out["reason"] = "planning: " + next(w for w in out["warnings"]
-                                            if w.startswith("contact"))
+    _contact_reason(out)
     return out
 
 
