@@ -26,10 +26,15 @@ def _exit_at_once(signum, frame):  # noqa: ARG001 - signal handler signature
     name = "SIGINT" if signum == signal.SIGINT else "SIGTERM"
     outputs = sys.modules.get("lti_microbots.reports.outputs")
     files = list(outputs.written_files()) if hasattr(outputs, "written_files") else []
-    what = (f"wrote {len(files)} file(s) before stopping: " + ", ".join(map(str, files))
-            if files else "no file was written")
-    os.write(2, f"lti-microbots: interrupted by {name}; {what}\n".encode(errors="replace"))
+    os.write(2, _stop_line(name, files).encode(errors="replace"))
     os._exit(128 + signum)
+
+
+def _stop_line(signal_name: str, files) -> str:
+    """The one line of an interruption by ``signal_name``: which files were written."""
+    what = (f"wrote {len(files)} file(s) before stopping: " + ", ".join(str(p) for p in files)
+            if files else "no file was written")
+    return f"lti-microbots: interrupted by {signal_name}; {what}\n"
 
 
 def _is_program() -> bool:
@@ -455,9 +460,13 @@ def _interrupted(signal_name: str) -> str:
         files = written_files()
     except BaseException:  # noqa: BLE001 - interrupted while importing it: nothing written
         files = []
-    what = (f"wrote {len(files)} file(s) before stopping: " + ", ".join(str(p) for p in files)
-            if files else "no file was written")
-    return f"lti-microbots: interrupted by {signal_name}; {what}\n"
+    return _stop_line(signal_name, files)
+
+
+def _stopped(signal_name: str) -> int:
+    """Write :func:`_interrupted` on stderr; the exit status, 130 (SIGINT) or 143 (SIGTERM)."""
+    sys.stderr.write(_interrupted(signal_name))
+    return 130 if signal_name == "SIGINT" else 143
 
 
 #: The scenario keys the library names in its errors, and the flags that set them: an error
@@ -552,11 +561,9 @@ def _entry(argv: list[str]) -> int:
             with command_recorded(shlex.join(["lti-microbots", *argv])):
                 return _main(argv)
         except Terminated:  # between the command's end and command_recorded's exit
-            sys.stderr.write(_interrupted("SIGTERM"))
-            return 143
+            return _stopped("SIGTERM")
     except KeyboardInterrupt:
-        sys.stderr.write(_interrupted("SIGINT"))
-        return 130
+        return _stopped("SIGINT")
     finally:
         if _is_program():  # the command is over: a late signal ends the process the
             for s in (signal.SIGINT, signal.SIGTERM):  # default way (no traceback)
@@ -589,8 +596,7 @@ def _main(argv: list[str]) -> int:
             except Exception as exc:  # noqa: BLE001 - the last-resort guard, one line
                 signame = _signal_behind(exc, Terminated, received())
                 if signame is not None:  # an extension's import turned the signal into
-                    sys.stderr.write(_interrupted(signame))  # its own ImportError
-                    return 130 if signame == "SIGINT" else 143
+                    return _stopped(signame)  # its own ImportError
                 if debug:
                     import traceback
 
@@ -601,14 +607,11 @@ def _main(argv: list[str]) -> int:
                 return 1
         late = received()  # a signal the interpreter dropped inside a finalizer
         if late is not None:
-            sys.stderr.write(_interrupted("SIGINT" if late == signal.SIGINT else "SIGTERM"))
-            return 130 if late == signal.SIGINT else 143
+            return _stopped("SIGINT" if late == signal.SIGINT else "SIGTERM")
         if code in (0, 3):  # the library's warnings, once each, on stderr
             log.report(sys.stderr)
         return code
     except KeyboardInterrupt:
-        sys.stderr.write(_interrupted("SIGINT"))
-        return 130
+        return _stopped("SIGINT")
     except Terminated:
-        sys.stderr.write(_interrupted("SIGTERM"))
-        return 143
+        return _stopped("SIGTERM")
