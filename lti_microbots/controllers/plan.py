@@ -19,13 +19,16 @@ import numpy as np
 __all__ = ["LoopPlan", "KalmanPlan", "frozen_array"]
 
 
-def frozen_array(value) -> np.ndarray | None:
-    """A read-only float copy of ``value`` (None stays None).
+def frozen_array(value, dtype=float) -> np.ndarray | None:
+    """A read-only copy of ``value``, float by default (None stays None).
 
     Parameters
     ----------
     value : array_like or None
         The data.
+    dtype : data-type or None, optional
+        Of the copy (default float; None: the one :func:`numpy.array` infers,
+        e.g. bool for the saturation flags of a run).
 
     Returns
     -------
@@ -34,7 +37,7 @@ def frozen_array(value) -> np.ndarray | None:
     """
     if value is None:
         return None
-    out = np.array(value, float)
+    out = np.array(value, dtype)
     out.flags.writeable = False
     return out
 

@@ -19,6 +19,7 @@ from types import MappingProxyType
 
 import numpy as np
 
+from ..controllers.plan import frozen_array
 from .statistics import error_statistics
 from .verdicts import CONVERGED_BOUND, summary_keys
 
@@ -55,14 +56,6 @@ def tracking_statistics(t, error, window) -> np.ndarray:
         sample falls in the window (:func:`~lti_microbots.engine.statistics.error_statistics`).
     """
     return error_statistics(t, error, window, "std")
-
-
-def _frozen(value):
-    if value is None:
-        return None
-    out = np.array(value)
-    out.flags.writeable = False
-    return out
 
 
 @dataclass(frozen=True)
@@ -120,7 +113,7 @@ class SimulationResult:
 
     def __post_init__(self):
         for name in ("t", "x", "x_ref", "x_meas", "u_cmd", "u", "saturated", "u_ref", "y"):
-            object.__setattr__(self, name, _frozen(getattr(self, name)))
+            object.__setattr__(self, name, frozen_array(getattr(self, name), None))
         object.__setattr__(self, "extra", MappingProxyType(dict(self.extra)))
         object.__setattr__(self, "stats_window", tuple(self.stats_window))
 
