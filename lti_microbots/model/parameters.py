@@ -115,6 +115,12 @@ def _is_pair(values) -> bool:
         return False
 
 
+def derived_error(exc: InputError) -> InputError:
+    """``exc`` about a coefficient derived from a design: key ``derived <key>``, rule + why."""
+    return InputError(f"derived {exc.key}", exc.value,
+                      f"{exc.rule} (the design values are out of range)")
+
+
 def _checked_items(key: str, values, rule: str) -> tuple[float, ...]:
     """The items of ``values`` as finite floats, each ``> 0`` (``rule="pos"``) or ``>= 0``
     (``"nonneg"``), else :class:`InputError` naming ``key[i]``."""
@@ -380,8 +386,7 @@ class Design(_RobotsInFluid):
             return Coefficients(tuple(a.tolist()), tuple(alpha.tolist()), tuple(e.tolist()),
                                 float(contact))
         except InputError as exc:
-            raise InputError(f"derived {exc.key}", exc.value,
-                             f"{exc.rule} (the design values are out of range)") from None
+            raise derived_error(exc) from None
 
 
 # ---------------------------------------------------------------------------

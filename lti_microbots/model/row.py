@@ -35,7 +35,7 @@ import numpy as np
 
 from ..base.errors import InputError
 from ..numerics import jets
-from .parameters import Coefficients, RowDesign, _checked_items
+from .parameters import Coefficients, RowDesign, _checked_items, derived_error
 
 if TYPE_CHECKING:  # python-control loads when a block is built (keeps the CLI start light)
     import control
@@ -123,8 +123,7 @@ class RowCoefficients:
             return cls(tuple(a.tolist()), tuple(alpha.tolist()), tuple(map(tuple, e.tolist())),
                        tuple(contact.tolist()))
         except InputError as exc:
-            raise InputError(f"derived {exc.key}", exc.value,
-                             f"{exc.rule} (the design values are out of range)") from None
+            raise derived_error(exc) from None
 
     @classmethod
     def from_coefficients(cls, c: Coefficients) -> RowCoefficients:
