@@ -35,7 +35,7 @@ import numpy as np
 
 from ..base.errors import InputError
 from ..numerics import jets
-from .parameters import Coefficients, RowDesign, _checked_items
+from .parameters import Coefficients, RowDesign, _checked_items, derived_error
 
 if TYPE_CHECKING:  # python-control loads when a block is built (keeps the CLI start light)
     import control
@@ -123,8 +123,7 @@ class RowCoefficients:
             return cls(tuple(a.tolist()), tuple(alpha.tolist()), tuple(map(tuple, e.tolist())),
                        tuple(contact.tolist()))
         except InputError as exc:
-            raise InputError(f"derived {exc.key}", exc.value,
-                             f"{exc.rule} (the design values are out of range)") from None
+            raise derived_error(exc) from None
 
     @classmethod
     def from_coefficients(cls, c: Coefficients) -> RowCoefficients:
@@ -252,6 +251,24 @@ def _interaction(p: np.ndarray, e: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         term = np.where(off, np.sign(d) * e / np.where(off, d, 1.0) ** 4, 0.0)
     return -np.sum(term, axis=-1)
+
+
+def symbolic_interaction(p, e, n: int, i: int):
+    """Dipole acceleration of robot ``i`` of ``n`` as an expression: sympy or CasADi ``p``.
+
+    ``sum_j -+ e_ij / d_ij^4`` over ``j != i`` with ``e_ij != 0`` (a symbolic
+    ``e_ij`` always counts), ``d_ij`` the distance of the ordered row
+    (``p_i - p_j`` for ``i < j``, ``p_j - p_i`` otherwise) and ``-`` for a robot
+    ``j`` behind ``i``: the term of :func:`_interaction`, written with scalar
+    operations so that it builds a symbolic expression. ``e[i, j]`` any
+    indexable by pairs (a dict, an array), ``p`` by ``0..n-1``; starts from 0.
+    """
+    force = 0
+    for j in range(n):
+        if j != i and e[i, j] != 0.0:
+            d = p[i] - p[j] if i < j else p[j] - p[i]
+            force = force + (-1 if i < j else 1) * e[i, j] / d**4
+    return force
 
 
 def dynamics(t, x, u, coefficients, *, vf=0.0) -> np.ndarray:
