@@ -1,8 +1,9 @@
 """The kernel's compiled loop (engine.compiled, numba) against the numpy path.
 
 The numpy path is the reference: the compiled loop must give the float
-lanes' numbers (the same operations in the same order, on the same libm) and
-the array lanes' to rounding, for 2 and 3 robots, one plant or one per run,
+lanes' and the array lanes' numbers bit for bit (the same basic operations
+in the same order; no ``pow``, whose vectorised numpy form rounds
+differently), for 2 and 3 robots, one plant or one per run,
 integral action, saturation, blood velocity, held accelerations and a
 contact stop; the plain-Python form of the same function (what numba
 compiles, run without numba) must give the compiled numbers; and the
@@ -103,12 +104,8 @@ def test_compiled_batch_equals_array_lanes_with_every_input(case):
     assert ar.status[3].startswith("contact at t = "), ar.status
     assert "completed" in ar.status[:3], ar.status
     assert_same_stops(co, ar)
-    for name in FIELDS:  # numpy's vectorised ** rounds differently in the last bits
-        a, b = getattr(co, name), getattr(ar, name)
-        assert_array_equal(np.isnan(a), np.isnan(b))
-        scale = np.nanmax(np.abs(b), axis=(0, 1))
-        assert_allclose(np.nan_to_num(a), np.nan_to_num(b), rtol=0,
-                        atol=float(np.max(scale)) * 1e-9, err_msg=name)
+    for name in FIELDS:  # basic operations only (no pow): equal to the last bit
+        assert_array_equal(getattr(co, name), getattr(ar, name), err_msg=name)
     # the runs really differ (not one run repeated)
     assert np.nanmax(np.abs(co.x[1, -1] - co.x[0, -1])) > 1e-7
 
@@ -189,7 +186,8 @@ def test_auto_goes_compiled_only_where_it_pays(monkeypatch):
     monkeypatch.delitem(__import__("sys").modules, "numba")  # as in a fresh process
     assert compiled.numpy_seconds(1, 25_000) < compiled.AUTO_SECONDS  # one sim1 run
     assert not compiled.choose(1, 25_000)
-    assert compiled.choose(1000, 25_000)  # a study
+    assert not compiled.choose(2, 10)  # a small batch
+    assert compiled.choose(1000, 5_000)  # a Monte Carlo batch
     for _ in range(2):  # the numpy time spent so far counts
         compiled.choose(1, 25_000)
     assert compiled._state["numpy_seconds"] >= compiled.AUTO_SECONDS

@@ -14,7 +14,7 @@ import control
 import numpy as np
 import pytest
 import scipy.linalg
-from numpy.testing import assert_allclose
+from numpy.testing import assert_allclose, assert_array_equal
 from scipy.integrate import solve_ivp
 
 from lti_microbots.base.errors import InputError
@@ -66,26 +66,6 @@ def loop(plan, params, x0, noise, **kw):
 # float lanes = array lanes
 
 
-def assert_lanes_agree(actual, desired):
-    """Two lane kinds of one run agree to rounding, against each component's scale.
-
-    Float lanes (math on Python floats) and array lanes (numpy ufuncs, which may round an
-    elementary function or a sum differently by an ulp) do the same arithmetic, so each
-    period adds at most about one ulp of a component's size (max |column|) to their
-    difference, and the stable loop carries it on: after k periods |diff| <= k eps max|col|
-    (measured: 0.12 eps max|col| per period on sim1). Not an elementwise rtol: a velocity
-    crossing zero (v2 = -0.0016 m/s, 1e-2 of its column's size) would need its own
-    ulps, which the column's rounding never had (issue 23).
-    """
-    actual, desired = np.asarray(actual), np.asarray(desired)
-    assert actual.shape == desired.shape
-    size = np.max(np.abs(desired), axis=0)
-    periods = np.arange(1, len(desired) + 1).reshape((-1,) + (1,) * (desired.ndim - 1))
-    allowed = periods * np.finfo(float).eps * np.maximum(size, np.finfo(float).tiny)
-    bad = np.abs(actual - desired) > allowed
-    assert not bad.any(), (np.argwhere(bad)[:5], (np.abs(actual - desired) / allowed).max())
-
-
 @pytest.mark.parametrize("kind", ["backstepping", "tvlqr"])
 def test_float_lanes_equal_array_lanes_alone_and_in_a_batch(plans, kind):
     s, by_kind = plans
@@ -105,7 +85,8 @@ def test_float_lanes_equal_array_lanes_alone_and_in_a_batch(plans, kind):
     assert batch.status[0] == "completed"
     for other in (ar, batch):
         for name in ("x", "x_hat", "u_cmd", "u"):
-            assert_lanes_agree(getattr(other, name)[0], getattr(fl, name)[0])
+            # + - * / only (the step writes (p_i - p_j)^-4 without pow): bit for bit
+            assert_array_equal(getattr(other, name)[0], getattr(fl, name)[0])
         assert np.array_equal(other.saturated[0], fl.saturated[0])
     # the other plants really are other runs (the batch is not one run repeated) ...
     assert np.max(np.abs(batch.x[1:, 1] - batch.x[0, 1])) > 1e-6
@@ -114,8 +95,8 @@ def test_float_lanes_equal_array_lanes_alone_and_in_a_batch(plans, kind):
         single = loop(plan, {k: v[r:r + 1] for k, v in params.items()}, x0[r:r + 1],
                       noise[r:r + 1], lanes="float")
         assert batch.status[r] == single.status[0]
-        assert_lanes_agree(batch.x[r], single.x[0])
-        assert_lanes_agree(batch.u[r], single.u[0])
+        assert_array_equal(batch.x[r], single.x[0])
+        assert_array_equal(batch.u[r], single.u[0])
 
 
 def test_float_lanes_refuse_a_batch_or_an_estimator():

@@ -61,16 +61,16 @@ def test_batch_equals_single_runs(short, plan, study):
         assert true.simulation.seed == study.inputs.noise_seed[i]
         assert_allclose(true.plant_coefficients.a, study.inputs.a[i], rtol=0)
         one = simulate(true, plan=plan)  # the single-run API (scalar engine)
-        # the same arithmetic on float and array lanes: rounding only, of a few eps per
-        # period (test_kernel.assert_lanes_agree); 1e-12 of these run-level sizes is room
+        # the same basic operations in the same order on every path (float lanes, array
+        # lanes, the compiled loop): bit for bit
         assert bool(out["completed"][i]) == one.completed
         assert out["alive_until"][i] == one.t.size
-        assert_allclose(out["final_error"][i], one.error[-1], rtol=1e-12, atol=1e-15)
-        assert_allclose(out["tracking_std"][i], one.tracking_std, rtol=1e-12, atol=1e-15)
+        assert_allclose(out["final_error"][i], one.error[-1], rtol=0, atol=0)
+        assert_allclose(out["tracking_std"][i], one.tracking_std, rtol=0, atol=0)
         assert out["saturation_fraction"][i] == one.saturation_fraction
-        assert_allclose(out["max_abs_u"][i], np.max(np.abs(one.u)), rtol=1e-12)
+        assert_allclose(out["max_abs_u"][i], np.max(np.abs(one.u)), rtol=0, atol=0)
         if not one.completed:
-            assert_allclose(out["contact_time"][i], one.contact_time, rtol=1e-12)
+            assert_allclose(out["contact_time"][i], one.contact_time, rtol=0, atol=0)
             assert one.contact_gap == pytest.approx(true.plant_coefficients.contact_distance)
         else:
             assert np.isnan(out["contact_time"][i])

@@ -13,7 +13,7 @@ over samples inside, with no Python work per step.
 The numpy path stays the reference: :func:`gain_schedule_loop` is plain
 Python and runs without numba (slowly; the tests run it so on small cases),
 and ``tests/test_compiled.py`` checks the compiled loop against the kernel's
-float and array lanes, bit for bit on this machine's libm.
+float and array lanes, bit for bit.
 
 Which path runs
 ---------------
@@ -21,17 +21,19 @@ Which path runs
 
 * ``LTI_MICROBOTS_COMPILED=0`` (or ``off``) in the environment: never;
   ``=1`` (or ``on``): always (an error if numba is missing);
-* otherwise ("auto"): when numba is installed and the work is worth its
+* otherwise ("auto"), when numba is installed and the work is worth its
   start (importing numba and loading its compiled loop take about 1 s, the
-  time of some 10^5 run-steps of the numpy path): the call is estimated at
-  :data:`AUTO_SECONDS` or more on the numpy path, or numba is already
-  loaded, or this process has already spent :data:`AUTO_SECONDS` in
-  compilable loops of the numpy path. A single ``simulate sim1`` (0.2 s)
-  stays on numpy; ``reproduce``, ``compare`` and the studies go compiled.
+  time of some 10^5 steps of the float lanes): the loop is estimated at
+  :data:`AUTO_SECONDS` or more on the numpy path (:func:`numpy_seconds`), or
+  numba is already loaded, or this process has already spent
+  :data:`AUTO_SECONDS` in such loops. A single ``simulate sim1`` (0.2 s)
+  stays on the float lanes; ``reproduce`` and ``compare`` go compiled after
+  their first runs, a Monte Carlo batch at once.
 
-The compiled loop gives the float lanes' numbers bit for bit, and the array
-lanes' to rounding (numpy's vectorised ``**`` rounds differently in the last
-bits), so the choice changes no number beyond rounding (the tests check it).
+The compiled loop gives the numpy path's numbers bit for bit, float lanes
+and array lanes alike (the same basic operations in the same order, no
+``pow``: see :func:`lti_microbots.model.stepping._accel_lines`), so the
+choice changes no number; the tests check it.
 """
 
 from __future__ import annotations
@@ -147,12 +149,13 @@ def compiled_loop():
     if fn is None:
         import numba
 
-        jit = numba.njit(cache=True, error_model="numpy")
         # the loop calls its helpers by their global names, which numba resolves when it
-        # compiles: the compiled helpers take the place of the Python ones
+        # compiles: the compiled helpers (inlined) take the place of the Python ones
         for name, helper in _HELPERS.items():
-            globals()[name] = jit(helper)
-        fn = _state["compiled"] = jit(gain_schedule_loop)
+            globals()[name] = numba.njit(cache=True, error_model="numpy",
+                                         inline="always")(helper)
+        fn = _state["compiled"] = numba.njit(cache=True, error_model="numpy")(
+            gain_schedule_loop)
     return fn
 
 
@@ -285,12 +288,15 @@ def _etdrk4(p, v, c, mats, e, q, pairs, work):
 
 
 def _accel(p, c, e, q, pairs, out):
-    """``out_i = c_i - sum_j sign(p_i - p_j) e_ij / (p_i - p_j)^4`` (the stepper's order)."""
+    """``out_i = c_i - sum_j sign(p_i - p_j) e_ij / (p_i - p_j)^4``: the stepper's operations
+    (``1 / ((d d)(d d))``, no ``pow``) in the stepper's order."""
     for i in range(p.shape[0]):
         out[i] = c[i]
     for k in range(pairs.shape[0]):
         i, j = pairs[k, 0], pairs[k, 1]
-        g = (p[i] - p[j]) ** -4.0
+        g = p[i] - p[j]
+        g = g * g
+        g = 1.0 / (g * g)
         out[i] = out[i] - e[q, i, j] * g
         out[j] = out[j] + e[q, j, i] * g
 

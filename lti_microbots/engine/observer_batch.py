@@ -127,8 +127,7 @@ def run_batch(plan: LoopPlan, coefficients: Coefficients, x0, noise,
     controller = loop_controller(plan)
     if design is None:
         out = run_loop(plan.t, stepper, controller, x, noise, u_max=plan.u_max, vf=vf,
-                       substeps=substeps, contact_distance=contact_distance, accel=accel_noise,
-                       lanes="array")
+                       substeps=substeps, contact_distance=contact_distance, accel=accel_noise)
         return BatchResult(plan.t, out.x, plan.x_ref, None, None, None, None, out.u,
                            out.saturated, out.alive_until, out.status, vf)
     nx = design.n

@@ -324,11 +324,13 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
         ETDRK4 steps per sample period.
     vf : float
         Blood velocity [m/s] seen by the true plants (the controller assumes 0).
-    engine : "auto", "vector" or "scalar"
+    engine : "auto", "vector", "scalar" or "compiled"
         "vector" steps all runs together on arrays; "scalar" runs one plant
-        in plain floats (far less overhead for a single run); "auto" takes
-        "scalar" when R = 1 without an estimator. Same code, same numbers (to
-        rounding).
+        in plain floats (far less overhead for a single run); "compiled" the
+        numba loop of :mod:`lti_microbots.engine.compiled` (a gain schedule
+        fed the measured state); "auto" takes the compiled loop where it
+        applies and pays, else "scalar" when R = 1 without an estimator.
+        Same numbers on all (to rounding).
     estimator : object, optional
         Observer-based feedback: the kernel's estimator protocol (batched), or
         a one-run estimator with ``update(k, t, y)`` / ``predict(k, u)`` (the
@@ -349,8 +351,8 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
         ``status`` (and ``y`` with an estimator; ``controller_reports``, one
         dict of summary fields per run, when the controller has ``report``).
     """
-    if engine not in ("auto", "vector", "scalar"):
-        raise InputError("engine", engine, "must be 'auto', 'vector' or 'scalar'")
+    if engine not in ("auto", "vector", "scalar", "compiled"):
+        raise InputError("engine", engine, "must be 'auto', 'vector', 'scalar' or 'compiled'")
     x = np.array(np.atleast_2d(x0), float)
     stepper = ETDStepper(params, plan.sample_time / substeps)
     if estimator is None and controller is None:
@@ -365,7 +367,7 @@ def simulate_batch(plan: LoopPlan, params, x0, noise, *, contact_distance=0.0,
         estimator = state_predictor(plan, plan.sensing, substeps=substeps)
     if estimator is not None and not hasattr(estimator, "start"):
         estimator = SingleRunEstimator(estimator, plan.t)
-    lanes = {"auto": "auto", "vector": "array", "scalar": "float"}[engine]
+    lanes = {"auto": "auto", "vector": "array", "scalar": "float", "compiled": "compiled"}[engine]
     if lanes == "float" and (x.shape[0] != 1 or stepper.plants != 1):
         raise InputError("engine", engine, "'scalar' runs a single plant (R = 1)")
     out = run_loop(plan.t, stepper, controller, x, noise, estimator=estimator,

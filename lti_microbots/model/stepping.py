@@ -180,10 +180,17 @@ class ETDStepper:
 
 
 def _accel_lines(n: int, pairs, p: str, out: str) -> list[str]:
-    """Source lines of ``out_i = c_i - sum_j sign(p_i - p_j) e_ij / (p_i - p_j)^4``."""
+    """Source lines of ``out_i = c_i - sum_j sign(p_i - p_j) e_ij / (p_i - p_j)^4``.
+
+    ``(p_i - p_j)^-4`` is ``1 / ((d d)(d d))``: basic operations only, which are
+    rounded alike on Python floats, numpy arrays and compiled code (``pow`` is
+    not: numpy's vectorised one differs from the C library's by an ulp), so one
+    run's numbers are the same to the last bit on every lane kind and in any
+    batch (:mod:`lti_microbots.engine.compiled` writes the same operations).
+    """
     lines = [f"{out}{i} = c{i}" for i in range(n)]
     for i, j in pairs:
-        lines += [f"g = ({p}{i} - {p}{j}) ** -4",
+        lines += [f"g = {p}{i} - {p}{j}", "g = g * g", "g = 1.0 / (g * g)",
                   f"{out}{i} = {out}{i} - e{i}_{j} * g",
                   f"{out}{j} = {out}{j} + e{j}_{i} * g"]
     return lines

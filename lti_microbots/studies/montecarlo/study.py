@@ -185,7 +185,7 @@ def run_chunk(task: ChunkTask) -> dict:
         noise[j] = measurement_noise(task.noise_std, n, int(inp.noise_seed[r]))
     res = simulate_batch(plan, inp.plants(sel), inp.x0[sel], noise,
                          contact_distance=inp.contact_distance[sel], substeps=task.substeps,
-                         engine="vector", vf=task.vf)
+                         vf=task.vf)
     del noise
     for j, r in enumerate(ok):
         m = int(res["alive_until"][j])
