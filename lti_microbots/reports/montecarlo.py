@@ -73,6 +73,12 @@ def study_text(result: StudyResult) -> str:
         f"success rule: {r.success_rule}",
         f"success rate: {100 * r.success_rate:.1f} % ({r.n_success}/{r.runs}; 95 % interval "
         f"{100 * lo:.1f} to {100 * hi:.1f} %); contact in {r.n_contact} run(s)",
+    ] + ([
+        f"gap rule: {r.gap_success_rule}",
+        f"gap-rule success rate: {100 * r.gap_success_rate:.1f} % ({r.n_gap_success}/{r.runs}; "
+        f"95 % interval {100 * r.gap_success_interval[0]:.1f} to "
+        f"{100 * r.gap_success_interval[1]:.1f} %)",
+    ] if r.gap_success_rate is not None else []) + [
         f"final position error (completed runs): median {_mm(r.final_position_error.median)} "
         f"mm, 5-95 % {_mm(r.final_position_error.p5)} to {_mm(r.final_position_error.p95)} mm",
         "verdicts: " + (", ".join(f"{k} {n}" for k, n in r.verdicts.items()) or "none"),
@@ -274,6 +280,12 @@ def study_markdown(result: StudyResult, *, images: dict | None = None) -> str:
              f"* **Success rate: {100 * r.success_rate:.1f} %** ({r.n_success}/{r.runs}, "
              f"Wilson 95 % interval {100 * lo:.1f} to {100 * hi:.1f} %); "
              f"{r.n_contact} run(s) touched.",
+             *([f"* Gap rule: {r.gap_success_rule}.",
+                f"* **Gap-rule success rate: {100 * r.gap_success_rate:.1f} %** "
+                f"({r.n_gap_success}/{r.runs}, Wilson 95 % interval "
+                f"{100 * r.gap_success_interval[0]:.1f} to "
+                f"{100 * r.gap_success_interval[1]:.1f} %)."]
+               if r.gap_success_rate is not None else []),
              f"* Elapsed {r.elapsed:.1f} s ({r.workers} worker(s), chunks of {r.chunk_size}).",
              ""]
     lines += ["## Success rate by position bound", "",

@@ -12,7 +12,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "replay": ("scenario_toml", "run_scenario", "replay_run"),
     "results": (
         "REPORT_BOUNDS", "Quantiles", "RunRecord", "StudyResult", "success_mask",
-        "wilson_interval", "assemble_study",
+        "gap_rms", "gap_success_mask", "wilson_interval", "assemble_study",
     ),
     "study": (
         "DEFAULT_POSITION_BOUND", "CHUNK_MEMORY", "MAX_CHUNK", "MonteCarloError", "ChunkTask",

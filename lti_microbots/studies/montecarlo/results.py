@@ -19,7 +19,7 @@ from .draws import RunInputs, physical_design
 from .replay import scenario_toml
 
 __all__ = ["REPORT_BOUNDS", "Quantiles", "RunRecord", "StudyResult", "success_mask",
-           "wilson_interval", "assemble_study"]
+           "gap_rms", "gap_success_mask", "wilson_interval", "assemble_study"]
 
 #: Bounds [m] of the success-rate-by-bound table of the reports.
 REPORT_BOUNDS = (0.5e-3, 1e-3, 2e-3, 5e-3)
@@ -106,6 +106,11 @@ class RunRecord:
         A scenario file of the run's **true** plant, initial state and noise
         seed; :func:`replay_run` with the nominal scenario reproduces the run
         (the controller keeps the nominal model).
+    gap_rms : tuple of N-1 floats
+        RMS over the stats window of each neighbouring gap minus its commanded
+        gap [m] (NaN: not reached).
+    gap_success : bool or None
+        Completed and every ``gap_rms`` within the bound (the gap rule).
     """
 
     index: int
@@ -121,6 +126,8 @@ class RunRecord:
     saturation_fraction: float
     max_abs_u: float
     scenario_toml: str = field(repr=False, default="")
+    gap_rms: tuple = ()
+    gap_success: bool | None = None
 
     @property
     def final_position_error(self) -> float:
@@ -135,7 +142,8 @@ class RunRecord:
                "final_position_error": _json(self.final_position_error),
                "tracking_std": _json(self.tracking_std),
                "saturation_fraction": self.saturation_fraction, "max_abs_u": self.max_abs_u,
-               "scenario_toml": self.scenario_toml}
+               "scenario_toml": self.scenario_toml,
+               "gap_rms": _json(self.gap_rms), "gap_success": self.gap_success}
         if self.design is None:
             out.pop("design")
         return out
@@ -195,6 +203,16 @@ class StudyResult:
         completed runs: the std hides a bias.
     verdicts : dict
         Number of runs per verdict (:mod:`lti_microbots.engine.verdicts`).
+    gap_success_rule : str
+        The gap rule, in words (:func:`gap_success_mask`).
+    n_gap_success : int
+        Runs that met the gap rule.
+    gap_success_rate : float or None
+        n_gap_success / runs (None: outcomes without ``gap_rms``).
+    gap_success_interval : tuple or None
+        Its Wilson 95 % interval.
+    gap_rms : Quantiles or None
+        Of the N-1 gap RMS errors [m] over the completed runs.
     """
 
     scenario: str
@@ -229,6 +247,11 @@ class StudyResult:
     tracking_bias: Quantiles | None = None
     tracking_rms: Quantiles | None = None
     verdicts: dict = field(default_factory=dict)
+    gap_success_rule: str = ""
+    n_gap_success: int = 0
+    gap_success_rate: float | None = None
+    gap_success_interval: tuple | None = None
+    gap_rms: Quantiles | None = None
 
     def success_rate_at(self, bound: float) -> float:
         """Share of runs that succeed with a different position bound [m]."""
@@ -271,6 +294,12 @@ class StudyResult:
             "sample_time": self.sample_time, "duration": self.duration,
             "worst_runs": [r.to_dict() for r in self.worst],
             "notes": list(self.notes),
+            "gap_success_rule": self.gap_success_rule,
+            "gap_success_rate": self.gap_success_rate,
+            "gap_success_interval95": (None if self.gap_success_interval is None
+                                       else list(self.gap_success_interval)),
+            "n_gap_success": self.n_gap_success,
+            "gap_rms": None if self.gap_rms is None else self.gap_rms.to_dict(),
         }
         if timing:
             out.update({"elapsed_s": self.elapsed, "workers": self.workers,
@@ -305,6 +334,54 @@ def success_mask(outputs: dict, bound: float) -> np.ndarray:
     with np.errstate(invalid="ignore"):
         return outputs["completed"] & np.all(np.isfinite(fe), axis=1) \
             & (np.max(np.abs(fe), axis=1) <= bound)
+
+
+def gap_rms(t, x, x_ref, window) -> np.ndarray:
+    """RMS over the stats window of each neighbouring gap minus the commanded gap.
+
+    Parameters
+    ----------
+    t : array_like (M,)
+        Sample times [s].
+    x : array_like (M, 2N)
+        The true state [p1..pN, v1..vN] [m, m/s].
+    x_ref : array_like (M, 2N)
+        The reference; its gaps ``p_ri - p_r,i+1`` are the commanded gaps [m].
+    window : tuple of 2 floats
+        The stats window [s].
+
+    Returns
+    -------
+    ndarray (N-1,)
+        Per neighbouring gap [m]; NaN when no sample falls in the window.
+    """
+    from ...engine.statistics import error_statistics
+
+    x, x_ref = np.asarray(x, float), np.asarray(x_ref, float)
+    n = x.shape[1] // 2
+    err = (x[:, : n - 1] - x[:, 1:n]) - (x_ref[:, : n - 1] - x_ref[:, 1:n])
+    return error_statistics(t, err, window, "rms")
+
+
+def gap_success_mask(outputs: dict, bound: float) -> np.ndarray:
+    """Which runs meet the gap rule with bound ``bound``.
+
+    Parameters
+    ----------
+    outputs : dict of ndarray
+        Per-run outcomes (``completed``, ``gap_rms`` R x N-1 [m]).
+    bound : float
+        Bound on every neighbouring gap's RMS error over the stats window [m].
+
+    Returns
+    -------
+    ndarray of bool (R,)
+        Completed, finite and every gap within the bound.
+    """
+    g = np.asarray(outputs["gap_rms"], float)
+    with np.errstate(invalid="ignore"):
+        return outputs["completed"] & np.all(np.isfinite(g), axis=1) \
+            & np.all(g <= bound, axis=1)
 
 
 def _verdict_counts(outputs, bound) -> dict:
@@ -375,7 +452,9 @@ def _record(scenario, inputs, outputs, i, spread, seed, controller=None,
         tuple(outputs["tracking_std"][i].tolist()), float(outputs["saturation_fraction"][i]),
         float(outputs["max_abs_u"][i]),
         scenario_toml(scenario, inputs, int(i), spread=spread, seed=seed, controller=controller,
-                      observer=observer))
+                      observer=observer),
+        tuple(outputs["gap_rms"][i].tolist()) if "gap_rms" in outputs else (),
+        bool(outputs["gap_success"][i]) if "gap_success" in outputs else None)
 
 
 def assemble_study(scenario, inputs: RunInputs, outputs: dict, *, runs, spread, x0_spread,
@@ -448,7 +527,19 @@ def assemble_study(scenario, inputs: RunInputs, outputs: dict, *, runs, spread, 
         distribution += f"; x0 = x0_nom (1 + {x0_spread:g} z) per component"
     rule = (f"completed (no contact, finite state) and max_i |p_i(T) - p_ri(T)| <= "
             f"{position_bound:g} m at the last sample")
+    has_gap = "gap_rms" in outputs
+    gap_ok = outputs.get("gap_success")
+    if has_gap and gap_ok is None:
+        gap_ok = gap_success_mask(outputs, position_bound)
+    n_gap = int(np.count_nonzero(gap_ok)) if has_gap else 0
+    gap_rule = (f"completed (no contact, finite state) and, for every neighbouring gap, "
+                f"the RMS over the stats window of (gap - commanded gap) <= "
+                f"{position_bound:g} m") if has_gap else ""
     return StudyResult(
+        gap_success_rule=gap_rule, n_gap_success=n_gap,
+        gap_success_rate=n_gap / runs if has_gap else None,
+        gap_success_interval=wilson_interval(n_gap, runs) if has_gap else None,
+        gap_rms=Quantiles.of(outputs["gap_rms"][completed]) if has_gap else None,
         scenario=scenario.name, runs=runs, spread=spread, x0_spread=x0_spread, seed=seed,
         position_bound=position_bound, distribution=distribution, success_rule=rule,
         n_success=n_success, n_completed=int(np.count_nonzero(completed)),

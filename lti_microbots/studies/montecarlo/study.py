@@ -19,6 +19,14 @@ A run succeeds when it completes (no contact, the state stays finite) and
 its final position errors satisfy ``max_i |p_i(T) - p_ri(T)| <= bound``
 (true state, not measured; default 1 mm, :data:`DEFAULT_POSITION_BOUND`).
 A run that touches is a failure; it never stops the study.
+
+Beside it, the **gap rule** (``gap_success_*`` keys): the run completes and,
+for every neighbouring pair, the RMS over the stats window of the gap
+``p_i - p_i+1`` minus the commanded gap (the reference's gap, f(t) of the
+scenario) is at most the same bound. It asks whether the pair holds the gap it
+was commanded, wherever the pair is; the position rule also asks that it be
+at the nominal reference's positions, which a mis-modelled pair cannot do
+with one input (docs/adaptive.md).
 """
 
 from __future__ import annotations
@@ -56,6 +64,8 @@ from .results import (  # noqa: F401 - re-exported
     RunRecord,
     StudyResult,
     assemble_study,
+    gap_rms,
+    gap_success_mask,
     success_mask,
     wilson_interval,
 )
@@ -139,7 +149,7 @@ class ChunkTask:
 
 _OUTPUT_KEYS = ("alive_until", "completed", "contact_time", "final_error", "tracking_std",
                 "saturation_fraction", "max_abs_u", "tracking_bias", "tracking_rms",
-                "initial_error")
+                "initial_error", "gap_rms")
 
 
 def run_chunk(task: ChunkTask) -> dict:
@@ -162,7 +172,9 @@ def run_chunk(task: ChunkTask) -> dict:
         ``completed``, ``contact_time`` [s] (NaN: none), ``final_error`` and
         ``tracking_std``, ``tracking_bias``, ``tracking_rms`` (R x 2N, [p1..pN,
         v1..vN] in m and m/s), ``saturation_fraction`` [-], ``max_abs_u`` [T/m],
-        ``initial_error`` (max_i |p_i - p_ri| at t = 0 [m], for the verdicts).
+        ``initial_error`` (max_i |p_i - p_ri| at t = 0 [m], for the verdicts),
+        ``gap_rms`` (R x N-1 [m]: per neighbouring gap, the RMS over the stats window
+        of the gap minus the reference's gap, :func:`gap_rms`).
     """
     inp, plan = task.inputs, task.plan
     R, n = len(inp), plan.t.size
@@ -173,6 +185,7 @@ def run_chunk(task: ChunkTask) -> dict:
            "tracking_std": np.full((R, 2 * N), np.nan), "saturation_fraction": np.zeros(R),
            "max_abs_u": np.zeros(R), "tracking_bias": np.full((R, 2 * N), np.nan),
            "tracking_rms": np.full((R, 2 * N), np.nan),
+           "gap_rms": np.full((R, N - 1), np.nan),
            "initial_error": np.max(np.abs(inp.x0[:, :N] - plan.x_ref[0, :N]), axis=1)}
     gaps = inp.x0[:, :N - 1] - inp.x0[:, 1:N]  # every neighbour gap above its contact
     ok = np.flatnonzero(np.all(gaps > inp.contact_distance.reshape(R, N - 1), axis=1))
@@ -198,6 +211,7 @@ def run_chunk(task: ChunkTask) -> dict:
         out["tracking_std"][r] = tracking_statistics(plan.t[:m], err, task.window)
         out["tracking_bias"][r] = error_statistics(plan.t[:m], err, task.window, "mean")
         out["tracking_rms"][r] = error_statistics(plan.t[:m], err, task.window, "rms")
+        out["gap_rms"][r] = gap_rms(plan.t[:m], res["x"][j, :m], plan.x_ref[:m], task.window)
         out["saturation_fraction"][r] = float(np.mean(res["saturated"][j, :m]))
         out["max_abs_u"][r] = float(np.max(np.abs(res["u"][j, :m])))
     return out
@@ -327,6 +341,7 @@ def run_study(scenario, runs: int = 100, spread: float = 0.05, *, x0_spread: flo
     parts = execute_chunks(tasks, executor, workers, progress)
     outputs = {k: np.concatenate([parts[s][k] for s in starts]) for k in _OUTPUT_KEYS}
     outputs["success"] = success_mask(outputs, position_bound)
+    outputs["gap_success"] = gap_success_mask(outputs, position_bound)
     notes = []
     if "observer" in scenario.extensions and not get_kind(plan.kind).measures:
         notes.append("the scenario's [observer] table is ignored: the study feeds back the "

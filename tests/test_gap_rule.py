@@ -1,0 +1,66 @@
+"""The Monte Carlo gap rule (issue 19, item 6), checked by independent routes."""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from lti_microbots import load_scenario
+from lti_microbots.studies.montecarlo.results import gap_rms, gap_success_mask
+from lti_microbots.studies.montecarlo.study import replay_run, run_study
+
+
+@pytest.fixture(scope="module")
+def study():
+    s = load_scenario("sim1").with_controller(kind="tvlqr")
+    return s, run_study(s, 4, 0.05, seed=3, controller="tvlqr", worst=4)
+
+
+def test_gap_rms_of_a_replayed_run_against_numpy(study):
+    """The study's gap RMS of each run = numpy on the replayed run against f(t) itself."""
+    s, r = study
+    lo, hi = s.simulation.stats_window
+    checked = 0
+    for rec in r.worst:
+        res = replay_run(s, rec)
+        sel = (res.t >= lo - 1e-12) & (res.t <= hi + 1e-12)
+        if not rec.completed:
+            continue
+        gap = res.x[sel, 0] - res.x[sel, 1]
+        f = np.asarray(s.gap(res.t[sel]), float)  # the scenario's commanded gap, not x_ref
+        direct = np.sqrt(np.mean((gap - f) ** 2))
+        assert_allclose(rec.gap_rms[0], direct, rtol=1e-9, atol=1e-12)
+        assert_allclose(r.outputs["gap_rms"][rec.index, 0], direct, rtol=1e-9, atol=1e-12)
+        assert rec.gap_success == (direct <= r.position_bound)
+        checked += 1
+    assert checked >= 2
+
+
+def test_gap_rule_keys_and_rate(study):
+    _, r = study
+    s = r.summary()
+    ok = r.outputs["completed"] & (r.outputs["gap_rms"][:, 0] <= r.position_bound)
+    assert s["n_gap_success"] == int(ok.sum())
+    assert_allclose(s["gap_success_rate"], ok.mean(), rtol=0, atol=0)
+    lo, hi = s["gap_success_interval95"]
+    assert lo <= s["gap_success_rate"] <= hi
+    assert "commanded gap" in s["gap_success_rule"]
+    for key in ("success_rate", "success_rule", "n_success", "success_interval95"):
+        assert key in s  # the nominal rule's keys are kept
+    assert s["success_rate"] == r.n_success / r.runs
+
+
+def test_gap_rms_by_hand():
+    """Three robots, a constant offset on each gap: the RMS is that offset."""
+    t = np.linspace(0.0, 1.0, 11)
+    x_ref = np.zeros((11, 6))
+    x_ref[:, 0], x_ref[:, 1], x_ref[:, 2] = 0.02, 0.01, 0.0
+    x = x_ref.copy()
+    x[:, 0] += 3e-3          # gap 1 off by 3 mm
+    x[:, 2] -= 4e-4 * t      # gap 2 off by 0.4 mm t
+    got = gap_rms(t, x, x_ref, (0.5, 1.0))
+    tt = t[t >= 0.5]
+    assert_allclose(got, [3e-3, np.sqrt(np.mean((4e-4 * tt) ** 2))], rtol=1e-12)
+    out = {"completed": np.array([True, True, False]),
+           "gap_rms": np.array([got, [1e-4, np.nan], [1e-4, 1e-4]])}
+    assert gap_success_mask(out, 1e-3).tolist() == [False, False, False]
+    assert gap_success_mask(out, 4e-3).tolist() == [True, False, False]
