@@ -404,6 +404,7 @@ class AdaptiveController:
         self.K_int, self.int_row = plan.K_int, plan.int_row
         self.ts = plan.sample_time
         self.replan = bool(e.replan)
+        self.target = getattr(e, "target", "positions")  # adapt_target (gap_target.py)
 
     def start(self, runs: int) -> None:
         """Reset the design points, the integral state and the counters."""
@@ -413,6 +414,9 @@ class AdaptiveController:
         self.xi = np.zeros(runs)
         self._last = np.zeros(runs)
         self.delta = np.zeros(runs)
+        self.common = np.zeros(runs)  # adapt_target = "gap": common-mode shift [m] ...
+        self.dv = np.zeros(runs)  # ... and velocity shift [m/s] of the re-planned reference
+        self.settled_at = np.full(runs, np.inf)  # ... from when the estimate had settled [s]
 
     def _redesign(self) -> None:
         if self.dK is None or not self.identifiable.any():
@@ -432,6 +436,10 @@ class AdaptiveController:
     def command(self, k: int, x):
         """u_cmd at sample ``k`` from the estimate lanes ``x`` (arrays (R,))."""
         th = np.nan_to_num(self.est.theta, nan=0.0, posinf=0.0, neginf=0.0)
+        if self.target == "gap":
+            from .gap_target import gap_command
+
+            return gap_command(self, k, x, th)
         xr = self.x_ref[k]
         if self.replan:
             with np.errstate(all="ignore"):
@@ -573,6 +581,9 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
                              np.full(len(names), PARAM_WALK), np.asarray(plan.x_ref[0], float),
                              P0, plan.sample_time)
     ident = identifiability(design, plan.t, plan.x_ref, plan.feedforward)
+    from .gap_target import check_target
+
+    target = check_target(ctl.option("adapt_target") if hasattr(ctl, "option") else None)
     schedule = getattr(ctl, "adapt_schedule", None)
     dK = gain_sensitivities(plan.reference, plan.t, names, ctl) if schedule else None
     return AdaptivePlan(design, m.H, m.R, tuple(m.std), m.name, design.x_prior, dK,
@@ -580,7 +591,7 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
                         f"augmented EKF on '{m.name}' estimating {', '.join(names)} (prior "
                         f"spread {spread:g}, vf std {vf_std:g} m/s); tvlqr re-planned at the "
                         "estimate every sample, gains re-designed by the rule",
-                        tuple(ident.warnings))
+                        tuple(ident.warnings), target=target)
 
 
 def adaptive_loop(plan):
@@ -688,6 +699,10 @@ class AdaptivePlan:
         Parameters not identifiable along the reference.
     replan : bool
         Re-plan the feedforward at the estimate every sample.
+    target : str
+        ``[controller] adapt_target``: ``"positions"`` (hold the nominal
+        reference's positions with a gap offset) or ``"gap"`` (hold the commanded
+        gap at the estimated plant's velocity, :mod:`.gap_target`).
     """
 
     design: AugmentedDesign
@@ -702,6 +717,7 @@ class AdaptivePlan:
     describe: str = ""
     warnings: tuple = ()
     replan: bool = True
+    target: str = "positions"
 
     def build(self, plan, *, substeps: int = 4):
         """The augmented EKF of the plan (the controller reading it comes from the runner)."""

@@ -422,6 +422,14 @@ NMPC_OPTIONS = (
                "time bound: a solve may not return)"),
 )
 
+#: The ``[controller]`` keys of the ``adaptive`` kind beyond the common ``adapt*`` ones.
+ADAPTIVE_OPTIONS = (
+    OptionSpec("adapt_target", choice_check(("positions", "gap")), "positions",
+               "what the re-plan holds: positions (the nominal reference's positions with the "
+               "gap offset the estimated plant needs, default) or gap (the commanded gap at "
+               "the velocity the estimated plant holds it with; docs/adaptive.md)"),
+)
+
 _PKG = "lti_microbots.controllers"
 
 #: The built-in kinds, registered on first use of the registry.
@@ -442,7 +450,8 @@ BUILTIN_KINDS = (
         "adaptive", f"{_PKG}.adaptive:plan_adaptive",
         description="tvlqr re-planned on an augmented EKF's estimate of a, alpha, e and vf",
         measures=True, sensing=False, runner=f"{_PKG}.adaptive:adaptive_runner",
-        summary=f"{_PKG}.adaptive:adaptive_summary", in_compare=False),
+        summary=f"{_PKG}.adaptive:adaptive_summary", in_compare=False,
+        options=ADAPTIVE_OPTIONS),
     ControllerKind(
         "nmpc", f"{_PKG}.nmpc:plan_nmpc",
         description="receding horizon on the nonlinear model (6): |u| <= u_max, gaps above "

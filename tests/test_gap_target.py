@@ -1,0 +1,127 @@
+"""Holding the commanded gap (issue 19, item 6): the force balance, the floor, the re-plan."""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy.integrate import solve_ivp
+
+from lti_microbots import load_scenario
+from lti_microbots.base.errors import InputError
+from lti_microbots.controllers.gap_target import check_target, gap_floor, held_gap, replan_gap
+from lti_microbots.engine.simulation import prepare_loop
+from lti_microbots.model.plant import scalar_dynamics
+from lti_microbots.studies.montecarlo.draws import draw_runs
+from lti_microbots.studies.montecarlo.study import replay_run, run_study
+
+
+@pytest.fixture(scope="module")
+def sim1():
+    s = load_scenario("sim1")
+    return s, prepare_loop(s.with_controller(kind="adaptive"), kind="adaptive")
+
+
+def test_held_gap_at_nominal_is_the_planned_steady_reference(sim1):
+    """Independent route: the planner's feedforward and velocity at the steady end of f."""
+    s, plan = sim1
+    c = s.coefficients
+    f = plan.x_ref[-1, 0] - plan.x_ref[-1, 1]
+    u, w = held_gap(np.array(c.a), np.array(c.alpha), np.array(c.e), f)
+    assert_allclose(u, plan.feedforward[-1], rtol=1e-8)
+    assert_allclose(w, plan.x_ref[-1, 2], rtol=1e-8)
+
+
+def _open_loop(inp, r, u, gap, w, T=1.0):
+    plant = {"a": inp.a[r], "alpha": inp.alpha[r], "e": inp.e[r]}
+    f = scalar_dynamics(plant, float(u))
+    return solve_ivp(f, (0.0, T), [gap, 0.0, w, w], rtol=1e-11, atol=1e-13)
+
+
+def test_floor_holdable_draws_hold_the_gap_open_loop(sim1):
+    """Each drawn plant, put on (f, w) with u held at the floor's input, keeps the gap."""
+    s, plan = sim1
+    inp = draw_runs(s, 6, 0.05, seed=0)
+    fl = gap_floor(inp, plan.t, plan.x_ref, s.simulation.stats_window, s.controller.u_max)
+    assert fl["holdable"].all() and fl["share"] == 1.0
+    f = plan.x_ref[-1, 0] - plan.x_ref[-1, 1]
+    for r in range(len(inp)):
+        sol = _open_loop(inp, r, fl["u"][r], f, fl["w"][r])
+        gap = sol.y[0] - sol.y[1]
+        assert_allclose(gap, f, atol=1e-9, rtol=0)
+        assert_allclose(sol.y[2:], fl["w"][r], atol=1e-9, rtol=0)
+
+
+def test_floor_unholdable_with_a_small_limit(sim1):
+    """With u_max below the needed |u| no draw is holdable; at the bound the gap leaves f."""
+    s, plan = sim1
+    inp = draw_runs(s, 4, 0.05, seed=0)
+    need = np.abs(gap_floor(inp, plan.t, plan.x_ref, (3.0, 5.0), None)["u"])
+    u_max = 0.5 * need.min()
+    fl = gap_floor(inp, plan.t, plan.x_ref, (3.0, 5.0), u_max)
+    assert not fl["holdable"].any() and fl["share"] == 0.0
+    f = plan.x_ref[-1, 0] - plan.x_ref[-1, 1]
+    for r in range(len(inp)):
+        u = np.sign(fl["u"][r]) * u_max  # the admissible input nearest the needed one
+        sol = _open_loop(inp, r, u, f, fl["w"][r], T=0.5)
+        assert np.max(np.abs(sol.y[0] - sol.y[1] - f)) > 1e-3
+
+
+def test_replan_gap_zero_at_nominal_and_the_true_balance_at_the_truth(sim1):
+    s, plan = sim1
+    d = plan.estimator.design
+    xr, u0 = plan.x_ref[-1], float(plan.feedforward[-1])
+    du, dv = replan_gap(np.zeros((1, d.m)), d, xr, u0)
+    assert du[0] == 0.0 and dv[0] == 0.0
+    inp = draw_runs(s, 5, 0.05, seed=1)
+    c = s.coefficients
+    th = np.zeros((len(inp), d.m))
+    for j, n in enumerate(d.names):
+        if n != "vf":
+            th[:, j] = np.log(getattr(inp, n[:-1])[:, int(n[-1]) - 1]
+                              / getattr(c, n[:-1])[int(n[-1]) - 1])
+    du, dv = replan_gap(th, d, xr, u0)
+    u, w = held_gap(inp.a, inp.alpha, inp.e, xr[0] - xr[1])
+    assert_allclose(u0 + du, u, rtol=1e-9)
+    assert_allclose(xr[2] + dv, w, rtol=1e-9)
+
+
+def test_adapt_target_key():
+    s = load_scenario("sim1")
+    assert check_target(None) == "positions"
+    with pytest.raises(InputError, match="controller.adapt_target"):
+        s.with_controller(kind="adaptive", options={"adapt_target": "gaps"})
+    with pytest.raises(InputError, match="controller.adapt_target"):
+        s.with_controller(kind="adaptive", options={"adapt_target": 1})
+    v = s.with_controller(kind="adaptive", options={"adapt_target": "gap"})
+    assert v.to_dict()["controller"]["adapt_target"] == "gap"
+    plan = prepare_loop(v, kind="adaptive")
+    assert plan.estimator.target == "gap"
+
+
+def test_default_target_unchanged():
+    """No key and ``positions`` give the same runs bit for bit (the replay files differ
+    by the key itself)."""
+    s = load_scenario("sim1").with_simulation(duration=0.5, stats_window=(0.3, 0.5))
+    a = run_study(s.with_controller(kind="adaptive"), 2, 0.05, seed=0, controller="adaptive")
+    b = run_study(s.with_controller(kind="adaptive", options={"adapt_target": "positions"}),
+                  2, 0.05, seed=0, controller="adaptive")
+    assert set(a.outputs) == set(b.outputs)
+    for k in a.outputs:
+        assert np.array_equal(a.outputs[k], b.outputs[k], equal_nan=True), k
+
+
+def test_gap_target_brings_the_pair_onto_the_gap_at_its_own_velocity():
+    """Closed loop on drawn plants: the gap held within 1 mm RMS, at the velocity the
+    TRUE plant holds it with (held_gap with the true coefficients)."""
+    s = load_scenario("sim1").with_controller(kind="adaptive",
+                                              options={"adapt_target": "gap"})
+    r = run_study(s, 3, 0.05, seed=0, controller="adaptive", worst=3)
+    assert r.n_gap_success == 3
+    for rec in r.worst:
+        res = replay_run(s, rec)
+        c = rec.coefficients
+        _, w = held_gap(np.array(c["a"]), np.array(c["alpha"]), np.array(c["e"]),
+                        res.x_ref[-1, 0] - res.x_ref[-1, 1])
+        assert_allclose(res.x[-1, 2:4], w, atol=2e-4, rtol=0)  # within 0.2 mm/s
+        assert_allclose(res.x[-1, 0] - res.x[-1, 1], res.x_ref[-1, 0] - res.x_ref[-1, 1],
+                        atol=1e-4, rtol=0)
+        assert rec.gap_rms[0] <= 1e-3
