@@ -103,6 +103,7 @@ def main(argv=None):
         write_json(out / "gap_rule.json", {"command": cmd, "elapsed_s": elapsed, "rows": rows})
         write_text(out / "gap_rule.md", render(rows, spreads, args.runs, cmd, elapsed))
     print(f"wrote {out / 'gap_rule.md'} ({elapsed:.0f} s)")
+    return rows
 
 
 def _pct(v):

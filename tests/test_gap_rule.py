@@ -64,3 +64,26 @@ def test_gap_rms_by_hand():
            "gap_rms": np.array([got, [1e-4, np.nan], [1e-4, 1e-4]])}
     assert gap_success_mask(out, 1e-3).tolist() == [False, False, False]
     assert gap_success_mask(out, 4e-3).tolist() == [True, False, False]
+
+
+def test_gap_rule_report_tiny(tmp_path):
+    """analysis/gap_rule_report.py on 2 draws: its floor row is gap_floor of those draws."""
+    import importlib.util
+    from pathlib import Path
+
+    from lti_microbots.controllers.gap_target import gap_floor
+    from lti_microbots.engine.simulation import prepare_loop
+    from lti_microbots.studies.montecarlo.draws import draw_runs
+
+    path = Path(__file__).resolve().parents[1] / "analysis" / "gap_rule_report.py"
+    spec = importlib.util.spec_from_file_location("gap_rule_report", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rows = mod.main(["--runs", "2", "--spreads", "0.01", "--out", str(tmp_path)])
+    assert len(rows) == 1 + len(mod.CONTROLLERS)
+    assert (tmp_path / "gap_rule.md").exists() and (tmp_path / "gap_rule.json").exists()
+    s = load_scenario("sim1")
+    p = prepare_loop(s, kind="tvlqr")
+    fl = gap_floor(draw_runs(s, 2, 0.01, seed=0), p.t, p.x_ref, (3.0, 5.0), 0.2)
+    assert rows[0]["gap_success_rate"] == fl["share"]
+    assert all(0.0 <= r["gap_success_rate"] <= 1.0 for r in rows)

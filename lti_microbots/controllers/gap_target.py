@@ -41,6 +41,16 @@ GAP_TARGETS = ("positions", "gap")
 def check_target(value) -> str:
     """``[controller] adapt_target``: ``"positions"`` (default) or ``"gap"``.
 
+    Parameters
+    ----------
+    value : str or None
+        The key's value (None: absent).
+
+    Returns
+    -------
+    str
+        The target, ``"positions"`` when absent.
+
     Raises
     ------
     InputError
