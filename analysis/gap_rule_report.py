@@ -9,7 +9,7 @@ Writes ``reports/robustness/gap_rule.md`` and ``gap_rule.json``: on sim1, per sp
 * the **tracking floor** (nominal rule: the share of draws whose true plant can
   hold the nominal reference at T within 1 mm, the gap offset split evenly) and
   the **gap floor** (gap rule: the share whose true plant holds the commanded gap
-  over the window with |u| <= u_max, :func:`lti_microbots.controllers.gap_target.gap_floor`).
+  over the window with |u| <= u_max, :func:`lti_microbots.studies.montecarlo.gap_floor.gap_floor`).
 
 Run: ``python analysis/gap_rule_report.py [--runs N] [--spreads S,S,...] [--out DIR]``.
 """
@@ -29,7 +29,6 @@ sys.path.insert(0, str(ROOT / "analysis"))
 from robustness_report import tracking_floor  # noqa: E402
 
 from lti_microbots import load_scenario  # noqa: E402
-from lti_microbots.controllers.gap_target import gap_floor  # noqa: E402
 from lti_microbots.engine.simulation import prepare_loop  # noqa: E402
 from lti_microbots.reports.markdown import markdown_table  # noqa: E402
 from lti_microbots.reports.outputs import (  # noqa: E402
@@ -38,6 +37,7 @@ from lti_microbots.reports.outputs import (  # noqa: E402
     write_json,
     write_text,
 )
+from lti_microbots.studies.montecarlo.gap_floor import gap_floor  # noqa: E402
 from lti_microbots.studies.montecarlo.study import draw_runs, run_study  # noqa: E402
 
 SPREADS = (0.01, 0.02, 0.05)

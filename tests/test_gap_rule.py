@@ -71,9 +71,9 @@ def test_gap_rule_report_tiny(tmp_path):
     import importlib.util
     from pathlib import Path
 
-    from lti_microbots.controllers.gap_target import gap_floor
     from lti_microbots.engine.simulation import prepare_loop
     from lti_microbots.studies.montecarlo.draws import draw_runs
+    from lti_microbots.studies.montecarlo.gap_floor import gap_floor
 
     path = Path(__file__).resolve().parents[1] / "analysis" / "gap_rule_report.py"
     spec = importlib.util.spec_from_file_location("gap_rule_report", path)

@@ -7,10 +7,11 @@ from scipy.integrate import solve_ivp
 
 from lti_microbots import load_scenario
 from lti_microbots.base.errors import InputError
-from lti_microbots.controllers.gap_target import check_target, gap_floor, held_gap, replan_gap
+from lti_microbots.controllers.gap_target import check_target, held_gap, replan_gap
 from lti_microbots.engine.simulation import prepare_loop
 from lti_microbots.model.plant import scalar_dynamics
 from lti_microbots.studies.montecarlo.draws import draw_runs
+from lti_microbots.studies.montecarlo.gap_floor import gap_floor
 from lti_microbots.studies.montecarlo.study import replay_run, run_study
 
 

@@ -64,6 +64,14 @@ from .adaptive_filter import (
     FilterpyAugmentedEKF,
     parameter_prior,
 )
+from .gap_target import (
+    MAX_VELOCITY_SHIFT,
+    SETTLE_RAMP,
+    SETTLE_STD,
+    SETTLE_VF_STD,
+    check_target,
+    replan_gap,
+)
 
 __all__ = [
     "PARAMETER_NAMES",
@@ -222,9 +230,7 @@ class AdaptiveController:
         """u_cmd at sample ``k`` from the estimate lanes ``x`` (arrays (R,))."""
         th = np.nan_to_num(self.est.theta, nan=0.0, posinf=0.0, neginf=0.0)
         if self.target == "gap":
-            from .gap_target import gap_command
-
-            return gap_command(self, k, x, th)
+            return _gap_command(self, k, x, th)
         xr = self.x_ref[k]
         if self.replan:
             with np.errstate(all="ignore"):
@@ -366,8 +372,6 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
                              np.full(len(names), PARAM_WALK), np.asarray(plan.x_ref[0], float),
                              P0, plan.sample_time)
     ident = identifiability(design, plan.t, plan.x_ref, plan.feedforward)
-    from .gap_target import check_target
-
     target = check_target(ctl.option("adapt_target") if hasattr(ctl, "option") else None)
     schedule = getattr(ctl, "adapt_schedule", None)
     dK = gain_sensitivities(plan.reference, plan.t, names, ctl) if schedule else None
@@ -586,3 +590,88 @@ def adaptive_summary(plan, result, scenario, vf: float) -> dict:
     if result.y is None or not result.t.size:
         return {}
     return {"learned": adaptive_learned(plan, result, scenario, vf)}
+
+
+def _gap_command(ctrl, k: int, x, theta):
+    """``u_cmd`` of an adaptive controller with ``adapt_target = "gap"`` (arrays (R,)).
+
+    Until a run's estimate has settled (every coefficient's posterior std below
+    :data:`SETTLE_STD`, vf's below :data:`SETTLE_VF_STD`) the law is the position
+    target's (``x_r + [delta/2, -delta/2, 0, 0]``, :func:`replan_offset`); from
+    then, over :data:`SETTLE_RAMP`, the target moves with a weight ``w`` from 0
+    to 1 (linear in time) onto the **re-planned reference**: the commanded gap,
+    the velocity ``v_r + dv`` and the input ``u_ff + du`` at which the estimated
+    plant holds it (:func:`replan_gap`), and the common-mode position the pair
+    has (``c`` the estimated mean position error: the common mode is not
+    commanded, so it is not fed back)::
+
+        u = u_ff + (1 - w) du_p + w du + K (x_hat - x*),
+        x* = x_r + [(1 - w) delta/2 + w c, -(1 - w) delta/2 + w c, w dv, w dv]
+
+    with the controller's gains (and re-design rule) as in the position target.
+    (Integrating ``dv`` into a commanded common-mode position instead, a
+    variant measured first, kept the tvlqr's common-mode position feedback: its
+    swings of 10-40 mm saturated the input and 3 of 50 draws at 5 % touched.)
+
+    Parameters
+    ----------
+    ctrl : lti_microbots.controllers.adaptive.AdaptiveController
+        The controller (its state ``common`` = w c [m], ``dv`` = w dv [m/s],
+        ``delta`` [m] and ``settled_at`` [s], per run).
+    k : int
+        Sample index.
+    x : sequence of 4 ndarray (R,)
+        The estimate lanes.
+    theta : ndarray (R, m)
+        Finite parameter estimates.
+
+    Returns
+    -------
+    ndarray (R,)
+        The commanded input [T/m].
+    """
+    xr = ctrl.x_ref[k]
+    R = theta.shape[0]
+    if not hasattr(ctrl, "settled_at") or ctrl.settled_at.shape != (R,):
+        ctrl.settled_at = np.full(R, np.inf)
+    zero = np.zeros(R)
+    if ctrl.replan:
+        with np.errstate(all="ignore"):
+            du_p, delta = replan_offset(theta, ctrl.design, xr, float(ctrl.u_ff[k]))
+            du_g, dv = replan_gap(theta, ctrl.design, xr, float(ctrl.u_ff[k]))
+        bad = ~(np.isfinite(du_p) & np.isfinite(delta)
+                & (np.abs(delta) <= MAX_OFFSET * (xr[0] - xr[1])))
+        du_p, delta = np.where(bad, 0.0, du_p), np.where(bad, 0.0, delta)
+        bad = ~(np.isfinite(du_g) & np.isfinite(dv) & (np.abs(dv) <= MAX_VELOCITY_SHIFT))
+        du_g, dv = np.where(bad, 0.0, du_g), np.where(bad, 0.0, dv)
+        sd = ctrl.est.theta_std
+        limit = np.array([SETTLE_VF_STD if n == "vf" else SETTLE_STD
+                          for n in ctrl.design.names])
+        now = np.all(sd < limit, axis=1) & ~bad & ~np.isfinite(ctrl.settled_at)
+        ctrl.settled_at = np.where(now, k * ctrl.ts, ctrl.settled_at)
+        with np.errstate(invalid="ignore"):
+            w = np.clip((k * ctrl.ts - ctrl.settled_at) / SETTLE_RAMP, 0.0, 1.0)
+        w = np.where(np.isfinite(ctrl.settled_at), w, 0.0)
+    else:
+        du_p = delta = du_g = dv = w = zero
+    ctrl.dv = w * dv
+    ctrl.delta = (1.0 - w) * delta
+    du = (1.0 - w) * du_p + w * du_g
+    ctrl._redesign()
+    K = ctrl.K0[k]
+    if ctrl.dK is not None:
+        K = K + ctrl.design_theta @ ctrl.dK[:, k, :]
+    else:
+        K = np.broadcast_to(K, (R, 4))
+    # the common mode is not commanded: the target follows the pair's (estimated) one
+    ctrl.common = w * 0.5 * ((x[0] - xr[0]) + (x[1] - xr[1]))
+    c = ctrl.common
+    d0 = x[0] - (xr[0] + 0.5 * ctrl.delta + c)
+    d1 = x[1] - (xr[1] - 0.5 * ctrl.delta + c)
+    d2, d3 = x[2] - (xr[2] + ctrl.dv), x[3] - (xr[3] + ctrl.dv)
+    u = ctrl.u_ff[k] + du + (d0 * K[:, 0] + d1 * K[:, 1] + d2 * K[:, 2] + d3 * K[:, 3])
+    if ctrl.K_int is not None:
+        r = ctrl.int_row
+        ctrl._last = d0 * r[0] + d1 * r[1] + d2 * r[2] + d3 * r[3]
+        u = u + ctrl.K_int[k] * ctrl.xi
+    return u
