@@ -205,20 +205,20 @@ def gain_schedule_loop(x0, noise, u_ref, x_ref, K, K_int, int_row, integral, ts,
     T = xs.shape[1]
     P = a.shape[0]
     has_acc = accel.shape[0] > 0
-    p, v, m, c = np.empty(N), np.empty(N), np.empty(n2), np.empty(N)
+    x, m, c = np.empty((2, N)), np.empty(n2), np.empty(N)  # x: positions, velocities
     work = np.empty((9, N))  # the stages of one ETDRK4 step
     for r in range(R):
         q = r if P > 1 else 0
         for i in range(N):
-            p[i], v[i] = x0[r, i], x0[r, N + i]
+            x[0, i], x[1, i] = x0[r, i], x0[r, N + i]
         xi = 0.0
         stop[r] = -1
         for k in range(T):
             for i in range(N):
-                xs[r, k, i], xs[r, k, N + i] = p[i], v[i]
-                m[i] = p[i] + noise[r, k, i]
-                m[N + i] = v[i] + noise[r, k, N + i]
-            u, last = _command(m, u_ref[k], x_ref[k], K[k], int_row)
+                xs[r, k, i], xs[r, k, N + i] = x[0, i], x[1, i]
+                m[i] = x[0, i] + noise[r, k, i]
+                m[N + i] = x[1, i] + noise[r, k, N + i]
+            u, last = _command(m, u_ref[k], x_ref, K, int_row, k)
             if integral:
                 u = u + K_int[k] * xi
             scale = abs(u) / u_max
@@ -238,67 +238,76 @@ def gain_schedule_loop(x0, noise, u_ref, x_ref, K, K_int, int_row, integral, ts,
                 if has_acc:
                     c[i] = c[i] + accel[r, k, i]
             for _ in range(substeps):
-                _etdrk4(p, v, c, mats, e, q, pairs, work)
+                _etdrk4(x, c, mats, e, q, pairs, work)
             good = True
             for i in range(N):
-                if not (np.isfinite(p[i]) and np.isfinite(v[i])):
+                if not (np.isfinite(x[0, i]) and np.isfinite(x[1, i])):
                     good = False
             for i in range(N - 1):
-                if not p[i] - p[i + 1] > contact[r, i]:
+                if not x[0, i] - x[0, i + 1] > contact[r, i]:
                     good = False
             if not good:
                 stop[r] = k
                 break
 
 
-def _command(m, u_ref, x_ref, K, int_row):
-    """``u_ref + K (m - x_ref)`` and ``int_row (m - x_ref)``, summed as the controller sums."""
-    d = m[0] - x_ref[0]
-    fb = d * K[0]
+def _command(m, u_ref, x_ref, K, int_row, k):
+    """``u_ref + K_k (m - x_ref,k)`` and ``int_row (m - x_ref,k)``, summed as the controller sums.
+
+    (Rows are indexed, not sliced: a slice is a new array, and its reference
+    count costs more than the sum.)
+    """
+    d = m[0] - x_ref[k, 0]
+    fb = d * K[k, 0]
     last = d * int_row[0]
     for i in range(1, m.shape[0]):
-        d = m[i] - x_ref[i]
-        fb = fb + d * K[i]
+        d = m[i] - x_ref[k, i]
+        fb = fb + d * K[k, i]
         last = last + d * int_row[i]
     return u_ref + fb, last
 
 
-def _etdrk4(p, v, c, mats, e, q, pairs, work):
-    """One ETDRK4 step of plant ``q`` in place on ``p, v`` (the stages of _advance_source)."""
-    n, na, nb, nc, e2p, ap, av, bp, cp = work
-    _accel(p, c, e, q, pairs, n)
-    for i in range(p.shape[0]):
-        e2p[i] = p[i] + mats[2, q, i] * v[i]
-        ap[i] = e2p[i] + mats[4, q, i] * n[i]
-        av[i] = mats[3, q, i] * v[i] + mats[5, q, i] * n[i]
-    _accel(ap, c, e, q, pairs, na)
-    for i in range(p.shape[0]):
-        bp[i] = e2p[i] + mats[4, q, i] * na[i]
-    _accel(bp, c, e, q, pairs, nb)
-    for i in range(p.shape[0]):
-        cp[i] = ap[i] + mats[2, q, i] * av[i] + mats[4, q, i] * (2 * nb[i] - n[i])
-    _accel(cp, c, e, q, pairs, nc)
-    for i in range(p.shape[0]):
-        si = na[i] + nb[i]
-        pi = (p[i] + mats[0, q, i] * v[i] + mats[6, q, i] * n[i] + mats[8, q, i] * si
-              + mats[10, q, i] * nc[i])
-        v[i] = (mats[1, q, i] * v[i] + mats[7, q, i] * n[i] + mats[9, q, i] * si
-                + mats[11, q, i] * nc[i])
-        p[i] = pi
+def _etdrk4(x, c, mats, e, q, pairs, w):
+    """One ETDRK4 step of plant ``q`` in place on ``x`` (2, N): positions, velocities.
+
+    The stages of :func:`lti_microbots.model.stepping._advance_source`; ``w``
+    (9, N) holds ``n, na, nb, nc, e2p, ap, av, bp, cp`` (rows 0-8). Rows are
+    indexed, never sliced: a slice is a new array, whose reference counting
+    costs more than the arithmetic.
+    """
+    _accel(x, 0, c, e, q, pairs, w, 0)
+    for i in range(x.shape[1]):
+        w[4, i] = x[0, i] + mats[2, q, i] * x[1, i]
+        w[5, i] = w[4, i] + mats[4, q, i] * w[0, i]
+        w[6, i] = mats[3, q, i] * x[1, i] + mats[5, q, i] * w[0, i]
+    _accel(w, 5, c, e, q, pairs, w, 1)
+    for i in range(x.shape[1]):
+        w[7, i] = w[4, i] + mats[4, q, i] * w[1, i]
+    _accel(w, 7, c, e, q, pairs, w, 2)
+    for i in range(x.shape[1]):
+        w[8, i] = w[5, i] + mats[2, q, i] * w[6, i] + mats[4, q, i] * (2 * w[2, i] - w[0, i])
+    _accel(w, 8, c, e, q, pairs, w, 3)
+    for i in range(x.shape[1]):
+        si = w[1, i] + w[2, i]
+        pi = (x[0, i] + mats[0, q, i] * x[1, i] + mats[6, q, i] * w[0, i]
+              + mats[8, q, i] * si + mats[10, q, i] * w[3, i])
+        x[1, i] = (mats[1, q, i] * x[1, i] + mats[7, q, i] * w[0, i] + mats[9, q, i] * si
+                   + mats[11, q, i] * w[3, i])
+        x[0, i] = pi
 
 
-def _accel(p, c, e, q, pairs, out):
-    """``out_i = c_i - sum_j sign(p_i - p_j) e_ij / (p_i - p_j)^4``: the stepper's operations
-    (``1 / ((d d)(d d))``, no ``pow``) in the stepper's order."""
-    for i in range(p.shape[0]):
-        out[i] = c[i]
+def _accel(src, at, c, e, q, pairs, out, row):
+    """``out[row, i] = c_i - sum_j sign(p_i - p_j) e_ij / (p_i - p_j)^4``, ``p = src[at]``:
+    the stepper's operations (``1 / ((d d)(d d))``, no ``pow``) in its order."""
+    for i in range(src.shape[1]):
+        out[row, i] = c[i]
     for k in range(pairs.shape[0]):
         i, j = pairs[k, 0], pairs[k, 1]
-        g = p[i] - p[j]
+        g = src[at, i] - src[at, j]
         g = g * g
         g = 1.0 / (g * g)
-        out[i] = out[i] - e[q, i, j] * g
-        out[j] = out[j] + e[q, j, i] * g
+        out[row, i] = out[row, i] - e[q, i, j] * g
+        out[row, j] = out[row, j] + e[q, j, i] * g
 
 
 #: The loop's helpers, in the order compiled_loop compiles them (callees first).
