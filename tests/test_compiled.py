@@ -192,3 +192,15 @@ def test_auto_goes_compiled_only_where_it_pays(monkeypatch):
         compiled.choose(1, 25_000)
     assert compiled._state["numpy_seconds"] >= compiled.AUTO_SECONDS
     assert compiled.choose(1, 100)
+
+
+def test_a_bad_setting_exits_2_before_any_computation(monkeypatch, capsys):
+    from lti_microbots.cli.entry import main
+
+    monkeypatch.setenv("LTI_MICROBOTS_COMPILED", "sometimes")
+    assert main(["params", "sim1"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip() == ("lti-microbots: error: LTI_MICROBOTS_COMPILED = 'sometimes': must be "
+                           "0/off, 1/on or auto (environment variable)")
+    monkeypatch.setenv("LTI_MICROBOTS_COMPILED", "off")
+    assert main(["params", "sim1"]) == 0

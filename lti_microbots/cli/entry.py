@@ -521,6 +521,9 @@ def _run(argv: list[str]) -> int:
     from ..base import progress
 
     progress.set_enabled(not (getattr(args, "quiet", False) or getattr(args, "json", False)))
+    from ..engine.compiled import mode
+
+    mode()  # a bad LTI_MICROBOTS_COMPILED exits 2 before any computation (and any worker)
     try:
         return int(args.func(args) or 0)
     except InputError as exc:

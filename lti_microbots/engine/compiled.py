@@ -46,7 +46,7 @@ import numpy as np
 
 from ..base.errors import InputError
 
-__all__ = ["AUTO_SECONDS", "available", "choose", "compiled_loop", "gain_schedule_loop",
+__all__ = ["AUTO_SECONDS", "available", "choose", "compiled_loop", "gain_schedule_loop", "mode",
            "numpy_seconds"]
 
 #: Seconds of numpy-path work from which "auto" takes the compiled path.
@@ -71,7 +71,19 @@ def available() -> bool:
     return importlib.util.find_spec("numba") is not None
 
 
-def _mode() -> str:
+def mode() -> str:
+    """The setting of ``LTI_MICROBOTS_COMPILED``: ``"off"``, ``"on"`` or ``"auto"``.
+
+    Returns
+    -------
+    str
+        ``"auto"`` when the variable is unset.
+
+    Raises
+    ------
+    InputError
+        Another value (the command line checks it first: exit 2).
+    """
     value = os.environ.get(_ENV, "auto").strip().lower()
     if value in ("0", "off", "no", "false"):
         return "off"
@@ -121,13 +133,13 @@ def choose(runs: int, samples: int, requested: bool = False) -> bool:
         ``requested`` (or ``LTI_MICROBOTS_COMPILED=1``) without numba, or a
         bad value of the environment variable.
     """
-    mode = _mode()
-    if requested or mode == "on":
+    setting = mode()
+    if requested or setting == "on":
         if not available():
             raise InputError("lanes" if requested else _ENV, "compiled" if requested else "1",
                              "needs numba (pip install numba, or the `fast` extra)")
         return True
-    if mode == "off" or not available():
+    if setting == "off" or not available():
         return False
     cost = numpy_seconds(runs, samples)
     if (cost >= AUTO_SECONDS or "numba" in sys.modules
