@@ -8,13 +8,16 @@ A. The Monte Carlo study API on sim1 (5 s at 1 ms, noise 0.1 mm / 0.1 mm/s, 5 %
 B. One batch of R runs (default 1000, 0.1 % spread so that none touches) for each
    controller through the same kernel: backstepping and tvlqr (full-state
    feedback of the noisy state) and lqg (Kalman filter from positions); the
-   ratio lqg / full-state is the cost of the filter.
-C. One run: the float-lane fast path against the same run in array lanes (R = 1).
+   ratio lqg / full-state is the cost of the filter. The full-state batches run
+   again on the numpy path (engine="vector"), side by side with the default
+   (the compiled loop when numba is installed), and their states are compared.
+C. One run: the float-lane fast path against the same run in array lanes (R = 1)
+   and in the compiled loop (engine/compiled.py, numba; its first call not timed).
 D. N robots: one batch of R runs for N = 2 (sim1, tvlqr along the paper's
    reference) and rows of N = 3, 4 (row4's design laid out for N, tvlqr along a
    4-piece 0.4 s maneuver to the gaps of the coast under u = 0), 0.4 s at 1 ms,
    every robot 0.1 mm off: the kernel's cost per run and step against N = 2 (the
-   plans are made before the clock starts).
+   plans are made before the clock starts; best of 3).
 E. One python-control run of the same loop: ``control.input_output_response`` of
    ``closed_loop_system(sim1)`` (LSODA, rtol 1e-8, output on the 1 ms grid), and
    its time over the per-run time of part A's study on the most workers.
@@ -36,6 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 from scipy.integrate import solve_ivp  # noqa: E402
 
 from lti_microbots import load_scenario  # noqa: E402
+from lti_microbots.engine import compiled  # noqa: E402
 from lti_microbots.engine.simulation import (  # noqa: E402
     measurement_noise,
     plant_contact,
@@ -98,6 +102,12 @@ def part_b(R, duration=None):
             plan, params, x0, noise, contact_distance=c.contact_distance))
         out[label] = {"plan_s": t_plan, "batch_s": t_run,
                       "completed": int(np.sum(res["alive_until"] == plan.t.size))}
+        if measure is None:  # the numpy path of the same batch, side by side
+            t_np, res_np = timed(lambda plan=plan, noise=noise: simulate_batch(
+                plan, params, x0, noise, contact_distance=c.contact_distance, engine="vector"))
+            out[label].update(numpy_batch_s=t_np, numpy_over_default=t_np / t_run,
+                              equal=bool(np.array_equal(res["x"], res_np["x"],
+                                                        equal_nan=True)))
     full = min(out["backstepping"]["batch_s"], out["tvlqr"]["batch_s"])
     out["lqg_positions_over_full_state"] = out["lqg_positions"]["batch_s"] / full
     return out
@@ -110,8 +120,15 @@ def part_c(duration=None):
     x0 = np.asarray(s.simulation.x0)[None]
     t_f, a = timed(lambda: simulate_batch(plan, s.coefficients, x0, noise, engine="scalar"), 5)
     t_a, b = timed(lambda: simulate_batch(plan, s.coefficients, x0, noise, engine="vector"), 2)
-    return {"float_lanes_s": t_f, "array_lanes_s": t_a, "ratio": t_a / t_f,
-            "max_abs_difference_m": float(np.max(np.abs(a["x"] - b["x"])))}
+    out = {"float_lanes_s": t_f, "array_lanes_s": t_a, "ratio": t_a / t_f,
+           "max_abs_difference_m": float(np.max(np.abs(a["x"] - b["x"])))}
+    if compiled.available():  # the compiled loop (its first call, numba's start, not timed)
+        simulate_batch(plan, s.coefficients, x0, noise, engine="compiled")
+        t_c, c = timed(lambda: simulate_batch(plan, s.coefficients, x0, noise,
+                                              engine="compiled"), 5)
+        out.update(compiled_s=t_c, float_over_compiled=t_f / t_c,
+                   compiled_max_abs_difference_m=float(np.max(np.abs(a["x"] - c["x"]))))
+    return out
 
 
 def _row(n, duration=None, change=None):
@@ -156,7 +173,7 @@ def part_d(R, duration=None):
                           for k in range(R)])
         c = s.plant_coefficients
         t_run, res = timed(lambda plan=plan, x0=x0, noise=noise, c=c: simulate_batch(
-            plan, c, x0, noise, contact_distance=plant_contact(c)))
+            plan, c, x0, noise, contact_distance=plant_contact(c)), 3)
         out[f"n{n}"] = {"plan_s": t_plan, "batch_s": t_run, "samples": int(plan.t.size),
                         "per_run_step_us": 1e6 * t_run / (R * plan.t.size),
                         "completed": int(np.sum(res["alive_until"] == plan.t.size))}

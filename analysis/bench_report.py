@@ -203,9 +203,9 @@ def _main(argv=None):
         "what limits the engine is Python overhead per "
         "substep (about "
         f"{1e6 * ours / (4 * (a['samples'] - 1)):.1f} us per ETDRK4 step in "
-        "plain floats), not the method. A compiled kernel (numba) of the scalar "
-        "loop would remove it; we did not add one (pure numpy/Python is enough for every "
-        "study goal below, and the team's rule is to keep a pure-numpy path).", "",
+        "plain floats), not the method. The compiled loop (`engine/compiled.py`, numba, "
+        "section 5) removes it for the gain-schedule loops; the numpy path stays the "
+        "reference and gives the same numbers bit for bit.", "",
         f"(B) The continuous loop over {b['what'].split(', ')[2]} with "
         f"`input_output_response` (LSODA, rtol 1e-8) took "
         f"{f(b['python_control_iores_LSODA_rtol1e-8_s'])} s, "
@@ -328,8 +328,9 @@ def _main(argv=None):
         f"* an elementwise product on a strided view {f(c['op_strided_R2_us'])} us against "
         f"{f(c['op_contiguous_R2_us'])} us contiguous (why the lanes are contiguous);",
         f"* `** -4` {f(c['op_pow_minus4_us'])} us per call vs "
-        f"{f(c['op_reciprocal_squares_us'])} us for `1/((d*d)*(d*d))` (kept: bit-compatible "
-        "with the committed reports);",
+        f"{f(c['op_reciprocal_squares_us'])} us for `1/((d*d)*(d*d))` (the step now writes "
+        "the latter: basic operations, rounded alike on floats, arrays and compiled code, so "
+        "one run's numbers are the same on every path to the last bit);",
         f"* `ETDStepper(params)` for {c['runs']} distinct plants: {f(c['etd_stepper_init_s'])} s "
         "(a batched 16 x 16 `expm`); exact contact location about 8 ms per touching run.", ""]
     k = _load("kernel", perf)
@@ -353,10 +354,28 @@ def _main(argv=None):
             f"* **One run**: float lanes {f(sr['float_lanes_s'])} s, the same run in array lanes "
             f"{f(sr['array_lanes_s'])} s ({sr['ratio']:.0f}x), equal to "
             f"{sr['max_abs_difference_m']:.1g} m.", ""]
+        lines += _compiled_lines(cb, sr, f)
         lines += _kernel_n_and_python_control(k, f)
     write_text(Path(args.out), "\n".join(lines) + "\n")
     print(f"wrote {args.out}")
     return 0
+
+
+def _compiled_lines(cb, sr, f) -> list[str]:
+    """The compiled loop against the numpy path, when kernel.json measured both."""
+    if "compiled_s" not in sr:
+        return []
+    lines = [f"* **The compiled loop** (numba, `engine/compiled.py`): the one run above in "
+             f"{f(sr['compiled_s'])} s, {sr['float_over_compiled']:.0f}x faster than the float "
+             f"lanes, equal to {sr['compiled_max_abs_difference_m']:.1g} m."]
+    for name in ("backstepping", "tvlqr"):
+        b = cb[name]
+        if "numpy_batch_s" in b:
+            lines.append(f"* {name}, one batch of {cb['runs']} runs: {f(b['batch_s'])} s by "
+                         f"default against {f(b['numpy_batch_s'])} s on the numpy path "
+                         f"({b['numpy_over_default']:.1f}x), states "
+                         f"{'equal bit for bit' if b['equal'] else 'NOT equal'}.")
+    return lines + [""]
 
 
 def _kernel_n_and_python_control(k, f) -> list[str]:
