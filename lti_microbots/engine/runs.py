@@ -88,7 +88,7 @@ def run_key(scenario: Scenario, run: Mapping, *, full_state: bool = True) -> tup
 
 
 def _batch(scenario: Scenario, plan: LoopPlan, keys: list, substeps: int, *,
-           engine: str = "vector", controller=None) -> list:
+           engine: str = "auto", controller=None) -> list:
     """The runs ``keys`` as one :func:`simulate_batch` call (what :func:`simulate` does for one)."""
     sim = scenario.simulation
     noises = [run_noise(scenario, plan, noise_std=std, seed=seed) for std, seed, _ in keys]
