@@ -59,7 +59,9 @@ def test_default_noise_and_explicit_default_are_one_run(short):
     assert len(keys) == 1
 
 
-def test_large_full_state_batch_takes_the_vector_lanes(short, monkeypatch):
+def test_large_full_state_batch_is_one_batch_equal_to_single_runs(short, monkeypatch):
+    """Enough runs go to the kernel as one batch (its "auto" path: array lanes or the compiled
+    loop), each run equal to its own simulate() to the last bit."""
     monkeypatch.setattr(runs_module, "VECTOR_MIN_RUNS", 4)
     called = []
     real = runs_module.simulate_batch
@@ -68,10 +70,10 @@ def test_large_full_state_batch_takes_the_vector_lanes(short, monkeypatch):
     plan = prepare_loop(short)
     runs = _runs(short)
     got = simulate_runs(short, plan, runs)
-    assert called == ["vector"]
+    assert called == ["auto"]
     for r, res in zip(runs, got, strict=True):
         s = short.with_simulation(x0=r["x0"]) if "x0" in r else short
-        _close(res, simulate(s, plan=plan, noise_std=r.get("noise_std"), seed=r.get("seed")))
+        _same(res, simulate(s, plan=plan, noise_std=r.get("noise_std"), seed=r.get("seed")))
 
 
 @pytest.mark.parametrize("measure", ["full", "positions"])
