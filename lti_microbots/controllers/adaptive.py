@@ -251,11 +251,16 @@ class AdaptiveController:
             K = np.broadcast_to(K, (th.shape[0], 4))
         d0 = x[0] - (xr[0] + 0.5 * delta)
         d1 = x[1] - (xr[1] - 0.5 * delta)
-        d2, d3 = x[2] - xr[2], x[3] - xr[3]
-        u = self.u_ff[k] + du + (d0 * K[:, 0] + d1 * K[:, 1] + d2 * K[:, 2] + d3 * K[:, 3])
+        return self._law(k, K, du, (d0, d1, x[2] - xr[2], x[3] - xr[3]))
+
+    def _law(self, k: int, K, du, d):
+        """``u_ff + du + K d (+ K_int xi)`` from the four errors ``d`` to the shifted target;
+        keeps ``c^T d`` for the integral (both targets' law, summed in one order)."""
+        u = self.u_ff[k] + du + (d[0] * K[:, 0] + d[1] * K[:, 1] + d[2] * K[:, 2]
+                                 + d[3] * K[:, 3])
         if self.K_int is not None:
             c = self.int_row
-            self._last = d0 * c[0] + d1 * c[1] + d2 * c[2] + d3 * c[3]
+            self._last = d[0] * c[0] + d[1] * c[1] + d[2] * c[2] + d[3] * c[3]
             u = u + self.K_int[k] * self.xi
         return u
 
@@ -668,10 +673,4 @@ def _gap_command(ctrl, k: int, x, theta):
     c = ctrl.common
     d0 = x[0] - (xr[0] + 0.5 * ctrl.delta + c)
     d1 = x[1] - (xr[1] - 0.5 * ctrl.delta + c)
-    d2, d3 = x[2] - (xr[2] + ctrl.dv), x[3] - (xr[3] + ctrl.dv)
-    u = ctrl.u_ff[k] + du + (d0 * K[:, 0] + d1 * K[:, 1] + d2 * K[:, 2] + d3 * K[:, 3])
-    if ctrl.K_int is not None:
-        r = ctrl.int_row
-        ctrl._last = d0 * r[0] + d1 * r[1] + d2 * r[2] + d3 * r[3]
-        u = u + ctrl.K_int[k] * ctrl.xi
-    return u
+    return ctrl._law(k, K, du, (d0, d1, x[2] - (xr[2] + ctrl.dv), x[3] - (xr[3] + ctrl.dv)))
