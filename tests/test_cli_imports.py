@@ -22,7 +22,7 @@ try:
 except SystemExit as exc:  # --help exits through argparse
     code = exc.code
 heavy = ("control", "scipy", "scipy.signal", "scipy.integrate", "scipy.linalg", "sympy",
-         "matplotlib", "filterpy")
+         "matplotlib", "filterpy", "numpy.f2py", "numpy.testing")
 print(json.dumps({"code": code, "loaded": [m for m in heavy if m in sys.modules]}),
       file=sys.stderr)
 """
@@ -44,7 +44,8 @@ def test_help_imports_no_heavy_module(argv):
 def test_params_imports_neither_control_nor_matplotlib():
     """``params`` parses and checks the scenario (its gap formula with sympy, the one
     heavy module it needs) and prints the coefficients: no python-control, scipy or
-    matplotlib."""
+    matplotlib, and not numpy.f2py or numpy.testing (which sympy's lambdify of
+    modules="numpy" star-imports; numerics.expressions passes the numpy module)."""
     got = _loaded("params", "sim1")
     assert got["code"] == 0
     assert got["loaded"] == ["sympy"]

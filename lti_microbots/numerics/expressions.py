@@ -247,7 +247,10 @@ class TimeFunction:
         functions = self._cache["num"]
         if k not in functions:
             expr = _for_numpy(self.derivative_expr(k))
-            functions[k] = sympy.lambdify(T, expr, modules="numpy", cse=True)
+            # modules=[np]: the printer and the functions of modules="numpy" (the same code
+            # and the same numpy objects), without sympy's one-off "from numpy import *",
+            # which loads numpy.f2py, numpy.testing, numpy.ma, ... (0.1 s at start-up)
+            functions[k] = sympy.lambdify(T, expr, modules=[np], cse=True)
         return functions[k]
 
     def jet(self, t, k: int = 0) -> np.ndarray:
