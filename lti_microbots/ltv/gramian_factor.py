@@ -193,16 +193,19 @@ def _svd(L):
     return sv[order], U[:, order]
 
 
-def _gramian_from_factor(L, delta, t0, t1, kind, s, rtol, *, measured=None) -> GramianResult:
+def _gramian_from_factor(L, delta, t0, t1, kind, s, rtol, *, measured=None,
+                         svd=None, norm=None) -> GramianResult:
     """SVD of the factor, eigenvalues, error bounds and the verdicts.
 
     ``delta``: error floor of the factor (2-norm); ``measured``: per-eigenvalue
-    change against the check pass, added to the Weyl term of ``delta``.
+    change against the check pass, added to the Weyl term of ``delta``; ``svd``,
+    ``norm``: ``_svd(L)`` and ``float(np.linalg.norm(L))`` when the caller has them.
     """
     n = L.shape[0]
-    sv, U = _svd(L)
+    sv, U = _svd(L) if svd is None else svd
     ev = sv**2
-    delta = max(float(delta), 4.0 * n * _EPS * float(np.linalg.norm(L)))
+    norm = float(np.linalg.norm(L)) if norm is None else norm
+    delta = max(float(delta), 4.0 * n * _EPS * norm)
     err = 2.0 * sv * delta + delta**2
     if measured is not None:
         err = err + measured
@@ -261,8 +264,12 @@ def _compute(sys, t0, t1, kind, s, rtol, method):
                 "precision (the transition matrix overflows)")
         factors.append((L, end))
     (L, phi), (L_c, _) = factors
-    floor = rtol * float(np.linalg.norm(L))
-    measured = np.abs(_svd(L)[0] ** 2 - _svd(L_c)[0] ** 2)
+    # once each (they were computed twice): |L|_F (the floor, and the rounding term of
+    # the result) and the SVD (the check below, and the result's eigenvalues and factor)
+    norm = float(np.linalg.norm(L))
+    floor = rtol * norm
+    svd = _svd(L)
+    measured = np.abs(svd[0] ** 2 - _svd(L_c)[0] ** 2)
     return _gramian_from_factor(L, floor + delta_q, t0, t1, kind, s, rtol,
-                                measured=measured), phi
+                                measured=measured, svd=svd, norm=norm), phi
 
