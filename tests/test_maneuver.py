@@ -83,6 +83,27 @@ def test_fast_kernels_equal_the_row_functions():
     assert np.max(np.abs(jac(x) - J)) <= 1e-14 * np.max(np.abs(J))
 
 
+def test_augmented_kernel_is_f_and_jac_bit_for_bit():
+    """The shot's fused right-hand side (state and variational equations in one call)
+    against the separate f and jac, and its count of the work limit."""
+    f, jac = mp._single(C3)
+    budget = mp._Budget(None)
+    aug = mp._augmented(C3, budget)
+    rng = np.random.default_rng(3)
+    B = row.input_matrix(C3)[:, 0]
+    for _ in range(5):
+        x = np.array([0.0, -12e-3, -25e-3]) + 1e-3 * rng.standard_normal(3)
+        x = np.concatenate([x, 0.1 * rng.standard_normal(3)])
+        Y = rng.standard_normal((6, 7))
+        u = float(rng.uniform(-0.2, 0.2))
+        dY = jac(x) @ Y
+        dY[:, -1] += B
+        want = np.concatenate([f(x, u), dY.ravel()])
+        got = aug(np.concatenate([x, Y.ravel()]), u)
+        assert np.array_equal(got, want)
+    assert budget.used == 5
+
+
 def test_ltv_jets_against_finite_differences(plan):
     sys = ml.maneuver_ltv(plan)
     t = np.array([0.05, 0.23, 0.41])  # inside intervals

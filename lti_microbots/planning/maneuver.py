@@ -184,24 +184,23 @@ def _shoot(c, x0, t_nodes, u, *, rtol, sensitivities=True, budget=None):
     """States at the nodes and their sensitivities d x_k / d u (M+1, 2N, M)."""
     n2 = x0.size
     M = u.size
-    B = rowmod.input_matrix(c)[:, 0]
-    f, jac = _single(c)
+    f, _ = _single(c)
     f = _counted(f, budget)
     xs = np.empty((M + 1, n2))
     xs[0] = x0
     S = np.zeros((M + 1, n2, M)) if sensitivities else None
     atol = np.concatenate([np.full(n2 // 2, 1e-12), np.full(n2 // 2, 1e-11)])
+    if sensitivities:
+        aug = _augmented(c, budget)
+        eye0 = np.hstack([np.eye(n2), np.zeros((n2, 1))]).ravel()
+        tol = np.concatenate([atol, np.full(n2 * (n2 + 1), 1e-10)])
     for k in range(M):
         uk = float(u[k])
         if sensitivities:
             def rhs(t, y, uk=uk):
-                x = y[:n2]
-                dY = jac(x) @ y[n2:].reshape(n2, n2 + 1)
-                dY[:, -1] += B
-                return np.concatenate([f(x, uk), dY.ravel()])
+                return aug(y, uk)
 
-            y0 = np.concatenate([xs[k], np.hstack([np.eye(n2), np.zeros((n2, 1))]).ravel()])
-            tol = np.concatenate([atol, np.full(n2 * (n2 + 1), 1e-10)])
+            y0 = np.concatenate([xs[k], eye0])
         else:
             def rhs(t, y, uk=uk):
                 return f(y, uk)
@@ -247,6 +246,50 @@ def _single(c):
         return np.vstack([top, np.hstack([K, drag])])
 
     return f, jac
+
+
+def _augmented(c, budget=None):
+    """Right-hand side of the row and its variational equations in ONE call.
+
+    ``aug(y, u)`` for ``y = [x (2N), vec(Y) (2N (2N+1))]``, ``Y = [dx/dx0 | dx/du]``,
+    returns ``[f(x, u), vec(J(x) Y + [0 | B])]``: the same floating-point operations as
+    :func:`_single`'s ``f`` and ``jac`` (the pair and its distances computed once, the
+    Jacobian's constant blocks filled once), so a shot is the same to the last bit
+    (tests/test_maneuver.py checks it against ``f`` and ``jac``). One call spends one
+    evaluation of ``budget``.
+    """
+    a, alpha, e = c.arrays()
+    n = a.size
+    n2 = 2 * n
+    eye = np.eye(n)
+    J = np.vstack([np.hstack([np.zeros((n, n)), eye]),
+                   np.hstack([np.zeros((n, n)), -np.diag(a)])])
+    K = J[n:, :n]  # a view: the stiffness block, rewritten at every call
+    diag = np.arange(n)
+    e4 = 4.0 * e
+    B = rowmod.input_matrix(c)[:, 0]
+    size = n2 + n2 * (n2 + 1)
+
+    def aug(y, u):
+        if budget is not None:
+            budget.spend()
+        x = y[:n2]
+        p = x[:n]
+        d = p[:, None] - p[None, :] + eye  # diagonal 1: e_ii = 0 cancels it
+        ad = np.abs(d)
+        inv4 = 1.0 / (ad * ad * ad * ad)
+        out = np.empty(size)
+        out[:n] = x[n:]
+        out[n:n2] = -a * x[n:] + alpha * u - (np.sign(d) * e * inv4).sum(axis=1)
+        k = e4 * inv4 / ad
+        np.negative(k, out=K)
+        K[diag, diag] = k.sum(axis=1) - k[diag, diag]
+        dY = J @ y[n2:].reshape(n2, n2 + 1)
+        dY[:, -1] += B
+        out[n2:] = dY.ravel()
+        return out
+
+    return aug
 
 
 class _ShotFailed(Exception):
