@@ -104,6 +104,23 @@ def test_augmented_kernel_is_f_and_jac_bit_for_bit():
     assert budget.used == 5
 
 
+def test_state_and_A_at_one_time_are_the_array_path_bit_for_bit(plan):
+    """The one-time paths of ``state`` and of the linearization's ``A`` (what the Gramian's
+    integrators call) give the numbers of the array path, also at and next to the nodes."""
+    rng = np.random.default_rng(5)
+    nodes = plan.t_nodes
+    ts = np.concatenate([rng.uniform(0.0, plan.duration, 200), nodes,
+                         np.nextafter(nodes, np.inf), np.nextafter(nodes, -np.inf), [-1.0, 9.0]])
+    Tm = ml.row_coordinates(plan.coefficients.n_robots)
+    Ti = np.linalg.inv(Tm)
+    A = ml.maneuver_ltv(plan, coordinates="row").A
+    for t in ts:
+        x = plan.state(np.array([t]))[0]
+        assert np.array_equal(plan.state(float(t)), x)
+        want = (Tm @ row.jacobian_state(x[None], plan.coefficients) @ Ti)[0]  # the array path
+        assert np.array_equal(A(float(t)), want)
+
+
 def test_ltv_jets_against_finite_differences(plan):
     sys = ml.maneuver_ltv(plan)
     t = np.array([0.05, 0.23, 0.41])  # inside intervals

@@ -30,7 +30,9 @@ The linearization and controllability along a plan are
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -109,6 +111,11 @@ class ManeuverPlan:
     iterations: int
     _segments: list = field(default_factory=list, repr=False)
 
+    @cached_property
+    def _nodes(self) -> list:
+        """``t_nodes`` as floats, for :func:`bisect.bisect_right` (one time in :meth:`state`)."""
+        return self.t_nodes.tolist()
+
     @property
     def duration(self) -> float:
         """T [s]."""
@@ -133,6 +140,9 @@ class ManeuverPlan:
 
     def state(self, t) -> np.ndarray:
         """Reference state at times ``t`` [s]: ``(2N,)`` for a scalar, ``(K, 2N)`` otherwise."""
+        if np.ndim(t) == 0:  # one time (the Gramians' integrators): the same numbers
+            k = bisect_right(self._nodes, float(t)) - 1
+            return self._segments[min(max(k, 0), self.u.size - 1)](float(t))
         tt = np.atleast_1d(np.asarray(t, float))
         idx = self.interval(tt)
         out = np.empty((tt.size, self.x0.size))

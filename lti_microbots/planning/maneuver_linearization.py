@@ -130,6 +130,8 @@ def maneuver_ltv(plan: ManeuverPlan, *, name: str = "row_ltv",
     B = Tm @ rowmod.input_matrix(c)[:, :1]
 
     def A(t):
+        if np.ndim(t) == 0:  # one time (the Gramians' integrators): the same numbers
+            return Tm @ rowmod.jacobian_state(plan.state(t), c) @ Ti
         out = Tm @ rowmod.jacobian_state(plan.state(np.atleast_1d(t)), c) @ Ti
         return out[0] if np.ndim(t) == 0 else out
 
