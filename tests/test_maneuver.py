@@ -91,7 +91,7 @@ def test_augmented_kernel_is_f_and_jac_bit_for_bit():
     aug = mp._augmented(C3, budget)
     rng = np.random.default_rng(3)
     B = row.input_matrix(C3)[:, 0]
-    for _ in range(5):
+    for _ in range(300):
         x = np.array([0.0, -12e-3, -25e-3]) + 1e-3 * rng.standard_normal(3)
         x = np.concatenate([x, 0.1 * rng.standard_normal(3)])
         Y = rng.standard_normal((6, 7))
@@ -101,7 +101,7 @@ def test_augmented_kernel_is_f_and_jac_bit_for_bit():
         want = np.concatenate([f(x, u), dY.ravel()])
         got = aug(np.concatenate([x, Y.ravel()]), u)
         assert np.array_equal(got, want)
-    assert budget.used == 5
+    assert budget.used == 300
 
 
 def test_state_and_A_at_one_time_are_the_array_path_bit_for_bit(plan):

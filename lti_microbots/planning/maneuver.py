@@ -262,11 +262,11 @@ def _augmented(c, budget=None):
     """Right-hand side of the row and its variational equations in ONE call.
 
     ``aug(y, u)`` for ``y = [x (2N), vec(Y) (2N (2N+1))]``, ``Y = [dx/dx0 | dx/du]``,
-    returns ``[f(x, u), vec(J(x) Y + [0 | B])]``: the same floating-point operations as
-    :func:`_single`'s ``f`` and ``jac`` (the pair and its distances computed once, the
-    Jacobian's constant blocks filled once), so a shot is the same to the last bit
-    (tests/test_maneuver.py checks it against ``f`` and ``jac``). One call spends one
-    evaluation of ``budget``.
+    returns ``[f(x, u), vec(J(x) Y + [0 | B])]``: the numbers of :func:`_single`'s ``f``
+    and ``jac`` to the last bit (the pair and its distances computed once, the Jacobian's
+    constant blocks filled once, only products with +-1 or 4 regrouped, which are exact),
+    so a shot is unchanged (tests/test_maneuver.py checks it against ``f`` and ``jac``).
+    One call spends one evaluation of ``budget``.
     """
     a, alpha, e = c.arrays()
     n = a.size
@@ -276,28 +276,29 @@ def _augmented(c, budget=None):
                    np.hstack([np.zeros((n, n)), -np.diag(a)])])
     K = J[n:, :n]  # a view: the stiffness block, rewritten at every call
     diag = np.arange(n)
-    e4 = 4.0 * e
+    na = -a
     B = rowmod.input_matrix(c)[:, 0]
-    size = n2 + n2 * (n2 + 1)
+    shape = (n2, n2 + 1)
+    add_reduce, sign, absolute, negative = np.add.reduce, np.sign, np.abs, np.negative
+    concatenate = np.concatenate
 
     def aug(y, u):
         if budget is not None:
             budget.spend()
-        x = y[:n2]
-        p = x[:n]
-        d = p[:, None] - p[None, :] + eye  # diagonal 1: e_ii = 0 cancels it
-        ad = np.abs(d)
+        p = y[:n]
+        d = p[:, None] - p + eye  # diagonal 1: e_ii = 0 cancels it
+        ad = absolute(d)
         inv4 = 1.0 / (ad * ad * ad * ad)
-        out = np.empty(size)
-        out[:n] = x[n:]
-        out[n:n2] = -a * x[n:] + alpha * u - (np.sign(d) * e * inv4).sum(axis=1)
-        k = e4 * inv4 / ad
-        np.negative(k, out=K)
-        K[diag, diag] = k.sum(axis=1) - k[diag, diag]
-        dY = J @ y[n2:].reshape(n2, n2 + 1)
+        # sign(d) e inv4 as sign(d) (e inv4), and 4 e inv4 / ad as 4 (e inv4) / ad: a
+        # product with +-1 or 4 is exact, so these are f's and jac's numbers
+        ei4 = e * inv4
+        k = 4.0 * ei4 / ad
+        negative(k, out=K)
+        K[diag, diag] = add_reduce(k, 1) - k[diag, diag]
+        dY = J @ y[n2:].reshape(shape)
         dY[:, -1] += B
-        out[n2:] = dY.ravel()
-        return out
+        v = y[n:n2]
+        return concatenate((v, na * v + alpha * u - add_reduce(sign(d) * ei4, 1), dY.ravel()))
 
     return aug
 
