@@ -347,13 +347,25 @@ def test_intervals_beyond_the_work_limit_are_refused():
     from lti_microbots.base.limits import MAX_MANEUVER_INTERVALS
     from lti_microbots.scenario.load import scenario_from_text
 
-    assert MAX_MANEUVER_INTERVALS == 100
-    assert scenario_from_text(_row3_text(intervals=100)).maneuver.intervals == 100
-    for bad in (101, 2000, 0):
+    assert MAX_MANEUVER_INTERVALS == 50
+    assert scenario_from_text(_row3_text(intervals=50)).maneuver.intervals == 50
+    for bad in (51, 100, 2000, 0):
         with pytest.raises(InputError) as info:
             scenario_from_text(_row3_text(intervals=bad))
-        assert str(info.value) == (f"maneuver.intervals = {bad}: must be an integer in [1, 100] "
+        assert str(info.value) == (f"maneuver.intervals = {bad}: must be an integer in [1, 50] "
                                    "(work limit of the maneuver planner, docs/limits.md)")
+
+
+def test_cli_plan_refuses_intervals_beyond_the_limit_with_exit_2(tmp_path, capsys):
+    """``intervals = 100`` (accepted before: its plan could run past 60 s) is refused at
+    load, one line on stderr naming the key, the value and the rule, nothing on stdout."""
+    path = tmp_path / "row.toml"
+    path.write_text(_row3_text(intervals=100))
+    code = main(["plan", str(path), "--json"])
+    captured = capsys.readouterr()
+    assert code == 2 and captured.out == "" and captured.err.count("\n") == 1
+    assert ("maneuver.intervals = 100: must be an integer in [1, 50] (work limit of the "
+            "maneuver planner, docs/limits.md)") in captured.err
 
 
 def test_a_maneuver_horizon_beyond_the_drag_limit_is_refused():

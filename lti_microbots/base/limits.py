@@ -108,10 +108,11 @@ STD_RANGE = (1e-9, 1e3)
 #: Input scale [T/m] without ``u_max`` (the default input weight scale).
 NOMINAL_INPUT_SCALE = 0.2
 #: Largest ``[maneuver] intervals``: every shot of the planner integrates M pieces (and
-#: their sensitivities), SLSQP has M unknowns and M (N - 1) path constraints; measured on
-#: row3 (docs/limits.md): 39, 45, 53 and 69 us of one core per evaluation at M = 20, 50,
-#: 100, 200, so at M <= 100 the work limit below is spent in at most ~55 s.
-MAX_MANEUVER_INTERVALS = 100
+#: their sensitivities), SLSQP has M unknowns and M (N - 1) path constraints, the
+#: least-squares warm start an SVD of an (M + N - 1) x M Jacobian a step. Measured on row3
+#: with the work limit below spent (docs/limits.md; 2 shared cores, load about 3): the
+#: whole ``plan`` command takes 35 s at M = 50 and 61 s at M = 100, so M <= 50.
+MAX_MANEUVER_INTERVALS = 50
 #: Work limit of one maneuver plan: right-hand-side evaluations of the row's model (with
 #: its sensitivities) in the optimizer's shots (docs/limits.md); row3 needs 5.1e5, row4
 #: 9.2e5 (row4-reach more: analysis/nrobots_report.py lifts the limit).

@@ -437,7 +437,7 @@ def plan_maneuver(coefficients: rowmod.RowCoefficients, spec, *, u_max: float | 
         Work limit: right-hand-side evaluations of the row's model (with its
         sensitivities) for the constant start, the warm start and SLSQP
         together (default :data:`~lti_microbots.base.limits.MAX_MANEUVER_EVALUATIONS`,
-        about 40 s of one core; None: no limit). When it is spent the planner
+        about 21 s of one core at M = 20; None: no limit). When it is spent the planner
         stops with the last SLSQP iterate (or the warm start), a plan with
         ``success = False`` (docs/limits.md).
     velocity_weight : float
