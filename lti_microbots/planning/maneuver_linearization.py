@@ -129,9 +129,28 @@ def maneuver_ltv(plan: ManeuverPlan, *, name: str = "row_ltv",
     Ti = np.linalg.inv(Tm)
     B = Tm @ rowmod.input_matrix(c)[:, :1]
 
+    # one time (the Gramians' integrators call A some 10^4 times): rowmod.jacobian_state's
+    # operations on the same shapes, without its per-call setup, so the same numbers
+    a, _, e = c.arrays()
+    e4 = 4.0 * e
+    off = ~np.eye(n, dtype=bool)
+    eye_n = np.eye(n)
+    J = np.zeros((2 * n, 2 * n))
+    J[:n, n:] = np.eye(n)
+    J[n:, n:] = -np.diag(a)
+
+    def A_one(t):
+        p = plan.state(t)[:n]
+        d = p[:, None] - p[None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            k = np.where(off, e4 / np.abs(np.where(off, d, 1.0)) ** 5, 0.0)
+        Jt = J.copy()
+        Jt[n:, :n] = -k + eye_n * np.sum(k, axis=-1)[:, None]
+        return Tm @ Jt @ Ti
+
     def A(t):
-        if np.ndim(t) == 0:  # one time (the Gramians' integrators): the same numbers
-            return Tm @ rowmod.jacobian_state(plan.state(t), c) @ Ti
+        if np.ndim(t) == 0:
+            return A_one(t)
         out = Tm @ rowmod.jacobian_state(plan.state(np.atleast_1d(t)), c) @ Ti
         return out[0] if np.ndim(t) == 0 else out
 
