@@ -83,6 +83,44 @@ def test_fast_kernels_equal_the_row_functions():
     assert np.max(np.abs(jac(x) - J)) <= 1e-14 * np.max(np.abs(J))
 
 
+def test_augmented_kernel_is_f_and_jac_bit_for_bit():
+    """The shot's fused right-hand side (state and variational equations in one call)
+    against the separate f and jac, and its count of the work limit."""
+    f, jac = mp._single(C3)
+    budget = mp._Budget(None)
+    aug = mp._augmented(C3, budget)
+    rng = np.random.default_rng(3)
+    B = row.input_matrix(C3)[:, 0]
+    for _ in range(300):
+        x = np.array([0.0, -12e-3, -25e-3]) + 1e-3 * rng.standard_normal(3)
+        x = np.concatenate([x, 0.1 * rng.standard_normal(3)])
+        Y = rng.standard_normal((6, 7))
+        u = float(rng.uniform(-0.2, 0.2))
+        dY = jac(x) @ Y
+        dY[:, -1] += B
+        want = np.concatenate([f(x, u), dY.ravel()])
+        got = aug(np.concatenate([x, Y.ravel()]), u)
+        assert np.array_equal(got, want)
+    assert budget.used == 300
+
+
+def test_state_and_A_at_one_time_are_the_array_path_bit_for_bit(plan):
+    """The one-time paths of ``state`` and of the linearization's ``A`` (what the Gramian's
+    integrators call) give the numbers of the array path, also at and next to the nodes."""
+    rng = np.random.default_rng(5)
+    nodes = plan.t_nodes
+    ts = np.concatenate([rng.uniform(0.0, plan.duration, 200), nodes,
+                         np.nextafter(nodes, np.inf), np.nextafter(nodes, -np.inf), [-1.0, 9.0]])
+    Tm = ml.row_coordinates(plan.coefficients.n_robots)
+    Ti = np.linalg.inv(Tm)
+    A = ml.maneuver_ltv(plan, coordinates="row").A
+    for t in ts:
+        x = plan.state(np.array([t]))[0]
+        assert np.array_equal(plan.state(float(t)), x)
+        want = (Tm @ row.jacobian_state(x[None], plan.coefficients) @ Ti)[0]  # the array path
+        assert np.array_equal(A(float(t)), want)
+
+
 def test_ltv_jets_against_finite_differences(plan):
     sys = ml.maneuver_ltv(plan)
     t = np.array([0.05, 0.23, 0.41])  # inside intervals
@@ -309,13 +347,25 @@ def test_intervals_beyond_the_work_limit_are_refused():
     from lti_microbots.base.limits import MAX_MANEUVER_INTERVALS
     from lti_microbots.scenario.load import scenario_from_text
 
-    assert MAX_MANEUVER_INTERVALS == 100
-    assert scenario_from_text(_row3_text(intervals=100)).maneuver.intervals == 100
-    for bad in (101, 2000, 0):
+    assert MAX_MANEUVER_INTERVALS == 50
+    assert scenario_from_text(_row3_text(intervals=50)).maneuver.intervals == 50
+    for bad in (51, 100, 2000, 0):
         with pytest.raises(InputError) as info:
             scenario_from_text(_row3_text(intervals=bad))
-        assert str(info.value) == (f"maneuver.intervals = {bad}: must be an integer in [1, 100] "
+        assert str(info.value) == (f"maneuver.intervals = {bad}: must be an integer in [1, 50] "
                                    "(work limit of the maneuver planner, docs/limits.md)")
+
+
+def test_cli_plan_refuses_intervals_beyond_the_limit_with_exit_2(tmp_path, capsys):
+    """``intervals = 100`` (accepted before: its plan could run past 60 s) is refused at
+    load, one line on stderr naming the key, the value and the rule, nothing on stdout."""
+    path = tmp_path / "row.toml"
+    path.write_text(_row3_text(intervals=100))
+    code = main(["plan", str(path), "--json"])
+    captured = capsys.readouterr()
+    assert code == 2 and captured.out == "" and captured.err.count("\n") == 1
+    assert ("maneuver.intervals = 100: must be an integer in [1, 50] (work limit of the "
+            "maneuver planner, docs/limits.md)") in captured.err
 
 
 def test_a_maneuver_horizon_beyond_the_drag_limit_is_refused():

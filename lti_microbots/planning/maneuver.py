@@ -30,7 +30,9 @@ The linearization and controllability along a plan are
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -109,6 +111,11 @@ class ManeuverPlan:
     iterations: int
     _segments: list = field(default_factory=list, repr=False)
 
+    @cached_property
+    def _nodes(self) -> list:
+        """``t_nodes`` as floats, for :func:`bisect.bisect_right` (one time in :meth:`state`)."""
+        return self.t_nodes.tolist()
+
     @property
     def duration(self) -> float:
         """T [s]."""
@@ -133,6 +140,9 @@ class ManeuverPlan:
 
     def state(self, t) -> np.ndarray:
         """Reference state at times ``t`` [s]: ``(2N,)`` for a scalar, ``(K, 2N)`` otherwise."""
+        if np.ndim(t) == 0:  # one time (the Gramians' integrators): the same numbers
+            k = bisect_right(self._nodes, float(t)) - 1
+            return self._segments[min(max(k, 0), self.u.size - 1)](float(t))
         tt = np.atleast_1d(np.asarray(t, float))
         idx = self.interval(tt)
         out = np.empty((tt.size, self.x0.size))
@@ -184,24 +194,23 @@ def _shoot(c, x0, t_nodes, u, *, rtol, sensitivities=True, budget=None):
     """States at the nodes and their sensitivities d x_k / d u (M+1, 2N, M)."""
     n2 = x0.size
     M = u.size
-    B = rowmod.input_matrix(c)[:, 0]
-    f, jac = _single(c)
+    f, _ = _single(c)
     f = _counted(f, budget)
     xs = np.empty((M + 1, n2))
     xs[0] = x0
     S = np.zeros((M + 1, n2, M)) if sensitivities else None
     atol = np.concatenate([np.full(n2 // 2, 1e-12), np.full(n2 // 2, 1e-11)])
+    if sensitivities:
+        aug = _augmented(c, budget)
+        eye0 = np.hstack([np.eye(n2), np.zeros((n2, 1))]).ravel()
+        tol = np.concatenate([atol, np.full(n2 * (n2 + 1), 1e-10)])
     for k in range(M):
         uk = float(u[k])
         if sensitivities:
             def rhs(t, y, uk=uk):
-                x = y[:n2]
-                dY = jac(x) @ y[n2:].reshape(n2, n2 + 1)
-                dY[:, -1] += B
-                return np.concatenate([f(x, uk), dY.ravel()])
+                return aug(y, uk)
 
-            y0 = np.concatenate([xs[k], np.hstack([np.eye(n2), np.zeros((n2, 1))]).ravel()])
-            tol = np.concatenate([atol, np.full(n2 * (n2 + 1), 1e-10)])
+            y0 = np.concatenate([xs[k], eye0])
         else:
             def rhs(t, y, uk=uk):
                 return f(y, uk)
@@ -247,6 +256,51 @@ def _single(c):
         return np.vstack([top, np.hstack([K, drag])])
 
     return f, jac
+
+
+def _augmented(c, budget=None):
+    """Right-hand side of the row and its variational equations in ONE call.
+
+    ``aug(y, u)`` for ``y = [x (2N), vec(Y) (2N (2N+1))]``, ``Y = [dx/dx0 | dx/du]``,
+    returns ``[f(x, u), vec(J(x) Y + [0 | B])]``: the numbers of :func:`_single`'s ``f``
+    and ``jac`` to the last bit (the pair and its distances computed once, the Jacobian's
+    constant blocks filled once, only products with +-1 or 4 regrouped, which are exact),
+    so a shot is unchanged (tests/test_maneuver.py checks it against ``f`` and ``jac``).
+    One call spends one evaluation of ``budget``.
+    """
+    a, alpha, e = c.arrays()
+    n = a.size
+    n2 = 2 * n
+    eye = np.eye(n)
+    J = np.vstack([np.hstack([np.zeros((n, n)), eye]),
+                   np.hstack([np.zeros((n, n)), -np.diag(a)])])
+    K = J[n:, :n]  # a view: the stiffness block, rewritten at every call
+    diag = np.arange(n)
+    na = -a
+    B = rowmod.input_matrix(c)[:, 0]
+    shape = (n2, n2 + 1)
+    add_reduce, sign, absolute, negative = np.add.reduce, np.sign, np.abs, np.negative
+    concatenate = np.concatenate
+
+    def aug(y, u):
+        if budget is not None:
+            budget.spend()
+        p = y[:n]
+        d = p[:, None] - p + eye  # diagonal 1: e_ii = 0 cancels it
+        ad = absolute(d)
+        inv4 = 1.0 / (ad * ad * ad * ad)
+        # sign(d) e inv4 as sign(d) (e inv4), and 4 e inv4 / ad as 4 (e inv4) / ad: a
+        # product with +-1 or 4 is exact, so these are f's and jac's numbers
+        ei4 = e * inv4
+        k = 4.0 * ei4 / ad
+        negative(k, out=K)
+        K[diag, diag] = add_reduce(k, 1) - k[diag, diag]
+        dY = J @ y[n2:].reshape(shape)
+        dY[:, -1] += B
+        v = y[n:n2]
+        return concatenate((v, na * v + alpha * u - add_reduce(sign(d) * ei4, 1), dY.ravel()))
+
+    return aug
 
 
 class _ShotFailed(Exception):
@@ -383,7 +437,7 @@ def plan_maneuver(coefficients: rowmod.RowCoefficients, spec, *, u_max: float | 
         Work limit: right-hand-side evaluations of the row's model (with its
         sensitivities) for the constant start, the warm start and SLSQP
         together (default :data:`~lti_microbots.base.limits.MAX_MANEUVER_EVALUATIONS`,
-        about 40 s of one core; None: no limit). When it is spent the planner
+        about 21 s of one core at M = 20; None: no limit). When it is spent the planner
         stops with the last SLSQP iterate (or the warm start), a plan with
         ``success = False`` (docs/limits.md).
     velocity_weight : float
