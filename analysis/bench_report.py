@@ -105,7 +105,8 @@ def _speed_section(perf) -> list:
             " (met)" if a["stats"]["median"] < goal else " (not met)")
         lines.append(f"| {what} | {_cell(b)} | {_cell(a)} | "
                      f"{'-' if goal is None else f'< {goal:g}'}{met} | {ratio} |")
-    steps = [(lab, sp[lab].get(f"test_kernel_step[{r}]"), r) for lab in ("before", "after")
+    steps = [(lab, sp[lab].get(f"test_kernel_step{kind}[{r}]"), r)
+             for lab in ("before", "after") for kind in ("", "_compiled")
              for r in (1, 1000) if lab in sp]
     if any(b for _, b, _ in steps):
         lines += ["", "One kernel step per run (`simulate_batch`, sim1, 5001 samples; median "

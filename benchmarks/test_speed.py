@@ -135,3 +135,25 @@ def test_kernel_step(benchmark, runs):
     engine = "scalar" if runs == 1 else "vector"
     _pedantic(benchmark, lambda: simulate_batch(plan, s.coefficients, x0, noise, engine=engine))
     benchmark.extra_info.update({"runs": runs, "samples": int(plan.t.size), "lanes": engine})
+
+
+@pytest.mark.parametrize("runs", [1, 1000])
+def test_kernel_step_compiled(benchmark, runs):
+    """The same batch as :func:`test_kernel_step` by the compiled loop (numba; skipped without it).
+
+    Its first call (numba's start: import, cache load) is made before the clock starts.
+    """
+    pytest.importorskip("numba")
+    from lti_microbots.engine.simulation import prepare_loop, simulate_batch
+    from lti_microbots.scenario.load import load_scenario
+
+    s = load_scenario("sim1")
+    plan = prepare_loop(s)
+    rng = np.random.default_rng(0)
+    x0 = np.repeat(np.asarray(s.simulation.x0)[None], runs, axis=0)
+    noise = rng.standard_normal((runs, plan.t.size, 4)) * 1e-4
+    simulate_batch(plan, s.coefficients, x0[:1], noise[:1], engine="compiled")
+    _pedantic(benchmark, lambda: simulate_batch(plan, s.coefficients, x0, noise,
+                                                engine="compiled"))
+    benchmark.extra_info.update({"runs": runs, "samples": int(plan.t.size), "lanes": "compiled"})
+
