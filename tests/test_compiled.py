@@ -110,7 +110,7 @@ def test_compiled_batch_equals_array_lanes_with_every_input(case):
     assert np.nanmax(np.abs(co.x[1, -1] - co.x[0, -1])) > 1e-7
 
 
-def test_plain_python_form_equals_compiled():
+def test_plain_python_form_equals_compiled(monkeypatch):
     """What numba compiles, run as Python (no numba): the compiled numbers, bit for bit."""
     s = short("sim1", 0.01)
     plan = prepare_loop(s.with_controller(kind="tvlqr", integral=True))
@@ -124,6 +124,8 @@ def test_plain_python_form_equals_compiled():
            np.zeros((1, T), bool), np.empty(1, np.int64)]
     mats = np.stack([getattr(st, f"{m}{c}") for m in ("E", "E2", "Q", "F1", "F2", "F3")
                      for c in ("pv", "vv")])
+    for name, helper in compiled._HELPERS.items():  # the Python helpers, not numba's
+        monkeypatch.setattr(compiled, name, helper)
     compiled.gain_schedule_loop(
         x0, noise, arr.u_ref, arr.x_ref, arr.K, arr.K_int, arr.int_row, arr.integral,
         arr.sample_time, plan.u_max, np.zeros(1), np.zeros((0, 0, 0)), mats, st.a, st.alpha,
