@@ -122,8 +122,7 @@ def test_plain_python_form_equals_compiled(monkeypatch):
     T = plan.t.size
     out = [np.empty((1, T, 4)), np.empty((1, T, 4)), np.empty((1, T)), np.empty((1, T)),
            np.zeros((1, T), bool), np.empty(1, np.int64)]
-    mats = np.stack([getattr(st, f"{m}{c}") for m in ("E", "E2", "Q", "F1", "F2", "F3")
-                     for c in ("pv", "vv")])
+    mats = st.scheme_entries()
     for name, helper in compiled._HELPERS.items():  # the Python helpers, not numba's
         monkeypatch.setattr(compiled, name, helper)
     compiled.gain_schedule_loop(
@@ -183,17 +182,38 @@ def test_the_path_is_the_documented_one(monkeypatch):
 
 
 def test_auto_goes_compiled_only_where_it_pays(monkeypatch):
-    monkeypatch.setitem(compiled._state, "numpy_seconds", 0.0)
     monkeypatch.delenv("LTI_MICROBOTS_COMPILED", raising=False)
     monkeypatch.delitem(__import__("sys").modules, "numba")  # as in a fresh process
     assert compiled.numpy_seconds(1, 25_000) < compiled.AUTO_SECONDS  # one sim1 run
-    assert not compiled.choose(1, 25_000)
-    assert not compiled.choose(2, 10)  # a small batch
+    for _ in range(10):  # what ran before does not count: a call pays for itself or not
+        assert not compiled.choose(1, 25_000)
+    assert not compiled.choose(2, 5_000)  # compare's noisy and noise-free pair
+    assert compiled.choose(7, 25_000)  # reproduce's runs of one plan, asked together
     assert compiled.choose(1000, 5_000)  # a Monte Carlo batch
-    for _ in range(2):  # the numpy time spent so far counts
-        compiled.choose(1, 25_000)
-    assert compiled._state["numpy_seconds"] >= compiled.AUTO_SECONDS
-    assert compiled.choose(1, 100)
+    monkeypatch.setitem(__import__("sys").modules, "numba", numba)
+    assert compiled.choose(1, 100)  # numba already loaded: no start to repay
+
+
+def test_simulate_runs_asks_once_for_all_its_runs(monkeypatch):
+    """Few full-state runs that together repay numba's start go as one compiled batch, each
+    equal to its own simulate() to the last bit."""
+    from lti_microbots.engine import runs as runs_module
+    from lti_microbots.engine.simulation import simulate
+
+    s = short("sim1", 0.2)
+    plan = prepare_loop(s)
+    asked = []
+    monkeypatch.setattr(compiled, "choose", lambda R, T, requested=False: asked.append(
+        (R, T)) or requested or R > 1)
+    seen = []
+    real = runs_module.simulate_batch
+    monkeypatch.setattr(runs_module, "simulate_batch",
+                        lambda *a, **k: seen.append(len(a[2])) or real(*a, **k))
+    got = runs_module.simulate_runs(s, plan, [{}, {"seed": 3}, {"noise_std": 0.0}])
+    assert asked[0] == (3, plan.t.size) and seen == [3]
+    for r, res in zip([{}, {"seed": 3}, {"noise_std": 0.0}], got, strict=True):
+        one = simulate(s, plan=plan, noise_std=r.get("noise_std"), seed=r.get("seed"))
+        assert_array_equal(res.x, one.x)
 
 
 def test_a_bad_setting_exits_2_before_any_computation(monkeypatch, capsys):

@@ -21,14 +21,16 @@ Which path runs
 
 * ``LTI_MICROBOTS_COMPILED=0`` (or ``off``) in the environment: never;
   ``=1`` (or ``on``): always (an error if numba is missing);
-* otherwise ("auto"), when numba is installed and the work is worth its
-  start (importing numba and loading its compiled loop take about 1 s, the
-  time of some 10^5 steps of the float lanes): the loop is estimated at
-  :data:`AUTO_SECONDS` or more on the numpy path (:func:`numpy_seconds`), or
-  numba is already loaded, or this process has already spent
-  :data:`AUTO_SECONDS` in such loops. A single ``simulate sim1`` (0.2 s)
-  stays on the float lanes; ``reproduce`` and ``compare`` go compiled after
-  their first runs, a Monte Carlo batch at once.
+* otherwise ("auto"), when numba is installed and the work pays for its
+  start (importing numba and loading its compiled loop take about 1 s):
+  the work is estimated at :data:`AUTO_SECONDS` or more on the numpy path
+  (:func:`numpy_seconds`), or numba is already loaded. A caller that runs
+  several loops of one plan asks once for all of them
+  (:func:`lti_microbots.engine.runs.simulate_runs`). A single ``simulate
+  sim1`` (0.2 s) and ``compare``'s pairs of runs stay on numpy;
+  ``reproduce``'s sets of runs and a Monte Carlo batch go compiled. (An
+  earlier rule also counted the numpy time a process had spent: it loaded
+  numba in ``compare`` for runs too few to repay it, 1 s of CPU more.)
 
 The compiled loop gives the numpy path's numbers bit for bit, float lanes
 and array lanes alike (the same basic operations in the same order, no
@@ -49,15 +51,15 @@ from ..base.errors import InputError
 __all__ = ["AUTO_SECONDS", "available", "choose", "compiled_loop", "gain_schedule_loop", "mode",
            "numpy_seconds"]
 
-#: Seconds of numpy-path work from which "auto" takes the compiled path.
-AUTO_SECONDS = 0.5
+#: Seconds of numpy-path work from which "auto" takes the compiled path (numba's start).
+AUTO_SECONDS = 1.0
 
 #: Numpy-path cost per sample [s], measured on the 2-core reference machine: one run in
 #: float lanes, and a batch in array lanes (per step, plus per run-step).
 _FLOAT_STEP, _ARRAY_STEP, _ARRAY_RUN_STEP = 7e-6, 4e-5, 1e-6
 
 _ENV = "LTI_MICROBOTS_COMPILED"
-_state = {"numpy_seconds": 0.0, "compiled": None}
+_state = {"compiled": None}
 
 
 def available() -> bool:
@@ -141,12 +143,7 @@ def choose(runs: int, samples: int, requested: bool = False) -> bool:
         return True
     if setting == "off" or not available():
         return False
-    cost = numpy_seconds(runs, samples)
-    if (cost >= AUTO_SECONDS or "numba" in sys.modules
-            or _state["numpy_seconds"] >= AUTO_SECONDS):
-        return True
-    _state["numpy_seconds"] += cost
-    return False
+    return numpy_seconds(runs, samples) >= AUTO_SECONDS or "numba" in sys.modules
 
 
 def compiled_loop():

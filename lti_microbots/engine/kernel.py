@@ -283,8 +283,7 @@ class _Loop:
         xs, xh = np.empty((R, T, 2 * N)), np.empty((R, T, 2 * N))
         u_cmd, u_app, sat = np.empty((R, T)), np.empty((R, T)), np.zeros((R, T), bool)
         stop = np.empty(R, np.int64)
-        mats = np.stack([getattr(plant, f"{m}{c}") for m in ("E", "E2", "Q", "F1", "F2", "F3")
-                         for c in ("pv", "vv")])
+        mats = plant.scheme_entries()
         self.controller.start(R)
         compiled.compiled_loop()(
             _arg(self.x), _arg(_checked(noise, R, T, 2 * N)), _arg(arrays.u_ref),

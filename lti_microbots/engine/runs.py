@@ -31,6 +31,7 @@ import numpy as np
 
 from ..base.errors import InputError
 from ..scenario.load import Scenario
+from . import compiled
 from .loop_plan import LoopPlan, plan_controller
 from .results import SimulationResult
 from .simulation import plant_contact, run_noise, run_result, simulate_batch
@@ -140,7 +141,9 @@ def simulate_runs(scenario: Scenario, plan: LoopPlan, runs: Sequence[Mapping], *
         if x0 != own:
             scenario.with_simulation(x0=x0)  # refuses a start where the robots touch
     arrays = not full_state or plan.sensing is not None or plan.estimator is not None
-    if len(unique) > 1 and (arrays or len(unique) >= VECTOR_MIN_RUNS):
+    if len(unique) > 1 and (arrays or len(unique) >= VECTOR_MIN_RUNS
+                            or compiled.choose(len(unique), plan.t.size)):
+        # one batch (the compiled loop when the runs together repay numba's start)
         done = dict(zip(unique, _batch(scenario, plan, unique, substeps), strict=True))
     else:  # one scalar run each, sharing the controller (its gain lists built once)
         controller = plan_controller(plan, substeps=substeps) if not arrays else None

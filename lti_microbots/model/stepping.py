@@ -30,6 +30,8 @@ _REEXPORTED = (expm_batch, locate_contact)
 #: The scheme's matrices, each reduced to a robot's position-from-velocity (pv) and
 #: velocity-from-velocity (vv) entries (the linear part is one 2 x 2 block per robot).
 _MATRICES = ("E", "E2", "Q", "F1", "F2", "F3")
+#: Their entries in one order: ``Epv, Evv, E2pv, E2vv, ..., F3pv, F3vv``.
+_ENTRIES = tuple(m + c for m in _MATRICES for c in ("pv", "vv"))
 
 
 class ETDStepper:
@@ -105,6 +107,11 @@ class ETDStepper:
         """Column ``values`` (P,) as a float (scalar lanes) or a contiguous array."""
         return float(values[0]) if scalar else np.ascontiguousarray(values)
 
+    def scheme_entries(self) -> np.ndarray:
+        """The scheme's entries as one array (12, P, N), in the order ``Epv, Evv, E2pv, E2vv,
+        Qpv, Qvv, F1pv, F1vv, F2pv, F2vv, F3pv, F3vv`` (the compiled loop's ``mats``)."""
+        return np.stack([getattr(self, name) for name in _ENTRIES])
+
     def advance_function(self, substeps: int, scalar: bool = False):
         """``advance(x, c) -> x``: ``substeps`` ETDRK4 steps of length ``h``.
 
@@ -118,8 +125,7 @@ class ETDStepper:
         """
         n = self.n_robots
         lanes = {}
-        for name in ("Epv", "Evv", "E2pv", "E2vv", "Qpv", "Qvv", "F1pv", "F1vv", "F2pv",
-                     "F2vv", "F3pv", "F3vv"):
+        for name in _ENTRIES:
             m = getattr(self, name)
             for i in range(n):
                 lanes[f"{name}{i}"] = self._lane(m[:, i], scalar)
