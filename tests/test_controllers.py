@@ -35,6 +35,7 @@ from lti_microbots.estimation.filter_design import design_filter
 from lti_microbots.estimation.kalman import KalmanEstimator, SingleRunEstimator, kalman_gains
 from lti_microbots.ltv.lqr import kalman_schedule
 from lti_microbots.model.plant import dynamics, jacobian_state
+from lti_microbots.model.stepping import FEW_RUNS
 from lti_microbots.scenario.load import load_scenario
 
 
@@ -230,6 +231,30 @@ def test_nonlinear_prediction_is_the_held_input_flow(lqg):
     assert_allclose(est.e[[0, 2]], np.tile(est.e0, (2, 1)), rtol=0, atol=0)
 
 
+@pytest.mark.parametrize("R", [1, 3, FEW_RUNS])
+def test_prediction_of_a_few_runs_on_float_lanes_equals_array_lanes(lqg, R):
+    """Up to FEW_RUNS runs the filter predicts run by run on float lanes: bit for bit
+    what array lanes give (the runs padded past FEW_RUNS take the array lanes)."""
+    s, plan, design, sampled = lqg
+    e = plan.estimator
+    stepper = ETDStepper(s.coefficients, plan.sample_time / 4)
+    few = KalmanEstimator(plan.x_ref, plan.u_ref, e.Phi, e.Gamma, e.L, e.H, e.x_prior,
+                          stepper=stepper, substeps=4)
+    many = KalmanEstimator(plan.x_ref, plan.u_ref, e.Phi, e.Gamma, e.L, e.H, e.x_prior,
+                           stepper=stepper, substeps=4)
+    pad = FEW_RUNS + 5
+    few.start(R)
+    many.start(pad)
+    rng = np.random.default_rng(R)
+    for k in (0, 100, 250):
+        err = 2e-4 * rng.standard_normal((pad, 4))
+        u = plan.u_ref[k] + 0.02 * rng.standard_normal(pad)
+        few.e, many.e = err[:R].copy(), err.copy()
+        few.predict(k, u[:R])
+        many.predict(k, u)
+        np.testing.assert_array_equal(few.e, many.e[:R])
+
+
 def test_single_run_estimator_adapter():
     calls = []
 
@@ -253,6 +278,29 @@ def test_single_run_estimator_adapter():
 
 # ---------------------------------------------------------------------------
 # the design along the reference
+
+
+def test_tvlqr_and_lqg_share_one_discretization_and_one_riccati_recursion(ref1):
+    """One reference on one grid: one SampledLTV (Gamma_w always there), whatever
+    ``accel`` says; tvlqr_gains solved once per model and weights, each caller getting
+    its own arrays, equal to a fresh recursion bit for bit."""
+    from lti_microbots.controllers.schedule import _tvlqr_gains
+
+    t = np.linspace(0.0, 0.12, 13)
+    sm = reference_model(ref1, t)
+    assert reference_model(ref1, t, accel=True) is sm
+    assert sm.Gamma_w.shape == (12, 4, 2)
+    assert reference_model(ref1, t[:-1]) is not sm  # another grid
+    w = dict(position_scale=1e-3, velocity_scale=1e-2, input_scale=0.2, integral_scale=1e-3)
+    K1, Ki1 = tvlqr_gains(sm, **w)
+    K1[:] = 0.0  # the caller's own copy
+    K2, Ki2 = tvlqr_gains(sm, **w)
+    K3, Ki3 = _tvlqr_gains(sm, 1e-3, 1e-2, 0.2, 1e-3, None, "dare")
+    np.testing.assert_array_equal(K2, K3)
+    np.testing.assert_array_equal(Ki2, Ki3)
+    assert np.any(K2 != 0.0)
+    K4, _ = tvlqr_gains(sm, **{**w, "input_scale": 0.1})  # other weights: other gains
+    assert np.max(np.abs(K4 - K2)) > 1e-3 * np.max(np.abs(K2))
 
 
 def test_reference_model_is_the_flow_jacobian_along_the_reference(ref1):

@@ -81,6 +81,9 @@ def test_float_lanes_equal_array_lanes_alone_and_in_a_batch(plans, kind):
     fl = loop(plan, one, x0[:1], noise[:1], lanes="float")
     ar = loop(plan, one, x0[:1], noise[:1], lanes="array")
     batch = loop(plan, params, x0, noise, lanes="array")
+    few = loop(plan, params, x0, noise)  # auto: R <= FEW_RUNS, each run on float lanes
+    for name in ("x", "x_hat", "u_cmd", "u"):
+        assert_array_equal(getattr(few, name), getattr(batch, name))
     assert list(fl.status) == list(ar.status) == ["completed"]
     assert batch.status[0] == "completed"
     for other in (ar, batch):
@@ -97,6 +100,32 @@ def test_float_lanes_equal_array_lanes_alone_and_in_a_batch(plans, kind):
         assert batch.status[r] == single.status[0]
         assert_array_equal(batch.x[r], single.x[0])
         assert_array_equal(batch.u[r], single.u[0])
+
+
+@pytest.mark.parametrize("name", ["sim1", "sim2"])
+@pytest.mark.parametrize("plants", [1, 3])
+def test_advance_runs_equals_array_lanes_bit_for_bit(name, plants):
+    """ETDStepper.advance_runs (each run on float lanes) against the array lanes, for one
+    plant shared by the runs and one plant per run; a run with the robots on top of each
+    other gets nan lanes (arrays give a non-finite state there)."""
+    c = load_scenario(name).coefficients
+    rng = np.random.default_rng(plants)
+    R = 3
+    params = perturbed(c, rng, R) if plants == R else c
+    st = ETDStepper(params, 2.5e-4)
+    x = np.asarray(load_scenario(name).simulation.x0) + 1e-4 * rng.standard_normal((R, 4))
+    x[2, 1] = x[2, 0]  # run 2: p1 = p2
+    lanes = tuple(np.ascontiguousarray(x[:, i]) for i in range(4))
+    for u in (np.array([0.05, -0.1, 0.2]), 0.07):
+        c_lanes = st.forcing(u, np.array([0.0, 1e-3, 0.0]))
+        with np.errstate(all="ignore"):  # run 2 divides by zero on arrays
+            arr = st.advance_function(SUBSTEPS)(lanes, c_lanes)
+        runs = st.advance_runs(SUBSTEPS, R)(lanes, c_lanes)
+        for a, b in zip(arr, runs, strict=True):
+            assert_array_equal(a[:2], b[:2])
+            assert not np.isfinite(a[2]) and np.isnan(b[2])
+    with pytest.raises(InputError, match="number of plants"):
+        ETDStepper(perturbed(c, rng, 3), 1e-4).advance_runs(SUBSTEPS, 2)
 
 
 def test_float_lanes_refuse_a_batch_or_an_estimator():

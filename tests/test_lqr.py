@@ -169,6 +169,34 @@ def test_two_periods_compose_to_one():
                     rtol=1e-10, atol=1e-12)
 
 
+def test_a_reference_that_switches_at_a_sample_is_read_from_each_period_side():
+    """A(t) = A1 before t_s, A2 from t_s on, with t_s a sample time (an optimal join
+    switches onto its reference so): each period is the matrix exponential of its own
+    piece, and A is never evaluated at or past the end of the period it integrates."""
+    rng = np.random.default_rng(RNG_SEED + 4)
+    A1, A2 = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+    B = rng.normal(size=(3, 1))
+    t = np.linspace(0.0, 1.0, 11)
+    ts = t[6]
+    past = []
+
+    def A(tt):
+        tt = np.asarray(tt, float)
+        if tt.size == t.size - 1:  # the stacked periods: how far past its period's end
+            past.append(float(np.max(tt - t[1:])))
+        return np.where((tt < ts)[:, None, None], A1, A2)
+
+    sys = discretize_ltv(A, B, t)
+    for k, h in enumerate(np.diff(t)):
+        Phi, G = expm_zoh(A1 if t[k] < ts else A2, B, h)
+        assert rel_err(sys.Phi[k], Phi) < 1e-10
+        assert rel_err(sys.Gamma[k], G) < 1e-10
+    assert past and max(past) < 0.0
+    # one step sequence as smooth as either piece (the jump is never crossed)
+    smooth = discretize_ltv(lambda tt: np.broadcast_to(A1, (np.size(tt), 3, 3)), B, t)
+    assert sys.nfev <= 2 * smooth.nfev
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [

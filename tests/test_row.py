@@ -15,6 +15,7 @@ from lti_microbots.base.errors import InputError
 from lti_microbots.cli.entry import main
 from lti_microbots.controllers.schedule import reference_model, tvlqr_gains
 from lti_microbots.engine.simulation import scenario_reference
+from lti_microbots.estimation.kalman import accel_input
 from lti_microbots.ltv.linearization import state_matrix_jet as pair_matrix_jet
 from lti_microbots.ltv.lqr import discretize_ltv
 from lti_microbots.ltv.system import silverman_meadows
@@ -201,7 +202,9 @@ def test_two_robot_tvlqr_gains_through_the_row_path():
     def A(tt):
         return row.state_matrix_jet(s.row, ref.position_jet(np.atleast_1d(tt), 0))[0]
 
-    via_row = discretize_ltv(A, row.input_matrix(s.row)[:, :1], t)
+    # reference_model integrates Gamma_w with Phi, Gamma (one model for tvlqr and lqg):
+    # the row route does the same, so the two differ by the route to A(t) alone
+    via_row = discretize_ltv(A, row.input_matrix(s.row)[:, :1], t, extra=accel_input(2))
     # the sampled model of the tvlqr gains: the same to 1e-12
     assert np.max(np.abs(via_row.Phi - pair.Phi)) <= 1e-12 * np.max(np.abs(pair.Phi))
     assert np.max(np.abs(via_row.Gamma - pair.Gamma)) <= 1e-12 * np.max(np.abs(pair.Gamma))

@@ -189,7 +189,8 @@ def test_reference_model_is_computed_once_per_reference_and_grid(short):
     t = np.arange(101) * 1e-3
     a = reference_model(ref, t, accel=True)
     assert reference_model(ref, t.copy(), accel=True) is a
-    assert reference_model(ref, t, accel=False) is not a
+    assert reference_model(ref, t, accel=False) is a  # Gamma_w is always there: one model
+    assert a.Gamma_w is not None
     b = reference_model(ref, t[:51])
     assert b.Phi.shape[0] == 50
     with pytest.raises(ValueError, match="read-only"):

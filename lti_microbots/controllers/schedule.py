@@ -194,11 +194,13 @@ def reference_model(reference, t, *, accel: bool = False):
     of A(t) (not frozen at t_k): :func:`lti_microbots.ltv.lqr.discretize_ltv`.
     A(t) comes from the reference: the exact jets of a Lemma 1 reference's gap
     formula, or the reference's own ``state_matrix(t)`` (a joined reference, an
-    N-robot maneuver). With ``accel``, ``Gamma_w`` maps a held acceleration on
-    each robot (:func:`lti_microbots.estimation.kalman.accel_input`), for the
-    filter's process noise. The last few results are kept (per reference
-    object, grid and ``accel``): designing tvlqr and lqg along one reference on
-    one grid discretizes (8) once; the shared arrays are read-only.
+    N-robot maneuver). ``Gamma_w`` maps a held acceleration on each robot
+    (:func:`lti_microbots.estimation.kalman.accel_input`), for the filter's
+    process noise; it is always integrated with ``Phi`` and ``Gamma`` (two
+    more columns of the same variational equations), so that tvlqr and lqg
+    along one reference on one grid share one discretization, bit for bit.
+    The last few results are kept (per reference object and grid); the
+    shared arrays are read-only.
 
     Parameters
     ----------
@@ -208,13 +210,14 @@ def reference_model(reference, t, *, accel: bool = False):
     t : array_like (T,)
         Control grid [s], increasing.
     accel : bool, optional
-        Also discretize the acceleration noise input (default False).
+        Kept for callers that ask for ``Gamma_w`` explicitly: it is always
+        there (the result does not depend on this flag).
 
     Returns
     -------
     lti_microbots.ltv.lqr.SampledLTV
-        ``t``, ``Phi`` (T-1, 2N, 2N), ``Gamma`` (T-1, 2N, 1) [SI per T/m] and,
-        with ``accel``, ``Gamma_w`` (T-1, 2N, N) [SI per m/s^2].
+        ``t``, ``Phi`` (T-1, 2N, 2N), ``Gamma`` (T-1, 2N, 1) [SI per T/m] and
+        ``Gamma_w`` (T-1, 2N, N) [SI per m/s^2].
     """
     from ..estimation.kalman import accel_input
     from ..ltv.lqr import discretize_ltv
@@ -233,28 +236,50 @@ def reference_model(reference, t, *, accel: bool = False):
 
     b = input_matrix(c)[:, :1]
     t = np.asarray(t, float)
-    key = (id(reference), bool(accel), t.size, float(t[0]), float(t[-1]))
-    hit = _MODELS.get(key)
-    if hit is not None and hit[0]() is reference and np.array_equal(hit[1], t):
-        return hit[2]  # the same reference on the same grid (compare's lqg rows, tvlqr + lqg)
-    sampled = discretize_ltv(A, b, t, extra=accel_input(b.shape[0] // 2) if accel else None)
-    for arr in (sampled.t, sampled.Phi, sampled.Gamma, sampled.Gamma_w):
-        if arr is not None:
+
+    def discretize():
+        sampled = discretize_ltv(A, b, t, extra=accel_input(b.shape[0] // 2))
+        for arr in (sampled.t, sampled.Phi, sampled.Gamma, sampled.Gamma_w):
             arr.setflags(write=False)  # shared between plans: never written in place
-    try:
-        ref = weakref.ref(reference)
-    except TypeError:  # not weak-referenceable: not cached
         return sampled
-    if len(_MODELS) >= _MODELS_KEPT:
-        _MODELS.pop(next(iter(_MODELS)))
-    _MODELS[key] = (ref, t.copy(), sampled)
-    return sampled
+
+    # the same reference on the same grid: compare's lqg rows, tvlqr + lqg
+    return _MODELS.get(reference, (t.size, t.tobytes()), discretize)
 
 
-#: reference_model's last results (weak reference to the reference, grid, result): a study
-#: that designs several controllers along one reference on one grid discretizes (8) once.
-_MODELS: dict = {}
-_MODELS_KEPT = 8
+class _Kept:
+    """The last few results of a computation, per owner object (held weakly) and key.
+
+    A study that designs several controllers along one reference on one grid
+    discretizes (8) once (:func:`reference_model`) and solves each Riccati
+    recursion once (:func:`tvlqr_gains`). An owner that is not
+    weak-referenceable is not cached.
+    """
+
+    def __init__(self, kept: int = 8):
+        self.kept, self._store = kept, {}
+
+    def get(self, owner, key: tuple, compute):
+        """``compute()``, or its kept result for ``(owner, key)``."""
+        full = (id(owner), *key)
+        hit = self._store.get(full)
+        if hit is not None and hit[0]() is owner:
+            return hit[1]
+        value = compute()
+        try:
+            ref = weakref.ref(owner)
+        except TypeError:
+            return value
+        if len(self._store) >= self.kept:
+            self._store.pop(next(iter(self._store)))
+        self._store[full] = (ref, value)
+        return value
+
+
+#: reference_model's last results, per reference object and grid.
+_MODELS = _Kept()
+#: tvlqr_gains' last results, per discretized model and weights.
+_GAINS = _Kept()
 
 
 def lqr_weights(*, position_scale: float, velocity_scale: float, input_scale: float,
@@ -330,12 +355,24 @@ def tvlqr_gains(sampled, *, position_scale: float, velocity_scale: float, input_
     K_int : ndarray (T,) or None
         Integral gains [T/m per m s], None without ``integral_scale``.
     """
+    row = None if int_row is None else np.asarray(int_row, float)
+    key = (position_scale, velocity_scale, input_scale, integral_scale,
+           None if row is None else row.tobytes(),
+           terminal if isinstance(terminal, str) else np.asarray(terminal, float).tobytes())
+    K, K_int = _GAINS.get(sampled, key, lambda: _tvlqr_gains(
+        sampled, position_scale, velocity_scale, input_scale, integral_scale, row, terminal))
+    return K.copy(), None if K_int is None else K_int.copy()  # the plan's own arrays
+
+
+def _tvlqr_gains(sampled, position_scale, velocity_scale, input_scale, integral_scale,
+                 int_row, terminal):
+    """:func:`tvlqr_gains` computed (not kept)."""
     from ..ltv.lqr import finite_horizon_lqr
 
     Phi, Gam = sampled.Phi, sampled.Gamma
     T, n = Phi.shape[:2]
     if integral_scale is not None:
-        row = common_mode(n // 2) if int_row is None else np.asarray(int_row, float)
+        row = common_mode(n // 2) if int_row is None else int_row
         h = np.diff(sampled.t)
         Pa = np.zeros((T, n + 1, n + 1))
         Pa[:, :n, :n] = Phi

@@ -53,7 +53,7 @@ import numpy as np
 
 from ..base.errors import InputError
 from ..model.held import locate_contact
-from ..model.stepping import ETDStepper, saturate
+from ..model.stepping import FEW_RUNS, ETDStepper, saturate
 from . import compiled
 
 __all__ = ["LoopOutput", "run_loop"]
@@ -171,7 +171,10 @@ def run_loop(t, plant: ETDStepper, controller, x0, noise, *, estimator=None, mea
         (:mod:`lti_microbots.engine.compiled`: a controller with
         ``schedule_arrays()`` fed the measured state); "auto" takes the
         compiled loop where it applies and pays (its ``choose``), else floats
-        for one run without an estimator, else arrays. Same numbers on all.
+        for one run without an estimator, else arrays (up to
+        :data:`~lti_microbots.model.stepping.FEW_RUNS` runs, each plant step
+        taken run by run on float lanes: ``ETDStepper.advance_runs``). Same
+        numbers on all.
     on_update : callable, optional
         ``on_update(k, x, x_hat)`` after each estimator update, with the true
         states (R, 2N) and the full estimate (R, n): for diagnostics (NEES).
@@ -254,7 +257,11 @@ class _Loop:
         self.nz = _time_major(noise, self.R, self.T, self.H.shape[0])
         self.acc = None if accel is None else _time_major(accel, self.R, self.T, self.N,
                                                           "accel")
-        self.advance = self.plant.advance_function(self.substeps, self.scalar)
+        if (not self.scalar and self.lanes == "auto" and self.R <= FEW_RUNS
+                and self.plant.plants in (1, self.R)):  # a few runs: each on float lanes
+            self.advance = self.plant.advance_runs(self.substeps, self.R)
+        else:
+            self.advance = self.plant.advance_function(self.substeps, self.scalar)
 
     def run_compiled(self, noise, accel) -> LoopOutput | None:
         """The loop by :mod:`lti_microbots.engine.compiled`, or None where it does not apply.

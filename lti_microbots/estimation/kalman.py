@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..base.errors import InputError
+from ..model.stepping import FEW_RUNS
 
 __all__ = ["KalmanEstimator", "SingleRunEstimator", "accel_input", "ACCEL_INPUT",
            "kalman_gains", "filter_warnings"]
@@ -89,12 +90,17 @@ class KalmanEstimator:
         self.e0 = (np.zeros(n) if x_prior is None
                    else np.asarray(x_prior, float) - self.x_ref[0])
         self.e = None
-        self._stepper = stepper
+        self._stepper, self._substeps = stepper, int(substeps)
         self._advance = None if stepper is None else stepper.advance_function(substeps)
 
     def start(self, runs: int) -> None:
         """All runs start from the prior mean."""
         self.e = np.tile(self.e0, (runs, 1))
+        stepper = self._stepper
+        if stepper is not None:  # a few runs: each prediction on float lanes (same numbers)
+            self._advance = (stepper.advance_runs(self._substeps, runs)
+                             if runs <= FEW_RUNS and stepper.plants in (1, runs)
+                             else stepper.advance_function(self._substeps))
 
     def reset(self, mask) -> None:
         """Put the runs in ``mask`` back on the prior (finite values for stopped runs)."""

@@ -221,7 +221,9 @@ def discretize_ltv(A, B, t, *, extra=None, rtol: float = 1e-10, atol: float = 1e
     ``X(t_{k+1}) = [Phi_k | Gamma_k | Gamma_w,k]``. All periods are integrated
     at once in *one* DOP853 ``solve_ivp`` call, in the normalised local time
     ``tau = (t - t_k) / h_k`` in ``[0, 1]`` (so uneven periods share one
-    step sequence); ``A`` is evaluated along the period, never frozen.
+    step sequence); ``A`` is evaluated along the period, never frozen, and at
+    ``t_{k+1}`` from the period's own side (its left limit: a reference that
+    switches at a sample time is integrated piece by piece, not across its jump).
 
     Scaling (for conditioning and meaningful tolerances): the state is
     balanced by a diagonal power-of-two similarity ``D``
@@ -297,9 +299,13 @@ def discretize_ltv(A, B, t, *, extra=None, rtol: float = 1e-10, atol: float = 1e
     const_a = scaled_A(t0) if a_fun is None else None
     const_f = scaled_forcing(t0) if b_fun is None and e_fun is None else None
     first_bad = []
+    # the last time inside each held period [t_k, t_k+1): A is read from the period's own
+    # side of t_k+1 (a reference that switches at a sample, as an optimal join does, jumps
+    # there; its other side would be a step that DOP853 resolves with tiny steps)
+    last = np.nextafter(t[1:], -np.inf)
 
     def rhs(tau, y):
-        tt = t0 + tau * h
+        tt = np.minimum(t0 + tau * h, last)
         Y = y.reshape(N, n, w)
         dY = (const_a if const_a is not None else scaled_A(tt)) @ Y
         dY[:, :, n:] += const_f if const_f is not None else scaled_forcing(tt)

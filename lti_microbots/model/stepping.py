@@ -22,7 +22,12 @@ from ..base.errors import InputError
 from ..numerics.expm import expm_batch, phi_functions
 from .held import locate_contact, plant_arrays
 
-__all__ = ["ETDStepper", "saturate"]
+__all__ = ["ETDStepper", "FEW_RUNS", "saturate"]
+
+#: Up to this many runs, array lanes are stepped run by run on float lanes
+#: (:meth:`ETDStepper.advance_runs`): numpy's cost per operation outweighs
+#: the arrays' gain below it.
+FEW_RUNS = 16
 
 # expm_batch (numerics.expm) and locate_contact (model.held) stay importable from here
 _REEXPORTED = (expm_batch, locate_contact)
@@ -133,6 +138,57 @@ class ETDStepper:
             lanes[f"e{i}_{j}"] = self._lane(self.e[:, i, j], scalar)
             lanes[f"e{j}_{i}"] = self._lane(self.e[:, j, i], scalar)
         return _advance_factory(n, self.pairs)(lanes, range(int(substeps)))
+
+    def advance_runs(self, substeps: int, runs: int):
+        """``advance(x, c) -> x`` on array lanes of ``runs`` runs, each run on float lanes.
+
+        The same numbers as :meth:`advance_function` on arrays, bit for bit
+        (the scheme is ``+ - * /`` only, rounded alike on floats and arrays),
+        with numpy's per-operation cost replaced by the float step's: for a
+        few runs (``runs <=`` :data:`FEW_RUNS`) it is several times faster.
+        A run whose step divides by zero (robots on top of each other) gets
+        ``nan`` lanes, as arrays give a non-finite state there.
+
+        Parameters
+        ----------
+        substeps : int
+            ETDRK4 steps of length ``h`` per call.
+        runs : int
+            R, the length of the lanes; the batch holds one plant or ``R``.
+
+        Returns
+        -------
+        callable
+            ``advance(x, c)``: ``x`` 2N arrays (R,), ``c`` N arrays (R,) or floats.
+        """
+        if self.plants not in (1, runs):
+            raise InputError("runs", runs, f"must be the number of plants ({self.plants}) "
+                             "when the batch holds more than one")
+        n, steps = self.n_robots, range(int(substeps))
+        factory = _advance_factory(n, self.pairs)
+        per_plant = []
+        for r in range(self.plants):
+            lanes = {f"{name}{i}": float(getattr(self, name)[r, i])
+                     for name in _ENTRIES for i in range(n)}
+            for i, j in self.pairs:
+                lanes[f"e{i}_{j}"], lanes[f"e{j}_{i}"] = float(self.e[r, i, j]), float(
+                    self.e[r, j, i])
+            per_plant.append(factory(lanes, steps))
+        per_run = per_plant * runs if self.plants == 1 else per_plant
+        failed = (float("nan"),) * (2 * n)
+
+        def advance(x, c):
+            xs = [v.tolist() for v in x]
+            cs = [ci.tolist() if isinstance(ci, np.ndarray) else [float(ci)] * runs for ci in c]
+            rows = []
+            for r, step in enumerate(per_run):
+                try:
+                    rows.append(step([v[r] for v in xs], [ci[r] for ci in cs]))
+                except ZeroDivisionError:
+                    rows.append(failed)
+            return tuple(np.array(col) for col in zip(*rows, strict=True))
+
+        return advance
 
     def forcing(self, u, vf=0.0, w=None, scalar: bool = False) -> tuple:
         """The held part ``c_i = alpha_i u + a_i vf + w_i`` of N, as N lanes.
