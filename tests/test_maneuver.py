@@ -109,8 +109,14 @@ def test_state_and_A_at_one_time_are_the_array_path_bit_for_bit(plan):
     integrators call) give the numbers of the array path, also at and next to the nodes."""
     rng = np.random.default_rng(5)
     nodes = plan.t_nodes
+    steps = np.concatenate([seg.ts for seg in plan._segments])  # the segments' own steps
     ts = np.concatenate([rng.uniform(0.0, plan.duration, 200), nodes,
-                         np.nextafter(nodes, np.inf), np.nextafter(nodes, -np.inf), [-1.0, 9.0]])
+                         np.nextafter(nodes, np.inf), np.nextafter(nodes, -np.inf), steps,
+                         [-1.0, 9.0]])
+    # all times in one call (each segment in one vectorised pass) = scipy's OdeSolution
+    idx = plan.interval(ts)
+    assert np.array_equal(plan.state(ts),
+                          np.stack([plan._segments[k](t) for k, t in zip(idx, ts, strict=True)]))
     Tm = ml.row_coordinates(plan.coefficients.n_robots)
     Ti = np.linalg.inv(Tm)
     A = ml.maneuver_ltv(plan, coordinates="row").A

@@ -112,6 +112,16 @@ class ManeuverPlan:
     _segments: list = field(default_factory=list, repr=False)
 
     @cached_property
+    def _dense(self) -> list:
+        """The segments as :class:`~lti_microbots.planning.trajectory.StackedDenseOutput`:
+        scipy's values bit for bit, every time of a segment in one pass (an ``OdeSolution``
+        calls one interpolant at a time: 14 ms for A(t) at 200 times of row3, in each of
+        the ~200 right-hand sides of its tvlqr discretization)."""
+        from .trajectory import StackedDenseOutput
+
+        return [StackedDenseOutput.of(seg) for seg in self._segments]
+
+    @cached_property
     def _nodes(self) -> list:
         """``t_nodes`` as floats, for :func:`bisect.bisect_right` (one time in :meth:`state`)."""
         return self.t_nodes.tolist()
@@ -146,9 +156,10 @@ class ManeuverPlan:
         tt = np.atleast_1d(np.asarray(t, float))
         idx = self.interval(tt)
         out = np.empty((tt.size, self.x0.size))
+        dense = self._dense
         for k in np.unique(idx):
             sel = idx == k
-            out[sel] = self._segments[k](tt[sel]).T
+            out[sel] = dense[k](tt[sel]).T
         return out[0] if np.ndim(t) == 0 else out
 
     def input(self, t) -> np.ndarray:
