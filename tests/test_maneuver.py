@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from lti_microbots.base.errors import ComputationError
+from lti_microbots.base.errors import ComputationError, InputError
 from lti_microbots.cli.entry import main
 from lti_microbots.engine import simulation as mt
 from lti_microbots.model import row
@@ -49,6 +49,37 @@ def test_plan_meets_its_conditions(plan):
     assert np.allclose(plan.state(plan.duration), x, rtol=1e-6, atol=1e-9)
     assert plan.min_clearance > 0
     assert plan.energy == pytest.approx(np.sum(plan.u**2) * 0.1)
+
+
+def test_the_ipopt_route_meets_the_slsqp_optimum(plan):
+    """The default route (IPOPT on CasADi multiple shooting, its input replayed exactly)
+    against SLSQP on the exact single shooting (the fixture): the same energy to 1e-7
+    relative and the same inputs to 1e-6 of u_max (the RK4 transcription and each
+    optimizer's own tolerance), the terminal gaps met to 1e-9 m on the exact replay."""
+    ipopt = mp.plan_maneuver(C3, SPEC, u_max=0.5)
+    assert ipopt.success and "IPOPT (Solve_Succeeded" in ipopt.message
+    assert abs(ipopt.energy - plan.energy) <= 1e-7 * plan.energy
+    assert np.max(np.abs(ipopt.u - plan.u)) <= 1e-6 * 0.5
+    assert np.max(np.abs(ipopt.gap_miss)) <= 1e-9
+    assert np.all(np.abs(ipopt.u) <= 0.9 * 0.5)  # the headroom bound
+
+
+def test_the_ipopt_route_falls_back_to_slsqp():
+    """Where IPOPT's problem cannot be posed (settle: equal velocities, which its gap target
+    does not express; a transcription past MAX_SHOOTING_STEPS) the SLSQP route runs."""
+    from lti_microbots.base import limits
+
+    assert mp._ipopt_plan(C3, SPEC, 0.45) is not None
+    old = limits.MAX_SHOOTING_STEPS
+    try:
+        limits.MAX_SHOOTING_STEPS = 10
+        assert mp._ipopt_plan(C3, SPEC, 0.45) is None
+        fallback = mp.plan_maneuver(C3, SPEC, u_max=0.5, warm_start="constant")
+    finally:
+        limits.MAX_SHOOTING_STEPS = old
+    assert fallback.success and "IPOPT" not in fallback.message
+    with pytest.raises(InputError, match="method = 'casadi': must be one of ipopt, slsqp"):
+        mp.plan_maneuver(C3, SPEC, u_max=0.5, method="casadi")
 
 
 def test_shot_sensitivities_against_finite_differences():
@@ -385,17 +416,20 @@ def test_a_maneuver_horizon_beyond_the_drag_limit_is_refused():
 
 
 def test_the_planner_stops_at_its_work_limit_with_the_best_found():
-    """A budget of 3000 evaluations: the shots stop, the plan says so (exit 1 in the CLI)."""
+    """A budget of 3000 evaluations: the SLSQP route's shots stop, the plan says so (exit 1
+    in the CLI). The IPOPT route (the default) spends none of that budget: it meets SPEC."""
     import time
 
     start = time.process_time()
-    best = mp.plan_maneuver(C3, SPEC, u_max=0.5, raise_on_failure=False, max_evaluations=3000)
+    best = mp.plan_maneuver(C3, SPEC, u_max=0.5, raise_on_failure=False, max_evaluations=3000,
+                            method="slsqp")
     assert time.process_time() - start < 5.0
     assert not best.success and "work limit of 3e+03 right-hand-side evaluations" in best.message
     assert best.u.shape == (SPEC.intervals,) and np.all(np.abs(best.u) <= 0.5)
     with pytest.raises(ComputationError, match="maneuver not met: stopped at the planner's "
                                                "work limit"):
-        mp.plan_maneuver(C3, SPEC, u_max=0.5, max_evaluations=3000)
+        mp.plan_maneuver(C3, SPEC, u_max=0.5, max_evaluations=3000, method="slsqp")
+    assert mp.plan_maneuver(C3, SPEC, u_max=0.5, max_evaluations=3000).success
     import inspect
 
     from lti_microbots.base.limits import MAX_MANEUVER_EVALUATIONS

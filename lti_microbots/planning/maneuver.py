@@ -43,6 +43,7 @@ from ..base.limits import MAX_MANEUVER_EVALUATIONS
 from ..model import row as rowmod
 
 __all__ = [
+    "METHODS",
     "ManeuverPlan",
     "plan_maneuver",
     "maneuver_from_input",
@@ -403,7 +404,8 @@ def plan_maneuver(coefficients: rowmod.RowCoefficients, spec, *, u_max: float | 
                   raise_on_failure: bool = True, settle: bool | None = None,
                   velocity_weight: float = 0.0, headroom: float = 0.9,
                   warm_start: str = "least_squares", warm_evaluations: int = 50,
-                  max_evaluations: int | None = MAX_MANEUVER_EVALUATIONS) -> ManeuverPlan:
+                  max_evaluations: int | None = MAX_MANEUVER_EVALUATIONS,
+                  method: str = "ipopt") -> ManeuverPlan:
     """Plan the maneuver of ``spec`` (a :class:`~lti_microbots.scenario.load.ManeuverSpec`).
 
     Parameters
@@ -454,6 +456,19 @@ def plan_maneuver(coefficients: rowmod.RowCoefficients, spec, *, u_max: float | 
     velocity_weight : float
         Without ``settle``: weight of ``sum ((v_i - v_{i+1})(T) / 10 mm/s)^2``
         added to the energy (in units of ``u_scale^2 s``; default 0).
+    method : "ipopt" or "slsqp"
+        ``"ipopt"`` (default): first the same problem on CasADi multiple
+        shooting (RK4 pieces, :func:`lti_microbots.planning.optimal.solve_optimal`)
+        with ``|u| <= headroom u_max``, the margin and the gap target
+        (:func:`_ipopt_plan`); its input is replayed exactly and judged by the
+        criteria of ``success`` below. Where that problem cannot be posed
+        within the work limits (docs/limits.md), ``settle`` or a
+        ``velocity_weight`` asks for what it does not express, IPOPT does not
+        converge in :data:`IPOPT_ITERATIONS` iterations, or the replay misses,
+        the single-shooting SLSQP route below runs (``"slsqp"`` runs it
+        alone). Measured on ``row3.toml``: the optimum of the SLSQP route
+        (inputs within 4e-7 T/m, energies within 3e-12 relative) in about
+        2 s instead of 14 s (side by side, load 4.4).
 
     Returns
     -------
@@ -470,6 +485,16 @@ def plan_maneuver(coefficients: rowmod.RowCoefficients, spec, *, u_max: float | 
     if not 0 < headroom <= 1:
         raise InputError("headroom", headroom, "must be in (0, 1]")
     us = headroom * u_max if u_max is not None else 0.2
+    if method not in METHODS:
+        raise InputError("method", method, f"must be one of {', '.join(METHODS)}")
+    if method == "ipopt" and u_max is not None and not settle and velocity_weight == 0:
+        found = _ipopt_plan(c, spec, us)
+        if found is not None:
+            u, message, nit = found
+            plan = _finish(c, x0, t_nodes, u, target, u_max, spec.margin, message, nit, True,
+                           settle)
+            if plan.success:  # else the SLSQP route
+                return plan
     problem = _Shooting(c, x0, t_nodes, target, floor, us, rtol=rtol, settle=settle,
                         velocity_weight=velocity_weight, budget=_Budget(max_evaluations))
     if warm_start not in ("constant", "least_squares"):
@@ -574,6 +599,47 @@ class _Shooting:
                  "jac": lambda z: self.terminal(z)[1]},
                 {"type": "ineq", "fun": lambda z: self.path(z)[0],
                  "jac": lambda z: self.path(z)[1]}]
+
+
+#: The routes :func:`plan_maneuver` knows (its ``method``).
+METHODS = ("ipopt", "slsqp")
+#: IPOPT's iteration cap in :func:`_ipopt_plan`: a solve that does not converge costs at
+#: most ``IPOPT_ITERATIONS x steps`` RK4 step-iterations (about 4 s at M = 50) before the
+#: SLSQP route runs (docs/limits.md). row3 and row4 converge in about 12.
+IPOPT_ITERATIONS = 60
+
+
+def _ipopt_plan(c, spec, us: float):
+    """IPOPT's plan of the maneuver: ``(u (M,), message, iterations)``, or None.
+
+    The problem is :func:`~lti_microbots.planning.optimal_problem.maneuver_problem`
+    on the planner's ``M`` pieces with ``|u| <= us``. It is not posed past the
+    transcription limits (:data:`~lti_microbots.base.limits.MAX_SHOOTING_STEPS`,
+    :data:`~lti_microbots.base.limits.MAX_SHOOTING_SUBSTEPS`, and at least one
+    iteration in :data:`~lti_microbots.base.limits.MAX_SHOOTING_WORK`); a solve
+    that does not converge gives None (its own replay check included).
+    """
+    from ..base import limits
+    from .optimal import default_substeps, solve_optimal
+    from .optimal_problem import maneuver_problem
+
+    M = int(spec.intervals)
+    try:
+        problem = maneuver_problem(c, spec, u_max=us, piece=float(spec.duration) / M)
+        substeps = default_substeps(problem)
+        steps = problem.pieces * substeps
+        iterations = min(IPOPT_ITERATIONS, limits.MAX_SHOOTING_WORK // steps)
+        if (problem.pieces != M or steps > limits.MAX_SHOOTING_STEPS or iterations < 1
+                or substeps > limits.MAX_SHOOTING_SUBSTEPS):
+            return None
+        plan = solve_optimal(problem, max_iterations=int(iterations))
+    except (InputError, ComputationError, RuntimeError):  # RuntimeError: CasADi refuses
+        return None
+    if not plan.success:
+        return None
+    u = np.clip(np.asarray(plan.u, float), -us, us)
+    return u, (f"IPOPT ({plan.status}, {plan.iterations} iterations) on the CasADi "
+               "multiple-shooting transcription, replayed exactly"), int(plan.iterations)
 
 
 def _solve(problem: _Shooting, t_nodes, u_max: float | None, *, warm_start: str,
