@@ -7,8 +7,8 @@ import pytest
 
 MODULES = ["estimation.augmented", "controllers.schedule", "estimation.sensing",
            "estimation.sensing_table", "scenario.load", "reports.outputs", "reports.markdown",
-           "base.jsonable", "base.lazy", "studies.atlas.grid_runner", "studies.atlas.figures",
-           "planning.maneuver_linearization"]
+           "base.jsonable", "base.lazy", "base.docstrings", "studies.atlas.grid_runner",
+           "studies.atlas.figures", "planning.maneuver_linearization"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -8,6 +8,7 @@ from .lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
     "deprecation": ("keyword_only_since",),
+    "docstrings": ("PLACEHOLDER", "Fragments"),
     "errors": (
         "PathText", "InputError", "ComputationError", "ContactError", "format_value",
         "describe_times",

@@ -14,7 +14,7 @@ import numpy as np
 from ..engine.simulation import CONVERGED_RULE
 from ..studies.comparison import CONVERGENCE_BOUND
 from .markdown import markdown_table
-from .outputs import output_path, prepare_out, write_json, write_text
+from .outputs import DOCS, output_path, prepare_out, write_json, write_text
 
 __all__ = ["compare_markdown", "compare_dict", "write_compare_files"]
 
@@ -88,6 +88,7 @@ def compare_dict(name: str, rows) -> dict:
             "convergence_bound": CONVERGENCE_BOUND, "rows": [r.to_dict() for r in rows]}
 
 
+@DOCS
 def write_compare_files(name: str, rows, out) -> list[Path]:
     """``<scenario>_compare.json`` (:func:`compare_dict`) and ``.md`` (:func:`compare_markdown`).
 
@@ -97,19 +98,9 @@ def write_compare_files(name: str, rows, out) -> list[Path]:
         Scenario name (the file stem and the heading).
     rows : sequence of lti_microbots.studies.comparison.ComparisonRow
         The rows.
-    out : str or Path
-        Output directory (created if missing; files written atomically,
-        see :mod:`lti_microbots.reports.outputs`).
+    %(out)s
 
-    Returns
-    -------
-    list of Path
-        The files written.
-
-    Raises
-    ------
-    InputError
-        ``out`` cannot be created or written.
+    %(files_written)s
     """
     out = prepare_out(out)
     return [write_json(output_path(out, name, "compare", "json"), compare_dict(name, rows)),

@@ -28,7 +28,7 @@ from ..estimation.observability import (
 )
 from ..planning.trajectory import plan_reference
 from .markdown import markdown_table
-from .outputs import agg_figure, output_path, prepare_out, save_figure, write_json, write_text
+from .outputs import DOCS, agg_figure, output_path, prepare_out, save_figure, write_json, write_text
 
 __all__ = ["observability_dict", "observability_verdict", "observability_markdown",
            "plot_observability",
@@ -330,6 +330,7 @@ def observability_report(scenario, *, measure: str | None = None,
     return res, out
 
 
+@DOCS
 def write_observability_files(name: str, result: ObservabilityAnalysis, obj: dict,
                               out) -> list[Path]:
     """``<scenario>_observability.png``, ``.md`` and ``.json`` into ``out``.
@@ -342,19 +343,9 @@ def write_observability_files(name: str, result: ObservabilityAnalysis, obj: dic
         The analysis (figure and Markdown).
     obj : dict
         The JSON object (:func:`observability_report`).
-    out : str or Path
-        Output directory (created if missing; files written atomically,
-        see :mod:`lti_microbots.reports.outputs`).
+    %(out)s
 
-    Returns
-    -------
-    list of Path
-        The files written.
-
-    Raises
-    ------
-    InputError
-        ``out`` cannot be created or written.
+    %(files_written)s
     """
     d = prepare_out(out)
     png = output_path(d, name, "observability", "png")

@@ -41,6 +41,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from ..base.docstrings import Fragments
 from ..base.errors import InputError, PathText
 from ..base.provenance import generated_line, package_commit, provenance
 from .markdown import file_stem, json_safe
@@ -64,6 +65,37 @@ __all__ = [
     "script_command",
     "stamp_text",
 ]
+
+#: Docstring fragments of the writers, here and in every report module that writes files.
+DOCS = Fragments(
+    path="""
+        path : str or Path
+            Target file (its directory must exist).""",
+    written="""
+        Returns
+        -------
+        Path
+            ``path``, recorded for :func:`written_files`.
+
+        Raises
+        ------
+        OutputError
+            The file cannot be written.""",
+    out="""
+        out : str or Path
+            Output directory (created if missing; files written atomically,
+            see :mod:`lti_microbots.reports.outputs`).""",
+    files_written="""
+        Returns
+        -------
+        list of Path
+            The files written.
+
+        Raises
+        ------
+        InputError
+            ``out`` cannot be created or written.""",
+)
 
 #: Longest file name written [bytes] (ext4, APFS and NTFS allow 255).
 MAX_NAME_BYTES = 200
@@ -288,13 +320,13 @@ def _open_temp(folder: Path, name: str):
 
 
 @contextlib.contextmanager
+@DOCS
 def atomic_open(path, mode: str = "w", *, newline: str | None = None):
     """Open ``path`` for writing through a temporary file renamed over it on success.
 
     Parameters
     ----------
-    path : str or Path
-        Target file (its directory must exist).
+    %(path)s
     mode : str
         ``"w"`` (text, UTF-8) or ``"wb"``.
     newline : str, optional
@@ -337,26 +369,18 @@ def atomic_open(path, mode: str = "w", *, newline: str | None = None):
     _WRITTEN.append(path)
 
 
+@DOCS
 def write_text(path, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically, stamped by :func:`stamp_text`.
 
     Parameters
     ----------
-    path : str or Path
-        Target file (its directory must exist).
+    %(path)s
     text : str
         The content (a ``.md`` file gets its closing provenance line, a
         ``.toml`` file its opening comment).
 
-    Returns
-    -------
-    Path
-        ``path``, recorded for :func:`written_files`.
-
-    Raises
-    ------
-    OutputError
-        The file cannot be written.
+    %(written)s
     """
     text = stamp_text(path, text)
     with atomic_open(path) as fh:
@@ -389,13 +413,13 @@ def dumps_json(obj, *, indent: int | None = None) -> str:
     return json.dumps(json_safe(obj), indent=indent, allow_nan=False)
 
 
+@DOCS
 def write_json(path, obj, *, indent: int | None = 2) -> Path:
     """Write :func:`dumps_json` of ``obj`` (and a newline) to ``path`` atomically.
 
     Parameters
     ----------
-    path : str or Path
-        Target file (its directory must exist).
+    %(path)s
     obj : object
         The JSON-able object (numpy values allowed). A dict without a
         ``"generated_by"`` key gets one (:func:`lti_microbots.base.provenance.provenance`
@@ -403,15 +427,7 @@ def write_json(path, obj, *, indent: int | None = 2) -> Path:
     indent : int or None, optional
         Indentation (default 2).
 
-    Returns
-    -------
-    Path
-        ``path``, recorded for :func:`written_files`.
-
-    Raises
-    ------
-    OutputError
-        The file cannot be written.
+    %(written)s
     """
     if isinstance(obj, dict) and "generated_by" not in obj:
         obj = {**obj, "generated_by": provenance(current_command())}
@@ -456,6 +472,7 @@ def agg_figure(size, *, layout: str | None = None):
     return fig
 
 
+@DOCS
 def save_figure(fig, path, **kwargs) -> Path:
     """``fig.savefig`` into ``path`` atomically (the format follows the extension).
 
@@ -470,15 +487,7 @@ def save_figure(fig, path, **kwargs) -> Path:
         gets the provenance line as its ``Software`` metadata unless
         ``metadata`` is given.
 
-    Returns
-    -------
-    Path
-        ``path``, recorded for :func:`written_files`.
-
-    Raises
-    ------
-    OutputError
-        The file cannot be written.
+    %(written)s
     """
     path = Path(path)
     kwargs.setdefault("format", path.suffix.lstrip(".") or "png")
