@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..base.docstrings import Fragments
 from ..base.errors import InputError
 from ..controllers.plan import KalmanPlan
 from ..engine.loop_plan import LoopPlan, loop_controller, loop_estimator
@@ -76,6 +77,19 @@ __all__ = [
 PLANT_PARAMS = ("a1", "a2", "alpha1", "alpha2", "e1", "e2")
 #: Names of the estimate signals.
 HAT = [f"hat_{s}" for s in STATE_NAMES]
+
+#: Docstring fragments of the loops built by ``control.interconnect``.
+_DOCS = Fragments(
+    loop_options="""
+        substeps : int, optional
+            ETDRK4 steps per period of the plant.
+        name : str, optional
+            Name of the interconnection.""",
+    estimated_loop="""
+        system : control.InterconnectedSystem
+            Inputs the measurement noise ``w[i]`` and ``vf`` [m/s]; outputs the true
+            state ``p1 p2 v1 v2``, the estimate ``hat_*``, ``u_cmd`` and ``u``.""",
+)
 
 
 def check_params(params, block: str) -> None:
@@ -443,6 +457,7 @@ def _loop(plan: LoopPlan, blocks, p, extra_outputs, name, estimator_x0=()):
     return loop, x0_of
 
 
+@_DOCS
 def state_feedback_loop_system(plan: LoopPlan, coefficients: Coefficients, *,
                                substeps: int = 4, name: str = "state_feedback_loop"):
     """Sampled plant -> controller -> saturation -> plant: the paper's loop, ``dt = Ts``.
@@ -458,10 +473,7 @@ def state_feedback_loop_system(plan: LoopPlan, coefficients: Coefficients, *,
         when it has integral action).
     coefficients : Coefficients
         The true plant (default ``params`` of the plant block).
-    substeps : int, optional
-        ETDRK4 steps per period.
-    name : str, optional
-        Name of the interconnection.
+    %(loop_options)s
 
     Returns
     -------
@@ -477,6 +489,7 @@ def state_feedback_loop_system(plan: LoopPlan, coefficients: Coefficients, *,
     return _loop(plan, [plant, ctrl], 4, [f"y[{i}]" for i in range(4)], name)
 
 
+@_DOCS
 def observer_loop_system(plan: LoopPlan, coefficients: Coefficients, design: FilterDesign, *,
                          substeps: int = 4, name: str = "observer_loop"):
     """Sampled plant -> EKF -> controller -> saturation -> plant, by ``control.interconnect``.
@@ -489,16 +502,11 @@ def observer_loop_system(plan: LoopPlan, coefficients: Coefficients, design: Fil
         The plant's and the filter's model (the plant block's default ``params``).
     design : FilterDesign
         The EKF design (its measurement model gives ``y``).
-    substeps : int, optional
-        ETDRK4 steps per period (plant).
-    name : str, optional
-        Name of the interconnection.
+    %(loop_options)s
 
     Returns
     -------
-    system : control.InterconnectedSystem
-        Inputs the measurement noise ``w[i]`` and ``vf`` [m/s]; outputs the true
-        state ``p1 p2 v1 v2``, the estimate ``hat_*``, ``u_cmd`` and ``u``.
+    %(estimated_loop)s
     x0_of : callable
         ``x0_of(x0)`` builds the initial state vector from the true initial
         state (filter prior: ``design.prior(x_r(0))``).
@@ -512,6 +520,7 @@ def observer_loop_system(plan: LoopPlan, coefficients: Coefficients, design: Fil
     return _loop(plan, [plant, ekf, ctrl], p, list(HAT), name, (mx, mP.ravel()))
 
 
+@_DOCS
 def lqg_loop_system(plan: LoopPlan, coefficients: Coefficients, *, substeps: int = 4,
                     name: str = "lqg_loop"):
     """Sampled plant -> Kalman filter -> controller -> saturation -> plant (``interconnect``).
@@ -522,16 +531,11 @@ def lqg_loop_system(plan: LoopPlan, coefficients: Coefficients, *, substeps: int
         An lqg plan.
     coefficients : Coefficients
         The true plant (the plant block's default ``params``).
-    substeps : int, optional
-        ETDRK4 steps per period.
-    name : str, optional
-        Name of the interconnection.
+    %(loop_options)s
 
     Returns
     -------
-    system : control.InterconnectedSystem
-        Inputs the measurement noise ``w[i]`` and ``vf`` [m/s]; outputs the true
-        state ``p1 p2 v1 v2``, the estimate ``hat_*``, ``u_cmd`` and ``u``.
+    %(estimated_loop)s
     x0_of : callable
         ``x0_of(x0)`` builds the initial state from the true x0.
 

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..base.docstrings import Fragments
 from ..base.errors import InputError
 from ..base.limits import check_std_ceiling, scales_of
 from ..estimation.augmented import (
@@ -64,6 +65,7 @@ from .adaptive_filter import (
     FilterpyAugmentedEKF,
     parameter_prior,
 )
+from .gap_target import DOCS as GAP_DOCS
 from .gap_target import (
     MAX_VELOCITY_SHIFT,
     SETTLE_RAMP,
@@ -72,6 +74,7 @@ from .gap_target import (
     check_target,
     replan_gap,
 )
+from .plan import DOCS as PLAN_DOCS
 
 __all__ = [
     "PARAMETER_NAMES",
@@ -103,6 +106,15 @@ __all__ = [
     "adaptive_learned",
     "adaptive_summary",
 ]
+
+#: Docstring fragments: the re-plan's and the plans' (shared), the loop's pair.
+_DOCS = Fragments(GAP_DOCS, PLAN_DOCS, loop_pair="""
+    Returns
+    -------
+    controller : AdaptiveController
+        The certainty-equivalence controller.
+    estimator : AugmentedEKF
+        The filter it reads.""")
 # PARAM_WALK, ACCEL_FRACTION, COVARIANCE_BLOWUP, parameter_prior, AugmentedEKF and
 # FilterpyAugmentedEKF are defined in lti_microbots.controllers.adaptive_filter (the names
 # of lti_microbots.estimation.augmented before them are re-exported as they were).
@@ -121,6 +133,7 @@ MAX_OFFSET = 0.5
 # the controller
 
 
+@_DOCS
 def replan_offset(theta, design: AugmentedDesign, x_ref, u0, *, iterations: int = 6):
     """Input change and gap offset that hold the reference's accelerations under estimates.
 
@@ -129,14 +142,7 @@ def replan_offset(theta, design: AugmentedDesign, x_ref, u0, *, iterations: int 
 
     Parameters
     ----------
-    theta : array_like (R, m)
-        Parameter estimates per run (log deviations; theta_vf in mm/s).
-    design : lti_microbots.estimation.augmented.AugmentedDesign
-        The nominal model and the estimated names.
-    x_ref : array_like (4,)
-        Reference state ``[p1, p2, v1, v2]`` [m, m, m/s, m/s].
-    u0 : float
-        Reference feedforward input [T/m].
+    %(replan_inputs)s
     iterations : int, optional
         Newton iterations (default 6).
 
@@ -388,6 +394,7 @@ def adaptive_estimator_data(scenario, plan, *, measure=None, measure_std=None) -
                         tuple(ident.warnings), target=target)
 
 
+@_DOCS
 def adaptive_loop(plan):
     """The coupled controller and estimator of an adaptive plan (the controller reads theta).
 
@@ -396,17 +403,13 @@ def adaptive_loop(plan):
     plan : lti_microbots.controllers.plan.LoopPlan
         A plan from :func:`plan_adaptive` (``plan.estimator.design``).
 
-    Returns
-    -------
-    controller : AdaptiveController
-        The certainty-equivalence controller.
-    estimator : AugmentedEKF
-        The filter it reads.
+    %(loop_pair)s
     """
     est = AugmentedEKF(plan.estimator.design)
     return AdaptiveController(plan, est), est
 
 
+@_DOCS
 def adaptive_runner(plan, substeps: int = 4):
     """The kernel's objects of an adaptive plan (the kind's ``runner``).
 
@@ -417,23 +420,18 @@ def adaptive_runner(plan, substeps: int = 4):
     substeps : int, optional
         ETDRK4 steps per period (the filter predicts with its own model).
 
-    Returns
-    -------
-    controller : AdaptiveController
-        The certainty-equivalence controller.
-    estimator : AugmentedEKF
-        The filter it reads.
+    %(loop_pair)s
     """
     return adaptive_loop(plan)
 
 
+@_DOCS
 def plan_adaptive(request):
     """The ``adaptive`` kind's loop plan: a tvlqr plan and its augmented filter.
 
     Parameters
     ----------
-    request : lti_microbots.controllers.registry.PlanRequest
-        Scenario, reference, grid, sample time and measurement model.
+    %(measured_request)s
 
     Returns
     -------
@@ -464,6 +462,7 @@ def plan_adaptive(request):
 
 
 @dataclass(frozen=True, eq=False)
+@_DOCS
 class AdaptivePlan:
     """The estimator plan of the ``adaptive`` kind (``LoopPlan.estimator``).
 
@@ -473,12 +472,7 @@ class AdaptivePlan:
         The augmented filter's design (states and coefficients).
     H : ndarray (p, 4)
         Measurement matrix.
-    R : ndarray (p, p)
-        Measurement noise covariance.
-    std : tuple of float
-        Measurement noise std per output [m or m/s].
-    measure : str
-        The measurement model's name.
+    %(measurement)s
     x_prior : ndarray (4,)
         Prior mean of the state.
     dK : ndarray (m, T, 4) or None

@@ -37,6 +37,7 @@ import math
 
 import numpy as np
 
+from ..base.docstrings import Fragments
 from ..estimation.augmented import (
     PARAMETER_NAMES,
     THETA_BOUND,
@@ -54,6 +55,11 @@ __all__ = [
     "AugmentedEKF",
     "FilterpyAugmentedEKF",
 ]
+
+#: Docstring fragment of the two augmented filters (batched and filterpy's).
+_DOCS = Fragments(design="""
+    design : lti_microbots.estimation.augmented.AugmentedDesign
+        The augmented model, prior and noise.""")
 
 #: Random walk of each log coefficient [1/sqrt(s)] and of theta_vf [mm/s/sqrt(s)].
 PARAM_WALK = 1e-4
@@ -136,6 +142,7 @@ def _propagated(P, Phi, Q):
     return 0.5 * (P + np.swapaxes(P, -1, -2))
 
 
+@_DOCS
 class AugmentedEKF:
     """The augmented EKF for R runs at once (the kernel's estimator protocol).
 
@@ -148,8 +155,7 @@ class AugmentedEKF:
 
     Parameters
     ----------
-    design : lti_microbots.estimation.augmented.AugmentedDesign
-        The augmented model, prior and noise.
+    %(design)s
     """
 
     def __init__(self, design: AugmentedDesign):
@@ -227,6 +233,7 @@ class AugmentedEKF:
         self.z, self.P = z, _propagated(self.P, Phi, Q)
 
 
+@_DOCS
 class FilterpyAugmentedEKF:
     """The augmented EKF of one run on filterpy's ``ExtendedKalmanFilter``.
 
@@ -237,8 +244,7 @@ class FilterpyAugmentedEKF:
 
     Parameters
     ----------
-    design : lti_microbots.estimation.augmented.AugmentedDesign
-        The augmented model, prior and noise.
+    %(design)s
     """
 
     def __init__(self, design: AugmentedDesign):

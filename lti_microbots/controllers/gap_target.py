@@ -30,10 +30,22 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..base.docstrings import Fragments
 from ..base.errors import InputError
 
 __all__ = ["GAP_TARGETS", "MAX_VELOCITY_SHIFT", "SETTLE_STD", "SETTLE_VF_STD", "SETTLE_RAMP",
            "held_gap", "replan_gap", "check_target"]
+
+#: Docstring fragments of the re-plans at the estimate (here and in the adaptive controller).
+DOCS = Fragments(replan_inputs="""
+    theta : array_like (R, m)
+        Parameter estimates per run (log deviations; theta_vf in mm/s).
+    design : lti_microbots.estimation.augmented.AugmentedDesign
+        The nominal model and the estimated names.
+    x_ref : array_like (4,)
+        Reference state ``[p1, p2, v1, v2]`` [m, m, m/s, m/s].
+    u0 : float
+        Reference feedforward input [T/m].""")
 
 #: The values of ``[controller] adapt_target``.
 GAP_TARGETS = ("positions", "gap")
@@ -95,6 +107,7 @@ def held_gap(a, alpha, e, gap, vf=0.0):
     return u, dw + np.asarray(vf, float)
 
 
+@DOCS
 def replan_gap(theta, design, x_ref, u0):
     """Input change and common velocity change that hold the reference's gap under estimates.
 
@@ -104,14 +117,7 @@ def replan_gap(theta, design, x_ref, u0):
 
     Parameters
     ----------
-    theta : array_like (R, m)
-        Parameter estimates per run (log deviations; theta_vf in mm/s).
-    design : lti_microbots.estimation.augmented.AugmentedDesign
-        The nominal model and the estimated names.
-    x_ref : array_like (4,)
-        Reference state ``[p1, p2, v1, v2]`` [m, m, m/s, m/s].
-    u0 : float
-        Reference feedforward input [T/m].
+    %(replan_inputs)s
 
     Returns
     -------

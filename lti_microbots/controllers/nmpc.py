@@ -87,7 +87,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..base.errors import InputError
-from .plan import LoopPlan, frozen_array
+from .plan import DOCS, LoopPlan, frozen_array
 
 __all__ = ["DEFAULT_PIECE", "NMPCLaw", "NMPCProblem", "NMPCController", "plan_nmpc",
            "nmpc_runner", "nmpc_law"]
@@ -245,13 +245,13 @@ def nmpc_law(scenario, plan: LoopPlan) -> NMPCLaw:
                    tuple(float(v) for v in row.contact_distances), float(ctl.u_max), ts)
 
 
+@DOCS
 def plan_nmpc(request) -> LoopPlan:
     """The ``nmpc`` kind's plan: the tvlqr plan (feedforward, gains, discretization) and the law.
 
     Parameters
     ----------
-    request : lti_microbots.controllers.registry.PlanRequest
-        Scenario, reference, grid and sample time.
+    %(request)s
 
     Returns
     -------

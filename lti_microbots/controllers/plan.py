@@ -16,7 +16,26 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..base.docstrings import Fragments
+
 __all__ = ["LoopPlan", "KalmanPlan", "frozen_array"]
+
+#: Docstring fragments of the kinds' plan builders and the estimator plans.
+DOCS = Fragments(
+    request="""
+        request : lti_microbots.controllers.registry.PlanRequest
+            Scenario, reference, grid and sample time.""",
+    measured_request="""
+        request : lti_microbots.controllers.registry.PlanRequest
+            Scenario, reference, grid, sample time and measurement model.""",
+    measurement="""
+        R : ndarray (p, p)
+            Measurement noise covariance.
+        std : tuple of float
+            Measurement noise std per output [m or m/s].
+        measure : str
+            The measurement model's name.""",
+)
 
 
 def frozen_array(value, dtype=float) -> np.ndarray | None:
@@ -43,6 +62,7 @@ def frozen_array(value, dtype=float) -> np.ndarray | None:
 
 
 @dataclass(frozen=True)
+@DOCS
 class KalmanPlan:
     """The ``lqg`` filter's schedule on the grid: a time-varying Kalman filter along the reference.
 
@@ -56,12 +76,7 @@ class KalmanPlan:
         Kalman gains on the grid (zero between measurements with a schedule).
     H : ndarray (p, n)
         Measurement matrix.
-    R : ndarray (p, p)
-        Measurement noise covariance.
-    std : tuple of float
-        Measurement noise std per output [m or m/s].
-    measure : str
-        The measurement model's name.
+    %(measurement)s
     x_prior : ndarray (n,)
         Prior mean of the state at t = 0.
     P_post : ndarray (T, n, n)

@@ -23,7 +23,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .plan import KalmanPlan, LoopPlan
+from .plan import DOCS, KalmanPlan, LoopPlan
 from .schedule import common_mode, reference_model, sampled_feedforward, tvlqr_gains
 
 __all__ = ["held_reference_input", "tvlqr_plan", "plan_tvlqr", "plan_lqg"]
@@ -118,13 +118,13 @@ def _schedule_plan(request, sampled, kind: str) -> LoopPlan:
                                                   measure="full"))
 
 
+@DOCS
 def plan_tvlqr(request) -> LoopPlan:
     """The ``tvlqr`` plan (the kind's plan builder).
 
     Parameters
     ----------
-    request : lti_microbots.controllers.registry.PlanRequest
-        Scenario, reference, grid and sample time.
+    %(request)s
 
     Returns
     -------
@@ -134,6 +134,7 @@ def plan_tvlqr(request) -> LoopPlan:
     return _schedule_plan(request, reference_model(request.reference, request.t), "tvlqr")
 
 
+@DOCS
 def plan_lqg(request) -> LoopPlan:
     """The ``lqg`` plan: the ``tvlqr`` schedule and its Kalman filter's schedule.
 
@@ -143,8 +144,7 @@ def plan_lqg(request) -> LoopPlan:
 
     Parameters
     ----------
-    request : lti_microbots.controllers.registry.PlanRequest
-        Scenario, reference, grid, sample time and measurement model.
+    %(measured_request)s
 
     Returns
     -------

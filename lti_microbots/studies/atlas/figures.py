@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...base.docstrings import Fragments
 from ...base.errors import ComputationError, InputError
 
 __all__ = [
@@ -32,6 +33,13 @@ __all__ = [
 GAP_CHANGE = 1e-3
 #: Gramian state scales [m, m, m/s, m/s]: the state in mm and mm/s.
 MM_SCALING = (1e-3, 1e-3, 1e-3, 1e-3)
+#: Docstring fragments of the gap-change energies (pair and row).
+DOCS = Fragments(energies="""
+    Returns
+    -------
+    dict
+        ``energy_gap_change`` and ``energy_gap_free`` [(T/m)^2 s], each None
+        when not resolved.""")
 
 
 # ---------------------------------------------------------------------------

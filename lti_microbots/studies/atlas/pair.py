@@ -42,6 +42,7 @@ import numpy as np
 from ...base.errors import ComputationError, InputError
 from .figures import (
     _ERRORS,
+    DOCS,
     GAP_CHANGE,
     MM_SCALING,
     AtlasSettings,
@@ -55,6 +56,7 @@ from .figures import (
 __all__ = ["gap_change_energies", "two_robot_figures"]
 
 
+@DOCS
 def gap_change_energies(fig: GramianFigure, *, gap_change: float = GAP_CHANGE) -> dict:
     """Minimum energies of the standard gap change from a Gramian in mm.
 
@@ -70,11 +72,7 @@ def gap_change_energies(fig: GramianFigure, *, gap_change: float = GAP_CHANGE) -
     gap_change : float, optional
         The gap change g [m] (default :data:`~lti_microbots.studies.atlas.figures.GAP_CHANGE`).
 
-    Returns
-    -------
-    dict
-        ``energy_gap_change`` and ``energy_gap_free`` [(T/m)^2 s], each None
-        when not resolved.
+    %(energies)s
     """
     g_mm = gap_change / MM_SCALING[0]
     n = fig.W.shape[0]  # states p1..pN, v1..vN: the gap p1 - p2 is the first pair

@@ -39,6 +39,7 @@ import numpy as np
 
 from .figures import (
     _ERRORS,
+    DOCS,
     GAP_CHANGE,
     MM_SCALING,
     AtlasSettings,
@@ -172,6 +173,7 @@ def row_state_matrix(plan):
     return A_of
 
 
+@DOCS
 def row_gap_change_energies(fig: GramianFigure, n_robots: int, *,
                             gap_change: float = GAP_CHANGE) -> dict:
     """Minimum energies of the row's standard gap change (every gap + ``gap_change``).
@@ -193,11 +195,7 @@ def row_gap_change_energies(fig: GramianFigure, n_robots: int, *,
     gap_change : float, optional
         Change of every gap [m] (default :data:`~lti_microbots.studies.atlas.figures.GAP_CHANGE`).
 
-    Returns
-    -------
-    dict
-        ``energy_gap_change`` and ``energy_gap_free`` [(T/m)^2 s], each None
-        when not resolved.
+    %(energies)s
     """
     g_mm = gap_change / MM_SCALING[0]
     n = int(n_robots)
