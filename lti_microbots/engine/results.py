@@ -20,7 +20,7 @@ from types import MappingProxyType
 import numpy as np
 
 from ..controllers.plan import frozen_array
-from .statistics import error_statistics
+from .statistics import DOCS, error_statistics
 from .verdicts import CONVERGED_BOUND, summary_keys
 
 __all__ = [
@@ -37,17 +37,13 @@ __all__ = [
 RAN_TO_THE_END = "ran to the end: no contact, finite state"
 
 
+@DOCS
 def tracking_statistics(t, error, window) -> np.ndarray:
     """Population std of ``error`` over samples with window[0] <= t <= window[1] (per column).
 
     Parameters
     ----------
-    t : array_like (M,)
-        Sample times [s].
-    error : array_like (M, k)
-        Errors at the samples (any units).
-    window : tuple of 2 floats
-        Statistics window [s].
+    %(samples)s
 
     Returns
     -------

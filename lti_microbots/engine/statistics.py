@@ -9,9 +9,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..base.docstrings import Fragments
 from ..base.errors import InputError
 
 __all__ = ["stats_mask", "error_statistics"]
+
+#: Docstring fragments of the statistics over a window (here and in engine.results).
+DOCS = Fragments(samples="""
+    t : array_like (M,)
+        Sample times [s].
+    error : array_like (M, k)
+        Errors at the samples (any units).
+    window : tuple of 2 floats
+        Statistics window [s] (inclusive, to 1e-12 s).""")
 
 
 def stats_mask(t, window) -> np.ndarray:
@@ -34,17 +44,13 @@ def stats_mask(t, window) -> np.ndarray:
     return (t >= lo - 1e-12) & (t <= hi + 1e-12)
 
 
+@DOCS
 def error_statistics(t, error, window, statistic: str = "std") -> np.ndarray:
     """Population std, mean (bias) or RMS of ``error`` over the samples with t in ``window``.
 
     Parameters
     ----------
-    t : array_like (M,)
-        Sample times [s].
-    error : array_like (M, k)
-        Errors at the samples (any units).
-    window : tuple of 2 floats
-        Statistics window [s] (inclusive, to 1e-12 s).
+    %(samples)s
     statistic : {"std", "mean", "rms"}, optional
         The population std (ddof = 0, default), the mean or the root mean square.
 

@@ -18,10 +18,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..base.docstrings import Fragments
 from ..base.errors import InputError
 
 __all__ = ["MEASUREMENT_MODELS", "MODEL_DEFINITIONS", "MeasurementModel", "measurement_model",
            "check_model_name", "positive_number", "positive_numbers", "nonnegative_number"]
+
+#: Docstring fragments of the number checks.
+_DOCS = Fragments(
+    entry="""
+        key : str
+            Name of the entry, for the error message.
+        value : object
+            The value given.""",
+    returns_value="""
+        Returns
+        -------
+        float
+            The value.""",
+)
 
 
 #: ``name -> (H, labels, units)`` of each measurement model: ``H`` (p, 4) maps
@@ -108,22 +123,17 @@ def _number(key, value, unit):
     return float(value)
 
 
+@_DOCS
 def positive_number(key: str, value, unit: str = "") -> float:
     """``value`` as a float if it is a finite number > 0.
 
     Parameters
     ----------
-    key : str
-        Name of the entry, for the error message.
-    value : object
-        The value given.
+    %(entry)s
     unit : str, optional
         Unit printed in the error message.
 
-    Returns
-    -------
-    float
-        The value.
+    %(returns_value)s
 
     Raises
     ------
@@ -169,22 +179,17 @@ def positive_numbers(key: str, value, length: int, unit: str = "") -> tuple[floa
     return (positive_number(key, value, unit),) * length
 
 
+@_DOCS
 def nonnegative_number(key: str, value, unit: str = "m/s^2") -> float:
     """``value`` as a float if it is a finite number >= 0.
 
     Parameters
     ----------
-    key : str
-        Name of the entry, for the error message.
-    value : object
-        The value given.
+    %(entry)s
     unit : str, optional
         Unit printed in the error message (default m/s^2, the acceleration stds).
 
-    Returns
-    -------
-    float
-        The value.
+    %(returns_value)s
 
     Raises
     ------

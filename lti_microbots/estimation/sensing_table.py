@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..base.docstrings import Fragments
 from ..base.errors import InputError
 
 __all__ = [
@@ -32,6 +33,18 @@ __all__ = [
     "check_delay",
     "check_latency",
 ]
+
+#: Docstring fragments of the delay checks.
+_DOCS = Fragments(
+    delay_key="""
+        key : str, optional
+            Name of the entry in error messages (default ``"sensing.delay"``).""",
+    returns_delay="""
+        Returns
+        -------
+        int
+            The delay.""",
+)
 
 #: Keys of the ``[sensing]`` table.
 SENSING_KEYS = ("preset", "period", "delay", "position_std", "artifact_size")
@@ -130,6 +143,7 @@ def check_period(value, *, sample_time: float, key: str = "sensing.period",
     return int(m)
 
 
+@_DOCS
 def check_delay(value, key: str = "sensing.delay") -> int:
     """A delay in whole measurement periods: an integer >= 0 (TOML integer, or a CLI string).
 
@@ -137,13 +151,9 @@ def check_delay(value, key: str = "sensing.delay") -> int:
     ----------
     value : int or str
         The delay (measurement periods).
-    key : str, optional
-        Name of the entry in error messages (default ``"sensing.delay"``).
+    %(delay_key)s
 
-    Returns
-    -------
-    int
-        The delay.
+    %(returns_delay)s
 
     Raises
     ------
@@ -161,6 +171,7 @@ def check_delay(value, key: str = "sensing.delay") -> int:
     return int(value)
 
 
+@_DOCS
 def check_latency(delay: int, *, stride: int, sample_time: float, duration: float,
                   key: str = "sensing.delay") -> int:
     """A delay that lets a measurement arrive within the horizon: ``d m Ts < duration``.
@@ -175,13 +186,9 @@ def check_latency(delay: int, *, stride: int, sample_time: float, duration: floa
         Control period Ts [s].
     duration : float
         The horizon [s].
-    key : str, optional
-        Name of the entry in error messages (default ``"sensing.delay"``).
+    %(delay_key)s
 
-    Returns
-    -------
-    int
-        The delay.
+    %(returns_delay)s
 
     Raises
     ------

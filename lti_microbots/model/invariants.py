@@ -54,6 +54,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..base.docstrings import Fragments
 from ..base.errors import InputError
 from .row import RowCoefficients
 
@@ -74,6 +75,13 @@ __all__ = [
     "InvariantVerdict",
     "invariant_verdict",
 ]
+
+#: Docstring fragment of the pair's invariant and its rate.
+_DOCS = Fragments(pair_state="""
+    x : array_like, shape (..., 4)
+        ``[p1, p2, v1, v2]`` [m, m/s].
+    coefficients : Coefficients or RowCoefficients
+        The pair (N = 2).""")
 
 
 def _gains(c: RowCoefficients) -> np.ndarray:
@@ -278,15 +286,13 @@ def _pair(coefficients):
     return c
 
 
+@_DOCS
 def pair_invariant(x, coefficients) -> np.ndarray:
     """The two-robot invariant ``W = q1 - (k1/k2) q2`` [m].
 
     Parameters
     ----------
-    x : array_like, shape (..., 4)
-        ``[p1, p2, v1, v2]`` [m, m/s].
-    coefficients : Coefficients or RowCoefficients
-        The pair (N = 2).
+    %(pair_state)s
 
     Returns
     -------
@@ -297,6 +303,7 @@ def pair_invariant(x, coefficients) -> np.ndarray:
     return invariant_values(x, c)[..., 0]
 
 
+@_DOCS
 def pair_invariant_rate(x, coefficients, *, vf=0.0) -> np.ndarray:
     """``dW/dt`` of the pair by the closed form (I2), for any input.
 
@@ -304,10 +311,7 @@ def pair_invariant_rate(x, coefficients, *, vf=0.0) -> np.ndarray:
 
     Parameters
     ----------
-    x : array_like, shape (..., 4)
-        ``[p1, p2, v1, v2]`` [m, m/s].
-    coefficients : Coefficients or RowCoefficients
-        The pair (N = 2).
+    %(pair_state)s
     vf : float
         Blood velocity [m/s].
 

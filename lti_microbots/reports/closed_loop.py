@@ -24,6 +24,7 @@ from ..studies.closed_loop import ClosedLoopRun
 from ..studies.reproduction import Reproduction, error_at
 from .markdown import markdown_table
 from .outputs import (
+    DOCS,
     agg_figure,
     atomic_open,
     output_path,
@@ -313,6 +314,7 @@ def _axes_run(axes, scenario: Scenario, result: SimulationResult, title: str = "
         a.legend(fontsize=7, loc="best")
 
 
+@DOCS
 def plot_run(scenario: Scenario, result: SimulationResult, path: Path) -> Path:
     """Four stacked panels of one run (gap, positions, velocities, input) as PNG.
 
@@ -322,13 +324,9 @@ def plot_run(scenario: Scenario, result: SimulationResult, path: Path) -> Path:
         The scenario run (its contact distance [m] and u_max [T/m] are drawn).
     result : SimulationResult
         The run (positions in mm, velocities in mm/s, input in T/m on the axes).
-    path : path
-        The PNG file.
+    %(png)s
 
-    Returns
-    -------
-    Path
-        The file written.
+    %(png_written)s
     """
     fig = agg_figure((7, 10))
     axes = fig.subplots(4, 1, sharex=True)
@@ -338,6 +336,7 @@ def plot_run(scenario: Scenario, result: SimulationResult, path: Path) -> Path:
     return save_figure(fig, path, dpi=110)
 
 
+@DOCS
 def plot_figure2(cases, path: Path) -> Path:
     """The paper's Figure 2: columns sim1, sim2; rows gap, positions, velocities, input.
 
@@ -345,13 +344,9 @@ def plot_figure2(cases, path: Path) -> Path:
     ----------
     cases : sequence of ReproductionCase
         One column per case (its seed-0 run).
-    path : path
-        The PNG file.
+    %(png)s
 
-    Returns
-    -------
-    Path
-        The file written.
+    %(png_written)s
     """
     fig = agg_figure((6.5 * len(cases), 11))
     axes = fig.subplots(4, len(cases), sharex="col", squeeze=False)

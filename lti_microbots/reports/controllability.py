@@ -55,7 +55,7 @@ from .gramian import (
     sliding_range,
 )
 from .markdown import markdown_table
-from .outputs import output_path, prepare_out, write_json, write_text
+from .outputs import DOCS, output_path, prepare_out, write_json, write_text
 from .plan import (  # noqa: F401 - plan_text, write_plan_report re-exported
     _figure,
     _save_titled,
@@ -253,6 +253,7 @@ def _nonlinear_lines(d: dict, result: ControllabilityResult) -> str:
 # figures (matplotlib Figure objects on an Agg canvas: no global pyplot state)
 
 
+@DOCS
 def plot_det(result: ControllabilityResult, path, *, title: str = "") -> Path:
     """|det Gamma(t)| numeric and closed form (13), log axis, and their relative difference.
 
@@ -260,15 +261,11 @@ def plot_det(result: ControllabilityResult, path, *, title: str = "") -> Path:
     ----------
     result : ControllabilityResult
         The analysis (det in SI units).
-    path : path
-        The PNG file.
+    %(png)s
     title : str
         Figure title (default "Determinant of the Silverman-Meadows matrix").
 
-    Returns
-    -------
-    Path
-        The file written.
+    %(png_written)s
     """
     t = result.t
     det, cf = np.abs(result.det), np.abs(result.det_closed_form)
@@ -290,6 +287,7 @@ def plot_det(result: ControllabilityResult, path, *, title: str = "") -> Path:
     return _save_titled(fig, path, title or "Determinant of the Silverman-Meadows matrix")
 
 
+@DOCS
 def plot_gramians(result: ControllabilityResult, scaled: ScaledGramians | None, path, *,
                   title: str = "") -> Path:
     """Sliding-window Gramian eigenvalues (SI and scaled, log axes) and condition numbers.
@@ -300,15 +298,11 @@ def plot_gramians(result: ControllabilityResult, scaled: ScaledGramians | None, 
         The SI analysis with its sliding windows.
     scaled : ScaledGramians or None
         The same in mm and mm/s (a third panel when it has sliding windows).
-    path : path
-        The PNG file.
+    %(png)s
     title : str
         Figure title (default "Gramians over sliding windows").
 
-    Returns
-    -------
-    Path
-        The file written.
+    %(png_written)s
     """
     rows = 3 if scaled is not None and scaled.sliding_t is not None else 2
     fig, axes = _figure(rows, height=2.6)

@@ -17,6 +17,7 @@ import numpy as np
 from ..studies.montecarlo.results import RunRecord, StudyResult
 from .markdown import file_stem
 from .outputs import (
+    DOCS,
     agg_figure,
     atomic_open,
     output_path,
@@ -150,6 +151,7 @@ def study_stem(result: StudyResult) -> str:
     return stem
 
 
+@DOCS
 def plot_histograms(result: StudyResult, path: Path) -> Path:
     """Histograms: tracking std of p1..pN, final position error, saturation fraction.
 
@@ -157,13 +159,9 @@ def plot_histograms(result: StudyResult, path: Path) -> Path:
     ----------
     result : StudyResult
         The study (tracking std and final position error of the completed runs, in mm).
-    path : path
-        The PNG file.
+    %(png)s
 
-    Returns
-    -------
-    Path
-        The file written.
+    %(png_written)s
     """
     out = result.outputs
     done = out["completed"]
@@ -209,6 +207,7 @@ def _log_hist(ax, v):
     ax.set_xscale("log")
 
 
+@DOCS
 def plot_success_vs_spread(studies, path: Path, *, title: str = "") -> Path:
     """Success rate (Wilson 95 % bars) against the spread, one line per scenario.
 
@@ -218,15 +217,11 @@ def plot_success_vs_spread(studies, path: Path, *, title: str = "") -> Path:
         The studies, or their :meth:`~lti_microbots.studies.montecarlo.results.StudyResult.summary`
         dicts (keys ``scenario``, ``spread``, ``runs``, ``success_rate``,
         ``success_interval95``, ``position_bound`` [m]).
-    path : path
-        The PNG file.
+    %(png)s
     title : str
         Axes title (none when empty).
 
-    Returns
-    -------
-    Path
-        The file written.
+    %(png_written)s
     """
     rows = [s.summary(timing=False) if isinstance(s, StudyResult) else s for s in studies]
     fig = agg_figure((6.5, 4.2), layout="constrained")

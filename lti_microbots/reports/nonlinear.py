@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..base.docstrings import Fragments
 from ..base.jsonable import json_safe
 from ..ltv.lie import MM, accessibility
 from ..model.invariants import (
@@ -54,6 +55,13 @@ __all__ = [
     "reachability_dict",
     "reachability_text",
 ]
+
+#: Docstring fragment of the objects computed at states along a trajectory.
+_DOCS = Fragments(along="""
+    coefficients : Coefficients or RowCoefficients
+        The pair or the row.
+    t : array_like, shape (K,)
+        Times of the states [s].""")
 
 #: States along the trajectory at which the Lie rank is evaluated (at most).
 ACCESSIBILITY_POINTS = 21
@@ -92,6 +100,7 @@ def sample_indices(n_samples: int, points: int = ACCESSIBILITY_POINTS) -> np.nda
     return np.unique(np.round(np.linspace(0, int(n_samples) - 1, k)).astype(int))
 
 
+@_DOCS
 def accessibility_dict(coefficients, t, states, inputs, *, vf: float = 0.0,
                        sm_rank=None, sm_full=None, states_note: str = "along the reference",
                        depth: int | None = None) -> dict:
@@ -99,10 +108,7 @@ def accessibility_dict(coefficients, t, states, inputs, *, vf: float = 0.0,
 
     Parameters
     ----------
-    coefficients : Coefficients or RowCoefficients
-        The pair or the row.
-    t : array_like, shape (K,)
-        Times of the states [s].
+    %(along)s
     states : array_like, shape (K, 2N)
         States [m, m/s].
     inputs : array_like, shape (K,)
@@ -211,15 +217,13 @@ def _member_names(n: int) -> list[str]:
     return [f"W{m} = q{m} - (k{m}/k{m + 1}) q{m + 1}" for m in range(1, n)]
 
 
+@_DOCS
 def invariants_dict(coefficients, t, states, *, vf: float = 0.0) -> dict:
     """The ``invariants`` object: the input-free family, its values and rates at the states.
 
     Parameters
     ----------
-    coefficients : Coefficients or RowCoefficients
-        The pair or the row.
-    t : array_like, shape (K,)
-        Times of the states [s].
+    %(along)s
     states : array_like, shape (K, 2N)
         States [m, m/s] (robots in order, not touching).
     vf : float

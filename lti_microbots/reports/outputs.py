@@ -95,6 +95,14 @@ DOCS = Fragments(
         ------
         InputError
             ``out`` cannot be created or written.""",
+    png="""
+        path : path
+            The PNG file.""",
+    png_written="""
+        Returns
+        -------
+        Path
+            The file written.""",
 )
 
 #: Longest file name written [bytes] (ext4, APFS and NTFS allow 255).

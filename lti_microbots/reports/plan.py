@@ -18,11 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..base.docstrings import Fragments
 from ..base.errors import InputError
 from ..model.paper import TABLE_I_X_R0
 from ..planning.trajectory import Reference
 from ..scenario.load import Scenario
 from .markdown import markdown_table
+from .outputs import DOCS as OUTPUT_DOCS
 from .outputs import output_path, prepare_out, save_figure, write_json, write_text
 
 __all__ = [
@@ -37,6 +39,11 @@ __all__ = [
     "initial_state_markdown",
     "write_plan_report",
 ]
+
+#: Docstring fragments: the writers' (reports.outputs) and the planned reference.
+DOCS = Fragments(OUTPUT_DOCS, reference="""
+    reference : Reference
+        The planned reference.""")
 
 #: Table I of the paper: x_r(0) = [p1, p2, v1, v2] [m, m, m/s, m/s] of the two simulations.
 PAPER_X_R0 = TABLE_I_X_R0
@@ -140,14 +147,14 @@ def plan_dict(reference: Reference, points: int, *, name: str | None = None,
     return out
 
 
+@DOCS
 def plan_text(reference: Reference, points: int, *, name: str = "", u_max=None,
               rows: int = 11) -> str:
     """Readable summary of the plan (mm, mm/s, T/m) with a table of up to ``rows`` samples.
 
     Parameters
     ----------
-    reference : Reference
-        The planned reference.
+    %(reference)s
     points : int
         N >= 2 samples on ``[0, duration]`` (as :func:`plan_dict`).
     name : str
@@ -218,16 +225,15 @@ def _save_titled(fig, path, title: str) -> Path:
     return save_figure(fig, path, dpi=110)
 
 
+@DOCS
 def plot_reference(reference: Reference, path, *, title: str = "", critical=None,
                    points: int = 2001) -> Path:
     """f(t), reference positions and velocities (mm, mm/s) into PNG ``path``.
 
     Parameters
     ----------
-    reference : Reference
-        The planned reference.
-    path : path
-        The PNG file.
+    %(reference)s
+    %(png)s
     title : str
         Figure title (default "Admissible reference of Lemma 1").
     critical : list of float, optional
@@ -235,10 +241,7 @@ def plot_reference(reference: Reference, path, *, title: str = "", critical=None
     points : int
         Samples of the curves.
 
-    Returns
-    -------
-    Path
-        The file written.
+    %(png_written)s
     """
     c = reference.coefficients
     t = np.linspace(0.0, reference.duration, points)
@@ -267,16 +270,15 @@ def plot_reference(reference: Reference, path, *, title: str = "", critical=None
     return _save_titled(fig, path, title or "Admissible reference of Lemma 1")
 
 
+@DOCS
 def plot_input(reference: Reference, path, *, u_max=None, title: str = "",
                points: int = 2001) -> Path:
     """u_r(t) of (16) against +-u_max into PNG ``path``.
 
     Parameters
     ----------
-    reference : Reference
-        The planned reference.
-    path : path
-        The PNG file.
+    %(reference)s
+    %(png)s
     u_max : float, optional
         Actuator limit [T/m] (drawn, with the spans where |u_r| exceeds it).
     title : str
@@ -284,10 +286,7 @@ def plot_input(reference: Reference, path, *, u_max=None, title: str = "",
     points : int
         Samples of the curve.
 
-    Returns
-    -------
-    Path
-        The file written.
+    %(png_written)s
     """
     t = np.linspace(0.0, reference.duration, points)
     u = reference.input(t)
