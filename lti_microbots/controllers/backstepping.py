@@ -24,8 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..base.docstrings import Fragments
+from . import strict_feedback
 from .backstepping_paper import paper_delta, paper_q, paper_tz_inverse
-from .strict_feedback import (
+from .strict_feedback import (  # noqa: F401 - all five re-exported (__all__)
     TriangularForm,
     charpoly_jet,
     lyapunov_rate,
@@ -34,11 +36,7 @@ from .strict_feedback import (
 )
 
 __all__ = [
-    "charpoly_jet",
-    "TriangularForm",
-    "triangular_form",
-    "strict_feedback_gains",
-    "lyapunov_rate",
+    *strict_feedback.__all__,
     "GainSchedule",
     "gain_schedule",
     "plan_backstepping",
@@ -50,9 +48,17 @@ __all__ = [
     "saturation_system",
 ]
 
-# charpoly_jet, TriangularForm, triangular_form, strict_feedback_gains and lyapunov_rate are
-# defined in lti_microbots.controllers.strict_feedback, paper_q, paper_tz_inverse and
-# paper_delta in lti_microbots.controllers.backstepping_paper; they import from here as before.
+# the names of strict_feedback.__all__ are defined in lti_microbots.controllers.strict_feedback,
+# paper_q, paper_tz_inverse and paper_delta in lti_microbots.controllers.backstepping_paper;
+# they import from here as before.
+
+
+#: Docstring fragment of the static blocks.
+_DOCS = Fragments(static_block="""
+    Returns
+    -------
+    control.NonlinearIOSystem
+        A static block (no states).""")
 
 
 # ---------------------------------------------------------------------------
@@ -266,6 +272,7 @@ class GainTable:
         return np.array(cheb) @ coef
 
 
+@_DOCS
 def controller_system(reference, gains, *, name: str = "controller",
                       inputs=("p1", "p2", "v1", "v2"), output: str = "u_cmd"):
     """The control law (23), ``u = u_r(t) + sum_i delta_i(t) (z_i - z_ri)``, as a block.
@@ -290,10 +297,7 @@ def controller_system(reference, gains, *, name: str = "controller",
     output : str, optional
         Name of the output, the commanded gradient [T/m].
 
-    Returns
-    -------
-    control.NonlinearIOSystem
-        A static block (no states).
+    %(static_block)s
     """
     import control
 
@@ -309,6 +313,7 @@ def controller_system(reference, gains, *, name: str = "controller",
                                      name=name)
 
 
+@_DOCS
 def saturation_system(u_max: float | None, *, name: str = "saturation",
                       input: str = "u_cmd", output: str = "u"):
     """The actuator limit of Section VI as a static block.
@@ -327,10 +332,7 @@ def saturation_system(u_max: float | None, *, name: str = "saturation",
     output : str, optional
         Name of the output, the applied gradient [T/m].
 
-    Returns
-    -------
-    control.NonlinearIOSystem
-        A static block (no states).
+    %(static_block)s
     """
     import control
 

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..base.docstrings import Fragments
 from ..base.errors import InputError, PathText
 from ..base.limits import check_magnitudes
 from ..controllers.registry import COMMON_KEYS, get_kind, kind_names
@@ -87,6 +88,21 @@ __all__ = [
     "scenario_from_dict",
     "scenario_from_text",
 ]
+
+#: Docstring fragments of the readers of a scenario's text, name or file.
+_DOCS = Fragments(
+    text="""
+        text : str
+            The TOML text.""",
+    name_or_path="""
+        name_or_path : str or Path
+            A name of :data:`BUILTIN_SCENARIOS` or the path of a ``.toml`` file.""",
+    validated="""
+        Returns
+        -------
+        Scenario
+            The validated scenario.""",
+)
 
 BUILTIN_SCENARIOS = ("sim1", "sim2")
 
@@ -490,13 +506,13 @@ def _check_string_lengths(value, key: str = "") -> None:
             stack.extend((v, [*parts, i]) for i, v in reversed(list(enumerate(value))))
 
 
+@_DOCS
 def parse_scenario_text(text: str, source: str = "<text>") -> dict:
     """The TOML document of a scenario text, checked for size and string lengths only.
 
     Parameters
     ----------
-    text : str
-        The TOML text.
+    %(text)s
     source : str, optional
         Where it came from (default ``"<text>"``); a
         :class:`~lti_microbots.base.errors.PathText` is named in full in errors.
@@ -526,13 +542,13 @@ def parse_scenario_text(text: str, source: str = "<text>") -> dict:
     return data
 
 
+@_DOCS
 def read_scenario_source(name_or_path: str | Path) -> tuple[str, str]:
     """The TOML text of a built-in scenario or a file, and where it came from.
 
     Parameters
     ----------
-    name_or_path : str or Path
-        A name of :data:`BUILTIN_SCENARIOS` or the path of a ``.toml`` file.
+    %(name_or_path)s
 
     Returns
     -------
@@ -569,6 +585,7 @@ def read_scenario_source(name_or_path: str | Path) -> tuple[str, str]:
         raise InputError("scenario", shown, f"cannot be read ({exc})") from None
 
 
+@_DOCS
 def scenario_from_text(text: str, source: str | Path = "<text>") -> Scenario:
     """Parse TOML text and validate it (see :func:`scenario_from_dict`).
 
@@ -578,15 +595,11 @@ def scenario_from_text(text: str, source: str | Path = "<text>") -> Scenario:
 
     Parameters
     ----------
-    text : str
-        The TOML text.
+    %(text)s
     source : str, optional
         Where it came from (default ``"<text>"``).
 
-    Returns
-    -------
-    Scenario
-        The validated scenario.
+    %(validated)s
 
     Raises
     ------
@@ -596,18 +609,15 @@ def scenario_from_text(text: str, source: str | Path = "<text>") -> Scenario:
     return scenario_from_dict(parse_scenario_text(text, source), str(source))
 
 
+@_DOCS
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load a built-in scenario by name (``sim1``, ``sim2``, ...) or a TOML file by path.
 
     Parameters
     ----------
-    name_or_path : str or Path
-        A name of :data:`BUILTIN_SCENARIOS` or the path of a ``.toml`` file.
+    %(name_or_path)s
 
-    Returns
-    -------
-    Scenario
-        The validated scenario.
+    %(validated)s
 
     Raises
     ------
