@@ -117,10 +117,14 @@ def check_model_name(key: str, name) -> str:
     return name
 
 
-def _number(key, value, unit):
+def _number(key, value, unit, *, zero: bool) -> float:
+    """A finite float > 0 (``zero``: >= 0), else the :class:`InputError` naming ``key``."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise InputError(key, value, "must be a number", unit)
-    return float(value)
+    value = float(value)
+    if not (math.isfinite(value) and (value >= 0 if zero else value > 0)):
+        raise InputError(key, value, f"must be finite and {'>=' if zero else '>'} 0", unit)
+    return value
 
 
 @_DOCS
@@ -140,10 +144,7 @@ def positive_number(key: str, value, unit: str = "") -> float:
     InputError
         Not a number (booleans included), not finite, or <= 0.
     """
-    value = _number(key, value, unit)
-    if not (math.isfinite(value) and value > 0):
-        raise InputError(key, value, "must be finite and > 0", unit)
-    return value
+    return _number(key, value, unit, zero=False)
 
 
 def positive_numbers(key: str, value, length: int, unit: str = "") -> tuple[float, ...]:
@@ -196,10 +197,7 @@ def nonnegative_number(key: str, value, unit: str = "m/s^2") -> float:
     InputError
         Not a number, not finite, or < 0.
     """
-    value = _number(key, value, unit)
-    if not (math.isfinite(value) and value >= 0):
-        raise InputError(key, value, "must be finite and >= 0", unit)
-    return value
+    return _number(key, value, unit, zero=True)
 
 
 def measurement_model(name: str, std, *, key: str = "measure",
