@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ..base.docstrings import Fragments
 from ..base.errors import ComputationError, InputError
 from ..base.jsonable import json_safe
 from ..controllers.registry import get_kind, kind_names
@@ -52,6 +53,30 @@ CONVERGENCE_BOUND = 1e-5
 PERIOD_GRID = (1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1)
 #: Fractions of the initial offset x0 - x_r(0) tried by :func:`offset_basin`.
 OFFSET_GRID = (0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5, 2.0)
+
+#: Docstring fragments of the columns' functions (one row's scenario, controller and options).
+_DOCS = Fragments(
+    kind="""
+        scenario : lti_microbots.scenario.load.Scenario
+            The scenario (its noise, seed and simulation table).
+        controller : {"backstepping", "tvlqr", "lqg", "adaptive"}
+            The controller kind.""",
+    measure="""
+        measure : str, optional
+            What lqg's filter sees (``"full"``, ``"positions"``, ...; default ``"full"``).""",
+    sample_time="""
+        sample_time : float, optional
+            Controller period Ts [s] (default the scenario's).""",
+    integral="""
+        integral : bool, optional
+            Integral action of tvlqr/lqg (default the scenario's).""",
+    reference="""
+        reference : lti_microbots.planning.trajectory.Reference, optional
+            A planned reference to reuse (default planned from the scenario).""",
+)
+#: and the four options in the order most of them take them
+_DOCS = Fragments(_DOCS, options="\n".join(
+    _DOCS[name] for name in ("measure", "sample_time", "integral", "reference")))
 
 
 @dataclass(frozen=True)
@@ -158,6 +183,7 @@ def _filter_measure(controller: str, measure):
     return measure if get_kind(controller).measures else None
 
 
+@_DOCS
 def compare_row(scenario: Scenario, controller: str, *, measure: str = "full",
                 sample_time: float | None = None, integral: bool | None = None,
                 reference=None) -> ComparisonRow:
@@ -165,18 +191,8 @@ def compare_row(scenario: Scenario, controller: str, *, measure: str = "full",
 
     Parameters
     ----------
-    scenario : lti_microbots.scenario.load.Scenario
-        The scenario (its noise, seed and simulation table).
-    controller : {"backstepping", "tvlqr", "lqg", "adaptive"}
-        The controller kind.
-    measure : str, optional
-        What lqg's filter sees (``"full"``, ``"positions"``, ...; default ``"full"``).
-    sample_time : float, optional
-        Controller period Ts [s] (default the scenario's).
-    integral : bool, optional
-        Integral action of tvlqr/lqg (default the scenario's).
-    reference : lti_microbots.planning.trajectory.Reference, optional
-        A planned reference to reuse (default planned from the scenario).
+    %(kind)s
+    %(options)s
 
     Returns
     -------
@@ -206,6 +222,7 @@ def compare_row(scenario: Scenario, controller: str, *, measure: str = "full",
         tracking_rms=summ["tracking_rms"])
 
 
+@_DOCS
 def compare(scenario: Scenario, *, controllers=None,
             measures=("full", "positions"), sample_times=None, integral: bool | None = None,
             progress=None) -> list[ComparisonRow]:
@@ -225,8 +242,7 @@ def compare(scenario: Scenario, *, controllers=None,
         Measurement models of lqg (default ``"full"``, ``"positions"``).
     sample_times : sequence of float, optional
         Controller periods [s] (default the scenario's ``sample_time``).
-    integral : bool, optional
-        Integral action of tvlqr/lqg (default the scenario's).
+    %(integral)s
     progress : callable, optional
         Called with a one-line message before each row.
 
@@ -273,6 +289,7 @@ def compare(scenario: Scenario, *, controllers=None,
 # the heavier columns
 
 
+@_DOCS
 def largest_stable_period(scenario: Scenario, controller: str, *, measure: str = "full",
                           integral: bool | None = None, grid=PERIOD_GRID, reference=None,
                           max_samples: int = 60000) -> dict:
@@ -286,18 +303,12 @@ def largest_stable_period(scenario: Scenario, controller: str, *, measure: str =
 
     Parameters
     ----------
-    scenario : lti_microbots.scenario.load.Scenario
-        The scenario (its noise, seed and simulation table).
-    controller : {"backstepping", "tvlqr", "lqg", "adaptive"}
-        The controller kind.
-    measure : str, optional
-        What lqg's filter sees (default ``"full"``).
-    integral : bool, optional
-        Integral action of tvlqr/lqg (default the scenario's).
+    %(kind)s
+    %(measure)s
+    %(integral)s
     grid : sequence of float, optional
         Periods tried [s], increasing (default :data:`PERIOD_GRID`).
-    reference : lti_microbots.planning.trajectory.Reference, optional
-        A planned reference to reuse.
+    %(reference)s
     max_samples : int, optional
         Longest grid (samples over the horizon) tried (default 60000).
 
@@ -329,6 +340,7 @@ def largest_stable_period(scenario: Scenario, controller: str, *, measure: str =
     return {"period": best, "first_unstable": first_bad, "tried": tried}
 
 
+@_DOCS
 def offset_basin(scenario: Scenario, controller: str, *, measure: str = "full",
                  sample_time: float | None = None, integral: bool | None = None,
                  grid=OFFSET_GRID, reference=None) -> dict:
@@ -341,20 +353,13 @@ def offset_basin(scenario: Scenario, controller: str, *, measure: str = "full",
 
     Parameters
     ----------
-    scenario : lti_microbots.scenario.load.Scenario
-        The scenario (its noise, seed and simulation table).
-    controller : {"backstepping", "tvlqr", "lqg", "adaptive"}
-        The controller kind.
-    measure : str, optional
-        What lqg's filter sees (default ``"full"``).
-    sample_time : float, optional
-        Controller period Ts [s] (default the scenario's).
-    integral : bool, optional
-        Integral action of tvlqr/lqg (default the scenario's).
+    %(kind)s
+    %(measure)s
+    %(sample_time)s
+    %(integral)s
     grid : sequence of float, optional
         Fractions tried, increasing (default :data:`OFFSET_GRID`).
-    reference : lti_microbots.planning.trajectory.Reference, optional
-        A planned reference to reuse.
+    %(reference)s
 
     Returns
     -------
@@ -395,6 +400,7 @@ def offset_basin(scenario: Scenario, controller: str, *, measure: str = "full",
     return {"fraction": best, "tried": results}
 
 
+@_DOCS
 def steady_offset(scenario: Scenario, controller: str, *, vf: float = 5e-3,
                   measure: str = "full", sample_time: float | None = None,
                   integral: bool | None = None, reference=None) -> dict:
@@ -411,20 +417,10 @@ def steady_offset(scenario: Scenario, controller: str, *, vf: float = 5e-3,
 
     Parameters
     ----------
-    scenario : lti_microbots.scenario.load.Scenario
-        The scenario (its noise, seed and simulation table).
-    controller : {"backstepping", "tvlqr", "lqg", "adaptive"}
-        The controller kind.
+    %(kind)s
     vf : float, optional
         Blood velocity on the true plant [m/s] (default 5 mm/s).
-    measure : str, optional
-        What lqg's filter sees (default ``"full"``).
-    sample_time : float, optional
-        Controller period Ts [s] (default the scenario's).
-    integral : bool, optional
-        Integral action of tvlqr/lqg (default the scenario's).
-    reference : lti_microbots.planning.trajectory.Reference, optional
-        A planned reference to reuse.
+    %(options)s
 
     Returns
     -------
@@ -473,6 +469,7 @@ def steady_offset_floor(plan, vf: float) -> float | None:
     return float(abs(base**-0.25 - f) / 2)
 
 
+@_DOCS
 def row_extras(scenario: Scenario, row: ComparisonRow, *, spreads=(0.005, 0.01, 0.02, 0.05),
                runs: int = 100, seed: int = 0, vf: float = 5e-3, workers: int = 1,
                reference=None) -> dict:
@@ -494,8 +491,7 @@ def row_extras(scenario: Scenario, row: ComparisonRow, *, spreads=(0.005, 0.01, 
         Blood velocity of the offset column [m/s] (default 5 mm/s).
     workers : int, optional
         Processes of the Monte Carlo study (default 1).
-    reference : lti_microbots.planning.trajectory.Reference, optional
-        A planned reference to reuse.
+    %(reference)s
 
     Returns
     -------
