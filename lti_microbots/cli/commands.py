@@ -11,6 +11,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from ..base.docstrings import Fragments
 from ..base.errors import InputError, PathText
 from ..scenario.load import load_scenario
 
@@ -18,6 +19,13 @@ __all__ = [
     "plan", "controllability", "observability", "simulate", "montecarlo", "compare",
     "reproduce", "atlas",
 ]
+
+#: Docstring fragment of the handlers.
+_DOCS = Fragments(status="""
+    Returns
+    -------
+    int
+        Exit status 0 (errors are raised).""")
 
 
 def _two_robots(args, name: str) -> None:
@@ -36,6 +44,7 @@ def _with_start(scenario, args):
     return scenario.with_reference(**changes) if changes and scenario.n_robots == 2 else scenario
 
 
+@_DOCS
 def plan(args) -> int:
     """``lti-microbots plan SCENARIO [--json] [--out DIR] [--points N] [--minimum-time]``.
 
@@ -47,10 +56,7 @@ def plan(args) -> int:
     args : argparse.Namespace
         ``scenario``, ``points``, ``json``, ``out``, ``minimum_time``.
 
-    Returns
-    -------
-    int
-        Exit status 0 (errors are raised).
+    %(status)s
     """
     scenario = load_scenario(args.scenario)
     minimum_time = bool(getattr(args, "minimum_time", False))
@@ -240,6 +246,7 @@ def simulate(args) -> int:
     return code
 
 
+@_DOCS
 def observability(args) -> int:
     """``lti-microbots observability SCENARIO [--measure M] [--measure-std S] [...]``.
 
@@ -252,10 +259,7 @@ def observability(args) -> int:
         ``scenario``, ``measure``, ``measure_std`` [m], ``points``, ``window``
         [s], ``json``, ``out``.
 
-    Returns
-    -------
-    int
-        Exit status 0 (errors are raised).
+    %(status)s
 
     Raises
     ------
@@ -348,6 +352,7 @@ def montecarlo(args) -> int:
     return 0
 
 
+@_DOCS
 def reproduce(args) -> int:
     """``lti-microbots reproduce [--out DIR] [--json]``: the paper's Figure 2 and Table II.
 
@@ -356,10 +361,7 @@ def reproduce(args) -> int:
     args : argparse.Namespace
         ``out`` (default ``reports``), ``json``.
 
-    Returns
-    -------
-    int
-        Exit status 0 (errors are raised).
+    %(status)s
     """
     import time
 
@@ -383,6 +385,7 @@ def reproduce(args) -> int:
     return 0
 
 
+@_DOCS
 def compare(args) -> int:
     """``lti-microbots compare SCENARIO [--controller K] [--measure M] [--sample-time TS]``.
 
@@ -392,10 +395,7 @@ def compare(args) -> int:
         ``scenario``, ``sample_time`` (list, [s]), ``controller`` (list),
         ``measure`` (list), ``json``, ``out``.
 
-    Returns
-    -------
-    int
-        Exit status 0 (errors are raised).
+    %(status)s
 
     Raises
     ------
@@ -435,6 +435,7 @@ def compare(args) -> int:
     return 0
 
 
+@_DOCS
 def atlas(args) -> int:
     """``lti-microbots atlas SCENARIO --vary KEY=LO:HI[:N] [...] [--json] [--out DIR]``.
 
@@ -443,10 +444,7 @@ def atlas(args) -> int:
     args : argparse.Namespace
         ``scenario``, ``vary`` (list of ``KEY=LO:HI[:N]``), ``workers``, ``json``, ``out``.
 
-    Returns
-    -------
-    int
-        Exit status 0 (errors are raised).
+    %(status)s
 
     Raises
     ------
