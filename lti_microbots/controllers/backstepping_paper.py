@@ -15,7 +15,7 @@ from functools import lru_cache
 import numpy as np
 import sympy as sp
 
-from ..model.parameters import Coefficients
+from ..model.parameters import DOCS, Coefficients
 
 __all__ = ["paper_q", "paper_tz_inverse", "paper_delta"]
 
@@ -77,15 +77,13 @@ def paper_q(coefficients: Coefficients, f_jet) -> np.ndarray:
     return _eval(_paper_q_exprs(c.chi, c.a, c.e), f_jet)
 
 
+@DOCS
 def paper_tz_inverse(coefficients: Coefficients, f_jet) -> np.ndarray:
     """T_z^{-1}(t) of (19) as printed.
 
     Parameters
     ----------
-    coefficients : Coefficients
-        Coefficients of (6).
-    f_jet : array_like, shape (>=2, N)
-        f [m] and f' [m/s] at N times.
+    %(gap_jet)s
 
     Returns
     -------

@@ -22,9 +22,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..base.docstrings import Fragments
 from ..base.errors import ComputationError, InputError, describe_times
 from ..base.limits import check_window
-from ..model.parameters import Coefficients
+from ..model.parameters import DOCS, Coefficients
 from .linearization import input_matrix_jet, linearize_reference, state_matrix_jet
 from .silverman import silverman_meadows
 
@@ -47,6 +48,28 @@ __all__ = [
     "pointwise_controllability",
     "identical_robots",
 ]
+
+#: Docstring fragments of the pointwise results (also the first fields of the full one) and of
+#: the checks on a time grid.
+_DOCS = Fragments(
+    pointwise="""
+    t : ndarray
+        Sample times [s].
+    det, det_closed_form : ndarray
+        det Gamma(t) from the Silverman-Meadows recursion and from (13) (SI).
+    rank : ndarray of int
+        Numerical rank of Gamma(t) (row-scaled SVD).
+    conditions : Conditions
+        C1, C2, C3 of Proposition 1 with reasons.
+    critical_gaps : list of float or str
+        Constant gaps solving (9) [m] (:func:`critical_gaps`), or ``"all"``.""",
+    on_grid="""
+    coefficients : Coefficients
+        Coefficients of (6).
+    gap : TimeFunction
+        The gap f(t) [m].
+    t : array_like
+        Time grid [s].""")
 
 
 def det_gamma_closed_form(coefficients: Coefficients, f_jet: np.ndarray) -> np.ndarray:
@@ -139,6 +162,7 @@ class Conditions:
         return all(self.satisfied.values())
 
 
+@DOCS
 def det_gamma_scale(coefficients: Coefficients, f_jet: np.ndarray) -> np.ndarray:
     """Size of the terms of (13) per sample, the yardstick for "det Gamma = 0".
 
@@ -148,10 +172,7 @@ def det_gamma_scale(coefficients: Coefficients, f_jet: np.ndarray) -> np.ndarray
 
     Parameters
     ----------
-    coefficients : Coefficients
-        Coefficients of (6).
-    f_jet : array_like, shape (>=2, N)
-        f [m] and f' [m/s] at N times.
+    %(gap_jet)s
 
     Returns
     -------
@@ -181,17 +202,13 @@ def _vanishing(det, scale, floor=None, rel_tol=1e-9):
     return mask
 
 
+@_DOCS
 def check_conditions(coefficients: Coefficients, gap, t, *, det=None, gamma=None) -> Conditions:
     """Check C1, C2, C3 of Proposition 1 on the grid ``t`` [s].
 
     Parameters
     ----------
-    coefficients : Coefficients
-        Coefficients of (6).
-    gap : TimeFunction
-        The gap f(t) [m].
-    t : array_like
-        Time grid [s].
+    %(on_grid)s
     det : array_like, optional
         det Gamma at ``t`` (numeric); by default the closed form (13).
     gamma : array_like, shape (N, 4, 4), optional
@@ -401,21 +418,13 @@ def identical_robots(coefficients: Coefficients) -> bool:
 
 
 @dataclass(frozen=True)
+@_DOCS
 class PointwiseResult:
     """The pointwise part of Proposition 1 on a time grid (no Gramian).
 
     Attributes
     ----------
-    t : ndarray
-        Sample times [s].
-    det, det_closed_form : ndarray
-        det Gamma(t) from the Silverman-Meadows recursion and from (13) (SI).
-    rank : ndarray of int
-        Numerical rank of Gamma(t).
-    conditions : Conditions
-        C1, C2, C3 with reasons.
-    critical_gaps : list of float or str
-        Constant gaps solving (9) [m], or ``"all"``.
+    %(pointwise)s
     """
 
     t: np.ndarray
@@ -426,6 +435,7 @@ class PointwiseResult:
     critical_gaps: list | str
 
 
+@_DOCS
 def pointwise_controllability(coefficients: Coefficients, gap, t) -> PointwiseResult:
     """C1-C3, det Gamma (recursion and (13)) and rank Gamma(t) from the gap alone.
 
@@ -437,12 +447,7 @@ def pointwise_controllability(coefficients: Coefficients, gap, t) -> PointwiseRe
 
     Parameters
     ----------
-    coefficients : Coefficients
-        Coefficients of (6).
-    gap : TimeFunction
-        The gap f(t) [m].
-    t : array_like
-        Time grid [s].
+    %(on_grid)s
 
     Returns
     -------
@@ -462,21 +467,13 @@ def pointwise_controllability(coefficients: Coefficients, gap, t) -> PointwiseRe
 
 
 @dataclass(frozen=True)
-class ControllabilityResult:
-    """Everything ``lti-microbots controllability`` reports.
+@_DOCS
+class ControllabilityResult(PointwiseResult):
+    """Everything ``lti-microbots controllability`` reports: the pointwise part and the Gramians.
 
     Attributes
     ----------
-    t : ndarray
-        Sample times [s].
-    det, det_closed_form : ndarray
-        det Gamma(t) from the Silverman-Meadows recursion and from (13).
-    rank : ndarray of int
-        Numerical rank of Gamma(t) (row-scaled SVD).
-    conditions : Conditions
-        C1, C2, C3 of Proposition 1 with reasons.
-    critical_gaps : list or "all"
-        Constant gaps solving (9) [m] (:func:`critical_gaps`).
+    %(pointwise)s
     gramian : GramianResult or None
         Over the whole horizon (state in SI units unless ``scaling``), with
         the resolution of each eigenvalue.
@@ -495,12 +492,6 @@ class ControllabilityResult:
         The sliding windows with their resolution.
     """
 
-    t: np.ndarray
-    det: np.ndarray
-    det_closed_form: np.ndarray
-    rank: np.ndarray
-    conditions: Conditions
-    critical_gaps: list | str
     gramian: GramianResult | None
     window: float
     sliding_t: np.ndarray

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..base.docstrings import Fragments
 from ..base.errors import InputError
 
 __all__ = [
@@ -37,6 +38,14 @@ __all__ = [
     "interaction_coefficient",
     "RowDesign",
 ]
+
+#: Docstring fragment of the closed forms in a gap jet (ltv.controllability,
+#: controllers.backstepping_paper).
+DOCS = Fragments(gap_jet="""
+    coefficients : Coefficients
+        Coefficients of (6).
+    f_jet : array_like, shape (>=2, N)
+        f [m] and f' [m/s] at N times.""")
 
 #: Vacuum permeability [H/m]: CODATA 2022, the value of ``scipy.constants.mu_0`` (scipy >= 1.15)
 #: that the committed reports were computed with, written out so that ``params`` does not
