@@ -45,7 +45,7 @@ PLACES = list(_placeholder_docs())
 
 
 def test_fragments_are_used():
-    assert len(PLACES) >= 5
+    assert len(PLACES) >= 60  # the docstrings filled from fragments today
 
 
 @pytest.mark.parametrize(("module_name", "qualname", "names"), PLACES,
