@@ -18,10 +18,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..base.docstrings import Fragments
 from ..base.errors import InputError
 
 __all__ = ["MEASUREMENT_MODELS", "MODEL_DEFINITIONS", "MeasurementModel", "measurement_model",
            "check_model_name", "positive_number", "positive_numbers", "nonnegative_number"]
+
+#: Docstring fragments of the number checks.
+_DOCS = Fragments(
+    entry="""
+        key : str
+            Name of the entry, for the error message.
+        value : object
+            The value given.""",
+    returns_value="""
+        Returns
+        -------
+        float
+            The value.""",
+)
 
 
 #: ``name -> (H, labels, units)`` of each measurement model: ``H`` (p, 4) maps
@@ -102,38 +117,34 @@ def check_model_name(key: str, name) -> str:
     return name
 
 
-def _number(key, value, unit):
+def _number(key, value, unit, *, zero: bool) -> float:
+    """A finite float > 0 (``zero``: >= 0), else the :class:`InputError` naming ``key``."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise InputError(key, value, "must be a number", unit)
-    return float(value)
+    value = float(value)
+    if not (math.isfinite(value) and (value >= 0 if zero else value > 0)):
+        raise InputError(key, value, f"must be finite and {'>=' if zero else '>'} 0", unit)
+    return value
 
 
+@_DOCS
 def positive_number(key: str, value, unit: str = "") -> float:
     """``value`` as a float if it is a finite number > 0.
 
     Parameters
     ----------
-    key : str
-        Name of the entry, for the error message.
-    value : object
-        The value given.
+    %(entry)s
     unit : str, optional
         Unit printed in the error message.
 
-    Returns
-    -------
-    float
-        The value.
+    %(returns_value)s
 
     Raises
     ------
     InputError
         Not a number (booleans included), not finite, or <= 0.
     """
-    value = _number(key, value, unit)
-    if not (math.isfinite(value) and value > 0):
-        raise InputError(key, value, "must be finite and > 0", unit)
-    return value
+    return _number(key, value, unit, zero=False)
 
 
 def positive_numbers(key: str, value, length: int, unit: str = "") -> tuple[float, ...]:
@@ -169,32 +180,24 @@ def positive_numbers(key: str, value, length: int, unit: str = "") -> tuple[floa
     return (positive_number(key, value, unit),) * length
 
 
+@_DOCS
 def nonnegative_number(key: str, value, unit: str = "m/s^2") -> float:
     """``value`` as a float if it is a finite number >= 0.
 
     Parameters
     ----------
-    key : str
-        Name of the entry, for the error message.
-    value : object
-        The value given.
+    %(entry)s
     unit : str, optional
         Unit printed in the error message (default m/s^2, the acceleration stds).
 
-    Returns
-    -------
-    float
-        The value.
+    %(returns_value)s
 
     Raises
     ------
     InputError
         Not a number, not finite, or < 0.
     """
-    value = _number(key, value, unit)
-    if not (math.isfinite(value) and value >= 0):
-        raise InputError(key, value, "must be finite and >= 0", unit)
-    return value
+    return _number(key, value, unit, zero=True)
 
 
 def measurement_model(name: str, std, *, key: str = "measure",
