@@ -76,3 +76,37 @@ def test_simulate_without_out_imports_neither_control_nor_matplotlib():
     got = _loaded("simulate", "sim1", "--json")
     assert got["code"] == 0
     assert not {"control", "scipy.signal", "matplotlib", "filterpy"} & set(got["loaded"])
+
+
+def test_controllability_imports_no_python_control():
+    """``controllability`` (without ``--out``) reads the Gramians' matrices from
+    ReferenceMatrices, not from a python-control block: python-control, scipy.signal
+    and matplotlib (its figures are for ``--out``) stay unimported."""
+    got = _loaded("controllability", "sim1", "--json")
+    assert got["code"] == 0
+    assert "control" not in got["loaded"]
+    assert "scipy.signal" not in got["loaded"] and "matplotlib" not in got["loaded"]
+
+
+def test_reference_matrices_are_the_blocks_bit_for_bit():
+    """The Gramian of ReferenceMatrices equals the Gramian of the LTVSystem block of
+    linearize_reference, bit for bit (the same A(t), B, C)."""
+    import numpy as np
+
+    from lti_microbots.ltv.gramians import controllability_gramian, sliding_gramian
+    from lti_microbots.ltv.linearization import ReferenceMatrices, linearize_reference
+    from lti_microbots.scenario.load import load_scenario
+    from lti_microbots.studies.controllability import plan_scenario
+
+    ref = plan_scenario(load_scenario("sim2").with_simulation(duration=1.0,
+                                                              stats_window=(0.0, 1.0)))
+    light, block = ReferenceMatrices(ref), linearize_reference(ref)
+    t = np.linspace(0.0, 1.0, 7)
+    assert np.array_equal(light.A(t), block.A(t)) and np.array_equal(light.B(t), block.B(t))
+    assert np.array_equal(light.A(0.3), block.A(0.3))
+    for sys_ in (light, block):
+        g = controllability_gramian(sys_, 0.0, 1.0, rtol=1e-10, ivp_method="LSODA")
+        s = sliding_gramian(sys_, [0.0, 0.5], window=0.5, rtol=1e-8, ivp_method="LSODA")
+        if sys_ is light:
+            want = (g.eigenvalues, s.eigenvalues)
+    assert np.array_equal(g.eigenvalues, want[0]) and np.array_equal(s.eigenvalues, want[1])

@@ -26,7 +26,7 @@ from ..base.docstrings import Fragments
 from ..base.errors import ComputationError, InputError, describe_times
 from ..base.limits import check_window
 from ..model.parameters import DOCS, Coefficients
-from .linearization import input_matrix_jet, linearize_reference, state_matrix_jet
+from .linearization import ReferenceMatrices, input_matrix_jet, state_matrix_jet
 from .silverman import silverman_meadows
 
 if TYPE_CHECKING:  # the Gramians (python-control) load in analyze_controllability
@@ -590,7 +590,7 @@ def analyze_controllability(reference, points: int = 501, *, window=None,
     det = np.linalg.det(gamma)
     det_cf = det_gamma_closed_form(c, reference.gap.jet(t, 1))
     conditions = check_conditions(c, reference.gap, t, det=det, gamma=gamma)
-    sys = linearize_reference(reference)
+    sys = ReferenceMatrices(reference)  # the Gramians' matrices; no python-control block
     span = T - window
     if span <= 1e-12 * T or sliding_points == 1:
         starts = np.array([0.0])

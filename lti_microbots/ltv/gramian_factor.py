@@ -10,13 +10,16 @@ to the matrices here, so the integration runs in scaled coordinates.
 
 from __future__ import annotations
 
-import control
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from ..base.errors import ComputationError, InputError
 from .gramian_result import RESOLVED_FRACTION, GramianResult, _frozen
 from .integration import _default_atol, _solve
-from .system import LTVSystem
+
+if TYPE_CHECKING:  # python-control loads only where a block is converted
+    from .system import LTVSystem
 
 __all__ = ["CHECK_FACTOR"]
 
@@ -35,7 +38,14 @@ _EPS = np.finfo(float).eps
 # ----------------------------------------------------------------------------
 
 
-def _as_ltv(sys) -> LTVSystem:
+def _as_ltv(sys):
+    """``sys`` as the Gramians read it (an LTVSystem, or ReferenceMatrices: no python-control)."""
+    if getattr(sys, "is_ltv_matrices", False):
+        return sys
+    import control
+
+    from .system import LTVSystem
+
     if isinstance(sys, LTVSystem):
         return sys
     if isinstance(sys, control.StateSpace):

@@ -23,7 +23,8 @@ from ..numerics import jets
 if TYPE_CHECKING:  # the LTV block (python-control) loads when linearize_reference builds one
     from .system import LTVSystem
 
-__all__ = ["state_matrix_jet", "input_matrix_jet", "linearize_reference", "ltv_jet_function"]
+__all__ = ["state_matrix_jet", "input_matrix_jet", "linearize_reference", "ltv_jet_function",
+           "ReferenceMatrices"]
 
 
 def state_matrix_jet(coefficients: Coefficients, f_jet: np.ndarray) -> np.ndarray:
@@ -132,8 +133,18 @@ def linearize_reference(reference, *, name: str = "ltv") -> LTVSystem:
         exact jets of both, ``C = I``.
     """
     c = reference.coefficients
+    A, b = _reference_matrices(reference)
+    from .system import LTVSystem
+
+    return LTVSystem(A, b, jet=ltv_jet_function(c, reference.gap), inputs=["du"],
+                     outputs=[f"d{s}" for s in STATE_NAMES],
+                     states=[f"d{s}" for s in STATE_NAMES], name=name)
+
+
+def _reference_matrices(reference):
+    """``A(t)`` (scalar or vectorised times) and the constant ``B_x`` of (8) along ``reference``."""
+    c = reference.coefficients
     gap = reference.gap
-    jet = ltv_jet_function(c, gap)
     # A_x is affine in g = 4/f^5: A_x(t) = A_0 + g(t) E, exactly (the entries of A_0
     # and E do not overlap), which is what the ODE right-hand sides evaluate.
     A_0 = state_matrix(c, 0.0)
@@ -154,8 +165,43 @@ def linearize_reference(reference, *, name: str = "ltv") -> LTVSystem:
         g = 4.0 * np.asarray(gap(t), float) ** -5.0  # as state_matrix_jet computes it
         return A_0 + g[..., np.newaxis, np.newaxis] * E
 
-    b = np.array([[0.0], [0.0], [c.alpha[0]], [c.alpha[1]]])
-    from .system import LTVSystem
+    return A, np.array([[0.0], [0.0], [c.alpha[0]], [c.alpha[1]]])
 
-    return LTVSystem(A, b, jet=jet, inputs=["du"], outputs=[f"d{s}" for s in STATE_NAMES],
-                     states=[f"d{s}" for s in STATE_NAMES], name=name)
+
+class ReferenceMatrices:
+    """``A(t)``, ``B``, ``C = I`` of (8) along a reference, without a python-control block.
+
+    What the Gramians (:mod:`lti_microbots.ltv.gramians`) read of an
+    :class:`~lti_microbots.ltv.system.LTVSystem`, the same numbers as
+    :func:`linearize_reference`'s block bit for bit; an analysis that needs no
+    block (``lti-microbots controllability``) then does not import
+    python-control (about 1 s of the command's start).
+
+    Parameters
+    ----------
+    reference : Reference
+        A planned Lemma 1 reference.
+    """
+
+    #: The Gramians take this as they take an LTVSystem.
+    is_ltv_matrices = True
+    nstates = 4
+    _A_const = None
+
+    def __init__(self, reference):
+        self._A_fun, self._b = _reference_matrices(reference)
+
+    def _A_at(self, t: float) -> np.ndarray:
+        return np.asarray(self._A_fun(t), dtype=float)
+
+    def A(self, t) -> np.ndarray:
+        """``A(t)`` [1/s, 1/s^2]: ``(4, 4)`` for a scalar time, ``(K, 4, 4)`` for K times."""
+        return np.asarray(self._A_fun(t), dtype=float)
+
+    def B(self, t) -> np.ndarray:
+        """``B_x`` [SI per T/m] at K times: ``(K, 4, 1)``."""
+        return np.broadcast_to(self._b, (np.size(t), 4, 1)).copy()
+
+    def C(self, t) -> np.ndarray:
+        """``C = I`` at K times: ``(K, 4, 4)``."""
+        return np.broadcast_to(np.eye(4), (np.size(t), 4, 4)).copy()

@@ -29,7 +29,7 @@ from ..ltv.gramians import (
     controllability_gramian,
     sliding_gramian,
 )
-from ..ltv.linearization import linearize_reference
+from ..ltv.linearization import ReferenceMatrices, linearize_reference
 from ..model.plant import dynamics, jacobian_state
 from ..planning.trajectory import Reference, plan_reference
 from ..scenario.load import Scenario
@@ -273,7 +273,7 @@ def scaled_gramians(reference: Reference, result: ControllabilityResult,
     ScaledGramians
         The scaled Gramians (sliding fields None without ``sliding``).
     """
-    sys_ = linearize_reference(reference)
+    sys_ = ReferenceMatrices(reference)  # no python-control block for the Gramians
     T = reference.duration
     full = controllability_gramian(sys_, 0.0, T, scaling=scaling, rtol=rtol,
                                    ivp_method=ivp_method)
