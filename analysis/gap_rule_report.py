@@ -11,7 +11,14 @@ Writes ``reports/robustness/gap_rule.md`` and ``gap_rule.json``: on sim1, per sp
   the **gap floor** (gap rule: the share whose true plant holds the commanded gap
   over the window with |u| <= u_max, :func:`lti_microbots.studies.montecarlo.gap_floor.gap_floor`).
 
-Run: ``python analysis/gap_rule_report.py [--runs N] [--spreads S,S,...] [--out DIR]``.
+With ``--confirm-runs M`` (M > 0) a second table gives the rows ``--confirm-rows``
+(keys of :data:`KEYS`, default the three ``adapt_target = "gap"`` rows) at one spread
+(``--confirm-spread``, default 5 %) on M draws, with the Wilson 95 % interval of the
+gap-rule success, to state whether the goal (>= 97 %) is shown: the M draws begin with
+the N of the main table (draw i depends only on the seed and i).
+
+Run: ``python analysis/gap_rule_report.py [--runs N] [--spreads S,S,...] [--rows K,K,...]
+[--confirm-runs M] [--confirm-spread S] [--confirm-rows K,K,...] [--out DIR]``.
 """
 
 from __future__ import annotations
@@ -55,6 +62,14 @@ CONTROLLERS = (
     ("adaptive, adapt_target = gap (optimal start)", "adaptive", False, "optimal", "gap"),
 )
 
+#: short keys for --rows and --confirm-rows, in the order of CONTROLLERS
+KEYS = dict(zip(("tvlqr", "tvlqr-int", "tvlqr-int-measured", "adaptive", "adaptive-measured",
+                 "adaptive-optimal", "gap", "gap-measured", "gap-optimal"),
+                (c[0] for c in CONTROLLERS), strict=True))
+CONFIRM_ROWS = ("gap", "gap-measured", "gap-optimal")
+#: the goal of issue 19 for the gap rule at 5 % spread
+GOAL = 0.97
+
 
 def variant(scenario, kind, integral, start, target):
     s = scenario.with_controller(kind=kind, integral=integral,
@@ -66,43 +81,81 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=100)
     ap.add_argument("--spreads", default=",".join(f"{s:g}" for s in SPREADS))
+    ap.add_argument("--rows", default=",".join(KEYS),
+                    help="rows of the main table, keys among " + ", ".join(KEYS))
+    ap.add_argument("--confirm-runs", type=int, default=0,
+                    help="draws of the confirmation table (0: none)")
+    ap.add_argument("--confirm-spread", type=float, default=0.05)
+    ap.add_argument("--confirm-rows", default=",".join(CONFIRM_ROWS))
     ap.add_argument("--out", default=str(ROOT / "reports" / "robustness"))
     args = ap.parse_args(argv)
     spreads = [float(v) for v in args.spreads.split(",")]
+    labels = _labels(ap, "--rows", args.rows)
+    confirm = _labels(ap, "--confirm-rows", args.confirm_rows) if args.confirm_runs > 0 else []
+    if args.confirm_runs < 0:
+        ap.error("--confirm-runs must be >= 0")
     out = Path(args.out)
     t0 = time.perf_counter()
     scenario = load_scenario("sim1")
-    plans = {c[0]: prepare_loop(variant(scenario, *c[1:]), kind=c[1]) for c in CONTROLLERS}
-    sim = scenario.simulation
+    plans = {c[0]: prepare_loop(variant(scenario, *c[1:]), kind=c[1]) for c in CONTROLLERS
+             if c[0] in labels or c[0] in confirm or c[0] == "adaptive"}
     rows = []
     for s in spreads:
-        inputs = draw_runs(scenario, args.runs, s, seed=0)
-        nominal_floor, _ = tracking_floor(scenario, inputs, plan=plans["adaptive"])
-        p = plans["adaptive"]
-        gf = gap_floor(inputs, p.t, p.x_ref, tuple(sim.stats_window), scenario.controller.u_max)
-        rows.append({"controller": "floor", "spread": s, "runs": args.runs,
-                     "success_rate": nominal_floor, "gap_success_rate": gf["share"],
-                     "max_abs_held_u": float(np.max(np.abs(gf["u"])))})
-        print(f"spread {s:g}: floors {nominal_floor:.2f} / {gf['share']:.2f}", flush=True)
-        for label, kind, integral, start, target in CONTROLLERS:
-            t1 = time.perf_counter()
-            r = run_study(variant(scenario, kind, integral, start, target), args.runs, s,
-                          seed=0, controller=kind, plan=plans[label])
-            rows.append({"controller": label, "spread": s, "runs": args.runs,
-                         "success_rate": r.success_rate, "gap_success_rate": r.gap_success_rate,
-                         "interval95": list(r.success_interval),
-                         "gap_interval95": list(r.gap_success_interval),
-                         "n_contact": r.n_contact,
-                         "gap_failures": np.flatnonzero(~r.outputs["gap_success"]).tolist(),
-                         "elapsed_s": time.perf_counter() - t1})
-            print(f"  {label}: nominal {r.success_rate:.2f}, gap {r.gap_success_rate:.2f}, "
-                  f"{r.n_contact} contact ({rows[-1]['elapsed_s']:.0f} s)", flush=True)
+        rows += _rows(scenario, plans, labels, args.runs, s)
+    confirm_rows = (_rows(scenario, plans, confirm, args.confirm_runs, args.confirm_spread)
+                    if confirm else [])
     elapsed = time.perf_counter() - t0
     cmd = script_command("analysis/gap_rule_report.py", argv)
+    data = {"command": cmd, "elapsed_s": elapsed, "rows": rows}
+    if confirm:
+        data["goal"] = GOAL
+        data["confirm"] = confirm_rows
     with command_recorded(cmd):
-        write_json(out / "gap_rule.json", {"command": cmd, "elapsed_s": elapsed, "rows": rows})
-        write_text(out / "gap_rule.md", render(rows, spreads, args.runs, cmd, elapsed))
+        write_json(out / "gap_rule.json", data)
+        write_text(out / "gap_rule.md", render(rows, spreads, args.runs, cmd, elapsed,
+                                               labels=labels, confirm=confirm_rows))
     print(f"wrote {out / 'gap_rule.md'} ({elapsed:.0f} s)")
+    return rows + confirm_rows
+
+
+def _labels(ap, flag, text):
+    keys = [k.strip() for k in text.split(",") if k.strip()]
+    bad = [k for k in keys if k not in KEYS]
+    if bad or not keys:
+        ap.error(f"{flag}: unknown or no keys {bad} (known: {', '.join(KEYS)})")
+    return [KEYS[k] for k in KEYS if k in keys]  # the order of CONTROLLERS
+
+
+def _rows(scenario, plans, labels, runs, s):
+    """The floor row and one row per controller label at spread ``s`` on ``runs`` draws."""
+    sim = scenario.simulation
+    t1 = time.perf_counter()
+    inputs = draw_runs(scenario, runs, s, seed=0)
+    nominal_floor, _ = tracking_floor(scenario, inputs, plan=plans["adaptive"])
+    p = plans["adaptive"]
+    gf = gap_floor(inputs, p.t, p.x_ref, tuple(sim.stats_window), scenario.controller.u_max)
+    rows = [{"controller": "floor", "spread": s, "runs": runs,
+             "success_rate": nominal_floor, "gap_success_rate": gf["share"],
+             "max_abs_held_u": float(np.max(np.abs(gf["u"]))),
+             "gap_floor_failures": np.flatnonzero(~gf["holdable"]).tolist(),
+             "elapsed_s": time.perf_counter() - t1}]
+    print(f"spread {s:g}, {runs} runs: floors {nominal_floor:.3f} / {gf['share']:.3f}",
+          flush=True)
+    for label, kind, integral, start, target in CONTROLLERS:
+        if label not in labels:
+            continue
+        t1 = time.perf_counter()
+        r = run_study(variant(scenario, kind, integral, start, target), runs, s,
+                      seed=0, controller=kind, plan=plans[label])
+        rows.append({"controller": label, "spread": s, "runs": runs,
+                     "success_rate": r.success_rate, "gap_success_rate": r.gap_success_rate,
+                     "interval95": list(r.success_interval),
+                     "gap_interval95": list(r.gap_success_interval),
+                     "n_contact": r.n_contact,
+                     "gap_failures": np.flatnonzero(~r.outputs["gap_success"]).tolist(),
+                     "elapsed_s": time.perf_counter() - t1})
+        print(f"  {label}: nominal {r.success_rate:.3f}, gap {r.gap_success_rate:.3f}, "
+              f"{r.n_contact} contact ({rows[-1]['elapsed_s']:.0f} s)", flush=True)
     return rows
 
 
@@ -110,10 +163,15 @@ def _pct(v):
     return f"{100 * v:.0f} %"
 
 
-def render(rows, spreads, runs, cmd, elapsed) -> str:
+def _pct1(v):
+    return f"{100 * v:.1f} %"
+
+
+def render(rows, spreads, runs, cmd, elapsed, labels=None, confirm=()) -> str:
+    labels = [c[0] for c in CONTROLLERS] if labels is None else labels
     head = ["controller"] + [f"{100 * s:g} %: nominal / gap" for s in spreads]
     table = []
-    for label in ["floor"] + [c[0] for c in CONTROLLERS]:
+    for label in ["floor"] + list(labels):
         line = ["floor (tracking floor / gap floor)" if label == "floor" else label]
         for s in spreads:
             r = next(x for x in rows if x["controller"] == label and x["spread"] == s)
@@ -135,7 +193,42 @@ def render(rows, spreads, runs, cmd, elapsed) -> str:
         "evenly; gap: hold f over the window with |u| <= u_max). Start: the kind's default "
         "when not named (tvlqr: the optimal join from x0 onto the reference; adaptive: the "
         "reference itself from x0, 2 mm and 200 mm/s off).", "",
-        markdown_table(head, table), ""])
+        markdown_table(head, table), ""] + _render_confirm(confirm))
+
+
+def _render_confirm(confirm) -> list:
+    if not confirm:
+        return []
+    fl = confirm[0]
+    n, s = fl["runs"], fl["spread"]
+    head = ["controller", "gap rule: successes / draws", "rate", "Wilson 95 % interval",
+            f"goal >= {_pct(GOAL)}", "contact", "gap failures (draw indices)",
+            "failures beyond the gap floor", "nominal rule"]
+    beyond = set(fl["gap_floor_failures"])
+    k_fl = n - len(beyond)
+    table = [["floor (tracking floor / gap floor)", f"{k_fl} / {n} holdable",
+              _pct1(fl["gap_success_rate"]), "", "", "", "", "", _pct1(fl["success_rate"])]]
+    for r in confirm[1:]:
+        lo, hi = r["gap_interval95"]
+        k = round(r["gap_success_rate"] * n)
+        verdict = ("shown (lower bound above)" if lo >= GOAL else
+                   "missed (upper bound below)" if hi < GOAL else "not shown")
+        fails = r["gap_failures"]
+        table.append([r["controller"], f"{k} / {n}", _pct1(r["gap_success_rate"]),
+                      f"{_pct1(lo)} - {_pct1(hi)}", verdict, str(r["n_contact"]),
+                      ", ".join(map(str, fails)) if len(fails) <= 20 else f"{len(fails)} draws",
+                      f"{len(beyond & set(fails))} of {len(fails)}", _pct1(r["success_rate"])])
+    return ["## The goal at " + f"{100 * s:g} % spread on {n} draws", "",
+            f"The gap-rule goal is >= {_pct(GOAL)} success at 5 % spread. The same study "
+            f"(seed 0) on {n} draws, which begin with the draws of the table above at that "
+            "spread, if it has it (draw i "
+            "depends only on the seed and i). The goal is *shown* when the lower bound of "
+            "the Wilson 95 % interval is at least the goal, *missed* when the upper bound "
+            "is below it, otherwise *not shown* by these draws. *Beyond the gap floor*: "
+            "failures on draws whose true plant cannot hold f over the window with |u| <= "
+            "u_max at all (the floor row); the others are draws the floor counts holdable.", "",
+            markdown_table(head, table), ""]
+
 
 
 if __name__ == "__main__":

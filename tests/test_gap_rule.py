@@ -87,3 +87,31 @@ def test_gap_rule_report_tiny(tmp_path):
     fl = gap_floor(draw_runs(s, 2, 0.01, seed=0), p.t, p.x_ref, (3.0, 5.0), 0.2)
     assert rows[0]["gap_success_rate"] == fl["share"]
     assert all(0.0 <= r["gap_success_rate"] <= 1.0 for r in rows)
+
+
+def test_gap_rule_report_rows_and_confirmation(tmp_path):
+    """--rows keeps the rows named; --confirm-runs adds the goal's table on more draws, whose
+    first draws are the main table's (draw i depends only on the seed and i)."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "analysis" / "gap_rule_report.py"
+    spec = importlib.util.spec_from_file_location("gap_rule_report", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rows = mod.main(["--runs", "2", "--spreads", "0.05", "--rows", "tvlqr",
+                     "--confirm-runs", "3", "--confirm-rows", "tvlqr", "--out", str(tmp_path)])
+    assert [(r["controller"], r["runs"]) for r in rows] == [
+        ("floor", 2), ("tvlqr", 2), ("floor", 3), ("tvlqr", 3)]
+    data = json.loads((tmp_path / "gap_rule.json").read_text())
+    assert data["goal"] == 0.97 and [r["runs"] for r in data["confirm"]] == [3, 3]
+    first = set(data["rows"][1]["gap_failures"])
+    assert first == {i for i in data["confirm"][1]["gap_failures"] if i < 2}
+    lo, hi = data["confirm"][1]["gap_interval95"]
+    assert lo <= data["confirm"][1]["gap_success_rate"] <= hi
+    text = (tmp_path / "gap_rule.md").read_text()
+    assert "## The goal at 5 % spread on 3 draws" in text and "| tvlqr |" in text
+    assert "adaptive, adapt_target" not in text.split("## The goal")[0]
+    with pytest.raises(SystemExit):
+        mod.main(["--rows", "nope", "--out", str(tmp_path)])
