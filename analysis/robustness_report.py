@@ -16,6 +16,14 @@ the blood-viscosity design (``analysis/scenarios/blood.toml``):
 * the steady offset under vf (mean of p_i - p_ri over the stats window) per
   controller against vf, with the floor of one input (comparison.steady_offset_floor).
 
+The same runs are also scored under the **gap rule** (completed and RMS over the
+stats window of p1 - p2 - f <= 1 mm, ``gap_success_*``), against the **gap floor**
+(:func:`lti_microbots.studies.montecarlo.gap_floor.gap_floor`); one controller more,
+the adaptive loop with ``adapt_target = "gap"`` (measured start), is the one built
+for that rule. Every row runs from the start named in its label, else the kind's
+default (tvlqr and lqg: the optimal join from x0; adaptive: the reference itself;
+backstepping: the paper's reference); the ``start`` column says which.
+
 Run: ``python analysis/robustness_report.py [--runs N] [--spreads S,S,...]
 [--scenarios sim1,sim2,blood] [--quick] [--out DIR]``.
 """
@@ -44,7 +52,11 @@ from lti_microbots.controllers.adaptive import (  # noqa: E402
     AugmentedEKF,
     replan_offset,
 )
-from lti_microbots.engine.simulation import prepare_loop, simulate_batch  # noqa: E402
+from lti_microbots.engine.simulation import (  # noqa: E402
+    prepare_loop,
+    reference_start,
+    simulate_batch,
+)
 from lti_microbots.reports.markdown import markdown_table  # noqa: E402
 from lti_microbots.reports.outputs import (  # noqa: E402
     command_recorded,
@@ -54,6 +66,7 @@ from lti_microbots.reports.outputs import (  # noqa: E402
     write_text,
 )
 from lti_microbots.studies.comparison import steady_offset  # noqa: E402
+from lti_microbots.studies.montecarlo.gap_floor import gap_floor  # noqa: E402
 from lti_microbots.studies.montecarlo.study import draw_runs, run_study  # noqa: E402
 
 SPREADS = (0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
@@ -63,14 +76,19 @@ CONTROLLERS = (("adaptive", "adaptive", {}), ("tvlqr", "tvlqr", {}),
                ("adaptive (measured start)", "adaptive", {"start": "measured"}),
                ("tvlqr + integral (measured start)", "tvlqr", {"integral": True,
                                                                 "start": "measured"}),
-               ("lqg", "lqg", {}), ("backstepping", "backstepping", {}))
+               ("lqg", "lqg", {}), ("backstepping", "backstepping", {}),
+               ("adaptive, adapt_target = gap (measured start)", "adaptive",
+                {"start": "measured", "adapt_target": "gap"}))
 COLORS = {"adaptive": "C3", "adaptive (measured start)": "C4", "tvlqr": "C0",
           "tvlqr + integral (measured start)": "C2",
-          "lqg": "C1", "backstepping": "C7"}
+          "lqg": "C1", "backstepping": "C7",
+          "adaptive, adapt_target = gap (measured start)": "C5"}
 
 
 def variant(scenario, kind, changes):
-    s = scenario.with_controller(kind=kind, integral=bool(changes.get("integral", False)))
+    opts = {"adapt_target": changes["adapt_target"]} if "adapt_target" in changes else {}
+    s = scenario.with_controller(kind=kind, integral=bool(changes.get("integral", False)),
+                                 options=opts)
     if "start" in changes and kind != "backstepping":
         s = s.with_reference(start=changes["start"])
     return s
@@ -98,10 +116,13 @@ def spread_study(name, scenario, spreads, runs, log, controllers=CONTROLLERS):
         except Exception as exc:
             plans[label] = exc
     for s in spreads:
-        floor, _ = tracking_floor(scenario, draw_runs(scenario, runs, s, seed=0),
-                                  plan=plans.get("adaptive"))
+        inputs = draw_runs(scenario, runs, s, seed=0)
+        floor, _ = tracking_floor(scenario, inputs, plan=plans.get("adaptive"))
+        p = plans.get("adaptive")
+        gf = gap_floor(inputs, p.t, p.x_ref, tuple(scenario.simulation.stats_window),
+                       scenario.controller.u_max)
         rows.append({"controller": "tracking floor", "spread": s, "success_rate": floor,
-                     "runs": runs})
+                     "gap_success_rate": gf["share"], "runs": runs})
         for label, kind, ch in controllers:
             t0 = time.perf_counter()
             try:
@@ -111,6 +132,9 @@ def spread_study(name, scenario, spreads, runs, log, controllers=CONTROLLERS):
                               plan=plans[label])
                 rows.append({"controller": label, "spread": s, "success_rate": r.success_rate,
                              "interval95": list(r.success_interval), "n_contact": r.n_contact,
+                             "gap_success_rate": r.gap_success_rate,
+                             "gap_interval95": list(r.gap_success_interval),
+                             "start": reference_start(variant(scenario, kind, ch), kind),
                              "runs": runs, "elapsed_s": time.perf_counter() - t0})
             except Exception as exc:  # a controller that cannot run here: say so, go on
                 rows.append({"controller": label, "spread": s, "error": str(exc)[:200],
@@ -185,6 +209,7 @@ def vf_study(name, scenario, vfs, log, controllers=CONTROLLERS):
                                   integral=bool(ch.get("integral", False)))
             except Exception as exc:
                 o = {"vf": vf, "error": str(exc)[:200]}
+            o["start"] = reference_start(variant(scenario, kind, ch), kind)
             o["controller"] = label
             rows.append(o)
             log(f"{name} vf {vf:g} {label}: {o.get('offset')}")
@@ -277,6 +302,30 @@ def _pct(v):
     return "-" if v is None else f"{100 * v:.0f} %"
 
 
+def _spread_table(rows, spreads, key, floor_label):
+    """One row per controller (its start in force), one column per spread, of ``key``."""
+    head = ["controller", "start"] + [f"{s * 100:g} %" for s in spreads]
+    table = []
+    for label in ["tracking floor"] + [c[0] for c in CONTROLLERS]:
+        mine = [r for r in rows if r["controller"] == label]
+        if not mine or (label == "tracking floor" and not any(key in r for r in mine)):
+            continue
+        cells = [floor_label if label == "tracking floor" else label,
+                 "" if label == "tracking floor" else next(
+                     (r["start"] for r in mine if "start" in r), "-")]
+        for s in spreads:
+            r = next((r for r in mine if r["spread"] == s), None)
+            if r is None or r.get(key) is None:
+                cells.append("error" if r is not None and "error" in r else "-")
+            else:
+                c = _pct(r[key])
+                if r.get("n_contact"):
+                    c += f" ({r['n_contact']} contact)"
+                cells.append(c)
+        table.append(cells)
+    return markdown_table(head, table)
+
+
 def readme(results):
     lines = ["# Robustness: parameter spread, identification, blood velocity", "",
              "Each section says the size it was run at and its time on this shared 2-core "
@@ -286,28 +335,18 @@ def readme(results):
         spreads = res["spreads"]
         lines += [f"## {name}", "", f"`{res['command']}` ({res['elapsed_s']:.0f} s).", ""]
         rows = res["spread"]
-        head = ["controller"] + [f"{s * 100:g} %" for s in spreads]
-        table = []
-        for label in ["tracking floor"] + [c[0] for c in CONTROLLERS]:
-            if not any(r["controller"] == label for r in rows):
-                continue
-            cells = [label]
-            for s in spreads:
-                r = next((r for r in rows if r["controller"] == label and r["spread"] == s),
-                         None)
-                if r is None or r.get("success_rate") is None:
-                    cells.append("error" if r is not None else "-")
-                else:
-                    c = _pct(r["success_rate"])
-                    if r.get("n_contact"):
-                        c += f" ({r['n_contact']} contact)"
-                    cells.append(c)
-            table.append(cells)
         lines += [f"Monte Carlo success ({res['runs']} runs per spread, study seed 0, the same "
                   "draws for every controller; the floor is the share of draws whose true "
                   "plant can hold the nominal reference at the final sample within 1 mm):", "",
-                  markdown_table(head, table), "",
+                  _spread_table(rows, spreads, "success_rate", "tracking floor"), "",
                   f"![success against spread, {name}](success_{name}.png)", ""]
+        if any("gap_success_rate" in r for r in rows):
+            lines += ["The same runs under the gap rule (completed and RMS over the stats "
+                      "window of p1 - p2 - f <= 1 mm; the floor is the gap floor, the share "
+                      "of draws whose true plant can hold f over the window with |u| <= "
+                      "u_max). sim1 on more draws, and every start of the adaptive loops: "
+                      "`gap_rule.md` beside this file.", "",
+                      _spread_table(rows, spreads, "gap_success_rate", "gap floor"), ""]
         ident = res["identification"]
         ref = {p["name"]: p for p in ident["reference"]["parameters"]}
         trows = [[n, f"{ref[n]['prior_std'] * (1 if n == 'vf' else 100):.3g}",
@@ -327,12 +366,13 @@ def readme(results):
                   f"Fisher information rank along the reference: "
                   f"{ident['reference']['fisher_rank']} of {len(ident['names'])}.", "",
                   f"![identification, {name}](identification_{name}.png)", ""]
-        vrows = [[r["controller"], f"{r['vf'] * 1e3:g}",
+        vrows = [[r["controller"], r.get("start", "-"), f"{r['vf'] * 1e3:g}",
                   "-" if r.get("offset") is None else f"{r['offset'] * 1e3:.3g}",
                   "-" if r.get("floor") is None else f"{r['floor'] * 1e3:.3g}"]
                  for r in res["vf"]]
         lines += ["Steady offset under vf (noise-free run, mean over the stats window):", "",
-                  markdown_table(["controller", "vf [mm/s]", "offset [mm]", "floor [mm]"],
+                  markdown_table(["controller", "start", "vf [mm/s]", "offset [mm]",
+                                  "floor [mm]"],
                                  vrows), "", f"![offset under vf, {name}](vf_{name}.png)", ""]
     return "\n".join(lines) + "\n"
 
