@@ -1,4 +1,4 @@
-"""Controllers side by side: backstepping, tvlqr (with and without integral action), lqg.
+"""Controllers side by side: backstepping, tvlqr (with and without integral action), lqg, nmpc.
 
 Writes ``reports/controllers/`` (summary.md, results.json, plots) for sim1, sim2
 and a design of our own in blood viscosity (``analysis/scenarios/blood.toml``).
@@ -7,6 +7,13 @@ are the Table II quantities, convergence, input use, the largest stable period,
 the initial-offset basin, Monte Carlo success at four spreads, the steady offset
 under a 5 mm/s blood velocity, and run time. The script ends with the goals of
 the controllers issue and the figures reached.
+
+tvlqr, lqg and nmpc run from the package's default start (``[reference] start``
+unset: the kind's, ``"optimal"``, the joining plan from x0 onto the reference,
+wherever x0 is off it); on sim1 and sim2 the same tvlqr/lqg laws are also run
+from ``start = "measured"`` and from the paper's reference start (the ``start``
+column names the start of every row). nmpc (a solve every sample) runs at
+Ts = 10 ms only, without Monte Carlo and stable period (see summary.md).
 
 Run: ``python analysis/controllers_report.py [--runs N] [--seeds N] [--workers N]
 [--quick] [--out DIR]``.
@@ -31,8 +38,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from lti_microbots import load_scenario  # noqa: E402
 from lti_microbots.engine.simulation import (  # noqa: E402
+    converged,
     measurement_noise,
     prepare_loop,
+    reference_start,
     scenario_reference,
     simulate,
     simulate_batch,
@@ -47,6 +56,7 @@ from lti_microbots.reports.outputs import (  # noqa: E402
     write_text,
 )
 from lti_microbots.studies.comparison import (  # noqa: E402
+    OFFSET_GRID,
     compare_row,
     largest_stable_period,
     offset_basin,
@@ -61,34 +71,54 @@ LOW_NOISE = {"position_scale": 1e-2, "velocity_scale": 1e-2}
 
 
 def variants(name, scenario, quick):
-    """(label, scenario, controller, measure, options) of the rows of one scenario."""
-    measured = scenario.reference.start == "measured" or name in ("sim1", "sim2")
-    planned = scenario.with_reference(start="measured") if measured else scenario
-    start = "measured" if measured else "reference"
+    """(label, scenario, controller, measure, options) of the rows of one scenario.
+
+    tvlqr, lqg and nmpc keep the scenario's start (unset in sim1, sim2 and blood.toml:
+    the kind's default, the optimal join from x0 wherever x0 is off the reference);
+    backstepping accepts only the paper's reference start. On sim1 and sim2 the
+    measured start (a coast, then a gap joined to f(t) in 1 s) is kept for the laws
+    with full state at 1 ms, as rows of their own (the ``start`` column tells them apart),
+    with the Monte Carlo and vf columns but not the stable period and the basin.
+    """
     rows = [("backstepping", scenario.with_reference(start="reference"), "backstepping",
-             "full", {"start": "reference"}),
-            ("tvlqr", planned.with_controller(kind="tvlqr", integral=False), "tvlqr", "full",
-             {"start": start}),
-            ("tvlqr + integral", planned.with_controller(kind="tvlqr", integral=True), "tvlqr",
-             "full", {"start": start})]
+             "full", {})]
+    rows += [(lbl, scenario.with_controller(kind="tvlqr", integral=i), "tvlqr", "full", {})
+             for lbl, i in (("tvlqr", False), ("tvlqr + integral", True))]
     for m in (("positions",) if quick else MEASURES):
-        rows.append(("lqg", planned.with_controller(kind="lqg", integral=False), "lqg", m,
-                     {"start": start}))
-    if not quick:
-        for m in ("full", "positions"):
-            rows.append(("lqg + integral", planned.with_controller(kind="lqg", integral=True),
-                         "lqg", m, {"start": start}))
+        rows.append(("lqg", scenario.with_controller(kind="lqg", integral=False), "lqg", m, {}))
     if quick:
         return [r for r in rows if r[0] != "tvlqr + integral"]
-    if measured:  # the same laws from the paper's reference start (light rows)
-        for kind in ("tvlqr", "lqg"):
-            rows.append((f"{kind}, paper start", scenario.with_reference(start="reference")
-                         .with_controller(kind=kind, integral=False), kind, "full",
-                         {"start": "reference", "light": True}))
-    rows.append(("lqg, low-noise weights", planned.with_controller(
+    for m in ("full", "positions"):
+        rows.append(("lqg + integral", scenario.with_controller(kind="lqg", integral=True),
+                     "lqg", m, {}))
+    rows.append(("lqg, low-noise weights", scenario.with_controller(
         kind="lqg", integral=False, **LOW_NOISE), "lqg", "full",
-        {"start": start, "weights": "position 10 mm, velocity 10 mm/s"}))
+        {"weights": "position 10 mm, velocity 10 mm/s"}))
+    rows.append(("nmpc", scenario.with_controller(kind="nmpc", integral=False), "nmpc", "full",
+                 {"nmpc": True}))
+    if name in ("sim1", "sim2"):  # the same laws from the measured start, at 1 ms
+        measured = scenario.with_reference(start="measured")
+        for lbl, kind, i in (("tvlqr", "tvlqr", False), ("tvlqr + integral", "tvlqr", True),
+                             ("lqg", "lqg", False), ("lqg + integral", "lqg", True)):
+            rows.append((lbl, measured.with_controller(kind=kind, integral=i), kind, "full",
+                         {"second_start": True}))
+    for kind in ("tvlqr", "lqg"):  # the same laws from the paper's reference start (light)
+        rows.append((f"{kind}, paper start", scenario.with_reference(start="reference")
+                     .with_controller(kind=kind, integral=False), kind, "full",
+                     {"light": True}))
     return rows
+
+
+def start_label(sc, ref):
+    """The start a row's loop runs from: the one in force, and what it planned."""
+    start = reference_start(sc)
+    x0 = np.asarray(sc.simulation.x0, float)
+    on_ref = np.max(np.abs(np.asarray(ref.state(np.array([0.0]))[0], float) - x0)) <= 1e-9
+    if start == "optimal" and not on_ref:  # the default join was not planned
+        return "optimal (not planned: reference)"
+    if start == "reference" and on_ref:
+        return "reference (= x0)"
+    return start
 
 
 def pct(v):
@@ -106,17 +136,23 @@ def run_rows(name, scenario, args, log):
         for ts in periods:
             if label.startswith("lqg, low") and ts != 1e-3:
                 continue
+            if opts.get("nmpc") and ts != 1e-2:  # 5000 solves a run at 1 ms
+                continue
+            if opts.get("second_start") and ts != 1e-3:
+                continue
             t0 = time.perf_counter()
-            log(f"{name}: {label} / {measure} / {ts * 1e3:g} ms")
+            start = reference_start(s)
+            log(f"{name}: {label} / {measure} / {start} / {ts * 1e3:g} ms")
             try:
                 sc = s.with_simulation(sample_time=ts)
                 ref = scenario_reference(sc)
+                start = start_label(sc, ref)
                 row = compare_row(sc, kind, measure=measure, reference=ref)
             except Exception as exc:  # a row that cannot be designed says why
                 out.append({"label": label, "controller": kind, "measure": measure,
-                            "sample_time": ts, **opts, "error": str(exc)})
+                            "sample_time": ts, "start": start, **opts, "error": str(exc)})
                 continue
-            rec = {"label": label, **row.to_dict(), **opts}
+            rec = {"label": label, **row.to_dict(), "start": start, **opts}
             rec.update(_extras(sc, kind, measure, ts, ref, opts, args, log))
             rec["row_seconds"] = time.perf_counter() - t0
             out.append(rec)
@@ -143,16 +179,23 @@ def _extras(sc, kind, measure, ts, ref, opts, args, log):
     if True:
         if opts.get("light"):
             return rec
-        heavy = ts == 1e-3 and (measure in ("full", "positions") or args.quick)
         integral = sc.controller.integral if kind != "backstepping" else None
-        if heavy and not args.quick:
+        start = reference_start(sc)
+        if opts.get("nmpc"):  # basin and vf offset only (a run is 500 solves at 10 ms)
+            if not args.quick:
+                rec["offset_basin"] = _guard("basin", lambda: _basin(
+                    sc, kind, measure, integral, ref, start), log)
+            rec["vf_offset"] = _guard("vf offset", lambda: steady_offset(
+                sc, kind, measure=measure, integral=integral, reference=ref), log)
+            return rec
+        heavy = ts == 1e-3 and (measure in ("full", "positions") or args.quick)
+        if heavy and not args.quick and not opts.get("second_start"):
             grid = ((1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1)
                     if kind == "backstepping" else (1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1))
             rec["largest_stable_period"] = _guard("stable period", lambda: largest_stable_period(
-                sc, kind, measure=measure, integral=integral, grid=grid), log)
-            rec["offset_basin"] = _guard("basin", lambda: offset_basin(
-                sc, kind, measure=measure, integral=integral,
-                reference=ref if opts["start"] == "reference" else None), log)
+                sc, kind, measure=measure, integral=integral, grid=grid, reference=ref), log)
+            rec["offset_basin"] = _guard("basin", lambda: _basin(
+                sc, kind, measure, integral, ref, start), log)
         if heavy or (ts == 1e-2 and measure in ("full", "positions")):
             rec["vf_offset"] = _guard("vf offset", lambda: steady_offset(
                 sc, kind, measure=measure, integral=integral, reference=ref), log)
@@ -172,10 +215,45 @@ def _extras(sc, kind, measure, ts, ref, opts, args, log):
     return rec
 
 
+def _basin(sc, kind, measure, integral, ref, start):
+    """The initial-offset basin of the row's loop from the start in force.
+
+    :func:`offset_basin` re-plans the reference from each start only for the measured
+    start; from the optimal start (the default) the join is re-planned here from each
+    start x_r(0) + f (x0 - x_r(0)) the same way (x_r(0): the paper's reference start),
+    since offset_basin given the joined reference would start every run at x0. The
+    loop is designed on the scenario's noise (lqg's filter needs it) and run noise-free
+    (offset_basin's re-planned path designs on noise 0, which lqg refuses: every
+    re-planned lqg start counted as not converged; that path is not used here).
+    """
+    if start != "optimal":
+        return offset_basin(sc, kind, measure=measure, integral=integral,
+                            reference=ref if start == "reference" else None)
+    xr0 = np.asarray(scenario_reference(sc, start="reference").state(np.array([0.0]))[0], float)
+    x0 = np.asarray(sc.simulation.x0, float)
+    tried, best, failed = [], 0.0, False
+    for f in OFFSET_GRID:
+        x = xr0 + f * (x0 - xr0)
+        ok = False
+        if x[0] - x[1] > sc.coefficients.contact_distance:
+            sx = sc.with_simulation(x0=tuple(x))
+            try:
+                plan = prepare_loop(sx, measure=measure if kind == "lqg" else None)
+                ok = converged(simulate(sx, plan=plan, noise_std=0.0))
+            except Exception:  # a start the loop cannot be planned from does not converge
+                ok = False
+        tried.append({"fraction": f, "converged": bool(ok)})
+        if ok and not failed:
+            best = f
+        failed = failed or not ok
+    return {"fraction": best, "tried": tried, "replanned": "optimal"}
+
+
 def seeds_study(name, scenario, seeds, ts=1e-2, measure="positions", std=1e-4):
-    """lqg from positions at ``ts`` with ``std`` noise: how many seeds converge (batched)."""
-    s = scenario.with_reference(start="measured").with_controller(kind="lqg").with_simulation(
-        sample_time=ts)
+    """lqg from positions at ``ts`` with ``std`` noise: how many seeds converge (batched).
+
+    From the scenario's start (unset: lqg's default, the optimal join from x0)."""
+    s = scenario.with_controller(kind="lqg").with_simulation(sample_time=ts)
     plan = prepare_loop(s, measure=measure, measure_std=std)
     p = plan.estimator.H.shape[0]
     noise = np.stack([measurement_noise((std,) * p, plan.t.size, k) for k in range(seeds)])
@@ -186,7 +264,7 @@ def seeds_study(name, scenario, seeds, ts=1e-2, measure="positions", std=1e-4):
     fin = np.max(np.abs(out["x"][:, -1, :2] - plan.x_ref[-1, :2]), axis=1)
     ok = done & (fin <= 1e-3)
     return {"scenario": name, "seeds": seeds, "sample_time": ts, "measure": measure,
-            "noise_std": std, "converged": int(ok.sum()),
+            "start": reference_start(s), "noise_std": std, "converged": int(ok.sum()),
             "worst_final_error": float(np.nanmax(np.where(done, fin, np.nan)))
             if done.any() else None}
 
@@ -196,11 +274,11 @@ def plot_errors(name, scenario, path):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
     runs = [("backstepping (paper start)", scenario.with_reference(start="reference"),
              "backstepping", None)]
-    planned = (scenario.with_reference(start="measured") if name in ("sim1", "sim2")
-               else scenario)
-    runs += [("tvlqr", planned.with_controller(kind="tvlqr"), "tvlqr", None),
-             ("lqg, full state", planned.with_controller(kind="lqg"), "lqg", "full"),
-             ("lqg, positions only", planned.with_controller(kind="lqg"), "lqg", "positions")]
+    runs += [("tvlqr (optimal start)", scenario.with_controller(kind="tvlqr"), "tvlqr", None),
+             ("lqg, full state (optimal start)", scenario.with_controller(kind="lqg"), "lqg",
+              "full"),
+             ("lqg, positions only (optimal start)", scenario.with_controller(kind="lqg"),
+              "lqg", "positions")]
     for label, s, _kind, measure in runs:
         plan = prepare_loop(s, measure=measure)
         for ax, noise in zip(axes, (0.0, None), strict=True):
@@ -228,7 +306,8 @@ def plot_success(results, path):
                 continue
             sp = [m["spread"] * 100 for m in r["montecarlo"]]
             ok = [m["success_rate"] * 100 for m in r["montecarlo"]]
-            ax.plot(sp, ok, marker="o", label=f"{r['label']} ({r['measure']})")
+            ax.plot(sp, ok, marker="o",
+                    label=f"{r['label']} ({r['measure']}, {r.get('start', '')} start)")
         ax.set_xscale("log")
         ax.set_xlabel("parameter spread [%] (relative std)")
         ax.set_ylabel("Monte Carlo success [%]")
@@ -296,6 +375,9 @@ def goals(results, seeds):
                      f"**{'met' if ok else 'not met'}**.")
         bound = 2.5 if name == "sim1" else 3.0
         for start, what in (("reference", "from the paper's reference start"),
+                            ("optimal", "from the default start, the optimal join (0 s "
+                                        "by construction too: the joined reference starts "
+                                        "at x0 and meets Lemma 1's at 2 s)"),
                             ("measured", "with start = 'measured' (0 s by construction: the "
                                          "reference starts at x0)")):
             tc = {r["label"]: r["convergence_time"] for r in rows
@@ -330,7 +412,8 @@ def goals(results, seeds):
     for s in seeds:
         ok = s["converged"] >= 49 * s["seeds"] / 50
         lines.append(f"- lqg from positions, {s['sample_time'] * 1e3:g} ms, "
-                     f"{s['noise_std'] * 1e3:g} mm noise, {s['scenario']}: {s['converged']} of "
+                     f"{s['noise_std'] * 1e3:g} mm noise, {s.get('start', 'measured')} start, "
+                     f"{s['scenario']}: {s['converged']} of "
                      f"{s['seeds']} seeds converge (goal 49 of 50): "
                      f"**{'met' if ok else 'not met'}**.")
     sim1 = [r for r in results.get("sim1", []) if _ok(r.get("montecarlo"))
@@ -414,12 +497,19 @@ def readme(results, seeds, images, args, elapsed):
         "mm/s, u_max), fed the noisy measured state; `+ integral` adds integral action on the "
         "mean position error. `lqg` is the tvlqr law fed by a time-varying Kalman filter "
         "along the reference (gains precomputed, the EKF's Q/R rule) from the measurement "
-        "model in the `measure` column. For sim1 and sim2 tvlqr/lqg plan from where the "
-        "robots are (`[reference] start = \"measured\"`: a coast under u = 0 of 10/min(a_i), "
-        "then a gap joined to f(t) within 1 s), because from the paper's start they begin 2 mm "
-        "and 200 mm/s away from the linearization; the blood design starts 0.5 mm and "
-        "10 mm/s off the paper-style reference and uses it directly (its measured-start "
-        "reference is infeasible, see the notes).\n",
+        "model in the `measure` column. `nmpc` solves, every sample, the optimal control "
+        "problem over 0.5 s on the nonlinear model (6) (CasADi/IPOPT, tvlqr's weights, "
+        "full state). The `start` column is the `[reference] start` each row runs from: "
+        "tvlqr, lqg and nmpc from the package's default, `optimal` (x0 is off the reference "
+        "in all three scenarios: the minimum-energy plan of (6) from the measured x0 onto "
+        "Lemma 1's reference, joined at 2 s); on sim1 and sim2 the same tvlqr/lqg laws also "
+        "from `measured` (a coast under u = 0 of 10/min(a_i), then a gap joined to f(t) "
+        "within 1 s) and, as light rows, from the paper's `reference` start (2 mm and "
+        "200 mm/s away from sim1's x0). nmpc runs at Ts = 10 ms only (5000 solves a run at "
+        "1 ms: `simulate sim1 --controller nmpc` took 113 s) and has no Monte Carlo nor "
+        "stable-period cells ('-'): one run at 10 ms is 500 solves, about 2.7 s on this "
+        "machine, so the 400 runs of one Monte Carlo row would take about 18 minutes per "
+        "scenario; its loop linearized about the reference is tvlqr's.\n",
         "**Columns.** Table II quantities: tracking std over the stats window [3, 5] s with "
         "the scenario's noise (0.1 mm on positions, 0.1 mm/s on velocities, seed 0). "
         "`converged`: completed and max_i |p_i - p_ri| <= 1 mm at the end. `t_conv`: "
@@ -427,7 +517,8 @@ def readme(results, seeds, images, args, elapsed):
         "the largest controller period of the grid up to which the linearized sampled loop, "
         "re-designed at each period, has a negative largest Lyapunov exponent (exact "
         "discretization). `basin`: the largest fraction of the initial offset x0 - x_r(0) "
-        "(grid 0.05 to 2) from which the noise-free loop converges. `MC`: Monte Carlo "
+        "(grid 0.05 to 2) from which the noise-free loop converges, the reference re-planned "
+        "from each start for the measured and the optimal start. `MC`: Monte Carlo "
         "success (same rule, 1 mm) at parameter spreads 0.5, 1, 2, 5 %. `vf offset`: "
         "max_i |mean(p_i - p_ri)| over [3, 5] s under vf = 5 mm/s (noise-free), with the "
         "physical floor in parentheses. `run`: planning and the noisy run [s].\n",
