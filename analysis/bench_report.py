@@ -44,7 +44,8 @@ SPEED_ROWS = [
     ("test_cli[controllability]", "`lti-microbots controllability sim1`", 4.0),
     ("test_cli[compare]", "`lti-microbots compare sim1`", 10.0),
     ("test_cli[plan_row3]", "`lti-microbots plan analysis/scenarios/row3.toml` (the maneuver "
-     "planner: least squares over shooting)", 10.0),
+     "planner; before: least squares over single shooting, after: IPOPT on multiple shooting, "
+     "replayed exactly)", 10.0),
     ("test_closed_loop_system_response[0.5]", "`input_output_response(closed_loop_system(s, "
      "ref), T)`, sim1 0.5 s (building the loop included)", None),
     ("test_handwritten_loop_response[0.5]", "the same loop hand-written (benchmarks/"
