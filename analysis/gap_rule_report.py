@@ -15,10 +15,13 @@ With ``--confirm-runs M`` (M > 0) a second table gives the rows ``--confirm-rows
 (keys of :data:`KEYS`, default the three ``adapt_target = "gap"`` rows) at one spread
 (``--confirm-spread``, default 5 %) on M draws, with the Wilson 95 % interval of the
 gap-rule success, to state whether the goal (>= 97 %) is shown: the M draws begin with
-the N of the main table (draw i depends only on the seed and i).
+the N of the main table (draw i depends only on the seed and i). ``--confirm-seeds``
+(default 0) repeats that table on the draws of other study seeds: seed 0's draws are the
+ones the gap law's constants were chosen on (docs/adaptive.md), another seed's are not.
 
 Run: ``python analysis/gap_rule_report.py [--runs N] [--spreads S,S,...] [--rows K,K,...]
-[--confirm-runs M] [--confirm-spread S] [--confirm-rows K,K,...] [--out DIR]``.
+[--confirm-runs M] [--confirm-spread S] [--confirm-rows K,K,...] [--confirm-seeds K,K,...]
+[--out DIR]``.
 """
 
 from __future__ import annotations
@@ -87,6 +90,8 @@ def main(argv=None):
                     help="draws of the confirmation table (0: none)")
     ap.add_argument("--confirm-spread", type=float, default=0.05)
     ap.add_argument("--confirm-rows", default=",".join(CONFIRM_ROWS))
+    ap.add_argument("--confirm-seeds", default="0",
+                    help="study seeds of the confirmation tables (comma separated)")
     ap.add_argument("--out", default=str(ROOT / "reports" / "robustness"))
     args = ap.parse_args(argv)
     spreads = [float(v) for v in args.spreads.split(",")]
@@ -94,6 +99,13 @@ def main(argv=None):
     confirm = _labels(ap, "--confirm-rows", args.confirm_rows) if args.confirm_runs > 0 else []
     if args.confirm_runs < 0:
         ap.error("--confirm-runs must be >= 0")
+    try:
+        seeds = [int(v) for v in args.confirm_seeds.split(",")]
+    except ValueError:
+        ap.error(f"--confirm-seeds = {args.confirm_seeds!r}: must be integers >= 0, "
+                 "comma separated")
+    if any(v < 0 for v in seeds):
+        ap.error(f"--confirm-seeds = {args.confirm_seeds!r}: must be integers >= 0")
     out = Path(args.out)
     t0 = time.perf_counter()
     scenario = load_scenario("sim1")
@@ -102,8 +114,9 @@ def main(argv=None):
     rows = []
     for s in spreads:
         rows += _rows(scenario, plans, labels, args.runs, s)
-    confirm_rows = (_rows(scenario, plans, confirm, args.confirm_runs, args.confirm_spread)
-                    if confirm else [])
+    confirm_rows = [r for seed in (seeds if confirm else [])
+                    for r in _rows(scenario, plans, confirm, args.confirm_runs,
+                                   args.confirm_spread, seed=seed)]
     elapsed = time.perf_counter() - t0
     cmd = script_command("analysis/gap_rule_report.py", argv)
     data = {"command": cmd, "elapsed_s": elapsed, "rows": rows}
@@ -126,28 +139,29 @@ def _labels(ap, flag, text):
     return [KEYS[k] for k in KEYS if k in keys]  # the order of CONTROLLERS
 
 
-def _rows(scenario, plans, labels, runs, s):
-    """The floor row and one row per controller label at spread ``s`` on ``runs`` draws."""
+def _rows(scenario, plans, labels, runs, s, seed=0):
+    """The floor row and one row per controller label at spread ``s`` on ``runs`` draws
+    (study seed ``seed``)."""
     sim = scenario.simulation
     t1 = time.perf_counter()
-    inputs = draw_runs(scenario, runs, s, seed=0)
+    inputs = draw_runs(scenario, runs, s, seed=seed)
     nominal_floor, _ = tracking_floor(scenario, inputs, plan=plans["adaptive"])
     p = plans["adaptive"]
     gf = gap_floor(inputs, p.t, p.x_ref, tuple(sim.stats_window), scenario.controller.u_max)
-    rows = [{"controller": "floor", "spread": s, "runs": runs,
+    rows = [{"controller": "floor", "spread": s, "runs": runs, "seed": seed,
              "success_rate": nominal_floor, "gap_success_rate": gf["share"],
              "max_abs_held_u": float(np.max(np.abs(gf["u"]))),
              "gap_floor_failures": np.flatnonzero(~gf["holdable"]).tolist(),
              "elapsed_s": time.perf_counter() - t1}]
-    print(f"spread {s:g}, {runs} runs: floors {nominal_floor:.3f} / {gf['share']:.3f}",
+    print(f"spread {s:g}, {runs} runs, seed {seed}: floors {nominal_floor:.3f} / {gf['share']:.3f}",
           flush=True)
     for label, kind, integral, start, target in CONTROLLERS:
         if label not in labels:
             continue
         t1 = time.perf_counter()
         r = run_study(variant(scenario, kind, integral, start, target), runs, s,
-                      seed=0, controller=kind, plan=plans[label])
-        rows.append({"controller": label, "spread": s, "runs": runs,
+                      seed=seed, controller=kind, plan=plans[label])
+        rows.append({"controller": label, "spread": s, "runs": runs, "seed": seed,
                      "success_rate": r.success_rate, "gap_success_rate": r.gap_success_rate,
                      "interval95": list(r.success_interval),
                      "gap_interval95": list(r.gap_success_interval),
@@ -197,10 +211,19 @@ def render(rows, spreads, runs, cmd, elapsed, labels=None, confirm=()) -> str:
 
 
 def _render_confirm(confirm) -> list:
-    if not confirm:
+    """One confirmation table per study seed (each group begins with its floor row)."""
+    starts = [i for i, r in enumerate(confirm) if r["controller"] == "floor"]
+    if not starts:
         return []
+    out = []
+    for a, b in zip(starts, starts[1:] + [len(confirm)], strict=True):
+        out += _render_confirm_seed(confirm[a:b])
+    return out
+
+
+def _render_confirm_seed(confirm) -> list:
     fl = confirm[0]
-    n, s = fl["runs"], fl["spread"]
+    n, s, seed = fl["runs"], fl["spread"], fl.get("seed", 0)
     head = ["controller", "gap rule: successes / draws", "rate", "Wilson 95 % interval",
             f"goal >= {_pct(GOAL)}", "contact", "gap failures (draw indices)",
             "failures beyond the gap floor", "nominal rule"]
@@ -218,17 +241,19 @@ def _render_confirm(confirm) -> list:
                       f"{_pct1(lo)} - {_pct1(hi)}", verdict, str(r["n_contact"]),
                       ", ".join(map(str, fails)) if len(fails) <= 20 else f"{len(fails)} draws",
                       f"{len(beyond & set(fails))} of {len(fails)}", _pct1(r["success_rate"])])
-    return ["## The goal at " + f"{100 * s:g} % spread on {n} draws", "",
+    which = ("the draws the gap law's constants (SETTLE_NAMES, SETTLE_RAMP, HOLD_SHARE) were "
+             "chosen on, docs/adaptive.md; they begin with the draws of the table above at "
+             "that spread, if it has it" if seed == 0 else
+             "draws that played no part in choosing the gap law's constants")
+    return [f"## The goal at {100 * s:g} % spread on {n} draws, study seed {seed}", "",
             f"The gap-rule goal is >= {_pct(GOAL)} success at 5 % spread. The same study "
-            f"(seed 0) on {n} draws, which begin with the draws of the table above at that "
-            "spread, if it has it (draw i "
-            "depends only on the seed and i). The goal is *shown* when the lower bound of "
+            f"(seed {seed}: {which}; draw i depends only on the seed and i) on {n} draws. "
+            "The goal is *shown* when the lower bound of "
             "the Wilson 95 % interval is at least the goal, *missed* when the upper bound "
             "is below it, otherwise *not shown* by these draws. *Beyond the gap floor*: "
             "failures on draws whose true plant cannot hold f over the window with |u| <= "
             "u_max at all (the floor row); the others are draws the floor counts holdable.", "",
             markdown_table(head, table), ""]
-
 
 
 if __name__ == "__main__":

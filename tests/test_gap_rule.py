@@ -101,17 +101,23 @@ def test_gap_rule_report_rows_and_confirmation(tmp_path):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     rows = mod.main(["--runs", "2", "--spreads", "0.05", "--rows", "tvlqr",
-                     "--confirm-runs", "3", "--confirm-rows", "tvlqr", "--out", str(tmp_path)])
-    assert [(r["controller"], r["runs"]) for r in rows] == [
-        ("floor", 2), ("tvlqr", 2), ("floor", 3), ("tvlqr", 3)]
+                     "--confirm-runs", "3", "--confirm-rows", "tvlqr", "--confirm-seeds", "0,1",
+                     "--out", str(tmp_path)])
+    assert [(r["controller"], r["runs"], r["seed"]) for r in rows] == [
+        ("floor", 2, 0), ("tvlqr", 2, 0), ("floor", 3, 0), ("tvlqr", 3, 0),
+        ("floor", 3, 1), ("tvlqr", 3, 1)]
     data = json.loads((tmp_path / "gap_rule.json").read_text())
-    assert data["goal"] == 0.97 and [r["runs"] for r in data["confirm"]] == [3, 3]
+    assert data["goal"] == 0.97 and [r["runs"] for r in data["confirm"]] == [3, 3, 3, 3]
     first = set(data["rows"][1]["gap_failures"])
     assert first == {i for i in data["confirm"][1]["gap_failures"] if i < 2}
     lo, hi = data["confirm"][1]["gap_interval95"]
     assert lo <= data["confirm"][1]["gap_success_rate"] <= hi
     text = (tmp_path / "gap_rule.md").read_text()
-    assert "## The goal at 5 % spread on 3 draws" in text and "| tvlqr |" in text
+    assert "## The goal at 5 % spread on 3 draws, study seed 0" in text and "| tvlqr |" in text
+    assert "## The goal at 5 % spread on 3 draws, study seed 1" in text
+    with pytest.raises(SystemExit) as exc:
+        mod.main(["--confirm-runs", "3", "--confirm-seeds", "0,x", "--out", str(tmp_path)])
+    assert exc.value.code == 2
     assert "adaptive, adapt_target" not in text.split("## The goal")[0]
     with pytest.raises(SystemExit):
         mod.main(["--rows", "nope", "--out", str(tmp_path)])

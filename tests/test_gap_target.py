@@ -7,11 +7,21 @@ from scipy.integrate import solve_ivp
 
 from lti_microbots import load_scenario
 from lti_microbots.base.errors import InputError
-from lti_microbots.controllers.gap_target import check_target, held_gap, replan_gap
+from lti_microbots.controllers import gap_target
+from lti_microbots.controllers.adaptive import AdaptiveController
+from lti_microbots.controllers.gap_target import (
+    HOLD_SHARE,
+    SETTLE_RAMP,
+    check_target,
+    held_gap,
+    replan_gap,
+    smallest_held_gap,
+)
 from lti_microbots.engine.simulation import prepare_loop
 from lti_microbots.model.plant import scalar_dynamics
 from lti_microbots.studies.montecarlo.draws import draw_runs
 from lti_microbots.studies.montecarlo.gap_floor import gap_floor
+from lti_microbots.studies.montecarlo.replay import run_scenario
 from lti_microbots.studies.montecarlo.study import replay_run, run_study
 
 
@@ -126,3 +136,117 @@ def test_gap_target_brings_the_pair_onto_the_gap_at_its_own_velocity():
         assert_allclose(res.x[-1, 0] - res.x[-1, 1], res.x_ref[-1, 0] - res.x_ref[-1, 1],
                         atol=1e-4, rtol=0)
         assert rec.gap_rms[0] <= 1e-3
+
+
+def _true_theta(inp, d, c):
+    th = np.zeros((len(inp), d.m))
+    for j, n in enumerate(d.names):
+        if n != "vf":
+            th[:, j] = np.log(getattr(inp, n[:-1])[:, int(n[-1]) - 1]
+                              / getattr(c, n[:-1])[int(n[-1]) - 1])
+    return th
+
+
+def test_smallest_held_gap_needs_the_bound_exactly(sim1):
+    """held_gap (a linear solve at each gap) at smallest_held_gap (a closed-form scaling)
+    needs |u| = the bound; a larger gap needs less, a smaller one more."""
+    s, _ = sim1
+    inp = draw_runs(s, 8, 0.05, seed=2)
+    g = smallest_held_gap(inp.a, inp.alpha, inp.e, 0.15)
+    for scale, cmp in ((1.0, None), (1.01, np.less), (0.99, np.greater)):
+        u, _ = held_gap(inp.a, inp.alpha, inp.e, scale * g)
+        if cmp is None:
+            assert_allclose(np.abs(u), 0.15, rtol=1e-12)
+        else:
+            assert cmp(np.abs(u), 0.15).all()
+    # a plant whose input moves both robots alike (a1 alpha2 = a2 alpha1) holds no gap
+    a, al = np.array([2.0, 3.0]), np.array([4.0, 6.0])
+    with np.errstate(divide="ignore"):
+        assert np.isposinf(smallest_held_gap(a, al, np.array([1e-12, 1e-12]), 0.15))
+
+
+def test_replan_gap_with_a_lift_holds_the_lifted_gap(sim1):
+    """At the reference's steady end (no acceleration), the re-plan with a lift gives the
+    input and velocity at which the true plant holds f + lift (held_gap at that gap)."""
+    s, plan = sim1
+    d = plan.estimator.design
+    xr, u0 = plan.x_ref[-1], float(plan.feedforward[-1])
+    inp = draw_runs(s, 5, 0.05, seed=1)
+    lift = np.array([0.0, 1e-4, 5e-4, 1e-3, 2e-3])
+    du, dv = replan_gap(_true_theta(inp, d, s.coefficients), d, xr, u0, lift)
+    u, w = held_gap(inp.a, inp.alpha, inp.e, xr[0] - xr[1] + lift)
+    assert_allclose(u0 + du, u, rtol=1e-9)
+    assert_allclose(xr[2] + dv, w, rtol=1e-9)
+    du0, dv0 = replan_gap(np.zeros((1, d.m)), d, xr, u0, 0.0)
+    assert du0[0] == 0.0 and dv0[0] == 0.0
+
+
+class _Estimate:
+    """A stand-in for the filter: the controller reads ``theta`` and ``theta_std``."""
+
+    def __init__(self, theta, std):
+        self.theta, self.theta_std = theta, std
+
+
+def test_gap_law_before_settling_is_tvlqr_and_after_the_ramp_the_lifted_target(sim1):
+    s, _ = sim1
+    plan = prepare_loop(s.with_controller(kind="adaptive", options={"adapt_target": "gap"}),
+                        kind="adaptive")
+    d = plan.estimator.design
+    rng = np.random.default_rng(3)
+    R, k = 4, 200
+    th = rng.normal(0.0, 0.05, (R, d.m))
+    th[1, d.names.index("alpha2")] = th[1, d.names.index("alpha1")] + np.log(
+        plan.estimator.design.alpha[0] / plan.estimator.design.alpha[1]
+        * plan.estimator.design.a[1] / plan.estimator.design.a[0]) * 0.9  # near alike
+    est = _Estimate(th, np.full((R, d.m), 0.5))  # not settled
+    ctrl = AdaptiveController(plan, est)
+    ctrl.start(R)
+    x = [plan.x_ref[k, i] + rng.normal(0.0, 1e-3, R) for i in range(4)]
+    u = ctrl.command(k, x)
+    K, xr = plan.K[k], plan.x_ref[k]
+    tv = plan.feedforward[k] + ((x[0] - xr[0]) * K[0] + (x[1] - xr[1]) * K[1]
+                                + (x[2] - xr[2]) * K[2] + (x[3] - xr[3]) * K[3])
+    np.testing.assert_array_equal(u, tv)
+    assert not np.isfinite(ctrl.settled_at).any()
+    # settled at k (every gated std 0), then a ramp later: w = 1
+    est.theta_std = np.zeros((R, d.m))
+    ctrl.command(k, x)
+    assert_allclose(ctrl.settled_at, k * plan.sample_time)
+    k2 = k + int(round(SETTLE_RAMP / plan.sample_time)) + 1
+    xr = plan.x_ref[k2]
+    x = [xr[i] + rng.normal(0.0, 1e-3, R) for i in range(4)]
+    u = ctrl.command(k2, x)
+    from lti_microbots.estimation.augmented import coefficients_of
+    a, al, e, _ = coefficients_of(th, d)
+    lift = np.maximum(0.0, smallest_held_gap(a, al, e, HOLD_SHARE * plan.u_max)
+                      - (xr[0] - xr[1]))
+    assert lift[1] > 0.0 and lift[0] == 0.0  # the near-alike estimate is lifted
+    du, dv = replan_gap(th, d, xr, float(plan.feedforward[k2]), lift)
+    c = 0.5 * ((x[0] - xr[0]) + (x[1] - xr[1]))
+    target = xr[:, None] + np.array([c + lift / 2, c - lift / 2, dv, dv])
+    K = plan.K[k2]
+    want = plan.feedforward[k2] + du + sum((x[i] - target[i]) * K[i] for i in range(4))
+    assert_allclose(u, want, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("draw", [76, 101])
+def test_draws_the_former_gap_law_lost_now_hold_the_gap(draw):
+    """sim1, 5 % spread, study seed 0, optimal start: draws 76 and 101 touched at 0.46 and
+    0.44 s under the former law (position target with its gap offset until every
+    coefficient and vf had settled); both hold the gap now (the gap rule: completed,
+    RMS of p1 - p2 - f over the stats window <= 1 mm)."""
+    s = load_scenario("sim1").with_controller(kind="adaptive", options={"adapt_target": "gap"})
+    s = s.with_reference(start="optimal")
+    inp = draw_runs(s, draw + 1, 0.05, seed=0)
+    res = replay_run(s, run_scenario(s, inp, draw, spread=0.05, seed=0))
+    assert res.completed
+    t0, t1 = s.simulation.stats_window
+    m = (res.t >= t0) & (res.t <= t1)
+    err = (res.x[m, 0] - res.x[m, 1]) - (res.x_ref[m, 0] - res.x_ref[m, 1])
+    assert np.sqrt(np.mean(err ** 2)) <= 1e-3
+
+
+def test_settle_vf_std_is_deprecated():
+    with pytest.warns(DeprecationWarning, match="SETTLE_NAMES"):
+        assert gap_target.SETTLE_VF_STD == 0.05

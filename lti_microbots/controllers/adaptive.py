@@ -67,12 +67,14 @@ from .adaptive_filter import (
 )
 from .gap_target import DOCS as GAP_DOCS
 from .gap_target import (
+    HOLD_SHARE,
     MAX_VELOCITY_SHIFT,
+    SETTLE_NAMES,
     SETTLE_RAMP,
     SETTLE_STD,
-    SETTLE_VF_STD,
     check_target,
     replan_gap,
+    smallest_held_gap,
 )
 from .plan import DOCS as PLAN_DOCS
 
@@ -202,6 +204,7 @@ class AdaptiveController:
         self.identifiable = np.asarray(e.identifiable, bool)
         self.K_int, self.int_row = plan.K_int, plan.int_row
         self.ts = plan.sample_time
+        self.u_max = plan.u_max
         self.replan = bool(e.replan)
         self.target = getattr(e, "target", "positions")  # adapt_target (gap_target.py)
 
@@ -594,29 +597,35 @@ def adaptive_summary(plan, result, scenario, vf: float) -> dict:
 def _gap_command(ctrl, k: int, x, theta):
     """``u_cmd`` of an adaptive controller with ``adapt_target = "gap"`` (arrays (R,)).
 
-    Until a run's estimate has settled (every coefficient's posterior std below
-    :data:`SETTLE_STD`, vf's below :data:`SETTLE_VF_STD`) the law is the position
-    target's (``x_r + [delta/2, -delta/2, 0, 0]``, :func:`replan_offset`); from
-    then, over :data:`SETTLE_RAMP`, the target moves with a weight ``w`` from 0
-    to 1 (linear in time) onto the **re-planned reference**: the commanded gap,
-    the velocity ``v_r + dv`` and the input ``u_ff + du`` at which the estimated
-    plant holds it (:func:`replan_gap`), and the common-mode position the pair
-    has (``c`` the estimated mean position error: the common mode is not
-    commanded, so it is not fed back)::
+    Until a run's estimate has settled (the posterior std of every estimated
+    coefficient of :data:`SETTLE_NAMES`, the drag and input gains, below
+    :data:`SETTLE_STD`) the law is the tvlqr law on the reference, bit for bit;
+    from then, over :data:`SETTLE_RAMP`, the target moves with a weight ``w``
+    from 0 to 1 (linear in time) onto the **re-planned reference**: the held gap
+    ``f + l``, the velocity ``v_r + dv`` and the input ``u_ff + du`` at which the
+    estimated plant holds it (:func:`replan_gap`), and the common-mode position
+    the pair has (``c`` the estimated mean position error: the common mode is
+    not commanded, so it is not fed back)::
 
-        u = u_ff + (1 - w) du_p + w du + K (x_hat - x*),
-        x* = x_r + [(1 - w) delta/2 + w c, -(1 - w) delta/2 + w c, w dv, w dv]
+        u = u_ff + w du + K (x_hat - x*),
+        x* = x_r + [w (c + l/2), w (c - l/2), w dv, w dv]
 
     with the controller's gains (and re-design rule) as in the position target.
-    (Integrating ``dv`` into a commanded common-mode position instead, a
-    variant measured first, kept the tvlqr's common-mode position feedback: its
-    swings of 10-40 mm saturated the input and 3 of 50 draws at 5 % touched.)
+    The lift ``l = max(0, g_min - f)`` raises the target to the smallest gap
+    ``g_min`` the estimated plant holds with ``|u| <= HOLD_SHARE u_max``
+    (:func:`smallest_held_gap`): zero for most plants, a few tenths of a mm for
+    one whose input moves both robots almost alike. (Measured on sim1 at 5 %
+    before this law: moving from the position target with its gap offset, after
+    every coefficient and vf had settled (about 0.4 s) and over 0.5 s, 25 of 989
+    holdable draws of 1000 touched or lost the gap, most at 0.43-0.8 s, while
+    the offset of the position target, from the early interaction estimates,
+    drove the input into saturation; docs/adaptive.md.)
 
     Parameters
     ----------
     ctrl : lti_microbots.controllers.adaptive.AdaptiveController
         The controller (its state ``common`` = w c [m], ``dv`` = w dv [m/s],
-        ``delta`` [m] and ``settled_at`` [s], per run).
+        ``delta`` = w l [m] and ``settled_at`` [s], per run).
     k : int
         Sample index.
     x : sequence of 4 ndarray (R,)
@@ -635,27 +644,25 @@ def _gap_command(ctrl, k: int, x, theta):
         ctrl.settled_at = np.full(R, np.inf)
     zero = np.zeros(R)
     if ctrl.replan:
+        a, al, e, _ = coefficients_of(theta, ctrl.design)
         with np.errstate(all="ignore"):
-            du_p, delta = replan_offset(theta, ctrl.design, xr, float(ctrl.u_ff[k]))
-            du_g, dv = replan_gap(theta, ctrl.design, xr, float(ctrl.u_ff[k]))
-        bad = ~(np.isfinite(du_p) & np.isfinite(delta)
-                & (np.abs(delta) <= MAX_OFFSET * (xr[0] - xr[1])))
-        du_p, delta = np.where(bad, 0.0, du_p), np.where(bad, 0.0, delta)
-        bad = ~(np.isfinite(du_g) & np.isfinite(dv) & (np.abs(dv) <= MAX_VELOCITY_SHIFT))
-        du_g, dv = np.where(bad, 0.0, du_g), np.where(bad, 0.0, dv)
-        sd = ctrl.est.theta_std
-        limit = np.array([SETTLE_VF_STD if n == "vf" else SETTLE_STD
-                          for n in ctrl.design.names])
-        now = np.all(sd < limit, axis=1) & ~bad & ~np.isfinite(ctrl.settled_at)
+            lift = np.maximum(0.0, smallest_held_gap(a, al, e, HOLD_SHARE * ctrl.u_max)
+                              - (xr[0] - xr[1]))
+            lift = np.where(np.isfinite(lift), lift, 0.0)
+            du, dv = replan_gap(theta, ctrl.design, xr, float(ctrl.u_ff[k]), lift)
+        bad = ~(np.isfinite(du) & np.isfinite(dv) & (np.abs(dv) <= MAX_VELOCITY_SHIFT))
+        du, dv, lift = (np.where(bad, 0.0, v) for v in (du, dv, lift))
+        gate = np.isin(ctrl.design.names, SETTLE_NAMES)
+        now = (np.all(ctrl.est.theta_std[:, gate] < SETTLE_STD, axis=1) & ~bad
+               & ~np.isfinite(ctrl.settled_at))
         ctrl.settled_at = np.where(now, k * ctrl.ts, ctrl.settled_at)
         with np.errstate(invalid="ignore"):
             w = np.clip((k * ctrl.ts - ctrl.settled_at) / SETTLE_RAMP, 0.0, 1.0)
         w = np.where(np.isfinite(ctrl.settled_at), w, 0.0)
     else:
-        du_p = delta = du_g = dv = w = zero
+        du = dv = lift = w = zero
     ctrl.dv = w * dv
-    ctrl.delta = (1.0 - w) * delta
-    du = (1.0 - w) * du_p + w * du_g
+    ctrl.delta = w * lift
     ctrl._redesign()
     K = ctrl.K0[k]
     if ctrl.dK is not None:
@@ -667,4 +674,4 @@ def _gap_command(ctrl, k: int, x, theta):
     c = ctrl.common
     d0 = x[0] - (xr[0] + 0.5 * ctrl.delta + c)
     d1 = x[1] - (xr[1] - 0.5 * ctrl.delta + c)
-    return ctrl._law(k, K, du, (d0, d1, x[2] - (xr[2] + ctrl.dv), x[3] - (xr[3] + ctrl.dv)))
+    return ctrl._law(k, K, w * du, (d0, d1, x[2] - (xr[2] + ctrl.dv), x[3] - (xr[3] + ctrl.dv)))

@@ -21,9 +21,14 @@ gives, which is why holding the nominal positions forces a gap offset
 * :func:`replan_gap`: the adaptive loop's re-plan for ``[controller]
   adapt_target = "gap"``: from the estimate, the input change and the common
   velocity change that keep the reference's accelerations and its gap, the
-  pair's re-planned reference being ``x_r + [c, c, dv, dv]`` with ``c`` the
-  pair's own common-mode position (the adaptive controller's command in this
-  mode, :mod:`lti_microbots.controllers.adaptive`; docs/adaptive.md).
+  pair's re-planned reference being ``x_r + [c + l/2, c - l/2, dv, dv]`` with
+  ``c`` the pair's own common-mode position (the adaptive controller's command
+  in this mode, :mod:`lti_microbots.controllers.adaptive`; docs/adaptive.md) and
+  ``l`` the lift below.
+* :func:`smallest_held_gap`: the smallest gap a plant holds with a given input;
+  the gap target is lifted to it (at ``HOLD_SHARE`` of u_max) where the
+  commanded gap is smaller: a pair whose input moves both robots almost alike
+  (``a1 alpha2`` close to ``a2 alpha1``) is brought onto the gap it can hold.
 """
 
 from __future__ import annotations
@@ -33,8 +38,8 @@ import numpy as np
 from ..base.docstrings import Fragments
 from ..base.errors import InputError
 
-__all__ = ["GAP_TARGETS", "MAX_VELOCITY_SHIFT", "SETTLE_STD", "SETTLE_VF_STD", "SETTLE_RAMP",
-           "held_gap", "replan_gap", "check_target"]
+__all__ = ["GAP_TARGETS", "MAX_VELOCITY_SHIFT", "SETTLE_NAMES", "SETTLE_STD", "SETTLE_RAMP",
+           "HOLD_SHARE", "held_gap", "smallest_held_gap", "replan_gap", "check_target"]
 
 #: Docstring fragments of the re-plans at the estimate (here and in the adaptive controller).
 DOCS = Fragments(replan_inputs="""
@@ -107,17 +112,45 @@ def held_gap(a, alpha, e, gap, vf=0.0):
     return u, dw + np.asarray(vf, float)
 
 
+def smallest_held_gap(a, alpha, e, u_bound):
+    """The smallest gap a plant holds steadily with ``|u| <= u_bound`` [m].
+
+    The held input of :func:`held_gap` is
+    ``u = -(a2 e1 + a1 e2) / ((a1 alpha2 - a2 alpha1) f^4)``: it scales as ``f^-4``
+    and vf does not enter it, so the gap at which ``|u| = u_bound`` is
+    ``(|u(1 m)| / u_bound)^(1/4)``; every larger gap needs less.
+
+    Parameters
+    ----------
+    a, alpha, e : array_like (..., 2)
+        Coefficients per plant [1/s, m/s^2 per T/m, m^5/s^2].
+    u_bound : float or array_like
+        The input allowed for holding [T/m] (> 0).
+
+    Returns
+    -------
+    ndarray
+        The smallest holdable gap [m] (inf where ``a1 alpha2 = a2 alpha1``: none is held).
+    """
+    u1, _ = held_gap(a, alpha, e, 1.0)
+    return (np.abs(u1) / np.asarray(u_bound, float)) ** 0.25
+
+
 @DOCS
-def replan_gap(theta, design, x_ref, u0):
+def replan_gap(theta, design, x_ref, u0, lift=0.0):
     """Input change and common velocity change that hold the reference's gap under estimates.
 
-    Solves ``F_i(theta; f, v_ri + dv, u0 + du) = F_i(0; f, v_ri, u0)``, i = 1, 2
-    (F_i the model acceleration of robot i at the reference's gap, the estimated
-    vf), linear in ``(du, dv)``; exactly zero at theta = 0.
+    Solves ``F_i(theta; f + lift, v_ri + dv, u0 + du) = F_i(0; f, v_ri, u0)``,
+    i = 1, 2 (F_i the model acceleration of robot i, the estimated vf): the
+    estimated plant at the gap ``f + lift`` gets the reference's accelerations.
+    Linear in ``(du, dv)``; exactly zero at theta = 0 and lift = 0.
 
     Parameters
     ----------
     %(replan_inputs)s
+    lift : float or ndarray (R,), optional
+        The held gap's excess over the reference's gap ``f`` [m] (default 0;
+        see :func:`smallest_held_gap`).
 
     Returns
     -------
@@ -131,9 +164,9 @@ def replan_gap(theta, design, x_ref, u0):
     a, al, e, vf = coefficients_of(theta, design)
     f = x_ref[0] - x_ref[1]
     v = np.asarray(x_ref[2:4], float)
-    g = f ** -4.0
+    g, gh = f ** -4.0, (f + np.asarray(lift, float)) ** -4.0
     r = [(-design.a[i] * v[i] + _SIGN[i] * design.e[i] * g + design.alpha[i] * u0)
-         - (-a[:, i] * (v[i] - vf) + _SIGN[i] * e[:, i] * g + al[:, i] * u0)
+         - (-a[:, i] * (v[i] - vf) + _SIGN[i] * e[:, i] * gh + al[:, i] * u0)
          for i in range(2)]
     # [[al1, -a1], [al2, -a2]] [du, dv] = r
     det = -al[:, 0] * a[:, 1] + a[:, 0] * al[:, 1]
@@ -145,9 +178,28 @@ def replan_gap(theta, design, x_ref, u0):
 #: The re-planned common velocity change is used only while |dv| <= this [m/s]
 #: (an early estimate far off; at 5 % spread on sim1 the true |dv| is at most 0.03 m/s).
 MAX_VELOCITY_SHIFT = 0.5
-#: The estimate has settled when every estimated coefficient's posterior std is below this
-#: (log units) and vf's below SETTLE_VF_STD [mm/s] ...
+#: The estimate has settled when the posterior std of every estimated coefficient of these
+#: names (the drag and input gains, which decide how the input moves the gap; on sim1 they
+#: reach it in about 15 ms, the interactions e_i and vf in about 0.4 s) is below
+#: SETTLE_STD (log units) ...
+SETTLE_NAMES = ("a1", "a2", "alpha1", "alpha2")
 SETTLE_STD = 0.01
-SETTLE_VF_STD = 0.05
-#: ... from then the target moves from the position target to the gap target over this [s].
-SETTLE_RAMP = 0.5
+#: ... from then the target moves from the reference to the gap target over this [s].
+SETTLE_RAMP = 0.1
+#: The gap target is at least the smallest gap the estimated plant holds with |u| <= this
+#: share of u_max (smallest_held_gap; the rest of u_max is the feedback's room).
+HOLD_SHARE = 0.75
+
+#: Names that left this module: name -> (value, what replaces it).
+_FORMER = {"SETTLE_VF_STD": (0.05, "SETTLE_NAMES (vf no longer gates the settling)")}
+
+
+def __getattr__(name):
+    if name in _FORMER:
+        import warnings
+
+        value, instead = _FORMER[name]
+        warnings.warn(f"lti_microbots.controllers.gap_target.{name} is no longer used: "
+                      f"see {instead}", DeprecationWarning, stacklevel=2)
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
