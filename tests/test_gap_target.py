@@ -188,7 +188,7 @@ class _Estimate:
         self.theta, self.theta_std = theta, std
 
 
-def test_gap_law_before_settling_is_tvlqr_and_after_the_ramp_the_lifted_target(sim1):
+def test_gap_law_before_settling_is_the_position_target_and_after_the_ramp_the_lifted(sim1):
     s, _ = sim1
     plan = prepare_loop(s.with_controller(kind="adaptive", options={"adapt_target": "gap"}),
                         kind="adaptive")
@@ -204,10 +204,12 @@ def test_gap_law_before_settling_is_tvlqr_and_after_the_ramp_the_lifted_target(s
     ctrl.start(R)
     x = [plan.x_ref[k, i] + rng.normal(0.0, 1e-3, R) for i in range(4)]
     u = ctrl.command(k, x)
-    K, xr = plan.K[k], plan.x_ref[k]
-    tv = plan.feedforward[k] + ((x[0] - xr[0]) * K[0] + (x[1] - xr[1]) * K[1]
-                                + (x[2] - xr[2]) * K[2] + (x[3] - xr[3]) * K[3])
-    np.testing.assert_array_equal(u, tv)
+    # the same estimate under adapt_target = "positions": the same command, bit for bit
+    pos_plan = prepare_loop(s.with_controller(kind="adaptive"), kind="adaptive")
+    pos = AdaptiveController(pos_plan, _Estimate(th, np.full((R, d.m), 0.5)))
+    pos.start(R)
+    np.testing.assert_array_equal(u, pos.command(k, x))
+    assert np.any(pos.delta != 0.0)  # the position target's offset is in force
     assert not np.isfinite(ctrl.settled_at).any()
     # settled at k (every gated std 0), then a ramp later: w = 1
     est.theta_std = np.zeros((R, d.m))

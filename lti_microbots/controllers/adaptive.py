@@ -599,33 +599,37 @@ def _gap_command(ctrl, k: int, x, theta):
 
     Until a run's estimate has settled (the posterior std of every estimated
     coefficient of :data:`SETTLE_NAMES`, the drag and input gains, below
-    :data:`SETTLE_STD`) the law is the tvlqr law on the reference, bit for bit;
-    from then, over :data:`SETTLE_RAMP`, the target moves with a weight ``w``
-    from 0 to 1 (linear in time) onto the **re-planned reference**: the held gap
+    :data:`SETTLE_STD`) the law is the position target's
+    (``x_r + [delta/2, -delta/2, 0, 0]``, :func:`replan_offset`), bit for bit
+    (``s = 1`` below); from the settling sample on the position target's offset
+    is dropped (``s = 0``) and, over :data:`SETTLE_RAMP`, the target moves with a
+    weight ``w`` from 0 to 1 (linear in time) onto the **re-planned reference**:
+    the held gap
     ``f + l``, the velocity ``v_r + dv`` and the input ``u_ff + du`` at which the
     estimated plant holds it (:func:`replan_gap`), and the common-mode position
     the pair has (``c`` the estimated mean position error: the common mode is
     not commanded, so it is not fed back)::
 
-        u = u_ff + w du + K (x_hat - x*),
-        x* = x_r + [w (c + l/2), w (c - l/2), w dv, w dv]
+        u = u_ff + s du_p + w du + K (x_hat - x*),
+        x* = x_r + [s delta/2 + w (c + l/2), -s delta/2 + w (c - l/2), w dv, w dv]
 
     with the controller's gains (and re-design rule) as in the position target.
     The lift ``l = max(0, g_min - f)`` raises the target to the smallest gap
     ``g_min`` the estimated plant holds with ``|u| <= HOLD_SHARE u_max``
     (:func:`smallest_held_gap`): zero for most plants, a few tenths of a mm for
     one whose input moves both robots almost alike. (Measured on sim1 at 5 %
-    before this law: moving from the position target with its gap offset, after
-    every coefficient and vf had settled (about 0.4 s) and over 0.5 s, 25 of 989
-    holdable draws of 1000 touched or lost the gap, most at 0.43-0.8 s, while
-    the offset of the position target, from the early interaction estimates,
-    drove the input into saturation; docs/adaptive.md.)
+    before this law: moving only after every coefficient and vf had settled
+    (about 0.4 s), over 0.5 s and without a lift, 25 of 989 holdable draws of
+    1000 touched or lost the gap, most at 0.43-0.8 s, while the offset of the
+    position target, from the early interaction estimates, drove the input into
+    saturation; docs/adaptive.md.)
 
     Parameters
     ----------
     ctrl : lti_microbots.controllers.adaptive.AdaptiveController
         The controller (its state ``common`` = w c [m], ``dv`` = w dv [m/s],
-        ``delta`` = w l [m] and ``settled_at`` [s], per run).
+        ``delta`` = s delta + w l [m], the target's gap offset, and
+        ``settled_at`` [s], per run).
     k : int
         Sample index.
     x : sequence of 4 ndarray (R,)
@@ -650,6 +654,10 @@ def _gap_command(ctrl, k: int, x, theta):
                               - (xr[0] - xr[1]))
             lift = np.where(np.isfinite(lift), lift, 0.0)
             du, dv = replan_gap(theta, ctrl.design, xr, float(ctrl.u_ff[k]), lift)
+            du_p, delta = replan_offset(theta, ctrl.design, xr, float(ctrl.u_ff[k]))
+        bad = ~(np.isfinite(du_p) & np.isfinite(delta)
+                & (np.abs(delta) <= MAX_OFFSET * (xr[0] - xr[1])))
+        du_p, delta = np.where(bad, 0.0, du_p), np.where(bad, 0.0, delta)
         bad = ~(np.isfinite(du) & np.isfinite(dv) & (np.abs(dv) <= MAX_VELOCITY_SHIFT))
         du, dv, lift = (np.where(bad, 0.0, v) for v in (du, dv, lift))
         gate = np.isin(ctrl.design.names, SETTLE_NAMES)
@@ -660,9 +668,10 @@ def _gap_command(ctrl, k: int, x, theta):
             w = np.clip((k * ctrl.ts - ctrl.settled_at) / SETTLE_RAMP, 0.0, 1.0)
         w = np.where(np.isfinite(ctrl.settled_at), w, 0.0)
     else:
-        du = dv = lift = w = zero
+        du = dv = lift = w = du_p = delta = zero
     ctrl.dv = w * dv
-    ctrl.delta = w * lift
+    pre = np.where(np.isfinite(ctrl.settled_at), 0.0, 1.0)  # s: not settled yet
+    ctrl.delta = pre * delta + w * lift
     ctrl._redesign()
     K = ctrl.K0[k]
     if ctrl.dK is not None:
@@ -674,4 +683,5 @@ def _gap_command(ctrl, k: int, x, theta):
     c = ctrl.common
     d0 = x[0] - (xr[0] + 0.5 * ctrl.delta + c)
     d1 = x[1] - (xr[1] - 0.5 * ctrl.delta + c)
-    return ctrl._law(k, K, w * du, (d0, d1, x[2] - (xr[2] + ctrl.dv), x[3] - (xr[3] + ctrl.dv)))
+    return ctrl._law(k, K, pre * du_p + w * du,
+                     (d0, d1, x[2] - (xr[2] + ctrl.dv), x[3] - (xr[3] + ctrl.dv)))
