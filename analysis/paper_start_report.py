@@ -13,7 +13,9 @@ off the reference), once with the paper's noise and once noise-free:
 * backstepping at the scenario's period (the paper's own loop);
 * tvlqr at the scenario's period, at 1 ms and at 10 ms;
 * lqg (its Kalman filter on the full state) and nmpc at 10 ms (a camera rate;
-  nmpc solves one NLP per sample, so it runs at 10 ms only).
+  nmpc solves one NLP per sample, so it runs at 10 ms only);
+* adaptive (its augmented filter on the full state, the position target) at the
+  scenario's period, from its default start (the reference itself).
 
 Writes ``paper_start.json``, ``paper_start.md`` (Table II's quantities, the
 tracking std over the stats window, beside the bias, the RMS, the final error,
@@ -49,7 +51,7 @@ from lti_microbots.scenario.load import load_scenario  # noqa: E402
 
 #: (controller, period [s] or None for the scenario's own) of every run.
 RUNS = (("backstepping", None), ("tvlqr", None), ("tvlqr", 1e-3), ("tvlqr", 1e-2),
-        ("lqg", 1e-2), ("nmpc", 1e-2))
+        ("lqg", 1e-2), ("nmpc", 1e-2), ("adaptive", None))
 #: Settled means max_i |p_i - p_ri| below this from then on [m] (the convergence time).
 SETTLED = 1e-5
 
@@ -144,9 +146,10 @@ def _mm(v):
 
 def markdown(rows, elapsed):
     lines = ["# sim1 and sim2 from the paper's initial state, under every controller", "",
-             "Each controller runs from Table I's x0 with its own default start (backstepping: "
-             "the paper's reference; tvlqr, lqg, nmpc: an optimal join from x0 onto the "
-             "reference, docs/contract.md). Table II's quantity is the tracking std over the "
+             "Each controller runs from Table I's x0 with its own default start (backstepping "
+             "and adaptive: the paper's reference; tvlqr, lqg, nmpc: an optimal join from x0 "
+             "onto the reference, docs/contract.md; adaptive: its filter on the full state, "
+             "the position target). Table II's quantity is the tracking std over the "
              "stats window; bias (mean) and RMS stand beside it because the std hides a bias. "
              f"Convergence time: first time after which max_i |p_i - p_ri| < {SETTLED * 1e6:g} "
              "um to the end ('-': never). Errors are taken against the reference in force: "

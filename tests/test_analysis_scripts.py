@@ -210,10 +210,10 @@ def test_paper_start_report_tiny(tmp_path):
     rows = _load("paper_start_report").main(["--tiny", "--scenario", "sim1",
                                              "--out", str(tmp_path)])
     # one noisy and one noise-free run per (controller, period); sim1's own 1 ms once
-    assert len(rows) == 2 * 5
+    assert len(rows) == 2 * 6
     assert {(r["controller"], r["sample_time"]) for r in rows} == {
         ("backstepping", 1e-3), ("tvlqr", 1e-3), ("tvlqr", 1e-2), ("lqg", 1e-2),
-        ("nmpc", 1e-2)}
+        ("nmpc", 1e-2), ("adaptive", 1e-3)}
     # a row is the run it names: simulate the noise-free tvlqr at 10 ms on its own
     s = load_scenario("sim1").with_simulation(duration=0.3, stats_window=None)
     r = simulate(s.with_controller(kind="tvlqr").with_simulation(sample_time=1e-2),
@@ -225,6 +225,6 @@ def test_paper_start_report_tiny(tmp_path):
                                                         rel=1e-12)
     assert all("solve_time" in x for x in rows if x["controller"] == "nmpc")
     text = (tmp_path / "paper_start.md").read_text()
-    assert text.count("| sim1 |") == 10 and (tmp_path / "figure2_sim1.png").exists()
+    assert text.count("| sim1 |") == 12 and (tmp_path / "figure2_sim1.png").exists()
     assert json.loads((tmp_path / "paper_start.json").read_text())["runs"] == \
         json.loads(json.dumps(rows))

@@ -616,8 +616,8 @@ def _gap_command(ctrl, k: int, x, theta):
     with the controller's gains (and re-design rule) as in the position target.
     The lift ``l = max(0, g_min - f)`` raises the target to the smallest gap
     ``g_min`` the estimated plant holds with ``|u| <= HOLD_SHARE u_max``
-    (:func:`smallest_held_gap`): zero for most plants, a few tenths of a mm for
-    one whose input moves both robots almost alike. (Measured on sim1 at 5 %
+    (:func:`smallest_held_gap`): zero for most plants, positive for one whose
+    input moves both robots almost alike. (Measured on sim1 at 5 %
     before this law: moving only after every coefficient and vf had settled
     (about 0.4 s), over 0.5 s and without a lift, 25 of 989 holdable draws of
     1000 touched or lost the gap, most at 0.43-0.8 s, while the offset of the
