@@ -15,7 +15,8 @@ off the reference), once with the paper's noise and once noise-free:
 * lqg (its Kalman filter on the full state) and nmpc at 10 ms (a camera rate;
   nmpc solves one NLP per sample, so it runs at 10 ms only);
 * adaptive (its augmented filter on the full state, the position target) at the
-  scenario's period, from its default start (the reference itself).
+  scenario's period, from its default start (the reference itself) and from an
+  optimal join (``[reference] start = "optimal"``).
 
 Writes ``paper_start.json``, ``paper_start.md`` (Table II's quantities, the
 tracking std over the stats window, beside the bias, the RMS, the final error,
@@ -51,18 +52,20 @@ from lti_microbots.scenario.load import load_scenario  # noqa: E402
 
 #: (controller, period [s] or None for the scenario's own) of every run.
 RUNS = (("backstepping", None), ("tvlqr", None), ("tvlqr", 1e-3), ("tvlqr", 1e-2),
-        ("lqg", 1e-2), ("nmpc", 1e-2), ("adaptive", None))
+        ("lqg", 1e-2), ("nmpc", 1e-2), ("adaptive", None), ("adaptive", None, "optimal"))
 #: Settled means max_i |p_i - p_ri| below this from then on [m] (the convergence time).
 SETTLED = 1e-5
 
 
-def _label(kind, ts):
-    return f"{kind} at {1e3 * ts:g} ms"
+def _label(kind, ts, start=None):
+    return f"{kind} at {1e3 * ts:g} ms" + (f", {start} start" if start else "")
 
 
-def _case(s, kind, ts):
-    """The scenario of one controller at one period, from Table I's x0, its default start."""
+def _case(s, kind, ts, start=None):
+    """The scenario of one controller at one period, from Table I's x0, from ``start``
+    (None: the kind's default)."""
     s = s.with_controller(kind=kind)
+    s = s if start is None else s.with_reference(start=start)
     return s if ts is None else s.with_simulation(sample_time=ts)
 
 
@@ -86,12 +89,15 @@ def run_scenario(name, duration=None, bar=None):
     if duration is not None:
         base = base.with_simulation(duration=duration, stats_window=None)
     rows, traces, done = [], {}, set()
-    for kind, ts in RUNS:
-        s = _case(base, kind, ts)
+    for kind, ts, *start in RUNS:
+        start = start[0] if start else None
+        if start is not None and duration is not None:
+            continue  # a named start joins at 2 s: not in a shortened (--tiny) run
+        s = _case(base, kind, ts, start)
         ts = s.simulation.sample_time
-        if (kind, ts) in done:  # the scenario's own period is one of the listed ones
+        if (kind, ts, start) in done:  # the scenario's own period is one of the listed
             continue
-        done.add((kind, ts))
+        done.add((kind, ts, start))
         t0 = time.perf_counter()
         plan = prepare_loop(s)
         t_plan = time.perf_counter() - t0
@@ -101,7 +107,7 @@ def run_scenario(name, duration=None, bar=None):
             rows.append(_row(name, kind, ts, r, noisy, t_plan + time.perf_counter() - t0))
             rows[-1]["start"] = reference_start(s)
             if not noisy:
-                traces[_label(kind, ts)] = r
+                traces[_label(kind, ts, start)] = r
             if bar is not None:
                 bar(f"{name} {kind}")
                 bar(1)

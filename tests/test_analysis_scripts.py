@@ -210,7 +210,7 @@ def test_paper_start_report_tiny(tmp_path):
     rows = _load("paper_start_report").main(["--tiny", "--scenario", "sim1",
                                              "--out", str(tmp_path)])
     # one noisy and one noise-free run per (controller, period); sim1's own 1 ms once
-    assert len(rows) == 2 * 6
+    assert len(rows) == 2 * 6  # a named start (adaptive's optimal join) is not in --tiny
     assert {(r["controller"], r["sample_time"]) for r in rows} == {
         ("backstepping", 1e-3), ("tvlqr", 1e-3), ("tvlqr", 1e-2), ("lqg", 1e-2),
         ("nmpc", 1e-2), ("adaptive", 1e-3)}
@@ -221,6 +221,8 @@ def test_paper_start_report_tiny(tmp_path):
     row = next(x for x in rows if x["controller"] == "tvlqr" and x["sample_time"] == 1e-2
                and not x["noise"])
     assert row["verdict"] == r.verdict and row["start"] == "optimal"
+    assert [x["start"] for x in rows if x["controller"] == "adaptive"] == [
+        "reference", "reference"]
     assert row["final_position_error"] == pytest.approx(r.summary()["final_position_error"],
                                                         rel=1e-12)
     assert all("solve_time" in x for x in rows if x["controller"] == "nmpc")
