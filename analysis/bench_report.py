@@ -61,7 +61,7 @@ SPEED_ROWS = [
 def _speed(perf):
     """{label: {benchmark name: benchmark record}} of reports/performance/speed_*.json."""
     out = {}
-    for label in ("before", "after"):
+    for label in ("before", "after", "machine2"):
         data = _load(f"speed_{label}", perf)
         if data:
             out[label] = {b["name"]: b for b in data["benchmarks"]}
@@ -78,12 +78,28 @@ def _cell(b, digits=3):
             f"{b['stats']['rounds']} runs)")
 
 
+def _cpu(machine) -> str:
+    c = machine.get("cpu") or {}
+    return (f"{c.get('brand_raw', '?')} family {c.get('family', '?')} at "
+            f"{c.get('hz_actual_friendly', '?')}")
+
+
+def _second_machine_text(first, second, lo, hi) -> str:
+    """The sentence that introduces the 'second machine' column."""
+    return ("The last column is the same suite on the same checkout on a second machine "
+            f"(`python benchmarks/run.py --skip-long --label machine2`, "
+            f"`speed_machine2.json`): {_cpu(second)}, against {_cpu(first)} for the "
+            f"'after' column, both 2-core VMs. The same code takes {lo:.2g} to {hi:.2g} times "
+            "as long there (row by row), and a goal is judged on each machine by its own "
+            "column.")
+
+
 def _speed_section(perf) -> list:
     """Section 0 of the report: issue 21's table, before and after, with the load."""
     sp = _speed(perf)
     if "after" not in sp:
         return []
-    after, before = sp["after"], sp.get("before", {})
+    after, before, second = sp["after"], sp.get("before", {}), sp.get("machine2")
     m = after["_machine"]
     lines = ["## 0. Where users wait (issue 21)", "",
              "Measured by `python benchmarks/run.py` (pytest-benchmark, three runs each, the "
@@ -94,9 +110,14 @@ def _speed_section(perf) -> list:
              "load average (range over the runs, 2 cores) is given with every median; at "
              "a load of 6 to 9 every time is two to four times what a quiet machine gives, "
              "so the ratio of the two columns is the comparable number, and a goal is judged "
-             "met only on the after column as measured.", "",
-             "| what | before [s] | after [s] | goal [s] | after / before |",
-             "|---|---|---|---|---|"]
+             "met only on the after column as measured.", ""]
+    if second is not None:
+        r = [second[n]["stats"]["median"] / after[n]["stats"]["median"]
+             for n, _, _ in SPEED_ROWS if n in second and n in after]
+        lines += [_second_machine_text(m, second["_machine"], min(r), max(r)), ""]
+    lines += ["| what | before [s] | after [s] | goal [s] | after / before |"
+              + (" after, second machine [s] |" if second else ""),
+              "|---|---|---|---|---|" + ("---|" if second else "")]
     for name, what, goal in SPEED_ROWS:
         a, b = after.get(name), before.get(name)
         if a is None and b is None:
@@ -104,8 +125,14 @@ def _speed_section(perf) -> list:
         ratio = (f"{a['stats']['median'] / b['stats']['median']:.2f}" if a and b else "-")
         met = "" if goal is None or a is None else (
             " (met)" if a["stats"]["median"] < goal else " (not met)")
-        lines.append(f"| {what} | {_cell(b)} | {_cell(a)} | "
-                     f"{'-' if goal is None else f'< {goal:g}'}{met} | {ratio} |")
+        row = (f"| {what} | {_cell(b)} | {_cell(a)} | "
+               f"{'-' if goal is None else f'< {goal:g}'}{met} | {ratio} |")
+        if second is not None:
+            c = second.get(name)
+            met2 = "" if goal is None or c is None else (
+                " (met)" if c["stats"]["median"] < goal else " (not met)")
+            row += f" {_cell(c)}{met2} |"
+        lines.append(row)
     steps = [(lab, sp[lab].get(f"test_kernel_step{kind}[{r}]"), r)
              for lab in ("before", "after") for kind in ("", "_compiled")
              for r in (1, 1000) if lab in sp]
