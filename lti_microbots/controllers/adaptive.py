@@ -177,6 +177,20 @@ def replan_offset(theta, design: AugmentedDesign, x_ref, u0, *, iterations: int 
     return du, delta
 
 
+def _admissible_offset(theta, design, x_ref, u0):
+    """:func:`replan_offset`, zero for a run whose solution is not admissible.
+
+    An estimate for which the force balance has no solution with a finite input and
+    ``|delta| <= MAX_OFFSET f`` (early transients) gets no re-plan at this sample, so
+    the input is never non-finite. Returns ``du`` [T/m] and ``delta`` [m], arrays (R,).
+    """
+    with np.errstate(all="ignore"):
+        du, delta = replan_offset(theta, design, x_ref, u0)
+    bad = ~(np.isfinite(du) & np.isfinite(delta)
+            & (np.abs(delta) <= MAX_OFFSET * (x_ref[0] - x_ref[1])))
+    return np.where(bad, 0.0, du), np.where(bad, 0.0, delta)
+
+
 class AdaptiveController:
     """Certainty-equivalence tvlqr on the augmented filter's estimates (kernel protocol).
 
@@ -242,13 +256,7 @@ class AdaptiveController:
             return _gap_command(self, k, x, th)
         xr = self.x_ref[k]
         if self.replan:
-            with np.errstate(all="ignore"):
-                du, delta = replan_offset(th, self.design, xr, float(self.u_ff[k]))
-            # an estimate for which the force balance has no admissible solution (early
-            # transients): no re-plan for that run at this sample, never a non-finite input
-            bad = ~(np.isfinite(du) & np.isfinite(delta)
-                    & (np.abs(delta) <= MAX_OFFSET * (xr[0] - xr[1])))
-            du, delta = np.where(bad, 0.0, du), np.where(bad, 0.0, delta)
+            du, delta = _admissible_offset(th, self.design, xr, float(self.u_ff[k]))
         else:
             du = delta = np.zeros(th.shape[0])
         self.delta = delta
@@ -654,10 +662,7 @@ def _gap_command(ctrl, k: int, x, theta):
                               - (xr[0] - xr[1]))
             lift = np.where(np.isfinite(lift), lift, 0.0)
             du, dv = replan_gap(theta, ctrl.design, xr, float(ctrl.u_ff[k]), lift)
-            du_p, delta = replan_offset(theta, ctrl.design, xr, float(ctrl.u_ff[k]))
-        bad = ~(np.isfinite(du_p) & np.isfinite(delta)
-                & (np.abs(delta) <= MAX_OFFSET * (xr[0] - xr[1])))
-        du_p, delta = np.where(bad, 0.0, du_p), np.where(bad, 0.0, delta)
+        du_p, delta = _admissible_offset(theta, ctrl.design, xr, float(ctrl.u_ff[k]))
         bad = ~(np.isfinite(du) & np.isfinite(dv) & (np.abs(dv) <= MAX_VELOCITY_SHIFT))
         du, dv, lift = (np.where(bad, 0.0, v) for v in (du, dv, lift))
         gate = np.isin(ctrl.design.names, SETTLE_NAMES)
