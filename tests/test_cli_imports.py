@@ -41,6 +41,19 @@ def test_help_imports_no_heavy_module(argv):
     assert got["loaded"] == []
 
 
+@pytest.mark.parametrize("argv", [("--help",), ("simulate", "--help")])
+def test_help_imports_neither_numpy_nor_a_process_pool(argv):
+    """numpy is a third of ``--help``'s start (0.1 s of 0.28 s on a 2.45 GHz Zen 3), a
+    process pool's modules another 0.03 s; the help text needs neither."""
+    code = ("import sys\nfrom lti_microbots.cli.entry import main\ntry:\n    main(sys.argv[1:])\n"
+            "except SystemExit:\n    pass\nprint(sorted(m for m in ('numpy', "
+            "'concurrent.futures.process', 'multiprocessing') if m in sys.modules), "
+            "file=sys.stderr)")
+    proc = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True,
+                          timeout=120, env={"PATH": "/usr/bin:/bin"})
+    assert proc.stderr.strip().splitlines()[-1] == "[]"
+
+
 def test_params_imports_neither_control_nor_matplotlib():
     """``params`` parses and checks the scenario (its gap formula with sympy, the one
     heavy module it needs) and prints the coefficients: no python-control, scipy or

@@ -67,7 +67,10 @@ def test_gap_rms_by_hand():
 
 
 def test_gap_rule_report_tiny(tmp_path):
-    """analysis/gap_rule_report.py on 2 draws: its floor row is gap_floor of those draws."""
+    """analysis/gap_rule_report.py on 2 draws, two rows (the plain loop and the gap law from
+    an optimal start, the row that goes through every stage): its floor row is gap_floor of
+    those draws. (All nine rows took 100 s of a 2-core CI run; the other variants run in
+    test_gap_target, test_adaptive and test_gap_rule_report_rows_and_confirmation.)"""
     import importlib.util
     from pathlib import Path
 
@@ -79,8 +82,10 @@ def test_gap_rule_report_tiny(tmp_path):
     spec = importlib.util.spec_from_file_location("gap_rule_report", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    rows = mod.main(["--runs", "2", "--spreads", "0.01", "--out", str(tmp_path)])
-    assert len(rows) == 1 + len(mod.CONTROLLERS)
+    rows = mod.main(["--runs", "2", "--spreads", "0.01", "--rows", "tvlqr,gap-optimal",
+                     "--out", str(tmp_path)])
+    assert [r["controller"] for r in rows] == ["floor", "tvlqr",
+                                               mod.KEYS["gap-optimal"]]
     assert (tmp_path / "gap_rule.md").exists() and (tmp_path / "gap_rule.json").exists()
     s = load_scenario("sim1")
     p = prepare_loop(s, kind="tvlqr")

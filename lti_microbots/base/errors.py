@@ -13,8 +13,10 @@ partial result was computed up to that point.
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:  # numpy is imported where it is used: --help needs no numpy
+    import numpy as np
 
 __all__ = ["PathText", "InputError", "ComputationError", "ContactError", "format_value",
            "describe_times"]
@@ -177,6 +179,8 @@ def describe_times(t: np.ndarray, mask: np.ndarray, limit: int = 4) -> str:
     >>> describe_times(t, t > 2.0)
     'never'
     """
+    import numpy as np
+
     t = np.asarray(t, float)
     mask = np.asarray(mask, bool)
     if not mask.any():

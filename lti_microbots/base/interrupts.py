@@ -21,8 +21,11 @@ import os
 import signal
 import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # imported by worker_pool: the CLI start needs no process pool
+    from concurrent.futures import ProcessPoolExecutor
 
 __all__ = [
     "Terminated",
@@ -152,6 +155,8 @@ def worker_pool(workers: int) -> ProcessPoolExecutor:
     concurrent.futures.ProcessPoolExecutor
         The pool; stop it with :func:`stop_pool`.
     """
+    from concurrent.futures import ProcessPoolExecutor
+
     return ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
                                initargs=(os.getpid(),))
 

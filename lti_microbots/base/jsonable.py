@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 __all__ = ["json_safe", "finite_or_none"]
 
 
@@ -37,18 +35,13 @@ def json_safe(v):
     """
     if isinstance(v, dict):
         return {k: json_safe(x) for k, x in v.items()}
-    if isinstance(v, np.ndarray):
-        return json_safe(v.tolist())
     if isinstance(v, (list, tuple)):
         return [json_safe(x) for x in v]
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, (float, np.floating)):
-        return float(v) if np.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
+    if hasattr(v, "tolist") and hasattr(v, "dtype"):  # a numpy array or scalar: Python
+        return json_safe(v.tolist())                    # lists and numbers (numpy not imported
+    if isinstance(v, float):                            # here: --help needs none)
+        return v if math.isfinite(v) else None
     return v
-
 
 def finite_or_none(x) -> float | None:
     """``x`` as a Python float, or None when it is None, infinite or NaN.
