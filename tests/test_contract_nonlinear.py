@@ -265,9 +265,32 @@ def test_row_accessibility_and_the_n_minus_one_invariants(small_row):
 
 
 def test_row_undecided_verdict_reports_a_real_closest_approach(tmp_path, row3_small_text):
-    """+0.4 mm on every gap in 4 ms: IPOPT finds no plan; no necessary condition applies to
-    a gap target, so the verdict is 'undecided', and the closest approach replayed here
-    misses by what the JSON says."""
+    """+0.4 mm on every gap in 9 ms: the attraction bound proves nothing (it needs 8 ms or
+    less), IPOPT finds no plan, so the verdict is 'undecided', and the closest approach
+    replayed here misses by what the JSON says."""
+    from dataclasses import replace
+
+    from lti_microbots.reports.nonlinear import maneuver_reachability, reachability_dict
+
+    path = tmp_path / "row3-small.toml"
+    path.write_text(_plan_only(row3_small_text))
+    s = load_scenario(str(path))
+    s = replace(s, maneuver=replace(s.maneuver, duration=0.009))
+    r = json.loads(json.dumps(reachability_dict(*maneuver_reachability(s))))
+    assert r["verdict"] == "undecided" and r["minimum_time"] is None
+    assert "the attraction bound, the necessary condition of a gap target, passes" in r["reason"]
+    bound = r["attraction_bound"]
+    assert bound["passes"] and bound["needed"] <= bound["attainable"]
+    close = r["closest_approach"]
+    x = _replay(s.row, s.maneuver.x0, close["t_nodes"], close["u"])
+    miss = np.max(np.abs(rowmod.gaps(x) - r["target_gaps"]))
+    assert miss == pytest.approx(close["replay_gap_miss"], rel=1e-6)
+    assert miss > 1e-5 and r["best_gap_miss"] <= miss
+
+
+def test_row_unreachable_verdict_is_proved_before_any_solve(tmp_path, row3_small_text):
+    """+0.4 mm on every gap in 4 ms: the attraction bound fails (the input can move the
+    combination it picks by a fifth of what the target needs): 'unreachable', no plan."""
     from dataclasses import replace
 
     from lti_microbots.reports.nonlinear import maneuver_reachability, reachability_dict
@@ -277,13 +300,11 @@ def test_row_undecided_verdict_reports_a_real_closest_approach(tmp_path, row3_sm
     s = load_scenario(str(path))
     s = replace(s, maneuver=replace(s.maneuver, duration=0.004))
     r = json.loads(json.dumps(reachability_dict(*maneuver_reachability(s))))
-    assert r["verdict"] == "undecided" and r["minimum_time"] is None
-    assert "no necessary condition applies to a gap target" in r["reason"]
-    close = r["closest_approach"]
-    x = _replay(s.row, s.maneuver.x0, close["t_nodes"], close["u"])
-    miss = np.max(np.abs(rowmod.gaps(x) - r["target_gaps"]))
-    assert miss == pytest.approx(close["replay_gap_miss"], rel=1e-6)
-    assert miss > 1e-4 and r["best_gap_miss"] <= miss
+    assert r["verdict"] == "unreachable" and r["reason"].startswith("attraction bound: mu . p")
+    bound = r["attraction_bound"]
+    assert not bound["passes"] and bound["needed"] > 4 * bound["attainable"]
+    assert abs(sum(bound["weights"])) < 1e-12 and max(map(abs, bound["weights"])) == 1.0
+    assert r["plan"] is None and r["closest_approach"] is None and r["minimum_time"] is None
 
 
 def test_minimum_time_is_for_rows_only():

@@ -7,6 +7,7 @@ modules.
 from ..base.lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
+    "attraction_bound": ("AttractionBoundCheck", "attraction_bound_check"),
     "joining": (
         "join_gap", "plan_from_state", "smoothstep_weight", "shift_gap", "CoastJoinReference",
         "measured_reference", "default_coast_time",

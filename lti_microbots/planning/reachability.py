@@ -12,20 +12,28 @@ met at its horizon:
 2. **Invariants** (:func:`lti_microbots.model.invariants.invariant_verdict`,
    state targets): the input-free ``W = lambda . q`` must change by what the
    attraction can pay over ``[0, T]``.
-3. **Optimal control** (:func:`lti_microbots.planning.optimal.solve_optimal`):
+3. **Attraction bound** (:func:`lti_microbots.planning.attraction_bound.attraction_bound_check`,
+   state and gap targets at a fixed horizon): a combination ``mu . p`` of the
+   positions that the attraction can only lower (robot 1 is only pulled back,
+   robot N only forward, and the pairs weighted so that every pull lowers
+   it) moves at most what the input alone can move it.
+4. **Optimal control** (:func:`lti_microbots.planning.optimal.solve_optimal`):
    a plan whose replay meets the target is a certificate of reachability;
    then :func:`lti_microbots.planning.optimal.minimum_time` bisects for the
    shortest horizon.
 
-Verdicts: ``"unreachable"`` only when a necessary condition (1 or 2) fails
+Verdicts: ``"unreachable"`` only when a necessary condition (1, 2 or 3) fails
 (a proof); ``"reachable"`` when a replayed plan meets the target; otherwise
 ``"undecided"``: IPOPT's ``Infeasible_Problem_Detected`` is a local
 certificate (a stationary point of the constraint violation), not a proof, and
 is reported with the closest approach found (the weighted terminal-cost
-problem). A gap target (a ``[maneuver]``) has no sign-definite input-free gap
-combination in general (the gap family of
-:func:`lti_microbots.model.invariants.gap_subfamily` is indefinite for the row3
-and row4 designs), so steps 1-2 apply to state targets only.
+problem). A gap target (a ``[maneuver]``) fixes no input-free combination (the
+gap family of :func:`lti_microbots.model.invariants.gap_subfamily` is
+indefinite for the row3 and row4 designs), so steps 1-2 apply to state targets
+only; step 3 applies to both. On row4 (+2 mm on every gap in 2 s) step 3
+proves nothing at 2 s (the best ``mu`` asks 4.6 mm of an input that can give
+220 mm): the sign conditions leave the input much room, and the closest
+approach IPOPT finds still misses by more than 0.1 mm.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model.invariants import InvariantVerdict, invariant_verdict, q_coordinates
+from .attraction_bound import AttractionBoundCheck, attraction_bound_check
 from .optimal import MinimumTime, OptimalResult, minimum_time, solve_optimal
 from .optimal_problem import OptimalControlProblem, TerminalTarget
 
@@ -142,6 +151,8 @@ class ReachabilityVerdict:
         When the plan fails: the weighted terminal-cost solve (closest approach).
     minimum : MinimumTime or None
         The bisection record.
+    attraction_bound : AttractionBoundCheck or None
+        Step 3 (state and gap equality targets at a fixed horizon).
     """
 
     verdict: str
@@ -152,6 +163,7 @@ class ReachabilityVerdict:
     plan: OptimalResult | None
     closest: OptimalResult | None
     minimum: MinimumTime | None
+    attraction_bound: AttractionBoundCheck | None = None
 
 
 def _closest(problem, plan, **solve_options):
@@ -201,9 +213,15 @@ def reachability(problem: OptimalControlProblem, *, make_problem=None,
         if inv.verdict == "unreachable":
             return ReachabilityVerdict("unreachable", f"invariant: {inv.reason}", None, bound,
                                        inv, None, None, None)
+    attraction = None
+    if problem.target.weights is None and not problem.free_time:
+        attraction = attraction_bound_check(problem)
+        if not attraction.passes:
+            return ReachabilityVerdict("unreachable", f"attraction bound: {attraction.reason}",
+                                       None, bound, inv, None, None, None, attraction)
     plan = solve_optimal(problem, **solve_options)
     checked = ("necessary conditions pass" if problem.target.kind == "state" else
-               "no necessary condition applies to a gap target")
+               "the attraction bound, the necessary condition of a gap target, passes")
     if not plan.success:
         closest = _closest(problem, plan, **solve_options)
         misses = [r.replay_terminal_miss for r in (plan, closest)
@@ -215,11 +233,11 @@ def reachability(problem: OptimalControlProblem, *, make_problem=None,
         return ReachabilityVerdict(
             "undecided", f"{checked}; no plan found at T = {T:.6g} s ({plan.message}); the "
             f"weighted terminal-cost solve (closest approach) {near}; smallest replayed miss "
-            f"found: {best}", None, bound, inv, plan, closest, None)
+            f"found: {best}", None, bound, inv, plan, closest, None, attraction)
     if not search_minimum_time:
         return ReachabilityVerdict(
             "reachable", f"a plan meets the target at T = {T:.6g} s ({plan.message}); "
-            "shortest horizon not searched", None, bound, inv, plan, None, None)
+            "shortest horizon not searched", None, bound, inv, plan, None, None, attraction)
     if make_problem is None:
         piece = T / problem.pieces
 
@@ -237,4 +255,5 @@ def reachability(problem: OptimalControlProblem, *, make_problem=None,
                     f"{found.infeasible_time:.6g} s)")
     return ReachabilityVerdict(
         "reachable", f"a plan meets the target at T = {T:.6g} s ({plan.message}); shortest "
-        f"horizon found: {shortest}", found.minimum_time, bound, inv, plan, None, found)
+        f"horizon found: {shortest}", found.minimum_time, bound, inv, plan, None, found,
+        attraction)

@@ -23,7 +23,7 @@ row all three (along the planned maneuver).
 Reachability verdicts follow from a measured figure only: ``"reachable"`` when
 a CasADi + IPOPT plan, replayed through the true model by ``solve_ivp``, meets
 the target; ``"unreachable"`` only when a necessary condition fails (a proof;
-none applies to a gap target, see :mod:`lti_microbots.planning.reachability`);
+for a gap target the attraction bound, see :mod:`lti_microbots.planning.reachability`);
 otherwise ``"undecided"`` with the reason and the closest approach found.
 IPOPT's ``Infeasible_Problem_Detected`` is a local statement, not a proof.
 """
@@ -539,7 +539,9 @@ def reachability_dict(verdict, problem=None, search=None, why: str | None = None
         ``reason``, ``minimum_time`` [s] or null with ``minimum_time_reason``,
         ``best_gap_miss`` [m] (smallest replayed gap miss of the solves),
         ``horizon`` [s], ``pieces``, ``u_max`` [T/m], ``margin`` [m],
-        ``target_gaps`` [m], ``necessary_conditions``, ``plan`` and
+        ``target_gaps`` [m], ``necessary_conditions``, ``attraction_bound``
+        (``passes``, ``weights`` mu, ``needed`` and ``attainable`` [m], ``reason``;
+        null when not checked), ``plan`` and
         ``closest_approach`` (solve summaries: misses [m], energy
         [T^2/m^2 s], solve time [s], replay ``tolerance`` [m], ``t_nodes``
         [s] and the input pieces ``u`` [T/m] to replay),
@@ -573,11 +575,12 @@ def reachability_dict(verdict, problem=None, search=None, why: str | None = None
         "horizon": problem.horizon, "pieces": problem.pieces, "u_max": problem.u_max,
         "margin": problem.margin, "target_gaps": list(problem.target.values),
         "necessary_conditions": (
-            "none applies to a gap target: the velocities and the row's position at T are "
-            "free, so no input-free combination is fixed by the target (the gap family of "
-            "model.invariants.gap_subfamily is indefinite); 'unreachable' cannot be shown "
-            "here, and a failed solve is 'undecided'" if problem.target.kind == "gaps" else
-            "input bound and invariants checked first"),
+            "the attraction bound (planning.attraction_bound): a combination mu . p of the "
+            "positions that the attraction only lowers moves at most what |u| <= u_max moves "
+            "it; the velocities and the row's position at T are free, so the input bound and "
+            "the invariants of a state target do not apply" if problem.target.kind == "gaps"
+            else "input bound, invariants and the attraction bound checked first"),
+        "attraction_bound": _attraction_json(verdict.attraction_bound),
         "plan": _solve_json(verdict.plan),
         "closest_approach": _solve_json(verdict.closest),
         "minimum_time_search": None if search is None else dict(
@@ -590,6 +593,15 @@ def reachability_dict(verdict, problem=None, search=None, why: str | None = None
                    "contact (lti_microbots.planning.reachability)"),
     })
     return json_safe(out)
+
+
+def _attraction_json(check) -> dict | None:
+    """The attraction bound of a verdict: ``weights`` mu, ``needed`` and ``attainable`` [m]."""
+    if check is None:
+        return None
+    return {"passes": bool(check.passes),
+            "weights": None if check.weights is None else [float(m) for m in check.weights],
+            "needed": check.needed, "attainable": check.attainable, "reason": check.reason}
 
 
 def reachability_text(d: dict) -> str:
