@@ -600,7 +600,8 @@ def analyze_controllability(reference, points: int = 501, *, window=None,
     growth = float(np.max(np.real(np.linalg.eigvals(frozen))))
     how = (f"the frozen-time A(t) of (8) has eigenvalues up to {growth:.4g} 1/s, "
            f"i.e. growth like exp({growth * T:.3g}) over the horizon")
-    pointwise = PointwiseResult(t, det, det_cf, _rank(gamma), conditions, critical_gaps(c))
+    rank = _rank(gamma)
+    pointwise = PointwiseResult(t, det, det_cf, rank, conditions, critical_gaps(c))
     if growth * T > 300.0:  # the Gramian grows like exp(2 growth T): beyond double range
         raise ComputationError(
             f"the controllability Gramian of (8) on [0, {T:.6g}] s overflows double precision: "
@@ -618,6 +619,6 @@ def analyze_controllability(reference, points: int = 501, *, window=None,
             "`partial`", partial=pointwise) from None
     far = far_apart_analysis(c) if not conditions.satisfied["C1"] else None
     return ControllabilityResult(
-        t, det, det_cf, _rank(gamma), conditions, critical_gaps(c), gram, window,
+        t, det, det_cf, rank, conditions, critical_gaps(c), gram, window,
         np.asarray(sl.t), sl.eigenvalues, sl.condition_numbers,
         None if scaling is None else tuple(scaling), far, sliding=sl)

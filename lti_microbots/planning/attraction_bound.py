@@ -47,6 +47,8 @@ __all__ = ["AttractionBoundCheck", "attraction_bound_check", "VERIFY_CELLS"]
 
 #: Cells of the verified upper bound of ``int |phi|`` (midpoint rule + Lipschitz term).
 VERIFY_CELLS = 20000
+#: Relative margin a proof keeps over the verified bound, for rounding.
+ROUNDING = 1e-9
 #: Quadrature nodes of the linear program (it only chooses ``mu``; the bound is verified).
 LP_NODES = 400
 
@@ -119,7 +121,10 @@ def _verified_integral(mu, a, alpha, T, cells=VERIFY_CELLS):
 
 
 def _choose_weights(D, a, alpha, e, T, U):
-    """The LP: minimise ``U int |phi|`` subject to ``mu . D = 1``, ``sum mu = 0``, pairs."""
+    """The LP: minimise ``U int |phi|`` subject to ``mu . D = 1``, ``sum mu = 0``, pairs.
+
+    Returns the weights, or the reason why there are none to use (a string).
+    """
     from scipy.optimize import linprog
 
     n, K = a.size, LP_NODES
@@ -139,10 +144,11 @@ def _choose_weights(D, a, alpha, e, T, U):
                   options={"primal_feasibility_tolerance": 1e-10,
                            "dual_feasibility_tolerance": 1e-10})
     if res.status != 0:
-        return None
+        return f"the linear program found no weights (HiGHS status {res.status}: {res.message})"
     mu = res.x[:n]
+    mu = mu - mu.mean()  # sum mu = 0 exactly (the LP meets it to its tolerance)
     if np.any(pairs @ mu < 0.0):  # the LP's tolerance: not in the cone, nothing to prove
-        return None
+        return "the linear program's weights miss the pair conditions by its tolerance"
     return mu
 
 
@@ -179,10 +185,9 @@ def attraction_bound_check(problem: OptimalControlProblem) -> AttractionBoundChe
     if not np.any(np.abs(D) > 0):
         return AttractionBoundCheck(None, 0.0, 0.0, True, "the target is the input-free motion")
     mu = _choose_weights(D, a, alpha, e, T, U)
-    if mu is None:
+    if isinstance(mu, str):
         return AttractionBoundCheck(None, float("nan"), float("nan"), True,
-                                    "no combination of the positions that the attraction "
-                                    "only lowers asks anything of the input")
+                                    f"nothing proved: {mu}")
     mu = mu / np.max(np.abs(mu))
     needed = float(mu @ D)
     attainable = U * _verified_integral(mu, a, alpha, T)
@@ -190,6 +195,7 @@ def attraction_bound_check(problem: OptimalControlProblem) -> AttractionBoundChe
     numbers = (f"mu . p with mu = ({shown}) must move {needed * 1e3:.6g} mm beyond its "
                f"input-free motion by T = {T:.6g} s; |u| <= {U:.6g} T/m moves it at most "
                f"{attainable * 1e3:.6g} mm and the attraction only lowers it")
-    passes = needed <= attainable
+    # a proof keeps a margin for rounding (the sums above carry about 1e-12 relative)
+    passes = needed <= attainable * (1.0 + ROUNDING) + 1e-15
     return AttractionBoundCheck(mu, needed, attainable, passes,
                                 ("nothing proved: " if passes else "") + numbers)
