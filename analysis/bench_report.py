@@ -55,6 +55,8 @@ SPEED_ROWS = [
     ("test_handwritten_loop_response[5.0]", "the hand-written loop, sim1 5 s", None),
     ("test_batched_study_1000_noisy_runs", "Monte Carlo study, 1000 noisy sim1 runs, "
      "1 process", None),
+    ("test_calibration", "calibration: 5e6 additions in a Python loop (no package code; the "
+     "machine's own speed at the time)", None),
 ]
 
 
@@ -74,8 +76,9 @@ def _cell(b, digits=3):
     if b is None:
         return "-"
     loads = b["extra_info"].get("load_before_rounds") or [float("nan")]
-    return (f"{f(b['stats']['median'], digits)} (load {min(loads):.1f}-{max(loads):.1f}, "
-            f"{b['stats']['rounds']} runs)")
+    st = b["stats"]
+    return (f"{f(st['median'], digits)} (range {f(st['min'], digits)}-{f(st['max'], digits)}, load "
+            f"{min(loads):.1f}-{max(loads):.1f}, {st['rounds']} runs)")
 
 
 def _cpu(machine) -> str:
@@ -91,7 +94,10 @@ def _second_machine_text(first, second, lo, hi) -> str:
             f"`speed_machine2.json`): {_cpu(second)}, against {_cpu(first)} for the "
             f"'after' column, both 2-core VMs. The same code takes {lo:.2g} to {hi:.2g} times "
             "as long there (row by row), and a goal is judged on each machine by its own "
-            "column.")
+            "column. That machine's speed drifts: the calibration row (a fixed Python loop) "
+            "and each row's range (fastest to slowest of its runs) show how much within the "
+            "run; a module-level loop of 1e7 additions took 0.96 to 1.92 s in six runs within a "
+            "minute there (2026-12-25, 11:20 UTC).")
 
 
 def _speed_section(perf) -> list:
@@ -120,7 +126,7 @@ def _speed_section(perf) -> list:
               "|---|---|---|---|---|" + ("---|" if second else "")]
     for name, what, goal in SPEED_ROWS:
         a, b = after.get(name), before.get(name)
-        if a is None and b is None:
+        if a is None and b is None and (second is None or name not in second):
             continue
         ratio = (f"{a['stats']['median'] / b['stats']['median']:.2f}" if a and b else "-")
         met = "" if goal is None or a is None else (

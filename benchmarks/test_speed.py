@@ -10,8 +10,9 @@ project's shared 2-core machine. Not part of the test suite (``testpaths`` is
 Rows: each command of the issue's table as a subprocess (start-up
 included), ``control.input_output_response`` of ``closed_loop_system``
 against the hand-written loop of :mod:`benchmarks.handwritten`, the batched
-Monte Carlo study of 1000 noisy sim1 runs, and one kernel step per run
-(scalar and vector lanes).
+Monte Carlo study of 1000 noisy sim1 runs, one kernel step per run
+(scalar and vector lanes), and a calibration row (a fixed pure-Python loop,
+no package code) that shows the machine's own speed and noise at the time.
 """
 
 from __future__ import annotations
@@ -50,6 +51,23 @@ def _pedantic(benchmark, fn, rounds=ROUNDS):
     out = benchmark.pedantic(fn, setup=setup, rounds=rounds, iterations=1, warmup_rounds=0)
     benchmark.extra_info["load_before_rounds"] = loads
     return out
+
+
+def _calibration_loop(n: int = 5_000_000) -> int:
+    total = 0
+    for i in range(n):
+        total += i
+    return total
+
+
+def test_calibration(benchmark):
+    """5e6 integer additions in a Python loop: the interpreter's speed on this machine now.
+
+    The CLI rows are interpreter-bound; on a shared VM this loop alone has been
+    seen to take from 1x to 2x its best time within minutes, so a row is read
+    against the calibration measured in the same run, and its spread (min-max).
+    """
+    _pedantic(benchmark, _calibration_loop, rounds=max(ROUNDS, 5))
 
 
 @pytest.mark.parametrize("row", list(CLI))
