@@ -160,3 +160,61 @@ def test_a_proof_needs_no_solve_and_is_refused_to_nothing_less():
     long = attraction_bound_check(_problem("row4", 2.0))
     assert long.passes and long.reason.startswith("nothing proved")
     assert long.attainable > 10 * long.needed
+
+
+# --- the bound as an invariant on random rows (hypothesis) ------------------------------
+
+from hypothesis import HealthCheck, assume, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from lti_microbots.planning.optimal_problem import (  # noqa: E402
+    OptimalControlProblem,
+    TerminalTarget,
+)
+
+
+@st.composite
+def _rows(draw):
+    """A random row (N = 2..4), start, horizon and gap target; the first input pieces."""
+    n = draw(st.integers(2, 4))
+    unit = st.floats(0.0, 1.0)
+    a = [100.0 + 400.0 * draw(unit) for _ in range(n)]
+    alpha = [100.0 + 100.0 * draw(unit) for _ in range(n)]
+    e = [[0.0 if i == j else 1e-8 + 4e-8 * draw(unit) for j in range(n)] for i in range(n)]
+    gaps0 = [8e-3 + 12e-3 * draw(unit) for _ in range(n - 1)]
+    p0 = np.concatenate([[0.0], -np.cumsum(gaps0)])
+    v0 = [0.05 * (draw(unit) - 0.5) for _ in range(n)]
+    T = 0.02 + 0.3 * draw(unit)
+    change = [4e-3 * draw(unit) for _ in range(n - 1)]  # growing gaps: the span asks
+    pieces = draw(st.integers(1, 8))
+    u = [draw(st.floats(-1.0, 1.0)) for _ in range(pieces)]
+    c = RowCoefficients(tuple(a), tuple(alpha), tuple(map(tuple, e)), (7e-4,) * (n - 1))
+    x0 = tuple(p0) + tuple(v0)
+    target = TerminalTarget("gaps", tuple(np.asarray(gaps0) + np.asarray(change)))
+    return OptimalControlProblem(c, x0, target, T, pieces, 0.2, 1e-4, "energy", None, 0.0), u
+
+
+@settings(max_examples=25, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(_rows())
+def test_no_admissible_run_exceeds_the_bound(case):
+    """Whatever the row, start, target and (bounded, piecewise-constant) input, a run that
+    keeps its order ends with mu . p(T) - mu . drift(T) <= the verified bound, and the gaps
+    it ends with (a target reachable by construction) are never proved unreachable."""
+    p, u = case
+    check = attraction_bound_check(p)
+    assume(check.weights is not None)
+    mu = check.weights
+    c = p.coefficients
+    a = np.asarray(c.arrays()[0])
+    n = a.size
+    x0 = np.asarray(p.x0)
+    edges = np.linspace(0.0, p.horizon, len(u) + 1)
+    try:
+        end = _replay(c, x0, edges, np.asarray(u) * p.u_max)
+    except AssertionError:  # contact on the way: outside the bound's premise
+        assume(False)
+    moved = mu @ end - mu @ (x0[:n] + x0[n:] * _h(p.horizon, a))
+    assert moved <= check.attainable
+    reached = p.replace(target=TerminalTarget("gaps", tuple(end[:-1] - end[1:])))
+    assert attraction_bound_check(reached).passes

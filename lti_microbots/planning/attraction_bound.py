@@ -143,6 +143,9 @@ def _choose_weights(D, a, alpha, e, T, U):
                   bounds=[(None, None)] * n + [(0, None)] * K, method="highs",
                   options={"primal_feasibility_tolerance": 1e-10,
                            "dual_feasibility_tolerance": 1e-10})
+    if res.status == 2:  # infeasible: every admissible mu has mu . D <= 0
+        return ("no combination of the positions that every pull lowers asks anything of "
+                "the input (the linear program is infeasible)")
     if res.status != 0:
         return f"the linear program found no weights (HiGHS status {res.status}: {res.message})"
     mu = res.x[:n]
