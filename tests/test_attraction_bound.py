@@ -218,3 +218,13 @@ def test_no_admissible_run_exceeds_the_bound(case):
     assert moved <= check.attainable
     reached = p.replace(target=TerminalTarget("gaps", tuple(end[:-1] - end[1:])))
     assert attraction_bound_check(reached).passes
+
+
+@given(st.lists(st.floats(1e-4, 0.05), min_size=1, max_size=6), st.floats(-1.0, 1.0))
+@settings(max_examples=50, deadline=None, derandomize=True)
+def test_positions_from_gaps_inverts_gaps(g, shift):
+    """rowmod.gaps of the positions (shifted by any common amount) gives the gaps back."""
+    p = rowmod.positions_from_gaps(g)
+    assert p[0] == 0.0 and p.shape == (len(g) + 1,)
+    x = np.concatenate([p + shift, np.zeros(p.size)])
+    assert_allclose(rowmod.gaps(x), g, rtol=1e-12, atol=1e-15)

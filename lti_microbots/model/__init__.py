@@ -27,7 +27,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     ),
     "row": (
         "RowCoefficients", "state_names", "input_matrix", "state_matrix_jet", "solution_jet",
-        "gaps", "row_system",
+        "gaps", "positions_from_gaps", "row_system",
     ),
     "stepping": ("ETDStepper", "saturate"),
 })

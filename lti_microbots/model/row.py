@@ -49,6 +49,7 @@ __all__ = [
     "state_matrix_jet",
     "solution_jet",
     "gaps",
+    "positions_from_gaps",
     "row_system",
 ]
 
@@ -241,6 +242,23 @@ def gaps(x) -> np.ndarray:
     x = np.asarray(x, float)
     n = x.shape[-1] // 2
     return x[..., : n - 1] - x[..., 1:n]
+
+
+def positions_from_gaps(g) -> np.ndarray:
+    """Positions [m] of a row with neighbour gaps ``g``, robot 1 at 0 (the inverse of
+    :func:`gaps` up to a common shift).
+
+    Parameters
+    ----------
+    g : array_like, shape (N-1,)
+        Gaps ``p_i - p_{i+1}`` [m].
+
+    Returns
+    -------
+    numpy.ndarray, shape (N,)
+        ``[0, -g_1, -g_1 - g_2, ...]`` [m].
+    """
+    return np.concatenate([[0.0], -np.cumsum(np.asarray(g, float))])
 
 
 def _interaction(p: np.ndarray, e: np.ndarray) -> np.ndarray:

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.row import positions_from_gaps
 from .optimal_problem import OptimalControlProblem
 
 __all__ = ["AttractionBoundCheck", "attraction_bound_check", "VERIFY_CELLS"]
@@ -161,7 +162,7 @@ def _target_positions(problem: OptimalControlProblem) -> np.ndarray:
     values = np.asarray(problem.target.values, float)
     if problem.target.kind == "state":
         return values[:n]
-    return np.concatenate([[0.0], -np.cumsum(values)])
+    return positions_from_gaps(values)
 
 
 def attraction_bound_check(problem: OptimalControlProblem) -> AttractionBoundCheck:

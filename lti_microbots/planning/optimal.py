@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..base.errors import ComputationError, InputError
-from ..model.row import dynamics, gaps, state_names, symbolic_interaction
+from ..model.row import dynamics, gaps, positions_from_gaps, state_names, symbolic_interaction
 from .optimal_problem import OptimalControlProblem
 
 __all__ = [
@@ -333,8 +333,7 @@ def _target_guess(problem):
     x0 = np.asarray(problem.x0)
     if problem.target.kind == "state":
         return np.asarray(problem.target.values)
-    g = np.asarray(problem.target.values)
-    p = np.concatenate([[0.0], -np.cumsum(g)])
+    p = positions_from_gaps(problem.target.values)
     p += np.mean(x0[:n]) - np.mean(p)
     return np.concatenate([p, np.zeros(n)])
 
