@@ -247,6 +247,30 @@ def test_fatrop_and_ipopt_give_the_same_run(short10):
     assert_allclose(a.x[:, :2], b.x[:, :2], rtol=0, atol=1e-8)
 
 
+def test_the_adaptive_barrier_takes_fewer_iterations_to_the_same_run(short10, monkeypatch):
+    """IPOPT's adaptive mu strategy (the default) against the monotone one from the
+    same mu_init: the same inputs and states, fewer iterations a solve (measured
+    on this run: median 2 against 4)."""
+    import casadi as ca
+
+    s = _nmpc(short10.with_simulation(x0=TABLE_I_X0))
+    a = simulate(s, noise_std=0.0)
+    nlpsol = ca.nlpsol
+
+    def monotone(name, solver, nlp, opts):
+        if name == "nmpc":
+            assert opts["ipopt"].pop("mu_strategy") == "adaptive"
+        return nlpsol(name, solver, nlp, opts)
+
+    monkeypatch.setattr(ca, "nlpsol", monotone)
+    b = simulate(s, noise_std=0.0)
+    ia, ib = (r.summary()["nmpc_iterations"]["median"] for r in (a, b))
+    assert a.summary()["nmpc_failures"] == b.summary()["nmpc_failures"] == 0
+    assert ia + 1 <= ib, (ia, ib)
+    assert_allclose(a.u_cmd, b.u_cmd, rtol=0, atol=1e-6)
+    assert_allclose(a.x[:, :2], b.x[:, :2], rtol=0, atol=1e-8)
+
+
 @pytest.mark.parametrize("line, key", [
     ("nmpc_horizon = -1.0", "controller.nmpc_horizon"),
     ("nmpc_horizon = 0.015", "controller.nmpc_horizon"),  # not a whole number of pieces

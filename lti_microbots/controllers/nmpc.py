@@ -61,7 +61,9 @@ includes the waits for a core, so the process CPU time of each command is
 recorded as well (``solve_cpu_time``, same statistics).
 
 Solvers (``nmpc_solver``): ``ipopt`` (default; warm-started primal-dual:
-``warm_start_init_point`` with the shifted multipliers) or ``fatrop``
+``warm_start_init_point`` with the shifted multipliers, the barrier
+parameter from ``mu_init`` = 1e-3 by IPOPT's adaptive strategy: 3 iterations
+a solve on sim1 instead of the monotone strategy's 5, same solutions) or ``fatrop``
 (CasADi's structure-exploiting interior point, its Riccati factorization of
 the stage-wise problem). Both on the expanded SX graph, exact Hessian. An
 IPOPT solve is bounded in wall time (``max_wall_time`` =
@@ -360,6 +362,7 @@ class NMPCProblem:
             opts = {"expand": True, "print_time": False,
                     "ipopt": {"print_level": 0, "sb": "yes", "max_iter": law.max_iter,
                               "warm_start_init_point": "yes", "mu_init": 1e-3,
+                              "mu_strategy": "adaptive",
                               "warm_start_bound_push": 1e-6,
                               "warm_start_mult_bound_push": 1e-6,
                               "max_wall_time": MAX_SOLVE_TIME}}
