@@ -254,6 +254,7 @@ def plan_nmpc(request) -> LoopPlan:
     Parameters
     ----------
     %(request)s
+        Its ``[controller]`` ``nmpc_*`` keys set the law (:func:`nmpc_law`).
 
     Returns
     -------

@@ -45,6 +45,8 @@ __all__ = [
 class ScheduleArrays:
     """A :class:`GainScheduleController`'s schedule as arrays (the kernel's compiled loop).
 
+    From :meth:`GainScheduleController.schedule_arrays`, contiguous for numba.
+
     Attributes
     ----------
     u_ref : ndarray (T,)

@@ -122,6 +122,9 @@ def _schedule_plan(request, sampled, kind: str) -> LoopPlan:
 def plan_tvlqr(request) -> LoopPlan:
     """The ``tvlqr`` plan (the kind's plan builder).
 
+    :func:`tvlqr_plan` with the ``[controller]`` weights (``position_scale``,
+    ``velocity_scale``, ``u_max``) and the optional integral action.
+
     Parameters
     ----------
     %(request)s

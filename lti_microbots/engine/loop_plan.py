@@ -25,7 +25,8 @@ def loop_controller(plan: LoopPlan) -> GainScheduleController:
     Parameters
     ----------
     plan : LoopPlan
-        The plan.
+        The plan; its feedforward, reference, gains ``K`` and integral row are
+        read, nothing else.
 
     Returns
     -------

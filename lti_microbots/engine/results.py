@@ -226,7 +226,7 @@ def final_position_error(result: SimulationResult) -> float:
     Parameters
     ----------
     result : SimulationResult
-        The run.
+        The run (its last row of ``error``, positions only).
 
     Returns
     -------

@@ -113,6 +113,8 @@ def equilibrated_condition(obs, tol: float = 1e-10):
 class ObservabilityProfile:
     """Rank and conditioning of ``O(t)`` for one measurement model along a time grid.
 
+    Made by :func:`observability_profile`, one per model of a sensing comparison.
+
     Attributes
     ----------
     model : str

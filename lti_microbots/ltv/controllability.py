@@ -406,7 +406,7 @@ def identical_robots(coefficients: Coefficients) -> bool:
     Parameters
     ----------
     coefficients : Coefficients
-        Coefficients of (6).
+        Coefficients of (6); only ``a`` and ``alpha`` are read.
 
     Returns
     -------

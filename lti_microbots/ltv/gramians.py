@@ -137,16 +137,8 @@ def _checked_compute(sys, t0, t1, kind, kinds, scaling, rtol, ivp_method) -> Gra
 # ----------------------------------------------------------------------------
 
 
-def controllability_gramian(
-    sys,
-    t0: float,
-    t1: float,
-    *,
-    kind: str = "reachability",
-    scaling=None,
-    rtol: float = 1e-10,
-    ivp_method: str = "DOP853",
-) -> GramianResult:
+def controllability_gramian(sys, t0: float, t1: float, *, kind: str = "reachability", scaling=None,
+                               rtol: float = 1e-10, ivp_method: str = "DOP853") -> GramianResult:
     """Finite-horizon controllability-type Gramian on ``[t0, t1]``, factored.
 
     Parameters
@@ -179,16 +171,8 @@ def controllability_gramian(
     return _checked_compute(sys, t0, t1, kind, _CTRB_KINDS, scaling, rtol, ivp_method)
 
 
-def observability_gramian(
-    sys,
-    t0: float,
-    t1: float,
-    *,
-    kind: str = "observability",
-    scaling=None,
-    rtol: float = 1e-10,
-    ivp_method: str = "DOP853",
-) -> GramianResult:
+def observability_gramian(sys, t0: float, t1: float, *, kind: str = "observability", scaling=None,
+                             rtol: float = 1e-10, ivp_method: str = "DOP853") -> GramianResult:
     """Finite-horizon observability-type Gramian on ``[t0, t1]`` (output ``y = C(t) x``), factored.
 
     Parameters

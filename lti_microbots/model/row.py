@@ -473,7 +473,7 @@ def row_system(coefficients: RowCoefficients, *, name: str = "row") -> control.N
         ``a``, ``alpha``, ``e_matrix``), which ``input_output_response`` may
         override.
     name : str
-        Block name.
+        Block name (python-control's ``name``, used by ``interconnect``).
 
     Returns
     -------

@@ -205,6 +205,9 @@ def replay(problem: OptimalControlProblem, u, horizon: float | None = None, *,
 class OptimalResult:
     """A solved (or failed) optimal control problem, with its replay.
 
+    Returned by :func:`solve_optimal`; a failed solve is one too (``success``
+    False), never a plan.
+
     Attributes
     ----------
     problem : OptimalControlProblem

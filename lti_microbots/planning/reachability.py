@@ -59,6 +59,8 @@ __all__ = [
 class InputBoundCheck:
     """The box that ``q(T) - q(0)`` must lie in under ``|u| <= u_max``.
 
+    From :func:`input_bound_check`; a target outside the box is a proof.
+
     Attributes
     ----------
     needed : numpy.ndarray, shape (N,)

@@ -600,7 +600,8 @@ def reproduction_text(run: Reproduction) -> str:
     Parameters
     ----------
     run : Reproduction
-        The reproduction.
+        From :func:`~lti_microbots.studies.reproduction.run_reproduction`; each case's
+        scenario name, tracking std and verdict are shown.
 
     Returns
     -------

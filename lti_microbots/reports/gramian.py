@@ -174,7 +174,8 @@ def sliding_range(sl) -> str:
     Parameters
     ----------
     sl : SlidingGramianResult
-        The windows.
+        From :func:`~lti_microbots.ltv.gramians.sliding_gramian` (its windows'
+        condition numbers).
 
     Returns
     -------

@@ -55,7 +55,8 @@ def study_text(result: StudyResult) -> str:
     Parameters
     ----------
     result : StudyResult
-        The study.
+        The study, as :func:`~lti_microbots.studies.montecarlo.study.run_study`
+        returns it.
 
     Returns
     -------
@@ -136,7 +137,7 @@ def study_stem(result: StudyResult) -> str:
     Parameters
     ----------
     result : StudyResult
-        The study.
+        The study (its scenario name, spread, x0 spread and seed).
 
     Returns
     -------

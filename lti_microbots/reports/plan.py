@@ -321,7 +321,7 @@ def coefficients_markdown(scenario: Scenario) -> str:
     Parameters
     ----------
     scenario : Scenario
-        The scenario.
+        A two-robot scenario (its ``coefficients``).
 
     Returns
     -------

@@ -108,7 +108,7 @@ class StabilityRow:
     Attributes
     ----------
     scenario : str
-        Scenario name.
+        Name of the scenario whose sampled loop is analysed.
     sample_time : float
         Controller period Ts [s].
     largest : float
@@ -130,7 +130,7 @@ class BasinRow:
     Attributes
     ----------
     scenario : str
-        Scenario name.
+        Name of the scenario whose x0 and x_r(0) set the offset.
     fraction : float
         Fraction of the offset x0 - x_r(0) [-].
     completed : bool

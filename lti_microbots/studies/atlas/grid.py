@@ -201,7 +201,7 @@ def resolve_axis(data: dict, axis: VaryAxis) -> float:
     Parameters
     ----------
     data : dict
-        The parsed scenario document.
+        The parsed scenario document (``tomllib``'s tables, keys unchecked).
     axis : VaryAxis
         The varied key.
 

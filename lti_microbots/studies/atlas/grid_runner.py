@@ -181,6 +181,8 @@ def evaluate_point(data: dict, axes, values, settings: AtlasSettings) -> dict:
 class AtlasChunk:
     """Grid points for one worker (``start`` and ``inputs``, as the executor helper needs).
 
+    Made by :func:`run_atlas`, evaluated by :func:`evaluate_chunk` (it pickles).
+
     Attributes
     ----------
     start : int
@@ -232,7 +234,7 @@ class AtlasResult:
     Attributes
     ----------
     scenario : str
-        Scenario name.
+        Name of the scenario the atlas varies.
     axes : tuple of VaryAxis
         The varied keys.
     nominal : tuple of float

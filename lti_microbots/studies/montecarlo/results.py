@@ -153,6 +153,8 @@ class RunRecord:
 class StudyResult:
     """A Monte Carlo study (see the module notes for the distribution and the rule).
 
+    Assembled from the chunks' run records by :func:`assemble_study`.
+
     Attributes
     ----------
     scenario : str
