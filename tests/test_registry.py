@@ -19,7 +19,9 @@ from lti_microbots.controllers.registry import (
     ControllerKind,
     OptionSpec,
     get_kind,
+    integer_check,
     kind_names,
+    number_check,
     register_kind,
     unregister_kind,
 )
@@ -161,3 +163,21 @@ def test_compare_runs_a_row_of_three_with_the_kinds_for_n_3(row3_small, capsys):
     code = main(["compare", str(row3_small), "--sample-time", "0.01", "--controller", "lqg"])
     err = capsys.readouterr().err
     assert code == 2 and "--controller = 'lqg'" in err and "N = 3" in err
+
+
+@pytest.mark.parametrize("make, good, bad", [
+    (lambda optional: number_check("s", above=0.0, optional=optional), 0.5, -1.0),
+    (lambda optional: integer_check(minimum=1, maximum=64, optional=optional), 3, 0),
+])
+def test_an_optional_check_passes_none_and_checks_the_rest(make, good, bad):
+    """Only an optional check returns None for None; both check every other value."""
+    for optional in (False, True):
+        check = make(optional)
+        assert check("controller.k", good) == good
+        with pytest.raises(InputError, match=r"controller\.k"):
+            check("controller.k", bad)
+        with pytest.raises(InputError, match=r"controller\.k"):
+            check("controller.k", True)  # a bool is not a number
+    assert make(True)("controller.k", None) is None
+    with pytest.raises(InputError, match=r"controller\.k = None"):
+        make(False)("controller.k", None)

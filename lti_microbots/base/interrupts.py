@@ -148,7 +148,8 @@ def worker_pool(workers: int) -> ProcessPoolExecutor:
     Parameters
     ----------
     workers : int
-        Number of worker processes (>= 1).
+        Number of worker processes (>= 1); each watches this process and exits
+        when it goes (a killed parent leaves no orphans).
 
     Returns
     -------

@@ -356,6 +356,9 @@ def montecarlo(args) -> int:
 def reproduce(args) -> int:
     """``lti-microbots reproduce [--out DIR] [--json]``: the paper's Figure 2 and Table II.
 
+    Both paper scenarios, their sensitivity, initial-error and stability tables,
+    written under ``--out`` (:func:`~lti_microbots.reports.closed_loop.write_reproduction`).
+
     Parameters
     ----------
     args : argparse.Namespace
@@ -388,6 +391,10 @@ def reproduce(args) -> int:
 @_DOCS
 def compare(args) -> int:
     """``lti-microbots compare SCENARIO [--controller K] [--measure M] [--sample-time TS]``.
+
+    Every (controller, measurement, Ts) cell with the scenario's noise and seed,
+    and once without noise, side by side in one table
+    (:mod:`lti_microbots.studies.comparison`).
 
     Parameters
     ----------
@@ -438,6 +445,9 @@ def compare(args) -> int:
 @_DOCS
 def atlas(args) -> int:
     """``lti-microbots atlas SCENARIO --vary KEY=LO:HI[:N] [...] [--json] [--out DIR]``.
+
+    The design atlas over a grid of scenario keys
+    (:func:`~lti_microbots.studies.atlas.grid_runner.run_atlas`, on ``--workers``).
 
     Parameters
     ----------

@@ -329,8 +329,6 @@ def number_check(unit: str = "", *, minimum: float | None = None, above: float |
     """
 
     def check(key, value):
-        if value is None and optional:
-            return None
         if isinstance(value, bool) or not isinstance(value, (int, float)) or \
                 value != value or value in (float("inf"), float("-inf")):
             raise InputError(key, value, "must be a finite number", unit)
@@ -343,7 +341,7 @@ def number_check(unit: str = "", *, minimum: float | None = None, above: float |
             raise InputError(key, v, f"must be <= {maximum:g}", unit)
         return v
 
-    return check
+    return _none_passes(check) if optional else check
 
 
 def integer_check(*, minimum: int = 1, maximum: int | None = None,
@@ -364,8 +362,6 @@ def integer_check(*, minimum: int = 1, maximum: int | None = None,
     """
 
     def check(key, value):
-        if value is None and optional:
-            return None
         if isinstance(value, bool) or not isinstance(value, int):
             raise InputError(key, value, "must be an integer")
         if value < minimum or (maximum is not None and value > maximum):
@@ -373,7 +369,16 @@ def integer_check(*, minimum: int = 1, maximum: int | None = None,
                              + ("" if maximum is None else f" and <= {maximum}"))
         return int(value)
 
-    return check
+    return _none_passes(check) if optional else check
+
+
+def _none_passes(check: Callable) -> Callable:
+    """``check`` that also accepts None (the kind's default) and returns it."""
+
+    def optional_check(key, value):
+        return None if value is None else check(key, value)
+
+    return optional_check
 
 
 def choice_check(choices: tuple) -> Callable:

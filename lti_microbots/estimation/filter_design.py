@@ -60,6 +60,8 @@ VF_WALK = 1e-3
 class ObserverOptions:
     """The validated ``[observer]`` table of a scenario (None: the default rule).
 
+    From :func:`observer_options`; ``ObserverOptions()`` is the EKF's default design.
+
     Attributes
     ----------
     model : str or None

@@ -154,6 +154,8 @@ class GramianResult:
 class SlidingGramianResult:
     """Gramians over sliding windows ``[t, t + window]`` (each one a :class:`GramianResult`).
 
+    Returned by :func:`~lti_microbots.ltv.gramians.sliding_gramian`.
+
     Attributes
     ----------
     t : numpy.ndarray, shape (N,)

@@ -10,10 +10,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..base.docstrings import Fragments
 from ..base.errors import InputError
 from ..numerics import jets
 
 __all__ = ["silverman_meadows", "observability_matrix_ltv"]
+
+_DOCS = Fragments(jet_errors="""
+    Raises
+    ------
+    InputError
+        If the shapes do not fit or the jets have order ``< n - 1``.""")
 
 
 def _checked_jets(A_jet, other_jet, name):
@@ -40,6 +47,7 @@ def _checked_jets(A_jet, other_jet, name):
     return A_jet, other_jet, n
 
 
+@_DOCS
 def silverman_meadows(A_jet, B_jet) -> np.ndarray:
     """Silverman-Meadows controllability matrix of an LTV pair, exactly.
 
@@ -64,10 +72,7 @@ def silverman_meadows(A_jet, B_jet) -> np.ndarray:
     numpy.ndarray, shape (..., n, n*m)
         ``Gamma(t)``, block ``i`` (columns ``i*m:(i+1)*m``) is ``Gamma_i``.
 
-    Raises
-    ------
-    InputError
-        If the shapes do not fit or the jets have order ``< n - 1``.
+    %(jet_errors)s
     """
     A_jet, B_jet, n = _checked_jets(A_jet, B_jet, "B_jet")
     need = n - 1
@@ -83,6 +88,7 @@ def silverman_meadows(A_jet, B_jet) -> np.ndarray:
     return np.concatenate(blocks, axis=-1)
 
 
+@_DOCS
 def observability_matrix_ltv(A_jet, C_jet) -> np.ndarray:
     """Time-varying observability matrix of an LTV pair, exactly (dual of Silverman-Meadows).
 
@@ -103,10 +109,7 @@ def observability_matrix_ltv(A_jet, C_jet) -> np.ndarray:
     numpy.ndarray, shape (..., n*p, n)
         ``O(t)``, block ``i`` (rows ``i*p:(i+1)*p``) is ``O_i``.
 
-    Raises
-    ------
-    InputError
-        If the shapes do not fit or the jets have order ``< n - 1``.
+    %(jet_errors)s
     """
     A_jet, C_jet, n = _checked_jets(A_jet, C_jet, "C_jet")
     # duality: with Gamma the Silverman-Meadows matrix of (-A^T, C^T),

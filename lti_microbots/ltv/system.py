@@ -477,15 +477,8 @@ class LTVSystem(control.NonlinearIOSystem):
 
     # -- integration ---------------------------------------------------------
 
-    def transition_matrix(
-        self,
-        t0: float,
-        t1,
-        *,
-        rtol: float = 1e-11,
-        atol: float | None = None,
-        ivp_method: str = "DOP853",
-    ) -> np.ndarray:
+    def transition_matrix(self, t0: float, t1, *, rtol: float = 1e-11,
+                          atol: float | None = None, ivp_method: str = "DOP853") -> np.ndarray:
         """State transition matrix ``Phi(t1, t0)`` by integrating ``dPhi/dt = A(t) Phi``.
 
         Parameters

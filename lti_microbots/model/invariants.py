@@ -574,6 +574,9 @@ class MemberCheck:
 class InvariantVerdict:
     """Necessary-condition verdict of the invariants on a state-to-state transfer.
 
+    Returned by :func:`invariant_verdict`; ``"unreachable"`` is a proof, the
+    other verdict proves nothing.
+
     Attributes
     ----------
     verdict : str

@@ -218,7 +218,7 @@ def tracking_text(tracking: dict | None) -> str:
     Parameters
     ----------
     tracking : dict or None
-        From :func:`tracking_summary`.
+        From :func:`tracking_summary` (None: the maneuver was not tracked).
 
     Returns
     -------

@@ -113,7 +113,7 @@ def pointwise_text(d: dict) -> str:
     Parameters
     ----------
     d : dict
-        From :func:`pointwise_dict`.
+        From :func:`pointwise_dict` (or its JSON read back: lists, not arrays).
 
     Returns
     -------

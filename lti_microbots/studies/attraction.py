@@ -213,6 +213,8 @@ def slice_offsets(slice_name: str, gx, gy) -> np.ndarray:
 class ExclusionBound:
     """What the invariant bound says about one start (:func:`convergence_excluded`).
 
+    ``excluded`` is a proof for that start; not excluded proves nothing.
+
     Attributes
     ----------
     excluded : bool
