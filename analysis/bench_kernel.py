@@ -21,6 +21,13 @@ D. N robots: one batch of R runs for N = 2 (sim1, tvlqr along the paper's
 E. One python-control run of the same loop: ``control.input_output_response`` of
    ``closed_loop_system(sim1)`` (LSODA, rtol 1e-8, output on the 1 ms grid), and
    its time over the per-run time of part A's study on the most workers.
+F. The same sampled loop as python-control blocks: ``control.interconnect`` of
+   :mod:`lti_microbots.blocks.sampled`'s plant, controller and saturation (the
+   scheme of part A: backstepping held for 1 ms, the plant's exact step), one
+   ``input_output_response`` of sim1's 5 s, noise free (the noise enters as an
+   input and costs the same at any value); building the blocks timed apart; the
+   largest difference from the engine's run of the same loop; its time over part
+   A's per-run time.
 """
 
 from __future__ import annotations
@@ -197,6 +204,38 @@ def part_e(duration=None):
                     "rtol 1e-8, building the loop included", "seconds": t}
 
 
+def part_f(duration=None):
+    import control
+
+    from lti_microbots.blocks.sampled import (
+        controller_block,
+        sampled_plant_system,
+        sampled_saturation_system,
+    )
+    from lti_microbots.engine.simulation import simulate
+    from lti_microbots.estimation.measurement import measurement_model
+
+    s = _sim1(duration).with_simulation(noise_std=0.0)
+
+    def build():
+        plan = prepare_loop(s)
+        blocks = [sampled_plant_system(s.coefficients, measurement_model("full", 1.0),
+                                       plan.sample_time),
+                  controller_block(plan, inputs=[f"y[{i}]" for i in range(4)]),
+                  sampled_saturation_system(plan.u_max, plan.sample_time)]
+        return plan, control.interconnect(blocks, inputs=[f"w[{i}]" for i in range(4)] + ["vf"],
+                                          outputs=["p1", "p2", "v1", "v2", "u"], name="loop")
+
+    t_build, (plan, loop) = timed(build)
+    t, resp = timed(lambda: control.input_output_response(loop, plan.t, 0.0,
+                                                          np.asarray(s.simulation.x0)))
+    engine = simulate(s, plan=plan)
+    diff = float(np.max(np.abs(resp.outputs[:4].T - engine.x)))
+    return {"what": "input_output_response(interconnect of blocks.sampled: plant, "
+                    f"backstepping, saturation), sim1 {plan.t[-1]:g} s at 1 ms, noise free",
+            "seconds": t, "build_s": t_build, "max_abs_difference_from_engine": diff}
+
+
 def main(argv=None):
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
@@ -224,14 +263,15 @@ def _main(argv=None):
                      ("controllers_batch", lambda: part_b(args.batch, d)),
                      ("rows", lambda: part_d(args.batch, d)),
                      ("study", lambda: part_a(args.runs, args.workers, d)),
-                     ("python_control_run", lambda: part_e(d))):
+                     ("python_control_run", lambda: part_e(d)),
+                     ("python_control_sampled_run", lambda: part_f(d))):
         t0 = time.perf_counter()
         result[name] = fn()
         print(f"{name}: {time.perf_counter() - t0:.1f} s", json.dumps(result[name]), flush=True)
     study = result["study"]
     per_run = study[f"workers_{max(1, args.workers)}_s"] / study["runs"]
-    result["python_control_run"]["over_study_per_run"] = \
-        result["python_control_run"]["seconds"] / per_run
+    for name in ("python_control_run", "python_control_sampled_run"):
+        result[name]["over_study_per_run"] = result[name]["seconds"] / per_run
     result["machine"]["loadavg_at_end"] = list(os.getloadavg())
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -436,6 +436,16 @@ def _kernel_n_and_python_control(k, f) -> list[str]:
             "differ (python-control's is continuous, ours sampled at 1 ms, section 1 (B)): "
             "this is the cost a user pays per run on each route, not a matched-accuracy ratio.",
             ""]
+    if "python_control_sampled_run" in k:
+        e = k["python_control_sampled_run"]
+        lines += [
+            f"* **The same sampled loop in python-control** ({e['what']}): {f(e['seconds'])} s "
+            f"(building the blocks {f(e['build_s'])} s more), equal to the engine's run to "
+            f"{e['max_abs_difference_from_engine']:.1g} (m, m/s); "
+            f"**{e['over_study_per_run']:.0f}x** the per-run time of the study above on the "
+            "most workers (goal: at least 1500x: "
+            f"{'met' if e['over_study_per_run'] >= 1500 else 'not met'}). This is the matched "
+            "ratio: one scheme, the same numbers, two routes.", ""]
     return lines
 
 

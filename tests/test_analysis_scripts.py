@@ -121,6 +121,8 @@ def test_bench_kernel_short(tmp_path):
     assert [rows[f"n{n}"]["completed"] for n in (2, 3, 4)] == [2, 2, 2]
     assert {rows[f"n{n}"]["samples"] for n in (2, 3, 4)} == {101}  # one grid: 0.1 s at 1 ms
     assert res["python_control_run"]["seconds"] > 0
+    sampled = res["python_control_sampled_run"]  # the same sampled loop as python-control blocks
+    assert sampled["max_abs_difference_from_engine"] < 1e-12 and sampled["over_study_per_run"] > 0
 
 
 def test_bench_report_from_the_committed_results(tmp_path):
