@@ -181,3 +181,19 @@ def test_an_optional_check_passes_none_and_checks_the_rest(make, good, bad):
     assert make(True)("controller.k", None) is None
     with pytest.raises(InputError, match=r"controller\.k = None"):
         make(False)("controller.k", None)
+
+
+def test_a_study_batches_a_kind_as_its_registration_says(toy):
+    """The regions-of-attraction study asks the registry, not a list of names, whether a
+    kind's runs share one kernel batch: a new kind with ``batch=False`` runs one at a time."""
+    from lti_microbots.studies.attraction import ControllerSetting
+
+    assert ControllerSetting("tvlqr", "tvlqr").batched
+    assert ControllerSetting("toy", "toy").batched  # registered with the default
+    assert not ControllerSetting("nmpc", "nmpc").batched  # an NLP every step
+    assert not ControllerSetting("toy", "toy", "optimal").batched  # a plan per state
+    unregister_kind("toy")
+    register_kind(ControllerKind("toy", plan_toy, options=(TOY_GAIN,), batch=False))
+    assert not ControllerSetting("toy", "toy").batched
+    with pytest.raises(InputError, match="controller.kind"):
+        ControllerSetting("pid", "pid")

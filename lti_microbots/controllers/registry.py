@@ -140,6 +140,10 @@ class ControllerKind:
     integral : bool
         ``[controller] integral`` (integral action on the mean position error)
         applies to it.
+    batch : bool
+        A study may hand many runs of one plan to the kernel as one batch
+        (False: every step of a run solves an optimization, so a study runs
+        them one at a time, with progress between runs).
     """
 
     name: str
@@ -156,6 +160,7 @@ class ControllerKind:
     summary: Callable | str | None = None
     in_compare: bool = True
     integral: bool = True
+    batch: bool = True
 
     def __post_init__(self):
         object.__setattr__(self, "_resolved", {})  # the resolved string targets (a cache)
@@ -462,5 +467,6 @@ BUILTIN_KINDS = (
         description="receding horizon on the nonlinear model (6): |u| <= u_max, gaps above "
                     "contact (CasADi; [controller] nmpc_* keys)",
         required=("u_max",), options=NMPC_OPTIONS, max_robots=None,
-        runner=f"{_PKG}.nmpc:nmpc_runner", in_compare=False, default_start="optimal"),
+        runner=f"{_PKG}.nmpc:nmpc_runner", in_compare=False, default_start="optimal",
+        batch=False),
 )

@@ -54,6 +54,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..base.errors import ComputationError, InputError
+from ..controllers.registry import get_kind
 from ..engine.verdicts import CONVERGED, CONVERGED_BOUND
 
 __all__ = [
@@ -89,10 +90,7 @@ PLANNING_FAILED = "planning failed"
 STATUSES = ("converged", "not converged", "diverged", "estimator diverged", "contact",
             PLANNING_FAILED, REFUSED)
 
-_KINDS = ("backstepping", "tvlqr", "lqg", "adaptive", "nmpc")
 _STARTS = ("reference", "measured", "optimal")
-#: Kinds run as one batch on one plan (simulate_runs); the rest run one simulate each.
-_BATCHED = ("backstepping", "tvlqr", "lqg", "adaptive")
 
 
 @dataclass(frozen=True)
@@ -125,8 +123,7 @@ class ControllerSetting:
 
     def __post_init__(self):
         """Check the kind, the start, the grid size and the period (InputError naming the key)."""
-        if self.kind not in _KINDS:
-            raise InputError("controller.kind", self.kind, f"must be one of {', '.join(_KINDS)}")
+        get_kind(self.kind)  # a registered kind, or InputError listing them
         if self.start not in _STARTS:
             raise InputError("reference.start", self.start,
                              f"must be one of {', '.join(_STARTS)}")
@@ -138,8 +135,10 @@ class ControllerSetting:
 
     @property
     def batched(self) -> bool:
-        """One plan for the grid, run as one batch (start ``reference``, a batched kind)."""
-        return self.start == "reference" and self.kind in _BATCHED
+        """One plan for the grid, run as one batch: start ``reference`` and a kind whose
+        registration allows batches
+        (:attr:`~lti_microbots.controllers.registry.ControllerKind.batch`)."""
+        return self.start == "reference" and get_kind(self.kind).batch
 
 
 #: The study's controllers: the kinds of Proposition 2 and section 4 of docs/contract.md.
