@@ -197,3 +197,12 @@ def test_a_study_batches_a_kind_as_its_registration_says(toy):
     assert not ControllerSetting("toy", "toy").batched
     with pytest.raises(InputError, match="controller.kind"):
         ControllerSetting("pid", "pid")
+
+
+def test_the_builtin_kind_names_of_the_scenario_layer_match_the_registry():
+    """``scenario.specs.CONTROLLER_KINDS`` (the scenario layer cannot import the
+    registry) names the built-in kinds the registry registers, in its order."""
+    from lti_microbots.controllers.registry import BUILTIN_KINDS
+    from lti_microbots.scenario.specs import CONTROLLER_KINDS
+
+    assert CONTROLLER_KINDS == tuple(k.name for k in BUILTIN_KINDS)

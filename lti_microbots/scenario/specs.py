@@ -88,7 +88,7 @@ class ReferenceSpec:
 
 #: The built-in controller kinds (the paper's backstepping is the default); the registry
 #: (:func:`lti_microbots.controllers.registry.kind_names`) holds every registered kind.
-CONTROLLER_KINDS = ("backstepping", "tvlqr", "lqg", "adaptive")
+CONTROLLER_KINDS = ("backstepping", "tvlqr", "lqg", "adaptive", "nmpc")
 #: Default physical scales of the tvlqr/lqg weights: 1 mm, 10 mm/s, and the input
 #: scale u_max (0.2 T/m without a limit).
 DEFAULT_SCALES = {"position_scale": 1e-3, "velocity_scale": 1e-2, "input_scale": 0.2}
