@@ -65,6 +65,17 @@ def _sim1(duration=None):
     return s if duration is None else s.with_simulation(duration=duration, stats_window=None)
 
 
+def _cpu_model() -> str:
+    """The processor: model name and family (Linux ``/proc/cpuinfo``), or ``platform``'s."""
+    try:
+        info = dict(line.split(":", 1) for line in Path("/proc/cpuinfo").read_text()
+                    .splitlines() if ":" in line)
+        info = {k.strip(): v.strip() for k, v in info.items()}
+        return f"{info.get('model name', '?')} family {info.get('cpu family', '?')}"
+    except OSError:
+        return platform.processor() or "unknown"
+
+
 def timed(fn, repeat=1):
     best, out = None, None
     for _ in range(repeat):
@@ -257,7 +268,8 @@ def _main(argv=None):
                     help="shorten sim1's 5 s horizon [s] (smoke runs; not for the report)")
     args = ap.parse_args(argv)
     d = args.duration
-    result = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+    result = {"machine": {"cpus": os.cpu_count(), "cpu": _cpu_model(),
+                          "python": platform.python_version(),
                           "numpy": np.__version__, "loadavg_at_start": list(os.getloadavg())}}
     for name, fn in (("single_run", lambda: part_c(d)),
                      ("controllers_batch", lambda: part_b(args.batch, d)),

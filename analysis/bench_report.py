@@ -375,7 +375,9 @@ def _main(argv=None):
         lines += [
             "## 5. The kernel: study size, controllers, fast path", "",
             f"Measured by `python analysis/bench_kernel.py` (load average "
-            f"{k['machine']['loadavg_at_start'][0]:.1f} at the start).", "",
+            f"{k['machine']['loadavg_at_start'][0]:.1f} at the start"
+            + (f"; {k['machine']['cpu']}, {k['machine']['cpus']} cores" if "cpu" in k["machine"]
+               else "") + ").", "",
             f"* **{st['runs']} noisy sim1 runs** (study API, 5 % spread, 5 s at 1 ms): "
             f"{f(st['workers_1_s'])} s in 1 process, **{f(st[f'workers_{w}_s'])} s with {w} "
             f"workers** (goal: under 30 s on this 2-core machine; "
