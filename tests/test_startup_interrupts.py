@@ -45,13 +45,20 @@ def _caught(pid: int, signum: int) -> bool:
     return False
 
 
-def _interrupt(argv: list[str], delay: float, signum: int, tmp: Path) -> tuple[int, str, float]:
+def _sigint(disposition):
+    """A ``preexec_fn`` giving the child SIGINT's ``disposition``: the tests do not inherit
+    the runner's (a suite started under ``nohup`` or with ``&`` ignores SIGINT)."""
+    return lambda: signal.signal(signal.SIGINT, disposition)
+
+
+def _interrupt(argv: list[str], delay: float, signum: int, tmp: Path, *,
+               sigint=signal.SIG_DFL) -> tuple[int, str, float]:
     """Start ``argv``, wait until its handler is in, then ``delay`` s; send ``signum``."""
     env = {**os.environ, "MPLBACKEND": "Agg"}
     env.pop("LTI_MICROBOTS_DEBUG", None)
     start = time.monotonic()
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            cwd=tmp, env=env)
+                            cwd=tmp, env=env, preexec_fn=_sigint(sigint))
     try:
         while not _caught(proc.pid, signal.SIGTERM):
             if proc.poll() is not None or time.monotonic() - start > 60:
@@ -110,6 +117,18 @@ def test_python_dash_m_is_guarded_too(tmp_path, delay):
     code, err, _ = _interrupt([sys.executable, "-m", "lti_microbots", "controllability", "sim2"],
                               delay, signal.SIGINT, tmp_path)
     _check(code, err, signal.SIGINT, f"python -m, {delay} s after the handler")
+
+
+@pytest.mark.parametrize("delay", (0.0, 1.5))
+def test_an_inherited_ignored_sigint_stays_ignored(tmp_path, delay):
+    """Started with SIGINT ignored (``nohup``, ``&`` in a script), the command ignores it in
+    its start-up and in its work alike (it used to catch it once ``main`` ran), and ends
+    as usual; SIGTERM still ends it with one line and 143."""
+    argv = [EXE, "plan", "sim2", "--out", str(tmp_path / "o")]
+    code, err, ready = _interrupt(argv, delay, signal.SIGINT, tmp_path, sigint=signal.SIG_IGN)
+    assert code == 0 and "interrupted" not in err, (delay, ready, code, err)
+    code, err, _ = _interrupt(argv, delay, signal.SIGTERM, tmp_path, sigint=signal.SIG_IGN)
+    _check(code, err, signal.SIGTERM, f"plan, SIGINT ignored, SIGTERM {delay} s after")
 
 
 def test_the_entry_module_imports_only_the_standard_library():

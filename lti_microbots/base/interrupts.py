@@ -98,6 +98,9 @@ def _unraisable(hook):
 def terminate_as_exception():
     """Within the block SIGINT raises KeyboardInterrupt and SIGTERM :class:`Terminated`.
 
+    A signal that is ignored when the block starts (SIG_IGN inherited from the
+    parent: ``nohup``, a background job of a non-interactive shell) stays ignored.
+
     Both are recorded for :func:`received`, also when they fire inside a
     finalizer (where the interpreter drops them); such a dropped one prints
     nothing. Outside the main thread (where handlers cannot be installed) the
@@ -115,7 +118,10 @@ def terminate_as_exception():
     import sys
 
     _OWNER[:] = [os.getpid()]
-    previous = {s: signal.signal(s, _raise_for) for s in (signal.SIGINT, signal.SIGTERM)}
+    # an ignored signal stays ignored (as at start-up, and as Python itself does): a
+    # command started under nohup or in the background of a shell keeps ignoring Ctrl-C
+    previous = {s: signal.signal(s, _raise_for) for s in (signal.SIGINT, signal.SIGTERM)
+                if signal.getsignal(s) is not signal.SIG_IGN}
     hook, sys.unraisablehook = sys.unraisablehook, _unraisable(sys.unraisablehook)
     try:
         yield
