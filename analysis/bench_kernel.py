@@ -21,8 +21,9 @@ D. N robots: one batch of R runs for N = 2 (sim1, tvlqr along the paper's
 E. One python-control run of the same loop: ``control.input_output_response`` of
    ``closed_loop_system(sim1)`` (LSODA, rtol 1e-8, output on the 1 ms grid), and
    its time over the per-run time of part A's study on the most workers.
-F. The same sampled loop as python-control blocks: ``control.interconnect`` of
-   :mod:`lti_microbots.blocks.sampled`'s plant, controller and saturation (the
+F. The same sampled loop as python-control blocks:
+   :func:`lti_microbots.blocks.sampled.state_feedback_loop_system` (plant, controller and
+   saturation joined by ``control.interconnect``; the
    scheme of part A: backstepping held for 1 ms, the plant's exact step), one
    ``input_output_response`` of sim1's 5 s, noise free (the noise enters as an
    input and costs the same at any value); building the blocks timed apart; the
@@ -218,31 +219,21 @@ def part_e(duration=None):
 def part_f(duration=None):
     import control
 
-    from lti_microbots.blocks.sampled import (
-        controller_block,
-        sampled_plant_system,
-        sampled_saturation_system,
-    )
+    from lti_microbots.blocks.sampled import state_feedback_loop_system
     from lti_microbots.engine.simulation import simulate
-    from lti_microbots.estimation.measurement import measurement_model
 
     s = _sim1(duration).with_simulation(noise_std=0.0)
 
     def build():
         plan = prepare_loop(s)
-        blocks = [sampled_plant_system(s.coefficients, measurement_model("full", 1.0),
-                                       plan.sample_time),
-                  controller_block(plan, inputs=[f"y[{i}]" for i in range(4)]),
-                  sampled_saturation_system(plan.u_max, plan.sample_time)]
-        return plan, control.interconnect(blocks, inputs=[f"w[{i}]" for i in range(4)] + ["vf"],
-                                          outputs=["p1", "p2", "v1", "v2", "u"], name="loop")
+        return plan, *state_feedback_loop_system(plan, s.coefficients)
 
-    t_build, (plan, loop) = timed(build)
-    t, resp = timed(lambda: control.input_output_response(loop, plan.t, 0.0,
-                                                          np.asarray(s.simulation.x0)))
+    t_build, (plan, loop, x0_of) = timed(build)
+    t, resp = timed(lambda: control.input_output_response(
+        loop, plan.t, 0.0, x0_of(s.simulation.x0)))
     engine = simulate(s, plan=plan)
     diff = float(np.max(np.abs(resp.outputs[:4].T - engine.x)))
-    return {"what": "input_output_response(interconnect of blocks.sampled: plant, "
+    return {"what": "input_output_response(blocks.sampled.state_feedback_loop_system: plant, "
                     f"backstepping, saturation), sim1 {plan.t[-1]:g} s at 1 ms, noise free",
             "seconds": t, "build_s": t_build, "max_abs_difference_from_engine": diff}
 
