@@ -275,7 +275,7 @@ def test_contact_in_a_batch_stops_only_that_run():
     alone = loop(plan, c, x0[1:2], noise[1:2], contact_distance=c.contact_distance,
                  lanes="float")
     assert batch.alive_until[1] == alone.alive_until[0]
-    assert abs(batch.contact_time[1] - alone.contact_time[0]) < 1e-12
+    assert batch.contact_time[1] == alone.contact_time[0]  # one batched locator: bit for bit
     for r in (0, 2):
         single = loop(plan, c, x0[r:r + 1], noise[r:r + 1], lanes="float")
         assert_allclose(batch.x[r], single.x[0], rtol=1e-13, atol=1e-18)

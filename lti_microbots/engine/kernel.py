@@ -46,13 +46,14 @@ same code runs on both; tests check that they agree.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from operator import add
 
 import numpy as np
 
 from ..base.errors import InputError
-from ..model.held import locate_contact
+from ..model.contact import locate_contacts
 from ..model.stepping import FEW_RUNS, ETDStepper, saturate
 from . import compiled
 
@@ -303,11 +304,12 @@ class _Loop:
             _arg(self.contact), xs, xh, u_cmd, u_app, sat, stop)
         self.reached = np.full(R, T, int)
         self.t_contact, self.g_contact = np.full(R, np.nan), np.full(R, np.nan)
-        self.status = ["completed"] * R
+        self.status, self.stops = ["completed"] * R, []
         for r in np.flatnonzero(stop >= 0):
             k = int(stop[r])
             self._stop(r, xs[r, k], float(u_app[r, k]), k, None if accel is None else acc[r, k])
             self.reached[r] = k + 1
+        self._locate_stops()
         return _finished(LoopOutput(self.t, xs, xh, None, u_cmd, u_app, sat, self.reached,
                                     self.t_contact, self.g_contact, tuple(self.status)))
 
@@ -329,7 +331,7 @@ class _Loop:
         self.alive = np.ones(R, bool)
         self.reached = np.full(R, T, int)
         self.t_contact, self.g_contact = np.full(R, np.nan), np.full(R, np.nan)
-        self.status = ["completed"] * R
+        self.status, self.stops = ["completed"] * R, []
         self.pending = {}
         with np.errstate(all="ignore"):
             for k in range(T):
@@ -349,6 +351,7 @@ class _Loop:
                 lane = self._advance(k, lane, u_a)
                 if lane is None:
                     break
+        self._locate_stops()
         return rec.output(self.t, self.reached, self.t_contact, self.g_contact,
                           tuple(self.status))
 
@@ -421,25 +424,43 @@ class _Loop:
         return new
 
     def _stop(self, r, x_start, u, k, w):
-        """Record why run ``r`` stops in [t_k, t_k + Ts): the exact contact, or a state that
-        the step could not keep admissible (not finite, or a gap below contact without an
-        exact contact in the period)."""
-        t_k, contact = self.t[k], self.contact[r]
-        vf = self.vf if np.ndim(self.vf) == 0 else float(self.vf[r])
-        finite = np.all(np.isfinite(x_start)) and np.isfinite(u) and (
-            w is None or np.all(np.isfinite(w)))
-        # a non-finite input or acceleration has no contact to locate (and would hang solve_ivp)
-        tc = locate_contact(self.plant.row_params(r), x_start, u, t_k, self.ts, contact, vf,
-                            w) if finite else None
-        if tc is not None:
-            x = np.asarray(x_start, float)
-            pair = int(np.argmin(x[: self.N - 1] - x[1:self.N] - contact))
-            self.t_contact[r], self.g_contact[r] = tc, contact[pair]
-            self.status[r] = f"contact at t = {tc:.6g} s"
-        else:
-            self.status[r] = (f"the state left the admissible set (not finite, or a gap at or "
-                              f"below contact) between t = {t_k:.6g} and {t_k + self.ts:.6g} s "
-                              "without an exact contact")
+        """Run ``r`` stops in [t_k, t_k + Ts): kept until :meth:`_locate_stops`, which
+        locates every stopped run's contact in one batch."""
+        self.stops.append((r, np.asarray(x_start, float), float(u), k,
+                           None if w is None else np.asarray(w, float)))
+
+    def _locate_stops(self):
+        """Record why each stopped run stopped: the exact contact, or a state that the step
+        could not keep admissible (not finite, or a gap below contact without an exact
+        contact in the period)."""
+        stops, self.stops = self.stops, []
+        # a non-finite input or acceleration has no contact to locate
+        finite = [bool(np.all(np.isfinite(x)) and np.isfinite(u)
+                       and (w is None or np.all(np.isfinite(w)))) for _, x, u, _, w in stops]
+        located = [s for s, ok in zip(stops, finite, strict=True) if ok]
+        times = pairs = ()
+        if located:
+            rows = np.array([s[0] for s in located])
+            plant = rows if self.plant.plants > 1 else np.zeros_like(rows)
+            vf = self.vf if np.ndim(self.vf) == 0 else np.asarray(self.vf, float)[rows]
+            w = None if located[0][4] is None else np.array([s[4] for s in located])
+            found = locate_contacts(
+                {"a": self.plant.a[plant], "alpha": self.plant.alpha[plant],
+                 "e_matrix": self.plant.e[plant]}, np.array([s[1] for s in located]),
+                np.array([s[2] for s in located]), self.t[[s[3] for s in located]], self.ts,
+                self.contact[rows], vf, w)
+            times, pairs = found.time.tolist(), found.pair.tolist()
+        results = iter(zip(times, pairs, strict=True))
+        for (r, _, _, k, _), ok in zip(stops, finite, strict=True):
+            tc, pair = next(results) if ok else (math.nan, -1)
+            t_k = self.t[k]
+            if not math.isnan(tc):
+                self.t_contact[r], self.g_contact[r] = tc, self.contact[r, pair]
+                self.status[r] = f"contact at t = {tc:.6g} s"
+            else:
+                self.status[r] = (f"the state left the admissible set (not finite, or a gap "
+                                  f"at or below contact) between t = {t_k:.6g} and "
+                                  f"{t_k + self.ts:.6g} s without an exact contact")
 
 
 class _ListRecorder:

@@ -8,7 +8,9 @@ modules.
 from ..base.lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
-    "held": ("plant_arrays", "held_rhs", "HeldRun", "integrate_held", "locate_contact"),
+    "arrays": ("plant_arrays",),
+    "contact": ("ContactTimes", "locate_contacts", "locate_contact"),
+    "held": ("held_rhs", "HeldRun", "integrate_held"),
     "invariants": (
         "InputFreeFamily", "input_free_family", "q_coordinates", "pair_weights",
         "invariant_values", "invariant_rates", "pair_invariant", "pair_invariant_rate",

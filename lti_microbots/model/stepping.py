@@ -6,9 +6,9 @@
   runs): the same code on both;
 * :func:`saturate`: the actuator limit of Section VI.
 
-The exact contact location and the held-input integration by ``solve_ivp``
-are :mod:`lti_microbots.model.held`; :func:`locate_contact` is re-exported
-here. The closed loop that uses these steps is
+The exact contact location is :mod:`lti_microbots.model.contact`
+(:func:`locate_contact` is re-exported here), the held-input integration by
+``solve_ivp`` :mod:`lti_microbots.model.held`. The closed loop that uses these steps is
 :func:`lti_microbots.engine.kernel.run_loop`.
 """
 
@@ -20,7 +20,8 @@ import numpy as np
 
 from ..base.errors import InputError
 from ..numerics.expm import expm_batch, phi_functions
-from .held import locate_contact, plant_arrays
+from .arrays import plant_arrays
+from .contact import locate_contact
 
 __all__ = ["ETDStepper", "FEW_RUNS", "saturate"]
 
@@ -29,7 +30,7 @@ __all__ = ["ETDStepper", "FEW_RUNS", "saturate"]
 #: the arrays' gain below it.
 FEW_RUNS = 16
 
-# expm_batch (numerics.expm) and locate_contact (model.held) stay importable from here
+# expm_batch (numerics.expm) and locate_contact (model.contact) stay importable from here
 _REEXPORTED = (expm_batch, locate_contact)
 
 #: The scheme's matrices, each reduced to a robot's position-from-velocity (pv) and
@@ -55,7 +56,7 @@ class ETDStepper:
     Parameters
     ----------
     params : Coefficients, RowCoefficients or mapping
-        A plant or a batch of plants (:func:`lti_microbots.model.held.plant_arrays`).
+        A plant or a batch of plants (:func:`lti_microbots.model.arrays.plant_arrays`).
     h : float
         Step [s].
 
