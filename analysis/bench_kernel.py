@@ -1,7 +1,8 @@
 """Benchmark of the closed-loop kernel: study sizes and controllers, measured side by side.
 
 Writes ``reports/performance/kernel.json`` (read by ``analysis/bench_report.py``).
-Run: ``python analysis/bench_kernel.py [--runs N] [--batch N] [--workers N]``.
+Run: ``python analysis/bench_kernel.py [--runs N] [--batch N] [--workers N]
+[--contact-runs N]``.
 
 A. The Monte Carlo study API on sim1 (5 s at 1 ms, noise 0.1 mm / 0.1 mm/s, 5 %
    spread), 10^4 runs by default, 1 process and 2 worker processes.
@@ -29,6 +30,12 @@ F. The same sampled loop as python-control blocks:
    input and costs the same at any value); building the blocks timed apart; the
    largest difference from the engine's run of the same loop; its time over part
    A's per-run time.
+G. Exact contact location: the contact times of R = 400 sim1 states closing at up to
+   1 m/s within 1 ms (the kind of stop a Monte Carlo study has hundreds of), located
+   in one batch by :func:`lti_microbots.model.contact.locate_contacts` and one at a
+   time by ``solve_ivp``'s DOP853 events
+   (:func:`lti_microbots.model.held.integrate_held`), side by side; their largest
+   difference.
 """
 
 from __future__ import annotations
@@ -238,6 +245,35 @@ def part_f(duration=None):
             "seconds": t, "build_s": t_build, "max_abs_difference_from_engine": diff}
 
 
+def part_g(runs=400):
+    from lti_microbots.model.contact import locate_contacts
+    from lti_microbots.model.held import integrate_held
+
+    c = load_scenario("sim1").coefficients
+    cd = c.contact_distance
+    rng = np.random.default_rng(0)
+    gaps = cd * (1.0 + rng.uniform(0.05, 0.6, runs))
+    x = np.stack([np.full(runs, 0.02), 0.02 - gaps, -rng.uniform(0.0, 1.0, runs),
+                  rng.uniform(-0.5, 0.5, runs)], axis=1)
+    u, t0, h = rng.uniform(-0.2, 0.2, runs), rng.uniform(0.0, 5.0, runs), 1e-3
+    t_batch, got = timed(lambda: locate_contacts(c, x, u, t0, h, cd))
+
+    def one_by_one():
+        return np.array([np.nan if (tc := integrate_held(
+            c, x[r], [t0[r], t0[r] + h], [u[r]], contact=cd).contact_time) is None else tc
+            for r in range(runs)])
+
+    t_single, want = timed(one_by_one)
+    touched = ~np.isnan(want)
+    same = bool(np.array_equal(touched, ~np.isnan(got.time)))
+    return {"what": f"{runs} sim1 states closing, 1 ms period", "runs": runs,
+            "touched": int(touched.sum()), "batch_s": t_batch, "solve_ivp_s": t_single,
+            "solve_ivp_over_batch": t_single / t_batch,
+            "per_run_batch_ms": 1e3 * t_batch / runs, "per_run_solve_ivp_ms": 1e3 * t_single / runs,
+            "same_runs_touch": same,
+            "max_abs_difference_s": float(np.max(np.abs(got.time[touched] - want[touched])))}
+
+
 def main(argv=None):
     """Run the script with ``argv`` (default ``sys.argv[1:]``); the files it writes name it.
 
@@ -254,6 +290,8 @@ def _main(argv=None):
     ap.add_argument("--runs", type=int, default=10000)
     ap.add_argument("--batch", type=int, default=1000)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--contact-runs", type=int, default=400,
+                    help="states whose contact part G locates")
     ap.add_argument("--out", default=str(ROOT / "reports" / "performance" / "kernel.json"))
     ap.add_argument("--duration", type=float, default=None,
                     help="shorten sim1's 5 s horizon [s] (smoke runs; not for the report)")
@@ -267,7 +305,8 @@ def _main(argv=None):
                      ("rows", lambda: part_d(args.batch, d)),
                      ("study", lambda: part_a(args.runs, args.workers, d)),
                      ("python_control_run", lambda: part_e(d)),
-                     ("python_control_sampled_run", lambda: part_f(d))):
+                     ("python_control_sampled_run", lambda: part_f(d)),
+                     ("contact_location", lambda: part_g(args.contact_runs))):
         t0 = time.perf_counter()
         result[name] = fn()
         print(f"{name}: {time.perf_counter() - t0:.1f} s", json.dumps(result[name]), flush=True)

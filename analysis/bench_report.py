@@ -367,7 +367,7 @@ def _main(argv=None):
         "the latter: basic operations, rounded alike on floats, arrays and compiled code, so "
         "one run's numbers are the same on every path to the last bit);",
         f"* `ETDStepper(params)` for {c['runs']} distinct plants: {f(c['etd_stepper_init_s'])} s "
-        "(a batched 16 x 16 `expm`); exact contact location about 8 ms per touching run.", ""]
+        "(a batched 16 x 16 `expm`)" + _contact_clause(_load("kernel", perf)) + ".", ""]
     k = _load("kernel", perf)
     if k:
         st, cb, sr = k["study"], k["controllers_batch"], k["single_run"]
@@ -396,6 +396,19 @@ def _main(argv=None):
     write_text(Path(args.out), "\n".join(lines) + "\n")
     print(f"wrote {args.out}")
     return 0
+
+
+def _contact_clause(k) -> str:
+    """Exact contact location, batched against solve_ivp one run at a time (kernel.json G)."""
+    if not k or "contact_location" not in k:
+        return ""
+    g = k["contact_location"]
+    return (f"; exact contact location of {g['runs']} stopped runs ({g['what']}; "
+            f"{g['touched']} touch) {f(g['per_run_batch_ms'])} ms per run in one batch "
+            f"(`model.contact`) against {f(g['per_run_solve_ivp_ms'])} ms one at a time by "
+            f"`solve_ivp` events ({g['solve_ivp_over_batch']:.0f}x), "
+            + ("the same runs touching" if g["same_runs_touch"] else "NOT the same runs touching")
+            + f", times within {g['max_abs_difference_s']:.1g} s")
 
 
 def _compiled_lines(cb, sr, f) -> list[str]:

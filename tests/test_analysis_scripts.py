@@ -112,7 +112,8 @@ def test_bench_engine_tiny(tmp_path):
 def test_bench_kernel_short(tmp_path):
     out = tmp_path / "kernel.json"
     res = _load("bench_kernel").main(["--runs", "4", "--batch", "2", "--workers", "1",
-                                      "--duration", "0.1", "--out", str(out)])
+                                      "--duration", "0.1", "--contact-runs", "12",
+                                      "--out", str(out)])
     assert json.loads(out.read_text())["study"]["runs"] == 4
     assert res["single_run"]["max_abs_difference_m"] < 1e-12  # float lanes = array lanes
     assert res["controllers_batch"]["backstepping"]["completed"] == 2
@@ -123,6 +124,9 @@ def test_bench_kernel_short(tmp_path):
     assert res["python_control_run"]["seconds"] > 0
     sampled = res["python_control_sampled_run"]  # the same sampled loop as python-control blocks
     assert sampled["max_abs_difference_from_engine"] < 1e-12 and sampled["over_study_per_run"] > 0
+    contact = res["contact_location"]  # batched contact location against solve_ivp's events
+    assert contact["touched"] > 0 and contact["same_runs_touch"]
+    assert contact["max_abs_difference_s"] < 1e-12
 
 
 def test_bench_report_from_the_committed_results(tmp_path):
