@@ -446,10 +446,9 @@ def _kernel_n_and_python_control(k, f) -> list[str]:
         lines += [
             f"* **One python-control run** ({e['what']}): {f(e['seconds'])} s, "
             f"**{e['over_study_per_run']:.0f}x** the per-run time of the study above on the "
-            f"most workers (goal: at least 1500x: "
-            f"{'met' if e['over_study_per_run'] >= 1500 else 'not met'}). The two loops "
-            "differ (python-control's is continuous, ours sampled at 1 ms, section 1 (B)): "
-            "this is the cost a user pays per run on each route, not a matched-accuracy ratio.",
+            "most workers. The two loops differ (python-control's is continuous, ours sampled "
+            "at 1 ms, section 1 (B)): this is the cost a user pays per run on each route, not "
+            "the same loop, so issue 18's 1500x goal is judged on the next line.",
             ""]
     if "python_control_sampled_run" in k:
         e = k["python_control_sampled_run"]
