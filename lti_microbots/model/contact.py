@@ -51,18 +51,21 @@ _EPS = float(np.finfo(float).eps)
 _ROOT_ITERATIONS = 100
 
 
+_TABLEAU = {}
+
+
 def _tableau():
-    """DOP853's stages: for each stage the nonzero ``(j, A[s, j])``; B, E3, E5 likewise."""
-    from scipy.integrate._ivp import dop853_coefficients as d
+    """DOP853's stages: for each stage the nonzero ``(j, A[s, j])``; B, E3, E5 likewise
+    (read from scipy once, on first use: importing this module imports no scipy)."""
+    if not _TABLEAU:
+        from scipy.integrate._ivp import dop853_coefficients as d
 
-    def nonzero(row):
-        return tuple((j, float(v)) for j, v in enumerate(row) if v != 0.0)
+        def nonzero(row):
+            return tuple((j, float(v)) for j, v in enumerate(row) if v != 0.0)
 
-    stages = tuple(nonzero(d.A[s, :s]) for s in range(1, d.N_STAGES))
-    return stages, nonzero(d.B), nonzero(d.E3), nonzero(d.E5)
-
-
-_STAGES, _B, _E3, _E5 = _tableau()
+        _TABLEAU.update(stages=tuple(nonzero(d.A[s, :s]) for s in range(1, d.N_STAGES)),
+                        B=nonzero(d.B), E3=nonzero(d.E3), E5=nonzero(d.E5))
+    return _TABLEAU
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,10 +126,11 @@ def _combine(K, coefficients):
 
 def _step(plants, y, f, h):
     """One DOP853 step of length ``h`` (m,) from ``y`` with ``f = rhs(y)``: y_new, f_new, K."""
+    tab = _tableau()
     K = [f]
-    for row in _STAGES:
+    for row in tab["stages"]:
         K.append(plants.rhs(y + _combine(K, row) * h))
-    y_new = y + h * _combine(K, _B)
+    y_new = y + h * _combine(K, tab["B"])
     f_new = plants.rhs(y_new)
     K.append(f_new)
     return y_new, f_new, K
@@ -147,8 +151,9 @@ def _sum_squares(z):
 
 def _error_norm(K, h, scale):
     """scipy's DOP853 error norm (its 5th- and 3rd-order estimates), run by run."""
-    n5 = _sum_squares(_combine(K, _E5) / scale)
-    n3 = _sum_squares(_combine(K, _E3) / scale)
+    tab = _tableau()
+    n5 = _sum_squares(_combine(K, tab["E5"]) / scale)
+    n3 = _sum_squares(_combine(K, tab["E3"]) / scale)
     denom = n5 + 0.01 * n3
     with np.errstate(invalid="ignore", divide="ignore"):
         err = np.abs(h) * n5 / np.sqrt(denom * scale.shape[0])
