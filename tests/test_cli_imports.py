@@ -101,6 +101,19 @@ def test_controllability_imports_no_python_control():
     assert "scipy.signal" not in got["loaded"] and "matplotlib" not in got["loaded"]
 
 
+@pytest.mark.slow
+def test_plan_of_a_row_imports_no_python_control():
+    """``plan`` of a row (IPOPT, the reachability test, the Gramian along the maneuver)
+    reads the linearization from LTVMatrices, not from a python-control block: python-control
+    (about 2 s of its start) stays unimported."""
+    from pathlib import Path
+
+    row3 = Path(__file__).resolve().parents[1] / "analysis" / "scenarios" / "row3.toml"
+    got = _loaded("plan", str(row3), "--json", "--points", "11")
+    assert got["code"] == 0
+    assert "control" not in got["loaded"] and "scipy.signal" not in got["loaded"]
+
+
 def test_reference_matrices_are_the_blocks_bit_for_bit():
     """The Gramian of ReferenceMatrices equals the Gramian of the LTVSystem block of
     linearize_reference, bit for bit (the same A(t), B, C)."""

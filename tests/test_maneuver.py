@@ -172,6 +172,26 @@ def test_ltv_jets_against_finite_differences(plan):
     assert np.all(B_jet[1:] == 0)
 
 
+@pytest.mark.parametrize("coordinates", ["state", "row"])
+def test_maneuver_matrices_are_the_blocks_bit_for_bit(plan, coordinates):
+    """maneuver_matrices (no python-control) gives maneuver_ltv's A(t), B, jets and
+    Gramian, bit for bit."""
+    from lti_microbots.ltv.gramians import controllability_gramian
+
+    light = ml.maneuver_matrices(plan, coordinates=coordinates)
+    block = ml.maneuver_ltv(plan, coordinates=coordinates)
+    t = np.linspace(0.05, 0.95, 5)
+    assert np.array_equal(light.A(t), block.A(t)) and np.array_equal(light.B(t), block.B(t))
+    assert np.array_equal(light.A(0.31), block.A(0.31))
+    for a, b in zip(light.jets(t, 3), block.jets(t, 3), strict=True):
+        assert np.array_equal(a, b)
+    g = [controllability_gramian(s, 0.0, 1.0, rtol=1e-9, ivp_method="DOP853").eigenvalues
+         for s in (light, block)]
+    assert np.array_equal(g[0], g[1]) and np.all(g[0] > 0)
+    with pytest.raises(InputError, match="coordinates"):
+        ml.maneuver_matrices(plan, coordinates="polar")
+
+
 def test_row_coordinates_keep_the_system():
     T = ml.row_coordinates(4)
     x = np.array([1.0, 0.2, -0.5, -2.0, 0.1, 0.0, 0.3, -0.1])

@@ -33,5 +33,6 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "steering": ("MinimumEnergyInput", "minimum_energy_input", "SOLVE_LIMIT", "DEFAULT_TOL"),
     "symbolic": ("SymbolicJet", "as_matrix", "ltv_from_matrices", "ltv_from_model"),
     "silverman": ("silverman_meadows", "observability_matrix_ltv"),
+    "matrices": ("LTVMatrices",),
     "system": ("LTVSystem",),
 }, former="ltv")

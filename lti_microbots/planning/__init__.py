@@ -14,7 +14,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     ),
     "maneuver": ("ManeuverPlan", "plan_maneuver", "maneuver_from_input", "reference_segments"),
     "maneuver_linearization": (
-        "ManeuverControllability", "maneuver_ltv", "maneuver_controllability",
+        "ManeuverControllability", "maneuver_ltv", "maneuver_matrices", "maneuver_controllability",
         "RESOLVED_AGREEMENT", "row_coordinates", "row_scales", "state_scales",
     ),
     "optimal": (

@@ -15,17 +15,23 @@ are :func:`row_coordinates` and :func:`row_scales`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..base.errors import InputError
-from ..ltv.system import LTVSystem, silverman_meadows
+from ..ltv.matrices import LTVMatrices
+from ..ltv.silverman import silverman_meadows
 from ..model import row as rowmod
 from .maneuver import ManeuverPlan
+
+if TYPE_CHECKING:
+    from ..ltv.system import LTVSystem
 
 __all__ = [
     "ManeuverControllability",
     "maneuver_ltv",
+    "maneuver_matrices",
     "maneuver_controllability",
     "RESOLVED_AGREEMENT",
     "row_coordinates",
@@ -121,6 +127,43 @@ def maneuver_ltv(plan: ManeuverPlan, *, name: str = "row_ltv",
     InputError
         ``coordinates`` is neither ``"state"`` nor ``"row"``.
     """
+    from ..ltv.system import LTVSystem  # python-control: only for the block
+
+    A, B, jet, names = _maneuver_matrices(plan, coordinates)
+    return LTVSystem(A, B, jet=jet, inputs=["du"], outputs=names, states=names, name=name)
+
+
+def maneuver_matrices(plan: ManeuverPlan, *, coordinates: str = "state") -> LTVMatrices:
+    """The matrices of :func:`maneuver_ltv` without the python-control block.
+
+    The same ``A(t)``, ``B`` and jets (the same numbers), as an
+    :class:`~lti_microbots.ltv.matrices.LTVMatrices`: what the Gramians and
+    Silverman-Meadows read, without importing python-control.
+
+    Parameters
+    ----------
+    plan : ManeuverPlan
+        The planned maneuver (its exact reference and input).
+    coordinates : {"state", "row"}, optional
+        ``"state"`` (default): ``[p; v]``; ``"row"``: ``z = T x``.
+
+    Returns
+    -------
+    lti_microbots.ltv.matrices.LTVMatrices
+        ``A(t)`` (2N, 2N), ``B`` (2N, 1) and their jets.
+
+    Raises
+    ------
+    InputError
+        ``coordinates`` is neither ``"state"`` nor ``"row"``.
+    """
+    A, B, jet, names = _maneuver_matrices(plan, coordinates)
+    return LTVMatrices(A, B, jet=jet, inputs=["du"], outputs=names, states=names,
+                       name=f"maneuver ({coordinates} coordinates)")
+
+
+def _maneuver_matrices(plan: ManeuverPlan, coordinates: str):
+    """``A(t)``, ``B``, ``jet(t, k)`` and the state names of the linearization."""
     c = plan.coefficients
     n = c.n_robots
     if coordinates not in ("state", "row"):
@@ -165,7 +208,7 @@ def maneuver_ltv(plan: ManeuverPlan, *, name: str = "row_ltv",
     names = ([f"d{s}" for s in rowmod.state_names(n)] if coordinates == "state" else
              ["dmean_p"] + [f"dgap{i + 1}" for i in range(n - 1)] + ["dmean_v"]
              + [f"dgap{i + 1}_rate" for i in range(n - 1)])
-    return LTVSystem(A, B, jet=jet, inputs=["du"], outputs=names, states=names, name=name)
+    return A, B, jet, names
 
 
 @dataclass(frozen=True, eq=False)
@@ -281,7 +324,7 @@ def maneuver_controllability(plan: ManeuverPlan, *, sm_points_per_interval: int 
 
     c = plan.coefficients
     n = c.n_robots
-    sys = maneuver_ltv(plan, coordinates="row")
+    sys = maneuver_matrices(plan, coordinates="row")
     s = row_scales(n)
     t0 = 0.0 if t0 is None else float(t0)
     t1 = plan.duration if t1 is None else float(t1)
@@ -308,7 +351,7 @@ def maneuver_controllability(plan: ManeuverPlan, *, sm_points_per_interval: int 
     # Gamma in row coordinates, and again from the plain-state jets (Gamma_z = T Gamma_x):
     # their difference is the rounding error of the recursion, measured
     gamma = silverman_meadows(A_jet, B_jet)
-    plain = maneuver_ltv(plan, coordinates="state")
+    plain = maneuver_matrices(plan, coordinates="state")
     gamma_x = row_coordinates(n) @ silverman_meadows(*plain.jets(ts, 2 * n - 1))
     tau = 1.0 / float(np.mean(c.a))
     col = (tau ** np.arange(2 * n))[None, :]
