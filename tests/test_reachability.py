@@ -83,6 +83,18 @@ def test_reachable_join_with_its_minimum_time():
     assert v.minimum.infeasible_time < v.minimum_time <= v.minimum.infeasible_time + 0.02
 
 
+def test_a_warm_start_reaches_the_same_plan():
+    """Started from a met plan's input (what ``plan`` passes from the maneuver planner), the
+    fixed-horizon solve finds the same optimum as from zero, in fewer iterations."""
+    p = _join("sim1", 0.5)
+    cold = reachability(p, search_minimum_time=False)
+    warm = reachability(p, search_minimum_time=False, initial_guess=cold.plan.u)
+    assert cold.verdict == warm.verdict == "reachable"
+    assert warm.plan.energy == pytest.approx(cold.plan.energy, rel=1e-8)
+    np.testing.assert_allclose(warm.plan.u, cold.plan.u, rtol=0, atol=1e-6)  # T/m
+    assert warm.plan.iterations < cold.plan.iterations
+
+
 def test_unfound_join_is_undecided_with_the_closest_approach():
     v = reachability(_join("sim2", 1.0))
     assert v.verdict == "undecided" and "Infeasible_Problem_Detected" in v.reason

@@ -178,7 +178,8 @@ def _closest(problem, plan, **solve_options):
 
 def reachability(problem: OptimalControlProblem, *, make_problem=None,
                  time_bracket: tuple[float, float] | None = None, time_tol: float = 0.01,
-                 search_minimum_time: bool = True, **solve_options) -> ReachabilityVerdict:
+                 search_minimum_time: bool = True, initial_guess=None,
+                 **solve_options) -> ReachabilityVerdict:
     """Verdict on ``problem``'s target: necessary conditions, then optimal control.
 
     Parameters
@@ -196,6 +197,9 @@ def reachability(problem: OptimalControlProblem, *, make_problem=None,
     search_minimum_time : bool
         Bisect for the shortest horizon once the horizon is reachable (each
         step is one IPOPT solve); False leaves ``minimum_time`` None.
+    initial_guess : array_like, shape (K,), optional
+        The input [T/m] the fixed-horizon solve starts from
+        (:func:`~lti_microbots.planning.optimal.solve_optimal`); default zero.
     **solve_options
         Passed to :func:`~lti_microbots.planning.optimal.solve_optimal`.
 
@@ -221,7 +225,7 @@ def reachability(problem: OptimalControlProblem, *, make_problem=None,
         if not attraction.passes:
             return ReachabilityVerdict("unreachable", f"attraction bound: {attraction.reason}",
                                        None, bound, inv, None, None, None, attraction)
-    plan = solve_optimal(problem, **solve_options)
+    plan = solve_optimal(problem, initial_guess=initial_guess, **solve_options)
     checked = ("necessary conditions pass" if problem.target.kind == "state" else
                "the attraction bound, the necessary condition of a gap target, passes")
     if not plan.success:

@@ -166,8 +166,11 @@ def maneuver_report(scenario, *, points: int = 501, out=None, progress=None,
             states_note="along the planned maneuver (mid-pieces)")
         data["invariants"] = invariants_dict(plan.coefficients, t, x)
     report(progress, "reachability (CasADi + IPOPT)")
+    # IPOPT on the CasADi transcription starts from the met plan's input (12 -> 8
+    # iterations on row3, the same optimum to 2e-13); the verdict is its own replay's
     data["reachability"] = reachability_dict(*maneuver_reachability(
-        scenario, minimum_time=minimum_time))
+        scenario, minimum_time=minimum_time,
+        initial_guess=np.asarray(plan.u, float) if plan.success else None))
     if out is not None:
         write_json(output_path(out, scenario.name, "maneuver", "json"), data, indent=1)
     return plan, mc, data

@@ -431,7 +431,7 @@ def nonlinear_text(acc: dict, inv: dict, *, linear: str,
 # reachability of a row's [maneuver]
 
 
-def maneuver_reachability(scenario, *, minimum_time: bool = False):
+def maneuver_reachability(scenario, *, minimum_time: bool = False, initial_guess=None):
     """Reachability of a row scenario's ``[maneuver]`` gaps at its duration (CasADi + IPOPT).
 
     The problem is :func:`lti_microbots.planning.optimal_problem.maneuver_problem`
@@ -449,6 +449,10 @@ def maneuver_reachability(scenario, *, minimum_time: bool = False):
         A row scenario with a ``[maneuver]`` table.
     minimum_time : bool
         Also search the shortest horizon (about a dozen solves).
+    initial_guess : array_like, optional
+        An input [T/m] the solve at the scenario's duration starts from (for
+        instance the maneuver planner's pieces); the verdict rests on that
+        solve's own replay.
 
     Returns
     -------
@@ -497,6 +501,7 @@ def maneuver_reachability(scenario, *, minimum_time: bool = False):
     search = {"bracket": [T / 200.0, T], "tol": T / 2000.0} if minimum_time else None
     try:
         verdict = reachability(problem, make_problem=lambda h: problem.replace(horizon=h),
+                               initial_guess=initial_guess,
                                time_bracket=None if search is None else tuple(search["bracket"]),
                                time_tol=T / 2000.0, search_minimum_time=minimum_time,
                                max_iterations=int(iterations))
