@@ -142,19 +142,8 @@ class LTVMatrices:
     #: The Gramians take any LTVMatrices (an LTVSystem is one) as they are.
     is_ltv_matrices = True
 
-    def __init__(
-        self,
-        A,
-        B,
-        C=None,
-        D=None,
-        *,
-        jet: Callable | None = None,
-        inputs=None,
-        outputs=None,
-        states=None,
-        name: str | None = None,
-    ):
+    def __init__(self, A, B, C=None, D=None, *, jet: Callable | None = None, inputs=None,
+                 outputs=None, states=None, name: str | None = None):
         self._A_fun, self._A_const = _matrix_source(A, "A")
         self._B_fun, self._B_const = _matrix_source(B, "B")
         if self._A_const is not None:

@@ -15,19 +15,9 @@ matrices are those of :class:`~lti_microbots.ltv.matrices.LTVMatrices` (no
 python-control), which it extends; it adds a tight-tolerance simulator that
 returns python-control's :class:`control.TimeResponseData`.
 
-Time derivatives of ``A`` and ``B`` are never approximated by finite
-differences: they come either from constant matrices (all derivatives zero)
-or from a user supplied ``jet(t, k)`` giving them exactly (see
-:mod:`lti_microbots.numerics.jets`).
-
-Conventions
------------
-* Time ``t`` is in seconds; the units of ``x``, ``u``, ``y`` are whatever the
-  matrices imply (SI throughout this package).
-* Batches are *leading*: for a 1-D array of ``N`` times, ``A(t)`` has shape
-  ``(N, n, n)`` and a jet of order ``k`` has shape ``(k+1, N, n, n)``.
-* ``Phi(t1, t0)`` maps the state at ``t0`` to the state at ``t1`` of the
-  unforced system: ``x(t1) = Phi(t1, t0) x(t0)``.
+Units, batch shapes and the meaning of ``Phi(t1, t0)`` are the conventions of
+:mod:`lti_microbots.ltv.matrices`; time derivatives are never approximated by
+finite differences.
 """
 
 from __future__ import annotations
@@ -68,21 +58,10 @@ class LTVSystem(LTVMatrices, control.NonlinearIOSystem):
 
     Parameters
     ----------
-    A, B : callable or array_like
-        ``A(t)`` of shape ``(n, n)`` and ``B(t)`` of shape ``(n, m)``, as
-        functions of a scalar time ``t`` [s], or constant arrays. A 1-D
-        constant ``B`` is taken as one column.
-    C, D : callable or array_like, optional
-        ``C(t)`` of shape ``(p, n)`` (default: identity, ``y = x``) and
-        ``D(t)`` of shape ``(p, m)`` (default: zeros).
-    jet : callable, optional
-        ``jet(t, k) -> (A_jet, B_jet)`` or ``(A_jet, B_jet, C_jet)``: exact
-        time derivatives ``0..k`` of the matrices at the times ``t`` (1-D
-        array of ``N`` times), arrays of shape ``(k+1, N, n, n)``,
-        ``(k+1, N, n, m)`` and ``(k+1, N, p, n)`` (higher orders are
-        truncated). Without it only constant matrices have derivatives
-        (zero); :meth:`jets` of order ``>= 1`` then raises. Finite
-        differences are never used.
+    A, B, C, D, jet : callable or array_like
+        The matrices and their exact jets, as for :class:`LTVMatrices` (``C``
+        defaults to the identity, ``D`` to zeros; finite differences are never
+        used).
     inputs, outputs, states : int or list of str, optional
         Signal names or counts, as in :class:`control.NonlinearIOSystem`.
         Defaults ``m``, ``p`` and ``n`` (names ``u[i]``, ``y[i]``, ``x[i]``).
@@ -114,20 +93,9 @@ class LTVSystem(LTVMatrices, control.NonlinearIOSystem):
     (2, 2, 2)
     """
 
-    def __init__(
-        self,
-        A,
-        B,
-        C=None,
-        D=None,
-        *,
-        jet: Callable | None = None,
-        inputs=None,
-        outputs=None,
-        states=None,
-        name: str | None = None,
-        params: dict | None = None,
-    ):
+    def __init__(self, A, B, C=None, D=None, *, jet: Callable | None = None, inputs=None,
+                 outputs=None, states=None, name: str | None = None,
+                 params: dict | None = None):
         LTVMatrices.__init__(self, A, B, C, D, jet=jet, inputs=inputs, outputs=outputs,
                              states=states, name=name)
         n, m = self._shapes["B"]

@@ -72,6 +72,11 @@ def _tableau():
 class ContactTimes:
     """Where and when each run of a batch touches (:func:`locate_contacts`).
 
+    A run already at or below contact at ``t_start`` touches at ``t_start``; a
+    run whose step size collapsed first (the pull of a zero contact distance)
+    touches at the last time its integration reached. The gap that touched is
+    the one at its least margin at that time.
+
     Attributes
     ----------
     time : numpy.ndarray (R,)
