@@ -252,7 +252,8 @@ def _root(plants, t, y, f, H):
         A, B, FA, FB = a[act], b[act], fa[act], fb[act]
         c = (A * FB - B * FA) / (FB - FA)
         c = np.where((c > A) & (c < B), c, 0.5 * (A + B))
-        fc = plants.take(act).margin(_step(plants.take(act), y[:, act], f[:, act], c)[0])[0]
+        sub = plants.take(act)
+        fc = sub.margin(_step(sub, y[:, act], f[:, act], c)[0])[0]
         up = fc > 0.0
         a[act], fa[act] = np.where(up, c, A), np.where(up, fc, FA)
         b[act], fb[act] = np.where(up, B, c), np.where(up, FB, fc)
